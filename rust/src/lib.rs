@@ -1,0 +1,17 @@
+//! bearingrs: bearing rigidity, bearing persistence and bearing-based formation control, after
+//! Zhao & Zelazo, "Bearing-Based Formation Stabilization with Directed Interaction Topologies"
+//! (IEEE CDC 2015). The modules hold the mathematics; `python` (feature "python") only converts
+//! and validates at the Python boundary.
+
+pub mod analysis;
+pub mod assembly;
+pub mod error;
+pub mod formation;
+pub mod kernels;
+pub mod rank;
+
+#[cfg(feature = "python")]
+mod python;
+
+pub use error::{BearingError, Result};
+pub use formation::Formation;
