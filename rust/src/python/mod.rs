@@ -1,0 +1,194 @@
+//! The pyo3 boundary: converts numpy arrays to and from the core's types, maps `BearingError` to
+//! Python exceptions, and releases the GIL around the numerical work. No mathematics here.
+//!
+//! Conventions for every binding file in this folder:
+//! - inputs arrive as C-contiguous float64 / int64 arrays (the Python layer converts);
+//! - every core call runs inside `py.detach(..)` so other Python threads keep going;
+//! - every error is a `BearingError`, turned into a Python exception by `From` below.
+
+use crate::analysis::{analyze_dense, Analysis};
+use crate::assembly::{bearing_laplacian, incidence, rigidity_matrix, Csr};
+use crate::error::BearingError;
+use crate::formation::Formation;
+use crate::rank::{RankDecision, AMBIGUITY_FACTOR, DEFAULT_RTOL};
+use faer::Mat;
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyArithmeticError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+create_exception!(
+    _core,
+    FormationError,
+    PyValueError,
+    "Invalid formation input (positions, edges or a configuration); the message names the agent or edge."
+);
+create_exception!(_core, NumericalError, PyArithmeticError, "A decomposition failed to converge.");
+
+impl From<BearingError> for PyErr {
+    fn from(e: BearingError) -> PyErr {
+        match e {
+            BearingError::InvalidInput(m) => FormationError::new_err(m),
+            BearingError::Numerical(m) => NumericalError::new_err(m),
+        }
+    }
+}
+
+pub(crate) fn contiguous<'a, T: numpy::Element>(
+    a: &'a numpy::PyReadonlyArray<'_, T, numpy::Ix2>,
+    what: &str,
+) -> PyResult<&'a [T]> {
+    a.as_slice()
+        .map_err(|_| FormationError::new_err(format!("{what} must be a C-contiguous array")))
+}
+
+pub(crate) fn matrix_to_py<'py>(py: Python<'py>, data: Vec<f64>, rows: usize, cols: usize) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    data.into_pyarray(py).reshape([rows, cols])
+}
+
+pub(crate) fn faer_to_py<'py>(py: Python<'py>, m: &Mat<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let (rows, cols) = (m.nrows(), m.ncols());
+    let mut data = Vec::with_capacity(rows * cols);
+    for r in 0..rows {
+        for c in 0..cols {
+            data.push(m[(r, c)]);
+        }
+    }
+    matrix_to_py(py, data, rows, cols)
+}
+
+type CsrParts<'py> = (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<f64>>, (usize, usize));
+
+pub(crate) fn csr_to_py(py: Python<'_>, a: Csr) -> CsrParts<'_> {
+    // usize -> i64 of the same size: `collect` reuses the allocation.
+    let indptr: Vec<i64> = a.indptr.into_iter().map(|v| v as i64).collect();
+    let indices: Vec<i64> = a.indices.into_iter().map(|v| v as i64).collect();
+    (indptr.into_pyarray(py), indices.into_pyarray(py), a.data.into_pyarray(py), (a.nrows, a.ncols))
+}
+
+pub(crate) fn rank_decision_to_py<'py>(py: Python<'py>, r: &RankDecision) -> PyResult<Bound<'py, PyDict>> {
+    let out = PyDict::new(py);
+    out.set_item("singular_values", r.singular_values.clone().into_pyarray(py))?;
+    out.set_item("shape", (r.rows, r.cols))?;
+    out.set_item("rank", r.rank)?;
+    out.set_item("rtol", r.rtol)?;
+    out.set_item("tolerance", r.tolerance)?;
+    out.set_item("smallest_kept", r.smallest_kept)?;
+    out.set_item("largest_dropped", r.largest_dropped)?;
+    out.set_item("gap", r.gap)?;
+    out.set_item("ambiguous", r.ambiguous)?;
+    Ok(out)
+}
+
+fn analysis_to_py<'py>(py: Python<'py>, a: &Analysis) -> PyResult<Bound<'py, PyDict>> {
+    let out = PyDict::new(py);
+    out.set_item("rigidity", rank_decision_to_py(py, &a.rigidity)?)?;
+    out.set_item("laplacian", rank_decision_to_py(py, &a.laplacian)?)?;
+    out.set_item("rigidity_null_space", faer_to_py(py, &a.rigidity_null_space)?)?;
+    out.set_item("laplacian_null_space", faer_to_py(py, &a.laplacian_null_space)?)?;
+    out.set_item("trivial_motions", faer_to_py(py, &a.trivial_motions)?)?;
+    out.set_item("rigid_rank", a.rigid_rank)?;
+    out.set_item("infinitesimally_rigid", a.infinitesimally_rigid)?;
+    out.set_item("persistent", a.persistent)?;
+    out.set_item("ambiguous", a.ambiguous)?;
+    out.set_item("notes", a.notes.clone())?;
+    Ok(out)
+}
+
+/// A validated formation held by the Rust core (see `bearingrs.Formation` for the public API).
+#[pyclass(name = "CoreFormation", module = "bearingrs._core", frozen)]
+pub struct PyFormation {
+    pub(crate) inner: Formation,
+}
+
+#[pymethods]
+impl PyFormation {
+    #[new]
+    #[pyo3(signature = (positions, edges, undirected = false))]
+    fn new(py: Python<'_>, positions: PyReadonlyArray2<'_, f64>, edges: PyReadonlyArray2<'_, i64>, undirected: bool) -> PyResult<Self> {
+        let d = positions.shape()[1];
+        let pos = contiguous(&positions, "positions")?.to_vec();
+        if edges.shape()[1] != 2 && edges.shape()[0] != 0 {
+            return Err(FormationError::new_err(format!("edges must have shape (m, 2); got {:?}", edges.shape())));
+        }
+        let e = contiguous(&edges, "edges")?.to_vec();
+        let inner = py.detach(move || {
+            if undirected {
+                Formation::new_undirected(pos, d, &e)
+            } else {
+                Formation::new(pos, d, &e)
+            }
+        })?;
+        Ok(PyFormation { inner })
+    }
+
+    #[getter]
+    fn n(&self) -> usize {
+        self.inner.n()
+    }
+    #[getter]
+    fn d(&self) -> usize {
+        self.inner.d()
+    }
+    #[getter]
+    fn m(&self) -> usize {
+        self.inner.m()
+    }
+    fn positions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        matrix_to_py(py, self.inner.positions().to_vec(), self.inner.n(), self.inner.d())
+    }
+    fn edges<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i64>>> {
+        let flat: Vec<i64> = self.inner.edges().iter().flat_map(|&[i, j]| [i as i64, j as i64]).collect();
+        flat.into_pyarray(py).reshape([self.inner.m(), 2])
+    }
+    fn edge_vectors<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        matrix_to_py(py, self.inner.edge_vectors().to_vec(), self.inner.m(), self.inner.d())
+    }
+    fn edge_lengths<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.inner.edge_lengths().to_vec().into_pyarray(py)
+    }
+    fn bearings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        matrix_to_py(py, self.inner.bearings().to_vec(), self.inner.m(), self.inner.d())
+    }
+    fn incidence<'py>(&self, py: Python<'py>) -> CsrParts<'py> {
+        let a = py.detach(|| incidence(&self.inner));
+        csr_to_py(py, a)
+    }
+    fn rigidity_matrix<'py>(&self, py: Python<'py>) -> CsrParts<'py> {
+        let a = py.detach(|| rigidity_matrix(&self.inner));
+        csr_to_py(py, a)
+    }
+    fn bearing_laplacian<'py>(&self, py: Python<'py>) -> CsrParts<'py> {
+        let a = py.detach(|| bearing_laplacian(&self.inner));
+        csr_to_py(py, a)
+    }
+    fn projected_edge_errors<'py>(&self, py: Python<'py>, p: PyReadonlyArray2<'_, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let p = contiguous(&p, "configuration")?;
+        let errors = py.detach(|| self.inner.projected_edge_errors(p))?;
+        Ok(errors.into_pyarray(py))
+    }
+    fn proposition_1_violations(&self, collinear_tol: f64) -> PyResult<Option<Vec<usize>>> {
+        if !(collinear_tol.is_finite() && collinear_tol >= 0.0) {
+            return Err(FormationError::new_err(format!("collinear_tol must be finite and >= 0; got {collinear_tol}")));
+        }
+        Ok(self.inner.proposition_1_violations(collinear_tol))
+    }
+    #[pyo3(signature = (rtol = None))]
+    fn analyze<'py>(&self, py: Python<'py>, rtol: Option<f64>) -> PyResult<Bound<'py, PyDict>> {
+        let rtol = rtol.unwrap_or(DEFAULT_RTOL);
+        let a = py.detach(|| analyze_dense(&self.inner, rtol))?;
+        analysis_to_py(py, &a)
+    }
+}
+
+#[pymodule(gil_used = false)]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyFormation>()?;
+    m.add("FormationError", m.py().get_type::<FormationError>())?;
+    m.add("NumericalError", m.py().get_type::<NumericalError>())?;
+    m.add("DEFAULT_RTOL", DEFAULT_RTOL)?;
+    m.add("AMBIGUITY_FACTOR", AMBIGUITY_FACTOR)?;
+    m.add("DENSE_ENTRY_LIMIT", crate::analysis::DENSE_ENTRY_LIMIT)?;
+    Ok(())
+}
