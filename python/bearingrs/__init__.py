@@ -1,0 +1,30 @@
+"""bearingrs: bearing rigidity, bearing persistence and bearing-based formation control.
+
+After S. Zhao and D. Zelazo, "Bearing-Based Formation Stabilization with Directed Interaction
+Topologies", IEEE CDC 2015. The numerics run in a Rust core; `bearingrs.reference` is a pure
+numpy implementation used as a test oracle.
+
+>>> import bearingrs as br
+>>> a = br.examples.paper("fig4a").analyze()
+>>> a.infinitesimally_rigid, a.persistent
+(True, True)
+"""
+
+from . import examples, reference
+from ._core import AMBIGUITY_FACTOR, DEFAULT_RTOL, FormationError, NumericalError
+from .analysis import AmbiguousRankWarning, Analysis, RankDecision
+from .formation import Formation
+
+__all__ = [
+    "AMBIGUITY_FACTOR",
+    "DEFAULT_RTOL",
+    "AmbiguousRankWarning",
+    "Analysis",
+    "Formation",
+    "FormationError",
+    "NumericalError",
+    "RankDecision",
+    "examples",
+    "reference",
+]
+__version__ = "0.1.0"

@@ -1,0 +1,142 @@
+"""Command line: `bearingrs paper` (the paper's examples) and `bearingrs analyze FILE`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+from . import examples
+from .analysis import AmbiguousRankWarning
+from .formation import Formation, FormationError
+
+
+class CliError(Exception):
+    """A user-facing error: printed without a traceback, exit status 2."""
+
+
+def _yes_no(flag: bool | None) -> str:
+    return {True: "yes", False: "no", None: "n/a"}[flag]
+
+
+def paper_rows(rtol: float | None = None) -> list[dict]:
+    rows = []
+    for name in examples.PAPER_FORMATIONS:
+        f = examples.paper(name)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", AmbiguousRankWarning)
+            a = f.analyze(rtol)
+        row = {"formation": name, "description": examples.describe(name)}
+        row.update(a.to_dict())
+        row["proposition_1"] = f.satisfies_proposition_1() if f.d == 2 else None
+        for key in ("rigidity", "laplacian"):
+            row[key].pop("singular_values")
+        rows.append(row)
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    headers = ["formation", "n", "m", "rank R_B", "rank L_B", "dim N(R_B)", "dim N(L_B)",
+               "rigid", "persistent", "Prop. 1", "min gap"]
+    table = []
+    for r in rows:
+        gaps = [g for g in (r["rigidity"]["gap"], r["laplacian"]["gap"]) if g is not None]
+        gap = f"{min(gaps):.1e}" if gaps else "inf"
+        table.append([
+            r["formation"], str(r["n"]), str(r["m"]), str(r["rigidity_rank"]), str(r["laplacian_rank"]),
+            str(r["rigidity_nullity"]), str(r["laplacian_nullity"]),
+            _yes_no(r["infinitesimally_rigid"]) + ("?" if r["ambiguous"] else ""),
+            _yes_no(r["persistent"]) + ("?" if r["ambiguous"] else ""),
+            _yes_no(r["proposition_1"]), gap,
+        ])
+    widths = [max(len(h), *(len(row[k]) for row in table)) for k, h in enumerate(headers)]
+    line = lambda cells: "  ".join(c.rjust(w) if k else c.ljust(w) for k, (c, w) in enumerate(zip(cells, widths)))
+    out = [line(headers), line(["-" * w for w in widths])]
+    out += [line(row) for row in table]
+    return "\n".join(out)
+
+
+def _cmd_paper(args) -> int:
+    rows = paper_rows(args.rtol)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print("Zhao & Zelazo, CDC 2015: the paper's formations (agents 0-based in the API, 1-based in the paper)")
+    print(format_table(rows))
+    print("rank cut: sigma > rtol * sigma_max, rtol = "
+          f"{rows[0]['rigidity']['rtol']:g}; 'min gap' = smallest kept / largest dropped singular value")
+    for r in rows:
+        print(f"  {r['formation']}: {r['description']}")
+    return 0
+
+
+def load_formation_file(path: str) -> Formation:
+    """Read a formation JSON file: {"positions": [[x, y], ...], "edges": [[i, j], ...],
+    "directed": true}. `directed` defaults to true; false lists each undirected pair once."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise CliError(f"cannot read {path}: {exc.strerror}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise CliError(f"{path} is not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise CliError(f"{path}: expected a JSON object with keys 'positions' and 'edges'")
+    missing = [k for k in ("positions", "edges") if k not in data]
+    if missing:
+        raise CliError(f"{path}: missing key(s) {', '.join(map(repr, missing))}")
+    directed = data.get("directed", True)
+    if not isinstance(directed, bool):
+        raise CliError(f"{path}: 'directed' must be true or false, got {directed!r}")
+    try:
+        if directed:
+            return Formation(data["positions"], data["edges"])
+        return Formation.undirected(data["positions"], data["edges"])
+    except FormationError as exc:
+        raise CliError(f"{path}: {exc}") from None
+
+
+def _cmd_analyze(args) -> int:
+    f = load_formation_file(args.file)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AmbiguousRankWarning)
+        a = f.analyze(args.rtol)
+    prop1 = f.satisfies_proposition_1() if f.d == 2 else None
+    if args.json:
+        out = a.to_dict()
+        out["proposition_1"] = prop1
+        print(json.dumps(out, indent=2))
+        return 0
+    print(a.summary())
+    print(f"Proposition 1 hypothesis: {_yes_no(prop1)}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="bearingrs",
+        description="Bearing rigidity and persistence of multi-agent formations (Zhao & Zelazo, CDC 2015).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("paper", help="analyse the paper's example formations (the default demo)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--rtol", type=float, default=None, help="relative rank tolerance (default 1e-10)")
+    p.set_defaults(handler=_cmd_paper)
+    a = sub.add_parser("analyze", help="analyse a formation JSON file (positions, edges, optional directed)")
+    a.add_argument("file")
+    a.add_argument("--json", action="store_true", help="machine-readable output")
+    a.add_argument("--rtol", type=float, default=None, help="relative rank tolerance (default 1e-10)")
+    a.set_defaults(handler=_cmd_analyze)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.handler(args)
+    except (CliError, FormationError) as exc:
+        print(f"bearingrs: error: {exc}", file=sys.stderr)
+        return 2

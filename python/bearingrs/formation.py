@@ -1,0 +1,250 @@
+"""The `Formation` class: a directed graph with agent positions, and everything the paper
+computes from it. The numerics run in the Rust core (`bearingrs._core`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import _core
+from ._validation import as_edges, as_positions, as_rtol
+from .analysis import Analysis
+
+FormationError = _core.FormationError
+
+
+def _csr(parts) -> sp.csr_array:
+    indptr, indices, data, shape = parts
+    return sp.csr_array((data, indices, indptr), shape=shape)
+
+
+class Formation:
+    """A formation G(p) in R^d (paper, Section II): n agents at `positions` (n, d), d >= 2, and
+    directed `edges` (m, 2) of 0-based agent indices, (i, j) meaning agent i measures agent j.
+
+    Input rules: coordinates must be finite; edges must be integer pairs within 0..n-1, with no
+    self-loops, no duplicates (duplicates are rejected, not merged) and distinct endpoints (a
+    zero-length edge has no bearing). An empty edge list or a disconnected graph is valid: such a
+    formation is simply not infinitesimally rigid. Violations raise `FormationError` (a
+    `ValueError`) naming the agent or edge. Integer or non-contiguous arrays are converted.
+
+    >>> import bearingrs as br
+    >>> square = [[-1, 1], [1, 1], [1, -1], [-1, -1]]
+    >>> f = br.Formation(square, [(0, 3), (0, 1), (1, 2), (2, 3), (1, 3)])   # Fig. 4(a)
+    >>> f.n, f.d, f.m
+    (4, 2, 5)
+    >>> f.is_infinitesimally_rigid(), f.is_persistent()
+    (True, True)
+    """
+
+    __slots__ = ("_core", "_undirected", "_positions", "_edges")
+
+    def __init__(self, positions, edges, *, _undirected: bool = False):
+        p = as_positions(positions)
+        e = as_edges(edges)
+        self._core = _core.CoreFormation(p, e, _undirected)
+        self._undirected = _undirected
+        self._positions = self._core.positions()
+        self._positions.setflags(write=False)
+        self._edges = self._core.edges()
+        self._edges.setflags(write=False)
+
+    @classmethod
+    def undirected(cls, positions, edges) -> "Formation":
+        """Undirected formation: every listed pair (i, j) becomes the two directed edges (i, j)
+        and (j, i) (paper, Section IV). List each pair once.
+
+        >>> import bearingrs as br
+        >>> g = br.Formation.undirected([[0, 0], [1, 0], [0, 1]], [(0, 1), (1, 2), (2, 0)])
+        >>> g.m
+        6
+        """
+        return cls(positions, edges, _undirected=True)
+
+    # --- basic data -------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of agents."""
+        return self._core.n
+
+    @property
+    def d(self) -> int:
+        """Dimension of the space the agents live in."""
+        return self._core.d
+
+    @property
+    def m(self) -> int:
+        """Number of directed edges."""
+        return self._core.m
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n, d) read-only array p."""
+        return self._positions
+
+    @property
+    def edges(self) -> np.ndarray:
+        """(m, 2) read-only int64 array of directed edges (both directions for undirected)."""
+        return self._edges
+
+    @property
+    def is_undirected(self) -> bool:
+        """True if built with `Formation.undirected`."""
+        return self._undirected
+
+    def __repr__(self) -> str:
+        kind = "undirected" if self._undirected else "directed"
+        return f"Formation(n={self.n}, d={self.d}, m={self.m}, {kind})"
+
+    def edge_vectors(self) -> np.ndarray:
+        """e_ij = p_j - p_i per edge, (m, d)."""
+        return self._core.edge_vectors()
+
+    def edge_lengths(self) -> np.ndarray:
+        """|e_ij| per edge, (m,)."""
+        return self._core.edge_lengths()
+
+    def bearings(self) -> np.ndarray:
+        """g_ij = e_ij / |e_ij| per edge, (m, d) unit vectors."""
+        return self._core.bearings()
+
+    # --- matrices ---------------------------------------------------------------------------
+    def incidence(self) -> sp.csr_array:
+        """Incidence matrix H (m, n): -1 at the tail i, +1 at the head j, so e = (H ⊗ I_d) p."""
+        return _csr(self._core.incidence())
+
+    def rigidity_matrix(self) -> sp.csr_array:
+        """Bearing rigidity matrix R_B = diag(P_{g_k} / |e_k|) (H ⊗ I_d), (dm, dn): the Jacobian of
+        the bearing function (eq. (1), Lemma 1(a)).
+
+        >>> import bearingrs as br
+        >>> br.examples.paper("fig4a").rigidity_matrix().shape
+        (10, 8)
+        """
+        return _csr(self._core.rigidity_matrix())
+
+    def bearing_laplacian(self) -> sp.csr_array:
+        """Directed bearing Laplacian L_B (dn, dn) of eq. (4): [L_B]_ii = sum_{j in N_i} P_{g_ij},
+        [L_B]_ij = -P_{g_ij} for (i, j) in E; the control law is pdot = -L_B p (eq. (3)).
+
+        >>> import bearingrs as br
+        >>> L = br.examples.paper("fig4a").bearing_laplacian()
+        >>> L.shape, float(abs(L @ br.examples.paper("fig4a").positions.ravel()).max())
+        ((8, 8), 0.0)
+        """
+        return _csr(self._core.bearing_laplacian())
+
+    # --- configurations ---------------------------------------------------------------------
+    def edge_bearing_errors(self, p) -> np.ndarray:
+        """|P_{g*_ij} (p_i - p_j)| per edge for configuration p (n, d), g* this formation's
+        bearings."""
+        q = as_positions(p, "configuration")
+        if q.shape != (self.n, self.d):
+            raise FormationError(f"configuration must have shape {(self.n, self.d)}, got {q.shape}")
+        return self._core.projected_edge_errors(q)
+
+    def bearing_error(self, p) -> float:
+        """Bearing error of configuration p: sum over edges of |P_{g*_ij} (p_i - p_j)| (the
+        quantity plotted in Figs. 6(d) and 7(d)); zero iff p is bearing equivalent to this
+        formation.
+
+        >>> import bearingrs as br
+        >>> f = br.examples.paper("fig4a")
+        >>> f.bearing_error(2 * f.positions + 1.0)
+        0.0
+        """
+        return float(np.sum(self.edge_bearing_errors(p)))
+
+    def is_bearing_equivalent(self, p_other, rtol: float = 1e-9) -> bool:
+        """Definition 1 via Theorem 1: p' is bearing equivalent to this formation iff
+        R_B(p) p' = 0, i.e. P_{g_ij}(p'_j - p'_i) = 0 on every edge. Numerically: every edge's
+        |P_{g_ij} e'_ij| <= rtol * max_k |e'_k| (a configuration with all edges of zero length is
+        in Null(R_B) and counts as equivalent, as Theorem 1 says).
+
+        >>> import bearingrs as br
+        >>> f = br.examples.paper("fig1a")
+        >>> f.is_bearing_equivalent(-f.positions)      # Fig. 1(b): opposite bearings
+        True
+        """
+        q = as_positions(p_other, "p_other")
+        errors = self.edge_bearing_errors(q)
+        if not (0.0 < rtol < 1.0):
+            raise FormationError(f"rtol must be in (0, 1), got {rtol!r}")
+        e = q[self.edges[:, 1]] - q[self.edges[:, 0]]
+        scale = float(np.max(np.linalg.norm(e, axis=1))) if len(e) else 0.0
+        return bool(np.all(errors <= rtol * scale))
+
+    # --- analysis ---------------------------------------------------------------------------
+    def analyze(self, rtol: float | None = None) -> Analysis:
+        """Ranks and null spaces of R_B and L_B by dense SVD, with the verdicts of Theorem 2
+        (infinitesimal bearing rigidity) and Definition 3 (bearing persistence).
+
+        `rtol` (default `bearingrs.DEFAULT_RTOL` = 1e-10) sets the cut rtol * sigma_max; the result
+        reports the singular values on both sides of the cut and warns (`AmbiguousRankWarning`,
+        `Analysis.ambiguous`) when a singular value is within a factor 100 of it.
+
+        >>> import bearingrs as br
+        >>> a = br.examples.paper("fig5a").analyze()
+        >>> a.rigidity_rank, a.laplacian_rank, a.infinitesimally_rigid, a.persistent
+        (5, 4, True, False)
+        """
+        raw = self._core.analyze(as_rtol(rtol))
+        return Analysis._from_core(self.n, self.d, self.m, raw)
+
+    def is_infinitesimally_rigid(self, rtol: float | None = None) -> bool:
+        """rank R_B = dn - d - 1 (Theorem 2). See `analyze` for the evidence."""
+        return self.analyze(rtol).infinitesimally_rigid
+
+    def is_persistent(self, rtol: float | None = None) -> bool:
+        """Null(R_B) = Null(L_B) (Definition 3). See `analyze` for the evidence."""
+        return self.analyze(rtol).persistent
+
+    def proposition_1_violations(self, collinear_tol: float = 1e-9) -> list[int] | None:
+        """Agents that violate Proposition 1's hypothesis (more than two outgoing edges, or two
+        collinear ones: |g_1 x g_2| <= collinear_tol); None when d != 2 (the proposition is about
+        R^2 only)."""
+        return self._core.proposition_1_violations(float(collinear_tol))
+
+    def satisfies_proposition_1(self, collinear_tol: float = 1e-9) -> bool:
+        """Proposition 1's sufficient condition for persistence in R^2: each agent has at most two
+        outgoing edges, and two outgoing edges of one agent are not collinear. False for d != 2.
+
+        >>> import bearingrs as br
+        >>> br.examples.paper("fig4a").satisfies_proposition_1(), br.examples.paper("fig5b").satisfies_proposition_1()
+        (True, False)
+        """
+        violations = self.proposition_1_violations(collinear_tol)
+        return violations is not None and not violations
+
+    # --- networkx ---------------------------------------------------------------------------
+    @classmethod
+    def from_networkx(cls, graph, pos: str = "pos") -> "Formation":
+        """Build from a networkx graph whose nodes carry positions in attribute `pos`. Nodes are
+        numbered in `graph.nodes` order. A `DiGraph` gives a directed formation, a `Graph` an
+        undirected one.
+
+        >>> import networkx as nx, bearingrs as br
+        >>> G = nx.DiGraph([(0, 1), (1, 2)]); nx.set_node_attributes(G, {0: (0, 0), 1: (1, 0), 2: (0, 1)}, "pos")
+        >>> br.Formation.from_networkx(G).m
+        2
+        """
+        nodes = list(graph.nodes)
+        index = {v: k for k, v in enumerate(nodes)}
+        missing = [v for v in nodes if pos not in graph.nodes[v]]
+        if missing:
+            raise FormationError(f"node {missing[0]!r} has no {pos!r} attribute")
+        positions = [graph.nodes[v][pos] for v in nodes]
+        edges = [(index[u], index[v]) for u, v in graph.edges()]
+        if graph.is_directed():
+            return cls(positions, edges)
+        return cls.undirected(positions, edges)
+
+    def to_networkx(self):
+        """A `networkx.DiGraph` on nodes 0..n-1 with node attribute "pos" (a numpy array)."""
+        import networkx as nx
+
+        graph = nx.DiGraph()
+        for i in range(self.n):
+            graph.add_node(i, pos=self.positions[i].copy())
+        graph.add_edges_from(map(tuple, self.edges.tolist()))
+        return graph

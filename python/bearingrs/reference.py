@@ -1,0 +1,129 @@
+"""Pure-numpy (dense) reference implementation, written straight from the paper's formulas.
+
+This module is the oracle the tests compare the Rust core against. It favours readability over
+speed: every function is a line or two of the corresponding definition in Zhao & Zelazo,
+"Bearing-Based Formation Stabilization with Directed Interaction Topologies" (CDC 2015).
+Positions are (n, d) arrays, edges (m, 2) integer arrays with (i, j) = agent i measures agent j.
+
+>>> import numpy as np
+>>> p = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]])
+>>> edges = np.array([[0, 3], [0, 1], [1, 2], [2, 3], [1, 3]])    # Fig. 4(a)
+>>> numerical_rank(rigidity_matrix(p, edges)), numerical_rank(bearing_laplacian(p, edges))
+(5, 5)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+DEFAULT_RTOL = 1e-10
+
+
+def projection(x: np.ndarray) -> np.ndarray:
+    """P(x) = I_d - x x^T / |x|^2 (Section II)."""
+    x = np.asarray(x, dtype=float)
+    return np.eye(x.size) - np.outer(x, x) / (x @ x)
+
+
+def edge_vectors(p: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """e_ij = p_j - p_i for every edge, (m, d)."""
+    return p[edges[:, 1]] - p[edges[:, 0]]
+
+
+def bearings(p: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """g_ij = e_ij / |e_ij|, (m, d)."""
+    e = edge_vectors(p, edges)
+    return e / np.linalg.norm(e, axis=1, keepdims=True)
+
+
+def incidence(n: int, edges: np.ndarray) -> np.ndarray:
+    """H (m x n): row k of edge (i, j) has -1 at i and +1 at j, so e = (H ⊗ I_d) p."""
+    h = np.zeros((len(edges), n))
+    for k, (i, j) in enumerate(edges):
+        h[k, i], h[k, j] = -1.0, 1.0
+    return h
+
+
+def rigidity_matrix(p: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """R_B = diag(P_{g_k} / |e_k|) (H ⊗ I_d) (Lemma 1(a)), dense (dm, dn)."""
+    n, d = p.shape
+    e = edge_vectors(p, edges)
+    blocks = [projection(ek) / np.linalg.norm(ek) for ek in e]
+    diag = np.zeros((d * len(edges), d * len(edges)))
+    for k, b in enumerate(blocks):
+        diag[d * k : d * k + d, d * k : d * k + d] = b
+    return diag @ np.kron(incidence(n, edges), np.eye(d))
+
+
+def bearing_laplacian(p: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """L_B of eq. (4): [L_B]_ii = sum_{j in N_i} P_{g_ij}, [L_B]_ij = -P_{g_ij} for (i, j) in E."""
+    n, d = p.shape
+    lb = np.zeros((d * n, d * n))
+    for i, j in edges:
+        pij = projection(p[j] - p[i])
+        lb[d * i : d * i + d, d * i : d * i + d] += pij
+        lb[d * i : d * i + d, d * j : d * j + d] -= pij
+    return lb
+
+
+def singular_values(a: np.ndarray) -> np.ndarray:
+    return np.linalg.svd(a, compute_uv=False) if a.size else np.zeros(0)
+
+
+def numerical_rank(a: np.ndarray, rtol: float = DEFAULT_RTOL) -> int:
+    """Number of singular values above rtol * sigma_max (the core's documented policy)."""
+    s = singular_values(a)
+    return int(np.sum(s > rtol * s[0])) if s.size and s[0] > 0 else 0
+
+
+def null_space(a: np.ndarray, rtol: float = DEFAULT_RTOL) -> np.ndarray:
+    """Orthonormal basis (cols, nullity) of Null(a), same rank policy."""
+    if a.shape[0] == 0:
+        return np.eye(a.shape[1])
+    _, _, vt = np.linalg.svd(a)
+    return vt[numerical_rank(a, rtol) :].T
+
+
+def trivial_motions(p: np.ndarray) -> np.ndarray:
+    """The generators of span{1 ⊗ I_d, p} as columns, (dn, d + 1)."""
+    n, d = p.shape
+    return np.column_stack([np.kron(np.ones(n), np.eye(d)), p.reshape(-1)])
+
+
+def is_infinitesimally_rigid(p: np.ndarray, edges: np.ndarray, rtol: float = DEFAULT_RTOL) -> bool:
+    """Theorem 2: rank R_B = dn - d - 1."""
+    n, d = p.shape
+    return numerical_rank(rigidity_matrix(p, edges), rtol) == d * n - d - 1
+
+
+def is_persistent(p: np.ndarray, edges: np.ndarray, rtol: float = DEFAULT_RTOL) -> bool:
+    """Definition 3: Null(R_B) = Null(L_B); with Null(R_B) ⊆ Null(L_B) (Theorem 3), equal ranks."""
+    return numerical_rank(bearing_laplacian(p, edges), rtol) == numerical_rank(rigidity_matrix(p, edges), rtol)
+
+
+def edge_bearing_errors(p_target: np.ndarray, edges: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """|P_{g*_ij} (p_i - p_j)| per edge, g* from the target formation."""
+    g = bearings(p_target, edges)
+    e = edge_vectors(p, edges)
+    projected = e - g * np.sum(g * e, axis=1, keepdims=True)
+    return np.linalg.norm(projected, axis=1)
+
+
+def bearing_error(p_target: np.ndarray, edges: np.ndarray, p: np.ndarray) -> float:
+    """sum over edges of |P_{g*_ij} (p_i - p_j)| (the quantity of Figs. 6(d), 7(d))."""
+    return float(np.sum(edge_bearing_errors(p_target, edges, p)))
+
+
+def satisfies_proposition_1(p: np.ndarray, edges: np.ndarray, collinear_tol: float = 1e-9) -> bool:
+    """Proposition 1's hypothesis in R^2: every agent has at most two outgoing edges, and two
+    outgoing edges of one agent are never collinear."""
+    if p.shape[1] != 2:
+        return False
+    g = bearings(p, edges)
+    for i in range(p.shape[0]):
+        out = g[edges[:, 0] == i]
+        if len(out) > 2:
+            return False
+        if len(out) == 2 and abs(out[0, 0] * out[1, 1] - out[0, 1] * out[1, 0]) <= collinear_tol:
+            return False
+    return True
