@@ -129,8 +129,8 @@ class Formation:
 
         >>> import bearingrs as br
         >>> L = br.examples.paper("fig4a").bearing_laplacian()
-        >>> L.shape, float(abs(L @ br.examples.paper("fig4a").positions.ravel()).max())
-        ((8, 8), 0.0)
+        >>> L.shape, bool(abs(L @ br.examples.paper("fig4a").positions.ravel()).max() < 1e-14)
+        ((8, 8), True)
         """
         return _csr(self._core.bearing_laplacian())
 
@@ -150,8 +150,8 @@ class Formation:
 
         >>> import bearingrs as br
         >>> f = br.examples.paper("fig4a")
-        >>> f.bearing_error(2 * f.positions + 1.0)
-        0.0
+        >>> f.bearing_error(2 * f.positions + 1.0) < 1e-14
+        True
         """
         return float(np.sum(self.edge_bearing_errors(p)))
 

@@ -1,0 +1,36 @@
+"""Hypothesis strategies for random formations shared by the test modules."""
+
+import numpy as np
+from hypothesis import strategies as st
+
+
+@st.composite
+def formations(draw, dims=(2, 3, 4), max_n=30, undirected=None, integer=False):
+    """(positions (n, d), edges (m, 2), undirected flag): random digraph on random points."""
+    d = draw(st.sampled_from(dims))
+    n = draw(st.integers(2, max_n))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    if integer:
+        p = rng.integers(-10, 11, size=(n, d)).astype(float)
+        # distinct points so that every edge has a bearing
+        while len({tuple(r) for r in p}) < n:
+            p = rng.integers(-10, 11, size=(n, d)).astype(float)
+    else:
+        p = rng.normal(size=(n, d)) * draw(st.sampled_from([1e-3, 1.0, 1e3]))
+    density = draw(st.floats(0.05, 0.9))
+    is_undirected = draw(st.booleans()) if undirected is None else undirected
+    pairs = [(i, j) for i in range(n) for j in range(n) if i != j and (not is_undirected or i < j)]
+    mask = rng.random(len(pairs)) < density
+    edges = np.array([e for e, keep in zip(pairs, mask) if keep], dtype=np.int64).reshape(-1, 2)
+    return p, edges, is_undirected
+
+
+def directed_edges(edges, undirected):
+    """The directed edge list a formation built from `edges` has."""
+    if not undirected:
+        return edges
+    out = np.empty((2 * len(edges), 2), dtype=np.int64)
+    out[0::2] = edges
+    out[1::2] = edges[:, ::-1]
+    return out
