@@ -122,3 +122,12 @@ def test_networkx_round_trip():
     del undirected.nodes["c"]["xy"]
     with pytest.raises(br.FormationError, match="'c' has no 'xy'"):
         br.Formation.from_networkx(undirected, pos="xy")
+
+
+def test_too_large_for_the_dense_path_is_a_clear_error():
+    n = 2000
+    p = np.column_stack([np.arange(n), np.arange(n) ** 2 % 7]).astype(float)
+    f = br.Formation(p, [(i, i + 1) for i in range(n - 1)])
+    assert f.bearing_laplacian().shape == (2 * n, 2 * n)  # the sparse matrices are fine
+    with pytest.raises(br.FormationError, match="dense path's limit"):
+        f.analyze()

@@ -8,8 +8,9 @@ use crate::formation::Formation;
 use crate::rank::{null_space, range_basis, RankDecision};
 use faer::Mat;
 
-/// Largest dense matrix (rows x cols entries) the dense path builds: 2.5e7 doubles = 200 MB.
-pub const DENSE_ENTRY_LIMIT: usize = 25_000_000;
+/// Largest dense matrix (rows x cols entries) the dense path builds: 9e6 doubles (72 MB), i.e.
+/// L_B of 1500 agents in R^2 or 1000 in R^3, whose SVD takes seconds rather than minutes.
+pub const DENSE_ENTRY_LIMIT: usize = 9_000_000;
 
 #[derive(Debug, Clone)]
 pub struct Analysis {
