@@ -7,6 +7,7 @@ pub mod analysis;
 pub mod assembly;
 pub mod error;
 pub mod formation;
+pub mod generic;
 pub mod kernels;
 pub mod rank;
 

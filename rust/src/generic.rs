@@ -1,0 +1,1101 @@
+//! Generic (combinatorial) bearing rigidity: does a graph admit an infinitesimally bearing rigid
+//! realization (Zhao & Zelazo, CDC 2015, Definition 2 / Theorem 2: rank R_B = dn - d - 1)?
+//!
+//! Bearing rigidity is a generic property (the rank of R_B, Lemma 1(a), is the same for almost all
+//! positions), and it is the classical *parallel rigidity*. Whiteley's theorem for parallel
+//! redrawings: take every edge d - 1 times; the generic rank of R_B is the rank of the
+//! (k, l) = (d, d + 1) count matroid of that multigraph, i.e. the size of its largest sub-multigraph
+//! D with |D'| <= d |V(D')| - (d + 1) for every nonempty D' ⊆ D. In R^2 this is Laman's (2, 3) count.
+//!
+//! Two independent methods:
+//! - [`generic_rigidity`]: a Lee–Streinu (k, l) pebble game with component detection on the
+//!   multigraph (exact, deterministic, O(n·m) time);
+//! - [`random_rank_mod_p`]: the exact rank, modulo a random 62-bit prime, of a bearing rigidity
+//!   matrix at a random integer realization (Monte Carlo, one-sided error; see its docs).
+//!
+//! Edge direction is ignored: the rows of R_B for (i, j) and (j, i) are negatives of each other,
+//! so a graph is treated as a set of unordered vertex pairs; repeated or opposite edges collapse to
+//! one pair (the later copies are reported as redundant).
+
+use crate::error::{BearingError, Result};
+
+/// Largest ambient dimension accepted: the algorithms are polynomial in d, this bound only keeps
+/// an accidental huge `d` from allocating d·n columns.
+pub const MAX_DIMENSION: usize = 256;
+
+// ---------------------------------------------------------------------------------------------
+// Input validation
+// ---------------------------------------------------------------------------------------------
+
+/// Checks n >= 2, 2 <= d <= MAX_DIMENSION, endpoints in 0..n and no self-loops.
+pub fn validate_graph(n: usize, edges: &[[usize; 2]], d: usize) -> Result<()> {
+    if n < 2 {
+        return Err(BearingError::invalid(format!("generic rigidity needs n >= 2 agents; got n = {n}")));
+    }
+    if d < 2 || d > MAX_DIMENSION {
+        return Err(BearingError::invalid(format!(
+            "the dimension d must satisfy 2 <= d <= {MAX_DIMENSION}; got d = {d}"
+        )));
+    }
+    if d.checked_mul(n).is_none() {
+        return Err(BearingError::invalid(format!("d * n overflows (d = {d}, n = {n})")));
+    }
+    for (k, &[i, j]) in edges.iter().enumerate() {
+        if i >= n || j >= n {
+            return Err(BearingError::invalid(format!(
+                "edge {k} = ({i}, {j}) refers to an agent outside 0..{n}"
+            )));
+        }
+        if i == j {
+            return Err(BearingError::invalid(format!("edge {k} = ({i}, {j}) is a self-loop")));
+        }
+    }
+    Ok(())
+}
+
+/// The unordered pairs of `edges` in first-occurrence order, and for every input edge the index
+/// of its pair and whether it is the first occurrence of that pair.
+fn collapse_pairs(edges: &[[usize; 2]]) -> (Vec<[usize; 2]>, Vec<(usize, bool)>) {
+    let mut seen: std::collections::HashMap<(usize, usize), usize> = std::collections::HashMap::new();
+    let mut pairs = Vec::new();
+    let mut of_edge = Vec::with_capacity(edges.len());
+    for &[i, j] in edges {
+        let key = (i.min(j), i.max(j));
+        match seen.get(&key) {
+            Some(&p) => of_edge.push((p, false)),
+            None => {
+                seen.insert(key, pairs.len());
+                of_edge.push((pairs.len(), true));
+                pairs.push([key.0, key.1]);
+            }
+        }
+    }
+    (pairs, of_edge)
+}
+
+// ---------------------------------------------------------------------------------------------
+// (k, l) pebble game with components (Lee & Streinu, "Pebble game algorithms and sparse graphs",
+// Discrete Math. 2008), for k <= l < 2k on multigraphs without loops.
+// ---------------------------------------------------------------------------------------------
+
+/// Incremental (k, l)-sparsity tester. Every vertex starts with k pebbles; an accepted edge is
+/// oriented and covered by one pebble of its tail, so out-degree + free pebbles = k at every
+/// vertex. An edge uv is independent iff l + 1 pebbles can be gathered on {u, v}.
+///
+/// Components are the maximal *tight* vertex sets (spanning k|V'| - l accepted edges). For
+/// k < l < 2k two of them share at most one vertex and the accepted edges inside a component span
+/// every further edge between its vertices, so an edge with both ends in one component is
+/// rejected without a search.
+pub struct PebbleGame {
+    k: usize,
+    l: usize,
+    pebbles: Vec<usize>,
+    /// Heads of the oriented accepted edges leaving each vertex (length k - pebbles[v]).
+    out: Vec<Vec<usize>>,
+    /// Alive component ids of each vertex.
+    vertex_components: Vec<Vec<usize>>,
+    /// Sorted vertex lists; `None` once absorbed into a larger component.
+    components: Vec<Option<Vec<usize>>>,
+    accepted: usize,
+    // Scratch space for the searches.
+    mark: Vec<u64>,
+    stamp: u64,
+    parent: Vec<usize>,
+    stack: Vec<usize>,
+}
+
+impl PebbleGame {
+    /// A game on `n` vertices for the (k, l) count; requires 1 <= k <= l < 2k.
+    pub fn new(n: usize, k: usize, l: usize) -> Result<Self> {
+        if !(k >= 1 && k <= l && l < 2 * k) {
+            return Err(BearingError::invalid(format!(
+                "the pebble game with components needs 1 <= k <= l < 2k; got k = {k}, l = {l}"
+            )));
+        }
+        Ok(PebbleGame {
+            k,
+            l,
+            pebbles: vec![k; n],
+            out: vec![Vec::new(); n],
+            vertex_components: vec![Vec::new(); n],
+            components: Vec::new(),
+            accepted: 0,
+            mark: vec![0; n],
+            stamp: 0,
+            parent: vec![usize::MAX; n],
+            stack: Vec::new(),
+        })
+    }
+
+    pub fn n(&self) -> usize {
+        self.pebbles.len()
+    }
+
+    /// Number of accepted (independent) edges so far: the rank of the count matroid.
+    pub fn accepted(&self) -> usize {
+        self.accepted
+    }
+
+    fn next_stamp(&mut self) -> u64 {
+        self.stamp += 1;
+        self.stamp
+    }
+
+    /// Do u and v lie in a common component?
+    pub fn same_component(&self, u: usize, v: usize) -> bool {
+        let (a, b) = if self.vertex_components[u].len() <= self.vertex_components[v].len() { (u, v) } else { (v, u) };
+        self.vertex_components[a].iter().any(|&c| {
+            self.components[c].as_ref().is_some_and(|vs| vs.binary_search(&b).is_ok())
+        })
+    }
+
+    /// Moves one free pebble to `start` from a vertex reachable along oriented edges, never from
+    /// `blocked`, reversing the path. Returns false if there is none.
+    fn fetch_pebble(&mut self, start: usize, blocked: usize) -> bool {
+        let s = self.next_stamp();
+        self.mark[start] = s;
+        self.mark[blocked] = s;
+        self.stack.clear();
+        self.stack.push(start);
+        let mut found = usize::MAX;
+        'search: while let Some(x) = self.stack.pop() {
+            for t in 0..self.out[x].len() {
+                let y = self.out[x][t];
+                if self.mark[y] == s {
+                    continue;
+                }
+                self.mark[y] = s;
+                self.parent[y] = x;
+                if self.pebbles[y] > 0 {
+                    found = y;
+                    break 'search;
+                }
+                self.stack.push(y);
+            }
+        }
+        if found == usize::MAX {
+            return false;
+        }
+        // Reverse every edge parent[z] -> z on the path: z now covers it with the pebble that
+        // travels backwards, and `start` ends up with one more free pebble.
+        let mut z = found;
+        while z != start {
+            let p = self.parent[z];
+            let pos = self.out[p].iter().position(|&h| h == z).expect("path edge exists");
+            self.out[p].swap_remove(pos);
+            self.out[z].push(p);
+            z = p;
+        }
+        self.pebbles[found] -= 1;
+        self.pebbles[start] += 1;
+        true
+    }
+
+    /// Tries to add the edge uv; returns whether it is independent of the accepted edges.
+    pub fn insert(&mut self, u: usize, v: usize) -> bool {
+        assert!(u != v && u < self.n() && v < self.n(), "insert needs two distinct vertices in range");
+        if self.same_component(u, v) {
+            return false;
+        }
+        while self.pebbles[u] + self.pebbles[v] < self.l + 1 {
+            if self.pebbles[u] < self.k && self.fetch_pebble(u, v) {
+                continue;
+            }
+            if self.pebbles[v] < self.k && self.fetch_pebble(v, u) {
+                continue;
+            }
+            return false;
+        }
+        let (tail, head) = if self.pebbles[u] > 0 { (u, v) } else { (v, u) };
+        self.pebbles[tail] -= 1;
+        self.out[tail].push(head);
+        self.accepted += 1;
+        self.detect_component(u, v);
+        true
+    }
+
+    /// After accepting uv: if some tight set now contains u and v, record the maximal one.
+    fn detect_component(&mut self, u: usize, v: usize) {
+        // Any tight set T containing u, v is closed under oriented edges and holds exactly l free
+        // pebbles, all on u and v. So if u, v hold more than l, or the closure of {u, v} has a free
+        // pebble elsewhere, nothing new is tight.
+        if self.pebbles[u] + self.pebbles[v] > self.l {
+            return;
+        }
+        let s = self.next_stamp();
+        self.mark[u] = s;
+        self.mark[v] = s;
+        self.stack.clear();
+        self.stack.extend([u, v]);
+        while let Some(x) = self.stack.pop() {
+            for t in 0..self.out[x].len() {
+                let y = self.out[x][t];
+                if self.mark[y] != s {
+                    if self.pebbles[y] > 0 {
+                        return;
+                    }
+                    self.mark[y] = s;
+                    self.stack.push(y);
+                }
+            }
+        }
+        // The closure of {u, v} is tight. The maximal tight set is every vertex that cannot reach a
+        // free pebble other than those on u, v (every nonempty closed set holds a free pebble,
+        // so such a vertex reaches u or v). Find the others by a reverse search from the free
+        // pebbles outside {u, v}.
+        let n = self.n();
+        let mut in_start = vec![0usize; n + 1];
+        for x in 0..n {
+            for &y in &self.out[x] {
+                in_start[y + 1] += 1;
+            }
+        }
+        for y in 0..n {
+            in_start[y + 1] += in_start[y];
+        }
+        let mut fill = in_start.clone();
+        let mut in_list = vec![0usize; in_start[n]];
+        for x in 0..n {
+            for &y in &self.out[x] {
+                in_list[fill[y]] = x;
+                fill[y] += 1;
+            }
+        }
+        let bad = self.next_stamp();
+        self.stack.clear();
+        for w in 0..n {
+            if w != u && w != v && self.pebbles[w] > 0 {
+                self.mark[w] = bad;
+                self.stack.push(w);
+            }
+        }
+        while let Some(y) = self.stack.pop() {
+            for &x in &in_list[in_start[y]..in_start[y + 1]] {
+                if self.mark[x] != bad {
+                    self.mark[x] = bad;
+                    self.stack.push(x);
+                }
+            }
+        }
+        let members: Vec<usize> = (0..n).filter(|&w| self.mark[w] != bad).collect();
+        self.add_component(members);
+    }
+
+    /// Registers a new maximal tight set, absorbing the components it contains.
+    fn add_component(&mut self, members: Vec<usize>) {
+        let inside = self.next_stamp();
+        for &w in &members {
+            self.mark[w] = inside;
+        }
+        let mut absorbed = Vec::new();
+        for &w in &members {
+            for &c in &self.vertex_components[w] {
+                if let Some(vs) = &self.components[c] {
+                    if vs.iter().all(|&x| self.mark[x] == inside) && !absorbed.contains(&c) {
+                        absorbed.push(c);
+                    }
+                }
+            }
+        }
+        for c in absorbed {
+            let vs = self.components[c].take().expect("alive component");
+            for x in vs {
+                self.vertex_components[x].retain(|&cc| cc != c);
+            }
+        }
+        let id = self.components.len();
+        for &w in &members {
+            self.vertex_components[w].push(id);
+        }
+        self.components.push(Some(members));
+    }
+
+    /// The current components (each sorted, the list sorted), plus a singleton for every vertex in
+    /// no component (a vertex without accepted edges).
+    pub fn components(&self) -> Vec<Vec<usize>> {
+        let mut out: Vec<Vec<usize>> = self.components.iter().flatten().cloned().collect();
+        for w in 0..self.n() {
+            if self.vertex_components[w].is_empty() {
+                out.push(vec![w]);
+            }
+        }
+        out.sort();
+        out
+    }
+}
+
+/// Result of the pebble game for generic bearing rigidity in R^d.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GenericRigidity {
+    pub n: usize,
+    pub d: usize,
+    /// Generically infinitesimally bearing rigid: `rank == expected_rank`.
+    pub rigid: bool,
+    /// Generic rank of R_B = number of independent edge copies (rank of the (d, d+1) matroid on the
+    /// multigraph with every pair taken d - 1 times).
+    pub rank: usize,
+    /// d n - d - 1, the rank of a rigid framework (Theorem 2(c) of the paper).
+    pub expected_rank: usize,
+    /// For every input edge, how many of its d - 1 copies were accepted (edges in input order).
+    pub independent_copies: Vec<usize>,
+    /// Input edges none of whose copies is independent of the edges before them (in input
+    /// order), including repeated or opposite copies of an earlier pair. Removing all of them
+    /// leaves the generic rank unchanged.
+    pub redundant_edges: Vec<usize>,
+    /// Maximal generically rigid vertex sets (sorted); an agent without edges is a singleton.
+    /// Two components share at most one agent.
+    pub components: Vec<Vec<usize>>,
+}
+
+/// Runs the (d, d + 1) pebble game on the graph with every pair taken d - 1 times.
+pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<GenericRigidity> {
+    validate_graph(n, edges, d)?;
+    let (pairs, of_edge) = collapse_pairs(edges);
+    let mut game = PebbleGame::new(n, d, d + 1)?;
+    let mut pair_copies = vec![0usize; pairs.len()];
+    for (p, &[i, j]) in pairs.iter().enumerate() {
+        for _ in 0..d - 1 {
+            // Once a copy is rejected, i and j lie in a common component (or no l + 1 pebbles
+            // can be found), and so does every further copy: stop early.
+            if !game.insert(i, j) {
+                break;
+            }
+            pair_copies[p] += 1;
+        }
+    }
+    let independent_copies: Vec<usize> =
+        of_edge.iter().map(|&(p, first)| if first { pair_copies[p] } else { 0 }).collect();
+    let redundant_edges = (0..edges.len()).filter(|&e| independent_copies[e] == 0).collect();
+    let expected_rank = d * n - d - 1;
+    let rank = game.accepted();
+    Ok(GenericRigidity {
+        n,
+        d,
+        rigid: rank == expected_rank,
+        rank,
+        expected_rank,
+        independent_copies,
+        redundant_edges,
+        components: game.components(),
+    })
+}
+
+/// Whether the graph is generically (infinitesimally) bearing rigid in R^d.
+pub fn is_generically_rigid(n: usize, edges: &[[usize; 2]], d: usize) -> Result<bool> {
+    Ok(generic_rigidity(n, edges, d)?.rigid)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Randomized exact rank modulo a prime
+// ---------------------------------------------------------------------------------------------
+
+/// SplitMix64 (Steele, Lea & Flood 2014): a tiny seeded generator, enough for test realizations.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> Self {
+        SplitMix64(seed)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in 1..=bound (bound >= 1), by rejection so there is no modulo bias.
+    pub fn uniform_1_to(&mut self, bound: u64) -> u64 {
+        let zone = u64::MAX - (u64::MAX % bound);
+        loop {
+            let x = self.next_u64();
+            if x < zone {
+                return x % bound + 1;
+            }
+        }
+    }
+}
+
+fn mul_mod_u128(a: u64, b: u64, p: u64) -> u64 {
+    ((a as u128 * b as u128) % p as u128) as u64
+}
+
+fn pow_mod_u128(mut a: u64, mut e: u64, p: u64) -> u64 {
+    let mut r = 1u64 % p;
+    a %= p;
+    while e > 0 {
+        if e & 1 == 1 {
+            r = mul_mod_u128(r, a, p);
+        }
+        a = mul_mod_u128(a, a, p);
+        e >>= 1;
+    }
+    r
+}
+
+/// Deterministic Miller–Rabin for 64-bit integers (the seven bases of Jim Sinclair).
+pub fn is_prime_u64(n: u64) -> bool {
+    if n < 2 {
+        return false;
+    }
+    for q in [2u64, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37] {
+        if n % q == 0 {
+            return n == q;
+        }
+    }
+    let s = (n - 1).trailing_zeros();
+    let t = (n - 1) >> s;
+    'bases: for a in [2u64, 325, 9375, 28178, 450775, 9780504, 1795265022] {
+        let a = a % n;
+        if a == 0 {
+            continue;
+        }
+        let mut x = pow_mod_u128(a, t, n);
+        if x == 1 || x == n - 1 {
+            continue;
+        }
+        for _ in 1..s {
+            x = mul_mod_u128(x, x, n);
+            if x == n - 1 {
+                continue 'bases;
+            }
+        }
+        return false;
+    }
+    true
+}
+
+/// Lower end of the range the prime is drawn from: primes p with 2^61 <= p < 2^62.
+pub const PRIME_LOW: u64 = 1 << 61;
+
+/// A prime drawn uniformly from [2^61, 2^62) (uniform candidates, rejected until prime).
+pub fn random_prime(rng: &mut SplitMix64) -> u64 {
+    loop {
+        let candidate = PRIME_LOW | (rng.next_u64() >> 3);
+        if is_prime_u64(candidate) {
+            return candidate;
+        }
+    }
+}
+
+/// A lower bound on the number of primes in [2^61, 2^62), from Rosser & Schoenfeld (1962):
+/// x / ln x < pi(x) (x >= 17) and pi(x) < 1.25506 x / ln x (x > 1).
+pub fn prime_count_lower_bound() -> f64 {
+    let hi = 2f64.powi(62);
+    let lo = 2f64.powi(61);
+    hi / hi.ln() - 1.25506 * lo / lo.ln()
+}
+
+/// Montgomery arithmetic modulo an odd p < 2^62 (R = 2^64): residues are kept as x R mod p so a
+/// product costs three machine multiplications instead of a 128-bit division.
+#[derive(Debug, Clone, Copy)]
+struct Montgomery {
+    p: u64,
+    neg_p_inv: u64,
+    r2: u64,
+}
+
+impl Montgomery {
+    fn new(p: u64) -> Self {
+        debug_assert!(p % 2 == 1 && p < (1 << 62));
+        let mut inv = p; // correct to 3 bits for odd p; each Newton step doubles the bits
+        for _ in 0..5 {
+            inv = inv.wrapping_mul(2u64.wrapping_sub(p.wrapping_mul(inv)));
+        }
+        let r1 = ((1u128 << 64) % p as u128) as u64;
+        let r2 = mul_mod_u128(r1, r1, p);
+        Montgomery { p, neg_p_inv: inv.wrapping_neg(), r2 }
+    }
+    #[inline(always)]
+    fn mul(&self, a: u64, b: u64) -> u64 {
+        let t = a as u128 * b as u128;
+        let m = (t as u64).wrapping_mul(self.neg_p_inv);
+        let u = ((t + m as u128 * self.p as u128) >> 64) as u64;
+        if u >= self.p {
+            u - self.p
+        } else {
+            u
+        }
+    }
+    fn to_mont(&self, x: u64) -> u64 {
+        self.mul(x % self.p, self.r2)
+    }
+    /// Signed integer into Montgomery form.
+    fn from_i64(&self, x: i64) -> u64 {
+        let r = x.rem_euclid(self.p as i64) as u64;
+        self.to_mont(r)
+    }
+    fn add(&self, a: u64, b: u64) -> u64 {
+        let s = a + b;
+        if s >= self.p {
+            s - self.p
+        } else {
+            s
+        }
+    }
+    #[inline(always)]
+    fn sub(&self, a: u64, b: u64) -> u64 {
+        if a >= b {
+            a - b
+        } else {
+            a + self.p - b
+        }
+    }
+    fn pow(&self, mut a: u64, mut e: u64) -> u64 {
+        let mut r = self.to_mont(1);
+        while e > 0 {
+            if e & 1 == 1 {
+                r = self.mul(r, a);
+            }
+            a = self.mul(a, a);
+            e >>= 1;
+        }
+        r
+    }
+    fn inv(&self, a: u64) -> u64 {
+        self.pow(a, self.p - 2)
+    }
+}
+
+/// A sparse integer matrix row: (column, value).
+pub type SparseRow = Vec<(usize, i64)>;
+
+/// Exact rank modulo the prime p (odd, < 2^62) of the integer matrix with `ncols` columns given by
+/// sparse rows. Rows are processed in order of their first column and reduced to semi-echelon
+/// form; pivot rows are stored as dense segments from their leading column, so the work is about
+/// (rows) × (envelope width)^2 for a banded matrix and never more than dense elimination.
+/// `rank_cap` stops early once that rank is reached (it is then known to be the rank).
+pub fn rank_mod_p(rows: &[SparseRow], ncols: usize, p: u64, rank_cap: usize) -> usize {
+    let mt = Montgomery::new(p);
+    let mut order: Vec<usize> = (0..rows.len()).filter(|&r| !rows[r].is_empty()).collect();
+    let first = |r: usize| rows[r].iter().map(|&(c, _)| c).min().unwrap_or(usize::MAX);
+    order.sort_by_key(|&r| first(r));
+    // pivots[c] = (segment start c, values from c on, leading value 1 in Montgomery form)
+    let mut pivots: Vec<Option<Vec<u64>>> = vec![None; ncols];
+    let mut acc = vec![0u64; ncols];
+    let mut rank = 0usize;
+    for &r in &order {
+        if rank >= rank_cap {
+            break;
+        }
+        let mut lo = usize::MAX;
+        let mut hi = 0usize;
+        for &(c, v) in &rows[r] {
+            acc[c] = mt.add(acc[c], mt.from_i64(v));
+            lo = lo.min(c);
+            hi = hi.max(c);
+        }
+        let mut c = lo;
+        while c <= hi {
+            let f = acc[c];
+            if f == 0 {
+                c += 1;
+                continue;
+            }
+            match &pivots[c] {
+                Some(seg) => {
+                    let end = c + seg.len();
+                    for (a, &s) in acc[c..end].iter_mut().zip(seg.iter()) {
+                        *a = mt.sub(*a, mt.mul(f, s));
+                    }
+                    hi = hi.max(end - 1);
+                    c += 1;
+                }
+                None => {
+                    let scale = mt.inv(f);
+                    let seg: Vec<u64> = acc[c..=hi].iter().map(|&a| mt.mul(a, scale)).collect();
+                    acc[c..=hi].iter_mut().for_each(|a| *a = 0);
+                    pivots[c] = Some(seg);
+                    rank += 1;
+                    break;
+                }
+            }
+        }
+    }
+    rank
+}
+
+/// Reverse Cuthill–McKee order of the vertices, so that the columns of R_B are banded.
+fn rcm_order(n: usize, pairs: &[[usize; 2]]) -> Vec<usize> {
+    let mut adj = vec![Vec::new(); n];
+    for &[i, j] in pairs {
+        adj[i].push(j);
+        adj[j].push(i);
+    }
+    for a in adj.iter_mut() {
+        a.sort_unstable();
+    }
+    let degree: Vec<usize> = adj.iter().map(|a| a.len()).collect();
+    let mut seen = vec![false; n];
+    let mut order = Vec::with_capacity(n);
+    let mut by_degree: Vec<usize> = (0..n).collect();
+    by_degree.sort_by_key(|&v| degree[v]);
+    for &root in &by_degree {
+        if seen[root] {
+            continue;
+        }
+        seen[root] = true;
+        let start = order.len();
+        order.push(root);
+        let mut head = start;
+        while head < order.len() {
+            let x = order[head];
+            head += 1;
+            let mut next: Vec<usize> = adj[x].iter().copied().filter(|&y| !seen[y]).collect();
+            next.sort_by_key(|&y| degree[y]);
+            for y in next {
+                if !seen[y] {
+                    seen[y] = true;
+                    order.push(y);
+                }
+            }
+        }
+    }
+    order.reverse();
+    order
+}
+
+/// The rows of the integer bearing rigidity matrix W(p) used by [`random_rank_mod_p`]: for every
+/// pair (i, j) with e = p_j - p_i and every a = 1..d-1 the vector w_a = e_0 δ_a - e_a δ_0 (⊥ e),
+/// placed as -w_a on agent i and +w_a on agent j. Agent v's coordinate a sits in column
+/// d·slot[v] + a. The row space of W(p) is contained in that of R_B(p) and equal to it when no
+/// e_0 vanishes, and every entry is a linear form in p.
+pub fn integer_rigidity_rows(pairs: &[[usize; 2]], positions: &[i64], d: usize, slot: &[usize]) -> Vec<SparseRow> {
+    let mut rows = Vec::with_capacity(pairs.len() * (d - 1));
+    for &[i, j] in pairs {
+        let e: Vec<i64> = (0..d).map(|a| positions[j * d + a] - positions[i * d + a]).collect();
+        let (ci, cj) = (d * slot[i], d * slot[j]);
+        for a in 1..d {
+            rows.push(vec![(ci + a, -e[0]), (ci, e[a]), (cj + a, e[0]), (cj, -e[a])]);
+        }
+    }
+    rows
+}
+
+/// Result of [`random_rank_mod_p`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModularRank {
+    pub rank: usize,
+    /// d n - d - 1.
+    pub expected_rank: usize,
+    pub rigid: bool,
+    /// The prime p, uniform among the primes in [2^61, 2^62) (derived from the seed).
+    pub prime: u64,
+    /// Coordinates were drawn uniformly from 1..=bound.
+    pub bound: u64,
+    /// Upper bound on P(rank < generic rank), clipped to 1; see [`random_rank_mod_p`].
+    pub failure_probability_bound: f64,
+    /// The integer realization used, row-major n × d.
+    pub positions: Vec<i64>,
+}
+
+/// Largest coordinate bound accepted (coordinates, and so the matrix entries, stay below p).
+pub const MAX_BOUND: u64 = 1 << 60;
+
+/// Rank of a bearing rigidity matrix at a random integer realization, exactly, modulo a random
+/// prime p in [2^61, 2^62).
+///
+/// Coordinates are uniform in 1..=bound (SplitMix64 seeded with `seed`; the prime comes from an
+/// independent stream). The matrix W(p) of [`integer_rigidity_rows`] has row space inside that of
+/// R_B(p), hence for every outcome
+///     rank_p W(p) <= rank_Q W(p) <= rank R_B(p) <= generic rank,
+/// and a result equal to d n - d - 1 proves generic rigidity. The error is one-sided: the rank
+/// can only come out too low. With r* the generic rank and f a nonzero r*×r* minor of W (a
+/// polynomial of degree <= r* in the coordinates), Schwartz–Zippel gives P(f(p) = 0) <= r*/bound;
+/// otherwise |f(p)| <= (2(bound-1))^{r*} (Hadamard, each row has norm <= 2(bound-1)) has at most
+/// r* log2(2 bound)/61 prime factors >= 2^61, and p is one of them with probability at most that
+/// over the number of primes in the range. The reported bound uses r* <= min((d-1)·#pairs,
+/// d n - d - 1).
+pub fn random_rank_mod_p(n: usize, edges: &[[usize; 2]], d: usize, seed: u64, bound: u64) -> Result<ModularRank> {
+    validate_graph(n, edges, d)?;
+    if !(2..=MAX_BOUND).contains(&bound) {
+        return Err(BearingError::invalid(format!(
+            "the coordinate bound must satisfy 2 <= bound <= 2^60; got {bound}"
+        )));
+    }
+    let (pairs, _) = collapse_pairs(edges);
+    let mut rng = SplitMix64::new(seed);
+    let positions: Vec<i64> = (0..n * d).map(|_| rng.uniform_1_to(bound) as i64).collect();
+    let mut prime_rng = SplitMix64::new(seed ^ 0xD1B5_4A32_D192_ED03);
+    let _ = prime_rng.next_u64();
+    let prime = random_prime(&mut prime_rng);
+    let order = rcm_order(n, &pairs);
+    let mut slot = vec![0usize; n];
+    for (s, &v) in order.iter().enumerate() {
+        slot[v] = s;
+    }
+    let rows = integer_rigidity_rows(&pairs, &positions, d, &slot);
+    let expected_rank = d * n - d - 1;
+    let rank = rank_mod_p(&rows, d * n, prime, expected_rank);
+    let r_max = ((d - 1) * pairs.len()).min(expected_rank) as f64;
+    let sz = r_max / bound as f64;
+    let divisor = r_max * (2.0 * bound as f64).log2() / 61.0 / prime_count_lower_bound();
+    Ok(ModularRank {
+        rank,
+        expected_rank,
+        rigid: rank == expected_rank,
+        prime,
+        bound,
+        failure_probability_bound: (sz + divisor).min(1.0),
+        positions,
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn complete(n: usize) -> Vec<[usize; 2]> {
+        let mut e = Vec::new();
+        for i in 0..n {
+            for j in i + 1..n {
+                e.push([i, j]);
+            }
+        }
+        e
+    }
+
+    fn cycle(n: usize) -> Vec<[usize; 2]> {
+        (0..n).map(|i| [i, (i + 1) % n]).collect()
+    }
+
+    fn random_graph(rng: &mut SplitMix64, n: usize, m: usize) -> Vec<[usize; 2]> {
+        (0..m)
+            .map(|_| {
+                let i = (rng.next_u64() % n as u64) as usize;
+                let mut j = (rng.next_u64() % (n as u64 - 1)) as usize;
+                if j >= i {
+                    j += 1;
+                }
+                [i, j]
+            })
+            .collect()
+    }
+
+    fn modular_rank(n: usize, edges: &[[usize; 2]], d: usize, seed: u64) -> usize {
+        random_rank_mod_p(n, edges, d, seed, 1 << 40).unwrap().rank
+    }
+
+    /// Dense Gaussian elimination mod p with u128 arithmetic, independent of `rank_mod_p`.
+    fn dense_rank(mut a: Vec<Vec<u64>>, p: u64) -> usize {
+        let cols = a.first().map_or(0, |r| r.len());
+        let mut rank = 0;
+        for c in 0..cols {
+            let Some(piv) = (rank..a.len()).find(|&r| a[r][c] != 0) else { continue };
+            a.swap(rank, piv);
+            let inv = pow_mod_u128(a[rank][c], p - 2, p);
+            for r in 0..a.len() {
+                if r != rank && a[r][c] != 0 {
+                    let f = mul_mod_u128(a[r][c], inv, p);
+                    for cc in 0..cols {
+                        let s = mul_mod_u128(f, a[rank][cc], p);
+                        a[r][cc] = (a[r][cc] + p - s) % p;
+                    }
+                }
+            }
+            rank += 1;
+        }
+        rank
+    }
+
+    /// The |e|^2 I - e e^T form of R~ (row space of P_g, scaled to integers), dense mod p.
+    fn projector_form_rank(n: usize, edges: &[[usize; 2]], d: usize, pos: &[i64], p: u64) -> usize {
+        let mut rows = Vec::new();
+        for &[i, j] in edges {
+            let e: Vec<i64> = (0..d).map(|a| pos[j * d + a] - pos[i * d + a]).collect();
+            let sq: i64 = e.iter().map(|x| x * x).sum();
+            for a in 0..d {
+                let mut row = vec![0u64; d * n];
+                for b in 0..d {
+                    let m = if a == b { sq } else { 0 } - e[a] * e[b];
+                    let m = m.rem_euclid(p as i64) as u64;
+                    row[j * d + b] = m;
+                    row[i * d + b] = (p - m) % p;
+                }
+                rows.push(row);
+            }
+        }
+        dense_rank(rows, p)
+    }
+
+    #[test]
+    fn validation_messages() {
+        assert!(matches!(generic_rigidity(1, &[], 2), Err(BearingError::InvalidInput(m)) if m.contains("n >= 2")));
+        assert!(matches!(generic_rigidity(3, &[[0, 1]], 1), Err(BearingError::InvalidInput(m)) if m.contains("d")));
+        assert!(matches!(generic_rigidity(3, &[[0, 3]], 2), Err(BearingError::InvalidInput(m)) if m.contains("edge 0")));
+        assert!(matches!(generic_rigidity(3, &[[0, 1], [2, 2]], 2), Err(BearingError::InvalidInput(m)) if m.contains("self-loop")));
+        assert!(matches!(random_rank_mod_p(3, &[[0, 1]], 2, 0, 1), Err(BearingError::InvalidInput(m)) if m.contains("bound")));
+        assert!(PebbleGame::new(3, 2, 4).is_err());
+    }
+
+    #[test]
+    fn miller_rabin_matches_trial_division() {
+        let trial = |n: u64| n >= 2 && (2..).take_while(|q| q * q <= n).all(|q| n % q != 0);
+        for n in 0..5000u64 {
+            assert_eq!(is_prime_u64(n), trial(n), "n = {n}");
+        }
+        assert!(is_prime_u64((1 << 61) - 1)); // Mersenne prime
+        assert!(!is_prime_u64(((1u64 << 31) - 1) * ((1 << 31) + 11))); // composite, 62-bit
+        let mut rng = SplitMix64::new(7);
+        let p = random_prime(&mut rng);
+        assert!((PRIME_LOW..PRIME_LOW << 1).contains(&p) && is_prime_u64(p));
+    }
+
+    #[test]
+    fn montgomery_matches_u128() {
+        let p = random_prime(&mut SplitMix64::new(3));
+        let mt = Montgomery::new(p);
+        let mut rng = SplitMix64::new(11);
+        let from_mont = |x: u64| mt.mul(x, 1);
+        for _ in 0..1000 {
+            let (a, b) = (rng.next_u64() % p, rng.next_u64() % p);
+            assert_eq!(from_mont(mt.mul(mt.to_mont(a), mt.to_mont(b))), mul_mod_u128(a, b, p));
+            if a != 0 {
+                assert_eq!(from_mont(mt.mul(mt.inv(mt.to_mont(a)), mt.to_mont(a))), 1);
+            }
+        }
+        assert_eq!(from_mont(mt.from_i64(-5)), p - 5);
+    }
+
+    #[test]
+    fn sparse_rank_matches_dense_rank() {
+        let p = random_prime(&mut SplitMix64::new(5));
+        let mut rng = SplitMix64::new(17);
+        for trial in 0..60 {
+            let (nr, nc) = (1 + trial % 9, 1 + (trial * 7) % 11);
+            let mut sparse = Vec::new();
+            let mut dense = Vec::new();
+            for _ in 0..nr {
+                let mut row = vec![0i64; nc];
+                // small values and few nonzeros so that dependencies actually occur
+                for _ in 0..(1 + rng.next_u64() % 3) {
+                    row[(rng.next_u64() % nc as u64) as usize] = (rng.next_u64() % 5) as i64 - 2;
+                }
+                sparse.push(row.iter().enumerate().filter(|(_, &v)| v != 0).map(|(c, &v)| (c, v)).collect());
+                dense.push(row.iter().map(|&v| v.rem_euclid(p as i64) as u64).collect());
+            }
+            assert_eq!(rank_mod_p(&sparse, nc, p, usize::MAX), dense_rank(dense, p), "trial {trial}");
+        }
+    }
+
+    #[test]
+    fn closed_forms_in_the_plane() {
+        // Triangle, K4 (one redundant edge), K4 minus an edge (rigid, Laman), 4-cycle (flexible).
+        let g = generic_rigidity(3, &complete(3), 2).unwrap();
+        assert!(g.rigid && g.rank == 3 && g.redundant_edges.is_empty());
+        assert_eq!(g.components, vec![vec![0, 1, 2]]);
+        let g = generic_rigidity(4, &complete(4), 2).unwrap();
+        assert!(g.rigid && g.rank == 5 && g.redundant_edges == vec![5]);
+        let k4_minus = vec![[0, 1], [0, 2], [1, 2], [1, 3], [2, 3]];
+        assert!(is_generically_rigid(4, &k4_minus, 2).unwrap());
+        let g = generic_rigidity(4, &cycle(4), 2).unwrap();
+        assert!(!g.rigid && g.rank == 4);
+        assert_eq!(g.components, vec![vec![0, 1], vec![0, 3], vec![1, 2], vec![2, 3]]);
+    }
+
+    #[test]
+    fn four_cycle_rigid_in_3d_not_in_2d() {
+        // (d-1)·4 edge copies against dn - d - 1: 4 < 5 in R^2, 8 = 8 in R^3, 12 > 11 in R^4
+        // (every 3-vertex path carries 2(d-1) <= 3d - d - 1 copies, so the count is met).
+        for (d, rigid, rank) in [(2, false, 4), (3, true, 8), (4, true, 11)] {
+            let g = generic_rigidity(4, &cycle(4), d).unwrap();
+            assert_eq!((g.rigid, g.rank), (rigid, rank), "d = {d}");
+            for seed in 0..3 {
+                let r = random_rank_mod_p(4, &cycle(4), d, seed, 1 << 40).unwrap();
+                assert_eq!(r.rank, rank, "d = {d}, seed = {seed}");
+                // the same from the |e|^2 I - e e^T form of R~, by dense elimination
+                assert_eq!(projector_form_rank(4, &cycle(4), d, &r.positions, r.prime), rank);
+            }
+        }
+        // A path is never rigid for n >= 3; a single edge always is.
+        for d in 2..6 {
+            assert!(!is_generically_rigid(3, &[[0, 1], [1, 2]], d).unwrap());
+            assert!(is_generically_rigid(2, &[[1, 0]], d).unwrap());
+        }
+    }
+
+    #[test]
+    fn directions_and_duplicates_collapse() {
+        let e = vec![[0, 1], [1, 0], [1, 2], [0, 1], [2, 0]];
+        let g = generic_rigidity(3, &e, 3).unwrap();
+        // A triangle in R^3 has rank 3·3 - 4 = 5 < 6 copies: the last pair keeps one copy only.
+        assert_eq!(g.independent_copies, vec![2, 0, 2, 0, 1]);
+        assert_eq!(g.redundant_edges, vec![1, 3]);
+        assert!(g.rigid && g.rank == 5);
+        assert_eq!(modular_rank(3, &e, 3, 1), 5);
+    }
+
+    #[test]
+    fn two_triangles_sharing_a_vertex() {
+        let e = vec![[0, 1], [1, 2], [2, 0], [2, 3], [3, 4], [4, 2]];
+        let g = generic_rigidity(5, &e, 2).unwrap();
+        assert!(!g.rigid && g.rank == 6 && g.expected_rank == 7);
+        assert_eq!(g.components, vec![vec![0, 1, 2], vec![2, 3, 4]]);
+        // In every R^d the two triangles scale independently about the shared agent: rank
+        // 2(2d - 1) = 4d - 2 against 4d - 1, although the multigraph has 6(d - 1) >= 4d - 1 copies
+        // for d >= 3 (each triangle carries one redundant copy).
+        for d in 3..6 {
+            let g = generic_rigidity(5, &e, d).unwrap();
+            assert!(!g.rigid && g.rank == 4 * d - 2 && g.expected_rank == 4 * d - 1, "d = {d}");
+            assert_eq!(g.components, vec![vec![0, 1, 2], vec![2, 3, 4]]);
+            assert_eq!(modular_rank(5, &e, d, 2), 4 * d - 2);
+        }
+    }
+
+    #[test]
+    fn k33_is_laman_and_rigid_in_the_plane() {
+        let e: Vec<[usize; 2]> = (0..3).flat_map(|i| (3..6).map(move |j| [i, j])).collect();
+        let g = generic_rigidity(6, &e, 2).unwrap();
+        assert!(g.rigid && g.rank == 9 && g.redundant_edges.is_empty());
+        assert_eq!(modular_rank(6, &e, 2, 4), 9);
+    }
+
+    #[test]
+    fn integer_rows_have_the_row_space_of_the_projector_form() {
+        // rank W(p) = rank of the |e|^2 I - e e^T matrix at the same integer realization.
+        let mut rng = SplitMix64::new(23);
+        for trial in 0..30 {
+            let d = 2 + trial % 3;
+            let n = 3 + trial % 5;
+            let edges = random_graph(&mut rng, n, 2 + trial % 9);
+            let r = random_rank_mod_p(n, &edges, d, trial as u64, 50).unwrap();
+            let (pairs, _) = collapse_pairs(&edges);
+            let identity: Vec<usize> = (0..n).collect();
+            let rows = integer_rigidity_rows(&pairs, &r.positions, d, &identity);
+            let w_rank = rank_mod_p(&rows, d * n, r.prime, usize::MAX);
+            // With no vanishing first coordinate of an edge the row spaces coincide.
+            let generic_first = pairs.iter().all(|&[i, j]| r.positions[i * d] != r.positions[j * d]);
+            let proj = projector_form_rank(n, &pairs, d, &r.positions, r.prime);
+            if generic_first {
+                assert_eq!(w_rank, proj, "trial {trial}");
+            } else {
+                assert!(w_rank <= proj, "trial {trial}");
+            }
+        }
+    }
+
+    /// Agreement of the pebble game and the modular rank on random multigraph-free graphs, in
+    /// several dimensions, plus: components are rigid (full modular rank on the induced graph).
+    #[test]
+    fn pebble_game_agrees_with_modular_rank() {
+        let mut rng = SplitMix64::new(99);
+        for trial in 0..150u64 {
+            let d = 2 + (trial % 3) as usize;
+            let n = 2 + (rng.next_u64() % 10) as usize;
+            let m = (rng.next_u64() % (2 * n as u64 + 3)) as usize;
+            let edges = random_graph(&mut rng, n, m);
+            let g = generic_rigidity(n, &edges, d).unwrap();
+            let r = random_rank_mod_p(n, &edges, d, trial, 1 << 40).unwrap();
+            assert_eq!(g.rank, r.rank, "trial {trial}: n = {n}, d = {d}, edges = {edges:?}");
+            assert_eq!(g.rigid, r.rigid);
+            // Removing the redundant edges keeps the rank.
+            let kept: Vec<[usize; 2]> = (0..edges.len()).filter(|e| !g.redundant_edges.contains(e)).map(|e| edges[e]).collect();
+            assert_eq!(generic_rigidity(n, &kept, d).unwrap().rank, g.rank);
+            for comp in &g.components {
+                if comp.len() < 2 {
+                    continue;
+                }
+                let (sub, nc) = induced(&edges, comp);
+                assert!(is_generically_rigid(nc, &sub, d).unwrap());
+                assert_eq!(modular_rank(nc, &sub, d, trial), d * nc - d - 1, "component {comp:?}");
+            }
+        }
+    }
+
+    fn induced(edges: &[[usize; 2]], vs: &[usize]) -> (Vec<[usize; 2]>, usize) {
+        let idx = |v: usize| vs.iter().position(|&w| w == v);
+        let sub = edges
+            .iter()
+            .filter_map(|&[i, j]| Some([idx(i)?, idx(j)?]))
+            .collect();
+        (sub, vs.len())
+    }
+
+    /// Components are exactly the maximal rigid vertex sets, found by brute force over all
+    /// subsets with the modular rank (n <= 7), in R^2, R^3 and R^4.
+    #[test]
+    fn components_are_maximal_rigid_sets() {
+        let mut rng = SplitMix64::new(1234);
+        for trial in 0..40u64 {
+            let d = 2 + (trial % 3) as usize;
+            let n = 3 + (rng.next_u64() % 5) as usize;
+            let m = (rng.next_u64() % (2 * n as u64)) as usize + 1;
+            let edges = random_graph(&mut rng, n, m);
+            let mut rigid_sets: Vec<Vec<usize>> = Vec::new();
+            for mask in 1u32..(1 << n) {
+                let vs: Vec<usize> = (0..n).filter(|&v| mask >> v & 1 == 1).collect();
+                let rigid = if vs.len() == 1 {
+                    true
+                } else {
+                    let (sub, nc) = induced(&edges, &vs);
+                    modular_rank(nc, &sub, d, trial) == d * nc - d - 1
+                };
+                if rigid {
+                    rigid_sets.push(vs);
+                }
+            }
+            let is_subset = |a: &Vec<usize>, b: &Vec<usize>| a.iter().all(|x| b.contains(x));
+            let mut maximal: Vec<Vec<usize>> = rigid_sets
+                .iter()
+                .filter(|a| !rigid_sets.iter().any(|b| b.len() > a.len() && is_subset(a, b)))
+                .cloned()
+                .collect();
+            maximal.sort();
+            let g = generic_rigidity(n, &edges, d).unwrap();
+            assert_eq!(g.components, maximal, "trial {trial}: n = {n}, d = {d}, edges = {edges:?}");
+        }
+    }
+
+    /// Henneberg type I and II moves keep a graph Laman, hence rigid in every dimension
+    /// (Laman graphs are bearing rigid in all d, Zhao et al. 2017).
+    #[test]
+    fn henneberg_graphs_are_rigid() {
+        let mut rng = SplitMix64::new(8);
+        for _ in 0..10 {
+            let mut edges = vec![[0, 1]];
+            let n = 25;
+            for v in 2..n {
+                let a = (rng.next_u64() % v as u64) as usize;
+                let mut b = (rng.next_u64() % (v as u64 - 1)) as usize;
+                if b >= a {
+                    b += 1;
+                }
+                if v < 3 || rng.next_u64() % 2 == 0 {
+                    edges.push([v, a]);
+                    edges.push([v, b]);
+                } else {
+                    // type II: split an edge xy, connect v to x, y and a third vertex
+                    let k = (rng.next_u64() % edges.len() as u64) as usize;
+                    let [x, y] = edges.swap_remove(k);
+                    let mut c = (rng.next_u64() % v as u64) as usize;
+                    while c == x || c == y {
+                        c = (c + 1) % v;
+                    }
+                    edges.extend([[v, x], [v, y], [v, c]]);
+                }
+            }
+            assert_eq!(edges.len(), 2 * n - 3);
+            for d in 2..5 {
+                let g = generic_rigidity(n, &edges, d).unwrap();
+                assert!(g.rigid, "d = {d}");
+                assert_eq!(modular_rank(n, &edges, d, 1), d * n - d - 1);
+            }
+            // Removing any edge breaks planar rigidity (Laman graphs are minimally rigid).
+            let fewer = &edges[1..];
+            assert!(!is_generically_rigid(n, fewer, 2).unwrap());
+        }
+    }
+
+    #[test]
+    fn failure_bound_is_reported() {
+        let r = random_rank_mod_p(3, &complete(3), 2, 0, 1 << 20).unwrap();
+        assert_eq!(r.bound, 1 << 20);
+        let expected = 3.0 / (1u64 << 20) as f64;
+        assert!(r.failure_probability_bound >= expected && r.failure_probability_bound < expected * 1.000001);
+        let tiny = random_rank_mod_p(3, &complete(3), 2, 0, 2).unwrap();
+        assert_eq!(tiny.failure_probability_bound, 1.0);
+        assert!(prime_count_lower_bound() > 3.0e16);
+    }
+}
