@@ -804,13 +804,14 @@ mod tests {
     fn projector_form_rank(n: usize, edges: &[[usize; 2]], d: usize, pos: &[i64], p: u64) -> usize {
         let mut rows = Vec::new();
         for &[i, j] in edges {
-            let e: Vec<i64> = (0..d).map(|a| pos[j * d + a] - pos[i * d + a]).collect();
-            let sq: i64 = e.iter().map(|x| x * x).sum();
+            // i128: |e|^2 reaches 2^81 for 40-bit coordinates
+            let e: Vec<i128> = (0..d).map(|a| (pos[j * d + a] - pos[i * d + a]) as i128).collect();
+            let sq: i128 = e.iter().map(|x| x * x).sum();
             for a in 0..d {
                 let mut row = vec![0u64; d * n];
                 for b in 0..d {
                     let m = if a == b { sq } else { 0 } - e[a] * e[b];
-                    let m = m.rem_euclid(p as i64) as u64;
+                    let m = m.rem_euclid(p as i128) as u64;
                     row[j * d + b] = m;
                     row[i * d + b] = (p - m) % p;
                 }
