@@ -99,6 +99,7 @@ pub struct PebbleGame {
     accepted: usize,
     // Scratch space for the searches.
     mark: Vec<u64>,
+    component_mark: Vec<u64>,
     stamp: u64,
     parent: Vec<usize>,
     stack: Vec<usize>,
@@ -121,6 +122,7 @@ impl PebbleGame {
             components: Vec::new(),
             accepted: 0,
             mark: vec![0; n],
+            component_mark: Vec::new(),
             stamp: 0,
             parent: vec![usize::MAX; n],
             stack: Vec::new(),
@@ -288,10 +290,16 @@ impl PebbleGame {
             self.mark[w] = inside;
         }
         let mut absorbed = Vec::new();
+        self.component_mark.resize(self.components.len(), 0);
         for &w in &members {
             for &c in &self.vertex_components[w] {
+                // test each old component once: a big one is met from each of its vertices
+                if self.component_mark[c] == inside {
+                    continue;
+                }
+                self.component_mark[c] = inside;
                 if let Some(vs) = &self.components[c] {
-                    if vs.iter().all(|&x| self.mark[x] == inside) && !absorbed.contains(&c) {
+                    if vs.iter().all(|&x| self.mark[x] == inside) {
                         absorbed.push(c);
                     }
                 }
@@ -1098,5 +1106,50 @@ mod tests {
         let tiny = random_rank_mod_p(3, &complete(3), 2, 0, 2).unwrap();
         assert_eq!(tiny.failure_probability_bound, 1.0);
         assert!(prime_count_lower_bound() > 3.0e16);
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    use std::time::Instant;
+
+    /// `cargo test --release --no-default-features -- --ignored timing --nocapture`
+    #[test]
+    #[ignore]
+    fn timing_n2000_plane() {
+        let n = 2000;
+        let mut rng = SplitMix64::new(1);
+        // random Henneberg-I (Laman) graph: neighbours anywhere, an expander-like worst case
+        let mut random_laman = vec![[0, 1]];
+        for v in 2..n {
+            let a = (rng.next_u64() % v as u64) as usize;
+            let mut b = (rng.next_u64() % (v as u64 - 1)) as usize;
+            if b >= a {
+                b += 1;
+            }
+            random_laman.extend([[v, a], [v, b]]);
+        }
+        // triangulated grid (geometric, banded after RCM)
+        let side = 45;
+        let mut grid = Vec::new();
+        let id = |r: usize, c: usize| r * side + c;
+        for r in 0..side {
+            for c in 0..side {
+                if c + 1 < side { grid.push([id(r, c), id(r, c + 1)]); }
+                if r + 1 < side { grid.push([id(r, c), id(r + 1, c)]); }
+                if r + 1 < side && c + 1 < side { grid.push([id(r, c), id(r + 1, c + 1)]); }
+            }
+        }
+        for (name, nn, e) in [("random Laman", n, &random_laman), ("triangulated grid", side * side, &grid)] {
+            let t = Instant::now();
+            let g = generic_rigidity(nn, e, 2).unwrap();
+            let t_pebble = t.elapsed();
+            let t = Instant::now();
+            let r = random_rank_mod_p(nn, e, 2, 3, 1 << 40).unwrap();
+            let t_mod = t.elapsed();
+            println!("{name}: n = {nn}, m = {}, rank {} / {} (mod p {}), pebble {:?}, mod-p {:?}", e.len(), g.rank, g.expected_rank, r.rank, t_pebble, t_mod);
+            assert_eq!(g.rank, r.rank);
+        }
     }
 }
