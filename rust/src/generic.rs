@@ -32,7 +32,7 @@ pub fn validate_graph(n: usize, edges: &[[usize; 2]], d: usize) -> Result<()> {
     if n < 2 {
         return Err(BearingError::invalid(format!("generic rigidity needs n >= 2 agents; got n = {n}")));
     }
-    if d < 2 || d > MAX_DIMENSION {
+    if !(2..=MAX_DIMENSION).contains(&d) {
         return Err(BearingError::invalid(format!(
             "the dimension d must satisfy 2 <= d <= {MAX_DIMENSION}; got d = {d}"
         )));
@@ -525,13 +525,13 @@ impl Montgomery {
             u
         }
     }
-    fn to_mont(&self, x: u64) -> u64 {
+    fn encode(&self, x: u64) -> u64 {
         self.mul(x % self.p, self.r2)
     }
     /// Signed integer into Montgomery form.
-    fn from_i64(&self, x: i64) -> u64 {
+    fn encode_i64(&self, x: i64) -> u64 {
         let r = x.rem_euclid(self.p as i64) as u64;
-        self.to_mont(r)
+        self.encode(r)
     }
     fn add(&self, a: u64, b: u64) -> u64 {
         let s = a + b;
@@ -550,7 +550,7 @@ impl Montgomery {
         }
     }
     fn pow(&self, mut a: u64, mut e: u64) -> u64 {
-        let mut r = self.to_mont(1);
+        let mut r = self.encode(1);
         while e > 0 {
             if e & 1 == 1 {
                 r = self.mul(r, a);
@@ -589,7 +589,7 @@ pub fn rank_mod_p(rows: &[SparseRow], ncols: usize, p: u64, rank_cap: usize) -> 
         let mut lo = usize::MAX;
         let mut hi = 0usize;
         for &(c, v) in &rows[r] {
-            acc[c] = mt.add(acc[c], mt.from_i64(v));
+            acc[c] = mt.add(acc[c], mt.encode_i64(v));
             lo = lo.min(c);
             hi = hi.max(c);
         }
@@ -787,6 +787,7 @@ mod tests {
     }
 
     /// Dense Gaussian elimination mod p with u128 arithmetic, independent of `rank_mod_p`.
+    #[allow(clippy::needless_range_loop)] // textbook index form, kept obvious on purpose
     fn dense_rank(mut a: Vec<Vec<u64>>, p: u64) -> usize {
         let cols = a.first().map_or(0, |r| r.len());
         let mut rank = 0;
@@ -860,12 +861,12 @@ mod tests {
         let from_mont = |x: u64| mt.mul(x, 1);
         for _ in 0..1000 {
             let (a, b) = (rng.next_u64() % p, rng.next_u64() % p);
-            assert_eq!(from_mont(mt.mul(mt.to_mont(a), mt.to_mont(b))), mul_mod_u128(a, b, p));
+            assert_eq!(from_mont(mt.mul(mt.encode(a), mt.encode(b))), mul_mod_u128(a, b, p));
             if a != 0 {
-                assert_eq!(from_mont(mt.mul(mt.inv(mt.to_mont(a)), mt.to_mont(a))), 1);
+                assert_eq!(from_mont(mt.mul(mt.inv(mt.encode(a)), mt.encode(a))), 1);
             }
         }
-        assert_eq!(from_mont(mt.from_i64(-5)), p - 5);
+        assert_eq!(from_mont(mt.encode_i64(-5)), p - 5);
     }
 
     #[test]
