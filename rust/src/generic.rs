@@ -1142,7 +1142,19 @@ mod timing {
                 if r + 1 < side && c + 1 < side { grid.push([id(r, c), id(r + 1, c + 1)]); }
             }
         }
-        for (name, nn, e) in [("random Laman", n, &random_laman), ("triangulated grid", side * side, &grid)] {
+        // uniform random pairs (an expander: no good column order exists)
+        let uniform: Vec<[usize; 2]> = (0..3 * n)
+            .map(|_| {
+                let i = (rng.next_u64() % n as u64) as usize;
+                let j = (i + 1 + (rng.next_u64() % (n as u64 - 1)) as usize) % n;
+                [i, j]
+            })
+            .collect();
+        for (name, nn, e) in [
+            ("random Laman", n, &random_laman),
+            ("triangulated grid", side * side, &grid),
+            ("uniform random, m = 3n", n, &uniform),
+        ] {
             let t = Instant::now();
             let g = generic_rigidity(nn, e, 2).unwrap();
             let t_pebble = t.elapsed();
