@@ -9,7 +9,8 @@
 //!
 //! Two independent methods:
 //! - [`generic_rigidity`]: a Lee–Streinu (k, l) pebble game with component detection on the
-//!   multigraph (exact, deterministic, O(n·m) time);
+//!   multigraph (exact, deterministic; O(n) per pebble search and O(n + m) per new component, so
+//!   O(n (n + m)) in all);
 //! - [`random_rank_mod_p`]: the exact rank, modulo a random 62-bit prime, of a bearing rigidity
 //!   matrix at a random integer realization (Monte Carlo, one-sided error; see its docs).
 //!
@@ -194,6 +195,9 @@ impl PebbleGame {
     }
 
     /// Tries to add the edge uv; returns whether it is independent of the accepted edges.
+    ///
+    /// # Panics
+    /// If u == v or either is out of range (callers validate first, see [`validate_graph`]).
     pub fn insert(&mut self, u: usize, v: usize) -> bool {
         assert!(u != v && u < self.n() && v < self.n(), "insert needs two distinct vertices in range");
         if self.same_component(u, v) {
