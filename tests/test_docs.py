@@ -5,7 +5,7 @@ import importlib
 
 import pytest
 
-MODULES = ["bearingrs", "bearingrs.formation", "bearingrs.examples", "bearingrs.reference"]
+MODULES = ["bearingrs", "bearingrs.formation", "bearingrs.examples", "bearingrs.reference", "bearingrs.generic"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -10,10 +10,11 @@ numpy implementation used as a test oracle.
 (True, True)
 """
 
-from . import examples, reference
+from . import examples, generic, reference
 from ._core import AMBIGUITY_FACTOR, DEFAULT_RTOL, FormationError, NumericalError
 from .analysis import AmbiguousRankWarning, Analysis, RankDecision
 from .formation import Formation
+from .generic import generic_rigidity, is_generically_rigid, random_rank_mod_p, rigid_components
 
 __all__ = [
     "AMBIGUITY_FACTOR",
@@ -25,6 +26,11 @@ __all__ = [
     "NumericalError",
     "RankDecision",
     "examples",
+    "generic",
+    "generic_rigidity",
+    "is_generically_rigid",
+    "random_rank_mod_p",
+    "rigid_components",
     "reference",
 ]
 __version__ = "0.1.0"

@@ -216,6 +216,18 @@ class Formation:
         violations = self.proposition_1_violations(collinear_tol)
         return violations is not None and not violations
 
+    def generic_rigidity(self) -> dict:
+        """Generic bearing rigidity of this formation's graph (positions ignored): the
+        (d, d+1)-count pebble game on the (d-1)-fold multigraph; see `bearingrs.generic`.
+
+        >>> import bearingrs as br
+        >>> br.examples.paper("fig4b").generic_rigidity()["rigid"]     # a 4-cycle in the plane
+        False
+        """
+        from .generic import generic_rigidity
+
+        return generic_rigidity(self.n, self.edges, self.d)
+
     # --- networkx ---------------------------------------------------------------------------
     @classmethod
     def from_networkx(cls, graph, pos: str = "pos") -> "Formation":

@@ -5,7 +5,7 @@
 use crate::assembly::{bearing_laplacian, rigidity_matrix, Csr};
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
-use crate::rank::{null_space, range_basis, RankDecision};
+use crate::rank::{null_space, RankDecision};
 use faer::Mat;
 
 /// Largest dense matrix (rows x cols entries) the dense path builds: 9e6 doubles (72 MB), i.e.
@@ -48,25 +48,32 @@ pub fn csr_to_dense(a: &Csr) -> Result<Mat<f64>> {
 }
 
 /// Orthonormal basis of span{1 ⊗ I_d, p}: the trivial infinitesimal bearing motions
-/// (translations and scaling, Lemma 1(b)).
-pub fn trivial_motions(f: &Formation, rtol: f64) -> Result<Mat<f64>> {
+/// (translations and scaling, Lemma 1(b)). Built in closed form: the translations
+/// 1 ⊗ e_a / sqrt(n) are orthonormal, and the centred p is orthogonal to all of them, so it only
+/// needs normalising. (An SVD of [1 ⊗ I_d, p] would lose accuracy when |p - centroid| << |p|.)
+/// The scaling column is dropped when all agents coincide up to rounding.
+pub fn trivial_motions(f: &Formation) -> Mat<f64> {
     let (n, d) = (f.n(), f.d());
     let p = f.positions();
-    // Centring p does not change the span and keeps the SVD well scaled.
     let mut centroid = vec![0.0; d];
     for i in 0..n {
         for a in 0..d {
             centroid[a] += p[i * d + a] / n as f64;
         }
     }
-    let generators = Mat::from_fn(d * n, d + 1, |r, c| {
+    let centred: Vec<f64> = (0..d * n).map(|r| p[r] - centroid[r % d]).collect();
+    let norm = crate::kernels::euclidean_norm(&centred);
+    let magnitude = crate::kernels::euclidean_norm(p);
+    let has_scaling = norm > 8.0 * f64::EPSILON * magnitude && norm > 0.0;
+    let columns = if has_scaling { d + 1 } else { d };
+    let inv_sqrt_n = 1.0 / (n as f64).sqrt();
+    Mat::from_fn(d * n, columns, |r, c| {
         if c < d {
-            if r % d == c { 1.0 } else { 0.0 }
+            if r % d == c { inv_sqrt_n } else { 0.0 }
         } else {
-            p[r] - centroid[r % d]
+            centred[r] / norm
         }
-    });
-    Ok(range_basis(generators.as_ref(), rtol)?.1)
+    })
 }
 
 pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
@@ -103,7 +110,7 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
     }
     let ambiguous = rigidity.ambiguous || laplacian.ambiguous || contradiction;
     Ok(Analysis {
-        trivial_motions: trivial_motions(f, rtol)?,
+        trivial_motions: trivial_motions(f),
         rigidity,
         laplacian,
         rigidity_null_space,
@@ -178,7 +185,7 @@ mod tests {
     #[test]
     fn trivial_motions_basis_is_orthonormal_and_spans_generators() {
         let f = Formation::new(SQUARE.to_vec(), 2, &[0, 1]).unwrap();
-        let t = trivial_motions(&f, DEFAULT_RTOL).unwrap();
+        let t = trivial_motions(&f);
         assert_eq!(t.ncols(), 3);
         for a in 0..3 {
             for b in 0..3 {
