@@ -66,3 +66,22 @@ def test_analyze_missing_file(capsys):
 def test_console_entry_points():
     out = subprocess.run([sys.executable, "-m", "bearingrs", "paper"], capture_output=True, text=True, check=True).stdout
     assert "fig5b" in out
+
+
+def test_generic_command(tmp_path, capsys):
+    path = tmp_path / "cycle.json"
+    path.write_text(json.dumps({"n": 4, "edges": [[0, 1], [1, 2], [2, 3], [3, 0]]}))
+    assert main(["generic", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert not out["generically_rigid"] and out["generic_rank"] == 4 == out["modular_rank"]
+    assert main(["generic", str(path), "--d", "3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["generically_rigid"] and out["generic_rank"] == 8 == out["rigid_rank"]
+    assert main(["generic", str(path)]) == 0
+    assert "generically bearing rigid: no" in capsys.readouterr().out
+    path.write_text(json.dumps({"edges": [[0, 1]]}))
+    assert main(["generic", str(path)]) == 2
+    assert "'n'" in capsys.readouterr().err
+    path.write_text(json.dumps({"n": 3, "edges": [[0, 7]]}))
+    assert main(["generic", str(path)]) == 2
+    assert "7" in capsys.readouterr().err

@@ -115,6 +115,59 @@ def _cmd_analyze(args) -> int:
     return 0
 
 
+def _load_json_object(path: str) -> dict:
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise CliError(f"cannot read {path}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise CliError(f"{path} is not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise CliError(f"{path}: expected a JSON object")
+    return data
+
+
+def _cmd_generic(args) -> int:
+    from .generic import generic_rigidity, random_rank_mod_p
+
+    data = _load_json_object(args.file)
+    if "edges" not in data:
+        raise CliError(f"{args.file}: missing key 'edges'")
+    if "n" in data:
+        n = data["n"]
+    elif "positions" in data and isinstance(data["positions"], list):
+        n = len(data["positions"])
+    else:
+        raise CliError(f"{args.file}: give the number of agents as 'n' (or a 'positions' list)")
+    d = args.d
+    if d is None:
+        positions = data.get("positions")
+        d = len(positions[0]) if isinstance(positions, list) and positions and isinstance(positions[0], list) else 2
+    pebble = generic_rigidity(n, data["edges"], d)
+    check = random_rank_mod_p(n, data["edges"], d, seed=args.seed)
+    out = {
+        "n": n,
+        "d": d,
+        "generically_rigid": pebble["rigid"],
+        "generic_rank": pebble["rank"],
+        "rigid_rank": pebble["expected_rank"],
+        "components": [list(map(int, c)) for c in pebble["components"]],
+        "redundant_edges": [int(k) for k in pebble["redundant_edges"]],
+        "modular_rank": check["rank"],
+        "modular_failure_probability_bound": check["failure_probability_bound"],
+    }
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"n = {n}, d = {d}: generically bearing rigid: {_yes_no(out['generically_rigid'])} "
+          f"(pebble game rank {out['generic_rank']} vs dn - d - 1 = {out['rigid_rank']})")
+    print(f"cross-check: exact rank mod a random prime at a random integer realization = "
+          f"{out['modular_rank']} (a too-low rank has probability <= {out['modular_failure_probability_bound']:.2e})")
+    print(f"rigid components ({len(out['components'])}): "
+          + "; ".join("{" + ", ".join(map(str, c)) + "}" for c in out["components"]))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="bearingrs",
@@ -130,6 +183,12 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--json", action="store_true", help="machine-readable output")
     a.add_argument("--rtol", type=float, default=None, help="relative rank tolerance (default 1e-10)")
     a.set_defaults(handler=_cmd_analyze)
+    g = sub.add_parser("generic", help="generic (combinatorial) bearing rigidity of a graph: pebble game + modular rank")
+    g.add_argument("file", help='JSON with "edges" and "n" (or a "positions" list)')
+    g.add_argument("--d", type=int, default=None, help="dimension (default: from positions, else 2)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the random realization of the cross-check")
+    g.add_argument("--json", action="store_true", help="machine-readable output")
+    g.set_defaults(handler=_cmd_generic)
     return parser
 
 
