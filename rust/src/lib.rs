@@ -9,6 +9,7 @@ pub mod error;
 pub mod formation;
 pub mod kernels;
 pub mod rank;
+pub mod sparse_analysis;
 
 #[cfg(feature = "python")]
 mod python;

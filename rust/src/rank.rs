@@ -82,6 +82,95 @@ impl RankDecision {
     }
 }
 
+/// Rank decision from the smallest eigenvalues of a symmetric positive semidefinite Gram matrix
+/// A (dim x dim, e.g. M = R~^T R~), computed by shift-invert Lanczos without a full spectrum.
+/// The sparse analogue of [`RankDecision`], with the same reporting policy, on eigenvalues
+/// normalized by `scale` (an estimate of lambda_max(A)):
+/// - `known_null` exact null vectors (the trivial motions) are deflated, not computed;
+/// - an eigenvalue counts as zero when lambda / scale <= `rtol` (the cut, `tolerance`);
+/// - `ambiguous` when a computed normalized eigenvalue lies in [rtol / 100, rtol * 100], or when
+///   the Lanczos residual bound does not separate the eigenvalues from the cut.
+/// Eigenvalues of a Gram matrix are squared singular values, so `rtol` = 1e-10 here corresponds
+/// to a singular-value cut of 1e-5 * sigma_max: the eigenvalues are resolved only to about
+/// 1e-15 * scale, so much smaller cuts are not meaningful.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpectralDecision {
+    /// Normalized computed eigenvalues lambda_i / scale beyond the deflated ones, ascending.
+    pub eigenvalues: Vec<f64>,
+    /// Lanczos residual bound (normalized) of each computed eigenvalue.
+    pub residual_bounds: Vec<f64>,
+    pub dim: usize,
+    pub known_null: usize,
+    pub scale: f64,
+    pub rank: usize,
+    pub rtol: f64,
+    pub tolerance: f64,
+    pub smallest_kept: Option<f64>,
+    pub largest_dropped: Option<f64>,
+    pub gap: f64,
+    pub ambiguous: bool,
+}
+
+impl SpectralDecision {
+    /// `eigenvalues` normalized and ascending, all of them computed beyond `known_null`.
+    pub fn from_eigenvalues(
+        eigenvalues: Vec<f64>,
+        residual_bounds: Vec<f64>,
+        dim: usize,
+        known_null: usize,
+        scale: f64,
+        rtol: f64,
+    ) -> Result<Self> {
+        if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
+            return Err(BearingError::invalid(format!("rtol must be in (0, 1); got {rtol}")));
+        }
+        if eigenvalues.iter().chain(&residual_bounds).any(|v| !v.is_finite()) || !scale.is_finite() {
+            return Err(BearingError::numerical("the Lanczos iteration returned non-finite eigenvalues"));
+        }
+        let dropped = eigenvalues.iter().take_while(|&&l| l <= rtol).count();
+        let nullity = known_null + dropped;
+        let rank = dim - nullity.min(dim);
+        let smallest_kept = eigenvalues.get(dropped).copied();
+        let largest_dropped = if dropped > 0 {
+            Some(eigenvalues[dropped - 1].max(0.0))
+        } else if known_null > 0 {
+            Some(0.0)
+        } else {
+            None
+        };
+        let gap = match (smallest_kept, largest_dropped) {
+            (Some(k), Some(d)) if d > 0.0 => k / d,
+            _ => f64::INFINITY,
+        };
+        let near_cut = eigenvalues
+            .iter()
+            .any(|&l| l > rtol / AMBIGUITY_FACTOR && l < rtol * AMBIGUITY_FACTOR);
+        // The residual bound must not let any eigenvalue cross the cut.
+        let unresolved = eigenvalues
+            .iter()
+            .zip(&residual_bounds)
+            .any(|(&l, &r)| (l - rtol).abs() <= r);
+        Ok(SpectralDecision {
+            eigenvalues,
+            residual_bounds,
+            dim,
+            known_null,
+            scale,
+            rank,
+            rtol,
+            tolerance: rtol,
+            smallest_kept,
+            largest_dropped,
+            gap,
+            ambiguous: near_cut || unresolved,
+        })
+    }
+
+    pub fn nullity(&self) -> usize {
+        self.dim - self.rank
+    }
+}
+
 /// Rank decision and an orthonormal basis (cols x nullity) of the right null space of `a`.
 pub fn null_space(a: MatRef<'_, f64>, rtol: f64) -> Result<(RankDecision, Mat<f64>)> {
     let (rows, cols) = (a.nrows(), a.ncols());
