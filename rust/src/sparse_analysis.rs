@@ -610,6 +610,12 @@ pub struct SparseAnalysis {
 }
 
 pub fn analyze_sparse(f: &Formation, rtol: f64) -> Result<SparseAnalysis> {
+    analyze_sparse_parts(f, rtol, true)
+}
+
+/// `with_persistence = false` skips S (rigidity only); then `laplacian` is `None`-like: a copy of
+/// the rigidity decision is not made, the field holds an empty decision and `persistent` is false.
+pub fn analyze_sparse_parts(f: &Formation, rtol: f64, with_persistence: bool) -> Result<SparseAnalysis> {
     if !(rtol.is_finite() && rtol >= SPARSE_MIN_RTOL && rtol < 1.0) {
         return Err(BearingError::invalid(format!(
             "sparse rtol (a cut on normalized eigenvalues of the Gram matrices) must be in \
@@ -620,17 +626,33 @@ pub fn analyze_sparse(f: &Formation, rtol: f64) -> Result<SparseAnalysis> {
     let rigid_rank = d * n - d - 1;
     let k = trivial_motions(f, 1e-12)?;
     let m_mat = symmetric_bearing_laplacian(f);
-    let (s_mat, local) = persistence_gram(f);
     let mut notes = Vec::new();
     let steps = 40;
     let scale_m = largest_eigenvalue(&m_mat, steps);
-    let scale_s = largest_eigenvalue(&s_mat, steps);
     let (rigidity, solves_m) = if scale_m > 0.0 {
         let c = count_small_eigenvalues(&m_mat, &k, scale_m, rtol)?;
         (c.decision, c.solves)
     } else {
         (SpectralDecision::from_eigenvalues(vec![], vec![], d * n, d * n, 0.0, rtol)?, 0)
     };
+    if !with_persistence {
+        let infinitesimally_rigid = rigidity.rank == rigid_rank;
+        return Ok(SparseAnalysis {
+            rigidity_eigenvalue: if infinitesimally_rigid { rigidity.smallest_kept } else { None },
+            laplacian: rigidity.clone(),
+            ambiguous: rigidity.ambiguous,
+            rigidity,
+            trivial_motions: k,
+            rigid_rank,
+            infinitesimally_rigid,
+            persistent: false,
+            kappa: 0,
+            notes: vec!["persistence not computed (rigidity only)".into()],
+            solves: solves_m,
+        });
+    }
+    let (s_mat, local) = persistence_gram(f);
+    let scale_s = largest_eigenvalue(&s_mat, steps);
     let (laplacian, solves_s) = if scale_s > 0.0 {
         let c = count_small_eigenvalues(&s_mat, &k, scale_s, rtol)?;
         (c.decision, c.solves)
