@@ -30,8 +30,10 @@ from .analysis import AmbiguousRankWarning
 
 SPARSE_DEFAULT_RTOL: float = _core.SPARSE_DEFAULT_RTOL
 SPARSE_MIN_RTOL: float = _core.SPARSE_MIN_RTOL
-#: Formations with dn above this are analysed by the sparse path under method="auto".
-SPARSE_DIM_THRESHOLD: int = 1200
+#: method="auto" uses the sparse path only when dn exceeds this, i.e. when the dense path would
+#: refuse (dn^2 > DENSE_ENTRY_LIMIT = 9e6): the dense SVD resolves singular values to ~1e-16,
+#: the sparse Gram route only to ~1e-8, so dense is preferred wherever it runs.
+SPARSE_DIM_THRESHOLD: int = int(_core.DENSE_ENTRY_LIMIT ** 0.5)
 
 
 @dataclass(frozen=True)
