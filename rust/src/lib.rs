@@ -11,6 +11,7 @@ pub mod generic;
 pub mod kernels;
 pub mod rank;
 pub mod stream;
+pub mod sparse_analysis;
 
 #[cfg(feature = "python")]
 mod python;

@@ -7,6 +7,7 @@
 //! - every error is a `BearingError`, turned into a Python exception by `From` below.
 
 mod generic;
+mod sparse;
 
 use crate::analysis::{analyze_dense, Analysis};
 use crate::assembly::{bearing_laplacian, incidence, rigidity_matrix, Csr};
@@ -204,5 +205,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("AMBIGUITY_FACTOR", AMBIGUITY_FACTOR)?;
     m.add("DENSE_ENTRY_LIMIT", crate::analysis::DENSE_ENTRY_LIMIT)?;
     generic::register(m)?;
+    sparse::register(m)?;
     Ok(())
 }
