@@ -8,7 +8,9 @@ pub mod assembly;
 pub mod error;
 pub mod formation;
 pub mod kernels;
+pub mod final_value;
 pub mod rank;
+pub mod simulate;
 
 #[cfg(feature = "python")]
 mod python;
