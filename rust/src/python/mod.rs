@@ -6,6 +6,8 @@
 //! - every core call runs inside `py.detach(..)` so other Python threads keep going;
 //! - every error is a `BearingError`, turned into a Python exception by `From` below.
 
+mod simulate;
+
 use crate::analysis::{analyze_dense, Analysis};
 use crate::assembly::{bearing_laplacian, incidence, rigidity_matrix, Csr};
 use crate::error::BearingError;
@@ -190,5 +192,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DEFAULT_RTOL", DEFAULT_RTOL)?;
     m.add("AMBIGUITY_FACTOR", AMBIGUITY_FACTOR)?;
     m.add("DENSE_ENTRY_LIMIT", crate::analysis::DENSE_ENTRY_LIMIT)?;
+    simulate::register(m)?;
     Ok(())
 }
