@@ -54,6 +54,12 @@ DEFAULT_SIM_RTOL: float = _core.DEFAULT_SIM_RTOL
 RK4_HALF_DISK_RADIUS: float = _core.RK4_HALF_DISK_RADIUS
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _core_of(target) -> "_core.CoreFormation":
     """The Rust formation behind a `Formation` (or a `CoreFormation` itself)."""
     if isinstance(target, _core.CoreFormation):
@@ -203,6 +209,7 @@ class Trajectory:
                 np.savez_compressed(fh, **arrays)
                 fh.flush()
                 os.fsync(fh.fileno())
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; use the usual file mode
             os.replace(tmp, path)
         except BaseException:
             try:

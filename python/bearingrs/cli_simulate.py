@@ -1,0 +1,202 @@
+"""`bearingrs simulate FILE ...` and the figures of `bearingrs paper --out DIR`.
+
+Wired into `bearingrs.cli` by `add_simulate_parser(subparsers)` and, for `paper`,
+`add_paper_out_argument(parser)` + `write_paper_figures_for_cli(out_dir)`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ._core import FormationError
+
+DEFAULT_T_END = 20.0
+# Aim for about this many records when --record-every is not given.
+TARGET_RECORDS = 2000
+
+
+def _cli_error(message: str):
+    from .cli import CliError
+
+    return CliError(message)
+
+
+def load_p0_file(path: str) -> np.ndarray:
+    """Initial configuration from .npy, .npz (array 'p0' or 'positions', or the only array),
+    .json (a list of rows or {"p0": rows}) or text (.txt/.csv: one agent per line)."""
+    file = Path(path)
+    if not file.is_file():
+        raise _cli_error(f"cannot read {path}: no such file")
+    suffix = file.suffix.lower()
+    try:
+        if suffix == ".npy":
+            arr = np.load(file, allow_pickle=False)
+        elif suffix == ".npz":
+            with np.load(file, allow_pickle=False) as z:
+                for key in ("p0", "positions"):
+                    if key in z.files:
+                        arr = z[key]
+                        break
+                else:
+                    if len(z.files) != 1:
+                        raise _cli_error(f"{path}: expected an array named 'p0' or 'positions', found {z.files}")
+                    arr = z[z.files[0]]
+        elif suffix == ".json":
+            data = json.loads(file.read_text())
+            if isinstance(data, dict):
+                if "p0" not in data:
+                    raise _cli_error(f"{path}: expected a list of rows or an object with key 'p0'")
+                data = data["p0"]
+            arr = np.array(data, dtype=float)
+        else:
+            arr = np.loadtxt(file, delimiter="," if suffix == ".csv" else None, ndmin=2)
+    except (OSError, ValueError, json.JSONDecodeError) as exc:
+        raise _cli_error(f"cannot read initial configuration {path}: {exc}") from None
+    arr = np.asarray(arr)
+    if arr.dtype.kind not in "biuf":
+        raise _cli_error(f"{path}: the initial configuration must be numeric, got dtype {arr.dtype}")
+    return arr.astype(float)
+
+
+def random_p0(target, seed: int) -> np.ndarray:
+    """The target positions plus independent N(0, s^2) noise per coordinate, s = the RMS
+    distance of the target's agents from their centroid (a perturbation as large as the formation)."""
+    p = np.asarray(target.positions, dtype=float)
+    s = float(np.sqrt(np.mean(np.sum((p - p.mean(axis=0)) ** 2, axis=1)))) or 1.0
+    return p + s * np.random.default_rng(seed).standard_normal(p.shape)
+
+
+def add_simulate_parser(subparsers):
+    """Adds the `simulate` sub-command to an argparse sub-parser collection."""
+    s = subparsers.add_parser(
+        "simulate",
+        help="simulate the control law pdot = -L_B p towards a target formation (JSON file)",
+        description="Integrates the control law (3) of Zhao & Zelazo (CDC 2015) with RK4 towards the "
+        "bearings of the target formation FILE, writes OUT/trajectory.npz (atomically) and the plots "
+        "OUT/convergence.png and OUT/trajectory.png, and prints the final control norm and bearing error.",
+    )
+    s.add_argument("file", help="target formation JSON: {\"positions\": ..., \"edges\": ..., \"directed\": true}")
+    src = s.add_mutually_exclusive_group()
+    src.add_argument("--p0", metavar="FILE", help="initial configuration (n, d): .npy, .npz, .json, .txt or .csv")
+    src.add_argument("--seed", type=int, default=None,
+                     help="random initial configuration: target + N(0, s^2) noise, s = formation radius (default seed 0)")
+    s.add_argument("--t-end", type=float, default=DEFAULT_T_END, help=f"final time (default {DEFAULT_T_END:g})")
+    s.add_argument("--dt", type=float, default=None,
+                   help="fixed RK4 step (default: chosen for stability and --rtol); too large a step is refused")
+    s.add_argument("--rtol", type=float, default=1e-6, help="relative accuracy for the automatic step (default 1e-6)")
+    s.add_argument("--control-tol", type=float, default=None, help="stop once ||L_B p|| <= this")
+    s.add_argument("--record-every", type=int, default=None,
+                   help=f"record every k-th step (default: about {TARGET_RECORDS} records)")
+    s.add_argument("--out", default="bearingrs-simulation", help="output directory (default ./bearingrs-simulation)")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.add_argument("--no-plots", action="store_true", help="write only the trajectory file")
+    s.set_defaults(handler=run_simulate)
+    return s
+
+
+def run_simulate(args) -> int:
+    """Handler of `bearingrs simulate`. Returns the exit status (130 after Ctrl-C, with the
+    partial trajectory written)."""
+    from . import _core
+    from .cli import load_formation_file
+    from .simulation import SimulationDiverged, SimulationInterrupted, simulate
+
+    target = load_formation_file(args.file)
+    p0 = load_p0_file(args.p0) if args.p0 else random_p0(target, 0 if args.seed is None else args.seed)
+    if p0.shape != (target.n, target.d):
+        raise _cli_error(
+            f"initial configuration has shape {p0.shape}, but the target formation has n = {target.n} agents in "
+            f"R^{target.d}: expected ({target.n}, {target.d})"
+        )
+    try:
+        step = _core.choose_rk4_step(target._core, float(args.t_end), args.dt, float(args.rtol))
+    except FormationError as exc:
+        raise _cli_error(str(exc)) from None
+    record_every = args.record_every or max(1, step["steps"] // TARGET_RECORDS)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _cli_error(f"cannot create output directory {out}: {exc.strerror}") from None
+    status = 0
+    try:
+        traj = simulate(target, p0, args.t_end, args.dt, rtol=args.rtol, record_every=record_every,
+                        control_tol=args.control_tol, progress=not args.no_progress)
+    except SimulationInterrupted as exc:
+        traj, status = exc.trajectory, 130
+        print(f"interrupted at t = {traj.t[-1]:.6g}; writing the trajectory so far", file=sys.stderr)
+    except SimulationDiverged as exc:
+        traj, status = exc.trajectory, 1
+        print(f"bearingrs: {exc}", file=sys.stderr)
+    except FormationError as exc:
+        raise _cli_error(str(exc)) from None
+    path = traj.save(out / "trajectory.npz")
+    written = [path]
+    if not args.no_plots:
+        written += write_run_plots(traj, out)
+    print(f"dt = {traj.dt:.6e} ({int(traj.steps[-1])} steps, stop: {traj.stop_reason}; "
+          f"largest stable dt {traj.max_stable_dt:.4e}; a-priori relative error bound {traj.error_bound:.1e})")
+    print(f"final control norm ||L_B p|| = {traj.final_control_norm:.6e}")
+    print(f"final bearing error sum ||P_g*(p_i - p_j)|| = {traj.final_bearing_error:.6e}")
+    for p in written:
+        print(f"wrote {p}")
+    return status
+
+
+def write_run_plots(traj, out: Path) -> list[Path]:
+    """convergence.png (and trajectory.png when positions are 2-D or 3-D) into `out`."""
+    import matplotlib
+
+    if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "cairo"):
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import plot
+
+    paths = []
+    a, _ = plot.convergence(traj)
+    a.figure.suptitle(f"final ||pdot|| = {traj.final_control_norm:.2e}, "
+                      f"final bearing error = {traj.final_bearing_error:.2e}", fontsize=10)
+    a.figure.savefig(out / "convergence.png", dpi=120)
+    plt.close(a.figure)
+    paths.append(out / "convergence.png")
+    if traj.positions is not None and traj.d in (2, 3):
+        ax = plot.trajectory(traj)
+        ax.figure.savefig(out / "trajectory.png", dpi=120)
+        plt.close(ax.figure)
+        paths.append(out / "trajectory.png")
+    return paths
+
+
+def add_paper_out_argument(parser):
+    """Adds `--out DIR` to the `paper` sub-command."""
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="also write the paper's Figs. 1, 4, 5, 6, 7 as PNG files into DIR")
+    return parser
+
+
+def write_paper_figures_for_cli(out_dir) -> int:
+    """Writes the paper's figures and prints the summary (final bearing errors of Figs. 6, 7)."""
+    from .figures import write_paper_figures
+
+    try:
+        result = write_paper_figures(out_dir)
+    except OSError as exc:
+        raise _cli_error(f"cannot write figures to {out_dir}: {exc.strerror or exc}") from None
+    print(result.summary())
+    return 0
+
+
+__all__ = [
+    "add_paper_out_argument",
+    "add_simulate_parser",
+    "load_p0_file",
+    "random_p0",
+    "run_simulate",
+    "write_paper_figures_for_cli",
+    "write_run_plots",
+]

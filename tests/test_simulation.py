@@ -1,0 +1,403 @@
+"""Simulation of the control law (3)/(4) and the predicted final formation."""
+
+import argparse
+import os
+import signal
+import threading
+
+import numpy as np
+import pytest
+import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import bearingrs as br
+from bearingrs import _core
+from bearingrs._reference_sim import bearing_error as ref_bearing_error
+from bearingrs._reference_sim import bearing_laplacian_dense, rk4
+from bearingrs.simulation import (
+    NoFinalFormationError,
+    SimulationDiverged,
+    SimulationInterrupted,
+    Trajectory,
+    final_formation,
+    simulate,
+)
+
+P0 = np.array([[-1.5, 0.5], [0.5, 1.5], [1.8, -0.4], [-0.6, -1.6]])
+PAPER = ["fig1a", "fig1b", "fig4a", "fig4b", "fig5a", "fig5b"]
+# Found by a random search over small grid formations: L_B has the eigenvalue -0.1167
+# (a counterexample to the conjecture of the paper's Sec. IV-C).
+UNSTABLE = ([[-1.0, 3.0], [-1.0, -2.0], [1.0, 1.0], [3.0, 1.0]], [(0, 1), (1, 2), (2, 0), (2, 3), (3, 1)])
+# Also found by search: the zero eigenvalue of this L_B is defective (Jordan chain).
+DEFECTIVE = ([[2.0, 0.0], [1.0, 0.0], [0.0, 2.0], [2.0, 2.0]], [(0, 1), (0, 2), (1, 2), (1, 3), (3, 0)])
+
+
+def exact(f, p0, t):
+    L = bearing_laplacian_dense(f.positions, f.edges)
+    return (scipy.linalg.expm(-L * t) @ np.asarray(p0, float).ravel()).reshape(f.n, f.d)
+
+
+def random_formation(rng, n, d, density, undirected):
+    p = rng.normal(size=(n, d)) * 2
+    pairs = [(i, j) for i in range(n) for j in range(n) if i != j and (not undirected or i < j)]
+    edges = [e for e in pairs if rng.random() < density]
+    return br.Formation.undirected(p, edges) if undirected else br.Formation(p, edges)
+
+
+# --- RK4 against exact solutions and the numpy reference ------------------------------------
+
+@pytest.mark.parametrize("name", ["fig4a", "fig5a", "fig4b"])
+def test_rk4_has_order_four_against_expm(name):
+    f = br.examples.paper(name)
+    ref = exact(f, P0, 2.0)
+    errors = [np.linalg.norm(simulate(f, P0, 2.0, dt).final_positions - ref) for dt in (0.1, 0.05, 0.025, 0.0125)]
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    # The observed order tends to 4 from the pre-asymptotic side.
+    assert np.all(np.abs(orders - 4) < 0.25) and abs(orders[-1] - 4) < 0.06, (errors, orders)
+
+
+def test_rk4_matches_the_numpy_reference_integrator_step_for_step():
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        f = random_formation(rng, 6, 3, 0.5, undirected=False)
+        p0 = rng.normal(size=(6, 3))
+        traj = simulate(f, p0, 1.5, 0.01)
+        ts, ps = rk4(bearing_laplacian_dense(f.positions, f.edges), p0, 1.5, 0.01)
+        np.testing.assert_allclose(traj.t, ts, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(traj.positions.reshape(len(ts), -1), ps, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", PAPER)
+@pytest.mark.parametrize("rtol", [1e-6, 1e-9])
+def test_default_step_meets_rtol_on_the_paper_examples(name, rtol):
+    f = br.examples.paper(name)
+    p0 = f.positions + np.random.default_rng(len(name)).normal(size=f.positions.shape)
+    traj = simulate(f, p0, 12.0, rtol=rtol, record_every=10**6)
+    rel = np.linalg.norm(traj.final_positions - exact(f, p0, 12.0)) / np.linalg.norm(p0)
+    assert rel <= rtol, (rel, traj.dt)
+    assert traj.error_bound <= rtol * (1 + 1e-9)
+    assert traj.dt <= traj.max_stable_dt
+
+
+def test_too_large_step_is_rejected_with_the_largest_safe_step():
+    f = br.examples.paper("fig4a")
+    safe = _core.choose_rk4_step(f._core, 1.0)["max_stable_dt"]
+    bounds = _core.laplacian_bounds(f._core)
+    assert safe == pytest.approx(2.5 / bounds["spectral_radius_bound"])
+    # The Gershgorin bound really bounds the spectral radius.
+    rho = np.abs(np.linalg.eigvals(bearing_laplacian_dense(f.positions, f.edges))).max()
+    assert rho <= bounds["spectral_radius_bound"]
+    with pytest.raises(br.FormationError, match="largest safe step is") as info:
+        simulate(f, P0, 5.0, dt=1.01 * safe)
+    stated = float(str(info.value).split("largest safe step is ")[1].split()[0])
+    assert stated == pytest.approx(safe, rel=1e-6)
+    traj = simulate(f, P0, 5.0, dt=safe)  # the limit itself is accepted and stays bounded
+    assert np.all(np.isfinite(traj.final_positions))
+    assert traj.control_norm[-1] < traj.control_norm[0]
+
+
+# --- invariants ---------------------------------------------------------------------------
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 8), d=st.sampled_from([2, 3]))
+@settings(max_examples=20)
+def test_undirected_runs_keep_the_centroid_and_the_bearing_error_decays(seed, n, d):
+    rng = np.random.default_rng(seed)
+    f = random_formation(rng, n, d, 0.6, undirected=True)
+    if f.m == 0:
+        return
+    p0 = rng.normal(size=(n, d)) * 3
+    traj = simulate(f, p0, 5.0, record_every=5)
+    np.testing.assert_allclose(traj.positions.mean(axis=1), np.broadcast_to(p0.mean(axis=0), (len(traj.t), d)), atol=1e-12)
+    # p^T L_B p = (1/2) sum_(i,j) |P(p_i - p_j)|^2 is nonincreasing (d/dt = -2 |L_B p|^2).
+    energy = np.array([np.sum(f.edge_bearing_errors(p) ** 2) for p in traj.positions])
+    assert np.all(np.diff(energy) <= 1e-12 * energy[0] + 1e-300)
+    assert traj.bearing_error[-1] <= traj.bearing_error[0] + 1e-12
+
+
+def test_recorded_metrics_are_their_definitions():
+    f = br.examples.paper("fig5a")
+    traj = simulate(f, P0, 3.0, record_every=7)
+    L = f.bearing_laplacian()
+    for p, cn, be in zip(traj.positions, traj.control_norm, traj.bearing_error):
+        assert cn == pytest.approx(np.linalg.norm(L @ p.ravel()), rel=1e-12, abs=1e-15)
+        assert be == pytest.approx(ref_bearing_error(f.positions, f.edges, p), rel=1e-12, abs=1e-15)
+    assert traj.t[0] == 0.0 and traj.t[-1] == 3.0
+    assert np.all(np.diff(traj.steps)[:-1] == 7) and traj.steps[-1] == round(3.0 / traj.dt)
+    np.testing.assert_array_equal(traj.positions[0], P0)
+    np.testing.assert_array_equal(traj.positions[-1], traj.final_positions)
+    lean = simulate(f, P0, 3.0, record_every=7, record_positions=False)
+    assert lean.positions is None
+    np.testing.assert_array_equal(lean.bearing_error, traj.bearing_error)
+    np.testing.assert_array_equal(lean.final_positions, traj.final_positions)
+
+
+def test_control_tolerance_stops_the_run():
+    f = br.examples.paper("fig4a")
+    traj = simulate(f, P0, 500.0, control_tol=1e-5, record_every=50)
+    assert traj.stop_reason == "converged"
+    assert traj.t[-1] < 500.0
+    assert traj.control_norm[-1] <= 1e-5 < traj.control_norm[-2]
+
+
+def test_ctrl_c_raises_keyboard_interrupt_with_the_run_so_far():
+    f = br.examples.paper("fig4a")
+    timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(SimulationInterrupted) as info:
+            simulate(f, P0, 1e7, dt=0.01, record_every=10**5, chunk_seconds=0.05)
+    finally:
+        timer.cancel()
+    assert isinstance(info.value, KeyboardInterrupt)
+    traj = info.value.trajectory
+    assert traj.stop_reason == "interrupted"
+    assert 0 < traj.t[-1] < 1e7
+    np.testing.assert_array_equal(traj.positions[-1], traj.final_positions)
+
+
+def test_unstable_formation_diverges_with_the_records_kept():
+    f = br.Formation(*UNSTABLE)
+    pred = final_formation(f, P0)
+    assert pred.failed_condition == "nonzero_spectrum_in_open_right_half_plane"
+    assert pred.min_real_part.real == pytest.approx(np.linalg.eigvals(bearing_laplacian_dense(*UNSTABLE)).real.min())
+    assert pred.positions is None and "negative real part" in pred.reason
+    with pytest.raises(SimulationDiverged) as info:
+        simulate(f, P0, 20000.0, dt=0.05, record_every=1000)
+    traj = info.value.trajectory
+    assert traj.stop_reason == "diverged" and np.all(np.isfinite(traj.bearing_error))
+    assert traj.control_norm[-1] > 1e100
+
+
+# --- predicted final formation --------------------------------------------------------------
+
+@pytest.mark.parametrize("name", PAPER)
+def test_final_formation_of_the_paper_examples_matches_a_long_run(name):
+    f = br.examples.paper(name)
+    pred = final_formation(f, P0 if f.n == 4 else P0[:3])
+    p0 = P0 if f.n == 4 else P0[:3]
+    assert pred.converges, pred.summary()
+    traj = simulate(f, p0, 100.0, rtol=1e-9, record_every=10**9)
+    assert np.linalg.norm(pred.positions - traj.final_positions) <= 1e-8 * np.linalg.norm(p0)
+    # p(inf) is an equilibrium.
+    assert np.linalg.norm(f.bearing_laplacian() @ pred.positions.ravel()) < 1e-12
+
+
+def test_persistence_decides_whether_the_limit_is_bearing_equivalent():
+    for name, equivalent in (("fig4a", True), ("fig5a", False)):
+        f = br.examples.paper(name)
+        err = f.bearing_error(final_formation(f, P0).positions)
+        assert (err < 1e-12) == equivalent, (name, err)
+
+
+@given(seed=st.integers(0, 2**32 - 1), undirected=st.booleans(), d=st.sampled_from([2, 3]))
+@settings(max_examples=15)
+def test_final_formation_agrees_with_long_rk4_runs_on_random_formations(seed, undirected, d):
+    rng = np.random.default_rng(seed)
+    f = random_formation(rng, int(rng.integers(3, 6)), d, float(rng.uniform(0.3, 0.8)), undirected)
+    p0 = rng.normal(size=(f.n, f.d))
+    pred = final_formation(f, p0)
+    if not pred.converges or pred.min_real_part is None:
+        return
+    slowest = pred.min_real_part.real
+    if slowest < 0.2:
+        return  # needs a run too long for a unit test
+    t_end = 23.0 / slowest
+    traj = simulate(f, p0, t_end, rtol=1e-9, record_every=10**9, record_positions=False)
+    rel = np.linalg.norm(traj.final_positions - pred.positions) / np.linalg.norm(p0)
+    assert rel < 1e-8, (rel, pred.summary())
+    # The prediction is also the exact solution's limit.
+    late = exact(f, p0, 4 * t_end)
+    assert np.linalg.norm(late - pred.positions) < 1e-9 * np.linalg.norm(p0)
+
+
+def test_persistent_and_non_persistent_random_formations_are_both_covered():
+    # Directed random formations, persistent or not (non-persistent ones are rare among random
+    # digraphs: about 1 in 30 here), whose limit exists: the prediction matches long RK4 runs, and
+    # the limit is bearing equivalent to the target exactly for the persistent ones.
+    rng = np.random.default_rng(12)
+    seen = {True: 0, False: 0}
+    for _ in range(600):
+        n = int(rng.integers(4, 6))
+        f = random_formation(rng, n, 2, 0.6, undirected=False)
+        persistent = f.is_persistent()
+        if seen[persistent] >= 3:
+            continue
+        p0 = rng.normal(size=(n, 2))
+        pred = final_formation(f, p0)
+        if not pred.converges or pred.min_real_part is None or pred.min_real_part.real < 0.2:
+            continue
+        traj = simulate(f, p0, 23.0 / pred.min_real_part.real, rtol=1e-9, record_every=10**9)
+        assert np.linalg.norm(traj.final_positions - pred.positions) < 1e-8 * np.linalg.norm(p0)
+        assert (f.bearing_error(pred.positions) < 1e-10) == persistent
+        seen[persistent] += 1
+        if min(seen.values()) >= 3:
+            break
+    assert min(seen.values()) >= 3, seen
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_undirected_limit_is_the_orthogonal_projection(seed):
+    rng = np.random.default_rng(seed)
+    f = random_formation(rng, 6, 2, 0.5, undirected=True)
+    p0 = rng.normal(size=(6, 2))
+    pred = final_formation(f, p0)
+    N = scipy.linalg.null_space(f.bearing_laplacian().toarray(), rcond=1e-10)
+    np.testing.assert_allclose(pred.positions.ravel(), N @ (N.T @ p0.ravel()), atol=1e-12)
+    assert pred.semisimplicity == pytest.approx(1.0)
+
+
+def test_failed_conditions_are_reported_not_computed():
+    f = br.Formation(*DEFECTIVE)
+    pred = final_formation(f, P0)
+    assert pred.positions is None and not pred.converges
+    assert pred.failed_condition == "zero_eigenvalue_semisimple"
+    assert pred.semisimplicity < pred.semisimple_tol
+    assert "not semisimple" in pred.reason and "sigma_min" in pred.summary()
+    # The defect is real: a long exact solution keeps growing (secular term t * v).
+    growth = [np.linalg.norm(exact(f, P0, t)) for t in (50.0, 100.0, 200.0)]
+    assert growth[0] < growth[1] < growth[2]
+    with pytest.raises(NoFinalFormationError, match="not semisimple"):
+        pred.require()
+
+
+# --- files and validation ---------------------------------------------------------------------
+
+def test_save_load_roundtrip_and_atomic_write(tmp_path, monkeypatch):
+    traj = simulate(br.examples.paper("fig5a"), P0, 2.0, record_every=3)
+    path = traj.save(tmp_path / "run.npz")
+    back = Trajectory.load(path)
+    for key in ("t", "steps", "positions", "control_norm", "bearing_error", "final_positions", "edges"):
+        np.testing.assert_array_equal(getattr(back, key), getattr(traj, key))
+    assert (back.dt, back.stop_reason, back.undirected) == (traj.dt, traj.stop_reason, False)
+    assert back.target().bearing_error(P0) == pytest.approx(traj.bearing_error[0])
+    before = path.read_bytes()
+
+    def crash(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez_compressed", crash)
+    with pytest.raises(OSError, match="disk full"):
+        traj.save(path)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.npz"]
+
+
+def test_load_rejects_foreign_files(tmp_path):
+    np.savez(tmp_path / "x.npz", a=np.zeros(3))
+    with pytest.raises(br.FormationError, match="not a bearingrs trajectory"):
+        Trajectory.load(tmp_path / "x.npz")
+    (tmp_path / "y.npz").write_text("garbage")
+    with pytest.raises(br.FormationError, match="cannot read"):
+        Trajectory.load(tmp_path / "y.npz")
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(p0=np.zeros((3, 2))), r"shape \(4, 2\)"),
+        (dict(p0=np.zeros((4, 3))), r"shape \(4, 2\)"),
+        (dict(p0=[[np.nan, 0]] * 4), "non-finite"),
+        (dict(t_end=0.0), "t_end"),
+        (dict(t_end=float("inf")), "t_end"),
+        (dict(dt=-0.1), "dt"),
+        (dict(rtol=0.0), "rtol"),
+        (dict(record_every=0), "record_every"),
+        (dict(record_every=1.5), "record_every"),
+        (dict(record_every=True), "record_every"),
+        (dict(control_tol=-1.0), "control_tol"),
+        (dict(method="dopri5"), "method must be 'rk4'"),
+    ],
+)
+def test_bad_input_is_rejected_clearly(kwargs, message):
+    args = dict(target=br.examples.paper("fig4a"), p0=P0, t_end=1.0)
+    args.update(kwargs)
+    with pytest.raises(br.FormationError, match=message):
+        simulate(**args)
+
+
+def test_target_must_be_a_formation():
+    with pytest.raises(br.FormationError, match="Formation"):
+        simulate("fig4a", P0, 1.0)
+    with pytest.raises(br.FormationError, match=r"shape \(4, 2\)"):
+        final_formation(br.examples.paper("fig4a"), P0[:2])
+
+
+def test_core_formation_is_accepted_directly():
+    core = _core.CoreFormation(np.ascontiguousarray(P0), np.array([[0, 1], [1, 2]], dtype=np.int64))
+    traj = simulate(core, P0, 1.0)
+    assert traj.bearing_error[0] < 1e-15 and traj.t[-1] == 1.0
+
+
+# --- command line -----------------------------------------------------------------------------
+
+def _run_cli(argv):
+    from bearingrs.cli_simulate import add_simulate_parser
+
+    parser = argparse.ArgumentParser()
+    add_simulate_parser(parser.add_subparsers())
+    args = parser.parse_args(["simulate", *argv])
+    return args.handler(args)
+
+
+@pytest.fixture
+def target_file(tmp_path):
+    path = tmp_path / "fig5a.json"
+    path.write_text('{"positions": [[-1,1],[1,1],[1,-1],[-1,-1]], "edges": [[0,3],[1,0],[1,2],[2,3],[1,3]]}')
+    return path
+
+
+def test_cli_simulate_writes_trajectory_and_plots(tmp_path, target_file, capsys):
+    p0 = tmp_path / "p0.npy"
+    np.save(p0, P0)
+    out = tmp_path / "out"
+    assert _run_cli([str(target_file), "--p0", str(p0), "--t-end", "30", "--out", str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    traj = Trajectory.load(out / "trajectory.npz")
+    assert f"final bearing error sum ||P_g*(p_i - p_j)|| = {traj.final_bearing_error:.6e}" in text
+    assert f"final control norm ||L_B p|| = {traj.final_control_norm:.6e}" in text
+    assert traj.final_bearing_error > 0.1 and traj.final_control_norm < 1e-6
+    for name in ("convergence.png", "trajectory.png"):
+        assert (out / name).stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("suffix", [".txt", ".csv", ".json", ".npz"])
+def test_cli_reads_p0_in_several_formats(tmp_path, target_file, suffix, capsys):
+    path = tmp_path / f"p0{suffix}"
+    if suffix == ".txt":
+        np.savetxt(path, P0)
+    elif suffix == ".csv":
+        np.savetxt(path, P0, delimiter=",")
+    elif suffix == ".json":
+        path.write_text('{"p0": %s}' % P0.tolist())
+    else:
+        np.savez(path, p0=P0)
+    out = tmp_path / "o"
+    assert _run_cli([str(target_file), "--p0", str(path), "--t-end", "1", "--out", str(out), "--no-progress", "--no-plots"]) == 0
+    np.testing.assert_array_equal(Trajectory.load(out / "trajectory.npz").positions[0], P0)
+
+
+def test_cli_seed_is_reproducible(tmp_path, target_file, capsys):
+    for k in range(2):
+        _run_cli([str(target_file), "--seed", "7", "--t-end", "1", "--out", str(tmp_path / str(k)), "--no-progress", "--no-plots"])
+    a, b = (Trajectory.load(tmp_path / str(k) / "trajectory.npz") for k in range(2))
+    np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def test_cli_errors_are_clear(tmp_path, target_file):
+    from bearingrs.cli import CliError
+
+    bad_shape = tmp_path / "p.npy"
+    np.save(bad_shape, np.zeros((3, 2)))
+    with pytest.raises(CliError, match=r"expected \(4, 2\)"):
+        _run_cli([str(target_file), "--p0", str(bad_shape), "--out", str(tmp_path / "o")])
+    with pytest.raises(CliError, match="largest safe step"):
+        _run_cli([str(target_file), "--dt", "5", "--out", str(tmp_path / "o")])
+    with pytest.raises(CliError, match="no such file"):
+        _run_cli([str(target_file), "--p0", str(tmp_path / "missing.npy"), "--out", str(tmp_path / "o")])
+    garbage = tmp_path / "g.txt"
+    garbage.write_text("1 2\n3\n")
+    with pytest.raises(CliError, match="cannot read initial configuration"):
+        _run_cli([str(target_file), "--p0", str(garbage), "--out", str(tmp_path / "o")])
+    with pytest.raises(CliError):
+        _run_cli([str(tmp_path / "nope.json"), "--out", str(tmp_path / "o")])
