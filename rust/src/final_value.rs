@@ -93,7 +93,9 @@ pub fn final_formation(
     }
     let l = csr_to_dense(&bearing_laplacian(f))?;
     let dim = l.nrows();
-    let svd = l.thin_svd().map_err(|e| BearingError::numerical(format!("SVD of L_B did not converge: {e:?}")))?;
+    let svd = l
+        .thin_svd()
+        .map_err(|e| BearingError::numerical(format!("SVD of L_B did not converge: {e:?}")))?;
     let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
     let laplacian = RankDecision::from_singular_values(s.clone(), dim, dim, rank_rtol)?;
     let r = laplacian.rank;
@@ -129,23 +131,37 @@ pub fn final_formation(
     } else {
         vec![]
     };
-    let min_real_part = nonzero_eigenvalues.iter().copied().fold(None, |acc: Option<(f64, f64)>, z| match acc {
-        Some(a) if a.0 <= z.0 => Some(a),
-        _ => Some(z),
-    });
+    let min_real_part = nonzero_eigenvalues
+        .iter()
+        .copied()
+        .fold(None, |acc: Option<(f64, f64)>, z| match acc {
+            Some(a) if a.0 <= z.0 => Some(a),
+            _ => Some(z),
+        });
 
     let mut failure = None;
     if let Some(smin) = semisimplicity {
         if smin <= semisimple_tol {
-            failure = Some(FinalValueFailure::ZeroEigenvalueNotSemisimple { sigma_min: smin, tol: semisimple_tol });
+            failure = Some(FinalValueFailure::ZeroEigenvalueNotSemisimple {
+                sigma_min: smin,
+                tol: semisimple_tol,
+            });
         }
     }
     if failure.is_none() {
         if let Some((re, im)) = min_real_part {
             if re <= -real_part_tol {
-                failure = Some(FinalValueFailure::NegativeRealPart { re, im, tol: real_part_tol });
+                failure = Some(FinalValueFailure::NegativeRealPart {
+                    re,
+                    im,
+                    tol: real_part_tol,
+                });
             } else if re < real_part_tol {
-                failure = Some(FinalValueFailure::OnImaginaryAxis { re, im, tol: real_part_tol });
+                failure = Some(FinalValueFailure::OnImaginaryAxis {
+                    re,
+                    im,
+                    tol: real_part_tol,
+                });
             }
         }
     }
@@ -210,8 +226,16 @@ mod tests {
             assert!(norm(&lp) < 1e-12);
         }
         // Fig. 4(a) (persistent): the limit is bearing equivalent to the target; Fig. 5(a) is not.
-        let e4: f64 = fig4a().projected_edge_errors(&predict(&fig4a(), &p0()).positions.unwrap()).unwrap().iter().sum();
-        let e5: f64 = fig5a().projected_edge_errors(&predict(&fig5a(), &p0()).positions.unwrap()).unwrap().iter().sum();
+        let e4: f64 = fig4a()
+            .projected_edge_errors(&predict(&fig4a(), &p0()).positions.unwrap())
+            .unwrap()
+            .iter()
+            .sum();
+        let e5: f64 = fig5a()
+            .projected_edge_errors(&predict(&fig5a(), &p0()).positions.unwrap())
+            .unwrap()
+            .iter()
+            .sum();
         assert!(e4 < 1e-12 && e5 > 1e-2, "bearing errors {e4} {e5}");
     }
 
@@ -231,7 +255,14 @@ mod tests {
                 continue; // slow modes need long runs: the Python tests cover them
             }
             let t_end = 25.0 / slowest;
-            let opts = SimOptions { t_end, dt: None, rtol: 1e-9, record_every: usize::MAX, record_positions: false, control_tol: None };
+            let opts = SimOptions {
+                t_end,
+                dt: None,
+                rtol: 1e-9,
+                record_every: usize::MAX,
+                record_positions: false,
+                control_tol: None,
+            };
             let sim = run_to_end(&f, &p0, opts);
             let rel = dist(sim.state(), &p_inf) / norm(&p0);
             assert!(rel < 1e-8, "trial {trial}: rk4 vs prediction {rel:e}");
@@ -295,7 +326,12 @@ mod tests {
             let p0: Vec<f64> = (0..8).map(|_| rng.next()).collect();
             let pred = predict(&f, &p0);
             let l = crate::analysis::csr_to_dense(&crate::assembly::bearing_laplacian(&f)).unwrap();
-            let min_re = l.eigenvalues().unwrap().iter().map(|z| z.re).fold(f64::INFINITY, f64::min);
+            let min_re = l
+                .eigenvalues()
+                .unwrap()
+                .iter()
+                .map(|z| z.re)
+                .fold(f64::INFINITY, f64::min);
             if min_re < -1e-6 {
                 found = true;
                 match pred.failure {
@@ -305,7 +341,10 @@ mod tests {
                 break;
             }
         }
-        assert!(found, "no counterexample to the conjecture found among 4000 random formations");
+        assert!(
+            found,
+            "no counterexample to the conjecture found among 4000 random formations"
+        );
     }
 
     #[test]

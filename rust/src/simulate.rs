@@ -75,7 +75,14 @@ impl BearingOperator {
             }
             offsets.push(heads.len());
         }
-        BearingOperator { n, d, offsets, heads, bearings, edge_index }
+        BearingOperator {
+            n,
+            d,
+            offsets,
+            heads,
+            bearings,
+            edge_index,
+        }
     }
 
     pub fn n(&self) -> usize {
@@ -131,7 +138,10 @@ impl BearingOperator {
                 .map(|(i, o)| self.agent_row(i, y, base, o))
                 .sum()
         } else {
-            out.chunks_mut(d).enumerate().map(|(i, o)| self.agent_row(i, y, base, o)).sum()
+            out.chunks_mut(d)
+                .enumerate()
+                .map(|(i, o)| self.agent_row(i, y, base, o))
+                .sum()
         }
     }
 
@@ -223,11 +233,11 @@ impl BearingOperator {
         let (n, d) = (self.n, self.d);
         let mut block_norm = vec![0.0f64; n];
         let mut in_degree = vec![0usize; n];
-        for i in 0..n {
+        for &j in &self.heads {
+            in_degree[j] += 1;
+        }
+        for (i, norm_i) in block_norm.iter_mut().enumerate() {
             let deg = self.offsets[i + 1] - self.offsets[i];
-            for e in self.offsets[i]..self.offsets[i + 1] {
-                in_degree[self.heads[e]] += 1;
-            }
             if deg == 0 {
                 continue;
             }
@@ -242,11 +252,15 @@ impl BearingOperator {
                     }
                 }
             }
-            let lambda_min = gram.symmetric_eigenvalues().iter().copied().fold(f64::INFINITY, f64::min);
+            let lambda_min = gram
+                .symmetric_eigenvalues()
+                .iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min);
             // Rounding can push lambda_min a hair below 0; the norm can never exceed deg.
             let norm = (deg as f64 - lambda_min.max(0.0)).clamp(0.0, deg as f64);
             // A relative nudge keeps the bound a bound despite the O(eps) eigenvalue error.
-            block_norm[i] = (norm * (1.0 + 1e-12) + 1e-15).min(deg as f64);
+            *norm_i = (norm * (1.0 + 1e-12) + 1e-15).min(deg as f64);
         }
         let row_bound = (0..n)
             .map(|i| block_norm[i] + (self.offsets[i + 1] - self.offsets[i]) as f64)
@@ -310,11 +324,12 @@ pub struct StepChoice {
 
 /// Chooses the RK4 step for a run of length `t_end` (see [`StepChoice`]). With `dt = Some(h)`,
 /// h must be positive and at most `max_stable_dt` (else the error names the largest safe step);
-/// the number of steps is ceil(t_end / h) and the last step is shortened to land on t_end... by
-/// using dt = t_end / steps, never larger than h.
+/// the run then takes N = ceil(t_end / h) equal steps of t_end / N <= h, so it ends exactly at t_end.
 pub fn choose_step(op: &BearingOperator, t_end: f64, dt: Option<f64>, rtol: f64) -> Result<StepChoice> {
     if !(t_end.is_finite() && t_end > 0.0) {
-        return Err(BearingError::invalid(format!("t_end must be finite and > 0; got {t_end}")));
+        return Err(BearingError::invalid(format!(
+            "t_end must be finite and > 0; got {t_end}"
+        )));
     }
     if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
         return Err(BearingError::invalid(format!("rtol must be in (0, 1); got {rtol}")));
@@ -322,7 +337,11 @@ pub fn choose_step(op: &BearingOperator, t_end: f64, dt: Option<f64>, rtol: f64)
     let bounds = op.bounds();
     let rho = bounds.spectral_radius_bound;
     let nu = bounds.norm_bound;
-    let max_stable_dt = if rho > 0.0 { RK4_HALF_DISK_RADIUS / rho } else { f64::INFINITY };
+    let max_stable_dt = if rho > 0.0 {
+        RK4_HALF_DISK_RADIUS / rho
+    } else {
+        f64::INFINITY
+    };
     // Accuracy: the smallest N with N * remainder((t_end / N) nu) <= rtol. The left side
     // decreases in N, so bisect on N (in floating point, N up to 2^53).
     let accuracy_dt = if nu > 0.0 {
@@ -369,7 +388,15 @@ pub fn choose_step(op: &BearingOperator, t_end: f64, dt: Option<f64>, rtol: f64)
     let steps = steps_f as usize;
     let dt = t_end / steps as f64;
     let error_bound = steps as f64 * rk4_remainder(dt * nu);
-    Ok(StepChoice { dt, steps, max_stable_dt, accuracy_dt, rtol, error_bound, bounds })
+    Ok(StepChoice {
+        dt,
+        steps,
+        max_stable_dt,
+        accuracy_dt,
+        rtol,
+        error_bound,
+        bounds,
+    })
 }
 
 /// What a simulation records, and when it stops.
@@ -439,7 +466,9 @@ impl Simulator {
         }
         if let Some(tol) = options.control_tol {
             if !(tol.is_finite() && tol >= 0.0) {
-                return Err(BearingError::invalid(format!("control_tol must be finite and >= 0; got {tol}")));
+                return Err(BearingError::invalid(format!(
+                    "control_tol must be finite and >= 0; got {tol}"
+                )));
             }
         }
         let op = BearingOperator::new(target);
@@ -592,7 +621,10 @@ pub(crate) mod tests {
     pub(crate) struct Lcg(pub u64);
     impl Lcg {
         pub(crate) fn next(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
         }
     }
@@ -633,7 +665,9 @@ pub(crate) mod tests {
     /// ~1e-15 relative for the small matrices used here).
     pub(crate) fn expm(a: &Mat<f64>) -> Mat<f64> {
         let n = a.nrows();
-        let norm1 = (0..n).map(|c| (0..n).map(|r| a[(r, c)].abs()).sum::<f64>()).fold(0.0, f64::max);
+        let norm1 = (0..n)
+            .map(|c| (0..n).map(|r| a[(r, c)].abs()).sum::<f64>())
+            .fold(0.0, f64::max);
         let mut s = 0;
         while norm1 / 2f64.powi(s) > 0.25 {
             s += 1;
@@ -667,7 +701,14 @@ pub(crate) mod tests {
     }
 
     fn options(t_end: f64, dt: Option<f64>) -> SimOptions {
-        SimOptions { t_end, dt, rtol: DEFAULT_SIM_RTOL, record_every: 1, record_positions: true, control_tol: None }
+        SimOptions {
+            t_end,
+            dt,
+            rtol: DEFAULT_SIM_RTOL,
+            record_every: 1,
+            record_positions: true,
+            control_tol: None,
+        }
     }
 
     pub(crate) fn run_to_end(f: &Formation, p0: &[f64], opts: SimOptions) -> Simulator {
@@ -718,7 +759,10 @@ pub(crate) mod tests {
         for (i, o) in serial.chunks_mut(3).enumerate() {
             op.agent_row(i, &x, None, o);
         }
-        assert_eq!(par, serial, "each agent's row is computed by one thread: results are bitwise equal");
+        assert_eq!(
+            par, serial,
+            "each agent's row is computed by one thread: results are bitwise equal"
+        );
     }
 
     #[test]
@@ -766,7 +810,10 @@ pub(crate) mod tests {
                 rk4_amplification(r * th.cos(), r * th.sin())
             })
             .fold(0.0, f64::max);
-        assert!(max_sampled + lip * delta / 2.0 + 1e-12 < 1.0, "max |R| on the arc = {max_sampled}");
+        assert!(
+            max_sampled + lip * delta / 2.0 + 1e-12 < 1.0,
+            "max |R| on the arc = {max_sampled}"
+        );
         // The largest admissible radius, for the record: about 2.6157 (so 2.5 has a 4% margin),
         // and just beyond it |R| > 1 somewhere on the arc.
         let arc_max = |rad: f64| {
@@ -788,7 +835,12 @@ pub(crate) mod tests {
             let f = random_formation(&mut rng, n, d, 0.6, trial % 4 == 0);
             let b = BearingOperator::new(&f).bounds();
             let l = csr_to_dense(&bearing_laplacian(&f)).unwrap();
-            let rho = l.eigenvalues().unwrap().iter().map(|z| z.re.hypot(z.im)).fold(0.0, f64::max);
+            let rho = l
+                .eigenvalues()
+                .unwrap()
+                .iter()
+                .map(|z| z.re.hypot(z.im))
+                .fold(0.0, f64::max);
             let norm2 = l.singular_values().unwrap().first().copied().unwrap_or(0.0);
             assert!(rho <= b.spectral_radius_bound * (1.0 + 1e-12), "rho {rho} > {b:?}");
             assert!(norm2 <= b.norm_bound * (1.0 + 1e-12), "||L|| {norm2} > {b:?}");
@@ -935,12 +987,22 @@ pub(crate) mod tests {
             let f = random_formation(&mut rng, 6, 3, 0.6, true);
             let p0: Vec<f64> = (0..18).map(|_| 3.0 * rng.next()).collect();
             let sim = run_to_end(&f, &p0, options(5.0, None));
-            let centroid = |p: &[f64]| (0..3).map(|a| (0..6).map(|i| p[i * 3 + a]).sum::<f64>() / 6.0).collect::<Vec<_>>();
+            let centroid = |p: &[f64]| {
+                (0..3)
+                    .map(|a| (0..6).map(|i| p[i * 3 + a]).sum::<f64>() / 6.0)
+                    .collect::<Vec<_>>()
+            };
             assert!(dist(&centroid(sim.state()), &centroid(&p0)) < 1e-12);
             // p^T L_B p = (1/2) sum over directed edges |P(p_i - p_j)|^2 is nonincreasing.
             let rec = sim.records();
             let energy: Vec<f64> = (0..rec.t.len())
-                .map(|k| f.projected_edge_errors(&rec.positions[k * 18..(k + 1) * 18]).unwrap().iter().map(|e| e * e).sum())
+                .map(|k| {
+                    f.projected_edge_errors(&rec.positions[k * 18..(k + 1) * 18])
+                        .unwrap()
+                        .iter()
+                        .map(|e| e * e)
+                        .sum()
+                })
                 .collect();
             assert!(energy.windows(2).all(|w| w[1] <= w[0] * (1.0 + 1e-12) + 1e-300));
         }

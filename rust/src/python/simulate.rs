@@ -2,9 +2,7 @@
 //! (predicted final formation). Conversion and validation only; see those modules for the maths.
 
 use super::{contiguous, matrix_to_py, rank_decision_to_py, FormationError, PyFormation};
-use crate::final_value::{
-    final_formation, FinalValueFailure, DEFAULT_REAL_PART_RTOL, DEFAULT_SEMISIMPLE_TOL,
-};
+use crate::final_value::{final_formation, FinalValueFailure, DEFAULT_REAL_PART_RTOL, DEFAULT_SEMISIMPLE_TOL};
 use crate::formation::Formation;
 use crate::rank::DEFAULT_RTOL;
 use crate::simulate::{
@@ -77,9 +75,20 @@ impl PySimulator {
     ) -> PyResult<Self> {
         let f = &target.inner;
         let p = configuration(f, &p0, "p0 (initial configuration)")?;
-        let options = SimOptions { t_end, dt, rtol, record_every, record_positions, control_tol };
+        let options = SimOptions {
+            t_end,
+            dt,
+            rtol,
+            record_every,
+            record_positions,
+            control_tol,
+        };
         let inner = py.detach(|| Simulator::new(f, p, options))?;
-        Ok(PySimulator { inner, n: f.n(), d: f.d() })
+        Ok(PySimulator {
+            inner,
+            n: f.n(),
+            d: f.d(),
+        })
     }
 
     /// Integrates up to `max_steps` steps or `max_seconds` of wall time, without the GIL.
@@ -89,7 +98,11 @@ impl PySimulator {
         let budget = match max_seconds {
             None => None,
             Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
-            Some(s) => return Err(FormationError::new_err(format!("max_seconds must be finite and > 0; got {s}"))),
+            Some(s) => {
+                return Err(FormationError::new_err(format!(
+                    "max_seconds must be finite and > 0; got {s}"
+                )))
+            }
         };
         let inner = &mut self.inner;
         Ok(py.detach(move || inner.advance(max_steps, budget)))
@@ -133,11 +146,17 @@ impl PySimulator {
         let out = PyDict::new(py);
         let k = r.t.len();
         out.set_item("t", r.t.clone().into_pyarray(py))?;
-        out.set_item("steps", r.steps.iter().map(|&s| s as i64).collect::<Vec<_>>().into_pyarray(py))?;
+        out.set_item(
+            "steps",
+            r.steps.iter().map(|&s| s as i64).collect::<Vec<_>>().into_pyarray(py),
+        )?;
         if r.positions.is_empty() {
             out.set_item("positions", py.None())?;
         } else {
-            out.set_item("positions", r.positions.clone().into_pyarray(py).reshape([k, self.n, self.d])?)?;
+            out.set_item(
+                "positions",
+                r.positions.clone().into_pyarray(py).reshape([k, self.n, self.d])?,
+            )?;
         }
         out.set_item("control_norm", r.control_norm.clone().into_pyarray(py))?;
         out.set_item("bearing_error", r.bearing_error.clone().into_pyarray(py))?;
