@@ -103,6 +103,51 @@ impl BearingOperator {
     /// |(L_B y)_i|^2. With base = None, writes (L_B y)_i itself.
     #[inline]
     fn agent_row(&self, i: usize, y: &[f64], base: Option<(&[f64], f64)>, out: &mut [f64]) -> f64 {
+        // Fixed-size copies for the common dimensions let the compiler unroll the d-loops.
+        match self.d {
+            2 => self.agent_row_fixed::<2>(i, y, base, out),
+            3 => self.agent_row_fixed::<3>(i, y, base, out),
+            _ => self.agent_row_dynamic(i, y, base, out),
+        }
+    }
+
+    #[inline]
+    fn agent_row_fixed<const D: usize>(
+        &self,
+        i: usize,
+        y: &[f64],
+        base: Option<(&[f64], f64)>,
+        out: &mut [f64],
+    ) -> f64 {
+        let mut acc = [0.0f64; D];
+        let yi: [f64; D] = y[i * D..(i + 1) * D].try_into().unwrap();
+        for e in self.offsets[i]..self.offsets[i + 1] {
+            let j = self.heads[e];
+            let g = &self.bearings[e * D..(e + 1) * D];
+            let yj = &y[j * D..(j + 1) * D];
+            let mut diff = [0.0f64; D];
+            let mut dot = 0.0;
+            for a in 0..D {
+                diff[a] = yi[a] - yj[a];
+                dot += g[a] * diff[a];
+            }
+            for a in 0..D {
+                acc[a] += diff[a] - g[a] * dot;
+            }
+        }
+        let sq: f64 = acc.iter().map(|v| v * v).sum();
+        match base {
+            Some((x, c)) => {
+                for a in 0..D {
+                    out[a] = x[i * D + a] - c * acc[a];
+                }
+            }
+            None => out.copy_from_slice(&acc),
+        }
+        sq
+    }
+
+    fn agent_row_dynamic(&self, i: usize, y: &[f64], base: Option<(&[f64], f64)>, out: &mut [f64]) -> f64 {
         let d = self.d;
         out.iter_mut().for_each(|v| *v = 0.0);
         let yi = &y[i * d..(i + 1) * d];
@@ -763,6 +808,25 @@ pub(crate) mod tests {
             par, serial,
             "each agent's row is computed by one thread: results are bitwise equal"
         );
+    }
+
+    #[test]
+    fn fixed_size_and_dynamic_rows_agree() {
+        let mut rng = Lcg(17);
+        for d in [2, 3] {
+            let f = random_formation(&mut rng, 7, d, 0.5, false);
+            let op = BearingOperator::new(&f);
+            let x: Vec<f64> = (0..7 * d).map(|_| rng.next()).collect();
+            let y: Vec<f64> = (0..7 * d).map(|_| rng.next()).collect();
+            for i in 0..7 {
+                for base in [None, Some((&x[..], 0.3))] {
+                    let (mut a, mut b) = (vec![0.0; d], vec![0.0; d]);
+                    let sa = op.agent_row(i, &y, base, &mut a);
+                    let sb = op.agent_row_dynamic(i, &y, base, &mut b);
+                    assert!(dist(&a, &b) < 1e-15 && (sa - sb).abs() < 1e-15);
+                }
+            }
+        }
     }
 
     #[test]
