@@ -7,9 +7,11 @@ pub mod analysis;
 pub mod assembly;
 pub mod error;
 pub mod formation;
+pub mod generic;
 pub mod kernels;
 pub mod final_value;
 pub mod rank;
+pub mod stream;
 pub mod simulate;
 
 #[cfg(feature = "python")]
