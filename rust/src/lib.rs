@@ -9,9 +9,11 @@ pub mod error;
 pub mod formation;
 pub mod generic;
 pub mod kernels;
+pub mod final_value;
 pub mod rank;
 pub mod stream;
 pub mod sparse_analysis;
+pub mod simulate;
 
 #[cfg(feature = "python")]
 mod python;

@@ -8,6 +8,7 @@
 
 mod generic;
 mod sparse;
+mod simulate;
 
 use crate::analysis::{analyze_dense, Analysis};
 use crate::assembly::{bearing_laplacian, incidence, rigidity_matrix, Csr};
@@ -206,5 +207,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DENSE_ENTRY_LIMIT", crate::analysis::DENSE_ENTRY_LIMIT)?;
     generic::register(m)?;
     sparse::register(m)?;
+    simulate::register(m)?;
     Ok(())
 }
