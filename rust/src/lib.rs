@@ -8,6 +8,7 @@ pub mod assembly;
 pub mod error;
 pub mod formation;
 pub mod generic;
+pub mod inertia;
 pub mod kernels;
 pub mod final_value;
 pub mod rank;

@@ -1,0 +1,546 @@
+//! Eigenvalue counts of sparse symmetric matrices by inertia (Sylvester's law of inertia).
+//!
+//! For a symmetric A and a shift s, every factorization A - s I = Q L B L^T Q^T with Q a
+//! permutation, L unit lower triangular and B block diagonal (1 x 1 and 2 x 2 blocks) is a
+//! congruence, so B has the inertia of A - s I: the number of eigenvalues of A below s equals the
+//! number of negative eigenvalues of B (a 1 x 1 block by its sign, a 2 x 2 block by its
+//! determinant and trace). No eigenvalue is computed and the count is not limited in size.
+//!
+//! The factorization is faer's supernodal "intranode" LBL^T: a fill-reducing AMD ordering, then
+//! Bunch-Kaufman (rook) pivoting restricted to the diagonal block of each supernode. There is no
+//! static pivot perturbation in it (faer 0.24.4 `cholesky_in_place`), but pivoting only inside a
+//! supernode does not bound the growth of the off-diagonal part of L, so the computed factors are
+//! the exact factors of A - s I + E for some E that is small only when growth is small. The count
+//! is therefore certified a posteriori: ||E||_2 is estimated by power iteration on
+//! E = Q L B L^T Q^T - (A - s I) (applied matrix-free), and the count is exact for a shift
+//! somewhere in [s - ||E||, s + ||E||] (Weyl). Callers compare the estimate with the distance to
+//! the next decision threshold and refuse to call a verdict when it is not small.
+//!
+//! The symbolic factor's structure does not depend on the shift (the diagonal is always stored),
+//! so one symbolic analysis serves every shift.
+
+use crate::error::{BearingError, Result};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::lblt::factor::{LbltParams, PivotingStrategy};
+use faer::sparse::linalg::cholesky::supernodal::SupernodalIntranodeLbltRef;
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering,
+};
+use faer::sparse::linalg::SupernodalThreshold;
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Side, Spec};
+use rayon::prelude::*;
+
+/// Power-iteration steps for the backward-error estimate of a factorization.
+const BACKWARD_ERROR_STEPS: usize = 8;
+
+/// Sparse symmetric matrix stored as its lower triangle (row >= column) in CSC form, with every
+/// diagonal entry present (explicit zeros allowed) so that shifts keep the pattern.
+#[derive(Debug, Clone)]
+pub struct SymmetricLower {
+    pub dim: usize,
+    pub col_ptr: Vec<usize>,
+    pub row_idx: Vec<usize>,
+    pub vals: Vec<f64>,
+}
+
+impl SymmetricLower {
+    /// Builds the lower triangle from (row, col, value) entries of the full symmetric matrix
+    /// restricted to row >= col; duplicates are summed, rows sorted, the diagonal always stored.
+    pub fn from_lower_entries(dim: usize, mut entries: Vec<(usize, usize, f64)>) -> Result<Self> {
+        for &(r, c, v) in &entries {
+            if r < c || r >= dim || !v.is_finite() {
+                return Err(BearingError::invalid(format!(
+                    "entry ({r}, {c}, {v}) is not a finite lower-triangle entry of a {dim} x {dim} matrix"
+                )));
+            }
+        }
+        entries.extend((0..dim).map(|i| (i, i, 0.0)));
+        entries.par_sort_unstable_by_key(|&(r, c, _)| (c, r));
+        let mut col_ptr = vec![0usize; dim + 1];
+        let mut row_idx = Vec::with_capacity(entries.len());
+        let mut vals: Vec<f64> = Vec::with_capacity(entries.len());
+        let mut last = (usize::MAX, usize::MAX);
+        for (r, c, v) in entries {
+            if (r, c) == last {
+                *vals.last_mut().expect("a previous entry") += v;
+                continue;
+            }
+            last = (r, c);
+            row_idx.push(r);
+            vals.push(v);
+            col_ptr[c + 1] += 1;
+        }
+        for c in 0..dim {
+            col_ptr[c + 1] += col_ptr[c];
+        }
+        Ok(SymmetricLower { dim, col_ptr, row_idx, vals })
+    }
+
+    /// y = A x (both triangles), serial: a scatter over columns.
+    pub fn matvec(&self, x: &[f64]) -> Vec<f64> {
+        let mut y = vec![0.0; self.dim];
+        for c in 0..self.dim {
+            let mut acc = 0.0;
+            for t in self.col_ptr[c]..self.col_ptr[c + 1] {
+                let (r, v) = (self.row_idx[t], self.vals[t]);
+                y[r] += v * x[c];
+                if r != c {
+                    acc += v * x[r];
+                }
+            }
+            y[c] += acc;
+        }
+        y
+    }
+
+    /// max_i sum_j |a_ij|: an upper bound on the spectral radius (Gershgorin).
+    pub fn gershgorin_bound(&self) -> f64 {
+        let mut rows = vec![0.0f64; self.dim];
+        for c in 0..self.dim {
+            for t in self.col_ptr[c]..self.col_ptr[c + 1] {
+                let (r, v) = (self.row_idx[t], self.vals[t].abs());
+                rows[r] += v;
+                if r != c {
+                    rows[c] += v;
+                }
+            }
+        }
+        rows.into_iter().fold(0.0, f64::max)
+    }
+
+    fn symbolic(&self) -> SymbolicSparseColMatRef<'_, usize> {
+        SymbolicSparseColMatRef::new_checked(self.dim, self.dim, &self.col_ptr, None, &self.row_idx)
+    }
+}
+
+/// Inertia of a symmetric matrix: numbers of negative, zero and positive eigenvalues.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Inertia {
+    pub negative: usize,
+    pub zero: usize,
+    pub positive: usize,
+}
+
+/// The count of eigenvalues of A below `shift`, with the evidence that it is exact.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShiftedCount {
+    pub shift: f64,
+    /// Inertia of A - shift I read off B.
+    pub inertia: Inertia,
+    /// Power-iteration estimate of ||Q L B L^T Q^T - (A - shift I)||_2: the count is the exact
+    /// count of A below some shift within this distance of `shift`.
+    pub backward_error: f64,
+    /// Number of 2 x 2 pivots in B (0 means the factorization was an LDL^T).
+    pub two_by_two_pivots: usize,
+    /// max |L_ij| (element growth in the strictly lower part of L).
+    pub max_l: f64,
+}
+
+impl ShiftedCount {
+    /// Eigenvalues of A strictly below the shift (zero pivots never reach here, see `count_below`).
+    pub fn below(&self) -> usize {
+        self.inertia.negative
+    }
+}
+
+/// One symbolic analysis of a symmetric pattern, reused for counts at many shifts.
+pub struct InertiaCounter {
+    matrix: SymmetricLower,
+    symbolic: SymbolicCholesky<usize>,
+}
+
+impl InertiaCounter {
+    pub fn new(matrix: SymmetricLower) -> Result<Self> {
+        let params = CholeskySymbolicParams {
+            // The simplicial variant of faer's intranode LBL^T is an LDL^T without pivoting.
+            supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+            ..Default::default()
+        };
+        let symbolic = factorize_symbolic_cholesky(matrix.symbolic(), Side::Lower, SymmetricOrdering::Amd, params)
+            .map_err(|e| BearingError::numerical(format!("symbolic sparse factorization failed: {e:?}")))?;
+        Ok(InertiaCounter { matrix, symbolic })
+    }
+
+    pub fn matrix(&self) -> &SymmetricLower {
+        &self.matrix
+    }
+
+    /// Entries of the factor L (its size in memory, in doubles).
+    pub fn factor_entries(&self) -> usize {
+        self.symbolic.len_val()
+    }
+
+    /// Factors A - shift I and counts its inertia; estimates the backward error. An exactly zero
+    /// or non-finite pivot (shift on an eigenvalue, or breakdown) is a `Numerical` error: the
+    /// caller picks another shift.
+    pub fn count_below(&self, shift: f64) -> Result<ShiftedCount> {
+        self.count_checked_against(shift, shift)
+    }
+
+    /// `count_below(shift)` with the backward error measured against A - reference_shift I
+    /// (different from `shift` only to test the estimator).
+    fn count_checked_against(&self, shift: f64, reference_shift: f64) -> Result<ShiftedCount> {
+        let a = &self.matrix;
+        let n = a.dim;
+        if !shift.is_finite() {
+            return Err(BearingError::invalid(format!("inertia shift must be finite, got {shift}")));
+        }
+        let mut shifted = a.vals.clone();
+        for c in 0..n {
+            // The diagonal entry is the first of its column (rows sorted, row >= column).
+            shifted[a.col_ptr[c]] -= shift;
+        }
+        let mat = SparseColMatRef::new(a.symbolic(), &shifted);
+        let par = faer::get_global_parallelism();
+        let mut params: Spec<LbltParams, f64> = Default::default();
+        params.pivoting = PivotingStrategy::Rook;
+        let mut l_values = vec![0.0f64; self.symbolic.len_val()];
+        let mut subdiag = vec![0.0f64; n];
+        let (mut fwd, mut inv) = (vec![0usize; n], vec![0usize; n]);
+        let mut mem = MemBuffer::try_new(
+            self.symbolic
+                .factorize_numeric_intranode_lblt_scratch::<f64>(par, params)
+                .or(self.symbolic.solve_in_place_scratch::<f64>(1, par)),
+        )
+        .map_err(|_| BearingError::numerical("not enough memory for the sparse LBL^T factorization"))?;
+        let lblt = self.symbolic.factorize_numeric_intranode_lblt(
+            &mut l_values,
+            &mut subdiag,
+            &mut fwd,
+            &mut inv,
+            mat,
+            Side::Lower,
+            par,
+            MemStack::new(&mut mem),
+            params,
+        );
+        let _ = lblt;
+        let SymbolicCholeskyRaw::Supernodal(sym) = self.symbolic.raw() else {
+            return Err(BearingError::numerical("expected a supernodal symbolic factorization"));
+        };
+        if l_values.iter().chain(&subdiag).any(|v| !v.is_finite()) {
+            return Err(BearingError::numerical(format!(
+                "the LBL^T factorization of A - {shift:.3e} I broke down (zero or non-finite pivot)"
+            )));
+        }
+        let factor = Factor {
+            lblt: SupernodalIntranodeLbltRef::new(sym, &l_values, &subdiag, unsafe {
+                faer::perm::PermRef::new_unchecked(&fwd, &inv, n)
+            }),
+            subdiag: &subdiag,
+            fill: self.symbolic.perm().map(|p| p.arrays().0.to_vec()),
+            dynamic_fwd: &fwd,
+        };
+        let (inertia, two_by_two_pivots, max_l) = factor.inertia();
+        if inertia.zero > 0 {
+            return Err(BearingError::numerical(format!(
+                "A - {shift:.3e} I has {} exactly zero pivots: the shift is an eigenvalue to rounding",
+                inertia.zero
+            )));
+        }
+        let backward_error = factor.backward_error(a, reference_shift);
+        Ok(ShiftedCount { shift, inertia, backward_error, two_by_two_pivots, max_l })
+    }
+}
+
+/// A computed factorization A - s I ~ Q L B L^T Q^T, Q = (fill-reducing) o (intranode pivoting).
+struct Factor<'a> {
+    lblt: SupernodalIntranodeLbltRef<'a, usize, f64>,
+    subdiag: &'a [f64],
+    fill: Option<Vec<usize>>,
+    dynamic_fwd: &'a [usize],
+}
+
+impl Factor<'_> {
+    /// Inertia of B, the number of its 2 x 2 blocks and max |L_ij| below the diagonal.
+    fn inertia(&self) -> (Inertia, usize, f64) {
+        let sym = self.lblt.symbolic();
+        let subdiag = self.subdiag();
+        let mut inertia = Inertia { negative: 0, zero: 0, positive: 0 };
+        let (mut pairs, mut max_l) = (0usize, 0.0f64);
+        for s in 0..sym.n_supernodes() {
+            let node = self.lblt.supernode(s);
+            let ls = node.val();
+            let size = ls.ncols();
+            for j in 0..size {
+                for i in j + 1..ls.nrows() {
+                    max_l = max_l.max(ls[(i, j)].abs());
+                }
+            }
+            let mut j = 0;
+            while j < size {
+                let b = subdiag[node.start() + j];
+                if b == 0.0 {
+                    let d = ls[(j, j)];
+                    match d.partial_cmp(&0.0) {
+                        Some(std::cmp::Ordering::Less) => inertia.negative += 1,
+                        Some(std::cmp::Ordering::Greater) => inertia.positive += 1,
+                        _ => inertia.zero += 1,
+                    }
+                    j += 1;
+                } else {
+                    // [[a, b], [b, c]]: det < 0 -> one of each sign; det > 0 -> both of trace's sign.
+                    let (a, c) = (ls[(j, j)], ls[(j + 1, j + 1)]);
+                    let det = a * c - b * b;
+                    if det < 0.0 {
+                        inertia.negative += 1;
+                        inertia.positive += 1;
+                    } else if det > 0.0 {
+                        if a + c < 0.0 {
+                            inertia.negative += 2;
+                        } else {
+                            inertia.positive += 2;
+                        }
+                    } else {
+                        inertia.zero += 1;
+                        if a + c < 0.0 {
+                            inertia.negative += 1;
+                        } else {
+                            inertia.positive += 1;
+                        }
+                    }
+                    pairs += 1;
+                    j += 2;
+                }
+            }
+        }
+        (inertia, pairs, max_l)
+    }
+
+    fn subdiag(&self) -> &[f64] {
+        self.subdiag
+    }
+
+    /// Original index of the unknown at `position` of the factored ordering.
+    fn original_index(&self, position: usize) -> usize {
+        let p = self.dynamic_fwd[position];
+        match &self.fill {
+            Some(fill) => fill[p],
+            None => p,
+        }
+    }
+
+    /// y = Q L B L^T Q^T x.
+    fn apply(&self, x: &[f64]) -> Vec<f64> {
+        let sym = self.lblt.symbolic();
+        let n = sym.nrows();
+        let inv = self.lblt.perm().arrays().1;
+        let subdiag = self.subdiag();
+        // z = Q^T x in the factored ordering.
+        let mut z: Vec<f64> = (0..n).map(|i| x[self.original_index(i)]).collect();
+        // z <- L^T z (each supernode reads rows at or after its own start: go in order).
+        for s in 0..sym.n_supernodes() {
+            let node = self.lblt.supernode(s);
+            let ls = node.val();
+            let (start, size) = (node.start(), ls.ncols());
+            for j in 0..size {
+                let mut acc = z[start + j];
+                for i in j + 1..size {
+                    acc += ls[(i, j)] * z[start + i];
+                }
+                for (idx, &row) in node.pattern().iter().enumerate() {
+                    acc += ls[(size + idx, j)] * z[inv[row]];
+                }
+                z[start + j] = acc;
+            }
+        }
+        // z <- B z.
+        for s in 0..sym.n_supernodes() {
+            let node = self.lblt.supernode(s);
+            let ls = node.val();
+            let (start, size) = (node.start(), ls.ncols());
+            let mut j = 0;
+            while j < size {
+                let b = subdiag[start + j];
+                if b == 0.0 {
+                    z[start + j] *= ls[(j, j)];
+                    j += 1;
+                } else {
+                    let (u, v) = (z[start + j], z[start + j + 1]);
+                    z[start + j] = ls[(j, j)] * u + b * v;
+                    z[start + j + 1] = b * u + ls[(j + 1, j + 1)] * v;
+                    j += 2;
+                }
+            }
+        }
+        // z <- L z (each supernode writes rows at or after its start: go in reverse order).
+        for s in (0..sym.n_supernodes()).rev() {
+            let node = self.lblt.supernode(s);
+            let ls = node.val();
+            let (start, size) = (node.start(), ls.ncols());
+            for j in (0..size).rev() {
+                let zj = z[start + j];
+                for i in j + 1..size {
+                    z[start + i] += ls[(i, j)] * zj;
+                }
+                for (idx, &row) in node.pattern().iter().enumerate() {
+                    z[inv[row]] += ls[(size + idx, j)] * zj;
+                }
+            }
+        }
+        let mut y = vec![0.0; n];
+        for (i, v) in z.into_iter().enumerate() {
+            y[self.original_index(i)] = v;
+        }
+        y
+    }
+
+    /// Power-iteration estimate of ||Q L B L^T Q^T - (A - s I)||_2.
+    fn backward_error(&self, a: &SymmetricLower, shift: f64) -> f64 {
+        let n = a.dim;
+        let mut state = 0x9E37_79B9_7F4A_7C15u64 ^ n as u64;
+        let mut v: Vec<f64> = (0..n)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+            })
+            .collect();
+        let mut estimate = 0.0;
+        for _ in 0..BACKWARD_ERROR_STEPS {
+            let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if norm == 0.0 {
+                return estimate;
+            }
+            v.iter_mut().for_each(|x| *x /= norm);
+            let f = self.apply(&v);
+            let av = a.matvec(&v);
+            let e: Vec<f64> = f.iter().zip(&av).zip(&v).map(|((f, a), x)| f - (a - shift * x)).collect();
+            estimate = e.iter().map(|x| x * x).sum::<f64>().sqrt();
+            v = e;
+        }
+        estimate
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::Mat;
+
+    fn xorshift(state: &mut u64) -> f64 {
+        *state ^= *state << 13;
+        *state ^= *state >> 7;
+        *state ^= *state << 17;
+        (*state >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    fn from_dense(a: &Mat<f64>) -> SymmetricLower {
+        let n = a.nrows();
+        let mut e = Vec::new();
+        for c in 0..n {
+            for r in c..n {
+                if a[(r, c)] != 0.0 {
+                    e.push((r, c, a[(r, c)]));
+                }
+            }
+        }
+        SymmetricLower::from_lower_entries(n, e).unwrap()
+    }
+
+    #[test]
+    fn path_laplacian_counts_match_closed_form() {
+        // tridiag(-1, 2, -1) of size n: eigenvalues 2 - 2 cos(k pi / (n + 1)), k = 1..n.
+        let n = 500;
+        let mut e = Vec::new();
+        for i in 0..n {
+            e.push((i, i, 2.0));
+            if i + 1 < n {
+                e.push((i + 1, i, -1.0));
+            }
+        }
+        let counter = InertiaCounter::new(SymmetricLower::from_lower_entries(n, e).unwrap()).unwrap();
+        let eig: Vec<f64> =
+            (1..=n).map(|k| 2.0 - 2.0 * (k as f64 * std::f64::consts::PI / (n as f64 + 1.0)).cos()).collect();
+        // 1.0 is an eigenvalue (k = 167) and the second leading minor of A - I is 0: a zero
+        // pivot, reported as an error rather than a count.
+        assert!(counter.count_below(1.0).is_err());
+        for shift in [1e-6, 1e-3, 0.5, 1.01, 2.0 + 1e-9, 3.3, 3.99999] {
+            let c = counter.count_below(shift).unwrap();
+            let expected = eig.iter().filter(|&&l| l < shift).count();
+            assert_eq!(c.below(), expected, "shift {shift}");
+            assert_eq!(c.inertia.negative + c.inertia.positive, n);
+            assert!(c.backward_error < 1e-12, "{}", c.backward_error);
+        }
+    }
+
+    #[test]
+    fn jordan_wielandt_counts_singular_values() {
+        // [[0, B], [B^T, 0]] with B a scrambled diagonal of known singular values, several of them
+        // zero: eigenvalues are +-sigma_i, so #eig in (-c, c) = 2 #(sigma_i < c).
+        let k = 60;
+        let mut state = 7u64;
+        let sigma: Vec<f64> =
+            (0..k).map(|i| if i % 7 == 0 { 0.0 } else { 10f64.powf(-12.0 * xorshift(&mut state)) }).collect();
+        let mut perm: Vec<usize> = (0..k).collect();
+        for i in (1..k).rev() {
+            perm.swap(i, (xorshift(&mut state) * (i + 1) as f64) as usize % (i + 1));
+        }
+        // B[i, perm[i]] = sigma_i; the augmented unknowns are (x (k), y (k)).
+        let e: Vec<(usize, usize, f64)> =
+            (0..k).filter(|&i| sigma[i] != 0.0).map(|i| (k + perm[i], i, sigma[i])).collect();
+        let counter = InertiaCounter::new(SymmetricLower::from_lower_entries(2 * k, e).unwrap()).unwrap();
+        for c in [1e-13, 3e-9, 1e-4, 0.5] {
+            let hi = counter.count_below(c).unwrap();
+            let lo = counter.count_below(-c).unwrap();
+            assert!(hi.backward_error < 1e-15 && lo.backward_error < 1e-15);
+            let below = sigma.iter().filter(|&&s| s < c).count();
+            assert_eq!(hi.below() - lo.below(), 2 * below, "cut {c}");
+        }
+    }
+
+    #[test]
+    fn random_symmetric_counts_match_dense_eigenvalues() {
+        let mut state = 99u64;
+        for trial in 0..20 {
+            let n = 5 + trial * 3;
+            let mut a = Mat::<f64>::zeros(n, n);
+            for c in 0..n {
+                for r in c..n {
+                    if r == c || xorshift(&mut state) < 0.2 {
+                        let v = xorshift(&mut state) * 2.0 - 1.0;
+                        a[(r, c)] = v;
+                        a[(c, r)] = v;
+                    }
+                }
+            }
+            let eig = a.self_adjoint_eigenvalues(Side::Lower).unwrap();
+            let counter = InertiaCounter::new(from_dense(&a)).unwrap();
+            for shift in [-0.7, -0.1, 0.0, 0.05, 0.3, 1.1] {
+                if eig.iter().any(|&l| (l - shift).abs() < 1e-8) {
+                    continue;
+                }
+                let c = counter.count_below(shift).unwrap();
+                assert!(c.backward_error < 1e-10 * (1.0 + c.max_l), "{c:?}");
+                assert_eq!(c.below(), eig.iter().filter(|&&l| l < shift).count(), "trial {trial} shift {shift}");
+            }
+        }
+    }
+
+    #[test]
+    fn backward_error_estimate_sees_a_wrong_factor() {
+        // Factor A - 0.5 I but compare with A - (0.5 + 1e-6) I: E = 1e-6 I + (rounding), so the
+        // power iteration must report 1e-6; against the right matrix it reports rounding only.
+        let n = 40;
+        let mut e = Vec::new();
+        for i in 0..n {
+            e.push((i, i, 3.0 + i as f64 / n as f64));
+            if i + 2 < n {
+                e.push((i + 2, i, 1.0));
+            }
+        }
+        let counter = InertiaCounter::new(SymmetricLower::from_lower_entries(n, e).unwrap()).unwrap();
+        assert!(counter.count_below(0.5).unwrap().backward_error < 1e-13);
+        let off = counter.count_checked_against(0.5, 0.5 + 1e-6).unwrap().backward_error;
+        assert!((off - 1e-6).abs() < 1e-9, "{off}");
+    }
+
+    #[test]
+    fn rejects_bad_entries() {
+        assert!(SymmetricLower::from_lower_entries(3, vec![(0, 1, 1.0)]).is_err());
+        assert!(SymmetricLower::from_lower_entries(3, vec![(3, 1, 1.0)]).is_err());
+        assert!(SymmetricLower::from_lower_entries(3, vec![(1, 1, f64::NAN)]).is_err());
+    }
+}
