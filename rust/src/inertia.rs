@@ -26,7 +26,7 @@ use faer::sparse::linalg::cholesky::supernodal::SupernodalIntranodeLbltRef;
 use faer::sparse::linalg::cholesky::{
     factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering,
 };
-use faer::sparse::linalg::SupernodalThreshold;
+use faer::sparse::linalg::{amd, SupernodalThreshold};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Side, Spec};
 use rayon::prelude::*;
@@ -151,15 +151,88 @@ pub struct InertiaCounter {
 }
 
 impl InertiaCounter {
+    /// AMD ordering of the unknowns, faer's supernodes.
     pub fn new(matrix: SymmetricLower) -> Result<Self> {
+        let symbolic = Self::symbolic_with(&matrix, SymmetricOrdering::Amd)?;
+        Ok(InertiaCounter { matrix, symbolic })
+    }
+
+    /// Unknowns in groups (`group_of[i]` < `groups`) kept together: AMD orders the quotient graph
+    /// of the groups, each group's unknowns are numbered consecutively and its diagonal block is
+    /// stored dense (explicit zeros), so a group's columns form one supernode and Bunch-Kaufman
+    /// can pair any two of its unknowns in a 2 x 2 pivot. For a Jordan-Wielandt matrix whose
+    /// groups hold both an agent's unknowns and its equations, that keeps the pairs whose
+    /// coupling is the agent's own block inside one pivot search.
+    pub fn new_grouped(matrix: SymmetricLower, group_of: &[usize], groups: usize) -> Result<Self> {
+        let n = matrix.dim;
+        if group_of.len() != n || group_of.iter().any(|&g| g >= groups) {
+            return Err(BearingError::invalid("every unknown needs a group index below the number of groups"));
+        }
+        // Quotient graph (both triangles, no diagonal), CSC.
+        let mut pairs: Vec<(usize, usize)> = Vec::new();
+        for c in 0..n {
+            for t in matrix.col_ptr[c]..matrix.col_ptr[c + 1] {
+                let (gr, gc) = (group_of[matrix.row_idx[t]], group_of[c]);
+                if gr != gc {
+                    pairs.push((gr, gc));
+                    pairs.push((gc, gr));
+                }
+            }
+        }
+        pairs.par_sort_unstable_by_key(|&(r, c)| (c, r));
+        pairs.dedup();
+        let mut q_ptr = vec![0usize; groups + 1];
+        for &(_, c) in &pairs {
+            q_ptr[c + 1] += 1;
+        }
+        for g in 0..groups {
+            q_ptr[g + 1] += q_ptr[g];
+        }
+        let q_idx: Vec<usize> = pairs.iter().map(|&(r, _)| r).collect();
+        let quotient = SymbolicSparseColMatRef::new_checked(groups, groups, &q_ptr, None, &q_idx);
+        let (mut g_fwd, mut g_inv) = (vec![0usize; groups], vec![0usize; groups]);
+        let mut mem = MemBuffer::try_new(amd::order_scratch::<usize>(groups, q_idx.len()))
+            .map_err(|_| BearingError::numerical("not enough memory for the AMD ordering"))?;
+        amd::order(&mut g_fwd, &mut g_inv, quotient, amd::Control::default(), MemStack::new(&mut mem))
+            .map_err(|e| BearingError::numerical(format!("AMD ordering failed: {e:?}")))?;
+        // Members of each group, in index order.
+        let mut members: Vec<Vec<usize>> = vec![Vec::new(); groups];
+        for (i, &g) in group_of.iter().enumerate() {
+            members[g].push(i);
+        }
+        let fwd: Vec<usize> = g_fwd.iter().flat_map(|&g| members[g].iter().copied()).collect();
+        let mut inv = vec![0usize; n];
+        for (pos, &i) in fwd.iter().enumerate() {
+            inv[i] = pos;
+        }
+        // Dense diagonal blocks: add explicit zeros for every pair inside a group.
+        let mut entries: Vec<(usize, usize, f64)> = Vec::with_capacity(matrix.vals.len());
+        for c in 0..n {
+            for t in matrix.col_ptr[c]..matrix.col_ptr[c + 1] {
+                entries.push((matrix.row_idx[t], c, matrix.vals[t]));
+            }
+        }
+        for m in &members {
+            for (a, &i) in m.iter().enumerate() {
+                for &j in &m[a + 1..] {
+                    entries.push((i.max(j), i.min(j), 0.0));
+                }
+            }
+        }
+        let matrix = SymmetricLower::from_lower_entries(n, entries)?;
+        let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
+        let symbolic = Self::symbolic_with(&matrix, SymmetricOrdering::Custom(perm))?;
+        Ok(InertiaCounter { matrix, symbolic })
+    }
+
+    fn symbolic_with(matrix: &SymmetricLower, ordering: SymmetricOrdering<'_, usize>) -> Result<SymbolicCholesky<usize>> {
         let params = CholeskySymbolicParams {
             // The simplicial variant of faer's intranode LBL^T is an LDL^T without pivoting.
             supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
             ..Default::default()
         };
-        let symbolic = factorize_symbolic_cholesky(matrix.symbolic(), Side::Lower, SymmetricOrdering::Amd, params)
-            .map_err(|e| BearingError::numerical(format!("symbolic sparse factorization failed: {e:?}")))?;
-        Ok(InertiaCounter { matrix, symbolic })
+        factorize_symbolic_cholesky(matrix.symbolic(), Side::Lower, ordering, params)
+            .map_err(|e| BearingError::numerical(format!("symbolic sparse factorization failed: {e:?}")))
     }
 
     pub fn matrix(&self) -> &SymmetricLower {
@@ -233,6 +306,11 @@ impl InertiaCounter {
             dynamic_fwd: &fwd,
         };
         let (inertia, two_by_two_pivots, max_l) = factor.inertia();
+        if std::env::var("BEARINGRS_PROBE").is_ok() {
+            eprintln!("supernodes {:?}", sym.supernode_begin());
+            eprintln!("fill perm {:?} dyn {:?}", self.symbolic.perm().map(|p| p.arrays().0.to_vec()), fwd);
+            eprintln!("subdiag {:?}", subdiag);
+        }
         if inertia.zero > 0 {
             return Err(BearingError::numerical(format!(
                 "A - {shift:.3e} I has {} exactly zero pivots: the shift is an eigenvalue to rounding",

@@ -82,92 +82,100 @@ impl RankDecision {
     }
 }
 
-/// Rank decision from the smallest eigenvalues of a symmetric positive semidefinite Gram matrix
-/// A (dim x dim, e.g. M = R~^T R~), computed by shift-invert Lanczos without a full spectrum.
-/// The sparse analogue of [`RankDecision`], with the same reporting policy, on eigenvalues
-/// normalized by `scale` (an estimate of lambda_max(A)):
-/// - `known_null` exact null vectors (the trivial motions) are deflated, not computed;
-/// - an eigenvalue counts as zero when lambda / scale <= `rtol` (the cut, `tolerance`);
-/// - `ambiguous` when a computed normalized eigenvalue lies in [rtol / 100, rtol * 100], or when
-///   the Lanczos residual bound does not separate the eigenvalues from the cut.
-/// Eigenvalues of a Gram matrix are squared singular values, so `rtol` = 1e-10 here corresponds
-/// to a singular-value cut of 1e-5 * sigma_max: the eigenvalues are resolved only to about
-/// 1e-15 * scale, so much smaller cuts are not meaningful.
+/// Rank of a sparse matrix B (rows x cols) without its singular values: the sparse analogue of
+/// [`RankDecision`], with the same policy (cut `tolerance = rtol * sigma_max`, ambiguity window
+/// [tolerance / 100, tolerance * 100]) decided from eigenvalue *counts*.
+///
+/// The Jordan-Wielandt matrix J = [[0, B^T], [B, 0]] is symmetric with eigenvalues
+/// +-sigma_i (i <= min(rows, cols)) and |rows - cols| zeros, so for c > 0 the number of its
+/// eigenvalues below c is max(rows, cols) + #{sigma_i < c} (Sylvester's law of inertia gives that
+/// number from an LBL^T factorization of J - c I, see `inertia`). B is never squared.
+/// The counts at the two window ends decide:
+/// - equal counts: no singular value in [lower_shift, upper_shift), the rank is unambiguous;
+/// - different counts: some singular value is within a factor 100 of the cut: `ambiguous`, and the
+///   rank is taken from a third count at the cut itself (`below_cut`).
+/// A count is `certified` when the estimated backward error of its factorization is below a tenth
+/// of its shift (then it is the exact count for a shift within 10% of the nominal one); an
+/// uncertified count makes the decision ambiguous.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SpectralDecision {
-    /// Normalized computed eigenvalues lambda_i / scale beyond the deflated ones, ascending.
-    pub eigenvalues: Vec<f64>,
-    /// Lanczos residual bound (normalized) of each computed eigenvalue.
-    pub residual_bounds: Vec<f64>,
-    pub dim: usize,
-    pub known_null: usize,
-    pub scale: f64,
+pub struct InertiaDecision {
+    pub rows: usize,
+    pub cols: usize,
+    /// Lanczos estimate of the largest singular value (a lower bound, accurate to ~1e-6 relative).
+    pub sigma_max: f64,
     pub rank: usize,
     pub rtol: f64,
     pub tolerance: f64,
-    pub smallest_kept: Option<f64>,
-    pub largest_dropped: Option<f64>,
-    pub gap: f64,
+    /// Shifts actually used (tolerance / 100 and tolerance * 100 unless a factorization broke
+    /// down and the shift was moved by a few percent).
+    pub lower_shift: f64,
+    pub upper_shift: f64,
+    /// #{sigma_i < lower_shift} and #{sigma_i < upper_shift} among the min(rows, cols) singular values.
+    pub below_lower: usize,
+    pub below_upper: usize,
+    /// #{sigma_i < tolerance}, counted only when the window counts differ.
+    pub below_cut: Option<usize>,
+    /// Estimated ||E||_2 of each factorization (lower, upper, and cut if counted).
+    pub backward_errors: Vec<f64>,
+    pub certified: bool,
     pub ambiguous: bool,
 }
 
-impl SpectralDecision {
-    /// `eigenvalues` normalized and ascending, all of them computed beyond `known_null`.
-    pub fn from_eigenvalues(
-        eigenvalues: Vec<f64>,
-        residual_bounds: Vec<f64>,
-        dim: usize,
-        known_null: usize,
-        scale: f64,
+impl InertiaDecision {
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_counts(
+        rows: usize,
+        cols: usize,
+        sigma_max: f64,
         rtol: f64,
+        shifts: (f64, f64),
+        below: (usize, usize),
+        below_cut: Option<usize>,
+        backward_errors: Vec<f64>,
+        certified: bool,
     ) -> Result<Self> {
         if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
             return Err(BearingError::invalid(format!("rtol must be in (0, 1); got {rtol}")));
         }
-        if eigenvalues.iter().chain(&residual_bounds).any(|v| !v.is_finite()) || !scale.is_finite() {
-            return Err(BearingError::numerical("the Lanczos iteration returned non-finite eigenvalues"));
+        let k = rows.min(cols);
+        let (below_lower, below_upper) = below;
+        if below_lower > below_upper || below_upper > k || below_cut.is_some_and(|c| c < below_lower || c > below_upper) {
+            return Err(BearingError::numerical(format!(
+                "inconsistent eigenvalue counts {below_lower} <= {below_cut:?} <= {below_upper} <= {k} violated: \
+                 the factorizations are not accurate enough"
+            )));
         }
-        let dropped = eigenvalues.iter().take_while(|&&l| l <= rtol).count();
-        let nullity = known_null + dropped;
-        let rank = dim - nullity.min(dim);
-        let smallest_kept = eigenvalues.get(dropped).copied();
-        let largest_dropped = if dropped > 0 {
-            Some(eigenvalues[dropped - 1].max(0.0))
-        } else if known_null > 0 {
-            Some(0.0)
+        let small = if below_lower == below_upper {
+            below_lower
         } else {
-            None
+            below_cut.ok_or_else(|| BearingError::numerical("window counts differ but no count at the cut was made"))?
         };
-        let gap = match (smallest_kept, largest_dropped) {
-            (Some(k), Some(d)) if d > 0.0 => k / d,
-            _ => f64::INFINITY,
-        };
-        let near_cut = eigenvalues
-            .iter()
-            .any(|&l| l > rtol / AMBIGUITY_FACTOR && l < rtol * AMBIGUITY_FACTOR);
-        // The residual bound must not let any eigenvalue cross the cut.
-        let unresolved = eigenvalues
-            .iter()
-            .zip(&residual_bounds)
-            .any(|(&l, &r)| (l - rtol).abs() <= r);
-        Ok(SpectralDecision {
-            eigenvalues,
-            residual_bounds,
-            dim,
-            known_null,
-            scale,
-            rank,
+        Ok(InertiaDecision {
+            rows,
+            cols,
+            sigma_max,
+            rank: k - small,
             rtol,
-            tolerance: rtol,
-            smallest_kept,
-            largest_dropped,
-            gap,
-            ambiguous: near_cut || unresolved,
+            tolerance: rtol * sigma_max,
+            lower_shift: shifts.0,
+            upper_shift: shifts.1,
+            below_lower,
+            below_upper,
+            below_cut,
+            backward_errors,
+            certified,
+            ambiguous: below_lower != below_upper || !certified,
         })
     }
 
+    /// A zero matrix (sigma_max = 0): rank 0, nothing near a cut.
+    pub fn zero(rows: usize, cols: usize, rtol: f64) -> Result<Self> {
+        let k = rows.min(cols);
+        Self::from_counts(rows, cols, 0.0, rtol, (0.0, 0.0), (k, k), None, vec![], true)
+    }
+
     pub fn nullity(&self) -> usize {
-        self.dim - self.rank
+        self.cols - self.rank
     }
 }
 
@@ -245,6 +253,28 @@ mod tests {
         assert_eq!((dec.rank, null.ncols()), (0, 4));
         let (dec, null) = null_space(Mat::<f64>::zeros(2, 2).as_ref(), DEFAULT_RTOL).unwrap();
         assert_eq!((dec.rank, null.ncols(), dec.ambiguous), (0, 2, false));
+    }
+
+    #[test]
+    fn inertia_decision_from_counts() {
+        // 5 x 3 matrix, window counts equal: rank 3 - 1, unambiguous.
+        let d = InertiaDecision::from_counts(5, 3, 2.0, 1e-10, (2e-12, 2e-8), (1, 1), None, vec![0.0; 2], true).unwrap();
+        assert_eq!((d.rank, d.nullity(), d.ambiguous), (2, 1, false));
+        assert!((d.tolerance - 2e-10).abs() < 1e-25);
+        // Wide 2 x 4: two structural null vectors on top of the counted one.
+        let d = InertiaDecision::from_counts(2, 4, 1.0, 1e-10, (1e-12, 1e-8), (1, 1), None, vec![], true).unwrap();
+        assert_eq!((d.rank, d.nullity()), (1, 3));
+        // Counts differ: ambiguous, rank from the cut count.
+        let d = InertiaDecision::from_counts(4, 4, 1.0, 1e-10, (1e-12, 1e-8), (1, 2), Some(2), vec![], true).unwrap();
+        assert_eq!((d.rank, d.ambiguous), (2, true));
+        // Uncertified counts are ambiguous even when equal.
+        let d = InertiaDecision::from_counts(4, 4, 1.0, 1e-10, (1e-12, 1e-8), (0, 0), None, vec![], false).unwrap();
+        assert!(d.ambiguous);
+        // Non-monotone counts are a numerical error, not a rank.
+        assert!(InertiaDecision::from_counts(4, 4, 1.0, 1e-10, (1e-12, 1e-8), (2, 1), None, vec![], true).is_err());
+        assert!(InertiaDecision::from_counts(4, 4, 1.0, 1e-10, (1e-12, 1e-8), (1, 2), None, vec![], true).is_err());
+        let z = InertiaDecision::zero(3, 6, 1e-10).unwrap();
+        assert_eq!((z.rank, z.nullity(), z.ambiguous), (0, 6, false));
     }
 
     #[test]
