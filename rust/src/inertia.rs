@@ -306,11 +306,6 @@ impl InertiaCounter {
             dynamic_fwd: &fwd,
         };
         let (inertia, two_by_two_pivots, max_l) = factor.inertia();
-        if std::env::var("BEARINGRS_PROBE").is_ok() {
-            eprintln!("supernodes {:?}", sym.supernode_begin());
-            eprintln!("fill perm {:?} dyn {:?}", self.symbolic.perm().map(|p| p.arrays().0.to_vec()), fwd);
-            eprintln!("subdiag {:?}", subdiag);
-        }
         if inertia.zero > 0 {
             return Err(BearingError::numerical(format!(
                 "A - {shift:.3e} I has {} exactly zero pivots: the shift is an eigenvalue to rounding",

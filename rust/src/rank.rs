@@ -82,32 +82,42 @@ impl RankDecision {
     }
 }
 
-/// Rank of a sparse matrix B (rows x cols) without its singular values: the sparse analogue of
-/// [`RankDecision`], with the same policy (cut `tolerance = rtol * sigma_max`, ambiguity window
-/// [tolerance / 100, tolerance * 100]) decided from eigenvalue *counts*.
-///
-/// The Jordan-Wielandt matrix J = [[0, B^T], [B, 0]] is symmetric with eigenvalues
-/// +-sigma_i (i <= min(rows, cols)) and |rows - cols| zeros, so for c > 0 the number of its
-/// eigenvalues below c is max(rows, cols) + #{sigma_i < c} (Sylvester's law of inertia gives that
-/// number from an LBL^T factorization of J - c I, see `inertia`). B is never squared.
-/// The counts at the two window ends decide:
-/// - equal counts: no singular value in [lower_shift, upper_shift), the rank is unambiguous;
-/// - different counts: some singular value is within a factor 100 of the cut: `ambiguous`, and the
-///   rank is taken from a third count at the cut itself (`below_cut`).
-/// A count is `certified` when the estimated backward error of its factorization is below a tenth
-/// of its shift (then it is the exact count for a shift within 10% of the nominal one); an
-/// uncertified count makes the decision ambiguous.
+/// How an [`InertiaDecision`] counted singular values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CountRoute {
+    /// Inertia of G - s^2 I for the Gram matrix G = B^T B (symmetric PSD; its LDL^T needs no
+    /// pivoting and stays accurate down to s^2 ~ 1e-14 lambda_max).
+    Gram,
+    /// Inertia of J(B) - s I for the Jordan-Wielandt matrix J(B) = [[0, B^T], [B, 0]]
+    /// (eigenvalues +-sigma_i and |rows - cols| zeros; B is never squared).
+    JordanWielandt,
+}
+
+/// Rank of a sparse matrix B (rows x cols) from *counts* of its singular values below two
+/// shifts, the sparse analogue of [`RankDecision`]: the cut is `tolerance = rtol * sigma_max`
+/// and the window [tolerance / window, tolerance * window] plays the role of the dense path's
+/// ambiguity window (factor [`AMBIGUITY_FACTOR`] there).
+/// - equal counts at the window ends: no singular value in [lower_shift, upper_shift), the rank
+///   is unambiguous;
+/// - different counts: `below_upper - below_lower` singular values are near the cut: `ambiguous`,
+///   and the rank comes from a third count at the cut itself (`below_cut`);
+/// - every count comes from a symmetric factorization whose backward error is estimated; a count
+///   is trusted only when that error is at most a tenth of the factorization's shift (then it is
+///   the exact count at a shift within 10% of the nominal one, by Weyl's inequality). One
+///   untrusted count makes the decision `ambiguous` with `certified = false`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct InertiaDecision {
+    pub route: CountRoute,
     pub rows: usize,
     pub cols: usize,
-    /// Lanczos estimate of the largest singular value (a lower bound, accurate to ~1e-6 relative).
+    /// Lanczos estimate of the largest singular value (a lower bound, within ~1e-4 relative).
     pub sigma_max: f64,
     pub rank: usize,
     pub rtol: f64,
+    pub window: f64,
     pub tolerance: f64,
-    /// Shifts actually used (tolerance / 100 and tolerance * 100 unless a factorization broke
-    /// down and the shift was moved by a few percent).
+    /// Window ends actually used, in singular-value units (moved by a few percent when a
+    /// factorization broke down or was not accurate enough).
     pub lower_shift: f64,
     pub upper_shift: f64,
     /// #{sigma_i < lower_shift} and #{sigma_i < upper_shift} among the min(rows, cols) singular values.
@@ -115,8 +125,8 @@ pub struct InertiaDecision {
     pub below_upper: usize,
     /// #{sigma_i < tolerance}, counted only when the window counts differ.
     pub below_cut: Option<usize>,
-    /// Estimated ||E||_2 of each factorization (lower, upper, and cut if counted).
-    pub backward_errors: Vec<f64>,
+    /// Estimated backward error / shift of each factorization (lower, upper, then cut if counted).
+    pub backward_error_ratios: Vec<f64>,
     pub certified: bool,
     pub ambiguous: bool,
 }
@@ -124,24 +134,27 @@ pub struct InertiaDecision {
 impl InertiaDecision {
     #[allow(clippy::too_many_arguments)]
     pub fn from_counts(
-        rows: usize,
-        cols: usize,
+        route: CountRoute,
+        (rows, cols): (usize, usize),
         sigma_max: f64,
-        rtol: f64,
+        (rtol, window): (f64, f64),
         shifts: (f64, f64),
         below: (usize, usize),
         below_cut: Option<usize>,
-        backward_errors: Vec<f64>,
+        backward_error_ratios: Vec<f64>,
         certified: bool,
     ) -> Result<Self> {
         if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
             return Err(BearingError::invalid(format!("rtol must be in (0, 1); got {rtol}")));
         }
+        if !(window.is_finite() && window > 1.0) {
+            return Err(BearingError::invalid(format!("window must be a finite factor > 1; got {window}")));
+        }
         let k = rows.min(cols);
         let (below_lower, below_upper) = below;
         if below_lower > below_upper || below_upper > k || below_cut.is_some_and(|c| c < below_lower || c > below_upper) {
             return Err(BearingError::numerical(format!(
-                "inconsistent eigenvalue counts {below_lower} <= {below_cut:?} <= {below_upper} <= {k} violated: \
+                "inconsistent singular value counts (need {below_lower} <= {below_cut:?} <= {below_upper} <= {k}): \
                  the factorizations are not accurate enough"
             )));
         }
@@ -151,27 +164,29 @@ impl InertiaDecision {
             below_cut.ok_or_else(|| BearingError::numerical("window counts differ but no count at the cut was made"))?
         };
         Ok(InertiaDecision {
+            route,
             rows,
             cols,
             sigma_max,
             rank: k - small,
             rtol,
+            window,
             tolerance: rtol * sigma_max,
             lower_shift: shifts.0,
             upper_shift: shifts.1,
             below_lower,
             below_upper,
             below_cut,
-            backward_errors,
+            backward_error_ratios,
             certified,
             ambiguous: below_lower != below_upper || !certified,
         })
     }
 
     /// A zero matrix (sigma_max = 0): rank 0, nothing near a cut.
-    pub fn zero(rows: usize, cols: usize, rtol: f64) -> Result<Self> {
+    pub fn zero(route: CountRoute, rows: usize, cols: usize, rtol: f64, window: f64) -> Result<Self> {
         let k = rows.min(cols);
-        Self::from_counts(rows, cols, 0.0, rtol, (0.0, 0.0), (k, k), None, vec![], true)
+        Self::from_counts(route, (rows, cols), 0.0, (rtol, window), (0.0, 0.0), (k, k), None, vec![], true)
     }
 
     pub fn nullity(&self) -> usize {
@@ -257,23 +272,26 @@ mod tests {
 
     #[test]
     fn inertia_decision_from_counts() {
+        let jw = CountRoute::JordanWielandt;
+        let policy = (1e-6, 10.0);
         // 5 x 3 matrix, window counts equal: rank 3 - 1, unambiguous.
-        let d = InertiaDecision::from_counts(5, 3, 2.0, 1e-10, (2e-12, 2e-8), (1, 1), None, vec![0.0; 2], true).unwrap();
+        let d = InertiaDecision::from_counts(jw, (5, 3), 2.0, policy, (2e-7, 2e-5), (1, 1), None, vec![0.0; 2], true).unwrap();
         assert_eq!((d.rank, d.nullity(), d.ambiguous), (2, 1, false));
-        assert!((d.tolerance - 2e-10).abs() < 1e-25);
+        assert!((d.tolerance - 2e-6).abs() < 1e-20);
         // Wide 2 x 4: two structural null vectors on top of the counted one.
-        let d = InertiaDecision::from_counts(2, 4, 1.0, 1e-10, (1e-12, 1e-8), (1, 1), None, vec![], true).unwrap();
+        let d = InertiaDecision::from_counts(jw, (2, 4), 1.0, policy, (1e-7, 1e-5), (1, 1), None, vec![], true).unwrap();
         assert_eq!((d.rank, d.nullity()), (1, 3));
         // Counts differ: ambiguous, rank from the cut count.
-        let d = InertiaDecision::from_counts(4, 4, 1.0, 1e-10, (1e-12, 1e-8), (1, 2), Some(2), vec![], true).unwrap();
+        let d = InertiaDecision::from_counts(jw, (4, 4), 1.0, policy, (1e-7, 1e-5), (1, 2), Some(2), vec![], true).unwrap();
         assert_eq!((d.rank, d.ambiguous), (2, true));
         // Uncertified counts are ambiguous even when equal.
-        let d = InertiaDecision::from_counts(4, 4, 1.0, 1e-10, (1e-12, 1e-8), (0, 0), None, vec![], false).unwrap();
+        let d = InertiaDecision::from_counts(jw, (4, 4), 1.0, policy, (1e-7, 1e-5), (0, 0), None, vec![], false).unwrap();
         assert!(d.ambiguous);
         // Non-monotone counts are a numerical error, not a rank.
-        assert!(InertiaDecision::from_counts(4, 4, 1.0, 1e-10, (1e-12, 1e-8), (2, 1), None, vec![], true).is_err());
-        assert!(InertiaDecision::from_counts(4, 4, 1.0, 1e-10, (1e-12, 1e-8), (1, 2), None, vec![], true).is_err());
-        let z = InertiaDecision::zero(3, 6, 1e-10).unwrap();
+        assert!(InertiaDecision::from_counts(jw, (4, 4), 1.0, policy, (1e-7, 1e-5), (2, 1), None, vec![], true).is_err());
+        assert!(InertiaDecision::from_counts(jw, (4, 4), 1.0, policy, (1e-7, 1e-5), (1, 2), None, vec![], true).is_err());
+        assert!(InertiaDecision::from_counts(jw, (4, 4), 1.0, (1e-6, 1.0), (1e-7, 1e-5), (0, 0), None, vec![], true).is_err());
+        let z = InertiaDecision::zero(CountRoute::Gram, 3, 6, 1e-6, 10.0).unwrap();
         assert_eq!((z.rank, z.nullity(), z.ambiguous), (0, 6, false));
     }
 
