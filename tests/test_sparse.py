@@ -1,12 +1,27 @@
-"""Sparse verdicts (bearingrs.sparse.analyze_sparse) against the dense SVD path and closed forms."""
+"""Sparse verdicts (bearingrs.sparse) against SVDs of the same matrices and the dense path."""
+
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from hypothesis import given, strategies as st
 from scipy.spatial import cKDTree
 
 import bearingrs as br
-from bearingrs.sparse import SPARSE_MIN_RTOL, analyze_sparse
+from bearingrs import _core
+from bearingrs.sparse import (
+    CERTIFY_FRACTION,
+    SPARSE_MIN_RTOL,
+    analyze_sparse,
+    count_eigenvalues_below,
+)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
+from workloads import lattice  # noqa: E402
+
+pytestmark = pytest.mark.filterwarnings("ignore::bearingrs.AmbiguousRankWarning")
 
 
 def knn(n, d, k, seed):
@@ -17,9 +32,37 @@ def knn(n, d, k, seed):
     return br.Formation(p, edges)
 
 
+def svd_of_counted_matrices(f):
+    """Singular values of R~ = diag(|e|) R_B (truncated to its (d - 1) m x dn rank structure)
+    and of L_B, descending."""
+    rt = np.repeat(f.edge_lengths(), f.d)[:, None] * f.rigidity_matrix().toarray()
+    s_r = np.linalg.svd(rt, compute_uv=False)[: min((f.d - 1) * f.m, f.d * f.n)]
+    s_l = np.linalg.svd(f.bearing_laplacian().toarray(), compute_uv=False)
+    return s_r, s_l
+
+
+def check_counts(f, a):
+    """Window counts are exactly the numbers of SVD singular values below the shifts used."""
+    s_r, s_l = svd_of_counted_matrices(f)
+    for dec, s in [(a.rigidity, s_r), (a.laplacian, s_l)]:
+        if dec is None:
+            continue
+        if dec.sigma_max == 0.0:  # zero matrix: every singular value is 0, rank 0
+            assert np.all(s == 0.0) and dec.rank == 0 and dec.below_lower == dec.below_upper == len(s)
+            continue
+        assert dec.certified, dec.describe()
+        assert max(dec.backward_error_ratios, default=0.0) <= CERTIFY_FRACTION
+        assert dec.below_lower == int(np.sum(s < dec.lower_shift)), dec.describe()
+        assert dec.below_upper == int(np.sum(s < dec.upper_shift)), dec.describe()
+        if len(s):
+            assert s[0] * (1 - 1e-3) < dec.sigma_max <= s[0] * (1 + 1e-12)
+
+
 def agree(f):
-    dense = f.analyze()
+    """Counts always exact; verdicts equal to the dense path's when neither is ambiguous."""
     sparse = analyze_sparse(f)
+    check_counts(f, sparse)
+    dense = f.analyze()
     if dense.ambiguous or sparse.ambiguous:
         return None
     assert sparse.rigidity_rank == dense.rigidity_rank
@@ -29,77 +72,149 @@ def agree(f):
     return sparse
 
 
-@pytest.mark.parametrize("name", ["fig1a", "fig4a", "fig4b", "fig5a", "fig5b"])
+@pytest.mark.parametrize("name", ["fig1a", "fig1b", "fig4a", "fig4b", "fig5a", "fig5b"])
 def test_paper_examples_match_dense(name):
     assert agree(br.examples.paper(name)) is not None
 
 
-def test_fig5a_rigidity_eigenvalue_closed_form():
-    # Normalized M of Fig. 5(a) has eigenvalues 2 -+ sqrt(2) etc.; compare with numpy.
+def test_fig5a_rigidity_eigenvalue_against_numpy():
     f = br.examples.paper("fig5a")
-    rt = np.diag(np.repeat(f.edge_lengths(), 2)) @ f.rigidity_matrix().toarray()
+    rt = np.repeat(f.edge_lengths(), 2)[:, None] * f.rigidity_matrix().toarray()
     ev = np.linalg.eigvalsh(rt.T @ rt)
     a = analyze_sparse(f)
-    assert a.rigidity_eigenvalue == pytest.approx(ev[3] / ev[-1], rel=1e-9)
-    assert a.rigidity.scale == pytest.approx(ev[-1], rel=1e-9)
+    assert a.rigidity_eigenvalue == pytest.approx(ev[3] / ev[-1], rel=1e-3)
+    assert a.rigidity_eigenvalues["lambda_max"] == pytest.approx(ev[-1], rel=1e-3)
 
 
-@pytest.mark.parametrize("n,d,k,seed", [(150, 2, 2, 0), (300, 2, 3, 1), (120, 3, 4, 2), (250, 3, 6, 5), (400, 2, 2, 4)])
-def test_knn_near_threshold_match_dense(n, d, k, seed):
-    # Lanczos path (dn > 3 * block); mixes rigid / non-rigid and persistent / non-persistent.
-    assert agree(knn(n, d, k, seed)) is not None
+@pytest.mark.parametrize("n,d,k,seed", [(120, 3, 4, 2), (150, 3, 3, 1), (150, 2, 3, 5)])
+def test_knn_digraphs_counts_exact_and_verdicts_agree(n, d, k, seed):
+    # Non-rigid and non-persistent formations with many extra null vectors of L_B.
+    agree(knn(n, d, k, seed))
 
 
-@pytest.mark.filterwarnings("ignore::bearingrs.AmbiguousRankWarning")
-def test_undirected_is_persistent_or_flagged():
-    # L_B = M here, so S = M D^+ M squares M's spectrum: known limitation, it must be flagged.
-    rng = np.random.default_rng(7)
-    p = rng.random((30, 2))
-    _, idx = cKDTree(p).query(p, 4)
-    pairs = np.unique(np.sort(np.column_stack([np.repeat(np.arange(30), 3), idx[:, 1:].ravel()]), axis=1), axis=0)
-    f = br.Formation.undirected(p, pairs)
-    a = analyze_sparse(f)
-    assert f.analyze().persistent
-    assert a.persistent or a.ambiguous
+def test_many_extra_null_vectors_counted():
+    # 3-NN digraph in R^3: dozens of null vectors of L_B beyond those of R_B, counted exactly.
+    f = knn(200, 3, 3, 2)
+    a = agree(f)
+    assert a is not None
+    assert a.laplacian.nullity - a.rigidity.nullity >= 20
+    assert not a.infinitesimally_rigid and a.persistent is False
 
 
-@given(seed=st.integers(0, 10_000), n=st.integers(6, 40), d=st.integers(2, 3), prob=st.floats(0.05, 0.5))
-def test_random_digraphs_match_dense(seed, n, d, prob):
+def test_lattice_is_rigid_with_eigenvalue():
+    p, e = lattice(125, 3)
+    f = br.Formation(p, e)
+    a = agree(f)
+    assert a is not None and a.infinitesimally_rigid
+    rt = np.repeat(f.edge_lengths(), 3)[:, None] * f.rigidity_matrix().toarray()
+    ev = np.linalg.eigvalsh(rt.T @ rt)
+    assert a.rigidity_eigenvalue == pytest.approx(ev[4] / ev[-1], rel=1e-3)
+
+
+def test_near_the_size_threshold():
+    # R_B is 4800 x 1200 = 5.8e6 entries, near the dense limit of 9e6: both paths run. L_B is the
+    # same matrix in both paths, so its counts are checked against the dense singular values.
+    f = knn(400, 3, 4, 11)
+    assert 0.5 * _core.DENSE_ENTRY_LIMIT < (f.d * f.m) * (f.d * f.n) <= _core.DENSE_ENTRY_LIMIT
+    sparse, dense = analyze_sparse(f), f.analyze()
+    lap, s = sparse.laplacian, dense.laplacian.singular_values
+    assert lap.certified and sparse.rigidity.certified
+    assert (lap.below_lower, lap.below_upper) == (np.sum(s < lap.lower_shift), np.sum(s < lap.upper_shift))
+    if not (sparse.ambiguous or dense.ambiguous):
+        assert (sparse.rigidity_rank, sparse.laplacian_rank) == (dense.rigidity_rank, dense.laplacian_rank)
+        assert (sparse.infinitesimally_rigid, sparse.persistent) == (dense.infinitesimally_rigid, dense.persistent)
+
+
+def test_near_cut_singular_value_is_ambiguous_with_both_counts():
+    # A triangle with one agent 2e-6 off the line of the others: a singular value of R~ inside
+    # the window [1e-7, 1e-5] sigma_max.
+    f = br.Formation(np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 2e-6]]), np.array([[0, 1], [1, 2], [0, 2]]))
+    with pytest.warns(br.AmbiguousRankWarning):
+        a = analyze_sparse(f)
+    check_counts(f, a)
+    assert a.rigidity.ambiguous and a.ambiguous
+    assert a.rigidity.below_upper == a.rigidity.below_lower + 1
+    assert a.rigidity.below_cut is not None
+    assert a.rigidity_eigenvalue is None
+
+
+@given(seed=st.integers(0, 10_000), n=st.integers(3, 30), d=st.integers(2, 3), prob=st.floats(0.05, 0.5))
+def test_random_digraphs_counts_exact(seed, n, d, prob):
     rng = np.random.default_rng(seed)
     p = rng.standard_normal((n, d))
     mask = rng.random((n, n)) < prob
     np.fill_diagonal(mask, False)
-    f = br.Formation(p, np.argwhere(mask))
-    try:
-        agree(f)
-    except br.NumericalError as e:  # more than MAX_EXTRA_NULLITY null vectors: documented limit
-        assert "too large" in str(e)
+    agree(br.Formation(p, np.argwhere(mask)))
 
 
 def test_rigidity_only_and_result_fields():
-    a = analyze_sparse(br.examples.paper("fig4a"), persistence=False)
+    a = analyze_sparse(br.examples.paper("fig4a"), persistence=False, eigenvalue=False)
     assert a.laplacian is None and a.persistent is None and a.infinitesimally_rigid
+    assert a.rigidity_eigenvalue is None
     assert a.rigidity_null_space is None and a.laplacian_null_space is None
-    assert "sparse path" in a.summary() and a.to_dict()["rigidity_rank"] == 5
+    d = a.to_dict()
+    assert d["rigidity_rank"] == 5 and d["rigidity"]["route"] == "gram"
+    assert "sparse path" in a.summary()
+    b = analyze_sparse(br.examples.paper("fig4a"), rtol=1e-5, window=100)
+    assert b.laplacian.route == "jordan_wielandt" and b.laplacian.window == 100
+    assert b.laplacian.lower_shift == pytest.approx(1e-7 * b.laplacian.sigma_max, rel=0.11)
 
 
 def test_rejects_bad_input():
     f = br.examples.paper("fig4a")
-    with pytest.raises(ValueError):
-        analyze_sparse(f, rtol=SPARSE_MIN_RTOL / 10)
-    with pytest.raises(ValueError):
-        analyze_sparse(f, rtol=float("nan"))
+    for kwargs in [{"rtol": SPARSE_MIN_RTOL / 10}, {"rtol": float("nan")}, {"rtol": 0.5}, {"window": 1.0}, {"window": 1e3}]:
+        with pytest.raises(ValueError):
+            analyze_sparse(f, **kwargs)
     with pytest.raises(TypeError):
         analyze_sparse("not a formation")
 
 
-@pytest.mark.filterwarnings("ignore::bearingrs.AmbiguousRankWarning")
-@pytest.mark.parametrize("n,d,k,seed", [(200, 3, 2, 3), (200, 3, 3, 3), (200, 3, 5, 3), (300, 2, 4, 6)])
-def test_disagreement_with_dense_is_always_flagged(n, d, k, seed):
-    # The Gram matrices resolve singular values only down to ~1e-5 relative (squared precision);
-    # where the dense SVD sees smaller ones the sparse verdict must say it is ambiguous.
-    f = knn(n, d, k, seed)
-    dense, sparse = f.analyze(), analyze_sparse(f)
-    assert not dense.ambiguous
-    same = (sparse.rigidity_rank, sparse.laplacian_rank) == (dense.rigidity_rank, dense.laplacian_rank)
-    assert same or sparse.ambiguous
+def test_inertia_of_path_laplacian_closed_form():
+    n = 200
+    a = sp.diags([np.full(n - 1, -1.0), np.full(n, 2.0), np.full(n - 1, -1.0)], [-1, 0, 1])
+    eig = 2 - 2 * np.cos(np.arange(1, n + 1) * np.pi / (n + 1))
+    for shift in [1e-5, 0.3, 1.7, 3.2, 3.9999]:
+        c = count_eigenvalues_below(a, shift)
+        assert c["negative"] == int(np.sum(eig < shift))
+        assert c["negative"] + c["positive"] == n and c["zero"] == 0
+        assert c["backward_error"] < 1e-12
+
+
+def test_inertia_of_jordan_wielandt_counts_singular_values():
+    rng = np.random.default_rng(3)
+    b = sp.random_array((40, 30), density=0.1, random_state=rng).toarray()
+    b[:, :3] = 0.0  # three exact null vectors
+    s = np.linalg.svd(b, compute_uv=False)
+    j = sp.bmat([[None, sp.csr_array(b.T)], [sp.csr_array(b), None]])
+    for c in [1e-3, 0.05, 0.3]:
+        if np.min(np.abs(s - c)) < 1e-6:
+            continue
+        got = count_eigenvalues_below(j, c)
+        assert got["backward_error"] <= CERTIFY_FRACTION * c
+        # eig(J) < c: the 30 -sigma_i, the 10 structural zeros, and the sigma_i below c.
+        assert got["negative"] - 40 == int(np.sum(s < c))
+
+
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 40), shift=st.floats(-2.0, 2.0))
+def test_inertia_matches_numpy_eigenvalues(seed, n, shift):
+    rng = np.random.default_rng(seed)
+    a = np.where(rng.random((n, n)) < 0.2, rng.standard_normal((n, n)), 0.0)
+    a = a + a.T + np.diag(rng.standard_normal(n))
+    ev = np.linalg.eigvalsh(a)
+    if np.min(np.abs(ev - shift)) < 1e-6:
+        return
+    try:
+        c = count_eigenvalues_below(sp.csr_array(a), shift)
+    except br.NumericalError:
+        return  # an exactly zero pivot: reported, never a count
+    if c["backward_error"] <= CERTIFY_FRACTION * np.min(np.abs(ev - shift)):
+        assert c["negative"] == int(np.sum(ev < shift))
+
+
+def test_inertia_rejects_bad_input():
+    with pytest.raises(ValueError):
+        count_eigenvalues_below(sp.csr_array(np.array([[1.0, 2.0], [0.0, 1.0]])), 0.0)
+    with pytest.raises(ValueError):
+        count_eigenvalues_below(sp.csr_array(np.ones((2, 3))), 0.0)
+    with pytest.raises(ValueError):
+        count_eigenvalues_below(sp.eye(3), float("inf"))

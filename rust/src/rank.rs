@@ -183,7 +183,8 @@ impl InertiaDecision {
         })
     }
 
-    /// A zero matrix (sigma_max = 0): rank 0, nothing near a cut.
+    /// A zero matrix (sigma_max = 0): rank 0, nothing near a cut; the counts are all
+    /// min(rows, cols) singular values (exactly 0) and the shifts 0.
     pub fn zero(route: CountRoute, rows: usize, cols: usize, rtol: f64, window: f64) -> Result<Self> {
         let k = rows.min(cols);
         Self::from_counts(route, (rows, cols), 0.0, (rtol, window), (0.0, 0.0), (k, k), None, vec![], true)
