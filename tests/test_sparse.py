@@ -111,18 +111,25 @@ def test_lattice_is_rigid_with_eigenvalue():
     assert a.rigidity_eigenvalue == pytest.approx(ev[4] / ev[-1], rel=1e-3)
 
 
-def test_near_the_size_threshold():
+@pytest.mark.parametrize("seed", [11, 12])
+def test_near_the_size_threshold(seed):
     # R_B is 4800 x 1200 = 5.8e6 entries, near the dense limit of 9e6: both paths run. L_B is the
     # same matrix in both paths, so its counts are checked against the dense singular values.
-    f = knn(400, 3, 4, 11)
+    f = knn(400, 3, 4, seed)
     assert 0.5 * _core.DENSE_ENTRY_LIMIT < (f.d * f.m) * (f.d * f.n) <= _core.DENSE_ENTRY_LIMIT
     sparse, dense = analyze_sparse(f), f.analyze()
     lap, s = sparse.laplacian, dense.laplacian.singular_values
-    assert lap.certified and sparse.rigidity.certified
+    assert lap.certified and sparse.rigidity.certified and not dense.ambiguous
     assert (lap.below_lower, lap.below_upper) == (np.sum(s < lap.lower_shift), np.sum(s < lap.upper_shift))
-    if not (sparse.ambiguous or dense.ambiguous):
+    if seed == 11:
+        # Three singular values of L_B lie in [1e-7, 1e-5] sigma_max: flagged, with both counts;
+        # the dense nullity (cut 1e-10) lies between them.
+        assert sparse.ambiguous and lap.below_upper - lap.below_lower == 3
+        assert lap.below_lower <= dense.laplacian.nullity <= lap.below_upper
+    else:
+        assert not sparse.ambiguous
         assert (sparse.rigidity_rank, sparse.laplacian_rank) == (dense.rigidity_rank, dense.laplacian_rank)
-        assert (sparse.infinitesimally_rigid, sparse.persistent) == (dense.infinitesimally_rigid, dense.persistent)
+        assert (sparse.infinitesimally_rigid, sparse.persistent) == (True, False)
 
 
 def test_near_cut_singular_value_is_ambiguous_with_both_counts():
