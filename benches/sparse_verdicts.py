@@ -1,78 +1,142 @@
-"""Timing: bearingrs sparse verdicts vs the best scipy route, k-nearest-neighbour formations in R^3.
+"""Timing: bearingrs sparse verdicts (counts by inertia) vs the best scipy route, in R^3.
 
-scipy route (per Gram matrix A = M or S, assembled by scipy.sparse products, same deflation):
-  eigsh(A, k, sigma=-tau, which="LM") shift-invert (SuperLU with COLAMD ordering inside eigsh;
-  a negative shift keeps A + tau I positive definite), k = d + 1 + extra + 3.
-Families: "directed" kNN digraphs (k = 4; they are NOT persistent: L_B has many extra null
-vectors, so only the rigidity verdict is timed for them) and "undirected" (the kNN pairs made
-symmetric, where L_B = M and both verdicts are timed).
+    python benches/sparse_verdicts.py [--families knn4,lattice] [--scipy-cap 2000] [n ...]
+        (default n: 10000 50000 100000; build with `maturin develop --release` first)
 
-    python benches/sparse_verdicts.py [n ...]      (default 10000 50000 100000)
+Families (benches/workloads.py): "knn4" (each agent measures its 4 nearest neighbours: not
+persistent, L_B has thousands of extra null vectors at these sizes) and "lattice" (triangulated
+cubic lattice, infinitesimally rigid).
+
+bearingrs: `analyze_sparse` with eigenvalue=False (verdicts: LDL^T counts of M - s^2 I and
+LBL^T counts of J(L_B) - s I, two factorizations each) and, separately, with the rigidity
+eigenvalue (+ Cholesky of M + tau I and block Lanczos) when rigid.
+
+scipy route, the strongest we know without CHOLMOD: eigsh shift-invert with an explicit
+OPinv = SuperLU factorization with the symmetric MMD_AT_PLUS_A ordering (a fill-reducing
+ordering for symmetric patterns, 7-25x faster than eigsh's default COLAMD here):
+  - rigidity: the k smallest eigenvalues of M (sigma = -tau, M + tau I definite), k = nullity + 4;
+  - persistence: the k eigenvalues of J(L_B) nearest a small shift c (the +-sigma_i), k =
+    2 nullity(L_B) + 8, since J has two eigenvalues +-sigma per singular value.
+scipy cannot count without computing every eigenvalue it counts: k must exceed the nullity, which
+it does not know (we hand it ours, favouring scipy). Above --scipy-cap wanted eigenvalues the scipy
+run is skipped as infeasible (ARPACK with k in the hundreds needs k vectors of length 2dn and
+O(k^2 dn) work per restart: at n = 1e4, k = 348 took 200 s) and reported as such.
 """
 
+from __future__ import annotations
+
+import argparse
 import sys
 import time
+import warnings
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
-from scipy.spatial import cKDTree
 
-import bearingrs as br
-from bearingrs.sparse import analyze_sparse
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-
-def knn_formation(n, d=3, k=4, seed=0, undirected=False):
-    rng = np.random.default_rng(seed)
-    p = rng.random((n, d))
-    _, idx = cKDTree(p).query(p, k + 1)
-    edges = np.column_stack([np.repeat(np.arange(n), k), idx[:, 1:].ravel()])
-    if undirected:
-        pairs = np.unique(np.sort(edges, axis=1), axis=0)
-        return br.Formation.undirected(p, pairs)
-    return br.Formation(p, edges)
+import bearingrs as br  # noqa: E402
+from bearingrs.sparse import analyze_sparse  # noqa: E402
+from workloads import workload  # noqa: E402
 
 
-def scipy_rigidity(f, rtol=1e-10, nev=8):
-    """Smallest eigenvalues of M = R~^T R~ by eigsh shift-invert; returns (rank, lambda_(d+2)/lambda_max)."""
-    r = f.rigidity_matrix() .tocsr()
-    lengths = np.repeat(f.edge_lengths(), f.d)
-    rt = sp.diags(lengths) @ r  # R~ = diag(|e|) R_B
+def formation(family: str, n: int) -> br.Formation:
+    kind = {"knn4": "knn4", "lattice": "lattice"}[family]
+    p, e, undirected = workload(kind, n, 3)
+    return br.Formation.undirected(p, e) if undirected else br.Formation(p, e)
+
+
+def shift_invert(a: sp.csc_array, shift: float) -> sla.LinearOperator:
+    lu = sla.splu(
+        (a - shift * sp.eye_array(a.shape[0], format="csc")).tocsc(),
+        permc_spec="MMD_AT_PLUS_A",
+        diag_pivot_thresh=0.0,
+        options={"SymmetricMode": True},
+    )
+    return sla.LinearOperator(a.shape, matvec=lu.solve, dtype=float)
+
+
+def scipy_rigidity(f: br.Formation, nullity: int, rtol: float):
+    """rank R_B from the smallest eigenvalues of M = R~^T R~ (same cut as ours: sigma(R~) < rtol sigma_max)."""
+    rt = sp.diags_array(np.repeat(f.edge_lengths(), f.d)) @ f.rigidity_matrix()
     m = (rt.T @ rt).tocsc()
-    lmax = sla.eigsh(m, k=1, which="LA", return_eigenvectors=False, tol=1e-3)[0]
-    tau = rtol * lmax
-    vals = sla.eigsh(m, k=nev, sigma=-tau, which="LM", return_eigenvectors=False)
-    vals = np.sort(vals) / lmax
-    nullity = int(np.sum(vals <= rtol))
-    return f.d * f.n - nullity, vals[nullity] if nullity < len(vals) else None
+    lmax = sla.eigsh(m, k=1, which="LA", return_eigenvectors=False, tol=1e-4)[0]
+    tau = 1e-10 * lmax
+    k = nullity + 4
+    vals = sla.eigsh(m, k=k, sigma=-tau, which="LM", OPinv=shift_invert(m, -tau), return_eigenvectors=False)
+    sig = np.sqrt(np.clip(np.sort(vals), 0.0, None) / lmax)
+    return f.d * f.n - int(np.sum(sig < rtol))
 
 
-def fmt(x):
-    return "-" if x is None else f"{x:.4e}"
+def scipy_persistence(f: br.Formation, nullity: int, rtol: float):
+    """rank L_B from the eigenvalues of J(L_B) nearest a small shift (the +-sigma_i(L_B))."""
+    lb = f.bearing_laplacian().tocsc()
+    j = sp.block_array([[None, lb.T], [lb, None]], format="csc")
+    smax = sla.svds(lb, k=1, return_singular_vectors=False, tol=1e-4)[0]
+    c = rtol * smax
+    k = 2 * nullity + 8
+    vals = sla.eigsh(j, k=k, sigma=c, which="LM", OPinv=shift_invert(j, c), return_eigenvectors=False)
+    return f.d * f.n - int(np.sum(np.abs(vals) < c)) // 2
 
 
-def main(sizes):
-    print(f"{'family':>10} {'n':>7} {'bearingrs s':>12} {'scipy s':>9} {'ratio':>6}  verdicts (bearingrs / scipy)")
-    for n in sizes:
-        for family in ("directed", "undirected"):
-            f = knn_formation(n, undirected=family == "undirected")
-            persistence = family == "undirected"
-            t0 = time.perf_counter()
-            a = analyze_sparse(f, persistence=persistence)
-            t_ours = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            rank, eig = scipy_rigidity(f)
-            if persistence:
-                # L_B = M for undirected formations: scipy needs one more eigsh for S (= M here).
-                scipy_rigidity(f)
-            t_scipy = time.perf_counter() - t0
+def timed(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("sizes", nargs="*", type=int, default=[10_000, 50_000, 100_000])
+    ap.add_argument("--families", default="knn4,lattice")
+    ap.add_argument("--scipy-cap", type=int, default=500, help="largest k handed to eigsh")
+    args = ap.parse_args()
+    warnings.simplefilter("ignore", br.AmbiguousRankWarning)
+    print(
+        f"{'family':>8} {'n':>7} {'ours s':>7} {'+eig s':>7} {'scipy R s':>9} {'scipy L s':>9}  "
+        "verdicts / counts / evidence",
+        flush=True,
+    )
+    for n in args.sizes:
+        for family in args.families.split(","):
+            f = formation(family, n)
+            _, t_rig = timed(lambda: analyze_sparse(f, persistence=False, eigenvalue=False))
+            a, t_ours = timed(lambda: analyze_sparse(f, eigenvalue=False))
+            print(f"  [{family} n={f.n}: ours rigidity only {t_rig:.2f} s, both verdicts {t_ours:.2f} s]", flush=True)
+            t_eig = None
+            if a.infinitesimally_rigid and not a.rigidity.ambiguous:
+                b, t_eig = timed(lambda: analyze_sparse(f))
+            rtol = a.rigidity.rtol
+            out = []
+            k_r = a.rigidity.nullity + 4
+            if k_r <= args.scipy_cap:
+                rank_r, t_r = timed(lambda: scipy_rigidity(f, a.rigidity.nullity, rtol))
+                out.append(f"scipy rank R_B {rank_r}")
+            else:
+                t_r = None
+                out.append(f"scipy R_B skipped (k = {k_r})")
+            k_l = 2 * a.laplacian.nullity + 8
+            if k_l <= args.scipy_cap:
+                rank_l, t_l = timed(lambda: scipy_persistence(f, a.laplacian.nullity, rtol))
+                out.append(f"scipy rank L_B {rank_l}")
+            else:
+                t_l = None
+                out.append(f"scipy L_B infeasible (k = {k_l} > cap)")
+            fmt = lambda t: "-" if t is None else f"{t:.2f}"  # noqa: E731
+            r, lap = a.rigidity, a.laplacian
             print(
-                f"{family:>10} {n:>7} {t_ours:>12.2f} {t_scipy:>9.2f} {t_scipy / t_ours:>6.1f}  "
-                f"rank R_B {a.rigidity_rank}/{rank}, lambda {fmt(a.rigidity_eigenvalue)}/{fmt(eig)}, "
-                f"rigid {a.infinitesimally_rigid}, persistent {a.persistent}",
+                f"{family:>8} {f.n:>7} {t_ours:>7.2f} {fmt(t_eig):>7} {fmt(t_r):>9} {fmt(t_l):>9}  "
+                f"rigid {a.infinitesimally_rigid}, persistent {a.persistent}, ambiguous {a.ambiguous}; "
+                f"null R_B {r.below_lower}/{r.below_upper}, null L_B {lap.below_lower}/{lap.below_upper}; "
+                f"max bw/shift {max(r.backward_error_ratios.max(), lap.backward_error_ratios.max()):.1e}; "
+                f"L entries {a.max_factor_entries:.2e}; "
+                + (f"lambda_(d+2)/lambda_max {b.rigidity_eigenvalue:.3e}; " if t_eig is not None else "")
+                + "; ".join(out),
                 flush=True,
             )
 
 
 if __name__ == "__main__":
-    main([int(x) for x in sys.argv[1:]] or [10000, 50000, 100000])
+    main()

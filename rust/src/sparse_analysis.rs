@@ -11,7 +11,8 @@
 //!   matrix, symmetric PSD) has Null(M) = Null(R_B) and eigenvalues sigma_i(R~)^2; the number of
 //!   singular values of R~ below s is the number of eigenvalues of M below s^2, from the LDL^T of
 //!   M - s^2 I. That factorization needs no pivoting (measured element growth of L ~ 4 at every
-//!   shift) and its counts are certified down to s^2 ~ 1e-14 lambda_max.
+//!   shift); its backward error is ~1e-15 lambda_max at n = 1e4 and grows with n, so the
+//!   default lower shift s^2 = 1e-14 lambda_max is at the edge of certification there.
 //! - Persistence: L_B is square and non-symmetric and is never squared. Its singular values are
 //!   the positive eigenvalues of the Jordan-Wielandt matrix J(L_B) = [[0, L_B^T], [L_B, 0]];
 //!   #{sigma_i(L_B) < s} = #{eig J < s} - dn, from the LBL^T of J - s I.
