@@ -45,10 +45,25 @@ SPARSE_DEFAULT_RTOL: float = _core.SPARSE_DEFAULT_RTOL
 SPARSE_DEFAULT_WINDOW: float = _core.SPARSE_DEFAULT_WINDOW
 SPARSE_MIN_RTOL: float = _core.SPARSE_MIN_RTOL
 CERTIFY_FRACTION: float = _core.CERTIFY_FRACTION
-#: method="auto" uses the sparse path only when dn exceeds this, i.e. when the dense path would
-#: refuse (dn^2 > DENSE_ENTRY_LIMIT = 9e6): the dense SVD resolves singular values to ~1e-16,
-#: the sparse counts only to ~1e-7 sigma_max, so dense is preferred wherever it runs.
+#: dn above which L_B alone exceeds the dense limit (kept for callers; `dense_path_fits` also
+#: accounts for R_B, which is d m x d n and usually hits the limit first).
 SPARSE_DIM_THRESHOLD: int = int(_core.DENSE_ENTRY_LIMIT ** 0.5)
+
+
+def dense_path_fits(formation) -> bool:
+    """Whether `Formation.analyze()` (dense SVDs of R_B, dm x dn, and L_B, dn x dn) stays within
+    DENSE_ENTRY_LIMIT entries. A method="auto" should prefer dense whenever this holds: the dense
+    SVD resolves singular values to ~1e-16 sigma_max, the sparse counts only to ~1e-7.
+
+    >>> import bearingrs as br
+    >>> from bearingrs.sparse import dense_path_fits
+    >>> dense_path_fits(br.examples.paper("fig4a"))
+    True
+    """
+    core = getattr(formation, "_core", formation)
+    dn = core.d * core.n
+    return max(core.d * core.m, dn) * dn <= _core.DENSE_ENTRY_LIMIT
+
 
 
 @dataclass(frozen=True)
