@@ -5,7 +5,7 @@ import importlib
 
 import pytest
 
-MODULES = ["bearingrs", "bearingrs.formation", "bearingrs.examples", "bearingrs.reference", "bearingrs.generic"]
+MODULES = ["bearingrs", "bearingrs.formation", "bearingrs.examples", "bearingrs.reference", "bearingrs.generic", "bearingrs.simulation", "bearingrs.sparse"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -130,4 +130,4 @@ def test_too_large_for_the_dense_path_is_a_clear_error():
     f = br.Formation(p, [(i, i + 1) for i in range(n - 1)])
     assert f.bearing_laplacian().shape == (2 * n, 2 * n)  # the sparse matrices are fine
     with pytest.raises(br.FormationError, match="dense path's limit"):
-        f.analyze()
+        f.analyze(method="dense")

@@ -10,11 +10,21 @@ numpy implementation used as a test oracle.
 (True, True)
 """
 
-from . import examples, generic, reference
+from . import examples, generic, plot, reference, sparse
 from ._core import AMBIGUITY_FACTOR, DEFAULT_RTOL, FormationError, NumericalError
 from .analysis import AmbiguousRankWarning, Analysis, RankDecision
 from .formation import Formation
 from .generic import generic_rigidity, is_generically_rigid, random_rank_mod_p, rigid_components
+from .simulation import (
+    FinalFormation,
+    NoFinalFormationError,
+    SimulationDiverged,
+    SimulationInterrupted,
+    Trajectory,
+    final_formation,
+    simulate,
+)
+from .sparse import analyze_sparse
 
 __all__ = [
     "AMBIGUITY_FACTOR",
@@ -25,7 +35,17 @@ __all__ = [
     "FormationError",
     "NumericalError",
     "RankDecision",
+    "FinalFormation",
+    "NoFinalFormationError",
+    "SimulationDiverged",
+    "SimulationInterrupted",
+    "Trajectory",
+    "analyze_sparse",
     "examples",
+    "final_formation",
+    "plot",
+    "simulate",
+    "sparse",
     "generic",
     "generic_rigidity",
     "is_generically_rigid",

@@ -44,3 +44,49 @@ MAX_COORDINATE_BOUND: int
 def is_generically_rigid(n: int, edges: npt.NDArray[np.int64], d: int) -> bool: ...
 def generic_rigidity(n: int, edges: npt.NDArray[np.int64], d: int) -> dict[str, Any]: ...
 def random_rank_mod_p(n: int, edges: npt.NDArray[np.int64], d: int, seed: int, bound: int) -> dict[str, Any]: ...
+
+RK4_HALF_DISK_RADIUS: float
+DEFAULT_SIM_RTOL: float
+DEFAULT_SEMISIMPLE_TOL: float
+DEFAULT_REAL_PART_RTOL: float
+
+class Simulator:
+    def __init__(
+        self,
+        target: CoreFormation,
+        p0: npt.NDArray[np.float64],
+        t_end: float,
+        dt: float | None = None,
+        rtol: float = ...,
+        record_every: int = 1,
+        record_positions: bool = True,
+        control_tol: float | None = None,
+    ) -> None: ...
+    def advance(self, max_steps: int, max_seconds: float | None = None) -> bool: ...
+    def record_current(self) -> None: ...
+    step: int
+    total_steps: int
+    time: float
+    finished: bool
+    stop_reason: str | None
+    def step_info(self) -> dict[str, Any]: ...
+    def state(self) -> npt.NDArray[np.float64]: ...
+    def records(self) -> dict[str, Any]: ...
+
+def laplacian_bounds(target: CoreFormation) -> dict[str, float]: ...
+def choose_rk4_step(target: CoreFormation, t_end: float, dt: float | None = None, rtol: float = ...) -> dict[str, Any]: ...
+def apply_bearing_laplacian(target: CoreFormation, x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]: ...
+def bearing_error(target: CoreFormation, p: npt.NDArray[np.float64]) -> float: ...
+def final_formation(
+    target: CoreFormation,
+    p0: npt.NDArray[np.float64],
+    rank_rtol: float = ...,
+    semisimple_tol: float = ...,
+    real_part_rtol: float = ...,
+) -> dict[str, Any]: ...
+
+SPARSE_DEFAULT_RTOL: float
+SPARSE_MIN_RTOL: float
+MAX_EXTRA_NULLITY: int
+
+def analyze_sparse(formation: CoreFormation, rtol: float | None = None, persistence: bool = True) -> dict[str, Any]: ...

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import warnings
@@ -10,6 +11,7 @@ from pathlib import Path
 
 from . import examples
 from .analysis import AmbiguousRankWarning
+from .cli_simulate import add_paper_out_argument, add_simulate_parser
 from .formation import Formation, FormationError
 
 
@@ -58,10 +60,22 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def _write_figures(args) -> None:
+    from .cli_simulate import write_paper_figures_for_cli
+
+    if args.json:  # keep stdout pure JSON
+        with contextlib.redirect_stdout(sys.stderr):
+            write_paper_figures_for_cli(args.out)
+    else:
+        write_paper_figures_for_cli(args.out)
+
+
 def _cmd_paper(args) -> int:
     rows = paper_rows(args.rtol)
     if args.json:
         print(json.dumps(rows, indent=2))
+        if args.out is not None:
+            _write_figures(args)
         return 0
     print("Zhao & Zelazo, CDC 2015: the paper's formations (agents 0-based in the API, 1-based in the paper)")
     print(format_table(rows))
@@ -69,6 +83,9 @@ def _cmd_paper(args) -> int:
           f"{rows[0]['rigidity']['rtol']:g}; 'min gap' = smallest kept / largest dropped singular value")
     for r in rows:
         print(f"  {r['formation']}: {r['description']}")
+    if args.out is not None:
+        print()
+        _write_figures(args)
     return 0
 
 
@@ -178,11 +195,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--rtol", type=float, default=None, help="relative rank tolerance (default 1e-10)")
     p.set_defaults(handler=_cmd_paper)
+    add_paper_out_argument(p)
     a = sub.add_parser("analyze", help="analyse a formation JSON file (positions, edges, optional directed)")
     a.add_argument("file")
     a.add_argument("--json", action="store_true", help="machine-readable output")
     a.add_argument("--rtol", type=float, default=None, help="relative rank tolerance (default 1e-10)")
     a.set_defaults(handler=_cmd_analyze)
+    add_simulate_parser(sub)
     g = sub.add_parser("generic", help="generic (combinatorial) bearing rigidity of a graph: pebble game + modular rank")
     g.add_argument("file", help='JSON with "edges" and "n" (or a "positions" list)')
     g.add_argument("--d", type=int, default=None, help="dimension (default: from positions, else 2)")

@@ -175,9 +175,15 @@ class Formation:
         return bool(np.all(errors <= rtol * scale))
 
     # --- analysis ---------------------------------------------------------------------------
-    def analyze(self, rtol: float | None = None) -> Analysis:
-        """Ranks and null spaces of R_B and L_B by dense SVD, with the verdicts of Theorem 2
-        (infinitesimal bearing rigidity) and Definition 3 (bearing persistence).
+    def analyze(self, rtol: float | None = None, method: str = "auto"):
+        """Ranks and null spaces of R_B and L_B with the verdicts of Theorem 2 (infinitesimal
+        bearing rigidity) and Definition 3 (bearing persistence).
+
+        `method="dense"` uses SVDs of R_B and L_B (the reference path: singular values resolved to
+        rounding level, null-space bases returned). `"sparse"` uses `bearingrs.analyze_sparse`
+        (no dense matrices; eigenvalue-based, no null-space bases; see its documentation for its
+        tolerance and limits). `"auto"` (default) takes the dense path whenever it fits
+        (dn <= `bearingrs.sparse.SPARSE_DIM_THRESHOLD`) and the sparse path above.
 
         `rtol` (default `bearingrs.DEFAULT_RTOL` = 1e-10) sets the cut rtol * sigma_max; the result
         reports the singular values on both sides of the cut and warns (`AmbiguousRankWarning`,
@@ -188,6 +194,12 @@ class Formation:
         >>> a.rigidity_rank, a.laplacian_rank, a.infinitesimally_rigid, a.persistent
         (5, 4, True, False)
         """
+        if method not in ("auto", "dense", "sparse"):
+            raise FormationError(f"method must be 'auto', 'dense' or 'sparse', got {method!r}")
+        from .sparse import SPARSE_DIM_THRESHOLD, analyze_sparse
+
+        if method == "sparse" or (method == "auto" and self.n * self.d > SPARSE_DIM_THRESHOLD):
+            return analyze_sparse(self, rtol)
         raw = self._core.analyze(as_rtol(rtol))
         return Analysis._from_core(self.n, self.d, self.m, raw)
 
@@ -215,6 +227,36 @@ class Formation:
         """
         violations = self.proposition_1_violations(collinear_tol)
         return violations is not None and not violations
+
+    def final_formation(self, p0, **kwargs):
+        """Predicted lim p(t) of the control law pdot = -L_B p (eq. (3)) from p0, without
+        simulating: the oblique projection onto Null(L_B) along Range(L_B), when the zero
+        eigenvalue is semisimple and the rest of the spectrum is in the open right half-plane;
+        otherwise the result says which condition failed. See `bearingrs.final_formation`.
+
+        >>> import bearingrs as br
+        >>> f = br.examples.paper("fig4a")
+        >>> r = f.final_formation(f.positions + [[0.3, 0], [0, 0], [0, 0.2], [0, 0]])
+        >>> r.positions is not None and f.bearing_error(r.positions) < 1e-9
+        True
+        """
+        from .simulation import final_formation
+
+        return final_formation(self, p0, **kwargs)
+
+    def simulate(self, p0, t_end: float, dt: float | None = None, **kwargs):
+        """Integrates the control law (3) towards this formation's bearings from p0 with the Rust
+        RK4 integrator; see `bearingrs.simulate` for the options.
+
+        >>> import bearingrs as br
+        >>> f = br.examples.paper("fig4a")
+        >>> traj = f.simulate(f.positions + 0.2, t_end=1.0)
+        >>> traj.positions.shape[1:], bool(traj.t[0] == 0.0 and traj.t[-1] == 1.0)
+        ((4, 2), True)
+        """
+        from .simulation import simulate
+
+        return simulate(self, p0, t_end, dt, **kwargs)
 
     def generic_rigidity(self) -> dict:
         """Generic bearing rigidity of this formation's graph (positions ignored): the

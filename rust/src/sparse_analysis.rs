@@ -624,7 +624,7 @@ pub fn analyze_sparse_parts(f: &Formation, rtol: f64, with_persistence: bool) ->
     }
     let (n, d) = (f.n(), f.d());
     let rigid_rank = d * n - d - 1;
-    let k = trivial_motions(f, 1e-12)?;
+    let k = trivial_motions(f);
     let m_mat = symmetric_bearing_laplacian(f);
     let mut notes = Vec::new();
     let steps = 40;
