@@ -1,0 +1,1111 @@
+//! Exact certificates for formations with rational coordinates: ranks of R_B and L_B over Q
+//! (Theorem 2, Definition 3), the characteristic polynomial of L_B, and where its roots lie
+//! relative to the imaginary axis (stability of pdot = -L_B p, eq. (3)), with no tolerance.
+//!
+//! # Why rational arithmetic in Rust (num-bigint / num-rational)
+//! - For rational positions every edge direction is a rational vector; scaled by its common
+//!   denominator and divided by the gcd of its entries it becomes a primitive integer vector w
+//!   with P_g = I - w w^T / (w^T w). So |w|^2 R_B's edge blocks and D L_B (D = lcm of the
+//!   |w_k|^2) are integer matrices with the same ranks, and the same eigenvalues up to the
+//!   positive factor D: every question we ask is one about integer matrices.
+//! - The sizes involved are small (the exact path is for certificates, dn <= [`EXACT_MAX_DIM`]),
+//!   where plain fraction-free algorithms are fast: Bareiss elimination for ranks (O(N^3) big-int
+//!   operations, every intermediate an exact minor) and Berkowitz's division-free algorithm for
+//!   the characteristic polynomial (O(N^4)). No modular reconstruction or external C library is
+//!   needed, and the code stays in the Rust core so the explorer can certify its cases inside
+//!   its parallel loop. num-bigint and num-rational were already in the dependency tree (via
+//!   nalgebra), so they add no new crates. Measured: a 16 x 16 L_B (n = 8, d = 2) with integer
+//!   coordinates in [-10, 10] takes a few milliseconds.
+//! - Root location uses exact polynomial arithmetic over Q: a Routh array on q(-s) (q = the
+//!   characteristic polynomial with its zero roots divided out) gives the classical Hurwitz
+//!   certificate and, when non-degenerate, the number of roots with negative real part; a
+//!   complete count that also covers the degenerate cases (roots on the imaginary axis, roots
+//!   symmetric about it) comes from gcd(q(s), q(-s)), the Cauchy index of Re q(iw) / Im q(iw)
+//!   by Sturm–Tarski sequences, and Sturm counts of negative real roots. The two are cross-checked.
+//!
+//! Semisimplicity of the zero eigenvalue is decided as rank(L_B) = rank(L_B^2) over Q.
+
+use crate::error::{BearingError, Result};
+use num_bigint::BigInt;
+use num_integer::Integer;
+use num_rational::BigRational;
+use num_traits::{One, Signed, Zero};
+
+/// Largest matrix dimension dn the exact path accepts. Berkowitz is O(N^4) big-integer products
+/// whose sizes grow with N; at N = 48 a certificate takes seconds, beyond that minutes.
+pub const EXACT_MAX_DIM: usize = 48;
+/// Largest bit length of any coordinate's numerator or denominator (in lowest terms). The
+/// exact binary value of any float with exponent in [-64, 64] fits.
+pub const EXACT_MAX_COORD_BITS: u64 = 128;
+
+// ------------------------------------------------------------------------------------------
+// Integer matrices
+// ------------------------------------------------------------------------------------------
+
+/// Dense integer matrix, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IntMatrix {
+    pub rows: usize,
+    pub cols: usize,
+    pub data: Vec<BigInt>,
+}
+
+impl IntMatrix {
+    pub fn zeros(rows: usize, cols: usize) -> Self {
+        IntMatrix { rows, cols, data: vec![BigInt::zero(); rows * cols] }
+    }
+
+    pub fn from_i64(rows: usize, cols: usize, values: &[i64]) -> Self {
+        assert_eq!(values.len(), rows * cols, "IntMatrix::from_i64: wrong number of values");
+        IntMatrix { rows, cols, data: values.iter().map(|&v| BigInt::from(v)).collect() }
+    }
+
+    pub fn at(&self, r: usize, c: usize) -> &BigInt {
+        &self.data[r * self.cols + c]
+    }
+
+    fn at_mut(&mut self, r: usize, c: usize) -> &mut BigInt {
+        &mut self.data[r * self.cols + c]
+    }
+
+    pub fn mul(&self, other: &IntMatrix) -> IntMatrix {
+        assert_eq!(self.cols, other.rows, "IntMatrix::mul: shapes do not match");
+        let mut out = IntMatrix::zeros(self.rows, other.cols);
+        for r in 0..self.rows {
+            for k in 0..self.cols {
+                let a = self.at(r, k);
+                if a.is_zero() {
+                    continue;
+                }
+                for c in 0..other.cols {
+                    let b = other.at(k, c);
+                    if !b.is_zero() {
+                        *out.at_mut(r, c) += a * b;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Exact rank by Bareiss fraction-free elimination: every intermediate entry is a minor of
+    /// the input, so each division is exact (checked).
+    pub fn rank(&self) -> Result<usize> {
+        let mut a = self.clone();
+        let mut prev = BigInt::one();
+        let mut rank = 0usize;
+        for c in 0..a.cols {
+            if rank == a.rows {
+                break;
+            }
+            let Some(p) = (rank..a.rows).find(|&r| !a.at(r, c).is_zero()) else { continue };
+            if p != rank {
+                for k in 0..a.cols {
+                    a.data.swap(p * a.cols + k, rank * a.cols + k);
+                }
+            }
+            let pivot = a.at(rank, c).clone();
+            for r in rank + 1..a.rows {
+                let factor = a.at(r, c).clone();
+                for k in c + 1..a.cols {
+                    let num = &pivot * a.at(r, k) - &factor * a.at(rank, k);
+                    let (q, rem) = num.div_rem(&prev);
+                    if !rem.is_zero() {
+                        return Err(BearingError::numerical("Bareiss elimination: inexact division (internal error)"));
+                    }
+                    *a.at_mut(r, k) = q;
+                }
+                *a.at_mut(r, c) = BigInt::zero();
+            }
+            prev = pivot;
+            rank += 1;
+        }
+        Ok(rank)
+    }
+
+    /// Characteristic polynomial det(x I - A), coefficients lowest degree first (monic), by
+    /// Berkowitz's division-free algorithm.
+    pub fn charpoly(&self) -> Vec<BigInt> {
+        assert_eq!(self.rows, self.cols, "charpoly of a non-square matrix");
+        let n = self.rows;
+        if n == 0 {
+            return vec![BigInt::one()];
+        }
+        // Highest degree first while iterating: start from the trailing 1 x 1 block.
+        let mut poly = vec![BigInt::one(), -self.at(n - 1, n - 1).clone()];
+        for k in (0..n - 1).rev() {
+            let s = n - k - 1; // size of the trailing block A1
+            // Toeplitz column: 1, -a, -R C, -R A1 C, ..., -R A1^{s-1} C.
+            let mut col = Vec::with_capacity(s + 2);
+            col.push(BigInt::one());
+            col.push(-self.at(k, k).clone());
+            let mut v: Vec<BigInt> = (k + 1..n).map(|r| self.at(r, k).clone()).collect();
+            for t in 0..s {
+                let rc: BigInt = (0..s).map(|c| self.at(k, k + 1 + c) * &v[c]).sum();
+                col.push(-rc);
+                if t + 1 < s {
+                    v = (0..s)
+                        .map(|r| (0..s).map(|c| self.at(k + 1 + r, k + 1 + c) * &v[c]).sum())
+                        .collect();
+                }
+            }
+            let mut next = vec![BigInt::zero(); s + 2];
+            for (i, out) in next.iter_mut().enumerate() {
+                for j in 0..=i.min(s) {
+                    if !col[i - j].is_zero() && !poly[j].is_zero() {
+                        *out += &col[i - j] * &poly[j];
+                    }
+                }
+            }
+            poly = next;
+        }
+        poly.reverse();
+        poly
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// Polynomials over Q
+// ------------------------------------------------------------------------------------------
+
+/// A polynomial over Q, coefficients lowest degree first, no trailing zeros (zero = empty).
+#[derive(Debug, Clone, PartialEq)]
+pub struct QPoly(Vec<BigRational>);
+
+fn q(v: i64) -> BigRational {
+    BigRational::from_integer(BigInt::from(v))
+}
+
+fn sign(x: &BigRational) -> i32 {
+    if x.is_positive() {
+        1
+    } else if x.is_negative() {
+        -1
+    } else {
+        0
+    }
+}
+
+impl QPoly {
+    pub fn new(mut coeffs: Vec<BigRational>) -> Self {
+        while coeffs.last().is_some_and(|c| c.is_zero()) {
+            coeffs.pop();
+        }
+        QPoly(coeffs)
+    }
+    pub fn from_i64(coeffs: &[i64]) -> Self {
+        QPoly::new(coeffs.iter().map(|&c| q(c)).collect())
+    }
+    pub fn from_bigint(coeffs: &[BigInt]) -> Self {
+        QPoly::new(coeffs.iter().map(|c| BigRational::from_integer(c.clone())).collect())
+    }
+    pub fn coeffs(&self) -> &[BigRational] {
+        &self.0
+    }
+    pub fn is_zero(&self) -> bool {
+        self.0.is_empty()
+    }
+    /// Degree; 0 for the zero polynomial too (callers check `is_zero` where it matters).
+    pub fn degree(&self) -> usize {
+        self.0.len().saturating_sub(1)
+    }
+    fn lead(&self) -> &BigRational {
+        self.0.last().expect("leading coefficient of the zero polynomial")
+    }
+    fn scale(&self, c: &BigRational) -> Self {
+        QPoly::new(self.0.iter().map(|a| a * c).collect())
+    }
+    fn monic(&self) -> Self {
+        if self.is_zero() {
+            return self.clone();
+        }
+        let inv = self.lead().recip();
+        self.scale(&inv)
+    }
+    fn sub(&self, other: &QPoly) -> Self {
+        let len = self.0.len().max(other.0.len());
+        let zero = BigRational::zero();
+        QPoly::new((0..len).map(|k| self.0.get(k).unwrap_or(&zero) - other.0.get(k).unwrap_or(&zero)).collect())
+    }
+    /// Quotient and remainder of Euclidean division by a nonzero `b`.
+    pub fn div_rem(&self, b: &QPoly) -> (QPoly, QPoly) {
+        assert!(!b.is_zero(), "polynomial division by zero");
+        let mut r = self.0.clone();
+        let db = b.degree();
+        if self.is_zero() || self.degree() < db {
+            return (QPoly(vec![]), self.clone());
+        }
+        let inv = b.lead().recip();
+        let mut quot = vec![BigRational::zero(); self.degree() - db + 1];
+        for k in (0..quot.len()).rev() {
+            let c = &r[k + db] * &inv;
+            if !c.is_zero() {
+                for (t, bt) in b.0.iter().enumerate() {
+                    r[k + t] -= &c * bt;
+                }
+            }
+            quot[k] = c;
+        }
+        r.truncate(db);
+        (QPoly::new(quot), QPoly::new(r))
+    }
+    /// Monic greatest common divisor (the zero polynomial only if both are zero).
+    pub fn gcd(&self, other: &QPoly) -> QPoly {
+        let (mut a, mut b) = (self.monic(), other.monic());
+        while !b.is_zero() {
+            let r = a.div_rem(&b).1.monic();
+            a = b;
+            b = r;
+        }
+        a
+    }
+    pub fn derivative(&self) -> QPoly {
+        QPoly::new(self.0.iter().enumerate().skip(1).map(|(k, c)| c * q(k as i64)).collect())
+    }
+    /// f(-s).
+    pub fn reflect(&self) -> QPoly {
+        QPoly::new(self.0.iter().enumerate().map(|(k, c)| if k % 2 == 1 { -c } else { c.clone() }).collect())
+    }
+    /// Exact value at a rational point.
+    pub fn eval(&self, x: &BigRational) -> BigRational {
+        self.0.iter().rev().fold(BigRational::zero(), |acc, c| acc * x + c)
+    }
+    fn sign_at_pos_inf(&self) -> i32 {
+        if self.is_zero() { 0 } else { sign(self.lead()) }
+    }
+    fn sign_at_neg_inf(&self) -> i32 {
+        let s = self.sign_at_pos_inf();
+        if self.degree() % 2 == 1 { -s } else { s }
+    }
+    fn sign_at_zero(&self) -> i32 {
+        self.0.first().map_or(0, sign)
+    }
+    /// Number of roots at zero (the power of x that divides f); f must be nonzero.
+    pub fn zero_root_multiplicity(&self) -> usize {
+        self.0.iter().take_while(|c| c.is_zero()).count()
+    }
+    /// f / x^k for k = the multiplicity of the root 0.
+    pub fn without_zero_roots(&self) -> QPoly {
+        QPoly(self.0[self.zero_root_multiplicity()..].to_vec())
+    }
+}
+
+/// Signed remainder (Sturm–Tarski) sequence p, q, -rem(p, q), ..., each term rescaled by a
+/// positive constant (which leaves every sign, hence every count, unchanged) to curb growth.
+fn signed_remainder_sequence(p: &QPoly, second: &QPoly) -> Vec<QPoly> {
+    let normalise = |f: QPoly| if f.is_zero() { f } else { let c = f.lead().abs().recip(); f.scale(&c) };
+    let mut seq = vec![normalise(p.clone())];
+    if second.is_zero() {
+        return seq;
+    }
+    seq.push(normalise(second.clone()));
+    loop {
+        let n = seq.len();
+        let r = seq[n - 2].div_rem(&seq[n - 1]).1;
+        if r.is_zero() {
+            return seq;
+        }
+        seq.push(normalise(r.scale(&q(-1))));
+    }
+}
+
+fn variations(signs: impl Iterator<Item = i32>) -> usize {
+    let nonzero: Vec<i32> = signs.filter(|&s| s != 0).collect();
+    nonzero.windows(2).filter(|w| w[0] != w[1]).count()
+}
+
+/// Cauchy index of num/den over the whole real line: (jumps -inf -> +inf) - (jumps +inf -> -inf)
+/// at the real poles, by the Sturm–Tarski theorem Ind(num/den) = V(-inf) - V(+inf) of the
+/// signed remainder sequence of (den, num).
+pub fn cauchy_index(num: &QPoly, den: &QPoly) -> i64 {
+    let seq = signed_remainder_sequence(den, num);
+    variations(seq.iter().map(QPoly::sign_at_neg_inf)) as i64 - variations(seq.iter().map(QPoly::sign_at_pos_inf)) as i64
+}
+
+/// Distinct real roots of a nonzero f in (-inf, 0), by Sturm's theorem (f(0) must be nonzero).
+pub fn negative_real_roots(f: &QPoly) -> usize {
+    assert!(!f.is_zero() && f.sign_at_zero() != 0, "negative_real_roots needs f(0) != 0");
+    let seq = signed_remainder_sequence(f, &f.derivative());
+    variations(seq.iter().map(QPoly::sign_at_neg_inf)) - variations(seq.iter().map(QPoly::sign_at_zero))
+}
+
+/// Distinct real roots of a nonzero f, by Sturm's theorem.
+pub fn real_roots(f: &QPoly) -> usize {
+    let seq = signed_remainder_sequence(f, &f.derivative());
+    variations(seq.iter().map(QPoly::sign_at_neg_inf)) - variations(seq.iter().map(QPoly::sign_at_pos_inf))
+}
+
+/// Square-free decomposition (Yun): f = c * prod a_i^i with a_i square-free, pairwise coprime.
+/// Returns (a_i, i) for the non-constant a_i.
+pub fn squarefree_decomposition(f: &QPoly) -> Vec<(QPoly, usize)> {
+    let f = f.monic();
+    let mut out = Vec::new();
+    if f.degree() == 0 {
+        return out;
+    }
+    let df = f.derivative();
+    let a0 = f.gcd(&df);
+    let mut b = f.div_rem(&a0).0;
+    let mut c = df.div_rem(&a0).0;
+    let mut d = c.sub(&b.derivative());
+    let mut i = 1;
+    while b.degree() > 0 {
+        let a = b.gcd(&d);
+        b = b.div_rem(&a).0;
+        c = d.div_rem(&a).0;
+        d = c.sub(&b.derivative());
+        if a.degree() > 0 {
+            out.push((a, i));
+        }
+        i += 1;
+    }
+    out
+}
+
+/// Where the roots of a polynomial lie, counted with multiplicity.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RootLocation {
+    pub degree: usize,
+    /// Roots with negative real part.
+    pub left: usize,
+    /// The root 0.
+    pub zero: usize,
+    /// Nonzero roots on the imaginary axis.
+    pub imaginary: usize,
+    /// Roots with positive real part.
+    pub right: usize,
+}
+
+/// Exact root location of a nonzero polynomial with rational coefficients.
+///
+/// With q = f / x^k (k = multiplicity of 0) and g = gcd(q(s), q(-s)): q = g f1, where f1 has no
+/// root on the imaginary axis, and g is even (g(s) = h(s^2), its roots symmetric under s -> -s).
+/// For f1, n_left - n_right follows from the argument principle along the imaginary axis: with
+/// A(w) + i B(w) = f1(iw), it is Ind(A/B) for odd degree and -Ind(B/A) for even degree. For g,
+/// each negative real root u of h gives the imaginary pair +-i sqrt(-u); every other root of g
+/// comes with its mirror image, half left, half right.
+pub fn locate_roots(f: &QPoly) -> Result<RootLocation> {
+    if f.is_zero() {
+        return Err(BearingError::invalid("root location of the zero polynomial"));
+    }
+    let zero = f.zero_root_multiplicity();
+    let qp = f.without_zero_roots();
+    let g = qp.gcd(&qp.reflect());
+    let f1 = qp.div_rem(&g).0;
+    let n1 = f1.degree();
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for (k, c) in f1.coeffs().iter().enumerate() {
+        // i^k: 1, i, -1, -i.
+        let (re, im) = match k % 4 {
+            0 => (c.clone(), BigRational::zero()),
+            1 => (BigRational::zero(), c.clone()),
+            2 => (-c, BigRational::zero()),
+            _ => (BigRational::zero(), -c),
+        };
+        a.push(re);
+        b.push(im);
+    }
+    let (a, b) = (QPoly::new(a), QPoly::new(b));
+    let diff = if n1 == 0 {
+        0
+    } else if n1 % 2 == 1 {
+        cauchy_index(&a, &b)
+    } else {
+        -cauchy_index(&b, &a)
+    };
+    let internal = |what: &str| BearingError::numerical(format!("exact root location: {what} (internal error)"));
+    if (n1 as i64 + diff) % 2 != 0 || diff.unsigned_abs() as usize > n1 {
+        return Err(internal("Cauchy index inconsistent with the degree"));
+    }
+    let left1 = ((n1 as i64 + diff) / 2) as usize;
+    let right1 = n1 - left1;
+    // g(s) = h(s^2).
+    if g.coeffs().iter().enumerate().any(|(k, c)| k % 2 == 1 && !c.is_zero()) {
+        return Err(internal("gcd(q(s), q(-s)) is not even"));
+    }
+    let h = QPoly::new(g.coeffs().iter().step_by(2).cloned().collect());
+    let negative: usize = squarefree_decomposition(&h).iter().map(|(a, i)| i * negative_real_roots(a)).sum();
+    let imaginary = 2 * negative;
+    let symmetric = g.degree() - imaginary;
+    if symmetric % 2 != 0 {
+        return Err(internal("odd number of mirrored roots"));
+    }
+    Ok(RootLocation {
+        degree: f.degree(),
+        left: left1 + symmetric / 2,
+        zero,
+        imaginary,
+        right: right1 + symmetric / 2,
+    })
+}
+
+/// The Routh array's first column for a polynomial r (leading coefficient first).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RouthArray {
+    pub first_column: Vec<BigRational>,
+    /// Row index of the first zero in the first column, if any. Then r is not strictly Hurwitz
+    /// (it has a root with Re >= 0), and the sign-change count is not available.
+    pub degenerate_at: Option<usize>,
+    /// Sign changes in the first column = roots of r with positive real part (non-degenerate only).
+    pub sign_changes: Option<usize>,
+}
+
+impl RouthArray {
+    /// All roots of r in the open left half-plane.
+    pub fn hurwitz(&self) -> bool {
+        self.sign_changes == Some(0)
+    }
+}
+
+/// Routh array of a nonzero polynomial (coefficients lowest degree first).
+pub fn routh_array(r: &QPoly) -> RouthArray {
+    let n = r.degree();
+    let c = r.coeffs();
+    let width = n / 2 + 1;
+    let row = |start: usize| -> Vec<BigRational> {
+        (0..width)
+            .map(|t| if start >= 2 * t { c[start - 2 * t].clone() } else { BigRational::zero() })
+            .collect()
+    };
+    let mut first_column = vec![c[n].clone()];
+    if n == 0 {
+        return RouthArray { first_column, degenerate_at: None, sign_changes: Some(0) };
+    }
+    let mut upper = row(n);
+    let mut lower = row(n - 1);
+    let mut degenerate_at = None;
+    for t in 1..=n {
+        first_column.push(lower[0].clone());
+        if lower[0].is_zero() {
+            degenerate_at = Some(t);
+            break;
+        }
+        if t == n {
+            break;
+        }
+        let next: Vec<BigRational> = (0..width)
+            .map(|i| {
+                let u = upper.get(i + 1).cloned().unwrap_or_else(BigRational::zero);
+                let l = lower.get(i + 1).cloned().unwrap_or_else(BigRational::zero);
+                (&lower[0] * u - &upper[0] * l) / &lower[0]
+            })
+            .collect();
+        upper = lower;
+        lower = next;
+    }
+    let sign_changes = if degenerate_at.is_none() { Some(variations(first_column.iter().map(sign))) } else { None };
+    RouthArray { first_column, degenerate_at, sign_changes }
+}
+
+// ------------------------------------------------------------------------------------------
+// Rational formations
+// ------------------------------------------------------------------------------------------
+
+/// A formation with rational coordinates (row-major n x d) and directed edges, validated like
+/// [`crate::Formation`] but exactly (coincident endpoints are detected without tolerance).
+#[derive(Debug, Clone)]
+pub struct RationalFormation {
+    n: usize,
+    d: usize,
+    positions: Vec<BigRational>,
+    edges: Vec<[usize; 2]>,
+    /// Primitive integer direction w_k of each edge (a positive multiple of p_j - p_i).
+    directions: Vec<Vec<BigInt>>,
+}
+
+impl RationalFormation {
+    pub fn new(positions: Vec<BigRational>, d: usize, edges: &[i64]) -> Result<Self> {
+        if d < 2 {
+            return Err(BearingError::invalid(format!("agents must live in R^d with d >= 2; got d = {d}")));
+        }
+        if positions.len() % d != 0 {
+            return Err(BearingError::invalid(format!("positions has {} values, not a multiple of d = {d}", positions.len())));
+        }
+        let n = positions.len() / d;
+        if n < 2 {
+            return Err(BearingError::invalid(format!("a formation needs at least n = 2 agents; got n = {n}")));
+        }
+        if n * d > EXACT_MAX_DIM {
+            return Err(BearingError::invalid(format!(
+                "exact certificates are limited to dn <= {EXACT_MAX_DIM} (Berkowitz is O((dn)^4) big-integer \
+                 operations); this formation has dn = {}. Use the floating-point analysis instead",
+                n * d
+            )));
+        }
+        for (k, x) in positions.iter().enumerate() {
+            let bits = x.numer().bits().max(x.denom().bits());
+            if bits > EXACT_MAX_COORD_BITS {
+                return Err(BearingError::invalid(format!(
+                    "coordinate {} of agent {} needs {bits} bits (numerator or denominator); exact \
+                     certificates accept at most {EXACT_MAX_COORD_BITS}",
+                    k % d,
+                    k / d
+                )));
+            }
+        }
+        if edges.len() % 2 != 0 {
+            return Err(BearingError::invalid("edges must be pairs (i, j)"));
+        }
+        let mut pairs: Vec<[usize; 2]> = Vec::with_capacity(edges.len() / 2);
+        for (k, e) in edges.chunks(2).enumerate() {
+            let (i, j) = (e[0], e[1]);
+            for agent in [i, j] {
+                if agent < 0 || agent as u64 >= n as u64 {
+                    return Err(BearingError::invalid(format!(
+                        "edge {k} = ({i}, {j}) refers to agent {agent}, outside 0..{n} (0-based)"
+                    )));
+                }
+            }
+            if i == j {
+                return Err(BearingError::invalid(format!("edge {k} = ({i}, {j}) is a self-loop")));
+            }
+            let pair = [i as usize, j as usize];
+            if let Some(first) = pairs.iter().position(|p| *p == pair) {
+                return Err(BearingError::invalid(format!("edges {first} and {k} are both ({i}, {j}): duplicate edges are rejected")));
+            }
+            pairs.push(pair);
+        }
+        let mut directions = Vec::with_capacity(pairs.len());
+        for (k, &[i, j]) in pairs.iter().enumerate() {
+            let e: Vec<BigRational> = (0..d).map(|a| &positions[j * d + a] - &positions[i * d + a]).collect();
+            if e.iter().all(Zero::is_zero) {
+                return Err(BearingError::invalid(format!(
+                    "edge {k} = ({i}, {j}): agents {i} and {j} are at the same point, so the bearing is undefined"
+                )));
+            }
+            let den = e.iter().fold(BigInt::one(), |acc, x| acc.lcm(x.denom()));
+            let ints: Vec<BigInt> = e.iter().map(|x| x.numer() * (&den / x.denom())).collect();
+            let g = ints.iter().fold(BigInt::zero(), |acc, x| acc.gcd(x));
+            directions.push(ints.iter().map(|x| x / &g).collect());
+        }
+        Ok(RationalFormation { n, d, positions, edges: pairs, directions })
+    }
+
+    /// From integer coordinates.
+    pub fn from_integers(positions: &[i64], d: usize, edges: &[i64]) -> Result<Self> {
+        RationalFormation::new(positions.iter().map(|&v| q(v)).collect(), d, edges)
+    }
+
+    /// From decimal numerator / denominator strings (how the Python layer passes Fractions).
+    pub fn parse(numerators: &[String], denominators: &[String], d: usize, edges: &[i64]) -> Result<Self> {
+        if numerators.len() != denominators.len() {
+            return Err(BearingError::invalid("numerators and denominators differ in length"));
+        }
+        let mut positions = Vec::with_capacity(numerators.len());
+        for (k, (a, b)) in numerators.iter().zip(denominators).enumerate() {
+            let parse = |s: &str| {
+                s.trim().parse::<BigInt>().map_err(|_| {
+                    BearingError::invalid(format!("coordinate {k}: {s:?} is not an integer"))
+                })
+            };
+            let (num, den) = (parse(a)?, parse(b)?);
+            if den.is_zero() {
+                return Err(BearingError::invalid(format!("coordinate {} of agent {}: zero denominator", k % d.max(1), k / d.max(1))));
+            }
+            positions.push(BigRational::new(num, den));
+        }
+        RationalFormation::new(positions, d, edges)
+    }
+
+    pub fn n(&self) -> usize {
+        self.n
+    }
+    pub fn d(&self) -> usize {
+        self.d
+    }
+    pub fn edges(&self) -> &[[usize; 2]] {
+        &self.edges
+    }
+    pub fn positions(&self) -> &[BigRational] {
+        &self.positions
+    }
+    /// Primitive integer direction of edge k (a positive multiple of e_k = p_j - p_i).
+    pub fn direction(&self, k: usize) -> &[BigInt] {
+        &self.directions[k]
+    }
+
+    /// Floating-point coordinates (nearest doubles), for the numerical path.
+    pub fn positions_f64(&self) -> Vec<f64> {
+        use num_traits::ToPrimitive;
+        self.positions.iter().map(|x| x.to_f64().unwrap_or(f64::NAN)).collect()
+    }
+
+    /// |w|^2 P_g = |w|^2 I - w w^T for edge k.
+    fn scaled_projection(&self, k: usize) -> (BigInt, Vec<BigInt>) {
+        let w = &self.directions[k];
+        let d = self.d;
+        let s: BigInt = w.iter().map(|x| x * x).sum();
+        let mut p = vec![BigInt::zero(); d * d];
+        for a in 0..d {
+            for b in 0..d {
+                let mut v = -(&w[a] * &w[b]);
+                if a == b {
+                    v += &s;
+                }
+                p[a * d + b] = v;
+            }
+        }
+        (s, p)
+    }
+
+    /// diag(|w_k|^2 P_k) (H ⊗ I_d): R_B with each edge block scaled by a positive number, hence
+    /// of the same rank (Lemma 1(a)).
+    pub fn rigidity_matrix_scaled(&self) -> IntMatrix {
+        let (d, n) = (self.d, self.n);
+        let mut out = IntMatrix::zeros(d * self.edges.len(), d * n);
+        for (k, &[i, j]) in self.edges.iter().enumerate() {
+            let (_, p) = self.scaled_projection(k);
+            for a in 0..d {
+                for b in 0..d {
+                    *out.at_mut(k * d + a, j * d + b) += &p[a * d + b];
+                    *out.at_mut(k * d + a, i * d + b) -= &p[a * d + b];
+                }
+            }
+        }
+        out
+    }
+
+    /// (D L_B, D) with D = lcm_k |w_k|^2, so D L_B is an integer matrix (eq. (4)).
+    pub fn laplacian_scaled(&self) -> (IntMatrix, BigInt) {
+        let (d, n) = (self.d, self.n);
+        let scaled: Vec<(BigInt, Vec<BigInt>)> = (0..self.edges.len()).map(|k| self.scaled_projection(k)).collect();
+        let lcm = scaled.iter().fold(BigInt::one(), |acc, (s, _)| acc.lcm(s));
+        let mut out = IntMatrix::zeros(d * n, d * n);
+        for (k, &[i, j]) in self.edges.iter().enumerate() {
+            let (s, p) = &scaled[k];
+            let factor = &lcm / s;
+            for a in 0..d {
+                for b in 0..d {
+                    let v = &factor * &p[a * d + b];
+                    *out.at_mut(i * d + a, i * d + b) += &v;
+                    *out.at_mut(i * d + a, j * d + b) -= &v;
+                }
+            }
+        }
+        (out, lcm)
+    }
+
+    /// The exact bearing Laplacian L_B, row-major.
+    pub fn laplacian(&self) -> Vec<BigRational> {
+        let (m, lcm) = self.laplacian_scaled();
+        m.data.into_iter().map(|v| BigRational::new(v, lcm.clone())).collect()
+    }
+
+    /// Proposition 1's hypothesis decided exactly (R^2 only): agents with more than two
+    /// out-edges or with two collinear ones (zero cross product of the integer directions).
+    pub fn proposition_1_violations(&self) -> Option<Vec<usize>> {
+        if self.d != 2 {
+            return None;
+        }
+        let mut out_edges = vec![Vec::new(); self.n];
+        for (k, &[i, _]) in self.edges.iter().enumerate() {
+            out_edges[i].push(k);
+        }
+        Some(
+            (0..self.n)
+                .filter(|&i| match out_edges[i].as_slice() {
+                    [] | [_] => false,
+                    [a, b] => {
+                        let (g, h) = (&self.directions[*a], &self.directions[*b]);
+                        (&g[0] * &h[1] - &g[1] * &h[0]).is_zero()
+                    }
+                    _ => true,
+                })
+                .collect(),
+        )
+    }
+}
+
+/// The exact stability verdict for pdot = -L_B p.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExactVerdict {
+    /// Zero eigenvalue semisimple, every other eigenvalue with positive real part.
+    Stable,
+    /// An eigenvalue with negative real part, or a defective (non-semisimple) zero eigenvalue.
+    Unstable,
+    /// No eigenvalue with negative real part but nonzero eigenvalues on the imaginary axis:
+    /// trajectories keep oscillating and do not converge. Not stable.
+    ImaginaryAxis,
+}
+
+impl ExactVerdict {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ExactVerdict::Stable => "stable",
+            ExactVerdict::Unstable => "unstable",
+            ExactVerdict::ImaginaryAxis => "imaginary_axis",
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct ExactCertificate {
+    /// dn.
+    pub dim: usize,
+    pub rigidity_rank: usize,
+    pub laplacian_rank: usize,
+    pub laplacian_squared_rank: usize,
+    /// dn - d - 1.
+    pub rigid_rank: usize,
+    pub infinitesimally_rigid: bool,
+    pub persistent: bool,
+    /// det(x I - L_B), lowest degree first, monic.
+    pub charpoly: Vec<BigRational>,
+    /// D with D L_B integer; the eigenvalues of D L_B are D times those of L_B.
+    pub scale: BigInt,
+    pub zero_algebraic_multiplicity: usize,
+    pub zero_geometric_multiplicity: usize,
+    pub zero_semisimple: bool,
+    /// Routh array of q(-s), q = charpoly / x^k: Hurwitz iff every nonzero eigenvalue has Re > 0.
+    pub routh: RouthArray,
+    pub roots: RootLocation,
+    /// Distinct real negative eigenvalues (Sturm).
+    pub real_negative_eigenvalues: usize,
+    pub verdict: ExactVerdict,
+    pub reason: String,
+}
+
+/// Ranks over Q only (rigidity and persistence without the characteristic polynomial).
+pub fn exact_ranks(f: &RationalFormation) -> Result<(usize, usize)> {
+    let rb = f.rigidity_matrix_scaled().rank()?;
+    let lb = f.laplacian_scaled().0.rank()?;
+    Ok((rb, lb))
+}
+
+/// Full certificate: ranks, characteristic polynomial, root location, verdict.
+pub fn certify(f: &RationalFormation) -> Result<ExactCertificate> {
+    let (n, d) = (f.n(), f.d());
+    let dim = n * d;
+    let rigid_rank = dim - d - 1;
+    let rigidity_rank = f.rigidity_matrix_scaled().rank()?;
+    let (m, scale) = f.laplacian_scaled();
+    let laplacian_rank = m.rank()?;
+    let laplacian_squared_rank = m.mul(&m).rank()?;
+    let char_m = QPoly::from_bigint(&m.charpoly());
+    // det(xI - L) = D^{-N} det(D x I - D L): coefficient k scales by D^{k - N}.
+    let scale_q = BigRational::from_integer(scale.clone());
+    let mut charpoly = Vec::with_capacity(dim + 1);
+    let mut power = BigRational::one();
+    for k in (0..=dim).rev() {
+        charpoly.push(&char_m.coeffs()[k] / &power);
+        power = &power * &scale_q;
+    }
+    charpoly.reverse();
+    let zero_algebraic_multiplicity = char_m.zero_root_multiplicity();
+    let zero_geometric_multiplicity = dim - laplacian_rank;
+    let zero_semisimple = laplacian_rank == laplacian_squared_rank;
+    if zero_semisimple != (zero_geometric_multiplicity == zero_algebraic_multiplicity) {
+        return Err(BearingError::numerical(
+            "exact certificate: rank(L^2) test and multiplicity count disagree (internal error)",
+        ));
+    }
+    // Root signs are those of D L_B's characteristic polynomial (D > 0): use the integer one.
+    let qpoly = char_m.without_zero_roots();
+    let routh = routh_array(&qpoly.reflect());
+    let roots = locate_roots(&char_m)?;
+    let real_negative_eigenvalues = negative_real_roots(&qpoly);
+    if let Some(v) = routh.sign_changes {
+        if v != roots.left || roots.imaginary != 0 {
+            return Err(BearingError::numerical(format!(
+                "exact certificate: Routh count {v} disagrees with the Cauchy-index count {} (internal error)",
+                roots.left
+            )));
+        }
+    }
+    let (verdict, reason) = if roots.left > 0 {
+        let real = if real_negative_eigenvalues > 0 {
+            format!(", {real_negative_eigenvalues} of them real (Sturm)")
+        } else {
+            String::new()
+        };
+        (ExactVerdict::Unstable, format!("L_B has {} eigenvalue(s) with negative real part{real}", roots.left))
+    } else if !zero_semisimple {
+        (
+            ExactVerdict::Unstable,
+            format!(
+                "the zero eigenvalue is not semisimple: algebraic multiplicity {zero_algebraic_multiplicity} > \
+                 geometric {zero_geometric_multiplicity} (rank L_B = {laplacian_rank} > rank L_B^2 = \
+                 {laplacian_squared_rank}), so p(t) grows polynomially"
+            ),
+        )
+    } else if roots.imaginary > 0 {
+        (
+            ExactVerdict::ImaginaryAxis,
+            format!(
+                "{} nonzero eigenvalue(s) on the imaginary axis (Routh array of q(-s) has a zero in its \
+                 first column: not strictly Hurwitz); no eigenvalue has negative real part",
+                roots.imaginary
+            ),
+        )
+    } else {
+        (
+            ExactVerdict::Stable,
+            format!(
+                "zero eigenvalue semisimple (multiplicity {zero_algebraic_multiplicity}); q(-s) is Hurwitz by \
+                 the Routh array, so the other {} eigenvalues have positive real part",
+                dim - zero_algebraic_multiplicity
+            ),
+        )
+    };
+    Ok(ExactCertificate {
+        dim,
+        rigidity_rank,
+        laplacian_rank,
+        laplacian_squared_rank,
+        rigid_rank,
+        infinitesimally_rigid: rigidity_rank == rigid_rank,
+        persistent: laplacian_rank == rigidity_rank,
+        charpoly,
+        scale,
+        zero_algebraic_multiplicity,
+        zero_geometric_multiplicity,
+        zero_semisimple,
+        routh,
+        roots,
+        real_negative_eigenvalues,
+        verdict,
+        reason,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn poly_from_roots_int(roots: &[i64]) -> QPoly {
+        // prod (x - r)
+        let mut c = vec![BigInt::one()];
+        for &r in roots {
+            let mut next = vec![BigInt::zero(); c.len() + 1];
+            for (k, a) in c.iter().enumerate() {
+                next[k + 1] += a;
+                next[k] -= a * BigInt::from(r);
+            }
+            c = next;
+        }
+        QPoly::from_bigint(&c)
+    }
+
+    fn mul(a: &QPoly, b: &QPoly) -> QPoly {
+        let mut out = vec![BigRational::zero(); a.coeffs().len() + b.coeffs().len() - 1];
+        for (i, x) in a.coeffs().iter().enumerate() {
+            for (j, y) in b.coeffs().iter().enumerate() {
+                out[i + j] += x * y;
+            }
+        }
+        QPoly::new(out)
+    }
+
+    fn loc(left: usize, zero: usize, imaginary: usize, right: usize) -> RootLocation {
+        RootLocation { degree: left + zero + imaginary + right, left, zero, imaginary, right }
+    }
+
+    #[test]
+    fn bareiss_rank_known_matrices() {
+        let a = IntMatrix::from_i64(3, 3, &[1, 2, 3, 2, 4, 6, 1, 0, 1]);
+        assert_eq!(a.rank().unwrap(), 2);
+        assert_eq!(IntMatrix::zeros(3, 4).rank().unwrap(), 0);
+        let id = IntMatrix::from_i64(2, 2, &[1, 0, 0, 1]);
+        assert_eq!(id.rank().unwrap(), 2);
+        // A column without pivot between pivot columns.
+        let b = IntMatrix::from_i64(3, 4, &[0, 2, 5, 1, 0, 4, 10, 3, 0, 6, 15, 7]);
+        assert_eq!(b.rank().unwrap(), 2);
+        // Products of random-ish integer factors: rank = inner dimension.
+        let mut seed = 12345u64;
+        let mut next = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 33) % 21) as i64 - 10
+        };
+        for inner in 1..5 {
+            let u: Vec<i64> = (0..6 * inner).map(|_| next()).collect();
+            let v: Vec<i64> = (0..inner * 7).map(|_| next()).collect();
+            let p = IntMatrix::from_i64(6, inner, &u).mul(&IntMatrix::from_i64(inner, 7, &v));
+            let expected = IntMatrix::from_i64(6, inner, &u).rank().unwrap().min(IntMatrix::from_i64(inner, 7, &v).rank().unwrap());
+            assert!(p.rank().unwrap() <= expected);
+            assert_eq!(p.rank().unwrap(), inner, "generic product has full inner rank");
+        }
+    }
+
+    #[test]
+    fn berkowitz_charpoly_known() {
+        // [[2, 1], [1, 2]]: x^2 - 4x + 3.
+        let a = IntMatrix::from_i64(2, 2, &[2, 1, 1, 2]);
+        assert_eq!(a.charpoly(), vec![3, -4, 1].into_iter().map(BigInt::from).collect::<Vec<_>>());
+        // Companion matrix of x^3 - 6x^2 + 11x - 6 (roots 1, 2, 3).
+        let c = IntMatrix::from_i64(3, 3, &[0, 0, 6, 1, 0, -11, 0, 1, 6]);
+        assert_eq!(c.charpoly(), vec![-6, 11, -6, 1].into_iter().map(BigInt::from).collect::<Vec<_>>());
+        // Nilpotent Jordan block: x^3.
+        let j = IntMatrix::from_i64(3, 3, &[0, 1, 0, 0, 0, 1, 0, 0, 0]);
+        assert_eq!(j.charpoly(), vec![0, 0, 0, 1].into_iter().map(BigInt::from).collect::<Vec<_>>());
+        // Trace and determinant of a 4 x 4 matrix.
+        let m = IntMatrix::from_i64(4, 4, &[3, 1, 4, 1, 5, 9, 2, 6, 5, 3, 5, 8, 9, 7, 9, 3]);
+        let p = m.charpoly();
+        assert_eq!(p[3], BigInt::from(-20)); // -trace
+        assert_eq!(p[0], BigInt::from(98)); // det (even size: + det)
+    }
+
+    #[test]
+    fn polynomial_division_and_gcd() {
+        let a = poly_from_roots_int(&[1, 2, 3]);
+        let b = poly_from_roots_int(&[2, 5]);
+        assert_eq!(a.gcd(&b), poly_from_roots_int(&[2]));
+        let (quot, rem) = a.div_rem(&poly_from_roots_int(&[3]));
+        assert_eq!((quot, rem.is_zero()), (poly_from_roots_int(&[1, 2]), true));
+        assert_eq!(a.reflect(), poly_from_roots_int(&[-1, -2, -3]).scale(&q(-1)));
+    }
+
+    #[test]
+    fn sturm_counts_real_roots() {
+        let f = poly_from_roots_int(&[-3, -1, 2, 2, 5]);
+        assert_eq!(real_roots(&f), 4); // distinct
+        assert_eq!(negative_real_roots(&f), 2);
+        let no_real = QPoly::from_i64(&[1, 0, 1]); // x^2 + 1
+        assert_eq!(real_roots(&no_real), 0);
+    }
+
+    #[test]
+    fn squarefree_decomposition_multiplicities() {
+        let f = mul(&poly_from_roots_int(&[1, 1, 1, -2]), &QPoly::from_i64(&[1, 0, 1]));
+        let mut parts: Vec<(usize, usize)> = squarefree_decomposition(&f).iter().map(|(a, i)| (a.degree(), *i)).collect();
+        parts.sort();
+        assert_eq!(parts, vec![(1, 3), (3, 1)]);
+    }
+
+    #[test]
+    fn cauchy_index_sign_convention() {
+        let x = QPoly::from_i64(&[0, 1]);
+        let one = QPoly::from_i64(&[1]);
+        assert_eq!(cauchy_index(&one, &x), 1); // 1/x jumps -inf -> +inf
+        assert_eq!(cauchy_index(&one.scale(&q(-1)), &x), -1);
+        assert_eq!(cauchy_index(&x, &one), 0);
+    }
+
+    #[test]
+    fn root_location_known_polynomials() {
+        assert_eq!(locate_roots(&poly_from_roots_int(&[-1])).unwrap(), loc(1, 0, 0, 0));
+        assert_eq!(locate_roots(&poly_from_roots_int(&[1])).unwrap(), loc(0, 0, 0, 1));
+        assert_eq!(locate_roots(&poly_from_roots_int(&[-1, -2, 3, 0, 0])).unwrap(), loc(2, 2, 0, 1));
+        // (s^2 + 2s + 5) roots -1 +- 2i; (s^2 - 2s + 5) roots 1 +- 2i.
+        let stable_pair = QPoly::from_i64(&[5, 2, 1]);
+        let unstable_pair = QPoly::from_i64(&[5, -2, 1]);
+        assert_eq!(locate_roots(&stable_pair).unwrap(), loc(2, 0, 0, 0));
+        assert_eq!(locate_roots(&unstable_pair).unwrap(), loc(0, 0, 0, 2));
+        // Mirror pairs and the imaginary axis: (s^2 + 4)^2 (s - 1)(s + 1)(s^2 - 2s + 5)(s^2 + 2s + 5) s.
+        let mut f = mul(&QPoly::from_i64(&[4, 0, 1]), &QPoly::from_i64(&[4, 0, 1]));
+        f = mul(&f, &poly_from_roots_int(&[1, -1, 0]));
+        f = mul(&f, &stable_pair);
+        f = mul(&f, &unstable_pair);
+        assert_eq!(locate_roots(&f).unwrap(), loc(3, 1, 4, 3));
+        // Odd-degree with imaginary pair: (s + 2)(s^2 + 1)
+        let g = mul(&poly_from_roots_int(&[-2]), &QPoly::from_i64(&[1, 0, 1]));
+        assert_eq!(locate_roots(&g).unwrap(), loc(1, 0, 2, 0));
+        // Repeated complex roots: (s^2 - 2s + 5)^2 (s + 3)^3
+        let h = mul(&mul(&unstable_pair, &unstable_pair), &poly_from_roots_int(&[-3, -3, -3]));
+        assert_eq!(locate_roots(&h).unwrap(), loc(3, 0, 0, 4));
+    }
+
+    #[test]
+    fn routh_array_known_cases() {
+        // (s + 1)(s + 2)(s + 3): Hurwitz.
+        let r = routh_array(&poly_from_roots_int(&[-1, -2, -3]));
+        assert!(r.hurwitz() && r.degenerate_at.is_none());
+        // (s - 1)(s + 2)(s^2 + 2s + 5): one RHP root.
+        let f = mul(&poly_from_roots_int(&[1, -2]), &QPoly::from_i64(&[5, 2, 1]));
+        assert_eq!(routh_array(&f).sign_changes, Some(1));
+        // (s^2 - 2s + 5)(s + 1): two RHP roots.
+        let g = mul(&QPoly::from_i64(&[5, -2, 1]), &poly_from_roots_int(&[-1]));
+        assert_eq!(routh_array(&g).sign_changes, Some(2));
+        // (s^2 + 1)(s + 1) = s^3 + s^2 + s + 1: zero row -> degenerate, not strictly Hurwitz.
+        let h = mul(&QPoly::from_i64(&[1, 0, 1]), &poly_from_roots_int(&[-1]));
+        let rh = routh_array(&h);
+        assert_eq!(rh.degenerate_at, Some(2));
+        assert!(!rh.hurwitz());
+        // s^4 + s^3 + 2 s^2 + 2 s + 3: zero first element (not a zero row); 2 RHP roots.
+        let z = QPoly::from_i64(&[3, 2, 2, 1, 1]);
+        assert_eq!(routh_array(&z).degenerate_at, Some(2));
+        assert_eq!(locate_roots(&z).unwrap(), loc(2, 0, 0, 2));
+    }
+
+    fn square_formation(edges: &[i64]) -> RationalFormation {
+        RationalFormation::from_integers(&[-1, 1, 1, 1, 1, -1, -1, -1], 2, edges).unwrap()
+    }
+
+    #[test]
+    fn paper_fig4a_fig5a_exact_ranks() {
+        let c = certify(&square_formation(&[0, 3, 0, 1, 1, 2, 2, 3, 1, 3])).unwrap();
+        assert_eq!((c.rigidity_rank, c.laplacian_rank), (5, 5));
+        assert!(c.infinitesimally_rigid && c.persistent);
+        // Fig. 4(a) is acyclic: eigenvalues of the diagonal blocks, all >= 0.
+        assert_eq!(c.roots.left, 0);
+        assert_eq!(c.verdict, ExactVerdict::Stable);
+        let c5 = certify(&square_formation(&[0, 3, 1, 0, 1, 2, 2, 3, 1, 3])).unwrap();
+        assert_eq!((c5.rigidity_rank, c5.laplacian_rank), (5, 4));
+        assert!(c5.infinitesimally_rigid && !c5.persistent);
+    }
+
+    #[test]
+    fn exact_laplacian_entries_match_float() {
+        let f = RationalFormation::new(
+            vec![q(0), q(0), BigRational::new(1.into(), 3.into()), q(2), q(-1), BigRational::new(5.into(), 7.into())],
+            2,
+            &[0, 1, 1, 2, 2, 0, 0, 2],
+        )
+        .unwrap();
+        let exact = f.laplacian();
+        let ff = crate::Formation::new(f.positions_f64(), 2, &[0, 1, 1, 2, 2, 0, 0, 2]).unwrap();
+        let float = crate::assembly::bearing_laplacian(&ff).to_dense();
+        use num_traits::ToPrimitive;
+        for (a, b) in exact.iter().zip(&float) {
+            assert!((a.to_f64().unwrap() - b).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn charpoly_scaling_gives_laplacian_trace() {
+        // trace L_B = sum over edges of trace P = m (d - 1).
+        let f = square_formation(&[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]);
+        let c = certify(&f).unwrap();
+        assert_eq!(c.charpoly[c.dim - 1], q(-5));
+        assert_eq!(c.charpoly[c.dim], q(1));
+    }
+
+    #[test]
+    fn defective_zero_eigenvalue_is_detected() {
+        // Two agents on a line seeing each other's... a leader (agent 2) measured by 0 and 1 along
+        // the same line, and 0 -> 1: collinear chain; find a defective case by construction:
+        // agent 0 sees 1 and agent 1 sees 0 along the x-axis (a 2-cycle): L = [[P, -P], [-P, P]]
+        // with P = diag(0, 1): eigenvalues 0, 0, 0, 2, semisimple.
+        let f = RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 1, 1, 0]).unwrap();
+        let c = certify(&f).unwrap();
+        assert_eq!((c.zero_algebraic_multiplicity, c.zero_geometric_multiplicity), (3, 3));
+        assert!(c.zero_semisimple && c.verdict == ExactVerdict::Stable);
+        // Matrix-level check of the rank(L^2) criterion on a Jordan block.
+        let j = IntMatrix::from_i64(2, 2, &[0, 1, 0, 0]);
+        assert_eq!((j.rank().unwrap(), j.mul(&j).rank().unwrap()), (1, 0));
+    }
+
+    #[test]
+    fn rejects_bad_rational_input() {
+        let err = |r: Result<RationalFormation>| match r {
+            Err(BearingError::InvalidInput(m)) => m,
+            other => panic!("expected InvalidInput, got {other:?}"),
+        };
+        assert!(err(RationalFormation::from_integers(&[0, 0, 0, 0], 2, &[0, 1])).contains("same point"));
+        assert!(err(RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 2])).contains("agent 2"));
+        assert!(err(RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 1, 0, 1])).contains("duplicate"));
+        assert!(err(RationalFormation::from_integers(&vec![1; 50], 2, &[0, 1])).contains("dn <= 48"));
+        let huge = vec!["1".repeat(60), "0".into(), "1".into(), "0".into()];
+        let ones = vec!["1".to_string(); 4];
+        assert!(err(RationalFormation::parse(&huge, &ones, 2, &[0, 1])).contains("bits"));
+        let zero_den = vec!["1".to_string(), "0".to_string(), "1".to_string(), "1".to_string()];
+        assert!(err(RationalFormation::parse(&ones, &zero_den, 2, &[0, 1])).contains("zero denominator"));
+    }
+
+    #[test]
+    fn exact_proposition_1() {
+        let f = square_formation(&[0, 3, 0, 1, 1, 2, 2, 3, 1, 3]);
+        assert_eq!(f.proposition_1_violations(), Some(vec![]));
+        let collinear = RationalFormation::from_integers(&[0, 0, -1, 0, 2, 0], 2, &[0, 1, 0, 2]).unwrap();
+        assert_eq!(collinear.proposition_1_violations(), Some(vec![0]));
+    }
+}
