@@ -10,6 +10,7 @@ pub mod exact;
 pub mod formation;
 pub mod kernels;
 pub mod rank;
+pub mod stability;
 
 #[cfg(feature = "python")]
 mod python;
