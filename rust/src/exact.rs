@@ -756,7 +756,8 @@ pub struct ExactCertificate {
     pub zero_algebraic_multiplicity: usize,
     pub zero_geometric_multiplicity: usize,
     pub zero_semisimple: bool,
-    /// Routh array of q(-s), q = charpoly / x^k: Hurwitz iff every nonzero eigenvalue has Re > 0.
+    /// Routh array of q(-s), q = charpoly / x^k (k = zero_algebraic_multiplicity): q(-s) is
+    /// Hurwitz iff every nonzero eigenvalue of L_B has Re > 0.
     pub routh: RouthArray,
     pub roots: RootLocation,
     /// Distinct real negative eigenvalues (Sturm).
@@ -799,10 +800,10 @@ pub fn certify(f: &RationalFormation) -> Result<ExactCertificate> {
             "exact certificate: rank(L^2) test and multiplicity count disagree (internal error)",
         ));
     }
-    // Root signs are those of D L_B's characteristic polynomial (D > 0): use the integer one.
-    let qpoly = char_m.without_zero_roots();
+    let char_l = QPoly::new(charpoly.clone());
+    let qpoly = char_l.without_zero_roots();
     let routh = routh_array(&qpoly.reflect());
-    let roots = locate_roots(&char_m)?;
+    let roots = locate_roots(&char_l)?;
     let real_negative_eigenvalues = negative_real_roots(&qpoly);
     if let Some(v) = routh.sign_changes {
         if v != roots.left || roots.imaginary != 0 {

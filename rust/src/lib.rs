@@ -7,6 +7,7 @@ pub mod analysis;
 pub mod assembly;
 pub mod error;
 pub mod exact;
+pub mod explore;
 pub mod formation;
 pub mod kernels;
 pub mod rank;

@@ -6,6 +6,8 @@
 //! - every core call runs inside `py.detach(..)` so other Python threads keep going;
 //! - every error is a `BearingError`, turned into a Python exception by `From` below.
 
+mod stability;
+
 use crate::analysis::{analyze_dense, Analysis};
 use crate::assembly::{bearing_laplacian, incidence, rigidity_matrix, Csr};
 use crate::error::BearingError;
@@ -185,6 +187,7 @@ impl PyFormation {
 #[pymodule(gil_used = false)]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFormation>()?;
+    stability::register(m)?;
     m.add("FormationError", m.py().get_type::<FormationError>())?;
     m.add("NumericalError", m.py().get_type::<NumericalError>())?;
     m.add("DEFAULT_RTOL", DEFAULT_RTOL)?;
