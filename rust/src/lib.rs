@@ -9,9 +9,14 @@ pub mod error;
 pub mod exact;
 pub mod explore;
 pub mod formation;
+pub mod generic;
 pub mod kernels;
 pub mod rank;
+<<<<<<< HEAD
 pub mod stability;
+=======
+pub mod stream;
+>>>>>>> main
 
 #[cfg(feature = "python")]
 mod python;
