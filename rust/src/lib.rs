@@ -12,11 +12,8 @@ pub mod formation;
 pub mod generic;
 pub mod kernels;
 pub mod rank;
-<<<<<<< HEAD
 pub mod stability;
-=======
 pub mod stream;
->>>>>>> main
 
 #[cfg(feature = "python")]
 mod python;
