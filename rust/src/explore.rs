@@ -376,24 +376,3 @@ mod tests {
     }
 }
 
-#[cfg(test)]
-mod search {
-    use super::*;
-    #[test]
-    #[ignore]
-    fn search_for_unstable() {
-        let d: usize = std::env::var("D").ok().and_then(|v| v.parse().ok()).unwrap_or(2);
-        let samples: u64 = std::env::var("S").ok().and_then(|v| v.parse().ok()).unwrap_or(20000);
-        for n in 4..=8 {
-            let cfg = ExploreConfig {
-                n, d, seed: 1, min_out: 1, max_out: 2, require_rigid: true, require_persistent: true,
-                require_proposition_1: d == 2, coord_bound: Some(10), keep: 2,
-                eig_rtol: crate::stability::DEFAULT_EIG_RTOL, rank_rtol: crate::rank::DEFAULT_RTOL,
-            };
-            let t = std::time::Instant::now();
-            let r = explore_chunk(&cfg, 0, samples).unwrap();
-            println!("n={n} acc={} stable={} unstable={} undecided={} worst={:?} t={:?}", r.accepted, r.stable, r.unstable, r.undecided,
-                r.worst.iter().map(|c| c.min_real_part).collect::<Vec<_>>(), t.elapsed());
-        }
-    }
-}

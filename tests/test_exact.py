@@ -1,0 +1,221 @@
+"""Exact certificates (bearingrs.exact) against independent pure-Python Fraction arithmetic,
+the paper's examples, and the floating-point path."""
+
+from __future__ import annotations
+
+import json
+import time
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import bearingrs as br
+from bearingrs import reference
+from bearingrs.exact import EXACT_MAX_DIM, certify, certify_formation, rational_positions
+from bearingrs.stability import stability
+
+DATA = Path(__file__).parent / "data"
+
+
+# --- independent oracle: L_B and its invariants from the definitions, in Fractions --------------
+
+def fraction_laplacian(p, edges):
+    """L_B of eq. (4) with P(e) = I - e e^T / (e^T e), entry by entry in Fractions."""
+    n, d = len(p), len(p[0])
+    L = [[Fraction(0)] * (d * n) for _ in range(d * n)]
+    for i, j in edges:
+        e = [p[j][a] - p[i][a] for a in range(d)]
+        s = sum(x * x for x in e)
+        for a in range(d):
+            for b in range(d):
+                v = (1 if a == b else 0) - e[a] * e[b] / s
+                L[d * i + a][d * i + b] += v
+                L[d * i + a][d * j + b] -= v
+    return L
+
+
+def fraction_rank(rows):
+    a = [list(r) for r in rows]
+    rank, cols = 0, len(a[0]) if a else 0
+    for c in range(cols):
+        piv = next((r for r in range(rank, len(a)) if a[r][c] != 0), None)
+        if piv is None:
+            continue
+        a[rank], a[piv] = a[piv], a[rank]
+        for r in range(len(a)):
+            if r != rank and a[r][c] != 0:
+                f = a[r][c] / a[rank][c]
+                a[r] = [x - f * y for x, y in zip(a[r], a[rank])]
+        rank += 1
+    return rank
+
+
+def faddeev_leverrier(A):
+    """det(xI - A), lowest degree first, by the Faddeev-LeVerrier recursion (exact in Fractions)."""
+    N = len(A)
+    coeffs = [Fraction(0)] * (N + 1)
+    coeffs[N] = Fraction(1)
+    M = [[Fraction(0)] * N for _ in range(N)]
+    for k in range(1, N + 1):
+        # M_k = A M_{k-1} + c_{N-k+1} I
+        AM = [[sum(A[r][t] * M[t][c] for t in range(N)) for c in range(N)] for r in range(N)]
+        M = [[AM[r][c] + (coeffs[N - k + 1] if r == c else 0) for c in range(N)] for r in range(N)]
+        AMk = [[sum(A[r][t] * M[t][c] for t in range(N)) for c in range(N)] for r in range(N)]
+        coeffs[N - k] = -sum(AMk[r][r] for r in range(N)) / k
+    return coeffs
+
+
+def fraction_rigidity_rank(p, edges):
+    n, d = len(p), len(p[0])
+    rows = []
+    for i, j in edges:
+        e = [p[j][a] - p[i][a] for a in range(d)]
+        s = sum(x * x for x in e)
+        for a in range(d):
+            row = [Fraction(0)] * (d * n)
+            for b in range(d):
+                v = (1 if a == b else 0) - e[a] * e[b] / s
+                row[d * j + b] += v
+                row[d * i + b] -= v
+            rows.append(row)
+    return fraction_rank(rows) if rows else 0
+
+
+@st.composite
+def integer_formations(draw, max_n=5, dims=(2, 3)):
+    d = draw(st.sampled_from(dims))
+    n = draw(st.integers(2, min(max_n, EXACT_MAX_DIM // d)))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    p = rng.integers(-6, 7, size=(n, d))
+    while len({tuple(r) for r in p}) < n:
+        p = rng.integers(-6, 7, size=(n, d))
+    pairs = [(i, j) for i in range(n) for j in range(n) if i != j]
+    mask = rng.random(len(pairs)) < draw(st.floats(0.2, 0.8))
+    edges = [e for e, keep in zip(pairs, mask) if keep]
+    return p.tolist(), edges
+
+
+# --- tests -----------------------------------------------------------------------------------
+
+@given(integer_formations())
+def test_charpoly_and_ranks_match_independent_fraction_arithmetic(case):
+    p, edges = case
+    c = certify(p, edges)
+    P = [[Fraction(v) for v in r] for r in p]
+    L = fraction_laplacian(P, edges)
+    assert list(c.charpoly) == faddeev_leverrier(L)
+    assert c.laplacian_rank == fraction_rank(L)
+    L2 = [[sum(L[r][t] * L[t][k] for t in range(len(L))) for k in range(len(L))] for r in range(len(L))]
+    assert c.laplacian_squared_rank == fraction_rank(L2)
+    assert c.rigidity_rank == fraction_rigidity_rank(P, edges)
+    assert c.zero_semisimple == (c.laplacian_rank == c.laplacian_squared_rank)
+    # Root counts add up, zero roots are the trailing zero coefficients.
+    assert c.roots_left + c.roots_zero + c.roots_imaginary + c.roots_right == c.dim
+    assert c.roots_zero == c.zero_algebraic_multiplicity == next(k for k, a in enumerate(c.charpoly) if a != 0)
+
+
+@given(integer_formations(max_n=6))
+def test_exact_and_float_verdicts_agree_on_random_integer_formations(case):
+    p, edges = case
+    f = br.Formation(p, edges)
+    c = certify(p, edges)
+    a = f.analyze()
+    if not a.ambiguous:
+        assert (a.rigidity_rank, a.laplacian_rank) == (c.rigidity_rank, c.laplacian_rank)
+    # numpy oracle: eigenvalues of the reference L_B; a clear sign must match the certificate.
+    eig = np.linalg.eigvals(reference.bearing_laplacian(np.array(p, float), np.array(edges).reshape(-1, 2)))
+    nonzero = eig[np.abs(eig) > 1e-6]
+    if nonzero.size and nonzero.real.min() < -1e-6:
+        assert c.verdict == "unstable" and c.roots_left >= 1
+    if c.roots_left:
+        assert eig.real.min() < 0
+    r = stability(f)
+    if r.stable is True:
+        assert c.verdict == "stable"
+    if r.stable is False:
+        assert c.verdict == "unstable"
+
+
+@pytest.mark.parametrize("name", br.examples.PAPER_FORMATIONS)
+def test_paper_examples_exact_equals_float(name):
+    f = br.examples.paper(name)
+    a = f.analyze()
+    c = certify_formation(f)
+    assert (c.rigidity_rank, c.laplacian_rank) == (a.rigidity_rank, a.laplacian_rank)
+    assert (c.infinitesimally_rigid, c.persistent) == (a.infinitesimally_rigid, a.persistent)
+
+
+def test_paper_fig5b_with_exact_thirds():
+    # Fig. 5(b) has coordinates 1/3 and -7/3: the exact certificate uses them as Fractions.
+    p = [[-1, 1], [Fraction(1, 3), -1], [-1, -1], [Fraction(-7, 3), -1]]
+    c = certify(p, [(0, 3), (0, 1), (2, 1), (2, 3)])
+    assert (c.rigidity_rank, c.laplacian_rank) == (4, 3)
+    assert not c.infinitesimally_rigid and not c.persistent
+    # Agent 2 (index 2) sees 1 and 3 along one line: collinear, one zero eigenvalue of its block.
+    assert c.verdict == "stable" and c.zero_semisimple
+
+
+def test_paper_section_iv_a_closed_form_charpoly_fig4a():
+    # Fig. 4(a) is acyclic: det(xI - L_B) is the product of the diagonal blocks' polynomials:
+    # D_0 = I: (x-1)^2; D_1 = diag(1,0) + P_diag: x^2 - 2x + 1/2; D_2: x(x-1); D_3 = 0: x^2.
+    c = certify([[-1, 1], [1, 1], [1, -1], [-1, -1]], [(0, 3), (0, 1), (1, 2), (2, 3), (1, 3)])
+    expected = np.polynomial.polynomial.polyfromroots([1, 1, 0, 1, 0, 0, 1 - 2**-0.5, 1 + 2**-0.5])
+    assert np.allclose([float(x) for x in c.charpoly], expected, atol=1e-12)
+    assert c.charpoly[:4] == (0, 0, 0, Fraction(-1, 2))  # x^3 (x-1)^3 (x^2 - 2x + 1/2)
+    assert c.verdict == "stable" and c.routh_sign_changes == 0
+
+
+def test_regression_counterexample_is_certified_unstable():
+    data = json.loads((DATA / "unstable_rigid_persistent_prop1.json").read_text())
+    c = certify(data["positions"], data["edges"])
+    assert c.infinitesimally_rigid and c.persistent
+    assert c.verdict == "unstable" and c.roots_left == 1 and c.real_negative_eigenvalues == 1
+    assert list(c.charpoly) == [Fraction(s) for s in data["expected"]["charpoly_low_degree_first"]]
+    # Routh array of q(-s) without degeneracy: exactly one sign change = one eigenvalue with Re < 0.
+    assert c.routh_degenerate_at is None and c.routh_sign_changes == 1
+    # Independent check of the negative real root: q changes sign on a rational interval.
+    q = [x for x in c.charpoly[c.zero_algebraic_multiplicity:]]
+    value = lambda x: sum(a * x**k for k, a in enumerate(q))  # noqa: E731
+    assert value(Fraction(-11, 100)) * value(Fraction(-12, 100)) < 0
+
+
+def test_floats_are_taken_at_their_exact_binary_value():
+    assert rational_positions([[0.1, 2]])[0][0] == Fraction(3602879701896397, 36028797018963968)
+    c = certify([[0.1, 0.0], [1.0, 0.3], [0.0, 1.0]], [(0, 1), (1, 2), (2, 0)])
+    assert c.dim == 6 and c.verdict in {"stable", "unstable", "imaginary_axis"}
+
+
+def test_bad_input_fails_fast_and_clearly():
+    with pytest.raises(br.FormationError, match="dn <= 48"):
+        certify([[k, k * k] for k in range(25)], [(0, 1)])
+    t = time.perf_counter()
+    with pytest.raises(br.FormationError, match="bits"):
+        certify([[Fraction(1, 3**100), 0], [1, 0]], [(0, 1)])
+    assert time.perf_counter() - t < 1.0
+    with pytest.raises(br.FormationError, match="same point"):
+        certify([[0, 0], [0, 0]], [(0, 1)])
+    with pytest.raises(br.FormationError, match="non-finite"):
+        certify([[float("nan"), 0], [1, 0]], [(0, 1)])
+    with pytest.raises(br.FormationError, match="not a rational"):
+        certify([["x", 0], [1, 0]], [(0, 1)])
+    with pytest.raises(br.FormationError, match="booleans"):
+        certify([[True, 0], [1, 0]], [(0, 1)])
+    with pytest.raises(br.FormationError, match="agent 5"):
+        certify([[0, 0], [1, 0]], [(0, 5)])
+    with pytest.raises(br.FormationError, match="rectangular"):
+        certify([[0, 0], [1]], [(0, 1)])
+    f = br.examples.paper("fig4a")
+    with pytest.raises(br.FormationError, match="do not match"):
+        certify_formation(f, positions=[[0, 0], [1, 1], [2, 0], [3, 3]])
+
+
+def test_undirected_certificate_has_real_nonnegative_spectrum():
+    p = [[0, 0], [3, 1], [1, 4], [-2, 2]]
+    c = certify(p, [(0, 1), (1, 2), (2, 3), (3, 0), (0, 2)], undirected=True)
+    # Symmetric PSD L_B: no eigenvalue off the positive real axis except the semisimple zero.
+    assert c.verdict == "stable" and c.roots_left == 0 and c.roots_imaginary == 0
+    assert c.zero_algebraic_multiplicity == c.zero_geometric_multiplicity == 3

@@ -1,0 +1,110 @@
+"""The explorer (bearingrs.explore): determinism, filters, exact re-checks, CLI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import bearingrs as br
+from bearingrs.explore import add_explore_parser, explore, parse_n_range
+from bearingrs.stability import stability
+
+DATA = Path(__file__).parent / "data"
+
+SCRIPT = """
+import json, sys
+from bearingrs.explore import explore
+r = explore(n="4..5", samples=120, seed=11, keep=3, chunk=int(sys.argv[1]))
+print(json.dumps([r.to_dict()["per_n"], [[c.sample for c in s.worst] for s in r.per_n.values()]]))
+"""
+
+
+def run_with_threads(threads: int, chunk: int) -> str:
+    env = {**os.environ, "RAYON_NUM_THREADS": str(threads)}
+    out = subprocess.run([sys.executable, "-c", SCRIPT, str(chunk)], env=env, capture_output=True, text=True,
+                         check=True, timeout=300)
+    return out.stdout
+
+
+def test_deterministic_for_any_thread_count_and_chunking():
+    assert run_with_threads(1, 120) == run_with_threads(2, 17)
+
+
+def test_counts_add_up_and_kept_cases_pass_the_filters():
+    r = explore(n=5, samples=150, seed=2, keep=4, require_proposition_1=True)
+    s = r.per_n[5]
+    assert s.generated == 150 == s.rejected + s.ambiguous + s.accepted
+    assert s.accepted == s.stable + s.unstable + s.undecided
+    assert len(s.worst) == min(4, s.accepted)
+    assert [c.min_real_part for c in s.worst] == sorted(c.min_real_part for c in s.worst)
+    for c in s.worst:
+        f = c.formation()
+        a = f.analyze()
+        assert a.infinitesimally_rigid and a.persistent and f.satisfies_proposition_1()
+        assert all(len([e for e in c.edges if e[0] == i]) in (1, 2) for i in range(c.n))
+        assert (c.positions == c.positions.round()).all() and abs(c.positions).max() <= 10
+        assert stability(f).verdict == c.verdict
+        # The exact re-check agrees with every decided floating-point verdict.
+        assert c.exact is not None and c.exact.infinitesimally_rigid and c.exact.persistent
+        if c.verdict != "undecided":
+            assert (c.verdict == "unstable") == (c.exact.verdict == "unstable")
+    assert s.certified_unstable == sum(c.exact.verdict == "unstable" for c in s.worst)
+
+
+def test_explorer_refinds_the_stored_counterexample():
+    data = json.loads((DATA / "unstable_rigid_persistent_prop1.json").read_text())
+    cfg = data["found_by"]
+    r = br._core.explore_samples(cfg["n"], cfg["d"], cfg["seed"], cfg["min_out"], cfg["max_out"], cfg["require_rigid"],
+                                 cfg["require_persistent"], cfg["require_proposition_1"], cfg["coord_bound"], 1,
+                                 cfg["sample"], 1, True)
+    (case,) = r["worst"]
+    assert case["positions"].astype(int).tolist() == data["positions"]
+    assert [list(e) for e in case["edges"]] == data["edges"]
+    assert case["verdict"] == "unstable" and case["exact"]["verdict"] == "unstable"
+
+
+def test_three_dimensional_and_real_coordinate_searches():
+    r = explore(n=4, d=3, samples=60, seed=5, keep=2)
+    assert r.per_n[4].generated == 60
+    real = explore(n=4, samples=60, seed=5, keep=2, coord_bound=None)
+    assert all(c.exact is None and not c.integer_coordinates for c in real.per_n[4].worst)
+
+
+def test_bad_configuration_is_rejected():
+    with pytest.raises(br.FormationError, match="Proposition 1"):
+        explore(n=4, d=3, require_proposition_1=True)
+    with pytest.raises(br.FormationError, match="min_out"):
+        explore(n=4, min_out=3, max_out=2, samples=5)
+    with pytest.raises(br.FormationError, match="samples"):
+        explore(n=4, samples=0)
+    with pytest.raises(br.FormationError, match="n must"):
+        parse_n_range("4-8")
+    with pytest.raises(br.FormationError, match="integer points"):
+        explore(n=30, coord_bound=1, samples=1, d=2)
+    assert parse_n_range("4..8") == [4, 5, 6, 7, 8]
+
+
+def test_cli_writes_summary_and_loadable_cases(tmp_path, capsys):
+    parser = argparse.ArgumentParser(prog="bearingrs")
+    add_explore_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["explore", "--n", "4..5", "--samples", "80", "--seed", "1", "--keep", "2",
+                              "--prop1", "--out", str(tmp_path), "--no-progress"])
+    assert args.handler(args) == 0
+    out = capsys.readouterr().out
+    assert "unstable" in out and "n=4 worst" in out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary["per_n"]) == {"4", "5"}
+    cases = sorted(tmp_path.glob("n4_worst*.json"))
+    assert cases
+    from bearingrs.cli import load_formation_file
+
+    case = json.loads(cases[0].read_text())
+    f = load_formation_file(str(cases[0]))
+    assert stability(f).verdict == case["float_verdict"]
+    assert case["exact"]["verdict"] in {"stable", "unstable", "imaginary_axis"}
