@@ -52,12 +52,20 @@ pub struct IntMatrix {
 
 impl IntMatrix {
     pub fn zeros(rows: usize, cols: usize) -> Self {
-        IntMatrix { rows, cols, data: vec![BigInt::zero(); rows * cols] }
+        IntMatrix {
+            rows,
+            cols,
+            data: vec![BigInt::zero(); rows * cols],
+        }
     }
 
     pub fn from_i64(rows: usize, cols: usize, values: &[i64]) -> Self {
         assert_eq!(values.len(), rows * cols, "IntMatrix::from_i64: wrong number of values");
-        IntMatrix { rows, cols, data: values.iter().map(|&v| BigInt::from(v)).collect() }
+        IntMatrix {
+            rows,
+            cols,
+            data: values.iter().map(|&v| BigInt::from(v)).collect(),
+        }
     }
 
     pub fn at(&self, r: usize, c: usize) -> &BigInt {
@@ -98,7 +106,9 @@ impl IntMatrix {
             if rank == a.rows {
                 break;
             }
-            let Some(p) = (rank..a.rows).find(|&r| !a.at(r, c).is_zero()) else { continue };
+            let Some(p) = (rank..a.rows).find(|&r| !a.at(r, c).is_zero()) else {
+                continue;
+            };
             if p != rank {
                 for k in 0..a.cols {
                     a.data.swap(p * a.cols + k, rank * a.cols + k);
@@ -111,7 +121,9 @@ impl IntMatrix {
                     let num = &pivot * a.at(r, k) - &factor * a.at(rank, k);
                     let (q, rem) = num.div_rem(&prev);
                     if !rem.is_zero() {
-                        return Err(BearingError::numerical("Bareiss elimination: inexact division (internal error)"));
+                        return Err(BearingError::numerical(
+                            "Bareiss elimination: inexact division (internal error)",
+                        ));
                     }
                     *a.at_mut(r, k) = q;
                 }
@@ -135,7 +147,7 @@ impl IntMatrix {
         let mut poly = vec![BigInt::one(), -self.at(n - 1, n - 1).clone()];
         for k in (0..n - 1).rev() {
             let s = n - k - 1; // size of the trailing block A1
-            // Toeplitz column: 1, -a, -R C, -R A1 C, ..., -R A1^{s-1} C.
+                               // Toeplitz column: 1, -a, -R C, -R A1 C, ..., -R A1^{s-1} C.
             let mut col = Vec::with_capacity(s + 2);
             col.push(BigInt::one());
             col.push(-self.at(k, k).clone());
@@ -225,7 +237,11 @@ impl QPoly {
     fn sub(&self, other: &QPoly) -> Self {
         let len = self.0.len().max(other.0.len());
         let zero = BigRational::zero();
-        QPoly::new((0..len).map(|k| self.0.get(k).unwrap_or(&zero) - other.0.get(k).unwrap_or(&zero)).collect())
+        QPoly::new(
+            (0..len)
+                .map(|k| self.0.get(k).unwrap_or(&zero) - other.0.get(k).unwrap_or(&zero))
+                .collect(),
+        )
     }
     /// Quotient and remainder of Euclidean division by a nonzero `b`.
     pub fn div_rem(&self, b: &QPoly) -> (QPoly, QPoly) {
@@ -260,22 +276,43 @@ impl QPoly {
         a
     }
     pub fn derivative(&self) -> QPoly {
-        QPoly::new(self.0.iter().enumerate().skip(1).map(|(k, c)| c * q(k as i64)).collect())
+        QPoly::new(
+            self.0
+                .iter()
+                .enumerate()
+                .skip(1)
+                .map(|(k, c)| c * q(k as i64))
+                .collect(),
+        )
     }
     /// f(-s).
     pub fn reflect(&self) -> QPoly {
-        QPoly::new(self.0.iter().enumerate().map(|(k, c)| if k % 2 == 1 { -c } else { c.clone() }).collect())
+        QPoly::new(
+            self.0
+                .iter()
+                .enumerate()
+                .map(|(k, c)| if k % 2 == 1 { -c } else { c.clone() })
+                .collect(),
+        )
     }
     /// Exact value at a rational point.
     pub fn eval(&self, x: &BigRational) -> BigRational {
         self.0.iter().rev().fold(BigRational::zero(), |acc, c| acc * x + c)
     }
     fn sign_at_pos_inf(&self) -> i32 {
-        if self.is_zero() { 0 } else { sign(self.lead()) }
+        if self.is_zero() {
+            0
+        } else {
+            sign(self.lead())
+        }
     }
     fn sign_at_neg_inf(&self) -> i32 {
         let s = self.sign_at_pos_inf();
-        if self.degree() % 2 == 1 { -s } else { s }
+        if self.degree() % 2 == 1 {
+            -s
+        } else {
+            s
+        }
     }
     fn sign_at_zero(&self) -> i32 {
         self.0.first().map_or(0, sign)
@@ -293,7 +330,14 @@ impl QPoly {
 /// Signed remainder (Sturm–Tarski) sequence p, q, -rem(p, q), ..., each term rescaled by a
 /// positive constant (which leaves every sign, hence every count, unchanged) to curb growth.
 fn signed_remainder_sequence(p: &QPoly, second: &QPoly) -> Vec<QPoly> {
-    let normalise = |f: QPoly| if f.is_zero() { f } else { let c = f.lead().abs().recip(); f.scale(&c) };
+    let normalise = |f: QPoly| {
+        if f.is_zero() {
+            f
+        } else {
+            let c = f.lead().abs().recip();
+            f.scale(&c)
+        }
+    };
     let mut seq = vec![normalise(p.clone())];
     if second.is_zero() {
         return seq;
@@ -319,12 +363,16 @@ fn variations(signs: impl Iterator<Item = i32>) -> usize {
 /// signed remainder sequence of (den, num).
 pub fn cauchy_index(num: &QPoly, den: &QPoly) -> i64 {
     let seq = signed_remainder_sequence(den, num);
-    variations(seq.iter().map(QPoly::sign_at_neg_inf)) as i64 - variations(seq.iter().map(QPoly::sign_at_pos_inf)) as i64
+    variations(seq.iter().map(QPoly::sign_at_neg_inf)) as i64
+        - variations(seq.iter().map(QPoly::sign_at_pos_inf)) as i64
 }
 
 /// Distinct real roots of a nonzero f in (-inf, 0), by Sturm's theorem (f(0) must be nonzero).
 pub fn negative_real_roots(f: &QPoly) -> usize {
-    assert!(!f.is_zero() && f.sign_at_zero() != 0, "negative_real_roots needs f(0) != 0");
+    assert!(
+        !f.is_zero() && f.sign_at_zero() != 0,
+        "negative_real_roots needs f(0) != 0"
+    );
     let seq = signed_remainder_sequence(f, &f.derivative());
     variations(seq.iter().map(QPoly::sign_at_neg_inf)) - variations(seq.iter().map(QPoly::sign_at_zero))
 }
@@ -424,7 +472,10 @@ pub fn locate_roots(f: &QPoly) -> Result<RootLocation> {
         return Err(internal("gcd(q(s), q(-s)) is not even"));
     }
     let h = QPoly::new(g.coeffs().iter().step_by(2).cloned().collect());
-    let negative: usize = squarefree_decomposition(&h).iter().map(|(a, i)| i * negative_real_roots(a)).sum();
+    let negative: usize = squarefree_decomposition(&h)
+        .iter()
+        .map(|(a, i)| i * negative_real_roots(a))
+        .sum();
     let imaginary = 2 * negative;
     let symmetric = g.degree() - imaginary;
     if symmetric % 2 != 0 {
@@ -464,12 +515,22 @@ pub fn routh_array(r: &QPoly) -> RouthArray {
     let width = n / 2 + 1;
     let row = |start: usize| -> Vec<BigRational> {
         (0..width)
-            .map(|t| if start >= 2 * t { c[start - 2 * t].clone() } else { BigRational::zero() })
+            .map(|t| {
+                if start >= 2 * t {
+                    c[start - 2 * t].clone()
+                } else {
+                    BigRational::zero()
+                }
+            })
             .collect()
     };
     let mut first_column = vec![c[n].clone()];
     if n == 0 {
-        return RouthArray { first_column, degenerate_at: None, sign_changes: Some(0) };
+        return RouthArray {
+            first_column,
+            degenerate_at: None,
+            sign_changes: Some(0),
+        };
     }
     let mut upper = row(n);
     let mut lower = row(n - 1);
@@ -493,8 +554,16 @@ pub fn routh_array(r: &QPoly) -> RouthArray {
         upper = lower;
         lower = next;
     }
-    let sign_changes = if degenerate_at.is_none() { Some(variations(first_column.iter().map(sign))) } else { None };
-    RouthArray { first_column, degenerate_at, sign_changes }
+    let sign_changes = if degenerate_at.is_none() {
+        Some(variations(first_column.iter().map(sign)))
+    } else {
+        None
+    };
+    RouthArray {
+        first_column,
+        degenerate_at,
+        sign_changes,
+    }
 }
 
 // ------------------------------------------------------------------------------------------
@@ -516,14 +585,21 @@ pub struct RationalFormation {
 impl RationalFormation {
     pub fn new(positions: Vec<BigRational>, d: usize, edges: &[i64]) -> Result<Self> {
         if d < 2 {
-            return Err(BearingError::invalid(format!("agents must live in R^d with d >= 2; got d = {d}")));
+            return Err(BearingError::invalid(format!(
+                "agents must live in R^d with d >= 2; got d = {d}"
+            )));
         }
         if positions.len() % d != 0 {
-            return Err(BearingError::invalid(format!("positions has {} values, not a multiple of d = {d}", positions.len())));
+            return Err(BearingError::invalid(format!(
+                "positions has {} values, not a multiple of d = {d}",
+                positions.len()
+            )));
         }
         let n = positions.len() / d;
         if n < 2 {
-            return Err(BearingError::invalid(format!("a formation needs at least n = 2 agents; got n = {n}")));
+            return Err(BearingError::invalid(format!(
+                "a formation needs at least n = 2 agents; got n = {n}"
+            )));
         }
         if n * d > EXACT_MAX_DIM {
             return Err(BearingError::invalid(format!(
@@ -561,7 +637,9 @@ impl RationalFormation {
             }
             let pair = [i as usize, j as usize];
             if let Some(first) = pairs.iter().position(|p| *p == pair) {
-                return Err(BearingError::invalid(format!("edges {first} and {k} are both ({i}, {j}): duplicate edges are rejected")));
+                return Err(BearingError::invalid(format!(
+                    "edges {first} and {k} are both ({i}, {j}): duplicate edges are rejected"
+                )));
             }
             pairs.push(pair);
         }
@@ -578,7 +656,13 @@ impl RationalFormation {
             let g = ints.iter().fold(BigInt::zero(), |acc, x| acc.gcd(x));
             directions.push(ints.iter().map(|x| x / &g).collect());
         }
-        Ok(RationalFormation { n, d, positions, edges: pairs, directions })
+        Ok(RationalFormation {
+            n,
+            d,
+            positions,
+            edges: pairs,
+            directions,
+        })
     }
 
     /// From integer coordinates.
@@ -594,13 +678,17 @@ impl RationalFormation {
         let mut positions = Vec::with_capacity(numerators.len());
         for (k, (a, b)) in numerators.iter().zip(denominators).enumerate() {
             let parse = |s: &str| {
-                s.trim().parse::<BigInt>().map_err(|_| {
-                    BearingError::invalid(format!("coordinate {k}: {s:?} is not an integer"))
-                })
+                s.trim()
+                    .parse::<BigInt>()
+                    .map_err(|_| BearingError::invalid(format!("coordinate {k}: {s:?} is not an integer")))
             };
             let (num, den) = (parse(a)?, parse(b)?);
             if den.is_zero() {
-                return Err(BearingError::invalid(format!("coordinate {} of agent {}: zero denominator", k % d.max(1), k / d.max(1))));
+                return Err(BearingError::invalid(format!(
+                    "coordinate {} of agent {}: zero denominator",
+                    k % d.max(1),
+                    k / d.max(1)
+                )));
             }
             positions.push(BigRational::new(num, den));
         }
@@ -819,7 +907,10 @@ pub fn certify(f: &RationalFormation) -> Result<ExactCertificate> {
         } else {
             String::new()
         };
-        (ExactVerdict::Unstable, format!("L_B has {} eigenvalue(s) with negative real part{real}", roots.left))
+        (
+            ExactVerdict::Unstable,
+            format!("L_B has {} eigenvalue(s) with negative real part{real}", roots.left),
+        )
     } else if !zero_semisimple {
         (
             ExactVerdict::Unstable,
@@ -898,7 +989,13 @@ mod tests {
     }
 
     fn loc(left: usize, zero: usize, imaginary: usize, right: usize) -> RootLocation {
-        RootLocation { degree: left + zero + imaginary + right, left, zero, imaginary, right }
+        RootLocation {
+            degree: left + zero + imaginary + right,
+            left,
+            zero,
+            imaginary,
+            right,
+        }
     }
 
     #[test]
@@ -921,7 +1018,10 @@ mod tests {
             let u: Vec<i64> = (0..6 * inner).map(|_| next()).collect();
             let v: Vec<i64> = (0..inner * 7).map(|_| next()).collect();
             let p = IntMatrix::from_i64(6, inner, &u).mul(&IntMatrix::from_i64(inner, 7, &v));
-            let expected = IntMatrix::from_i64(6, inner, &u).rank().unwrap().min(IntMatrix::from_i64(inner, 7, &v).rank().unwrap());
+            let expected = IntMatrix::from_i64(6, inner, &u)
+                .rank()
+                .unwrap()
+                .min(IntMatrix::from_i64(inner, 7, &v).rank().unwrap());
             assert!(p.rank().unwrap() <= expected);
             assert_eq!(p.rank().unwrap(), inner, "generic product has full inner rank");
         }
@@ -931,13 +1031,22 @@ mod tests {
     fn berkowitz_charpoly_known() {
         // [[2, 1], [1, 2]]: x^2 - 4x + 3.
         let a = IntMatrix::from_i64(2, 2, &[2, 1, 1, 2]);
-        assert_eq!(a.charpoly(), vec![3, -4, 1].into_iter().map(BigInt::from).collect::<Vec<_>>());
+        assert_eq!(
+            a.charpoly(),
+            vec![3, -4, 1].into_iter().map(BigInt::from).collect::<Vec<_>>()
+        );
         // Companion matrix of x^3 - 6x^2 + 11x - 6 (roots 1, 2, 3).
         let c = IntMatrix::from_i64(3, 3, &[0, 0, 6, 1, 0, -11, 0, 1, 6]);
-        assert_eq!(c.charpoly(), vec![-6, 11, -6, 1].into_iter().map(BigInt::from).collect::<Vec<_>>());
+        assert_eq!(
+            c.charpoly(),
+            vec![-6, 11, -6, 1].into_iter().map(BigInt::from).collect::<Vec<_>>()
+        );
         // Nilpotent Jordan block: x^3.
         let j = IntMatrix::from_i64(3, 3, &[0, 1, 0, 0, 0, 1, 0, 0, 0]);
-        assert_eq!(j.charpoly(), vec![0, 0, 0, 1].into_iter().map(BigInt::from).collect::<Vec<_>>());
+        assert_eq!(
+            j.charpoly(),
+            vec![0, 0, 0, 1].into_iter().map(BigInt::from).collect::<Vec<_>>()
+        );
         // Trace and determinant of a 4 x 4 matrix.
         let m = IntMatrix::from_i64(4, 4, &[3, 1, 4, 1, 5, 9, 2, 6, 5, 3, 5, 8, 9, 7, 9, 3]);
         let p = m.charpoly();
@@ -967,7 +1076,10 @@ mod tests {
     #[test]
     fn squarefree_decomposition_multiplicities() {
         let f = mul(&poly_from_roots_int(&[1, 1, 1, -2]), &QPoly::from_i64(&[1, 0, 1]));
-        let mut parts: Vec<(usize, usize)> = squarefree_decomposition(&f).iter().map(|(a, i)| (a.degree(), *i)).collect();
+        let mut parts: Vec<(usize, usize)> = squarefree_decomposition(&f)
+            .iter()
+            .map(|(a, i)| (a.degree(), *i))
+            .collect();
         parts.sort();
         assert_eq!(parts, vec![(1, 3), (3, 1)]);
     }
@@ -985,7 +1097,10 @@ mod tests {
     fn root_location_known_polynomials() {
         assert_eq!(locate_roots(&poly_from_roots_int(&[-1])).unwrap(), loc(1, 0, 0, 0));
         assert_eq!(locate_roots(&poly_from_roots_int(&[1])).unwrap(), loc(0, 0, 0, 1));
-        assert_eq!(locate_roots(&poly_from_roots_int(&[-1, -2, 3, 0, 0])).unwrap(), loc(2, 2, 0, 1));
+        assert_eq!(
+            locate_roots(&poly_from_roots_int(&[-1, -2, 3, 0, 0])).unwrap(),
+            loc(2, 2, 0, 1)
+        );
         // (s^2 + 2s + 5) roots -1 +- 2i; (s^2 - 2s + 5) roots 1 +- 2i.
         let stable_pair = QPoly::from_i64(&[5, 2, 1]);
         let unstable_pair = QPoly::from_i64(&[5, -2, 1]);
@@ -1001,7 +1116,10 @@ mod tests {
         let g = mul(&poly_from_roots_int(&[-2]), &QPoly::from_i64(&[1, 0, 1]));
         assert_eq!(locate_roots(&g).unwrap(), loc(1, 0, 2, 0));
         // Repeated complex roots: (s^2 - 2s + 5)^2 (s + 3)^3
-        let h = mul(&mul(&unstable_pair, &unstable_pair), &poly_from_roots_int(&[-3, -3, -3]));
+        let h = mul(
+            &mul(&unstable_pair, &unstable_pair),
+            &poly_from_roots_int(&[-3, -3, -3]),
+        );
         assert_eq!(locate_roots(&h).unwrap(), loc(3, 0, 0, 4));
     }
 
@@ -1047,7 +1165,14 @@ mod tests {
     #[test]
     fn exact_laplacian_entries_match_float() {
         let f = RationalFormation::new(
-            vec![q(0), q(0), BigRational::new(1.into(), 3.into()), q(2), q(-1), BigRational::new(5.into(), 7.into())],
+            vec![
+                q(0),
+                q(0),
+                BigRational::new(1.into(), 3.into()),
+                q(2),
+                q(-1),
+                BigRational::new(5.into(), 7.into()),
+            ],
             2,
             &[0, 1, 1, 2, 2, 0, 0, 2],
         )

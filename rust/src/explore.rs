@@ -52,7 +52,10 @@ impl ExploreConfig {
             return bad(format!("min_out = {} exceeds max_out = {}", self.min_out, self.max_out));
         }
         if self.require_proposition_1 && self.d != 2 {
-            return bad(format!("Proposition 1 is a statement about R^2; cannot require it with d = {}", self.d));
+            return bad(format!(
+                "Proposition 1 is a statement about R^2; cannot require it with d = {}",
+                self.d
+            ));
         }
         if let Some(r) = self.coord_bound {
             if !(1..=1_000_000).contains(&r) {
@@ -61,7 +64,10 @@ impl ExploreConfig {
             // Distinct integer points must exist.
             let points = (2 * r + 1) as f64;
             if points.powi(self.d as i32) < self.n as f64 {
-                return bad(format!("[-{r}, {r}]^{} has fewer than n = {} integer points", self.d, self.n));
+                return bad(format!(
+                    "[-{r}, {r}]^{} has fewer than n = {} integer points",
+                    self.d, self.n
+                ));
             }
         }
         for (name, v) in [("eig_rtol", self.eig_rtol), ("rank_rtol", self.rank_rtol)] {
@@ -98,7 +104,9 @@ impl Case {
     /// Exact certificate (integer coordinates only).
     pub fn certify(&self) -> Result<ExactCertificate> {
         if !self.integer_coordinates {
-            return Err(BearingError::invalid("exact certificates of explorer cases need integer coordinates"));
+            return Err(BearingError::invalid(
+                "exact certificates of explorer cases need integer coordinates",
+            ));
         }
         let ints: Vec<i64> = self.positions.iter().map(|&v| v as i64).collect();
         certify(&RationalFormation::from_integers(&ints, self.d, &self.flat_edges())?)
@@ -139,7 +147,11 @@ impl ChunkResult {
 }
 
 fn sort_worst(cases: &mut [Case]) {
-    cases.sort_by(|a, b| a.min_real_part.total_cmp(&b.min_real_part).then(a.sample.cmp(&b.sample)));
+    cases.sort_by(|a, b| {
+        a.min_real_part
+            .total_cmp(&b.min_real_part)
+            .then(a.sample.cmp(&b.sample))
+    });
 }
 
 /// SplitMix64 (Steele, Lea, Flood 2014): a tiny, well-mixed generator; one stream per sample.
@@ -265,7 +277,10 @@ pub fn explore_chunk(cfg: &ExploreConfig, start: u64, count: u64) -> Result<Chun
         .checked_add(count)
         .ok_or_else(|| BearingError::invalid("sample range overflows u64"))?;
     let outcomes: Vec<Result<Outcome>> = (start..end).into_par_iter().map(|s| run_sample(cfg, s)).collect();
-    let mut out = ChunkResult { generated: count, ..Default::default() };
+    let mut out = ChunkResult {
+        generated: count,
+        ..Default::default()
+    };
     for o in outcomes {
         match o? {
             Outcome::Rejected => out.rejected += 1,
@@ -317,7 +332,9 @@ mod tests {
     fn chunking_does_not_change_results() {
         let cfg = config(5);
         let whole = explore_chunk(&cfg, 0, 400).unwrap();
-        let parts = explore_chunk(&cfg, 0, 150).unwrap().merge(explore_chunk(&cfg, 150, 250).unwrap(), cfg.keep);
+        let parts = explore_chunk(&cfg, 0, 150)
+            .unwrap()
+            .merge(explore_chunk(&cfg, 150, 250).unwrap(), cfg.keep);
         assert_eq!(
             (whole.accepted, whole.stable, whole.unstable, whole.rejected),
             (parts.accepted, parts.stable, parts.unstable, parts.rejected)
@@ -355,7 +372,10 @@ mod tests {
             let cert = cert.unwrap();
             assert!(cert.infinitesimally_rigid && cert.persistent);
             let float_unstable = case.verdict == Verdict::Unstable;
-            assert_eq!(float_unstable, cert.verdict == ExactVerdict::Unstable || (cert.roots.left > 0));
+            assert_eq!(
+                float_unstable,
+                cert.verdict == ExactVerdict::Unstable || (cert.roots.left > 0)
+            );
             if case.verdict == Verdict::Stable {
                 assert_eq!(cert.verdict, ExactVerdict::Stable);
             }
@@ -369,10 +389,12 @@ mod tests {
         assert!(explore_chunk(&cfg, 0, 1).is_err());
         let mut cfg = config(4);
         cfg.d = 3;
-        assert!(explore_chunk(&cfg, 0, 1).unwrap_err().to_string().contains("Proposition 1"));
+        assert!(explore_chunk(&cfg, 0, 1)
+            .unwrap_err()
+            .to_string()
+            .contains("Proposition 1"));
         let mut cfg = config(30);
         cfg.coord_bound = Some(1);
         assert!(explore_chunk(&cfg, 0, 1).is_err());
     }
 }
-

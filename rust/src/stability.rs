@@ -121,7 +121,12 @@ pub fn topological_order(f: &Formation) -> Option<Vec<usize>> {
 
 fn infinity_norm(l: &Csr) -> f64 {
     (0..l.nrows)
-        .map(|r| l.data[l.indptr[r]..l.indptr[r + 1]].iter().map(|v| v.abs()).sum::<f64>())
+        .map(|r| {
+            l.data[l.indptr[r]..l.indptr[r + 1]]
+                .iter()
+                .map(|v| v.abs())
+                .sum::<f64>()
+        })
         .fold(0.0, f64::max)
 }
 
@@ -145,7 +150,10 @@ fn block_triangular_spectrum(f: &Formation) -> Vec<c64> {
 
 fn normalise_eigenvector(v: Vec<c64>) -> Vec<c64> {
     let norm = v.iter().map(|z| z.norm_sqr()).sum::<f64>().sqrt();
-    let big = v.iter().copied().fold(c64::new(0.0, 0.0), |a, z| if z.norm() > a.norm() { z } else { a });
+    let big = v
+        .iter()
+        .copied()
+        .fold(c64::new(0.0, 0.0), |a, z| if z.norm() > a.norm() { z } else { a });
     if norm == 0.0 || big.norm() == 0.0 {
         return v;
     }
@@ -167,7 +175,9 @@ pub fn stability_with_rank(
     laplacian_rank: Option<RankDecision>,
 ) -> Result<StabilityReport> {
     if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
-        return Err(BearingError::invalid(format!("eigenvalue rtol must be in (0, 1); got {rtol}")));
+        return Err(BearingError::invalid(format!(
+            "eigenvalue rtol must be in (0, 1); got {rtol}"
+        )));
     }
     let dim = f.n() * f.d();
     let lb = bearing_laplacian(f);
@@ -196,7 +206,9 @@ pub fn stability_with_rank(
         (values, Some(evd))
     };
     if eigenvalues.iter().any(|z| !(z.re.is_finite() && z.im.is_finite())) {
-        return Err(BearingError::numerical("the eigensolver returned non-finite eigenvalues"));
+        return Err(BearingError::numerical(
+            "the eigensolver returned non-finite eigenvalues",
+        ));
     }
     // Sorting by index keeps the link to the eigenvector columns.
     let mut index: Vec<usize> = (0..eigenvalues.len()).collect();
@@ -207,14 +219,24 @@ pub fn stability_with_rank(
     let mode = |k: usize| -> Option<(c64, Vec<c64>)> {
         let evd = vectors.as_ref()?;
         let u = evd.U();
-        Some((eigenvalues[k], normalise_eigenvector((0..dim).map(|r| u[(r, k)]).collect())))
+        Some((
+            eigenvalues[k],
+            normalise_eigenvector((0..dim).map(|r| u[(r, k)]).collect()),
+        ))
     };
     let min_real_part = index.first().map_or(0.0, |&k| eigenvalues[k].re);
-    let outside: Vec<usize> = index.iter().copied().filter(|&k| eigenvalues[k].norm() > tolerance).collect();
+    let outside: Vec<usize> = index
+        .iter()
+        .copied()
+        .filter(|&k| eigenvalues[k].norm() > tolerance)
+        .collect();
     let zero_cluster = dim - outside.len();
     let min_nonzero_real_part = outside.first().map(|&k| eigenvalues[k].re);
-    let near_imaginary_axis: Vec<c64> =
-        outside.iter().map(|&k| eigenvalues[k]).filter(|z| z.re.abs() <= tolerance).collect();
+    let near_imaginary_axis: Vec<c64> = outside
+        .iter()
+        .map(|&k| eigenvalues[k])
+        .filter(|z| z.re.abs() <= tolerance)
+        .collect();
     let nullity = laplacian_rank.nullity();
     let negative = outside.iter().copied().find(|&k| eigenvalues[k].re < -tolerance);
 
@@ -223,7 +245,10 @@ pub fn stability_with_rank(
         let z = eigenvalues[k];
         (
             Verdict::Unstable,
-            format!("eigenvalue {:.6e}{:+.6e}i has real part < -tolerance = {:.3e}", z.re, z.im, -tolerance),
+            format!(
+                "eigenvalue {:.6e}{:+.6e}i has real part < -tolerance = {:.3e}",
+                z.re, z.im, -tolerance
+            ),
             mode(k),
         )
     } else if !near_imaginary_axis.is_empty() {
@@ -242,8 +267,11 @@ pub fn stability_with_rank(
     } else if laplacian_rank.ambiguous {
         (
             Verdict::Undecided,
-            format!("the SVD rank of L_B is ambiguous (a singular value within {}x of the cut {:.3e})",
-                crate::rank::AMBIGUITY_FACTOR, laplacian_rank.tolerance),
+            format!(
+                "the SVD rank of L_B is ambiguous (a singular value within {}x of the cut {:.3e})",
+                crate::rank::AMBIGUITY_FACTOR,
+                laplacian_rank.tolerance
+            ),
             None,
         )
     } else if nullity == zero_cluster {
@@ -296,7 +324,12 @@ mod tests {
     const SQUARE: [f64; 8] = [-1.0, 1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0];
 
     fn report(p: &[f64], d: usize, edges: &[i64]) -> StabilityReport {
-        stability(&Formation::new(p.to_vec(), d, edges).unwrap(), DEFAULT_EIG_RTOL, DEFAULT_RTOL).unwrap()
+        stability(
+            &Formation::new(p.to_vec(), d, edges).unwrap(),
+            DEFAULT_EIG_RTOL,
+            DEFAULT_RTOL,
+        )
+        .unwrap()
     }
 
     fn dense_eigenvalues(p: &[f64], d: usize, edges: &[i64]) -> Vec<c64> {
@@ -342,7 +375,11 @@ mod tests {
         let trace: f64 = r.eigenvalues.iter().map(|z| z.re).sum();
         assert!((trace - 3.0).abs() < 1e-12);
         assert_eq!(r.verdict, Verdict::Stable);
-        for (a, b) in r.eigenvalues.iter().zip(dense_eigenvalues(&[-2.0, -1.0, 0.0, 2.0, 2.0, -1.0], 2, &[0, 1, 1, 2, 2, 0])) {
+        for (a, b) in r.eigenvalues.iter().zip(dense_eigenvalues(
+            &[-2.0, -1.0, 0.0, 2.0, 2.0, -1.0],
+            2,
+            &[0, 1, 1, 2, 2, 0],
+        )) {
             assert!((a - b).norm() < 1e-12);
         }
     }

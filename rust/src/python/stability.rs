@@ -40,7 +40,10 @@ fn report_to_py<'py>(py: Python<'py>, r: &StabilityReport) -> PyResult<Bound<'py
     out.set_item("reason", r.reason.clone())?;
     match &r.unstable_mode {
         Some((z, v)) => {
-            out.set_item("unstable_eigenvalue", pyo3::types::PyComplex::from_doubles(py, z.re, z.im))?;
+            out.set_item(
+                "unstable_eigenvalue",
+                pyo3::types::PyComplex::from_doubles(py, z.re, z.im),
+            )?;
             out.set_item("unstable_eigenvector", complex_array(py, v))?;
         }
         None => {
@@ -65,7 +68,10 @@ fn certificate_to_py<'py>(py: Python<'py>, c: &ExactCertificate) -> PyResult<Bou
     out.set_item("zero_algebraic_multiplicity", c.zero_algebraic_multiplicity)?;
     out.set_item("zero_geometric_multiplicity", c.zero_geometric_multiplicity)?;
     out.set_item("zero_semisimple", c.zero_semisimple)?;
-    out.set_item("routh_first_column", c.routh.first_column.iter().map(rational_pair).collect::<Vec<_>>())?;
+    out.set_item(
+        "routh_first_column",
+        c.routh.first_column.iter().map(rational_pair).collect::<Vec<_>>(),
+    )?;
     out.set_item("routh_degenerate_at", c.routh.degenerate_at)?;
     out.set_item("routh_sign_changes", c.routh.sign_changes)?;
     let roots = PyDict::new(py);
@@ -95,7 +101,11 @@ fn case_to_py<'py>(py: Python<'py>, c: &Case) -> PyResult<Bound<'py, PyDict>> {
     Ok(out)
 }
 
-fn chunk_to_py<'py>(py: Python<'py>, r: &ChunkResult, certificates: Vec<Option<PyResult<Bound<'py, PyDict>>>>) -> PyResult<Bound<'py, PyDict>> {
+fn chunk_to_py<'py>(
+    py: Python<'py>,
+    r: &ChunkResult,
+    certificates: Vec<Option<PyResult<Bound<'py, PyDict>>>>,
+) -> PyResult<Bound<'py, PyDict>> {
     let out = PyDict::new(py);
     for (k, v) in [
         ("generated", r.generated),
@@ -123,7 +133,12 @@ fn chunk_to_py<'py>(py: Python<'py>, r: &ChunkResult, certificates: Vec<Option<P
 /// Floating-point stability report of a CoreFormation (see `bearingrs.stability`).
 #[pyfunction]
 #[pyo3(signature = (formation, rtol = None, rank_rtol = None))]
-fn stability_report<'py>(py: Python<'py>, formation: &PyFormation, rtol: Option<f64>, rank_rtol: Option<f64>) -> PyResult<Bound<'py, PyDict>> {
+fn stability_report<'py>(
+    py: Python<'py>,
+    formation: &PyFormation,
+    rtol: Option<f64>,
+    rank_rtol: Option<f64>,
+) -> PyResult<Bound<'py, PyDict>> {
     let (rtol, rank_rtol) = (rtol.unwrap_or(DEFAULT_EIG_RTOL), rank_rtol.unwrap_or(DEFAULT_RTOL));
     let r = py.detach(|| stability(&formation.inner, rtol, rank_rtol))?;
     report_to_py(py, &r)
@@ -182,7 +197,11 @@ fn explore_samples<'py>(
     };
     let (r, certs) = py.detach(|| -> crate::Result<_> {
         let r = explore_chunk(&cfg, start, count)?;
-        let certs = if certify_worst && coord_bound.is_some() { Some(certify_cases(&r.worst)) } else { None };
+        let certs = if certify_worst && coord_bound.is_some() {
+            Some(certify_cases(&r.worst))
+        } else {
+            None
+        };
         Ok((r, certs))
     })?;
     let converted = match certs {
