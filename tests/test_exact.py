@@ -219,3 +219,23 @@ def test_undirected_certificate_has_real_nonnegative_spectrum():
     # Symmetric PSD L_B: no eigenvalue off the positive real axis except the semisimple zero.
     assert c.verdict == "stable" and c.roots_left == 0 and c.roots_imaginary == 0
     assert c.zero_algebraic_multiplicity == c.zero_geometric_multiplicity == 3
+
+
+def test_regression_defective_zero_eigenvalue_is_certified_unstable():
+    data = json.loads((DATA / "defective_zero_rigid_persistent.json").read_text())
+    f = br.Formation(data["positions"], data["edges"])
+    a = f.analyze()
+    assert a.infinitesimally_rigid and a.persistent
+    c = certify(data["positions"], data["edges"])
+    assert list(c.charpoly) == [Fraction(s) for s in data["expected"]["charpoly_low_degree_first"]]
+    assert (c.laplacian_rank, c.laplacian_squared_rank) == (7, 6)
+    assert (c.zero_algebraic_multiplicity, c.zero_geometric_multiplicity, c.zero_semisimple) == (4, 3, False)
+    assert c.roots_left == 0 and c.verdict == "unstable" and "not semisimple" in c.reason
+    # Independent: a Jordan chain exists, L x = v with L v = 0 and v != 0 (rank L^2 < rank L), in Fractions.
+    L = fraction_laplacian([[Fraction(v) for v in r] for r in data["positions"]], data["edges"])
+    L2 = [[sum(L[r][t] * L[t][k] for t in range(10)) for k in range(10)] for r in range(10)]
+    assert fraction_rank(L) == 7 and fraction_rank(L2) == 6
+    # The float path cannot tell a Jordan block from a tiny eigenvalue, and says so.
+    r = stability(f)
+    assert r.stable is None and r.zero_algebraic_multiplicity == 4 and r.zero_geometric_multiplicity == 3
+    assert stability(f, exact=True).stable is False

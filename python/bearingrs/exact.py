@@ -17,7 +17,8 @@ rank L_B = rank R_B) and stability of pdot = -L_B p (eq. (3)) can be decided ove
 The arithmetic is in the Rust core (`rust/src/exact.rs`, num-bigint / num-rational); its module
 docs explain the choice. Limits: dn <= `EXACT_MAX_DIM` (48) and coordinates whose numerator and
 denominator (in lowest terms) have at most `EXACT_MAX_COORD_BITS` (128) bits; larger inputs raise
-`FormationError` at once instead of running for hours.
+`FormationError` at once instead of running for hours. Measured (release build): dn = 16 takes
+about 25 ms, dn = 32 about 1 s, dn = 48 about 15 s.
 
 Floats are accepted and converted to their exact binary value (`Fraction(0.1)` is
 3602879701896397/36028797018963968): the certificate is then about the formation exactly as

@@ -14,8 +14,9 @@
 //!   the characteristic polynomial (O(N^4)). No modular reconstruction or external C library is
 //!   needed, and the code stays in the Rust core so the explorer can certify its cases inside
 //!   its parallel loop. num-bigint and num-rational were already in the dependency tree (via
-//!   nalgebra), so they add no new crates. Measured: a 16 x 16 L_B (n = 8, d = 2) with integer
-//!   coordinates in [-10, 10] takes a few milliseconds.
+//!   nalgebra), so they add no new crates. Measured (release build, 2 shared cores, integer
+//!   coordinates in [-10, 10], out-degree 2): dn = 16 about 25 ms, dn = 32 about 1 s, dn = 48
+//!   about 15 s; the explorer's n <= 8, d = 2 cases take milliseconds.
 //! - Root location uses exact polynomial arithmetic over Q: a Routh array on q(-s) (q = the
 //!   characteristic polynomial with its zero roots divided out) gives the classical Hurwitz
 //!   certificate and, when non-degenerate, the number of roots with negative real part; a
@@ -32,7 +33,8 @@ use num_rational::BigRational;
 use num_traits::{One, Signed, Zero};
 
 /// Largest matrix dimension dn the exact path accepts. Berkowitz is O(N^4) big-integer products
-/// whose sizes grow with N; at N = 48 a certificate takes seconds, beyond that minutes.
+/// whose sizes grow with N; at N = 48 a certificate takes ~15 s (release build), beyond that the
+/// cost grows quickly, so larger inputs are refused at once.
 pub const EXACT_MAX_DIM: usize = 48;
 /// Largest bit length of any coordinate's numerator or denominator (in lowest terms). The
 /// exact binary value of any float with exponent in [-64, 64] fits.
@@ -1196,15 +1198,26 @@ mod tests {
     }
 
     #[test]
-    fn defective_zero_eigenvalue_is_detected() {
-        // Two agents on a line seeing each other's... a leader (agent 2) measured by 0 and 1 along
-        // the same line, and 0 -> 1: collinear chain; find a defective case by construction:
-        // agent 0 sees 1 and agent 1 sees 0 along the x-axis (a 2-cycle): L = [[P, -P], [-P, P]]
-        // with P = diag(0, 1): eigenvalues 0, 0, 0, 2, semisimple.
+    fn semisimple_and_defective_zero_eigenvalues() {
+        // 0 <-> 1 along the x-axis: L = [[P, -P], [-P, P]], P = diag(0, 1): eigenvalues 0, 0, 0, 2,
+        // zero semisimple.
         let f = RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 1, 1, 0]).unwrap();
         let c = certify(&f).unwrap();
         assert_eq!((c.zero_algebraic_multiplicity, c.zero_geometric_multiplicity), (3, 3));
         assert!(c.zero_semisimple && c.verdict == ExactVerdict::Stable);
+        // A rigid, persistent formation found by the explorer (tests/data/defective_zero_rigid_persistent.json)
+        // with a Jordan block at 0: rank L = 7 > rank L^2 = 6.
+        let f = RationalFormation::from_integers(
+            &[-9, -2, -10, -1, 1, -5, -10, 6, 5, 5],
+            2,
+            &[0, 2, 0, 3, 1, 2, 1, 4, 2, 4, 2, 3, 3, 1, 3, 0, 4, 2],
+        )
+        .unwrap();
+        let c = certify(&f).unwrap();
+        assert!(c.infinitesimally_rigid && c.persistent);
+        assert_eq!((c.laplacian_rank, c.laplacian_squared_rank), (7, 6));
+        assert_eq!((c.zero_algebraic_multiplicity, c.zero_geometric_multiplicity), (4, 3));
+        assert_eq!((c.roots.left, c.verdict), (0, ExactVerdict::Unstable));
         // Matrix-level check of the rank(L^2) criterion on a Jordan block.
         let j = IntMatrix::from_i64(2, 2, &[0, 1, 0, 0]);
         assert_eq!((j.rank().unwrap(), j.mul(&j).rank().unwrap()), (1, 0));

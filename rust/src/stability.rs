@@ -33,7 +33,8 @@ use crate::kernels::projection_into;
 use crate::rank::{null_space, RankDecision};
 use faer::c64;
 
-/// Largest dn for the dense non-symmetric eigensolver: O((dn)^3) time, ~20 s at 2000 on 2 cores.
+/// Largest dn for the dense non-symmetric eigensolver (O((dn)^3) time, O((dn)^2) memory). A guard
+/// against accidental hour-long calls, not a measured bound.
 pub const EIGEN_MAX_DIM: usize = 2000;
 pub const DEFAULT_EIG_RTOL: f64 = 1e-7;
 
