@@ -38,8 +38,10 @@ def test_eigenvalues_match_numpy_reference(case):
     f = br.Formation.undirected(p, edges) if undirected else br.Formation(p, edges)
     r = stability(f)
     L = reference.bearing_laplacian(p, directed_edges(edges, undirected))
-    # Eigenvalues of a non-normal matrix are sensitive; compare with a loose but meaningful bound.
-    assert_same_spectrum(r.eigenvalues, np.linalg.eigvals(L), atol=1e-6 * max(1.0, np.abs(L).sum(1).max()))
+    # A multiple eigenvalue of a non-normal matrix (e.g. a Jordan block) is computed only to about
+    # eps^(1/k) times its condition number by any solver (numpy included), hence the loose bound;
+    # a wrong eigenvalue would be off by O(1).
+    assert_same_spectrum(r.eigenvalues, np.linalg.eigvals(L), atol=1e-4 * max(1.0, np.abs(L).sum(1).max()))
     assert r.min_real_part == pytest.approx(min(z.real for z in r.eigenvalues))
     assert r.tolerance == pytest.approx(DEFAULT_EIG_RTOL * np.abs(L).sum(1).max())
     # trace L_B = m (d - 1): every projection has trace d - 1.
@@ -59,7 +61,7 @@ def test_acyclic_digraphs_have_real_nonnegative_spectrum(case):
     r = stability(f)
     assert r.acyclic and r.method == "block-triangular"
     assert all(z.imag == 0 and z.real > -1e-12 for z in r.eigenvalues)
-    assert_same_spectrum(r.eigenvalues, np.linalg.eigvals(reference.bearing_laplacian(p, acyclic)), atol=1e-6)
+    assert_same_spectrum(r.eigenvalues, np.linalg.eigvals(reference.bearing_laplacian(p, acyclic)), atol=1e-4)
     assert r.stable is not False
 
 
