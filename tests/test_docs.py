@@ -5,7 +5,7 @@ import importlib
 
 import pytest
 
-MODULES = ["bearingrs", "bearingrs.formation", "bearingrs.examples", "bearingrs.reference", "bearingrs.generic", "bearingrs.simulation", "bearingrs.sparse"]
+MODULES = ["bearingrs", "bearingrs.formation", "bearingrs.examples", "bearingrs.reference", "bearingrs.generic", "bearingrs.simulation", "bearingrs.sparse", "bearingrs.stability", "bearingrs.exact", "bearingrs.explore"]
 
 
 @pytest.mark.parametrize("name", MODULES)

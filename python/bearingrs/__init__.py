@@ -10,7 +10,9 @@ numpy implementation used as a test oracle.
 (True, True)
 """
 
-from . import examples, generic, plot, reference, sparse
+from . import exact, examples, explore, generic, plot, reference, sparse, stability
+from .exact import ExactCertificate
+from .stability import StabilityReport
 from ._core import AMBIGUITY_FACTOR, DEFAULT_RTOL, FormationError, NumericalError
 from .analysis import AmbiguousRankWarning, Analysis, RankDecision
 from .formation import Formation
@@ -35,17 +37,22 @@ __all__ = [
     "FormationError",
     "NumericalError",
     "RankDecision",
+    "ExactCertificate",
     "FinalFormation",
     "NoFinalFormationError",
     "SimulationDiverged",
     "SimulationInterrupted",
+    "StabilityReport",
     "Trajectory",
     "analyze_sparse",
+    "exact",
     "examples",
+    "explore",
     "final_formation",
     "plot",
     "simulate",
     "sparse",
+    "stability",
     "generic",
     "generic_rigidity",
     "is_generically_rigid",

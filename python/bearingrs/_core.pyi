@@ -90,3 +90,28 @@ SPARSE_MIN_RTOL: float
 MAX_EXTRA_NULLITY: int
 
 def analyze_sparse(formation: CoreFormation, rtol: float | None = None, persistence: bool = True) -> dict[str, Any]: ...
+
+EIGEN_MAX_DIM: int
+DEFAULT_EIG_RTOL: float
+EXACT_MAX_DIM: int
+EXACT_MAX_COORD_BITS: int
+
+def stability_report(formation: CoreFormation, rtol: float | None = None, rank_rtol: float | None = None) -> dict[str, Any]: ...
+def exact_certificate(numerators: list[str], denominators: list[str], d: int, edges: list[int]) -> dict[str, Any]: ...
+def explore_samples(
+    n: int,
+    d: int,
+    seed: int,
+    min_out: int,
+    max_out: int,
+    require_rigid: bool,
+    require_persistent: bool,
+    require_proposition_1: bool,
+    coord_bound: int | None,
+    keep: int,
+    start: int,
+    count: int,
+    certify_worst: bool,
+    eig_rtol: float | None = None,
+    rank_rtol: float | None = None,
+) -> dict[str, Any]: ...

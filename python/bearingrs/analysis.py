@@ -90,6 +90,13 @@ class Analysis:
     persistent: bool
     ambiguous: bool
     notes: tuple[str, ...] = field(default_factory=tuple)
+    #: Stability of pdot = -L_B p (`bearingrs.stability.StabilityReport`); None above
+    #: `bearingrs.stability.EIGEN_MAX_DIM`.
+    stability: object | None = None
+    #: `bearingrs.exact.ExactCertificate` when analysed with `exact=True`; the verdicts above are
+    #: then the certified ones and `certified` is True.
+    exact: object | None = None
+    certified: bool = False
 
     @property
     def rigidity_rank(self) -> int:
@@ -130,6 +137,10 @@ class Analysis:
             f"bearing persistent: {self.persistent} "
             f"(dim Null(L_B) {self.laplacian.nullity} vs dim Null(R_B) {self.rigidity.nullity})",
         ]
+        if self.certified:
+            lines.append("verdicts certified by exact rational arithmetic (no tolerance)")
+        if self.stability is not None:
+            lines.append(self.stability.summary())
         lines += [f"note: {note}" for note in self.notes]
         return "\n".join(lines)
 
@@ -149,4 +160,6 @@ class Analysis:
             "notes": list(self.notes),
             "rigidity": self.rigidity.to_dict(),
             "laplacian": self.laplacian.to_dict(),
+            "certified": self.certified,
+            "stability": None if self.stability is None else self.stability.to_dict(),
         }

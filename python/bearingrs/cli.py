@@ -12,6 +12,7 @@ from pathlib import Path
 from . import examples
 from .analysis import AmbiguousRankWarning
 from .cli_simulate import add_paper_out_argument, add_simulate_parser
+from .explore import add_explore_parser
 from .formation import Formation, FormationError
 
 
@@ -33,6 +34,7 @@ def paper_rows(rtol: float | None = None) -> list[dict]:
         row = {"formation": name, "description": examples.describe(name)}
         row.update(a.to_dict())
         row["proposition_1"] = f.satisfies_proposition_1() if f.d == 2 else None
+        row["stable"] = None if a.stability is None else a.stability.stable
         for key in ("rigidity", "laplacian"):
             row[key].pop("singular_values")
         rows.append(row)
@@ -41,7 +43,7 @@ def paper_rows(rtol: float | None = None) -> list[dict]:
 
 def format_table(rows: list[dict]) -> str:
     headers = ["formation", "n", "m", "rank R_B", "rank L_B", "dim N(R_B)", "dim N(L_B)",
-               "rigid", "persistent", "Prop. 1", "min gap"]
+               "rigid", "persistent", "Prop. 1", "stable", "min gap"]
     table = []
     for r in rows:
         gaps = [g for g in (r["rigidity"]["gap"], r["laplacian"]["gap"]) if g is not None]
@@ -51,7 +53,7 @@ def format_table(rows: list[dict]) -> str:
             str(r["rigidity_nullity"]), str(r["laplacian_nullity"]),
             _yes_no(r["infinitesimally_rigid"]) + ("?" if r["ambiguous"] else ""),
             _yes_no(r["persistent"]) + ("?" if r["ambiguous"] else ""),
-            _yes_no(r["proposition_1"]), gap,
+            _yes_no(r["proposition_1"]), {True: "yes", False: "NO", None: "?"}[r.get("stable")], gap,
         ])
     widths = [max(len(h), *(len(row[k]) for row in table)) for k, h in enumerate(headers)]
     line = lambda cells: "  ".join(c.rjust(w) if k else c.ljust(w) for k, (c, w) in enumerate(zip(cells, widths)))
@@ -80,7 +82,8 @@ def _cmd_paper(args) -> int:
     print("Zhao & Zelazo, CDC 2015: the paper's formations (agents 0-based in the API, 1-based in the paper)")
     print(format_table(rows))
     print("rank cut: sigma > rtol * sigma_max, rtol = "
-          f"{rows[0]['rigidity']['rtol']:g}; 'min gap' = smallest kept / largest dropped singular value")
+          f"{rows[0]['rigidity']['rtol']:g}; 'min gap' = smallest kept / largest dropped singular value; "
+          "'stable': pdot = -L_B p converges (zero eigenvalue semisimple, others Re > 0)")
     for r in rows:
         print(f"  {r['formation']}: {r['description']}")
     if args.out is not None:
@@ -120,7 +123,7 @@ def _cmd_analyze(args) -> int:
     f = load_formation_file(args.file)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AmbiguousRankWarning)
-        a = f.analyze(args.rtol)
+        a = f.analyze(args.rtol, method=args.method, exact=args.exact)
     prop1 = f.satisfies_proposition_1() if f.d == 2 else None
     if args.json:
         out = a.to_dict()
@@ -200,7 +203,12 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("file")
     a.add_argument("--json", action="store_true", help="machine-readable output")
     a.add_argument("--rtol", type=float, default=None, help="relative rank tolerance (default 1e-10)")
+    a.add_argument("--method", choices=("auto", "dense", "sparse"), default="auto",
+                   help="dense SVD, sparse eigenvalue path, or auto by size (default)")
+    a.add_argument("--exact", action="store_true",
+                   help="certify rigidity, persistence and stability exactly (rational coordinates, dn <= 48)")
     a.set_defaults(handler=_cmd_analyze)
+    add_explore_parser(sub)
     add_simulate_parser(sub)
     g = sub.add_parser("generic", help="generic (combinatorial) bearing rigidity of a graph: pebble game + modular rank")
     g.add_argument("file", help='JSON with "edges" and "n" (or a "positions" list)')

@@ -3,7 +3,8 @@
 Fig. 4(a)/5(a) use the coordinates the paper states in Section IV-A, p = (-1, 1), (1, 1), (1, -1),
 (-1, -1). Figs. 1, 4(b) and 5(b) have no stated coordinates; they are taken from the paper's TikZ
 source (Fig. 4(b) draws the same square; Fig. 5(b) maps the TikZ points (0,4), (8/3,0), (0,0),
-(-8/3,0) by the map x -> x/2 - (1, 1) that sends the TikZ square onto the stated one).
+(-8/3,0) by the map x -> x/2 - (1, 1) that sends the TikZ square onto the stated one; its
+coordinates are kept as exact Fractions, so `analyze(exact=True)` certifies the figure itself).
 
 >>> import bearingrs as br
 >>> br.examples.paper("fig5a").edges.tolist()
@@ -11,6 +12,8 @@ source (Fig. 4(b) draws the same square; Fig. 5(b) maps the TikZ points (0,4), (
 """
 
 from __future__ import annotations
+
+from fractions import Fraction
 
 from .formation import Formation, FormationError
 
@@ -25,7 +28,7 @@ _PAPER = {
     "fig4b": (_SQUARE, [(0, 3), (1, 0), (1, 2), (2, 3)], "persistent, not rigid"),
     "fig5a": (_SQUARE, [(0, 3), (1, 0), (1, 2), (2, 3), (1, 3)], "infinitesimally rigid, not persistent"),
     "fig5b": (
-        [[-1.0, 1.0], [1.0 / 3.0, -1.0], [-1.0, -1.0], [-7.0 / 3.0, -1.0]],
+        [[-1, 1], [Fraction(1, 3), -1], [-1, -1], [Fraction(-7, 3), -1]],
         [(0, 3), (0, 1), (2, 1), (2, 3)],
         "neither rigid nor persistent (agent 3's two out-edges are collinear)",
     ),

@@ -3,6 +3,10 @@ computes from it. The numerics run in the Rust core (`bearingrs._core`)."""
 
 from __future__ import annotations
 
+import dataclasses
+import numbers
+from fractions import Fraction
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -11,6 +15,21 @@ from ._validation import as_edges, as_positions, as_rtol
 from .analysis import Analysis
 
 FormationError = _core.FormationError
+
+
+def _exact_rows(positions):
+    """The positions as Fractions when the caller gave Fractions (and only rationals), else None:
+    the exact coordinates that `analyze(exact=True)` and `stability(exact=True)` certify."""
+    try:
+        rows = [list(r) for r in positions]
+    except TypeError:
+        return None
+    values = [v for r in rows for v in r]
+    if any(isinstance(v, Fraction) for v in values) and all(
+        isinstance(v, numbers.Rational) and not isinstance(v, bool) for v in values
+    ):
+        return [[Fraction(v) for v in r] for r in rows]
+    return None
 
 
 def _csr(parts) -> sp.csr_array:
@@ -37,7 +56,7 @@ class Formation:
     (True, True)
     """
 
-    __slots__ = ("_core", "_undirected", "_positions", "_edges")
+    __slots__ = ("_core", "_undirected", "_positions", "_edges", "_rational_positions")
 
     def __init__(self, positions, edges, *, _undirected: bool = False):
         p = as_positions(positions)
@@ -48,6 +67,7 @@ class Formation:
         self._positions.setflags(write=False)
         self._edges = self._core.edges()
         self._edges.setflags(write=False)
+        self._rational_positions = _exact_rows(positions)
 
     @classmethod
     def undirected(cls, positions, edges) -> "Formation":
@@ -86,6 +106,12 @@ class Formation:
     def edges(self) -> np.ndarray:
         """(m, 2) read-only int64 array of directed edges (both directions for undirected)."""
         return self._edges
+
+    @property
+    def rational_positions(self) -> list[list[Fraction]] | None:
+        """The exact coordinates when the formation was built from `fractions.Fraction` values
+        (else None); used by the exact certificates."""
+        return self._rational_positions
 
     @property
     def is_undirected(self) -> bool:
@@ -175,7 +201,7 @@ class Formation:
         return bool(np.all(errors <= rtol * scale))
 
     # --- analysis ---------------------------------------------------------------------------
-    def analyze(self, rtol: float | None = None, method: str = "auto"):
+    def analyze(self, rtol: float | None = None, method: str = "auto", exact: bool = False):
         """Ranks and null spaces of R_B and L_B with the verdicts of Theorem 2 (infinitesimal
         bearing rigidity) and Definition 3 (bearing persistence).
 
@@ -189,6 +215,12 @@ class Formation:
         reports the singular values on both sides of the cut and warns (`AmbiguousRankWarning`,
         `Analysis.ambiguous`) when a singular value is within a factor 100 of it.
 
+        The dense result also carries `stability` (`Formation.stability()`, when
+        dn <= `bearingrs.stability.EIGEN_MAX_DIM`). `exact=True` certifies rigidity, persistence
+        and stability over the rationals (`bearingrs.exact`; dn <= 48): the verdicts are then the
+        certified ones, `certified` is True, and a disagreement with the floating-point ranks is
+        noted.
+
         >>> import bearingrs as br
         >>> a = br.examples.paper("fig5a").analyze()
         >>> a.rigidity_rank, a.laplacian_rank, a.infinitesimally_rigid, a.persistent
@@ -199,9 +231,52 @@ class Formation:
         from .sparse import SPARSE_DIM_THRESHOLD, analyze_sparse
 
         if method == "sparse" or (method == "auto" and self.n * self.d > SPARSE_DIM_THRESHOLD):
+            if exact:
+                raise FormationError("exact=True needs the dense path (dn <= 48); use method='dense'")
             return analyze_sparse(self, rtol)
+        from .stability import EIGEN_MAX_DIM
+
         raw = self._core.analyze(as_rtol(rtol))
-        return Analysis._from_core(self.n, self.d, self.m, raw)
+        result = Analysis._from_core(self.n, self.d, self.m, raw)
+        if not exact and self.n * self.d > EIGEN_MAX_DIM:
+            return result
+        report = self.stability(exact=exact)
+        if not exact:
+            return dataclasses.replace(result, stability=report)
+        cert = report.certificate
+        notes = list(result.notes)
+        if (cert.infinitesimally_rigid, cert.persistent) != (result.infinitesimally_rigid, result.persistent):
+            notes.append(
+                "the floating-point verdicts (rigid {}, persistent {}) differ from the certified ones".format(
+                    result.infinitesimally_rigid, result.persistent
+                )
+            )
+        return dataclasses.replace(
+            result,
+            infinitesimally_rigid=cert.infinitesimally_rigid,
+            persistent=cert.persistent,
+            ambiguous=False,
+            notes=tuple(notes),
+            stability=report,
+            exact=cert,
+            certified=True,
+        )
+
+    def stability(self, exact: bool = False, tol: float | None = None):
+        """Spectrum and stability of pdot = -L_B p: eigenvalues, minimum real part, multiplicity and
+        semisimplicity of the zero eigenvalue, and a verdict (stable / unstable with the offending
+        mode / undecided within the reported tolerance). Acyclic digraphs take the
+        block-triangular shortcut. `exact=True` certifies the verdict over Q (rational
+        coordinates; see `bearingrs.stability`). The paper's Sec. IV-C conjecture (spectrum in
+        the closed right half-plane) is false in general: see `bearingrs.explore`.
+
+        >>> import bearingrs as br
+        >>> br.examples.paper("fig4a").stability().stable
+        True
+        """
+        from .stability import stability
+
+        return stability(self, exact=exact, tol=tol)
 
     def is_infinitesimally_rigid(self, rtol: float | None = None) -> bool:
         """rank R_B = dn - d - 1 (Theorem 2). See `analyze` for the evidence."""
