@@ -56,7 +56,81 @@ def _run_rigidity(impl, s):
     return t, {"nnz": int(rb.nnz)}
 
 
+# --- simulation ----------------------------------------------------------------------------
+RK4_STEPS = {1_000: 200, 10_000: 100, 100_000: 30, 1_000_000: 10}
+
+
+def _setup_rk4(impl, n, d, kind):
+    import scipy.sparse.linalg  # noqa: F401  (import cost outside the timing)
+
+    p, e, undirected = workloads.workload(kind, n, d)
+    e = peers.directed(e, undirected)
+    rng = np.random.default_rng(7)
+    p0 = p + 0.1 * rng.standard_normal(p.shape)
+    f = br.Formation(p, e)
+    safe = br._core.choose_rk4_step(f._core, 1.0)["max_stable_dt"]
+    dt = 0.5 * safe
+    steps = RK4_STEPS.get(n, 10)
+    setup = {"f": f, "p0": p0, "dt": dt, "steps": steps, "n": n, "d": d, "m": len(e)}
+    if impl != "bearingrs":
+        setup["L"] = peers.bearing_laplacian(p, e)
+        del setup["f"]
+    return setup
+
+
+def _rk4_bytes_per_step(n, d, m):
+    # 4 Horner stages, each streaming the CSR-like out-edge data (offsets, heads, bearings) and
+    # reading y and x and writing the output once (neighbour gathers assumed cached): a lower
+    # bound on the traffic, so the time / bound ratio below is conservative.
+    return 4 * (8 * (n + 1) + 8 * m * (1 + d) + 3 * 8 * d * n)
+
+
+def _run_rk4(impl, s):
+    steps, dt = s["steps"], s["dt"]
+    if impl == "bearingrs":
+        t, traj = _timed(lambda: br.simulate(s["f"], s["p0"], t_end=steps * dt, dt=dt, record_positions=False))
+        assert int(traj.steps[-1]) == steps, traj.steps
+    else:
+        x0 = s["p0"].reshape(-1)
+        t, _ = _timed(lambda: peers.rk4(s["L"], x0, dt, steps))
+    per_step = t / steps
+    extra = {"steps": steps}
+    if impl == "bearingrs":
+        extra["bytes_per_step"] = _rk4_bytes_per_step(s["n"], s["d"], s["m"])
+        extra["bandwidth_ratio"] = True
+        extra["state_and_edge_bytes"] = 8 * s["d"] * s["n"] + s["m"] * 8 * (1 + s["d"])
+    return per_step, extra
+
+
+def _setup_integrate(impl, n, d, kind):
+    s = _setup_rk4(impl, n, d, kind)
+    s["t_end"] = 2.0
+    if impl != "bearingrs":
+        s["L"] = s["L"].tocsr()
+    return s
+
+
+def _run_integrate(impl, s):
+    """Integrate to t_end = 2 with relative accuracy ~1e-6 (each method's own control)."""
+    x0 = s["p0"].reshape(-1)
+    if impl == "bearingrs":
+        t, traj = _timed(lambda: br.simulate(s["f"], s["p0"], t_end=s["t_end"], rtol=1e-6, record_positions=False))
+        return t, {"steps": int(traj.steps[-1])}
+    if impl == "solve_ivp":
+        from scipy.integrate import solve_ivp
+
+        lap = s["L"]
+        t, sol = _timed(lambda: solve_ivp(lambda _t, x: -(lap @ x), (0.0, s["t_end"]), x0, method="RK45", rtol=1e-6, atol=1e-9 * np.abs(x0).max()))
+        return t, {"steps": int(sol.t.size)}
+    from scipy.sparse.linalg import expm_multiply
+
+    t, _ = _timed(lambda: expm_multiply(-s["t_end"] * s["L"], x0))
+    return t, {}
+
+
 CASES: dict[str, Case] = {
+    "rk4_step": Case(("knn4",), ("numpy-csr-rk4",), _setup_rk4, _run_rk4, 900.0),
+    "integrate_t2": Case(("knn4",), ("solve_ivp", "expm_multiply"), _setup_integrate, _run_integrate, 900.0),
     "assembly_laplacian": Case(("knn4",), ("scipy-coo",), _setup_workload, _run_laplacian, 900.0),
     "assembly_rigidity": Case(("knn4",), ("scipy-coo",), _setup_workload, _run_rigidity, 1200.0),
 }

@@ -586,23 +586,7 @@ pub struct RationalFormation {
 
 impl RationalFormation {
     pub fn new(positions: Vec<BigRational>, d: usize, edges: &[i64]) -> Result<Self> {
-        if d < 2 {
-            return Err(BearingError::invalid(format!(
-                "agents must live in R^d with d >= 2; got d = {d}"
-            )));
-        }
-        if positions.len() % d != 0 {
-            return Err(BearingError::invalid(format!(
-                "positions has {} values, not a multiple of d = {d}",
-                positions.len()
-            )));
-        }
-        let n = positions.len() / d;
-        if n < 2 {
-            return Err(BearingError::invalid(format!(
-                "a formation needs at least n = 2 agents; got n = {n}"
-            )));
-        }
+        let n = crate::formation::agent_count(positions.len(), d)?;
         if n * d > EXACT_MAX_DIM {
             return Err(BearingError::invalid(format!(
                 "exact certificates are limited to dn <= {EXACT_MAX_DIM} (Berkowitz is O((dn)^4) big-integer \
@@ -621,30 +605,7 @@ impl RationalFormation {
                 )));
             }
         }
-        if edges.len() % 2 != 0 {
-            return Err(BearingError::invalid("edges must be pairs (i, j)"));
-        }
-        let mut pairs: Vec<[usize; 2]> = Vec::with_capacity(edges.len() / 2);
-        for (k, e) in edges.chunks(2).enumerate() {
-            let (i, j) = (e[0], e[1]);
-            for agent in [i, j] {
-                if agent < 0 || agent as u64 >= n as u64 {
-                    return Err(BearingError::invalid(format!(
-                        "edge {k} = ({i}, {j}) refers to agent {agent}, outside 0..{n} (0-based)"
-                    )));
-                }
-            }
-            if i == j {
-                return Err(BearingError::invalid(format!("edge {k} = ({i}, {j}) is a self-loop")));
-            }
-            let pair = [i as usize, j as usize];
-            if let Some(first) = pairs.iter().position(|p| *p == pair) {
-                return Err(BearingError::invalid(format!(
-                    "edges {first} and {k} are both ({i}, {j}): duplicate edges are rejected"
-                )));
-            }
-            pairs.push(pair);
-        }
+        let (pairs, _) = crate::formation::validate_edges(edges, n)?;
         let mut directions = Vec::with_capacity(pairs.len());
         for (k, &[i, j]) in pairs.iter().enumerate() {
             let e: Vec<BigRational> = (0..d).map(|a| &positions[j * d + a] - &positions[i * d + a]).collect();

@@ -29,65 +29,17 @@ impl Formation {
     /// Validates and builds a formation. `positions` is row-major (n, d); `edges` holds m pairs
     /// flattened, as signed integers so that negative indices can be reported instead of wrapping.
     pub fn new(positions: Vec<f64>, d: usize, edges: &[i64]) -> Result<Self> {
-        if d < 2 {
-            return Err(BearingError::invalid(format!(
-                "agents must live in R^d with d >= 2 (bearings in R^1 are only signs); got d = {d}"
-            )));
-        }
-        if positions.len() % d != 0 {
-            return Err(BearingError::invalid(format!(
-                "positions has {} values, not a multiple of d = {d}",
-                positions.len()
-            )));
-        }
-        let n = positions.len() / d;
-        if n < 2 {
-            return Err(BearingError::invalid(format!(
-                "a formation needs at least n = 2 agents; got n = {n}"
-            )));
-        }
+        let n = agent_count(positions.len(), d)?;
         if let Some(k) = positions.iter().position(|v| !v.is_finite()) {
             return Err(BearingError::invalid(format!(
-                "position of agent {} has a non-finite coordinate {} (index {}): {}",
+                "position of agent {} has a non-finite coordinate (axis {}): {}",
                 k / d,
-                k % d,
                 k % d,
                 positions[k]
             )));
         }
-        if edges.len() % 2 != 0 {
-            return Err(BearingError::invalid("edges must be pairs (i, j)"));
-        }
-        let m = edges.len() / 2;
-        let mut pairs = Vec::with_capacity(m);
-        for k in 0..m {
-            let (i, j) = (edges[2 * k], edges[2 * k + 1]);
-            for agent in [i, j] {
-                if agent < 0 || agent as u64 >= n as u64 {
-                    return Err(BearingError::invalid(format!(
-                        "edge {k} = ({i}, {j}) refers to agent {agent}, outside 0..{n} (n = {n} agents, 0-based)"
-                    )));
-                }
-            }
-            if i == j {
-                return Err(BearingError::invalid(format!(
-                    "edge {k} = ({i}, {j}) is a self-loop: an agent cannot measure its own bearing"
-                )));
-            }
-            pairs.push([i as usize, j as usize]);
-        }
-
-        let mut out_order: Vec<usize> = (0..m).collect();
-        out_order.sort_unstable_by_key(|&k| (pairs[k][0], pairs[k][1], k));
-        for w in out_order.windows(2) {
-            if pairs[w[0]] == pairs[w[1]] {
-                let [i, j] = pairs[w[0]];
-                return Err(BearingError::invalid(format!(
-                    "edges {} and {} are both ({i}, {j}): duplicate edges are rejected (list each measurement once)",
-                    w[0], w[1]
-                )));
-            }
-        }
+        let (pairs, out_order) = validate_edges(edges, n)?;
+        let m = pairs.len();
         let mut out_offsets = vec![0usize; n + 1];
         for p in &pairs {
             out_offsets[p[0] + 1] += 1;
@@ -270,6 +222,66 @@ impl Formation {
             .collect();
         Some(violating)
     }
+}
+
+/// Number of agents of a row-major (n, d) coordinate list, checking d >= 2 and n >= 2 (the
+/// paper's standing assumptions, Section II).
+pub(crate) fn agent_count(values: usize, d: usize) -> Result<usize> {
+    if d < 2 {
+        return Err(BearingError::invalid(format!(
+            "agents must live in R^d with d >= 2 (bearings in R^1 are only signs); got d = {d}"
+        )));
+    }
+    if values % d != 0 {
+        return Err(BearingError::invalid(format!(
+            "positions has {values} values, not a multiple of d = {d}"
+        )));
+    }
+    let n = values / d;
+    if n < 2 {
+        return Err(BearingError::invalid(format!(
+            "a formation needs at least n = 2 agents; got n = {n}"
+        )));
+    }
+    Ok(n)
+}
+
+/// Checks a flattened directed edge list over agents 0..n (pairs, indices in range, no
+/// self-loops, no duplicates) and returns the pairs and their order sorted by (tail, head).
+pub(crate) fn validate_edges(edges: &[i64], n: usize) -> Result<(Vec<[usize; 2]>, Vec<usize>)> {
+    if edges.len() % 2 != 0 {
+        return Err(BearingError::invalid("edges must be pairs (i, j)"));
+    }
+    let m = edges.len() / 2;
+    let mut pairs = Vec::with_capacity(m);
+    for k in 0..m {
+        let (i, j) = (edges[2 * k], edges[2 * k + 1]);
+        for agent in [i, j] {
+            if agent < 0 || agent as u64 >= n as u64 {
+                return Err(BearingError::invalid(format!(
+                    "edge {k} = ({i}, {j}) refers to agent {agent}, outside 0..{n} (n = {n} agents, 0-based)"
+                )));
+            }
+        }
+        if i == j {
+            return Err(BearingError::invalid(format!(
+                "edge {k} = ({i}, {j}) is a self-loop: an agent cannot measure its own bearing"
+            )));
+        }
+        pairs.push([i as usize, j as usize]);
+    }
+    let mut order: Vec<usize> = (0..m).collect();
+    order.sort_unstable_by_key(|&k| (pairs[k][0], pairs[k][1], k));
+    for w in order.windows(2) {
+        if pairs[w[0]] == pairs[w[1]] {
+            let [i, j] = pairs[w[0]];
+            return Err(BearingError::invalid(format!(
+                "edges {} and {} are both ({i}, {j}): duplicate edges are rejected (list each measurement once)",
+                w[0], w[1]
+            )));
+        }
+    }
+    Ok((pairs, order))
 }
 
 #[cfg(test)]
