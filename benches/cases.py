@@ -88,7 +88,8 @@ def _rk4_bytes_per_step(n, d, m):
 def _run_rk4(impl, s):
     steps, dt = s["steps"], s["dt"]
     if impl == "bearingrs":
-        t, traj = _timed(lambda: br.simulate(s["f"], s["p0"], t_end=steps * dt, dt=dt, record_positions=False))
+        # Only the end points are recorded: the metrics (||L_B p||, bearing error) cost extra passes.
+        t, traj = _timed(lambda: br.simulate(s["f"], s["p0"], t_end=steps * dt, dt=dt, record_positions=False, record_every=steps))
         assert int(traj.steps[-1]) == steps, traj.steps
     else:
         x0 = s["p0"].reshape(-1)
