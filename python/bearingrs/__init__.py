@@ -10,11 +10,23 @@ numpy implementation used as a test oracle.
 (True, True)
 """
 
-from . import examples, generic, reference
+from . import exact, examples, explore, generic, plot, reference, sparse, stability
+from .exact import ExactCertificate
+from .stability import StabilityReport
 from ._core import AMBIGUITY_FACTOR, DEFAULT_RTOL, FormationError, NumericalError
 from .analysis import AmbiguousRankWarning, Analysis, RankDecision
 from .formation import Formation
 from .generic import generic_rigidity, is_generically_rigid, random_rank_mod_p, rigid_components
+from .simulation import (
+    FinalFormation,
+    NoFinalFormationError,
+    SimulationDiverged,
+    SimulationInterrupted,
+    Trajectory,
+    final_formation,
+    simulate,
+)
+from .sparse import analyze_sparse
 
 __all__ = [
     "AMBIGUITY_FACTOR",
@@ -25,7 +37,22 @@ __all__ = [
     "FormationError",
     "NumericalError",
     "RankDecision",
+    "ExactCertificate",
+    "FinalFormation",
+    "NoFinalFormationError",
+    "SimulationDiverged",
+    "SimulationInterrupted",
+    "StabilityReport",
+    "Trajectory",
+    "analyze_sparse",
+    "exact",
     "examples",
+    "explore",
+    "final_formation",
+    "plot",
+    "simulate",
+    "sparse",
+    "stability",
     "generic",
     "generic_rigidity",
     "is_generically_rigid",

@@ -6,12 +6,15 @@
 pub mod analysis;
 pub mod assembly;
 pub mod error;
+pub mod exact;
+pub mod explore;
 pub mod formation;
 pub mod generic;
 pub mod inertia;
 pub mod kernels;
 pub mod final_value;
 pub mod rank;
+pub mod stability;
 pub mod stream;
 pub mod sparse_analysis;
 pub mod simulate;

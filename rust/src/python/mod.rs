@@ -9,6 +9,7 @@
 mod generic;
 mod sparse;
 mod simulate;
+mod stability;
 
 use crate::analysis::{analyze_dense, Analysis};
 use crate::assembly::{bearing_laplacian, incidence, rigidity_matrix, Csr};
@@ -200,6 +201,7 @@ fn stream_triad_bandwidth(py: Python<'_>, length: usize, repetitions: usize) -> 
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFormation>()?;
     m.add_function(wrap_pyfunction!(stream_triad_bandwidth, m)?)?;
+    stability::register(m)?;
     m.add("FormationError", m.py().get_type::<FormationError>())?;
     m.add("NumericalError", m.py().get_type::<NumericalError>())?;
     m.add("DEFAULT_RTOL", DEFAULT_RTOL)?;
