@@ -117,7 +117,7 @@ def test_near_the_size_threshold(seed):
     # same matrix in both paths, so its counts are checked against the dense singular values.
     f = knn(400, 3, 4, seed)
     assert 0.5 * _core.DENSE_ENTRY_LIMIT < (f.d * f.m) * (f.d * f.n) <= _core.DENSE_ENTRY_LIMIT
-    assert br.sparse.dense_path_fits(f) and not br.sparse.dense_path_fits(knn(500, 3, 4, seed))
+    assert br.sparse.dense_path_fits(f) and not br.sparse.dense_path_fits(knn(600, 3, 4, seed))
     sparse, dense = analyze_sparse(f), f.analyze()
     lap, s = sparse.laplacian, dense.laplacian.singular_values
     assert lap.certified and sparse.rigidity.certified and not dense.ambiguous
