@@ -20,6 +20,8 @@ FormationError = _core.FormationError
 def _exact_rows(positions):
     """The positions as Fractions when the caller gave Fractions (and only rationals), else None:
     the exact coordinates that `analyze(exact=True)` and `stability(exact=True)` certify."""
+    if isinstance(positions, np.ndarray) and positions.dtype != object:
+        return None  # a numeric array holds no Fractions (and may be huge: do not iterate it)
     try:
         rows = [list(r) for r in positions]
     except TypeError:

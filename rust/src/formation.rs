@@ -63,24 +63,26 @@ impl Formation {
             .with_min_len(PARALLEL_CHUNK)
             .map(euclidean_norm)
             .collect();
-        for (k, &len) in edge_lengths.iter().enumerate() {
+        // Agents closer than a few ulps of their coordinates are the same point in floating
+        // point: the bearing would be rounding noise. (The first offending edge is reported.)
+        let degenerate = |k: usize| {
             let [i, j] = pairs[k];
             let scale = positions[i * d..(i + 1) * d]
                 .iter()
                 .chain(&positions[j * d..(j + 1) * d])
                 .fold(0.0f64, |s, v| s.max(v.abs()));
-            if !len.is_finite() {
-                return Err(BearingError::invalid(format!(
-                    "edge {k} = ({i}, {j}): the edge vector overflows (coordinates too large)"
-                )));
-            }
-            // Agents closer than a few ulps of their coordinates are the same point in floating
-            // point: the bearing would be rounding noise.
-            if len <= 8.0 * f64::EPSILON * scale || len == 0.0 {
-                return Err(BearingError::invalid(format!(
+            let len = edge_lengths[k];
+            !len.is_finite() || len == 0.0 || len <= 8.0 * f64::EPSILON * scale
+        };
+        if let Some(k) = (0..m).into_par_iter().with_min_len(PARALLEL_CHUNK).find_first(|&k| degenerate(k)) {
+            let [i, j] = pairs[k];
+            return Err(BearingError::invalid(if edge_lengths[k].is_finite() {
+                format!(
                     "edge {k} = ({i}, {j}): agents {i} and {j} are at the same point, so the bearing g_{i}{j} is undefined"
-                )));
-            }
+                )
+            } else {
+                format!("edge {k} = ({i}, {j}): the edge vector overflows (coordinates too large)")
+            }));
         }
         let mut bearings = edge_vectors.clone();
         bearings
@@ -270,8 +272,23 @@ pub(crate) fn validate_edges(edges: &[i64], n: usize) -> Result<(Vec<[usize; 2]>
         }
         pairs.push([i as usize, j as usize]);
     }
-    let mut order: Vec<usize> = (0..m).collect();
-    order.sort_unstable_by_key(|&k| (pairs[k][0], pairs[k][1], k));
+    // Counting sort by tail (O(n + m)), then each agent's few out-edges by head.
+    let mut start = vec![0usize; n + 1];
+    for p in &pairs {
+        start[p[0] + 1] += 1;
+    }
+    for i in 0..n {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    let mut order = vec![0usize; m];
+    for (k, p) in pairs.iter().enumerate() {
+        order[fill[p[0]]] = k;
+        fill[p[0]] += 1;
+    }
+    order
+        .par_chunk_by_mut(|&a, &b| pairs[a][0] == pairs[b][0])
+        .for_each(|bucket| bucket.sort_unstable_by_key(|&k| (pairs[k][1], k)));
     for w in order.windows(2) {
         if pairs[w[0]] == pairs[w[1]] {
             let [i, j] = pairs[w[0]];
