@@ -86,10 +86,20 @@ def final_formation(
 ) -> dict[str, Any]: ...
 
 SPARSE_DEFAULT_RTOL: float
+SPARSE_DEFAULT_WINDOW: float
 SPARSE_MIN_RTOL: float
-MAX_EXTRA_NULLITY: int
+CERTIFY_FRACTION: float
 
-def analyze_sparse(formation: CoreFormation, rtol: float | None = None, persistence: bool = True) -> dict[str, Any]: ...
+def analyze_sparse(
+    formation: CoreFormation,
+    rtol: float | None = None,
+    window: float | None = None,
+    persistence: bool = True,
+    eigenvalue: bool = True,
+) -> dict[str, Any]: ...
+def symmetric_inertia(
+    dim: int, rows: npt.NDArray[np.int64], cols: npt.NDArray[np.int64], vals: npt.NDArray[np.float64], shift: float
+) -> dict[str, Any]: ...
 
 EIGEN_MAX_DIM: int
 DEFAULT_EIG_RTOL: float

@@ -209,9 +209,10 @@ class Formation:
 
         `method="dense"` uses SVDs of R_B and L_B (the reference path: singular values resolved to
         rounding level, null-space bases returned). `"sparse"` uses `bearingrs.analyze_sparse`
-        (no dense matrices; eigenvalue-based, no null-space bases; see its documentation for its
-        tolerance and limits). `"auto"` (default) takes the dense path whenever it fits
-        (dn <= `bearingrs.sparse.SPARSE_DIM_THRESHOLD`) and the sparse path above.
+        (no dense matrices: singular values counted by the inertia of sparse factorizations; no
+        null-space bases; its `rtol` must be >= 1e-9 and defaults to 1e-6, see its documentation).
+        `"auto"` (default) takes the dense path whenever R_B and L_B fit the dense limit and the
+        sparse path above.
 
         `rtol` (default `bearingrs.DEFAULT_RTOL` = 1e-10) sets the cut rtol * sigma_max; the result
         reports the singular values on both sides of the cut and warns (`AmbiguousRankWarning`,
@@ -230,9 +231,9 @@ class Formation:
         """
         if method not in ("auto", "dense", "sparse"):
             raise FormationError(f"method must be 'auto', 'dense' or 'sparse', got {method!r}")
-        from .sparse import SPARSE_DIM_THRESHOLD, analyze_sparse
+        from .sparse import analyze_sparse, dense_path_fits
 
-        if method == "sparse" or (method == "auto" and self.n * self.d > SPARSE_DIM_THRESHOLD):
+        if method == "sparse" or (method == "auto" and not dense_path_fits(self)):
             if exact:
                 raise FormationError("exact=True needs the dense path (dn <= 48); use method='dense'")
             return analyze_sparse(self, rtol)
