@@ -212,18 +212,6 @@ pub fn null_space(a: MatRef<'_, f64>, rtol: f64) -> Result<(RankDecision, Mat<f6
     Ok((decision, basis))
 }
 
-/// Orthonormal basis (rows x rank) of the column space of `a`, with the same rank policy.
-pub fn range_basis(a: MatRef<'_, f64>, rtol: f64) -> Result<(RankDecision, Mat<f64>)> {
-    let (rows, cols) = (a.nrows(), a.ncols());
-    let svd = a
-        .thin_svd()
-        .map_err(|e| BearingError::numerical(format!("SVD did not converge: {e:?}")))?;
-    let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
-    let decision = RankDecision::from_singular_values(s, rows, cols, rtol)?;
-    let u = svd.U();
-    Ok((decision.clone(), Mat::from_fn(rows, decision.rank, |r, c| u[(r, c)])))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
