@@ -39,8 +39,6 @@ pub struct BearingOperator {
     heads: Vec<usize>,
     /// Unit bearings g*_ij row-major, in the same order as `heads`.
     bearings: Vec<f64>,
-    /// Original edge index of each stored out-edge (to report per-edge quantities).
-    edge_index: Vec<usize>,
 }
 
 /// Bounds on L_B from its d x d blocks (block Gershgorin / Feingold–Varga): every eigenvalue
@@ -66,12 +64,10 @@ impl BearingOperator {
         offsets.push(0);
         let mut heads = Vec::with_capacity(f.m());
         let mut bearings = Vec::with_capacity(f.m() * d);
-        let mut edge_index = Vec::with_capacity(f.m());
         for i in 0..n {
             for &k in f.out_edges(i) {
                 heads.push(f.edges()[k][1]);
                 bearings.extend_from_slice(f.bearing(k));
-                edge_index.push(k);
             }
             offsets.push(heads.len());
         }
@@ -81,7 +77,6 @@ impl BearingOperator {
             offsets,
             heads,
             bearings,
-            edge_index,
         }
     }
 
@@ -221,25 +216,6 @@ impl BearingOperator {
         let lx = self.rk4_first_stage(h, x, ya);
         self.rk4_finish_step(h, x, ya, yb);
         lx
-    }
-
-    /// Per-edge |P_{g*_ij}(p_i - p_j)|, indexed like the formation's edge list.
-    pub fn edge_errors(&self, p: &[f64]) -> Vec<f64> {
-        let d = self.d;
-        let mut out = vec![0.0; self.m()];
-        let mut tmp = vec![0.0; d];
-        for i in 0..self.n {
-            for e in self.offsets[i]..self.offsets[i + 1] {
-                let j = self.heads[e];
-                let g = &self.bearings[e * d..(e + 1) * d];
-                let dot: f64 = (0..d).map(|a| g[a] * (p[i * d + a] - p[j * d + a])).sum();
-                for a in 0..d {
-                    tmp[a] = (p[i * d + a] - p[j * d + a]) - g[a] * dot;
-                }
-                out[self.edge_index[e]] = euclidean_norm(&tmp);
-            }
-        }
-        out
     }
 
     /// The bearing error of Figs. 6(d)/7(d): sum over edges of |P_{g*_ij}(p_i - p_j)|.
@@ -774,10 +750,8 @@ pub(crate) mod tests {
             let expected = bearing_laplacian(&f).matvec(&x);
             assert!(dist(&out, &expected) < 1e-13 * (1.0 + norm(&expected)));
             assert!((sq.sqrt() - norm(&expected)).abs() < 1e-13 * (1.0 + norm(&expected)));
-            // Per-edge errors agree with the formation's own computation.
-            let errs = op.edge_errors(&x);
+            // The bearing error agrees with the formation's own per-edge computation.
             let reference = f.projected_edge_errors(&x).unwrap();
-            assert!(dist(&errs, &reference) < 1e-13);
             assert!((op.bearing_error(&x) - reference.iter().sum::<f64>()).abs() < 1e-12);
         }
     }

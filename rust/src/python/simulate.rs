@@ -206,15 +206,6 @@ fn apply_bearing_laplacian<'py>(
     matrix_to_py(py, out, f.n(), f.d())
 }
 
-/// sum over edges of |P_{g*_ij}(p_i - p_j)| (Figs. 6(d)/7(d)).
-#[pyfunction]
-fn bearing_error(py: Python<'_>, target: PyRef<'_, PyFormation>, p: PyReadonlyArray2<'_, f64>) -> PyResult<f64> {
-    let f = &target.inner;
-    let ps = configuration(f, &p, "configuration")?;
-    f.check_configuration(ps, "configuration")?;
-    Ok(py.detach(|| BearingOperator::new(f).bearing_error(ps)))
-}
-
 fn failure_to_py<'py>(py: Python<'py>, failure: &FinalValueFailure) -> PyResult<Bound<'py, PyDict>> {
     let out = PyDict::new(py);
     match *failure {
@@ -277,7 +268,6 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(laplacian_bounds, m)?)?;
     m.add_function(wrap_pyfunction!(choose_rk4_step, m)?)?;
     m.add_function(wrap_pyfunction!(apply_bearing_laplacian, m)?)?;
-    m.add_function(wrap_pyfunction!(bearing_error, m)?)?;
     m.add_function(wrap_pyfunction!(final_formation_py, m)?)?;
     m.add("RK4_HALF_DISK_RADIUS", RK4_HALF_DISK_RADIUS)?;
     m.add("DEFAULT_SIM_RTOL", DEFAULT_SIM_RTOL)?;
