@@ -13,8 +13,21 @@ class AmbiguousRankWarning(UserWarning):
     under a slightly different tolerance. Inspect `RankDecision.singular_values`."""
 
 
+class _MatrixRankDecision:
+    """What every rank decision on a rows x cols matrix shares (dense SVD or sparse inertia):
+    construction from the core's dict and the nullity cols - rank."""
+
+    @classmethod
+    def _from_core(cls, d: dict):
+        return cls(**{**d, "shape": tuple(d["shape"])})
+
+    @property
+    def nullity(self) -> int:
+        return self.shape[1] - self.rank
+
+
 @dataclass(frozen=True)
-class RankDecision:
+class RankDecision(_MatrixRankDecision):
     """Numerical rank of a matrix from its singular values, with the evidence.
 
     `rank` counts singular values > `tolerance` = `rtol` * sigma_max. `smallest_kept` and
@@ -32,14 +45,6 @@ class RankDecision:
     largest_dropped: float | None
     gap: float
     ambiguous: bool
-
-    @classmethod
-    def _from_core(cls, d: dict) -> "RankDecision":
-        return cls(**{**d, "shape": tuple(d["shape"])})
-
-    @property
-    def nullity(self) -> int:
-        return self.shape[1] - self.rank
 
     def describe(self) -> str:
         kept = "-" if self.smallest_kept is None else f"{self.smallest_kept:.3e}"

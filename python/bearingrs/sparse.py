@@ -39,7 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _core
-from .analysis import AmbiguousRankWarning
+from .analysis import AmbiguousRankWarning, _MatrixRankDecision
 
 SPARSE_DEFAULT_RTOL: float = _core.SPARSE_DEFAULT_RTOL
 SPARSE_DEFAULT_WINDOW: float = _core.SPARSE_DEFAULT_WINDOW
@@ -67,7 +67,7 @@ def dense_path_fits(formation) -> bool:
 
 
 @dataclass(frozen=True)
-class InertiaDecision:
+class InertiaDecision(_MatrixRankDecision):
     """Rank of a sparse matrix B (`shape` = rows x cols) from singular-value counts.
 
     `below_lower` / `below_upper` are #{sigma_i < lower_shift} and #{sigma_i < upper_shift}
@@ -97,14 +97,6 @@ class InertiaDecision:
     backward_error_ratios: np.ndarray
     certified: bool
     ambiguous: bool
-
-    @classmethod
-    def _from_core(cls, d: dict) -> "InertiaDecision":
-        return cls(**{**d, "shape": tuple(d["shape"])})
-
-    @property
-    def nullity(self) -> int:
-        return self.shape[1] - self.rank
 
     def describe(self) -> str:
         flag = "  AMBIGUOUS" if self.ambiguous else ""
