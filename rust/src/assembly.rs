@@ -6,27 +6,54 @@
 //! Every row's column indices are sorted ascending; structural zeros of P are kept so the
 //! pattern depends only on the graph.
 
-use crate::formation::{Formation, PARALLEL_CHUNK};
-use crate::kernels::projection_into;
+use crate::error::{BearingError, Result};
+use crate::formation::{edge_vector_into, Formation, PARALLEL_CHUNK};
+use crate::kernels::{projection_into, projection_rows};
 use rayon::prelude::*;
+
+/// Integer type of a CSR matrix's `indptr` and `indices` (usize for Rust users; i32 or i64 to
+/// hand the arrays to numpy/scipy without a conversion pass).
+pub trait CsrIndex: Copy + Send + Sync + PartialOrd + std::fmt::Debug + 'static {
+    /// Largest value representable (as usize).
+    const MAX: usize;
+    fn from_usize(v: usize) -> Self;
+    fn to_usize(self) -> usize;
+}
+
+macro_rules! csr_index {
+    ($($t:ty),*) => {$(
+        impl CsrIndex for $t {
+            const MAX: usize = if (<$t>::MAX as u128) < (usize::MAX as u128) { <$t>::MAX as usize } else { usize::MAX };
+            #[inline(always)]
+            fn from_usize(v: usize) -> Self {
+                v as $t
+            }
+            #[inline(always)]
+            fn to_usize(self) -> usize {
+                self as usize
+            }
+        }
+    )*};
+}
+csr_index!(usize, u32, i32, i64);
 
 /// Compressed sparse row matrix with sorted column indices per row.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Csr {
+pub struct Csr<I: CsrIndex = usize> {
     pub nrows: usize,
     pub ncols: usize,
-    pub indptr: Vec<usize>,
-    pub indices: Vec<usize>,
+    pub indptr: Vec<I>,
+    pub indices: Vec<I>,
     pub data: Vec<f64>,
 }
 
-impl Csr {
+impl<I: CsrIndex> Csr<I> {
     /// Row-major dense copy (for small matrices and tests).
     pub fn to_dense(&self) -> Vec<f64> {
         let mut out = vec![0.0; self.nrows * self.ncols];
         for r in 0..self.nrows {
-            for k in self.indptr[r]..self.indptr[r + 1] {
-                out[r * self.ncols + self.indices[k]] += self.data[k];
+            for k in self.indptr[r].to_usize()..self.indptr[r + 1].to_usize() {
+                out[r * self.ncols + self.indices[k].to_usize()] += self.data[k];
             }
         }
         out
@@ -38,12 +65,18 @@ impl Csr {
             .into_par_iter()
             .with_min_len(PARALLEL_CHUNK)
             .map(|r| {
-                (self.indptr[r]..self.indptr[r + 1])
-                    .map(|k| self.data[k] * x[self.indices[k]])
+                (self.indptr[r].to_usize()..self.indptr[r + 1].to_usize())
+                    .map(|k| self.data[k] * x[self.indices[k].to_usize()])
                     .sum()
             })
             .collect()
     }
+}
+
+/// Whether a nrows x ncols matrix with nnz entries can be indexed by I (what scipy checks
+/// when it picks int32 over int64).
+pub fn index_fits<I: CsrIndex>(ncols: usize, nnz: usize) -> bool {
+    ncols <= I::MAX && nnz <= I::MAX
 }
 
 /// The incidence matrix H (m x n) with the paper's sign convention e_k = p_j - p_i.
@@ -66,123 +99,307 @@ pub fn incidence(f: &Formation) -> Csr {
 /// R_B = diag(P_{g_k} / |e_k|) H̄: each scalar row has 2d entries, d in the tail block
 /// (-P/|e|) and d in the head block (+P/|e|).
 pub fn rigidity_matrix(f: &Formation) -> Csr {
+    rigidity_like(f, true).expect("usize indexes any matrix that fits in memory")
+}
+
+/// R_B with `I` indices, or None when its size does not fit in I (see `index_fits`).
+pub fn rigidity_matrix_as<I: CsrIndex>(f: &Formation) -> Option<Csr<I>> {
     rigidity_like(f, true)
 }
 
 /// R~ = diag(P_{g_k}) H̄ = diag(|e_k|) R_B: same null space as R_B, scale-free entries.
 pub fn unscaled_rigidity_matrix(f: &Formation) -> Csr {
-    rigidity_like(f, false)
+    rigidity_like(f, false).expect("usize indexes any matrix that fits in memory")
 }
 
-fn rigidity_like(f: &Formation, divide_by_length: bool) -> Csr {
+/// Scratch for one d x d projection: on the stack for d <= 8.
+struct Scratch {
+    stack: [f64; 64 + 8],
+    heap: Vec<f64>,
+}
+
+impl Scratch {
+    fn new(d: usize) -> Self {
+        let heap = if d <= 8 { Vec::new() } else { vec![0.0; d * d + d] };
+        Scratch { stack: [0.0; 72], heap }
+    }
+    /// (e, P) buffers of lengths d and d * d.
+    #[inline(always)]
+    fn split(&mut self, d: usize) -> (&mut [f64], &mut [f64]) {
+        let buf: &mut [f64] = if d <= 8 { &mut self.stack[..d * d + d] } else { &mut self.heap };
+        buf.split_at_mut(d)
+    }
+}
+
+/// (rows, cols, nnz) of R_B (and R~): dm x dn with 2d entries per row.
+pub fn rigidity_matrix_shape(f: &Formation) -> (usize, usize, usize) {
     let (m, n, d) = (f.m(), f.n(), f.d());
-    let per_edge = 2 * d * d;
-    let mut indices = vec![0usize; m * per_edge];
-    let mut data = vec![0.0f64; m * per_edge];
+    (d * m, d * n, 2 * d * d * m)
+}
+
+/// (rows, cols, nnz) of L_B: dn x dn with d^2 (m + n) entries (every diagonal block is kept).
+pub fn bearing_laplacian_shape(f: &Formation) -> (usize, usize, usize) {
+    let (n, d, m) = (f.n(), f.d(), f.m());
+    (d * n, d * n, d * d * (m + n))
+}
+
+fn allocate<I: CsrIndex>((rows, cols, nnz): (usize, usize, usize)) -> Option<Csr<I>> {
+    index_fits::<I>(cols, nnz).then(|| Csr {
+        nrows: rows,
+        ncols: cols,
+        indptr: vec![I::from_usize(0); rows + 1],
+        indices: vec![I::from_usize(0); nnz],
+        data: vec![0.0; nnz],
+    })
+}
+
+fn check_buffers<I: CsrIndex>(what: &str, (rows, cols, nnz): (usize, usize, usize), indptr: &[I], indices: &[I], data: &[f64]) -> Result<()> {
+    if indptr.len() != rows + 1 || indices.len() != nnz || data.len() != nnz {
+        return Err(BearingError::invalid(format!(
+            "{what}: buffers must have lengths (indptr {}, indices {nnz}, data {nnz}); got ({}, {}, {})",
+            rows + 1,
+            indptr.len(),
+            indices.len(),
+            data.len()
+        )));
+    }
+    if !index_fits::<I>(cols, nnz) {
+        return Err(BearingError::invalid(format!(
+            "{what}: {cols} columns and {nnz} entries do not fit the index type (max {})",
+            I::MAX
+        )));
+    }
+    Ok(())
+}
+
+/// Writes R_B (`divide_by_length`) or R~ into caller-provided CSR buffers of the lengths given
+/// by `rigidity_matrix_shape` (e.g. arrays allocated by numpy, so that no copy follows).
+pub fn rigidity_matrix_into<I: CsrIndex>(f: &Formation, divide_by_length: bool, indptr: &mut [I], indices: &mut [I], data: &mut [f64]) -> Result<()> {
+    check_buffers("rigidity_matrix_into", rigidity_matrix_shape(f), indptr, indices, data)?;
+    fill_rigidity(f, divide_by_length, indptr, indices, data);
+    Ok(())
+}
+
+fn rigidity_like<I: CsrIndex>(f: &Formation, divide_by_length: bool) -> Option<Csr<I>> {
+    let mut a = allocate::<I>(rigidity_matrix_shape(f))?;
+    fill_rigidity(f, divide_by_length, &mut a.indptr, &mut a.indices, &mut a.data);
+    Some(a)
+}
+
+fn fill_rigidity<I: CsrIndex>(f: &Formation, divide_by_length: bool, indptr: &mut [I], indices: &mut [I], data: &mut [f64]) {
+    let d = f.d();
+    indptr.par_iter_mut().with_min_len(4 * PARALLEL_CHUNK).enumerate().for_each(|(r, v)| *v = I::from_usize(r * 2 * d));
+    match d {
+        2 => fill_rigidity_fixed::<2, I>(f, divide_by_length, indices, data),
+        3 => fill_rigidity_fixed::<3, I>(f, divide_by_length, indices, data),
+        _ => fill_rigidity_dynamic(f, divide_by_length, indices, data),
+    }
+}
+
+/// Column blocks in ascending order (the lower agent index first) and the sign of the first.
+#[inline(always)]
+fn ordered_blocks(i: usize, j: usize) -> (usize, usize, f64) {
+    if i < j {
+        (i, j, -1.0)
+    } else {
+        (j, i, 1.0)
+    }
+}
+
+fn fill_rigidity_fixed<const D: usize, I: CsrIndex>(f: &Formation, divide_by_length: bool, indices: &mut [I], data: &mut [f64]) {
+    let (positions, edges, lengths) = (f.positions(), f.edges(), f.edge_lengths());
+    let per_edge = 2 * D * D;
+    let edges_per_task = PARALLEL_CHUNK / 4;
     indices
-        .par_chunks_mut(per_edge)
-        .zip(data.par_chunks_mut(per_edge))
-        .with_min_len(PARALLEL_CHUNK / 4)
+        .par_chunks_mut(per_edge * edges_per_task)
+        .zip(data.par_chunks_mut(per_edge * edges_per_task))
         .enumerate()
-        .for_each(|(k, (idx, val))| {
-            let [i, j] = f.edges()[k];
-            let mut p = [0.0f64; 64];
-            let mut heap;
-            let p: &mut [f64] = if d * d <= 64 {
-                &mut p[..d * d]
-            } else {
-                heap = vec![0.0; d * d];
-                &mut heap
-            };
-            projection_into(&f.edge_vectors()[k * d..(k + 1) * d], p);
-            let scale = if divide_by_length { 1.0 / f.edge_lengths()[k] } else { 1.0 };
-            // Column blocks in ascending order: the lower agent index first.
-            let (first, second, first_sign) = if i < j { (i, j, -1.0) } else { (j, i, 1.0) };
-            for a in 0..d {
-                let row = &mut idx[a * 2 * d..(a + 1) * 2 * d];
-                let vals = &mut val[a * 2 * d..(a + 1) * 2 * d];
-                for b in 0..d {
-                    row[b] = first * d + b;
-                    row[d + b] = second * d + b;
-                    vals[b] = first_sign * scale * p[a * d + b];
-                    vals[d + b] = -first_sign * scale * p[a * d + b];
+        .for_each(|(c, (idx, val))| {
+            let first_edge = c * edges_per_task;
+            for (t, (idx, val)) in idx.chunks_exact_mut(per_edge).zip(val.chunks_exact_mut(per_edge)).enumerate() {
+                let k = first_edge + t;
+                let [i, j] = edges[k];
+                let e: [f64; D] = std::array::from_fn(|a| positions[j * D + a] - positions[i * D + a]);
+                let p = projection_rows::<D>(&e);
+                let scale = if divide_by_length { 1.0 / lengths[k] } else { 1.0 };
+                let (first, second, first_sign) = ordered_blocks(i, j);
+                for a in 0..D {
+                    for b in 0..D {
+                        idx[a * 2 * D + b] = I::from_usize(first * D + b);
+                        idx[a * 2 * D + D + b] = I::from_usize(second * D + b);
+                        val[a * 2 * D + b] = first_sign * scale * p[a][b];
+                        val[a * 2 * D + D + b] = -first_sign * scale * p[a][b];
+                    }
                 }
             }
         });
-    Csr {
-        nrows: d * m,
-        ncols: d * n,
-        indptr: (0..=d * m).map(|r| r * 2 * d).collect(),
-        indices,
-        data,
-    }
+}
+
+fn fill_rigidity_dynamic<I: CsrIndex>(f: &Formation, divide_by_length: bool, indices: &mut [I], data: &mut [f64]) {
+    let d = f.d();
+    let per_edge = 2 * d * d;
+    let (positions, edges, lengths) = (f.positions(), f.edges(), f.edge_lengths());
+    let edges_per_task = PARALLEL_CHUNK / 4;
+    indices
+        .par_chunks_mut(per_edge * edges_per_task)
+        .zip(data.par_chunks_mut(per_edge * edges_per_task))
+        .enumerate()
+        .for_each(|(c, (idx, val))| {
+            let mut scratch = Scratch::new(d);
+            let (e, p) = scratch.split(d);
+            for (t, (idx, val)) in idx.chunks_exact_mut(per_edge).zip(val.chunks_exact_mut(per_edge)).enumerate() {
+                let k = c * edges_per_task + t;
+                let [i, j] = edges[k];
+                edge_vector_into(positions, d, [i, j], e);
+                projection_into(e, p);
+                let scale = if divide_by_length { 1.0 / lengths[k] } else { 1.0 };
+                let (first, second, first_sign) = ordered_blocks(i, j);
+                for a in 0..d {
+                    let row = &mut idx[a * 2 * d..(a + 1) * 2 * d];
+                    let vals = &mut val[a * 2 * d..(a + 1) * 2 * d];
+                    for b in 0..d {
+                        row[b] = I::from_usize(first * d + b);
+                        row[d + b] = I::from_usize(second * d + b);
+                        vals[b] = first_sign * scale * p[a * d + b];
+                        vals[d + b] = -first_sign * scale * p[a * d + b];
+                    }
+                }
+            }
+        });
 }
 
 /// The directed bearing Laplacian L_B of eq. (4). Row block i holds the diagonal block and one
 /// block per out-neighbour, merged in ascending column order; O(n + m) work, parallel over agents.
 pub fn bearing_laplacian(f: &Formation) -> Csr {
-    let (n, d) = (f.n(), f.d());
-    // Scalar entries per row of block i: d * (out-degree + 1).
-    let mut indptr = Vec::with_capacity(d * n + 1);
-    indptr.push(0usize);
-    let mut block_start = Vec::with_capacity(n + 1);
-    block_start.push(0usize);
-    for i in 0..n {
-        let row_len = d * (f.out_degree(i) + 1);
-        for _ in 0..d {
-            let last = *indptr.last().unwrap();
-            indptr.push(last + row_len);
-        }
-        block_start.push(*indptr.last().unwrap());
-    }
-    let nnz = *indptr.last().unwrap();
-    let mut indices = vec![0usize; nnz];
-    let mut data = vec![0.0f64; nnz];
-
-    // Carve the output into one disjoint slice per agent, then fill the agents in parallel.
-    let mut slices = Vec::with_capacity(n);
-    let (mut rest_i, mut rest_v) = (indices.as_mut_slice(), data.as_mut_slice());
-    for i in 0..n {
-        let len = block_start[i + 1] - block_start[i];
-        let (a, b) = rest_i.split_at_mut(len);
-        let (c, e) = rest_v.split_at_mut(len);
-        slices.push((i, a, c));
-        rest_i = b;
-        rest_v = e;
-    }
-    slices
-        .into_par_iter()
-        .with_min_len(PARALLEL_CHUNK / 4)
-        .for_each(|(i, idx, val)| fill_laplacian_block_row(f, i, idx, val));
-
-    Csr { nrows: d * n, ncols: d * n, indptr, indices, data }
+    bearing_laplacian_as(f).expect("usize indexes any matrix that fits in memory")
 }
 
-fn fill_laplacian_block_row(f: &Formation, i: usize, idx: &mut [usize], val: &mut [f64]) {
+/// L_B with `I` indices, or None when its size does not fit in I (see `index_fits`).
+pub fn bearing_laplacian_as<I: CsrIndex>(f: &Formation) -> Option<Csr<I>> {
+    let mut a = allocate::<I>(bearing_laplacian_shape(f))?;
+    fill_laplacian(f, &mut a.indptr, &mut a.indices, &mut a.data);
+    Some(a)
+}
+
+/// Writes L_B into caller-provided CSR buffers of the lengths given by `bearing_laplacian_shape`.
+pub fn bearing_laplacian_into<I: CsrIndex>(f: &Formation, indptr: &mut [I], indices: &mut [I], data: &mut [f64]) -> Result<()> {
+    check_buffers("bearing_laplacian_into", bearing_laplacian_shape(f), indptr, indices, data)?;
+    fill_laplacian(f, indptr, indices, data);
+    Ok(())
+}
+
+fn fill_laplacian<I: CsrIndex>(f: &Formation, indptr: &mut [I], indices: &mut [I], data: &mut [f64]) {
+    let (n, d) = (f.n(), f.d());
+    let nnz = indices.len();
+    // Block row i has d rows of d * (out-degree + 1) entries, so it starts at d^2 (o_i + i) with
+    // o_i = out_edge_offset(i) the number of edges leaving agents before i: no prefix sum needed.
+    let block_start = |i: usize| d * d * (f.out_edge_offset(i) + i);
+    indptr[d * n] = I::from_usize(nnz);
+    indptr[..d * n].par_chunks_mut(d).with_min_len(PARALLEL_CHUNK).enumerate().for_each(|(i, rows)| {
+        let row_len = d * (f.out_degree(i) + 1);
+        for (a, r) in rows.iter_mut().enumerate() {
+            *r = I::from_usize(block_start(i) + a * row_len);
+        }
+    });
+
+    // Carve the output into one disjoint slice per chunk of agents, then fill them in parallel.
+    let agents_per_task = PARALLEL_CHUNK / 4;
+    let tasks = n.div_ceil(agents_per_task);
+    let mut slices = Vec::with_capacity(tasks);
+    let (mut rest_i, mut rest_v) = (indices, data);
+    for c in 0..tasks {
+        let (lo, hi) = (c * agents_per_task, ((c + 1) * agents_per_task).min(n));
+        let len = block_start(hi) - block_start(lo);
+        let (a, b) = std::mem::take(&mut rest_i).split_at_mut(len);
+        let (v, w) = std::mem::take(&mut rest_v).split_at_mut(len);
+        slices.push((lo..hi, a, v));
+        rest_i = b;
+        rest_v = w;
+    }
+    slices.into_par_iter().for_each(|(agents, idx, val)| {
+        let offset = block_start(agents.start);
+        match d {
+            2 => fill_laplacian_rows_fixed::<2, I>(f, agents, offset, idx, val),
+            3 => fill_laplacian_rows_fixed::<3, I>(f, agents, offset, idx, val),
+            _ => {
+                let (mut scratch, mut diag) = (Scratch::new(d), Scratch::new(d));
+                for i in agents {
+                    let (lo, hi) = (block_start(i) - offset, block_start(i + 1) - offset);
+                    let (e, p) = scratch.split(d);
+                    let (_, diag) = diag.split(d);
+                    fill_laplacian_block_row(f, i, &mut idx[lo..hi], &mut val[lo..hi], e, p, diag);
+                }
+            }
+        }
+    });
+}
+
+/// Block rows of `agents` (whose output starts at entry `offset`) for a compile-time D.
+fn fill_laplacian_rows_fixed<const D: usize, I: CsrIndex>(f: &Formation, agents: std::ops::Range<usize>, offset: usize, idx: &mut [I], val: &mut [f64]) {
+    let (positions, edges) = (f.positions(), f.edges());
+    let mut at = 0;
+    debug_assert_eq!(offset, D * D * (f.out_edge_offset(agents.start) + agents.start));
+    for i in agents {
+        let out = f.out_edges(i);
+        let row_len = D * (out.len() + 1);
+        let len = D * row_len;
+        let (idx, val) = (&mut idx[at..at + len], &mut val[at..at + len]);
+        at += len;
+        let pi: [f64; D] = std::array::from_fn(|a| positions[i * D + a]);
+        let mut diag = [[0.0f64; D]; D];
+        let diag_slot = out.iter().take_while(|&&k| edges[k][1] < i).count();
+        for (t, &k) in out.iter().enumerate() {
+            let j = edges[k][1];
+            let slot = if t < diag_slot { t } else { t + 1 };
+            let e: [f64; D] = std::array::from_fn(|a| positions[j * D + a] - pi[a]);
+            let p = projection_rows::<D>(&e);
+            for a in 0..D {
+                let at = a * row_len + slot * D;
+                for b in 0..D {
+                    idx[at + b] = I::from_usize(j * D + b);
+                    val[at + b] = -p[a][b];
+                    diag[a][b] += p[a][b];
+                }
+            }
+        }
+        for a in 0..D {
+            let at = a * row_len + diag_slot * D;
+            for b in 0..D {
+                idx[at + b] = I::from_usize(i * D + b);
+                val[at + b] = diag[a][b];
+            }
+        }
+    }
+}
+
+/// One block row for a run-time d (scratch buffers from the caller).
+fn fill_laplacian_block_row<I: CsrIndex>(f: &Formation, i: usize, idx: &mut [I], val: &mut [f64], e: &mut [f64], p: &mut [f64], diag: &mut [f64]) {
     let d = f.d();
     let out = f.out_edges(i);
-    let blocks = out.len() + 1;
-    let row_len = d * blocks;
-    let mut diag = vec![0.0f64; d * d];
-    let mut p = vec![0.0f64; d * d];
+    let row_len = d * (out.len() + 1);
+    let (positions, edges) = (f.positions(), f.edges());
+    diag.fill(0.0);
     // Position of the diagonal block among the sorted column blocks.
-    let diag_slot = out.iter().take_while(|&&k| f.edges()[k][1] < i).count();
+    let diag_slot = out.iter().take_while(|&&k| edges[k][1] < i).count();
     for (t, &k) in out.iter().enumerate() {
-        let j = f.edges()[k][1];
+        let j = edges[k][1];
         let slot = if t < diag_slot { t } else { t + 1 };
-        projection_into(&f.edge_vectors()[k * d..(k + 1) * d], &mut p);
+        edge_vector_into(positions, d, [i, j], e);
+        projection_into(e, p);
         for a in 0..d {
+            let at = a * row_len + slot * d;
             for b in 0..d {
-                idx[a * row_len + slot * d + b] = j * d + b;
-                val[a * row_len + slot * d + b] = -p[a * d + b];
+                idx[at + b] = I::from_usize(j * d + b);
+                val[at + b] = -p[a * d + b];
                 diag[a * d + b] += p[a * d + b];
             }
         }
     }
     for a in 0..d {
+        let at = a * row_len + diag_slot * d;
         for b in 0..d {
-            idx[a * row_len + diag_slot * d + b] = i * d + b;
-            val[a * row_len + diag_slot * d + b] = diag[a * d + b];
+            idx[at + b] = I::from_usize(i * d + b);
+            val[at + b] = diag[a * d + b];
         }
     }
 }

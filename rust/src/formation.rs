@@ -6,6 +6,7 @@
 use crate::error::{BearingError, Result};
 use crate::kernels::{euclidean_norm, project_orthogonal_to_unit};
 use rayon::prelude::*;
+use std::sync::OnceLock;
 
 /// Edges per rayon task: below this the thread hand-off costs more than the work.
 pub(crate) const PARALLEL_CHUNK: usize = 4096;
@@ -16,13 +17,25 @@ pub struct Formation {
     d: usize,
     positions: Vec<f64>,
     edges: Vec<[usize; 2]>,
-    edge_vectors: Vec<f64>,
     edge_lengths: Vec<f64>,
-    bearings: Vec<f64>,
+    /// e_k and g_k are derived on first use (from `positions`, with the same arithmetic as the
+    /// eager version): the assembly and simulation kernels recompute e_k from the positions in
+    /// registers, and not storing 2 d m doubles up front halves the constructor's memory traffic.
+    edge_vectors: OnceLock<Vec<f64>>,
+    bearings: OnceLock<Vec<f64>>,
     /// Out-edges grouped by tail agent: edges `out_order[out_offsets[i]..out_offsets[i+1]]`
     /// leave agent i, sorted by head agent.
     out_offsets: Vec<usize>,
     out_order: Vec<usize>,
+}
+
+/// e = p_j - p_i written into `out` (length d).
+#[inline(always)]
+pub(crate) fn edge_vector_into(positions: &[f64], d: usize, [i, j]: [usize; 2], out: &mut [f64]) {
+    let (pi, pj) = (&positions[i * d..(i + 1) * d], &positions[j * d..(j + 1) * d]);
+    for ((o, a), b) in out.iter_mut().zip(pj).zip(pi) {
+        *o = a - b;
+    }
 }
 
 impl Formation {
@@ -30,7 +43,7 @@ impl Formation {
     /// flattened, as signed integers so that negative indices can be reported instead of wrapping.
     pub fn new(positions: Vec<f64>, d: usize, edges: &[i64]) -> Result<Self> {
         let n = agent_count(positions.len(), d)?;
-        if let Some(k) = positions.iter().position(|v| !v.is_finite()) {
+        if let Some(k) = first_index_where(&positions, 4 * PARALLEL_CHUNK, |v| !v.is_finite()) {
             return Err(BearingError::invalid(format!(
                 "position of agent {} has a non-finite coordinate (axis {}): {}",
                 k / d,
@@ -38,43 +51,27 @@ impl Formation {
                 positions[k]
             )));
         }
-        let (pairs, out_order) = validate_edges(edges, n)?;
+        let grouped = group_edges(edges, n)?;
+        let pairs = grouped.pairs;
         let m = pairs.len();
-        let mut out_offsets = vec![0usize; n + 1];
-        for p in &pairs {
-            out_offsets[p[0] + 1] += 1;
-        }
-        for i in 0..n {
-            out_offsets[i + 1] += out_offsets[i];
-        }
 
-        let mut edge_vectors = vec![0.0; m * d];
-        edge_vectors
-            .par_chunks_mut(d)
-            .with_min_len(PARALLEL_CHUNK)
-            .zip(pairs.par_iter())
-            .for_each(|(e, &[i, j])| {
-                for a in 0..d {
-                    e[a] = positions[j * d + a] - positions[i * d + a];
-                }
-            });
-        let edge_lengths: Vec<f64> = edge_vectors
-            .par_chunks(d)
-            .with_min_len(PARALLEL_CHUNK)
-            .map(euclidean_norm)
-            .collect();
-        // Agents closer than a few ulps of their coordinates are the same point in floating
-        // point: the bearing would be rounding noise. (The first offending edge is reported.)
-        let degenerate = |k: usize| {
-            let [i, j] = pairs[k];
-            let scale = positions[i * d..(i + 1) * d]
-                .iter()
-                .chain(&positions[j * d..(j + 1) * d])
-                .fold(0.0f64, |s, v| s.max(v.abs()));
-            let len = edge_lengths[k];
-            !len.is_finite() || len == 0.0 || len <= 8.0 * f64::EPSILON * scale
+        // One pass over the edges: |e_k|, and the first edge whose endpoints coincide in
+        // floating point (closer than a few ulps of their coordinates: the bearing would be
+        // rounding noise), found in parallel but reported in edge order.
+        let mut edge_lengths = vec![0.0f64; m];
+        let first_degenerate = match d {
+            2 => edge_lengths_fixed::<2>(&positions, &pairs, &mut edge_lengths),
+            3 => edge_lengths_fixed::<3>(&positions, &pairs, &mut edge_lengths),
+            _ => edge_lengths_dynamic(&positions, d, &pairs, &mut edge_lengths),
         };
-        if let Some(k) = (0..m).into_par_iter().with_min_len(PARALLEL_CHUNK).find_first(|&k| degenerate(k)) {
+        if let Some(k) = grouped.first_duplicate {
+            let [i, j] = pairs[k.0];
+            return Err(BearingError::invalid(format!(
+                "edges {} and {} are both ({i}, {j}): duplicate edges are rejected (list each measurement once)",
+                k.0, k.1
+            )));
+        }
+        if let Some(k) = first_degenerate {
             let [i, j] = pairs[k];
             return Err(BearingError::invalid(if edge_lengths[k].is_finite() {
                 format!(
@@ -84,23 +81,17 @@ impl Formation {
                 format!("edge {k} = ({i}, {j}): the edge vector overflows (coordinates too large)")
             }));
         }
-        let mut bearings = edge_vectors.clone();
-        bearings
-            .par_chunks_mut(d)
-            .with_min_len(PARALLEL_CHUNK)
-            .zip(edge_lengths.par_iter())
-            .for_each(|(g, &len)| g.iter_mut().for_each(|v| *v /= len));
 
         Ok(Formation {
             n,
             d,
             positions,
             edges: pairs,
-            edge_vectors,
             edge_lengths,
-            bearings,
-            out_offsets,
-            out_order,
+            edge_vectors: OnceLock::new(),
+            bearings: OnceLock::new(),
+            out_offsets: grouped.offsets,
+            out_order: grouped.order,
         })
     }
 
@@ -133,19 +124,38 @@ impl Formation {
     pub fn edges(&self) -> &[[usize; 2]] {
         &self.edges
     }
-    /// e_ij = p_j - p_i per edge, row-major (m, d).
+    /// e_ij = p_j - p_i per edge, row-major (m, d) (computed on first call, then kept).
     pub fn edge_vectors(&self) -> &[f64] {
-        &self.edge_vectors
+        self.edge_vectors.get_or_init(|| {
+            let d = self.d;
+            let mut out = vec![0.0; self.m() * d];
+            out.par_chunks_mut(d)
+                .with_min_len(PARALLEL_CHUNK)
+                .zip(self.edges.par_iter())
+                .for_each(|(e, &pair)| edge_vector_into(&self.positions, d, pair, e));
+            out
+        })
     }
     pub fn edge_lengths(&self) -> &[f64] {
         &self.edge_lengths
     }
-    /// g_ij = e_ij / |e_ij| per edge, row-major (m, d).
+    /// g_ij = e_ij / |e_ij| per edge, row-major (m, d) (computed on first call, then kept).
     pub fn bearings(&self) -> &[f64] {
-        &self.bearings
+        self.bearings.get_or_init(|| {
+            let d = self.d;
+            let mut out = vec![0.0; self.m() * d];
+            out.par_chunks_mut(d)
+                .with_min_len(PARALLEL_CHUNK)
+                .zip(self.edges.par_iter().zip(self.edge_lengths.par_iter()))
+                .for_each(|(g, (&pair, &len))| {
+                    edge_vector_into(&self.positions, d, pair, g);
+                    g.iter_mut().for_each(|v| *v /= len);
+                });
+            out
+        })
     }
     pub fn bearing(&self, k: usize) -> &[f64] {
-        &self.bearings[k * self.d..(k + 1) * self.d]
+        &self.bearings()[k * self.d..(k + 1) * self.d]
     }
     /// Indices of the edges leaving agent i, sorted by head agent.
     pub fn out_edges(&self, i: usize) -> &[usize] {
@@ -153,6 +163,10 @@ impl Formation {
     }
     pub fn out_degree(&self, i: usize) -> usize {
         self.out_offsets[i + 1] - self.out_offsets[i]
+    }
+    /// Number of edges leaving agents 0..i (where agent i's out-edges start in the grouping).
+    pub fn out_edge_offset(&self, i: usize) -> usize {
+        self.out_offsets[i]
     }
 
     pub(crate) fn check_configuration(&self, p: &[f64], what: &str) -> Result<()> {
@@ -226,6 +240,66 @@ impl Formation {
     }
 }
 
+/// Lowest index whose item satisfies `bad`, scanning chunks in parallel and each chunk
+/// sequentially (rayon's find_first pays an atomic check per item).
+fn first_index_where<T: Sync>(items: &[T], chunk: usize, bad: impl Fn(&T) -> bool + Sync) -> Option<usize> {
+    items
+        .par_chunks(chunk)
+        .enumerate()
+        .filter_map(|(c, part)| part.iter().position(&bad).map(|t| c * chunk + t))
+        .min()
+}
+
+/// Agents closer than a few ulps of their coordinates are the same point in floating point.
+#[inline(always)]
+fn coincident(pi: &[f64], pj: &[f64], len: f64) -> bool {
+    let scale = pi.iter().chain(pj).fold(0.0f64, |s, v| s.max(v.abs()));
+    !len.is_finite() || len == 0.0 || len <= 8.0 * f64::EPSILON * scale
+}
+
+/// Writes |e_k| for every edge; returns the first edge with coincident endpoints.
+fn edge_lengths_fixed<const D: usize>(positions: &[f64], pairs: &[[usize; 2]], lengths: &mut [f64]) -> Option<usize> {
+    lengths
+        .par_chunks_mut(PARALLEL_CHUNK)
+        .enumerate()
+        .filter_map(|(c, part)| {
+            let mut first = None;
+            for (t, len) in part.iter_mut().enumerate() {
+                let k = c * PARALLEL_CHUNK + t;
+                let [i, j] = pairs[k];
+                let (pi, pj) = (&positions[i * D..(i + 1) * D], &positions[j * D..(j + 1) * D]);
+                let e: [f64; D] = std::array::from_fn(|a| pj[a] - pi[a]);
+                *len = euclidean_norm(&e);
+                if first.is_none() && coincident(pi, pj, *len) {
+                    first = Some(k);
+                }
+            }
+            first
+        })
+        .min()
+}
+
+fn edge_lengths_dynamic(positions: &[f64], d: usize, pairs: &[[usize; 2]], lengths: &mut [f64]) -> Option<usize> {
+    lengths
+        .par_chunks_mut(PARALLEL_CHUNK)
+        .enumerate()
+        .filter_map(|(c, part)| {
+            let mut e = vec![0.0f64; d];
+            let mut first = None;
+            for (t, len) in part.iter_mut().enumerate() {
+                let k = c * PARALLEL_CHUNK + t;
+                let [i, j] = pairs[k];
+                edge_vector_into(positions, d, pairs[k], &mut e);
+                *len = euclidean_norm(&e);
+                if first.is_none() && coincident(&positions[i * d..(i + 1) * d], &positions[j * d..(j + 1) * d], *len) {
+                    first = Some(k);
+                }
+            }
+            first
+        })
+        .min()
+}
+
 /// Number of agents of a row-major (n, d) coordinate list, checking d >= 2 and n >= 2 (the
 /// paper's standing assumptions, Section II).
 pub(crate) fn agent_count(values: usize, d: usize) -> Result<usize> {
@@ -251,54 +325,142 @@ pub(crate) fn agent_count(values: usize, d: usize) -> Result<usize> {
 /// Checks a flattened directed edge list over agents 0..n (pairs, indices in range, no
 /// self-loops, no duplicates) and returns the pairs and their order sorted by (tail, head).
 pub(crate) fn validate_edges(edges: &[i64], n: usize) -> Result<(Vec<[usize; 2]>, Vec<usize>)> {
+    let grouped = group_edges(edges, n)?;
+    if let Some((a, b)) = grouped.first_duplicate {
+        let [i, j] = grouped.pairs[a];
+        return Err(BearingError::invalid(format!(
+            "edges {a} and {b} are both ({i}, {j}): duplicate edges are rejected (list each measurement once)"
+        )));
+    }
+    Ok((grouped.pairs, grouped.order))
+}
+
+/// Edges checked for range and self-loops and grouped by tail agent; duplicates are found
+/// (the first pair in (tail, head) order) but left for the caller to report, so that it can
+/// overlap its own per-edge pass with the check.
+pub(crate) struct GroupedEdges {
+    pub pairs: Vec<[usize; 2]>,
+    /// Edges leaving agent i: `order[offsets[i]..offsets[i + 1]]`, sorted by head.
+    pub offsets: Vec<usize>,
+    pub order: Vec<usize>,
+    pub first_duplicate: Option<(usize, usize)>,
+}
+
+pub(crate) fn group_edges(edges: &[i64], n: usize) -> Result<GroupedEdges> {
     if edges.len() % 2 != 0 {
         return Err(BearingError::invalid("edges must be pairs (i, j)"));
     }
     let m = edges.len() / 2;
-    let mut pairs = Vec::with_capacity(m);
-    for k in 0..m {
+    let out_of_range = |a: i64| a < 0 || a as u64 >= n as u64;
+    // Convert and check in one parallel pass; the first bad edge (in input order) is reported.
+    let mut pairs = vec![[0usize; 2]; m];
+    let first_bad = pairs
+        .par_chunks_mut(PARALLEL_CHUNK)
+        .zip(edges.par_chunks(2 * PARALLEL_CHUNK))
+        .enumerate()
+        .filter_map(|(c, (out, input))| {
+            let mut first = None;
+            for (t, (o, p)) in out.iter_mut().zip(input.chunks_exact(2)).enumerate() {
+                let (i, j) = (p[0], p[1]);
+                if first.is_none() && (out_of_range(i) || out_of_range(j) || i == j) {
+                    first = Some(c * PARALLEL_CHUNK + t);
+                }
+                *o = [i as usize, j as usize];
+            }
+            first
+        })
+        .min();
+    if let Some(k) = first_bad {
         let (i, j) = (edges[2 * k], edges[2 * k + 1]);
         for agent in [i, j] {
-            if agent < 0 || agent as u64 >= n as u64 {
+            if out_of_range(agent) {
                 return Err(BearingError::invalid(format!(
                     "edge {k} = ({i}, {j}) refers to agent {agent}, outside 0..{n} (n = {n} agents, 0-based)"
                 )));
             }
         }
-        if i == j {
-            return Err(BearingError::invalid(format!(
-                "edge {k} = ({i}, {j}) is a self-loop: an agent cannot measure its own bearing"
-            )));
+        return Err(BearingError::invalid(format!(
+            "edge {k} = ({i}, {j}) is a self-loop: an agent cannot measure its own bearing"
+        )));
+    }
+
+    // Group by tail. Sensing graphs usually arrive sorted by tail (one agent's measurements
+    // together): then the grouping is the identity and the offsets are found in parallel.
+    // Otherwise a counting sort, O(n + m).
+    let sorted_by_tail = pairs.par_windows(2).with_min_len(PARALLEL_CHUNK).all(|w| w[0][0] <= w[1][0]);
+    let mut offsets = vec![0usize; n + 1];
+    let mut order: Vec<usize>;
+    if sorted_by_tail {
+        order = (0..m).into_par_iter().with_min_len(PARALLEL_CHUNK).collect();
+        // offsets[i] = number of edges with tail < i, in chunks of agents with a moving cursor.
+        offsets.par_chunks_mut(PARALLEL_CHUNK).enumerate().for_each(|(c, chunk)| {
+            let first_agent = c * PARALLEL_CHUNK;
+            let mut k = pairs.partition_point(|p| p[0] < first_agent);
+            for (t, o) in chunk.iter_mut().enumerate() {
+                while k < m && pairs[k][0] < first_agent + t {
+                    k += 1;
+                }
+                *o = k;
+            }
+        });
+    } else {
+        for p in &pairs {
+            offsets[p[0] + 1] += 1;
         }
-        pairs.push([i as usize, j as usize]);
-    }
-    // Counting sort by tail (O(n + m)), then each agent's few out-edges by head.
-    let mut start = vec![0usize; n + 1];
-    for p in &pairs {
-        start[p[0] + 1] += 1;
-    }
-    for i in 0..n {
-        start[i + 1] += start[i];
-    }
-    let mut fill = start.clone();
-    let mut order = vec![0usize; m];
-    for (k, p) in pairs.iter().enumerate() {
-        order[fill[p[0]]] = k;
-        fill[p[0]] += 1;
-    }
-    order
-        .par_chunk_by_mut(|&a, &b| pairs[a][0] == pairs[b][0])
-        .for_each(|bucket| bucket.sort_unstable_by_key(|&k| (pairs[k][1], k)));
-    for w in order.windows(2) {
-        if pairs[w[0]] == pairs[w[1]] {
-            let [i, j] = pairs[w[0]];
-            return Err(BearingError::invalid(format!(
-                "edges {} and {} are both ({i}, {j}): duplicate edges are rejected (list each measurement once)",
-                w[0], w[1]
-            )));
+        for i in 0..n {
+            offsets[i + 1] += offsets[i];
+        }
+        let mut fill = offsets.clone();
+        order = vec![0usize; m];
+        for (k, p) in pairs.iter().enumerate() {
+            order[fill[p[0]]] = k;
+            fill[p[0]] += 1;
         }
     }
-    Ok((pairs, order))
+    // Each agent's few out-edges by head (ties by edge index); a duplicate is then adjacent.
+    // Parallel over chunks of agents, each owning its contiguous part of `order`.
+    let mut tasks = Vec::with_capacity(n.div_ceil(PARALLEL_CHUNK));
+    let mut rest = order.as_mut_slice();
+    for lo in (0..n).step_by(PARALLEL_CHUNK) {
+        let hi = (lo + PARALLEL_CHUNK).min(n);
+        let (part, tail) = std::mem::take(&mut rest).split_at_mut(offsets[hi] - offsets[lo]);
+        tasks.push((lo..hi, part));
+        rest = tail;
+    }
+    let first_duplicate = tasks
+        .into_par_iter()
+        .filter_map(|(agents, part)| {
+            let base = offsets[agents.start];
+            let mut found = None;
+            for i in agents {
+                let bucket = &mut part[offsets[i] - base..offsets[i + 1] - base];
+                sort_by_head(bucket, &pairs);
+                if found.is_none() {
+                    found = bucket.windows(2).find(|w| pairs[w[0]][1] == pairs[w[1]][1]).map(|w| (w[0], w[1]));
+                }
+            }
+            found
+        })
+        .min_by_key(|&(a, _)| (pairs[a], a));
+    Ok(GroupedEdges { pairs, offsets, order, first_duplicate })
+}
+
+/// Insertion sort of a few edge indices by (head, index): out-degrees are small.
+fn sort_by_head(bucket: &mut [usize], pairs: &[[usize; 2]]) {
+    if bucket.len() > 32 {
+        bucket.sort_unstable_by_key(|&k| (pairs[k][1], k));
+        return;
+    }
+    for t in 1..bucket.len() {
+        let k = bucket[t];
+        let key = (pairs[k][1], k);
+        let mut s = t;
+        while s > 0 && (pairs[bucket[s - 1]][1], bucket[s - 1]) > key {
+            bucket[s] = bucket[s - 1];
+            s -= 1;
+        }
+        bucket[s] = k;
+    }
 }
 
 #[cfg(test)]

@@ -16,10 +16,21 @@ pub fn projection_into(e: &[f64], out: &mut [f64]) {
 }
 
 fn projection_fixed<const D: usize>(e: &[f64], out: &mut [f64]) {
+    let p = projection_rows::<D>(e.try_into().expect("e has length D"));
+    for (row, p) in out.chunks_exact_mut(D).zip(p) {
+        row.copy_from_slice(&p);
+    }
+}
+
+/// P(e) = I_D - g g^T (g = e / |e|) as D rows, for a dimension known at compile time: the
+/// assembly kernels keep it in registers. Same arithmetic as `projection_into`.
+#[inline(always)]
+pub fn projection_rows<const D: usize>(e: &[f64; D]) -> [[f64; D]; D] {
     let v = SVector::<f64, D>::from_column_slice(e);
     let g = v / v.norm();
     let p = SMatrix::<f64, D, D>::identity() - g * g.transpose();
-    out.copy_from_slice(p.as_slice());
+    // P is symmetric, so nalgebra's column-major storage reads as rows too.
+    std::array::from_fn(|a| std::array::from_fn(|b| p[(a, b)]))
 }
 
 fn projection_dynamic(e: &[f64], out: &mut [f64]) {
@@ -43,13 +54,22 @@ pub fn project_orthogonal_to_unit(g: &[f64], x: &[f64], out: &mut [f64]) {
 }
 
 /// |x|_2 without intermediate overflow or underflow for very large or small entries.
+#[inline]
 pub fn euclidean_norm(x: &[f64]) -> f64 {
     let scale = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     if scale == 0.0 || !scale.is_finite() {
         return scale;
     }
+    // With the largest entry in [2^-500, 2^500] the plain sum of squares can neither overflow
+    // (for any d < 2^20) nor lose the result to underflow, and it skips d divisions.
+    if (SAFE_NORM_LOW..=SAFE_NORM_HIGH).contains(&scale) && x.len() < 1 << 20 {
+        return x.iter().map(|v| v * v).sum::<f64>().sqrt();
+    }
     scale * x.iter().map(|v| (v / scale) * (v / scale)).sum::<f64>().sqrt()
 }
+
+const SAFE_NORM_LOW: f64 = 3.054936363499605e-151; // 2^-500
+const SAFE_NORM_HIGH: f64 = 3.273390607896142e150; // 2^500
 
 #[cfg(test)]
 mod tests {
@@ -105,6 +125,20 @@ mod tests {
     }
 
     #[test]
+    fn fixed_rows_match_projection_into() {
+        let e = [0.3, -1.7, 2.2];
+        let rows = projection_rows::<3>(&e);
+        let mut flat = [0.0; 9];
+        projection_dynamic(&e, &mut flat);
+        for a in 0..3 {
+            for b in 0..3 {
+                assert!((rows[a][b] - flat[a * 3 + b]).abs() < 1e-15);
+                assert_eq!(rows[a][b], rows[b][a]);
+            }
+        }
+    }
+
+    #[test]
     fn matrix_free_projection_matches_matrix() {
         let g = [0.6, 0.8];
         let x = [2.0, -1.0];
@@ -114,6 +148,20 @@ mod tests {
         projection_into(&g, &mut p);
         assert!((out[0] - (p[0] * x[0] + p[1] * x[1])).abs() < 1e-15);
         assert!((out[1] - (p[2] * x[0] + p[3] * x[1])).abs() < 1e-15);
+    }
+
+    #[test]
+    fn norm_fast_and_scaled_paths_agree() {
+        assert_eq!(SAFE_NORM_LOW, 2f64.powi(-500));
+        assert_eq!(SAFE_NORM_HIGH, 2f64.powi(500));
+        // Just inside and just outside the plain-sum range: the same value to rounding.
+        for s in [SAFE_NORM_LOW, SAFE_NORM_LOW / 2.0, SAFE_NORM_HIGH, SAFE_NORM_HIGH * 2.0, 1.0] {
+            let x = [0.6 * s, -0.8 * s, 0.0];
+            assert!((euclidean_norm(&x) - s).abs() <= 4.0 * f64::EPSILON * s, "scale {s}");
+        }
+        assert_eq!(euclidean_norm(&[3.0, 4.0]), 5.0);
+        assert_eq!(euclidean_norm(&[0.0, -0.0]), 0.0);
+        assert!(euclidean_norm(&[1.0, f64::INFINITY]).is_infinite());
     }
 
     #[test]

@@ -12,7 +12,10 @@ mod simulate;
 mod stability;
 
 use crate::analysis::{analyze_dense, Analysis};
-use crate::assembly::{bearing_laplacian, incidence, rigidity_matrix, Csr};
+use crate::assembly::{
+    bearing_laplacian, bearing_laplacian_into, bearing_laplacian_shape, incidence, index_fits, rigidity_matrix, rigidity_matrix_into,
+    rigidity_matrix_shape, Csr, CsrIndex,
+};
 use crate::error::BearingError;
 use crate::formation::Formation;
 use crate::rank::{RankDecision, AMBIGUITY_FACTOR, DEFAULT_RTOL};
@@ -22,6 +25,7 @@ use pyo3::create_exception;
 use pyo3::exceptions::{PyArithmeticError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use rayon::prelude::*;
 
 create_exception!(
     _core,
@@ -63,13 +67,71 @@ pub(crate) fn faer_to_py<'py>(py: Python<'py>, m: &Mat<f64>) -> PyResult<Bound<'
     matrix_to_py(py, data, rows, cols)
 }
 
-type CsrParts<'py> = (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<f64>>, (usize, usize));
+/// (indptr, indices, data, shape) for `scipy.sparse.csr_array((data, indices, indptr), shape)`.
+/// The index arrays are int32 when the shape and nnz fit (scipy's own choice, so its constructor
+/// neither converts nor copies them), else int64; each row's column indices are sorted and
+/// unique (the assembly guarantees it), i.e. scipy's canonical format.
+type CsrParts<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyArray1<f64>>, (usize, usize));
 
 pub(crate) fn csr_to_py(py: Python<'_>, a: Csr) -> CsrParts<'_> {
+    if index_fits::<i32>(a.ncols, a.indices.len()) {
+        let narrow = |v: &[usize]| {
+            let out = PyArray1::<i32>::zeros(py, v.len(), false);
+            let mut w = out.readwrite();
+            let w = w.as_slice_mut().expect("a fresh 1-d array is contiguous");
+            py.detach(|| w.par_iter_mut().with_min_len(1 << 16).zip(v).for_each(|(o, &x)| *o = x as i32));
+            out.into_any()
+        };
+        let (indptr, indices) = (narrow(&a.indptr), narrow(&a.indices));
+        return (indptr, indices, a.data.into_pyarray(py), (a.nrows, a.ncols));
+    }
     // usize -> i64 of the same size: `collect` reuses the allocation.
     let indptr: Vec<i64> = a.indptr.into_iter().map(|v| v as i64).collect();
     let indices: Vec<i64> = a.indices.into_iter().map(|v| v as i64).collect();
-    (indptr.into_pyarray(py), indices.into_pyarray(py), a.data.into_pyarray(py), (a.nrows, a.ncols))
+    (indptr.into_pyarray(py).into_any(), indices.into_pyarray(py).into_any(), a.data.into_pyarray(py), (a.nrows, a.ncols))
+}
+
+/// The formation matrices that can be assembled straight into numpy arrays.
+#[derive(Clone, Copy)]
+pub(crate) enum FormationMatrix {
+    BearingLaplacian,
+    RigidityMatrix,
+}
+
+/// Assembles `which` directly into freshly allocated numpy arrays (no Rust-side copy, no index
+/// conversion pass; numpy's large allocations are also backed by transparent huge pages where
+/// the kernel allows, which halves the page-fault cost of the first write).
+pub(crate) fn formation_matrix_to_py<'py>(py: Python<'py>, f: &Formation, which: FormationMatrix) -> PyResult<CsrParts<'py>> {
+    let shape = match which {
+        FormationMatrix::BearingLaplacian => bearing_laplacian_shape(f),
+        FormationMatrix::RigidityMatrix => rigidity_matrix_shape(f),
+    };
+    if index_fits::<i32>(shape.1, shape.2) {
+        fill_numpy_csr::<i32>(py, f, which, shape)
+    } else {
+        fill_numpy_csr::<i64>(py, f, which, shape)
+    }
+}
+
+fn fill_numpy_csr<'py, I: CsrIndex + numpy::Element>(
+    py: Python<'py>,
+    f: &Formation,
+    which: FormationMatrix,
+    (rows, cols, nnz): (usize, usize, usize),
+) -> PyResult<CsrParts<'py>> {
+    let indptr = PyArray1::<I>::zeros(py, rows + 1, false);
+    let indices = PyArray1::<I>::zeros(py, nnz, false);
+    let data = PyArray1::<f64>::zeros(py, nnz, false);
+    {
+        let (mut ip, mut ix, mut dv) = (indptr.readwrite(), indices.readwrite(), data.readwrite());
+        let contiguous = |e: numpy::AsSliceError| PyValueError::new_err(e.to_string());
+        let (ip, ix, dv) = (ip.as_slice_mut().map_err(contiguous)?, ix.as_slice_mut().map_err(contiguous)?, dv.as_slice_mut().map_err(contiguous)?);
+        py.detach(|| match which {
+            FormationMatrix::BearingLaplacian => bearing_laplacian_into(f, ip, ix, dv),
+            FormationMatrix::RigidityMatrix => rigidity_matrix_into(f, true, ip, ix, dv),
+        })?;
+    }
+    Ok((indptr.into_any(), indices.into_any(), data, (rows, cols)))
 }
 
 pub(crate) fn rank_decision_to_py<'py>(py: Python<'py>, r: &RankDecision) -> PyResult<Bound<'py, PyDict>> {
@@ -117,12 +179,13 @@ impl PyFormation {
         if edges.shape()[1] != 2 && edges.shape()[0] != 0 {
             return Err(FormationError::new_err(format!("edges must have shape (m, 2); got {:?}", edges.shape())));
         }
-        let e = contiguous(&edges, "edges")?.to_vec();
+        // Validation reads the edges in place (the formation keeps its own checked copy).
+        let e = contiguous(&edges, "edges")?;
         let inner = py.detach(move || {
             if undirected {
-                Formation::new_undirected(pos, d, &e)
+                Formation::new_undirected(pos, d, e)
             } else {
-                Formation::new(pos, d, &e)
+                Formation::new(pos, d, e)
             }
         })?;
         Ok(PyFormation { inner })
