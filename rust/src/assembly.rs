@@ -7,7 +7,7 @@
 //! pattern depends only on the graph.
 
 use crate::error::{BearingError, Result};
-use crate::formation::{edge_vector_into, Formation, PARALLEL_CHUNK};
+use crate::formation::{edge_vector_into, large_vec, Formation, PARALLEL_CHUNK};
 use crate::kernels::{projection_into, projection_rows};
 use rayon::prelude::*;
 
@@ -147,9 +147,9 @@ fn allocate<I: CsrIndex>((rows, cols, nnz): (usize, usize, usize)) -> Option<Csr
     index_fits::<I>(cols, nnz).then(|| Csr {
         nrows: rows,
         ncols: cols,
-        indptr: vec![I::from_usize(0); rows + 1],
-        indices: vec![I::from_usize(0); nnz],
-        data: vec![0.0; nnz],
+        indptr: large_vec(I::from_usize(0), rows + 1),
+        indices: large_vec(I::from_usize(0), nnz),
+        data: large_vec(0.0, nnz),
     })
 }
 

@@ -58,7 +58,7 @@ impl Formation {
         // One pass over the edges: |e_k|, and the first edge whose endpoints coincide in
         // floating point (closer than a few ulps of their coordinates: the bearing would be
         // rounding noise), found in parallel but reported in edge order.
-        let mut edge_lengths = vec![0.0f64; m];
+        let mut edge_lengths = large_vec(0.0f64, m);
         let first_degenerate = match d {
             2 => edge_lengths_fixed::<2>(&positions, &pairs, &mut edge_lengths),
             3 => edge_lengths_fixed::<3>(&positions, &pairs, &mut edge_lengths),
@@ -128,7 +128,7 @@ impl Formation {
     pub fn edge_vectors(&self) -> &[f64] {
         self.edge_vectors.get_or_init(|| {
             let d = self.d;
-            let mut out = vec![0.0; self.m() * d];
+            let mut out = large_vec(0.0, self.m() * d);
             out.par_chunks_mut(d)
                 .with_min_len(PARALLEL_CHUNK)
                 .zip(self.edges.par_iter())
@@ -143,7 +143,7 @@ impl Formation {
     pub fn bearings(&self) -> &[f64] {
         self.bearings.get_or_init(|| {
             let d = self.d;
-            let mut out = vec![0.0; self.m() * d];
+            let mut out = large_vec(0.0, self.m() * d);
             out.par_chunks_mut(d)
                 .with_min_len(PARALLEL_CHUNK)
                 .zip(self.edges.par_iter().zip(self.edge_lengths.par_iter()))
@@ -239,6 +239,42 @@ impl Formation {
         Some(violating)
     }
 }
+
+/// `vec![value; len]` for large buffers that are about to be written in full: on Linux the
+/// allocation (fresh zero pages from the allocator's mmap) is advised to use transparent huge
+/// pages before its first touch, as numpy does for its arrays: first-touch page faults then cost
+/// about half, and freeing is ~30x cheaper. The advice is best effort (its result is ignored:
+/// without THP the buffer simply keeps 4 KiB pages) and never changes the contents.
+pub(crate) fn large_vec<T: Clone>(value: T, len: usize) -> Vec<T> {
+    let mut v = vec![value; len];
+    advise_huge_pages(&mut v);
+    v
+}
+
+#[cfg(target_os = "linux")]
+fn advise_huge_pages<T>(v: &mut [T]) {
+    extern "C" {
+        fn madvise(addr: *mut std::ffi::c_void, len: usize, advice: i32) -> i32;
+    }
+    const MADV_HUGEPAGE: i32 = 14;
+    const HUGE: usize = 1 << 21;
+    let bytes = std::mem::size_of_val(v);
+    if bytes < 2 * HUGE {
+        return;
+    }
+    let start = v.as_mut_ptr() as usize;
+    let (first, last) = ((start + HUGE - 1) & !(HUGE - 1), (start + bytes) & !(HUGE - 1));
+    if last > first {
+        // SAFETY: [first, last) lies inside the live allocation `v`; MADV_HUGEPAGE only
+        // changes how the kernel backs the range, never its contents.
+        unsafe {
+            madvise(first as *mut std::ffi::c_void, last - first, MADV_HUGEPAGE);
+        }
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn advise_huge_pages<T>(_v: &mut [T]) {}
 
 /// Lowest index whose item satisfies `bad`, scanning chunks in parallel and each chunk
 /// sequentially (rayon's find_first pays an atomic check per item).
@@ -353,7 +389,7 @@ pub(crate) fn group_edges(edges: &[i64], n: usize) -> Result<GroupedEdges> {
     let m = edges.len() / 2;
     let out_of_range = |a: i64| a < 0 || a as u64 >= n as u64;
     // Convert and check in one parallel pass; the first bad edge (in input order) is reported.
-    let mut pairs = vec![[0usize; 2]; m];
+    let mut pairs = large_vec([0usize; 2], m);
     let first_bad = pairs
         .par_chunks_mut(PARALLEL_CHUNK)
         .zip(edges.par_chunks(2 * PARALLEL_CHUNK))
@@ -388,10 +424,11 @@ pub(crate) fn group_edges(edges: &[i64], n: usize) -> Result<GroupedEdges> {
     // together): then the grouping is the identity and the offsets are found in parallel.
     // Otherwise a counting sort, O(n + m).
     let sorted_by_tail = pairs.par_windows(2).with_min_len(PARALLEL_CHUNK).all(|w| w[0][0] <= w[1][0]);
-    let mut offsets = vec![0usize; n + 1];
+    let mut offsets = large_vec(0usize, n + 1);
     let mut order: Vec<usize>;
     if sorted_by_tail {
-        order = (0..m).into_par_iter().with_min_len(PARALLEL_CHUNK).collect();
+        order = large_vec(0usize, m);
+        order.par_iter_mut().with_min_len(PARALLEL_CHUNK).enumerate().for_each(|(k, o)| *o = k);
         // offsets[i] = number of edges with tail < i, in chunks of agents with a moving cursor.
         offsets.par_chunks_mut(PARALLEL_CHUNK).enumerate().for_each(|(c, chunk)| {
             let first_agent = c * PARALLEL_CHUNK;
@@ -411,7 +448,7 @@ pub(crate) fn group_edges(edges: &[i64], n: usize) -> Result<GroupedEdges> {
             offsets[i + 1] += offsets[i];
         }
         let mut fill = offsets.clone();
-        order = vec![0usize; m];
+        order = large_vec(0usize, m);
         for (k, p) in pairs.iter().enumerate() {
             order[fill[p[0]]] = k;
             fill[p[0]] += 1;

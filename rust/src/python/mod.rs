@@ -93,6 +93,7 @@ pub(crate) fn csr_to_py(py: Python<'_>, a: Csr) -> CsrParts<'_> {
 
 /// The formation matrices that can be assembled straight into numpy arrays.
 #[derive(Clone, Copy)]
+#[allow(dead_code)] // used by the pymethods once the lead takes the hook commit
 pub(crate) enum FormationMatrix {
     BearingLaplacian,
     RigidityMatrix,
@@ -101,6 +102,7 @@ pub(crate) enum FormationMatrix {
 /// Assembles `which` directly into freshly allocated numpy arrays (no Rust-side copy, no index
 /// conversion pass; numpy's large allocations are also backed by transparent huge pages where
 /// the kernel allows, which halves the page-fault cost of the first write).
+#[allow(dead_code)]
 pub(crate) fn formation_matrix_to_py<'py>(py: Python<'py>, f: &Formation, which: FormationMatrix) -> PyResult<CsrParts<'py>> {
     let shape = match which {
         FormationMatrix::BearingLaplacian => bearing_laplacian_shape(f),
@@ -175,7 +177,12 @@ impl PyFormation {
     #[pyo3(signature = (positions, edges, undirected = false))]
     fn new(py: Python<'_>, positions: PyReadonlyArray2<'_, f64>, edges: PyReadonlyArray2<'_, i64>, undirected: bool) -> PyResult<Self> {
         let d = positions.shape()[1];
-        let pos = contiguous(&positions, "positions")?.to_vec();
+        let pos = contiguous(&positions, "positions")?;
+        let pos = {
+            let mut owned = crate::formation::large_vec(0.0, pos.len());
+            owned.copy_from_slice(pos);
+            owned
+        };
         if edges.shape()[1] != 2 && edges.shape()[0] != 0 {
             return Err(FormationError::new_err(format!("edges must have shape (m, 2); got {:?}", edges.shape())));
         }
