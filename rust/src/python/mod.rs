@@ -13,8 +13,7 @@ mod stability;
 
 use crate::analysis::{analyze_dense, Analysis};
 use crate::assembly::{
-    bearing_laplacian, bearing_laplacian_into, bearing_laplacian_shape, incidence, index_fits, rigidity_matrix, rigidity_matrix_into,
-    rigidity_matrix_shape, Csr, CsrIndex,
+    bearing_laplacian_into, bearing_laplacian_shape, incidence, index_fits, rigidity_matrix_into, rigidity_matrix_shape, Csr, CsrIndex,
 };
 use crate::error::BearingError;
 use crate::formation::Formation;
@@ -93,7 +92,6 @@ pub(crate) fn csr_to_py(py: Python<'_>, a: Csr) -> CsrParts<'_> {
 
 /// The formation matrices that can be assembled straight into numpy arrays.
 #[derive(Clone, Copy)]
-#[allow(dead_code)] // used by the pymethods once the lead takes the hook commit
 pub(crate) enum FormationMatrix {
     BearingLaplacian,
     RigidityMatrix,
@@ -102,7 +100,6 @@ pub(crate) enum FormationMatrix {
 /// Assembles `which` directly into freshly allocated numpy arrays (no Rust-side copy, no index
 /// conversion pass; numpy's large allocations are also backed by transparent huge pages where
 /// the kernel allows, which halves the page-fault cost of the first write).
-#[allow(dead_code)]
 pub(crate) fn formation_matrix_to_py<'py>(py: Python<'py>, f: &Formation, which: FormationMatrix) -> PyResult<CsrParts<'py>> {
     let shape = match which {
         FormationMatrix::BearingLaplacian => bearing_laplacian_shape(f),
@@ -230,13 +227,11 @@ impl PyFormation {
         let a = py.detach(|| incidence(&self.inner));
         csr_to_py(py, a)
     }
-    fn rigidity_matrix<'py>(&self, py: Python<'py>) -> CsrParts<'py> {
-        let a = py.detach(|| rigidity_matrix(&self.inner));
-        csr_to_py(py, a)
+    fn rigidity_matrix<'py>(&self, py: Python<'py>) -> PyResult<CsrParts<'py>> {
+        formation_matrix_to_py(py, &self.inner, FormationMatrix::RigidityMatrix)
     }
-    fn bearing_laplacian<'py>(&self, py: Python<'py>) -> CsrParts<'py> {
-        let a = py.detach(|| bearing_laplacian(&self.inner));
-        csr_to_py(py, a)
+    fn bearing_laplacian<'py>(&self, py: Python<'py>) -> PyResult<CsrParts<'py>> {
+        formation_matrix_to_py(py, &self.inner, FormationMatrix::BearingLaplacian)
     }
     fn projected_edge_errors<'py>(&self, py: Python<'py>, p: PyReadonlyArray2<'_, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let p = contiguous(&p, "configuration")?;
