@@ -432,6 +432,95 @@ mod tests {
         out
     }
 
+    /// A deterministic scattered formation in R^d: agent i sees i+1, i+3 and i+7 (mod n), and
+    /// every fifth agent none (rows of zeros), listed in a scrambled order.
+    fn scattered(n: usize, d: usize) -> Formation {
+        let p: Vec<f64> = (0..n * d).map(|k| ((k * 7919 % 1009) as f64) / 101.0 - 4.0 + (k % d) as f64 * 0.37).collect();
+        let mut e = Vec::new();
+        for t in 0..n {
+            let i = (t * 5 + 2) % n; // scrambled tails
+            if i % 5 == 4 {
+                continue;
+            }
+            for s in [7, 1, 3] {
+                e.extend_from_slice(&[i as i64, ((i + s) % n) as i64]);
+            }
+        }
+        Formation::new(p, d, &e).unwrap()
+    }
+
+    fn dense_laplacian_by_definition(f: &Formation) -> Vec<f64> {
+        // [L_B]_ii = sum_j P_ij, [L_B]_ij = -P_ij, entry by entry from projection_into.
+        let (n, d) = (f.n(), f.d());
+        let mut out = vec![0.0; d * n * d * n];
+        for (k, &[i, j]) in f.edges().iter().enumerate() {
+            let mut p = vec![0.0; d * d];
+            projection_into(&f.edge_vectors()[k * d..(k + 1) * d], &mut p);
+            for a in 0..d {
+                for b in 0..d {
+                    out[(i * d + a) * d * n + i * d + b] += p[a * d + b];
+                    out[(i * d + a) * d * n + j * d + b] -= p[a * d + b];
+                }
+            }
+        }
+        out
+    }
+
+    fn max_diff(a: &[f64], b: &[f64]) -> f64 {
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn fixed_and_generic_dimensions_match_the_definition() {
+        // d = 2, 3 take the compile-time kernels, d = 4 the run-time one.
+        for d in [2, 3, 4] {
+            let f = scattered(23, d);
+            let l = bearing_laplacian(&f);
+            assert!(max_diff(&l.to_dense(), &dense_laplacian_by_definition(&f)) < 1e-14, "L_B, d = {d}");
+            let r = rigidity_matrix(&f);
+            assert!(max_diff(&r.to_dense(), &dense_rigidity_by_definition(&f)) < 1e-14, "R_B, d = {d}");
+            for a in [&l, &r] {
+                for row in 0..a.nrows {
+                    let cols = &a.indices[a.indptr[row]..a.indptr[row + 1]];
+                    assert!(cols.windows(2).all(|w| w[0] < w[1]), "d = {d}, row {row}: {cols:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn index_types_give_identical_matrices() {
+        for d in [2, 3, 5] {
+            let f = scattered(31, d);
+            let (l, l32) = (bearing_laplacian(&f), bearing_laplacian_as::<i32>(&f).unwrap());
+            assert_eq!(l.indices, l32.indices.iter().map(|&v| v as usize).collect::<Vec<_>>());
+            assert_eq!(l.indptr, l32.indptr.iter().map(|&v| v as usize).collect::<Vec<_>>());
+            assert_eq!(l.data, l32.data);
+            let (r, r64) = (rigidity_matrix(&f), rigidity_matrix_as::<i64>(&f).unwrap());
+            assert_eq!(r.indices, r64.indices.iter().map(|&v| v as usize).collect::<Vec<_>>());
+            assert_eq!(r.data, r64.data);
+            // The _into variants fill caller buffers with the same bits.
+            let (rows, _, nnz) = bearing_laplacian_shape(&f);
+            let (mut ip, mut ix, mut dv) = (vec![0u32; rows + 1], vec![0u32; nnz], vec![0.0; nnz]);
+            bearing_laplacian_into(&f, &mut ip, &mut ix, &mut dv).unwrap();
+            assert_eq!(dv, l.data);
+            assert_eq!(ix.iter().map(|&v| v as usize).collect::<Vec<_>>(), l.indices);
+        }
+    }
+
+    #[test]
+    fn into_rejects_wrong_buffers_and_narrow_indices() {
+        let f = fig4a();
+        let (rows, _, nnz) = rigidity_matrix_shape(&f);
+        let (mut ip, mut ix, mut dv) = (vec![0i64; rows + 1], vec![0i64; nnz], vec![0.0; nnz - 1]);
+        let err = rigidity_matrix_into(&f, true, &mut ip, &mut ix, &mut dv).unwrap_err().to_string();
+        assert!(err.contains("buffers must have lengths"), "{err}");
+        assert!(index_fits::<i32>(1000, i32::MAX as usize));
+        assert!(!index_fits::<i32>(1000, i32::MAX as usize + 1));
+        assert!(!index_fits::<u32>(u32::MAX as usize + 1, 10));
+        assert!(index_fits::<usize>(usize::MAX, usize::MAX));
+    }
+
     #[test]
     fn csr_is_well_formed() {
         let f = fig4a();

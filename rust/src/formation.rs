@@ -551,6 +551,82 @@ mod tests {
     }
 
     #[test]
+    fn grouping_is_the_same_for_sorted_and_scrambled_input() {
+        // More agents than one parallel chunk, agents without out-edges, heads out of order.
+        let n = 3 * PARALLEL_CHUNK + 17;
+        let p: Vec<f64> = (0..2 * n).map(|k| (k as f64) * 0.5 + if k % 2 == 0 { 0.0 } else { (k % 13) as f64 }).collect();
+        let mut sorted = Vec::new();
+        for i in (0..n).filter(|i| i % 7 != 3) {
+            for s in [5, 1, 2] {
+                sorted.push([i as i64, ((i + s) % n) as i64]);
+            }
+        }
+        let m = sorted.len();
+        let scrambled: Vec<[i64; 2]> = (0..m).map(|k| sorted[(k * 7919) % m]).collect();
+        assert_eq!(gcd(7919, m), 1);
+        let a = Formation::new(p.clone(), 2, &sorted.concat()).unwrap();
+        let b = Formation::new(p, 2, &scrambled.concat()).unwrap();
+        for i in 0..n {
+            let heads = |f: &Formation| f.out_edges(i).iter().map(|&k| f.edges()[k]).collect::<Vec<_>>();
+            assert_eq!(heads(&a), heads(&b), "agent {i}");
+            assert!(heads(&a).windows(2).all(|w| w[0][1] < w[1][1]) && heads(&a).iter().all(|e| e[0] == i));
+            assert_eq!(a.out_edge_offset(i), b.out_edge_offset(i));
+        }
+        assert_eq!(a.out_edge_offset(n), m);
+    }
+
+    fn gcd(a: usize, b: usize) -> usize {
+        if b == 0 { a } else { gcd(b, a % b) }
+    }
+
+    #[test]
+    fn first_error_in_input_order_whatever_the_chunking() {
+        // Bad edges far apart: the first one is reported, whichever parallel chunk finds it.
+        let n = 2 * PARALLEL_CHUNK;
+        let p: Vec<f64> = (0..2 * n).map(|k| k as f64).collect();
+        let mut e: Vec<i64> = (0..n as i64 - 1).flat_map(|i| [i, i + 1]).collect();
+        let late = 2 * (n - 10);
+        e[late + 1] = e[late]; // self-loop late
+        let early = 2 * 100;
+        e[early + 1] = n as i64 + 5; // out of range early
+        assert!(err(Formation::new(p.clone(), 2, &e)).contains(&format!("edge 100 = (100, {})", n + 5)));
+        // Duplicates: the first in (tail, head) order, named by both edge indices.
+        let mut e: Vec<i64> = (0..n as i64 - 1).flat_map(|i| [i, i + 1]).collect();
+        e.extend_from_slice(&[8000, 8001, 50, 51]);
+        let msg = err(Formation::new(p.clone(), 2, &e));
+        assert!(msg.contains("edges 50 and 8192 are both (50, 51)"), "{msg}");
+        // A duplicate is reported before a coincident pair, as validation order promises.
+        let mut q = p.clone();
+        q[2 * 7] = q[2 * 6];
+        q[2 * 7 + 1] = q[2 * 6 + 1];
+        assert!(err(Formation::new(q.clone(), 2, &e)).contains("duplicate"));
+        e.truncate(e.len() - 4);
+        assert!(err(Formation::new(q, 2, &e)).contains("edge 6 = (6, 7): agents 6 and 7 are at the same point"));
+    }
+
+    #[test]
+    fn lazy_edge_data_matches_the_definition() {
+        let f = Formation::new(square(), 2, &[0, 1, 1, 2, 0, 2, 3, 1]).unwrap();
+        for (k, &[i, j]) in f.edges().iter().enumerate() {
+            for a in 0..2 {
+                let e = f.positions()[j * 2 + a] - f.positions()[i * 2 + a];
+                assert_eq!(f.edge_vectors()[k * 2 + a], e);
+                assert_eq!(f.bearing(k)[a], e / f.edge_lengths()[k]);
+            }
+        }
+        let g = f.clone();
+        assert_eq!(g.bearings(), f.bearings());
+    }
+
+    #[test]
+    fn large_buffers_hold_their_value() {
+        let v = large_vec(0.0f64, 3 << 20);
+        assert!(v.len() == 3 << 20 && v.iter().all(|&x| x == 0.0));
+        let w = large_vec(7u32, 5);
+        assert_eq!(w, vec![7; 5]);
+    }
+
+    #[test]
     fn empty_edge_list_is_valid() {
         let f = Formation::new(square(), 2, &[]).unwrap();
         assert_eq!(f.m(), 0);
