@@ -226,3 +226,16 @@ def test_inertia_rejects_bad_input():
         count_eigenvalues_below(sp.csr_array(np.ones((2, 3))), 0.0)
     with pytest.raises(ValueError):
         count_eigenvalues_below(sp.eye(3), float("inf"))
+
+
+def test_orderings_are_reported_and_do_not_change_verdicts():
+    f = br.examples.paper("fig4b")
+    results = {o: analyze_sparse(f, ordering=o) for o in ("auto", "nested_dissection", "amd")}
+    verdicts = {(a.rigidity_rank, a.laplacian_rank, a.infinitesimally_rigid, a.persistent) for a in results.values()}
+    assert len(verdicts) == 1
+    assert results["amd"].orderings[0].startswith("M: AMD")
+    assert results["nested_dissection"].orderings[1].startswith("J(L_B): nested dissection")
+    assert all("multiply-adds" in o for o in results["auto"].orderings)
+    assert results["auto"].to_dict()["orderings"] == list(results["auto"].orderings)
+    with pytest.raises(ValueError, match="ordering"):
+        analyze_sparse(f, ordering="metis")

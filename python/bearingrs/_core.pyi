@@ -95,6 +95,7 @@ def analyze_sparse(
     window: float | None = None,
     persistence: bool = True,
     eigenvalue: bool = True,
+    ordering: str = "auto",
 ) -> dict[str, Any]: ...
 def symmetric_inertia(
     dim: int, rows: npt.NDArray[np.int64], cols: npt.NDArray[np.int64], vals: npt.NDArray[np.float64], shift: float

@@ -137,7 +137,9 @@ class SparseAnalysis:
     lambda_{d+2}(M) / lambda_max(M) when rigid, else None; `rigidity_eigenvalues` holds the few
     smallest ones with Lanczos residual bounds and lambda_max. `kappa` = dim(ker T ∩ ⊕ range P_k)
     = sum_i (r_i (d - 1) - rank D_i), the local room in which L_B can lose rank relative to R_B
-    (0 means persistent whatever the counts say).
+    (0 means persistent whatever the counts say). `orderings` names the fill-reducing ordering
+    kept for each factored matrix (geometric nested dissection of the agents or AMD, whichever
+    needs fewer flops) with its multiply-adds and factor size.
     """
 
     n: int
@@ -155,6 +157,7 @@ class SparseAnalysis:
     notes: tuple[str, ...] = field(default_factory=tuple)
     factorizations: int = 0
     max_factor_entries: int = 0
+    orderings: tuple[str, ...] = field(default_factory=tuple)
     rigidity_null_space: None = None
     laplacian_null_space: None = None
     method: str = "sparse"
@@ -188,6 +191,7 @@ class SparseAnalysis:
             )
         if self.rigidity_eigenvalue is not None:
             lines.append(f"bearing rigidity eigenvalue lambda_(d+2)(M)/lambda_max(M): {self.rigidity_eigenvalue:.6e}")
+        lines += [f"ordering: {o}" for o in self.orderings]
         lines += [f"note: {note}" for note in self.notes]
         return "\n".join(lines)
 
@@ -214,6 +218,7 @@ class SparseAnalysis:
             "notes": list(self.notes),
             "factorizations": self.factorizations,
             "max_factor_entries": self.max_factor_entries,
+            "orderings": list(self.orderings),
             "rigidity": self.rigidity.to_dict(),
             "laplacian": None if self.laplacian is None else self.laplacian.to_dict(),
         }
@@ -226,6 +231,7 @@ def analyze_sparse(
     window: float | None = None,
     persistence: bool = True,
     eigenvalue: bool = True,
+    ordering: str = "auto",
 ) -> SparseAnalysis:
     """Infinitesimal bearing rigidity (Theorem 2) and bearing persistence (Definition 3) of a
     `Formation` from sparse factorizations, for formations too large for the dense SVD.
@@ -233,8 +239,12 @@ def analyze_sparse(
     `rtol` (default `SPARSE_DEFAULT_RTOL` = 1e-6, at least `SPARSE_MIN_RTOL`, below 1e-2) is the
     cut on singular values relative to sigma_max of each matrix; `window` (default 10, in [2, 100])
     the ambiguity factor around it. `persistence=False` decides rigidity only (`laplacian` and
-    `persistent` are None); `eigenvalue=False` skips the rigidity eigenvalue. Emits
-    `AmbiguousRankWarning` when a decision is ambiguous or not certified (see the module docs).
+    `persistent` are None); `eigenvalue=False` skips the rigidity eigenvalue. `ordering` is the
+    fill-reducing ordering of the factorizations: "nested_dissection" (geometric, from the agents'
+    positions), "amd", or "auto" (default: both analysed symbolically, the one needing fewer flops
+    used for each matrix; the choice is in `orderings`). Verdicts do not depend on the ordering
+    beyond rounding. Emits `AmbiguousRankWarning` when a decision is ambiguous or not certified
+    (see the module docs).
 
     >>> import bearingrs as br
     >>> from bearingrs.sparse import analyze_sparse
@@ -257,7 +267,9 @@ def analyze_sparse(
         window = float(window)
         if not (np.isfinite(window) and 2.0 <= window <= 100.0):
             raise ValueError(f"window must be in [2, 100], got {window!r}")
-    raw = _core.analyze_sparse(core, rtol, window, bool(persistence), bool(eigenvalue))
+    if ordering not in ("auto", "nested_dissection", "amd"):
+        raise ValueError(f"ordering must be 'auto', 'nested_dissection' or 'amd', got {ordering!r}")
+    raw = _core.analyze_sparse(core, rtol, window, bool(persistence), bool(eigenvalue), ordering)
     result = SparseAnalysis(
         n=core.n,
         d=core.d,
@@ -274,6 +286,7 @@ def analyze_sparse(
         notes=tuple(raw["notes"]),
         factorizations=raw["factorizations"],
         max_factor_entries=raw["max_factor_entries"],
+        orderings=tuple(raw["orderings"]),
     )
     if result.ambiguous:
         warnings.warn("; ".join(result.notes), AmbiguousRankWarning, stacklevel=2)

@@ -148,13 +148,34 @@ impl ShiftedCount {
 pub struct InertiaCounter {
     matrix: SymmetricLower,
     symbolic: SymbolicCholesky<usize>,
+    /// Name of the fill-reducing ordering used, and the multiply-adds of one factorization.
+    ordering: &'static str,
+    flops: f64,
+}
+
+/// Multiply-adds of a supernodal factorization with this symbolic structure: column j of a
+/// supernode with c columns and r rows below it has (c - 1 - j) + r entries below the diagonal,
+/// and eliminating it costs about (entries)(entries + 1) / 2 multiply-adds.
+pub fn factorization_flops(symbolic: &SymbolicCholesky<usize>) -> f64 {
+    let SymbolicCholeskyRaw::Supernodal(sym) = symbolic.raw() else {
+        return f64::NAN;
+    };
+    let (begin, end, ptr) = (sym.supernode_begin(), sym.supernode_end(), sym.col_ptr_for_row_idx());
+    (0..sym.n_supernodes())
+        .map(|s| {
+            let c = end[s] - begin[s];
+            let r = ptr[s + 1] - ptr[s];
+            (0..c).map(|j| ((c - 1 - j + r) * (c - j + r)) as f64 / 2.0).sum::<f64>()
+        })
+        .sum()
 }
 
 impl InertiaCounter {
     /// AMD ordering of the unknowns, faer's supernodes.
     pub fn new(matrix: SymmetricLower) -> Result<Self> {
         let symbolic = Self::symbolic_with(&matrix, SymmetricOrdering::Amd)?;
-        Ok(InertiaCounter { matrix, symbolic })
+        let flops = factorization_flops(&symbolic);
+        Ok(InertiaCounter { matrix, symbolic, ordering: "AMD", flops })
     }
 
     /// Unknowns in groups (`group_of[i]` < `groups`) kept together: AMD orders the quotient graph
@@ -164,10 +185,53 @@ impl InertiaCounter {
     /// groups hold both an agent's unknowns and its equations, that keeps the pairs whose
     /// coupling is the agent's own block inside one pivot search.
     pub fn new_grouped(matrix: SymmetricLower, group_of: &[usize], groups: usize) -> Result<Self> {
+        Self::new_grouped_best(matrix, group_of, groups, &[("AMD (groups)", None)])
+    }
+
+    /// `new_grouped` trying several elimination orders of the groups (`(name, Some(order))`,
+    /// `order[position] = group`, e.g. a nested dissection of the agents; `(name, None)` = AMD on
+    /// the quotient graph) and keeping the one whose factorization needs the fewest flops.
+    pub fn new_grouped_best(
+        matrix: SymmetricLower,
+        group_of: &[usize],
+        groups: usize,
+        candidates: &[(&'static str, Option<&[usize]>)],
+    ) -> Result<Self> {
         let n = matrix.dim;
         if group_of.len() != n || group_of.iter().any(|&g| g >= groups) {
             return Err(BearingError::invalid("every unknown needs a group index below the number of groups"));
         }
+        let mut best: Option<InertiaCounter> = None;
+        for &(name, order) in candidates {
+            let g_fwd = match order {
+                Some(order) => {
+                    let mut seen = vec![false; groups];
+                    if order.len() != groups
+                        || order.iter().any(|&g| g >= groups || std::mem::replace(&mut seen[g], true))
+                    {
+                        return Err(BearingError::invalid("a group order must be a permutation of the groups"));
+                    }
+                    order.to_vec()
+                }
+                None => Self::quotient_amd(&matrix, group_of, groups)?,
+            };
+            let mut candidate = Self::grouped_with_order(matrix.clone(), group_of, groups, &g_fwd)?;
+            candidate.ordering = name;
+            if best.as_ref().is_none_or(|b| candidate.flops < b.flops) {
+                best = Some(candidate);
+            }
+        }
+        best.ok_or_else(|| BearingError::invalid("no ordering candidates given"))
+    }
+
+    /// Name of the ordering in use and the multiply-adds of one factorization.
+    pub fn ordering(&self) -> (&'static str, f64) {
+        (self.ordering, self.flops)
+    }
+
+    /// AMD order of the quotient graph of the groups.
+    fn quotient_amd(matrix: &SymmetricLower, group_of: &[usize], groups: usize) -> Result<Vec<usize>> {
+        let n = matrix.dim;
         // Quotient graph (both triangles, no diagonal), CSC.
         let mut pairs: Vec<(usize, usize)> = Vec::new();
         for c in 0..n {
@@ -195,6 +259,11 @@ impl InertiaCounter {
             .map_err(|_| BearingError::numerical("not enough memory for the AMD ordering"))?;
         amd::order(&mut g_fwd, &mut g_inv, quotient, amd::Control::default(), MemStack::new(&mut mem))
             .map_err(|e| BearingError::numerical(format!("AMD ordering failed: {e:?}")))?;
+        Ok(g_fwd)
+    }
+
+    fn grouped_with_order(matrix: SymmetricLower, group_of: &[usize], groups: usize, g_fwd: &[usize]) -> Result<Self> {
+        let n = matrix.dim;
         // Members of each group, in index order.
         let mut members: Vec<Vec<usize>> = vec![Vec::new(); groups];
         for (i, &g) in group_of.iter().enumerate() {
@@ -222,7 +291,8 @@ impl InertiaCounter {
         let matrix = SymmetricLower::from_lower_entries(n, entries)?;
         let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
         let symbolic = Self::symbolic_with(&matrix, SymmetricOrdering::Custom(perm))?;
-        Ok(InertiaCounter { matrix, symbolic })
+        let flops = factorization_flops(&symbolic);
+        Ok(InertiaCounter { matrix, symbolic, ordering: "AMD (groups)", flops })
     }
 
     fn symbolic_with(matrix: &SymmetricLower, ordering: SymmetricOrdering<'_, usize>) -> Result<SymbolicCholesky<usize>> {
@@ -402,24 +472,34 @@ impl Factor<'_> {
         let subdiag = self.subdiag();
         // z = Q^T x in the factored ordering.
         let mut z: Vec<f64> = (0..n).map(|i| x[self.original_index(i)]).collect();
-        // z <- L^T z (each supernode reads rows at or after its own start: go in order).
-        for s in 0..sym.n_supernodes() {
-            let node = self.lblt.supernode(s);
-            let ls = node.val();
-            let (start, size) = (node.start(), ls.ncols());
-            for j in 0..size {
-                let mut acc = z[start + j];
-                for i in j + 1..size {
-                    acc += ls[(i, j)] * z[start + i];
-                }
-                for (idx, &row) in node.pattern().iter().enumerate() {
-                    acc += ls[(size + idx, j)] * z[inv[row]];
-                }
-                z[start + j] = acc;
-            }
+        let supernodes = sym.n_supernodes();
+        // z <- L^T z, out of place: each supernode's columns read z only (parallel).
+        let columns: Vec<(usize, Vec<f64>)> = (0..supernodes)
+            .into_par_iter()
+            .map(|s| {
+                let node = self.lblt.supernode(s);
+                let ls = node.val();
+                let (start, size) = (node.start(), ls.ncols());
+                let out = (0..size)
+                    .map(|j| {
+                        let mut acc = z[start + j];
+                        for i in j + 1..size {
+                            acc += ls[(i, j)] * z[start + i];
+                        }
+                        for (idx, &row) in node.pattern().iter().enumerate() {
+                            acc += ls[(size + idx, j)] * z[inv[row]];
+                        }
+                        acc
+                    })
+                    .collect();
+                (start, out)
+            })
+            .collect();
+        for (start, out) in columns {
+            z[start..start + out.len()].copy_from_slice(&out);
         }
         // z <- B z.
-        for s in 0..sym.n_supernodes() {
+        for s in 0..supernodes {
             let node = self.lblt.supernode(s);
             let ls = node.val();
             let (start, size) = (node.start(), ls.ncols());
@@ -437,21 +517,37 @@ impl Factor<'_> {
                 }
             }
         }
-        // z <- L z (each supernode writes rows at or after its start: go in reverse order).
-        for s in (0..sym.n_supernodes()).rev() {
-            let node = self.lblt.supernode(s);
-            let ls = node.val();
-            let (start, size) = (node.start(), ls.ncols());
-            for j in (0..size).rev() {
-                let zj = z[start + j];
-                for i in j + 1..size {
-                    z[start + i] += ls[(i, j)] * zj;
+        // z <- L z, out of place: supernodes scatter into per-thread accumulators, then summed.
+        let threads = rayon::current_num_threads().max(1);
+        let per = supernodes.div_ceil(threads).max(1);
+        let z = (0..supernodes.div_ceil(per))
+            .into_par_iter()
+            .map(|chunk| {
+                let mut acc = vec![0.0; n];
+                for s in chunk * per..((chunk + 1) * per).min(supernodes) {
+                    let node = self.lblt.supernode(s);
+                    let ls = node.val();
+                    let (start, size) = (node.start(), ls.ncols());
+                    for j in 0..size {
+                        let zj = z[start + j];
+                        acc[start + j] += zj;
+                        for i in j + 1..size {
+                            acc[start + i] += ls[(i, j)] * zj;
+                        }
+                        for (idx, &row) in node.pattern().iter().enumerate() {
+                            acc[inv[row]] += ls[(size + idx, j)] * zj;
+                        }
+                    }
                 }
-                for (idx, &row) in node.pattern().iter().enumerate() {
-                    z[inv[row]] += ls[(size + idx, j)] * zj;
-                }
-            }
-        }
+                acc
+            })
+            .reduce(
+                || vec![0.0; n],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            );
         let mut y = vec![0.0; n];
         for (i, v) in z.into_iter().enumerate() {
             y[self.original_index(i)] = v;

@@ -12,6 +12,7 @@ pub mod formation;
 pub mod generic;
 pub mod inertia;
 pub mod kernels;
+pub mod ordering;
 pub mod final_value;
 pub mod rank;
 pub mod stability;

@@ -41,6 +41,7 @@ use crate::error::{BearingError, Result};
 use crate::formation::Formation;
 use crate::inertia::{InertiaCounter, SymmetricLower};
 use crate::kernels::projection_into;
+use crate::ordering::{nested_dissection, AgentGraph};
 use crate::rank::{CountRoute, InertiaDecision, AMBIGUITY_FACTOR};
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
@@ -56,6 +57,8 @@ pub const SPARSE_DEFAULT_WINDOW: f64 = 10.0;
 pub const SPARSE_MIN_RTOL: f64 = 1e-9;
 /// A count is certified when its estimated backward error is at most this fraction of its shift.
 pub const CERTIFY_FRACTION: f64 = 0.1;
+/// Above this backward error / shift ratio a count is not retried at a nearby shift.
+const RETRY_FRACTION: f64 = 1.25 * CERTIFY_FRACTION;
 /// Lanczos steps for sigma_max and lambda_max.
 const LANCZOS_STEPS: usize = 60;
 /// Smallest eigenvalues of M reported beyond the trivial ones.
@@ -104,6 +107,12 @@ impl SingularValueCounter {
         self.counter.factor_entries()
     }
 
+    /// "<ordering>, <flops> multiply-adds per factorization".
+    pub fn ordering_summary(&self) -> String {
+        let (name, flops) = self.counter.ordering();
+        format!("{name}, {flops:.2e} multiply-adds per factorization, {} entries in L", self.factor_entries())
+    }
+
     /// Eigenvalues of the symmetric matrix that lie below its shift whatever B is: the
     /// structural zeros of the Gram (cols > rows), or the -sigma_i and the zeros of J(B).
     fn offset(&self) -> usize {
@@ -113,8 +122,8 @@ impl SingularValueCounter {
         }
     }
 
-    /// #{sigma_i < shift}; if the factorization breaks down or is not accurate enough, retried at
-    /// shifts 5% away (the window has room); returns the best attempt.
+    /// #{sigma_i < shift}; if the factorization breaks down or is just short of certification,
+    /// retried at shifts 5% away (the window has room); returns the best attempt.
     fn count(&self, shift: f64) -> Result<Count> {
         let mut best: Option<Count> = None;
         let mut last_error = None;
@@ -140,6 +149,11 @@ impl SingularValueCounter {
                         Ok(below) => {
                             if best.is_none_or(|b| ratio < b.ratio) {
                                 best = Some(Count { below, shift: s, ratio });
+                            }
+                            // The backward error hardly depends on a 5% change of the shift: a
+                            // retry can only rescue a ratio just above the acceptance line.
+                            if ratio > RETRY_FRACTION {
+                                break;
                             }
                         }
                         Err(e) => last_error = Some(e),
@@ -189,25 +203,58 @@ impl SingularValueCounter {
 
 /// M = R~^T R~ as a lower-triangle CSC matrix, and its counter (rows = (d - 1) m: R~ has that
 /// rank structure, P_k = Q_k Q_k^T with Q_k d x (d - 1)).
-fn rigidity_counter(f: &Formation, m: &BlockSymmetric) -> Result<SingularValueCounter> {
-    let (col_ptr, row_idx, vals) = m.lower_csc(0.0);
-    let mut entries = Vec::with_capacity(vals.len());
-    for c in 0..m.dim {
-        for t in col_ptr[c]..col_ptr[c + 1] {
-            entries.push((row_idx[t], c, vals[t]));
-        }
+fn rigidity_counter(
+    f: &Formation,
+    m: &BlockSymmetric,
+    choice: SparseOrdering,
+    order: &[usize],
+) -> Result<SingularValueCounter> {
+    let gram = m.to_symmetric_lower()?;
+    let d = f.d();
+    let group_of: Vec<usize> = (0..m.dim).map(|u| u / d).collect();
+    let counter = InertiaCounter::new_grouped_best(gram, &group_of, f.n(), &ordering_candidates(choice, order))?;
+    Ok(SingularValueCounter::new(CountRoute::Gram, (f.d() - 1) * f.m(), m.dim, counter))
+}
+
+/// Geometric nested dissection of the agents (see `ordering`): a candidate elimination order.
+fn agent_order(f: &Formation) -> Vec<usize> {
+    let graph = AgentGraph::from_edges(f.n(), f.edges());
+    nested_dissection(f.positions(), f.d(), &graph)
+}
+
+/// Fill-reducing ordering of the sparse factorizations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SparseOrdering {
+    /// Both nested dissection and AMD are analysed (symbolically) and the one whose
+    /// factorization needs fewer flops is used, per matrix.
+    Auto,
+    NestedDissection,
+    Amd,
+}
+
+/// Orders tried for a factorization, the cheaper (fewer flops) kept: nested dissection wins on
+/// lattices and large 3-D formations, AMD often on irregular kNN graphs of moderate size.
+fn ordering_candidates(choice: SparseOrdering, order: &[usize]) -> Vec<(&'static str, Option<&[usize]>)> {
+    let mut c = Vec::new();
+    if choice != SparseOrdering::Amd {
+        c.push(("nested dissection", Some(order)));
     }
-    let gram = SymmetricLower::from_lower_entries(m.dim, entries)?;
-    Ok(SingularValueCounter::new(CountRoute::Gram, (f.d() - 1) * f.m(), m.dim, InertiaCounter::new(gram)?))
+    if choice != SparseOrdering::NestedDissection {
+        c.push(("AMD", None));
+    }
+    c
 }
 
 /// J(L_B) and its counter; each agent's unknowns and equations are kept in one pivot block.
-fn laplacian_counter(f: &Formation) -> Result<(SingularValueCounter, f64)> {
+fn laplacian_counter(f: &Formation, choice: SparseOrdering, order: &[usize]) -> Result<(SingularValueCounter, f64)> {
     let (n, d) = (f.n(), f.d());
     let jw = jordan_wielandt(&bearing_laplacian(f))?;
     let sigma_max = largest_abs_eigenvalue(jw.dim, &|x| jw.matvec(x), LANCZOS_STEPS);
+    // Agent-level groups (x_a and y_a in one pivot block). Measured alternative: node-level
+    // groups (x_a, y_a separately dissected) need ~2x fewer flops but their backward errors were
+    // ~4x larger (kNN n = 1e4: 0.43 x the shift, uncertified, against 0.099), so not used.
     let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
-    let counter = InertiaCounter::new_grouped(jw, &group_of, n)?;
+    let counter = InertiaCounter::new_grouped_best(jw, &group_of, n, &ordering_candidates(choice, order))?;
     Ok((SingularValueCounter::new(CountRoute::JordanWielandt, d * n, d * n, counter), sigma_max))
 }
 
@@ -312,6 +359,8 @@ pub struct SparseAnalysis {
     /// LBL^T factorizations made and the largest factor (entries of L).
     pub factorizations: usize,
     pub max_factor_entries: usize,
+    /// The fill-reducing ordering chosen for each factored matrix (M, then J(L_B)), with its cost.
+    pub orderings: Vec<String>,
 }
 
 impl SparseAnalysis {
@@ -353,11 +402,18 @@ pub struct SparseOptions {
     pub window: f64,
     pub persistence: bool,
     pub rigidity_eigenvalue: bool,
+    pub ordering: SparseOrdering,
 }
 
 impl Default for SparseOptions {
     fn default() -> Self {
-        SparseOptions { rtol: SPARSE_DEFAULT_RTOL, window: SPARSE_DEFAULT_WINDOW, persistence: true, rigidity_eigenvalue: true }
+        SparseOptions {
+            rtol: SPARSE_DEFAULT_RTOL,
+            window: SPARSE_DEFAULT_WINDOW,
+            persistence: true,
+            rigidity_eigenvalue: true,
+            ordering: SparseOrdering::Auto,
+        }
     }
 }
 
@@ -383,9 +439,11 @@ pub fn analyze_sparse_with(f: &Formation, options: SparseOptions) -> Result<Spar
     let mut notes = Vec::new();
     let m = symmetric_bearing_laplacian(f);
     let lambda_max = largest_abs_eigenvalue(m.dim, &|x| m.matvec(x), LANCZOS_STEPS);
-    let rigidity_count = rigidity_counter(f, &m)?;
+    let order = agent_order(f);
+    let rigidity_count = rigidity_counter(f, &m, options.ordering, &order)?;
     let (rigidity, mut factorizations) = rigidity_count.decide(lambda_max.sqrt(), rtol, window)?;
     let mut max_factor_entries = rigidity_count.factor_entries();
+    let mut orderings = vec![format!("M: {}", rigidity_count.ordering_summary())];
     drop(rigidity_count);
     notes.extend(decision_note("R_B (from M = R~^T R~)", &rigidity));
     let infinitesimally_rigid = rigidity.rank == rigid_rank;
@@ -398,10 +456,11 @@ pub fn analyze_sparse_with(f: &Formation, options: SparseOptions) -> Result<Spar
         ambiguous = true;
     }
     let (laplacian, persistent, kappa) = if options.persistence {
-        let (counter, sigma_max) = laplacian_counter(f)?;
-        let (laplacian, count) = counter.decide(sigma_max, rtol, window)?;
+            let (counter, sigma_max) = laplacian_counter(f, options.ordering, &order)?;
+            let (laplacian, count) = counter.decide(sigma_max, rtol, window)?;
         factorizations += count;
         max_factor_entries = max_factor_entries.max(counter.factor_entries());
+        orderings.push(format!("J(L_B): {}", counter.ordering_summary()));
         drop(counter);
         notes.extend(decision_note("L_B (from J(L_B))", &laplacian));
         let local = local_persistence(f);
@@ -446,6 +505,7 @@ pub fn analyze_sparse_with(f: &Formation, options: SparseOptions) -> Result<Spar
         notes,
         factorizations,
         max_factor_entries,
+        orderings,
     })
 }
 
@@ -481,6 +541,18 @@ impl BlockSymmetric {
             }
         });
         y
+    }
+
+    /// The lower triangle as a `SymmetricLower` (the inertia counter's input).
+    pub fn to_symmetric_lower(&self) -> Result<SymmetricLower> {
+        let (col_ptr, row_idx, vals) = self.lower_csc(0.0);
+        let mut entries = Vec::with_capacity(vals.len());
+        for c in 0..self.dim {
+            for t in col_ptr[c]..col_ptr[c + 1] {
+                entries.push((row_idx[t], c, vals[t]));
+            }
+        }
+        SymmetricLower::from_lower_entries(self.dim, entries)
     }
 
     /// Lower triangle (row >= col) as CSC arrays, with `shift` added to the diagonal.
@@ -896,6 +968,80 @@ mod tests {
             }
         }
         Formation::new(p, d, &e).unwrap()
+    }
+
+    /// Jittered side^3 lattice with edges to the +x, +y, +z and +diagonal neighbours.
+    fn lattice_formation(side: usize, seed: u64) -> Formation {
+        let mut rng = XorShift(seed | 1);
+        let id = |x: usize, y: usize, z: usize| ((x * side + y) * side + z) as i64;
+        let (mut p, mut e) = (Vec::new(), Vec::new());
+        for x in 0..side {
+            for y in 0..side {
+                for z in 0..side {
+                    p.extend([x, y, z].map(|c| c as f64 + 0.05 * (rng.next_f64() - 0.5)));
+                    for (dx, dy, dz) in [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)] {
+                        if x + dx < side && y + dy < side && z + dz < side {
+                            e.extend([id(x, y, z), id(x + dx, y + dy, z + dz)]);
+                        }
+                    }
+                }
+            }
+        }
+        Formation::new(p, 3, &e).unwrap()
+    }
+
+    #[test]
+    fn orderings_give_the_same_counts_and_auto_takes_the_cheaper() {
+        let analyses: Vec<(SparseOrdering, SparseAnalysis)> =
+            [SparseOrdering::NestedDissection, SparseOrdering::Amd, SparseOrdering::Auto]
+                .into_iter()
+                .map(|ordering| {
+                    let options = SparseOptions { ordering, rigidity_eigenvalue: false, ..Default::default() };
+                    (ordering, analyze_sparse_with(&lattice_formation(6, 3), options).unwrap())
+                })
+                .collect();
+        let counts = |a: &SparseAnalysis| {
+            let l = a.laplacian.as_ref().unwrap();
+            (a.rigidity.below_lower, a.rigidity.below_upper, l.below_lower, l.below_upper)
+        };
+        let flops = |a: &SparseAnalysis, k: usize| -> f64 {
+            let text = &a.orderings[k];
+            let start = text.find(", ").unwrap() + 2;
+            text[start..text[start..].find(' ').unwrap() + start].parse().unwrap()
+        };
+        let (nd, amd, auto) = (&analyses[0].1, &analyses[1].1, &analyses[2].1);
+        assert_eq!(counts(nd), counts(amd));
+        assert_eq!(counts(nd), counts(auto));
+        assert!(nd.orderings[1].contains("nested dissection") && amd.orderings[1].contains("AMD"));
+        for k in 0..2 {
+            assert_eq!(flops(auto, k), flops(nd, k).min(flops(amd, k)), "{:?}", auto.orderings);
+        }
+    }
+
+    #[test]
+    fn nested_dissection_is_cheaper_for_the_jordan_wielandt_matrix_of_a_large_lattice() {
+        // Symbolic analyses only (n = 20^3): measured 2.4x fewer flops at n = 1e4, 4x at 1e5.
+        let f = lattice_formation(20, 5);
+        let (n, d) = (f.n(), f.d());
+        let jw = jordan_wielandt(&bearing_laplacian(&f)).unwrap();
+        let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
+        let order = agent_order(&f);
+        let cost = |choice| {
+            InertiaCounter::new_grouped_best(jw.clone(), &group_of, n, &ordering_candidates(choice, &order))
+                .unwrap()
+                .ordering()
+                .1
+        };
+        let (nd, amd) = (cost(SparseOrdering::NestedDissection), cost(SparseOrdering::Amd));
+        assert!(nd < 0.8 * amd, "nested dissection {nd:.3e} vs AMD {amd:.3e}");
+    }
+
+    #[test]
+    fn sparse_lattice_ranks_match_the_dense_svd() {
+        let f = lattice_formation(5, 8);
+        let options = SparseOptions { ordering: SparseOrdering::NestedDissection, ..Default::default() };
+        let s = analyze_sparse_with(&f, options).unwrap();
+        assert_counts_match_svd(&f, &s);
     }
 
     fn singular_values(b: &Csr) -> Vec<f64> {

@@ -5,7 +5,7 @@ use super::{faer_to_py, PyFormation};
 use crate::inertia::{InertiaCounter, SymmetricLower};
 use crate::rank::{CountRoute, InertiaDecision};
 use crate::sparse_analysis::{
-    analyze_sparse_with, SparseOptions, CERTIFY_FRACTION, SPARSE_DEFAULT_RTOL, SPARSE_DEFAULT_WINDOW, SPARSE_MIN_RTOL,
+    analyze_sparse_with, SparseOptions, SparseOrdering, CERTIFY_FRACTION, SPARSE_DEFAULT_RTOL, SPARSE_DEFAULT_WINDOW, SPARSE_MIN_RTOL,
 };
 use numpy::{IntoPyArray, PyReadonlyArray1};
 use pyo3::exceptions::PyValueError;
@@ -37,7 +37,7 @@ fn inertia_decision_to_py<'py>(py: Python<'py>, s: &InertiaDecision) -> PyResult
 }
 
 #[pyfunction(name = "analyze_sparse")]
-#[pyo3(signature = (formation, rtol = None, window = None, persistence = true, eigenvalue = true))]
+#[pyo3(signature = (formation, rtol = None, window = None, persistence = true, eigenvalue = true, ordering = "auto"))]
 fn py_analyze_sparse<'py>(
     py: Python<'py>,
     formation: &PyFormation,
@@ -45,12 +45,24 @@ fn py_analyze_sparse<'py>(
     window: Option<f64>,
     persistence: bool,
     eigenvalue: bool,
+    ordering: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let ordering = match ordering {
+        "auto" => SparseOrdering::Auto,
+        "nested_dissection" => SparseOrdering::NestedDissection,
+        "amd" => SparseOrdering::Amd,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "ordering must be 'auto', 'nested_dissection' or 'amd', got {other:?}"
+            )))
+        }
+    };
     let options = SparseOptions {
         rtol: rtol.unwrap_or(SPARSE_DEFAULT_RTOL),
         window: window.unwrap_or(SPARSE_DEFAULT_WINDOW),
         persistence,
         rigidity_eigenvalue: eigenvalue,
+        ordering,
     };
     let a = py.detach(|| analyze_sparse_with(&formation.inner, options))?;
     let out = PyDict::new(py);
@@ -79,6 +91,7 @@ fn py_analyze_sparse<'py>(
     out.set_item("notes", a.notes.clone())?;
     out.set_item("factorizations", a.factorizations)?;
     out.set_item("max_factor_entries", a.max_factor_entries)?;
+    out.set_item("orderings", a.orderings.clone())?;
     Ok(out)
 }
 
