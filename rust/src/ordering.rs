@@ -389,7 +389,7 @@ mod tests {
     }
 
     #[test]
-    fn fill_is_near_the_nested_dissection_bound_on_a_3d_grid() {
+    fn nested_dissection_fills_less_than_the_natural_order_on_a_3d_grid() {
         // 16^3 grid: the natural (banded) order fills ~n * side^2 / ... entries; nested dissection
         // stays well below. The numbers are the exact symbolic counts of both orders.
         let side = 16;
@@ -400,6 +400,35 @@ mod tests {
         let natural = factor_nonzeros(&g, &(0..n).collect::<Vec<_>>());
         assert!(natural > n * side * side / 2, "natural {natural}");
         assert!((nd as f64) < 0.5 * natural as f64, "nd {nd} natural {natural}");
+    }
+
+    #[test]
+    fn vertex_cover_is_minimum_on_random_bipartite_graphs() {
+        // Brute force over all subsets (6 + 6 vertices): the König cover covers every edge and
+        // has the minimum size.
+        let mut state = 11u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for _ in 0..200 {
+            let (nl, nr) = (1 + (next() % 6) as usize, 1 + (next() % 6) as usize);
+            let adj: Vec<Vec<usize>> =
+                (0..nl).map(|_| (0..nr).filter(|_| next() % 3 == 0).collect()).collect();
+            let (cl, cr) = minimum_vertex_cover(&adj, nr);
+            assert!(adj.iter().enumerate().all(|(u, rs)| rs.iter().all(|&r| cl[u] || cr[r])));
+            let size = cl.iter().chain(&cr).filter(|&&c| c).count();
+            let best = (0u32..1 << (nl + nr))
+                .filter(|mask| {
+                    adj.iter().enumerate().all(|(u, rs)| rs.iter().all(|&r| mask & (1 << u) != 0 || mask & (1 << (nl + r)) != 0))
+                })
+                .map(|mask| mask.count_ones() as usize)
+                .min()
+                .unwrap();
+            assert_eq!(size, best, "{adj:?}");
+        }
     }
 
     #[test]
