@@ -1,7 +1,8 @@
 """Timing: bearingrs sparse verdicts (counts by inertia) vs the best scipy route, in R^3.
 
-    python benches/sparse_verdicts.py [--families knn4,lattice] [--scipy-cap 2000] [n ...]
-        (default n: 10000 50000 100000; build with `maturin develop --release` first)
+    python benches/sparse_verdicts.py [--families knn4,lattice] [--d 3] [--scipy-cap 500]
+        [--ordering auto|nested_dissection|amd] [--out benches/results/sparse] [n ...]
+        (default n: 10000 50000 100000; build with `pip install .` (release) first)
 
 Families (benches/workloads.py): "knn4" (each agent measures its 4 nearest neighbours: not
 persistent, L_B has thousands of extra null vectors at these sizes) and "lattice" (triangulated
@@ -26,6 +27,10 @@ O(k^2 dn) work per restart: at n = 1e4, k = 348 took 200 s) and reported as such
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import resource
+import statistics
 import sys
 import time
 import warnings
@@ -42,9 +47,9 @@ from bearingrs.sparse import analyze_sparse  # noqa: E402
 from workloads import workload  # noqa: E402
 
 
-def formation(family: str, n: int) -> br.Formation:
-    kind = {"knn4": "knn4", "lattice": "lattice"}[family]
-    p, e, undirected = workload(kind, n, 3)
+def formation(family: str, n: int, d: int = 3) -> br.Formation:
+    kind = {"knn4": "knn4", "knn3": "knn3", "lattice": "lattice", "knn4-undirected": "knn4-undirected"}[family]
+    p, e, undirected = workload(kind, n, d)
     return br.Formation.undirected(p, e) if undirected else br.Formation(p, e)
 
 
@@ -81,19 +86,37 @@ def scipy_persistence(f: br.Formation, nullity: int, rtol: float):
     return f.d * f.n - int(np.sum(np.abs(vals) < c)) // 2
 
 
-def timed(fn):
-    t0 = time.perf_counter()
-    out = fn()
-    return out, time.perf_counter() - t0
+def timed(fn, budget: float = 3.0, max_reps: int = 5):
+    """(result, median time): repeated while the total stays under `budget` seconds (small cases
+    are noisy on a shared 2-core machine; large ones run once)."""
+    times = []
+    while True:
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+        if sum(times) + times[-1] > budget or len(times) >= max_reps:
+            return out, statistics.median(times)
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def fmt(t) -> str:
+    return "-" if t is None else f"{t:.2f}"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("sizes", nargs="*", type=int, default=[10_000, 50_000, 100_000])
     ap.add_argument("--families", default="knn4,lattice")
+    ap.add_argument("--d", type=int, default=3)
     ap.add_argument("--scipy-cap", type=int, default=500, help="largest k handed to eigsh")
+    ap.add_argument("--ordering", default="auto", choices=["auto", "nested_dissection", "amd"])
+    ap.add_argument("--out", type=Path, default=None, help="write results.md / results.json here")
     args = ap.parse_args()
     warnings.simplefilter("ignore", br.AmbiguousRankWarning)
+    rows = []
     print(
         f"{'family':>8} {'n':>7} {'ours s':>7} {'+eig s':>7} {'scipy R s':>9} {'scipy L s':>9}  "
         "verdicts / counts / evidence",
@@ -101,41 +124,88 @@ def main() -> None:
     )
     for n in args.sizes:
         for family in args.families.split(","):
-            f = formation(family, n)
-            _, t_rig = timed(lambda: analyze_sparse(f, persistence=False, eigenvalue=False))
-            a, t_ours = timed(lambda: analyze_sparse(f, eigenvalue=False))
+            f = formation(family, n, args.d)
+            rss0 = peak_rss_mb()
+            _, t_rig = timed(lambda: analyze_sparse(f, persistence=False, eigenvalue=False, ordering=args.ordering))
+            a, t_ours = timed(lambda: analyze_sparse(f, eigenvalue=False, ordering=args.ordering))
+            rss1 = peak_rss_mb()
             print(f"  [{family} n={f.n}: ours rigidity only {t_rig:.2f} s, both verdicts {t_ours:.2f} s]", flush=True)
-            t_eig = None
+            t_eig = b = None
             if a.infinitesimally_rigid and not a.rigidity.ambiguous:
-                b, t_eig = timed(lambda: analyze_sparse(f))
+                b, t_eig = timed(lambda: analyze_sparse(f, ordering=args.ordering))
             rtol = a.rigidity.rtol
             out = []
             k_r = a.rigidity.nullity + 4
+            rank_r = rank_l = t_r = t_l = None
             if k_r <= args.scipy_cap:
                 rank_r, t_r = timed(lambda: scipy_rigidity(f, a.rigidity.nullity, rtol))
                 out.append(f"scipy rank R_B {rank_r}")
             else:
-                t_r = None
                 out.append(f"scipy R_B skipped (k = {k_r})")
             k_l = 2 * a.laplacian.nullity + 8
             if k_l <= args.scipy_cap:
                 rank_l, t_l = timed(lambda: scipy_persistence(f, a.laplacian.nullity, rtol))
                 out.append(f"scipy rank L_B {rank_l}")
             else:
-                t_l = None
                 out.append(f"scipy L_B infeasible (k = {k_l} > cap)")
-            fmt = lambda t: "-" if t is None else f"{t:.2f}"  # noqa: E731
             r, lap = a.rigidity, a.laplacian
+            row = {
+                "family": family, "d": args.d, "n": f.n, "m": f.m,
+                "ours_rigidity_s": t_rig, "ours_both_s": t_ours, "ours_with_eigenvalue_s": t_eig,
+                "scipy_rigidity_s": t_r, "scipy_persistence_s": t_l,
+                "scipy_rank_R": rank_r, "scipy_rank_L": rank_l,
+                "rank_R": r.rank, "rank_L": lap.rank,
+                "rigid": a.infinitesimally_rigid, "persistent": a.persistent, "ambiguous": a.ambiguous,
+                "null_R_window": [r.below_lower, r.below_upper], "null_L_window": [lap.below_lower, lap.below_upper],
+                "certified": bool(r.certified and lap.certified),
+                "max_backward_error_ratio": float(max(r.backward_error_ratios.max(), lap.backward_error_ratios.max())),
+                "factorizations": a.factorizations, "max_factor_entries": a.max_factor_entries,
+                "orderings": list(a.orderings),
+                "rigidity_eigenvalue": None if b is None else b.rigidity_eigenvalue,
+                "peak_rss_mb": rss1, "rss_before_mb": rss0,
+            }
+            rows.append(row)
             print(
                 f"{family:>8} {f.n:>7} {t_ours:>7.2f} {fmt(t_eig):>7} {fmt(t_r):>9} {fmt(t_l):>9}  "
                 f"rigid {a.infinitesimally_rigid}, persistent {a.persistent}, ambiguous {a.ambiguous}; "
                 f"null R_B {r.below_lower}/{r.below_upper}, null L_B {lap.below_lower}/{lap.below_upper}; "
-                f"max bw/shift {max(r.backward_error_ratios.max(), lap.backward_error_ratios.max()):.1e}; "
+                f"max bw/shift {row['max_backward_error_ratio']:.1e}; "
                 f"L entries {a.max_factor_entries:.2e}; "
-                + (f"lambda_(d+2)/lambda_max {b.rigidity_eigenvalue:.3e}; " if t_eig is not None else "")
-                + "; ".join(out),
+                + (f"lambda_(d+2)/lambda_max {b.rigidity_eigenvalue:.3e}; " if b is not None else "")
+                + "; ".join(out)
+                + "; " + " | ".join(a.orderings),
                 flush=True,
             )
+    if args.out is not None:
+        write_results(rows, args.out)
+
+
+def write_results(rows: list[dict], out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps({"cpus": os.cpu_count(), "results": rows}, indent=1))
+    lines = [
+        "# Sparse verdicts: bearingrs (inertia counts) vs scipy eigsh shift-invert",
+        "",
+        f"Machine: {os.cpu_count()} cores. Times in seconds; scipy is given our nullities (it cannot count without",
+        "computing every eigenvalue it counts); '-' = infeasible (k above the cap) or not applicable.",
+        "",
+        "| family | d | n | ours: rigidity | ours: both verdicts | scipy: rigidity | scipy: persistence "
+        "| rigidity ratio scipy/ours | verdicts (rigid, persistent, ambiguous) | null R_B / L_B window "
+        "| certified | peak RSS MB | orderings |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ratio = "-" if r["scipy_rigidity_s"] is None else f"{r['scipy_rigidity_s'] / r['ours_rigidity_s']:.1f}x"
+        same = "" if r["scipy_rank_R"] in (None, r["rank_R"]) else " (scipy rank differs!)"
+        lines.append(
+            f"| {r['family']} | {r['d']} | {r['n']} | {r['ours_rigidity_s']:.2f} | {r['ours_both_s']:.2f} "
+            f"| {fmt(r['scipy_rigidity_s'])} | {fmt(r['scipy_persistence_s'])} | {ratio}{same} "
+            f"| {r['rigid']}, {r['persistent']}, {r['ambiguous']} "
+            f"| {r['null_R_window']} / {r['null_L_window']} | {r['certified']} "
+            f"({r['max_backward_error_ratio']:.2f}) | {r['peak_rss_mb']:.0f} | {'; '.join(r['orderings'])} |"
+        )
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'results.md'}")
 
 
 if __name__ == "__main__":
