@@ -183,6 +183,11 @@ def main(argv=None) -> int:
     parser.add_argument("--sizes", default=None, help="comma-separated n (default 1e3,1e4,1e5,1e6)")
     parser.add_argument("--dims", default="2,3")
     parser.add_argument("--ops", default=",".join(cases.CASES), help=f"subset of {','.join(cases.CASES)}")
+    parser.add_argument(
+        "--kinds",
+        default=None,
+        help="workloads (default: each operation's own, knn4); 'all' = knn3,knn4,knn4-undirected,lattice",
+    )
     parser.add_argument("--time-cap", type=float, default=600.0, help="seconds per case before it is skipped")
     parser.add_argument("--memory-budget-gb", type=float, default=18.0)
     parser.add_argument("--out", default=str(HERE / "results"))
@@ -193,6 +198,9 @@ def main(argv=None) -> int:
         return 0
     sizes = [int(float(s)) for s in (args.sizes or ("1e3,1e4" if args.quick else "1e3,1e4,1e5,1e6")).split(",")]
     dims = [int(d) for d in args.dims.split(",")]
+    kinds = None
+    if args.kinds:
+        kinds = ("knn3", "knn4", "knn4-undirected", "lattice") if args.kinds == "all" else tuple(args.kinds.split(","))
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     bw = {t: bandwidth(t, args.quick) for t in (1, 2)}
@@ -202,7 +210,7 @@ def main(argv=None) -> int:
         case = cases.CASES[op]
         for d in dims:
             for n in sizes:
-                for kind in case.kinds:
+                for kind in kinds or case.kinds:
                     for impl in ("bearingrs", *case.peers):
                         spec = {
                             "op": op, "impl": impl, "n": n, "d": d, "kind": kind,
