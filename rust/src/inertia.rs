@@ -31,6 +31,8 @@ use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Side, Spec};
 use rayon::prelude::*;
 
+/// Multiply-adds of a factorization above which faer runs it in parallel.
+const PARALLEL_MIN_FLOPS: f64 = 2e9;
 /// Power-iteration steps for the backward-error estimate of a factorization.
 const BACKWARD_ERROR_STEPS: usize = 8;
 
@@ -335,7 +337,10 @@ impl InertiaCounter {
             shifted[a.col_ptr[c]] -= shift;
         }
         let mat = SparseColMatRef::new(a.symbolic(), &shifted);
-        let par = faer::get_global_parallelism();
+        // faer's parallel supernodal factorization costs far more than it saves on small
+        // supernodes (measured: 2-D kNN, n = 1e5, 8e7 multiply-adds: 0.11 s sequential, 0.9-2.2 s
+        // with 2 threads); parallelism only pays for large dense separators.
+        let par = if self.flops >= PARALLEL_MIN_FLOPS { faer::get_global_parallelism() } else { faer::Par::Seq };
         let mut params: Spec<LbltParams, f64> = Default::default();
         params.pivoting = PivotingStrategy::Rook;
         let mut l_values = vec![0.0f64; self.symbolic.len_val()];

@@ -685,33 +685,34 @@ pub fn symmetric_bearing_laplacian(f: &Formation) -> BlockSymmetric {
     })
 }
 
-/// Estimate of the largest |eigenvalue| of a symmetric operator by Lanczos with full
-/// reorthogonalization (matvecs only); a lower bound that converges fast for extreme eigenvalues.
+/// Estimate of the largest |eigenvalue| of a symmetric operator by the Lanczos three-term
+/// recurrence (matvecs only, three vectors of memory). In floating point the Ritz values stay
+/// inside the spectrum's hull (to rounding) even without reorthogonalization, so the estimate is a
+/// lower bound that converges fast for the extreme eigenvalues; lost orthogonality only produces
+/// repeated copies of converged Ritz values, which do not change the maximum.
 pub fn largest_abs_eigenvalue(n: usize, matvec: &dyn Fn(&[f64]) -> Vec<f64>, steps: usize) -> f64 {
     let steps = steps.min(n);
     let mut rng = XorShift(0x9E37_79B9_7F4A_7C15);
-    let mut q: Vec<Vec<f64>> = Vec::new();
     let mut v: Vec<f64> = (0..n).map(|_| rng.next_f64() - 0.5).collect();
     normalize(&mut v);
+    let mut previous = vec![0.0; n];
     let mut alpha = Vec::new();
     let mut beta: Vec<f64> = Vec::new();
     for _ in 0..steps {
         let mut w = matvec(&v);
-        let al = dot(&w, &v);
-        q.push(v);
-        for _pass in 0..2 {
-            for qi in &q {
-                let c = dot(&w, qi);
-                axpy(-c, qi, &mut w);
-            }
+        if let Some(&b) = beta.last() {
+            axpy(-b, &previous, &mut w);
         }
+        let al = dot(&w, &v);
+        axpy(-al, &v, &mut w);
         alpha.push(al);
         let b = dot(&w, &w).sqrt();
         if b <= 1e-14 * al.abs().max(1e-300) {
             break;
         }
         beta.push(b);
-        v = w.into_iter().map(|x| x / b).collect();
+        w.iter_mut().for_each(|x| *x /= b);
+        previous = std::mem::replace(&mut v, w);
     }
     let k = alpha.len();
     let t = Mat::from_fn(k, k, |r, c| {
@@ -1085,6 +1086,23 @@ mod tests {
         assert_eq!(sparse.infinitesimally_rigid, dense.infinitesimally_rigid);
         assert_eq!(sparse.persistent, Some(dense.persistent));
         true
+    }
+
+    #[test]
+    fn lanczos_estimate_is_a_tight_lower_bound_of_the_largest_abs_eigenvalue() {
+        // Path Laplacian tridiag(-1, 2, -1) of size n: lambda_max = 2 + 2 cos(pi / (n + 1)); and a
+        // diagonal matrix whose largest |eigenvalue| is negative and nearly repeated.
+        let n = 3000;
+        let path = |x: &[f64]| -> Vec<f64> {
+            (0..n).map(|i| 2.0 * x[i] - if i > 0 { x[i - 1] } else { 0.0 } - if i + 1 < n { x[i + 1] } else { 0.0 }).collect()
+        };
+        let exact = 2.0 + 2.0 * (std::f64::consts::PI / (n as f64 + 1.0)).cos();
+        let est = largest_abs_eigenvalue(n, &path, LANCZOS_STEPS);
+        assert!(est <= exact * (1.0 + 1e-12) && est > exact * (1.0 - 1e-3), "{est} vs {exact}");
+        let diag: Vec<f64> = (0..n).map(|i| -3.0 + 5.0 * (i as f64 / n as f64).powi(3)).collect();
+        let est = largest_abs_eigenvalue(n, &|x: &[f64]| x.iter().zip(&diag).map(|(a, b)| a * b).collect(), LANCZOS_STEPS);
+        // A clustered end converges slower: 60 steps still give 2e-4 here (the cut needs ~1e-2).
+        assert!(est <= 3.0 * (1.0 + 1e-12) && est > 3.0 * (1.0 - 1e-3), "{est}");
     }
 
     #[test]
