@@ -79,21 +79,36 @@ impl SymmetricLower {
         Ok(SymmetricLower { dim, col_ptr, row_idx, vals })
     }
 
-    /// y = A x (both triangles), serial: a scatter over columns.
+    /// y = A x (both triangles): a scatter over columns, split into one column range per thread
+    /// with its own accumulator (the ranges' partial products are then summed).
     pub fn matvec(&self, x: &[f64]) -> Vec<f64> {
-        let mut y = vec![0.0; self.dim];
-        for c in 0..self.dim {
-            let mut acc = 0.0;
-            for t in self.col_ptr[c]..self.col_ptr[c + 1] {
-                let (r, v) = (self.row_idx[t], self.vals[t]);
-                y[r] += v * x[c];
-                if r != c {
-                    acc += v * x[r];
+        let dim = self.dim;
+        let threads = rayon::current_num_threads().max(1);
+        let per = dim.div_ceil(threads).max(1);
+        (0..dim.div_ceil(per))
+            .into_par_iter()
+            .map(|chunk| {
+                let mut y = vec![0.0; dim];
+                for c in chunk * per..((chunk + 1) * per).min(dim) {
+                    let mut acc = 0.0;
+                    for t in self.col_ptr[c]..self.col_ptr[c + 1] {
+                        let (r, v) = (self.row_idx[t], self.vals[t]);
+                        y[r] += v * x[c];
+                        if r != c {
+                            acc += v * x[r];
+                        }
+                    }
+                    y[c] += acc;
                 }
-            }
-            y[c] += acc;
-        }
-        y
+                y
+            })
+            .reduce(
+                || vec![0.0; dim],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            )
     }
 
     /// max_i sum_j |a_ij|: an upper bound on the spectral radius (Gershgorin).
