@@ -30,6 +30,26 @@ pub struct Analysis {
     pub notes: Vec<String>,
 }
 
+/// Notes for numerical ranks that contradict the theory (then the verdicts are ambiguous): rank
+/// R_B <= dn - d - 1 (Lemma 1) and rank L_B <= rank R_B (Null(R_B) ⊆ Null(L_B), Theorem 3).
+/// Shared by the dense and the sparse path.
+pub(crate) fn rank_contradictions(rank_r: usize, rank_l: Option<usize>, rigid_rank: usize) -> Vec<String> {
+    let mut notes = Vec::new();
+    if rank_r > rigid_rank {
+        notes.push(format!(
+            "numerical rank of R_B ({rank_r}) exceeds dn - d - 1 = {rigid_rank} (Lemma 1): the formation is too \
+             ill-conditioned for this tolerance"
+        ));
+    }
+    if let Some(rank_l) = rank_l.filter(|&l| l > rank_r) {
+        notes.push(format!(
+            "numerical ranks contradict Theorem 3 (rank L_B = {rank_l} > rank R_B = {rank_r}): the formation is too \
+             ill-conditioned for this tolerance"
+        ));
+    }
+    notes
+}
+
 pub fn csr_to_dense(a: &Csr) -> Result<Mat<f64>> {
     if a.nrows.saturating_mul(a.ncols) > DENSE_ENTRY_LIMIT {
         return Err(BearingError::invalid(format!(
@@ -100,14 +120,9 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
             laplacian.tolerance
         ));
     }
-    let contradiction = laplacian.rank > rigidity.rank || rigidity.rank > rigid_rank;
-    if contradiction {
-        notes.push(format!(
-            "numerical ranks contradict Theorem 3 / Lemma 1 (rank L_B = {}, rank R_B = {}, bound {}): \
-             the formation is too ill-conditioned for this tolerance",
-            laplacian.rank, rigidity.rank, rigid_rank
-        ));
-    }
+    let contradictions = rank_contradictions(rigidity.rank, Some(laplacian.rank), rigid_rank);
+    let contradiction = !contradictions.is_empty();
+    notes.extend(contradictions);
     let ambiguous = rigidity.ambiguous || laplacian.ambiguous || contradiction;
     Ok(Analysis {
         trivial_motions: trivial_motions(f),
@@ -127,6 +142,17 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
 mod tests {
     use super::*;
     use crate::rank::DEFAULT_RTOL;
+
+    #[test]
+    fn rank_contradictions_flag_lemma_1_and_theorem_3() {
+        assert!(rank_contradictions(5, Some(4), 5).is_empty());
+        assert!(rank_contradictions(5, Some(5), 5).is_empty());
+        let lemma = rank_contradictions(6, None, 5);
+        assert!(lemma.len() == 1 && lemma[0].contains("Lemma 1"));
+        let theorem = rank_contradictions(4, Some(5), 5);
+        assert!(theorem.len() == 1 && theorem[0].contains("Theorem 3"));
+        assert_eq!(rank_contradictions(7, Some(8), 5).len(), 2);
+    }
 
     const SQUARE: [f64; 8] = [-1.0, 1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0];
 

@@ -35,7 +35,7 @@
 //! span{1 ⊗ I_d, p} deflated: the nullity is then known to be d + 1, so only a few eigenvalues are
 //! needed.
 
-use crate::analysis::trivial_motions;
+use crate::analysis::{rank_contradictions, trivial_motions};
 use crate::assembly::{bearing_laplacian, Csr};
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
@@ -448,13 +448,9 @@ pub fn analyze_sparse_with(f: &Formation, options: SparseOptions) -> Result<Spar
     notes.extend(decision_note("R_B (from M = R~^T R~)", &rigidity));
     let infinitesimally_rigid = rigidity.rank == rigid_rank;
     let mut ambiguous = rigidity.ambiguous;
-    if rigidity.rank > rigid_rank {
-        notes.push(format!(
-            "numerical rank of R_B ({}) exceeds dn - d - 1 = {rigid_rank} (Lemma 1): too ill-conditioned for this tolerance",
-            rigidity.rank
-        ));
-        ambiguous = true;
-    }
+    let lemma_1 = rank_contradictions(rigidity.rank, None, rigid_rank);
+    ambiguous |= !lemma_1.is_empty();
+    notes.extend(lemma_1);
     let (laplacian, persistent, kappa) = if options.persistence {
             let (counter, sigma_max) = laplacian_counter(f, options.ordering, &order)?;
             let (laplacian, count) = counter.decide(sigma_max, rtol, window)?;
@@ -472,14 +468,10 @@ pub fn analyze_sparse_with(f: &Formation, options: SparseOptions) -> Result<Spar
                 &local.near_degenerate_agents[..local.near_degenerate_agents.len().min(5)]
             ));
         }
-        let contradiction = laplacian.rank > rigidity.rank;
-        if contradiction {
-            notes.push(format!(
-                "numerical ranks contradict Theorem 3 (rank L_B = {} > rank R_B = {}): the formation is too \
-                 ill-conditioned for this tolerance",
-                laplacian.rank, rigidity.rank
-            ));
-        }
+        // Lemma 1 was reported above; only the Theorem 3 note can be new here.
+        let theorem_3 = rank_contradictions(rigidity.rank, Some(laplacian.rank), usize::MAX);
+        let contradiction = !theorem_3.is_empty();
+        notes.extend(theorem_3);
         ambiguous |= laplacian.ambiguous || contradiction || !local.near_degenerate_agents.is_empty();
         let persistent = laplacian.rank == rigidity.rank;
         (Some(laplacian), Some(persistent), local.kappa)
