@@ -60,7 +60,7 @@ def _run_rigidity(impl, s):
 RK4_STEPS = {1_000: 200, 10_000: 100, 100_000: 30, 1_000_000: 10}
 
 
-def _setup_rk4(impl, n, d, kind):
+def _setup_rk4(impl, n, d, kind, ordering="auto"):
     import scipy.sparse.linalg  # noqa: F401  (import cost outside the timing)
 
     p, e, undirected = workloads.workload(kind, n, d)
@@ -71,35 +71,45 @@ def _setup_rk4(impl, n, d, kind):
     safe = br._core.choose_rk4_step(f._core, 1.0)["max_stable_dt"]
     dt = 0.5 * safe
     steps = RK4_STEPS.get(n, 10)
-    setup = {"f": f, "p0": p0, "dt": dt, "steps": steps, "n": n, "d": d, "m": len(e)}
+    setup = {"f": f, "p0": p0, "dt": dt, "steps": steps, "n": n, "d": d, "m": len(e), "ordering": ordering}
     if impl != "bearingrs":
         setup["L"] = peers.bearing_laplacian(p, e)
         del setup["f"]
     return setup
 
 
-def _rk4_bytes_per_step(n, d, m):
-    # 4 Horner stages, each streaming the CSR-like out-edge data (offsets, heads, bearings) and
-    # reading y and x and writing the output once (neighbour gathers assumed cached): a lower
-    # bound on the traffic, so the time / bound ratio below is conservative.
-    return 4 * (8 * (n + 1) + 8 * m * (1 + d) + 3 * 8 * d * n)
+def _rk4_bytes_per_step(n, d, m, index_bytes=4):
+    """Bytes one fused RK4 step moves at least: 4 Horner stages, each streaming the out-edge
+    data once (offsets and heads as u32 (index_bytes), bearings as d doubles per edge) and the
+    state vectors (stage 1 reads x and writes y; stages 2-4 read x and y and write y'); the
+    neighbour gathers are assumed to hit the cache, so this is a lower bound on the traffic and
+    time / (bytes / bandwidth) >= 1 measures our distance to the limit."""
+    edge_bytes = index_bytes * (n + 1) + m * (index_bytes + 8 * d)
+    vector_bytes = 8 * d * n
+    return 4 * edge_bytes + (2 + 3 * 3) * vector_bytes
 
 
 def _run_rk4(impl, s):
     steps, dt = s["steps"], s["dt"]
+    extra = {"steps": steps}
     if impl == "bearingrs":
-        # Only the end points are recorded: the metrics (||L_B p||, bearing error) cost extra passes.
-        t, traj = _timed(lambda: br.simulate(s["f"], s["p0"], t_end=steps * dt, dt=dt, record_positions=False, record_every=steps))
-        assert int(traj.steps[-1]) == steps, traj.steps
+        # The simulator (operator build, agent reordering, step bounds, state permuted in) is
+        # built outside the per-step timing, as the peer's CSR matrix is; its cost is reported
+        # as setup_s. Only the steps are timed (no records in between).
+        t_setup, sim = _timed(lambda: br._core.Simulator(
+            s["f"]._core, np.ascontiguousarray(s["p0"]), 1e6 * steps * dt, dt, 1e-6, 2**62, False, None, s["ordering"]))
+        t, _ = _timed(lambda: sim.advance(steps))
+        assert sim.step == steps, sim.step
+        extra["setup_s"] = t_setup
+        extra["ordering"] = sim.step_info()["ordering"]
     else:
         x0 = s["p0"].reshape(-1)
         t, _ = _timed(lambda: peers.rk4(s["L"], x0, dt, steps))
     per_step = t / steps
-    extra = {"steps": steps}
     if impl == "bearingrs":
         extra["bytes_per_step"] = _rk4_bytes_per_step(s["n"], s["d"], s["m"])
         extra["bandwidth_ratio"] = True
-        extra["state_and_edge_bytes"] = 8 * s["d"] * s["n"] + s["m"] * 8 * (1 + s["d"])
+        extra["state_and_edge_bytes"] = 8 * s["d"] * s["n"] + 4 * (s["n"] + 1) + s["m"] * (4 + 8 * s["d"])
     return per_step, extra
 
 

@@ -73,7 +73,7 @@ def test_rk4_matches_the_numpy_reference_integrator_step_for_step():
 def test_default_step_meets_rtol_on_the_paper_examples(name, rtol):
     f = br.examples.paper(name)
     p0 = f.positions + np.random.default_rng(len(name)).normal(size=f.positions.shape)
-    traj = simulate(f, p0, 12.0, rtol=rtol, record_every=10**6)
+    traj = simulate(f, p0, 12.0, rtol=rtol, record_every=10**6, method="rk4")
     rel = np.linalg.norm(traj.final_positions - exact(f, p0, 12.0)) / np.linalg.norm(p0)
     assert rel <= rtol, (rel, traj.dt)
     assert traj.error_bound <= rtol * (1 + 1e-9)
@@ -99,19 +99,25 @@ def test_too_large_step_is_rejected_with_the_largest_safe_step():
 
 # --- invariants ---------------------------------------------------------------------------
 
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 8), d=st.sampled_from([2, 3]))
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 8), d=st.sampled_from([2, 3]), method=st.sampled_from(["rk4", "rk45"]))
 @settings(max_examples=20)
-def test_undirected_runs_keep_the_centroid_and_the_bearing_error_decays(seed, n, d):
+def test_undirected_runs_keep_the_centroid_and_the_bearing_error_decays(seed, n, d, method):
     rng = np.random.default_rng(seed)
     f = random_formation(rng, n, d, 0.6, undirected=True)
     if f.m == 0:
         return
     p0 = rng.normal(size=(n, d)) * 3
-    traj = simulate(f, p0, 5.0, record_every=5)
+    traj = simulate(f, p0, 5.0, record_every=5 if method == "rk4" else 1, method=method)
+    # The centroid is a linear invariant (1 (x) I is in the left null space of L_B): every RK
+    # method keeps it, whatever its steps.
     np.testing.assert_allclose(traj.positions.mean(axis=1), np.broadcast_to(p0.mean(axis=0), (len(traj.t), d)), atol=1e-12)
-    # p^T L_B p = (1/2) sum_(i,j) |P(p_i - p_j)|^2 is nonincreasing (d/dt = -2 |L_B p|^2).
+    # p^T L_B p = (1/2) sum_(i,j) |P(p_i - p_j)|^2 is nonincreasing (d/dt = -2 |L_B p|^2). RK4's
+    # steps are inside its stability half-disk, so its energy never grows; an adaptive step may
+    # probe the stability boundary, so for rk45 only the overall decay is asserted.
     energy = np.array([np.sum(f.edge_bearing_errors(p) ** 2) for p in traj.positions])
-    assert np.all(np.diff(energy) <= 1e-12 * energy[0] + 1e-300)
+    if method == "rk4":
+        assert np.all(np.diff(energy) <= 1e-12 * energy[0] + 1e-300)
+    assert energy[-1] <= energy[0] * (1 + 1e-12) + 1e-300
     assert traj.bearing_error[-1] <= traj.bearing_error[0] + 1e-12
 
 
@@ -306,7 +312,20 @@ def test_load_rejects_foreign_files(tmp_path):
         (dict(record_every=1.5), "record_every"),
         (dict(record_every=True), "record_every"),
         (dict(control_tol=-1.0), "control_tol"),
-        (dict(method="dopri5"), "method must be 'rk4'"),
+        (dict(method="dopri5"), "method must be 'rk45'"),
+        (dict(method="rk45", dt=0.1), "chooses its own steps"),
+        (dict(method="rk45", rtol=1e-17), "rtol must be >= "),
+        (dict(method="rk45", atol=0.0), "atol must be finite and > 0"),
+        (dict(method="rk45", atol=-1e-9), "atol must be finite and > 0"),
+        (dict(method="RK45", atol=float("nan")), "atol must be finite and > 0"),
+        (dict(method="rk45", first_step=0.0), "first_step"),
+        (dict(method="rk45", first_step=2.0), "first_step = 2 exceeds the run length"),
+        (dict(method="rk45", max_step=0.0), "max_step"),
+        (dict(method="rk45", max_step=float("nan")), "max_step"),
+        (dict(atol=1e-9), "atol applies to method='rk45' only"),
+        (dict(dt=0.1, max_step=0.1), "max_step applies to method='rk45' only"),
+        (dict(ordering="morton"), "ordering must be"),
+        (dict(ordering=3), "ordering must be a string"),
     ],
 )
 def test_bad_input_is_rejected_clearly(kwargs, message):
@@ -401,3 +420,176 @@ def test_cli_errors_are_clear(tmp_path, target_file):
         _run_cli([str(target_file), "--p0", str(garbage), "--out", str(tmp_path / "o")])
     with pytest.raises(CliError):
         _run_cli([str(tmp_path / "nope.json"), "--out", str(tmp_path / "o")])
+
+
+# --- adaptive Dormand-Prince 5(4) -----------------------------------------------------------
+
+TWO_AGENTS = ([[0.0, 0.0], [1.0, 0.0]], [(0, 1)])
+
+
+def test_rk45_two_agents_follow_the_closed_form():
+    # One edge 0 -> 1 along e_x: P = diag(0, 1), so agent 0's y offset from agent 1 decays like
+    # exp(-t) and nothing else moves.
+    f = br.Formation(*TWO_AGENTS)
+    p0 = np.array([[0.3, 2.0], [1.5, -0.5]])
+    for t in (0.5, 3.0, 10.0):
+        traj = simulate(f, p0, t, rtol=1e-10, method="rk45")
+        expected = p0.copy()
+        expected[0, 1] = p0[1, 1] + (p0[0, 1] - p0[1, 1]) * np.exp(-t)
+        np.testing.assert_allclose(traj.final_positions, expected, rtol=0, atol=1e-9)
+        assert traj.method == "rk45" and traj.t[-1] == t
+
+
+@pytest.mark.parametrize("name", ["fig4a", "fig5a", "fig4b", "fig1a"])
+@pytest.mark.parametrize("rtol", [1e-4, 1e-6, 1e-8, 1e-10])
+def test_rk45_meets_the_tolerance_against_expm(name, rtol):
+    f = br.examples.paper(name)
+    p0 = f.positions + np.random.default_rng(len(name)).normal(size=f.positions.shape)
+    traj = simulate(f, p0, 8.0, rtol=rtol, record_every=10**6, method="rk45")
+    rel = np.linalg.norm(traj.final_positions - exact(f, p0, 8.0)) / np.linalg.norm(p0)
+    # Tolerance proportionality: the global error follows rtol (a factor 10 of slack: the
+    # control is per step and an estimate, module docs).
+    assert rel <= 10 * rtol, (rel, traj.summary())
+    assert np.isnan(traj.error_bound) and 0 < traj.error_estimate
+    assert traj.info["max_error_norm"] <= 1.0
+    assert traj.info["evaluations"] == 2 + 6 * (traj.info["accepted_steps"] + traj.rejected_steps)
+
+
+def test_rk45_random_formations_against_expm():
+    rng = np.random.default_rng(8)
+    for trial in range(10):
+        f = random_formation(rng, int(rng.integers(3, 7)), int(rng.integers(2, 4)), 0.6, undirected=trial % 2 == 0)
+        p0 = rng.normal(size=(f.n, f.d))
+        traj = simulate(f, p0, 3.0, rtol=1e-8, method="rk45")
+        rel = np.linalg.norm(traj.final_positions - exact(f, p0, 3.0)) / np.linalg.norm(p0)
+        assert rel < 1e-7, (trial, rel)
+
+
+def test_rk45_propagates_a_fifth_order_solution():
+    # Forced equal steps (first_step = max_step = h, tolerances so loose that nothing is
+    # rejected): the global error falls like h^5.
+    f = br.examples.paper("fig4a")
+    ref = exact(f, P0, 2.0)
+    errors = []
+    for h in (0.2, 0.1, 0.05, 0.025):
+        traj = simulate(f, P0, 2.0, rtol=0.5, atol=1e3, first_step=h, max_step=h, method="rk45")
+        assert traj.rejected_steps == 0 and int(traj.steps[-1]) == round(2.0 / h)
+        errors.append(np.linalg.norm(traj.final_positions - ref))
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    # The observed order tends to 5 from the pre-asymptotic side.
+    assert np.all(np.abs(orders - 5) < 0.45) and abs(orders[-1] - 5) < 0.15, (errors, orders)
+
+
+def test_rk45_step_counts_scale_like_rtol_to_the_minus_one_fifth_and_match_solve_ivp():
+    from scipy.integrate import solve_ivp
+
+    f = br.examples.paper("fig4a")
+    L = bearing_laplacian_dense(f.positions, f.edges)
+    counts, theirs = [], []
+    for rtol in (1e-5, 1e-7, 1e-9, 1e-11):
+        atol = rtol * np.abs(P0).max()
+        traj = simulate(f, P0, 10.0, rtol=rtol, atol=atol, method="rk45")
+        sol = solve_ivp(lambda _t, x: -(L @ x), (0, 10.0), P0.ravel(), method="RK45", rtol=rtol, atol=atol)
+        counts.append(traj.info["accepted_steps"])
+        theirs.append(sol.t.size - 1)
+        # Same method, same error test: both land equally close to the exact solution.
+        ref = exact(f, P0, 10.0).ravel()
+        ours_err = np.linalg.norm(traj.final_positions.ravel() - ref)
+        their_err = np.linalg.norm(sol.y[:, -1] - ref)
+        assert ours_err <= 10 * their_err + 1e-14, (rtol, ours_err, their_err)
+    counts, theirs = np.array(counts), np.array(theirs)
+    assert np.all(counts <= 1.3 * theirs + 2) and np.all(counts >= 0.5 * theirs), (counts, theirs)
+    slope = np.polyfit(np.log([1e-5, 1e-7, 1e-9, 1e-11]), np.log(counts), 1)[0]
+    assert -0.25 < slope < -0.15, (counts, slope)
+
+
+def _knn_formation(n, d, k=4, seed=0):
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    p = rng.random((n, d)) * n ** (1 / d)
+    _, idx = cKDTree(p).query(p, k=k + 1)
+    edges = np.column_stack([np.repeat(np.arange(n), k), idx[:, 1:].ravel()])
+    return br.Formation(p, edges), p + 0.2 * rng.standard_normal(p.shape)
+
+
+def test_rk45_on_a_large_reordered_formation_matches_expm_multiply_in_the_users_order():
+    from scipy.sparse.linalg import expm_multiply
+
+    f, p0 = _knn_formation(3000, 2)
+    exact_big = expm_multiply(-1.5 * f.bearing_laplacian(), p0.ravel()).reshape(p0.shape)
+    runs = {o: simulate(f, p0, 1.5, rtol=1e-8, record_positions=False, ordering=o, method="rk45") for o in ("auto", "identity", "rcm")}
+    assert runs["auto"].info["ordering"] != "identity" and runs["identity"].info["ordering"] == "identity"
+    for o, traj in runs.items():
+        rel = np.linalg.norm(traj.final_positions - exact_big) / np.linalg.norm(p0)
+        assert rel < 1e-7, (o, rel)
+        # Renumbering changes only the rounding, not the step sequence.
+        assert traj.info["accepted_steps"] == runs["identity"].info["accepted_steps"]
+        np.testing.assert_allclose(traj.final_positions, runs["identity"].final_positions, rtol=0, atol=1e-12 * np.abs(p0).max())
+    # And far fewer steps than the a-priori RK4 step at the same accuracy.
+    rk4_steps = _core.choose_rk4_step(f._core, 1.5, None, 1e-8)["steps"]
+    assert runs["auto"].info["accepted_steps"] * 10 < rk4_steps
+
+
+def test_rk4_with_reordering_matches_the_unpermuted_run_and_the_numpy_reference():
+    f, p0 = _knn_formation(2500, 3)
+    import scipy.sparse as sp
+
+    L = sp.csr_array(f.bearing_laplacian())
+    runs = {o: simulate(f, p0, 0.3, 0.02, record_every=5, ordering=o) for o in ("auto", "hilbert", "rcm", "identity")}
+    assert runs["auto"].info["ordering"] in ("hilbert", "rcm")
+    base = runs["identity"]
+    # The numpy reference integrator (classic k1..k4 RK4), with the sparse L_B.
+    x = p0.ravel().copy()
+    h = 0.3 / 15
+    ref = [x.copy()]
+    for _ in range(15):
+        k1 = -(L @ x)
+        k2 = -(L @ (x + h / 2 * k1))
+        k3 = -(L @ (x + h / 2 * k2))
+        k4 = -(L @ (x + h * k3))
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        ref.append(x.copy())
+    ref = np.array(ref)[[0, 5, 10, 15]].reshape(4, *p0.shape)
+    scale = np.abs(p0).max()
+    for o, traj in runs.items():
+        np.testing.assert_array_equal(traj.positions[0], p0)  # records are in the user's order
+        np.testing.assert_allclose(traj.positions, ref, rtol=0, atol=1e-12 * scale, err_msg=o)
+        np.testing.assert_allclose(traj.positions, base.positions, rtol=0, atol=1e-13 * scale, err_msg=o)
+        np.testing.assert_allclose(traj.control_norm, base.control_norm, rtol=1e-12)
+        np.testing.assert_allclose(traj.bearing_error, base.bearing_error, rtol=1e-12)
+
+
+def test_rk45_default_atol_is_relative_to_the_formation_size():
+    f = br.examples.paper("fig4a")
+    a = simulate(f, P0, 2.0, rtol=1e-7, method="rk45")
+    assert a.atol == pytest.approx(1e-7 * np.abs(P0).max())
+    b = simulate(f, 1000 * P0, 2.0, rtol=1e-7, method="rk45")
+    # Scale invariance: the same steps for a scaled copy of the problem.
+    assert b.info["accepted_steps"] == a.info["accepted_steps"]
+    np.testing.assert_allclose(b.final_positions, 1000 * a.final_positions, rtol=1e-12, atol=1e-9)
+
+
+def test_rk45_records_metrics_stops_and_roundtrips(tmp_path):
+    f = br.examples.paper("fig5a")
+    traj = simulate(f, P0, 40.0, rtol=1e-8, control_tol=1e-5, record_every=2, method="rk45")
+    assert traj.stop_reason == "converged" and traj.t[-1] < 40.0
+    assert traj.control_norm[-1] <= 1e-5 < traj.control_norm[-2]
+    L = f.bearing_laplacian()
+    for p, cn, be in zip(traj.positions, traj.control_norm, traj.bearing_error):
+        assert cn == pytest.approx(np.linalg.norm(L @ p.ravel()), rel=1e-12, abs=1e-15)
+        assert be == pytest.approx(ref_bearing_error(f.positions, f.edges, p), rel=1e-12, abs=1e-15)
+    assert np.all(np.diff(traj.t) > 0) and np.all(traj.steps[1:-1] % 2 == 0)
+    back = Trajectory.load(traj.save(tmp_path / "rk45.npz"))
+    assert (back.method, back.rejected_steps, back.atol) == ("rk45", traj.rejected_steps, traj.atol)
+    assert back.error_estimate == traj.error_estimate and np.isnan(back.error_bound)
+    assert "an estimate, not a bound" in traj.summary()
+
+
+def test_rk45_unstable_formation_raises_with_the_records_kept():
+    f = br.Formation(*UNSTABLE)
+    with pytest.raises(SimulationDiverged) as info:
+        simulate(f, P0, 1e5, record_every=100, method="rk45")
+    traj = info.value.trajectory
+    assert traj.stop_reason in ("diverged", "step_size_underflow") and traj.t[-1] < 1e5
+    assert np.all(np.isfinite(traj.t))

@@ -2,10 +2,27 @@
 
 The control law of the paper, pdot_i = -sum_{j in N_i} P_{g*_ij}(p_i - p_j) (eq. (3)), is the
 linear system pdot = -L_B p (eq. (4)), with the bearings g* taken from the *target* formation.
-`simulate` integrates it with fixed-step RK4 in the Rust core (matrix-free L_B, no Python in the
-loop, GIL released); `final_formation` predicts lim p(t) without simulating.
+`simulate` integrates it in the Rust core (matrix-free L_B, no Python in the loop, GIL released);
+`final_formation` predicts lim p(t) without simulating. Two integrators:
 
-Step size (`dt=None`): the core picks dt = t_end / N, the largest such step that is
+- ``method="rk4"`` (the default): fixed-step RK4 with an a-priori error bound, described below.
+  It stays the default because (i) its error bound is rigorous for undirected formations, and
+  (ii) its steps lie inside RK4's stability half-disk, so errors in the fast modes are damped and
+  ||pdot|| = ||L_B p|| is followed all the way down to rounding -- the decay the paper's Figs. 6
+  and 7 show, and what `control_tol` stopping relies on.
+- ``method="rk45"`` (``"RK45"`` is accepted too): adaptive Dormand–Prince 5(4), the method of
+  scipy's ``solve_ivp(method="RK45")`` (its default) and MATLAB's ``ode45``, with the usual error
+  control ||err / (atol + rtol max(|p|, |p_new|))||_rms <= 1 per step, a PI step-size controller
+  and a first step capped by a stability bound. It takes a few dozen steps where RK4's a-priori
+  step needs hundreds: use it to get p(t) at a given accuracy fast (large formations). Its
+  accuracy is controlled through an *estimate* of each step's local error: there is no bound on
+  the global error (`error_bound` is NaN); the trajectory reports `error_estimate`, the sum of
+  the local error estimates relative to ||p0||, which is the global error only if errors neither
+  grow nor decay after they are made (an estimate, not a bound). Quantities that tend to zero are
+  resolved only to the tolerance: once the formation has converged, the steps sit at the
+  stability limit and ||pdot|| levels off near atol * ||L_B|| instead of decaying further.
+
+RK4 step size (`dt=None`): the core picks dt = t_end / N, the largest such step that is
 
 - stable: dt <= 2.5 / rho_bound, where 2.5 is the radius of a left half-disk proven (in the Rust
   tests) to lie inside RK4's stability region and rho_bound >= rho(L_B) is a block-Gershgorin
@@ -21,8 +38,11 @@ An explicit `dt` above the stability limit is rejected with the largest safe ste
 >>> from bearingrs.simulation import simulate
 >>> f = br.examples.paper("fig4a")
 >>> p0 = [[-1.5, 0.5], [0.5, 1.5], [1.8, -0.4], [-0.6, -1.6]]
->>> traj = simulate(f, p0, t_end=60.0)
->>> bool(traj.bearing_error[-1] < 1e-6), bool(traj.error_bound <= 1e-6)
+>>> traj = simulate(f, p0, t_end=60.0)                     # fixed-step RK4 (default)
+>>> bool(traj.bearing_error[-1] < 1e-6), bool(traj.error_bound <= 1e-6), int(traj.steps[-1]) > 1000
+(True, True, True)
+>>> fast = simulate(f, p0, t_end=8.0, method="rk45", rtol=1e-8)   # adaptive Dormand-Prince
+>>> int(fast.steps[-1]) < 100, bool(np.abs(fast.final_positions - simulate(f, p0, 8.0).final_positions).max() < 1e-6)
 (True, True)
 """
 
@@ -52,6 +72,8 @@ __all__ = [
 
 DEFAULT_SIM_RTOL: float = _core.DEFAULT_SIM_RTOL
 RK4_HALF_DISK_RADIUS: float = _core.RK4_HALF_DISK_RADIUS
+DP5_HALF_DISK_RADIUS: float = _core.DP5_HALF_DISK_RADIUS
+METHODS = ("rk45", "rk4")
 
 
 def _umask() -> int:
@@ -106,8 +128,15 @@ class Trajectory:
     - `control_norm` (k,): ||pdot(t)|| = ||L_B p(t)|| (Figs. 6(c)/7(c));
     - `bearing_error` (k,): sum over edges of ||P_{g*_ij}(p_i(t) - p_j(t))|| (Figs. 6(d)/7(d));
     - `final_positions` (n, d): the state at the end of the run (kept even without `positions`);
-    - `dt`, `rtol`, `error_bound` (a-priori bound on the relative error at the end; see the
-      module docs), `max_stable_dt`, `method`;
+    - `method`: "rk45" (adaptive Dormand–Prince) or "rk4" (fixed step); `rtol`, `atol` (NaN
+      for rk4, which has only the relative target);
+    - `dt`: the RK4 step, or for rk45 the mean accepted step t / steps; `max_stable_dt`: RK4's
+      largest stable step, or for rk45 the stability cap on the first step;
+    - `error_bound`: rk4's a-priori bound on ||p(t_end) error|| / ||p0|| (module docs); NaN for
+      rk45, whose error control gives no bound;
+    - `error_estimate`: rk45's sum of local error estimates / ||p0|| (an estimate, not a bound;
+      module docs); for rk4 the a-priori value `error_bound`;
+    - `rejected_steps`: rk45 steps rejected by the error test (0 for rk4);
     - `stop_reason`: "t_end", "converged" (control_norm <= control_tol), "interrupted"
       (Ctrl-C) or "diverged" (overflow: L_B has an eigenvalue with negative real part);
     - `target_positions`, `edges`, `undirected`: the target formation, for plots and files.
@@ -128,6 +157,9 @@ class Trajectory:
     target_positions: np.ndarray
     edges: np.ndarray
     undirected: bool = False
+    atol: float = math.nan
+    error_estimate: float = math.nan
+    rejected_steps: int = 0
     info: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -158,10 +190,18 @@ class Trajectory:
         return Formation(self.target_positions, self.edges)
 
     def summary(self) -> str:
+        tail = (f"final ||pdot|| = {self.final_control_norm:.3e}, "
+                f"final bearing error = {self.final_bearing_error:.3e}")
+        if self.method == "rk45":
+            return (
+                f"t_end {self.t[-1]:.6g} ({self.stop_reason}), {int(self.steps[-1])} adaptive RK45 steps "
+                f"(+{self.rejected_steps} rejected, mean dt {self.dt:.4e}): {tail} "
+                f"(rtol {self.rtol:.1e}, atol {self.atol:.1e}; estimated relative error {self.error_estimate:.1e}, "
+                "an estimate, not a bound)"
+            )
         return (
             f"t_end {self.t[-1]:.6g} ({self.stop_reason}), {int(self.steps[-1])} RK4 steps of dt {self.dt:.4e}: "
-            f"final ||pdot|| = {self.final_control_norm:.3e}, final bearing error = {self.final_bearing_error:.3e} "
-            f"(a-priori relative error bound {self.error_bound:.1e})"
+            f"{tail} (a-priori relative error bound {self.error_bound:.1e})"
         )
 
     def __repr__(self) -> str:
@@ -199,6 +239,9 @@ class Trajectory:
             "max_stable_dt": np.array(self.max_stable_dt),
             "method": np.array(self.method),
             "stop_reason": np.array(self.stop_reason),
+            "atol": np.array(self.atol),
+            "error_estimate": np.array(self.error_estimate),
+            "rejected_steps": np.array(self.rejected_steps),
         }
         if self.positions is not None:
             arrays["positions"] = self.positions
@@ -247,6 +290,10 @@ class Trajectory:
                 target_positions=z["target_positions"],
                 edges=z["edges"],
                 undirected=bool(z["undirected"]),
+                # Files written before rk45 existed lack these.
+                atol=float(z["atol"]) if "atol" in z.files else math.nan,
+                error_estimate=float(z["error_estimate"]) if "error_estimate" in z.files else float(z["error_bound"]),
+                rejected_steps=int(z["rejected_steps"]) if "rejected_steps" in z.files else 0,
             )
 
 
@@ -271,24 +318,60 @@ class SimulationDiverged(NumericalError):
 def _build_trajectory(sim, core, target, stop_reason: str) -> Trajectory:
     rec = sim.records()
     info = sim.step_info()
-    return Trajectory(
+    common = dict(
         t=rec["t"],
         steps=rec["steps"],
         positions=rec["positions"],
         control_norm=rec["control_norm"],
         bearing_error=rec["bearing_error"],
         final_positions=sim.state(),
-        dt=info["dt"],
         rtol=info["rtol"],
-        error_bound=info["error_bound"],
-        max_stable_dt=info["max_stable_dt"],
-        method="rk4",
         stop_reason=stop_reason,
         target_positions=core.positions(),
         edges=core.edges(),
         undirected=_is_undirected(target),
         info=info,
     )
+    if info.get("method") == "rk45":
+        steps = info["accepted_steps"]
+        return Trajectory(
+            **common,
+            dt=sim.time / steps if steps else math.nan,
+            error_bound=math.nan,
+            max_stable_dt=info["stable_first_step"],
+            method="rk45",
+            atol=info["atol"],
+            error_estimate=info["error_estimate"],
+            rejected_steps=info["rejected_steps"],
+        )
+    return Trajectory(
+        **common,
+        dt=info["dt"],
+        error_bound=info["error_bound"],
+        max_stable_dt=info["max_stable_dt"],
+        method="rk4",
+        error_estimate=info["error_bound"],
+    )
+
+
+def _default_atol(p: np.ndarray, core, rtol: float) -> float:
+    """rtol times the formation's size (largest |coordinate| of p0, else of the target, else 1):
+    errors are measured against the size of the formation, so a coordinate that happens to be
+    near 0 is not asked for more accuracy than the others."""
+    scale = float(np.abs(p).max()) if p.size else 0.0
+    if scale == 0.0:
+        target = np.asarray(core.positions())
+        scale = float(np.abs(target).max()) if target.size else 0.0
+    return rtol * (scale if scale > 0.0 else 1.0)
+
+
+def _resolve_method(method) -> str:
+    name = method.lower() if isinstance(method, str) else method
+    if name not in METHODS:
+        raise FormationError(
+            f"method must be 'rk45' (adaptive Dormand-Prince) or 'rk4' (fixed step, the default), got {method!r}"
+        )
+    return name
 
 
 def simulate(
@@ -297,19 +380,29 @@ def simulate(
     t_end: float,
     dt: float | None = None,
     *,
+    method: str = "rk4",
     rtol: float = DEFAULT_SIM_RTOL,
+    atol: float | None = None,
+    first_step: float | None = None,
+    max_step: float | None = None,
     record_every: int = 1,
     record_positions: bool = True,
     control_tol: float | None = None,
-    method: str = "rk4",
     progress: bool = False,
     chunk_seconds: float = 0.1,
+    ordering: str = "auto",
 ) -> Trajectory:
     """Integrates the control law (3), pdot_i = -sum_j P_{g*_ij}(p_i - p_j), i.e. pdot = -L_B p
     (eq. (4)), from p(0) = `p0` (n, d) to `t_end`, the bearings g* being those of `target`.
 
-    - `dt=None` chooses a step that is stable and meets `rtol` (module docs); an explicit `dt`
-      larger than the stability limit raises FormationError naming the largest safe step.
+    - `method`: "rk4" (fixed step, the default: a-priori error bound, resolves ||pdot|| -> 0) or
+      "rk45" (adaptive Dormand–Prince 5(4), as scipy's ``solve_ivp`` default: far fewer steps
+      for a given accuracy of p(t)); the module docs say what each guarantees and why.
+    - rk45: `rtol` (in [MIN_RTOL, 1)) and `atol` (> 0; default rtol x the largest |coordinate|
+      of p0, i.e. relative to the formation's size) set the per-step error test;
+      `first_step` / `max_step` as in ``solve_ivp``. Records are taken at accepted steps.
+    - rk4: `dt=None` chooses a step that is stable and meets `rtol` (module docs); an explicit
+      `dt` larger than the stability limit raises FormationError naming the largest safe step.
       The run uses dt' = t_end / ceil(t_end / dt) <= dt so that it ends exactly at t_end.
     - `record_every`: keep every k-th step (t = 0 and the last step always);
       `record_positions=False` keeps only the metrics (memory independent of n).
@@ -317,7 +410,8 @@ def simulate(
     - `progress`: a tqdm progress bar. Ctrl-C raises `SimulationInterrupted` (a
       KeyboardInterrupt) whose `.trajectory` is the run so far; the core is polled every
       `chunk_seconds`.
-    - `method`: only "rk4" (fixed step) is implemented.
+    - `ordering`: the core's internal agent numbering for memory locality ("auto", "identity",
+      "hilbert", "rcm"); results are in your agent order whatever it is and differ only by rounding.
 
     >>> import bearingrs as br
     >>> from bearingrs.simulation import simulate
@@ -325,14 +419,14 @@ def simulate(
     >>> traj = simulate(f, [[-1.5, 0.5], [0.5, 1.5], [1.8, -0.4], [-0.6, -1.6]], t_end=30.0)
     >>> bool(traj.control_norm[-1] < 1e-6), bool(traj.bearing_error[-1] > 0.1)   # Fig. 7
     (True, True)
+    >>> fast = simulate(f, [[-1.5, 0.5], [0.5, 1.5], [1.8, -0.4], [-0.6, -1.6]], 5.0, method="rk45")
+    >>> fast.method, int(fast.steps[-1]) < int(simulate(f, fast.positions[0], 5.0).steps[-1]) // 10
+    ('rk45', True)
     """
     core = _core_of(target)
-    if method != "rk4":
-        raise FormationError(f"method must be 'rk4' (the only integrator implemented), got {method!r}")
+    method = _resolve_method(method)
     p = as_positions(p0, "p0")
     t_end = _finite_float(t_end, "t_end")
-    if dt is not None:
-        dt = _finite_float(dt, "dt")
     rtol = _finite_float(rtol, "rtol")
     if not rtol < 1:
         raise FormationError(f"rtol must be in (0, 1), got {rtol!r}")
@@ -340,21 +434,54 @@ def simulate(
     if control_tol is not None:
         control_tol = _finite_float(control_tol, "control_tol", allow_zero=True)
     chunk_seconds = _finite_float(chunk_seconds, "chunk_seconds")
-    sim = _core.Simulator(
-        core, p, t_end, dt, rtol, record_every, bool(record_positions), control_tol
-    )
+    if not isinstance(ordering, str):
+        raise FormationError(f"ordering must be a string, got {ordering!r}")
+    if method == "rk45":
+        if dt is not None:
+            raise FormationError(
+                "dt is the fixed step of method='rk4'; method='rk45' chooses its own steps "
+                "(bound them with first_step / max_step)"
+            )
+        if rtol < _core.MIN_RTOL:
+            raise FormationError(
+                f"rtol must be >= {_core.MIN_RTOL:.1e} for method='rk45' (100 x machine epsilon), got {rtol!r}"
+            )
+        atol = _default_atol(p, core, rtol) if atol is None else _finite_float(atol, "atol")
+        if first_step is not None:
+            first_step = _finite_float(first_step, "first_step")
+        if max_step is not None:
+            max_step = float(max_step)
+            if not (max_step > 0):
+                raise FormationError(f"max_step must be > 0 (inf allowed), got {max_step!r}")
+        sim = _core.AdaptiveSimulator(
+            core, p, t_end, rtol, atol, first_step, max_step, record_every, bool(record_positions),
+            control_tol, ordering,
+        )
+    else:
+        for name, value in (("atol", atol), ("first_step", first_step), ("max_step", max_step)):
+            if value is not None:
+                raise FormationError(f"{name} applies to method='rk45' only (rk4 uses dt and rtol)")
+        if dt is not None:
+            dt = _finite_float(dt, "dt")
+        sim = _core.Simulator(
+            core, p, t_end, dt, rtol, record_every, bool(record_positions), control_tol, ordering
+        )
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=sim.total_steps, unit="step", desc="RK4", leave=True)
+        if method == "rk45":
+            bar = tqdm(total=t_end, unit="t", desc="RK45", leave=True)
+        else:
+            bar = tqdm(total=sim.total_steps, unit="step", desc="RK4", leave=True)
     try:
-        last = 0
+        last = 0.0
         while not sim.finished:
             sim.advance(2**62, chunk_seconds)
             if bar is not None:
-                bar.update(sim.step - last)
-                last = sim.step
+                now = sim.time if method == "rk45" else sim.step
+                bar.update(now - last)
+                last = now
     except KeyboardInterrupt:
         sim.record_current()
         raise SimulationInterrupted(_build_trajectory(sim, core, target, "interrupted")) from None
@@ -366,6 +493,13 @@ def simulate(
         raise SimulationDiverged(
             f"the state overflowed near t = {sim.time:.6g}: L_B has an eigenvalue with negative real part "
             "(see bearingrs.final_formation for the spectrum)",
+            traj,
+        )
+    if sim.stop_reason == "step_size_underflow":
+        raise SimulationDiverged(
+            f"the adaptive step fell to rounding level near t = {sim.time:.6g} without meeting rtol = {rtol:.1e}, "
+            f"atol = {atol:.1e}: the solution is blowing up (see bearingrs.final_formation for the spectrum) or "
+            "the tolerances are below what double precision delivers",
             traj,
         )
     return traj

@@ -3,6 +3,7 @@
 //! (IEEE CDC 2015). The modules hold the mathematics; `python` (feature "python") only converts
 //! and validates at the Python boundary.
 
+pub mod adaptive;
 pub mod analysis;
 pub mod assembly;
 pub mod error;

@@ -1,11 +1,17 @@
 //! Simulation of the control law (3), pdot_i = -sum_{j in N_i} P_{g*_ij}(p_i - p_j), i.e. the
-//! linear system pdot = -L_B p of eq. (4), with fixed-step RK4.
+//! linear system pdot = -L_B p of eq. (4), with fixed-step RK4 (this module) or adaptive
+//! Dormand–Prince 5(4) ([`crate::adaptive`]).
 //!
 //! - [`BearingOperator`] applies L_B matrix-free: per out-edge, P_g x = x - g (g . x), with the
-//!   target bearings stored once in agent order; parallel over agents (rayon) above a size cut.
+//!   target bearings stored once per edge; parallel over blocks of agents (rayon) above a size cut.
+//!   Agents are renumbered internally for locality ([`AgentOrdering`]: a Hilbert-curve sort of the
+//!   target positions by default), edges are stored in that order with u32 indices (usize only
+//!   when n or m reaches 2^32), and vectors are permuted in once and out when results are handed
+//!   back: every public result is in the user's agent order.
 //! - For a linear system RK4 is the degree-4 Taylor polynomial R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24
 //!   of exp(z) at z = -h L_B. It is applied in Horner form with two work vectors:
-//!   y = x - (h/4) L x; y = x - (h/3) L y; y = x - (h/2) L y; x <- x - h L y.
+//!   y = x - (h/4) L x; y = x - (h/3) L y; y = x - (h/2) L y; x <- x - h L y
+//!   (four passes over the edge data per step, the minimum for a degree-4 polynomial).
 //! - Step size ([`choose_step`]): stability from the largest left half-disk inside RK4's stability
 //!   region ([`RK4_HALF_DISK_RADIUS`], checked in the tests by a max-modulus argument) and a
 //!   block-Gershgorin bound on the spectral radius of L_B; accuracy from the remainder of the
@@ -14,8 +20,9 @@
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
 use crate::kernels::euclidean_norm;
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, Matrix2, Matrix3};
 use rayon::prelude::*;
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 /// Radius r of a half-disk {|z| <= r, Re z <= 0} that lies inside RK4's stability region
@@ -29,16 +36,149 @@ pub const DEFAULT_SIM_RTOL: f64 = 1e-6;
 /// Below this many scalar edge operations per apply, threads cost more than they save.
 const PARALLEL_WORK: usize = 16_384;
 
+/// Agents per parallel work item. Partial sums are formed per block and added in block order,
+/// so every result is bitwise the same for any number of threads.
+const BLOCK: usize = 512;
+
+/// [`AgentOrdering::Auto`] renumbers formations with at least this many agents (below, the
+/// vectors fit in cache and the renumbering would only cost time).
+pub const REORDER_MIN_AGENTS: usize = 2048;
+
+/// How [`BearingOperator`] numbers the agents internally. The choice changes only the memory
+/// access pattern (and the order of floating-point sums, i.e. rounding), never the operator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AgentOrdering {
+    /// The user's numbering.
+    Identity,
+    /// Sorted along a Hilbert curve through the bounding box of the target positions
+    /// (floor(64 / d) bits per axis), so agents close in space are close in memory; for a
+    /// sensing graph of nearby neighbours (k-NN, lattices) neighbour gathers then hit the cache.
+    Hilbert,
+    /// Reverse Cuthill–McKee on the undirected sensing graph (breadth-first levels from a
+    /// low-degree start, neighbours by increasing degree, reversed): bandwidth-reducing, uses the
+    /// graph only.
+    ReverseCuthillMcKee,
+    /// Hilbert from [`REORDER_MIN_AGENTS`] agents on (measured faster than RCM on k-NN
+    /// workloads, see benches/), identity below.
+    Auto,
+}
+
+/// Index type of the stored adjacency (u32 halves the index traffic; usize when n or m >= 2^32).
+pub(crate) trait AgentIndex: Copy + Send + Sync + 'static {
+    fn get(self) -> usize;
+    fn from_usize(v: usize) -> Self;
+}
+impl AgentIndex for u32 {
+    #[inline(always)]
+    fn get(self) -> usize {
+        self as usize
+    }
+    fn from_usize(v: usize) -> Self {
+        u32::try_from(v).expect("index checked against u32::MAX when the operator was built")
+    }
+}
+impl AgentIndex for usize {
+    #[inline(always)]
+    fn get(self) -> usize {
+        self
+    }
+    fn from_usize(v: usize) -> Self {
+        v
+    }
+}
+
+/// Out-edges of internal agent k are `offsets[k]..offsets[k + 1]` in `heads` (and in the
+/// operator's `bearings`).
+#[derive(Debug, Clone)]
+pub(crate) struct Adjacency<I> {
+    offsets: Vec<I>,
+    heads: Vec<I>,
+}
+
+#[derive(Debug, Clone)]
+enum Topology {
+    Narrow(Adjacency<u32>),
+    Wide(Adjacency<usize>),
+}
+
+/// How a sweep reads the vector L_B is applied to: y_j for every agent j (own and neighbours).
+pub(crate) trait Gather: Sync {
+    fn fixed<const D: usize>(&self, j: usize) -> [f64; D];
+    /// [`Self::fixed`] without bounds checks.
+    ///
+    /// # Safety
+    /// `(j + 1) * D` must not exceed [`Self::len`].
+    unsafe fn fixed_unchecked<const D: usize>(&self, j: usize) -> [f64; D];
+    fn dynamic(&self, j: usize, out: &mut [f64]);
+    /// Length of the shortest vector read.
+    fn len(&self) -> usize;
+}
+
+/// y_j = v_j.
+pub(crate) struct Plain<'a>(pub &'a [f64]);
+
+impl Gather for Plain<'_> {
+    #[inline(always)]
+    fn fixed<const D: usize>(&self, j: usize) -> [f64; D] {
+        self.0[j * D..(j + 1) * D].try_into().unwrap()
+    }
+    #[inline(always)]
+    unsafe fn fixed_unchecked<const D: usize>(&self, j: usize) -> [f64; D] {
+        std::array::from_fn(|a| unsafe { *self.0.get_unchecked(j * D + a) })
+    }
+    fn dynamic(&self, j: usize, out: &mut [f64]) {
+        let d = out.len();
+        out.copy_from_slice(&self.0[j * d..(j + 1) * d]);
+    }
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+}
+
+/// y_j = x_j + c k_j, formed on the fly (saves a pass that would write y out).
+pub(crate) struct Axpy<'a> {
+    pub x: &'a [f64],
+    pub c: f64,
+    pub k: &'a [f64],
+}
+
+impl Gather for Axpy<'_> {
+    #[inline(always)]
+    fn fixed<const D: usize>(&self, j: usize) -> [f64; D] {
+        let x: &[f64; D] = self.x[j * D..(j + 1) * D].try_into().unwrap();
+        let k: &[f64; D] = self.k[j * D..(j + 1) * D].try_into().unwrap();
+        std::array::from_fn(|a| x[a] + self.c * k[a])
+    }
+    #[inline(always)]
+    unsafe fn fixed_unchecked<const D: usize>(&self, j: usize) -> [f64; D] {
+        std::array::from_fn(|a| unsafe { *self.x.get_unchecked(j * D + a) + self.c * *self.k.get_unchecked(j * D + a) })
+    }
+    fn dynamic(&self, j: usize, out: &mut [f64]) {
+        let d = out.len();
+        for a in 0..d {
+            out[a] = self.x[j * d + a] + self.c * self.k[j * d + a];
+        }
+    }
+    fn len(&self) -> usize {
+        self.x.len().min(self.k.len())
+    }
+}
+
 /// The bearing Laplacian L_B of a target formation, as an operator (no matrix is formed).
+///
+/// Vectors passed to the `*_internal` methods, the RK4 stages and [`Self::sweep`] are in the
+/// operator's internal agent order ([`Self::to_internal`] / [`Self::to_user`] convert);
+/// [`Self::apply`] and [`Self::bearing_error`] take the user's order.
 #[derive(Debug, Clone)]
 pub struct BearingOperator {
     n: usize,
     d: usize,
-    /// Out-edges of agent i are `offsets[i]..offsets[i + 1]` in `heads` / `bearings`.
-    offsets: Vec<usize>,
-    heads: Vec<usize>,
-    /// Unit bearings g*_ij row-major, in the same order as `heads`.
+    topology: Topology,
+    /// Unit bearings g*_ij row-major, in the same order as the heads.
     bearings: Vec<f64>,
+    /// order[k] = the user's index of internal agent k (None: identity).
+    order: Option<Vec<usize>>,
+    ordering: AgentOrdering,
 }
 
 /// Bounds on L_B from its d x d blocks (block Gershgorin / Feingold–Varga): every eigenvalue
@@ -57,26 +197,237 @@ pub struct LaplacianBounds {
     pub norm_bound: f64,
 }
 
-impl BearingOperator {
-    pub fn new(f: &Formation) -> Self {
-        let (n, d) = (f.n(), f.d());
-        let mut offsets = Vec::with_capacity(n + 1);
-        offsets.push(0);
-        let mut heads = Vec::with_capacity(f.m());
-        let mut bearings = Vec::with_capacity(f.m() * d);
+/// The Hilbert-curve index of a point with `bits`-bit integer coordinates (Skilling's
+/// transpose algorithm: undo the excess work of the Gray-code walk axis by axis, Gray-encode,
+/// then interleave the bits, most significant first). bits * coords.len() <= 64.
+pub(crate) fn hilbert_index(coords: &mut [u64], bits: u32) -> u64 {
+    let n = coords.len();
+    if n == 0 || bits == 0 {
+        return 0;
+    }
+    let top = 1u64 << (bits - 1);
+    let mut q = top;
+    while q > 1 {
+        let p = q - 1;
         for i in 0..n {
-            for &k in f.out_edges(i) {
-                heads.push(f.edges()[k][1]);
-                bearings.extend_from_slice(f.bearing(k));
+            if coords[i] & q != 0 {
+                coords[0] ^= p;
+            } else {
+                let t = (coords[0] ^ coords[i]) & p;
+                coords[0] ^= t;
+                coords[i] ^= t;
             }
-            offsets.push(heads.len());
         }
+        q >>= 1;
+    }
+    for i in 1..n {
+        coords[i] ^= coords[i - 1];
+    }
+    let mut t = 0u64;
+    let mut q = top;
+    while q > 1 {
+        if coords[n - 1] & q != 0 {
+            t ^= q - 1;
+        }
+        q >>= 1;
+    }
+    for c in coords.iter_mut() {
+        *c ^= t;
+    }
+    let mut key = 0u64;
+    for b in (0..bits).rev() {
+        for c in coords.iter() {
+            key = (key << 1) | ((c >> b) & 1);
+        }
+    }
+    key
+}
+
+/// Agents sorted by the Hilbert index of their positions (ties by index).
+fn hilbert_order(positions: &[f64], n: usize, d: usize) -> Vec<usize> {
+    // Enough cells for ~16 per agent (more bits only cost time), at most 64 bits in the key.
+    let wanted = (usize::BITS - n.max(1).leading_zeros()).div_ceil(d.max(1) as u32) + 2;
+    let bits = wanted.min(64 / d.max(1) as u32).max(1);
+    let (mut lo, mut hi) = (vec![f64::INFINITY; d], vec![f64::NEG_INFINITY; d]);
+    for p in positions.chunks_exact(d) {
+        for a in 0..d {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let cells = ((1u64 << bits) - 1) as f64;
+    let mut keyed: Vec<(u64, usize)> = (0..n)
+        .into_par_iter()
+        .with_min_len(4096)
+        .map(|i| {
+            let mut q = [0u64; 64];
+            for a in 0..d {
+                let span = hi[a] - lo[a];
+                if span > 0.0 {
+                    q[a] = (((positions[i * d + a] - lo[a]) / span) * cells).clamp(0.0, cells) as u64;
+                }
+            }
+            (hilbert_index(&mut q[..d], bits), i)
+        })
+        .collect();
+    keyed.par_sort_unstable();
+    keyed.into_iter().map(|(_, i)| i).collect()
+}
+
+/// Reverse Cuthill–McKee order of the undirected graph underlying `edges` (every component).
+fn rcm_order(n: usize, edges: &[[usize; 2]]) -> Vec<usize> {
+    let mut degree = vec![0usize; n + 1];
+    for &[i, j] in edges {
+        degree[i] += 1;
+        degree[j] += 1;
+    }
+    let mut start = vec![0usize; n + 1];
+    for i in 0..n {
+        start[i + 1] = start[i] + degree[i];
+    }
+    let mut fill = start.clone();
+    let mut adj = vec![0usize; start[n]];
+    for &[i, j] in edges {
+        adj[fill[i]] = j;
+        fill[i] += 1;
+        adj[fill[j]] = i;
+        fill[j] += 1;
+    }
+    let mut seeds: Vec<usize> = (0..n).collect();
+    seeds.sort_by_key(|&i| (degree[i], i));
+    let mut visited = vec![false; n];
+    let mut order = Vec::with_capacity(n);
+    let mut nbrs = Vec::new();
+    for &s in &seeds {
+        if visited[s] {
+            continue;
+        }
+        visited[s] = true;
+        let mut head = order.len();
+        order.push(s);
+        while head < order.len() {
+            let v = order[head];
+            head += 1;
+            nbrs.clear();
+            nbrs.extend(adj[start[v]..start[v + 1]].iter().copied().filter(|&w| !visited[w]));
+            nbrs.sort_by_key(|&w| (degree[w], w));
+            nbrs.dedup();
+            for &w in &nbrs {
+                visited[w] = true;
+                order.push(w);
+            }
+        }
+    }
+    order.reverse();
+    order
+}
+
+impl BearingOperator {
+    /// The operator with the default agent ordering ([`AgentOrdering::Auto`]).
+    pub fn new(f: &Formation) -> Self {
+        Self::with_ordering(f, AgentOrdering::Auto)
+    }
+
+    pub fn with_ordering(f: &Formation, ordering: AgentOrdering) -> Self {
+        let wide = f.n() >= u32::MAX as usize || f.m() >= u32::MAX as usize;
+        Self::build(f, ordering, wide)
+    }
+
+    fn build(f: &Formation, ordering: AgentOrdering, wide: bool) -> Self {
+        let (n, d) = (f.n(), f.d());
+        let resolved = match ordering {
+            AgentOrdering::Auto if n >= REORDER_MIN_AGENTS => AgentOrdering::Hilbert,
+            AgentOrdering::Auto => AgentOrdering::Identity,
+            other => other,
+        };
+        let order = match resolved {
+            AgentOrdering::Identity => None,
+            // A 64-bit key has no bits per axis beyond 64 dimensions: order by the graph instead.
+            AgentOrdering::Hilbert if d > 64 => Some(rcm_order(n, f.edges())),
+            AgentOrdering::Hilbert => Some(hilbert_order(f.positions(), n, d)),
+            AgentOrdering::ReverseCuthillMcKee => Some(rcm_order(n, f.edges())),
+            AgentOrdering::Auto => unreachable!(),
+        };
+        let user_of = |k: usize| order.as_ref().map_or(k, |o| o[k]);
+        let mut rank = Vec::new();
+        if let Some(o) = &order {
+            rank = vec![0usize; n];
+            for (k, &i) in o.iter().enumerate() {
+                rank[i] = k;
+            }
+        }
+        let mut offsets = Vec::with_capacity(n + 1);
+        offsets.push(0usize);
+        for k in 0..n {
+            offsets.push(offsets[k] + f.out_degree(user_of(k)));
+        }
+        let m = f.m();
+        let mut bearings = vec![0.0f64; m * d];
+        let topology = if wide {
+            Topology::Wide(Self::fill(f, &offsets, &user_of, &rank, &mut bearings))
+        } else {
+            Topology::Narrow(Self::fill(f, &offsets, &user_of, &rank, &mut bearings))
+        };
         BearingOperator {
             n,
             d,
-            offsets,
-            heads,
+            topology,
             bearings,
+            order,
+            ordering: resolved,
+        }
+    }
+
+    /// The bearings as an array of d-vectors (D = d).
+    #[inline(always)]
+    fn bearings_fixed<const D: usize>(&self) -> &[[f64; D]] {
+        let (chunks, rest) = self.bearings.as_chunks::<D>();
+        debug_assert!(rest.is_empty());
+        chunks
+    }
+
+    /// Heads and bearings of every internal agent's out-edges, sorted by internal head index
+    /// (monotone gathers), filled in parallel by blocks of agents.
+    fn fill<I: AgentIndex>(
+        f: &Formation,
+        offsets: &[usize],
+        user_of: &(dyn Fn(usize) -> usize + Sync),
+        rank: &[usize],
+        bearings: &mut [f64],
+    ) -> Adjacency<I> {
+        let (n, d) = (f.n(), f.d());
+        let mut heads = vec![I::from_usize(0); offsets[n]];
+        let mut pieces = Vec::with_capacity(n.div_ceil(BLOCK));
+        let (mut rest_h, mut rest_b) = (&mut heads[..], &mut bearings[..]);
+        for first in (0..n).step_by(BLOCK) {
+            let last = (first + BLOCK).min(n);
+            let len = offsets[last] - offsets[first];
+            let (h, tail_h) = std::mem::take(&mut rest_h).split_at_mut(len);
+            let (b, tail_b) = std::mem::take(&mut rest_b).split_at_mut(len * d);
+            rest_h = tail_h;
+            rest_b = tail_b;
+            pieces.push((first, last, h, b));
+        }
+        pieces.into_par_iter().for_each(|(first, last, h, b)| {
+            let mut scratch: Vec<(usize, usize)> = Vec::new();
+            let base = offsets[first];
+            for k in first..last {
+                scratch.clear();
+                scratch.extend(f.out_edges(user_of(k)).iter().map(|&e| {
+                    let head = f.edges()[e][1];
+                    (if rank.is_empty() { head } else { rank[head] }, e)
+                }));
+                scratch.sort_unstable();
+                for (slot, &(head, e)) in scratch.iter().enumerate() {
+                    let pos = offsets[k] + slot - base;
+                    h[pos] = I::from_usize(head);
+                    b[pos * d..(pos + 1) * d].copy_from_slice(f.bearing(e));
+                }
+            }
+        });
+        Adjacency {
+            offsets: offsets.iter().map(|&o| I::from_usize(o)).collect(),
+            heads,
         }
     }
 
@@ -87,113 +438,269 @@ impl BearingOperator {
         self.d
     }
     pub fn m(&self) -> usize {
-        self.heads.len()
+        self.bearings.len() / self.d.max(1)
+    }
+    /// The ordering in use (Auto resolved).
+    pub fn ordering(&self) -> AgentOrdering {
+        self.ordering
+    }
+    /// Bytes of stored edge data per edge and per agent (index width + bearings): for the
+    /// traffic model of the benchmarks.
+    pub fn index_bytes(&self) -> usize {
+        match self.topology {
+            Topology::Narrow(_) => 4,
+            Topology::Wide(_) => 8,
+        }
+    }
+
+    /// A user-ordered vector (n x d row-major) in internal order.
+    pub fn to_internal(&self, user: &[f64]) -> Vec<f64> {
+        let d = self.d;
+        match &self.order {
+            None => user.to_vec(),
+            Some(o) => {
+                let mut out = vec![0.0; user.len()];
+                out.par_chunks_mut(d)
+                    .with_min_len(4096)
+                    .zip(o.par_iter())
+                    .for_each(|(row, &i)| row.copy_from_slice(&user[i * d..(i + 1) * d]));
+                out
+            }
+        }
+    }
+
+    /// An internal-ordered vector written into `user` in the user's agent order.
+    pub fn to_user_into(&self, internal: &[f64], user: &mut [f64]) {
+        let d = self.d;
+        match &self.order {
+            None => user.copy_from_slice(internal),
+            Some(o) => {
+                for (k, &i) in o.iter().enumerate() {
+                    user[i * d..(i + 1) * d].copy_from_slice(&internal[k * d..(k + 1) * d]);
+                }
+            }
+        }
+    }
+
+    pub fn to_user(&self, internal: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; internal.len()];
+        self.to_user_into(internal, &mut out);
+        out
     }
 
     fn parallel(&self) -> bool {
         (self.m() + self.n) * self.d >= PARALLEL_WORK
     }
 
-    /// Writes `scale * (L_B y)_i` subtracted from `base_i` into `out_i` for agent i, and returns
-    /// |(L_B y)_i|^2. With base = None, writes (L_B y)_i itself.
-    #[inline]
-    fn agent_row(&self, i: usize, y: &[f64], base: Option<(&[f64], f64)>, out: &mut [f64]) -> f64 {
-        // Fixed-size copies for the common dimensions let the compiler unroll the d-loops.
-        match self.d {
-            2 => self.agent_row_fixed::<2>(i, y, base, out),
-            3 => self.agent_row_fixed::<3>(i, y, base, out),
-            _ => self.agent_row_dynamic(i, y, base, out),
+    /// One pass over the edge data: for every internal agent i, acc = (L_B y)_i with y read
+    /// through `input`, then `epilogue(i, acc, a_i, b_i)` writes the agent's d-blocks of `out_a`
+    /// (and `out_b`, unless empty) and returns three numbers that are summed over the agents
+    /// (per block of agents, then over the blocks in order: deterministic).
+    pub(crate) fn sweep<G, E>(&self, input: &G, out_a: &mut [f64], out_b: &mut [f64], epilogue: E) -> [f64; 3]
+    where
+        G: Gather,
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        self.sweep_impl(input, out_a, out_b, &epilogue, self.parallel(), false)
+    }
+
+    fn sweep_impl<G, E>(
+        &self,
+        input: &G,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: &E,
+        parallel: bool,
+        force_dynamic: bool,
+    ) -> [f64; 3]
+    where
+        G: Gather,
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        // Real checks: the fixed-size kernel's unchecked gathers rely on them.
+        let len = self.n * self.d;
+        assert!(out_a.len() == len && (out_b.is_empty() || out_b.len() == len) && input.len() >= len);
+        match &self.topology {
+            Topology::Narrow(adj) => self.sweep_on(adj, input, out_a, out_b, epilogue, parallel, force_dynamic),
+            Topology::Wide(adj) => self.sweep_on(adj, input, out_a, out_b, epilogue, parallel, force_dynamic),
         }
     }
 
-    #[inline]
-    fn agent_row_fixed<const D: usize>(
+    #[allow(clippy::too_many_arguments)]
+    fn sweep_on<I: AgentIndex, G, E>(
         &self,
-        i: usize,
-        y: &[f64],
-        base: Option<(&[f64], f64)>,
-        out: &mut [f64],
-    ) -> f64 {
-        let mut acc = [0.0f64; D];
-        let yi: [f64; D] = y[i * D..(i + 1) * D].try_into().unwrap();
-        for e in self.offsets[i]..self.offsets[i + 1] {
-            let j = self.heads[e];
-            let g = &self.bearings[e * D..(e + 1) * D];
-            let yj = &y[j * D..(j + 1) * D];
-            let mut diff = [0.0f64; D];
-            let mut dot = 0.0;
-            for a in 0..D {
-                diff[a] = yi[a] - yj[a];
-                dot += g[a] * diff[a];
-            }
-            for a in 0..D {
-                acc[a] += diff[a] - g[a] * dot;
-            }
+        adj: &Adjacency<I>,
+        input: &G,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: &E,
+        parallel: bool,
+        force_dynamic: bool,
+    ) -> [f64; 3]
+    where
+        G: Gather,
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        match (self.d, force_dynamic) {
+            (2, false) => self.blocks(out_a, out_b, parallel, |first, a, b| {
+                self.block_fixed::<2, I, G, E>(adj, input, first, a, b, epilogue)
+            }),
+            (3, false) => self.blocks(out_a, out_b, parallel, |first, a, b| {
+                self.block_fixed::<3, I, G, E>(adj, input, first, a, b, epilogue)
+            }),
+            _ => self.blocks(out_a, out_b, parallel, |first, a, b| {
+                self.block_dynamic(adj, input, first, a, b, epilogue)
+            }),
         }
-        let sq: f64 = acc.iter().map(|v| v * v).sum();
-        match base {
-            Some((x, c)) => {
+    }
+
+    /// Splits the outputs into blocks of BLOCK agents and sums the blocks' results in order.
+    fn blocks<F>(&self, out_a: &mut [f64], out_b: &mut [f64], parallel: bool, f: F) -> [f64; 3]
+    where
+        F: Fn(usize, &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        let len = BLOCK * self.d.max(1);
+        let partial: Vec<[f64; 3]> = match (parallel, out_b.is_empty()) {
+            (true, true) => out_a
+                .par_chunks_mut(len)
+                .enumerate()
+                .map(|(k, a)| f(k * BLOCK, a, &mut []))
+                .collect(),
+            (true, false) => out_a
+                .par_chunks_mut(len)
+                .zip(out_b.par_chunks_mut(len))
+                .enumerate()
+                .map(|(k, (a, b))| f(k * BLOCK, a, b))
+                .collect(),
+            (false, true) => out_a.chunks_mut(len).enumerate().map(|(k, a)| f(k * BLOCK, a, &mut [])).collect(),
+            (false, false) => out_a
+                .chunks_mut(len)
+                .zip(out_b.chunks_mut(len))
+                .enumerate()
+                .map(|(k, (a, b))| f(k * BLOCK, a, b))
+                .collect(),
+        };
+        partial.iter().fold([0.0; 3], |s, p| [s[0] + p[0], s[1] + p[1], s[2] + p[2]])
+    }
+
+    #[inline(always)]
+    fn block_fixed<const D: usize, I: AgentIndex, G: Gather, E>(
+        &self,
+        adj: &Adjacency<I>,
+        input: &G,
+        first: usize,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: &E,
+    ) -> [f64; 3]
+    where
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        let mut sums = [0.0f64; 3];
+        let with_b = !out_b.is_empty();
+        for (local, a_i) in out_a.chunks_exact_mut(D).enumerate() {
+            let i = first + local;
+            let yi = input.fixed::<D>(i);
+            let mut acc = [0.0f64; D];
+            let (lo, hi) = (adj.offsets[i].get(), adj.offsets[i + 1].get());
+            let bearings: &[[f64; D]] = self.bearings_fixed::<D>();
+            for (g, head) in bearings[lo..hi].iter().zip(&adj.heads[lo..hi]) {
+                // SAFETY: every head is < n (set in `fill` from validated edges) and
+                // `sweep_impl` asserted input.len() >= n * D.
+                let yj = unsafe { input.fixed_unchecked::<D>(head.get()) };
+                // P_g (y_i - y_j) = diff - g (g . diff)
+                let mut diff = [0.0f64; D];
+                let mut dot = 0.0;
                 for a in 0..D {
-                    out[a] = x[i * D + a] - c * acc[a];
+                    diff[a] = yi[a] - yj[a];
+                    dot += g[a] * diff[a];
+                }
+                for a in 0..D {
+                    acc[a] += diff[a] - g[a] * dot;
                 }
             }
-            None => out.copy_from_slice(&acc),
+            let b_i: &mut [f64] = if with_b { &mut out_b[local * D..(local + 1) * D] } else { &mut [] };
+            let r = epilogue(i, &acc, a_i, b_i);
+            sums[0] += r[0];
+            sums[1] += r[1];
+            sums[2] += r[2];
         }
-        sq
+        sums
     }
 
-    fn agent_row_dynamic(&self, i: usize, y: &[f64], base: Option<(&[f64], f64)>, out: &mut [f64]) -> f64 {
+    fn block_dynamic<I: AgentIndex, G: Gather, E>(
+        &self,
+        adj: &Adjacency<I>,
+        input: &G,
+        first: usize,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: &E,
+    ) -> [f64; 3]
+    where
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
         let d = self.d;
-        out.iter_mut().for_each(|v| *v = 0.0);
-        let yi = &y[i * d..(i + 1) * d];
-        for e in self.offsets[i]..self.offsets[i + 1] {
-            let j = self.heads[e];
-            let g = &self.bearings[e * d..(e + 1) * d];
-            let yj = &y[j * d..(j + 1) * d];
-            // P_g (y_i - y_j) = diff - g (g . diff)
-            let mut dot = 0.0;
-            for a in 0..d {
-                dot += g[a] * (yi[a] - yj[a]);
-            }
-            for a in 0..d {
-                out[a] += (yi[a] - yj[a]) - g[a] * dot;
-            }
+        let mut sums = [0.0f64; 3];
+        if d == 0 {
+            return sums;
         }
-        let sq: f64 = out.iter().map(|v| v * v).sum();
-        if let Some((x, c)) = base {
-            let xi = &x[i * d..(i + 1) * d];
-            for a in 0..d {
-                out[a] = xi[a] - c * out[a];
+        let (mut yi, mut yj, mut acc) = (vec![0.0; d], vec![0.0; d], vec![0.0; d]);
+        let with_b = !out_b.is_empty();
+        for (local, a_i) in out_a.chunks_exact_mut(d).enumerate() {
+            let i = first + local;
+            input.dynamic(i, &mut yi);
+            acc.iter_mut().for_each(|v| *v = 0.0);
+            for e in adj.offsets[i].get()..adj.offsets[i + 1].get() {
+                input.dynamic(adj.heads[e].get(), &mut yj);
+                let g = &self.bearings[e * d..(e + 1) * d];
+                let dot: f64 = (0..d).map(|a| g[a] * (yi[a] - yj[a])).sum();
+                for a in 0..d {
+                    acc[a] += (yi[a] - yj[a]) - g[a] * dot;
+                }
             }
+            let b_i: &mut [f64] = if with_b { &mut out_b[local * d..(local + 1) * d] } else { &mut [] };
+            let r = epilogue(i, &acc, a_i, b_i);
+            sums[0] += r[0];
+            sums[1] += r[1];
+            sums[2] += r[2];
         }
-        sq
+        sums
     }
 
-    fn sweep(&self, y: &[f64], base: Option<(&[f64], f64)>, out: &mut [f64]) -> f64 {
-        let d = self.d;
-        if self.parallel() {
-            out.par_chunks_mut(d)
-                .enumerate()
-                .with_min_len(256)
-                .map(|(i, o)| self.agent_row(i, y, base, o))
-                .sum()
-        } else {
-            out.chunks_mut(d)
-                .enumerate()
-                .map(|(i, o)| self.agent_row(i, y, base, o))
-                .sum()
-        }
-    }
-
-    /// out = L_B x. Returns ||L_B x||_2^2.
-    pub fn apply(&self, x: &[f64], out: &mut [f64]) -> f64 {
+    /// out = L_B x, both in internal order. Returns ||L_B x||_2^2.
+    pub fn apply_internal(&self, x: &[f64], out: &mut [f64]) -> f64 {
         debug_assert_eq!(x.len(), self.n * self.d);
-        self.sweep(x, None, out)
+        self.sweep(&Plain(x), out, &mut [], |_, acc, o, _| {
+            o.copy_from_slice(acc);
+            [acc.iter().map(|v| v * v).sum(), 0.0, 0.0]
+        })[0]
     }
 
-    /// out = x - c L_B y (one Horner stage). Returns ||L_B y||_2^2.
+    /// out = L_B x in the user's agent order. Returns ||L_B x||_2^2.
+    pub fn apply(&self, x: &[f64], out: &mut [f64]) -> f64 {
+        if self.order.is_none() {
+            return self.apply_internal(x, out);
+        }
+        let xi = self.to_internal(x);
+        let mut o = vec![0.0; xi.len()];
+        let sq = self.apply_internal(&xi, &mut o);
+        self.to_user_into(&o, out);
+        sq
+    }
+
+    /// out = x - c L_B y (one Horner stage), internal order. Returns ||L_B y||_2^2.
     pub fn stage(&self, x: &[f64], y: &[f64], c: f64, out: &mut [f64]) -> f64 {
-        self.sweep(y, Some((x, c)), out)
+        let d = self.d;
+        self.sweep(&Plain(y), out, &mut [], |i, acc, o, _| {
+            let xi = &x[i * d..(i + 1) * d];
+            let mut sq = 0.0;
+            for a in 0..d {
+                o[a] = xi[a] - c * acc[a];
+                sq += acc[a] * acc[a];
+            }
+            [sq, 0.0, 0.0]
+        })[0]
     }
 
     /// First Horner stage ya = x - (h/4) L_B x; returns ||L_B x||_2, the control norm ||pdot||
@@ -211,82 +718,124 @@ impl BearingOperator {
     }
 
     /// One RK4 step x <- R(-h L_B) x, R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24, in Horner form with
-    /// work vectors `ya`, `yb`. Returns ||L_B x|| at the start of the step.
+    /// work vectors `ya`, `yb` (internal order). Returns ||L_B x|| at the start of the step.
     pub fn rk4_step(&self, h: f64, x: &mut Vec<f64>, ya: &mut [f64], yb: &mut Vec<f64>) -> f64 {
         let lx = self.rk4_first_stage(h, x, ya);
         self.rk4_finish_step(h, x, ya, yb);
         lx
     }
 
-    /// The bearing error of Figs. 6(d)/7(d): sum over edges of |P_{g*_ij}(p_i - p_j)|.
+    /// The bearing error of Figs. 6(d)/7(d), sum over edges of |P_{g*_ij}(p_i - p_j)|, for p in
+    /// internal order.
+    pub fn bearing_error_internal(&self, p: &[f64]) -> f64 {
+        match &self.topology {
+            Topology::Narrow(adj) => self.bearing_error_on(adj, p),
+            Topology::Wide(adj) => self.bearing_error_on(adj, p),
+        }
+    }
+
+    /// The bearing error for p in the user's order.
     pub fn bearing_error(&self, p: &[f64]) -> f64 {
+        if self.order.is_none() {
+            self.bearing_error_internal(p)
+        } else {
+            self.bearing_error_internal(&self.to_internal(p))
+        }
+    }
+
+    fn bearing_error_on<I: AgentIndex>(&self, adj: &Adjacency<I>, p: &[f64]) -> f64 {
         let d = self.d;
-        let agent = |i: usize| -> f64 {
-            let mut tmp = [0.0f64; 16];
-            let mut heap;
-            let tmp: &mut [f64] = if d <= 16 {
-                &mut tmp[..d]
-            } else {
-                heap = vec![0.0; d];
-                &mut heap
-            };
+        let block = |k: usize| -> f64 {
+            let mut tmp = vec![0.0f64; d];
             let mut s = 0.0;
-            for e in self.offsets[i]..self.offsets[i + 1] {
-                let j = self.heads[e];
-                let g = &self.bearings[e * d..(e + 1) * d];
-                let dot: f64 = (0..d).map(|a| g[a] * (p[i * d + a] - p[j * d + a])).sum();
-                for a in 0..d {
-                    tmp[a] = (p[i * d + a] - p[j * d + a]) - g[a] * dot;
+            for i in k * BLOCK..((k + 1) * BLOCK).min(self.n) {
+                for e in adj.offsets[i].get()..adj.offsets[i + 1].get() {
+                    let j = adj.heads[e].get();
+                    let g = &self.bearings[e * d..(e + 1) * d];
+                    let dot: f64 = (0..d).map(|a| g[a] * (p[i * d + a] - p[j * d + a])).sum();
+                    for a in 0..d {
+                        tmp[a] = (p[i * d + a] - p[j * d + a]) - g[a] * dot;
+                    }
+                    s += euclidean_norm(&tmp);
                 }
-                s += euclidean_norm(tmp);
             }
             s
         };
-        if self.parallel() {
-            (0..self.n).into_par_iter().with_min_len(256).map(agent).sum()
+        let blocks = self.n.div_ceil(BLOCK);
+        let partial: Vec<f64> = if self.parallel() {
+            (0..blocks).into_par_iter().map(block).collect()
         } else {
-            (0..self.n).map(agent).sum()
-        }
+            (0..blocks).map(block).collect()
+        };
+        partial.iter().sum()
     }
 
     /// Block-Gershgorin bounds on the spectrum and norm of L_B (see [`LaplacianBounds`]).
     pub fn bounds(&self) -> LaplacianBounds {
-        let (n, d) = (self.n, self.d);
-        let mut block_norm = vec![0.0f64; n];
-        let mut in_degree = vec![0usize; n];
-        for &j in &self.heads {
-            in_degree[j] += 1;
+        match &self.topology {
+            Topology::Narrow(adj) => self.bounds_on(adj),
+            Topology::Wide(adj) => self.bounds_on(adj),
         }
-        for (i, norm_i) in block_norm.iter_mut().enumerate() {
-            let deg = self.offsets[i + 1] - self.offsets[i];
+    }
+
+    fn bounds_on<I: AgentIndex>(&self, adj: &Adjacency<I>) -> LaplacianBounds {
+        let (n, d) = (self.n, self.d);
+        let mut in_degree = vec![0usize; n];
+        for &j in &adj.heads {
+            in_degree[j.get()] += 1;
+        }
+        let degree = |i: usize| adj.offsets[i + 1].get() - adj.offsets[i].get();
+        let block_norm = |i: usize| -> f64 {
+            let deg = degree(i);
             if deg == 0 {
-                continue;
+                return 0.0;
             }
             // D_i = deg I - sum g g^T is symmetric PSD: its 2-norm is deg - lambda_min(G),
             // G = sum_j g_j g_j^T (Gram of the out-bearings).
-            let mut gram = DMatrix::<f64>::zeros(d, d);
-            for e in self.offsets[i]..self.offsets[i + 1] {
-                let g = &self.bearings[e * d..(e + 1) * d];
-                for a in 0..d {
-                    for b in 0..d {
-                        gram[(a, b)] += g[a] * g[b];
+            let range = adj.offsets[i].get()..adj.offsets[i + 1].get();
+            let lambda_min = match d {
+                2 => {
+                    let mut gram = Matrix2::<f64>::zeros();
+                    for e in range {
+                        let g = nalgebra::Vector2::from_column_slice(&self.bearings[e * 2..e * 2 + 2]);
+                        gram += g * g.transpose();
                     }
+                    gram.symmetric_eigenvalues().min()
                 }
-            }
-            let lambda_min = gram
-                .symmetric_eigenvalues()
-                .iter()
-                .copied()
-                .fold(f64::INFINITY, f64::min);
+                3 => {
+                    let mut gram = Matrix3::<f64>::zeros();
+                    for e in range {
+                        let g = nalgebra::Vector3::from_column_slice(&self.bearings[e * 3..e * 3 + 3]);
+                        gram += g * g.transpose();
+                    }
+                    gram.symmetric_eigenvalues().min()
+                }
+                _ => {
+                    let mut gram = DMatrix::<f64>::zeros(d, d);
+                    for e in range {
+                        let g = &self.bearings[e * d..(e + 1) * d];
+                        for a in 0..d {
+                            for b in 0..d {
+                                gram[(a, b)] += g[a] * g[b];
+                            }
+                        }
+                    }
+                    gram.symmetric_eigenvalues().iter().copied().fold(f64::INFINITY, f64::min)
+                }
+            };
             // Rounding can push lambda_min a hair below 0; the norm can never exceed deg.
             let norm = (deg as f64 - lambda_min.max(0.0)).clamp(0.0, deg as f64);
             // A relative nudge keeps the bound a bound despite the O(eps) eigenvalue error.
-            *norm_i = (norm * (1.0 + 1e-12) + 1e-15).min(deg as f64);
-        }
-        let row_bound = (0..n)
-            .map(|i| block_norm[i] + (self.offsets[i + 1] - self.offsets[i]) as f64)
-            .fold(0.0, f64::max);
-        let column_bound = (0..n).map(|j| block_norm[j] + in_degree[j] as f64).fold(0.0, f64::max);
+            (norm * (1.0 + 1e-12) + 1e-15).min(deg as f64)
+        };
+        let (row_bound, column_bound) = (0..n)
+            .into_par_iter()
+            .with_min_len(4096)
+            .map(|i| {
+                let norm = block_norm(i);
+                (norm + degree(i) as f64, norm + in_degree[i] as f64)
+            })
+            .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)));
         LaplacianBounds {
             row_bound,
             column_bound,
@@ -296,7 +845,6 @@ impl BearingOperator {
     }
 }
 
-/// R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24, RK4's amplification factor, at z = re + i im; returns |R|.
 pub fn rk4_amplification(re: f64, im: f64) -> f64 {
     // Horner in complex arithmetic.
     let coeffs = [1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0];
@@ -441,6 +989,9 @@ pub enum StopReason {
     Converged,
     /// The state overflowed (possible only when L_B has eigenvalues with negative real part).
     Diverged,
+    /// The adaptive step fell below 16 eps |t| without meeting the tolerance (the solution is
+    /// blowing up, or rtol/atol ask for more than double precision gives).
+    StepSizeUnderflow,
 }
 
 impl StopReason {
@@ -449,6 +1000,7 @@ impl StopReason {
             StopReason::EndTime => "t_end",
             StopReason::Converged => "converged",
             StopReason::Diverged => "diverged",
+            StopReason::StepSizeUnderflow => "step_size_underflow",
         }
     }
 }
@@ -463,12 +1015,28 @@ pub struct Records {
     pub bearing_error: Vec<f64>,
 }
 
+impl Records {
+    /// Appends one record; `positions` in the user's agent order.
+    pub fn push(&mut self, t: f64, step: usize, control_norm: f64, bearing_error: f64, positions: Option<&[f64]>) {
+        self.t.push(t);
+        self.steps.push(step);
+        self.control_norm.push(control_norm);
+        self.bearing_error.push(bearing_error);
+        if let Some(p) = positions {
+            self.positions.extend_from_slice(p);
+        }
+    }
+}
+
 /// A resumable RK4 run: [`Simulator::advance`] integrates in chunks, so a caller can report
 /// progress or stop between chunks; the records so far stay valid at every point.
 #[derive(Debug, Clone)]
 pub struct Simulator {
     op: BearingOperator,
+    /// The state in the operator's internal agent order.
     x: Vec<f64>,
+    /// x in the user's order, made on demand (reset whenever x changes).
+    user_state: OnceLock<Vec<f64>>,
     ya: Vec<f64>,
     yb: Vec<f64>,
     choice: StepChoice,
@@ -481,6 +1049,11 @@ pub struct Simulator {
 
 impl Simulator {
     pub fn new(target: &Formation, p0: &[f64], options: SimOptions) -> Result<Self> {
+        Self::with_ordering(target, p0, options, AgentOrdering::Auto)
+    }
+
+    /// [`Self::new`] with an explicit internal agent ordering (results differ only by rounding).
+    pub fn with_ordering(target: &Formation, p0: &[f64], options: SimOptions, ordering: AgentOrdering) -> Result<Self> {
         target.check_configuration(p0, "p0 (initial configuration)")?;
         if options.record_every == 0 {
             return Err(BearingError::invalid("record_every must be >= 1"));
@@ -492,12 +1065,14 @@ impl Simulator {
                 )));
             }
         }
-        let op = BearingOperator::new(target);
+        let op = BearingOperator::with_ordering(target, ordering);
         let choice = choose_step(&op, options.t_end, options.dt, options.rtol)?;
         let len = p0.len();
+        let x = op.to_internal(p0);
         let mut sim = Simulator {
             op,
-            x: p0.to_vec(),
+            x,
+            user_state: OnceLock::new(),
             ya: vec![0.0; len],
             yb: vec![0.0; len],
             choice,
@@ -533,8 +1108,12 @@ impl Simulator {
     pub fn finished(&self) -> bool {
         self.stop.is_some()
     }
+    /// The current state in the user's agent order.
     pub fn state(&self) -> &[f64] {
-        &self.x
+        if self.op.ordering() == AgentOrdering::Identity {
+            return &self.x;
+        }
+        self.user_state.get_or_init(|| self.op.to_user(&self.x))
     }
     pub fn records(&self) -> &Records {
         &self.records
@@ -553,15 +1132,20 @@ impl Simulator {
         }
         let cn = match control_norm {
             Some(c) => c,
-            None => self.op.apply(&self.x, &mut self.ya).sqrt(),
+            None => self.op.apply_internal(&self.x, &mut self.ya).sqrt(),
         };
-        self.records.t.push(self.time());
-        self.records.steps.push(self.step);
-        self.records.control_norm.push(cn);
-        self.records.bearing_error.push(self.op.bearing_error(&self.x));
-        if self.options.record_positions {
-            self.records.positions.extend_from_slice(&self.x);
-        }
+        let be = self.op.bearing_error_internal(&self.x);
+        let t = self.time();
+        // Field-level borrows (not self.state()) so that the records can be pushed to.
+        let (op, x, cache) = (&self.op, &self.x, &self.user_state);
+        let positions = self.options.record_positions.then(|| -> &[f64] {
+            if op.ordering() == AgentOrdering::Identity {
+                x
+            } else {
+                cache.get_or_init(|| op.to_user(x))
+            }
+        });
+        self.records.push(t, self.step, cn, be, positions);
         self.last_recorded = Some(self.step);
     }
 
@@ -596,6 +1180,7 @@ impl Simulator {
                 }
             }
             self.op.rk4_finish_step(h, &mut self.x, &mut self.ya, &mut self.yb);
+            self.user_state = OnceLock::new();
             self.step += 1;
             done += 1;
             if self.step % self.options.record_every == 0 || self.step == self.choice.steps {
@@ -756,32 +1341,47 @@ pub(crate) mod tests {
         }
     }
 
-    #[test]
-    fn parallel_and_serial_paths_agree() {
-        // Large enough to cross PARALLEL_WORK: a ring with chords, n = 5000 in R^3.
-        let n = 5000;
-        let mut rng = Lcg(3);
-        let p: Vec<f64> = (0..n * 3).map(|_| rng.next()).collect();
+    /// A ring with chords (n agents in R^d, edges i -> i+1, i+7), large enough for the parallel
+    /// path and for reordering; positions random so the user's order has no locality.
+    pub(crate) fn ring_with_chords(rng: &mut Lcg, n: usize, d: usize) -> Formation {
+        let p: Vec<f64> = (0..n * d).map(|_| rng.next()).collect();
         let mut edges = vec![];
         for i in 0..n {
             for s in [1, 7] {
                 edges.extend_from_slice(&[i as i64, ((i + s) % n) as i64]);
             }
         }
-        let f = Formation::new(p, 3, &edges).unwrap();
+        Formation::new(p, d, &edges).unwrap()
+    }
+
+    #[test]
+    fn parallel_and_serial_paths_agree_bitwise() {
+        let mut rng = Lcg(3);
+        let n = 5000;
+        let f = ring_with_chords(&mut rng, n, 3);
         let op = BearingOperator::new(&f);
         assert!(op.parallel());
         let x: Vec<f64> = (0..n * 3).map(|_| rng.next()).collect();
-        let mut par = vec![0.0; n * 3];
-        op.apply(&x, &mut par);
-        let mut serial = vec![0.0; n * 3];
-        for (i, o) in serial.chunks_mut(3).enumerate() {
-            op.agent_row(i, &x, None, o);
-        }
-        assert_eq!(
-            par, serial,
-            "each agent's row is computed by one thread: results are bitwise equal"
-        );
+        let run = |parallel: bool| {
+            let mut out = vec![0.0; n * 3];
+            let s = op.sweep_impl(
+                &Plain(&x),
+                &mut out,
+                &mut [],
+                &|_, acc: &[f64], o: &mut [f64], _: &mut [f64]| {
+                    o.copy_from_slice(acc);
+                    [acc.iter().map(|v| v * v).sum(), 1.0, 2.0]
+                },
+                parallel,
+                false,
+            );
+            (out, s)
+        };
+        let (par, s_par) = run(true);
+        let (ser, s_ser) = run(false);
+        assert_eq!(par, ser, "each agent's row is computed by one thread");
+        assert_eq!(s_par, s_ser, "block sums are added in block order");
+        assert_eq!(s_par[1], n as f64);
     }
 
     #[test]
@@ -791,15 +1391,164 @@ pub(crate) mod tests {
             let f = random_formation(&mut rng, 7, d, 0.5, false);
             let op = BearingOperator::new(&f);
             let x: Vec<f64> = (0..7 * d).map(|_| rng.next()).collect();
-            let y: Vec<f64> = (0..7 * d).map(|_| rng.next()).collect();
-            for i in 0..7 {
-                for base in [None, Some((&x[..], 0.3))] {
-                    let (mut a, mut b) = (vec![0.0; d], vec![0.0; d]);
-                    let sa = op.agent_row(i, &y, base, &mut a);
-                    let sb = op.agent_row_dynamic(i, &y, base, &mut b);
-                    assert!(dist(&a, &b) < 1e-15 && (sa - sb).abs() < 1e-15);
+            let k: Vec<f64> = (0..7 * d).map(|_| rng.next()).collect();
+            let epi = |i: usize, acc: &[f64], o: &mut [f64], b: &mut [f64]| {
+                o.copy_from_slice(acc);
+                b.iter_mut().zip(acc).for_each(|(v, a)| *v = a + i as f64);
+                [acc[0], acc[d - 1], 0.0]
+            };
+            let axpy = Axpy { x: &x, c: 0.3, k: &k };
+            let (mut a1, mut b1, mut a2, mut b2) = (vec![0.0; 7 * d], vec![0.0; 7 * d], vec![0.0; 7 * d], vec![0.0; 7 * d]);
+            let s1 = op.sweep_impl(&axpy, &mut a1, &mut b1, &epi, false, false);
+            let s2 = op.sweep_impl(&axpy, &mut a2, &mut b2, &epi, false, true);
+            assert!(dist(&a1, &a2) < 1e-15 && dist(&b1, &b2) < 1e-14);
+            assert!((s1[0] - s2[0]).abs() < 1e-15 && (s1[1] - s2[1]).abs() < 1e-15);
+            // And the on-the-fly x + c k gather is L_B applied to that vector.
+            let y: Vec<f64> = x.iter().zip(&k).map(|(a, b)| a + 0.3 * b).collect();
+            let expected = bearing_laplacian(&f).matvec(&y);
+            assert!(dist(&a1, &expected) < 1e-13 * (1.0 + norm(&expected)));
+        }
+    }
+
+    #[test]
+    fn hilbert_index_walks_a_continuous_curve() {
+        // Consecutive Hilbert indices are grid neighbours (one unit step along one axis), and the
+        // index is a bijection of the grid: the defining properties the locality relies on.
+        for (d, bits) in [(2usize, 4u32), (3, 3)] {
+            let side = 1u64 << bits;
+            let cells = side.pow(d as u32) as usize;
+            let mut at = vec![None; cells];
+            for c in 0..cells as u64 {
+                let coords: Vec<u64> = (0..d).map(|a| (c / side.pow(a as u32)) % side).collect();
+                let key = hilbert_index(&mut coords.clone(), bits) as usize;
+                assert!(at[key].is_none(), "index {key} hit twice");
+                at[key] = Some(coords);
+            }
+            for w in at.windows(2) {
+                let (a, b) = (w[0].as_ref().unwrap(), w[1].as_ref().unwrap());
+                let step: u64 = a.iter().zip(b).map(|(x, y)| x.abs_diff(*y)).sum();
+                assert_eq!(step, 1, "{a:?} -> {b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn every_ordering_is_the_same_operator_in_the_users_order() {
+        let mut rng = Lcg(23);
+        for d in [2, 3, 4] {
+            let n = 3000;
+            let f = ring_with_chords(&mut rng, n, d);
+            let x: Vec<f64> = (0..n * d).map(|_| rng.next()).collect();
+            let expected = bearing_laplacian(&f).matvec(&x);
+            let be_expected: f64 = f.projected_edge_errors(&x).unwrap().iter().sum();
+            for ordering in [
+                AgentOrdering::Identity,
+                AgentOrdering::Hilbert,
+                AgentOrdering::ReverseCuthillMcKee,
+                AgentOrdering::Auto,
+            ] {
+                for wide in [false, true] {
+                    let op = BearingOperator::build(&f, ordering, wide);
+                    if ordering == AgentOrdering::Auto {
+                        assert_eq!(op.ordering(), AgentOrdering::Hilbert);
+                    }
+                    let order = op.order.clone().unwrap_or_else(|| (0..n).collect());
+                    let mut sorted = order.clone();
+                    sorted.sort_unstable();
+                    assert_eq!(sorted, (0..n).collect::<Vec<_>>(), "{ordering:?} is a permutation");
+                    let mut out = vec![0.0; n * d];
+                    let sq = op.apply(&x, &mut out);
+                    assert!(dist(&out, &expected) < 1e-13 * norm(&expected), "{ordering:?} wide={wide}");
+                    assert!((sq.sqrt() - norm(&expected)).abs() < 1e-12 * norm(&expected));
+                    assert!((op.bearing_error(&x) - be_expected).abs() < 1e-11 * be_expected);
+                    assert_eq!(op.to_user(&op.to_internal(&x)), x);
+                    assert_eq!(op.bounds(), BearingOperator::build(&f, AgentOrdering::Identity, false).bounds());
                 }
             }
+        }
+        // Small formations keep the user's order under Auto.
+        assert_eq!(BearingOperator::new(&fig4a()).ordering(), AgentOrdering::Identity);
+    }
+
+    #[test]
+    fn hilbert_ordering_shortens_the_gathers_of_a_geometric_graph() {
+        // A k-nearest-neighbour-like graph (each agent -> the 4 nearest on a jittered grid),
+        // agents shuffled: after reordering most gathers are near the agent's own row.
+        let (side, d) = (64usize, 2usize);
+        let n = side * side;
+        let mut rng = Lcg(29);
+        let mut perm: Vec<usize> = (0..n).collect();
+        for i in (1..n).rev() {
+            let j = ((rng.next() + 1.0) / 2.0 * (i + 1) as f64) as usize % (i + 1);
+            perm.swap(i, j);
+        }
+        let mut p = vec![0.0; n * d];
+        for gx in 0..side {
+            for gy in 0..side {
+                let i = perm[gx * side + gy];
+                p[i * 2] = gx as f64 + 0.1 * rng.next();
+                p[i * 2 + 1] = gy as f64 + 0.1 * rng.next();
+            }
+        }
+        let mut edges = vec![];
+        for gx in 0..side {
+            for gy in 0..side {
+                for (dx, dy) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
+                    let (hx, hy) = (gx as i64 + dx, gy as i64 + dy);
+                    if (0..side as i64).contains(&hx) && (0..side as i64).contains(&hy) {
+                        edges.extend_from_slice(&[perm[gx * side + gy] as i64, perm[hx as usize * side + hy as usize] as i64]);
+                    }
+                }
+            }
+        }
+        let f = Formation::new(p, d, &edges).unwrap();
+        let spread = |ordering| {
+            let op = BearingOperator::with_ordering(&f, ordering);
+            let Topology::Narrow(adj) = &op.topology else { panic!("u32 indices expected") };
+            let gaps: Vec<usize> = (0..n)
+                .flat_map(|k| (adj.offsets[k] as usize..adj.offsets[k + 1] as usize).map(move |e| (k, e)))
+                .map(|(k, e)| k.abs_diff(adj.heads[e] as usize))
+                .collect();
+            // Fraction of gathers within 32 agents (a few cache lines) of the row.
+            gaps.iter().filter(|&&g| g <= 32).count() as f64 / gaps.len() as f64
+        };
+        let (identity, hilbert, rcm) = (
+            spread(AgentOrdering::Identity),
+            spread(AgentOrdering::Hilbert),
+            spread(AgentOrdering::ReverseCuthillMcKee),
+        );
+        assert!(identity < 0.05 && hilbert > 0.6 && rcm > 0.2, "{identity} {hilbert} {rcm}");
+    }
+
+    #[test]
+    fn simulations_agree_across_orderings_and_report_the_users_order() {
+        let mut rng = Lcg(31);
+        let n = 2500;
+        let f = ring_with_chords(&mut rng, n, 2);
+        let p0: Vec<f64> = f.positions().iter().map(|v| v + 0.2 * rng.next()).collect();
+        let mut opts = options(0.5, Some(0.05));
+        opts.record_every = 4;
+        let runs: Vec<Simulator> = [AgentOrdering::Identity, AgentOrdering::Hilbert, AgentOrdering::ReverseCuthillMcKee]
+            .into_iter()
+            .map(|o| {
+                let mut sim = Simulator::with_ordering(&f, &p0, opts.clone(), o).unwrap();
+                while !sim.advance(usize::MAX, None) {}
+                sim
+            })
+            .collect();
+        let base = &runs[0];
+        assert_eq!(base.operator().ordering(), AgentOrdering::Identity);
+        for sim in &runs[1..] {
+            assert_ne!(sim.operator().ordering(), AgentOrdering::Identity);
+            assert!(dist(sim.state(), base.state()) < 1e-13 * norm(base.state()));
+            let (a, b) = (sim.records(), base.records());
+            assert_eq!(a.t, b.t);
+            assert_eq!(a.steps, b.steps);
+            assert!(dist(&a.positions, &b.positions) < 1e-13 * norm(&b.positions));
+            for (x, y) in a.control_norm.iter().zip(&b.control_norm).chain(a.bearing_error.iter().zip(&b.bearing_error)) {
+                assert!((x - y).abs() <= 1e-12 * y.abs());
+            }
+            assert_eq!(&a.positions[..n * 2], &p0[..], "records are in the user's order");
         }
     }
 
@@ -1086,3 +1835,4 @@ pub(crate) mod tests {
         assert_eq!(rk4_remainder(0.0), 0.0);
     }
 }
+

@@ -1,13 +1,15 @@
 //! Bindings for `crate::simulate` (RK4 runs of the control law) and `crate::final_value`
 //! (predicted final formation). Conversion and validation only; see those modules for the maths.
 
+use crate::adaptive::{AdaptiveOptions, AdaptiveSimulator, AdaptiveStats, DP5_HALF_DISK_RADIUS, MIN_RTOL};
+use crate::simulate::Records;
 use super::{contiguous, matrix_to_py, rank_decision_to_py, FormationError, PyFormation};
 use crate::final_value::{final_formation, FinalValueFailure, DEFAULT_REAL_PART_RTOL, DEFAULT_SEMISIMPLE_TOL};
 use crate::formation::Formation;
 use crate::rank::DEFAULT_RTOL;
 use crate::simulate::{
-    choose_step, BearingOperator, LaplacianBounds, SimOptions, Simulator, StepChoice, DEFAULT_SIM_RTOL,
-    RK4_HALF_DISK_RADIUS,
+    choose_step, AgentOrdering, BearingOperator, LaplacianBounds, SimOptions, Simulator, StepChoice,
+    DEFAULT_SIM_RTOL, RK4_HALF_DISK_RADIUS,
 };
 use numpy::{IntoPyArray, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -25,6 +27,29 @@ fn configuration<'a>(f: &Formation, p: &'a PyReadonlyArray2<'_, f64>, what: &str
         )));
     }
     contiguous(p, what)
+}
+
+/// "auto" | "identity" | "hilbert" | "rcm": the operator's internal agent numbering (a memory
+/// layout choice; results differ only by rounding).
+pub(crate) fn parse_ordering(name: &str) -> PyResult<AgentOrdering> {
+    match name {
+        "auto" => Ok(AgentOrdering::Auto),
+        "identity" => Ok(AgentOrdering::Identity),
+        "hilbert" => Ok(AgentOrdering::Hilbert),
+        "rcm" => Ok(AgentOrdering::ReverseCuthillMcKee),
+        other => Err(FormationError::new_err(format!(
+            "ordering must be 'auto', 'identity', 'hilbert' or 'rcm'; got {other:?}"
+        ))),
+    }
+}
+
+pub(crate) fn ordering_name(o: AgentOrdering) -> &'static str {
+    match o {
+        AgentOrdering::Auto => "auto",
+        AgentOrdering::Identity => "identity",
+        AgentOrdering::Hilbert => "hilbert",
+        AgentOrdering::ReverseCuthillMcKee => "rcm",
+    }
 }
 
 fn bounds_to_py<'py>(py: Python<'py>, b: &LaplacianBounds) -> PyResult<Bound<'py, PyDict>> {
@@ -60,7 +85,7 @@ pub struct PySimulator {
 #[pymethods]
 impl PySimulator {
     #[new]
-    #[pyo3(signature = (target, p0, t_end, dt = None, rtol = DEFAULT_SIM_RTOL, record_every = 1, record_positions = true, control_tol = None))]
+    #[pyo3(signature = (target, p0, t_end, dt = None, rtol = DEFAULT_SIM_RTOL, record_every = 1, record_positions = true, control_tol = None, ordering = "auto"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -72,7 +97,9 @@ impl PySimulator {
         record_every: usize,
         record_positions: bool,
         control_tol: Option<f64>,
+        ordering: &str,
     ) -> PyResult<Self> {
+        let ordering = parse_ordering(ordering)?;
         let f = &target.inner;
         let p = configuration(f, &p0, "p0 (initial configuration)")?;
         let options = SimOptions {
@@ -83,7 +110,7 @@ impl PySimulator {
             record_positions,
             control_tol,
         };
-        let inner = py.detach(|| Simulator::new(f, p, options))?;
+        let inner = py.detach(|| Simulator::with_ordering(f, p, options, ordering))?;
         Ok(PySimulator {
             inner,
             n: f.n(),
@@ -135,32 +162,158 @@ impl PySimulator {
         self.inner.stop_reason().map(|s| s.as_str())
     }
     fn step_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        step_to_py(py, self.inner.choice())
+        let out = step_to_py(py, self.inner.choice())?;
+        out.set_item("ordering", ordering_name(self.inner.operator().ordering()))?;
+        Ok(out)
     }
     fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         matrix_to_py(py, self.inner.state().to_vec(), self.n, self.d)
     }
     /// The records so far: t, steps, positions ((k, n, d) or None), control_norm, bearing_error.
     fn records<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let r = self.inner.records();
-        let out = PyDict::new(py);
-        let k = r.t.len();
-        out.set_item("t", r.t.clone().into_pyarray(py))?;
-        out.set_item(
-            "steps",
-            r.steps.iter().map(|&s| s as i64).collect::<Vec<_>>().into_pyarray(py),
-        )?;
-        if r.positions.is_empty() {
-            out.set_item("positions", py.None())?;
-        } else {
-            out.set_item(
-                "positions",
-                r.positions.clone().into_pyarray(py).reshape([k, self.n, self.d])?,
-            )?;
-        }
-        out.set_item("control_norm", r.control_norm.clone().into_pyarray(py))?;
-        out.set_item("bearing_error", r.bearing_error.clone().into_pyarray(py))?;
-        Ok(out)
+        records_to_py(py, self.inner.records(), self.n, self.d)
+    }
+}
+
+fn records_to_py<'py>(py: Python<'py>, r: &Records, n: usize, d: usize) -> PyResult<Bound<'py, PyDict>> {
+    let out = PyDict::new(py);
+    let k = r.t.len();
+    out.set_item("t", r.t.clone().into_pyarray(py))?;
+    out.set_item(
+        "steps",
+        r.steps.iter().map(|&s| s as i64).collect::<Vec<_>>().into_pyarray(py),
+    )?;
+    if r.positions.is_empty() {
+        out.set_item("positions", py.None())?;
+    } else {
+        out.set_item("positions", r.positions.clone().into_pyarray(py).reshape([k, n, d])?)?;
+    }
+    out.set_item("control_norm", r.control_norm.clone().into_pyarray(py))?;
+    out.set_item("bearing_error", r.bearing_error.clone().into_pyarray(py))?;
+    Ok(out)
+}
+
+fn stats_to_py<'py>(py: Python<'py>, sim: &AdaptiveSimulator) -> PyResult<Bound<'py, PyDict>> {
+    let s: AdaptiveStats = sim.stats();
+    let o = sim.options();
+    let out = PyDict::new(py);
+    out.set_item("method", "rk45")?;
+    out.set_item("rtol", o.rtol)?;
+    out.set_item("atol", o.atol)?;
+    out.set_item("accepted_steps", s.accepted)?;
+    out.set_item("rejected_steps", s.rejected)?;
+    out.set_item("evaluations", s.evaluations)?;
+    out.set_item("first_step", s.first_step)?;
+    out.set_item("stable_first_step", s.stable_first_step)?;
+    out.set_item("stability_radius", DP5_HALF_DISK_RADIUS)?;
+    out.set_item("min_step", if s.accepted > 0 { s.min_step } else { f64::NAN })?;
+    out.set_item("max_step", if s.accepted > 0 { s.max_step } else { f64::NAN })?;
+    out.set_item("last_step", if s.accepted > 0 { s.last_step } else { f64::NAN })?;
+    out.set_item("max_error_norm", s.max_error_norm)?;
+    out.set_item("error_estimate", s.error_estimate)?;
+    out.set_item("bounds", bounds_to_py(py, sim.bounds())?)?;
+    out.set_item("ordering", ordering_name(sim.operator().ordering()))?;
+    Ok(out)
+}
+
+/// A resumable Dormand–Prince 5(4) run of pdot = -L_B p (see `bearingrs.simulate`).
+#[pyclass(name = "AdaptiveSimulator", module = "bearingrs._core")]
+pub struct PyAdaptiveSimulator {
+    inner: AdaptiveSimulator,
+    n: usize,
+    d: usize,
+}
+
+#[pymethods]
+impl PyAdaptiveSimulator {
+    #[new]
+    #[pyo3(signature = (target, p0, t_end, rtol, atol, first_step = None, max_step = None, record_every = 1, record_positions = true, control_tol = None, ordering = "auto"))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        target: PyRef<'_, PyFormation>,
+        p0: PyReadonlyArray2<'_, f64>,
+        t_end: f64,
+        rtol: f64,
+        atol: f64,
+        first_step: Option<f64>,
+        max_step: Option<f64>,
+        record_every: usize,
+        record_positions: bool,
+        control_tol: Option<f64>,
+        ordering: &str,
+    ) -> PyResult<Self> {
+        let ordering = parse_ordering(ordering)?;
+        let f = &target.inner;
+        let p = configuration(f, &p0, "p0 (initial configuration)")?;
+        let options = AdaptiveOptions {
+            t_end,
+            rtol,
+            atol,
+            first_step,
+            max_step,
+            record_every,
+            record_positions,
+            control_tol,
+        };
+        let inner = py.detach(|| AdaptiveSimulator::with_ordering(f, p, options, ordering))?;
+        Ok(PyAdaptiveSimulator {
+            inner,
+            n: f.n(),
+            d: f.d(),
+        })
+    }
+
+    /// Integrates up to `max_steps` accepted steps or `max_seconds` of wall time, without the
+    /// GIL. Returns True when the run is finished.
+    #[pyo3(signature = (max_steps, max_seconds = None))]
+    fn advance(&mut self, py: Python<'_>, max_steps: usize, max_seconds: Option<f64>) -> PyResult<bool> {
+        let budget = match max_seconds {
+            None => None,
+            Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
+            Some(s) => {
+                return Err(FormationError::new_err(format!(
+                    "max_seconds must be finite and > 0; got {s}"
+                )))
+            }
+        };
+        let inner = &mut self.inner;
+        Ok(py.detach(move || inner.advance(max_steps, budget)))
+    }
+
+    fn record_current(&mut self, py: Python<'_>) {
+        let inner = &mut self.inner;
+        py.detach(move || inner.record_current());
+    }
+
+    #[getter]
+    fn step(&self) -> usize {
+        self.inner.step()
+    }
+    #[getter]
+    fn time(&self) -> f64 {
+        self.inner.time()
+    }
+    #[getter]
+    fn t_end(&self) -> f64 {
+        self.inner.options().t_end
+    }
+    #[getter]
+    fn finished(&self) -> bool {
+        self.inner.finished()
+    }
+    #[getter]
+    fn stop_reason(&self) -> Option<&'static str> {
+        self.inner.stop_reason().map(|s| s.as_str())
+    }
+    fn step_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        stats_to_py(py, &self.inner)
+    }
+    fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        matrix_to_py(py, self.inner.state().to_vec(), self.n, self.d)
+    }
+    fn records<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        records_to_py(py, self.inner.records(), self.n, self.d)
     }
 }
 
@@ -265,6 +418,9 @@ fn final_formation_py<'py>(
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySimulator>()?;
+    m.add_class::<PyAdaptiveSimulator>()?;
+    m.add("DP5_HALF_DISK_RADIUS", DP5_HALF_DISK_RADIUS)?;
+    m.add("MIN_RTOL", MIN_RTOL)?;
     m.add_function(wrap_pyfunction!(laplacian_bounds, m)?)?;
     m.add_function(wrap_pyfunction!(choose_rk4_step, m)?)?;
     m.add_function(wrap_pyfunction!(apply_bearing_laplacian, m)?)?;
