@@ -122,17 +122,31 @@ def _setup_integrate(impl, n, d, kind):
 
 
 def _run_integrate(impl, s):
-    """Integrate to t_end = 2 with relative accuracy ~1e-6 (each method's own control)."""
+    """Integrate to t_end = 2 with rtol = 1e-6 and the same atol for both adaptive methods.
+
+    bearingrs runs its adaptive Dormand-Prince 5(4) (simulate(method="rk45")), the method of
+    solve_ivp's RK45, with the same error test, so the step counts are comparable; the timing
+    includes building the operator (agent reordering, bounds), which the peers do untimed (their
+    CSR matrix is built in the setup)."""
     x0 = s["p0"].reshape(-1)
+    atol = 1e-9 * np.abs(x0).max()
     if impl == "bearingrs":
-        t, traj = _timed(lambda: br.simulate(s["f"], s["p0"], t_end=s["t_end"], rtol=1e-6, record_positions=False))
-        return t, {"steps": int(traj.steps[-1])}
+        # The same run as br.simulate(f, p0, t_end, method="rk45", rtol=1e-6, atol=atol,
+        # record_positions=False), split to report the operator build (setup_s) separately.
+        p0 = np.ascontiguousarray(s["p0"])
+        t_setup, sim = _timed(lambda: br._core.AdaptiveSimulator(
+            s["f"]._core, p0, s["t_end"], 1e-6, atol, None, None, 2**62, False, None, "auto"))
+        t_run, _ = _timed(lambda: sim.advance(2**62))
+        assert sim.stop_reason == "t_end", sim.stop_reason
+        info = sim.step_info()
+        return t_setup + t_run, {"steps": info["accepted_steps"], "rejected": info["rejected_steps"],
+                                 "evaluations": info["evaluations"], "setup_s": t_setup, "integration_s": t_run}
     if impl == "solve_ivp":
         from scipy.integrate import solve_ivp
 
         lap = s["L"]
-        t, sol = _timed(lambda: solve_ivp(lambda _t, x: -(lap @ x), (0.0, s["t_end"]), x0, method="RK45", rtol=1e-6, atol=1e-9 * np.abs(x0).max()))
-        return t, {"steps": int(sol.t.size)}
+        t, sol = _timed(lambda: solve_ivp(lambda _t, x: -(lap @ x), (0.0, s["t_end"]), x0, method="RK45", rtol=1e-6, atol=atol))
+        return t, {"steps": int(sol.t.size - 1), "evaluations": int(sol.nfev)}
     from scipy.sparse.linalg import expm_multiply
 
     t, _ = _timed(lambda: expm_multiply(-s["t_end"] * s["L"], x0))

@@ -537,7 +537,7 @@ def test_rk4_with_reordering_matches_the_unpermuted_run_and_the_numpy_reference(
 
     L = sp.csr_array(f.bearing_laplacian())
     runs = {o: simulate(f, p0, 0.3, 0.02, record_every=5, ordering=o) for o in ("auto", "hilbert", "rcm", "identity")}
-    assert runs["auto"].info["ordering"] in ("hilbert", "rcm")
+    assert runs["auto"].info["ordering"] == "rcm"
     base = runs["identity"]
     # The numpy reference integrator (classic k1..k4 RK4), with the sparse L_B.
     x = p0.ravel().copy()
