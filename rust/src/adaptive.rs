@@ -394,7 +394,6 @@ impl AdaptiveSimulator {
     /// One attempted step of size h from (t, x): fills k_2..k_7 and y[0] = x_new.
     /// Returns (weighted RMS error norm, ||L_B x_new||^2, ||err||_2^2).
     fn attempt(&mut self, h: f64) -> (f64, f64, f64) {
-        let d = self.op.d();
         let op = &self.op;
         let x = &self.x[..];
         let (rtol, atol) = (self.options.rtol, self.options.atol);
@@ -412,6 +411,8 @@ impl AdaptiveSimulator {
                     (0..q).filter(|&j| DP_A[q + 1][j] != 0.0).map(|j| (j, h * DP_A[q + 1][j])).collect();
                 let own = h * DP_A[q + 1][q];
                 let epilogue = |i: usize, acc: &[f64], ko: &mut [f64], yo: &mut [f64]| {
+                    // d from acc's length: a constant once inlined into the fixed-size kernel.
+                    let d = acc.len();
                     for a in 0..d {
                         let idx = i * d + a;
                         let kv = -acc[a];
@@ -436,6 +437,7 @@ impl AdaptiveSimulator {
                 let e7 = h * (DP_B[6] - DP_B_HAT[6]);
                 let y_new = src;
                 let sums = op.sweep(&Plain(y_new), kq, &mut [], |i, acc, ko, _| {
+                    let d = acc.len();
                     let (mut w, mut c, mut u) = (0.0, 0.0, 0.0);
                     for a in 0..d {
                         let idx = i * d + a;

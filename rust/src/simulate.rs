@@ -91,6 +91,19 @@ impl AgentIndex for usize {
     }
 }
 
+/// A raw output pointer shared by threads that write provably disjoint ranges.
+struct SharedOut<T>(*mut T);
+// SAFETY: only used for disjoint writes (see `BearingOperator::fill`).
+unsafe impl<T: Send> Send for SharedOut<T> {}
+unsafe impl<T: Send> Sync for SharedOut<T> {}
+impl<T> SharedOut<T> {
+    /// # Safety
+    /// `pos` must be inside the buffer and written by one thread only.
+    unsafe fn at(&self, pos: usize) -> *mut T {
+        unsafe { self.0.add(pos) }
+    }
+}
+
 /// Out-edges of internal agent k are `offsets[k]..offsets[k + 1]` in `heads` (and in the
 /// operator's `bearings`).
 #[derive(Debug, Clone)]
@@ -401,6 +414,35 @@ impl BearingOperator {
     ) -> Adjacency<I> {
         let (n, d) = (f.n(), f.d());
         let mut heads = vec![I::from_usize(0); offsets[n]];
+        assert_eq!(bearings.len(), d * offsets[n]);
+        if !rank.is_empty() {
+            // Renumbered: read the formation in its own order (sequential) and scatter each
+            // agent's block to its internal place (one random write per agent instead of a
+            // random read per array).
+            let heads_out = SharedOut(heads.as_mut_ptr());
+            let bearings_out = SharedOut(bearings.as_mut_ptr());
+            (0..n).into_par_iter().with_min_len(1024).for_each_init(Vec::new, |scratch: &mut Vec<(usize, usize)>, i| {
+                let k = rank[i];
+                scratch.clear();
+                scratch.extend(f.out_edges(i).iter().map(|&e| (rank[f.edges()[e][1]], e)));
+                scratch.sort_unstable();
+                assert_eq!(offsets[k] + scratch.len(), offsets[k + 1]);
+                for (slot, &(head, e)) in scratch.iter().enumerate() {
+                    let pos = offsets[k] + slot;
+                    // SAFETY: rank is a permutation, so the ranges offsets[k]..offsets[k + 1]
+                    // written by different i are disjoint, and they lie inside both buffers
+                    // (offsets[n] = heads.len(), bearings.len() = d * heads.len(); asserted above).
+                    unsafe {
+                        *heads_out.at(pos) = I::from_usize(head);
+                        std::ptr::copy_nonoverlapping(f.bearing(e).as_ptr(), bearings_out.at(pos * d), d);
+                    }
+                }
+            });
+            return Adjacency {
+                offsets: offsets.iter().map(|&o| I::from_usize(o)).collect(),
+                heads,
+            };
+        }
         let mut pieces = Vec::with_capacity(n.div_ceil(BLOCK));
         let (mut rest_h, mut rest_b) = (&mut heads[..], &mut bearings[..]);
         for first in (0..n).step_by(BLOCK) {
@@ -699,8 +741,9 @@ impl BearingOperator {
 
     /// out = x - c L_B y (one Horner stage), internal order. Returns ||L_B y||_2^2.
     pub fn stage(&self, x: &[f64], y: &[f64], c: f64, out: &mut [f64]) -> f64 {
-        let d = self.d;
         self.sweep(&Plain(y), out, &mut [], |i, acc, o, _| {
+            // d from acc's length: a compile-time constant once inlined into the fixed-size kernel.
+            let d = acc.len();
             let xi = &x[i * d..(i + 1) * d];
             let mut sq = 0.0;
             for a in 0..d {
