@@ -321,7 +321,8 @@ impl PyAdaptiveSimulator {
 #[pyfunction]
 fn laplacian_bounds<'py>(py: Python<'py>, target: PyRef<'_, PyFormation>) -> PyResult<Bound<'py, PyDict>> {
     let f = &target.inner;
-    let b = py.detach(|| BearingOperator::new(f).bounds());
+    // One-off uses keep the user's numbering: a renumbering would cost more than it saves.
+    let b = py.detach(|| BearingOperator::with_ordering(f, AgentOrdering::Identity).bounds());
     bounds_to_py(py, &b)
 }
 
@@ -336,7 +337,7 @@ fn choose_rk4_step<'py>(
     rtol: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let f = &target.inner;
-    let c = py.detach(|| choose_step(&BearingOperator::new(f), t_end, dt, rtol))?;
+    let c = py.detach(|| choose_step(&BearingOperator::with_ordering(f, AgentOrdering::Identity), t_end, dt, rtol))?;
     step_to_py(py, &c)
 }
 
@@ -351,7 +352,7 @@ fn apply_bearing_laplacian<'py>(
     let xs = configuration(f, &x, "x")?;
     f.check_configuration(xs, "x")?;
     let out = py.detach(|| {
-        let op = BearingOperator::new(f);
+        let op = BearingOperator::with_ordering(f, AgentOrdering::Identity);
         let mut out = vec![0.0; xs.len()];
         op.apply(xs, &mut out);
         out
