@@ -12,7 +12,8 @@
 //! - For a linear system RK4 is the degree-4 Taylor polynomial R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24
 //!   of exp(z) at z = -h L_B. It is applied in Horner form with two work vectors:
 //!   y = x - (h/4) L x; y = x - (h/3) L y; y = x - (h/2) L y; x <- x - h L y
-//!   (four passes over the edge data per step, the minimum for a degree-4 polynomial).
+//!   (one pass over the edge data per stage, four per step; fusing stages across passes would
+//!   need temporal blocking, not done).
 //! - Step size ([`choose_step`]): stability from the largest left half-disk inside RK4's stability
 //!   region ([`RK4_HALF_DISK_RADIUS`], checked in the tests by a max-modulus argument) and a
 //!   block-Gershgorin bound on the spectral radius of L_B; accuracy from the remainder of the
