@@ -402,55 +402,78 @@ impl AdaptiveSimulator {
             // Stage q (0-based) computes k_q = -L_B y_q; stages 1..5 also form y_{q+1}.
             let (done, rest) = self.k.split_at_mut(q);
             let kq = &mut rest[0];
-            let done: Vec<&[f64]> = done.iter().map(|v| &v[..]).collect();
             // y_q lives in ya for even q, yb for odd q >= 3 (y_1 is formed on the fly).
             let (src, dst): (&[f64], &mut [f64]) = if q % 2 == 0 { (&ya[..], &mut yb[..]) } else { (&yb[..], &mut ya[..]) };
+            // The earlier stages with a nonzero coefficient, as fixed-size arrays (no heap, no
+            // double indirection in the per-agent loop).
+            let mut ks: [&[f64]; 6] = [&[]; 6];
+            let mut cs = [0.0f64; 6];
+            let mut count = 0;
+            let coefficient = |j: usize| if q < 6 { DP_A[q + 1][j] } else { DP_B[j] - DP_B_HAT[j] };
+            for j in 0..q {
+                if coefficient(j) != 0.0 {
+                    ks[count] = &done[j][..];
+                    cs[count] = h * coefficient(j);
+                    count += 1;
+                }
+            }
+            let (ks, cs) = (&ks[..count], &cs[..count]);
             if q < 6 {
-                // Nonzero a_{q+1, j} for j < q, then the coefficient of the fresh k_q.
-                let coefs: Vec<(usize, f64)> =
-                    (0..q).filter(|&j| DP_A[q + 1][j] != 0.0).map(|j| (j, h * DP_A[q + 1][j])).collect();
                 let own = h * DP_A[q + 1][q];
                 let epilogue = |i: usize, acc: &[f64], ko: &mut [f64], yo: &mut [f64]| {
                     // d from acc's length: a constant once inlined into the fixed-size kernel.
                     let d = acc.len();
+                    let base = i * d;
+                    let xi = &x[base..base + d];
                     for a in 0..d {
-                        let idx = i * d + a;
-                        let kv = -acc[a];
-                        ko[a] = kv;
-                        let mut s = x[idx] + own * kv;
-                        for &(j, c) in &coefs {
-                            s += c * done[j][idx];
+                        ko[a] = -acc[a];
+                        yo[a] = xi[a] - own * acc[a];
+                    }
+                    for (k, &c) in ks.iter().zip(cs) {
+                        let kj = &k[base..base + d];
+                        for a in 0..d {
+                            yo[a] += c * kj[a];
                         }
-                        yo[a] = s;
                     }
                     [0.0; 3]
                 };
                 if q == 1 {
-                    op.sweep(&Axpy { x, c: h * DP_A[1][0], k: done[0] }, kq, dst, epilogue);
+                    op.sweep(&Axpy { x, c: h * DP_A[1][0], k: &done[0] }, kq, dst, epilogue);
                 } else {
                     op.sweep(&Plain(src), kq, dst, epilogue);
                 }
             } else {
                 // Last stage: k_7 = f(x_new) (FSAL) and the error estimate.
-                let e: Vec<(usize, f64)> =
-                    (0..6).filter(|&j| DP_B[j] != DP_B_HAT[j]).map(|j| (j, h * (DP_B[j] - DP_B_HAT[j]))).collect();
                 let e7 = h * (DP_B[6] - DP_B_HAT[6]);
                 let y_new = src;
                 let sums = op.sweep(&Plain(y_new), kq, &mut [], |i, acc, ko, _| {
                     let d = acc.len();
+                    let base = i * d;
+                    let (xi, yi) = (&x[base..base + d], &y_new[base..base + d]);
+                    let (mut small, mut large);
+                    let err: &mut [f64] = if d <= 16 {
+                        small = [0.0f64; 16];
+                        &mut small[..d]
+                    } else {
+                        large = vec![0.0f64; d];
+                        &mut large
+                    };
+                    for a in 0..d {
+                        ko[a] = -acc[a];
+                        err[a] = -e7 * acc[a];
+                    }
+                    for (k, &c) in ks.iter().zip(cs) {
+                        let kj = &k[base..base + d];
+                        for a in 0..d {
+                            err[a] += c * kj[a];
+                        }
+                    }
                     let (mut w, mut c, mut u) = (0.0, 0.0, 0.0);
                     for a in 0..d {
-                        let idx = i * d + a;
-                        let kv = -acc[a];
-                        ko[a] = kv;
-                        let mut err = e7 * kv;
-                        for &(j, cj) in &e {
-                            err += cj * done[j][idx];
-                        }
-                        let sc = atol + rtol * x[idx].abs().max(y_new[idx].abs());
-                        w += (err / sc) * (err / sc);
-                        c += kv * kv;
-                        u += err * err;
+                        let inv = 1.0 / (atol + rtol * xi[a].abs().max(yi[a].abs()));
+                        w += (err[a] * inv) * (err[a] * inv);
+                        c += acc[a] * acc[a];
+                        u += err[a] * err[a];
                     }
                     [w, c, u]
                 });
