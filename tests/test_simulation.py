@@ -593,3 +593,24 @@ def test_rk45_unstable_formation_raises_with_the_records_kept():
     traj = info.value.trajectory
     assert traj.stop_reason in ("diverged", "step_size_underflow") and traj.t[-1] < 1e5
     assert np.all(np.isfinite(traj.t))
+
+
+def test_cli_rk45_matches_the_exact_solution_and_rejects_rk4_options(tmp_path, target_file, capsys):
+    from bearingrs.cli import CliError
+
+    p0 = tmp_path / "p0.npy"
+    np.save(p0, P0)
+    out = tmp_path / "rk45"
+    argv = [str(target_file), "--p0", str(p0), "--t-end", "3", "--method", "rk45", "--rtol", "1e-8",
+            "--out", str(out), "--no-progress", "--no-plots"]
+    assert _run_cli(argv) == 0
+    text = capsys.readouterr().out
+    assert "adaptive RK45 steps" in text and "an estimate, not a bound" in text
+    traj = Trajectory.load(out / "trajectory.npz")
+    lb = br.examples.paper("fig5a").bearing_laplacian().toarray()
+    exact = (scipy.linalg.expm(-3.0 * lb) @ P0.reshape(-1)).reshape(P0.shape)
+    np.testing.assert_allclose(traj.positions[-1], exact, rtol=0, atol=1e-6 * np.abs(P0).max())
+    with pytest.raises(CliError, match="--dt is for --method rk4"):
+        _run_cli([str(target_file), "--method", "rk45", "--dt", "0.1", "--out", str(tmp_path / "o")])
+    with pytest.raises(CliError, match="--atol is for --method rk45"):
+        _run_cli([str(target_file), "--atol", "1e-9", "--out", str(tmp_path / "o")])

@@ -12,7 +12,8 @@ DENSE_ENTRY_LIMIT: int
 class FormationError(ValueError): ...
 class NumericalError(ArithmeticError): ...
 
-_Csr = tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64], tuple[int, int]]
+_Index = npt.NDArray[np.int32] | npt.NDArray[np.int64]
+_Csr = tuple[_Index, _Index, npt.NDArray[np.float64], tuple[int, int]]
 
 class CoreFormation:
     def __init__(
@@ -46,6 +47,8 @@ def generic_rigidity(n: int, edges: npt.NDArray[np.int64], d: int) -> dict[str, 
 def random_rank_mod_p(n: int, edges: npt.NDArray[np.int64], d: int, seed: int, bound: int) -> dict[str, Any]: ...
 
 RK4_HALF_DISK_RADIUS: float
+DP5_HALF_DISK_RADIUS: float
+MIN_RTOL: float
 DEFAULT_SIM_RTOL: float
 DEFAULT_SEMISIMPLE_TOL: float
 DEFAULT_REAL_PART_RTOL: float
@@ -61,12 +64,39 @@ class Simulator:
         record_every: int = 1,
         record_positions: bool = True,
         control_tol: float | None = None,
+        ordering: str = "auto",
     ) -> None: ...
     def advance(self, max_steps: int, max_seconds: float | None = None) -> bool: ...
     def record_current(self) -> None: ...
     step: int
     total_steps: int
     time: float
+    finished: bool
+    stop_reason: str | None
+    def step_info(self) -> dict[str, Any]: ...
+    def state(self) -> npt.NDArray[np.float64]: ...
+    def records(self) -> dict[str, Any]: ...
+
+class AdaptiveSimulator:
+    def __init__(
+        self,
+        target: CoreFormation,
+        p0: npt.NDArray[np.float64],
+        t_end: float,
+        rtol: float,
+        atol: float,
+        first_step: float | None = None,
+        max_step: float | None = None,
+        record_every: int = 1,
+        record_positions: bool = True,
+        control_tol: float | None = None,
+        ordering: str = "auto",
+    ) -> None: ...
+    def advance(self, max_steps: int, max_seconds: float | None = None) -> bool: ...
+    def record_current(self) -> None: ...
+    step: int
+    time: float
+    t_end: float
     finished: bool
     stop_reason: str | None
     def step_info(self) -> dict[str, Any]: ...

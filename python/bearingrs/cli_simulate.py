@@ -87,7 +87,12 @@ def add_simulate_parser(subparsers):
     s.add_argument("--t-end", type=float, default=DEFAULT_T_END, help=f"final time (default {DEFAULT_T_END:g})")
     s.add_argument("--dt", type=float, default=None,
                    help="fixed RK4 step (default: chosen for stability and --rtol); too large a step is refused")
-    s.add_argument("--rtol", type=float, default=1e-6, help="relative accuracy for the automatic step (default 1e-6)")
+    s.add_argument("--method", choices=("rk4", "rk45"), default="rk4",
+                   help="rk4: fixed step with an a-priori error bound (default); rk45: adaptive "
+                        "Dormand-Prince 5(4), far fewer steps, error estimated (not bounded)")
+    s.add_argument("--rtol", type=float, default=1e-6, help="relative accuracy (default 1e-6)")
+    s.add_argument("--atol", type=float, default=None,
+                   help="rk45 only: absolute tolerance (default rtol x the largest |coordinate| of p0)")
     s.add_argument("--control-tol", type=float, default=None, help="stop once ||L_B p|| <= this")
     s.add_argument("--record-every", type=int, default=None,
                    help=f"record every k-th step (default: about {TARGET_RECORDS} records)")
@@ -112,11 +117,20 @@ def run_simulate(args) -> int:
             f"initial configuration has shape {p0.shape}, but the target formation has n = {target.n} agents in "
             f"R^{target.d}: expected ({target.n}, {target.d})"
         )
-    try:
-        step = _core.choose_rk4_step(target._core, float(args.t_end), args.dt, float(args.rtol))
-    except FormationError as exc:
-        raise _cli_error(str(exc)) from None
-    record_every = args.record_every or max(1, step["steps"] // TARGET_RECORDS)
+    if args.method == "rk45":
+        if args.dt is not None:
+            raise _cli_error("--dt is for --method rk4; rk45 chooses its own steps (use --rtol / --atol)")
+        record_every = args.record_every or 1
+        method_options = {"method": "rk45", "atol": args.atol}
+    else:
+        if args.atol is not None:
+            raise _cli_error("--atol is for --method rk45; rk4's accuracy is set by --rtol or --dt")
+        try:
+            step = _core.choose_rk4_step(target._core, float(args.t_end), args.dt, float(args.rtol))
+        except FormationError as exc:
+            raise _cli_error(str(exc)) from None
+        record_every = args.record_every or max(1, step["steps"] // TARGET_RECORDS)
+        method_options = {}
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -125,7 +139,7 @@ def run_simulate(args) -> int:
     status = 0
     try:
         traj = simulate(target, p0, args.t_end, args.dt, rtol=args.rtol, record_every=record_every,
-                        control_tol=args.control_tol, progress=not args.no_progress)
+                        control_tol=args.control_tol, progress=not args.no_progress, **method_options)
     except SimulationInterrupted as exc:
         traj, status = exc.trajectory, 130
         print(f"interrupted at t = {traj.t[-1]:.6g}; writing the trajectory so far", file=sys.stderr)
@@ -138,8 +152,11 @@ def run_simulate(args) -> int:
     written = [path]
     if not args.no_plots:
         written += write_run_plots(traj, out)
-    print(f"dt = {traj.dt:.6e} ({int(traj.steps[-1])} steps, stop: {traj.stop_reason}; "
-          f"largest stable dt {traj.max_stable_dt:.4e}; a-priori relative error bound {traj.error_bound:.1e})")
+    if traj.method == "rk45":
+        print(traj.summary())
+    else:
+        print(f"dt = {traj.dt:.6e} ({int(traj.steps[-1])} steps, stop: {traj.stop_reason}; "
+              f"largest stable dt {traj.max_stable_dt:.4e}; a-priori relative error bound {traj.error_bound:.1e})")
     print(f"final control norm ||L_B p|| = {traj.final_control_norm:.6e}")
     print(f"final bearing error sum ||P_g*(p_i - p_j)|| = {traj.final_bearing_error:.6e}")
     for p in written:
