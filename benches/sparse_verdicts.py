@@ -112,6 +112,7 @@ def main() -> None:
     ap.add_argument("--families", default="knn4,lattice")
     ap.add_argument("--d", type=int, default=3)
     ap.add_argument("--scipy-cap", type=int, default=500, help="largest k handed to eigsh")
+    ap.add_argument("--scipy-max-n", type=int, default=200_000, help="no scipy runs above this many agents (time)")
     ap.add_argument("--ordering", default="auto", choices=["auto", "nested_dissection", "amd"])
     ap.add_argument("--out", type=Path, default=None, help="write results.md / results.json here")
     args = ap.parse_args()
@@ -137,13 +138,17 @@ def main() -> None:
             out = []
             k_r = a.rigidity.nullity + 4
             rank_r = rank_l = t_r = t_l = None
-            if k_r <= args.scipy_cap:
+            if f.n > args.scipy_max_n:
+                out.append(f"scipy skipped (n > --scipy-max-n {args.scipy_max_n})")
+            elif k_r <= args.scipy_cap:
                 rank_r, t_r = timed(lambda: scipy_rigidity(f, a.rigidity.nullity, rtol))
                 out.append(f"scipy rank R_B {rank_r}")
             else:
                 out.append(f"scipy R_B skipped (k = {k_r})")
             k_l = 2 * a.laplacian.nullity + 8
-            if k_l <= args.scipy_cap:
+            if f.n > args.scipy_max_n:
+                pass
+            elif k_l <= args.scipy_cap:
                 rank_l, t_l = timed(lambda: scipy_persistence(f, a.laplacian.nullity, rtol))
                 out.append(f"scipy rank L_B {rank_l}")
             else:
