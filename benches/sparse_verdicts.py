@@ -170,6 +170,8 @@ def main() -> None:
                 "peak_rss_mb": rss1, "rss_before_mb": rss0,
             }
             rows.append(row)
+            if args.out is not None:
+                write_results(rows, args.out)  # after every case: a long run keeps what it measured
             print(
                 f"{family:>8} {f.n:>7} {t_ours:>7.2f} {fmt(t_eig):>7} {fmt(t_r):>9} {fmt(t_l):>9}  "
                 f"rigid {a.infinitesimally_rigid}, persistent {a.persistent}, ambiguous {a.ambiguous}; "
@@ -181,8 +183,6 @@ def main() -> None:
                 + "; " + " | ".join(a.orderings),
                 flush=True,
             )
-    if args.out is not None:
-        write_results(rows, args.out)
 
 
 def write_results(rows: list[dict], out: Path) -> None:
@@ -210,7 +210,6 @@ def write_results(rows: list[dict], out: Path) -> None:
             f"({r['max_backward_error_ratio']:.2f}) | {r['peak_rss_mb']:.0f} | {'; '.join(r['orderings'])} |"
         )
     (out / "results.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {out / 'results.md'}")
 
 
 if __name__ == "__main__":

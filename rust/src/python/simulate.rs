@@ -74,6 +74,15 @@ fn step_to_py<'py>(py: Python<'py>, c: &StepChoice) -> PyResult<Bound<'py, PyDic
     Ok(out)
 }
 
+/// `max_seconds` of an `advance` call as a Duration (None: no limit); must be finite and > 0.
+fn wall_time_budget(max_seconds: Option<f64>) -> PyResult<Option<Duration>> {
+    match max_seconds {
+        None => Ok(None),
+        Some(s) if s.is_finite() && s > 0.0 => Ok(Some(Duration::from_secs_f64(s))),
+        Some(s) => Err(FormationError::new_err(format!("max_seconds must be finite and > 0; got {s}"))),
+    }
+}
+
 /// A resumable RK4 run of pdot = -L_B p (see `bearingrs.simulate` for the public API).
 #[pyclass(name = "Simulator", module = "bearingrs._core")]
 pub struct PySimulator {
@@ -122,15 +131,7 @@ impl PySimulator {
     /// Returns True when the run is finished.
     #[pyo3(signature = (max_steps, max_seconds = None))]
     fn advance(&mut self, py: Python<'_>, max_steps: usize, max_seconds: Option<f64>) -> PyResult<bool> {
-        let budget = match max_seconds {
-            None => None,
-            Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
-            Some(s) => {
-                return Err(FormationError::new_err(format!(
-                    "max_seconds must be finite and > 0; got {s}"
-                )))
-            }
-        };
+        let budget = wall_time_budget(max_seconds)?;
         let inner = &mut self.inner;
         Ok(py.detach(move || inner.advance(max_steps, budget)))
     }
@@ -268,15 +269,7 @@ impl PyAdaptiveSimulator {
     /// GIL. Returns True when the run is finished.
     #[pyo3(signature = (max_steps, max_seconds = None))]
     fn advance(&mut self, py: Python<'_>, max_steps: usize, max_seconds: Option<f64>) -> PyResult<bool> {
-        let budget = match max_seconds {
-            None => None,
-            Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
-            Some(s) => {
-                return Err(FormationError::new_err(format!(
-                    "max_seconds must be finite and > 0; got {s}"
-                )))
-            }
-        };
+        let budget = wall_time_budget(max_seconds)?;
         let inner = &mut self.inner;
         Ok(py.detach(move || inner.advance(max_steps, budget)))
     }
