@@ -218,7 +218,14 @@ impl InertiaCounter {
         if group_of.len() != n || group_of.iter().any(|&g| g >= groups) {
             return Err(BearingError::invalid("every unknown needs a group index below the number of groups"));
         }
-        let mut best: Option<InertiaCounter> = None;
+        // Members of each group (in index order) and the matrix with dense diagonal blocks: the
+        // same for every candidate order, only the symbolic analysis differs.
+        let mut members: Vec<Vec<usize>> = vec![Vec::new(); groups];
+        for (i, &g) in group_of.iter().enumerate() {
+            members[g].push(i);
+        }
+        let padded = Self::with_dense_group_blocks(&matrix, &members)?;
+        let mut best: Option<(SymbolicCholesky<usize>, &'static str, f64)> = None;
         for &(name, order) in candidates {
             let g_fwd = match order {
                 Some(order) => {
@@ -232,13 +239,20 @@ impl InertiaCounter {
                 }
                 None => Self::quotient_amd(&matrix, group_of, groups)?,
             };
-            let mut candidate = Self::grouped_with_order(matrix.clone(), group_of, groups, &g_fwd)?;
-            candidate.ordering = name;
-            if best.as_ref().is_none_or(|b| candidate.flops < b.flops) {
-                best = Some(candidate);
+            let fwd: Vec<usize> = g_fwd.iter().flat_map(|&g| members[g].iter().copied()).collect();
+            let mut inv = vec![0usize; n];
+            for (pos, &i) in fwd.iter().enumerate() {
+                inv[i] = pos;
+            }
+            let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
+            let symbolic = Self::symbolic_with(&padded, SymmetricOrdering::Custom(perm))?;
+            let flops = factorization_flops(&symbolic);
+            if best.as_ref().is_none_or(|b| flops < b.2) {
+                best = Some((symbolic, name, flops));
             }
         }
-        best.ok_or_else(|| BearingError::invalid("no ordering candidates given"))
+        let (symbolic, ordering, flops) = best.ok_or_else(|| BearingError::invalid("no ordering candidates given"))?;
+        Ok(InertiaCounter { matrix: padded, symbolic, ordering, flops })
     }
 
     /// Name of the ordering in use and the multiply-adds of one factorization.
@@ -279,37 +293,24 @@ impl InertiaCounter {
         Ok(g_fwd)
     }
 
-    fn grouped_with_order(matrix: SymmetricLower, group_of: &[usize], groups: usize, g_fwd: &[usize]) -> Result<Self> {
+    /// `matrix` with explicit zeros for every pair of unknowns inside a group (dense diagonal
+    /// blocks, so each group's columns form one supernode).
+    fn with_dense_group_blocks(matrix: &SymmetricLower, members: &[Vec<usize>]) -> Result<SymmetricLower> {
         let n = matrix.dim;
-        // Members of each group, in index order.
-        let mut members: Vec<Vec<usize>> = vec![Vec::new(); groups];
-        for (i, &g) in group_of.iter().enumerate() {
-            members[g].push(i);
-        }
-        let fwd: Vec<usize> = g_fwd.iter().flat_map(|&g| members[g].iter().copied()).collect();
-        let mut inv = vec![0usize; n];
-        for (pos, &i) in fwd.iter().enumerate() {
-            inv[i] = pos;
-        }
-        // Dense diagonal blocks: add explicit zeros for every pair inside a group.
         let mut entries: Vec<(usize, usize, f64)> = Vec::with_capacity(matrix.vals.len());
         for c in 0..n {
             for t in matrix.col_ptr[c]..matrix.col_ptr[c + 1] {
                 entries.push((matrix.row_idx[t], c, matrix.vals[t]));
             }
         }
-        for m in &members {
+        for m in members {
             for (a, &i) in m.iter().enumerate() {
                 for &j in &m[a + 1..] {
                     entries.push((i.max(j), i.min(j), 0.0));
                 }
             }
         }
-        let matrix = SymmetricLower::from_lower_entries(n, entries)?;
-        let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
-        let symbolic = Self::symbolic_with(&matrix, SymmetricOrdering::Custom(perm))?;
-        let flops = factorization_flops(&symbolic);
-        Ok(InertiaCounter { matrix, symbolic, ordering: "AMD (groups)", flops })
+        SymmetricLower::from_lower_entries(n, entries)
     }
 
     fn symbolic_with(matrix: &SymmetricLower, ordering: SymmetricOrdering<'_, usize>) -> Result<SymbolicCholesky<usize>> {

@@ -286,11 +286,6 @@ fn order_leaf(ids: &mut [usize], graph: &AgentGraph, ws: &mut Workspace, order: 
     }
 }
 
-/// `order` expanded to unknowns: agent a owns unknowns `a * per_agent .. (a + 1) * per_agent`.
-pub fn expand_to_unknowns(order: &[usize], per_agent: usize) -> Vec<usize> {
-    order.iter().flat_map(|&a| a * per_agent..(a + 1) * per_agent).collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -437,6 +432,5 @@ mod tests {
         assert_eq!(g.neighbours(0), &[1]);
         assert_eq!(g.neighbours(1), &[0, 2]);
         assert_eq!(g.neighbours(2), &[1]);
-        assert_eq!(expand_to_unknowns(&[2, 0], 2), vec![4, 5, 0, 1]);
     }
 }
