@@ -13,7 +13,15 @@ numpy implementation used as a test oracle.
 from . import exact, examples, explore, generic, plot, reference, sparse, stability
 from .exact import ExactCertificate
 from .stability import StabilityReport
-from ._core import AMBIGUITY_FACTOR, DEFAULT_RTOL, FormationError, NumericalError
+from ._core import (
+    AMBIGUITY_FACTOR,
+    DEFAULT_RTOL,
+    BearingrsError,
+    FormationError,
+    NumericalError,
+    ParameterError,
+    ResourceLimitError,
+)
 from .analysis import AmbiguousRankWarning, Analysis, RankDecision
 from .formation import Formation
 from .generic import generic_rigidity, is_generically_rigid, random_rank_mod_p, rigid_components
@@ -33,6 +41,9 @@ __all__ = [
     "DEFAULT_RTOL",
     "AmbiguousRankWarning",
     "Analysis",
+    "BearingrsError",
+    "ParameterError",
+    "ResourceLimitError",
     "Formation",
     "FormationError",
     "NumericalError",

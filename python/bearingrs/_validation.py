@@ -6,7 +6,7 @@ import numbers
 
 import numpy as np
 
-from ._core import FormationError
+from ._core import FormationError, ParameterError
 
 
 def as_positions(positions, what: str = "positions") -> np.ndarray:
@@ -57,5 +57,5 @@ def as_rtol(rtol) -> float | None:
         return None
     value = float(rtol)
     if not (0.0 < value < 1.0):
-        raise FormationError(f"rtol must be in (0, 1), got {rtol!r}")
+        raise ParameterError(f"rtol must be in (0, 1), got {rtol!r}")
     return value

@@ -21,23 +21,48 @@ use crate::rank::{RankDecision, AMBIGUITY_FACTOR, DEFAULT_RTOL};
 use faer::Mat;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyArithmeticError, PyValueError};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use rayon::prelude::*;
 
 create_exception!(
     _core,
-    FormationError,
+    BearingrsError,
     PyValueError,
+    "Base of every error bearingrs raises for a request it cannot carry out (a ValueError)."
+);
+create_exception!(
+    _core,
+    FormationError,
+    BearingrsError,
     "Invalid formation input (positions, edges or a configuration); the message names the agent or edge."
 );
-create_exception!(_core, NumericalError, PyArithmeticError, "A decomposition failed to converge.");
+create_exception!(
+    _core,
+    ParameterError,
+    BearingrsError,
+    "An invalid option that is not about the formation (tolerance, step, seed, ordering, budget)."
+);
+create_exception!(
+    _core,
+    ResourceLimitError,
+    BearingrsError,
+    "A valid request that would exceed memory or a documented size limit; the message names the size."
+);
+create_exception!(
+    _core,
+    NumericalError,
+    BearingrsError,
+    "A decomposition failed to converge or produced non-finite values."
+);
 
 impl From<BearingError> for PyErr {
     fn from(e: BearingError) -> PyErr {
         match e {
             BearingError::InvalidInput(m) => FormationError::new_err(m),
+            BearingError::InvalidParameter(m) => ParameterError::new_err(m),
+            BearingError::TooLarge(m) => ResourceLimitError::new_err(m),
             BearingError::Numerical(m) => NumericalError::new_err(m),
         }
     }
@@ -267,7 +292,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFormation>()?;
     m.add_function(wrap_pyfunction!(stream_triad_bandwidth, m)?)?;
     stability::register(m)?;
+    m.add("BearingrsError", m.py().get_type::<BearingrsError>())?;
     m.add("FormationError", m.py().get_type::<FormationError>())?;
+    m.add("ParameterError", m.py().get_type::<ParameterError>())?;
+    m.add("ResourceLimitError", m.py().get_type::<ResourceLimitError>())?;
     m.add("NumericalError", m.py().get_type::<NumericalError>())?;
     m.add("DEFAULT_RTOL", DEFAULT_RTOL)?;
     m.add("AMBIGUITY_FACTOR", AMBIGUITY_FACTOR)?;
