@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import _core
+
 
 class AmbiguousRankWarning(UserWarning):
     """A numerical rank decision had a singular value close to the cut: the verdict may flip
@@ -26,48 +28,11 @@ class _MatrixRankDecision:
         return self.shape[1] - self.rank
 
 
-@dataclass(frozen=True)
-class RankDecision(_MatrixRankDecision):
-    """Numerical rank of a matrix from its singular values, with the evidence.
-
-    `rank` counts singular values > `tolerance` = `rtol` * sigma_max. `smallest_kept` and
-    `largest_dropped` are the singular values on either side of the cut and `gap` their ratio.
-    `ambiguous` is True when some singular value lies within a factor `AMBIGUITY_FACTOR` (100) of
-    the cut, i.e. when the rank would change for a tolerance within two orders of magnitude.
-    """
-
-    singular_values: np.ndarray
-    shape: tuple[int, int]
-    rank: int
-    rtol: float
-    tolerance: float
-    smallest_kept: float | None
-    largest_dropped: float | None
-    gap: float
-    ambiguous: bool
-
-    def describe(self) -> str:
-        kept = "-" if self.smallest_kept is None else f"{self.smallest_kept:.3e}"
-        dropped = "-" if self.largest_dropped is None else f"{self.largest_dropped:.3e}"
-        flag = "  AMBIGUOUS" if self.ambiguous else ""
-        return (
-            f"rank {self.rank} of {self.shape[0]}x{self.shape[1]}: smallest kept sigma {kept}, "
-            f"largest dropped {dropped}, cut {self.tolerance:.3e} (rtol {self.rtol:g}), "
-            f"gap {self.gap:.3g}{flag}"
-        )
-
-    def to_dict(self) -> dict:
-        return {
-            "rank": self.rank,
-            "shape": list(self.shape),
-            "rtol": self.rtol,
-            "tolerance": self.tolerance,
-            "smallest_kept": self.smallest_kept,
-            "largest_dropped": self.largest_dropped,
-            "gap": None if not np.isfinite(self.gap) else self.gap,
-            "ambiguous": self.ambiguous,
-            "singular_values": self.singular_values.tolist(),
-        }
+#: Numerical rank of a matrix from its singular values, with the evidence (a frozen Rust type):
+#: `rank` counts singular values > `tolerance` = `rtol` * sigma_max; `smallest_kept`,
+#: `largest_dropped` and `gap` describe the cut; `ambiguous` flags a singular value within a
+#: factor `AMBIGUITY_FACTOR` (100) of it; `describe()` and `to_dict()` as before.
+RankDecision = _core.RankDecision
 
 
 @dataclass(frozen=True)
@@ -117,8 +82,8 @@ class Analysis:
             n=n,
             d=d,
             m=m,
-            rigidity=RankDecision._from_core(raw["rigidity"]),
-            laplacian=RankDecision._from_core(raw["laplacian"]),
+            rigidity=raw["rigidity"],
+            laplacian=raw["laplacian"],
             rigidity_null_space=raw["rigidity_null_space"],
             laplacian_null_space=raw["laplacian_null_space"],
             trivial_motions=raw["trivial_motions"],

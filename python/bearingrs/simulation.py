@@ -589,8 +589,6 @@ def final_formation(
     >>> bool(np.allclose(pred.positions, traj.final_positions, atol=1e-8))
     True
     """
-    from .analysis import RankDecision
-
     core = _core_of(target)
     p = as_positions(p0, "p0")
     rank_rtol = _core.DEFAULT_RTOL if rtol is None else _finite_float(rtol, "rtol")
@@ -602,7 +600,7 @@ def final_formation(
         positions=r["positions"],
         failed_condition=None if failure is None else failure["condition"],
         reason=None if failure is None else failure["message"],
-        laplacian=RankDecision._from_core(r["laplacian"]),
+        laplacian=r["laplacian"],
         semisimplicity=r["semisimplicity"],
         semisimple_tol=r["semisimple_tol"],
         nonzero_eigenvalues=eig,

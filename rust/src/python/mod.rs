@@ -7,9 +7,12 @@
 //! - every error is a `BearingError`, turned into a Python exception by `From` below.
 
 mod generic;
+mod rank;
 mod sparse;
 mod simulate;
 mod stability;
+
+pub(crate) use rank::rank_decision_to_py;
 
 use crate::analysis::{analyze_dense, Analysis};
 use crate::assembly::{
@@ -17,7 +20,7 @@ use crate::assembly::{
 };
 use crate::error::BearingError;
 use crate::formation::Formation;
-use crate::rank::{RankDecision, AMBIGUITY_FACTOR, DEFAULT_RTOL};
+use crate::rank::{AMBIGUITY_FACTOR, DEFAULT_RTOL};
 use faer::Mat;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::create_exception;
@@ -158,20 +161,6 @@ fn fill_numpy_csr<'py, I: CsrIndex + numpy::Element>(
     Ok((indptr.into_any(), indices.into_any(), data, (rows, cols)))
 }
 
-pub(crate) fn rank_decision_to_py<'py>(py: Python<'py>, r: &RankDecision) -> PyResult<Bound<'py, PyDict>> {
-    let out = PyDict::new(py);
-    out.set_item("singular_values", r.singular_values.clone().into_pyarray(py))?;
-    out.set_item("shape", (r.rows, r.cols))?;
-    out.set_item("rank", r.rank)?;
-    out.set_item("rtol", r.rtol)?;
-    out.set_item("tolerance", r.tolerance)?;
-    out.set_item("smallest_kept", r.smallest_kept)?;
-    out.set_item("largest_dropped", r.largest_dropped)?;
-    out.set_item("gap", r.gap)?;
-    out.set_item("ambiguous", r.ambiguous)?;
-    Ok(out)
-}
-
 fn analysis_to_py<'py>(py: Python<'py>, a: &Analysis) -> PyResult<Bound<'py, PyDict>> {
     let out = PyDict::new(py);
     out.set_item("rigidity", rank_decision_to_py(py, &a.rigidity)?)?;
@@ -292,6 +281,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFormation>()?;
     m.add_function(wrap_pyfunction!(stream_triad_bandwidth, m)?)?;
     stability::register(m)?;
+    rank::register(m)?;
     m.add("BearingrsError", m.py().get_type::<BearingrsError>())?;
     m.add("FormationError", m.py().get_type::<FormationError>())?;
     m.add("ParameterError", m.py().get_type::<ParameterError>())?;
