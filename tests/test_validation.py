@@ -77,7 +77,7 @@ def test_positions_are_read_only():
 
 @pytest.mark.parametrize("rtol", [0.0, -1.0, 1.0, float("nan")])
 def test_bad_rtol(rtol):
-    with pytest.raises(br.FormationError, match="rtol"):
+    with pytest.raises(br.ParameterError, match="rtol"):
         br.Formation(SQUARE, CYCLE).analyze(rtol=rtol)
 
 
@@ -87,9 +87,9 @@ def test_bad_configurations():
         f.bearing_error(np.zeros((3, 2)))
     with pytest.raises(br.FormationError, match="non-finite"):
         f.bearing_error([[np.nan, 0]] + SQUARE[1:])
-    with pytest.raises(br.FormationError, match="rtol"):
+    with pytest.raises(br.ParameterError, match="rtol"):
         f.is_bearing_equivalent(SQUARE, rtol=2.0)
-    with pytest.raises(br.FormationError, match="collinear_tol"):
+    with pytest.raises(br.ParameterError, match="collinear_tol"):
         f.satisfies_proposition_1(collinear_tol=-1.0)
 
 

@@ -10,7 +10,7 @@ numpy implementation used as a test oracle.
 (True, True)
 """
 
-from . import exact, examples, explore, generic, plot, reference, sparse, stability
+from . import _core, exact, examples, explore, generic, plot, reference, sparse, stability
 from .exact import ExactCertificate
 from .stability import StabilityReport
 from ._core import (
@@ -71,4 +71,4 @@ __all__ = [
     "rigid_components",
     "reference",
 ]
-__version__ = "0.1.0"
+__version__: str = _core.__version__  # one place: Cargo.toml

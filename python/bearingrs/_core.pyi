@@ -5,6 +5,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+__version__: str
 DEFAULT_RTOL: float
 AMBIGUITY_FACTOR: float
 DENSE_ENTRY_LIMIT: int

@@ -9,7 +9,8 @@ import sys
 import warnings
 from pathlib import Path
 
-from . import examples
+from . import __version__, examples
+from ._core import BearingrsError
 from .analysis import AmbiguousRankWarning
 from .cli_simulate import add_paper_out_argument, add_simulate_parser
 from .explore import add_explore_parser
@@ -193,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="bearingrs",
         description="Bearing rigidity and persistence of multi-agent formations (Zhao & Zelazo, CDC 2015).",
     )
+    parser.add_argument("--version", action="version", version=f"bearingrs {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("paper", help="analyse the paper's example formations (the default demo)")
     p.add_argument("--json", action="store_true", help="machine-readable output")
@@ -223,6 +225,6 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except (CliError, FormationError) as exc:
+    except (CliError, BearingrsError) as exc:
         print(f"bearingrs: error: {exc}", file=sys.stderr)
         return 2

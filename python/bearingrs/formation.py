@@ -15,6 +15,7 @@ from ._validation import as_edges, as_positions, as_rtol
 from .analysis import Analysis
 
 FormationError = _core.FormationError
+ParameterError = _core.ParameterError
 
 
 def _exact_rows(positions):
@@ -37,6 +38,11 @@ def _exact_rows(positions):
 def _csr(parts) -> sp.csr_array:
     indptr, indices, data, shape = parts
     return sp.csr_array((data, indices, indptr), shape=shape)
+
+
+def _rebuild_formation(positions, edges, undirected: bool) -> "Formation":
+    """Unpickling entry point of `Formation.__reduce__`."""
+    return Formation.undirected(positions, edges) if undirected else Formation(positions, edges)
 
 
 class Formation:
@@ -124,6 +130,15 @@ class Formation:
         kind = "undirected" if self._undirected else "directed"
         return f"Formation(n={self.n}, d={self.d}, m={self.m}, {kind})"
 
+    def __reduce__(self):
+        # Pickle / copy.deepcopy (multiprocessing, joblib): rebuild from the validated data. The
+        # exact coordinates are kept when the formation was built from Fractions; undirected
+        # formations store each pair as (i, j), (j, i), so every other edge is the listed pair.
+        positions = self._rational_positions if self._rational_positions is not None else self._positions.copy()
+        if self._undirected:
+            return (_rebuild_formation, (positions, self._edges[::2].copy(), True))
+        return (_rebuild_formation, (positions, self._edges.copy(), False))
+
     def edge_vectors(self) -> np.ndarray:
         """e_ij = p_j - p_i per edge, (m, d)."""
         return self._core.edge_vectors()
@@ -197,7 +212,7 @@ class Formation:
         q = as_positions(p_other, "p_other")
         errors = self.edge_bearing_errors(q)
         if not (0.0 < rtol < 1.0):
-            raise FormationError(f"rtol must be in (0, 1), got {rtol!r}")
+            raise ParameterError(f"rtol must be in (0, 1), got {rtol!r}")
         e = q[self.edges[:, 1]] - q[self.edges[:, 0]]
         scale = float(np.max(np.linalg.norm(e, axis=1))) if len(e) else 0.0
         return bool(np.all(errors <= rtol * scale))

@@ -265,7 +265,7 @@ impl PyFormation {
     }
     fn proposition_1_violations(&self, collinear_tol: f64) -> PyResult<Option<Vec<usize>>> {
         if !(collinear_tol.is_finite() && collinear_tol >= 0.0) {
-            return Err(FormationError::new_err(format!("collinear_tol must be finite and >= 0; got {collinear_tol}")));
+            return Err(ParameterError::new_err(format!("collinear_tol must be finite and >= 0; got {collinear_tol}")));
         }
         Ok(self.inner.proposition_1_violations(collinear_tol))
     }
@@ -297,6 +297,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("ParameterError", m.py().get_type::<ParameterError>())?;
     m.add("ResourceLimitError", m.py().get_type::<ResourceLimitError>())?;
     m.add("NumericalError", m.py().get_type::<NumericalError>())?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("DEFAULT_RTOL", DEFAULT_RTOL)?;
     m.add("AMBIGUITY_FACTOR", AMBIGUITY_FACTOR)?;
     m.add("DENSE_ENTRY_LIMIT", crate::analysis::DENSE_ENTRY_LIMIT)?;
