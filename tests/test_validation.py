@@ -131,3 +131,22 @@ def test_too_large_for_the_dense_path_is_a_clear_error():
     assert f.bearing_laplacian().shape == (2 * n, 2 * n)  # the sparse matrices are fine
     with pytest.raises(br.FormationError, match="dense path's limit"):
         f.analyze(method="dense")
+
+
+def test_networkx_round_trips_keep_kind_order_and_orientation():
+    nx = pytest.importorskip("networkx")
+    undirected = br.Formation.undirected([[0, 0], [2, 0], [1, 2], [3, 3]], [(2, 0), (1, 2), (0, 1), (3, 1)])
+    g = undirected.to_networkx()
+    assert type(g) is nx.Graph and g.number_of_edges() == 4
+    back = br.Formation.from_networkx(g)
+    assert back.is_undirected
+    np.testing.assert_array_equal(back.edges, undirected.edges)
+    directed = br.Formation([[0, 0], [2, 0], [1, 2]], [(2, 0), (0, 1), (1, 2), (0, 2)])
+    np.testing.assert_array_equal(br.Formation.from_networkx(directed.to_networkx()).edges, directed.edges)
+    cycle = nx.cycle_graph(["a", "b", "c", "d"])
+    f = br.Formation.from_networkx(cycle, pos=nx.circular_layout(cycle))   # the nx.draw convention
+    assert f.n == 4 and f.m == 8 and f.is_undirected
+    with pytest.raises(br.FormationError, match="no position for node 'd'"):
+        br.Formation.from_networkx(cycle, pos={"a": (0, 0), "b": (1, 0), "c": (0, 1)})
+    with pytest.raises(br.FormationError, match="mapping"):
+        br.Formation.from_networkx(cycle, pos=3)

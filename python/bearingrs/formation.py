@@ -365,33 +365,75 @@ class Formation:
 
     # --- networkx ---------------------------------------------------------------------------
     @classmethod
-    def from_networkx(cls, graph, pos: str = "pos") -> "Formation":
-        """Build from a networkx graph whose nodes carry positions in attribute `pos`. Nodes are
-        numbered in `graph.nodes` order. A `DiGraph` gives a directed formation, a `Graph` an
-        undirected one.
+    def from_networkx(cls, graph, pos="pos") -> Formation:
+        """Build from a networkx graph. `pos` is either the name of a node attribute holding each
+        node's position, or a mapping node -> position (what `nx.circular_layout(G)` and the
+        other layouts return, the `nx.draw` convention). Nodes are numbered in `graph.nodes`
+        order. A `DiGraph` gives a directed formation, a `Graph` an undirected one. Edges are
+        taken in the order of their "index" attribute when every edge has one (as
+        `to_networkx` writes), so edge-indexed results line up after a round trip; otherwise in
+        `graph.edges` order.
 
         >>> import networkx as nx, bearingrs as br
         >>> G = nx.DiGraph([(0, 1), (1, 2)]); nx.set_node_attributes(G, {0: (0, 0), 1: (1, 0), 2: (0, 1)}, "pos")
         >>> br.Formation.from_networkx(G).m
         2
+        >>> C = nx.cycle_graph(4)
+        >>> br.Formation.from_networkx(C, pos=nx.circular_layout(C)).m      # 4 pairs, both ways
+        8
         """
         nodes = list(graph.nodes)
         index = {v: k for k, v in enumerate(nodes)}
-        missing = [v for v in nodes if pos not in graph.nodes[v]]
-        if missing:
-            raise FormationError(f"node {missing[0]!r} has no {pos!r} attribute")
-        positions = [graph.nodes[v][pos] for v in nodes]
-        edges = [(index[u], index[v]) for u, v in graph.edges()]
+        if isinstance(pos, str):
+            missing = [v for v in nodes if pos not in graph.nodes[v]]
+            if missing:
+                raise FormationError(f"node {missing[0]!r} has no {pos!r} attribute")
+            positions = [graph.nodes[v][pos] for v in nodes]
+        else:
+            try:
+                missing = [v for v in nodes if v not in pos]
+            except TypeError:
+                raise FormationError(
+                    f"pos must be a node attribute name or a mapping node -> position, got {type(pos).__name__}"
+                ) from None
+            if missing:
+                raise FormationError(f"pos has no position for node {missing[0]!r}")
+            positions = [pos[v] for v in nodes]
+        edge_data = list(graph.edges(data=True))
+        if edge_data and all("index" in data for _, _, data in edge_data):
+            edge_data.sort(key=lambda e: e[2]["index"])
+        # An undirected edge has no orientation in networkx; `to_networkx` records the listed one
+        # as "tail" so that the pair comes back as it was listed.
+        edges = [(index[v], index[u]) if data.get("tail", u) == v != u else (index[u], index[v]) for u, v, data in edge_data]
         if graph.is_directed():
             return cls(positions, edges)
         return cls.undirected(positions, edges)
 
     def to_networkx(self):
-        """A `networkx.DiGraph` on nodes 0..n-1 with node attribute "pos" (a numpy array)."""
+        """A networkx graph on nodes 0..n-1 with node attribute "pos" (a numpy array): a
+        `Graph` for an undirected formation (one edge per pair), else a `DiGraph`. Each edge
+        carries its row in `edges` as attribute "index" (for undirected ones: the row of the pair's
+        listed direction, whose first agent is attribute "tail"), which `from_networkx` uses to
+        restore the edge order and orientation.
+
+        >>> import bearingrs as br
+        >>> g = br.Formation.undirected([[0, 0], [1, 0], [0, 1]], [(0, 1), (1, 2), (2, 0)])
+        >>> G = g.to_networkx(); type(G).__name__, G.number_of_edges()
+        ('Graph', 3)
+        >>> back = br.Formation.from_networkx(G)
+        >>> back.is_undirected, bool((back.edges == g.edges).all())
+        (True, True)
+        """
         import networkx as nx
 
-        graph = nx.DiGraph()
+        graph = nx.Graph() if self._undirected else nx.DiGraph()
         for i in range(self.n):
             graph.add_node(i, pos=self.positions[i].copy())
-        graph.add_edges_from(map(tuple, self.edges.tolist()))
+        step = 2 if self._undirected else 1  # undirected pairs are stored as (i, j), (j, i)
+        for k in range(0, self.m, step):
+            i, j = self.edges[k]
+            if self._undirected:
+                graph.add_edge(int(i), int(j), index=k, tail=int(i))
+            else:
+                graph.add_edge(int(i), int(j), index=k)
         return graph
