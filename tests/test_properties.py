@@ -46,9 +46,14 @@ def test_ranks_and_verdicts_match_reference(case):
     assume(not a.ambiguous)
     e = directed_edges(edges, undirected)
     assert a.rigidity_rank == ref.numerical_rank(ref.rigidity_matrix(p, e))
-    assert a.laplacian_rank == ref.numerical_rank(ref.bearing_laplacian(p, e))
     assert a.infinitesimally_rigid == ref.is_infinitesimally_rigid(p, e)
-    assert a.persistent == ref.is_persistent(p, e)
+    if undirected:
+        # L_B symmetric PSD with Null(L_B) = Null(R_B): rank L_B = rank R_B by theory (its own
+        # singular values are squares of R~'s and may fall below the cut).
+        assert a.persistent and a.laplacian_rank == a.rigidity_rank
+    else:
+        assert a.laplacian_rank == ref.numerical_rank(ref.bearing_laplacian(p, e))
+        assert a.persistent == ref.is_persistent(p, e)
     np.testing.assert_allclose(a.rigidity.singular_values, ref.singular_values(ref.rigidity_matrix(p, e))[: len(a.rigidity.singular_values)], rtol=1e-9, atol=1e-12 * a.rigidity.singular_values.max(initial=1.0))
 
 

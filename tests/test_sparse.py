@@ -23,6 +23,9 @@ from workloads import lattice  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::bearingrs.AmbiguousRankWarning")
 
+#: A cut the counts resolve directly (the window [1e-7, 1e-5] sigma_max).
+RESOLVABLE = {"rtol": 1e-6, "window": 10.0}
+
 
 def knn(n, d, k, seed):
     rng = np.random.default_rng(seed)
@@ -33,10 +36,9 @@ def knn(n, d, k, seed):
 
 
 def svd_of_counted_matrices(f):
-    """Singular values of R~ = diag(|e|) R_B (truncated to its (d - 1) m x dn rank structure)
-    and of L_B, descending."""
-    rt = np.repeat(f.edge_lengths(), f.d)[:, None] * f.rigidity_matrix().toarray()
-    s_r = np.linalg.svd(rt, compute_uv=False)[: min((f.d - 1) * f.m, f.d * f.n)]
+    """Singular values of R_B (truncated to its (d - 1) m x dn rank structure) and of L_B,
+    descending: the matrices both paths decide."""
+    s_r = np.linalg.svd(f.rigidity_matrix().toarray(), compute_uv=False)[: min((f.d - 1) * f.m, f.d * f.n)]
     s_l = np.linalg.svd(f.bearing_laplacian().toarray(), compute_uv=False)
     return s_r, s_l
 
@@ -45,24 +47,26 @@ def check_counts(f, a):
     """Window counts are exactly the numbers of SVD singular values below the shifts used."""
     s_r, s_l = svd_of_counted_matrices(f)
     for dec, s in [(a.rigidity, s_r), (a.laplacian, s_l)]:
-        if dec is None:
+        if dec is None or (a.undirected and dec is a.laplacian):
             continue
         if dec.sigma_max == 0.0:  # zero matrix: every singular value is 0, rank 0
             assert np.all(s == 0.0) and dec.rank == 0 and dec.below_lower == dec.below_upper == len(s)
             continue
         assert dec.certified, dec.describe()
-        assert max(dec.backward_error_ratios, default=0.0) <= CERTIFY_FRACTION
+        if dec.resolution is None:  # else the failed attempts below the resolution are listed too
+            assert max(dec.backward_error_ratios, default=0.0) <= CERTIFY_FRACTION
         assert dec.below_lower == int(np.sum(s < dec.lower_shift)), dec.describe()
         assert dec.below_upper == int(np.sum(s < dec.upper_shift)), dec.describe()
         if len(s):
             assert s[0] * (1 - 1e-3) < dec.sigma_max <= s[0] * (1 + 1e-12)
 
 
-def agree(f):
-    """Counts always exact; verdicts equal to the dense path's when neither is ambiguous."""
-    sparse = analyze_sparse(f)
+def agree(f, **options):
+    """Counts always exact; verdicts equal to the dense path's when neither is ambiguous
+    (default options: the default cut 1e-10; RESOLVABLE: cut 1e-6, window 10)."""
+    sparse = analyze_sparse(f, **options)
     check_counts(f, sparse)
-    dense = f.analyze()
+    dense = f.analyze(options.get("rtol"), method="dense")
     if dense.ambiguous or sparse.ambiguous:
         return None
     assert sparse.rigidity_rank == dense.rigidity_rank
@@ -74,7 +78,8 @@ def agree(f):
 
 @pytest.mark.parametrize("name", ["fig1a", "fig1b", "fig4a", "fig4b", "fig5a", "fig5b"])
 def test_paper_examples_match_dense(name):
-    assert agree(br.examples.paper(name)) is not None
+    assert agree(br.examples.paper(name), **RESOLVABLE) is not None
+    agree(br.examples.paper(name))
 
 
 def test_fig5a_rigidity_eigenvalue_against_numpy():
@@ -83,19 +88,20 @@ def test_fig5a_rigidity_eigenvalue_against_numpy():
     ev = np.linalg.eigvalsh(rt.T @ rt)
     a = analyze_sparse(f)
     assert a.rigidity_eigenvalue == pytest.approx(ev[3] / ev[-1], rel=1e-3)
-    assert a.rigidity_eigenvalues["lambda_max"] == pytest.approx(ev[-1], rel=1e-3)
+    assert a.rigidity_eigenvalues.lambda_max == pytest.approx(ev[-1], rel=1e-3)
 
 
 @pytest.mark.parametrize("n,d,k,seed", [(120, 3, 4, 2), (150, 3, 3, 1), (150, 2, 3, 5)])
 def test_knn_digraphs_counts_exact_and_verdicts_agree(n, d, k, seed):
     # Non-rigid and non-persistent formations with many extra null vectors of L_B.
+    agree(knn(n, d, k, seed), **RESOLVABLE)
     agree(knn(n, d, k, seed))
 
 
 def test_many_extra_null_vectors_counted():
     # 3-NN digraph in R^3: dozens of null vectors of L_B beyond those of R_B, counted exactly.
     f = knn(200, 3, 3, 2)
-    a = agree(f)
+    a = agree(f, **RESOLVABLE)
     assert a is not None
     assert a.laplacian.nullity - a.rigidity.nullity >= 20
     assert not a.infinitesimally_rigid and a.persistent is False
@@ -105,7 +111,7 @@ def test_lattice_is_rigid_with_eigenvalue():
     p, e = lattice(125, 3)
     f = br.Formation(p, e)
     a = agree(f)
-    assert a is not None and a.infinitesimally_rigid
+    assert a is not None and a.infinitesimally_rigid and a.rigidity.resolution is not None
     rt = np.repeat(f.edge_lengths(), 3)[:, None] * f.rigidity_matrix().toarray()
     ev = np.linalg.eigvalsh(rt.T @ rt)
     assert a.rigidity_eigenvalue == pytest.approx(ev[4] / ev[-1], rel=1e-3)
@@ -118,7 +124,7 @@ def test_near_the_size_threshold(seed):
     f = knn(400, 3, 4, seed)
     assert 0.5 * _core.DENSE_ENTRY_LIMIT < (f.d * f.m) * (f.d * f.n) <= _core.DENSE_ENTRY_LIMIT
     assert br.sparse.dense_path_fits(f) and not br.sparse.dense_path_fits(knn(600, 3, 4, seed))
-    sparse, dense = analyze_sparse(f), f.analyze()
+    sparse, dense = analyze_sparse(f, **RESOLVABLE), f.analyze(method="dense")
     lap, s = sparse.laplacian, dense.laplacian.singular_values
     assert lap.certified and sparse.rigidity.certified and not dense.ambiguous
     assert (lap.below_lower, lap.below_upper) == (np.sum(s < lap.lower_shift), np.sum(s < lap.upper_shift))
@@ -134,11 +140,11 @@ def test_near_the_size_threshold(seed):
 
 
 def test_near_cut_singular_value_is_ambiguous_with_both_counts():
-    # A triangle with one agent 2e-6 off the line of the others: a singular value of R~ inside
+    # A triangle with one agent 2e-6 off the line of the others: a singular value of R_B inside
     # the window [1e-7, 1e-5] sigma_max.
     f = br.Formation(np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 2e-6]]), np.array([[0, 1], [1, 2], [0, 2]]))
     with pytest.warns(br.AmbiguousRankWarning):
-        a = analyze_sparse(f)
+        a = analyze_sparse(f, **RESOLVABLE)
     check_counts(f, a)
     assert a.rigidity.ambiguous and a.ambiguous
     assert a.rigidity.below_upper == a.rigidity.below_lower + 1
@@ -152,14 +158,14 @@ def test_random_digraphs_counts_exact(seed, n, d, prob):
     p = rng.standard_normal((n, d))
     mask = rng.random((n, n)) < prob
     np.fill_diagonal(mask, False)
-    agree(br.Formation(p, np.argwhere(mask)))
+    agree(br.Formation(p, np.argwhere(mask)), **RESOLVABLE)
 
 
 def test_rigidity_only_and_result_fields():
     a = analyze_sparse(br.examples.paper("fig4a"), persistence=False, eigenvalue=False)
     assert a.laplacian is None and a.persistent is None and a.infinitesimally_rigid
     assert a.rigidity_eigenvalue is None
-    assert a.rigidity_null_space is None and a.laplacian_null_space is None
+    assert a.rigidity_null_space is None and a.laplacian_null_space is None and a.null_space_reason
     d = a.to_dict()
     assert d["rigidity_rank"] == 5 and d["rigidity"]["route"] == "gram"
     assert "sparse path" in a.summary()
@@ -170,9 +176,11 @@ def test_rigidity_only_and_result_fields():
 
 def test_rejects_bad_input():
     f = br.examples.paper("fig4a")
-    for kwargs in [{"rtol": SPARSE_MIN_RTOL / 10}, {"rtol": float("nan")}, {"rtol": 0.5}, {"window": 1.0}, {"window": 1e3}]:
-        with pytest.raises(ValueError):
+    for kwargs in [{"rtol": 0.0}, {"rtol": float("nan")}, {"rtol": 0.5}, {"window": 1.0}, {"window": 1e5}]:
+        with pytest.raises(br.ParameterError):
             analyze_sparse(f, **kwargs)
+    # Any rtol in (0, 1) is valid (one meaning on both paths), even below what the counts resolve.
+    assert analyze_sparse(f, rtol=SPARSE_MIN_RTOL / 1000).infinitesimally_rigid
     with pytest.raises(TypeError):
         analyze_sparse("not a formation")
 
@@ -183,9 +191,11 @@ def test_inertia_of_path_laplacian_closed_form():
     eig = 2 - 2 * np.cos(np.arange(1, n + 1) * np.pi / (n + 1))
     for shift in [1e-5, 0.3, 1.7, 3.2, 3.9999]:
         c = count_eigenvalues_below(a, shift)
-        assert c["negative"] == int(np.sum(eig < shift))
-        assert c["negative"] + c["positive"] == n and c["zero"] == 0
-        assert c["backward_error"] < 1e-12
+        assert isinstance(c, br.sparse.ShiftedInertia)
+        assert c.negative == int(np.sum(eig < shift))
+        assert c.negative + c.positive == n and c.zero == 0
+        assert c.backward_error < 1e-12
+        assert c.to_dict()["negative"] == c.negative
 
 
 def test_inertia_of_jordan_wielandt_counts_singular_values():
@@ -198,9 +208,9 @@ def test_inertia_of_jordan_wielandt_counts_singular_values():
         if np.min(np.abs(s - c)) < 1e-6:
             continue
         got = count_eigenvalues_below(j, c)
-        assert got["backward_error"] <= CERTIFY_FRACTION * c
+        assert got.backward_error <= CERTIFY_FRACTION * c
         # eig(J) < c: the 30 -sigma_i, the 10 structural zeros, and the sigma_i below c.
-        assert got["negative"] - 40 == int(np.sum(s < c))
+        assert got.negative - 40 == int(np.sum(s < c))
 
 
 @given(seed=st.integers(0, 10_000), n=st.integers(2, 40), shift=st.floats(-2.0, 2.0))
@@ -215,16 +225,16 @@ def test_inertia_matches_numpy_eigenvalues(seed, n, shift):
         c = count_eigenvalues_below(sp.csr_array(a), shift)
     except br.NumericalError:
         return  # an exactly zero pivot: reported, never a count
-    if c["backward_error"] <= CERTIFY_FRACTION * np.min(np.abs(ev - shift)):
-        assert c["negative"] == int(np.sum(ev < shift))
+    if c.backward_error <= CERTIFY_FRACTION * np.min(np.abs(ev - shift)):
+        assert c.negative == int(np.sum(ev < shift))
 
 
 def test_inertia_rejects_bad_input():
-    with pytest.raises(ValueError):
+    with pytest.raises(br.ParameterError):
         count_eigenvalues_below(sp.csr_array(np.array([[1.0, 2.0], [0.0, 1.0]])), 0.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(br.ParameterError):
         count_eigenvalues_below(sp.csr_array(np.ones((2, 3))), 0.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(br.ParameterError):
         count_eigenvalues_below(sp.eye(3), float("inf"))
 
 
@@ -233,9 +243,10 @@ def test_orderings_are_reported_and_do_not_change_verdicts():
     results = {o: analyze_sparse(f, ordering=o) for o in ("auto", "nested_dissection", "amd")}
     verdicts = {(a.rigidity_rank, a.laplacian_rank, a.infinitesimally_rigid, a.persistent) for a in results.values()}
     assert len(verdicts) == 1
-    assert results["amd"].orderings[0].startswith("M: AMD")
-    assert results["nested_dissection"].orderings[1].startswith("J(L_B): nested dissection")
-    assert all("multiply-adds" in o for o in results["auto"].orderings)
-    assert results["auto"].to_dict()["orderings"] == list(results["auto"].orderings)
-    with pytest.raises(ValueError, match="ordering"):
+    amd, nd = results["amd"].orderings, results["nested_dissection"].orderings
+    assert (amd[0].matrix, amd[0].ordering) == ("M", "AMD")
+    assert (nd[1].matrix, nd[1].ordering) == ("J(L_B)", "nested dissection")
+    assert all("multiply-adds" in str(o) and o.flops > 0 for o in results["auto"].orderings)
+    assert results["auto"].to_dict()["orderings"] == [str(o) for o in results["auto"].orderings]
+    with pytest.raises(br.ParameterError, match="ordering"):
         analyze_sparse(f, ordering="metis")

@@ -14,6 +14,7 @@ from ._core import BearingrsError
 from .analysis import AmbiguousRankWarning
 from .cli_simulate import add_paper_out_argument, add_simulate_parser
 from .explore import add_explore_parser
+from ._core import BearingrsError
 from .formation import Formation, FormationError
 
 
@@ -31,7 +32,7 @@ def paper_rows(rtol: float | None = None) -> list[dict]:
         f = examples.paper(name)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", AmbiguousRankWarning)
-            a = f.analyze(rtol)
+            a = f.analyze(rtol, stability=True)
         row = {"formation": name, "description": examples.describe(name)}
         row.update(a.to_dict())
         row["proposition_1"] = f.satisfies_proposition_1() if f.d == 2 else None
@@ -122,9 +123,12 @@ def load_formation_file(path: str) -> Formation:
 
 def _cmd_analyze(args) -> int:
     f = load_formation_file(args.file)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", AmbiguousRankWarning)
-        a = f.analyze(args.rtol, method=args.method, exact=args.exact)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", AmbiguousRankWarning)
+            a = f.analyze(args.rtol, method=args.method, exact=args.exact, stability=args.stability)
+    except BearingrsError as exc:  # a bad option or a request beyond a limit: one line, exit 2
+        raise CliError(f"{type(exc).__name__}: {exc}") from None
     prop1 = f.satisfies_proposition_1() if f.d == 2 else None
     if args.json:
         out = a.to_dict()
@@ -206,9 +210,10 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--json", action="store_true", help="machine-readable output")
     a.add_argument("--rtol", type=float, default=None, help="relative rank tolerance (default 1e-10)")
     a.add_argument("--method", choices=("auto", "dense", "sparse"), default="auto",
-                   help="dense SVD, sparse eigenvalue path, or auto by size (default)")
+                   help="dense SVD, sparse eigenvalue path, or auto by predicted cost (default)")
+    a.add_argument("--stability", action="store_true", help="also compute the spectrum of L_B (stability of pdot = -L_B p)")
     a.add_argument("--exact", action="store_true",
-                   help="certify rigidity, persistence and stability exactly (rational coordinates, dn <= 48)")
+                   help="certify rigidity and persistence exactly, with --stability also stability (rational coordinates, dn <= 48)")
     a.set_defaults(handler=_cmd_analyze)
     add_explore_parser(sub)
     add_simulate_parser(sub)

@@ -218,67 +218,77 @@ class Formation:
         return bool(np.all(errors <= rtol * scale))
 
     # --- analysis ---------------------------------------------------------------------------
-    def analyze(self, rtol: float | None = None, method: str = "auto", exact: bool = False):
-        """Ranks and null spaces of R_B and L_B with the verdicts of Theorem 2 (infinitesimal
-        bearing rigidity) and Definition 3 (bearing persistence).
+    def analyze(
+        self,
+        rtol: float | None = None,
+        method: str = "auto",
+        exact: bool = False,
+        *,
+        stability: bool = False,
+        window: float | None = None,
+        ordering: str = "auto",
+    ) -> Analysis:
+        """Ranks of R_B and L_B with the verdicts of Theorem 2 (infinitesimal bearing rigidity)
+        and Definition 3 (bearing persistence), as one `Analysis` whatever the path.
 
-        `method="dense"` uses SVDs of R_B and L_B (the reference path: singular values resolved to
-        rounding level, null-space bases returned). `"sparse"` uses `bearingrs.analyze_sparse`
-        (no dense matrices: singular values counted by the inertia of sparse factorizations; no
-        null-space bases; its `rtol` must be >= 1e-9 and defaults to 1e-6, see its documentation).
-        `"auto"` (default) takes the dense path whenever R_B and L_B fit the dense limit and the
-        sparse path above.
+        `rtol` (default `bearingrs.DEFAULT_RTOL` = 1e-10) sets the cut rtol * sigma_max on the
+        singular values of R_B and of L_B, on both paths. The result reports the evidence on both
+        sides of the cut (`rigidity`, `laplacian`) and warns (`AmbiguousRankWarning`,
+        `Analysis.ambiguous`, reason in `notes`) when a singular value is within a factor
+        `window` (default 100) of it, or when the path could not resolve the cut.
 
-        `rtol` (default `bearingrs.DEFAULT_RTOL` = 1e-10) sets the cut rtol * sigma_max; the result
-        reports the singular values on both sides of the cut and warns (`AmbiguousRankWarning`,
-        `Analysis.ambiguous`) when a singular value is within a factor 100 of it.
+        `method="dense"`: SVDs of R_B and L_B, each verified a posteriori (residuals of all
+        singular triplets; a failed check is redone by another decomposition or reported as
+        ambiguous), null-space bases returned. `"sparse"`: singular values counted by the inertia
+        of sparse factorizations (`bearingrs.sparse`; no null-space bases). `"auto"` (default):
+        the path predicted to be cheaper (dense SVD cost O((dn)^3) against the sparse
+        factorizations' flop counts from their symbolic analysis), dense whenever the sparse
+        counts cannot resolve `rtol` and the dense matrices fit `DENSE_ENTRY_LIMIT`.
+        `result.method` says which path ran. `ordering` is the sparse path's fill-reducing
+        ordering ("auto", "nested_dissection", "amd"). Bad options raise `ParameterError`.
 
-        The dense result also carries `stability` (`Formation.stability()`, when
-        dn <= `bearingrs.stability.EIGEN_MAX_DIM`). `exact=True` certifies rigidity, persistence
-        and stability over the rationals (`bearingrs.exact`; dn <= 48): the verdicts are then the
-        certified ones, `certified` is True, and a disagreement with the floating-point ranks is
-        noted.
+        Undirected formations (every edge's reverse present): L_B is symmetric PSD with
+        Null(L_B) = Null(R_B), so rank L_B = rank R_B and `persistent` is True by construction.
+
+        `stability=True` attaches `Formation.stability()` (eigenvalues of L_B: only when asked).
+        `exact=True` certifies the ranks over the rationals (`bearingrs.exact`, dn <= 48; the
+        characteristic polynomial only with stability=True): the verdicts are then the certified
+        ones, `certified` is True, and a disagreement with the floating-point ranks is noted.
 
         >>> import bearingrs as br
         >>> a = br.examples.paper("fig5a").analyze()
-        >>> a.rigidity_rank, a.laplacian_rank, a.infinitesimally_rigid, a.persistent
-        (5, 4, True, False)
+        >>> a.method, a.rigidity_rank, a.laplacian_rank, a.infinitesimally_rigid, a.persistent
+        ('dense', 5, 4, True, False)
+        >>> a.stability is None
+        True
         """
-        if method not in ("auto", "dense", "sparse"):
-            raise FormationError(f"method must be 'auto', 'dense' or 'sparse', got {method!r}")
-        from .sparse import analyze_sparse, dense_path_fits
+        import warnings
 
-        if method == "sparse" or (method == "auto" and not dense_path_fits(self)):
-            if exact:
-                raise FormationError("exact=True needs the dense path (dn <= 48); use method='dense'")
-            return analyze_sparse(self, rtol)
-        from .stability import EIGEN_MAX_DIM
+        from .analysis import AmbiguousRankWarning
 
-        raw = self._core.analyze(as_rtol(rtol))
-        result = Analysis._from_core(self.n, self.d, self.m, raw)
-        if not exact and self.n * self.d > EIGEN_MAX_DIM:
-            return result
-        report = self.stability(exact=exact)
-        if not exact:
-            return dataclasses.replace(result, stability=report)
-        cert = report.certificate
-        notes = list(result.notes)
-        if (cert.infinitesimally_rigid, cert.persistent) != (result.infinitesimally_rigid, result.persistent):
-            notes.append(
-                "the floating-point verdicts (rigid {}, persistent {}) differ from the certified ones".format(
-                    result.infinitesimally_rigid, result.persistent
-                )
+        result = self._core.analyze(rtol, method, window, ordering, True, False)
+        if exact:
+            from .exact import certify_formation
+
+            if stability:
+                report = self.stability(exact=True)
+                cert = report.certificate
+            else:
+                report = None
+                try:
+                    cert = certify_formation(self, stability=False)
+                except TypeError:  # the exact module without the `stability` keyword
+                    cert = certify_formation(self)
+            return result.with_reports(
+                stability=report,
+                exact=cert,
+                certified_verdicts=(bool(cert.infinitesimally_rigid), bool(cert.persistent)),
             )
-        return dataclasses.replace(
-            result,
-            infinitesimally_rigid=cert.infinitesimally_rigid,
-            persistent=cert.persistent,
-            ambiguous=False,
-            notes=tuple(notes),
-            stability=report,
-            exact=cert,
-            certified=True,
-        )
+        if result.ambiguous:
+            warnings.warn("; ".join(result.notes), AmbiguousRankWarning, stacklevel=2)
+        if stability:
+            return result.with_reports(stability=self.stability())
+        return result
 
     def stability(self, exact: bool = False, tol: float | None = None):
         """Spectrum and stability of pdot = -L_B p: eigenvalues, minimum real part, multiplicity and
@@ -297,12 +307,14 @@ class Formation:
         return stability(self, exact=exact, tol=tol)
 
     def is_infinitesimally_rigid(self, rtol: float | None = None) -> bool:
-        """rank R_B = dn - d - 1 (Theorem 2). See `analyze` for the evidence."""
+        """rank R_B = dn - d - 1 (Theorem 2), by `analyze(rtol)` (the cheaper path; warns when
+        ambiguous). See `analyze` for the evidence."""
         return self.analyze(rtol).infinitesimally_rigid
 
     def is_persistent(self, rtol: float | None = None) -> bool:
-        """Null(R_B) = Null(L_B) (Definition 3). See `analyze` for the evidence."""
-        return self.analyze(rtol).persistent
+        """Null(R_B) = Null(L_B) (Definition 3), by `analyze(rtol)`. See `analyze` for the
+        evidence."""
+        return bool(self.analyze(rtol).persistent)
 
     def proposition_1_violations(self, collinear_tol: float = 1e-9) -> list[int] | None:
         """Agents that violate Proposition 1's hypothesis (more than two outgoing edges, or two

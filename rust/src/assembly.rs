@@ -48,15 +48,22 @@ pub struct Csr<I: CsrIndex = usize> {
 }
 
 impl<I: CsrIndex> Csr<I> {
-    /// Row-major dense copy (for small matrices and tests).
-    pub fn to_dense(&self) -> Vec<f64> {
-        let mut out = vec![0.0; self.nrows * self.ncols];
+    /// The dense copy (duplicates summed): the one sparse-to-dense conversion of the crate
+    /// (`analysis::csr_to_dense` adds the dense path's size limit).
+    pub fn to_mat(&self) -> faer::Mat<f64> {
+        let mut m = faer::Mat::<f64>::zeros(self.nrows, self.ncols);
         for r in 0..self.nrows {
             for k in self.indptr[r].to_usize()..self.indptr[r + 1].to_usize() {
-                out[r * self.ncols + self.indices[k].to_usize()] += self.data[k];
+                m[(r, self.indices[k].to_usize())] += self.data[k];
             }
         }
-        out
+        m
+    }
+
+    /// Row-major entries of [`Csr::to_mat`] (for small matrices and tests).
+    pub fn to_dense(&self) -> Vec<f64> {
+        let m = self.to_mat();
+        (0..self.nrows).flat_map(|r| (0..self.ncols).map(move |c| (r, c))).map(|(r, c)| m[(r, c)]).collect()
     }
 
     /// y = A x.

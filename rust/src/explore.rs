@@ -253,10 +253,10 @@ fn run_sample(cfg: &ExploreConfig, sample: u64) -> Result<Outcome> {
     if (cfg.require_rigid || cfg.require_persistent) && analysis.ambiguous {
         return Ok(Outcome::Ambiguous);
     }
-    if (cfg.require_rigid && !analysis.infinitesimally_rigid) || (cfg.require_persistent && !analysis.persistent) {
+    if (cfg.require_rigid && !analysis.infinitesimally_rigid) || (cfg.require_persistent && analysis.persistent != Some(true)) {
         return Ok(Outcome::Rejected);
     }
-    let report = stability_with_rank(&f, cfg.eig_rtol, cfg.rank_rtol, Some(analysis.laplacian))?;
+    let report = stability_with_rank(&f, cfg.eig_rtol, cfg.rank_rtol, analysis.dense_laplacian().cloned())?;
     Ok(Outcome::Accepted(Case {
         n: cfg.n,
         d: cfg.d,

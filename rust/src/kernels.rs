@@ -27,6 +27,8 @@ fn projection_fixed<const D: usize>(e: &[f64], out: &mut [f64]) {
 #[inline(always)]
 pub fn projection_rows<const D: usize>(e: &[f64; D]) -> [[f64; D]; D] {
     let v = SVector::<f64, D>::from_column_slice(e);
+    // Scaled by the largest entry first: |e|^2 under- or overflows for coordinates ~1e+-200.
+    let v = v / v.amax();
     let g = v / v.norm();
     let p = SMatrix::<f64, D, D>::identity() - g * g.transpose();
     // P is symmetric, so nalgebra's column-major storage reads as rows too.

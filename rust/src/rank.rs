@@ -35,12 +35,18 @@ pub struct RankDecision {
     /// smallest_kept / largest_dropped (infinite when the dropped ones are exactly zero).
     pub gap: f64,
     pub ambiguous: bool,
+    /// A-posteriori bound on |sigma_i(A) - computed sigma_i| from the residuals of the computed
+    /// singular vectors (None when not verified, e.g. for decisions built from given values).
+    pub error_bound: Option<f64>,
+    /// How the rank was decided when it was not simply the count above the cut (e.g. "rank L_B
+    /// = rank R_B (undirected)"), or why the decision is ambiguous beyond the window rule.
+    pub note: Option<String>,
 }
 
 impl RankDecision {
     pub fn from_singular_values(singular_values: Vec<f64>, rows: usize, cols: usize, rtol: f64) -> Result<Self> {
         if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
-            return Err(BearingError::invalid(format!("rtol must be in (0, 1); got {rtol}")));
+            return Err(BearingError::parameter(format!("rtol must be in (0, 1); got {rtol}")));
         }
         if singular_values.iter().any(|s| !s.is_finite()) {
             return Err(BearingError::numerical("the SVD returned non-finite singular values"));
@@ -74,11 +80,46 @@ impl RankDecision {
             largest_dropped,
             gap,
             ambiguous,
+            error_bound: None,
+            note: None,
         })
+    }
+
+    /// The evidence of `singular_values` with the rank fixed by theory rather than by the cut
+    /// (e.g. rank L_B = rank R_B for undirected formations): the cut is placed below the
+    /// `rank`-th value; `ambiguous` is left to the caller.
+    pub fn with_rank(singular_values: Vec<f64>, rows: usize, cols: usize, rtol: f64, rank: usize, note: String) -> Result<Self> {
+        let mut d = Self::from_singular_values(singular_values, rows, cols, rtol)?;
+        let rank = rank.min(rows.min(cols));
+        d.rank = rank;
+        d.smallest_kept = rank.checked_sub(1).map(|k| d.singular_values[k]);
+        d.largest_dropped = match d.singular_values.get(rank) {
+            Some(&s) => Some(s),
+            None if cols > rank => Some(0.0),
+            None => None,
+        };
+        d.gap = match (d.smallest_kept, d.largest_dropped) {
+            (Some(k), Some(x)) if x > 0.0 => k / x,
+            _ => f64::INFINITY,
+        };
+        d.ambiguous = false;
+        d.note = Some(note);
+        Ok(d)
     }
 
     pub fn nullity(&self) -> usize {
         self.cols - self.rank
+    }
+
+    /// The decision for `factor` times the matrix (the SVD was made on a scaled copy): every
+    /// singular-value quantity multiplied by `factor`, same rank, gap and ambiguity.
+    pub fn rescaled(mut self, factor: f64) -> Self {
+        self.singular_values.iter_mut().for_each(|s| *s *= factor);
+        self.tolerance *= factor;
+        self.smallest_kept = self.smallest_kept.map(|s| s * factor);
+        self.largest_dropped = self.largest_dropped.map(|s| s * factor);
+        self.error_bound = self.error_bound.map(|s| s * factor);
+        self
     }
 }
 
@@ -129,6 +170,15 @@ pub struct InertiaDecision {
     pub backward_error_ratios: Vec<f64>,
     pub certified: bool,
     pub ambiguous: bool,
+    /// Singular values known to be zero to rounding without counting (exact null vectors such
+    /// as the trivial motions); used when the window's lower end cannot be resolved.
+    pub known_null: usize,
+    /// The smallest shift (singular-value units) whose count was certified, when the window's
+    /// lower end tolerance / window could not be: the counts cannot resolve singular values
+    /// below it. None when the window itself was resolved.
+    pub resolution: Option<f64>,
+    /// How the decision was reached when not from the two window counts, or why it is ambiguous.
+    pub note: Option<String>,
 }
 
 impl InertiaDecision {
@@ -145,10 +195,10 @@ impl InertiaDecision {
         certified: bool,
     ) -> Result<Self> {
         if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
-            return Err(BearingError::invalid(format!("rtol must be in (0, 1); got {rtol}")));
+            return Err(BearingError::parameter(format!("rtol must be in (0, 1); got {rtol}")));
         }
         if !(window.is_finite() && window > 1.0) {
-            return Err(BearingError::invalid(format!("window must be a finite factor > 1; got {window}")));
+            return Err(BearingError::parameter(format!("window must be a finite factor > 1; got {window}")));
         }
         let k = rows.min(cols);
         let (below_lower, below_upper) = below;
@@ -180,7 +230,21 @@ impl InertiaDecision {
             backward_error_ratios,
             certified,
             ambiguous: below_lower != below_upper || !certified,
+            known_null: 0,
+            resolution: None,
+            note: None,
         })
+    }
+
+    /// Multiplies every singular-value quantity by `factor` (the counts were made on a scaled
+    /// copy of the matrix; same relative cut, same counts).
+    pub fn rescaled(mut self, factor: f64) -> Self {
+        self.sigma_max *= factor;
+        self.tolerance *= factor;
+        self.lower_shift *= factor;
+        self.upper_shift *= factor;
+        self.resolution = self.resolution.map(|r| r * factor);
+        self
     }
 
     /// A zero matrix (sigma_max = 0): rank 0, nothing near a cut; the counts are all
@@ -195,21 +259,176 @@ impl InertiaDecision {
     }
 }
 
-/// Rank decision and an orthonormal basis (cols x nullity) of the right null space of `a`.
+/// Rank decision and an orthonormal basis (cols x nullity) of the right null space of `a`, from
+/// an SVD whose result is verified a posteriori ([`verified_svd`]).
 pub fn null_space(a: MatRef<'_, f64>, rtol: f64) -> Result<(RankDecision, Mat<f64>)> {
     let (rows, cols) = (a.nrows(), a.ncols());
     if rows == 0 || cols == 0 {
         let decision = RankDecision::from_singular_values(vec![], rows, cols, rtol)?;
         return Ok((decision, Mat::identity(cols, cols)));
     }
-    // A tall (or square) matrix's thin SVD already has the full V; a wide one needs the full SVD.
-    let svd = if rows >= cols { a.thin_svd() } else { a.svd() }
-        .map_err(|e| BearingError::numerical(format!("SVD did not converge: {e:?}")))?;
-    let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
-    let decision = RankDecision::from_singular_values(s, rows, cols, rtol)?;
-    let v = svd.V();
-    let basis = Mat::from_fn(cols, cols - decision.rank, |r, c| v[(r, decision.rank + c)]);
+    let svd = verified_svd(a)?;
+    let mut decision = RankDecision::from_singular_values(svd.singular_values, rows, cols, rtol)?;
+    decision.error_bound = Some(svd.error_bound);
+    // A singular value whose error interval reaches into the ambiguity window around the cut
+    // could lie on either side of it: the verdict is not trustworthy at this tolerance.
+    let (low, high) = (decision.tolerance / AMBIGUITY_FACTOR, decision.tolerance * AMBIGUITY_FACTOR);
+    let reaches = |s: f64| s - svd.error_bound < high && s + svd.error_bound > low;
+    if decision.tolerance > 0.0 && decision.singular_values.iter().any(|&s| reaches(s)) && !decision.ambiguous {
+        decision.ambiguous = true;
+        decision.note = Some(format!(
+            "the SVD's a-posteriori error bound {:.3e} reaches the ambiguity window [{low:.3e}, {high:.3e}] around the cut{}",
+            svd.error_bound,
+            svd.note.as_deref().map(|n| format!(" ({n})")).unwrap_or_default()
+        ));
+    } else if let Some(n) = svd.note {
+        decision.note = Some(n);
+    }
+    let basis = Mat::from_fn(cols, cols - decision.rank, |r, c| svd.v[(r, decision.rank + c)]);
     Ok((decision, basis))
+}
+
+/// Singular values (nonincreasing, min(rows, cols) of them) and the full right singular basis V,
+/// with an a-posteriori bound on the singular values' errors.
+pub struct VerifiedSvd {
+    pub singular_values: Vec<f64>,
+    pub v: Mat<f64>,
+    /// |sigma_i(A) - singular_values[i]| <= error_bound for every i (to first order in the
+    /// orthogonality defects): ||A V - U S||_F + sigma_max (||U^T U - I||_F + ||V^T V - I||_F).
+    pub error_bound: f64,
+    /// Which decomposition was kept when the first one failed its check.
+    pub note: Option<String>,
+}
+
+/// A singular value decomposition is accepted when its error bound is at most this many
+/// eps * sigma_max * sqrt(max(rows, cols)) (a backward-stable SVD has O(eps sigma_max)).
+const SVD_ACCEPT_FACTOR: f64 = 1e3;
+
+/// faer's SVD (full V), checked a posteriori: the residual A V - U S of *every* computed
+/// singular triplet and the orthogonality of U and V give a rigorous (first-order) bound on the
+/// errors of all singular values, so a wrong decomposition cannot pass unnoticed. faer 0.24
+/// returns wrong triplets for some matrices (e.g. R_B of 4 agents in R^150: a singular value
+/// reported as 5.7e-5 sigma_max whose true value is 1e-16, see tests); then the SVD is redone
+/// on A^T (V and U swap roles), and if that fails too, by the eigen-decomposition of the Gram
+/// matrix A^T A refined by one SVD of A V (its error bound is checked the same way); the
+/// decomposition with the smallest bound is kept.
+pub fn verified_svd(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
+    let (rows, cols) = (a.nrows(), a.ncols());
+    let acceptable = |smax: f64| SVD_ACCEPT_FACTOR * f64::EPSILON * smax * (rows.max(cols) as f64).sqrt();
+    let first = svd_of(a)?;
+    if first.error_bound <= acceptable(first.singular_values.first().copied().unwrap_or(0.0)) {
+        return Ok(first);
+    }
+    let mut candidates = vec![first];
+    if let Ok(t) = svd_of_transpose(a) {
+        let ok = t.error_bound <= acceptable(t.singular_values.first().copied().unwrap_or(0.0));
+        candidates.push(t);
+        if !ok {
+            if let Ok(g) = svd_by_gram_refinement(a) {
+                candidates.push(g);
+            }
+        }
+    }
+    let first_bound = candidates[0].error_bound;
+    let (best, _) = candidates
+        .into_iter()
+        .enumerate()
+        .min_by(|x, y| x.1.error_bound.total_cmp(&y.1.error_bound))
+        .map(|(i, c)| (c, i))
+        .expect("at least one candidate");
+    let mut best = best;
+    let what = best.note.take().unwrap_or_else(|| "faer's SVD of A".into());
+    best.note = Some(format!(
+        "faer's SVD of A failed its a-posteriori check (error bound {first_bound:.3e}); kept: {what} (error bound {:.3e})",
+        best.error_bound
+    ));
+    Ok(best)
+}
+
+fn frobenius(m: MatRef<'_, f64>) -> f64 {
+    m.norm_l2()
+}
+
+/// ||Q^T Q - I||_F for a matrix with orthonormal columns in exact arithmetic.
+fn orthogonality_defect(q: MatRef<'_, f64>) -> f64 {
+    let mut g = q.transpose() * q;
+    for i in 0..g.nrows() {
+        g[(i, i)] -= 1.0;
+    }
+    frobenius(g.as_ref())
+}
+
+/// Error bound of (U, S, V) as an SVD of A: A V - [U S, 0] and the orthogonality defects.
+fn triplet_error_bound(a: MatRef<'_, f64>, u: MatRef<'_, f64>, s: &[f64], v: MatRef<'_, f64>) -> f64 {
+    let mut residual = a * v;
+    for (j, &sj) in s.iter().enumerate() {
+        for r in 0..residual.nrows() {
+            residual[(r, j)] -= u[(r, j)] * sj;
+        }
+    }
+    let smax = s.first().copied().unwrap_or(0.0);
+    let bound = frobenius(residual.as_ref()) + smax * (orthogonality_defect(u) + orthogonality_defect(v));
+    if bound.is_finite() { bound } else { f64::INFINITY }
+}
+
+fn svd_failed(e: impl std::fmt::Debug) -> BearingError {
+    BearingError::numerical(format!("SVD did not converge: {e:?}"))
+}
+
+fn svd_of(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
+    let (rows, cols) = (a.nrows(), a.ncols());
+    let k = rows.min(cols);
+    // A tall (or square) matrix's thin SVD already has the full V; a wide one needs the full SVD.
+    let svd = if rows >= cols { a.thin_svd() } else { a.svd() }.map_err(svd_failed)?;
+    let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
+    if s.iter().any(|x| !x.is_finite()) {
+        return Err(BearingError::numerical("the SVD returned non-finite singular values"));
+    }
+    let u = svd.U().subcols(0, k);
+    let v = svd.V().to_owned();
+    let error_bound = triplet_error_bound(a, u, &s, v.as_ref());
+    Ok(VerifiedSvd { singular_values: s, v, error_bound, note: None })
+}
+
+/// The SVD of A^T: A = (V' S U'^T) with A^T = U' S V'^T; the right basis of A is U' (full).
+fn svd_of_transpose(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
+    let (rows, cols) = (a.nrows(), a.ncols());
+    let k = rows.min(cols);
+    let at = a.transpose().to_owned();
+    // A^T is cols x rows; its full left basis (cols x cols) is A's right basis.
+    let svd = at.svd().map_err(svd_failed)?;
+    let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
+    if s.iter().any(|x| !x.is_finite()) {
+        return Err(BearingError::numerical("the SVD returned non-finite singular values"));
+    }
+    let v = svd.U().to_owned();
+    let u = svd.V().subcols(0, k).to_owned();
+    let error_bound = triplet_error_bound(a, u.as_ref(), &s, v.as_ref());
+    Ok(VerifiedSvd { singular_values: s, v, error_bound, note: Some("faer's SVD of A^T".into()) })
+}
+
+/// V from the symmetric eigen-decomposition of A^T A (an orthonormal basis whatever its
+/// accuracy), then the SVD of the rows x cols matrix A V = U S W^T gives A = U S (V W)^T: the
+/// singular values are those of A V, whose columns are nearly orthogonal already.
+fn svd_by_gram_refinement(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
+    let (rows, cols) = (a.nrows(), a.ncols());
+    let k = rows.min(cols);
+    let gram = a.transpose() * a;
+    let evd = gram
+        .self_adjoint_eigen(faer::Side::Lower)
+        .map_err(|e| BearingError::numerical(format!("eigen-decomposition failed: {e:?}")))?;
+    // Descending eigenvalues first.
+    let q = Mat::from_fn(cols, cols, |r, c| evd.U()[(r, cols - 1 - c)]);
+    let aq = a * &q;
+    let svd = if rows >= cols { aq.thin_svd() } else { aq.svd() }.map_err(svd_failed)?;
+    let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
+    if s.iter().any(|x| !x.is_finite()) {
+        return Err(BearingError::numerical("the SVD returned non-finite singular values"));
+    }
+    let v = q.as_ref() * svd.V();
+    let u = svd.U().subcols(0, k).to_owned();
+    let error_bound = triplet_error_bound(a, u.as_ref(), &s, v.as_ref());
+    Ok(VerifiedSvd { singular_values: s, v, error_bound, note: Some("SVD of A Q, Q from the eigenvectors of A^T A".into()) })
 }
 
 #[cfg(test)]

@@ -14,7 +14,7 @@ mod stability;
 
 pub(crate) use rank::rank_decision_to_py;
 
-use crate::analysis::{analyze_dense, Analysis};
+use crate::analysis::{self, AnalyzeOptions, Method};
 use crate::assembly::{
     bearing_laplacian_into, bearing_laplacian_shape, incidence, index_fits, rigidity_matrix_into, rigidity_matrix_shape, Csr, CsrIndex,
 };
@@ -26,7 +26,6 @@ use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, P
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
 use rayon::prelude::*;
 
 create_exception!(
@@ -161,21 +160,6 @@ fn fill_numpy_csr<'py, I: CsrIndex + numpy::Element>(
     Ok((indptr.into_any(), indices.into_any(), data, (rows, cols)))
 }
 
-fn analysis_to_py<'py>(py: Python<'py>, a: &Analysis) -> PyResult<Bound<'py, PyDict>> {
-    let out = PyDict::new(py);
-    out.set_item("rigidity", rank_decision_to_py(py, &a.rigidity)?)?;
-    out.set_item("laplacian", rank_decision_to_py(py, &a.laplacian)?)?;
-    out.set_item("rigidity_null_space", faer_to_py(py, &a.rigidity_null_space)?)?;
-    out.set_item("laplacian_null_space", faer_to_py(py, &a.laplacian_null_space)?)?;
-    out.set_item("trivial_motions", faer_to_py(py, &a.trivial_motions)?)?;
-    out.set_item("rigid_rank", a.rigid_rank)?;
-    out.set_item("infinitesimally_rigid", a.infinitesimally_rigid)?;
-    out.set_item("persistent", a.persistent)?;
-    out.set_item("ambiguous", a.ambiguous)?;
-    out.set_item("notes", a.notes.clone())?;
-    Ok(out)
-}
-
 /// A validated formation held by the Rust core (see `bearingrs.Formation` for the public API).
 #[pyclass(name = "CoreFormation", module = "bearingrs._core", frozen)]
 pub struct PyFormation {
@@ -258,11 +242,29 @@ impl PyFormation {
         }
         Ok(self.inner.proposition_1_violations(collinear_tol))
     }
-    #[pyo3(signature = (rtol = None))]
-    fn analyze<'py>(&self, py: Python<'py>, rtol: Option<f64>) -> PyResult<Bound<'py, PyDict>> {
-        let rtol = rtol.unwrap_or(DEFAULT_RTOL);
-        let a = py.detach(|| analyze_dense(&self.inner, rtol))?;
-        analysis_to_py(py, &a)
+    /// The one analysis entry point (`Formation.analyze`); options validated in Rust.
+    #[pyo3(signature = (rtol = None, method = "auto", window = None, ordering = "auto", persistence = true, eigenvalue = false))]
+    fn analyze(
+        &self,
+        py: Python<'_>,
+        rtol: Option<f64>,
+        method: &str,
+        window: Option<f64>,
+        ordering: &str,
+        persistence: bool,
+        eigenvalue: bool,
+    ) -> PyResult<rank::PyAnalysis> {
+        let options = AnalyzeOptions {
+            method: Method::parse(method)?,
+            rtol: rtol.unwrap_or(DEFAULT_RTOL),
+            window: window.unwrap_or(AMBIGUITY_FACTOR),
+            ordering: sparse::parse_ordering(ordering)?,
+            persistence,
+            rigidity_eigenvalue: eigenvalue,
+        };
+        let f = &self.inner;
+        let a = py.detach(|| analysis::analyze(f, options))?;
+        rank::analysis_to_py(py, a, (f.n(), f.d(), f.m()))
     }
 }
 
@@ -282,6 +284,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(stream_triad_bandwidth, m)?)?;
     stability::register(m)?;
     rank::register(m)?;
+    rank::register_results(m)?;
     m.add("BearingrsError", m.py().get_type::<BearingrsError>())?;
     m.add("FormationError", m.py().get_type::<FormationError>())?;
     m.add("ParameterError", m.py().get_type::<ParameterError>())?;
