@@ -129,7 +129,7 @@ def test_too_large_for_the_dense_path_is_a_clear_error():
     p = np.column_stack([np.arange(n), np.arange(n) ** 2 % 7]).astype(float)
     f = br.Formation(p, [(i, i + 1) for i in range(n - 1)])
     assert f.bearing_laplacian().shape == (2 * n, 2 * n)  # the sparse matrices are fine
-    with pytest.raises(br.FormationError, match="dense path's limit"):
+    with pytest.raises(br.ResourceLimitError, match="dense path's limit"):
         f.analyze(method="dense")
 
 
