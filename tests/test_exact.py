@@ -190,10 +190,12 @@ def test_floats_are_taken_at_their_exact_binary_value():
 
 
 def test_bad_input_fails_fast_and_clearly():
-    with pytest.raises(br.FormationError, match="dn <= 48"):
+    with pytest.raises(br.ResourceLimitError, match="dn <= 48"):
         certify([[k, k * k] for k in range(25)], [(0, 1)])
+    with pytest.raises(br.ResourceLimitError, match="dn <= 48"):
+        certify_formation(br.Formation([[k, k * k] for k in range(25)], [(0, 1)]))
     t = time.perf_counter()
-    with pytest.raises(br.FormationError, match="bits"):
+    with pytest.raises(br.ResourceLimitError, match="bits"):
         certify([[Fraction(1, 3**100), 0], [1, 0]], [(0, 1)])
     assert time.perf_counter() - t < 1.0
     with pytest.raises(br.FormationError, match="same point"):
@@ -239,3 +241,89 @@ def test_regression_defective_zero_eigenvalue_is_certified_unstable():
     r = stability(f)
     assert r.stable is None and r.zero_algebraic_multiplicity == 4 and r.zero_geometric_multiplicity == 3
     assert stability(f, exact=True).stable is False
+
+
+# --- rationals cross the boundary natively (no decimal strings, no 4300-digit limit) -------------
+
+def grid_4x4(directed: bool):
+    """A triangulated 4 x 4 grid (rigid in the plane) at 6-digit integer positions: the exact
+    characteristic polynomial of L_B then has coefficients with thousands of digits."""
+    rng = np.random.default_rng(9)
+    p = [[100_000 * (1 + i) + int(rng.integers(0, 50_000)), 100_000 * (1 + j) + int(rng.integers(0, 50_000))]
+         for i in range(4) for j in range(4)]
+    pairs = []
+    for i in range(4):
+        for j in range(4):
+            k = 4 * i + j
+            if j < 3:
+                pairs.append((k, k + 1))
+            if i < 3:
+                pairs.append((k, k + 4))
+            if i < 3 and j < 3:
+                pairs.append((k, k + 5))
+    if directed:  # every pair one way, orientation at random, plus a few reversed copies
+        pairs = [(b, a) if rng.random() < 0.5 else (a, b) for a, b in pairs]
+        f = br.Formation(p, pairs + [(b, a) for a, b in pairs[:8]])
+    else:
+        f = br.Formation.undirected(p, pairs)
+    return f
+
+
+@pytest.mark.parametrize("directed", [False, True])
+def test_grid_at_six_digit_positions_certifies_ranks(directed):
+    f = grid_4x4(directed)
+    c = certify_formation(f, stability=False)
+    a = f.analyze()
+    assert c.rigidity_rank == a.rigidity_rank == 29 and c.laplacian_rank == a.laplacian_rank
+    assert c.persistent == a.persistent and (directed or c.persistent)
+    assert c.infinitesimally_rigid and c.includes_stability is False
+    assert c.verdict is None and c.charpoly is None and c.stable is None
+    # The scale D (lcm of the squared primitive directions) is a Python int, however large.
+    assert isinstance(c.scale, int) and c.scale.bit_length() > 300
+    assert c.zero_geometric_multiplicity == 32 - c.laplacian_rank
+
+
+@pytest.mark.parametrize("directed", [False, True])
+def test_grid_at_six_digit_positions_certifies_stability(directed):
+    f = grid_4x4(directed)
+    r = f.stability(exact=True)
+    c = r.certificate
+    assert r.certified and c.includes_stability and len(c.charpoly) == 33
+    # Far beyond Python's 4300-digit int/str conversion limit, crossed as binary ints.
+    digits = max(max(x.numerator.bit_length(), x.denominator.bit_length()) for x in c.charpoly) * 0.30103
+    assert digits > 4300
+    # Invariants of det(x I - L_B): monic, -trace = -m (d - 1), zero roots = trailing zeros.
+    assert c.charpoly[-1] == 1 and c.charpoly[-2] == -f.m
+    assert c.roots_zero == c.zero_algebraic_multiplicity == next(k for k, x in enumerate(c.charpoly) if x != 0)
+    if not directed:
+        assert c.verdict == "stable" and c.roots_left == 0 and c.roots_imaginary == 0
+        assert r.float_verdict == "stable" and r.method == "symmetric-eigen"
+    elif r.float_verdict != "undecided":
+        assert r.float_verdict == c.verdict
+    json.dumps(r.to_dict())  # "p/q" strings made in Rust: no digit limit either
+
+
+def test_analyze_exact_end_to_end_on_the_grid():
+    # Formation.analyze(exact=True) (the analysis helper's code) through the typed certificate.
+    a = grid_4x4(False).analyze(exact=True)
+    assert a.certified and a.infinitesimally_rigid and a.persistent
+
+
+def test_ranks_only_certificate_matches_the_full_one():
+    data = json.loads((DATA / "unstable_rigid_persistent_prop1.json").read_text())
+    full = certify(data["positions"], data["edges"])
+    ranks = certify(data["positions"], data["edges"], stability=False)
+    for key in ("dim", "rigidity_rank", "laplacian_rank", "rigid_rank", "infinitesimally_rigid", "persistent",
+                "scale", "zero_geometric_multiplicity"):
+        assert getattr(ranks, key) == getattr(full, key), key
+    assert full != ranks and full == certify(data["positions"], data["edges"]) and (full == "x") is False
+    assert "stability not certified" in ranks.summary() and ranks.to_dict()["charpoly"] is None
+    assert repr(full).startswith("ExactCertificate(dim=8") and "verdict='unstable'" in repr(full)
+    with pytest.raises(AttributeError):
+        full.verdict = "stable"
+
+
+def test_certificate_values_are_ints_and_fractions():
+    c = certify([[-1, 1], [1, 1], [1, -1], [-1, -1]], [(0, 3), (0, 1), (1, 2), (2, 3), (1, 3)])
+    assert all(type(x) is Fraction for x in c.charpoly + c.routh_first_column)
+    assert type(c.scale) is int and c.to_dict()["charpoly"][3] == "-1/2"

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 import bearingrs as br
-from bearingrs.explore import add_explore_parser, explore, parse_n_range
+from bearingrs.cli_explore import add_explore_parser
+from bearingrs.explore import ExploreCase, ExploreStats, explore, parse_n_range
 from bearingrs.stability import stability
 
 DATA = Path(__file__).parent / "data"
@@ -60,13 +61,19 @@ def test_counts_add_up_and_kept_cases_pass_the_filters():
 def test_explorer_refinds_the_stored_counterexample():
     data = json.loads((DATA / "unstable_rigid_persistent_prop1.json").read_text())
     cfg = data["found_by"]
-    r = br._core.explore_samples(cfg["n"], cfg["d"], cfg["seed"], cfg["min_out"], cfg["max_out"], cfg["require_rigid"],
-                                 cfg["require_persistent"], cfg["require_proposition_1"], cfg["coord_bound"], 1,
-                                 cfg["sample"], 1, True)
-    (case,) = r["worst"]
-    assert case["positions"].astype(int).tolist() == data["positions"]
-    assert [list(e) for e in case["edges"]] == data["edges"]
-    assert case["verdict"] == "unstable" and case["exact"]["verdict"] == "unstable"
+    r = br._core.explore_formations(
+        cfg["n"], cfg["d"], cfg["seed"], 1, min_out=cfg["min_out"], max_out=cfg["max_out"],
+        require_rigid=cfg["require_rigid"], require_persistent=cfg["require_persistent"],
+        require_proposition_1=cfg["require_proposition_1"], coord_bound=cfg["coord_bound"], keep=1,
+        start=cfg["sample"],
+    )
+    (case,) = r.worst
+    assert isinstance(case, ExploreCase) and isinstance(r, ExploreStats)
+    assert case.positions.astype(int).tolist() == data["positions"]
+    assert [list(e) for e in case.edges] == data["edges"]
+    # Certified inside the Rust loop: a typed certificate with Fractions, no string round trip.
+    assert case.verdict == "unstable" and case.exact.verdict == "unstable" and r.certified_unstable == 1
+    assert [str(c) for c in case.exact.charpoly] == data["expected"]["charpoly_low_degree_first"]
 
 
 def test_three_dimensional_and_real_coordinate_searches():
@@ -77,17 +84,53 @@ def test_three_dimensional_and_real_coordinate_searches():
 
 
 def test_bad_configuration_is_rejected():
-    with pytest.raises(br.FormationError, match="Proposition 1"):
+    # Search options are parameters, not formation data: ParameterError throughout.
+    with pytest.raises(br.ParameterError, match="Proposition 1"):
         explore(n=4, d=3, require_proposition_1=True)
-    with pytest.raises(br.FormationError, match="min_out"):
+    with pytest.raises(br.ParameterError, match="min_out"):
         explore(n=4, min_out=3, max_out=2, samples=5)
-    with pytest.raises(br.FormationError, match="samples"):
+    with pytest.raises(br.ParameterError, match="samples"):
         explore(n=4, samples=0)
-    with pytest.raises(br.FormationError, match="n must"):
+    with pytest.raises(br.ParameterError, match="n must"):
         parse_n_range("4-8")
-    with pytest.raises(br.FormationError, match="integer points"):
+    with pytest.raises(br.ParameterError, match="integer points"):
         explore(n=30, coord_bound=1, samples=1, d=2)
     assert parse_n_range("4..8") == [4, 5, 6, 7, 8]
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(seed=-1), "seed must be in"),
+        (dict(seed=2**64), "seed must be in"),
+        (dict(seed=1.5), "seed must be an integer"),
+        (dict(samples=2**64), "samples must be in"),
+        (dict(samples=-3), "samples must be in"),
+        (dict(keep=-1), "keep must be in"),
+        (dict(chunk=0), "chunk"),
+        (dict(coord_bound=0), "coord_bound"),
+        (dict(coord_bound=2**70), "coord_bound"),
+        (dict(n=10**12), "dn must be"),
+        (dict(n=2**70), "n must be in"),
+        (dict(eig_rtol=2.0), "eig_rtol"),
+    ],
+)
+def test_counts_and_seeds_raise_parameter_error(kwargs, message):
+    args = dict(n=4, samples=5, seed=0) | kwargs
+    with pytest.raises(br.ParameterError, match=message):
+        explore(**args)
+
+
+def test_results_are_typed_and_comparable():
+    a = explore(n=4, samples=60, seed=4, keep=2)
+    b = explore(n=4, samples=60, seed=4, keep=2, chunk=9)
+    s, t = a.per_n[4], b.per_n[4]
+    assert s == t and (s == "x") is False and s.worst[0] == t.worst[0]
+    assert "ExploreStats(n=4" in repr(s) and "ExploreCase(n=4" in repr(s.worst[0])
+    with pytest.raises(AttributeError):
+        s.accepted = 0
+    d = s.worst[0].to_dict()
+    assert d["exact"]["verdict"] == s.worst[0].exact.verdict and json.dumps(d)
 
 
 def test_cli_writes_summary_and_loadable_cases(tmp_path, capsys):

@@ -7,9 +7,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bearingrs import FormationError
+from bearingrs import BearingrsError, FormationError, ParameterError, ResourceLimitError
 from bearingrs.generic import (
     DEFAULT_BOUND,
+    GenericRigidity,
+    ModularRank,
     generic_rigidity,
     is_generically_rigid,
     random_rank_mod_p,
@@ -260,31 +262,85 @@ def test_modular_rank_reports_its_realization_and_bound():
 # --- input validation ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize(
-    "call, message",
+    "call, error, message",
     [
-        (lambda: generic_rigidity(1, [], 2), "n must be >= 2"),
-        (lambda: generic_rigidity(3, [(0, 1)], 1), "d must be in"),
-        (lambda: generic_rigidity(3, [(0, 1)], 1000), "d must be in"),
-        (lambda: generic_rigidity(3.0, [(0, 1)], 2), "n must be an integer"),
-        (lambda: generic_rigidity(True, [(0, 1)], 2), "n must be an integer"),
-        (lambda: generic_rigidity(3, [(0, 3)], 2), "edge 0 = (0, 3) refers to an agent outside"),
-        (lambda: generic_rigidity(3, [(0, 1), (2, 2)], 2), "edge 1 = (2, 2) is a self-loop"),
-        (lambda: generic_rigidity(3, [(0, -1)], 2), "negative agent index"),
-        (lambda: generic_rigidity(3, [(0.0, 1.0)], 2), "edges must be integers"),
-        (lambda: generic_rigidity(3, [0, 1, 2], 2), "shape (m, 2)"),
-        (lambda: generic_rigidity(3, [(0, 1, 2)], 2), "shape (m, 2)"),
-        (lambda: is_generically_rigid(3, [(0, 5)], 3), "outside 0..3"),
-        (lambda: random_rank_mod_p(3, [(0, 1)], 2, seed=-1), "seed must be in"),
-        (lambda: random_rank_mod_p(3, [(0, 1)], 2, bound=1), "bound must be in"),
-        (lambda: random_rank_mod_p(3, [(0, 1)], 2, bound=2**61), "bound must be in"),
-        (lambda: random_rank_mod_p(3, [(0, 1)], 2, seed=1.5), "seed must be an integer"),
+        (lambda: generic_rigidity(1, [], 2), ParameterError, "n must be >= 2"),
+        (lambda: generic_rigidity(3, [(0, 1)], 1), ParameterError, "d must be in"),
+        (lambda: generic_rigidity(3, [(0, 1)], 1000), ParameterError, "d must be in"),
+        (lambda: generic_rigidity(3.0, [(0, 1)], 2), ParameterError, "n must be an integer"),
+        (lambda: generic_rigidity(True, [(0, 1)], 2), ParameterError, "n must be an integer"),
+        (lambda: generic_rigidity(3, [(0, 3)], 2), FormationError, "edge 0 = (0, 3) refers to an agent outside"),
+        (lambda: generic_rigidity(3, [(0, 1), (2, 2)], 2), FormationError, "edge 1 = (2, 2) is a self-loop"),
+        (lambda: generic_rigidity(3, [(0, -1)], 2), FormationError, "negative agent index"),
+        (lambda: generic_rigidity(3, [(0.0, 1.0)], 2), FormationError, "edges must be integers"),
+        (lambda: generic_rigidity(3, [0, 1, 2], 2), FormationError, "shape (m, 2)"),
+        (lambda: generic_rigidity(3, [(0, 1, 2)], 2), FormationError, "shape (m, 2)"),
+        (lambda: is_generically_rigid(3, [(0, 5)], 3), FormationError, "outside 0..3"),
+        (lambda: random_rank_mod_p(3, [(0, 1)], 2, seed=-1), ParameterError, "seed must be in"),
+        (lambda: random_rank_mod_p(3, [(0, 1)], 2, seed=2**64), ParameterError, "seed must be in"),
+        (lambda: random_rank_mod_p(3, [(0, 1)], 2, bound=1), ParameterError, "bound must be in"),
+        (lambda: random_rank_mod_p(3, [(0, 1)], 2, bound=2**61), ParameterError, "bound must be in"),
+        (lambda: random_rank_mod_p(3, [(0, 1)], 2, seed=1.5), ParameterError, "seed must be an integer"),
     ],
 )
-def test_bad_input_raises_formation_error(call, message):
-    with pytest.raises(FormationError, match=None) as info:
+def test_bad_input_raises_the_right_error(call, error, message):
+    with pytest.raises(error) as info:
         call()
     assert message in str(info.value)
-    assert isinstance(info.value, ValueError)
+    assert isinstance(info.value, BearingrsError) and isinstance(info.value, ValueError)
+
+
+# Huge agent counts: a clear exception before anything is allocated, never a PanicException
+# (capacity overflow) or an aborted interpreter (failed allocation of 8 TB).
+HUGE = [
+    (2**62, ParameterError, "impossible"),
+    (2**64 - 1, ParameterError, "impossible"),
+    (2**64, ParameterError, "n must be in"),
+    (10**30, ParameterError, "n must be in"),
+    (-1, ParameterError, "n must be in"),
+    (10**12, ResourceLimitError, "bytes"),
+]
+
+
+@pytest.mark.parametrize("n, error, message", HUGE)
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda n: is_generically_rigid(n, [(0, 1)], 2),
+        lambda n: generic_rigidity(n, [(0, 1)], 2),
+        lambda n: rigid_components(n, [(0, 1)], 3),
+        lambda n: random_rank_mod_p(n, [(0, 1)], 2),
+    ],
+    ids=["is_generically_rigid", "generic_rigidity", "rigid_components", "random_rank_mod_p"],
+)
+def test_huge_n_raises_a_clear_error(call, n, error, message):
+    with pytest.raises(error, match=message):
+        call(n)
+
+
+def test_large_but_feasible_n_still_works():
+    # 10^5 agents and one edge: every other agent is a singleton component.
+    g = generic_rigidity(100_000, [(0, 1)], 2)
+    assert (g.rank, g.rigid, len(g.components)) == (1, False, 99_999)
+    assert random_rank_mod_p(100_000, [(0, 1)], 2, seed=1).rank == 1
+
+
+def test_results_are_typed_frozen_and_comparable():
+    g = generic_rigidity(4, K4_MINUS_EDGE, 2)
+    assert isinstance(g, GenericRigidity) and g.rigid and g["rank"] == g.rank == 5
+    assert g == generic_rigidity(4, K4_MINUS_EDGE, 2) and g != generic_rigidity(4, cycle(4), 2)
+    assert (g == "not a result") is False and g != 3
+    assert "GenericRigidity(n=4" in repr(g) and len(repr(g)) < 200
+    assert g.to_dict()["components"] == g.components and set(g.keys()) == set(g.to_dict())
+    with pytest.raises(AttributeError):
+        g.rank = 3
+    with pytest.raises(KeyError):
+        g["nope"]
+    r = random_rank_mod_p(4, K4_MINUS_EDGE, 2, seed=2)
+    assert isinstance(r, ModularRank) and r == random_rank_mod_p(4, K4_MINUS_EDGE, 2, seed=2)
+    assert r != random_rank_mod_p(4, K4_MINUS_EDGE, 2, seed=3) and (r == g) is False
+    assert r["prime"] == r.prime and r.to_dict()["positions"] == r.positions.tolist()
+    assert "ModularRank(rank=5" in repr(r)
 
 
 def test_docstring_examples():

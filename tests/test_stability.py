@@ -119,7 +119,7 @@ def test_tolerance_is_used_and_reported():
     wide = stability(f, tol=0.5 / stability(f).scale * 1.0)
     assert wide.stable is not False
     for bad in (0.0, -1.0, 1.0, float("nan")):
-        with pytest.raises(br.FormationError, match="tol"):
+        with pytest.raises(br.ParameterError, match="tol"):
             stability(f, tol=bad)
     with pytest.raises(br.FormationError, match="Formation"):
         stability("not a formation")
@@ -131,3 +131,61 @@ def test_report_serialises():
     json.dumps(d)
     assert d["verdict"] == "unstable" and d["certified"] and d["certificate"]["roots_left"] == 1
     assert "NOT stable" in r.summary() and "certified exactly" in r.summary()
+
+
+# --- undirected formations: L_B symmetric PSD, stable by construction ---------------------------
+
+@given(formations(dims=(2, 3), max_n=10, undirected=True))
+def test_undirected_formations_are_stable_never_undecided(case):
+    p, edges, _ = case
+    f = br.Formation.undirected(p, edges)
+    r = stability(f)
+    L = reference.bearing_laplacian(p, directed_edges(edges, True))
+    assert np.array_equal(L, L.T)
+    assert r.verdict == "stable" and r.stable is True and r.zero_semisimple is True
+    if len(edges):
+        assert r.symmetric and r.method == "symmetric-eigen" and not r.acyclic
+    assert np.all(r.eigenvalues.imag == 0) and r.unstable_eigenvalue is None
+    # The symmetric solver against numpy's: real spectrum, >= 0 up to rounding.
+    w = np.linalg.eigvalsh(L)
+    scale = max(1.0, np.abs(L).sum(1).max())
+    assert np.allclose(np.sort(r.eigenvalues.real), w, atol=1e-10 * scale)
+    assert w.min() > -1e-10 * scale
+
+
+def test_undirected_collinear_formation_is_stable_not_undecided():
+    # A collinear undirected chain: many zero eigenvalues and rounding noise around them, which
+    # made the directed route answer "undecided"; the symmetric route answers stable.
+    p = [[0.0, 0.0], [1.0, 1e-9], [2.0, 0.0], [3.0, 2e-9]]
+    r = stability(br.Formation.undirected(p, [(0, 1), (1, 2), (2, 3)]))
+    assert (r.verdict, r.method) == ("stable", "symmetric-eigen")
+
+
+# Directed verdicts (and the route that decides them) stay as they were.
+DIRECTED_CASES = [(name, "stable") for name in br.examples.PAPER_FORMATIONS] + [
+    ("unstable_rigid_persistent_prop1.json", "unstable"),
+    ("defective_zero_rigid_persistent.json", "undecided"),
+]
+
+
+@pytest.mark.parametrize("name, verdict", DIRECTED_CASES)
+def test_directed_verdicts_are_unchanged(name, verdict):
+    if name.endswith(".json"):
+        data = json.loads((DATA / name).read_text())
+        f = br.Formation(data["positions"], data["edges"])
+    else:
+        f = br.examples.paper(name)
+    r = stability(f)
+    assert r.verdict == verdict and r.float_verdict == verdict
+    expected_method = "block-triangular" if r.acyclic else "dense-eigen"
+    assert r.method == expected_method and not (r.symmetric and not f.is_undirected)
+
+
+def test_report_is_typed_frozen_and_comparable():
+    f = br.examples.paper("fig4a")
+    r = stability(f)
+    assert isinstance(r, br.StabilityReport) and r == stability(f) and (r == 1) is False
+    assert r != stability(f, tol=1e-3)
+    assert repr(r).startswith("StabilityReport(verdict='stable'") and len(repr(r)) < 200
+    with pytest.raises(AttributeError):
+        r.verdict = "unstable"

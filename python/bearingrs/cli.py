@@ -12,7 +12,7 @@ from pathlib import Path
 from . import examples
 from .analysis import AmbiguousRankWarning
 from .cli_simulate import add_paper_out_argument, add_simulate_parser
-from .explore import add_explore_parser
+from .cli_explore import add_explore_parser
 from .formation import Formation, FormationError
 
 

@@ -17,8 +17,13 @@ rank L_B = rank R_B) and stability of pdot = -L_B p (eq. (3)) can be decided ove
 The arithmetic is in the Rust core (`rust/src/exact.rs`, num-bigint / num-rational); its module
 docs explain the choice. Limits: dn <= `EXACT_MAX_DIM` (48) and coordinates whose numerator and
 denominator (in lowest terms) have at most `EXACT_MAX_COORD_BITS` (128) bits; larger inputs raise
-`FormationError` at once instead of running for hours. Measured (release build): dn = 16 takes
-about 25 ms, dn = 32 about 1 s, dn = 48 about 15 s.
+`ResourceLimitError` at once instead of running for hours. Measured (release build): dn = 16 takes
+about 25 ms, dn = 32 about 1 s, dn = 48 about 15 s. `stability=False` (exact ranks only, what
+`Formation.analyze(exact=True)` needs) skips the characteristic polynomial.
+
+Rationals cross the Rust boundary natively (Python ints and `fractions.Fraction`, converted in
+binary), so certificates whose polynomial coefficients have thousands of digits work; only
+`to_dict()` writes them as "p/q" strings (produced in Rust, for JSON).
 
 Floats are accepted and converted to their exact binary value (`Fraction(0.1)` is
 3602879701896397/36028797018963968): the certificate is then about the formation exactly as
@@ -37,7 +42,6 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
@@ -95,144 +99,60 @@ def rational_positions(positions) -> list[list[Fraction]]:
     return [[_to_fraction(v, f"agent {i}, coordinate {a}") for a, v in enumerate(r)] for i, r in enumerate(rows)]
 
 
-@dataclass(frozen=True)
-class ExactCertificate:
-    """Exact (over Q) rank, characteristic-polynomial and root-location certificate of a rational
-    formation. `verdict` is "stable" (zero eigenvalue semisimple, every other eigenvalue with
-    Re > 0), "unstable" (an eigenvalue with Re < 0, or a defective zero eigenvalue) or
-    "imaginary_axis" (no eigenvalue with Re < 0, but nonzero ones with Re = 0: the trajectories
-    oscillate and do not converge; not stable).
-
-    `charpoly` is det(x I - L_B), lowest degree first. `routh_first_column` is the Routh array
-    of q(-s), q = charpoly / x^k, k = `zero_algebraic_multiplicity`; `routh_degenerate_at` is the
-    row of its first zero (then q(-s) is not strictly Hurwitz). `roots_*` count the eigenvalues
-    of L_B with multiplicity: left (Re < 0), zero, imaginary (Re = 0, nonzero), right (Re > 0).
-    """
-
-    dim: int
-    rigidity_rank: int
-    laplacian_rank: int
-    laplacian_squared_rank: int
-    rigid_rank: int
-    infinitesimally_rigid: bool
-    persistent: bool
-    charpoly: tuple[Fraction, ...]
-    scale: int
-    zero_algebraic_multiplicity: int
-    zero_geometric_multiplicity: int
-    zero_semisimple: bool
-    routh_first_column: tuple[Fraction, ...]
-    routh_degenerate_at: int | None
-    routh_sign_changes: int | None
-    roots_left: int
-    roots_zero: int
-    roots_imaginary: int
-    roots_right: int
-    real_negative_eigenvalues: int
-    verdict: str
-    reason: str
-
-    @property
-    def stable(self) -> bool:
-        return self.verdict == "stable"
-
-    @classmethod
-    def _from_core(cls, raw: dict) -> "ExactCertificate":
-        frac = lambda pairs: tuple(Fraction(int(a), int(b)) for a, b in pairs)  # noqa: E731
-        roots = raw["roots"]
-        return cls(
-            dim=raw["dim"],
-            rigidity_rank=raw["rigidity_rank"],
-            laplacian_rank=raw["laplacian_rank"],
-            laplacian_squared_rank=raw["laplacian_squared_rank"],
-            rigid_rank=raw["rigid_rank"],
-            infinitesimally_rigid=raw["infinitesimally_rigid"],
-            persistent=raw["persistent"],
-            charpoly=frac(raw["charpoly"]),
-            scale=int(raw["scale"]),
-            zero_algebraic_multiplicity=raw["zero_algebraic_multiplicity"],
-            zero_geometric_multiplicity=raw["zero_geometric_multiplicity"],
-            zero_semisimple=raw["zero_semisimple"],
-            routh_first_column=frac(raw["routh_first_column"]),
-            routh_degenerate_at=raw["routh_degenerate_at"],
-            routh_sign_changes=raw["routh_sign_changes"],
-            roots_left=roots["left"],
-            roots_zero=roots["zero"],
-            roots_imaginary=roots["imaginary"],
-            roots_right=roots["right"],
-            real_negative_eigenvalues=raw["real_negative_eigenvalues"],
-            verdict=raw["verdict"],
-            reason=raw["reason"],
-        )
-
-    def summary(self) -> str:
-        routh = (
-            f"Routh array of q(-s): {self.routh_sign_changes} sign change(s)"
-            if self.routh_degenerate_at is None
-            else f"Routh array of q(-s): zero in the first column at row {self.routh_degenerate_at} "
-            "(not strictly Hurwitz)"
-        )
-        return "\n".join([
-            f"exact (over Q): rank R_B = {self.rigidity_rank} (rigid iff {self.rigid_rank}), rank L_B = "
-            f"{self.laplacian_rank}, rank L_B^2 = {self.laplacian_squared_rank}",
-            f"  infinitesimally rigid: {self.infinitesimally_rigid}, persistent: {self.persistent}",
-            f"  eigenvalues of L_B: {self.roots_left} with Re < 0, {self.roots_zero} zero "
-            f"(geometric multiplicity {self.zero_geometric_multiplicity}), {self.roots_imaginary} nonzero with "
-            f"Re = 0, {self.roots_right} with Re > 0; {routh}",
-            f"  certified verdict: {self.verdict} ({self.reason})",
-        ])
-
-    def to_dict(self) -> dict:
-        out = {k: getattr(self, k) for k in self.__dataclass_fields__}
-        out["charpoly"] = [str(c) for c in self.charpoly]
-        out["routh_first_column"] = [str(c) for c in self.routh_first_column]
-        out["scale"] = str(self.scale)
-        return out
+#: Exact certificate (a frozen class defined in the Rust core). Attributes: `dim`,
+#: `rigidity_rank`, `laplacian_rank`, `rigid_rank`, `infinitesimally_rigid`, `persistent`,
+#: `scale` (int D, D L_B integer), `zero_geometric_multiplicity`, `includes_stability`; and,
+#: when made with `stability=True` (else None): `laplacian_squared_rank`, `charpoly`
+#: (det(x I - L_B), lowest degree first, Fractions), `zero_algebraic_multiplicity`,
+#: `zero_semisimple`, `routh_first_column` (Routh array of q(-s), q = charpoly / x^k),
+#: `routh_degenerate_at` (row of its first zero: q(-s) not strictly Hurwitz), `routh_sign_changes`,
+#: `roots_left` / `roots_zero` / `roots_imaginary` / `roots_right` (eigenvalues of L_B with
+#: multiplicity: Re < 0, zero, Re = 0 nonzero, Re > 0), `real_negative_eigenvalues`, `verdict`
+#: ("stable": zero semisimple and every other eigenvalue with Re > 0; "unstable": an eigenvalue
+#: with Re < 0 or a defective zero; "imaginary_axis": no Re < 0 but nonzero eigenvalues with
+#: Re = 0, trajectories oscillate: not stable) and `stable`. `reason`, `summary()`, `to_dict()`
+#: (JSON-friendly: rationals as "p/q" strings).
+ExactCertificate = _core.ExactCertificate
 
 
-def certify(positions, edges, *, undirected: bool = False) -> ExactCertificate:
+def _flat(rows: list[list[Fraction]]) -> list[Fraction]:
+    return [x for r in rows for x in r]
+
+
+def certify(positions, edges, *, undirected: bool = False, stability: bool = True) -> ExactCertificate:
     """Exact certificate of the formation with rational `positions` (n, d) and directed `edges`
-    (m, 2); `undirected=True` takes every listed pair in both directions.
+    (m, 2); `undirected=True` takes every listed pair in both directions. `stability=False`
+    certifies the ranks and the rigidity / persistence verdicts only (no characteristic
+    polynomial: O((dn)^3) instead of O((dn)^4) big-integer work).
 
     >>> from fractions import Fraction as F
     >>> c = certify([[0, 0], [F(1, 3), 2], [-1, F(5, 7)]], [(0, 1), (1, 2), (2, 0)])
     >>> c.verdict, c.roots_left, c.zero_algebraic_multiplicity
     ('stable', 0, 3)
+    >>> r = certify([[0, 0], [F(1, 3), 2], [-1, F(5, 7)]], [(0, 1), (1, 2), (2, 0)], stability=False)
+    >>> r.infinitesimally_rigid, r.verdict, r.charpoly
+    (True, None, None)
     """
     rows = rational_positions(positions)
     e = as_edges(edges)
     if undirected:
         e = np.stack([e, e[:, ::-1]], axis=1).reshape(-1, 2)  # (i, j), (j, i), ...
-    n, d = len(rows), len(rows[0])
-    if n * d > EXACT_MAX_DIM:
-        raise FormationError(
-            f"exact certificates are limited to dn <= {EXACT_MAX_DIM}; this formation has dn = {n * d}"
-        )
-    flat = [x for r in rows for x in r]
-    raw = _core.exact_certificate(
-        [str(x.numerator) for x in flat], [str(x.denominator) for x in flat], d, [int(v) for v in e.ravel()]
-    )
-    return ExactCertificate._from_core(raw)
+    return _core.exact_certificate(_flat(rows), len(rows[0]), e, bool(stability))
 
 
-def certify_formation(formation, positions=None) -> ExactCertificate:
+def certify_formation(formation, positions=None, *, stability: bool = True) -> ExactCertificate:
     """Exact certificate of a `Formation`. The coordinates used are, in order of preference:
     `positions` (exact values the caller supplies; they must round to the formation's float
     positions), the formation's `rational_positions` if it keeps them, or the exact binary values
-    of its float positions.
+    of its float positions. `stability=False`: ranks and verdicts only (see `certify`).
 
     >>> import bearingrs as br
     >>> certify_formation(br.examples.paper("fig5a")).persistent
     False
     """
+    core = getattr(formation, "_core", formation)
+    if not isinstance(core, _core.CoreFormation):
+        raise FormationError(f"expected a bearingrs.Formation, got {type(formation).__name__}")
     exact = positions if positions is not None else getattr(formation, "rational_positions", None)
-    if exact is None:
-        exact = formation.positions
-    rows = rational_positions(exact)
-    as_float = np.array([[float(x) for x in r] for r in rows])
-    if as_float.shape != formation.positions.shape or not np.array_equal(as_float, formation.positions):
-        raise FormationError(
-            "the exact positions do not match the formation's positions (after rounding to float)"
-        )
-    edges = formation.edges
-    return certify(rows, edges)
+    flat = None if exact is None else _flat(rational_positions(exact))
+    return _core.certify_formation(core, flat, bool(stability))

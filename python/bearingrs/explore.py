@@ -1,7 +1,8 @@
 """Random search for directed formations whose bearing Laplacian has an eigenvalue with negative
 real part (counterexamples to the conjecture of the paper's Sec. IV-C), with exact re-checks.
 
-The search runs in the Rust core (`rust/src/explore.rs`), in parallel. Every sample has its own
+The search runs in the Rust core (`rust/src/explore.rs`), in parallel, including the exact
+certificates of the kept worst cases (in the same Rust loop). Every sample has its own
 random stream seeded by (seed, n, sample index), so the results do not depend on the number of
 threads or on how the index range is chunked (the progress bar advances per chunk).
 
@@ -20,87 +21,43 @@ kept and, with integer coordinates, certified exactly.
 True
 >>> s.worst[0].exact is not None      # integer coordinates: certified exactly
 True
+>>> s.certified_unstable == sum(c.exact.verdict == "unstable" for c in s.worst)
+True
+
+The command line (`bearingrs explore`) lives in `bearingrs.cli_explore`.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import _core
-from ._core import FormationError
-from .exact import ExactCertificate
+from ._core import ParameterError
 
-__all__ = ["ExploreCase", "ExploreResult", "ExploreStats", "add_explore_parser", "explore", "parse_n_range"]
+__all__ = ["ExploreCase", "ExploreResult", "ExploreStats", "explore", "parse_n_range"]
+
+#: One accepted random formation (a frozen class defined in the Rust core): `n`, `d`, `seed`,
+#: `sample`, `positions` (n, d), `edges`, `min_real_part`, `verdict` (floating point),
+#: `eigenvalues`, `integer_coordinates`, `exact` (`ExactCertificate` or None); `formation()`
+#: rebuilds it as a `bearingrs.Formation`, `to_dict()` gives the JSON form `save` writes.
+ExploreCase = _core.ExploreCase
+#: Counts for one n (a frozen class defined in the Rust core): generated = rejected (a filter
+#: failed) + ambiguous (a rank decision was too close to call, so the filters could not be
+#: applied) + accepted; accepted = stable + unstable + undecided (floating-point verdicts);
+#: `certified_unstable` = kept worst cases the exact certificate calls unstable; `worst`.
+ExploreStats = _core.ExploreStats
 
 
 @dataclass(frozen=True)
-class ExploreCase:
-    """One accepted random formation: positions (n, d), directed edges, its floating-point
-    verdict and eigenvalues, and (integer coordinates) its exact certificate."""
-
-    n: int
-    d: int
-    seed: int
-    sample: int
-    positions: np.ndarray
-    edges: tuple[tuple[int, int], ...]
-    min_real_part: float
-    verdict: str
-    eigenvalues: np.ndarray
-    integer_coordinates: bool
-    exact: ExactCertificate | None
-
-    def formation(self):
-        """The case as a `bearingrs.Formation`."""
-        from .formation import Formation
-
-        return Formation(self.positions, list(self.edges))
-
-    def to_dict(self) -> dict:
-        pos = self.positions.astype(int).tolist() if self.integer_coordinates else self.positions.tolist()
-        return {
-            "n": self.n,
-            "d": self.d,
-            "seed": self.seed,
-            "sample": self.sample,
-            "positions": pos,
-            "edges": [list(e) for e in self.edges],
-            "directed": True,
-            "min_real_part": self.min_real_part,
-            "float_verdict": self.verdict,
-            "eigenvalues": [[float(z.real), float(z.imag)] for z in self.eigenvalues],
-            "exact": None if self.exact is None else self.exact.to_dict(),
-        }
-
-
-@dataclass
-class ExploreStats:
-    """Counts for one n: generated = rejected (a filter failed) + ambiguous (a rank decision
-    was too close to call, so the filters could not be applied) + accepted; accepted = stable +
-    unstable + undecided (floating-point verdicts)."""
-
-    n: int
-    generated: int = 0
-    rejected: int = 0
-    ambiguous: int = 0
-    accepted: int = 0
-    stable: int = 0
-    unstable: int = 0
-    undecided: int = 0
-    certified_unstable: int = 0
-    worst: list[ExploreCase] = field(default_factory=list)
-
-
-@dataclass
 class ExploreResult:
+    """The search configuration and the `ExploreStats` of every n."""
+
     config: dict
-    per_n: dict[int, ExploreStats]
+    per_n: dict[int, ExploreStats] = field(default_factory=dict)
 
     def summary(self) -> str:
         c = self.config
@@ -115,21 +72,15 @@ class ExploreResult:
             f"{'n':>3} {'accepted':>9} {'stable':>8} {'unstable':>9} {'undecided':>10} {'certified':>10}  worst min Re",
         ]
         for n, s in sorted(self.per_n.items()):
-            worst = f"{s.worst[0].min_real_part:.6f}" if s.worst else "-"
+            worst = s.worst
+            first = f"{worst[0].min_real_part:.6f}" if worst else "-"
             lines.append(f"{n:>3} {s.accepted:>9} {s.stable:>8} {s.unstable:>9} {s.undecided:>10} "
-                         f"{s.certified_unstable:>10}  {worst}")
+                         f"{s.certified_unstable:>10}  {first}")
         lines.append("'certified' = worst cases kept whose instability the exact certificate confirms")
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
-        return {
-            "config": self.config,
-            "per_n": {
-                str(n): {k: getattr(s, k) for k in ("generated", "rejected", "ambiguous", "accepted", "stable",
-                                                     "unstable", "undecided", "certified_unstable")}
-                for n, s in sorted(self.per_n.items())
-            },
-        }
+        return {"config": self.config, "per_n": {str(n): s.to_dict() for n, s in sorted(self.per_n.items())}}
 
     def save(self, directory) -> list[Path]:
         """Write summary.json and one JSON file per kept case (loadable by `bearingrs analyze`)."""
@@ -161,29 +112,12 @@ def parse_n_range(text) -> list[int]:
             else:
                 values = [int(text)]
         except ValueError:
-            raise FormationError(f"n must look like '4..8' or '5', got {text!r}") from None
+            raise ParameterError(f"n must look like '4..8' or '5', got {text!r}") from None
     else:
         values = [int(v) for v in text]
     if not values or min(values) < 2:
-        raise FormationError(f"n must be a non-empty range of integers >= 2, got {text!r}")
+        raise ParameterError(f"n must be a non-empty range of integers >= 2, got {text!r}")
     return values
-
-
-def _case(raw: dict, seed: int) -> ExploreCase:
-    exact = raw.get("exact")
-    return ExploreCase(
-        n=raw["n"],
-        d=raw["d"],
-        seed=seed,
-        sample=raw["sample"],
-        positions=raw["positions"],
-        edges=tuple(tuple(e) for e in raw["edges"]),
-        min_real_part=raw["min_real_part"],
-        verdict=raw["verdict"],
-        eigenvalues=raw["eigenvalues"],
-        integer_coordinates=raw["integer_coordinates"],
-        exact=None if exact is None else ExactCertificate._from_core(exact),
-    )
 
 
 def explore(
@@ -207,8 +141,9 @@ def explore(
 ) -> ExploreResult:
     """Search `samples` random directed formations for each n (an int, "4..8", or an iterable)
     in R^d. `coord_bound=None` draws real coordinates (no exact re-check possible). Returns
-    counts per n and the `keep` worst accepted cases per n, certified exactly when `certify` and
-    the coordinates are integers. `progress=True` shows a tqdm bar.
+    counts per n and the `keep` worst accepted cases per n, certified exactly (inside the Rust
+    loop) when `certify` and the coordinates are integers (dn <= 48). `progress=True` shows a
+    tqdm bar. Counts, seed and tolerances that are out of range raise `ParameterError`.
 
     >>> from bearingrs.explore import explore
     >>> a = explore(n=4, samples=100, seed=3, keep=2, progress=False)
@@ -217,13 +152,6 @@ def explore(
     True
     """
     ns = parse_n_range(n)
-    for name, value in (("samples", samples), ("chunk", chunk), ("keep", keep)):
-        if int(value) != value or value < (0 if name == "keep" else 1):
-            raise FormationError(f"{name} must be a positive integer, got {value!r}")
-    if not (0 <= int(seed) < 2**64):
-        raise FormationError(f"seed must be in 0..2**64 - 1, got {seed!r}")
-    if require_proposition_1 and d != 2:
-        raise FormationError(f"Proposition 1 is a statement about R^2; cannot require it with d = {d}")
     config = dict(n=ns, d=d, samples=samples, seed=seed, min_out=min_out, max_out=max_out,
                   require_rigid=require_rigid, require_persistent=require_persistent,
                   require_proposition_1=require_proposition_1, coord_bound=coord_bound, keep=keep,
@@ -237,90 +165,13 @@ def explore(
     per_n: dict[int, ExploreStats] = {}
     try:
         for size in ns:
-            stats = ExploreStats(n=size)
-            worst: list[ExploreCase] = []
-            for start in range(0, samples, chunk):
-                count = min(chunk, samples - start)
-                raw = _core.explore_samples(size, d, int(seed), min_out, max_out, require_rigid, require_persistent,
-                                            require_proposition_1, coord_bound, keep, start, count, False,
-                                            eig_rtol, rank_rtol)
-                for key in ("generated", "rejected", "ambiguous", "accepted", "stable", "unstable", "undecided"):
-                    setattr(stats, key, getattr(stats, key) + raw[key])
-                worst += [_case(c, int(seed)) for c in raw["worst"]]
-                # Same order as the Rust merge: (min real part, sample index).
-                worst = sorted(worst, key=lambda c: (c.min_real_part, c.sample))[:keep]
-                if bar is not None:
-                    bar.update(count)
-            if certify and coord_bound is not None:
-                worst = [_certified(c) for c in worst]
-                stats.certified_unstable = sum(1 for c in worst if c.exact is not None and c.exact.verdict == "unstable")
-            stats.worst = worst
-            per_n[size] = stats
+            per_n[size] = _core.explore_formations(
+                size, d, seed, samples, min_out=min_out, max_out=max_out, require_rigid=bool(require_rigid),
+                require_persistent=bool(require_persistent), require_proposition_1=bool(require_proposition_1),
+                coord_bound=coord_bound, keep=keep, certify=bool(certify), chunk=chunk, eig_rtol=eig_rtol,
+                rank_rtol=rank_rtol, progress=None if bar is None else bar.update,
+            )
     finally:
         if bar is not None:
             bar.close()
     return ExploreResult(config=config, per_n=per_n)
-
-
-def _certified(case: ExploreCase) -> ExploreCase:
-    from .exact import certify
-
-    cert = certify(case.positions.astype(int).tolist(), list(case.edges))
-    return ExploreCase(**{**case.__dict__, "exact": cert})
-
-
-# --- command line -------------------------------------------------------------------------
-
-def _cmd_explore(args) -> int:
-    try:
-        result = explore(
-            n=args.n, d=args.d, samples=args.samples, seed=args.seed, min_out=args.min_out, max_out=args.max_out,
-            require_rigid=not args.no_rigid, require_persistent=not args.no_persistent,
-            require_proposition_1=args.prop1, coord_bound=None if args.real else args.coord_bound,
-            keep=args.keep, progress=not args.no_progress and sys.stderr.isatty(), eig_rtol=args.eig_rtol,
-        )
-    except FormationError as exc:
-        print(f"bearingrs: error: {exc}", file=sys.stderr)
-        return 2
-    if args.json:
-        print(json.dumps(result.to_dict(), indent=2))
-    else:
-        print(result.summary())
-        for n, s in sorted(result.per_n.items()):
-            if s.worst:
-                c = s.worst[0]
-                exact = "" if c.exact is None else f", exact: {c.exact.verdict}"
-                print(f"  n={n} worst: sample {c.sample}, min Re = {c.min_real_part:.6f} ({c.verdict}{exact})")
-    if args.out:
-        written = result.save(args.out)
-        print(f"wrote {len(written)} files to {args.out}", file=sys.stderr)
-    return 0
-
-
-def add_explore_parser(subparsers) -> argparse.ArgumentParser:
-    """Register `bearingrs explore` on an argparse subparsers object."""
-    p = subparsers.add_parser(
-        "explore",
-        help="search random directed formations for unstable bearing Laplacians",
-        description="Random search (parallel, deterministic per seed) for formations whose L_B has an "
-                    "eigenvalue with negative real part; the worst cases are certified exactly.",
-    )
-    p.add_argument("--n", default="4..8", help="agent counts, e.g. 4..8 or 6 (default 4..8)")
-    p.add_argument("--d", type=int, default=2, help="dimension (default 2)")
-    p.add_argument("--samples", type=int, default=1000, help="random formations per n (default 1000)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--min-out", type=int, default=1, help="smallest out-degree (default 1)")
-    p.add_argument("--max-out", type=int, default=2, help="largest out-degree (default 2)")
-    p.add_argument("--no-rigid", action="store_true", help="do not require infinitesimal rigidity")
-    p.add_argument("--no-persistent", action="store_true", help="do not require persistence")
-    p.add_argument("--prop1", action="store_true", help="require Proposition 1's hypothesis (d = 2)")
-    p.add_argument("--coord-bound", type=int, default=10, help="integer coordinates in [-R, R] (default 10)")
-    p.add_argument("--real", action="store_true", help="real coordinates in [-1, 1) (no exact re-check)")
-    p.add_argument("--keep", type=int, default=5, help="worst cases kept per n (default 5)")
-    p.add_argument("--eig-rtol", type=float, default=None, help="relative eigenvalue tolerance (default 1e-7)")
-    p.add_argument("--out", default=None, help="directory for summary.json and the worst cases")
-    p.add_argument("--json", action="store_true", help="machine-readable summary")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(handler=_cmd_explore)
-    return p
-

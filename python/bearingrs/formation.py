@@ -265,7 +265,7 @@ class Formation:
             certified=True,
         )
 
-    def stability(self, exact: bool = False, tol: float | None = None):
+    def stability(self, exact: bool = False, tol: float | None = None) -> _core.StabilityReport:
         """Spectrum and stability of pdot = -L_B p: eigenvalues, minimum real part, multiplicity and
         semisimplicity of the zero eigenvalue, and a verdict (stable / unstable with the offending
         mode / undecided within the reported tolerance). Acyclic digraphs take the
@@ -336,12 +336,12 @@ class Formation:
 
         return simulate(self, p0, t_end, dt, **kwargs)
 
-    def generic_rigidity(self) -> dict:
+    def generic_rigidity(self) -> _core.GenericRigidity:
         """Generic bearing rigidity of this formation's graph (positions ignored): the
         (d, d+1)-count pebble game on the (d-1)-fold multigraph; see `bearingrs.generic`.
 
         >>> import bearingrs as br
-        >>> br.examples.paper("fig4b").generic_rigidity()["rigid"]     # a 4-cycle in the plane
+        >>> br.examples.paper("fig4b").generic_rigidity().rigid     # a 4-cycle in the plane
         False
         """
         from .generic import generic_rigidity

@@ -26,16 +26,13 @@ and opposite edges collapse to one pair.
 
 from __future__ import annotations
 
-import numbers
-
-import numpy as np
-
 from . import _core
-from ._core import FormationError
 from ._validation import as_edges
 
 __all__ = [
     "DEFAULT_BOUND",
+    "GenericRigidity",
+    "ModularRank",
     "generic_rigidity",
     "is_generically_rigid",
     "random_rank_mod_p",
@@ -46,23 +43,12 @@ __all__ = [
 DEFAULT_BOUND = 2**40
 
 
-def _as_int(value, what: str, low: int, high: int | None = None) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise FormationError(f"{what} must be an integer, got {value!r}")
-    value = int(value)
-    if value < low or (high is not None and value > high):
-        rng = f">= {low}" if high is None else f"in [{low}, {high}]"
-        raise FormationError(f"{what} must be {rng}, got {value}")
-    return value
+#: Pebble-game result (a frozen class defined in the Rust core); see `generic_rigidity`.
+GenericRigidity = _core.GenericRigidity
+#: Modular-rank result (a frozen class defined in the Rust core); see `random_rank_mod_p`.
+ModularRank = _core.ModularRank
 
-
-def _inputs(n, edges, d):
-    n = _as_int(n, "n", 2)
-    d = _as_int(d, "d", 2, _core.MAX_DIMENSION)
-    return n, as_edges(edges), d
-
-
-def generic_rigidity(n: int, edges, d: int = 2) -> dict:
+def generic_rigidity(n: int, edges, d: int = 2) -> GenericRigidity:
     """Pebble-game analysis of generic bearing rigidity in R^d.
 
     Runs the (k, l) = (d, d + 1) pebble game of Lee & Streinu on the multigraph with every
@@ -74,9 +60,13 @@ def generic_rigidity(n: int, edges, d: int = 2) -> dict:
     edges : array-like of shape (m, 2), integer agent indices in 0..n-1, no self-loops.
     d : dimension (2 <= d <= 256).
 
+    A bad n or d raises `ParameterError` (negative, not an int, or so large that the per-agent
+    arrays cannot exist, e.g. 2**62); an n whose arrays would not fit in the memory available
+    raises `ResourceLimitError` before anything is allocated; bad edges raise `FormationError`.
+
     Returns
     -------
-    dict with
+    a `GenericRigidity` (frozen; ``g.rank`` and, for compatibility, ``g["rank"]``) with
 
     * ``rigid``: generically infinitesimally bearing rigid (``rank == expected_rank``);
     * ``rank``: generic rank of R_B (the number of independent edge copies);
@@ -91,16 +81,15 @@ def generic_rigidity(n: int, edges, d: int = 2) -> dict:
       components share at most one agent.
 
     >>> g = generic_rigidity(5, [(0, 1), (1, 2), (2, 0), (2, 3), (3, 4), (4, 2)])
-    >>> g["rigid"], g["rank"], g["expected_rank"]
+    >>> g.rigid, g.rank, g.expected_rank
     (False, 6, 7)
-    >>> g["components"]
+    >>> g.components
     [[0, 1, 2], [2, 3, 4]]
     >>> k4 = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
-    >>> generic_rigidity(4, k4)["redundant_edges"].tolist()
+    >>> generic_rigidity(4, k4).redundant_edges.tolist()
     [5]
     """
-    n, e, d = _inputs(n, edges, d)
-    return _core.generic_rigidity(n, e, d)
+    return _core.generic_rigidity(n, as_edges(edges), d)
 
 
 def is_generically_rigid(n: int, edges, d: int = 2) -> bool:
@@ -113,8 +102,7 @@ def is_generically_rigid(n: int, edges, d: int = 2) -> bool:
     >>> is_generically_rigid(3, [(0, 1), (1, 2)], d=3)
     False
     """
-    n, e, d = _inputs(n, edges, d)
-    return _core.is_generically_rigid(n, e, d)
+    return _core.is_generically_rigid(n, as_edges(edges), d)
 
 
 def rigid_components(n: int, edges, d: int = 2) -> list[list[int]]:
@@ -123,10 +111,10 @@ def rigid_components(n: int, edges, d: int = 2) -> list[list[int]]:
     >>> rigid_components(4, [(0, 1), (1, 2), (2, 0), (2, 3)])
     [[0, 1, 2], [2, 3]]
     """
-    return generic_rigidity(n, edges, d)["components"]
+    return generic_rigidity(n, edges, d).components
 
 
-def random_rank_mod_p(n: int, edges, d: int = 2, seed: int = 0, bound: int = DEFAULT_BOUND) -> dict:
+def random_rank_mod_p(n: int, edges, d: int = 2, seed: int = 0, bound: int = DEFAULT_BOUND) -> ModularRank:
     """Rank of an integer bearing rigidity matrix at a random integer realization, exactly mod p.
 
     Coordinates are drawn uniformly from 1..``bound`` with a SplitMix64 generator seeded by
@@ -143,14 +131,13 @@ def random_rank_mod_p(n: int, edges, d: int = 2, seed: int = 0, bound: int = DEF
     Schwartz–Zippel for a nonzero r×r minor (degree <= r), plus the chance that p divides its
     nonzero value (Hadamard bound (2(N-1))^r).
 
-    Returns a dict with ``rank``, ``expected_rank``, ``rigid``, ``prime``, ``bound``, ``seed``,
-    ``failure_probability_bound`` and the integer ``positions`` (n, d) used.
+    Returns a `ModularRank` (frozen; attribute or item access) with ``rank``,
+    ``expected_rank``, ``rigid``, ``prime``, ``bound``, ``seed``, ``failure_probability_bound``
+    and the integer ``positions`` (n, d) used. `seed` must be in 0..2**64 and `bound` in
+    2..2**60 (else `ParameterError`).
 
     >>> r = random_rank_mod_p(4, [(0, 1), (1, 2), (2, 3), (3, 0)], d=3, seed=1)
-    >>> r["rank"], r["expected_rank"], r["failure_probability_bound"] < 1e-11
+    >>> r.rank, r.expected_rank, r.failure_probability_bound < 1e-11
     (8, 8, True)
     """
-    n, e, d = _inputs(n, edges, d)
-    seed = _as_int(seed, "seed", 0, 2**64 - 1)
-    bound = _as_int(bound, "bound", 2, _core.MAX_COORDINATE_BOUND)
-    return _core.random_rank_mod_p(n, e, d, seed, bound)
+    return _core.random_rank_mod_p(n, as_edges(edges), d, seed, bound)

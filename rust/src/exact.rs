@@ -572,6 +572,18 @@ pub fn routh_array(r: &QPoly) -> RouthArray {
 // Rational formations
 // ------------------------------------------------------------------------------------------
 
+/// Refuses dn > EXACT_MAX_DIM at once (before any big-integer work).
+fn check_dim(n: usize, d: usize) -> Result<()> {
+    let dim = n.saturating_mul(d);
+    if dim > EXACT_MAX_DIM {
+        return Err(BearingError::too_large(format!(
+            "exact certificates are limited to dn <= {EXACT_MAX_DIM} (Berkowitz is O((dn)^4) big-integer \
+             operations); this formation has dn = {dim}. Use the floating-point analysis instead"
+        )));
+    }
+    Ok(())
+}
+
 /// A formation with rational coordinates (row-major n x d) and directed edges, validated like
 /// [`crate::Formation`] but exactly (coincident endpoints are detected without tolerance).
 #[derive(Debug, Clone)]
@@ -587,17 +599,11 @@ pub struct RationalFormation {
 impl RationalFormation {
     pub fn new(positions: Vec<BigRational>, d: usize, edges: &[i64]) -> Result<Self> {
         let n = crate::formation::agent_count(positions.len(), d)?;
-        if n * d > EXACT_MAX_DIM {
-            return Err(BearingError::invalid(format!(
-                "exact certificates are limited to dn <= {EXACT_MAX_DIM} (Berkowitz is O((dn)^4) big-integer \
-                 operations); this formation has dn = {}. Use the floating-point analysis instead",
-                n * d
-            )));
-        }
+        check_dim(n, d)?;
         for (k, x) in positions.iter().enumerate() {
             let bits = x.numer().bits().max(x.denom().bits());
             if bits > EXACT_MAX_COORD_BITS {
-                return Err(BearingError::invalid(format!(
+                return Err(BearingError::too_large(format!(
                     "coordinate {} of agent {} needs {bits} bits (numerator or denominator); exact \
                      certificates accept at most {EXACT_MAX_COORD_BITS}",
                     k % d,
@@ -633,19 +639,11 @@ impl RationalFormation {
         RationalFormation::new(positions.iter().map(|&v| q(v)).collect(), d, edges)
     }
 
-    /// From decimal numerator / denominator strings (how the Python layer passes Fractions).
-    pub fn parse(numerators: &[String], denominators: &[String], d: usize, edges: &[i64]) -> Result<Self> {
-        if numerators.len() != denominators.len() {
-            return Err(BearingError::invalid("numerators and denominators differ in length"));
-        }
-        let mut positions = Vec::with_capacity(numerators.len());
-        for (k, (a, b)) in numerators.iter().zip(denominators).enumerate() {
-            let parse = |s: &str| {
-                s.trim()
-                    .parse::<BigInt>()
-                    .map_err(|_| BearingError::invalid(format!("coordinate {k}: {s:?} is not an integer")))
-            };
-            let (num, den) = (parse(a)?, parse(b)?);
+    /// From numerator / denominator pairs (how the binding layer receives `fractions.Fraction`s);
+    /// a zero denominator is reported, not a panic.
+    pub fn from_pairs(pairs: Vec<(BigInt, BigInt)>, d: usize, edges: &[i64]) -> Result<Self> {
+        let mut positions = Vec::with_capacity(pairs.len());
+        for (k, (num, den)) in pairs.into_iter().enumerate() {
             if den.is_zero() {
                 return Err(BearingError::invalid(format!(
                     "coordinate {} of agent {}: zero denominator",
@@ -656,6 +654,48 @@ impl RationalFormation {
             positions.push(BigRational::new(num, den));
         }
         RationalFormation::new(positions, d, edges)
+    }
+
+    /// The exact binary values of a floating-point formation's coordinates (`Fraction(0.1)` is
+    /// 3602879701896397/36028797018963968): a certificate of the formation as stored.
+    pub fn from_formation(f: &crate::Formation) -> Result<Self> {
+        check_dim(f.n(), f.d())?;
+        let mut positions = Vec::with_capacity(f.positions().len());
+        for (k, &x) in f.positions().iter().enumerate() {
+            positions.push(BigRational::from_float(x).ok_or_else(|| {
+                BearingError::invalid(format!("coordinate {} of agent {} is not finite", k % f.d(), k / f.d()))
+            })?);
+        }
+        Self::with_edges_of(positions, f)
+    }
+
+    /// Exact coordinates supplied for a floating-point formation (with its edges); they must
+    /// round to the formation's coordinates, so the certificate is about that formation.
+    pub fn for_formation(positions: Vec<BigRational>, f: &crate::Formation) -> Result<Self> {
+        use num_traits::ToPrimitive;
+        if positions.len() != f.positions().len() {
+            return Err(BearingError::invalid(format!(
+                "the exact positions have {} coordinates, the formation {} ({} agents in R^{})",
+                positions.len(),
+                f.positions().len(),
+                f.n(),
+                f.d()
+            )));
+        }
+        if let Some(k) = (0..positions.len()).find(|&k| positions[k].to_f64() != Some(f.positions()[k])) {
+            return Err(BearingError::invalid(format!(
+                "the exact positions do not match the formation's positions (after rounding to float): \
+                 agent {}, coordinate {}",
+                k / f.d(),
+                k % f.d()
+            )));
+        }
+        Self::with_edges_of(positions, f)
+    }
+
+    fn with_edges_of(positions: Vec<BigRational>, f: &crate::Formation) -> Result<Self> {
+        let edges: Vec<i64> = f.edges().iter().flat_map(|&[i, j]| [i as i64, j as i64]).collect();
+        RationalFormation::new(positions, f.d(), &edges)
     }
 
     pub fn n(&self) -> usize {
@@ -789,21 +829,30 @@ impl ExactVerdict {
     }
 }
 
-#[derive(Debug, Clone)]
+/// The exact rank certificate (Theorem 2, Definition 3), and the stability certificate when it
+/// was asked for.
+#[derive(Debug, Clone, PartialEq)]
 pub struct ExactCertificate {
     /// dn.
     pub dim: usize,
     pub rigidity_rank: usize,
     pub laplacian_rank: usize,
-    pub laplacian_squared_rank: usize,
     /// dn - d - 1.
     pub rigid_rank: usize,
     pub infinitesimally_rigid: bool,
     pub persistent: bool,
-    /// det(x I - L_B), lowest degree first, monic.
-    pub charpoly: Vec<BigRational>,
     /// D with D L_B integer; the eigenvalues of D L_B are D times those of L_B.
     pub scale: BigInt,
+    /// The characteristic polynomial and root location; None when only ranks were certified.
+    pub stability: Option<ExactStability>,
+}
+
+/// Exact stability of pdot = -L_B p: characteristic polynomial, root location, verdict.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExactStability {
+    pub laplacian_squared_rank: usize,
+    /// det(x I - L_B), lowest degree first, monic.
+    pub charpoly: Vec<BigRational>,
     pub zero_algebraic_multiplicity: usize,
     pub zero_geometric_multiplicity: usize,
     pub zero_semisimple: bool,
@@ -817,6 +866,16 @@ pub struct ExactCertificate {
     pub reason: String,
 }
 
+impl ExactCertificate {
+    /// The stability part, or `InvalidParameter` when the certificate was made with
+    /// `stability = false`.
+    pub fn exact_stability(&self) -> Result<&ExactStability> {
+        self.stability.as_ref().ok_or_else(|| {
+            BearingError::parameter("this certificate holds exact ranks only (made with stability=False)")
+        })
+    }
+}
+
 /// Ranks over Q only (rigidity and persistence without the characteristic polynomial).
 pub fn exact_ranks(f: &RationalFormation) -> Result<(usize, usize)> {
     let rb = f.rigidity_matrix_scaled().rank()?;
@@ -826,13 +885,40 @@ pub fn exact_ranks(f: &RationalFormation) -> Result<(usize, usize)> {
 
 /// Full certificate: ranks, characteristic polynomial, root location, verdict.
 pub fn certify(f: &RationalFormation) -> Result<ExactCertificate> {
+    certify_with(f, true)
+}
+
+/// Exact ranks and verdicts of Theorem 2 / Definition 3; with `stability` also the
+/// characteristic polynomial of L_B and the stability verdict (the costly part: Berkowitz is
+/// O((dn)^4) big-integer products, the ranks O((dn)^3)).
+pub fn certify_with(f: &RationalFormation, stability: bool) -> Result<ExactCertificate> {
     let (n, d) = (f.n(), f.d());
     let dim = n * d;
     let rigid_rank = dim - d - 1;
     let rigidity_rank = f.rigidity_matrix_scaled().rank()?;
     let (m, scale) = f.laplacian_scaled();
     let laplacian_rank = m.rank()?;
-    let laplacian_squared_rank = m.mul(&m).rank()?;
+    let stability = if stability {
+        Some(certify_stability(&m, &scale, laplacian_rank)?)
+    } else {
+        None
+    };
+    Ok(ExactCertificate {
+        dim,
+        rigidity_rank,
+        laplacian_rank,
+        rigid_rank,
+        infinitesimally_rigid: rigidity_rank == rigid_rank,
+        persistent: laplacian_rank == rigidity_rank,
+        scale,
+        stability,
+    })
+}
+
+/// Stability certificate of L_B = m / scale (m = D L_B integer, rank `laplacian_rank`).
+fn certify_stability(m: &IntMatrix, scale: &BigInt, laplacian_rank: usize) -> Result<ExactStability> {
+    let dim = m.rows;
+    let laplacian_squared_rank = m.mul(m).rank()?;
     let char_m = QPoly::from_bigint(&m.charpoly());
     // det(xI - L) = D^{-N} det(D x I - D L): coefficient k scales by D^{k - N}.
     let scale_q = BigRational::from_integer(scale.clone());
@@ -902,16 +988,9 @@ pub fn certify(f: &RationalFormation) -> Result<ExactCertificate> {
             ),
         )
     };
-    Ok(ExactCertificate {
-        dim,
-        rigidity_rank,
-        laplacian_rank,
+    Ok(ExactStability {
         laplacian_squared_rank,
-        rigid_rank,
-        infinitesimally_rigid: rigidity_rank == rigid_rank,
-        persistent: laplacian_rank == rigidity_rank,
         charpoly,
-        scale,
         zero_algebraic_multiplicity,
         zero_geometric_multiplicity,
         zero_semisimple,
@@ -1118,8 +1197,9 @@ mod tests {
         assert_eq!((c.rigidity_rank, c.laplacian_rank), (5, 5));
         assert!(c.infinitesimally_rigid && c.persistent);
         // Fig. 4(a) is acyclic: eigenvalues of the diagonal blocks, all >= 0.
-        assert_eq!(c.roots.left, 0);
-        assert_eq!(c.verdict, ExactVerdict::Stable);
+        let s = c.exact_stability().unwrap();
+        assert_eq!(s.roots.left, 0);
+        assert_eq!(s.verdict, ExactVerdict::Stable);
         let c5 = certify(&square_formation(&[0, 3, 1, 0, 1, 2, 2, 3, 1, 3])).unwrap();
         assert_eq!((c5.rigidity_rank, c5.laplacian_rank), (5, 4));
         assert!(c5.infinitesimally_rigid && !c5.persistent);
@@ -1154,8 +1234,13 @@ mod tests {
         // trace L_B = sum over edges of trace P = m (d - 1).
         let f = square_formation(&[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]);
         let c = certify(&f).unwrap();
-        assert_eq!(c.charpoly[c.dim - 1], q(-5));
-        assert_eq!(c.charpoly[c.dim], q(1));
+        let s = c.exact_stability().unwrap();
+        assert_eq!(s.charpoly[c.dim - 1], q(-5));
+        assert_eq!(s.charpoly[c.dim], q(1));
+        // Ranks only: the same ranks, no stability part.
+        let r = certify_with(&f, false).unwrap();
+        assert_eq!((r.rigidity_rank, r.laplacian_rank, r.persistent), (c.rigidity_rank, c.laplacian_rank, c.persistent));
+        assert!(r.stability.is_none() && matches!(r.exact_stability(), Err(BearingError::InvalidParameter(_))));
     }
 
     #[test]
@@ -1164,8 +1249,9 @@ mod tests {
         // zero semisimple.
         let f = RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 1, 1, 0]).unwrap();
         let c = certify(&f).unwrap();
-        assert_eq!((c.zero_algebraic_multiplicity, c.zero_geometric_multiplicity), (3, 3));
-        assert!(c.zero_semisimple && c.verdict == ExactVerdict::Stable);
+        let s = c.exact_stability().unwrap();
+        assert_eq!((s.zero_algebraic_multiplicity, s.zero_geometric_multiplicity), (3, 3));
+        assert!(s.zero_semisimple && s.verdict == ExactVerdict::Stable);
         // A rigid, persistent formation found by the explorer (tests/data/defective_zero_rigid_persistent.json)
         // with a Jordan block at 0: rank L = 7 > rank L^2 = 6.
         let f = RationalFormation::from_integers(
@@ -1176,9 +1262,10 @@ mod tests {
         .unwrap();
         let c = certify(&f).unwrap();
         assert!(c.infinitesimally_rigid && c.persistent);
-        assert_eq!((c.laplacian_rank, c.laplacian_squared_rank), (7, 6));
-        assert_eq!((c.zero_algebraic_multiplicity, c.zero_geometric_multiplicity), (4, 3));
-        assert_eq!((c.roots.left, c.verdict), (0, ExactVerdict::Unstable));
+        let s = c.exact_stability().unwrap();
+        assert_eq!((c.laplacian_rank, s.laplacian_squared_rank), (7, 6));
+        assert_eq!((s.zero_algebraic_multiplicity, s.zero_geometric_multiplicity), (4, 3));
+        assert_eq!((s.roots.left, s.verdict), (0, ExactVerdict::Unstable));
         // Matrix-level check of the rank(L^2) criterion on a Jordan block.
         let j = IntMatrix::from_i64(2, 2, &[0, 1, 0, 0]);
         assert_eq!((j.rank().unwrap(), j.mul(&j).rank().unwrap()), (1, 0));
@@ -1193,12 +1280,16 @@ mod tests {
         assert!(err(RationalFormation::from_integers(&[0, 0, 0, 0], 2, &[0, 1])).contains("same point"));
         assert!(err(RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 2])).contains("agent 2"));
         assert!(err(RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 1, 0, 1])).contains("duplicate"));
-        assert!(err(RationalFormation::from_integers(&vec![1; 50], 2, &[0, 1])).contains("dn <= 48"));
-        let huge = vec!["1".repeat(60), "0".into(), "1".into(), "0".into()];
-        let ones = vec!["1".to_string(); 4];
-        assert!(err(RationalFormation::parse(&huge, &ones, 2, &[0, 1])).contains("bits"));
-        let zero_den = vec!["1".to_string(), "0".to_string(), "1".to_string(), "1".to_string()];
-        assert!(err(RationalFormation::parse(&ones, &zero_den, 2, &[0, 1])).contains("zero denominator"));
+        let limit = |r: Result<RationalFormation>| match r {
+            Err(BearingError::TooLarge(m)) => m,
+            other => panic!("expected TooLarge, got {other:?}"),
+        };
+        assert!(limit(RationalFormation::from_integers(&vec![1; 50], 2, &[0, 1])).contains("dn <= 48"));
+        let int = |s: &str| s.parse::<BigInt>().unwrap();
+        let huge = vec![(int(&"1".repeat(60)), int("1")), (int("0"), int("1")), (int("1"), int("1")), (int("0"), int("1"))];
+        assert!(limit(RationalFormation::from_pairs(huge, 2, &[0, 1])).contains("bits"));
+        let zero_den = vec![(int("1"), int("1")), (int("0"), int("0")), (int("1"), int("1")), (int("1"), int("1"))];
+        assert!(err(RationalFormation::from_pairs(zero_den, 2, &[0, 1])).contains("zero denominator"));
     }
 
     #[test]

@@ -15,9 +15,10 @@
 
 use crate::analysis::analyze_dense;
 use crate::error::{BearingError, Result};
-use crate::exact::{certify, ExactCertificate, RationalFormation};
+use crate::exact::{certify, ExactCertificate, ExactVerdict, RationalFormation, EXACT_MAX_DIM};
+use crate::rng::SplitMix64;
 use crate::formation::Formation;
-use crate::stability::{stability_with_rank, Verdict};
+use crate::stability::{stability_with_rank, Verdict, EIGEN_MAX_DIM};
 use faer::c64;
 use rayon::prelude::*;
 
@@ -41,12 +42,20 @@ pub struct ExploreConfig {
 
 impl ExploreConfig {
     pub fn validate(&self) -> Result<()> {
-        let bad = |m: String| Err(BearingError::invalid(m));
+        // Every field is a search option, not formation data: InvalidParameter throughout.
+        let bad = |m: String| Err(BearingError::parameter(m));
         if self.n < 2 {
             return bad(format!("n must be >= 2; got {}", self.n));
         }
         if self.d < 2 {
             return bad(format!("d must be >= 2; got {}", self.d));
+        }
+        // Every sample is analysed with dense SVDs and eigen-solves of dn x dn matrices.
+        if self.n.checked_mul(self.d).is_none_or(|dim| dim > EIGEN_MAX_DIM) {
+            return bad(format!(
+                "the explorer analyses each sample densely: dn must be <= {EIGEN_MAX_DIM}; got n = {}, d = {}",
+                self.n, self.d
+            ));
         }
         if self.min_out > self.max_out {
             return bad(format!("min_out = {} exceeds max_out = {}", self.min_out, self.max_out));
@@ -62,7 +71,7 @@ impl ExploreConfig {
                 return bad(format!("coord_bound must be in 1..=1000000; got {r}"));
             }
             // Distinct integer points must exist.
-            let points = (2 * r + 1) as f64;
+            let points = (2.0 * r as f64) + 1.0;
             if points.powi(self.d as i32) < self.n as f64 {
                 return bad(format!(
                     "[-{r}, {r}]^{} has fewer than n = {} integer points",
@@ -92,6 +101,9 @@ pub struct Case {
     pub verdict: Verdict,
     pub eigenvalues: Vec<c64>,
     pub integer_coordinates: bool,
+    /// Exact certificate (set by [`explore_n`] for the kept worst cases with integer
+    /// coordinates and dn <= EXACT_MAX_DIM).
+    pub exact: Option<ExactCertificate>,
 }
 
 impl Case {
@@ -154,43 +166,15 @@ fn sort_worst(cases: &mut [Case]) {
     });
 }
 
-/// SplitMix64 (Steele, Lea, Flood 2014): a tiny, well-mixed generator; one stream per sample.
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn for_sample(seed: u64, n: usize, sample: u64) -> Self {
-        let mut s = SplitMix64(seed);
-        let a = s.next_u64();
-        let mut s = SplitMix64(a ^ (n as u64).wrapping_mul(0xD1B5_4A32_D192_ED03));
-        let b = s.next_u64();
-        SplitMix64(b ^ sample.wrapping_mul(0x9E37_79B9_7F4A_7C15))
-    }
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in 0..bound (bound >= 1), by rejection (no modulo bias).
-    fn below(&mut self, bound: u64) -> u64 {
-        let zone = u64::MAX - (u64::MAX % bound);
-        loop {
-            let v = self.next_u64();
-            if v < zone {
-                return v % bound;
-            }
-        }
-    }
-    fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
+/// The random stream of one sample: keyed by (seed, n, sample index) only.
+fn sample_stream(seed: u64, n: usize, sample: u64) -> SplitMix64 {
+    SplitMix64::for_keys(seed, &[(n as u64, 0xD1B5_4A32_D192_ED03), (sample, 0x9E37_79B9_7F4A_7C15)])
 }
 
 /// The random formation of sample `sample` (deterministic in (cfg.seed, cfg.n, sample)).
 pub fn sample_formation(cfg: &ExploreConfig, sample: u64) -> (Vec<f64>, Vec<[usize; 2]>) {
     let (n, d) = (cfg.n, cfg.d);
-    let mut rng = SplitMix64::for_sample(cfg.seed, n, sample);
+    let mut rng = sample_stream(cfg.seed, n, sample);
     let positions = loop {
         let p: Vec<f64> = (0..n * d)
             .map(|_| match cfg.coord_bound {
@@ -267,6 +251,7 @@ fn run_sample(cfg: &ExploreConfig, sample: u64) -> Result<Outcome> {
         verdict: report.verdict,
         eigenvalues: report.eigenvalues,
         integer_coordinates: integer,
+        exact: None,
     }))
 }
 
@@ -275,7 +260,7 @@ pub fn explore_chunk(cfg: &ExploreConfig, start: u64, count: u64) -> Result<Chun
     cfg.validate()?;
     let end = start
         .checked_add(count)
-        .ok_or_else(|| BearingError::invalid("sample range overflows u64"))?;
+        .ok_or_else(|| BearingError::parameter("sample range overflows u64"))?;
     let outcomes: Vec<Result<Outcome>> = (start..end).into_par_iter().map(|s| run_sample(cfg, s)).collect();
     let mut out = ChunkResult {
         generated: count,
@@ -306,10 +291,89 @@ pub fn certify_cases(cases: &[Case]) -> Vec<Result<ExactCertificate>> {
     cases.par_iter().map(Case::certify).collect()
 }
 
+/// The explorer's result for one n: counts over all samples and the kept worst cases.
+#[derive(Debug, Clone)]
+pub struct ExploreStats {
+    pub n: usize,
+    pub seed: u64,
+    pub generated: u64,
+    pub rejected: u64,
+    pub ambiguous: u64,
+    pub accepted: u64,
+    pub stable: u64,
+    pub unstable: u64,
+    pub undecided: u64,
+    /// Kept worst cases whose exact certificate says "unstable".
+    pub certified_unstable: u64,
+    /// Sorted by (min real part, sample index); at most `keep`.
+    pub worst: Vec<Case>,
+}
+
+/// Samples first..first + samples of `cfg` in chunks of `chunk` (the results do not depend on
+/// `chunk`);
+/// after each chunk `progress(count)` is called (a progress bar, a Ctrl-C check: an error stops
+/// the search). With `certify`, integer coordinates and dn <= EXACT_MAX_DIM, the kept worst
+/// cases are then certified exactly, in parallel.
+pub fn explore_n<E: From<BearingError>>(
+    cfg: &ExploreConfig,
+    first: u64,
+    samples: u64,
+    chunk: u64,
+    certify: bool,
+    mut progress: impl FnMut(u64) -> std::result::Result<(), E>,
+) -> std::result::Result<ExploreStats, E> {
+    cfg.validate()?;
+    if samples == 0 || chunk == 0 {
+        return Err(BearingError::parameter(format!(
+            "samples and chunk must be positive integers; got samples = {samples}, chunk = {chunk}"
+        ))
+        .into());
+    }
+    if first.checked_add(samples).is_none() {
+        return Err(BearingError::parameter("the sample range first..first + samples overflows u64").into());
+    }
+    let mut total = ChunkResult::default();
+    let mut done = 0u64;
+    while done < samples {
+        let count = chunk.min(samples - done);
+        total = total.merge(explore_chunk(cfg, first + done, count)?, cfg.keep);
+        progress(count)?;
+        done += count;
+    }
+    let mut worst = total.worst;
+    if certify && cfg.coord_bound.is_some() && cfg.n * cfg.d <= EXACT_MAX_DIM {
+        let certificates = certify_cases(&worst);
+        for (case, cert) in worst.iter_mut().zip(certificates) {
+            case.exact = Some(cert?);
+        }
+    }
+    let certified_unstable = worst
+        .iter()
+        .filter(|c| {
+            c.exact
+                .as_ref()
+                .and_then(|e| e.stability.as_ref())
+                .is_some_and(|s| s.verdict == ExactVerdict::Unstable)
+        })
+        .count() as u64;
+    Ok(ExploreStats {
+        n: cfg.n,
+        seed: cfg.seed,
+        generated: total.generated,
+        rejected: total.rejected,
+        ambiguous: total.ambiguous,
+        accepted: total.accepted,
+        stable: total.stable,
+        unstable: total.unstable,
+        undecided: total.undecided,
+        certified_unstable,
+        worst,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::exact::ExactVerdict;
 
     fn config(n: usize) -> ExploreConfig {
         ExploreConfig {
@@ -371,13 +435,11 @@ mod tests {
         for (case, cert) in r.worst.iter().zip(certify_cases(&r.worst)) {
             let cert = cert.unwrap();
             assert!(cert.infinitesimally_rigid && cert.persistent);
+            let s = cert.exact_stability().unwrap();
             let float_unstable = case.verdict == Verdict::Unstable;
-            assert_eq!(
-                float_unstable,
-                cert.verdict == ExactVerdict::Unstable || (cert.roots.left > 0)
-            );
+            assert_eq!(float_unstable, s.verdict == ExactVerdict::Unstable || (s.roots.left > 0));
             if case.verdict == Verdict::Stable {
-                assert_eq!(cert.verdict, ExactVerdict::Stable);
+                assert_eq!(s.verdict, ExactVerdict::Stable);
             }
         }
     }
@@ -396,5 +458,38 @@ mod tests {
         let mut cfg = config(30);
         cfg.coord_bound = Some(1);
         assert!(explore_chunk(&cfg, 0, 1).is_err());
+        // Sizes that are not about a formation are parameters; a huge n is refused at once.
+        let mut cfg = config(4);
+        cfg.n = 1 << 40;
+        assert!(matches!(explore_chunk(&cfg, 0, 1), Err(BearingError::InvalidParameter(m)) if m.contains("dn")));
+        assert!(matches!(explore_chunk(&config(4), u64::MAX, 2), Err(BearingError::InvalidParameter(_))));
+        let never = |_| -> Result<()> { panic!("no chunk may run") };
+        assert!(matches!(explore_n(&config(4), 0, 0, 10, true, never), Err(BearingError::InvalidParameter(_))));
+    }
+
+    #[test]
+    fn explore_n_chunks_merge_and_certify_inside_the_loop() {
+        let cfg = config(4);
+        let mut calls = Vec::new();
+        let stats = explore_n(&cfg, 0, 300, 70, true, |c| -> Result<()> {
+            calls.push(c);
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(calls, vec![70, 70, 70, 70, 20]);
+        let whole = explore_chunk(&cfg, 0, 300).unwrap();
+        assert_eq!((stats.accepted, stats.unstable), (whole.accepted, whole.unstable));
+        let ids = |w: &[Case]| w.iter().map(|c| c.sample).collect::<Vec<_>>();
+        assert_eq!(ids(&stats.worst), ids(&whole.worst));
+        assert!(stats.worst.iter().all(|c| c.exact.is_some()));
+        let unstable = stats
+            .worst
+            .iter()
+            .filter(|c| c.exact.as_ref().unwrap().exact_stability().unwrap().verdict == ExactVerdict::Unstable)
+            .count() as u64;
+        assert_eq!(stats.certified_unstable, unstable);
+        // The progress callback can stop the search.
+        let stop = explore_n(&cfg, 0, 300, 70, false, |_| -> Result<()> { Err(BearingError::parameter("stop")) });
+        assert!(matches!(stop, Err(BearingError::InvalidParameter(m)) if m == "stop"));
     }
 }

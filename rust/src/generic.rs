@@ -18,7 +18,8 @@
 //! so a graph is treated as a set of unordered vertex pairs; repeated or opposite edges collapse to
 //! one pair (the later copies are reported as redundant).
 
-use crate::error::{BearingError, Result};
+use crate::error::{try_vec, BearingError, Result};
+pub use crate::rng::SplitMix64;
 
 /// Largest ambient dimension accepted: the algorithms are polynomial in d, this bound only keeps
 /// an accidental huge `d` from allocating d·n columns.
@@ -28,19 +29,60 @@ pub const MAX_DIMENSION: usize = 256;
 // Input validation
 // ---------------------------------------------------------------------------------------------
 
-/// Checks n >= 2, 2 <= d <= MAX_DIMENSION, endpoints in 0..n and no self-loops.
-pub fn validate_graph(n: usize, edges: &[[usize; 2]], d: usize) -> Result<()> {
+/// Bytes per agent the pebble game keeps (pebbles, out-lists, component lists, search marks,
+/// parents, the reverse-adjacency offsets) plus one singleton component per isolated agent.
+const PEBBLE_BYTES_PER_AGENT: usize = 8 + 24 + 24 + 8 + 8 + 2 * 8 + 32;
+/// Bytes per matrix column (d per agent) of the modular rank: pivot slot, accumulator,
+/// the realization, and the RCM order's per-agent arrays amortised over d >= 2 columns.
+const MODULAR_BYTES_PER_COLUMN: usize = 24 + 8 + 8 + 40;
+
+/// Checks the counts: n >= 2 and 2 <= d <= MAX_DIMENSION (`InvalidParameter`), and that the
+/// per-agent memory of the algorithms is addressable at all (`InvalidParameter`: such an n is
+/// impossible on any machine) and fits in the memory available now (`TooLarge`). This runs
+/// before any allocation, so a huge n is refused at once instead of aborting the process or
+/// waking the out-of-memory killer (allocations that merely look possible can still be
+/// overcommitted and fail only when touched).
+pub fn check_counts(n: usize, d: usize) -> Result<()> {
     if n < 2 {
-        return Err(BearingError::invalid(format!("generic rigidity needs n >= 2 agents; got n = {n}")));
+        return Err(BearingError::parameter(format!("n must be >= 2 (generic rigidity of at least two agents); got n = {n}")));
     }
     if !(2..=MAX_DIMENSION).contains(&d) {
-        return Err(BearingError::invalid(format!(
-            "the dimension d must satisfy 2 <= d <= {MAX_DIMENSION}; got d = {d}"
+        return Err(BearingError::parameter(format!(
+            "d must be in 2..={MAX_DIMENSION}; got d = {d}"
         )));
     }
-    if d.checked_mul(n).is_none() {
-        return Err(BearingError::invalid(format!("d * n overflows (d = {d}, n = {n})")));
+    let bytes = n
+        .checked_mul(PEBBLE_BYTES_PER_AGENT)
+        .zip(d.checked_mul(n).and_then(|c| c.checked_mul(MODULAR_BYTES_PER_COLUMN)))
+        .map(|(a, b)| a.max(b))
+        .filter(|&b| b <= isize::MAX as usize);
+    let Some(bytes) = bytes else {
+        return Err(BearingError::parameter(format!(
+            "n = {n} agents in R^{d} is impossible: the per-agent arrays alone would exceed the address space"
+        )));
+    };
+    if let Some(available) = available_memory_bytes() {
+        if bytes as u64 > available {
+            return Err(BearingError::too_large(format!(
+                "n = {n} agents in R^{d} needs about {:.3e} bytes of working memory; {:.3e} bytes are available",
+                bytes as f64, available as f64
+            )));
+        }
     }
+    Ok(())
+}
+
+/// MemAvailable of /proc/meminfo (Linux), None elsewhere or when unreadable.
+pub(crate) fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kib.checked_mul(1024)
+}
+
+/// Checks the counts ([`check_counts`]), endpoints in 0..n and no self-loops.
+pub fn validate_graph(n: usize, edges: &[[usize; 2]], d: usize) -> Result<()> {
+    check_counts(n, d)?;
     for (k, &[i, j]) in edges.iter().enumerate() {
         if i >= n || j >= n {
             return Err(BearingError::invalid(format!(
@@ -104,6 +146,10 @@ pub struct PebbleGame {
     stamp: u64,
     parent: Vec<usize>,
     stack: Vec<usize>,
+    /// Reverse adjacency (CSR) rebuilt at each component detection, kept to reuse the memory.
+    in_start: Vec<usize>,
+    fill: Vec<usize>,
+    in_list: Vec<usize>,
 }
 
 impl PebbleGame {
@@ -114,19 +160,24 @@ impl PebbleGame {
                 "the pebble game with components needs 1 <= k <= l < 2k; got k = {k}, l = {l}"
             )));
         }
+        let what = "pebble game";
+        let entries = n.checked_add(1).ok_or_else(|| BearingError::parameter(format!("n = {n} is too large")))?;
         Ok(PebbleGame {
             k,
             l,
-            pebbles: vec![k; n],
-            out: vec![Vec::new(); n],
-            vertex_components: vec![Vec::new(); n],
+            pebbles: try_vec(k, n, what)?,
+            out: try_vec(Vec::new(), n, what)?,
+            vertex_components: try_vec(Vec::new(), n, what)?,
             components: Vec::new(),
             accepted: 0,
-            mark: vec![0; n],
+            mark: try_vec(0, n, what)?,
             component_mark: Vec::new(),
             stamp: 0,
-            parent: vec![usize::MAX; n],
+            parent: try_vec(usize::MAX, n, what)?,
             stack: Vec::new(),
+            in_start: try_vec(0, entries, what)?,
+            fill: try_vec(0, entries, what)?,
+            in_list: Vec::new(),
         })
     }
 
@@ -194,14 +245,15 @@ impl PebbleGame {
         true
     }
 
-    /// Tries to add the edge uv; returns whether it is independent of the accepted edges.
+    /// Tries to add the edge uv; returns whether it is independent of the accepted edges
+    /// (`TooLarge` if the bookkeeping of a new component cannot be allocated).
     ///
     /// # Panics
     /// If u == v or either is out of range (callers validate first, see [`validate_graph`]).
-    pub fn insert(&mut self, u: usize, v: usize) -> bool {
+    pub fn insert(&mut self, u: usize, v: usize) -> Result<bool> {
         assert!(u != v && u < self.n() && v < self.n(), "insert needs two distinct vertices in range");
         if self.same_component(u, v) {
-            return false;
+            return Ok(false);
         }
         while self.pebbles[u] + self.pebbles[v] < self.l + 1 {
             if self.pebbles[u] < self.k && self.fetch_pebble(u, v) {
@@ -210,23 +262,24 @@ impl PebbleGame {
             if self.pebbles[v] < self.k && self.fetch_pebble(v, u) {
                 continue;
             }
-            return false;
+            return Ok(false);
         }
         let (tail, head) = if self.pebbles[u] > 0 { (u, v) } else { (v, u) };
         self.pebbles[tail] -= 1;
+        self.out[tail].try_reserve(1).map_err(|_| BearingError::too_large("pebble game: out of memory"))?;
         self.out[tail].push(head);
         self.accepted += 1;
-        self.detect_component(u, v);
-        true
+        self.detect_component(u, v)?;
+        Ok(true)
     }
 
     /// After accepting uv: if some tight set now contains u and v, record the maximal one.
-    fn detect_component(&mut self, u: usize, v: usize) {
+    fn detect_component(&mut self, u: usize, v: usize) -> Result<()> {
         // Any tight set T containing u, v is closed under oriented edges and holds exactly l free
         // pebbles, all on u and v. So if u, v hold more than l, or the closure of {u, v} has a free
         // pebble elsewhere, nothing new is tight.
         if self.pebbles[u] + self.pebbles[v] > self.l {
-            return;
+            return Ok(());
         }
         let s = self.next_stamp();
         self.mark[u] = s;
@@ -238,7 +291,7 @@ impl PebbleGame {
                 let y = self.out[x][t];
                 if self.mark[y] != s {
                     if self.pebbles[y] > 0 {
-                        return;
+                        return Ok(());
                     }
                     self.mark[y] = s;
                     self.stack.push(y);
@@ -250,7 +303,8 @@ impl PebbleGame {
         // so such a vertex reaches u or v). Find the others by a reverse search from the free
         // pebbles outside {u, v}.
         let n = self.n();
-        let mut in_start = vec![0usize; n + 1];
+        let (in_start, fill, in_list) = (&mut self.in_start, &mut self.fill, &mut self.in_list);
+        in_start.iter_mut().for_each(|v| *v = 0);
         for x in 0..n {
             for &y in &self.out[x] {
                 in_start[y + 1] += 1;
@@ -259,8 +313,12 @@ impl PebbleGame {
         for y in 0..n {
             in_start[y + 1] += in_start[y];
         }
-        let mut fill = in_start.clone();
-        let mut in_list = vec![0usize; in_start[n]];
+        fill.copy_from_slice(in_start);
+        in_list.clear();
+        in_list
+            .try_reserve_exact(in_start[n])
+            .map_err(|_| BearingError::too_large("pebble game: cannot allocate the reverse adjacency"))?;
+        in_list.resize(in_start[n], 0);
         for x in 0..n {
             for &y in &self.out[x] {
                 in_list[fill[y]] = x;
@@ -276,7 +334,7 @@ impl PebbleGame {
             }
         }
         while let Some(y) = self.stack.pop() {
-            for &x in &in_list[in_start[y]..in_start[y + 1]] {
+            for &x in &self.in_list[self.in_start[y]..self.in_start[y + 1]] {
                 if self.mark[x] != bad {
                     self.mark[x] = bad;
                     self.stack.push(x);
@@ -285,6 +343,7 @@ impl PebbleGame {
         }
         let members: Vec<usize> = (0..n).filter(|&w| self.mark[w] != bad).collect();
         self.add_component(members);
+        Ok(())
     }
 
     /// Registers a new maximal tight set, absorbing the components it contains.
@@ -324,15 +383,20 @@ impl PebbleGame {
 
     /// The current components (each sorted, the list sorted), plus a singleton for every vertex in
     /// no component (a vertex without accepted edges).
-    pub fn components(&self) -> Vec<Vec<usize>> {
-        let mut out: Vec<Vec<usize>> = self.components.iter().flatten().cloned().collect();
+    pub fn components(&self) -> Result<Vec<Vec<usize>>> {
+        let singletons = self.vertex_components.iter().filter(|c| c.is_empty()).count();
+        let alive = self.components.iter().flatten().count();
+        let mut out: Vec<Vec<usize>> = Vec::new();
+        out.try_reserve_exact(alive + singletons)
+            .map_err(|_| BearingError::too_large(format!("cannot allocate {} rigid components", alive + singletons)))?;
+        out.extend(self.components.iter().flatten().cloned());
         for w in 0..self.n() {
             if self.vertex_components[w].is_empty() {
                 out.push(vec![w]);
             }
         }
         out.sort();
-        out
+        Ok(out)
     }
 }
 
@@ -369,7 +433,7 @@ pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<Gene
         for _ in 0..d - 1 {
             // Once a copy is rejected, i and j lie in a common component (or no l + 1 pebbles
             // can be found), and so does every further copy: stop early.
-            if !game.insert(i, j) {
+            if !game.insert(i, j)? {
                 break;
             }
             pair_copies[p] += 1;
@@ -388,7 +452,7 @@ pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<Gene
         expected_rank,
         independent_copies,
         redundant_edges,
-        components: game.components(),
+        components: game.components()?,
     })
 }
 
@@ -400,33 +464,6 @@ pub fn is_generically_rigid(n: usize, edges: &[[usize; 2]], d: usize) -> Result<
 // ---------------------------------------------------------------------------------------------
 // Randomized exact rank modulo a prime
 // ---------------------------------------------------------------------------------------------
-
-/// SplitMix64 (Steele, Lea & Flood 2014): a tiny seeded generator, enough for test realizations.
-#[derive(Debug, Clone)]
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    pub fn new(seed: u64) -> Self {
-        SplitMix64(seed)
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in 1..=bound (bound >= 1), by rejection so there is no modulo bias.
-    pub fn uniform_1_to(&mut self, bound: u64) -> u64 {
-        let zone = u64::MAX - (u64::MAX % bound);
-        loop {
-            let x = self.next_u64();
-            if x < zone {
-                return x % bound + 1;
-            }
-        }
-    }
-}
 
 fn mul_mod_u128(a: u64, b: u64, p: u64) -> u64 {
     ((a as u128 * b as u128) % p as u128) as u64
@@ -577,14 +614,14 @@ pub type SparseRow = Vec<(usize, i64)>;
 /// form; pivot rows are stored as dense segments from their leading column, so the work is about
 /// (rows) × (envelope width)^2 for a banded matrix and never more than dense elimination.
 /// `rank_cap` stops early once that rank is reached (it is then known to be the rank).
-pub fn rank_mod_p(rows: &[SparseRow], ncols: usize, p: u64, rank_cap: usize) -> usize {
+pub fn rank_mod_p(rows: &[SparseRow], ncols: usize, p: u64, rank_cap: usize) -> Result<usize> {
     let mt = Montgomery::new(p);
     let mut order: Vec<usize> = (0..rows.len()).filter(|&r| !rows[r].is_empty()).collect();
     let first = |r: usize| rows[r].iter().map(|&(c, _)| c).min().unwrap_or(usize::MAX);
     order.sort_by_key(|&r| first(r));
     // pivots[c] = (segment start c, values from c on, leading value 1 in Montgomery form)
-    let mut pivots: Vec<Option<Vec<u64>>> = vec![None; ncols];
-    let mut acc = vec![0u64; ncols];
+    let mut pivots: Vec<Option<Vec<u64>>> = try_vec(None, ncols, "modular rank: pivot rows")?;
+    let mut acc = try_vec(0u64, ncols, "modular rank: accumulator")?;
     let mut rank = 0usize;
     for &r in &order {
         if rank >= rank_cap {
@@ -624,12 +661,13 @@ pub fn rank_mod_p(rows: &[SparseRow], ncols: usize, p: u64, rank_cap: usize) -> 
             }
         }
     }
-    rank
+    Ok(rank)
 }
 
 /// Reverse Cuthill–McKee order of the vertices, so that the columns of R_B are banded.
-fn rcm_order(n: usize, pairs: &[[usize; 2]]) -> Vec<usize> {
-    let mut adj = vec![Vec::new(); n];
+fn rcm_order(n: usize, pairs: &[[usize; 2]]) -> Result<Vec<usize>> {
+    let what = "RCM order";
+    let mut adj: Vec<Vec<usize>> = try_vec(Vec::new(), n, what)?;
     for &[i, j] in pairs {
         adj[i].push(j);
         adj[j].push(i);
@@ -637,10 +675,13 @@ fn rcm_order(n: usize, pairs: &[[usize; 2]]) -> Vec<usize> {
     for a in adj.iter_mut() {
         a.sort_unstable();
     }
-    let degree: Vec<usize> = adj.iter().map(|a| a.len()).collect();
-    let mut seen = vec![false; n];
-    let mut order = Vec::with_capacity(n);
-    let mut by_degree: Vec<usize> = (0..n).collect();
+    let mut degree = try_vec(0usize, n, what)?;
+    degree.iter_mut().zip(&adj).for_each(|(g, a)| *g = a.len());
+    let mut seen = try_vec(false, n, what)?;
+    let mut order = try_vec(0usize, n, what)?;
+    order.clear();
+    let mut by_degree = try_vec(0usize, n, what)?;
+    by_degree.iter_mut().enumerate().for_each(|(k, v)| *v = k);
     by_degree.sort_by_key(|&v| degree[v]);
     for &root in &by_degree {
         if seen[root] {
@@ -664,7 +705,7 @@ fn rcm_order(n: usize, pairs: &[[usize; 2]]) -> Vec<usize> {
         }
     }
     order.reverse();
-    order
+    Ok(order)
 }
 
 /// The rows of the integer bearing rigidity matrix W(p) used by [`random_rank_mod_p`]: for every
@@ -721,24 +762,25 @@ pub const MAX_BOUND: u64 = 1 << 60;
 pub fn random_rank_mod_p(n: usize, edges: &[[usize; 2]], d: usize, seed: u64, bound: u64) -> Result<ModularRank> {
     validate_graph(n, edges, d)?;
     if !(2..=MAX_BOUND).contains(&bound) {
-        return Err(BearingError::invalid(format!(
-            "the coordinate bound must satisfy 2 <= bound <= 2^60; got {bound}"
+        return Err(BearingError::parameter(format!(
+            "bound must be in 2..=2**60 (coordinates are drawn from 1..=bound); got {bound}"
         )));
     }
     let (pairs, _) = collapse_pairs(edges);
     let mut rng = SplitMix64::new(seed);
-    let positions: Vec<i64> = (0..n * d).map(|_| rng.uniform_1_to(bound) as i64).collect();
+    let mut positions = try_vec(0i64, n * d, "random realization")?;
+    positions.iter_mut().for_each(|x| *x = rng.uniform_1_to(bound) as i64);
     let mut prime_rng = SplitMix64::new(seed ^ 0xD1B5_4A32_D192_ED03);
     let _ = prime_rng.next_u64();
     let prime = random_prime(&mut prime_rng);
-    let order = rcm_order(n, &pairs);
-    let mut slot = vec![0usize; n];
+    let order = rcm_order(n, &pairs)?;
+    let mut slot = try_vec(0usize, n, "RCM order")?;
     for (s, &v) in order.iter().enumerate() {
         slot[v] = s;
     }
     let rows = integer_rigidity_rows(&pairs, &positions, d, &slot);
     let expected_rank = d * n - d - 1;
-    let rank = rank_mod_p(&rows, d * n, prime, expected_rank);
+    let rank = rank_mod_p(&rows, d * n, prime, expected_rank)?;
     let r_max = ((d - 1) * pairs.len()).min(expected_rank) as f64;
     let sz = r_max / bound as f64;
     let divisor = r_max * (2.0 * bound as f64).log2() / 61.0 / prime_count_lower_bound();
@@ -836,12 +878,27 @@ mod tests {
 
     #[test]
     fn validation_messages() {
-        assert!(matches!(generic_rigidity(1, &[], 2), Err(BearingError::InvalidInput(m)) if m.contains("n >= 2")));
-        assert!(matches!(generic_rigidity(3, &[[0, 1]], 1), Err(BearingError::InvalidInput(m)) if m.contains("d")));
+        assert!(matches!(generic_rigidity(1, &[], 2), Err(BearingError::InvalidParameter(m)) if m.contains("n >= 2")));
+        assert!(matches!(generic_rigidity(3, &[[0, 1]], 1), Err(BearingError::InvalidParameter(m)) if m.contains("d")));
         assert!(matches!(generic_rigidity(3, &[[0, 3]], 2), Err(BearingError::InvalidInput(m)) if m.contains("edge 0")));
         assert!(matches!(generic_rigidity(3, &[[0, 1], [2, 2]], 2), Err(BearingError::InvalidInput(m)) if m.contains("self-loop")));
-        assert!(matches!(random_rank_mod_p(3, &[[0, 1]], 2, 0, 1), Err(BearingError::InvalidInput(m)) if m.contains("bound")));
+        assert!(matches!(random_rank_mod_p(3, &[[0, 1]], 2, 0, 1), Err(BearingError::InvalidParameter(m)) if m.contains("bound")));
         assert!(PebbleGame::new(3, 2, 4).is_err());
+    }
+
+    #[test]
+    fn huge_agent_counts_are_refused_before_allocating() {
+        // Impossible on any machine: the per-agent arrays overflow the address space.
+        for n in [1usize << 62, usize::MAX] {
+            assert!(matches!(generic_rigidity(n, &[[0, 1]], 2), Err(BearingError::InvalidParameter(m)) if m.contains("impossible")));
+            assert!(matches!(random_rank_mod_p(n, &[[0, 1]], 2, 0, 10), Err(BearingError::InvalidParameter(_))));
+        }
+        // Addressable but larger than this machine's memory: TooLarge, not an abort.
+        let big = 1_000_000_000_000usize;
+        assert!(matches!(generic_rigidity(big, &[[0, 1]], 2), Err(BearingError::TooLarge(m)) if m.contains("bytes")));
+        assert!(matches!(random_rank_mod_p(big, &[[0, 1]], 3, 0, 10), Err(BearingError::TooLarge(_))));
+        // try_vec itself turns an impossible allocation into TooLarge.
+        assert!(matches!(rank_mod_p(&[], usize::MAX / 2, 7, 1), Err(BearingError::TooLarge(_))));
     }
 
     #[test]
@@ -890,7 +947,7 @@ mod tests {
                 sparse.push(row.iter().enumerate().filter(|(_, &v)| v != 0).map(|(c, &v)| (c, v)).collect());
                 dense.push(row.iter().map(|&v| v.rem_euclid(p as i64) as u64).collect());
             }
-            assert_eq!(rank_mod_p(&sparse, nc, p, usize::MAX), dense_rank(dense, p), "trial {trial}");
+            assert_eq!(rank_mod_p(&sparse, nc, p, usize::MAX).unwrap(), dense_rank(dense, p), "trial {trial}");
         }
     }
 
@@ -978,7 +1035,7 @@ mod tests {
             let (pairs, _) = collapse_pairs(&edges);
             let identity: Vec<usize> = (0..n).collect();
             let rows = integer_rigidity_rows(&pairs, &r.positions, d, &identity);
-            let w_rank = rank_mod_p(&rows, d * n, r.prime, usize::MAX);
+            let w_rank = rank_mod_p(&rows, d * n, r.prime, usize::MAX).unwrap();
             // With no vanishing first coordinate of an edge the row spaces coincide.
             let generic_first = pairs.iter().all(|&[i, j]| r.positions[i * d] != r.positions[j * d]);
             let proj = projector_form_rank(n, &pairs, d, &r.positions, r.prime);

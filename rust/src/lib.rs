@@ -16,6 +16,7 @@ pub mod kernels;
 pub mod ordering;
 pub mod final_value;
 pub mod rank;
+pub mod rng;
 pub mod stability;
 pub mod stream;
 pub mod sparse_analysis;

@@ -6,7 +6,12 @@
 //! eigenvalue has positive real part. The paper (Sec. IV-C) conjectures this for every directed
 //! L_B; for digraphs with cycles it fails in general (see the explorer, `explore.rs`).
 //!
-//! Two routes to the verdict:
+//! Three routes to the verdict:
+//! - **undirected formations** (every edge listed in both directions, detected from the edge
+//!   set): L_B = sum over pairs of the PSD blocks [[P, -P], [-P, P]] is symmetric positive
+//!   semidefinite, so its spectrum is real and >= 0 and the zero eigenvalue is semisimple: the
+//!   verdict is `Stable` by construction (no tolerance involved); the eigenvalues come from the
+//!   symmetric eigen-solver (`self_adjoint_eigenvalues`, accurate to eps ||L_B|| absolutely);
 //! - **acyclic digraphs**: after a topological order L_B is block upper triangular, its diagonal
 //!   blocks D_i = sum_{j in N_i} P_{g_ij} symmetric positive semidefinite, so the spectrum is the
 //!   union of the d x d blocks' real nonnegative eigenvalues: no non-symmetric eigensolve;
@@ -28,6 +33,7 @@
 use crate::analysis::csr_to_dense;
 use crate::assembly::{bearing_laplacian, Csr};
 use crate::error::{BearingError, Result};
+use crate::exact::{ExactCertificate, ExactVerdict};
 use crate::formation::Formation;
 use crate::kernels::projection_into;
 use crate::rank::{null_space, RankDecision};
@@ -63,7 +69,7 @@ impl Verdict {
     }
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct StabilityReport {
     /// All dn eigenvalues of L_B, sorted by real part, then imaginary part.
     pub eigenvalues: Vec<c64>,
@@ -83,19 +89,92 @@ pub struct StabilityReport {
     /// Eigenvalues outside the zero cluster with |Re| <= tolerance.
     pub near_imaginary_axis: Vec<c64>,
     pub acyclic: bool,
-    /// "block-triangular" (acyclic) or "dense-eigen".
+    /// Every edge (i, j) has its reverse (j, i): L_B symmetric PSD (an undirected formation).
+    pub symmetric: bool,
+    /// "symmetric-eigen" (undirected), "block-triangular" (acyclic) or "dense-eigen".
     pub method: &'static str,
     pub verdict: Verdict,
     pub reason: String,
     /// For `Unstable`: the eigenvalue with the most negative real part and a unit eigenvector
     /// (phase chosen so that its largest entry is real and positive).
     pub unstable_mode: Option<(c64, Vec<c64>)>,
+    /// The exact certificate (with its stability part) when one was attached.
+    pub certificate: Option<ExactCertificate>,
+    pub notes: Vec<String>,
 }
 
 impl StabilityReport {
     pub fn zero_geometric_multiplicity(&self) -> usize {
         self.laplacian_rank.nullity()
     }
+
+    /// Attaches an exact certificate (which must include its stability part): the verdict and
+    /// multiplicities reported are then the certified ones, and a disagreement with the
+    /// floating-point verdict is noted.
+    pub fn attach_certificate(&mut self, certificate: ExactCertificate) -> Result<()> {
+        let exact = certificate.exact_stability()?;
+        let stable = exact.verdict == ExactVerdict::Stable;
+        let disagree = (self.verdict == Verdict::Stable && !stable) || (self.verdict == Verdict::Unstable && stable);
+        if disagree {
+            self.notes.push(format!(
+                "the floating-point verdict ({}, tolerance {:.3e}) disagrees with the exact one: the formation is \
+                 numerically delicate",
+                self.verdict.as_str(),
+                self.tolerance
+            ));
+        } else if self.verdict == Verdict::Undecided {
+            self.notes.push("the floating-point verdict was undecided; the exact certificate settles it".into());
+        }
+        self.certificate = Some(certificate);
+        Ok(())
+    }
+
+    fn exact(&self) -> Option<&crate::exact::ExactStability> {
+        self.certificate.as_ref().and_then(|c| c.stability.as_ref())
+    }
+
+    /// Whether the verdict is certified in exact arithmetic.
+    pub fn certified(&self) -> bool {
+        self.exact().is_some()
+    }
+
+    /// The verdict reported: the certified one if any ("stable", "unstable", "imaginary_axis"),
+    /// else the floating-point one ("stable", "unstable", "undecided").
+    pub fn final_verdict(&self) -> &'static str {
+        self.exact().map_or(self.verdict.as_str(), |e| e.verdict.as_str())
+    }
+
+    /// Some(true) stable, Some(false) not stable, None undecided.
+    pub fn stable(&self) -> Option<bool> {
+        match self.exact() {
+            Some(e) => Some(e.verdict == ExactVerdict::Stable),
+            None => self.verdict.as_bool(),
+        }
+    }
+
+    pub fn final_reason(&self) -> &str {
+        self.exact().map_or(self.reason.as_str(), |e| e.reason.as_str())
+    }
+
+    /// Algebraic multiplicity of 0: exact if certified, else the size of the zero cluster.
+    pub fn final_zero_algebraic_multiplicity(&self) -> usize {
+        self.exact().map_or(self.zero_cluster, |e| e.zero_algebraic_multiplicity)
+    }
+
+    pub fn final_zero_geometric_multiplicity(&self) -> usize {
+        self.exact().map_or(self.zero_geometric_multiplicity(), |e| e.zero_geometric_multiplicity)
+    }
+
+    pub fn final_zero_semisimple(&self) -> Option<bool> {
+        self.exact().map_or(self.zero_semisimple, |e| Some(e.zero_semisimple))
+    }
+}
+
+/// Whether every edge (i, j) has its reverse (j, i): then L_B is symmetric (P_g depends on the
+/// bearing only up to sign) and positive semidefinite.
+pub fn is_symmetric_digraph(f: &Formation) -> bool {
+    let edges = f.edges();
+    edges.iter().all(|&[i, j]| f.out_edges(j).binary_search_by_key(&i, |&k| edges[k][1]).is_ok())
 }
 
 /// A topological order of the agents (every edge i -> j has i before j), or None with a cycle.
@@ -176,16 +255,17 @@ pub fn stability_with_rank(
     laplacian_rank: Option<RankDecision>,
 ) -> Result<StabilityReport> {
     if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
-        return Err(BearingError::invalid(format!(
-            "eigenvalue rtol must be in (0, 1); got {rtol}"
+        return Err(BearingError::parameter(format!(
+            "eigenvalue tol must be in (0, 1) (relative to ||L_B||_inf); got {rtol}"
         )));
     }
     let dim = f.n() * f.d();
     let lb = bearing_laplacian(f);
     let order = topological_order(f);
     let acyclic = order.is_some();
+    let symmetric = !acyclic && is_symmetric_digraph(f);
     if !acyclic && dim > EIGEN_MAX_DIM {
-        return Err(BearingError::invalid(format!(
+        return Err(BearingError::too_large(format!(
             "the dense eigensolver is limited to dn <= {EIGEN_MAX_DIM}; this formation has dn = {dim}"
         )));
     }
@@ -199,6 +279,11 @@ pub fn stability_with_rank(
 
     let (mut eigenvalues, vectors) = if acyclic {
         (block_triangular_spectrum(f), None)
+    } else if symmetric {
+        let values = dense
+            .self_adjoint_eigenvalues(faer::Side::Lower)
+            .map_err(|e| BearingError::numerical(format!("symmetric eigensolver did not converge: {e:?}")))?;
+        (values.into_iter().map(|v| c64::new(v, 0.0)).collect(), None)
     } else {
         let evd = dense
             .eigen()
@@ -242,7 +327,28 @@ pub fn stability_with_rank(
     let negative = outside.iter().copied().find(|&k| eigenvalues[k].re < -tolerance);
 
     let mut zero_semisimple = None;
-    let (verdict, reason, unstable_mode) = if let Some(k) = negative {
+    let mut notes = Vec::new();
+    let (verdict, reason, unstable_mode) = if symmetric {
+        // Not a numerical decision: x^T L_B x = sum over pairs of 2 |P_g (x_i - x_j)|^2 >= 0,
+        // and a symmetric matrix is diagonalisable. Tolerances only affect the counts reported.
+        zero_semisimple = Some(true);
+        if nullity != zero_cluster || laplacian_rank.ambiguous {
+            notes.push(format!(
+                "numerical zero counts differ ({zero_cluster} eigenvalues within {tolerance:.3e} of 0, SVD nullity \
+                 {nullity}{}); for a symmetric L_B both are the same number, the verdict does not depend on it",
+                if laplacian_rank.ambiguous { ", ambiguous" } else { "" }
+            ));
+        }
+        (
+            Verdict::Stable,
+            format!(
+                "undirected formation (every edge in both directions): L_B is symmetric positive semidefinite, so \
+                 its spectrum is real and >= 0 and the zero eigenvalue is semisimple; p(t) converges (smallest \
+                 eigenvalue computed {min_real_part:.3e}, zero cluster {zero_cluster})"
+            ),
+            None,
+        )
+    } else if let Some(k) = negative {
         let z = eigenvalues[k];
         (
             Verdict::Unstable,
@@ -310,10 +416,19 @@ pub fn stability_with_rank(
         zero_semisimple,
         near_imaginary_axis,
         acyclic,
-        method: if acyclic { "block-triangular" } else { "dense-eigen" },
+        symmetric,
+        method: if acyclic {
+            "block-triangular"
+        } else if symmetric {
+            "symmetric-eigen"
+        } else {
+            "dense-eigen"
+        },
         verdict,
         reason,
         unstable_mode,
+        certificate: None,
+        notes,
     })
 }
 
@@ -389,9 +504,28 @@ mod tests {
     fn undirected_laplacian_is_stable_with_real_spectrum() {
         let f = Formation::new_undirected(SQUARE.to_vec(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
         let r = stability(&f, DEFAULT_EIG_RTOL, DEFAULT_RTOL).unwrap();
-        assert!(r.eigenvalues.iter().all(|z| z.im.abs() < 1e-12 && z.re > -1e-12));
+        assert!(r.eigenvalues.iter().all(|z| z.im == 0.0 && z.re > -1e-12));
         assert_eq!(r.verdict, Verdict::Stable);
         assert_eq!(r.zero_cluster, 3);
+        assert!(r.symmetric && r.method == "symmetric-eigen" && r.zero_semisimple == Some(true));
+        // Same spectrum as the general solver; trace L_B = m (d - 1) = 10.
+        let general = dense_eigenvalues(&SQUARE, 2, &[0, 1, 1, 0, 1, 2, 2, 1, 2, 3, 3, 2, 3, 0, 0, 3, 0, 2, 2, 0]);
+        for (a, b) in r.eigenvalues.iter().zip(&general) {
+            assert!((a - b).norm() < 1e-12, "{a} vs {b}");
+        }
+        assert!((r.eigenvalues.iter().map(|z| z.re).sum::<f64>() - 10.0).abs() < 1e-12);
+        // A directed formation with one missing reverse is not symmetric.
+        let g = Formation::new(SQUARE.to_vec(), 2, &[0, 1, 1, 0, 1, 2]).unwrap();
+        assert!(!is_symmetric_digraph(&g) && is_symmetric_digraph(&f));
+    }
+
+    #[test]
+    fn undirected_collinear_chain_is_stable_not_undecided() {
+        // Three collinear agents, undirected: L_B has a 5-dimensional null space (the chain can
+        // bend) and tiny rounding eigenvalues; the verdict is stable by construction.
+        let f = Formation::new_undirected(vec![0.0, 0.0, 1.0, 1e-9, 2.0, 0.0], 2, &[0, 1, 1, 2]).unwrap();
+        let r = stability(&f, DEFAULT_EIG_RTOL, DEFAULT_RTOL).unwrap();
+        assert_eq!((r.verdict, r.method), (Verdict::Stable, "symmetric-eigen"));
     }
 
     #[test]
@@ -415,7 +549,7 @@ mod tests {
     #[test]
     fn rejects_bad_tolerance() {
         let f = Formation::new(SQUARE.to_vec(), 2, &[0, 1]).unwrap();
-        assert!(stability(&f, 0.0, DEFAULT_RTOL).is_err());
-        assert!(stability(&f, f64::NAN, DEFAULT_RTOL).is_err());
+        assert!(matches!(stability(&f, 0.0, DEFAULT_RTOL), Err(BearingError::InvalidParameter(_))));
+        assert!(matches!(stability(&f, f64::NAN, DEFAULT_RTOL), Err(BearingError::InvalidParameter(_))));
     }
 }

@@ -6,6 +6,8 @@
 //! - every core call runs inside `py.detach(..)` so other Python threads keep going;
 //! - every error is a `BearingError`, turned into a Python exception by `From` below.
 
+mod exact;
+mod explore;
 mod generic;
 mod sparse;
 mod simulate;

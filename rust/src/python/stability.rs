@@ -1,226 +1,279 @@
-//! Bindings for `stability`, `exact` and `explore`: conversion only. Results are plain dicts;
-//! big rationals cross as (numerator, denominator) decimal-string pairs, which the Python layer
-//! turns into `fractions.Fraction`.
+//! Bindings for `crate::stability`: the `StabilityReport` result type and its entry point. The
+//! exact certificate (bindings in `exact.rs`) is attached in Rust, so the combined verdict is
+//! decided in one place (`StabilityReport::attach_certificate`).
 
-use super::{rank_decision_to_py, PyFormation};
-use crate::exact::{certify, ExactCertificate, RationalFormation, EXACT_MAX_COORD_BITS, EXACT_MAX_DIM};
-use crate::explore::{certify_cases, explore_chunk, Case, ChunkResult, ExploreConfig};
+use super::exact::{rational_formation_of, PyExactCertificate};
+use super::PyFormation;
+use crate::exact::certify_with;
 use crate::rank::DEFAULT_RTOL;
-use crate::stability::{stability, StabilityReport, DEFAULT_EIG_RTOL, EIGEN_MAX_DIM};
+use crate::stability::{stability_with_rank, StabilityReport, DEFAULT_EIG_RTOL, EIGEN_MAX_DIM};
 use faer::c64;
-use num_rational::BigRational;
-use numpy::IntoPyArray;
+use numpy::{IntoPyArray, PyArray1};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::{PyComplex, PyDict, PyList, PyTuple};
 
-fn rational_pair(x: &BigRational) -> (String, String) {
-    (x.numer().to_string(), x.denom().to_string())
-}
-
-fn complex_array<'py>(py: Python<'py>, v: &[c64]) -> Bound<'py, numpy::PyArray1<c64>> {
+fn complex_array<'py>(py: Python<'py>, v: &[c64]) -> Bound<'py, PyArray1<c64>> {
     v.to_vec().into_pyarray(py)
 }
 
-fn report_to_py<'py>(py: Python<'py>, r: &StabilityReport) -> PyResult<Bound<'py, PyDict>> {
-    let out = PyDict::new(py);
-    out.set_item("eigenvalues", complex_array(py, &r.eigenvalues))?;
-    out.set_item("min_real_part", r.min_real_part)?;
-    out.set_item("min_nonzero_real_part", r.min_nonzero_real_part)?;
-    out.set_item("rtol", r.rtol)?;
-    out.set_item("scale", r.scale)?;
-    out.set_item("tolerance", r.tolerance)?;
-    out.set_item("zero_cluster", r.zero_cluster)?;
-    out.set_item("zero_geometric_multiplicity", r.zero_geometric_multiplicity())?;
-    out.set_item("laplacian_rank", rank_decision_to_py(py, &r.laplacian_rank)?)?;
-    out.set_item("zero_semisimple", r.zero_semisimple)?;
-    out.set_item("near_imaginary_axis", complex_array(py, &r.near_imaginary_axis))?;
-    out.set_item("acyclic", r.acyclic)?;
-    out.set_item("method", r.method)?;
-    out.set_item("verdict", r.verdict.as_str())?;
-    out.set_item("reason", r.reason.clone())?;
-    match &r.unstable_mode {
-        Some((z, v)) => {
-            out.set_item(
-                "unstable_eigenvalue",
-                pyo3::types::PyComplex::from_doubles(py, z.re, z.im),
-            )?;
-            out.set_item("unstable_eigenvector", complex_array(py, v))?;
-        }
-        None => {
-            out.set_item("unstable_eigenvalue", py.None())?;
-            out.set_item("unstable_eigenvector", py.None())?;
-        }
+fn pairs<'py>(py: Python<'py>, v: &[c64]) -> PyResult<Bound<'py, PyList>> {
+    PyList::new(py, v.iter().map(|z| vec![z.re, z.im]))
+}
+
+/// Stability of pdot = -L_B p (see `bearingrs.stability` for the definitions and the policy).
+#[pyclass(name = "StabilityReport", module = "bearingrs._core", frozen)]
+pub struct PyStabilityReport {
+    inner: StabilityReport,
+    certificate: Option<Py<PyExactCertificate>>,
+}
+
+#[pymethods]
+impl PyStabilityReport {
+    /// All dn eigenvalues of L_B (floating point), sorted by real part, then imaginary part.
+    #[getter]
+    fn eigenvalues<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<c64>> {
+        complex_array(py, &self.inner.eigenvalues)
     }
-    Ok(out)
-}
-
-fn certificate_to_py<'py>(py: Python<'py>, c: &ExactCertificate) -> PyResult<Bound<'py, PyDict>> {
-    let out = PyDict::new(py);
-    out.set_item("dim", c.dim)?;
-    out.set_item("rigidity_rank", c.rigidity_rank)?;
-    out.set_item("laplacian_rank", c.laplacian_rank)?;
-    out.set_item("laplacian_squared_rank", c.laplacian_squared_rank)?;
-    out.set_item("rigid_rank", c.rigid_rank)?;
-    out.set_item("infinitesimally_rigid", c.infinitesimally_rigid)?;
-    out.set_item("persistent", c.persistent)?;
-    out.set_item("charpoly", c.charpoly.iter().map(rational_pair).collect::<Vec<_>>())?;
-    out.set_item("scale", c.scale.to_string())?;
-    out.set_item("zero_algebraic_multiplicity", c.zero_algebraic_multiplicity)?;
-    out.set_item("zero_geometric_multiplicity", c.zero_geometric_multiplicity)?;
-    out.set_item("zero_semisimple", c.zero_semisimple)?;
-    out.set_item(
-        "routh_first_column",
-        c.routh.first_column.iter().map(rational_pair).collect::<Vec<_>>(),
-    )?;
-    out.set_item("routh_degenerate_at", c.routh.degenerate_at)?;
-    out.set_item("routh_sign_changes", c.routh.sign_changes)?;
-    let roots = PyDict::new(py);
-    roots.set_item("degree", c.roots.degree)?;
-    roots.set_item("left", c.roots.left)?;
-    roots.set_item("zero", c.roots.zero)?;
-    roots.set_item("imaginary", c.roots.imaginary)?;
-    roots.set_item("right", c.roots.right)?;
-    out.set_item("roots", roots)?;
-    out.set_item("real_negative_eigenvalues", c.real_negative_eigenvalues)?;
-    out.set_item("verdict", c.verdict.as_str())?;
-    out.set_item("reason", c.reason.clone())?;
-    Ok(out)
-}
-
-fn case_to_py<'py>(py: Python<'py>, c: &Case) -> PyResult<Bound<'py, PyDict>> {
-    let out = PyDict::new(py);
-    out.set_item("n", c.n)?;
-    out.set_item("d", c.d)?;
-    out.set_item("sample", c.sample)?;
-    out.set_item("positions", super::matrix_to_py(py, c.positions.clone(), c.n, c.d)?)?;
-    out.set_item("edges", c.edges.iter().map(|&[i, j]| (i, j)).collect::<Vec<_>>())?;
-    out.set_item("min_real_part", c.min_real_part)?;
-    out.set_item("verdict", c.verdict.as_str())?;
-    out.set_item("eigenvalues", complex_array(py, &c.eigenvalues))?;
-    out.set_item("integer_coordinates", c.integer_coordinates)?;
-    Ok(out)
-}
-
-fn chunk_to_py<'py>(
-    py: Python<'py>,
-    r: &ChunkResult,
-    certificates: Vec<Option<PyResult<Bound<'py, PyDict>>>>,
-) -> PyResult<Bound<'py, PyDict>> {
-    let out = PyDict::new(py);
-    for (k, v) in [
-        ("generated", r.generated),
-        ("rejected", r.rejected),
-        ("ambiguous", r.ambiguous),
-        ("accepted", r.accepted),
-        ("stable", r.stable),
-        ("unstable", r.unstable),
-        ("undecided", r.undecided),
-    ] {
-        out.set_item(k, v)?;
+    #[getter]
+    fn min_real_part(&self) -> f64 {
+        self.inner.min_real_part
     }
-    let worst = PyList::empty(py);
-    for (case, cert) in r.worst.iter().zip(certificates) {
-        let c = case_to_py(py, case)?;
-        if let Some(cert) = cert {
-            c.set_item("exact", cert?)?;
+    /// Smallest real part outside the zero cluster (None if every eigenvalue is in it).
+    #[getter]
+    fn min_nonzero_real_part(&self) -> Option<f64> {
+        self.inner.min_nonzero_real_part
+    }
+    /// True / False / None (undecided).
+    #[getter]
+    fn stable(&self) -> Option<bool> {
+        self.inner.stable()
+    }
+    /// "stable", "unstable", "undecided" or, certified only, "imaginary_axis".
+    #[getter]
+    fn verdict(&self) -> &'static str {
+        self.inner.final_verdict()
+    }
+    /// The verdict comes from exact arithmetic.
+    #[getter]
+    fn certified(&self) -> bool {
+        self.inner.certified()
+    }
+    /// rtol * scale, the cut of the floating-point verdict; None when certified.
+    #[getter]
+    fn tolerance(&self) -> Option<f64> {
+        (!self.inner.certified()).then_some(self.inner.tolerance)
+    }
+    #[getter]
+    fn rtol(&self) -> f64 {
+        self.inner.rtol
+    }
+    /// ||L_B||_inf.
+    #[getter]
+    fn scale(&self) -> f64 {
+        self.inner.scale
+    }
+    #[getter]
+    fn zero_algebraic_multiplicity(&self) -> usize {
+        self.inner.final_zero_algebraic_multiplicity()
+    }
+    #[getter]
+    fn zero_geometric_multiplicity(&self) -> usize {
+        self.inner.final_zero_geometric_multiplicity()
+    }
+    #[getter]
+    fn zero_semisimple(&self) -> Option<bool> {
+        self.inner.final_zero_semisimple()
+    }
+    #[getter]
+    fn near_imaginary_axis<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<c64>> {
+        complex_array(py, &self.inner.near_imaginary_axis)
+    }
+    #[getter]
+    fn acyclic(&self) -> bool {
+        self.inner.acyclic
+    }
+    /// Every edge has its reverse (an undirected formation): L_B symmetric PSD.
+    #[getter]
+    fn symmetric(&self) -> bool {
+        self.inner.symmetric
+    }
+    /// "symmetric-eigen", "block-triangular" or "dense-eigen".
+    #[getter]
+    fn method(&self) -> &'static str {
+        self.inner.method
+    }
+    #[getter]
+    fn reason(&self) -> String {
+        self.inner.final_reason().to_string()
+    }
+    /// The eigenvalue with the most negative real part when the float verdict is "unstable".
+    #[getter]
+    fn unstable_eigenvalue<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyComplex>> {
+        self.inner.unstable_mode.as_ref().map(|(z, _)| PyComplex::from_doubles(py, z.re, z.im))
+    }
+    /// Its unit eigenvector (largest entry real and positive).
+    #[getter]
+    fn unstable_eigenvector<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<c64>>> {
+        self.inner.unstable_mode.as_ref().map(|(_, v)| complex_array(py, v))
+    }
+    #[getter]
+    fn float_verdict(&self) -> &'static str {
+        self.inner.verdict.as_str()
+    }
+    #[getter]
+    fn float_tolerance(&self) -> f64 {
+        self.inner.tolerance
+    }
+    /// The `ExactCertificate` when `exact=True`.
+    #[getter]
+    fn certificate(&self, py: Python<'_>) -> Option<Py<PyExactCertificate>> {
+        self.certificate.as_ref().map(|c| c.clone_ref(py))
+    }
+    #[getter]
+    fn notes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        PyTuple::new(py, &self.inner.notes)
+    }
+
+    /// Human-readable report (what `bearingrs analyze` prints).
+    fn summary(&self, py: Python<'_>) -> String {
+        let r = &self.inner;
+        let label = match r.stable() {
+            Some(true) => "stable",
+            Some(false) => "NOT stable",
+            None => "undecided",
+        };
+        let how = if r.certified() {
+            "certified exactly".to_string()
+        } else {
+            format!("floating point, tolerance {:.3e}", r.tolerance)
+        };
+        let outside = r
+            .min_nonzero_real_part
+            .map_or(String::new(), |v| format!("; outside the zero cluster: {v:.6e}"));
+        let semisimple = match r.final_zero_semisimple() {
+            Some(true) => "True",
+            Some(false) => "False",
+            None => "None",
+        };
+        let mut lines = vec![
+            format!("stability of pdot = -L_B p: {label} ({}; {how})", r.final_verdict()),
+            format!("  min real part of the eigenvalues of L_B: {:.6e}{outside}", r.min_real_part),
+            format!(
+                "  zero eigenvalue: algebraic multiplicity {}, geometric {}, semisimple: {semisimple}",
+                r.final_zero_algebraic_multiplicity(),
+                r.final_zero_geometric_multiplicity()
+            ),
+            format!(
+                "  method: {}{}; {}",
+                r.method,
+                if r.acyclic { " (acyclic digraph)" } else { "" },
+                r.final_reason()
+            ),
+        ];
+        if let Some((z, _)) = &r.unstable_mode {
+            lines.push(format!("  offending eigenvalue {:.6e}{:+.6e}i (eigenvector in the report)", z.re, z.im));
         }
-        worst.append(c)?;
+        if let Some(c) = &self.certificate {
+            lines.extend(c.get().summary().lines().map(|l| format!("  {l}")));
+        }
+        lines.extend(r.notes.iter().map(|n| format!("  note: {n}")));
+        let _ = py;
+        lines.join("\n")
     }
-    out.set_item("worst", worst)?;
-    Ok(out)
+
+    /// JSON-friendly dict (complex numbers as [re, im] pairs).
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let r = &self.inner;
+        let out = PyDict::new(py);
+        out.set_item("stable", r.stable())?;
+        out.set_item("verdict", r.final_verdict())?;
+        out.set_item("certified", r.certified())?;
+        out.set_item("tolerance", self.tolerance())?;
+        out.set_item("rtol", r.rtol)?;
+        out.set_item("scale", r.scale)?;
+        out.set_item("min_real_part", r.min_real_part)?;
+        out.set_item("min_nonzero_real_part", r.min_nonzero_real_part)?;
+        out.set_item("zero_algebraic_multiplicity", r.final_zero_algebraic_multiplicity())?;
+        out.set_item("zero_geometric_multiplicity", r.final_zero_geometric_multiplicity())?;
+        out.set_item("zero_semisimple", r.final_zero_semisimple())?;
+        out.set_item("acyclic", r.acyclic)?;
+        out.set_item("symmetric", r.symmetric)?;
+        out.set_item("method", r.method)?;
+        out.set_item("reason", r.final_reason())?;
+        out.set_item("eigenvalues", pairs(py, &r.eigenvalues)?)?;
+        match &r.unstable_mode {
+            Some((z, v)) => {
+                out.set_item("unstable_eigenvalue", vec![z.re, z.im])?;
+                out.set_item("unstable_eigenvector", pairs(py, v)?)?;
+            }
+            None => {
+                out.set_item("unstable_eigenvalue", py.None())?;
+                out.set_item("unstable_eigenvector", py.None())?;
+            }
+        }
+        out.set_item("float_verdict", r.verdict.as_str())?;
+        out.set_item("float_tolerance", r.tolerance)?;
+        match &self.certificate {
+            Some(c) => out.set_item("certificate", c.get().to_dict(py)?)?,
+            None => out.set_item("certificate", py.None())?,
+        }
+        out.set_item("notes", r.notes.clone())?;
+        Ok(out)
+    }
+
+    fn __repr__(&self) -> String {
+        let r = &self.inner;
+        format!(
+            "StabilityReport(verdict='{}', certified={}, method='{}', dim={}, min_real_part={:.6e})",
+            r.final_verdict(),
+            if r.certified() { "True" } else { "False" },
+            r.method,
+            r.eigenvalues.len(),
+            r.min_real_part
+        )
+    }
+
+    fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
+        other.cast::<PyStabilityReport>().is_ok_and(|o| o.get().inner == self.inner)
+    }
 }
 
-/// Floating-point stability report of a CoreFormation (see `bearingrs.stability`).
+/// Stability report of a CoreFormation: floating point, and with `exact` certified over Q at
+/// `positions` (flat exact coordinates rounding to the formation's floats) or at the exact
+/// binary values of its floats.
 #[pyfunction]
-#[pyo3(signature = (formation, rtol = None, rank_rtol = None))]
-fn stability_report<'py>(
-    py: Python<'py>,
+#[pyo3(signature = (formation, rtol = None, rank_rtol = None, exact = false, positions = None))]
+fn stability_report(
+    py: Python<'_>,
     formation: &PyFormation,
     rtol: Option<f64>,
     rank_rtol: Option<f64>,
-) -> PyResult<Bound<'py, PyDict>> {
+    exact: bool,
+    positions: Option<&Bound<'_, PyAny>>,
+) -> PyResult<PyStabilityReport> {
     let (rtol, rank_rtol) = (rtol.unwrap_or(DEFAULT_EIG_RTOL), rank_rtol.unwrap_or(DEFAULT_RTOL));
-    let r = py.detach(|| stability(&formation.inner, rtol, rank_rtol))?;
-    report_to_py(py, &r)
-}
-
-/// Exact certificate of a rational formation given as decimal numerator / denominator strings
-/// (row-major n x d) and a flat edge list.
-#[pyfunction]
-fn exact_certificate<'py>(
-    py: Python<'py>,
-    numerators: Vec<String>,
-    denominators: Vec<String>,
-    d: usize,
-    edges: Vec<i64>,
-) -> PyResult<Bound<'py, PyDict>> {
-    let c = py.detach(|| RationalFormation::parse(&numerators, &denominators, d, &edges).and_then(|f| certify(&f)))?;
-    certificate_to_py(py, &c)
-}
-
-/// One chunk of the explorer: samples start..start + count of one n.
-#[pyfunction]
-#[pyo3(signature = (n, d, seed, min_out, max_out, require_rigid, require_persistent, require_proposition_1,
-                    coord_bound, keep, start, count, certify_worst, eig_rtol = None, rank_rtol = None))]
-#[allow(clippy::too_many_arguments)]
-fn explore_samples<'py>(
-    py: Python<'py>,
-    n: usize,
-    d: usize,
-    seed: u64,
-    min_out: usize,
-    max_out: usize,
-    require_rigid: bool,
-    require_persistent: bool,
-    require_proposition_1: bool,
-    coord_bound: Option<i64>,
-    keep: usize,
-    start: u64,
-    count: u64,
-    certify_worst: bool,
-    eig_rtol: Option<f64>,
-    rank_rtol: Option<f64>,
-) -> PyResult<Bound<'py, PyDict>> {
-    let cfg = ExploreConfig {
-        n,
-        d,
-        seed,
-        min_out,
-        max_out,
-        require_rigid,
-        require_persistent,
-        require_proposition_1,
-        coord_bound,
-        keep,
-        eig_rtol: eig_rtol.unwrap_or(DEFAULT_EIG_RTOL),
-        rank_rtol: rank_rtol.unwrap_or(DEFAULT_RTOL),
-    };
-    let (r, certs) = py.detach(|| -> crate::Result<_> {
-        let r = explore_chunk(&cfg, start, count)?;
-        let certs = if certify_worst && coord_bound.is_some() {
-            Some(certify_cases(&r.worst))
-        } else {
-            None
-        };
-        Ok((r, certs))
+    let rational = if exact { Some(rational_formation_of(formation, positions)?) } else { None };
+    let inner = py.detach(|| -> crate::Result<StabilityReport> {
+        let mut report = stability_with_rank(&formation.inner, rtol, rank_rtol, None)?;
+        if let Some(rational) = &rational {
+            report.attach_certificate(certify_with(rational, true)?)?;
+        }
+        Ok(report)
     })?;
-    let converted = match certs {
-        Some(list) => list
-            .into_iter()
-            .map(|c| Some(c.map_err(PyErr::from).and_then(|c| certificate_to_py(py, &c))))
-            .collect(),
-        None => (0..r.worst.len()).map(|_| None).collect(),
-    };
-    chunk_to_py(py, &r, converted)
+    let certificate = inner
+        .certificate
+        .clone()
+        .map(|c| Py::new(py, PyExactCertificate { inner: c }))
+        .transpose()?;
+    Ok(PyStabilityReport { inner, certificate })
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyStabilityReport>()?;
     m.add_function(wrap_pyfunction!(stability_report, m)?)?;
-    m.add_function(wrap_pyfunction!(exact_certificate, m)?)?;
-    m.add_function(wrap_pyfunction!(explore_samples, m)?)?;
     m.add("EIGEN_MAX_DIM", EIGEN_MAX_DIM)?;
     m.add("DEFAULT_EIG_RTOL", DEFAULT_EIG_RTOL)?;
-    m.add("EXACT_MAX_DIM", EXACT_MAX_DIM)?;
-    m.add("EXACT_MAX_COORD_BITS", EXACT_MAX_COORD_BITS)?;
+    super::exact::register(m)?;
+    super::explore::register(m)?;
     Ok(())
 }

@@ -1,0 +1,68 @@
+"""`bearingrs explore`: the command line of the random search (`bearingrs.explore`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from ._core import BearingrsError
+from .explore import explore
+
+__all__ = ["add_explore_parser"]
+
+
+def _cmd_explore(args) -> int:
+    try:
+        result = explore(
+            n=args.n, d=args.d, samples=args.samples, seed=args.seed, min_out=args.min_out, max_out=args.max_out,
+            require_rigid=not args.no_rigid, require_persistent=not args.no_persistent,
+            require_proposition_1=args.prop1, coord_bound=None if args.real else args.coord_bound,
+            keep=args.keep, progress=not args.no_progress and sys.stderr.isatty(), eig_rtol=args.eig_rtol,
+        )
+    except BearingrsError as exc:
+        print(f"bearingrs: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2))
+    else:
+        print(result.summary())
+        for n, s in sorted(result.per_n.items()):
+            worst = s.worst
+            if worst:
+                c = worst[0]
+                exact = "" if c.exact is None else f", exact: {c.exact.verdict}"
+                print(f"  n={n} worst: sample {c.sample}, min Re = {c.min_real_part:.6f} ({c.verdict}{exact})")
+    if args.out:
+        written = result.save(args.out)
+        print(f"wrote {len(written)} files to {args.out}", file=sys.stderr)
+    return 0
+
+
+def add_explore_parser(subparsers) -> argparse.ArgumentParser:
+    """Register `bearingrs explore` on an argparse subparsers object."""
+    p = subparsers.add_parser(
+        "explore",
+        help="search random directed formations for unstable bearing Laplacians",
+        description="Random search (parallel, deterministic per seed) for formations whose L_B has an "
+                    "eigenvalue with negative real part; the worst cases are certified exactly.",
+    )
+    p.add_argument("--n", default="4..8", help="agent counts, e.g. 4..8 or 6 (default 4..8)")
+    p.add_argument("--d", type=int, default=2, help="dimension (default 2)")
+    p.add_argument("--samples", type=int, default=1000, help="random formations per n (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--min-out", type=int, default=1, help="smallest out-degree (default 1)")
+    p.add_argument("--max-out", type=int, default=2, help="largest out-degree (default 2)")
+    p.add_argument("--no-rigid", action="store_true", help="do not require infinitesimal rigidity")
+    p.add_argument("--no-persistent", action="store_true", help="do not require persistence")
+    p.add_argument("--prop1", action="store_true", help="require Proposition 1's hypothesis (d = 2)")
+    p.add_argument("--coord-bound", type=int, default=10, help="integer coordinates in [-R, R] (default 10)")
+    p.add_argument("--real", action="store_true", help="real coordinates in [-1, 1) (no exact re-check)")
+    p.add_argument("--keep", type=int, default=5, help="worst cases kept per n (default 5)")
+    p.add_argument("--eig-rtol", type=float, default=None, help="relative eigenvalue tolerance (default 1e-7)")
+    p.add_argument("--out", default=None, help="directory for summary.json and the worst cases")
+    p.add_argument("--json", action="store_true", help="machine-readable summary")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(handler=_cmd_explore)
+    return p
+
