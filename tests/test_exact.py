@@ -3,6 +3,7 @@ the paper's examples, and the floating-point path."""
 
 from __future__ import annotations
 
+import inspect
 import json
 import time
 from fractions import Fraction
@@ -283,28 +284,58 @@ def test_grid_at_six_digit_positions_certifies_ranks(directed):
     assert c.zero_geometric_multiplicity == 32 - c.laplacian_rank
 
 
-@pytest.mark.parametrize("directed", [False, True])
-def test_grid_at_six_digit_positions_certifies_stability(directed):
-    f = grid_4x4(directed)
+def test_grid_at_six_digit_positions_certifies_stability():
+    # Undirected: L_B exactly symmetric, so the certificate locates the roots by the spectral
+    # theorem (the Routh / Sturm steps on ~28 000-bit coefficients would take minutes).
+    f = grid_4x4(False)
     r = f.stability(exact=True)
     c = r.certificate
-    assert r.certified and c.includes_stability and len(c.charpoly) == 33
-    # Far beyond Python's 4300-digit int/str conversion limit, crossed as binary ints.
-    digits = max(max(x.numerator.bit_length(), x.denominator.bit_length()) for x in c.charpoly) * 0.30103
-    assert digits > 4300
+    assert r.certified and c.includes_stability and len(c.charpoly) == 33 and c.symmetric
+    assert all(type(x) is Fraction for x in c.charpoly) and type(c.scale) is int
     # Invariants of det(x I - L_B): monic, -trace = -m (d - 1), zero roots = trailing zeros.
     assert c.charpoly[-1] == 1 and c.charpoly[-2] == -f.m
     assert c.roots_zero == c.zero_algebraic_multiplicity == next(k for k, x in enumerate(c.charpoly) if x != 0)
-    if not directed:
-        assert c.verdict == "stable" and c.roots_left == 0 and c.roots_imaginary == 0
-        assert r.float_verdict == "stable" and r.method == "symmetric-eigen"
-    elif r.float_verdict != "undecided":
-        assert r.float_verdict == c.verdict
+    assert c.roots_zero == 32 - c.laplacian_rank == 3 and c.zero_semisimple
+    assert c.verdict == "stable" and c.roots_left == 0 and c.roots_imaginary == 0 and c.routh_sign_changes is None
+    assert r.float_verdict == "stable" and r.method == "symmetric-eigen"
+    # All 29 nonzero eigenvalues are positive: Descartes, the coefficients of det(x I - L_B)
+    # alternate in sign from x^3 up (an independent check of the spectral-theorem counts).
+    signs = [(-1) ** (32 - k) for k in range(3, 33)]
+    assert all(x * s > 0 for x, s in zip(c.charpoly[3:], signs))
     json.dumps(r.to_dict())  # "p/q" strings made in Rust: no digit limit either
 
 
-def test_analyze_exact_end_to_end_on_the_grid():
-    # Formation.analyze(exact=True) (the analysis helper's code) through the typed certificate.
+def test_directed_certificate_with_huge_coefficients():
+    # A directed 5-agent formation with 37-digit coordinates: the polynomial coefficients exceed
+    # 4300 digits with the full Routh / Cauchy-index route (dn = 10 keeps it fast).
+    rng = np.random.default_rng(3)
+    p = [[int(rng.integers(1, 10**18)) * 10**19 + int(rng.integers(1, 10**18)) for _ in range(2)] for _ in range(5)]
+    edges = [(0, 1), (1, 2), (2, 0), (2, 3), (3, 4), (4, 0), (1, 3), (4, 2)]
+    c = certify(p, edges)
+    r = stability(br.Formation(np.array(p, dtype=float), edges))
+    # Far beyond Python's 4300-digit int/str conversion limit, crossed as binary ints.
+    values = c.charpoly + c.routh_first_column
+    digits = max(max(x.numerator.bit_length(), x.denominator.bit_length()) for x in values) * 0.30103
+    assert digits > 4300 and not c.symmetric and c.routh_first_column is not None
+    assert c.roots_left + c.roots_zero + c.roots_imaginary + c.roots_right == 10
+    assert c.charpoly[-2] == -len(edges) and c.verdict in {"stable", "unstable", "imaginary_axis"}
+    if r.float_verdict != "undecided":
+        assert (r.float_verdict == "stable") == (c.verdict == "stable")
+
+
+_ANALYZE_RANKS_ONLY = "stability=False" in inspect.getsource(br.Formation.analyze)
+
+
+@pytest.mark.skipif(not _ANALYZE_RANKS_ONLY, reason="needs Formation.analyze(exact=True) to call "
+                    "certify_formation(stability=False) (the analysis helper's change, merged by the lead)")
+@pytest.mark.parametrize("directed", [False, True])
+def test_analyze_exact_end_to_end_on_the_grid_ranks_only(directed):
+    a = grid_4x4(directed).analyze(exact=True)
+    assert a.certified and a.infinitesimally_rigid and a.persistent == (not directed)
+
+
+def test_analyze_exact_end_to_end_on_the_undirected_grid():
+    # Formation.analyze(exact=True) (today: through stability(exact=True)) on the typed certificate.
     a = grid_4x4(False).analyze(exact=True)
     assert a.certified and a.infinitesimally_rigid and a.persistent
 

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from fractions import Fraction
 from pathlib import Path
 
 import pytest
@@ -73,7 +74,7 @@ def test_explorer_refinds_the_stored_counterexample():
     assert [list(e) for e in case.edges] == data["edges"]
     # Certified inside the Rust loop: a typed certificate with Fractions, no string round trip.
     assert case.verdict == "unstable" and case.exact.verdict == "unstable" and r.certified_unstable == 1
-    assert [str(c) for c in case.exact.charpoly] == data["expected"]["charpoly_low_degree_first"]
+    assert list(case.exact.charpoly) == [Fraction(c) for c in data["expected"]["charpoly_low_degree_first"]]
 
 
 def test_three_dimensional_and_real_coordinate_searches():

@@ -230,6 +230,8 @@ class ExactCertificate:
     @property
     def real_negative_eigenvalues(self) -> int | None: ...
     @property
+    def symmetric(self) -> bool | None: ...
+    @property
     def verdict(self) -> str | None: ...
     @property
     def reason(self) -> str: ...
@@ -362,16 +364,16 @@ def explore_formations(
     seed: int,
     samples: int,
     *,
-    min_out: int = 1,
-    max_out: int = 2,
+    min_out: int | None = None,
+    max_out: int | None = None,
     require_rigid: bool = True,
     require_persistent: bool = True,
     require_proposition_1: bool = False,
     coord_bound: int | None = None,
-    keep: int = 5,
+    keep: int | None = None,
     certify: bool = True,
-    chunk: int = 2000,
-    start: int = 0,
+    chunk: int | None = None,
+    start: int | None = None,
     eig_rtol: float | None = None,
     rank_rtol: float | None = None,
     progress: Callable[[int], object] | None = None,

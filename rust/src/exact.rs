@@ -856,9 +856,13 @@ pub struct ExactStability {
     pub zero_algebraic_multiplicity: usize,
     pub zero_geometric_multiplicity: usize,
     pub zero_semisimple: bool,
-    /// Routh array of q(-s), q = charpoly / x^k (k = zero_algebraic_multiplicity): q(-s) is
-    /// Hurwitz iff every nonzero eigenvalue of L_B has Re > 0.
-    pub routh: RouthArray,
+    /// Routh array of q(-s), q = det(x I - D L_B) / x^k (k = zero_algebraic_multiplicity; the
+    /// roots of q are D > 0 times those of L_B, so their location is the same): q(-s) is Hurwitz
+    /// iff every nonzero eigenvalue of L_B has Re > 0. None when L_B is symmetric (undirected
+    /// formations): the spectral theorem then locates the roots, see [`certify_with`].
+    pub routh: Option<RouthArray>,
+    /// L_B is exactly symmetric: its spectrum is real and, L_B being PSD, >= 0.
+    pub symmetric: bool,
     pub roots: RootLocation,
     /// Distinct real negative eigenvalues (Sturm).
     pub real_negative_eigenvalues: usize,
@@ -918,7 +922,11 @@ pub fn certify_with(f: &RationalFormation, stability: bool) -> Result<ExactCerti
 /// Stability certificate of L_B = m / scale (m = D L_B integer, rank `laplacian_rank`).
 fn certify_stability(m: &IntMatrix, scale: &BigInt, laplacian_rank: usize) -> Result<ExactStability> {
     let dim = m.rows;
-    let laplacian_squared_rank = m.mul(m).rank()?;
+    // Undirected formations: L_B = sum of PSD blocks, exactly symmetric, so diagonalisable with
+    // a real nonnegative spectrum: rank L^2 = rank L and the roots need no Routh / Sturm work
+    // (which dominates the cost for large coefficients: minutes at dn = 32, 6-digit positions).
+    let symmetric = (0..dim).all(|r| (0..r).all(|c| m.at(r, c) == m.at(c, r)));
+    let laplacian_squared_rank = if symmetric { laplacian_rank } else { m.mul(m).rank()? };
     let char_m = QPoly::from_bigint(&m.charpoly());
     // det(xI - L) = D^{-N} det(D x I - D L): coefficient k scales by D^{k - N}.
     let scale_q = BigRational::from_integer(scale.clone());
@@ -937,19 +945,27 @@ fn certify_stability(m: &IntMatrix, scale: &BigInt, laplacian_rank: usize) -> Re
             "exact certificate: rank(L^2) test and multiplicity count disagree (internal error)",
         ));
     }
-    let char_l = QPoly::new(charpoly.clone());
-    let qpoly = char_l.without_zero_roots();
-    let routh = routh_array(&qpoly.reflect());
-    let roots = locate_roots(&char_l)?;
-    let real_negative_eigenvalues = negative_real_roots(&qpoly);
-    if let Some(v) = routh.sign_changes {
-        if v != roots.left || roots.imaginary != 0 {
-            return Err(BearingError::numerical(format!(
-                "exact certificate: Routh count {v} disagrees with the Cauchy-index count {} (internal error)",
-                roots.left
-            )));
+    // Root location on the integer polynomial of D L_B (same location, no D^k denominators).
+    let qpoly = char_m.without_zero_roots();
+    let (routh, roots, real_negative_eigenvalues) = if symmetric {
+        let k = zero_algebraic_multiplicity;
+        (None, RootLocation { degree: dim, left: 0, zero: k, imaginary: 0, right: dim - k }, 0)
+    } else {
+        let routh = routh_array(&qpoly.reflect());
+        let roots = locate_roots(&char_m)?;
+        if let Some(v) = routh.sign_changes {
+            if v != roots.left || roots.imaginary != 0 {
+                return Err(BearingError::numerical(format!(
+                    "exact certificate: Routh count {v} disagrees with the Cauchy-index count {} (internal error)",
+                    roots.left
+                )));
+            }
         }
-    }
+        // Sturm count of the negative real eigenvalues: only needed (and only nonzero) when some
+        // eigenvalue has Re < 0; it is the costliest step for large coefficients.
+        let real_negative = if roots.left > 0 { negative_real_roots(&qpoly) } else { 0 };
+        (Some(routh), roots, real_negative)
+    };
     let (verdict, reason) = if roots.left > 0 {
         let real = if real_negative_eigenvalues > 0 {
             format!(", {real_negative_eigenvalues} of them real (Sturm)")
@@ -995,6 +1011,7 @@ fn certify_stability(m: &IntMatrix, scale: &BigInt, laplacian_rank: usize) -> Re
         zero_geometric_multiplicity,
         zero_semisimple,
         routh,
+        symmetric,
         roots,
         real_negative_eigenvalues,
         verdict,
@@ -1293,10 +1310,61 @@ mod tests {
     }
 
     #[test]
+    fn symmetric_shortcut_agrees_with_the_full_root_location() {
+        // Undirected (every edge both ways): the spectral-theorem counts and rank(L^2) = rank L
+        // must equal what Routh / Cauchy index / Bareiss give on the same matrix.
+        let p = [0, 0, 3, 1, 1, 4, -2, 2, 5, -3];
+        let pairs = [0, 1, 1, 2, 2, 3, 3, 0, 0, 2, 1, 4, 4, 3];
+        let both: Vec<i64> = pairs.chunks(2).flat_map(|e| [e[0], e[1], e[1], e[0]]).collect();
+        let f = RationalFormation::from_integers(&p, 2, &both).unwrap();
+        let c = certify(&f).unwrap();
+        let s = c.exact_stability().unwrap();
+        assert!(s.symmetric && s.routh.is_none() && s.verdict == ExactVerdict::Stable);
+        let (m, _) = f.laplacian_scaled();
+        assert_eq!(locate_roots(&QPoly::from_bigint(&m.charpoly())).unwrap(), s.roots);
+        assert_eq!(m.mul(&m).rank().unwrap(), s.laplacian_squared_rank);
+        assert!(routh_array(&QPoly::from_bigint(&m.charpoly()).without_zero_roots().reflect()).hurwitz());
+        // A directed formation is not symmetric and gets the full treatment.
+        let d = certify(&square_formation(&[0, 1, 1, 2, 2, 3, 3, 0, 0, 2])).unwrap();
+        assert!(!d.exact_stability().unwrap().symmetric && d.exact_stability().unwrap().routh.is_some());
+    }
+
+    #[test]
     fn exact_proposition_1() {
         let f = square_formation(&[0, 3, 0, 1, 1, 2, 2, 3, 1, 3]);
         assert_eq!(f.proposition_1_violations(), Some(vec![]));
         let collinear = RationalFormation::from_integers(&[0, 0, -1, 0, 2, 0], 2, &[0, 1, 0, 2]).unwrap();
         assert_eq!(collinear.proposition_1_violations(), Some(vec![0]));
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    use std::time::Instant;
+
+    /// `cargo test --release --no-default-features --lib -- --ignored exact::timing --nocapture`:
+    /// certificate of a triangulated 4 x 4 grid at 6-digit integer positions (undirected: the
+    /// symmetric shortcut; dev build about 4 s). The directed version's Routh / Cauchy-index /
+    /// Sturm steps took 75 s / 55 s / 330 s (dev build) on coefficients of ~28 000 bits.
+    #[test]
+    #[ignore]
+    fn timing_grid() {
+        let p = [
+            121077, 143512, 148052, 214340, 105717, 330157, 133376, 438876, 232131, 135803, 245763, 245769, 246329, 343019,
+            236050, 445911, 300653, 101329, 339882, 221862, 337409, 324247, 345087, 403257, 433681, 100281, 407403, 241531,
+            414626, 349165, 417426, 439230,
+        ];
+        let pairs = [
+            0, 1, 0, 4, 0, 5, 1, 2, 1, 5, 1, 6, 2, 3, 2, 6, 2, 7, 3, 7, 4, 5, 4, 8, 4, 9, 5, 6, 5, 9, 5, 10, 6, 7, 6, 10, 6,
+            11, 7, 11, 8, 9, 8, 12, 8, 13, 9, 10, 9, 13, 9, 14, 10, 11, 10, 14, 10, 15, 11, 15, 12, 13, 13, 14, 14, 15,
+        ];
+        let both: Vec<i64> = pairs.chunks(2).flat_map(|e| [e[0], e[1], e[1], e[0]]).collect();
+        let f = RationalFormation::from_integers(&p, 2, &both).unwrap();
+        let t = Instant::now();
+        let c = certify(&f).unwrap();
+        let s = c.exact_stability().unwrap();
+        println!("undirected grid: {:?}, verdict {:?}, roots {:?}", t.elapsed(), s.verdict, s.roots);
+        assert!(s.symmetric && s.verdict == ExactVerdict::Stable);
     }
 }

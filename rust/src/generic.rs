@@ -878,7 +878,7 @@ mod tests {
 
     #[test]
     fn validation_messages() {
-        assert!(matches!(generic_rigidity(1, &[], 2), Err(BearingError::InvalidParameter(m)) if m.contains("n >= 2")));
+        assert!(matches!(generic_rigidity(1, &[], 2), Err(BearingError::InvalidParameter(m)) if m.contains("n must be >= 2")));
         assert!(matches!(generic_rigidity(3, &[[0, 1]], 1), Err(BearingError::InvalidParameter(m)) if m.contains("d")));
         assert!(matches!(generic_rigidity(3, &[[0, 3]], 2), Err(BearingError::InvalidInput(m)) if m.contains("edge 0")));
         assert!(matches!(generic_rigidity(3, &[[0, 1], [2, 2]], 2), Err(BearingError::InvalidInput(m)) if m.contains("self-loop")));

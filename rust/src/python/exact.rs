@@ -152,15 +152,20 @@ impl PyExactCertificate {
     /// First column of the Routh array of q(-s), q = charpoly / x^k, as Fractions.
     #[getter]
     fn routh_first_column<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyTuple>>> {
-        self.inner.stability.as_ref().map(|s| fractions(py, &s.routh.first_column)).transpose()
+        self.inner
+            .stability
+            .as_ref()
+            .and_then(|s| s.routh.as_ref())
+            .map(|r| fractions(py, &r.first_column))
+            .transpose()
     }
     #[getter]
     fn routh_degenerate_at(&self) -> Option<usize> {
-        self.part(|s| s.routh.degenerate_at).flatten()
+        self.part(|s| s.routh.as_ref().and_then(|r| r.degenerate_at)).flatten()
     }
     #[getter]
     fn routh_sign_changes(&self) -> Option<usize> {
-        self.part(|s| s.routh.sign_changes).flatten()
+        self.part(|s| s.routh.as_ref().and_then(|r| r.sign_changes)).flatten()
     }
     #[getter]
     fn roots_left(&self) -> Option<usize> {
@@ -182,6 +187,12 @@ impl PyExactCertificate {
     fn real_negative_eigenvalues(&self) -> Option<usize> {
         self.part(|s| s.real_negative_eigenvalues)
     }
+    /// L_B is exactly symmetric (undirected): roots located by the spectral theorem, no Routh
+    /// array; None without the stability part.
+    #[getter]
+    fn symmetric(&self) -> Option<bool> {
+        self.part(|s| s.symmetric)
+    }
     /// "stable", "unstable" or "imaginary_axis"; None without the stability part.
     #[getter]
     fn verdict(&self) -> Option<&'static str> {
@@ -201,7 +212,7 @@ impl PyExactCertificate {
     }
 
     /// Human-readable report (what `bearingrs analyze --exact` prints).
-    fn summary(&self) -> String {
+    pub(crate) fn summary(&self) -> String {
         let c = &self.inner;
         let l2 = c.stability.as_ref().map_or(String::new(), |s| format!(", rank L_B^2 = {}", s.laplacian_squared_rank));
         let mut lines = vec![
@@ -217,9 +228,12 @@ impl PyExactCertificate {
         ];
         match &c.stability {
             Some(s) => {
-                let routh = match s.routh.degenerate_at {
-                    None => format!("Routh array of q(-s): {} sign change(s)", s.routh.sign_changes.unwrap_or(0)),
-                    Some(row) => format!("Routh array of q(-s): zero in the first column at row {row} (not strictly Hurwitz)"),
+                let routh = match &s.routh {
+                    None => "L_B symmetric PSD: real spectrum >= 0 by the spectral theorem (no Routh array needed)".to_string(),
+                    Some(r) => match r.degenerate_at {
+                        None => format!("Routh array of q(-s): {} sign change(s)", r.sign_changes.unwrap_or(0)),
+                        Some(row) => format!("Routh array of q(-s): zero in the first column at row {row} (not strictly Hurwitz)"),
+                    },
                 };
                 lines.push(format!(
                     "  eigenvalues of L_B: {} with Re < 0, {} zero (geometric multiplicity {}), {} nonzero with Re = 0, \
@@ -235,7 +249,7 @@ impl PyExactCertificate {
 
     /// JSON-friendly dict. Rationals are "p/q" strings here (made in Rust: no digit limit; the
     /// attributes themselves are Fractions).
-    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+    pub(crate) fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let c = &self.inner;
         let out = PyDict::new(py);
         out.set_item("dim", c.dim)?;
@@ -253,9 +267,11 @@ impl PyExactCertificate {
         out.set_item("charpoly", s.map(|s| strings(&s.charpoly)))?;
         out.set_item("zero_algebraic_multiplicity", s.map(|s| s.zero_algebraic_multiplicity))?;
         out.set_item("zero_semisimple", s.map(|s| s.zero_semisimple))?;
-        out.set_item("routh_first_column", s.map(|s| strings(&s.routh.first_column)))?;
-        out.set_item("routh_degenerate_at", s.and_then(|s| s.routh.degenerate_at))?;
-        out.set_item("routh_sign_changes", s.and_then(|s| s.routh.sign_changes))?;
+        let routh = s.and_then(|s| s.routh.as_ref());
+        out.set_item("routh_first_column", routh.map(|r| strings(&r.first_column)))?;
+        out.set_item("routh_degenerate_at", routh.and_then(|r| r.degenerate_at))?;
+        out.set_item("routh_sign_changes", routh.and_then(|r| r.sign_changes))?;
+        out.set_item("symmetric", s.map(|s| s.symmetric))?;
         out.set_item("roots_left", s.map(|s| s.roots.left))?;
         out.set_item("roots_zero", s.map(|s| s.roots.zero))?;
         out.set_item("roots_imaginary", s.map(|s| s.roots.imaginary))?;

@@ -253,9 +253,9 @@ fn usize_arg(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<usize> {
 /// when `certify` and the coordinates are integers (dn <= 48). Every count and the seed are
 /// checked here (`ParameterError`).
 #[pyfunction]
-#[pyo3(signature = (n, d, seed, samples, *, min_out = 1, max_out = 2, require_rigid = true, require_persistent = true,
-                    require_proposition_1 = false, coord_bound = None, keep = 5, certify = true, chunk = 2000,
-                    start = 0, eig_rtol = None, rank_rtol = None, progress = None))]
+#[pyo3(signature = (n, d, seed, samples, *, min_out = None, max_out = None, require_rigid = true,
+                    require_persistent = true, require_proposition_1 = false, coord_bound = None, keep = None,
+                    certify = true, chunk = None, start = None, eig_rtol = None, rank_rtol = None, progress = None))]
 #[allow(clippy::too_many_arguments)]
 fn explore_formations(
     py: Python<'_>,
@@ -263,16 +263,16 @@ fn explore_formations(
     d: &Bound<'_, PyAny>,
     seed: &Bound<'_, PyAny>,
     samples: &Bound<'_, PyAny>,
-    min_out: &Bound<'_, PyAny>,
-    max_out: &Bound<'_, PyAny>,
+    min_out: Option<&Bound<'_, PyAny>>,
+    max_out: Option<&Bound<'_, PyAny>>,
     require_rigid: bool,
     require_persistent: bool,
     require_proposition_1: bool,
     coord_bound: Option<&Bound<'_, PyAny>>,
-    keep: &Bound<'_, PyAny>,
+    keep: Option<&Bound<'_, PyAny>>,
     certify: bool,
-    chunk: &Bound<'_, PyAny>,
-    start: &Bound<'_, PyAny>,
+    chunk: Option<&Bound<'_, PyAny>>,
+    start: Option<&Bound<'_, PyAny>>,
     eig_rtol: Option<f64>,
     rank_rtol: Option<f64>,
     progress: Option<Py<PyAny>>,
@@ -287,17 +287,19 @@ fn explore_formations(
         n: usize_arg(n, "n")?,
         d: usize_arg(d, "d")?,
         seed: u64_arg(seed, "seed")?,
-        min_out: usize_arg(min_out, "min_out")?,
-        max_out: usize_arg(max_out, "max_out")?,
+        min_out: min_out.map_or(Ok(1), |v| usize_arg(v, "min_out"))?,
+        max_out: max_out.map_or(Ok(2), |v| usize_arg(v, "max_out"))?,
         require_rigid,
         require_persistent,
         require_proposition_1,
         coord_bound,
-        keep: usize_arg(keep, "keep")?,
+        keep: keep.map_or(Ok(5), |v| usize_arg(v, "keep"))?,
         eig_rtol: eig_rtol.unwrap_or(DEFAULT_EIG_RTOL),
         rank_rtol: rank_rtol.unwrap_or(DEFAULT_RTOL),
     };
-    let (samples, chunk, first) = (u64_arg(samples, "samples")?, u64_arg(chunk, "chunk")?, u64_arg(start, "start")?);
+    let samples = u64_arg(samples, "samples")?;
+    let chunk = chunk.map_or(Ok(2000), |v| u64_arg(v, "chunk"))?;
+    let first = start.map_or(Ok(0), |v| u64_arg(v, "start"))?;
     let mut stats = py.detach(|| {
         explore_n(&cfg, first, samples, chunk, certify, |count| -> PyResult<()> {
             Python::attach(|py| {

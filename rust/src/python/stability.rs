@@ -135,7 +135,7 @@ impl PyStabilityReport {
     }
 
     /// Human-readable report (what `bearingrs analyze` prints).
-    fn summary(&self, py: Python<'_>) -> String {
+    fn summary(&self) -> String {
         let r = &self.inner;
         let label = match r.stable() {
             Some(true) => "stable",
@@ -177,7 +177,6 @@ impl PyStabilityReport {
             lines.extend(c.get().summary().lines().map(|l| format!("  {l}")));
         }
         lines.extend(r.notes.iter().map(|n| format!("  note: {n}")));
-        let _ = py;
         lines.join("\n")
     }
 
