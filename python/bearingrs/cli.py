@@ -13,8 +13,7 @@ from . import __version__, examples
 from ._core import BearingrsError
 from .analysis import AmbiguousRankWarning
 from .cli_simulate import add_paper_out_argument, add_simulate_parser
-from .explore import add_explore_parser
-from ._core import BearingrsError
+from .cli_explore import add_explore_parser
 from .formation import Formation, FormationError
 
 
