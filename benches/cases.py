@@ -68,7 +68,7 @@ def _setup_rk4(impl, n, d, kind, ordering="auto"):
     rng = np.random.default_rng(7)
     p0 = p + 0.1 * rng.standard_normal(p.shape)
     f = br.Formation(p, e)
-    safe = br._core.choose_rk4_step(f._core, 1.0)["max_stable_dt"]
+    safe = br._core.choose_rk4_step(f._core, 1.0).max_stable_dt
     dt = 0.5 * safe
     steps = RK4_STEPS.get(n, 10)
     setup = {"f": f, "p0": p0, "dt": dt, "steps": steps, "n": n, "d": d, "m": len(e), "ordering": ordering}
@@ -97,11 +97,12 @@ def _run_rk4(impl, s):
         # built outside the per-step timing, as the peer's CSR matrix is; its cost is reported
         # as setup_s. Only the steps are timed (no records in between).
         t_setup, sim = _timed(lambda: br._core.Simulator(
-            s["f"]._core, np.ascontiguousarray(s["p0"]), 1e6 * steps * dt, dt, 1e-6, 2**62, False, None, s["ordering"]))
+            s["f"]._core, np.ascontiguousarray(s["p0"]), 1e6 * steps * dt, dt=dt, record_every=2**62,
+            record_positions=False, ordering=s["ordering"]))
         t, _ = _timed(lambda: sim.advance(steps))
         assert sim.step == steps, sim.step
         extra["setup_s"] = t_setup
-        extra["ordering"] = sim.step_info()["ordering"]
+        extra["ordering"] = sim.step_info().ordering
     else:
         x0 = s["p0"].reshape(-1)
         t, _ = _timed(lambda: peers.rk4(s["L"], x0, dt, steps))
@@ -134,13 +135,14 @@ def _run_integrate(impl, s):
         # The same run as br.simulate(f, p0, t_end, method="rk45", rtol=1e-6, atol=atol,
         # record_positions=False), split to report the operator build (setup_s) separately.
         p0 = np.ascontiguousarray(s["p0"])
-        t_setup, sim = _timed(lambda: br._core.AdaptiveSimulator(
-            s["f"]._core, p0, s["t_end"], 1e-6, atol, None, None, 2**62, False, None, "auto"))
+        t_setup, sim = _timed(lambda: br._core.Simulator(
+            s["f"]._core, p0, s["t_end"], method="rk45", rtol=1e-6, atol=atol, record_every=2**62,
+            record_positions=False))
         t_run, _ = _timed(lambda: sim.advance(2**62))
         assert sim.stop_reason == "t_end", sim.stop_reason
         info = sim.step_info()
-        return t_setup + t_run, {"steps": info["accepted_steps"], "rejected": info["rejected_steps"],
-                                 "evaluations": info["evaluations"], "setup_s": t_setup, "integration_s": t_run}
+        return t_setup + t_run, {"steps": info.accepted_steps, "rejected": info.rejected_steps,
+                                 "evaluations": info.evaluations, "setup_s": t_setup, "integration_s": t_run}
     if impl == "solve_ivp":
         from scipy.integrate import solve_ivp
 

@@ -76,12 +76,11 @@ def spawn(spec: dict, threads: int, timeout: float) -> dict:
 
 
 def bandwidth(threads: int, quick: bool) -> float:
-    code = (
-        "import bearingrs._core as c; "
-        f"print(c.stream_triad_bandwidth({10_000_000 if quick else 80_000_000}, {3 if quick else 7}))"
-    )
-    env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    """STREAM triad bandwidth (bytes/s) with `threads` threads (benches/stream.py, numpy)."""
+    length, reps = (10_000_000, 3) if quick else (80_000_000, 7)
+    cmd = [sys.executable, str(HERE / "stream.py"), "--length", str(length), "--repetitions", str(reps),
+           "--threads", str(threads)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
     return float(out.stdout.strip())
 
 

@@ -82,13 +82,13 @@ def test_default_step_meets_rtol_on_the_paper_examples(name, rtol):
 
 def test_too_large_step_is_rejected_with_the_largest_safe_step():
     f = br.examples.paper("fig4a")
-    safe = _core.choose_rk4_step(f._core, 1.0)["max_stable_dt"]
+    safe = _core.choose_rk4_step(f._core, 1.0).max_stable_dt
     bounds = _core.laplacian_bounds(f._core)
-    assert safe == pytest.approx(2.5 / bounds["spectral_radius_bound"])
+    assert safe == pytest.approx(2.5 / bounds.spectral_radius_bound)
     # The Gershgorin bound really bounds the spectral radius.
     rho = np.abs(np.linalg.eigvals(bearing_laplacian_dense(f.positions, f.edges))).max()
-    assert rho <= bounds["spectral_radius_bound"]
-    with pytest.raises(br.FormationError, match="largest safe step is") as info:
+    assert rho <= bounds.spectral_radius_bound
+    with pytest.raises(br.ParameterError, match="largest safe step is") as info:
         simulate(f, P0, 5.0, dt=1.01 * safe)
     stated = float(str(info.value).split("largest safe step is ")[1].split()[0])
     assert stated == pytest.approx(safe, rel=1e-6)
@@ -141,6 +141,7 @@ def test_recorded_metrics_are_their_definitions():
 def test_control_tolerance_stops_the_run():
     f = br.examples.paper("fig4a")
     traj = simulate(f, P0, 500.0, control_tol=1e-5, record_every=50)
+    assert len(traj.t) == 2 + int(traj.steps[-1]) // 50
     assert traj.stop_reason == "converged"
     assert traj.t[-1] < 500.0
     assert traj.control_norm[-1] <= 1e-5 < traj.control_norm[-2]
@@ -172,7 +173,11 @@ def test_unstable_formation_diverges_with_the_records_kept():
         simulate(f, P0, 20000.0, dt=0.05, record_every=1000)
     traj = info.value.trajectory
     assert traj.stop_reason == "diverged" and np.all(np.isfinite(traj.bearing_error))
-    assert traj.control_norm[-1] > 1e100
+    # Stopped as soon as ||p|| passed 1e6 x max(||p0||, ||p*||), long before overflow.
+    scale = max(np.linalg.norm(P0), np.linalg.norm(f.positions))
+    assert 1e6 * scale < np.linalg.norm(traj.final_positions) < 2e6 * scale
+    assert np.isnan(traj.error_bound) and np.isnan(traj.error_estimate)
+    assert "-0.1167" in str(info.value) and "negative real part" in str(info.value)
 
 
 # --- predicted final formation --------------------------------------------------------------
@@ -183,7 +188,7 @@ def test_final_formation_of_the_paper_examples_matches_a_long_run(name):
     pred = final_formation(f, P0 if f.n == 4 else P0[:3])
     p0 = P0 if f.n == 4 else P0[:3]
     assert pred.converges, pred.summary()
-    traj = simulate(f, p0, 100.0, rtol=1e-9, record_every=10**9)
+    traj = simulate(f, p0, 100.0, rtol=1e-9, max_records=2)
     assert np.linalg.norm(pred.positions - traj.final_positions) <= 1e-8 * np.linalg.norm(p0)
     # p(inf) is an equilibrium.
     assert np.linalg.norm(f.bearing_laplacian() @ pred.positions.ravel()) < 1e-12
@@ -299,39 +304,49 @@ def test_load_rejects_foreign_files(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "kwargs, message",
+    "kwargs, message, error",
     [
-        (dict(p0=np.zeros((3, 2))), r"shape \(4, 2\)"),
-        (dict(p0=np.zeros((4, 3))), r"shape \(4, 2\)"),
-        (dict(p0=[[np.nan, 0]] * 4), "non-finite"),
-        (dict(t_end=0.0), "t_end"),
-        (dict(t_end=float("inf")), "t_end"),
-        (dict(dt=-0.1), "dt"),
-        (dict(rtol=0.0), "rtol"),
-        (dict(record_every=0), "record_every"),
-        (dict(record_every=1.5), "record_every"),
-        (dict(record_every=True), "record_every"),
-        (dict(control_tol=-1.0), "control_tol"),
-        (dict(method="dopri5"), "method must be 'rk45'"),
-        (dict(method="rk45", dt=0.1), "chooses its own steps"),
-        (dict(method="rk45", rtol=1e-17), "rtol must be >= "),
-        (dict(method="rk45", atol=0.0), "atol must be finite and > 0"),
-        (dict(method="rk45", atol=-1e-9), "atol must be finite and > 0"),
-        (dict(method="RK45", atol=float("nan")), "atol must be finite and > 0"),
-        (dict(method="rk45", first_step=0.0), "first_step"),
-        (dict(method="rk45", first_step=2.0), "first_step = 2 exceeds the run length"),
-        (dict(method="rk45", max_step=0.0), "max_step"),
-        (dict(method="rk45", max_step=float("nan")), "max_step"),
-        (dict(atol=1e-9), "atol applies to method='rk45' only"),
-        (dict(dt=0.1, max_step=0.1), "max_step applies to method='rk45' only"),
-        (dict(ordering="morton"), "ordering must be"),
-        (dict(ordering=3), "ordering must be a string"),
+        (dict(p0=np.zeros((3, 2))), r"shape \(4, 2\)", br.FormationError),
+        (dict(p0=np.zeros((4, 3))), r"shape \(4, 2\)", br.FormationError),
+        (dict(p0=[[np.nan, 0]] * 4), "non-finite", br.FormationError),
+        (dict(t_end=0.0), "t_end", None),
+        (dict(t_end=float("inf")), "t_end", None),
+        (dict(t_end="1"), "t_end must be a number", None),
+        (dict(dt=-0.1), "dt", None),
+        (dict(rtol=0.0), "rtol", None),
+        (dict(record_every=0), "record_every", None),
+        (dict(record_every=-3), "record_every", None),
+        (dict(record_every=1.5), "record_every", None),
+        (dict(record_every=True), "record_every", None),
+        (dict(max_records=1), "max_records must be >= 2", None),
+        (dict(max_records=2.0), "max_records", None),
+        (dict(memory_limit=0), "memory_limit", None),
+        (dict(divergence_factor=0.5), "divergence_factor", None),
+        (dict(control_tol=-1.0), "control_tol", None),
+        (dict(chunk_seconds=0.0), "chunk_seconds", None),
+        (dict(chunk_seconds=-1.0), "chunk_seconds", None),
+        (dict(chunk_seconds=float("nan")), "chunk_seconds", None),
+        (dict(method="dopri5"), "method must be 'rk45'", None),
+        (dict(method=4), "method must be", None),
+        (dict(method="rk45", dt=0.1), "chooses its own steps", None),
+        (dict(method="rk45", rtol=1e-17), r"rtol must be in \[", None),
+        (dict(method="rk45", atol=0.0), "atol must be finite and > 0", None),
+        (dict(method="rk45", atol=-1e-9), "atol must be finite and > 0", None),
+        (dict(method="RK45", atol=float("nan")), "atol must be finite and > 0", None),
+        (dict(method="rk45", first_step=0.0), "first_step", None),
+        (dict(method="rk45", first_step=2.0), "first_step = 2 exceeds the run length", None),
+        (dict(method="rk45", max_step=0.0), "max_step", None),
+        (dict(method="rk45", max_step=float("nan")), "max_step", None),
+        (dict(atol=1e-9), "atol applies to method='rk45' only", None),
+        (dict(dt=0.1, max_step=0.1), "max_step applies to method='rk45' only", None),
+        (dict(ordering="morton"), "ordering must be", None),
+        (dict(ordering=3), "ordering must be a string", None),
     ],
 )
-def test_bad_input_is_rejected_clearly(kwargs, message):
+def test_bad_input_is_rejected_clearly(kwargs, message, error):
     args = dict(target=br.examples.paper("fig4a"), p0=P0, t_end=1.0)
     args.update(kwargs)
-    with pytest.raises(br.FormationError, match=message):
+    with pytest.raises(br.ParameterError if error is None else error, match=message):
         simulate(**args)
 
 
@@ -451,8 +466,8 @@ def test_rk45_meets_the_tolerance_against_expm(name, rtol):
     # control is per step and an estimate, module docs).
     assert rel <= 10 * rtol, (rel, traj.summary())
     assert np.isnan(traj.error_bound) and 0 < traj.error_estimate
-    assert traj.info["max_error_norm"] <= 1.0
-    assert traj.info["evaluations"] == 2 + 6 * (traj.info["accepted_steps"] + traj.rejected_steps)
+    assert traj.info.max_error_norm <= 1.0
+    assert traj.info.evaluations == 2 + 6 * (traj.info.accepted_steps + traj.rejected_steps)
 
 
 def test_rk45_random_formations_against_expm():
@@ -490,7 +505,7 @@ def test_rk45_step_counts_scale_like_rtol_to_the_minus_one_fifth_and_match_solve
         atol = rtol * np.abs(P0).max()
         traj = simulate(f, P0, 10.0, rtol=rtol, atol=atol, method="rk45")
         sol = solve_ivp(lambda _t, x: -(L @ x), (0, 10.0), P0.ravel(), method="RK45", rtol=rtol, atol=atol)
-        counts.append(traj.info["accepted_steps"])
+        counts.append(traj.info.accepted_steps)
         theirs.append(sol.t.size - 1)
         # Same method, same error test: both land equally close to the exact solution.
         ref = exact(f, P0, 10.0).ravel()
@@ -519,16 +534,16 @@ def test_rk45_on_a_large_reordered_formation_matches_expm_multiply_in_the_users_
     f, p0 = _knn_formation(3000, 2)
     exact_big = expm_multiply(-1.5 * f.bearing_laplacian(), p0.ravel()).reshape(p0.shape)
     runs = {o: simulate(f, p0, 1.5, rtol=1e-8, record_positions=False, ordering=o, method="rk45") for o in ("auto", "identity", "rcm")}
-    assert runs["auto"].info["ordering"] != "identity" and runs["identity"].info["ordering"] == "identity"
+    assert runs["auto"].info.ordering != "identity" and runs["identity"].info.ordering == "identity"
     for o, traj in runs.items():
         rel = np.linalg.norm(traj.final_positions - exact_big) / np.linalg.norm(p0)
         assert rel < 1e-7, (o, rel)
         # Renumbering changes only the rounding, not the step sequence.
-        assert traj.info["accepted_steps"] == runs["identity"].info["accepted_steps"]
+        assert traj.info.accepted_steps == runs["identity"].info.accepted_steps
         np.testing.assert_allclose(traj.final_positions, runs["identity"].final_positions, rtol=0, atol=1e-12 * np.abs(p0).max())
     # And far fewer steps than the a-priori RK4 step at the same accuracy.
-    rk4_steps = _core.choose_rk4_step(f._core, 1.5, None, 1e-8)["steps"]
-    assert runs["auto"].info["accepted_steps"] * 10 < rk4_steps
+    rk4_steps = _core.choose_rk4_step(f._core, 1.5, None, 1e-8).steps
+    assert runs["auto"].info.accepted_steps * 10 < rk4_steps
 
 
 def test_rk4_with_reordering_matches_the_unpermuted_run_and_the_numpy_reference():
@@ -537,7 +552,7 @@ def test_rk4_with_reordering_matches_the_unpermuted_run_and_the_numpy_reference(
 
     L = sp.csr_array(f.bearing_laplacian())
     runs = {o: simulate(f, p0, 0.3, 0.02, record_every=5, ordering=o) for o in ("auto", "hilbert", "rcm", "identity")}
-    assert runs["auto"].info["ordering"] == "rcm"
+    assert runs["auto"].info.ordering == "rcm"
     base = runs["identity"]
     # The numpy reference integrator (classic k1..k4 RK4), with the sparse L_B.
     x = p0.ravel().copy()
@@ -566,7 +581,7 @@ def test_rk45_default_atol_is_relative_to_the_formation_size():
     assert a.atol == pytest.approx(1e-7 * np.abs(P0).max())
     b = simulate(f, 1000 * P0, 2.0, rtol=1e-7, method="rk45")
     # Scale invariance: the same steps for a scaled copy of the problem.
-    assert b.info["accepted_steps"] == a.info["accepted_steps"]
+    assert b.info.accepted_steps == a.info.accepted_steps
     np.testing.assert_allclose(b.final_positions, 1000 * a.final_positions, rtol=1e-12, atol=1e-9)
 
 
@@ -591,7 +606,7 @@ def test_rk45_unstable_formation_raises_with_the_records_kept():
     with pytest.raises(SimulationDiverged) as info:
         simulate(f, P0, 1e5, record_every=100, method="rk45")
     traj = info.value.trajectory
-    assert traj.stop_reason in ("diverged", "step_size_underflow") and traj.t[-1] < 1e5
+    assert traj.stop_reason == "diverged" and traj.t[-1] < 1e5
     assert np.all(np.isfinite(traj.t))
 
 

@@ -10,7 +10,7 @@
 
 use bearingrs::assembly::{bearing_laplacian, bearing_laplacian_as, rigidity_matrix, rigidity_matrix_as};
 use bearingrs::kernels::projection_into;
-use bearingrs::simulate::BearingOperator;
+use bearingrs::dynamics::BearingOperator;
 use bearingrs::Formation;
 use divan::counter::ItemsCount;
 use divan::{black_box, Bencher};

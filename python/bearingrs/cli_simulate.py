@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ._core import FormationError
+from ._core import BearingrsError
 
 DEFAULT_T_END = 20.0
-# Aim for about this many records when --record-every is not given.
+# At most this many records when --record-every is not given (evenly spread, ends included).
 TARGET_RECORDS = 2000
 
 
@@ -95,7 +95,7 @@ def add_simulate_parser(subparsers):
                    help="rk45 only: absolute tolerance (default rtol x the largest |coordinate| of p0)")
     s.add_argument("--control-tol", type=float, default=None, help="stop once ||L_B p|| <= this")
     s.add_argument("--record-every", type=int, default=None,
-                   help=f"record every k-th step (default: about {TARGET_RECORDS} records)")
+                   help=f"record every k-th step (default: at most {TARGET_RECORDS} records, evenly spread)")
     s.add_argument("--out", default="bearingrs-simulation", help="output directory (default ./bearingrs-simulation)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--no-plots", action="store_true", help="write only the trajectory file")
@@ -106,7 +106,6 @@ def add_simulate_parser(subparsers):
 def run_simulate(args) -> int:
     """Handler of `bearingrs simulate`. Returns the exit status (130 after Ctrl-C, with the
     partial trajectory written)."""
-    from . import _core
     from .cli import load_formation_file
     from .simulation import SimulationDiverged, SimulationInterrupted, simulate
 
@@ -120,17 +119,12 @@ def run_simulate(args) -> int:
     if args.method == "rk45":
         if args.dt is not None:
             raise _cli_error("--dt is for --method rk4; rk45 chooses its own steps (use --rtol / --atol)")
-        record_every = args.record_every or 1
         method_options = {"method": "rk45", "atol": args.atol}
     else:
         if args.atol is not None:
             raise _cli_error("--atol is for --method rk45; rk4's accuracy is set by --rtol or --dt")
-        try:
-            step = _core.choose_rk4_step(target._core, float(args.t_end), args.dt, float(args.rtol))
-        except FormationError as exc:
-            raise _cli_error(str(exc)) from None
-        record_every = args.record_every or max(1, step["steps"] // TARGET_RECORDS)
         method_options = {}
+    records = {"record_every": args.record_every} if args.record_every else {"max_records": TARGET_RECORDS}
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -138,21 +132,21 @@ def run_simulate(args) -> int:
         raise _cli_error(f"cannot create output directory {out}: {exc.strerror}") from None
     status = 0
     try:
-        traj = simulate(target, p0, args.t_end, args.dt, rtol=args.rtol, record_every=record_every,
-                        control_tol=args.control_tol, progress=not args.no_progress, **method_options)
+        traj = simulate(target, p0, args.t_end, args.dt, rtol=args.rtol, control_tol=args.control_tol,
+                        progress=not args.no_progress, **records, **method_options)
     except SimulationInterrupted as exc:
         traj, status = exc.trajectory, 130
         print(f"interrupted at t = {traj.t[-1]:.6g}; writing the trajectory so far", file=sys.stderr)
     except SimulationDiverged as exc:
         traj, status = exc.trajectory, 1
         print(f"bearingrs: {exc}", file=sys.stderr)
-    except FormationError as exc:
+    except BearingrsError as exc:  # invalid options, records over the memory limit, ...
         raise _cli_error(str(exc)) from None
     path = traj.save(out / "trajectory.npz")
     written = [path]
     if not args.no_plots:
         written += write_run_plots(traj, out)
-    if traj.method == "rk45":
+    if traj.method == "rk45" or traj.stop_reason == "diverged":
         print(traj.summary())
     else:
         print(f"dt = {traj.dt:.6e} ({int(traj.steps[-1])} steps, stop: {traj.stop_reason}; "

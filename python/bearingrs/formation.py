@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import numbers
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -13,6 +14,9 @@ import scipy.sparse as sp
 from . import _core
 from ._validation import as_edges, as_positions, as_rtol
 from .analysis import Analysis
+
+if TYPE_CHECKING:  # annotations of Formation.simulate
+    from .simulation import Trajectory
 
 FormationError = _core.FormationError
 
@@ -306,7 +310,14 @@ class Formation:
         violations = self.proposition_1_violations(collinear_tol)
         return violations is not None and not violations
 
-    def final_formation(self, p0, **kwargs):
+    def final_formation(
+        self,
+        p0,
+        *,
+        rtol: float | None = None,
+        semisimple_tol: float = _core.DEFAULT_SEMISIMPLE_TOL,
+        real_part_rtol: float = _core.DEFAULT_REAL_PART_RTOL,
+    ) -> "_core.FinalFormation":
         """Predicted lim p(t) of the control law pdot = -L_B p (eq. (3)) from p0, without
         simulating: the oblique projection onto Null(L_B) along Range(L_B), when the zero
         eigenvalue is semisimple and the rest of the spectrum is in the open right half-plane;
@@ -320,11 +331,32 @@ class Formation:
         """
         from .simulation import final_formation
 
-        return final_formation(self, p0, **kwargs)
+        return final_formation(self, p0, rtol=rtol, semisimple_tol=semisimple_tol, real_part_rtol=real_part_rtol)
 
-    def simulate(self, p0, t_end: float, dt: float | None = None, **kwargs):
-        """Integrates the control law (3) towards this formation's bearings from p0 with the Rust
-        RK4 integrator; see `bearingrs.simulate` for the options.
+    def simulate(
+        self,
+        p0,
+        t_end: float,
+        dt: float | None = None,
+        *,
+        method: str = "rk4",
+        rtol: float = _core.DEFAULT_SIM_RTOL,
+        atol: float | None = None,
+        first_step: float | None = None,
+        max_step: float | None = None,
+        record_every: int | None = None,
+        max_records: int | None = None,
+        record_positions: bool = True,
+        control_tol: float | None = None,
+        progress: bool = False,
+        chunk_seconds: float = 0.1,
+        ordering: str = "auto",
+        memory_limit: int | None = None,
+        divergence_factor: float = _core.DEFAULT_DIVERGENCE_FACTOR,
+    ) -> "Trajectory":
+        """Integrates the control law (3) towards this formation's bearings from p0 (RK4 by
+        default, or adaptive Dormand–Prince with ``method="rk45"``); at most 1000 records by
+        default. See `bearingrs.simulate` for the options.
 
         >>> import bearingrs as br
         >>> f = br.examples.paper("fig4a")
@@ -334,7 +366,26 @@ class Formation:
         """
         from .simulation import simulate
 
-        return simulate(self, p0, t_end, dt, **kwargs)
+        return simulate(
+            self,
+            p0,
+            t_end,
+            dt,
+            method=method,
+            rtol=rtol,
+            atol=atol,
+            first_step=first_step,
+            max_step=max_step,
+            record_every=record_every,
+            max_records=max_records,
+            record_positions=record_positions,
+            control_tol=control_tol,
+            progress=progress,
+            chunk_seconds=chunk_seconds,
+            ordering=ordering,
+            memory_limit=memory_limit,
+            divergence_factor=divergence_factor,
+        )
 
     def generic_rigidity(self) -> dict:
         """Generic bearing rigidity of this formation's graph (positions ignored): the

@@ -34,6 +34,20 @@ RK4 step size (`dt=None`): the core picks dt = t_end / N, the largest such step 
 
 An explicit `dt` above the stability limit is rejected with the largest safe step in the message.
 
+Records and memory. By default a run keeps at most `DEFAULT_MAX_RECORDS` = 1000 records (fewer
+when the positions would exceed `DEFAULT_RECORD_BYTES` = 1 GiB), evenly spread in steps (rk4) or
+in time (rk45), always including t = 0 and the end; ||pdot|| and the bearing error are computed
+only at recorded steps, fused into the next step's first pass. Ask for more with
+``max_records=k``, for every k-th step with ``record_every=k``, for metrics only with
+``record_positions=False``. A request whose records would exceed the memory limit (half the
+physical memory; ``memory_limit=`` bytes or the environment variable ``BEARINGRS_MEMORY_LIMIT``,
+e.g. "8G", override it) raises `ResourceLimitError` naming the size, before anything is allocated.
+
+Divergence. A run stops with stop_reason "diverged" as soon as ||p(t)|| exceeds
+`divergence_factor` (default 1e6) x max(||p0||, ||p*||) or stops being finite, and `simulate`
+raises `SimulationDiverged` (its `.trajectory` keeps the run, with no error bound: NaN), naming
+the unstable eigenvalue of L_B when the formation is small enough for `Formation.stability()`.
+
 >>> import bearingrs as br
 >>> from bearingrs.simulation import simulate
 >>> f = br.examples.paper("fig4a")
@@ -49,22 +63,25 @@ An explicit `dt` above the stability limit is rejected with the largest safe ste
 from __future__ import annotations
 
 import math
+import numbers
 import os
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import _core
-from ._core import FormationError, NumericalError
+from ._core import FormationError, NumericalError, ParameterError
 from ._validation import as_positions
 
 __all__ = [
+    "DEFAULT_MAX_RECORDS",
     "FinalFormation",
     "NoFinalFormationError",
     "SimulationDiverged",
     "SimulationInterrupted",
+    "StepInfo",
     "Trajectory",
     "final_formation",
     "simulate",
@@ -73,7 +90,16 @@ __all__ = [
 DEFAULT_SIM_RTOL: float = _core.DEFAULT_SIM_RTOL
 RK4_HALF_DISK_RADIUS: float = _core.RK4_HALF_DISK_RADIUS
 DP5_HALF_DISK_RADIUS: float = _core.DP5_HALF_DISK_RADIUS
+DEFAULT_MAX_RECORDS: int = _core.DEFAULT_MAX_RECORDS
+DEFAULT_RECORD_BYTES: int = _core.DEFAULT_RECORD_BYTES
+DEFAULT_DIVERGENCE_FACTOR: float = _core.DEFAULT_DIVERGENCE_FACTOR
 METHODS = ("rk45", "rk4")
+# Formations up to this many unknowns (dn) get the stability report in a divergence message.
+STABILITY_REPORT_MAX_DIM = 400
+
+StepInfo = _core.StepInfo
+FinalFormation = _core.FinalFormation
+NoFinalFormationError = _core.NoFinalFormationError
 
 
 def _umask() -> int:
@@ -89,39 +115,38 @@ def _core_of(target) -> "_core.CoreFormation":
     core = getattr(target, "_core", None)
     if isinstance(core, _core.CoreFormation):
         return core
-    raise FormationError(
-        f"target must be a bearingrs.Formation, got {type(target).__name__}"
-    )
+    raise FormationError(f"target must be a bearingrs.Formation, got {type(target).__name__}")
 
 
 def _is_undirected(target) -> bool:
     return bool(getattr(target, "is_undirected", False))
 
 
-def _positive_int(value, what: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise FormationError(f"{what} must be a positive integer, got {value!r}")
-    if value < 1:
-        raise FormationError(f"{what} must be >= 1, got {value}")
+def _number(value, what: str) -> float:
+    """A real number (type conversion only: the core checks the value)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ParameterError(f"{what} must be a number, got {value!r}")
+    return float(value)
+
+
+def _optional_number(value, what: str) -> float | None:
+    return None if value is None else _number(value, what)
+
+
+def _optional_int(value, what: str) -> int | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ParameterError(f"{what} must be a positive integer, got {value!r}")
     return int(value)
-
-
-def _finite_float(value, what: str, *, positive: bool = True, allow_zero: bool = False) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise FormationError(f"{what} must be a number, got {value!r}") from None
-    if not math.isfinite(x) or (positive and (x < 0 or (x == 0 and not allow_zero))):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise FormationError(f"{what} must be finite and {bound}, got {value!r}")
-    return x
 
 
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """A simulated run of pdot = -L_B p (eq. (4)).
 
-    Records are taken every `record_every` steps and always include t = 0 and the last step.
+    Records: by default at most 1000, evenly spread, always including t = 0 and the last state
+    (module docs: `max_records`, `record_every`).
 
     - `t` (k,), `steps` (k,): record times and step indices;
     - `positions` (k, n, d), or None when the run recorded only the metrics;
@@ -133,13 +158,16 @@ class Trajectory:
     - `dt`: the RK4 step, or for rk45 the mean accepted step t / steps; `max_stable_dt`: RK4's
       largest stable step, or for rk45 the stability cap on the first step;
     - `error_bound`: rk4's a-priori bound on ||p(t_end) error|| / ||p0|| (module docs); NaN for
-      rk45, whose error control gives no bound;
+      rk45, whose error control gives no bound, and for a diverged run (no bound holds);
     - `error_estimate`: rk45's sum of local error estimates / ||p0|| (an estimate, not a bound;
-      module docs); for rk4 the a-priori value `error_bound`;
+      module docs); for rk4 the a-priori value `error_bound`; NaN for a diverged run;
     - `rejected_steps`: rk45 steps rejected by the error test (0 for rk4);
     - `stop_reason`: "t_end", "converged" (control_norm <= control_tol), "interrupted"
-      (Ctrl-C) or "diverged" (overflow: L_B has an eigenvalue with negative real part);
-    - `target_positions`, `edges`, `undirected`: the target formation, for plots and files.
+      (Ctrl-C), "diverged" (||p|| beyond `divergence_factor` x max(||p0||, ||p*||): L_B has an
+      eigenvalue with negative real part) or "step_size_underflow" (rk45);
+    - `target_positions`, `edges`, `undirected`: the target formation, for plots and files;
+    - `info`: the integrator's `StepInfo` (steps, evaluations, bounds, record plan); None for
+      a trajectory read back from a file.
     """
 
     t: np.ndarray
@@ -160,7 +188,8 @@ class Trajectory:
     atol: float = math.nan
     error_estimate: float = math.nan
     rejected_steps: int = 0
-    info: dict = field(default_factory=dict, repr=False)
+    info: StepInfo | None = None
+
 
     @property
     def n(self) -> int:
@@ -199,9 +228,14 @@ class Trajectory:
                 f"(rtol {self.rtol:.1e}, atol {self.atol:.1e}; estimated relative error {self.error_estimate:.1e}, "
                 "an estimate, not a bound)"
             )
+        bound = (
+            "no error bound: the run diverged"
+            if self.stop_reason == "diverged"
+            else f"a-priori relative error bound {self.error_bound:.1e}"
+        )
         return (
             f"t_end {self.t[-1]:.6g} ({self.stop_reason}), {int(self.steps[-1])} RK4 steps of dt {self.dt:.4e}: "
-            f"{tail} (a-priori relative error bound {self.error_bound:.1e})"
+            f"{tail} ({bound})"
         )
 
     def __repr__(self) -> str:
@@ -307,8 +341,10 @@ class SimulationInterrupted(KeyboardInterrupt):
 
 
 class SimulationDiverged(NumericalError):
-    """The state overflowed: L_B has an eigenvalue with negative real part (see
-    `final_formation`). `.trajectory` holds the records up to the overflow."""
+    """The state grew without bound (stop_reason "diverged": ||p|| beyond `divergence_factor` x
+    max(||p0||, ||p*||)) or, for rk45, the step fell to rounding level ("step_size_underflow"):
+    L_B has an eigenvalue with negative real part (see `Formation.stability()`). `.trajectory`
+    holds the records up to the stop (no error bound: NaN)."""
 
     def __init__(self, message: str, trajectory: Trajectory):
         super().__init__(message)
@@ -316,62 +352,52 @@ class SimulationDiverged(NumericalError):
 
 
 def _build_trajectory(sim, core, target, stop_reason: str) -> Trajectory:
-    rec = sim.records()
+    rec = sim.take_records()
     info = sim.step_info()
-    common = dict(
-        t=rec["t"],
-        steps=rec["steps"],
-        positions=rec["positions"],
-        control_norm=rec["control_norm"],
-        bearing_error=rec["bearing_error"],
+    diverged = stop_reason in ("diverged", "step_size_underflow")
+    rk45 = info.method == "rk45"
+    return Trajectory(
+        t=rec.t,
+        steps=rec.steps,
+        positions=rec.positions,
+        control_norm=rec.control_norm,
+        bearing_error=rec.bearing_error,
         final_positions=sim.state(),
-        rtol=info["rtol"],
+        dt=info.dt,
+        rtol=info.rtol,
+        error_bound=math.nan if diverged or rk45 else info.error_bound,
+        max_stable_dt=info.max_stable_dt,
+        method=info.method,
         stop_reason=stop_reason,
         target_positions=core.positions(),
         edges=core.edges(),
         undirected=_is_undirected(target),
+        atol=info.atol,
+        error_estimate=math.nan if diverged else info.error_estimate,
+        rejected_steps=info.rejected_steps,
         info=info,
     )
-    if info.get("method") == "rk45":
-        steps = info["accepted_steps"]
-        return Trajectory(
-            **common,
-            dt=sim.time / steps if steps else math.nan,
-            error_bound=math.nan,
-            max_stable_dt=info["stable_first_step"],
-            method="rk45",
-            atol=info["atol"],
-            error_estimate=info["error_estimate"],
-            rejected_steps=info["rejected_steps"],
-        )
-    return Trajectory(
-        **common,
-        dt=info["dt"],
-        error_bound=info["error_bound"],
-        max_stable_dt=info["max_stable_dt"],
-        method="rk4",
-        error_estimate=info["error_bound"],
+
+
+def _unstable_mode(target, core) -> str:
+    """The stability report's unstable eigenvalue, when the formation is small enough to ask
+    (never fails: a report that cannot be made is replaced by a pointer to it)."""
+    hint = "see Formation.stability() for the spectrum of L_B"
+    if core.n * core.d > STABILITY_REPORT_MAX_DIM:
+        return hint
+    try:
+        from .stability import stability
+
+        report = stability(target if hasattr(target, "_core") else core)
+        z = report.unstable_eigenvalue
+    except Exception:  # noqa: BLE001 - the message must not fail because the report did
+        return hint
+    if z is None:
+        return f"the stability report finds no unstable eigenvalue ({report.verdict}): {hint}"
+    return (
+        f"L_B has the eigenvalue {z.real:.6g} {z.imag:+.3g}i with negative real part, an unstable mode of "
+        "pdot = -L_B p (Formation.stability())"
     )
-
-
-def _default_atol(p: np.ndarray, core, rtol: float) -> float:
-    """rtol times the formation's size (largest |coordinate| of p0, else of the target, else 1):
-    errors are measured against the size of the formation, so a coordinate that happens to be
-    near 0 is not asked for more accuracy than the others."""
-    scale = float(np.abs(p).max()) if p.size else 0.0
-    if scale == 0.0:
-        target = np.asarray(core.positions())
-        scale = float(np.abs(target).max()) if target.size else 0.0
-    return rtol * (scale if scale > 0.0 else 1.0)
-
-
-def _resolve_method(method) -> str:
-    name = method.lower() if isinstance(method, str) else method
-    if name not in METHODS:
-        raise FormationError(
-            f"method must be 'rk45' (adaptive Dormand-Prince) or 'rk4' (fixed step, the default), got {method!r}"
-        )
-    return name
 
 
 def simulate(
@@ -385,12 +411,15 @@ def simulate(
     atol: float | None = None,
     first_step: float | None = None,
     max_step: float | None = None,
-    record_every: int = 1,
+    record_every: int | None = None,
+    max_records: int | None = None,
     record_positions: bool = True,
     control_tol: float | None = None,
     progress: bool = False,
     chunk_seconds: float = 0.1,
     ordering: str = "auto",
+    memory_limit: int | None = None,
+    divergence_factor: float = DEFAULT_DIVERGENCE_FACTOR,
 ) -> Trajectory:
     """Integrates the control law (3), pdot_i = -sum_j P_{g*_ij}(p_i - p_j), i.e. pdot = -L_B p
     (eq. (4)), from p(0) = `p0` (n, d) to `t_end`, the bearings g* being those of `target`.
@@ -400,18 +429,26 @@ def simulate(
       for a given accuracy of p(t)); the module docs say what each guarantees and why.
     - rk45: `rtol` (in [MIN_RTOL, 1)) and `atol` (> 0; default rtol x the largest |coordinate|
       of p0, i.e. relative to the formation's size) set the per-step error test;
-      `first_step` / `max_step` as in ``solve_ivp``. Records are taken at accepted steps.
+      `first_step` / `max_step` as in ``solve_ivp``.
     - rk4: `dt=None` chooses a step that is stable and meets `rtol` (module docs); an explicit
-      `dt` larger than the stability limit raises FormationError naming the largest safe step.
+      `dt` larger than the stability limit raises ParameterError naming the largest safe step.
       The run uses dt' = t_end / ceil(t_end / dt) <= dt so that it ends exactly at t_end.
-    - `record_every`: keep every k-th step (t = 0 and the last step always);
-      `record_positions=False` keeps only the metrics (memory independent of n).
+    - Records (module docs): at most `max_records` (default 1000, fewer if the positions would
+      pass 1 GiB), evenly spread, t = 0 and the end always; `record_every=k` keeps every k-th
+      step instead; `record_positions=False` keeps only the metrics. Records that would not fit
+      under `memory_limit` (bytes; default half the physical memory or $BEARINGRS_MEMORY_LIMIT)
+      raise ResourceLimitError before the run.
     - `control_tol`: stop as soon as ||L_B p|| <= control_tol (stop_reason "converged").
+    - `divergence_factor`: stop as "diverged" once ||p|| > factor x max(||p0||, ||p*||), and
+      raise `SimulationDiverged` (with `.trajectory`).
     - `progress`: a tqdm progress bar. Ctrl-C raises `SimulationInterrupted` (a
       KeyboardInterrupt) whose `.trajectory` is the run so far; the core is polled every
-      `chunk_seconds`.
+      `chunk_seconds` (> 0; inf polls only at the end).
     - `ordering`: the core's internal agent numbering for memory locality ("auto", "identity",
       "hilbert", "rcm"); results are in your agent order whatever it is and differ only by rounding.
+
+    Option mistakes raise `ParameterError`; a `p0` of the wrong shape or with non-finite values
+    raises `FormationError`.
 
     >>> import bearingrs as br
     >>> from bearingrs.simulation import simulate
@@ -419,59 +456,46 @@ def simulate(
     >>> traj = simulate(f, [[-1.5, 0.5], [0.5, 1.5], [1.8, -0.4], [-0.6, -1.6]], t_end=30.0)
     >>> bool(traj.control_norm[-1] < 1e-6), bool(traj.bearing_error[-1] > 0.1)   # Fig. 7
     (True, True)
+    >>> len(traj.t), int(traj.steps[-1]) > 1000                 # at most 1000 records by default
+    (1000, True)
     >>> fast = simulate(f, [[-1.5, 0.5], [0.5, 1.5], [1.8, -0.4], [-0.6, -1.6]], 5.0, method="rk45")
     >>> fast.method, int(fast.steps[-1]) < int(simulate(f, fast.positions[0], 5.0).steps[-1]) // 10
     ('rk45', True)
     """
     core = _core_of(target)
-    method = _resolve_method(method)
-    p = as_positions(p0, "p0")
-    t_end = _finite_float(t_end, "t_end")
-    rtol = _finite_float(rtol, "rtol")
-    if not rtol < 1:
-        raise FormationError(f"rtol must be in (0, 1), got {rtol!r}")
-    record_every = _positive_int(record_every, "record_every")
-    if control_tol is not None:
-        control_tol = _finite_float(control_tol, "control_tol", allow_zero=True)
-    chunk_seconds = _finite_float(chunk_seconds, "chunk_seconds")
+    if not isinstance(method, str):
+        raise ParameterError(f"method must be 'rk45' or 'rk4', got {method!r}")
     if not isinstance(ordering, str):
-        raise FormationError(f"ordering must be a string, got {ordering!r}")
-    if method == "rk45":
-        if dt is not None:
-            raise FormationError(
-                "dt is the fixed step of method='rk4'; method='rk45' chooses its own steps "
-                "(bound them with first_step / max_step)"
-            )
-        if rtol < _core.MIN_RTOL:
-            raise FormationError(
-                f"rtol must be >= {_core.MIN_RTOL:.1e} for method='rk45' (100 x machine epsilon), got {rtol!r}"
-            )
-        atol = _default_atol(p, core, rtol) if atol is None else _finite_float(atol, "atol")
-        if first_step is not None:
-            first_step = _finite_float(first_step, "first_step")
-        if max_step is not None:
-            max_step = float(max_step)
-            if not (max_step > 0):
-                raise FormationError(f"max_step must be > 0 (inf allowed), got {max_step!r}")
-        sim = _core.AdaptiveSimulator(
-            core, p, t_end, rtol, atol, first_step, max_step, record_every, bool(record_positions),
-            control_tol, ordering,
-        )
-    else:
-        for name, value in (("atol", atol), ("first_step", first_step), ("max_step", max_step)):
-            if value is not None:
-                raise FormationError(f"{name} applies to method='rk45' only (rk4 uses dt and rtol)")
-        if dt is not None:
-            dt = _finite_float(dt, "dt")
-        sim = _core.Simulator(
-            core, p, t_end, dt, rtol, record_every, bool(record_positions), control_tol, ordering
-        )
+        raise ParameterError(f"ordering must be a string, got {ordering!r}")
+    p = as_positions(p0, "p0")
+    chunk_seconds = _number(chunk_seconds, "chunk_seconds")
+    if not chunk_seconds > 0:  # also NaN
+        raise ParameterError(f"chunk_seconds must be > 0 (inf: poll only at the end), got {chunk_seconds!r}")
+    sim = _core.Simulator(
+        core,
+        p,
+        _number(t_end, "t_end"),
+        method=method,
+        dt=_optional_number(dt, "dt"),
+        rtol=_number(rtol, "rtol"),
+        atol=_optional_number(atol, "atol"),
+        first_step=_optional_number(first_step, "first_step"),
+        max_step=_optional_number(max_step, "max_step"),
+        record_every=_optional_int(record_every, "record_every"),
+        max_records=_optional_int(max_records, "max_records"),
+        record_positions=bool(record_positions),
+        control_tol=_optional_number(control_tol, "control_tol"),
+        ordering=ordering,
+        memory_limit=_optional_int(memory_limit, "memory_limit"),
+        divergence_factor=_number(divergence_factor, "divergence_factor"),
+    )
+    rk45 = sim.method == "rk45"
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        if method == "rk45":
-            bar = tqdm(total=t_end, unit="t", desc="RK45", leave=True)
+        if rk45:
+            bar = tqdm(total=sim.t_end, unit="t", desc="RK45", leave=True)
         else:
             bar = tqdm(total=sim.total_steps, unit="step", desc="RK4", leave=True)
     try:
@@ -479,7 +503,7 @@ def simulate(
         while not sim.finished:
             sim.advance(2**62, chunk_seconds)
             if bar is not None:
-                now = sim.time if method == "rk45" else sim.step
+                now = sim.time if rk45 else sim.step
                 bar.update(now - last)
                 last = now
     except KeyboardInterrupt:
@@ -490,15 +514,16 @@ def simulate(
             bar.close()
     traj = _build_trajectory(sim, core, target, sim.stop_reason)
     if sim.stop_reason == "diverged":
+        threshold = traj.info.divergence_threshold
         raise SimulationDiverged(
-            f"the state overflowed near t = {sim.time:.6g}: L_B has an eigenvalue with negative real part "
-            "(see bearingrs.final_formation for the spectrum)",
+            f"the simulation diverged near t = {sim.time:.6g}: ||p|| passed {threshold:.3e} "
+            f"(divergence_factor {divergence_factor:g} x max(||p0||, ||p*||)); {_unstable_mode(target, core)}",
             traj,
         )
     if sim.stop_reason == "step_size_underflow":
         raise SimulationDiverged(
-            f"the adaptive step fell to rounding level near t = {sim.time:.6g} without meeting rtol = {rtol:.1e}, "
-            f"atol = {atol:.1e}: the solution is blowing up (see bearingrs.final_formation for the spectrum) or "
+            f"the adaptive step fell to rounding level near t = {sim.time:.6g} without meeting rtol = {traj.rtol:.1e}, "
+            f"atol = {traj.atol:.1e}: the solution is blowing up ({_unstable_mode(target, core)}) or "
             "the tolerances are below what double precision delivers",
             traj,
         )
@@ -506,64 +531,6 @@ def simulate(
 
 
 # --- predicted final formation ---------------------------------------------------------------
-
-class NoFinalFormationError(NumericalError):
-    """`FinalFormation.require()` when lim p(t) does not exist (or cannot be certified)."""
-
-
-@dataclass(frozen=True, eq=False)
-class FinalFormation:
-    """The predicted limit p(inf) = lim exp(-L_B t) p0 of the control law (4).
-
-    It exists for every p0 iff (i) the zero eigenvalue of L_B is semisimple and (ii) all other
-    eigenvalues have positive real part; then p(inf) = V (W^T V)^{-1} W^T p0, the oblique
-    projection onto Null(L_B) along Range(L_B) (V, W: right and left null-space bases). For
-    undirected formations it is the orthogonal projection onto Null(L_B).
-
-    - `positions` (n, d) or None when a condition fails; then `failed_condition` is
-      "zero_eigenvalue_semisimple" or "nonzero_spectrum_in_open_right_half_plane" and `reason`
-      says why, with the numbers;
-    - `semisimplicity` = sigma_min(W^T V) in [0, 1] against `semisimple_tol`;
-    - `nonzero_eigenvalues` (complex) and `min_real_part` against `real_part_tol`
-      (= real_part_rtol * sigma_max(L_B));
-    - `laplacian`: the rank decision on L_B (`nullity` zero eigenvalues).
-    """
-
-    positions: np.ndarray | None
-    failed_condition: str | None
-    reason: str | None
-    laplacian: object
-    semisimplicity: float | None
-    semisimple_tol: float
-    nonzero_eigenvalues: np.ndarray
-    min_real_part: complex | None
-    real_part_tol: float
-
-    @property
-    def converges(self) -> bool:
-        return self.positions is not None
-
-    @property
-    def nullity(self) -> int:
-        return self.laplacian.nullity
-
-    def require(self) -> np.ndarray:
-        """`positions`, or NoFinalFormationError with the failed condition."""
-        if self.positions is None:
-            raise NoFinalFormationError(self.reason)
-        return self.positions
-
-    def summary(self) -> str:
-        lines = [f"dim Null(L_B) = {self.nullity} ({self.laplacian.describe()})"]
-        if self.semisimplicity is not None:
-            lines.append(f"zero eigenvalue semisimple: sigma_min(W^T V) = {self.semisimplicity:.3e} "
-                         f"(needs > {self.semisimple_tol:.1e})")
-        if self.min_real_part is not None:
-            z = self.min_real_part
-            lines.append(f"smallest real part of the nonzero eigenvalues: {z.real:.6e} {z.imag:+.3e}i "
-                         f"(needs > {self.real_part_tol:.1e})")
-        lines.append("p(inf) exists" if self.converges else f"no limit: {self.reason}")
-        return "\n".join(lines)
 
 
 def final_formation(
@@ -576,36 +543,33 @@ def final_formation(
 ) -> FinalFormation:
     """Predicts where the control law (4) takes p0, without simulating (dense; small n).
 
+    The limit p(inf) = lim exp(-L_B t) p0 exists for every p0 iff (i) the zero eigenvalue of L_B
+    is semisimple and (ii) all other eigenvalues have positive real part; then
+    p(inf) = V (W^T V)^{-1} W^T p0, the oblique projection onto Null(L_B) along Range(L_B) (V, W:
+    right and left null-space bases); for undirected formations the orthogonal projection onto
+    Null(L_B). The result (`FinalFormation`) has `positions` (n, d) or None when a condition
+    fails, `failed_condition` ("zero_eigenvalue_semisimple" or
+    "nonzero_spectrum_in_open_right_half_plane") and `reason` with the numbers, `semisimplicity`
+    = sigma_min(W^T V) against `semisimple_tol`, `nonzero_eigenvalues` and `min_real_part`
+    against `real_part_tol` (= real_part_rtol * sigma_max(L_B)), `laplacian` (the rank decision
+    on L_B), `converges`, `nullity`, `require()` and `summary()`.
+
     `rtol` is the rank tolerance for Null(L_B) (default `bearingrs.DEFAULT_RTOL`, 1e-10);
     `semisimple_tol` the cut on sigma_min(W^T V); `real_part_rtol` the cut, relative to
-    sigma_max(L_B), on the real parts of the nonzero eigenvalues. See `FinalFormation`.
+    sigma_max(L_B), on the real parts of the nonzero eigenvalues.
 
     >>> import bearingrs as br, numpy as np
     >>> from bearingrs.simulation import final_formation, simulate
     >>> f = br.examples.paper("fig4a")
     >>> p0 = np.array([[-1.5, 0.5], [0.5, 1.5], [1.8, -0.4], [-0.6, -1.6]])
     >>> pred = final_formation(f, p0)
-    >>> traj = simulate(f, p0, t_end=60.0, rtol=1e-9, record_every=10**9)
+    >>> traj = simulate(f, p0, t_end=60.0, rtol=1e-9, max_records=2)
     >>> bool(np.allclose(pred.positions, traj.final_positions, atol=1e-8))
     True
     """
-    from .analysis import RankDecision
-
     core = _core_of(target)
     p = as_positions(p0, "p0")
-    rank_rtol = _core.DEFAULT_RTOL if rtol is None else _finite_float(rtol, "rtol")
-    r = _core.final_formation(core, p, rank_rtol, float(semisimple_tol), float(real_part_rtol))
-    eig = np.array([complex(a, b) for a, b in r["nonzero_eigenvalues"]], dtype=complex)
-    failure = r["failure"]
-    mrp = r["min_real_part"]
-    return FinalFormation(
-        positions=r["positions"],
-        failed_condition=None if failure is None else failure["condition"],
-        reason=None if failure is None else failure["message"],
-        laplacian=RankDecision._from_core(r["laplacian"]),
-        semisimplicity=r["semisimplicity"],
-        semisimple_tol=r["semisimple_tol"],
-        nonzero_eigenvalues=eig,
-        min_real_part=None if mrp is None else complex(*mrp),
-        real_part_tol=r["real_part_tol"],
+    rank_rtol = _core.DEFAULT_RTOL if rtol is None else _number(rtol, "rtol")
+    return _core.final_formation(
+        core, p, rank_rtol, _number(semisimple_tol, "semisimple_tol"), _number(real_part_rtol, "real_part_rtol")
     )

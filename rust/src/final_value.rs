@@ -86,9 +86,9 @@ pub fn final_formation(
     real_part_rtol: f64,
 ) -> Result<FinalFormation> {
     f.check_configuration(p0, "p0 (initial configuration)")?;
-    for (name, v) in [("semisimple_tol", semisimple_tol), ("real_part_rtol", real_part_rtol)] {
+    for (name, v) in [("rtol", rank_rtol), ("semisimple_tol", semisimple_tol), ("real_part_rtol", real_part_rtol)] {
         if !(v.is_finite() && v > 0.0 && v < 1.0) {
-            return Err(BearingError::invalid(format!("{name} must be in (0, 1); got {v}")));
+            return Err(BearingError::parameter(format!("{name} must be in (0, 1); got {v}")));
         }
     }
     let l = csr_to_dense(&bearing_laplacian(f))?;
@@ -196,8 +196,8 @@ pub fn final_formation(
 mod tests {
     use super::*;
     use crate::rank::DEFAULT_RTOL;
-    use crate::simulate::tests::{exact_solution, fig4a, fig5a, random_formation, run_to_end, square, Lcg};
-    use crate::simulate::SimOptions;
+    use crate::dynamics::test_support::{exact_solution, fig4a, fig5a, random_formation, run_to_end, square, Lcg};
+    use crate::dynamics::SimOptions;
 
     fn predict(f: &Formation, p0: &[f64]) -> FinalFormation {
         final_formation(f, p0, DEFAULT_RTOL, DEFAULT_SEMISIMPLE_TOL, DEFAULT_REAL_PART_RTOL).unwrap()
@@ -256,12 +256,10 @@ mod tests {
             }
             let t_end = 25.0 / slowest;
             let opts = SimOptions {
-                t_end,
-                dt: None,
                 rtol: 1e-9,
-                record_every: usize::MAX,
+                record_every: Some(usize::MAX),
                 record_positions: false,
-                control_tol: None,
+                ..SimOptions::rk4(t_end, None)
             };
             let sim = run_to_end(&f, &p0, opts);
             let rel = dist(sim.state(), &p_inf) / norm(&p0);

@@ -3,9 +3,9 @@
 //! (IEEE CDC 2015). The modules hold the mathematics; `python` (feature "python") only converts
 //! and validates at the Python boundary.
 
-pub mod adaptive;
 pub mod analysis;
 pub mod assembly;
+pub mod dynamics;
 pub mod error;
 pub mod exact;
 pub mod explore;
@@ -17,9 +17,7 @@ pub mod ordering;
 pub mod final_value;
 pub mod rank;
 pub mod stability;
-pub mod stream;
 pub mod sparse_analysis;
-pub mod simulate;
 
 #[cfg(feature = "python")]
 mod python;

@@ -277,20 +277,9 @@ impl PyFormation {
     }
 }
 
-/// Best-of-`repetitions` STREAM triad bandwidth (bytes/s) over arrays of `length` doubles.
-#[pyfunction]
-#[pyo3(signature = (length = 50_000_000, repetitions = 5))]
-fn stream_triad_bandwidth(py: Python<'_>, length: usize, repetitions: usize) -> PyResult<f64> {
-    if length == 0 || length > 1 << 31 {
-        return Err(PyValueError::new_err(format!("length must be in 1..2^31, got {length}")));
-    }
-    Ok(py.detach(|| crate::stream::triad_bandwidth(length, repetitions)))
-}
-
 #[pymodule(gil_used = false)]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFormation>()?;
-    m.add_function(wrap_pyfunction!(stream_triad_bandwidth, m)?)?;
     stability::register(m)?;
     m.add("BearingrsError", m.py().get_type::<BearingrsError>())?;
     m.add("FormationError", m.py().get_type::<FormationError>())?;

@@ -1,20 +1,29 @@
-//! Bindings for `crate::simulate` (RK4 runs of the control law) and `crate::final_value`
-//! (predicted final formation). Conversion and validation only; see those modules for the maths.
+//! Bindings for `crate::dynamics` (runs of the control law under RK4 or Dormand–Prince) and
+//! `crate::final_value` (predicted final formation). Conversion and validation only; see those
+//! modules for the maths. Every result is a frozen, typed class.
 
-use crate::adaptive::{AdaptiveOptions, AdaptiveSimulator, AdaptiveStats, DP5_HALF_DISK_RADIUS, MIN_RTOL};
-use crate::simulate::Records;
-use super::{contiguous, matrix_to_py, rank_decision_to_py, FormationError, PyFormation};
-use crate::final_value::{final_formation, FinalValueFailure, DEFAULT_REAL_PART_RTOL, DEFAULT_SEMISIMPLE_TOL};
+use super::{contiguous, matrix_to_py, rank_decision_to_py, FormationError, NumericalError, ParameterError, PyFormation};
+use crate::dynamics::{
+    choose_step, AgentOrdering, BearingOperator, IntegratorInfo, LaplacianBounds, LinearBearingLaw, Method, RecordPlan,
+    Records, SimOptions, Simulator, StepChoice, VectorField, DEFAULT_DIVERGENCE_FACTOR, DEFAULT_MAX_RECORDS,
+    DEFAULT_RECORD_BYTES, DEFAULT_SIM_RTOL, DP5_HALF_DISK_RADIUS, MIN_RTOL, RK4_HALF_DISK_RADIUS,
+};
+use crate::final_value::{final_formation, FinalFormation, FinalValueFailure, DEFAULT_REAL_PART_RTOL, DEFAULT_SEMISIMPLE_TOL};
 use crate::formation::Formation;
 use crate::rank::DEFAULT_RTOL;
-use crate::simulate::{
-    choose_step, AgentOrdering, BearingOperator, LaplacianBounds, SimOptions, Simulator, StepChoice,
-    DEFAULT_SIM_RTOL, RK4_HALF_DISK_RADIUS,
-};
-use numpy::{IntoPyArray, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use faer::c64;
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::create_exception;
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBool, PyComplex, PyDict, PyInt};
 use std::time::Duration;
+
+create_exception!(
+    _core,
+    NoFinalFormationError,
+    NumericalError,
+    "`FinalFormation.require()` when lim p(t) does not exist (or cannot be certified)."
+);
 
 fn configuration<'a>(f: &Formation, p: &'a PyReadonlyArray2<'_, f64>, what: &str) -> PyResult<&'a [f64]> {
     let shape = p.shape();
@@ -29,61 +38,323 @@ fn configuration<'a>(f: &Formation, p: &'a PyReadonlyArray2<'_, f64>, what: &str
     contiguous(p, what)
 }
 
-/// "auto" | "identity" | "hilbert" | "rcm": the operator's internal agent numbering (a memory
-/// layout choice; results differ only by rounding).
+/// "auto" | "identity" | "hilbert" | "rcm": the internal agent numbering (a memory layout
+/// choice; results differ only by rounding).
 pub(crate) fn parse_ordering(name: &str) -> PyResult<AgentOrdering> {
-    match name {
-        "auto" => Ok(AgentOrdering::Auto),
-        "identity" => Ok(AgentOrdering::Identity),
-        "hilbert" => Ok(AgentOrdering::Hilbert),
-        "rcm" => Ok(AgentOrdering::ReverseCuthillMcKee),
-        other => Err(FormationError::new_err(format!(
-            "ordering must be 'auto', 'identity', 'hilbert' or 'rcm'; got {other:?}"
-        ))),
-    }
+    AgentOrdering::from_name(name).ok_or_else(|| {
+        ParameterError::new_err(format!("ordering must be 'auto', 'identity', 'hilbert' or 'rcm'; got {name:?}"))
+    })
 }
 
-pub(crate) fn ordering_name(o: AgentOrdering) -> &'static str {
-    match o {
-        AgentOrdering::Auto => "auto",
-        AgentOrdering::Identity => "identity",
-        AgentOrdering::Hilbert => "hilbert",
-        AgentOrdering::ReverseCuthillMcKee => "rcm",
-    }
-}
-
-fn bounds_to_py<'py>(py: Python<'py>, b: &LaplacianBounds) -> PyResult<Bound<'py, PyDict>> {
-    let out = PyDict::new(py);
-    out.set_item("row_bound", b.row_bound)?;
-    out.set_item("column_bound", b.column_bound)?;
-    out.set_item("spectral_radius_bound", b.spectral_radius_bound)?;
-    out.set_item("norm_bound", b.norm_bound)?;
-    Ok(out)
-}
-
-fn step_to_py<'py>(py: Python<'py>, c: &StepChoice) -> PyResult<Bound<'py, PyDict>> {
-    let out = PyDict::new(py);
-    out.set_item("dt", c.dt)?;
-    out.set_item("steps", c.steps)?;
-    out.set_item("max_stable_dt", c.max_stable_dt)?;
-    out.set_item("accuracy_dt", c.accuracy_dt)?;
-    out.set_item("rtol", c.rtol)?;
-    out.set_item("error_bound", c.error_bound)?;
-    out.set_item("stability_radius", RK4_HALF_DISK_RADIUS)?;
-    out.set_item("bounds", bounds_to_py(py, &c.bounds)?)?;
-    Ok(out)
-}
-
-/// `max_seconds` of an `advance` call as a Duration (None: no limit); must be finite and > 0.
+/// `max_seconds` of an `advance` call as a Duration: None or +inf = no limit; otherwise > 0
+/// (values beyond what a Duration holds are clamped to its maximum, i.e. no limit).
 fn wall_time_budget(max_seconds: Option<f64>) -> PyResult<Option<Duration>> {
     match max_seconds {
         None => Ok(None),
-        Some(s) if s.is_finite() && s > 0.0 => Ok(Some(Duration::from_secs_f64(s))),
-        Some(s) => Err(FormationError::new_err(format!("max_seconds must be finite and > 0; got {s}"))),
+        Some(s) if s > 0.0 => Ok(Some(Duration::try_from_secs_f64(s).unwrap_or(Duration::MAX))),
+        Some(s) => Err(ParameterError::new_err(format!("max_seconds must be > 0 (inf: no limit); got {s}"))),
     }
 }
 
-/// A resumable RK4 run of pdot = -L_B p (see `bearingrs.simulate` for the public API).
+/// A non-negative Python int as a step count (clamped to usize::MAX); anything else is a
+/// ParameterError.
+fn step_count(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<usize> {
+    if obj.is_instance_of::<PyBool>() || !obj.is_instance_of::<PyInt>() {
+        return Err(ParameterError::new_err(format!("{what} must be an integer; got {obj}")));
+    }
+    if let Ok(v) = obj.extract::<u64>() {
+        return Ok(usize::try_from(v).unwrap_or(usize::MAX));
+    }
+    if obj.extract::<i64>().is_ok() || obj.lt(0)? {
+        return Err(ParameterError::new_err(format!("{what} must be >= 0; got {obj}")));
+    }
+    Ok(usize::MAX)
+}
+
+fn optional_count(obj: Option<&Bound<'_, PyAny>>, what: &str) -> PyResult<Option<usize>> {
+    obj.map(|v| step_count(v, what)).transpose()
+}
+
+/// Block-Gershgorin bounds on L_B (see `crate::dynamics::LaplacianBounds`).
+#[pyclass(name = "LaplacianBounds", module = "bearingrs._core", frozen, eq, get_all)]
+#[derive(Clone, PartialEq)]
+pub struct PyLaplacianBounds {
+    /// max_i (||D_i||_2 + out-degree_i).
+    row_bound: f64,
+    /// max_j (||D_j||_2 + in-degree_j).
+    column_bound: f64,
+    /// min(row_bound, column_bound) >= the spectral radius of L_B.
+    spectral_radius_bound: f64,
+    /// sqrt(row_bound * column_bound) >= ||L_B||_2.
+    norm_bound: f64,
+}
+
+impl From<&LaplacianBounds> for PyLaplacianBounds {
+    fn from(b: &LaplacianBounds) -> Self {
+        PyLaplacianBounds {
+            row_bound: b.row_bound,
+            column_bound: b.column_bound,
+            spectral_radius_bound: b.spectral_radius_bound,
+            norm_bound: b.norm_bound,
+        }
+    }
+}
+
+#[pymethods]
+impl PyLaplacianBounds {
+    fn __repr__(&self) -> String {
+        format!(
+            "LaplacianBounds(spectral_radius_bound={:.6g}, norm_bound={:.6g})",
+            self.spectral_radius_bound, self.norm_bound
+        )
+    }
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let out = PyDict::new(py);
+        out.set_item("row_bound", self.row_bound)?;
+        out.set_item("column_bound", self.column_bound)?;
+        out.set_item("spectral_radius_bound", self.spectral_radius_bound)?;
+        out.set_item("norm_bound", self.norm_bound)?;
+        Ok(out)
+    }
+}
+
+/// The RK4 step a run uses and what it guarantees (see `crate::dynamics::StepChoice`).
+#[pyclass(name = "Rk4StepChoice", module = "bearingrs._core", frozen, eq, get_all)]
+#[derive(Clone, PartialEq)]
+pub struct PyStepChoice {
+    dt: f64,
+    steps: usize,
+    max_stable_dt: f64,
+    accuracy_dt: f64,
+    rtol: f64,
+    error_bound: f64,
+    stability_radius: f64,
+    bounds: PyLaplacianBounds,
+}
+
+fn laplacian_of(c: &StepChoice) -> PyLaplacianBounds {
+    c.bounds.laplacian.as_ref().map_or(
+        PyLaplacianBounds {
+            row_bound: f64::NAN,
+            column_bound: f64::NAN,
+            spectral_radius_bound: c.bounds.spectral_radius_bound,
+            norm_bound: c.bounds.lipschitz_bound,
+        },
+        PyLaplacianBounds::from,
+    )
+}
+
+impl From<&StepChoice> for PyStepChoice {
+    fn from(c: &StepChoice) -> Self {
+        PyStepChoice {
+            dt: c.dt,
+            steps: c.steps,
+            max_stable_dt: c.max_stable_dt,
+            accuracy_dt: c.accuracy_dt,
+            rtol: c.rtol,
+            error_bound: c.error_bound,
+            stability_radius: RK4_HALF_DISK_RADIUS,
+            bounds: laplacian_of(c),
+        }
+    }
+}
+
+#[pymethods]
+impl PyStepChoice {
+    fn __repr__(&self) -> String {
+        format!(
+            "Rk4StepChoice(dt={:.6g}, steps={}, max_stable_dt={:.6g}, error_bound={:.3g})",
+            self.dt, self.steps, self.max_stable_dt, self.error_bound
+        )
+    }
+}
+
+/// What a run's integrator did so far: both methods report the same fields (NaN / 0 where a
+/// field does not apply, as documented per field in `bearingrs._core.pyi`).
+#[pyclass(name = "StepInfo", module = "bearingrs._core", frozen, eq, get_all)]
+#[derive(Clone, PartialEq)]
+pub struct PyStepInfo {
+    method: &'static str,
+    ordering: &'static str,
+    rtol: f64,
+    atol: f64,
+    dt: f64,
+    steps: usize,
+    accepted_steps: usize,
+    rejected_steps: usize,
+    evaluations: usize,
+    max_stable_dt: f64,
+    stability_radius: f64,
+    accuracy_dt: f64,
+    error_bound: f64,
+    error_estimate: f64,
+    first_step: f64,
+    min_step: f64,
+    max_step: f64,
+    last_step: f64,
+    max_error_norm: f64,
+    bounds: PyLaplacianBounds,
+    max_records: Option<usize>,
+    record_every: Option<usize>,
+    memory_limit: Option<u64>,
+    divergence_threshold: f64,
+}
+
+#[pymethods]
+impl PyStepInfo {
+    fn __repr__(&self) -> String {
+        format!(
+            "StepInfo(method={:?}, accepted_steps={}, rejected_steps={}, dt={:.6g}, ordering={:?})",
+            self.method, self.accepted_steps, self.rejected_steps, self.dt, self.ordering
+        )
+    }
+}
+
+fn step_info(sim: &Simulator) -> PyStepInfo {
+    let ordering = sim.operator().ordering().name();
+    let (max_records, record_every) = match sim.record_plan() {
+        RecordPlan::Spread(k) => (Some(k), None),
+        RecordPlan::Every(k) => (None, Some(k)),
+    };
+    let o = sim.options();
+    let laplacian = sim.field().bounds().laplacian;
+    let bounds = laplacian.as_ref().map(PyLaplacianBounds::from).unwrap_or(PyLaplacianBounds {
+        row_bound: f64::NAN,
+        column_bound: f64::NAN,
+        spectral_radius_bound: sim.field().bounds().spectral_radius_bound,
+        norm_bound: sim.field().bounds().lipschitz_bound,
+    });
+    let common = PyStepInfo {
+        method: sim.method_name(),
+        ordering,
+        rtol: o.rtol,
+        atol: f64::NAN,
+        dt: f64::NAN,
+        steps: 0,
+        accepted_steps: sim.step(),
+        rejected_steps: 0,
+        evaluations: sim.evaluations(),
+        max_stable_dt: f64::NAN,
+        stability_radius: f64::NAN,
+        accuracy_dt: f64::NAN,
+        error_bound: f64::NAN,
+        error_estimate: f64::NAN,
+        first_step: f64::NAN,
+        min_step: f64::NAN,
+        max_step: f64::NAN,
+        last_step: f64::NAN,
+        max_error_norm: f64::NAN,
+        bounds,
+        max_records,
+        record_every,
+        memory_limit: sim.memory_limit(),
+        divergence_threshold: sim.divergence_threshold(),
+    };
+    match sim.info() {
+        IntegratorInfo::Rk4(c) => PyStepInfo {
+            dt: c.dt,
+            steps: c.steps,
+            max_stable_dt: c.max_stable_dt,
+            stability_radius: RK4_HALF_DISK_RADIUS,
+            accuracy_dt: c.accuracy_dt,
+            error_bound: c.error_bound,
+            error_estimate: c.error_bound,
+            first_step: c.dt,
+            min_step: c.dt,
+            max_step: c.dt,
+            last_step: c.dt,
+            ..common
+        },
+        IntegratorInfo::Dopri5(s) => {
+            let some = |v: f64| if s.accepted > 0 { v } else { f64::NAN };
+            let atol = match o.method {
+                Method::Dopri5 { atol, .. } => atol,
+                Method::Rk4 { .. } => f64::NAN,
+            };
+            PyStepInfo {
+                atol,
+                dt: if s.accepted > 0 { sim.time() / s.accepted as f64 } else { f64::NAN },
+                steps: s.accepted,
+                rejected_steps: s.rejected,
+                max_stable_dt: s.stable_first_step,
+                stability_radius: DP5_HALF_DISK_RADIUS,
+                error_estimate: s.error_estimate,
+                first_step: s.first_step,
+                min_step: some(s.min_step),
+                max_step: some(s.max_step),
+                last_step: some(s.last_step),
+                max_error_norm: s.max_error_norm,
+                ..common
+            }
+        }
+    }
+}
+
+/// The records of a run: t (k,), steps (k,), positions (k, n, d) or None, control_norm (k,),
+/// bearing_error (k,).
+#[pyclass(name = "SimulationRecords", module = "bearingrs._core", frozen, get_all)]
+pub struct PyRecords {
+    t: Py<PyArray1<f64>>,
+    steps: Py<PyArray1<i64>>,
+    positions: Option<Py<PyArray3<f64>>>,
+    control_norm: Py<PyArray1<f64>>,
+    bearing_error: Py<PyArray1<f64>>,
+}
+
+impl PyRecords {
+    /// Moves the vectors into numpy arrays (no copy of the positions).
+    fn from_records(py: Python<'_>, r: Records, with_positions: bool, n: usize, d: usize) -> PyResult<Self> {
+        let k = r.t.len();
+        let positions = if with_positions {
+            Some(r.positions.into_pyarray(py).reshape([k, n, d])?.unbind())
+        } else {
+            None
+        };
+        Ok(PyRecords {
+            t: r.t.into_pyarray(py).unbind(),
+            steps: r.steps.into_iter().map(|s| s as i64).collect::<Vec<_>>().into_pyarray(py).unbind(),
+            positions,
+            control_norm: r.control_norm.into_pyarray(py).unbind(),
+            bearing_error: r.bearing_error.into_pyarray(py).unbind(),
+        })
+    }
+}
+
+#[pymethods]
+impl PyRecords {
+    fn __len__(&self, py: Python<'_>) -> usize {
+        self.t.bind(py).len()
+    }
+    fn __repr__(&self, py: Python<'_>) -> String {
+        format!(
+            "SimulationRecords(records={}, positions={})",
+            self.t.bind(py).len(),
+            if self.positions.is_some() { "recorded" } else { "None" }
+        )
+    }
+    /// Element-wise equality of every array (False for other types; never raises).
+    fn __eq__(&self, py: Python<'_>, other: &Bound<'_, PyAny>) -> bool {
+        let Ok(other) = other.cast::<PyRecords>() else { return false };
+        let o = other.get();
+        let same1 = |a: &Py<PyArray1<f64>>, b: &Py<PyArray1<f64>>| {
+            a.bind(py).to_vec().ok() == b.bind(py).to_vec().ok()
+        };
+        let steps = self.steps.bind(py).to_vec().ok() == o.steps.bind(py).to_vec().ok();
+        let positions = match (&self.positions, &o.positions) {
+            (None, None) => true,
+            (Some(a), Some(b)) => a.bind(py).shape() == b.bind(py).shape() && a.bind(py).to_vec().ok() == b.bind(py).to_vec().ok(),
+            _ => false,
+        };
+        steps
+            && positions
+            && same1(&self.t, &o.t)
+            && same1(&self.control_norm, &o.control_norm)
+            && same1(&self.bearing_error, &o.bearing_error)
+    }
+}
+
+/// A resumable run of the control law (3), pdot = -L_B p, with fixed-step RK4 or adaptive
+/// Dormand–Prince 5(4) under one driver (see `bearingrs.simulate` for the public API).
 #[pyclass(name = "Simulator", module = "bearingrs._core")]
 pub struct PySimulator {
     inner: Simulator,
@@ -94,30 +365,70 @@ pub struct PySimulator {
 #[pymethods]
 impl PySimulator {
     #[new]
-    #[pyo3(signature = (target, p0, t_end, dt = None, rtol = DEFAULT_SIM_RTOL, record_every = 1, record_positions = true, control_tol = None, ordering = "auto"))]
+    #[pyo3(signature = (target, p0, t_end, *, method = "rk4", dt = None, rtol = DEFAULT_SIM_RTOL, atol = None, first_step = None, max_step = None, record_every = None, max_records = None, record_positions = true, control_tol = None, ordering = "auto", memory_limit = None, divergence_factor = DEFAULT_DIVERGENCE_FACTOR))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
         target: PyRef<'_, PyFormation>,
         p0: PyReadonlyArray2<'_, f64>,
         t_end: f64,
+        method: &str,
         dt: Option<f64>,
         rtol: f64,
-        record_every: usize,
+        atol: Option<f64>,
+        first_step: Option<f64>,
+        max_step: Option<f64>,
+        record_every: Option<Bound<'_, PyAny>>,
+        max_records: Option<Bound<'_, PyAny>>,
         record_positions: bool,
         control_tol: Option<f64>,
         ordering: &str,
+        memory_limit: Option<Bound<'_, PyAny>>,
+        divergence_factor: f64,
     ) -> PyResult<Self> {
         let ordering = parse_ordering(ordering)?;
         let f = &target.inner;
         let p = configuration(f, &p0, "p0 (initial configuration)")?;
+        let method = match method.to_ascii_lowercase().as_str() {
+            "rk4" => {
+                for (name, v) in [("atol", atol), ("first_step", first_step), ("max_step", max_step)] {
+                    if v.is_some() {
+                        return Err(ParameterError::new_err(format!(
+                            "{name} applies to method='rk45' only (rk4 uses dt and rtol)"
+                        )));
+                    }
+                }
+                Method::Rk4 { dt }
+            }
+            "rk45" => {
+                if dt.is_some() {
+                    return Err(ParameterError::new_err(
+                        "dt is the fixed step of method='rk4'; method='rk45' chooses its own steps (bound them with \
+                         first_step / max_step)",
+                    ));
+                }
+                Method::Dopri5 {
+                    atol: atol.unwrap_or_else(|| default_atol(f, p, rtol)),
+                    first_step,
+                    max_step,
+                }
+            }
+            _ => {
+                return Err(ParameterError::new_err(format!(
+                    "method must be 'rk45' (adaptive Dormand-Prince) or 'rk4' (fixed step, the default); got {method:?}"
+                )))
+            }
+        };
         let options = SimOptions {
             t_end,
-            dt,
+            method,
             rtol,
-            record_every,
+            record_every: optional_count(record_every.as_ref(), "record_every")?,
+            max_records: optional_count(max_records.as_ref(), "max_records")?,
             record_positions,
             control_tol,
+            memory_limit: optional_count(memory_limit.as_ref(), "memory_limit")?.map(|b| b as u64),
+            divergence_factor,
         };
         let inner = py.detach(|| Simulator::with_ordering(f, p, options, ordering))?;
         Ok(PySimulator {
@@ -127,161 +438,31 @@ impl PySimulator {
         })
     }
 
-    /// Integrates up to `max_steps` steps or `max_seconds` of wall time, without the GIL.
-    /// Returns True when the run is finished.
+    /// Integrates up to `max_steps` accepted steps or `max_seconds` of wall time (None or inf:
+    /// no limit), without the GIL. Returns True when the run is finished.
     #[pyo3(signature = (max_steps, max_seconds = None))]
-    fn advance(&mut self, py: Python<'_>, max_steps: usize, max_seconds: Option<f64>) -> PyResult<bool> {
+    fn advance(&mut self, py: Python<'_>, max_steps: &Bound<'_, PyAny>, max_seconds: Option<f64>) -> PyResult<bool> {
+        let steps = step_count(max_steps, "max_steps")?;
         let budget = wall_time_budget(max_seconds)?;
         let inner = &mut self.inner;
-        Ok(py.detach(move || inner.advance(max_steps, budget)))
+        Ok(py.detach(move || inner.advance(steps, budget))?)
     }
 
     /// Appends the current state to the records unless it is already the last one.
-    fn record_current(&mut self, py: Python<'_>) {
+    fn record_current(&mut self, py: Python<'_>) -> PyResult<()> {
         let inner = &mut self.inner;
-        py.detach(move || inner.record_current());
+        Ok(py.detach(move || inner.record_current())?)
     }
 
+    /// Accepted steps so far.
     #[getter]
     fn step(&self) -> usize {
         self.inner.step()
     }
+    /// The planned number of steps (RK4), None for rk45.
     #[getter]
-    fn total_steps(&self) -> usize {
-        self.inner.choice().steps
-    }
-    #[getter]
-    fn time(&self) -> f64 {
-        self.inner.time()
-    }
-    #[getter]
-    fn finished(&self) -> bool {
-        self.inner.finished()
-    }
-    #[getter]
-    fn stop_reason(&self) -> Option<&'static str> {
-        self.inner.stop_reason().map(|s| s.as_str())
-    }
-    fn step_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let out = step_to_py(py, self.inner.choice())?;
-        out.set_item("ordering", ordering_name(self.inner.operator().ordering()))?;
-        Ok(out)
-    }
-    fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        matrix_to_py(py, self.inner.state().to_vec(), self.n, self.d)
-    }
-    /// The records so far: t, steps, positions ((k, n, d) or None), control_norm, bearing_error.
-    fn records<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        records_to_py(py, self.inner.records(), self.n, self.d)
-    }
-}
-
-fn records_to_py<'py>(py: Python<'py>, r: &Records, n: usize, d: usize) -> PyResult<Bound<'py, PyDict>> {
-    let out = PyDict::new(py);
-    let k = r.t.len();
-    out.set_item("t", r.t.clone().into_pyarray(py))?;
-    out.set_item(
-        "steps",
-        r.steps.iter().map(|&s| s as i64).collect::<Vec<_>>().into_pyarray(py),
-    )?;
-    if r.positions.is_empty() {
-        out.set_item("positions", py.None())?;
-    } else {
-        out.set_item("positions", r.positions.clone().into_pyarray(py).reshape([k, n, d])?)?;
-    }
-    out.set_item("control_norm", r.control_norm.clone().into_pyarray(py))?;
-    out.set_item("bearing_error", r.bearing_error.clone().into_pyarray(py))?;
-    Ok(out)
-}
-
-fn stats_to_py<'py>(py: Python<'py>, sim: &AdaptiveSimulator) -> PyResult<Bound<'py, PyDict>> {
-    let s: AdaptiveStats = sim.stats();
-    let o = sim.options();
-    let out = PyDict::new(py);
-    out.set_item("method", "rk45")?;
-    out.set_item("rtol", o.rtol)?;
-    out.set_item("atol", o.atol)?;
-    out.set_item("accepted_steps", s.accepted)?;
-    out.set_item("rejected_steps", s.rejected)?;
-    out.set_item("evaluations", s.evaluations)?;
-    out.set_item("first_step", s.first_step)?;
-    out.set_item("stable_first_step", s.stable_first_step)?;
-    out.set_item("stability_radius", DP5_HALF_DISK_RADIUS)?;
-    out.set_item("min_step", if s.accepted > 0 { s.min_step } else { f64::NAN })?;
-    out.set_item("max_step", if s.accepted > 0 { s.max_step } else { f64::NAN })?;
-    out.set_item("last_step", if s.accepted > 0 { s.last_step } else { f64::NAN })?;
-    out.set_item("max_error_norm", s.max_error_norm)?;
-    out.set_item("error_estimate", s.error_estimate)?;
-    out.set_item("bounds", bounds_to_py(py, sim.bounds())?)?;
-    out.set_item("ordering", ordering_name(sim.operator().ordering()))?;
-    Ok(out)
-}
-
-/// A resumable Dormand–Prince 5(4) run of pdot = -L_B p (see `bearingrs.simulate`).
-#[pyclass(name = "AdaptiveSimulator", module = "bearingrs._core")]
-pub struct PyAdaptiveSimulator {
-    inner: AdaptiveSimulator,
-    n: usize,
-    d: usize,
-}
-
-#[pymethods]
-impl PyAdaptiveSimulator {
-    #[new]
-    #[pyo3(signature = (target, p0, t_end, rtol, atol, first_step = None, max_step = None, record_every = 1, record_positions = true, control_tol = None, ordering = "auto"))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        py: Python<'_>,
-        target: PyRef<'_, PyFormation>,
-        p0: PyReadonlyArray2<'_, f64>,
-        t_end: f64,
-        rtol: f64,
-        atol: f64,
-        first_step: Option<f64>,
-        max_step: Option<f64>,
-        record_every: usize,
-        record_positions: bool,
-        control_tol: Option<f64>,
-        ordering: &str,
-    ) -> PyResult<Self> {
-        let ordering = parse_ordering(ordering)?;
-        let f = &target.inner;
-        let p = configuration(f, &p0, "p0 (initial configuration)")?;
-        let options = AdaptiveOptions {
-            t_end,
-            rtol,
-            atol,
-            first_step,
-            max_step,
-            record_every,
-            record_positions,
-            control_tol,
-        };
-        let inner = py.detach(|| AdaptiveSimulator::with_ordering(f, p, options, ordering))?;
-        Ok(PyAdaptiveSimulator {
-            inner,
-            n: f.n(),
-            d: f.d(),
-        })
-    }
-
-    /// Integrates up to `max_steps` accepted steps or `max_seconds` of wall time, without the
-    /// GIL. Returns True when the run is finished.
-    #[pyo3(signature = (max_steps, max_seconds = None))]
-    fn advance(&mut self, py: Python<'_>, max_steps: usize, max_seconds: Option<f64>) -> PyResult<bool> {
-        let budget = wall_time_budget(max_seconds)?;
-        let inner = &mut self.inner;
-        Ok(py.detach(move || inner.advance(max_steps, budget)))
-    }
-
-    fn record_current(&mut self, py: Python<'_>) {
-        let inner = &mut self.inner;
-        py.detach(move || inner.record_current());
-    }
-
-    #[getter]
-    fn step(&self) -> usize {
-        self.inner.step()
+    fn total_steps(&self) -> Option<usize> {
+        self.inner.planned_steps()
     }
     #[getter]
     fn time(&self) -> f64 {
@@ -292,6 +473,10 @@ impl PyAdaptiveSimulator {
         self.inner.options().t_end
     }
     #[getter]
+    fn method(&self) -> &'static str {
+        self.inner.method_name()
+    }
+    #[getter]
     fn finished(&self) -> bool {
         self.inner.finished()
     }
@@ -299,39 +484,66 @@ impl PyAdaptiveSimulator {
     fn stop_reason(&self) -> Option<&'static str> {
         self.inner.stop_reason().map(|s| s.as_str())
     }
-    fn step_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        stats_to_py(py, &self.inner)
+    fn step_info(&self) -> PyStepInfo {
+        step_info(&self.inner)
     }
     fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         matrix_to_py(py, self.inner.state().to_vec(), self.n, self.d)
     }
-    fn records<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        records_to_py(py, self.inner.records(), self.n, self.d)
+    /// A copy of the records so far.
+    fn records(&mut self, py: Python<'_>) -> PyResult<PyRecords> {
+        let r = self.inner.records().clone();
+        PyRecords::from_records(py, r, self.inner.options().record_positions, self.n, self.d)
     }
+    /// The records so far, moved out without a copy (the simulator keeps none afterwards).
+    fn take_records(&mut self, py: Python<'_>) -> PyResult<PyRecords> {
+        let r = self.inner.take_records();
+        PyRecords::from_records(py, r, self.inner.options().record_positions, self.n, self.d)
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "Simulator(method={:?}, n={}, d={}, t={:.6g}, step={}, stop_reason={:?})",
+            self.inner.method_name(),
+            self.n,
+            self.d,
+            self.inner.time(),
+            self.inner.step(),
+            self.inner.stop_reason().map(|s| s.as_str())
+        )
+    }
+}
+
+/// rtol times the formation's size (largest |coordinate| of p0, else of the target, else 1):
+/// errors are measured against the size of the formation, so a coordinate that happens to be
+/// near 0 is not asked for more accuracy than the others.
+fn default_atol(f: &Formation, p0: &[f64], rtol: f64) -> f64 {
+    let largest = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    let mut scale = largest(p0);
+    if !(scale > 0.0) {
+        scale = largest(f.positions());
+    }
+    rtol * if scale > 0.0 && scale.is_finite() { scale } else { 1.0 }
 }
 
 /// Block-Gershgorin bounds on the spectral radius and 2-norm of L_B.
 #[pyfunction]
-fn laplacian_bounds<'py>(py: Python<'py>, target: PyRef<'_, PyFormation>) -> PyResult<Bound<'py, PyDict>> {
+fn laplacian_bounds(py: Python<'_>, target: PyRef<'_, PyFormation>) -> PyLaplacianBounds {
     let f = &target.inner;
     // One-off uses keep the user's numbering: a renumbering would cost more than it saves.
     let b = py.detach(|| BearingOperator::with_ordering(f, AgentOrdering::Identity).bounds());
-    bounds_to_py(py, &b)
+    PyLaplacianBounds::from(&b)
 }
 
 /// The RK4 step a run of length t_end would use (dt=None) or the checks on an explicit dt.
 #[pyfunction]
 #[pyo3(signature = (target, t_end, dt = None, rtol = DEFAULT_SIM_RTOL))]
-fn choose_rk4_step<'py>(
-    py: Python<'py>,
-    target: PyRef<'_, PyFormation>,
-    t_end: f64,
-    dt: Option<f64>,
-    rtol: f64,
-) -> PyResult<Bound<'py, PyDict>> {
+fn choose_rk4_step(py: Python<'_>, target: PyRef<'_, PyFormation>, t_end: f64, dt: Option<f64>, rtol: f64) -> PyResult<PyStepChoice> {
     let f = &target.inner;
-    let c = py.detach(|| choose_step(&BearingOperator::with_ordering(f, AgentOrdering::Identity), t_end, dt, rtol))?;
-    step_to_py(py, &c)
+    let c = py.detach(|| {
+        let law = LinearBearingLaw::new(f, AgentOrdering::Identity);
+        choose_step(&law.bounds(), true, t_end, dt, rtol)
+    })?;
+    Ok(PyStepChoice::from(&c))
 }
 
 /// L_B x applied matrix-free, x of shape (n, d).
@@ -353,66 +565,168 @@ fn apply_bearing_laplacian<'py>(
     matrix_to_py(py, out, f.n(), f.d())
 }
 
-fn failure_to_py<'py>(py: Python<'py>, failure: &FinalValueFailure) -> PyResult<Bound<'py, PyDict>> {
-    let out = PyDict::new(py);
-    match *failure {
-        FinalValueFailure::ZeroEigenvalueNotSemisimple { sigma_min, tol } => {
-            out.set_item("condition", "zero_eigenvalue_semisimple")?;
-            out.set_item("value", sigma_min)?;
-            out.set_item("tolerance", tol)?;
-        }
-        FinalValueFailure::NegativeRealPart { re, im, tol } => {
-            out.set_item("condition", "nonzero_spectrum_in_open_right_half_plane")?;
-            out.set_item("kind", "negative_real_part")?;
-            out.set_item("eigenvalue", (re, im))?;
-            out.set_item("tolerance", tol)?;
-        }
-        FinalValueFailure::OnImaginaryAxis { re, im, tol } => {
-            out.set_item("condition", "nonzero_spectrum_in_open_right_half_plane")?;
-            out.set_item("kind", "on_imaginary_axis")?;
-            out.set_item("eigenvalue", (re, im))?;
-            out.set_item("tolerance", tol)?;
+/// The predicted limit p(inf) = lim exp(-L_B t) p0 of the control law (4) (see
+/// `bearingrs.simulation.final_formation` for the definitions).
+#[pyclass(name = "FinalFormation", module = "bearingrs._core", frozen)]
+pub struct PyFinalFormation {
+    /// (n, d) or None when a condition fails.
+    #[pyo3(get)]
+    positions: Option<Py<PyArray2<f64>>>,
+    /// "zero_eigenvalue_semisimple" | "nonzero_spectrum_in_open_right_half_plane" | None.
+    #[pyo3(get)]
+    failed_condition: Option<&'static str>,
+    /// Why the limit does not exist, with the numbers (None when it does).
+    #[pyo3(get)]
+    reason: Option<String>,
+    /// The rank decision on L_B (`bearingrs.analysis.RankDecision`).
+    #[pyo3(get)]
+    laplacian: Py<PyAny>,
+    /// sigma_min(W^T V) in [0, 1], None without a null space.
+    #[pyo3(get)]
+    semisimplicity: Option<f64>,
+    #[pyo3(get)]
+    semisimple_tol: f64,
+    /// Nonzero eigenvalues of L_B (complex, from the compression onto Range(L_B)).
+    #[pyo3(get)]
+    nonzero_eigenvalues: Py<PyArray1<c64>>,
+    /// The one of smallest real part (None when L_B = 0).
+    #[pyo3(get)]
+    min_real_part: Option<Py<PyComplex>>,
+    /// real_part_rtol * sigma_max(L_B).
+    #[pyo3(get)]
+    real_part_tol: f64,
+    nullity: usize,
+}
+
+#[pymethods]
+impl PyFinalFormation {
+    /// True when p(inf) exists (`positions` is not None).
+    #[getter]
+    fn converges(&self) -> bool {
+        self.positions.is_some()
+    }
+    /// dim Null(L_B).
+    #[getter]
+    fn nullity(&self) -> usize {
+        self.nullity
+    }
+    /// `positions`, or NoFinalFormationError with the failed condition.
+    fn require<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        match &self.positions {
+            Some(p) => Ok(p.bind(py).clone()),
+            None => Err(NoFinalFormationError::new_err(self.reason.clone().unwrap_or_default())),
         }
     }
-    out.set_item("message", failure.describe())?;
-    Ok(out)
+    fn summary(&self, py: Python<'_>) -> PyResult<String> {
+        let describe: String = self.laplacian.bind(py).call_method0("describe")?.extract()?;
+        let mut lines = vec![format!("dim Null(L_B) = {} ({describe})", self.nullity)];
+        if let Some(s) = self.semisimplicity {
+            lines.push(format!(
+                "zero eigenvalue semisimple: sigma_min(W^T V) = {s:.3e} (needs > {:.1e})",
+                self.semisimple_tol
+            ));
+        }
+        if let Some(z) = &self.min_real_part {
+            let z = z.bind(py);
+            lines.push(format!(
+                "smallest real part of the nonzero eigenvalues: {:.6e} {:+.3e}i (needs > {:.1e})",
+                z.real(),
+                z.imag(),
+                self.real_part_tol
+            ));
+        }
+        lines.push(match &self.reason {
+            None => "p(inf) exists".to_string(),
+            Some(r) => format!("no limit: {r}"),
+        });
+        Ok(lines.join("\n"))
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "FinalFormation(converges={}, nullity={}, failed_condition={:?})",
+            self.positions.is_some(),
+            self.nullity,
+            self.failed_condition
+        )
+    }
+    /// Same verdict, numbers and positions (False for other types; never raises).
+    fn __eq__(&self, py: Python<'_>, other: &Bound<'_, PyAny>) -> bool {
+        let Ok(other) = other.cast::<PyFinalFormation>() else { return false };
+        let o = other.get();
+        let positions = match (&self.positions, &o.positions) {
+            (None, None) => true,
+            (Some(a), Some(b)) => a.bind(py).to_vec().ok() == b.bind(py).to_vec().ok(),
+            _ => false,
+        };
+        positions
+            && self.failed_condition == o.failed_condition
+            && self.reason == o.reason
+            && self.semisimplicity == o.semisimplicity
+            && self.nullity == o.nullity
+            && self.nonzero_eigenvalues.bind(py).to_vec().ok() == o.nonzero_eigenvalues.bind(py).to_vec().ok()
+    }
+}
+
+fn failed_condition(failure: &FinalValueFailure) -> &'static str {
+    match failure {
+        FinalValueFailure::ZeroEigenvalueNotSemisimple { .. } => "zero_eigenvalue_semisimple",
+        FinalValueFailure::NegativeRealPart { .. } | FinalValueFailure::OnImaginaryAxis { .. } => {
+            "nonzero_spectrum_in_open_right_half_plane"
+        }
+    }
+}
+
+fn final_to_py(py: Python<'_>, r: FinalFormation, n: usize, d: usize) -> PyResult<PyFinalFormation> {
+    // The rank decision is handed over as the Python RankDecision (its single definition).
+    let decision = rank_decision_to_py(py, &r.laplacian)?;
+    let laplacian = py
+        .import("bearingrs.analysis")?
+        .getattr("RankDecision")?
+        .call_method1("_from_core", (decision,))?
+        .unbind();
+    let eigenvalues: Vec<c64> = r.nonzero_eigenvalues.iter().map(|&(re, im)| c64::new(re, im)).collect();
+    Ok(PyFinalFormation {
+        positions: match r.positions {
+            Some(p) => Some(matrix_to_py(py, p, n, d)?.unbind()),
+            None => None,
+        },
+        failed_condition: r.failure.as_ref().map(failed_condition),
+        reason: r.failure.as_ref().map(|f| f.describe()),
+        laplacian,
+        semisimplicity: r.semisimplicity,
+        semisimple_tol: r.semisimple_tol,
+        nonzero_eigenvalues: eigenvalues.into_pyarray(py).unbind(),
+        min_real_part: r.min_real_part.map(|(re, im)| PyComplex::from_doubles(py, re, im).unbind()),
+        real_part_tol: r.real_part_tol,
+        nullity: r.laplacian.nullity(),
+    })
 }
 
 /// Predicted lim p(t) for pdot = -L_B p (dense; see `crate::final_value`).
 #[pyfunction(name = "final_formation")]
 #[pyo3(signature = (target, p0, rank_rtol = DEFAULT_RTOL, semisimple_tol = DEFAULT_SEMISIMPLE_TOL, real_part_rtol = DEFAULT_REAL_PART_RTOL))]
-fn final_formation_py<'py>(
-    py: Python<'py>,
+fn final_formation_py(
+    py: Python<'_>,
     target: PyRef<'_, PyFormation>,
     p0: PyReadonlyArray2<'_, f64>,
     rank_rtol: f64,
     semisimple_tol: f64,
     real_part_rtol: f64,
-) -> PyResult<Bound<'py, PyDict>> {
+) -> PyResult<PyFinalFormation> {
     let f = &target.inner;
     let p = configuration(f, &p0, "p0 (initial configuration)")?;
     let r = py.detach(|| final_formation(f, p, rank_rtol, semisimple_tol, real_part_rtol))?;
-    let out = PyDict::new(py);
-    out.set_item("laplacian", rank_decision_to_py(py, &r.laplacian)?)?;
-    out.set_item("semisimplicity", r.semisimplicity)?;
-    out.set_item("semisimple_tol", r.semisimple_tol)?;
-    out.set_item("nonzero_eigenvalues", r.nonzero_eigenvalues.clone())?;
-    out.set_item("min_real_part", r.min_real_part)?;
-    out.set_item("real_part_tol", r.real_part_tol)?;
-    match &r.failure {
-        Some(fail) => out.set_item("failure", failure_to_py(py, fail)?)?,
-        None => out.set_item("failure", py.None())?,
-    }
-    match r.positions {
-        Some(pos) => out.set_item("positions", matrix_to_py(py, pos, f.n(), f.d())?)?,
-        None => out.set_item("positions", py.None())?,
-    }
-    Ok(out)
+    final_to_py(py, r, f.n(), f.d())
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySimulator>()?;
-    m.add_class::<PyAdaptiveSimulator>()?;
+    m.add_class::<PyStepInfo>()?;
+    m.add_class::<PyStepChoice>()?;
+    m.add_class::<PyLaplacianBounds>()?;
+    m.add_class::<PyRecords>()?;
+    m.add_class::<PyFinalFormation>()?;
+    m.add("NoFinalFormationError", m.py().get_type::<NoFinalFormationError>())?;
     m.add("DP5_HALF_DISK_RADIUS", DP5_HALF_DISK_RADIUS)?;
     m.add("MIN_RTOL", MIN_RTOL)?;
     m.add_function(wrap_pyfunction!(laplacian_bounds, m)?)?;
@@ -421,6 +735,10 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(final_formation_py, m)?)?;
     m.add("RK4_HALF_DISK_RADIUS", RK4_HALF_DISK_RADIUS)?;
     m.add("DEFAULT_SIM_RTOL", DEFAULT_SIM_RTOL)?;
+    m.add("DEFAULT_MAX_RECORDS", DEFAULT_MAX_RECORDS)?;
+    m.add("DEFAULT_RECORD_BYTES", DEFAULT_RECORD_BYTES)?;
+    m.add("DEFAULT_DIVERGENCE_FACTOR", DEFAULT_DIVERGENCE_FACTOR)?;
+    m.add("MEMORY_LIMIT_ENV", crate::dynamics::MEMORY_LIMIT_ENV)?;
     m.add("DEFAULT_SEMISIMPLE_TOL", DEFAULT_SEMISIMPLE_TOL)?;
     m.add("DEFAULT_REAL_PART_RTOL", DEFAULT_REAL_PART_RTOL)?;
     Ok(())

@@ -1,0 +1,159 @@
+//! Formation dynamics: a control law (a [`VectorField`]) integrated by an [`Integrator`] under
+//! one [`Simulator`] driver (records, stop reasons, budgets, `control_tol`, divergence,
+//! wall-clock chunking).
+//!
+//! The two seams:
+//! - [`VectorField`]: pdot = f(t, p) in the internal agent order, evaluated agent by agent in one
+//!   pass over the sensing graph ([`VectorField::sweep`], so integrators can fuse their vector
+//!   updates into the evaluation), with bounds on its Jacobian for the choice of step. Today's
+//!   law is the linear law (3) of the paper, pdot_i = -sum_j P_{g*_ij}(p_i - p_j), i.e. pdot =
+//!   -L_B p of eq. (4) ([`LinearBearingLaw`] over the matrix-free [`BearingOperator`]); nothing
+//!   in the trait assumes linearity ([`VectorField::as_linear`] only unlocks linear fast paths).
+//! - [`Integrator`]: fixed-step RK4 ([`Rk4`]: the Horner form of R(-h L_B) for linear laws, the
+//!   classic four-stage scheme for any field) and adaptive Dormand–Prince 5(4) ([`Dopri5`]).
+//!
+//! Agents are renumbered internally for memory locality ([`AgentOrdering`], in
+//! [`agent_order`]); every public result is in the user's agent order.
+
+pub(crate) mod agent_order;
+mod bearing_operator;
+mod dopri5;
+mod driver;
+mod linear_law;
+mod recording;
+mod rk4;
+
+pub use agent_order::{AgentOrdering, REORDER_MIN_AGENTS};
+pub use bearing_operator::{Axpy, BearingOperator, Gather, LaplacianBounds, Plain};
+pub use dopri5::{
+    dp5_amplification, stability_coefficients, AdaptiveStats, Dopri5, Dopri5Options, DP5_HALF_DISK_RADIUS, DP_A, DP_B,
+    DP_B_HAT, DP_C, MIN_RTOL,
+};
+pub use driver::{Method, SimOptions, Simulator, StopReason, DEFAULT_DIVERGENCE_FACTOR};
+pub use linear_law::LinearBearingLaw;
+pub use recording::{
+    memory_limit_bytes, RecordPlan, Records, DEFAULT_MAX_RECORDS, DEFAULT_RECORD_BYTES, MEMORY_LIMIT_ENV,
+};
+pub use rk4::{choose_step, rk4_amplification, rk4_remainder, Rk4, Rk4Form, StepChoice, DEFAULT_SIM_RTOL, RK4_HALF_DISK_RADIUS};
+
+/// Bounds on the Jacobian J = df/dp of a vector field, for the choice of step: every
+/// eigenvalue of J has modulus <= `spectral_radius_bound` and ||J||_2 <= `lipschitz_bound`
+/// (for a nonlinear field: along the states the run visits, as the field documents).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FieldBounds {
+    pub spectral_radius_bound: f64,
+    pub lipschitz_bound: f64,
+    /// The block-Gershgorin bounds when the field is -L_B p (they give the two numbers above).
+    pub laplacian: Option<LaplacianBounds>,
+}
+
+/// A control law pdot = f(t, p) on the agents of a target formation, in the internal agent
+/// order of [`VectorField::target`].
+///
+/// Implementations evaluate f agent by agent: [`VectorField::sweep`] computes f(t, y)_i for
+/// every agent i, reading y through a [`Gather`] (so y = x + c k can be formed on the fly), and
+/// hands it to an epilogue that writes the agent's entries of up to two outputs and returns
+/// three numbers summed over the agents in a fixed order (bitwise the same for any number of
+/// threads). That is all an explicit Runge–Kutta method needs to fuse its vector updates.
+pub trait VectorField: Sync {
+    /// The target formation as the operator that holds the internal numbering, the sensing
+    /// graph and the target bearings g*_ij (orderings, permutations, the bearing error metric).
+    fn target(&self) -> &BearingOperator;
+
+    /// Bounds on the Jacobian for the choice of step (stability and accuracy).
+    fn bounds(&self) -> FieldBounds;
+
+    /// `Some(L)` when f(t, p) = -L p with L the bearing Laplacian of [`Self::target`]: unlocks
+    /// the linear specialisations (RK4 in Horner form, RK4's a-priori error bound). Default
+    /// `None`: integrators then use only [`Self::sweep`].
+    fn as_linear(&self) -> Option<&BearingOperator> {
+        None
+    }
+
+    /// One pass: for every agent i, acc = f(t, y)_i with y read through `input`, then
+    /// `epilogue(i, acc, a_i, b_i)`; returns the epilogue's numbers summed over the agents.
+    fn sweep<G, E>(&self, t: f64, input: &G, out_a: &mut [f64], out_b: &mut [f64], epilogue: E) -> [f64; 3]
+    where
+        G: Gather,
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync;
+
+    /// out = f(t, x) (internal order); returns ||f(t, x)||_2^2.
+    fn eval(&self, t: f64, x: &[f64], out: &mut [f64]) -> f64 {
+        self.sweep(t, &Plain(x), out, &mut [], |_, acc, o, _| {
+            o.copy_from_slice(acc);
+            [acc.iter().map(|v| v * v).sum(), 0.0, 0.0]
+        })[0]
+    }
+
+    /// Agents n and dimension d.
+    fn n(&self) -> usize {
+        self.target().n()
+    }
+    fn d(&self) -> usize {
+        self.target().d()
+    }
+}
+
+/// What an integrator reports for one call of [`Integrator::step`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepReport {
+    /// ||f(t, x)||_2 at the state the step started from (the control norm ||pdot||).
+    pub start_control_norm: f64,
+    /// The bearing error of the start state, when it was asked for.
+    pub start_bearing_error: Option<f64>,
+    pub outcome: StepOutcome,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StepOutcome {
+    /// ||f|| at the start was <= control_tol: nothing was integrated.
+    Converged,
+    /// The state advanced to `t` by a step of `h`; `norm_sq` = ||x_new||_2^2 (for divergence).
+    Accepted { t: f64, h: f64, norm_sq: f64 },
+    /// The attempt of size `h` was rejected (adaptive methods); the state is unchanged.
+    Rejected { h: f64 },
+    /// The step fell below rounding level (adaptive methods); the state is unchanged.
+    StepSizeUnderflow,
+    /// The new state was not finite: the state was left at the last finite one.
+    NonFinite,
+}
+
+/// What an integrator can say about its steps (for reports).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum IntegratorInfo {
+    Rk4(StepChoice),
+    Dopri5(AdaptiveStats),
+}
+
+/// A time-stepping method driven by [`Simulator`]. The driver owns the state x (internal
+/// order) and the time; the integrator owns its work vectors and step control. Integrators are
+/// built from the field and the initial state (e.g. [`Rk4::new`], [`Dopri5::new`]).
+pub trait Integrator<F: VectorField>: Send + Sync {
+    /// "rk4" or "rk45".
+    fn name(&self) -> &'static str;
+    fn info(&self) -> IntegratorInfo;
+    /// The total number of steps when fixed in advance (RK4), else None.
+    fn planned_steps(&self) -> Option<usize>;
+    /// The time reached after `step` accepted steps, when the steps are fixed in advance.
+    fn time_of_step(&self, step: usize) -> Option<f64>;
+    /// One step (or one attempt) from (t, x) towards `t_end`; x is replaced by the new state
+    /// when accepted. With `control_tol` and ||f(t, x)|| <= control_tol it stops before
+    /// integrating (Converged). `want_bearing_error`: report the bearing error of the start
+    /// state (fused into the step's first pass where the method allows).
+    fn step(
+        &mut self,
+        field: &F,
+        t: f64,
+        x: &mut Vec<f64>,
+        t_end: f64,
+        control_tol: Option<f64>,
+        want_bearing_error: bool,
+    ) -> StepReport;
+    /// Applications of the field (passes over the graph) so far.
+    fn evaluations(&self) -> usize;
+}
+
+#[cfg(test)]
+pub(crate) mod test_support;
+#[cfg(test)]
+mod tests;
