@@ -7,6 +7,7 @@ import numpy.typing as npt
 
 from bearingrs.analysis import RankDecision
 
+__version__: str
 DEFAULT_RTOL: float
 AMBIGUITY_FACTOR: float
 DENSE_ENTRY_LIMIT: int
