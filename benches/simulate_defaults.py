@@ -89,7 +89,7 @@ def run_case(spec: dict) -> dict:
 def spawn(spec: dict, timeout: float) -> dict:
     env = dict(os.environ, RAYON_NUM_THREADS="2", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
     cmd = [sys.executable, str(Path(__file__).resolve()), "--case", json.dumps(spec)]
-    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout, check=False)
     if res.returncode != 0:
         return {**spec, "failed": res.stderr.strip().splitlines()[-1:]}
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -99,12 +99,16 @@ def summarise(rows: list[dict]) -> str:
     lines = [
         "# br.simulate with default arguments (fixed dt) at scale",
         "",
-        f"Machine: {os.cpu_count()} cores, RAYON_NUM_THREADS=2. knn4 sensing graph on random points "
-        "(benches/workloads.py), dt = half the largest stable RK4 step. Times are medians of the "
-        "repeats, each case in its own process.",
+        (
+            f"Machine: {os.cpu_count()} cores, RAYON_NUM_THREADS=2. knn4 sensing graph on random points "
+            "(benches/workloads.py), dt = half the largest stable RK4 step. Times are medians of the "
+            "repeats, each case in its own process."
+        ),
         "",
-        "| d | n | steps | default (s) | bare (s) | default / bare | scipy peer (s) | peer / default | "
-        "peer L_B assembly (s) | records | record MB | peak RSS MB default / bare / peer |",
+        (
+            "| d | n | steps | default (s) | bare (s) | default / bare | scipy peer (s) | peer / default | "
+            "peer L_B assembly (s) | records | record MB | peak RSS MB default / bare / peer |"
+        ),
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     key = {(r["impl"], r["d"], r["n"], r["steps"]): r for r in rows if "failed" not in r}
@@ -122,7 +126,9 @@ def summarise(rows: list[dict]) -> str:
         )
     failed = [r for r in rows if "failed" in r]
     if failed:
-        lines += ["", "Failed:", ""] + [f"- {r['impl']} d={r['d']} n={r['n']} steps={r['steps']}: {r['failed']}" for r in failed]
+        lines += ["", "Failed:", ""] + [
+            f"- {r['impl']} d={r['d']} n={r['n']} steps={r['steps']}: {r['failed']}" for r in failed
+        ]
     return "\n".join(lines) + "\n"
 
 

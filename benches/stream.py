@@ -13,6 +13,7 @@ part of the arrays.
 from __future__ import annotations
 
 import argparse
+import itertools
 import threading
 import time
 
@@ -40,7 +41,7 @@ def triad_bandwidth(length: int = 50_000_000, repetitions: int = 5, threads: int
     best = float("inf")
     for rep in range(repetitions):
         s = 3.0 + rep
-        parts = [(a[lo:hi], b[lo:hi], c[lo:hi]) for lo, hi in zip(bounds[:-1], bounds[1:])]
+        parts = [(a[lo:hi], b[lo:hi], c[lo:hi]) for lo, hi in itertools.pairwise(bounds)]
         workers = [threading.Thread(target=_triad_part, args=(*part, s)) for part in parts]
         start = time.perf_counter()
         for w in workers:

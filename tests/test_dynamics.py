@@ -7,11 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import bearingrs as br
 import numpy as np
 import pytest
 import scipy.linalg
-
-import bearingrs as br
 from bearingrs import _core, reference
 from bearingrs.simulation import SimulationDiverged, simulate
 
@@ -128,15 +127,26 @@ def test_the_unstable_regression_case_stops_as_diverged(method):
     assert np.all(np.isfinite(traj.positions)) and np.all(np.isfinite(traj.control_norm))
     assert math.isnan(traj.error_bound)
     message = str(info.value)
-    assert f"{eigenvalue:.4f}"[:7] in message and "negative real part" in message, message
+    assert f"eigenvalue {eigenvalue:.6g} with negative real part" in message, message
     assert "no error bound" in traj.summary() or method == "rk45"
 
 
 def test_cli_exits_nonzero_on_divergence_without_a_traceback(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "bearingrs", "simulate", str(DATA / "unstable_rigid_persistent_prop1.json"),
-           "--t-end", "3000", "--out", str(out), "--no-progress", "--no-plots"]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    cmd = [
+        sys.executable,
+        "-m",
+        "bearingrs",
+        "simulate",
+        str(DATA / "unstable_rigid_persistent_prop1.json"),
+        "--t-end",
+        "3000",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-plots",
+    ]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
     assert res.returncode == 1, (res.stdout, res.stderr)
     assert "diverged" in res.stderr and "negative real part" in res.stderr
     assert "Traceback" not in res.stderr
@@ -193,18 +203,36 @@ def test_results_are_frozen_typed_classes_with_reprs_and_equality():
     assert set(choice.bounds.to_dict()) == {"row_bound", "column_bound", "spectral_radius_bound", "norm_bound"}
     pred = f.final_formation(P0)
     assert isinstance(pred, br.FinalFormation) and pred.converges and pred == f.final_formation(P0)
-    assert pred != None and "FinalFormation(" in repr(pred)  # noqa: E711
+    assert pred != None and "FinalFormation(" in repr(pred)
     assert pred.nonzero_eigenvalues.dtype == np.complex128 and isinstance(pred.min_real_part, complex)
     assert "p(inf) exists" in pred.summary()
     assert not hasattr(_core, "stream_triad_bandwidth") and not hasattr(_core, "AdaptiveSimulator")
 
 
 def test_stubtest_is_clean_for_the_simulation_classes():
-    names = ("Simulator", "StepInfo", "Rk4StepChoice", "LaplacianBounds", "SimulationRecords", "FinalFormation",
-             "NoFinalFormationError", "laplacian_bounds", "choose_rk4_step", "apply_bearing_laplacian",
-             "final_formation", "DEFAULT_MAX_RECORDS", "DEFAULT_RECORD_BYTES", "DEFAULT_DIVERGENCE_FACTOR")
-    res = subprocess.run([sys.executable, "-m", "mypy.stubtest", "bearingrs._core"], capture_output=True, text=True,
-                         timeout=300)
+    names = (
+        "Simulator",
+        "StepInfo",
+        "Rk4StepChoice",
+        "LaplacianBounds",
+        "SimulationRecords",
+        "FinalFormation",
+        "NoFinalFormationError",
+        "laplacian_bounds",
+        "choose_rk4_step",
+        "apply_bearing_laplacian",
+        "final_formation",
+        "DEFAULT_MAX_RECORDS",
+        "DEFAULT_RECORD_BYTES",
+        "DEFAULT_DIVERGENCE_FACTOR",
+    )
+    res = subprocess.run(
+        [sys.executable, "-m", "mypy.stubtest", "bearingrs._core"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     errors = [line for line in res.stdout.splitlines() if line.startswith("error: bearingrs._core.")]
     mine = [line for line in errors if line.split()[1].removeprefix("bearingrs._core.").split(".")[0] in names]
     assert not mine, "\n".join(mine)

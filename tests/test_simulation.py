@@ -5,13 +5,10 @@ import os
 import signal
 import threading
 
+import bearingrs as br
 import numpy as np
 import pytest
 import scipy.linalg
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-import bearingrs as br
 from bearingrs import _core
 from bearingrs._reference_sim import bearing_error as ref_bearing_error
 from bearingrs._reference_sim import bearing_laplacian_dense, rk4
@@ -23,6 +20,8 @@ from bearingrs.simulation import (
     final_formation,
     simulate,
 )
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 P0 = np.array([[-1.5, 0.5], [0.5, 1.5], [1.8, -0.4], [-0.6, -1.6]])
 PAPER = ["fig1a", "fig1b", "fig4a", "fig4b", "fig5a", "fig5b"]
@@ -46,6 +45,7 @@ def random_formation(rng, n, d, density, undirected):
 
 
 # --- RK4 against exact solutions and the numpy reference ------------------------------------
+
 
 @pytest.mark.parametrize("name", ["fig4a", "fig5a", "fig4b"])
 def test_rk4_has_order_four_against_expm(name):
@@ -99,7 +99,13 @@ def test_too_large_step_is_rejected_with_the_largest_safe_step():
 
 # --- invariants ---------------------------------------------------------------------------
 
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 8), d=st.sampled_from([2, 3]), method=st.sampled_from(["rk4", "rk45"]))
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(3, 8),
+    d=st.sampled_from([2, 3]),
+    method=st.sampled_from(["rk4", "rk45"]),
+)
 @settings(max_examples=20)
 def test_undirected_runs_keep_the_centroid_and_the_bearing_error_decays(seed, n, d, method):
     rng = np.random.default_rng(seed)
@@ -110,7 +116,9 @@ def test_undirected_runs_keep_the_centroid_and_the_bearing_error_decays(seed, n,
     traj = simulate(f, p0, 5.0, record_every=5 if method == "rk4" else 1, method=method)
     # The centroid is a linear invariant (1 (x) I is in the left null space of L_B): every RK
     # method keeps it, whatever its steps.
-    np.testing.assert_allclose(traj.positions.mean(axis=1), np.broadcast_to(p0.mean(axis=0), (len(traj.t), d)), atol=1e-12)
+    np.testing.assert_allclose(
+        traj.positions.mean(axis=1), np.broadcast_to(p0.mean(axis=0), (len(traj.t), d)), atol=1e-12
+    )
     # p^T L_B p = (1/2) sum_(i,j) |P(p_i - p_j)|^2 is nonincreasing (d/dt = -2 |L_B p|^2). RK4's
     # steps are inside its stability half-disk, so its energy never grows; an adaptive step may
     # probe the stability boundary, so for rk45 only the overall decay is asserted.
@@ -177,10 +185,11 @@ def test_unstable_formation_diverges_with_the_records_kept():
     scale = max(np.linalg.norm(P0), np.linalg.norm(f.positions))
     assert 1e6 * scale < np.linalg.norm(traj.final_positions) < 2e6 * scale
     assert np.isnan(traj.error_bound) and np.isnan(traj.error_estimate)
-    assert "-0.1167" in str(info.value) and "negative real part" in str(info.value)
+    assert "eigenvalue -0.11669" in str(info.value) and "negative real part" in str(info.value)
 
 
 # --- predicted final formation --------------------------------------------------------------
+
 
 @pytest.mark.parametrize("name", PAPER)
 def test_final_formation_of_the_paper_examples_matches_a_long_run(name):
@@ -274,6 +283,7 @@ def test_failed_conditions_are_reported_not_computed():
 
 # --- files and validation ---------------------------------------------------------------------
 
+
 def test_save_load_roundtrip_and_atomic_write(tmp_path, monkeypatch):
     traj = simulate(br.examples.paper("fig5a"), P0, 2.0, record_every=3)
     path = traj.save(tmp_path / "run.npz")
@@ -306,45 +316,45 @@ def test_load_rejects_foreign_files(tmp_path):
 @pytest.mark.parametrize(
     "kwargs, message, error",
     [
-        (dict(p0=np.zeros((3, 2))), r"shape \(4, 2\)", br.FormationError),
-        (dict(p0=np.zeros((4, 3))), r"shape \(4, 2\)", br.FormationError),
-        (dict(p0=[[np.nan, 0]] * 4), "non-finite", br.FormationError),
-        (dict(t_end=0.0), "t_end", None),
-        (dict(t_end=float("inf")), "t_end", None),
-        (dict(t_end="1"), "t_end must be a number", None),
-        (dict(dt=-0.1), "dt", None),
-        (dict(rtol=0.0), "rtol", None),
-        (dict(record_every=0), "record_every", None),
-        (dict(record_every=-3), "record_every", None),
-        (dict(record_every=1.5), "record_every", None),
-        (dict(record_every=True), "record_every", None),
-        (dict(max_records=1), "max_records must be >= 2", None),
-        (dict(max_records=2.0), "max_records", None),
-        (dict(memory_limit=0), "memory_limit", None),
-        (dict(divergence_factor=0.5), "divergence_factor", None),
-        (dict(control_tol=-1.0), "control_tol", None),
-        (dict(chunk_seconds=0.0), "chunk_seconds", None),
-        (dict(chunk_seconds=-1.0), "chunk_seconds", None),
-        (dict(chunk_seconds=float("nan")), "chunk_seconds", None),
-        (dict(method="dopri5"), "method must be 'rk45'", None),
-        (dict(method=4), "method must be", None),
-        (dict(method="rk45", dt=0.1), "chooses its own steps", None),
-        (dict(method="rk45", rtol=1e-17), r"rtol must be in \[", None),
-        (dict(method="rk45", atol=0.0), "atol must be finite and > 0", None),
-        (dict(method="rk45", atol=-1e-9), "atol must be finite and > 0", None),
-        (dict(method="RK45", atol=float("nan")), "atol must be finite and > 0", None),
-        (dict(method="rk45", first_step=0.0), "first_step", None),
-        (dict(method="rk45", first_step=2.0), "first_step = 2 exceeds the run length", None),
-        (dict(method="rk45", max_step=0.0), "max_step", None),
-        (dict(method="rk45", max_step=float("nan")), "max_step", None),
-        (dict(atol=1e-9), "atol applies to method='rk45' only", None),
-        (dict(dt=0.1, max_step=0.1), "max_step applies to method='rk45' only", None),
-        (dict(ordering="morton"), "ordering must be", None),
-        (dict(ordering=3), "ordering must be a string", None),
+        ({"p0": np.zeros((3, 2))}, r"shape \(4, 2\)", br.FormationError),
+        ({"p0": np.zeros((4, 3))}, r"shape \(4, 2\)", br.FormationError),
+        ({"p0": [[np.nan, 0]] * 4}, "non-finite", br.FormationError),
+        ({"t_end": 0.0}, "t_end", None),
+        ({"t_end": float("inf")}, "t_end", None),
+        ({"t_end": "1"}, "t_end must be a number", None),
+        ({"dt": -0.1}, "dt", None),
+        ({"rtol": 0.0}, "rtol", None),
+        ({"record_every": 0}, "record_every", None),
+        ({"record_every": -3}, "record_every", None),
+        ({"record_every": 1.5}, "record_every", None),
+        ({"record_every": True}, "record_every", None),
+        ({"max_records": 1}, "max_records must be >= 2", None),
+        ({"max_records": 2.0}, "max_records", None),
+        ({"memory_limit": 0}, "memory_limit", None),
+        ({"divergence_factor": 0.5}, "divergence_factor", None),
+        ({"control_tol": -1.0}, "control_tol", None),
+        ({"chunk_seconds": 0.0}, "chunk_seconds", None),
+        ({"chunk_seconds": -1.0}, "chunk_seconds", None),
+        ({"chunk_seconds": float("nan")}, "chunk_seconds", None),
+        ({"method": "dopri5"}, "method must be 'rk45'", None),
+        ({"method": 4}, "method must be", None),
+        ({"method": "rk45", "dt": 0.1}, "chooses its own steps", None),
+        ({"method": "rk45", "rtol": 1e-17}, r"rtol must be in \[", None),
+        ({"method": "rk45", "atol": 0.0}, "atol must be finite and > 0", None),
+        ({"method": "rk45", "atol": -1e-9}, "atol must be finite and > 0", None),
+        ({"method": "RK45", "atol": float("nan")}, "atol must be finite and > 0", None),
+        ({"method": "rk45", "first_step": 0.0}, "first_step", None),
+        ({"method": "rk45", "first_step": 2.0}, "first_step = 2 exceeds the run length", None),
+        ({"method": "rk45", "max_step": 0.0}, "max_step", None),
+        ({"method": "rk45", "max_step": float("nan")}, "max_step", None),
+        ({"atol": 1e-9}, "atol applies to method='rk45' only", None),
+        ({"dt": 0.1, "max_step": 0.1}, "max_step applies to method='rk45' only", None),
+        ({"ordering": "morton"}, "ordering must be", None),
+        ({"ordering": 3}, "ordering must be a string", None),
     ],
 )
 def test_bad_input_is_rejected_clearly(kwargs, message, error):
-    args = dict(target=br.examples.paper("fig4a"), p0=P0, t_end=1.0)
+    args = {"target": br.examples.paper("fig4a"), "p0": P0, "t_end": 1.0}
     args.update(kwargs)
     with pytest.raises(br.ParameterError if error is None else error, match=message):
         simulate(**args)
@@ -364,6 +374,7 @@ def test_core_formation_is_accepted_directly():
 
 
 # --- command line -----------------------------------------------------------------------------
+
 
 def _run_cli(argv):
     from bearingrs.cli_simulate import add_simulate_parser
@@ -403,17 +414,34 @@ def test_cli_reads_p0_in_several_formats(tmp_path, target_file, suffix, capsys):
     elif suffix == ".csv":
         np.savetxt(path, P0, delimiter=",")
     elif suffix == ".json":
-        path.write_text('{"p0": %s}' % P0.tolist())
+        path.write_text(f'{{"p0": {P0.tolist()}}}')
     else:
         np.savez(path, p0=P0)
     out = tmp_path / "o"
-    assert _run_cli([str(target_file), "--p0", str(path), "--t-end", "1", "--out", str(out), "--no-progress", "--no-plots"]) == 0
+    assert (
+        _run_cli(
+            [str(target_file), "--p0", str(path), "--t-end", "1", "--out", str(out), "--no-progress", "--no-plots"]
+        )
+        == 0
+    )
     np.testing.assert_array_equal(Trajectory.load(out / "trajectory.npz").positions[0], P0)
 
 
 def test_cli_seed_is_reproducible(tmp_path, target_file, capsys):
     for k in range(2):
-        _run_cli([str(target_file), "--seed", "7", "--t-end", "1", "--out", str(tmp_path / str(k)), "--no-progress", "--no-plots"])
+        _run_cli(
+            [
+                str(target_file),
+                "--seed",
+                "7",
+                "--t-end",
+                "1",
+                "--out",
+                str(tmp_path / str(k)),
+                "--no-progress",
+                "--no-plots",
+            ]
+        )
     a, b = (Trajectory.load(tmp_path / str(k) / "trajectory.npz") for k in range(2))
     np.testing.assert_array_equal(a.positions, b.positions)
 
@@ -533,14 +561,19 @@ def test_rk45_on_a_large_reordered_formation_matches_expm_multiply_in_the_users_
 
     f, p0 = _knn_formation(3000, 2)
     exact_big = expm_multiply(-1.5 * f.bearing_laplacian(), p0.ravel()).reshape(p0.shape)
-    runs = {o: simulate(f, p0, 1.5, rtol=1e-8, record_positions=False, ordering=o, method="rk45") for o in ("auto", "identity", "rcm")}
+    runs = {
+        o: simulate(f, p0, 1.5, rtol=1e-8, record_positions=False, ordering=o, method="rk45")
+        for o in ("auto", "identity", "rcm")
+    }
     assert runs["auto"].info.ordering != "identity" and runs["identity"].info.ordering == "identity"
     for o, traj in runs.items():
         rel = np.linalg.norm(traj.final_positions - exact_big) / np.linalg.norm(p0)
         assert rel < 1e-7, (o, rel)
         # Renumbering changes only the rounding, not the step sequence.
         assert traj.info.accepted_steps == runs["identity"].info.accepted_steps
-        np.testing.assert_allclose(traj.final_positions, runs["identity"].final_positions, rtol=0, atol=1e-12 * np.abs(p0).max())
+        np.testing.assert_allclose(
+            traj.final_positions, runs["identity"].final_positions, rtol=0, atol=1e-12 * np.abs(p0).max()
+        )
     # And far fewer steps than the a-priori RK4 step at the same accuracy.
     rk4_steps = _core.choose_rk4_step(f._core, 1.5, None, 1e-8).steps
     assert runs["auto"].info.accepted_steps * 10 < rk4_steps
@@ -616,8 +649,21 @@ def test_cli_rk45_matches_the_exact_solution_and_rejects_rk4_options(tmp_path, t
     p0 = tmp_path / "p0.npy"
     np.save(p0, P0)
     out = tmp_path / "rk45"
-    argv = [str(target_file), "--p0", str(p0), "--t-end", "3", "--method", "rk45", "--rtol", "1e-8",
-            "--out", str(out), "--no-progress", "--no-plots"]
+    argv = [
+        str(target_file),
+        "--p0",
+        str(p0),
+        "--t-end",
+        "3",
+        "--method",
+        "rk45",
+        "--rtol",
+        "1e-8",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-plots",
+    ]
     assert _run_cli(argv) == 0
     text = capsys.readouterr().out
     assert "adaptive RK45 steps" in text and "an estimate, not a bound" in text

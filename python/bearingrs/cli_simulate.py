@@ -79,23 +79,43 @@ def add_simulate_parser(subparsers):
         "bearings of the target formation FILE, writes OUT/trajectory.npz (atomically) and the plots "
         "OUT/convergence.png and OUT/trajectory.png, and prints the final control norm and bearing error.",
     )
-    s.add_argument("file", help="target formation JSON: {\"positions\": ..., \"edges\": ..., \"directed\": true}")
+    s.add_argument("file", help='target formation JSON: {"positions": ..., "edges": ..., "directed": true}')
     src = s.add_mutually_exclusive_group()
     src.add_argument("--p0", metavar="FILE", help="initial configuration (n, d): .npy, .npz, .json, .txt or .csv")
-    src.add_argument("--seed", type=int, default=None,
-                     help="random initial configuration: target + N(0, s^2) noise, s = formation radius (default seed 0)")
+    src.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="random initial configuration: target + N(0, s^2) noise, s = formation radius (default seed 0)",
+    )
     s.add_argument("--t-end", type=float, default=DEFAULT_T_END, help=f"final time (default {DEFAULT_T_END:g})")
-    s.add_argument("--dt", type=float, default=None,
-                   help="fixed RK4 step (default: chosen for stability and --rtol); too large a step is refused")
-    s.add_argument("--method", choices=("rk4", "rk45"), default="rk4",
-                   help="rk4: fixed step with an a-priori error bound (default); rk45: adaptive "
-                        "Dormand-Prince 5(4), far fewer steps, error estimated (not bounded)")
+    s.add_argument(
+        "--dt",
+        type=float,
+        default=None,
+        help="fixed RK4 step (default: chosen for stability and --rtol); too large a step is refused",
+    )
+    s.add_argument(
+        "--method",
+        choices=("rk4", "rk45"),
+        default="rk4",
+        help="rk4: fixed step with an a-priori error bound (default); rk45: adaptive "
+        "Dormand-Prince 5(4), far fewer steps, error estimated (not bounded)",
+    )
     s.add_argument("--rtol", type=float, default=1e-6, help="relative accuracy (default 1e-6)")
-    s.add_argument("--atol", type=float, default=None,
-                   help="rk45 only: absolute tolerance (default rtol x the largest |coordinate| of p0)")
+    s.add_argument(
+        "--atol",
+        type=float,
+        default=None,
+        help="rk45 only: absolute tolerance (default rtol x the largest |coordinate| of p0)",
+    )
     s.add_argument("--control-tol", type=float, default=None, help="stop once ||L_B p|| <= this")
-    s.add_argument("--record-every", type=int, default=None,
-                   help=f"record every k-th step (default: at most {TARGET_RECORDS} records, evenly spread)")
+    s.add_argument(
+        "--record-every",
+        type=int,
+        default=None,
+        help=f"record every k-th step (default: at most {TARGET_RECORDS} records, evenly spread)",
+    )
     s.add_argument("--out", default="bearingrs-simulation", help="output directory (default ./bearingrs-simulation)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--no-plots", action="store_true", help="write only the trajectory file")
@@ -132,8 +152,17 @@ def run_simulate(args) -> int:
         raise _cli_error(f"cannot create output directory {out}: {exc.strerror}") from None
     status = 0
     try:
-        traj = simulate(target, p0, args.t_end, args.dt, rtol=args.rtol, control_tol=args.control_tol,
-                        progress=not args.no_progress, **records, **method_options)
+        traj = simulate(
+            target,
+            p0,
+            args.t_end,
+            args.dt,
+            rtol=args.rtol,
+            control_tol=args.control_tol,
+            progress=not args.no_progress,
+            **records,
+            **method_options,
+        )
     except SimulationInterrupted as exc:
         traj, status = exc.trajectory, 130
         print(f"interrupted at t = {traj.t[-1]:.6g}; writing the trajectory so far", file=sys.stderr)
@@ -149,8 +178,10 @@ def run_simulate(args) -> int:
     if traj.method == "rk45" or traj.stop_reason == "diverged":
         print(traj.summary())
     else:
-        print(f"dt = {traj.dt:.6e} ({int(traj.steps[-1])} steps, stop: {traj.stop_reason}; "
-              f"largest stable dt {traj.max_stable_dt:.4e}; a-priori relative error bound {traj.error_bound:.1e})")
+        print(
+            f"dt = {traj.dt:.6e} ({int(traj.steps[-1])} steps, stop: {traj.stop_reason}; "
+            f"largest stable dt {traj.max_stable_dt:.4e}; a-priori relative error bound {traj.error_bound:.1e})"
+        )
     print(f"final control norm ||L_B p|| = {traj.final_control_norm:.6e}")
     print(f"final bearing error sum ||P_g*(p_i - p_j)|| = {traj.final_bearing_error:.6e}")
     for p in written:
@@ -170,8 +201,10 @@ def write_run_plots(traj, out: Path) -> list[Path]:
 
     paths = []
     a, _ = plot.convergence(traj)
-    a.figure.suptitle(f"final ||pdot|| = {traj.final_control_norm:.2e}, "
-                      f"final bearing error = {traj.final_bearing_error:.2e}", fontsize=10)
+    a.figure.suptitle(
+        f"final ||pdot|| = {traj.final_control_norm:.2e}, final bearing error = {traj.final_bearing_error:.2e}",
+        fontsize=10,
+    )
     a.figure.savefig(out / "convergence.png", dpi=120)
     plt.close(a.figure)
     paths.append(out / "convergence.png")
@@ -185,8 +218,9 @@ def write_run_plots(traj, out: Path) -> list[Path]:
 
 def add_paper_out_argument(parser):
     """Adds `--out DIR` to the `paper` sub-command."""
-    parser.add_argument("--out", metavar="DIR", default=None,
-                        help="also write the paper's Figs. 1, 4, 5, 6, 7 as PNG files into DIR")
+    parser.add_argument(
+        "--out", metavar="DIR", default=None, help="also write the paper's Figs. 1, 4, 5, 6, 7 as PNG files into DIR"
+    )
     return parser
 
 

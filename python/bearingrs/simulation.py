@@ -108,7 +108,7 @@ def _umask() -> int:
     return mask
 
 
-def _core_of(target) -> "_core.CoreFormation":
+def _core_of(target) -> _core.CoreFormation:
     """The Rust formation behind a `Formation` (or a `CoreFormation` itself)."""
     if isinstance(target, _core.CoreFormation):
         return target
@@ -190,7 +190,6 @@ class Trajectory:
     rejected_steps: int = 0
     info: StepInfo | None = None
 
-
     @property
     def n(self) -> int:
         return self.final_positions.shape[0]
@@ -219,8 +218,7 @@ class Trajectory:
         return Formation(self.target_positions, self.edges)
 
     def summary(self) -> str:
-        tail = (f"final ||pdot|| = {self.final_control_norm:.3e}, "
-                f"final bearing error = {self.final_bearing_error:.3e}")
+        tail = f"final ||pdot|| = {self.final_control_norm:.3e}, final bearing error = {self.final_bearing_error:.3e}"
         if self.method == "rk45":
             return (
                 f"t_end {self.t[-1]:.6g} ({self.stop_reason}), {int(self.steps[-1])} adaptive RK45 steps "
@@ -240,7 +238,9 @@ class Trajectory:
 
     def __repr__(self) -> str:
         k = len(self.t)
-        return f"Trajectory(n={self.n}, d={self.d}, records={k}, t_end={self.t[-1]:.6g}, stop_reason={self.stop_reason!r})"
+        return (
+            f"Trajectory(n={self.n}, d={self.d}, records={k}, t_end={self.t[-1]:.6g}, stop_reason={self.stop_reason!r})"
+        )
 
     # --- files ------------------------------------------------------------------------------
     def save(self, path) -> Path:
@@ -297,7 +297,7 @@ class Trajectory:
         return path
 
     @classmethod
-    def load(cls, path) -> "Trajectory":
+    def load(cls, path) -> Trajectory:
         """Reads a file written by `save`."""
         try:
             z = np.load(path, allow_pickle=False)
@@ -394,9 +394,10 @@ def _unstable_mode(target, core) -> str:
         return hint
     if z is None:
         return f"the stability report finds no unstable eigenvalue ({report.verdict}): {hint}"
+    value = f"{z.real:.6g}" if z.imag == 0 else f"{z.real:.6g} {z.imag:+.3g}i"
     return (
-        f"L_B has the eigenvalue {z.real:.6g} {z.imag:+.3g}i with negative real part, an unstable mode of "
-        "pdot = -L_B p (Formation.stability())"
+        f"L_B has the eigenvalue {value} with negative real part, an unstable mode of pdot = -L_B p "
+        "(Formation.stability())"
     )
 
 

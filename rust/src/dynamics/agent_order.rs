@@ -120,7 +120,8 @@ pub(crate) fn hilbert_order(positions: &[f64], n: usize, d: usize) -> Vec<usize>
             for a in 0..d {
                 let span = hi[a] - lo[a];
                 if span > 0.0 {
-                    q[a] = (((positions[i * d + a] - lo[a]) / span) * cells).clamp(0.0, cells) as u64;
+                    q[a] =
+                        (((positions[i * d + a] - lo[a]) / span) * cells).clamp(0.0, cells) as u64;
                 }
             }
             (hilbert_index(&mut q[..d], bits), i)
@@ -169,7 +170,12 @@ pub(crate) fn reverse_cuthill_mckee(n: usize, edges: &[[usize; 2]]) -> Vec<usize
             let v = order[head];
             head += 1;
             nbrs.clear();
-            nbrs.extend(adj[start[v]..start[v + 1]].iter().copied().filter(|&w| !visited[w]));
+            nbrs.extend(
+                adj[start[v]..start[v + 1]]
+                    .iter()
+                    .copied()
+                    .filter(|&w| !visited[w]),
+            );
             nbrs.sort_by_key(|&w| (degree[w], w));
             nbrs.dedup();
             for &w in &nbrs {
@@ -230,7 +236,12 @@ mod tests {
 
     #[test]
     fn names_round_trip() {
-        for o in [AgentOrdering::Auto, AgentOrdering::Identity, AgentOrdering::Hilbert, AgentOrdering::ReverseCuthillMcKee] {
+        for o in [
+            AgentOrdering::Auto,
+            AgentOrdering::Identity,
+            AgentOrdering::Hilbert,
+            AgentOrdering::ReverseCuthillMcKee,
+        ] {
             assert_eq!(AgentOrdering::from_name(o.name()), Some(o));
         }
         assert_eq!(AgentOrdering::from_name("morton"), None);

@@ -82,6 +82,9 @@ pub trait Gather: Sync {
     fn dynamic(&self, j: usize, out: &mut [f64]);
     /// Length of the shortest vector read.
     fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
 }
 
 /// y_j = v_j.
@@ -121,7 +124,9 @@ impl Gather for Axpy<'_> {
     }
     #[inline(always)]
     unsafe fn fixed_unchecked<const D: usize>(&self, j: usize) -> [f64; D] {
-        std::array::from_fn(|a| unsafe { *self.x.get_unchecked(j * D + a) + self.c * *self.k.get_unchecked(j * D + a) })
+        std::array::from_fn(|a| unsafe {
+            *self.x.get_unchecked(j * D + a) + self.c * *self.k.get_unchecked(j * D + a)
+        })
     }
     fn dynamic(&self, j: usize, out: &mut [f64]) {
         let d = out.len();
@@ -229,9 +234,15 @@ impl BearingOperator {
     /// The bearings as an array of d-vectors (D = d).
     #[inline(always)]
     fn bearings_fixed<const D: usize>(&self) -> &[[f64; D]] {
-        let (chunks, rest) = self.bearings.as_chunks::<D>();
-        debug_assert!(rest.is_empty());
-        chunks
+        assert_eq!(self.bearings.len() % D.max(1), 0);
+        // SAFETY: [f64; D] has the size and alignment of D consecutive f64, and the length is a
+        // multiple of D (checked), so the slice reinterprets exactly the bearings.
+        unsafe {
+            std::slice::from_raw_parts(
+                self.bearings.as_ptr().cast::<[f64; D]>(),
+                self.bearings.len() / D.max(1),
+            )
+        }
     }
 
     /// Heads and bearings of every internal agent's out-edges, sorted by internal head index
@@ -252,23 +263,30 @@ impl BearingOperator {
             // random read per array).
             let heads_out = SharedOut(heads.as_mut_ptr());
             let bearings_out = SharedOut(bearings.as_mut_ptr());
-            (0..n).into_par_iter().with_min_len(1024).for_each_init(Vec::new, |scratch: &mut Vec<(usize, usize)>, i| {
-                let k = rank[i];
-                scratch.clear();
-                scratch.extend(f.out_edges(i).iter().map(|&e| (rank[f.edges()[e][1]], e)));
-                scratch.sort_unstable();
-                assert_eq!(offsets[k] + scratch.len(), offsets[k + 1]);
-                for (slot, &(head, e)) in scratch.iter().enumerate() {
-                    let pos = offsets[k] + slot;
-                    // SAFETY: rank is a permutation, so the ranges offsets[k]..offsets[k + 1]
-                    // written by different i are disjoint, and they lie inside both buffers
-                    // (offsets[n] = heads.len(), bearings.len() = d * heads.len(); asserted above).
-                    unsafe {
-                        *heads_out.at(pos) = I::from_usize(head);
-                        std::ptr::copy_nonoverlapping(f.bearing(e).as_ptr(), bearings_out.at(pos * d), d);
+            (0..n).into_par_iter().with_min_len(1024).for_each_init(
+                Vec::new,
+                |scratch: &mut Vec<(usize, usize)>, i| {
+                    let k = rank[i];
+                    scratch.clear();
+                    scratch.extend(f.out_edges(i).iter().map(|&e| (rank[f.edges()[e][1]], e)));
+                    scratch.sort_unstable();
+                    assert_eq!(offsets[k] + scratch.len(), offsets[k + 1]);
+                    for (slot, &(head, e)) in scratch.iter().enumerate() {
+                        let pos = offsets[k] + slot;
+                        // SAFETY: rank is a permutation, so the ranges offsets[k]..offsets[k + 1]
+                        // written by different i are disjoint, and they lie inside both buffers
+                        // (offsets[n] = heads.len(), bearings.len() = d * heads.len(); asserted above).
+                        unsafe {
+                            *heads_out.at(pos) = I::from_usize(head);
+                            std::ptr::copy_nonoverlapping(
+                                f.bearing(e).as_ptr(),
+                                bearings_out.at(pos * d),
+                                d,
+                            );
+                        }
                     }
-                }
-            });
+                },
+            );
             return Adjacency {
                 offsets: offsets.iter().map(|&o| I::from_usize(o)).collect(),
                 heads,
@@ -373,29 +391,30 @@ impl BearingOperator {
         (self.m() + self.n) * self.d >= PARALLEL_WORK
     }
 
-    /// The internal order: order[k] = the user's index of internal agent k (None: identity).
-    pub(crate) fn order(&self) -> Option<&[usize]> {
-        self.order.as_deref()
-    }
-
     /// Appends `internal` (n x d, internal order) to `out` in the user's agent order, in
     /// parallel and without zero-filling first (the records of a run are written this way).
     /// `out` must have capacity for it (reserved by the caller; checked).
     pub(crate) fn append_user_order(&self, internal: &[f64], out: &mut Vec<f64>) {
         let (len, d) = (internal.len(), self.d.max(1));
-        assert!(out.capacity() - out.len() >= len, "records reserved too small");
+        assert!(
+            out.capacity() - out.len() >= len,
+            "records reserved too small"
+        );
         let start = out.len();
         let spare: &mut [MaybeUninit<f64>] = &mut out.spare_capacity_mut()[..len];
         let rank = &self.rank;
-        spare.par_chunks_mut(d * 1024).enumerate().for_each(|(c, chunk)| {
-            for (r, row) in chunk.chunks_mut(d).enumerate() {
-                let i = c * 1024 + r;
-                let k = if rank.is_empty() { i } else { rank[i] };
-                for (a, v) in row.iter_mut().enumerate() {
-                    v.write(internal[k * d + a]);
+        spare
+            .par_chunks_mut(d * 1024)
+            .enumerate()
+            .for_each(|(c, chunk)| {
+                for (r, row) in chunk.chunks_mut(d).enumerate() {
+                    let i = c * 1024 + r;
+                    let k = if rank.is_empty() { i } else { rank[i] };
+                    for (a, v) in row.iter_mut().enumerate() {
+                        v.write(internal[k * d + a]);
+                    }
                 }
-            }
-        });
+            });
         // SAFETY: the loop above wrote every one of the `len` spare elements (the chunks cover
         // `spare` exactly and every row is written in full).
         unsafe { out.set_len(start + len) };
@@ -405,22 +424,48 @@ impl BearingOperator {
     /// through `input`, then `epilogue(i, acc, a_i, b_i)` writes the agent's d-blocks of `out_a`
     /// (and `out_b`, unless empty) and returns three numbers that are summed over the agents
     /// (per block of agents, then over the blocks in order: deterministic).
-    pub(crate) fn sweep<G, E>(&self, input: &G, out_a: &mut [f64], out_b: &mut [f64], epilogue: E) -> [f64; 3]
+    pub(crate) fn sweep<G, E>(
+        &self,
+        input: &G,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: E,
+    ) -> [f64; 3]
     where
         G: Gather,
         E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
     {
-        let s = self.sweep_impl::<false, false, G, E>(input, out_a, out_b, &epilogue, self.parallel(), false);
+        let s = self.sweep_impl::<false, false, G, E>(
+            input,
+            out_a,
+            out_b,
+            &epilogue,
+            self.parallel(),
+            false,
+        );
         [s[0], s[1], s[2]]
     }
 
     /// [`Self::sweep`] with acc = -(L_B y)_i, i.e. the vector field f(y) = -L_B y of law (3).
-    pub(crate) fn sweep_negated<G, E>(&self, input: &G, out_a: &mut [f64], out_b: &mut [f64], epilogue: E) -> [f64; 3]
+    pub(crate) fn sweep_negated<G, E>(
+        &self,
+        input: &G,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: E,
+    ) -> [f64; 3]
     where
         G: Gather,
         E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
     {
-        let s = self.sweep_impl::<true, false, G, E>(input, out_a, out_b, &epilogue, self.parallel(), false);
+        let s = self.sweep_impl::<true, false, G, E>(
+            input,
+            out_a,
+            out_b,
+            &epilogue,
+            self.parallel(),
+            false,
+        );
         [s[0], s[1], s[2]]
     }
 
@@ -437,7 +482,14 @@ impl BearingOperator {
         G: Gather,
         E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
     {
-        let s = self.sweep_impl::<false, true, G, E>(input, out_a, out_b, &epilogue, self.parallel(), false);
+        let s = self.sweep_impl::<false, true, G, E>(
+            input,
+            out_a,
+            out_b,
+            &epilogue,
+            self.parallel(),
+            false,
+        );
         ([s[0], s[1], s[2]], s[3])
     }
 
@@ -456,10 +508,28 @@ impl BearingOperator {
     {
         // Real checks: the fixed-size kernel's unchecked gathers rely on them.
         let len = self.n * self.d;
-        assert!(out_a.len() == len && (out_b.is_empty() || out_b.len() == len) && input.len() >= len);
+        assert!(
+            out_a.len() == len && (out_b.is_empty() || out_b.len() == len) && input.len() >= len
+        );
         match &self.topology {
-            Topology::Narrow(adj) => self.sweep_on::<NEG, EDGE, _, _, _>(adj, input, out_a, out_b, epilogue, parallel, force_dynamic),
-            Topology::Wide(adj) => self.sweep_on::<NEG, EDGE, _, _, _>(adj, input, out_a, out_b, epilogue, parallel, force_dynamic),
+            Topology::Narrow(adj) => self.sweep_on::<NEG, EDGE, _, _, _>(
+                adj,
+                input,
+                out_a,
+                out_b,
+                epilogue,
+                parallel,
+                force_dynamic,
+            ),
+            Topology::Wide(adj) => self.sweep_on::<NEG, EDGE, _, _, _>(
+                adj,
+                input,
+                out_a,
+                out_b,
+                epilogue,
+                parallel,
+                force_dynamic,
+            ),
         }
     }
 
@@ -509,7 +579,11 @@ impl BearingOperator {
                 .enumerate()
                 .map(|(k, (a, b))| f(k * BLOCK, a, b))
                 .collect(),
-            (false, true) => out_a.chunks_mut(len).enumerate().map(|(k, a)| f(k * BLOCK, a, &mut [])).collect(),
+            (false, true) => out_a
+                .chunks_mut(len)
+                .enumerate()
+                .map(|(k, a)| f(k * BLOCK, a, &mut []))
+                .collect(),
             (false, false) => out_a
                 .chunks_mut(len)
                 .zip(out_b.chunks_mut(len))
@@ -517,9 +591,9 @@ impl BearingOperator {
                 .map(|(k, (a, b))| f(k * BLOCK, a, b))
                 .collect(),
         };
-        partial
-            .iter()
-            .fold([0.0; 4], |s, p| [s[0] + p[0], s[1] + p[1], s[2] + p[2], s[3] + p[3]])
+        partial.iter().fold([0.0; 4], |s, p| {
+            [s[0] + p[0], s[1] + p[1], s[2] + p[2], s[3] + p[3]]
+        })
     }
 
     #[inline(always)]
@@ -581,7 +655,11 @@ impl BearingOperator {
                     };
                 }
             }
-            let b_i: &mut [f64] = if with_b { &mut out_b[local * D..(local + 1) * D] } else { &mut [] };
+            let b_i: &mut [f64] = if with_b {
+                &mut out_b[local * D..(local + 1) * D]
+            } else {
+                &mut []
+            };
             let r = epilogue(i, &acc, a_i, b_i);
             sums[0] += r[0];
             sums[1] += r[1];
@@ -607,7 +685,8 @@ impl BearingOperator {
         if d == 0 {
             return sums;
         }
-        let (mut yi, mut yj, mut acc, mut v) = (vec![0.0; d], vec![0.0; d], vec![0.0; d], vec![0.0; d]);
+        let (mut yi, mut yj, mut acc, mut v) =
+            (vec![0.0; d], vec![0.0; d], vec![0.0; d], vec![0.0; d]);
         let with_b = !out_b.is_empty();
         for (local, a_i) in out_a.chunks_exact_mut(d).enumerate() {
             let i = first + local;
@@ -629,7 +708,11 @@ impl BearingOperator {
                     sums[3] += euclidean_norm(&v);
                 }
             }
-            let b_i: &mut [f64] = if with_b { &mut out_b[local * d..(local + 1) * d] } else { &mut [] };
+            let b_i: &mut [f64] = if with_b {
+                &mut out_b[local * d..(local + 1) * d]
+            } else {
+                &mut []
+            };
             let r = epilogue(i, &acc, a_i, b_i);
             sums[0] += r[0];
             sums[1] += r[1];
@@ -679,7 +762,13 @@ impl BearingOperator {
     /// First Horner stage ya = x - (h/4) L_B x; returns ||L_B x||_2, the control norm ||pdot||
     /// at x, free of charge, and (when `bearing_error`) the bearing error of x fused into the
     /// same pass. x is untouched, so a caller may stop here.
-    pub(crate) fn rk4_first_stage(&self, h: f64, x: &[f64], ya: &mut [f64], bearing_error: bool) -> (f64, Option<f64>) {
+    pub(crate) fn rk4_first_stage(
+        &self,
+        h: f64,
+        x: &[f64],
+        ya: &mut [f64],
+        bearing_error: bool,
+    ) -> (f64, Option<f64>) {
         if !bearing_error {
             return (self.stage(x, x, h / 4.0, ya).0.sqrt(), None);
         }
@@ -699,7 +788,13 @@ impl BearingOperator {
 
     /// Remaining Horner stages after [`Self::rk4_first_stage`]: x <- R(-h L_B) x; the previous
     /// x is left in `yb`. Returns ||x_new||_2^2 (fused into the last stage).
-    pub(crate) fn rk4_finish_step(&self, h: f64, x: &mut Vec<f64>, ya: &mut [f64], yb: &mut Vec<f64>) -> f64 {
+    pub(crate) fn rk4_finish_step(
+        &self,
+        h: f64,
+        x: &mut Vec<f64>,
+        ya: &mut [f64],
+        yb: &mut Vec<f64>,
+    ) -> f64 {
         self.stage(x, ya, h / 3.0, yb);
         self.stage(x, yb, h / 2.0, ya);
         let (_, new_sq) = self.stage(x, ya, h, yb);
@@ -799,7 +894,8 @@ impl BearingOperator {
                 3 => {
                     let mut gram = Matrix3::<f64>::zeros();
                     for e in range {
-                        let g = nalgebra::Vector3::from_column_slice(&self.bearings[e * 3..e * 3 + 3]);
+                        let g =
+                            nalgebra::Vector3::from_column_slice(&self.bearings[e * 3..e * 3 + 3]);
                         gram += g * g.transpose();
                     }
                     gram.symmetric_eigenvalues().min()
@@ -814,7 +910,10 @@ impl BearingOperator {
                             }
                         }
                     }
-                    gram.symmetric_eigenvalues().iter().copied().fold(f64::INFINITY, f64::min)
+                    gram.symmetric_eigenvalues()
+                        .iter()
+                        .copied()
+                        .fold(f64::INFINITY, f64::min)
                 }
             };
             // Rounding can push lambda_min a hair below 0; the norm can never exceed deg.
@@ -839,13 +938,14 @@ impl BearingOperator {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::assembly::bearing_laplacian;
     use crate::analysis::csr_to_dense;
-    use crate::dynamics::test_support::{dist, fig4a, fig5a, norm, random_formation, ring_with_chords, Lcg};
+    use crate::assembly::bearing_laplacian;
+    use crate::dynamics::test_support::{
+        dist, fig4a, fig5a, norm, random_formation, ring_with_chords, Lcg,
+    };
 
     #[test]
     fn matrix_free_apply_matches_assembled_laplacian() {
@@ -908,10 +1008,21 @@ mod tests {
                 b.iter_mut().zip(acc).for_each(|(v, a)| *v = a + i as f64);
                 [acc[0], acc[d - 1], 0.0]
             };
-            let axpy = Axpy { x: &x, c: 0.3, k: &k };
-            let (mut a1, mut b1, mut a2, mut b2) = (vec![0.0; 7 * d], vec![0.0; 7 * d], vec![0.0; 7 * d], vec![0.0; 7 * d]);
-            let s1 = op.sweep_impl::<false, false, _, _>(&axpy, &mut a1, &mut b1, &epi, false, false);
-            let s2 = op.sweep_impl::<false, false, _, _>(&axpy, &mut a2, &mut b2, &epi, false, true);
+            let axpy = Axpy {
+                x: &x,
+                c: 0.3,
+                k: &k,
+            };
+            let (mut a1, mut b1, mut a2, mut b2) = (
+                vec![0.0; 7 * d],
+                vec![0.0; 7 * d],
+                vec![0.0; 7 * d],
+                vec![0.0; 7 * d],
+            );
+            let s1 =
+                op.sweep_impl::<false, false, _, _>(&axpy, &mut a1, &mut b1, &epi, false, false);
+            let s2 =
+                op.sweep_impl::<false, false, _, _>(&axpy, &mut a2, &mut b2, &epi, false, true);
             assert!(dist(&a1, &a2) < 1e-15 && dist(&b1, &b2) < 1e-14);
             assert!((s1[0] - s2[0]).abs() < 1e-15 && (s1[1] - s2[1]).abs() < 1e-15);
             // And the on-the-fly x + c k gather is L_B applied to that vector.
@@ -944,19 +1055,32 @@ mod tests {
                     let order = op.order.clone().unwrap_or_else(|| (0..n).collect());
                     let mut sorted = order.clone();
                     sorted.sort_unstable();
-                    assert_eq!(sorted, (0..n).collect::<Vec<_>>(), "{ordering:?} is a permutation");
+                    assert_eq!(
+                        sorted,
+                        (0..n).collect::<Vec<_>>(),
+                        "{ordering:?} is a permutation"
+                    );
                     let mut out = vec![0.0; n * d];
                     let sq = op.apply(&x, &mut out);
-                    assert!(dist(&out, &expected) < 1e-13 * norm(&expected), "{ordering:?} wide={wide}");
+                    assert!(
+                        dist(&out, &expected) < 1e-13 * norm(&expected),
+                        "{ordering:?} wide={wide}"
+                    );
                     assert!((sq.sqrt() - norm(&expected)).abs() < 1e-12 * norm(&expected));
                     assert!((op.bearing_error(&x) - be_expected).abs() < 1e-11 * be_expected);
                     assert_eq!(op.to_user(&op.to_internal(&x)), x);
-                    assert_eq!(op.bounds(), BearingOperator::build(&f, AgentOrdering::Identity, false).bounds());
+                    assert_eq!(
+                        op.bounds(),
+                        BearingOperator::build(&f, AgentOrdering::Identity, false).bounds()
+                    );
                 }
             }
         }
         // Small formations keep the user's order under Auto.
-        assert_eq!(BearingOperator::new(&fig4a()).ordering(), AgentOrdering::Identity);
+        assert_eq!(
+            BearingOperator::new(&fig4a()).ordering(),
+            AgentOrdering::Identity
+        );
     }
 
     #[test]
@@ -985,7 +1109,10 @@ mod tests {
                 for (dx, dy) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
                     let (hx, hy) = (gx as i64 + dx, gy as i64 + dy);
                     if (0..side as i64).contains(&hx) && (0..side as i64).contains(&hy) {
-                        edges.extend_from_slice(&[perm[gx * side + gy] as i64, perm[hx as usize * side + hy as usize] as i64]);
+                        edges.extend_from_slice(&[
+                            perm[gx * side + gy] as i64,
+                            perm[hx as usize * side + hy as usize] as i64,
+                        ]);
                     }
                 }
             }
@@ -993,9 +1120,13 @@ mod tests {
         let f = Formation::new(p, d, &edges).unwrap();
         let spread = |ordering| {
             let op = BearingOperator::with_ordering(&f, ordering);
-            let Topology::Narrow(adj) = &op.topology else { panic!("u32 indices expected") };
+            let Topology::Narrow(adj) = &op.topology else {
+                panic!("u32 indices expected")
+            };
             let gaps: Vec<usize> = (0..n)
-                .flat_map(|k| (adj.offsets[k] as usize..adj.offsets[k + 1] as usize).map(move |e| (k, e)))
+                .flat_map(|k| {
+                    (adj.offsets[k] as usize..adj.offsets[k + 1] as usize).map(move |e| (k, e))
+                })
                 .map(|(k, e)| k.abs_diff(adj.heads[e] as usize))
                 .collect();
             // Fraction of gathers within 32 agents (a few cache lines) of the row.
@@ -1006,7 +1137,10 @@ mod tests {
             spread(AgentOrdering::Hilbert),
             spread(AgentOrdering::ReverseCuthillMcKee),
         );
-        assert!(identity < 0.05 && hilbert > 0.6 && rcm > 0.2, "{identity} {hilbert} {rcm}");
+        assert!(
+            identity < 0.05 && hilbert > 0.6 && rcm > 0.2,
+            "{identity} {hilbert} {rcm}"
+        );
     }
 
     #[test]
@@ -1024,8 +1158,14 @@ mod tests {
                 .map(|z| z.re.hypot(z.im))
                 .fold(0.0, f64::max);
             let norm2 = l.singular_values().unwrap().first().copied().unwrap_or(0.0);
-            assert!(rho <= b.spectral_radius_bound * (1.0 + 1e-12), "rho {rho} > {b:?}");
-            assert!(norm2 <= b.norm_bound * (1.0 + 1e-12), "||L|| {norm2} > {b:?}");
+            assert!(
+                rho <= b.spectral_radius_bound * (1.0 + 1e-12),
+                "rho {rho} > {b:?}"
+            );
+            assert!(
+                norm2 <= b.norm_bound * (1.0 + 1e-12),
+                "||L|| {norm2} > {b:?}"
+            );
             let max_out = (0..n).map(|i| f.out_degree(i)).max().unwrap() as f64;
             assert!(b.row_bound <= 2.0 * max_out);
         }
@@ -1053,13 +1193,14 @@ mod tests {
             powers.push(out);
         }
         let coef = [1.0, -h, h * h / 2.0, -h * h * h / 6.0, h.powi(4) / 24.0];
-        let expected: Vec<f64> = (0..8).map(|r| (0..5).map(|k| coef[k] * powers[k][r]).sum()).collect();
+        let expected: Vec<f64> = (0..8)
+            .map(|r| (0..5).map(|k| coef[k] * powers[k][r]).sum())
+            .collect();
         let (mut x, mut ya, mut yb) = (x0.clone(), vec![0.0; 8], vec![0.0; 8]);
         let lx = op.rk4_step(h, &mut x, &mut ya, &mut yb);
         assert!(dist(&x, &expected) < 1e-15 * 8.0);
         assert!((lx - norm(&powers[1])).abs() < 1e-15);
     }
-
 
     #[test]
     fn fused_bearing_error_and_negated_sweeps_agree_with_the_separate_passes() {
@@ -1079,7 +1220,10 @@ mod tests {
             assert_eq!(s, sn);
             assert!(plain.iter().zip(&neg).all(|(a, b)| *a == -*b));
             let separate = op.bearing_error_internal(&xi);
-            assert!((be - separate).abs() <= 1e-13 * separate, "{be} vs {separate}");
+            assert!(
+                (be - separate).abs() <= 1e-13 * separate,
+                "{be} vs {separate}"
+            );
             let reference: f64 = f.projected_edge_errors(&x).unwrap().iter().sum();
             assert!((be - reference).abs() <= 1e-11 * reference);
             // The first RK4 stage reports the same two numbers.

@@ -30,12 +30,41 @@ pub const DP_A: [[f64; 6]; 7] = [
     [1.0 / 5.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     [3.0 / 40.0, 9.0 / 40.0, 0.0, 0.0, 0.0, 0.0],
     [44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0, 0.0, 0.0, 0.0],
-    [19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0, 0.0, 0.0],
-    [9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0, 0.0],
-    [35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0],
+    [
+        19372.0 / 6561.0,
+        -25360.0 / 2187.0,
+        64448.0 / 6561.0,
+        -212.0 / 729.0,
+        0.0,
+        0.0,
+    ],
+    [
+        9017.0 / 3168.0,
+        -355.0 / 33.0,
+        46732.0 / 5247.0,
+        49.0 / 176.0,
+        -5103.0 / 18656.0,
+        0.0,
+    ],
+    [
+        35.0 / 384.0,
+        0.0,
+        500.0 / 1113.0,
+        125.0 / 192.0,
+        -2187.0 / 6784.0,
+        11.0 / 84.0,
+    ],
 ];
 /// Weights of the propagated 5th-order solution.
-pub const DP_B: [f64; 7] = [35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0, 0.0];
+pub const DP_B: [f64; 7] = [
+    35.0 / 384.0,
+    0.0,
+    500.0 / 1113.0,
+    125.0 / 192.0,
+    -2187.0 / 6784.0,
+    11.0 / 84.0,
+    0.0,
+];
 /// Weights of the embedded 4th-order solution (used only for the error estimate).
 pub const DP_B_HAT: [f64; 7] = [
     5179.0 / 57600.0,
@@ -116,7 +145,6 @@ pub struct AdaptiveStats {
     pub error_estimate: f64,
 }
 
-
 /// The tolerances and step limits of a Dormand–Prince run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Dopri5Options {
@@ -136,7 +164,9 @@ impl Dopri5Options {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(BearingError::parameter(format!("{what} must be finite and > 0; got {v}")))
+                Err(BearingError::parameter(format!(
+                    "{what} must be finite and > 0; got {v}"
+                )))
             }
         };
         if !(self.rtol.is_finite() && self.rtol >= MIN_RTOL && self.rtol < 1.0) {
@@ -150,12 +180,16 @@ impl Dopri5Options {
         if let Some(h) = self.first_step {
             positive(h, "first_step")?;
             if h > t_end {
-                return Err(BearingError::parameter(format!("first_step = {h} exceeds the run length t_end = {t_end}")));
+                return Err(BearingError::parameter(format!(
+                    "first_step = {h} exceeds the run length t_end = {t_end}"
+                )));
             }
         }
         if let Some(h) = self.max_step {
-            if !(h > 0.0) || h.is_nan() {
-                return Err(BearingError::parameter(format!("max_step must be > 0 (inf allowed); got {h}")));
+            if h.is_nan() || h <= 0.0 {
+                return Err(BearingError::parameter(format!(
+                    "max_step must be > 0 (inf allowed); got {h}"
+                )));
             }
         }
         Ok(())
@@ -190,9 +224,16 @@ fn rms_sum_to_norm(sum: f64, len: usize) -> f64 {
 impl Dopri5 {
     /// Prepares a run of `field` from x0 (internal order) at t = 0 towards `t_end`: k1 = f(x0)
     /// and the first step.
-    pub fn new<F: VectorField>(field: &F, x0: &[f64], t_end: f64, options: Dopri5Options) -> Result<Self> {
+    pub fn new<F: VectorField>(
+        field: &F,
+        x0: &[f64],
+        t_end: f64,
+        options: Dopri5Options,
+    ) -> Result<Self> {
         if !(t_end.is_finite() && t_end > 0.0) {
-            return Err(BearingError::parameter(format!("t_end must be finite and > 0; got {t_end}")));
+            return Err(BearingError::parameter(format!(
+                "t_end must be finite and > 0; got {t_end}"
+            )));
         }
         options.validate(t_end)?;
         let len = x0.len();
@@ -206,7 +247,11 @@ impl Dopri5 {
         }
         let control_sq = field.eval(0.0, x0, &mut k[0]);
         let rho = field.bounds().spectral_radius_bound;
-        let stable_first_step = if rho > 0.0 { DP5_HALF_DISK_RADIUS / rho } else { f64::INFINITY };
+        let stable_first_step = if rho > 0.0 {
+            DP5_HALF_DISK_RADIUS / rho
+        } else {
+            f64::INFINITY
+        };
         let mut dp = Dopri5 {
             options,
             k,
@@ -234,7 +279,11 @@ impl Dopri5 {
         // An explicit first step is taken as given (capped by max_step only).
         let h0 = match options.first_step {
             Some(h) => h.min(max_step),
-            None => dp.initial_step(field, x0, t_end).min(stable_first_step).min(max_step).min(t_end),
+            None => dp
+                .initial_step(field, x0, t_end)
+                .min(stable_first_step)
+                .min(max_step)
+                .min(t_end),
         };
         dp.h = h0;
         dp.stats.first_step = h0;
@@ -247,7 +296,11 @@ impl Dopri5 {
 
     pub fn stats(&self) -> AdaptiveStats {
         let mut s = self.stats;
-        s.error_estimate = if self.p0_norm > 0.0 { self.error_sum / self.p0_norm } else { 0.0 };
+        s.error_estimate = if self.p0_norm > 0.0 {
+            self.error_sum / self.p0_norm
+        } else {
+            0.0
+        };
         s
     }
 
@@ -269,21 +322,31 @@ impl Dopri5 {
             s1 += (f / sc).powi(2);
         }
         let (d0, d1) = (rms_sum_to_norm(s0, len), rms_sum_to_norm(s1, len));
-        let h0 = if d0 < 1e-5 || d1 < 1e-5 { 1e-6 } else { 0.01 * d0 / d1 };
+        let h0 = if d0 < 1e-5 || d1 < 1e-5 {
+            1e-6
+        } else {
+            0.01 * d0 / d1
+        };
         let h0 = h0.min(t_end);
         let d = field.d();
         let (first, rest) = self.k.split_first_mut().expect("seven stage vectors");
         let (k1, scratch) = (&first[..], &mut rest[0]);
-        let s2 = field.sweep(h0, &Axpy { x, c: h0, k: k1 }, scratch, &mut [], |i, acc, o, _| {
-            let mut s = 0.0;
-            for a in 0..d {
-                let idx = i * d + a;
-                o[a] = acc[a];
-                let sc = atol + rtol * x[idx].abs();
-                s += ((o[a] - k1[idx]) / sc).powi(2);
-            }
-            [s, 0.0, 0.0]
-        })[0];
+        let s2 = field.sweep(
+            h0,
+            &Axpy { x, c: h0, k: k1 },
+            scratch,
+            &mut [],
+            |i, acc, o, _| {
+                let mut s = 0.0;
+                for a in 0..d {
+                    let idx = i * d + a;
+                    o[a] = acc[a];
+                    let sc = atol + rtol * x[idx].abs();
+                    s += ((o[a] - k1[idx]) / sc).powi(2);
+                }
+                [s, 0.0, 0.0]
+            },
+        )[0];
         self.stats.evaluations += 1;
         let d2 = rms_sum_to_norm(s2, len) / h0;
         let h1 = if d1 <= 1e-15 && d2 <= 1e-15 {
@@ -296,7 +359,13 @@ impl Dopri5 {
 
     /// One attempted step of size h from (t, x): fills k_2..k_7 and y[0] = x_new.
     /// Returns (weighted RMS error norm, ||f(x_new)||^2, ||err||_2^2, ||x_new||^2).
-    fn attempt<F: VectorField>(&mut self, field: &F, t: f64, x: &[f64], h: f64) -> (f64, f64, f64, f64) {
+    fn attempt<F: VectorField>(
+        &mut self,
+        field: &F,
+        t: f64,
+        x: &[f64],
+        h: f64,
+    ) -> (f64, f64, f64, f64) {
         let (rtol, atol) = (self.options.rtol, self.options.atol);
         let [ya, yb] = &mut self.y;
         let mut new_sq = 0.0;
@@ -305,13 +374,23 @@ impl Dopri5 {
             let (done, rest) = self.k.split_at_mut(q);
             let kq = &mut rest[0];
             // y_q lives in ya for even q, yb for odd q >= 3 (y_1 is formed on the fly).
-            let (src, dst): (&[f64], &mut [f64]) = if q % 2 == 0 { (&ya[..], &mut yb[..]) } else { (&yb[..], &mut ya[..]) };
+            let (src, dst): (&[f64], &mut [f64]) = if q % 2 == 0 {
+                (&ya[..], &mut yb[..])
+            } else {
+                (&yb[..], &mut ya[..])
+            };
             // The earlier stages with a nonzero coefficient, as fixed-size arrays (no heap, no
             // double indirection in the per-agent loop).
             let mut ks: [&[f64]; 6] = [&[]; 6];
             let mut cs = [0.0f64; 6];
             let mut count = 0;
-            let coefficient = |j: usize| if q < 6 { DP_A[q + 1][j] } else { DP_B[j] - DP_B_HAT[j] };
+            let coefficient = |j: usize| {
+                if q < 6 {
+                    DP_A[q + 1][j]
+                } else {
+                    DP_B[j] - DP_B_HAT[j]
+                }
+            };
             for j in 0..q {
                 if coefficient(j) != 0.0 {
                     ks[count] = &done[j][..];
@@ -339,10 +418,28 @@ impl Dopri5 {
                         }
                     }
                     // y_6 (formed at q = 5) is the new solution (row 6 of A = b): its norm.
-                    [if q == 5 { yo.iter().map(|v| v * v).sum() } else { 0.0 }, 0.0, 0.0]
+                    [
+                        if q == 5 {
+                            yo.iter().map(|v| v * v).sum()
+                        } else {
+                            0.0
+                        },
+                        0.0,
+                        0.0,
+                    ]
                 };
                 let sums = if q == 1 {
-                    field.sweep(tq, &Axpy { x, c: h * DP_A[1][0], k: &done[0] }, kq, dst, epilogue)
+                    field.sweep(
+                        tq,
+                        &Axpy {
+                            x,
+                            c: h * DP_A[1][0],
+                            k: &done[0],
+                        },
+                        kq,
+                        dst,
+                        epilogue,
+                    )
                 } else {
                     field.sweep(tq, &Plain(src), kq, dst, epilogue)
                 };
@@ -409,9 +506,18 @@ impl<F: VectorField> Integrator<F> for Dopri5 {
         self.stats.evaluations
     }
 
-    fn step(&mut self, field: &F, t: f64, x: &mut Vec<f64>, t_end: f64, control_tol: Option<f64>, want_bearing_error: bool) -> StepReport {
+    fn step(
+        &mut self,
+        field: &F,
+        t: f64,
+        x: &mut Vec<f64>,
+        t_end: f64,
+        control_tol: Option<f64>,
+        want_bearing_error: bool,
+    ) -> StepReport {
         let start_control_norm = self.control_norm;
-        let start_bearing_error = want_bearing_error.then(|| field.target().bearing_error_internal(x));
+        let start_bearing_error =
+            want_bearing_error.then(|| field.target().bearing_error_internal(x));
         let report = |outcome| StepReport {
             start_control_norm,
             start_bearing_error,
@@ -431,7 +537,7 @@ impl<F: VectorField> Integrator<F> for Dopri5 {
             h = t_end - t;
         }
         let min_step = 16.0 * f64::EPSILON * t.abs().max(h.abs()).max(f64::MIN_POSITIVE);
-        if !(h >= min_step) {
+        if h.is_nan() || h < min_step {
             return report(StepOutcome::StepSizeUnderflow);
         }
         let (err, control_sq, err_sq, new_sq) = self.attempt(field, t, x, h);
@@ -452,18 +558,31 @@ impl<F: VectorField> Integrator<F> for Dopri5 {
             let fac = if err == 0.0 {
                 MAX_FACTOR
             } else {
-                (SAFETY * err.powf(-alpha) * self.previous_error.powf(PI_BETA)).clamp(MIN_FACTOR, MAX_FACTOR)
+                (SAFETY * err.powf(-alpha) * self.previous_error.powf(PI_BETA))
+                    .clamp(MIN_FACTOR, MAX_FACTOR)
             };
-            let fac = if self.last_rejected { fac.min(1.0) } else { fac };
+            let fac = if self.last_rejected {
+                fac.min(1.0)
+            } else {
+                fac
+            };
             self.previous_error = err.max(1e-4);
             self.last_rejected = false;
             self.h = h * fac;
             let t_new = if last { t_end } else { t + h };
-            report(StepOutcome::Accepted { t: t_new, h, norm_sq: new_sq })
+            report(StepOutcome::Accepted {
+                t: t_new,
+                h,
+                norm_sq: new_sq,
+            })
         } else {
             // Reject: shrink (no PI memory), never by less than MIN_FACTOR.
             self.stats.rejected += 1;
-            let fac = if err.is_finite() { (SAFETY * err.powf(-0.2)).clamp(MIN_FACTOR, 1.0) } else { MIN_FACTOR };
+            let fac = if err.is_finite() {
+                (SAFETY * err.powf(-0.2)).clamp(MIN_FACTOR, 1.0)
+            } else {
+                MIN_FACTOR
+            };
             self.h = h * fac;
             self.last_rejected = true;
             report(StepOutcome::Rejected { h })
@@ -479,7 +598,10 @@ mod tests {
     fn tableau_satisfies_the_order_conditions_and_fsal() {
         // Row sums are the nodes; both weight vectors sum to 1; FSAL row = 5th-order weights.
         for i in 0..7 {
-            assert!((DP_A[i].iter().sum::<f64>() - DP_C[i]).abs() < 1e-14, "row {i}");
+            assert!(
+                (DP_A[i].iter().sum::<f64>() - DP_C[i]).abs() < 1e-14,
+                "row {i}"
+            );
         }
         assert!((DP_B.iter().sum::<f64>() - 1.0).abs() < 1e-15);
         assert!((DP_B_HAT.iter().sum::<f64>() - 1.0).abs() < 1e-15);
@@ -488,12 +610,17 @@ mod tests {
         // both; 5th-order ones for b only.
         let dot = |w: &[f64; 7], v: &[f64; 7]| w.iter().zip(v).map(|(a, b)| a * b).sum::<f64>();
         let ac: [f64; 7] = std::array::from_fn(|i| (0..6).map(|j| DP_A[i][j] * DP_C[j]).sum());
-        let ac2: [f64; 7] = std::array::from_fn(|i| (0..6).map(|j| DP_A[i][j] * DP_C[j] * DP_C[j]).sum());
+        let ac2: [f64; 7] =
+            std::array::from_fn(|i| (0..6).map(|j| DP_A[i][j] * DP_C[j] * DP_C[j]).sum());
         let aac: [f64; 7] = std::array::from_fn(|i| (0..6).map(|j| DP_A[i][j] * ac[j]).sum());
         for w in [&DP_B, &DP_B_HAT] {
             for k in 1..=4 {
-                let ck: [f64; 7] = std::array::from_fn(|i| DP_C[i].powi(k as i32 - 1));
-                assert!((dot(w, &ck) - 1.0 / k as f64).abs() < 1e-14, "b^T c^{} ", k - 1);
+                let ck: [f64; 7] = std::array::from_fn(|i| DP_C[i].powi(k - 1));
+                assert!(
+                    (dot(w, &ck) - 1.0 / k as f64).abs() < 1e-14,
+                    "b^T c^{} ",
+                    k - 1
+                );
             }
             assert!((dot(w, &ac) - 1.0 / 6.0).abs() < 1e-14);
             let c_ac: [f64; 7] = std::array::from_fn(|i| DP_C[i] * ac[i]);
@@ -503,7 +630,10 @@ mod tests {
         }
         let c4: [f64; 7] = std::array::from_fn(|i| DP_C[i].powi(4));
         assert!((dot(&DP_B, &c4) - 0.2).abs() < 1e-14);
-        assert!((dot(&DP_B_HAT, &c4) - 0.2).abs() > 1e-4, "the embedded solution is only 4th order");
+        assert!(
+            (dot(&DP_B_HAT, &c4) - 0.2).abs() > 1e-4,
+            "the embedded solution is only 4th order"
+        );
         // On a linear system: R(z) = Taylor to z^5 plus z^6/600 (5th order), and the embedded
         // polynomial matches exp only to z^4.
         let c = stability_coefficients(&DP_B);
@@ -541,16 +671,32 @@ mod tests {
                 sq[a + b] += re[a] * re[b] + im[a] * im[b];
             }
         }
-        assert!((sq[0] - 1.0).abs() < 1e-15 && sq[1..6].iter().all(|v| v.abs() < 1e-14), "{sq:?}");
+        assert!(
+            (sq[0] - 1.0).abs() < 1e-15 && sq[1..6].iter().all(|v| v.abs() < 1e-14),
+            "{sq:?}"
+        );
         let q: Vec<f64> = (6..15).step_by(2).map(|k| sq[k]).collect();
         let q_at = |s: f64| q.iter().rev().fold(0.0, |acc, &a| acc * s + a);
         let r2 = r * r;
-        let q_lip: f64 = q.iter().enumerate().skip(1).map(|(k, a)| k as f64 * a.abs() * r2.powi(k as i32 - 1)).sum();
+        let q_lip: f64 = q
+            .iter()
+            .enumerate()
+            .skip(1)
+            .map(|(k, a)| k as f64 * a.abs() * r2.powi(k as i32 - 1))
+            .sum();
         let samples = 100_000;
-        let q_max = (0..=samples).map(|k| q_at(r2 * k as f64 / samples as f64)).fold(f64::NEG_INFINITY, f64::max);
-        assert!(q_max + q_lip * r2 / samples as f64 / 2.0 < 0.0, "q_max {q_max}");
+        let q_max = (0..=samples)
+            .map(|k| q_at(r2 * k as f64 / samples as f64))
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            q_max + q_lip * r2 / samples as f64 / 2.0 < 0.0,
+            "q_max {q_max}"
+        );
         // Part 2, the arc z = r e^{i theta}, theta in [pi/2, 3pi/2]: |d/dtheta R| <= lip.
-        let lip = r * (1..8).map(|k| k as f64 * c[k].abs() * r.powi(k as i32 - 1)).sum::<f64>();
+        let lip = r
+            * (1..8)
+                .map(|k| k as f64 * c[k].abs() * r.powi(k as i32 - 1))
+                .sum::<f64>();
         let samples = 1_000_000;
         let delta = std::f64::consts::PI / samples as f64;
         let arc = (0..=samples)
@@ -565,5 +711,4 @@ mod tests {
         assert!(dp5_amplification(0.0, 1.0) > 1.0);
         assert!(dp5_amplification(-3.3, 0.0) <= 1.0 && dp5_amplification(-3.32, 0.0) > 1.0);
     }
-
 }

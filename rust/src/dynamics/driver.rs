@@ -3,8 +3,8 @@
 
 use super::recording::{memory_limit_bytes, plan_records, spread_step, RecordPlan, Records};
 use super::{
-    AdaptiveStats, AgentOrdering, BearingOperator, Dopri5, Dopri5Options, Integrator, IntegratorInfo, LinearBearingLaw,
-    Rk4, StepChoice, StepOutcome, VectorField,
+    AdaptiveStats, AgentOrdering, BearingOperator, Dopri5, Dopri5Options, Integrator,
+    IntegratorInfo, LinearBearingLaw, Rk4, StepChoice, StepOutcome, VectorField,
 };
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
@@ -21,7 +21,11 @@ pub enum Method {
     /// Fixed-step RK4; `dt = None` chooses the step for stability and `rtol`.
     Rk4 { dt: Option<f64> },
     /// Adaptive Dormand–Prince 5(4) (rtol is the run's rtol).
-    Dopri5 { atol: f64, first_step: Option<f64>, max_step: Option<f64> },
+    Dopri5 {
+        atol: f64,
+        first_step: Option<f64>,
+        max_step: Option<f64>,
+    },
 }
 
 /// What a simulation integrates, records, and when it stops.
@@ -131,10 +135,20 @@ impl Simulator<LinearBearingLaw> {
     }
 
     /// [`Self::new`] with an explicit internal agent ordering (results differ only by rounding).
-    pub fn with_ordering(target: &Formation, p0: &[f64], options: SimOptions, ordering: AgentOrdering) -> Result<Self> {
+    pub fn with_ordering(
+        target: &Formation,
+        p0: &[f64],
+        options: SimOptions,
+        ordering: AgentOrdering,
+    ) -> Result<Self> {
         target.check_configuration(p0, "p0 (initial configuration)")?;
         let target_norm = target.positions().iter().map(|v| v * v).sum::<f64>().sqrt();
-        Self::with_field(LinearBearingLaw::new(target, ordering), target_norm, p0, options)
+        Self::with_field(
+            LinearBearingLaw::new(target, ordering),
+            target_norm,
+            p0,
+            options,
+        )
     }
 }
 
@@ -158,16 +172,23 @@ impl<F: VectorField + 'static> Simulator<F> {
             )));
         }
         if !(options.t_end.is_finite() && options.t_end > 0.0) {
-            return Err(BearingError::parameter(format!("t_end must be finite and > 0; got {}", options.t_end)));
+            return Err(BearingError::parameter(format!(
+                "t_end must be finite and > 0; got {}",
+                options.t_end
+            )));
         }
         if let Some(tol) = options.control_tol {
             if !(tol.is_finite() && tol >= 0.0) {
-                return Err(BearingError::parameter(format!("control_tol must be finite and >= 0; got {tol}")));
+                return Err(BearingError::parameter(format!(
+                    "control_tol must be finite and >= 0; got {tol}"
+                )));
             }
         }
         let factor = options.divergence_factor;
         if !(factor.is_finite() && factor > 1.0) {
-            return Err(BearingError::parameter(format!("divergence_factor must be finite and > 1; got {factor}")));
+            return Err(BearingError::parameter(format!(
+                "divergence_factor must be finite and > 1; got {factor}"
+            )));
         }
         let memory_limit = match options.memory_limit {
             Some(0) => return Err(BearingError::parameter("memory_limit must be > 0 bytes")),
@@ -177,7 +198,11 @@ impl<F: VectorField + 'static> Simulator<F> {
         let x = field.target().to_internal(p0);
         let integrator: Box<dyn Integrator<F>> = match options.method {
             Method::Rk4 { dt } => Box::new(Rk4::new(&field, options.t_end, dt, options.rtol)?),
-            Method::Dopri5 { atol, first_step, max_step } => Box::new(Dopri5::new(
+            Method::Dopri5 {
+                atol,
+                first_step,
+                max_step,
+            } => Box::new(Dopri5::new(
                 &field,
                 &x,
                 options.t_end,
@@ -190,8 +215,13 @@ impl<F: VectorField + 'static> Simulator<F> {
             )?),
         };
         let frame = if options.record_positions { x.len() } else { 0 };
-        let (plan, count) =
-            plan_records(options.record_every, options.max_records, integrator.planned_steps(), frame, memory_limit)?;
+        let (plan, count) = plan_records(
+            options.record_every,
+            options.max_records,
+            integrator.planned_steps(),
+            frame,
+            memory_limit,
+        )?;
         let mut records = Records::default();
         records.reserve(count, frame)?;
         let p0_norm = p0.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -283,7 +313,8 @@ impl<F: VectorField + 'static> Simulator<F> {
         if self.field.target().ordering() == AgentOrdering::Identity {
             return &self.x;
         }
-        self.user_state.get_or_init(|| self.field.target().to_user(&self.x))
+        self.user_state
+            .get_or_init(|| self.field.target().to_user(&self.x))
     }
     /// The records so far, every metric filled (see [`Self::record_current`] for the current
     /// state).
@@ -311,7 +342,9 @@ impl<F: VectorField + 'static> Simulator<F> {
             RecordPlan::Every(k) => self.step % k == 0,
             RecordPlan::Spread(frames) => match self.integrator.planned_steps() {
                 Some(steps) => {
-                    if self.next_record < frames && self.step >= spread_step(self.next_record, frames, steps) {
+                    if self.next_record < frames
+                        && self.step >= spread_step(self.next_record, frames, steps)
+                    {
                         self.next_record += 1;
                         true
                     } else {
@@ -337,8 +370,13 @@ impl<F: VectorField + 'static> Simulator<F> {
         if self.last_recorded_step == Some(self.step) {
             return Ok(());
         }
-        let positions = self.options.record_positions.then(|| (self.field.target(), &self.x[..]));
-        let index = self.records.push_pending(self.t, self.step, positions, self.memory_limit)?;
+        let positions = self
+            .options
+            .record_positions
+            .then(|| (self.field.target(), &self.x[..]));
+        let index = self
+            .records
+            .push_pending(self.t, self.step, positions, self.memory_limit)?;
         self.pending = Some(index);
         self.last_recorded_step = Some(self.step);
         Ok(())
@@ -400,7 +438,8 @@ impl<F: VectorField + 'static> Simulator<F> {
                 // be the next state here).
                 debug_assert!(report.start_bearing_error.is_some());
                 let be = report.start_bearing_error.unwrap_or(f64::NAN);
-                self.records.set_metrics(index, report.start_control_norm, be);
+                self.records
+                    .set_metrics(index, report.start_control_norm, be);
             }
             match report.outcome {
                 StepOutcome::Converged => {
@@ -421,7 +460,7 @@ impl<F: VectorField + 'static> Simulator<F> {
                     done += 1;
                     self.t = self.integrator.time_of_step(self.step).unwrap_or(t);
                     self.user_state = OnceLock::new();
-                    if !(norm_sq <= self.divergence_sq) {
+                    if norm_sq.is_nan() || norm_sq > self.divergence_sq {
                         self.finish(StopReason::Diverged)?;
                         break;
                     }
@@ -446,7 +485,11 @@ impl<F: VectorField + 'static> Simulator<F> {
     /// Runs to the end, calling `progress(step, time)` between chunks of `chunk` steps;
     /// `progress` returning false stops the run early (records so far kept, current state
     /// recorded).
-    pub fn run(&mut self, chunk: usize, mut progress: impl FnMut(usize, f64) -> bool) -> Result<Option<StopReason>> {
+    pub fn run(
+        &mut self,
+        chunk: usize,
+        mut progress: impl FnMut(usize, f64) -> bool,
+    ) -> Result<Option<StopReason>> {
         let chunk = chunk.max(1);
         while !self.advance(chunk, None)? {
             if !progress(self.step, self.t) {

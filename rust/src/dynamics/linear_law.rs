@@ -1,9 +1,9 @@
 //! The linear control law (3) of the paper, pdot_i = -sum_{j in N_i} P_{g*_ij}(p_i - p_j), i.e.
 //! pdot = -L_B p (eq. (4)), as a [`VectorField`] over the matrix-free [`BearingOperator`].
 
+use super::AgentOrdering;
 use super::{BearingOperator, FieldBounds, Gather, VectorField};
 use crate::formation::Formation;
-use super::AgentOrdering;
 
 /// f(t, p) = -L_B p with L_B the bearing Laplacian of the target formation.
 #[derive(Debug, Clone)]
@@ -47,7 +47,14 @@ impl VectorField for LinearBearingLaw {
         Some(&self.op)
     }
 
-    fn sweep<G, E>(&self, _t: f64, input: &G, out_a: &mut [f64], out_b: &mut [f64], epilogue: E) -> [f64; 3]
+    fn sweep<G, E>(
+        &self,
+        _t: f64,
+        input: &G,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: E,
+    ) -> [f64; 3]
     where
         G: Gather,
         E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,

@@ -15,6 +15,9 @@
 //! Agents are renumbered internally for memory locality ([`AgentOrdering`], in
 //! [`agent_order`]); every public result is in the user's agent order.
 
+// The kernels index agents, coordinates and stages as the formulas do (i * d + a, stage q).
+#![allow(clippy::needless_range_loop)]
+
 pub(crate) mod agent_order;
 mod bearing_operator;
 mod dopri5;
@@ -26,15 +29,19 @@ mod rk4;
 pub use agent_order::{AgentOrdering, REORDER_MIN_AGENTS};
 pub use bearing_operator::{Axpy, BearingOperator, Gather, LaplacianBounds, Plain};
 pub use dopri5::{
-    dp5_amplification, stability_coefficients, AdaptiveStats, Dopri5, Dopri5Options, DP5_HALF_DISK_RADIUS, DP_A, DP_B,
-    DP_B_HAT, DP_C, MIN_RTOL,
+    dp5_amplification, stability_coefficients, AdaptiveStats, Dopri5, Dopri5Options,
+    DP5_HALF_DISK_RADIUS, DP_A, DP_B, DP_B_HAT, DP_C, MIN_RTOL,
 };
 pub use driver::{Method, SimOptions, Simulator, StopReason, DEFAULT_DIVERGENCE_FACTOR};
 pub use linear_law::LinearBearingLaw;
 pub use recording::{
-    memory_limit_bytes, RecordPlan, Records, DEFAULT_MAX_RECORDS, DEFAULT_RECORD_BYTES, MEMORY_LIMIT_ENV,
+    memory_limit_bytes, RecordPlan, Records, DEFAULT_MAX_RECORDS, DEFAULT_RECORD_BYTES,
+    MEMORY_LIMIT_ENV,
 };
-pub use rk4::{choose_step, rk4_amplification, rk4_remainder, Rk4, Rk4Form, StepChoice, DEFAULT_SIM_RTOL, RK4_HALF_DISK_RADIUS};
+pub use rk4::{
+    choose_step, rk4_amplification, rk4_remainder, Rk4, Rk4Form, StepChoice, DEFAULT_SIM_RTOL,
+    RK4_HALF_DISK_RADIUS,
+};
 
 /// Bounds on the Jacobian J = df/dp of a vector field, for the choice of step: every
 /// eigenvalue of J has modulus <= `spectral_radius_bound` and ||J||_2 <= `lipschitz_bound`
@@ -72,7 +79,14 @@ pub trait VectorField: Sync {
 
     /// One pass: for every agent i, acc = f(t, y)_i with y read through `input`, then
     /// `epilogue(i, acc, a_i, b_i)`; returns the epilogue's numbers summed over the agents.
-    fn sweep<G, E>(&self, t: f64, input: &G, out_a: &mut [f64], out_b: &mut [f64], epilogue: E) -> [f64; 3]
+    fn sweep<G, E>(
+        &self,
+        t: f64,
+        input: &G,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: E,
+    ) -> [f64; 3]
     where
         G: Gather,
         E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync;

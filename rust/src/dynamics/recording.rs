@@ -44,7 +44,7 @@ fn parse_bytes(text: &str) -> Option<u64> {
     };
     let v: f64 = digits.trim().parse().ok()?;
     let bytes = v * scale as f64;
-    (bytes.is_finite() && bytes >= 0.0 && bytes < 1.8e19).then_some(bytes as u64)
+    (0.0..1.8e19).contains(&bytes).then_some(bytes as u64)
 }
 
 fn physical_memory_bytes() -> Option<u64> {
@@ -89,14 +89,22 @@ impl Records {
     /// Reserves room for `count` records of `frame` position values each (no pages touched).
     pub(crate) fn reserve(&mut self, count: usize, frame: usize) -> Result<()> {
         let fail = |what: &str| {
-            BearingError::too_large(format!("cannot allocate the records of this run ({what} for {count} records)"))
+            BearingError::too_large(format!(
+                "cannot allocate the records of this run ({what} for {count} records)"
+            ))
         };
-        let positions = count.checked_mul(frame).ok_or_else(|| fail("position count overflows"))?;
-        self.positions.try_reserve_exact(positions).map_err(|_| fail("positions"))?;
+        let positions = count
+            .checked_mul(frame)
+            .ok_or_else(|| fail("position count overflows"))?;
+        self.positions
+            .try_reserve_exact(positions)
+            .map_err(|_| fail("positions"))?;
         for v in [&mut self.t, &mut self.control_norm, &mut self.bearing_error] {
             v.try_reserve_exact(count).map_err(|_| fail("metrics"))?;
         }
-        self.steps.try_reserve_exact(count).map_err(|_| fail("metrics"))?;
+        self.steps
+            .try_reserve_exact(count)
+            .map_err(|_| fail("metrics"))?;
         Ok(())
     }
 
@@ -111,7 +119,9 @@ impl Records {
         limit: Option<u64>,
     ) -> Result<usize> {
         let frame = positions.map_or(0, |(_, x)| x.len());
-        if self.t.len() == self.t.capacity() || self.positions.capacity() - self.positions.len() < frame {
+        if self.t.len() == self.t.capacity()
+            || self.positions.capacity() - self.positions.len() < frame
+        {
             // Growth beyond the plan (adaptive runs with record_every): check the limit first.
             let count = self.len() as u64 + 1;
             let bytes = count.saturating_mul(frame as u64 * 8 + METRIC_BYTES);
@@ -164,7 +174,7 @@ pub(crate) fn plan_records(
         Some(0) => return Err(BearingError::parameter("record_every must be >= 1")),
         Some(k) => {
             // t = 0, every multiple of k, and the last state (plus an early stop).
-            let count = planned_steps.map_or(64, |n| n / k + 3);
+            let count = planned_steps.map_or(2, |n| n / k + 3);
             (RecordPlan::Every(k), count)
         }
         None => {
@@ -216,8 +226,19 @@ mod tests {
 
     #[test]
     fn spread_steps_are_even_distinct_and_include_both_ends() {
-        for (frames, steps) in [(1000usize, 43_091usize), (5, 4), (5, 5), (2, 1), (2, 7), (1000, 999), (1000, 1000)] {
-            let recorded: Vec<usize> = (0..frames).map(|j| spread_step(j, frames, steps)).take_while(|&s| s <= steps).collect();
+        for (frames, steps) in [
+            (1000usize, 43_091usize),
+            (5, 4),
+            (5, 5),
+            (2, 1),
+            (2, 7),
+            (1000, 999),
+            (1000, 1000),
+        ] {
+            let recorded: Vec<usize> = (0..frames)
+                .map(|j| spread_step(j, frames, steps))
+                .take_while(|&s| s <= steps)
+                .collect();
             assert_eq!(recorded[0], 0);
             assert_eq!(*recorded.last().unwrap(), steps, "{frames} {steps}");
             assert!(recorded.windows(2).all(|w| w[1] > w[0]));
@@ -234,7 +255,10 @@ mod tests {
         // 1000 frames of 2e5 x 3 positions: 4.8 GB plus metrics.
         match plan_records(None, Some(1000), Some(10_000), 600_000, Some(1 << 30)) {
             Err(BearingError::TooLarge(m)) => {
-                assert!(m.contains("4800032000 bytes") && m.contains("max_records"), "{m}");
+                assert!(
+                    m.contains("4800032000 bytes") && m.contains("max_records"),
+                    "{m}"
+                );
             }
             other => panic!("{other:?}"),
         }
@@ -242,12 +266,27 @@ mod tests {
         let (plan, count) = plan_records(None, None, Some(10_000), 600_000, Some(1 << 40)).unwrap();
         assert_eq!(plan, RecordPlan::Spread(223));
         assert_eq!(count, 223);
-        assert_eq!(plan_records(None, None, Some(10), 8, None).unwrap(), (RecordPlan::Spread(1000), 11));
-        assert_eq!(plan_records(Some(7), None, Some(34), 8, None).unwrap(), (RecordPlan::Every(7), 7));
-        assert!(matches!(plan_records(Some(0), None, Some(3), 8, None), Err(BearingError::InvalidParameter(_))));
-        assert!(matches!(plan_records(None, Some(1), Some(3), 8, None), Err(BearingError::InvalidParameter(_))));
+        assert_eq!(
+            plan_records(None, None, Some(10), 8, None).unwrap(),
+            (RecordPlan::Spread(1000), 11)
+        );
+        assert_eq!(
+            plan_records(Some(7), None, Some(34), 8, None).unwrap(),
+            (RecordPlan::Every(7), 7)
+        );
+        assert!(matches!(
+            plan_records(Some(0), None, Some(3), 8, None),
+            Err(BearingError::InvalidParameter(_))
+        ));
+        assert!(matches!(
+            plan_records(None, Some(1), Some(3), 8, None),
+            Err(BearingError::InvalidParameter(_))
+        ));
         // Metrics alone count too: a billion records of metrics do not fit in 1 GiB.
-        assert!(matches!(plan_records(Some(1), None, Some(1_000_000_000), 0, Some(1 << 30)), Err(BearingError::TooLarge(_))));
+        assert!(matches!(
+            plan_records(Some(1), None, Some(1_000_000_000), 0, Some(1 << 30)),
+            Err(BearingError::TooLarge(_))
+        ));
     }
 
     #[test]

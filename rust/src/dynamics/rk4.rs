@@ -15,7 +15,9 @@
 //!   accuracy from the remainder of the Taylor series and a bound on ||L_B||_2 (see
 //!   [`StepChoice::error_bound`] for what it guarantees).
 
-use super::{Axpy, FieldBounds, Integrator, IntegratorInfo, Plain, StepOutcome, StepReport, VectorField};
+use super::{
+    Axpy, FieldBounds, Integrator, IntegratorInfo, Plain, StepOutcome, StepReport, VectorField,
+};
 use crate::error::{BearingError, Result};
 
 /// Radius r of a half-disk {|z| <= r, Re z <= 0} that lies inside RK4's stability region
@@ -82,16 +84,30 @@ pub struct StepChoice {
 /// the run then takes N = ceil(t_end / h) equal steps of t_end / N <= h, so it ends exactly at
 /// t_end. `linear`: the field is -L_B p, whose Taylor remainder gives the accuracy step and the
 /// a-priori bound; otherwise `dt = None` takes the stability limit and reports no bound.
-pub fn choose_step(bounds: &FieldBounds, linear: bool, t_end: f64, dt: Option<f64>, rtol: f64) -> Result<StepChoice> {
+pub fn choose_step(
+    bounds: &FieldBounds,
+    linear: bool,
+    t_end: f64,
+    dt: Option<f64>,
+    rtol: f64,
+) -> Result<StepChoice> {
     if !(t_end.is_finite() && t_end > 0.0) {
-        return Err(BearingError::parameter(format!("t_end must be finite and > 0; got {t_end}")));
+        return Err(BearingError::parameter(format!(
+            "t_end must be finite and > 0; got {t_end}"
+        )));
     }
     if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
-        return Err(BearingError::parameter(format!("rtol must be in (0, 1); got {rtol}")));
+        return Err(BearingError::parameter(format!(
+            "rtol must be in (0, 1); got {rtol}"
+        )));
     }
     let rho = bounds.spectral_radius_bound;
     let nu = bounds.lipschitz_bound;
-    let max_stable_dt = if rho > 0.0 { RK4_HALF_DISK_RADIUS / rho } else { f64::INFINITY };
+    let max_stable_dt = if rho > 0.0 {
+        RK4_HALF_DISK_RADIUS / rho
+    } else {
+        f64::INFINITY
+    };
     // Accuracy: the smallest N with N * remainder((t_end / N) nu) <= rtol. The left side
     // decreases in N, so bisect on N (in floating point, N up to 2^53).
     let accuracy_dt = if !linear {
@@ -120,7 +136,9 @@ pub fn choose_step(bounds: &FieldBounds, linear: bool, t_end: f64, dt: Option<f6
         None => max_stable_dt.min(t_end),
         Some(h) => {
             if !(h.is_finite() && h > 0.0) {
-                return Err(BearingError::parameter(format!("dt must be finite and > 0; got {h}")));
+                return Err(BearingError::parameter(format!(
+                    "dt must be finite and > 0; got {h}"
+                )));
             }
             if h > max_stable_dt {
                 return Err(BearingError::parameter(format!(
@@ -133,7 +151,7 @@ pub fn choose_step(bounds: &FieldBounds, linear: bool, t_end: f64, dt: Option<f6
         }
     };
     let steps_f = (t_end / requested * (1.0 - 1e-14)).ceil().max(1.0);
-    if !(steps_f <= MAX_STEPS) {
+    if steps_f.is_nan() || steps_f > MAX_STEPS {
         return Err(BearingError::parameter(format!(
             "t_end / dt = {steps_f:.3e} steps is more than this integrator runs (at most {MAX_STEPS:.0e}); use a larger dt \
              or a shorter t_end"
@@ -141,7 +159,11 @@ pub fn choose_step(bounds: &FieldBounds, linear: bool, t_end: f64, dt: Option<f6
     }
     let steps = steps_f as usize;
     let dt = t_end / steps as f64;
-    let error_bound = if linear { steps as f64 * rk4_remainder(dt * nu) } else { f64::NAN };
+    let error_bound = if linear {
+        steps as f64 * rk4_remainder(dt * nu)
+    } else {
+        f64::NAN
+    };
     Ok(StepChoice {
         dt,
         steps,
@@ -181,7 +203,13 @@ impl Rk4 {
         Self::with_form(field, t_end, dt, rtol, Rk4Form::Auto)
     }
 
-    pub fn with_form<F: VectorField>(field: &F, t_end: f64, dt: Option<f64>, rtol: f64, form: Rk4Form) -> Result<Self> {
+    pub fn with_form<F: VectorField>(
+        field: &F,
+        t_end: f64,
+        dt: Option<f64>,
+        rtol: f64,
+        form: Rk4Form,
+    ) -> Result<Self> {
         let linear = field.as_linear().is_some();
         let choice = choose_step(&field.bounds(), linear, t_end, dt, rtol)?;
         let len = field.n() * field.d();
@@ -193,7 +221,11 @@ impl Rk4 {
             horner,
             a: work("RK4 work vector")?,
             b: work("RK4 work vector")?,
-            s: if horner { Vec::new() } else { work("RK4 work vector")? },
+            s: if horner {
+                Vec::new()
+            } else {
+                work("RK4 work vector")?
+            },
             evaluations: 0,
         })
     }
@@ -210,7 +242,13 @@ impl Rk4 {
     /// The classic stages: k1 = f(x) (a), k2 = f(x + h/2 k1) (b), k3 = f(x + h/2 k2) (a),
     /// k4 = f(x + h k3), with s = x + h/6 k1 + h/3 k2 + h/3 k3 + h/6 k4 accumulated on the way.
     /// Returns ||k1||^2 (after the first pass `converged` may stop it: then None).
-    fn classic_step<F: VectorField>(&mut self, field: &F, t: f64, x: &mut Vec<f64>, stop: impl Fn(f64) -> bool) -> (f64, Option<f64>) {
+    fn classic_step<F: VectorField>(
+        &mut self,
+        field: &F,
+        t: f64,
+        x: &mut Vec<f64>,
+        stop: impl Fn(f64) -> bool,
+    ) -> (f64, Option<f64>) {
         let h = self.choice.dt;
         let (a, b, s) = (&mut self.a, &mut self.b, &mut self.s);
         let xs = &x[..];
@@ -229,28 +267,54 @@ impl Rk4 {
         if stop(k1_sq.sqrt()) {
             return (k1_sq, None);
         }
-        field.sweep(t + h / 2.0, &Axpy { x: xs, c: h / 2.0, k: a }, b, s, |_, acc, kb, sb| {
-            for c in 0..acc.len() {
-                kb[c] = acc[c];
-                sb[c] += h / 3.0 * acc[c];
-            }
-            [0.0; 3]
-        });
-        field.sweep(t + h / 2.0, &Axpy { x: xs, c: h / 2.0, k: b }, a, s, |_, acc, ka, sb| {
-            for c in 0..acc.len() {
-                ka[c] = acc[c];
-                sb[c] += h / 3.0 * acc[c];
-            }
-            [0.0; 3]
-        });
-        let new_sq = field.sweep(t + h, &Axpy { x: xs, c: h, k: a }, s, &mut [], |_, acc, sa, _| {
-            let mut sq = 0.0;
-            for c in 0..acc.len() {
-                sa[c] += h / 6.0 * acc[c];
-                sq += sa[c] * sa[c];
-            }
-            [sq, 0.0, 0.0]
-        })[0];
+        field.sweep(
+            t + h / 2.0,
+            &Axpy {
+                x: xs,
+                c: h / 2.0,
+                k: a,
+            },
+            b,
+            s,
+            |_, acc, kb, sb| {
+                kb.copy_from_slice(acc);
+                for (s, a) in sb.iter_mut().zip(acc) {
+                    *s += h / 3.0 * a;
+                }
+                [0.0; 3]
+            },
+        );
+        field.sweep(
+            t + h / 2.0,
+            &Axpy {
+                x: xs,
+                c: h / 2.0,
+                k: b,
+            },
+            a,
+            s,
+            |_, acc, ka, sb| {
+                ka.copy_from_slice(acc);
+                for (s, a) in sb.iter_mut().zip(acc) {
+                    *s += h / 3.0 * a;
+                }
+                [0.0; 3]
+            },
+        );
+        let new_sq = field.sweep(
+            t + h,
+            &Axpy { x: xs, c: h, k: a },
+            s,
+            &mut [],
+            |_, acc, sa, _| {
+                let mut sq = 0.0;
+                for c in 0..acc.len() {
+                    sa[c] += h / 6.0 * acc[c];
+                    sq += sa[c] * sa[c];
+                }
+                [sq, 0.0, 0.0]
+            },
+        )[0];
         self.evaluations += 3;
         std::mem::swap(x, s);
         (k1_sq, Some(new_sq))
@@ -268,37 +332,55 @@ impl<F: VectorField> Integrator<F> for Rk4 {
         Some(self.choice.steps)
     }
     fn time_of_step(&self, step: usize) -> Option<f64> {
-        Some(if step >= self.choice.steps { self.t_end } else { step as f64 * self.choice.dt })
+        Some(if step >= self.choice.steps {
+            self.t_end
+        } else {
+            step as f64 * self.choice.dt
+        })
     }
     fn evaluations(&self) -> usize {
         self.evaluations
     }
 
-    fn step(&mut self, field: &F, t: f64, x: &mut Vec<f64>, _t_end: f64, control_tol: Option<f64>, want_bearing_error: bool) -> StepReport {
+    fn step(
+        &mut self,
+        field: &F,
+        t: f64,
+        x: &mut Vec<f64>,
+        _t_end: f64,
+        control_tol: Option<f64>,
+        want_bearing_error: bool,
+    ) -> StepReport {
         let h = self.choice.dt;
         let converged = |norm: f64| control_tol.is_some_and(|tol| norm <= tol);
-        let (start_control_norm, start_bearing_error, new_sq) = match field.as_linear().filter(|_| self.horner) {
-            Some(op) => {
-                let (norm, be) = op.rk4_first_stage(h, x, &mut self.a, want_bearing_error);
-                self.evaluations += 1;
-                if converged(norm) || !norm.is_finite() {
-                    (norm, be, None)
-                } else {
-                    let new_sq = op.rk4_finish_step(h, x, &mut self.a, &mut self.b);
-                    self.evaluations += 3;
-                    (norm, be, Some(new_sq))
+        let (start_control_norm, start_bearing_error, new_sq) =
+            match field.as_linear().filter(|_| self.horner) {
+                Some(op) => {
+                    let (norm, be) = op.rk4_first_stage(h, x, &mut self.a, want_bearing_error);
+                    self.evaluations += 1;
+                    if converged(norm) || !norm.is_finite() {
+                        (norm, be, None)
+                    } else {
+                        let new_sq = op.rk4_finish_step(h, x, &mut self.a, &mut self.b);
+                        self.evaluations += 3;
+                        (norm, be, Some(new_sq))
+                    }
                 }
-            }
-            None => {
-                let be = want_bearing_error.then(|| field.target().bearing_error_internal(x));
-                let (k1_sq, new_sq) = self.classic_step(field, t, x, |norm| converged(norm) || !norm.is_finite());
-                (k1_sq.sqrt(), be, new_sq)
-            }
-        };
+                None => {
+                    let be = want_bearing_error.then(|| field.target().bearing_error_internal(x));
+                    let (k1_sq, new_sq) =
+                        self.classic_step(field, t, x, |norm| converged(norm) || !norm.is_finite());
+                    (k1_sq.sqrt(), be, new_sq)
+                }
+            };
         let outcome = match new_sq {
             None if converged(start_control_norm) => StepOutcome::Converged,
             None => StepOutcome::NonFinite,
-            Some(sq) if sq.is_finite() => StepOutcome::Accepted { t: t + h, h, norm_sq: sq },
+            Some(sq) if sq.is_finite() => StepOutcome::Accepted {
+                t: t + h,
+                h,
+                norm_sq: sq,
+            },
             Some(_) => {
                 // Roll back to the last finite state (both forms leave it in their last buffer).
                 if self.horner {
@@ -356,7 +438,8 @@ mod tests {
         let arc_max = |rad: f64| {
             (0..=20_000)
                 .map(|k| {
-                    let th = std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::PI / 20_000.0;
+                    let th =
+                        std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::PI / 20_000.0;
                     rk4_amplification(rad * th.cos(), rad * th.sin())
                 })
                 .fold(0.0, f64::max)
@@ -372,7 +455,10 @@ mod tests {
                 .rev()
                 .map(|k| x.powi(k) / (1..=k).map(|j| j as f64).product::<f64>())
                 .sum();
-            assert!((rk4_remainder(x) - expected).abs() <= 1e-14 * expected, "{x}");
+            assert!(
+                (rk4_remainder(x) - expected).abs() <= 1e-14 * expected,
+                "{x}"
+            );
             // And the closed form where it does not cancel.
             if x >= 1.0 {
                 let direct = x.exp() - (1.0 + x + x * x / 2.0 + x.powi(3) / 6.0 + x.powi(4) / 24.0);
@@ -385,20 +471,33 @@ mod tests {
     fn too_large_dt_is_rejected_naming_the_safe_step() {
         let law = LinearBearingLaw::new(&fig4a(), AgentOrdering::Auto);
         let b = law.bounds();
-        let safe = choose_step(&b, true, 1.0, None, 1e-6).unwrap().max_stable_dt;
+        let safe = choose_step(&b, true, 1.0, None, 1e-6)
+            .unwrap()
+            .max_stable_dt;
         assert!((safe - RK4_HALF_DISK_RADIUS / b.spectral_radius_bound).abs() < 1e-15);
         match choose_step(&b, true, 1.0, Some(safe * 1.01), 1e-6) {
-            Err(BearingError::InvalidParameter(m)) => assert!(m.contains(&format!("{safe:.6e}")), "{m}"),
+            Err(BearingError::InvalidParameter(m)) => {
+                assert!(m.contains(&format!("{safe:.6e}")), "{m}")
+            }
             other => panic!("expected rejection, got {other:?}"),
         }
         assert!(choose_step(&b, true, 1.0, Some(safe), 1e-6).is_ok());
         for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
-            assert!(matches!(choose_step(&b, true, 1.0, Some(bad), 1e-6), Err(BearingError::InvalidParameter(_))));
-            assert!(matches!(choose_step(&b, true, bad, None, 1e-6), Err(BearingError::InvalidParameter(_))));
+            assert!(matches!(
+                choose_step(&b, true, 1.0, Some(bad), 1e-6),
+                Err(BearingError::InvalidParameter(_))
+            ));
+            assert!(matches!(
+                choose_step(&b, true, bad, None, 1e-6),
+                Err(BearingError::InvalidParameter(_))
+            ));
         }
         assert!(choose_step(&b, true, 1.0, None, 0.0).is_err());
         // More steps than the integrator runs: refused, not overflowed.
-        assert!(matches!(choose_step(&b, true, 1e300, Some(safe), 1e-6), Err(BearingError::InvalidParameter(_))));
+        assert!(matches!(
+            choose_step(&b, true, 1e300, Some(safe), 1e-6),
+            Err(BearingError::InvalidParameter(_))
+        ));
         // A nonlinear field: the stability step, no bound.
         let c = choose_step(&b, false, 1.0, None, 1e-6).unwrap();
         assert!(c.dt <= safe && c.error_bound.is_nan() && c.accuracy_dt.is_nan());
@@ -421,10 +520,32 @@ mod tests {
         let mut xc = xh.clone();
         for k in 0..20 {
             let t = k as f64 * 0.02;
-            let rh = Integrator::<LinearBearingLaw>::step(&mut horner, &law, t, &mut xh, 0.4, None, true);
-            let rc = Integrator::<LinearBearingLaw>::step(&mut classic, &law, t, &mut xc, 0.4, None, true);
-            assert!((rh.start_control_norm - rc.start_control_norm).abs() <= 1e-12 * rh.start_control_norm);
-            assert!((rh.start_bearing_error.unwrap() - rc.start_bearing_error.unwrap()).abs() <= 1e-12 * rh.start_bearing_error.unwrap());
+            let rh = Integrator::<LinearBearingLaw>::step(
+                &mut horner,
+                &law,
+                t,
+                &mut xh,
+                0.4,
+                None,
+                true,
+            );
+            let rc = Integrator::<LinearBearingLaw>::step(
+                &mut classic,
+                &law,
+                t,
+                &mut xc,
+                0.4,
+                None,
+                true,
+            );
+            assert!(
+                (rh.start_control_norm - rc.start_control_norm).abs()
+                    <= 1e-12 * rh.start_control_norm
+            );
+            assert!(
+                (rh.start_bearing_error.unwrap() - rc.start_bearing_error.unwrap()).abs()
+                    <= 1e-12 * rh.start_bearing_error.unwrap()
+            );
             assert!(matches!(rh.outcome, StepOutcome::Accepted { .. }));
             assert!(dist(&xh, &xc) <= 1e-13 * norm(&xh), "step {k}");
         }

@@ -10,7 +10,10 @@ use faer::Mat;
 pub(crate) struct Lcg(pub u64);
 impl Lcg {
     pub(crate) fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
     }
 }
@@ -27,7 +30,13 @@ pub(crate) fn fig5a() -> Formation {
 
 /// Random formation: n agents in R^d, each ordered pair an edge with probability `density`
 /// (both directions when `undirected`).
-pub(crate) fn random_formation(rng: &mut Lcg, n: usize, d: usize, density: f64, undirected: bool) -> Formation {
+pub(crate) fn random_formation(
+    rng: &mut Lcg,
+    n: usize,
+    d: usize,
+    density: f64,
+    undirected: bool,
+) -> Formation {
     let p: Vec<f64> = (0..n * d).map(|_| 2.0 * rng.next()).collect();
     let mut edges = vec![];
     for i in 0..n {
@@ -64,7 +73,9 @@ pub(crate) fn ring_with_chords(rng: &mut Lcg, n: usize, d: usize) -> Formation {
 /// ~1e-15 relative for the small matrices used here).
 pub(crate) fn expm(a: &Mat<f64>) -> Mat<f64> {
     let n = a.nrows();
-    let norm1 = (0..n).map(|c| (0..n).map(|r| a[(r, c)].abs()).sum::<f64>()).fold(0.0, f64::max);
+    let norm1 = (0..n)
+        .map(|c| (0..n).map(|r| a[(r, c)].abs()).sum::<f64>())
+        .fold(0.0, f64::max);
     let mut s = 0;
     while norm1 / 2f64.powi(s) > 0.25 {
         s += 1;
@@ -92,7 +103,11 @@ pub(crate) fn exact_solution(f: &Formation, p0: &[f64], t: f64) -> Vec<f64> {
 }
 
 pub(crate) fn dist(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt()
 }
 pub(crate) fn norm(a: &[f64]) -> f64 {
     a.iter().map(|x| x * x).sum::<f64>().sqrt()
@@ -100,7 +115,10 @@ pub(crate) fn norm(a: &[f64]) -> f64 {
 
 /// RK4 options recording every step (the old default, for the record tests).
 pub(crate) fn options(t_end: f64, dt: Option<f64>) -> SimOptions {
-    SimOptions { record_every: Some(1), ..SimOptions::rk4(t_end, dt) }
+    SimOptions {
+        record_every: Some(1),
+        ..SimOptions::rk4(t_end, dt)
+    }
 }
 
 pub(crate) fn run_to_end(f: &Formation, p0: &[f64], opts: SimOptions) -> Simulator {

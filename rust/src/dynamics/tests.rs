@@ -8,7 +8,11 @@ use crate::formation::Formation;
 
 fn dp_options(t_end: f64, rtol: f64, atol: f64) -> SimOptions {
     SimOptions {
-        method: Method::Dopri5 { atol, first_step: None, max_step: None },
+        method: Method::Dopri5 {
+            atol,
+            first_step: None,
+            max_step: None,
+        },
         rtol,
         record_every: Some(1),
         ..SimOptions::rk4(t_end, None)
@@ -17,7 +21,11 @@ fn dp_options(t_end: f64, rtol: f64, atol: f64) -> SimOptions {
 
 fn with_steps(mut o: SimOptions, first_step: Option<f64>, max_step: Option<f64>) -> SimOptions {
     if let Method::Dopri5 { atol, .. } = o.method {
-        o.method = Method::Dopri5 { atol, first_step, max_step };
+        o.method = Method::Dopri5 {
+            atol,
+            first_step,
+            max_step,
+        };
     }
     o
 }
@@ -38,14 +46,18 @@ fn simulations_agree_across_orderings_and_report_the_users_order() {
     let p0: Vec<f64> = f.positions().iter().map(|v| v + 0.2 * rng.next()).collect();
     let mut opts = options(0.5, Some(0.05));
     opts.record_every = Some(4);
-    let mut runs: Vec<Simulator> = [AgentOrdering::Identity, AgentOrdering::Hilbert, AgentOrdering::ReverseCuthillMcKee]
-        .into_iter()
-        .map(|o| {
-            let mut sim = Simulator::with_ordering(&f, &p0, opts.clone(), o).unwrap();
-            while !sim.advance(usize::MAX, None).unwrap() {}
-            sim
-        })
-        .collect();
+    let mut runs: Vec<Simulator> = [
+        AgentOrdering::Identity,
+        AgentOrdering::Hilbert,
+        AgentOrdering::ReverseCuthillMcKee,
+    ]
+    .into_iter()
+    .map(|o| {
+        let mut sim = Simulator::with_ordering(&f, &p0, opts.clone(), o).unwrap();
+        while !sim.advance(usize::MAX, None).unwrap() {}
+        sim
+    })
+    .collect();
     let base_records = runs[0].records().clone();
     let base_state = runs[0].state().to_vec();
     assert_eq!(runs[0].operator().ordering(), AgentOrdering::Identity);
@@ -56,10 +68,19 @@ fn simulations_agree_across_orderings_and_report_the_users_order() {
         assert_eq!(a.t, b.t);
         assert_eq!(a.steps, b.steps);
         assert!(dist(&a.positions, &b.positions) < 1e-13 * norm(&b.positions));
-        for (x, y) in a.control_norm.iter().zip(&b.control_norm).chain(a.bearing_error.iter().zip(&b.bearing_error)) {
+        for (x, y) in a
+            .control_norm
+            .iter()
+            .zip(&b.control_norm)
+            .chain(a.bearing_error.iter().zip(&b.bearing_error))
+        {
             assert!((x - y).abs() <= 1e-12 * y.abs());
         }
-        assert_eq!(&a.positions[..n * 2], &p0[..], "records are in the user's order");
+        assert_eq!(
+            &a.positions[..n * 2],
+            &p0[..],
+            "records are in the user's order"
+        );
     }
 }
 
@@ -76,14 +97,18 @@ fn rk4_converges_with_order_four_to_the_exact_solution() {
     }
     for w in errors.windows(2) {
         let order = (w[0] / w[1]).log2();
-        assert!((order - 4.0).abs() < 0.15, "observed order {order}, errors {errors:?}");
+        assert!(
+            (order - 4.0).abs() < 0.15,
+            "observed order {order}, errors {errors:?}"
+        );
     }
 }
 
 #[test]
 fn default_step_meets_rtol_on_the_paper_examples_and_undirected_ones() {
     let p0 = vec![-1.6, 0.3, 0.4, 1.8, 1.9, -0.2, -0.3, -1.5];
-    let undirected = Formation::new_undirected(square(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
+    let undirected =
+        Formation::new_undirected(square(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
     for f in [fig4a(), fig5a(), undirected] {
         for (t_end, rtol) in [(10.0, 1e-6), (30.0, 1e-9)] {
             let mut opts = SimOptions::rk4(t_end, None);
@@ -92,7 +117,11 @@ fn default_step_meets_rtol_on_the_paper_examples_and_undirected_ones() {
             let c = choice(&sim);
             assert!(c.dt <= c.max_stable_dt && c.error_bound <= rtol * (1.0 + 1e-9));
             let rel = dist(sim.state(), &exact_solution(&f, &p0, t_end)) / norm(&p0);
-            assert!(rel <= rtol, "relative error {rel:e} > rtol {rtol:e} (dt {})", c.dt);
+            assert!(
+                rel <= rtol,
+                "relative error {rel:e} > rtol {rtol:e} (dt {})",
+                c.dt
+            );
             assert_eq!(sim.stop_reason(), Some(StopReason::EndTime));
             assert_eq!(*sim.records().t.last().unwrap(), t_end);
         }
@@ -130,7 +159,10 @@ fn records_include_start_and_end_and_respect_decimation() {
         let mut lp = vec![0.0; 8];
         op.apply(p, &mut lp);
         assert!((rec.control_norm[k] - norm(&lp)).abs() < 1e-14);
-        assert!((rec.bearing_error[k] - f.projected_edge_errors(p).unwrap().iter().sum::<f64>()).abs() < 1e-13);
+        assert!(
+            (rec.bearing_error[k] - f.projected_edge_errors(p).unwrap().iter().sum::<f64>()).abs()
+                < 1e-13
+        );
     }
 }
 
@@ -148,13 +180,27 @@ fn default_records_are_bounded_and_evenly_spread() {
     let gaps: Vec<usize> = rec.steps.windows(2).map(|w| w[1] - w[0]).collect();
     assert!(gaps.iter().all(|&g| g == 5 || g == 6), "{:?}", &gaps[..10]);
     assert_eq!(rec.positions.len(), DEFAULT_MAX_RECORDS * 8);
-    assert!(rec.control_norm.iter().chain(&rec.bearing_error).all(|v| v.is_finite()));
+    assert!(rec
+        .control_norm
+        .iter()
+        .chain(&rec.bearing_error)
+        .all(|v| v.is_finite()));
     // Fewer steps than frames: every step.
     let mut short = run_to_end(&f, &p0, SimOptions::rk4(1.0, Some(0.05)));
     assert_eq!(short.records().steps, (0..=20).collect::<Vec<_>>());
     // An explicit cap, and the adaptive method's time-spaced frames.
-    let mut capped = run_to_end(&f, &p0, SimOptions { max_records: Some(7), ..SimOptions::rk4(50.0, Some(0.01)) });
-    assert_eq!(capped.records().steps, vec![0, 833, 1666, 2500, 3333, 4166, 5000]);
+    let mut capped = run_to_end(
+        &f,
+        &p0,
+        SimOptions {
+            max_records: Some(7),
+            ..SimOptions::rk4(50.0, Some(0.01))
+        },
+    );
+    assert_eq!(
+        capped.records().steps,
+        vec![0, 833, 1666, 2500, 3333, 4166, 5000]
+    );
     let mut o = dp_options(50.0, 1e-10, 1e-12);
     o.record_every = None;
     o.max_records = Some(11);
@@ -162,11 +208,19 @@ fn default_records_are_bounded_and_evenly_spread() {
     while !sim.advance(usize::MAX, None).unwrap() {}
     let accepted = stats(&sim).accepted;
     let rec = sim.records();
-    assert!(accepted > 50 && rec.len() <= 11 && rec.len() >= 10, "{} of {accepted}", rec.len());
+    assert!(
+        accepted > 50 && rec.len() <= 11 && rec.len() >= 10,
+        "{} of {accepted}",
+        rec.len()
+    );
     assert_eq!((rec.t[0], *rec.t.last().unwrap()), (0.0, 50.0));
     for (k, &t) in rec.t.iter().enumerate().skip(1) {
         // Each record is the first accepted step at or after a grid time j * 5.
-        assert!(t >= 5.0 * (k as f64) - 5.0 + 1e-12 || k == rec.len() - 1, "{:?}", rec.t);
+        assert!(
+            t >= 5.0 * (k as f64) - 5.0 + 1e-12 || k == rec.len() - 1,
+            "{:?}",
+            rec.t
+        );
     }
 }
 
@@ -176,7 +230,9 @@ fn oversized_records_are_refused_before_allocating() {
     let mut o = options(1e6, Some(0.01));
     o.memory_limit = Some(1 << 20);
     match Simulator::new(&f, &square(), o) {
-        Err(BearingError::TooLarge(m)) => assert!(m.contains("bytes") && m.contains("record_every"), "{m}"),
+        Err(BearingError::TooLarge(m)) => {
+            assert!(m.contains("bytes") && m.contains("record_every"), "{m}")
+        }
         other => panic!("expected TooLarge, got {:?}", other.map(|_| ())),
     }
     // Adaptive runs with record_every have no step count in advance: refused while growing.
@@ -239,14 +295,26 @@ fn undirected_runs_keep_the_centroid_and_decrease_the_energy() {
         let f = random_formation(&mut rng, 6, 3, 0.6, true);
         let p0: Vec<f64> = (0..18).map(|_| 3.0 * rng.next()).collect();
         let mut sim = run_to_end(&f, &p0, SimOptions::rk4(5.0, None));
-        let centroid = |p: &[f64]| (0..3).map(|a| (0..6).map(|i| p[i * 3 + a]).sum::<f64>() / 6.0).collect::<Vec<_>>();
+        let centroid = |p: &[f64]| {
+            (0..3)
+                .map(|a| (0..6).map(|i| p[i * 3 + a]).sum::<f64>() / 6.0)
+                .collect::<Vec<_>>()
+        };
         assert!(dist(&centroid(sim.state()), &centroid(&p0)) < 1e-12);
         // p^T L_B p = (1/2) sum over directed edges |P(p_i - p_j)|^2 is nonincreasing.
         let rec = sim.records();
         let energy: Vec<f64> = (0..rec.t.len())
-            .map(|k| f.projected_edge_errors(&rec.positions[k * 18..(k + 1) * 18]).unwrap().iter().map(|e| e * e).sum())
+            .map(|k| {
+                f.projected_edge_errors(&rec.positions[k * 18..(k + 1) * 18])
+                    .unwrap()
+                    .iter()
+                    .map(|e| e * e)
+                    .sum()
+            })
             .collect();
-        assert!(energy.windows(2).all(|w| w[1] <= w[0] * (1.0 + 1e-12) + 1e-300));
+        assert!(energy
+            .windows(2)
+            .all(|w| w[1] <= w[0] * (1.0 + 1e-12) + 1e-300));
     }
 }
 
@@ -262,15 +330,40 @@ fn empty_edge_set_leaves_agents_in_place() {
 #[test]
 fn rejects_bad_options_and_shapes() {
     let f = fig4a();
-    assert!(matches!(Simulator::new(&f, &[0.0; 6], options(1.0, None)), Err(BearingError::InvalidInput(_))));
-    assert!(matches!(Simulator::new(&f, &[f64::NAN; 8], options(1.0, None)), Err(BearingError::InvalidInput(_))));
+    assert!(matches!(
+        Simulator::new(&f, &[0.0; 6], options(1.0, None)),
+        Err(BearingError::InvalidInput(_))
+    ));
+    assert!(matches!(
+        Simulator::new(&f, &[f64::NAN; 8], options(1.0, None)),
+        Err(BearingError::InvalidInput(_))
+    ));
     let bad = [
-        SimOptions { record_every: Some(0), ..options(1.0, None) },
-        SimOptions { max_records: Some(1), record_every: None, ..options(1.0, None) },
-        SimOptions { control_tol: Some(-1.0), ..options(1.0, None) },
-        SimOptions { control_tol: Some(f64::NAN), ..options(1.0, None) },
-        SimOptions { divergence_factor: 1.0, ..options(1.0, None) },
-        SimOptions { memory_limit: Some(0), ..options(1.0, None) },
+        SimOptions {
+            record_every: Some(0),
+            ..options(1.0, None)
+        },
+        SimOptions {
+            max_records: Some(1),
+            record_every: None,
+            ..options(1.0, None)
+        },
+        SimOptions {
+            control_tol: Some(-1.0),
+            ..options(1.0, None)
+        },
+        SimOptions {
+            control_tol: Some(f64::NAN),
+            ..options(1.0, None)
+        },
+        SimOptions {
+            divergence_factor: 1.0,
+            ..options(1.0, None)
+        },
+        SimOptions {
+            memory_limit: Some(0),
+            ..options(1.0, None)
+        },
         options(f64::INFINITY, None),
         options(-1.0, None),
         options(1.0, Some(f64::NAN)),
@@ -292,7 +385,8 @@ fn run(f: &Formation, p0: &[f64], opts: SimOptions) -> Simulator {
 #[test]
 fn dp5_matches_the_exact_solution_within_the_tolerance() {
     let p0 = vec![-1.6, 0.3, 0.4, 1.8, 1.9, -0.2, -0.3, -1.5];
-    let undirected = Formation::new_undirected(square(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
+    let undirected =
+        Formation::new_undirected(square(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
     for f in [fig4a(), fig5a(), undirected] {
         for rtol in [1e-4, 1e-6, 1e-8, 1e-10] {
             let sim = run(&f, &p0, dp_options(10.0, rtol, rtol * 1e-3));
@@ -314,7 +408,10 @@ fn dp5_step_count_scales_like_rtol_to_the_minus_one_fifth() {
     // Local error ~ h^5 per step: N ~ rtol^(-1/5) when accuracy (not stability) limits h.
     let f = fig4a();
     let p0 = vec![-1.6, 0.3, 0.4, 1.8, 1.9, -0.2, -0.3, -1.5];
-    let steps: Vec<f64> = [1e-6, 1e-11].iter().map(|&rtol| stats(&run(&f, &p0, dp_options(5.0, rtol, rtol))).accepted as f64).collect();
+    let steps: Vec<f64> = [1e-6, 1e-11]
+        .iter()
+        .map(|&rtol| stats(&run(&f, &p0, dp_options(5.0, rtol, rtol))).accepted as f64)
+        .collect();
     let slope = (steps[1] / steps[0]).ln() / (1e5f64).ln();
     assert!((slope - 0.2).abs() < 0.05, "steps {steps:?}, slope {slope}");
 }
@@ -329,7 +426,12 @@ fn dp5_two_agents_follow_the_closed_form() {
     let s = sim.state();
     let dy = (p0[1] - p0[3]) * (-3.0f64).exp();
     assert_eq!((s[0], s[2], s[3]), (0.3, 1.5, -0.5));
-    assert!((s[1] - (p0[3] + dy)).abs() < 1e-9 * 2.0, "{} vs {}", s[1], p0[3] + dy);
+    assert!(
+        (s[1] - (p0[3] + dy)).abs() < 1e-9 * 2.0,
+        "{} vs {}",
+        s[1],
+        p0[3] + dy
+    );
 }
 
 #[test]
@@ -345,7 +447,12 @@ fn dp5_agrees_with_fixed_step_rk4_on_a_large_reordered_formation() {
     let fixed = run(
         &f,
         &p0,
-        SimOptions { rtol: 1e-9, record_every: Some(usize::MAX), record_positions: false, ..SimOptions::rk4(0.5, None) },
+        SimOptions {
+            rtol: 1e-9,
+            record_every: Some(usize::MAX),
+            record_positions: false,
+            ..SimOptions::rk4(0.5, None)
+        },
     );
     let rel = dist(adaptive.state(), fixed.state()) / norm(&p0);
     assert!(rel < 1e-7, "{rel:e}");
@@ -382,7 +489,9 @@ fn dp5_records_control_tolerance_and_chunks() {
     assert_eq!(sim.stop_reason(), Some(StopReason::Converged));
     let rec = sim.records().clone();
     assert!(*rec.control_norm.last().unwrap() <= 1e-6);
-    assert!(rec.control_norm[..rec.control_norm.len() - 1].iter().all(|&c| c > 1e-6));
+    assert!(rec.control_norm[..rec.control_norm.len() - 1]
+        .iter()
+        .all(|&c| c > 1e-6));
     assert!(rec.steps.windows(2).all(|w| w[1] > w[0]));
     assert!(rec.steps[1..rec.steps.len() - 1].iter().all(|s| s % 3 == 0));
     // Recorded metrics are their definitions at the recorded positions.
@@ -391,7 +500,10 @@ fn dp5_records_control_tolerance_and_chunks() {
         let p = &rec.positions[k * 8..(k + 1) * 8];
         let mut lp = vec![0.0; 8];
         assert!((rec.control_norm[k] - op.apply(p, &mut lp).sqrt()).abs() < 1e-13);
-        assert!((rec.bearing_error[k] - f.projected_edge_errors(p).unwrap().iter().sum::<f64>()).abs() < 1e-13);
+        assert!(
+            (rec.bearing_error[k] - f.projected_edge_errors(p).unwrap().iter().sum::<f64>()).abs()
+                < 1e-13
+        );
     }
     let mut chunked = Simulator::new(&f, &p0, o).unwrap();
     let mut calls = 0;
@@ -408,27 +520,52 @@ fn dp5_records_control_tolerance_and_chunks() {
 
 /// L_B with an eigenvalue of negative real part (the counterexample of the Python tests).
 fn unstable() -> Formation {
-    Formation::new(vec![-1.0, 3.0, -1.0, -2.0, 1.0, 1.0, 3.0, 1.0], 2, &[0, 1, 1, 2, 2, 0, 2, 3, 3, 1]).unwrap()
+    Formation::new(
+        vec![-1.0, 3.0, -1.0, -2.0, 1.0, 1.0, 3.0, 1.0],
+        2,
+        &[0, 1, 1, 2, 2, 0, 2, 3, 3, 1],
+    )
+    .unwrap()
 }
 
 #[test]
 fn unstable_formations_stop_as_diverged_long_before_overflow() {
     let f = unstable();
     let p0 = vec![-1.5, 0.5, 0.5, 1.5, 1.8, -0.4, -0.6, -1.6];
-    for method in [Method::Rk4 { dt: Some(0.05) }, Method::Dopri5 { atol: 1e-6, first_step: None, max_step: None }] {
-        let mut o = SimOptions { method, ..SimOptions::rk4(1e5, None) };
+    for method in [
+        Method::Rk4 { dt: Some(0.05) },
+        Method::Dopri5 {
+            atol: 1e-6,
+            first_step: None,
+            max_step: None,
+        },
+    ] {
+        let mut o = SimOptions {
+            method,
+            ..SimOptions::rk4(1e5, None)
+        };
         o.record_every = Some(1000);
         let mut sim = run(&f, &p0, o);
         assert_eq!(sim.stop_reason(), Some(StopReason::Diverged), "{method:?}");
         assert!(sim.time() < 1e5);
         let threshold = sim.divergence_threshold();
-        assert_eq!(threshold, DEFAULT_DIVERGENCE_FACTOR * norm(&p0).max(norm(f.positions())));
+        assert_eq!(
+            threshold,
+            DEFAULT_DIVERGENCE_FACTOR * norm(&p0).max(norm(f.positions()))
+        );
         let last = norm(sim.state());
         // Growth per step is modest, so the stop comes within a few steps of the threshold.
-        assert!(last > threshold && last < 2.0 * threshold, "{last:e} vs {threshold:e}");
+        assert!(
+            last > threshold && last < 2.0 * threshold,
+            "{last:e} vs {threshold:e}"
+        );
         let step = sim.step();
         let rec = sim.records();
-        assert!(rec.control_norm.iter().chain(&rec.bearing_error).all(|v| v.is_finite()));
+        assert!(rec
+            .control_norm
+            .iter()
+            .chain(&rec.bearing_error)
+            .all(|v| v.is_finite()));
         assert_eq!(*rec.steps.last().unwrap(), step);
     }
 }
@@ -439,8 +576,14 @@ fn dp5_rejects_bad_options() {
     let p0 = square();
     let base = dp_options(1.0, 1e-6, 1e-9);
     let bad = [
-        SimOptions { t_end: 0.0, ..base.clone() },
-        SimOptions { t_end: f64::NAN, ..base.clone() },
+        SimOptions {
+            t_end: 0.0,
+            ..base.clone()
+        },
+        SimOptions {
+            t_end: f64::NAN,
+            ..base.clone()
+        },
         dp_options(1.0, 0.0, 1e-9),
         dp_options(1.0, 1e-16, 1e-9),
         dp_options(1.0, 1.0, 1e-9),
@@ -452,8 +595,14 @@ fn dp5_rejects_bad_options() {
         with_steps(base.clone(), Some(2.0), None),
         with_steps(base.clone(), None, Some(0.0)),
         with_steps(base.clone(), None, Some(f64::NAN)),
-        SimOptions { record_every: Some(0), ..base.clone() },
-        SimOptions { control_tol: Some(-1.0), ..base.clone() },
+        SimOptions {
+            record_every: Some(0),
+            ..base.clone()
+        },
+        SimOptions {
+            control_tol: Some(-1.0),
+            ..base.clone()
+        },
     ];
     for o in bad {
         match Simulator::new(&f, &p0, o.clone()) {
@@ -483,6 +632,10 @@ fn dp5_random_directed_formations_meet_the_tolerance() {
 fn huge_wall_time_budgets_and_step_counts_are_fine() {
     let f = fig4a();
     let mut sim = Simulator::new(&f, &square(), SimOptions::rk4(1.0, None)).unwrap();
-    assert!(sim.advance(usize::MAX, Some(std::time::Duration::MAX)).unwrap());
-    assert!(sim.advance(usize::MAX, Some(std::time::Duration::ZERO)).unwrap());
+    assert!(sim
+        .advance(usize::MAX, Some(std::time::Duration::MAX))
+        .unwrap());
+    assert!(sim
+        .advance(usize::MAX, Some(std::time::Duration::ZERO))
+        .unwrap());
 }

@@ -2,17 +2,27 @@
 //! `crate::final_value` (predicted final formation). Conversion and validation only; see those
 //! modules for the maths. Every result is a frozen, typed class.
 
-use super::{contiguous, matrix_to_py, rank_decision_to_py, FormationError, NumericalError, ParameterError, PyFormation};
-use crate::dynamics::{
-    choose_step, AgentOrdering, BearingOperator, IntegratorInfo, LaplacianBounds, LinearBearingLaw, Method, RecordPlan,
-    Records, SimOptions, Simulator, StepChoice, VectorField, DEFAULT_DIVERGENCE_FACTOR, DEFAULT_MAX_RECORDS,
-    DEFAULT_RECORD_BYTES, DEFAULT_SIM_RTOL, DP5_HALF_DISK_RADIUS, MIN_RTOL, RK4_HALF_DISK_RADIUS,
+use super::{
+    contiguous, matrix_to_py, rank_decision_to_py, FormationError, NumericalError, ParameterError,
+    PyFormation,
 };
-use crate::final_value::{final_formation, FinalFormation, FinalValueFailure, DEFAULT_REAL_PART_RTOL, DEFAULT_SEMISIMPLE_TOL};
+use crate::dynamics::{
+    choose_step, AgentOrdering, BearingOperator, IntegratorInfo, LaplacianBounds, LinearBearingLaw,
+    Method, RecordPlan, Records, SimOptions, Simulator, StepChoice, VectorField,
+    DEFAULT_DIVERGENCE_FACTOR, DEFAULT_MAX_RECORDS, DEFAULT_RECORD_BYTES, DEFAULT_SIM_RTOL,
+    DP5_HALF_DISK_RADIUS, MIN_RTOL, RK4_HALF_DISK_RADIUS,
+};
+use crate::final_value::{
+    final_formation, FinalFormation, FinalValueFailure, DEFAULT_REAL_PART_RTOL,
+    DEFAULT_SEMISIMPLE_TOL,
+};
 use crate::formation::Formation;
 use crate::rank::DEFAULT_RTOL;
 use faer::c64;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2,
+    PyUntypedArrayMethods,
+};
 use pyo3::create_exception;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyComplex, PyDict, PyInt};
@@ -25,7 +35,11 @@ create_exception!(
     "`FinalFormation.require()` when lim p(t) does not exist (or cannot be certified)."
 );
 
-fn configuration<'a>(f: &Formation, p: &'a PyReadonlyArray2<'_, f64>, what: &str) -> PyResult<&'a [f64]> {
+fn configuration<'a>(
+    f: &Formation,
+    p: &'a PyReadonlyArray2<'_, f64>,
+    what: &str,
+) -> PyResult<&'a [f64]> {
     let shape = p.shape();
     if shape != [f.n(), f.d()] {
         return Err(FormationError::new_err(format!(
@@ -42,7 +56,9 @@ fn configuration<'a>(f: &Formation, p: &'a PyReadonlyArray2<'_, f64>, what: &str
 /// choice; results differ only by rounding).
 pub(crate) fn parse_ordering(name: &str) -> PyResult<AgentOrdering> {
     AgentOrdering::from_name(name).ok_or_else(|| {
-        ParameterError::new_err(format!("ordering must be 'auto', 'identity', 'hilbert' or 'rcm'; got {name:?}"))
+        ParameterError::new_err(format!(
+            "ordering must be 'auto', 'identity', 'hilbert' or 'rcm'; got {name:?}"
+        ))
     })
 }
 
@@ -51,8 +67,12 @@ pub(crate) fn parse_ordering(name: &str) -> PyResult<AgentOrdering> {
 fn wall_time_budget(max_seconds: Option<f64>) -> PyResult<Option<Duration>> {
     match max_seconds {
         None => Ok(None),
-        Some(s) if s > 0.0 => Ok(Some(Duration::try_from_secs_f64(s).unwrap_or(Duration::MAX))),
-        Some(s) => Err(ParameterError::new_err(format!("max_seconds must be > 0 (inf: no limit); got {s}"))),
+        Some(s) if s > 0.0 => Ok(Some(
+            Duration::try_from_secs_f64(s).unwrap_or(Duration::MAX),
+        )),
+        Some(s) => Err(ParameterError::new_err(format!(
+            "max_seconds must be > 0 (inf: no limit); got {s}"
+        ))),
     }
 }
 
@@ -60,13 +80,17 @@ fn wall_time_budget(max_seconds: Option<f64>) -> PyResult<Option<Duration>> {
 /// ParameterError.
 fn step_count(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<usize> {
     if obj.is_instance_of::<PyBool>() || !obj.is_instance_of::<PyInt>() {
-        return Err(ParameterError::new_err(format!("{what} must be an integer; got {obj}")));
+        return Err(ParameterError::new_err(format!(
+            "{what} must be an integer; got {obj}"
+        )));
     }
     if let Ok(v) = obj.extract::<u64>() {
         return Ok(usize::try_from(v).unwrap_or(usize::MAX));
     }
     if obj.extract::<i64>().is_ok() || obj.lt(0)? {
-        return Err(ParameterError::new_err(format!("{what} must be >= 0; got {obj}")));
+        return Err(ParameterError::new_err(format!(
+            "{what} must be >= 0; got {obj}"
+        )));
     }
     Ok(usize::MAX)
 }
@@ -75,9 +99,29 @@ fn optional_count(obj: Option<&Bound<'_, PyAny>>, what: &str) -> PyResult<Option
     obj.map(|v| step_count(v, what)).transpose()
 }
 
+/// Equality of the plain-data results: every field equal, NaN equal to NaN (a field that does
+/// not apply is NaN on both sides). Compares the exact Debug renderings (shortest round-trip
+/// form of every f64), so it can never raise.
+macro_rules! data_eq {
+    ($($t:ty),*) => {$(
+        impl PartialEq for $t {
+            fn eq(&self, other: &Self) -> bool {
+                format!("{self:?}") == format!("{other:?}")
+            }
+        }
+    )*};
+}
+data_eq!(PyLaplacianBounds, PyStepChoice, PyStepInfo);
+
 /// Block-Gershgorin bounds on L_B (see `crate::dynamics::LaplacianBounds`).
-#[pyclass(name = "LaplacianBounds", module = "bearingrs._core", frozen, eq, get_all)]
-#[derive(Clone, PartialEq)]
+#[pyclass(
+    name = "LaplacianBounds",
+    module = "bearingrs._core",
+    frozen,
+    eq,
+    get_all
+)]
+#[derive(Clone, Debug)]
 pub struct PyLaplacianBounds {
     /// max_i (||D_i||_2 + out-degree_i).
     row_bound: f64,
@@ -104,7 +148,7 @@ impl From<&LaplacianBounds> for PyLaplacianBounds {
 impl PyLaplacianBounds {
     fn __repr__(&self) -> String {
         format!(
-            "LaplacianBounds(spectral_radius_bound={:.6g}, norm_bound={:.6g})",
+            "LaplacianBounds(spectral_radius_bound={:.6e}, norm_bound={:.6e})",
             self.spectral_radius_bound, self.norm_bound
         )
     }
@@ -119,8 +163,14 @@ impl PyLaplacianBounds {
 }
 
 /// The RK4 step a run uses and what it guarantees (see `crate::dynamics::StepChoice`).
-#[pyclass(name = "Rk4StepChoice", module = "bearingrs._core", frozen, eq, get_all)]
-#[derive(Clone, PartialEq)]
+#[pyclass(
+    name = "Rk4StepChoice",
+    module = "bearingrs._core",
+    frozen,
+    eq,
+    get_all
+)]
+#[derive(Clone, Debug)]
 pub struct PyStepChoice {
     dt: f64,
     steps: usize,
@@ -163,7 +213,7 @@ impl From<&StepChoice> for PyStepChoice {
 impl PyStepChoice {
     fn __repr__(&self) -> String {
         format!(
-            "Rk4StepChoice(dt={:.6g}, steps={}, max_stable_dt={:.6g}, error_bound={:.3g})",
+            "Rk4StepChoice(dt={:.6e}, steps={}, max_stable_dt={:.6e}, error_bound={:.3e})",
             self.dt, self.steps, self.max_stable_dt, self.error_bound
         )
     }
@@ -172,7 +222,7 @@ impl PyStepChoice {
 /// What a run's integrator did so far: both methods report the same fields (NaN / 0 where a
 /// field does not apply, as documented per field in `bearingrs._core.pyi`).
 #[pyclass(name = "StepInfo", module = "bearingrs._core", frozen, eq, get_all)]
-#[derive(Clone, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct PyStepInfo {
     method: &'static str,
     ordering: &'static str,
@@ -204,7 +254,7 @@ pub struct PyStepInfo {
 impl PyStepInfo {
     fn __repr__(&self) -> String {
         format!(
-            "StepInfo(method={:?}, accepted_steps={}, rejected_steps={}, dt={:.6g}, ordering={:?})",
+            "StepInfo(method={:?}, accepted_steps={}, rejected_steps={}, dt={:.6e}, ordering={:?})",
             self.method, self.accepted_steps, self.rejected_steps, self.dt, self.ordering
         )
     }
@@ -218,12 +268,15 @@ fn step_info(sim: &Simulator) -> PyStepInfo {
     };
     let o = sim.options();
     let laplacian = sim.field().bounds().laplacian;
-    let bounds = laplacian.as_ref().map(PyLaplacianBounds::from).unwrap_or(PyLaplacianBounds {
-        row_bound: f64::NAN,
-        column_bound: f64::NAN,
-        spectral_radius_bound: sim.field().bounds().spectral_radius_bound,
-        norm_bound: sim.field().bounds().lipschitz_bound,
-    });
+    let bounds = laplacian
+        .as_ref()
+        .map(PyLaplacianBounds::from)
+        .unwrap_or(PyLaplacianBounds {
+            row_bound: f64::NAN,
+            column_bound: f64::NAN,
+            spectral_radius_bound: sim.field().bounds().spectral_radius_bound,
+            norm_bound: sim.field().bounds().lipschitz_bound,
+        });
     let common = PyStepInfo {
         method: sim.method_name(),
         ordering,
@@ -273,7 +326,11 @@ fn step_info(sim: &Simulator) -> PyStepInfo {
             };
             PyStepInfo {
                 atol,
-                dt: if s.accepted > 0 { sim.time() / s.accepted as f64 } else { f64::NAN },
+                dt: if s.accepted > 0 {
+                    sim.time() / s.accepted as f64
+                } else {
+                    f64::NAN
+                },
                 steps: s.accepted,
                 rejected_steps: s.rejected,
                 max_stable_dt: s.stable_first_step,
@@ -292,7 +349,12 @@ fn step_info(sim: &Simulator) -> PyStepInfo {
 
 /// The records of a run: t (k,), steps (k,), positions (k, n, d) or None, control_norm (k,),
 /// bearing_error (k,).
-#[pyclass(name = "SimulationRecords", module = "bearingrs._core", frozen, get_all)]
+#[pyclass(
+    name = "SimulationRecords",
+    module = "bearingrs._core",
+    frozen,
+    get_all
+)]
 pub struct PyRecords {
     t: Py<PyArray1<f64>>,
     steps: Py<PyArray1<i64>>,
@@ -303,7 +365,13 @@ pub struct PyRecords {
 
 impl PyRecords {
     /// Moves the vectors into numpy arrays (no copy of the positions).
-    fn from_records(py: Python<'_>, r: Records, with_positions: bool, n: usize, d: usize) -> PyResult<Self> {
+    fn from_records(
+        py: Python<'_>,
+        r: Records,
+        with_positions: bool,
+        n: usize,
+        d: usize,
+    ) -> PyResult<Self> {
         let k = r.t.len();
         let positions = if with_positions {
             Some(r.positions.into_pyarray(py).reshape([k, n, d])?.unbind())
@@ -312,7 +380,13 @@ impl PyRecords {
         };
         Ok(PyRecords {
             t: r.t.into_pyarray(py).unbind(),
-            steps: r.steps.into_iter().map(|s| s as i64).collect::<Vec<_>>().into_pyarray(py).unbind(),
+            steps: r
+                .steps
+                .into_iter()
+                .map(|s| s as i64)
+                .collect::<Vec<_>>()
+                .into_pyarray(py)
+                .unbind(),
             positions,
             control_norm: r.control_norm.into_pyarray(py).unbind(),
             bearing_error: r.bearing_error.into_pyarray(py).unbind(),
@@ -329,12 +403,18 @@ impl PyRecords {
         format!(
             "SimulationRecords(records={}, positions={})",
             self.t.bind(py).len(),
-            if self.positions.is_some() { "recorded" } else { "None" }
+            if self.positions.is_some() {
+                "recorded"
+            } else {
+                "None"
+            }
         )
     }
     /// Element-wise equality of every array (False for other types; never raises).
     fn __eq__(&self, py: Python<'_>, other: &Bound<'_, PyAny>) -> bool {
-        let Ok(other) = other.cast::<PyRecords>() else { return false };
+        let Ok(other) = other.cast::<PyRecords>() else {
+            return false;
+        };
         let o = other.get();
         let same1 = |a: &Py<PyArray1<f64>>, b: &Py<PyArray1<f64>>| {
             a.bind(py).to_vec().ok() == b.bind(py).to_vec().ok()
@@ -342,7 +422,10 @@ impl PyRecords {
         let steps = self.steps.bind(py).to_vec().ok() == o.steps.bind(py).to_vec().ok();
         let positions = match (&self.positions, &o.positions) {
             (None, None) => true,
-            (Some(a), Some(b)) => a.bind(py).shape() == b.bind(py).shape() && a.bind(py).to_vec().ok() == b.bind(py).to_vec().ok(),
+            (Some(a), Some(b)) => {
+                a.bind(py).shape() == b.bind(py).shape()
+                    && a.bind(py).to_vec().ok() == b.bind(py).to_vec().ok()
+            }
             _ => false,
         };
         steps
@@ -441,7 +524,12 @@ impl PySimulator {
     /// Integrates up to `max_steps` accepted steps or `max_seconds` of wall time (None or inf:
     /// no limit), without the GIL. Returns True when the run is finished.
     #[pyo3(signature = (max_steps, max_seconds = None))]
-    fn advance(&mut self, py: Python<'_>, max_steps: &Bound<'_, PyAny>, max_seconds: Option<f64>) -> PyResult<bool> {
+    fn advance(
+        &mut self,
+        py: Python<'_>,
+        max_steps: &Bound<'_, PyAny>,
+        max_seconds: Option<f64>,
+    ) -> PyResult<bool> {
         let steps = step_count(max_steps, "max_steps")?;
         let budget = wall_time_budget(max_seconds)?;
         let inner = &mut self.inner;
@@ -502,7 +590,7 @@ impl PySimulator {
     }
     fn __repr__(&self) -> String {
         format!(
-            "Simulator(method={:?}, n={}, d={}, t={:.6g}, step={}, stop_reason={:?})",
+            "Simulator(method={:?}, n={}, d={}, t={:.6e}, step={}, stop_reason={:?})",
             self.inner.method_name(),
             self.n,
             self.d,
@@ -519,10 +607,14 @@ impl PySimulator {
 fn default_atol(f: &Formation, p0: &[f64], rtol: f64) -> f64 {
     let largest = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     let mut scale = largest(p0);
-    if !(scale > 0.0) {
+    if scale.is_nan() || scale <= 0.0 {
         scale = largest(f.positions());
     }
-    rtol * if scale > 0.0 && scale.is_finite() { scale } else { 1.0 }
+    rtol * if scale > 0.0 && scale.is_finite() {
+        scale
+    } else {
+        1.0
+    }
 }
 
 /// Block-Gershgorin bounds on the spectral radius and 2-norm of L_B.
@@ -537,7 +629,13 @@ fn laplacian_bounds(py: Python<'_>, target: PyRef<'_, PyFormation>) -> PyLaplaci
 /// The RK4 step a run of length t_end would use (dt=None) or the checks on an explicit dt.
 #[pyfunction]
 #[pyo3(signature = (target, t_end, dt = None, rtol = DEFAULT_SIM_RTOL))]
-fn choose_rk4_step(py: Python<'_>, target: PyRef<'_, PyFormation>, t_end: f64, dt: Option<f64>, rtol: f64) -> PyResult<PyStepChoice> {
+fn choose_rk4_step(
+    py: Python<'_>,
+    target: PyRef<'_, PyFormation>,
+    t_end: f64,
+    dt: Option<f64>,
+    rtol: f64,
+) -> PyResult<PyStepChoice> {
     let f = &target.inner;
     let c = py.detach(|| {
         let law = LinearBearingLaw::new(f, AgentOrdering::Identity);
@@ -614,11 +712,17 @@ impl PyFinalFormation {
     fn require<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         match &self.positions {
             Some(p) => Ok(p.bind(py).clone()),
-            None => Err(NoFinalFormationError::new_err(self.reason.clone().unwrap_or_default())),
+            None => Err(NoFinalFormationError::new_err(
+                self.reason.clone().unwrap_or_default(),
+            )),
         }
     }
     fn summary(&self, py: Python<'_>) -> PyResult<String> {
-        let describe: String = self.laplacian.bind(py).call_method0("describe")?.extract()?;
+        let describe: String = self
+            .laplacian
+            .bind(py)
+            .call_method0("describe")?
+            .extract()?;
         let mut lines = vec![format!("dim Null(L_B) = {} ({describe})", self.nullity)];
         if let Some(s) = self.semisimplicity {
             lines.push(format!(
@@ -651,7 +755,9 @@ impl PyFinalFormation {
     }
     /// Same verdict, numbers and positions (False for other types; never raises).
     fn __eq__(&self, py: Python<'_>, other: &Bound<'_, PyAny>) -> bool {
-        let Ok(other) = other.cast::<PyFinalFormation>() else { return false };
+        let Ok(other) = other.cast::<PyFinalFormation>() else {
+            return false;
+        };
         let o = other.get();
         let positions = match (&self.positions, &o.positions) {
             (None, None) => true,
@@ -663,7 +769,8 @@ impl PyFinalFormation {
             && self.reason == o.reason
             && self.semisimplicity == o.semisimplicity
             && self.nullity == o.nullity
-            && self.nonzero_eigenvalues.bind(py).to_vec().ok() == o.nonzero_eigenvalues.bind(py).to_vec().ok()
+            && self.nonzero_eigenvalues.bind(py).to_vec().ok()
+                == o.nonzero_eigenvalues.bind(py).to_vec().ok()
     }
 }
 
@@ -676,7 +783,12 @@ fn failed_condition(failure: &FinalValueFailure) -> &'static str {
     }
 }
 
-fn final_to_py(py: Python<'_>, r: FinalFormation, n: usize, d: usize) -> PyResult<PyFinalFormation> {
+fn final_to_py(
+    py: Python<'_>,
+    r: FinalFormation,
+    n: usize,
+    d: usize,
+) -> PyResult<PyFinalFormation> {
     // The rank decision is handed over as the Python RankDecision (its single definition).
     let decision = rank_decision_to_py(py, &r.laplacian)?;
     let laplacian = py
@@ -684,7 +796,11 @@ fn final_to_py(py: Python<'_>, r: FinalFormation, n: usize, d: usize) -> PyResul
         .getattr("RankDecision")?
         .call_method1("_from_core", (decision,))?
         .unbind();
-    let eigenvalues: Vec<c64> = r.nonzero_eigenvalues.iter().map(|&(re, im)| c64::new(re, im)).collect();
+    let eigenvalues: Vec<c64> = r
+        .nonzero_eigenvalues
+        .iter()
+        .map(|&(re, im)| c64::new(re, im))
+        .collect();
     Ok(PyFinalFormation {
         positions: match r.positions {
             Some(p) => Some(matrix_to_py(py, p, n, d)?.unbind()),
@@ -696,7 +812,9 @@ fn final_to_py(py: Python<'_>, r: FinalFormation, n: usize, d: usize) -> PyResul
         semisimplicity: r.semisimplicity,
         semisimple_tol: r.semisimple_tol,
         nonzero_eigenvalues: eigenvalues.into_pyarray(py).unbind(),
-        min_real_part: r.min_real_part.map(|(re, im)| PyComplex::from_doubles(py, re, im).unbind()),
+        min_real_part: r
+            .min_real_part
+            .map(|(re, im)| PyComplex::from_doubles(py, re, im).unbind()),
         real_part_tol: r.real_part_tol,
         nullity: r.laplacian.nullity(),
     })
@@ -726,7 +844,10 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyLaplacianBounds>()?;
     m.add_class::<PyRecords>()?;
     m.add_class::<PyFinalFormation>()?;
-    m.add("NoFinalFormationError", m.py().get_type::<NoFinalFormationError>())?;
+    m.add(
+        "NoFinalFormationError",
+        m.py().get_type::<NoFinalFormationError>(),
+    )?;
     m.add("DP5_HALF_DISK_RADIUS", DP5_HALF_DISK_RADIUS)?;
     m.add("MIN_RTOL", MIN_RTOL)?;
     m.add_function(wrap_pyfunction!(laplacian_bounds, m)?)?;
