@@ -4,7 +4,7 @@
 use super::recording::{memory_limit_bytes, plan_records, spread_step, RecordPlan, Records};
 use super::{
     AdaptiveStats, AgentOrdering, BearingOperator, Dopri5, Dopri5Options, Integrator,
-    IntegratorInfo, LinearBearingLaw, Rk4, StepChoice, StepOutcome, VectorField,
+    IntegratorInfo, LinearBearingLaw, Rk4, Rk4Form, StepChoice, StepOutcome, VectorField,
 };
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
@@ -47,6 +47,8 @@ pub struct SimOptions {
     pub memory_limit: Option<u64>,
     /// See [`DEFAULT_DIVERGENCE_FACTOR`].
     pub divergence_factor: f64,
+    /// RK4 only: the Horner specialisation for linear laws (default) or the classic stages.
+    pub rk4_form: Rk4Form,
 }
 
 impl SimOptions {
@@ -62,6 +64,7 @@ impl SimOptions {
             control_tol: None,
             memory_limit: None,
             divergence_factor: DEFAULT_DIVERGENCE_FACTOR,
+            rk4_form: Rk4Form::Auto,
         }
     }
 }
@@ -197,7 +200,13 @@ impl<F: VectorField + 'static> Simulator<F> {
         };
         let x = field.target().to_internal(p0);
         let integrator: Box<dyn Integrator<F>> = match options.method {
-            Method::Rk4 { dt } => Box::new(Rk4::new(&field, options.t_end, dt, options.rtol)?),
+            Method::Rk4 { dt } => Box::new(Rk4::with_form(
+                &field,
+                options.t_end,
+                dt,
+                options.rtol,
+                options.rk4_form,
+            )?),
             Method::Dopri5 {
                 atol,
                 first_step,

@@ -8,7 +8,7 @@ use super::{
 };
 use crate::dynamics::{
     choose_step, AgentOrdering, BearingOperator, IntegratorInfo, LaplacianBounds, LinearBearingLaw,
-    Method, RecordPlan, Records, SimOptions, Simulator, StepChoice, VectorField,
+    Method, RecordPlan, Records, Rk4Form, SimOptions, Simulator, StepChoice, VectorField,
     DEFAULT_DIVERGENCE_FACTOR, DEFAULT_MAX_RECORDS, DEFAULT_RECORD_BYTES, DEFAULT_SIM_RTOL,
     DP5_HALF_DISK_RADIUS, MIN_RTOL, RK4_HALF_DISK_RADIUS,
 };
@@ -472,8 +472,16 @@ impl PySimulator {
         let ordering = parse_ordering(ordering)?;
         let f = &target.inner;
         let p = configuration(f, &p0, "p0 (initial configuration)")?;
-        let method = match method.to_ascii_lowercase().as_str() {
-            "rk4" => {
+        let lower = method.to_ascii_lowercase();
+        // "rk4-classic": the same RK4 through the generic four-stage form (benchmarks of the
+        // Horner specialisation; results differ only by rounding).
+        let rk4_form = if lower == "rk4-classic" {
+            Rk4Form::Classic
+        } else {
+            Rk4Form::Auto
+        };
+        let method = match lower.as_str() {
+            "rk4" | "rk4-classic" => {
                 for (name, v) in [("atol", atol), ("first_step", first_step), ("max_step", max_step)] {
                     if v.is_some() {
                         return Err(ParameterError::new_err(format!(
@@ -512,6 +520,7 @@ impl PySimulator {
             control_tol,
             memory_limit: optional_count(memory_limit.as_ref(), "memory_limit")?.map(|b| b as u64),
             divergence_factor,
+            rk4_form,
         };
         let inner = py.detach(|| Simulator::with_ordering(f, p, options, ordering))?;
         Ok(PySimulator {
