@@ -236,3 +236,16 @@ def test_stubtest_is_clean_for_the_simulation_classes():
     errors = [line for line in res.stdout.splitlines() if line.startswith("error: bearingrs._core.")]
     mine = [line for line in errors if line.split()[1].removeprefix("bearingrs._core.").split(".")[0] in names]
     assert not mine, "\n".join(mine)
+
+
+def test_the_generic_rk4_form_is_the_same_method_as_the_horner_fast_path():
+    # The classic k1..k4 stages through the VectorField seam (what a nonlinear law will use) and
+    # the Horner form of the linear law: the same polynomial, so the same trajectory to rounding.
+    f = br.examples.paper("fig5a")
+    fast = simulate(f, P0, 3.0, 0.01, max_records=7)
+    generic = simulate(f, P0, 3.0, 0.01, max_records=7, method="rk4-classic")
+    np.testing.assert_array_equal(fast.steps, generic.steps)
+    np.testing.assert_allclose(generic.positions, fast.positions, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(generic.control_norm, fast.control_norm, rtol=1e-12)
+    np.testing.assert_allclose(generic.bearing_error, fast.bearing_error, rtol=1e-12)
+    assert generic.info.evaluations == fast.info.evaluations == 4 * 300
