@@ -664,49 +664,6 @@ pub fn rank_mod_p(rows: &[SparseRow], ncols: usize, p: u64, rank_cap: usize) -> 
     Ok(rank)
 }
 
-/// Reverse Cuthill–McKee order of the vertices, so that the columns of R_B are banded.
-fn rcm_order(n: usize, pairs: &[[usize; 2]]) -> Result<Vec<usize>> {
-    let what = "RCM order";
-    let mut adj: Vec<Vec<usize>> = try_vec(Vec::new(), n, what)?;
-    for &[i, j] in pairs {
-        adj[i].push(j);
-        adj[j].push(i);
-    }
-    for a in adj.iter_mut() {
-        a.sort_unstable();
-    }
-    let mut degree = try_vec(0usize, n, what)?;
-    degree.iter_mut().zip(&adj).for_each(|(g, a)| *g = a.len());
-    let mut seen = try_vec(false, n, what)?;
-    let mut order = try_vec(0usize, n, what)?;
-    order.clear();
-    let mut by_degree = try_vec(0usize, n, what)?;
-    by_degree.iter_mut().enumerate().for_each(|(k, v)| *v = k);
-    by_degree.sort_by_key(|&v| degree[v]);
-    for &root in &by_degree {
-        if seen[root] {
-            continue;
-        }
-        seen[root] = true;
-        let start = order.len();
-        order.push(root);
-        let mut head = start;
-        while head < order.len() {
-            let x = order[head];
-            head += 1;
-            let mut next: Vec<usize> = adj[x].iter().copied().filter(|&y| !seen[y]).collect();
-            next.sort_by_key(|&y| degree[y]);
-            for y in next {
-                if !seen[y] {
-                    seen[y] = true;
-                    order.push(y);
-                }
-            }
-        }
-    }
-    order.reverse();
-    Ok(order)
-}
 
 /// The rows of the integer bearing rigidity matrix W(p) used by [`random_rank_mod_p`]: for every
 /// pair (i, j) with e = p_j - p_i and every a = 1..d-1 the vector w_a = e_0 δ_a - e_a δ_0 (⊥ e),
@@ -773,7 +730,9 @@ pub fn random_rank_mod_p(n: usize, edges: &[[usize; 2]], d: usize, seed: u64, bo
     let mut prime_rng = SplitMix64::new(seed ^ 0xD1B5_4A32_D192_ED03);
     let _ = prime_rng.next_u64();
     let prime = random_prime(&mut prime_rng);
-    let order = rcm_order(n, &pairs)?;
+    // Reverse Cuthill–McKee on the pairs, so that the columns of R_B are banded (the crate's one
+    // RCM; the realization above already allocated O(n d), so n is allocatable here).
+    let order = crate::dynamics::agent_order::reverse_cuthill_mckee(n, &pairs);
     let mut slot = try_vec(0usize, n, "RCM order")?;
     for (s, &v) in order.iter().enumerate() {
         slot[v] = s;
