@@ -6,7 +6,9 @@ use crate::assembly::{bearing_laplacian, rigidity_matrix, Csr};
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
 use crate::rank::{null_space, InertiaDecision, RankDecision, AMBIGUITY_FACTOR, DEFAULT_RTOL};
-use crate::sparse_analysis::{analyze_sparse_with, OrderingChoice, RigidityEigenvalues, SparseOrdering, SparsePlan};
+use crate::sparse_analysis::{
+    analyze_sparse_with, OrderingChoice, RigidityEigenvalues, SparseOrdering, SparsePlan,
+};
 use faer::{Mat, MatRef};
 
 /// Largest dense matrix (rows x cols entries) the dense path builds: 9e6 doubles (72 MB), i.e.
@@ -30,7 +32,9 @@ impl Method {
             "auto" => Ok(Method::Auto),
             "dense" => Ok(Method::Dense),
             "sparse" => Ok(Method::Sparse),
-            other => Err(BearingError::parameter(format!("method must be 'auto', 'dense' or 'sparse', got {other:?}"))),
+            other => Err(BearingError::parameter(format!(
+                "method must be 'auto', 'dense' or 'sparse', got {other:?}"
+            ))),
         }
     }
     pub fn as_str(self) -> &'static str {
@@ -147,7 +151,10 @@ impl AnalyzeOptions {
     /// The one place the options are validated (every binding calls `analyze`).
     pub fn validate(&self) -> Result<()> {
         if !(self.rtol.is_finite() && self.rtol > 0.0 && self.rtol < 1.0) {
-            return Err(BearingError::parameter(format!("rtol must be in (0, 1); got {}", self.rtol)));
+            return Err(BearingError::parameter(format!(
+                "rtol must be in (0, 1); got {}",
+                self.rtol
+            )));
         }
         if !(self.window.is_finite() && (2.0..=1e4).contains(&self.window)) {
             return Err(BearingError::parameter(format!(
@@ -162,7 +169,9 @@ impl AnalyzeOptions {
             )));
         }
         if self.method == Method::Dense && !self.persistence {
-            return Err(BearingError::parameter("persistence=False is a sparse-path option (the dense path decides both)"));
+            return Err(BearingError::parameter(
+                "persistence=False is a sparse-path option (the dense path decides both)",
+            ));
         }
         Ok(())
     }
@@ -175,13 +184,19 @@ pub fn is_undirected(f: &Formation) -> bool {
     }
     let mut forward: Vec<[usize; 2]> = f.edges().to_vec();
     forward.sort_unstable();
-    f.edges().iter().all(|&[i, j]| forward.binary_search(&[j, i]).is_ok())
+    f.edges()
+        .iter()
+        .all(|&[i, j]| forward.binary_search(&[j, i]).is_ok())
 }
 
 /// Notes for numerical ranks that contradict the theory (then the verdicts are ambiguous): rank
 /// R_B <= dn - d - 1 (Lemma 1) and rank L_B <= rank R_B (Null(R_B) ⊆ Null(L_B), Theorem 3).
 /// Shared by the dense and the sparse path.
-pub(crate) fn rank_contradictions(rank_r: usize, rank_l: Option<usize>, rigid_rank: usize) -> Vec<String> {
+pub(crate) fn rank_contradictions(
+    rank_r: usize,
+    rank_l: Option<usize>,
+    rigid_rank: usize,
+) -> Vec<String> {
     let mut notes = Vec::new();
     if rank_r > rigid_rank {
         notes.push(format!(
@@ -238,7 +253,11 @@ pub fn trivial_motions(f: &Formation) -> Mat<f64> {
     let inv_sqrt_n = 1.0 / (n as f64).sqrt();
     Mat::from_fn(d * n, columns, |r, c| {
         if c < d {
-            if r % d == c { inv_sqrt_n } else { 0.0 }
+            if r % d == c {
+                inv_sqrt_n
+            } else {
+                0.0
+            }
         } else {
             centred[r] / norm
         }
@@ -255,7 +274,8 @@ fn symmetric_singular_values(a: MatRef<'_, f64>) -> Result<Vec<f64>> {
     Ok(s)
 }
 
-pub const UNDIRECTED_NOTE: &str = "undirected formation: L_B = sum P_g over both directions is symmetric PSD with \
+pub const UNDIRECTED_NOTE: &str =
+    "undirected formation: L_B = sum P_g over both directions is symmetric PSD with \
      Null(L_B) = Null(R_B), so rank L_B = rank R_B and the formation is persistent by construction";
 
 /// Dense path: verified SVDs of R_B and L_B (`rank::null_space`); for an undirected formation L_B's
@@ -265,17 +285,30 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
     let undirected = is_undirected(f);
     // R_B scales like 1 / length: its SVD runs on c R_B (c = the shortest edge length, entries
     // O(1)), whose rank and null space are R_B's; the singular values are reported for R_B.
-    let c = f.edge_lengths().iter().cloned().fold(f64::INFINITY, f64::min);
+    let c = f
+        .edge_lengths()
+        .iter()
+        .cloned()
+        .fold(f64::INFINITY, f64::min);
     let c = if c.is_finite() && c > 0.0 { c } else { 1.0 };
     let mut rb = csr_to_dense(&rigidity_matrix(f))?;
-    rb.as_mut().col_iter_mut().for_each(|col| col.iter_mut().for_each(|x| *x *= c));
+    rb.as_mut()
+        .col_iter_mut()
+        .for_each(|col| col.iter_mut().for_each(|x| *x *= c));
     let lb = csr_to_dense(&bearing_laplacian(f))?;
     let (rigidity, rigidity_null_space) = null_space(rb.as_ref(), rtol)?;
     let rigidity = rigidity.rescaled(1.0 / c);
     drop(rb);
     let (laplacian, laplacian_null_space) = if undirected {
         let s = symmetric_singular_values(lb.as_ref())?;
-        let mut l = RankDecision::with_rank(s, d * n, d * n, rtol, rigidity.rank, "rank L_B = rank R_B (undirected)".into())?;
+        let mut l = RankDecision::with_rank(
+            s,
+            d * n,
+            d * n,
+            rtol,
+            rigidity.rank,
+            "rank L_B = rank R_B (undirected)".into(),
+        )?;
         l.ambiguous = rigidity.ambiguous;
         (l, rigidity_null_space.clone())
     } else {
@@ -331,7 +364,9 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
 /// ~2 r c^2 + 11 c^3) and L_B (dn x dn), plus the a-posteriori checks (three products each).
 pub fn dense_flops(f: &Formation) -> f64 {
     let (dn, dm) = ((f.d() * f.n()) as f64, (f.d() * f.m()) as f64);
-    let svd = |r: f64, c: f64| 2.0 * r * c * c + 11.0 * c * c * c + r * c * c + r.min(c).powi(2) * r + c * c * c;
+    let svd = |r: f64, c: f64| {
+        2.0 * r * c * c + 11.0 * c * c * c + r * c * c + r.min(c).powi(2) * r + c * c * c
+    };
     svd(dm.max(1.0), dn) + svd(dn, dn)
 }
 
@@ -412,7 +447,9 @@ mod tests {
 
     /// Residual of projecting v onto the column space of the orthonormal basis q.
     fn distance_to_span(q: &Mat<f64>, v: &[f64]) -> f64 {
-        let coeffs: Vec<f64> = (0..q.ncols()).map(|c| (0..q.nrows()).map(|r| q[(r, c)] * v[r]).sum()).collect();
+        let coeffs: Vec<f64> = (0..q.ncols())
+            .map(|c| (0..q.nrows()).map(|r| q[(r, c)] * v[r]).sum())
+            .collect();
         (0..q.nrows())
             .map(|r| {
                 let proj: f64 = (0..q.ncols()).map(|c| q[(r, c)] * coeffs[c]).sum();
@@ -425,10 +462,22 @@ mod tests {
     #[test]
     fn paper_section_iv_a_fig4a_and_fig5a() {
         let fig4a = analyze(&SQUARE, &[0, 3, 0, 1, 1, 2, 2, 3, 1, 3]);
-        assert_eq!((fig4a.rigidity.rank(), fig4a.laplacian.as_ref().unwrap().rank()), (5, 5));
+        assert_eq!(
+            (
+                fig4a.rigidity.rank(),
+                fig4a.laplacian.as_ref().unwrap().rank()
+            ),
+            (5, 5)
+        );
         assert!(fig4a.infinitesimally_rigid && fig4a.persistent == Some(true) && !fig4a.ambiguous);
         let fig5a = analyze(&SQUARE, &[0, 3, 1, 0, 1, 2, 2, 3, 1, 3]);
-        assert_eq!((fig5a.rigidity.rank(), fig5a.laplacian.as_ref().unwrap().rank()), (5, 4));
+        assert_eq!(
+            (
+                fig5a.rigidity.rank(),
+                fig5a.laplacian.as_ref().unwrap().rank()
+            ),
+            (5, 4)
+        );
         assert!(fig5a.infinitesimally_rigid && fig5a.persistent == Some(false) && !fig5a.ambiguous);
         // The paper's vectors: columns of Null(R_B) and the extra vector of Null(L_B).
         let paper_null_rb = [
@@ -450,12 +499,24 @@ mod tests {
     fn paper_fig4b_and_fig5b() {
         let fig4b = analyze(&SQUARE, &[0, 3, 1, 0, 1, 2, 2, 3]);
         assert!(!fig4b.infinitesimally_rigid && fig4b.persistent == Some(true));
-        assert_eq!((fig4b.rigidity.rank(), fig4b.laplacian.as_ref().unwrap().rank()), (4, 4));
+        assert_eq!(
+            (
+                fig4b.rigidity.rank(),
+                fig4b.laplacian.as_ref().unwrap().rank()
+            ),
+            (4, 4)
+        );
         // Fig. 5(b), tikz coordinates: agent 3 sees 2 and 4 along one line.
         let p = [0.0, 4.0, 8.0 / 3.0, 0.0, 0.0, 0.0, -8.0 / 3.0, 0.0];
         let fig5b = analyze(&p, &[0, 3, 0, 1, 2, 1, 2, 3]);
         assert!(!fig5b.infinitesimally_rigid && fig5b.persistent == Some(false));
-        assert_eq!((fig5b.rigidity.rank(), fig5b.laplacian.as_ref().unwrap().rank()), (4, 3));
+        assert_eq!(
+            (
+                fig5b.rigidity.rank(),
+                fig5b.laplacian.as_ref().unwrap().rank()
+            ),
+            (4, 3)
+        );
     }
 
     #[test]
@@ -475,7 +536,10 @@ mod tests {
     #[test]
     fn empty_graph_is_flexible_not_ambiguous() {
         let a = analyze(&SQUARE, &[]);
-        assert_eq!((a.rigidity.rank(), a.laplacian.as_ref().unwrap().rank()), (0, 0));
+        assert_eq!(
+            (a.rigidity.rank(), a.laplacian.as_ref().unwrap().rank()),
+            (0, 0)
+        );
         assert!(!a.infinitesimally_rigid && a.persistent == Some(true) && !a.ambiguous);
         assert_eq!(a.rigidity_null_space.as_ref().unwrap().ncols(), 8);
     }
@@ -509,7 +573,9 @@ mod tests {
             let a = analyze_dense(&r150(), DEFAULT_RTOL);
             faer::set_global_parallelism(previous);
             let a = a.unwrap();
-            let Decision::Dense(r) = &a.rigidity else { panic!() };
+            let Decision::Dense(r) = &a.rigidity else {
+                panic!()
+            };
             assert_eq!(r.rank, 448, "{par:?}: {r:?}");
             assert!(!a.infinitesimally_rigid);
             let f = r150();
@@ -518,7 +584,10 @@ mod tests {
                 flex[450 + c] = f.positions()[450 + c] - f.positions()[c];
             }
             let norm = crate::kernels::euclidean_norm(&flex);
-            assert!(distance_to_span(a.rigidity_null_space.as_ref().unwrap(), &flex) < 1e-8 * norm, "{par:?}");
+            assert!(
+                distance_to_span(a.rigidity_null_space.as_ref().unwrap(), &flex) < 1e-8 * norm,
+                "{par:?}"
+            );
         }
     }
 
@@ -535,19 +604,29 @@ mod tests {
 
     #[test]
     fn undirected_laplacian_rank_is_the_rigidity_rank() {
-        let f = Formation::new_undirected(SQUARE.to_vec(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
+        let f =
+            Formation::new_undirected(SQUARE.to_vec(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
         assert!(is_undirected(&f));
         let a = analyze_dense(&f, DEFAULT_RTOL).unwrap();
         assert!(a.undirected && a.persistent == Some(true));
         assert_eq!(a.laplacian.as_ref().unwrap().rank(), a.rigidity.rank());
-        assert!(!is_undirected(&Formation::new(SQUARE.to_vec(), 2, &[0, 1, 1, 2, 2, 1]).unwrap()));
+        assert!(!is_undirected(
+            &Formation::new(SQUARE.to_vec(), 2, &[0, 1, 1, 2, 2, 1]).unwrap()
+        ));
     }
 
     #[test]
     fn options_are_validated_as_parameters() {
         let f = Formation::new(SQUARE.to_vec(), 2, &[0, 1]).unwrap();
         for rtol in [0.0, 1.0, f64::NAN, -1.0] {
-            let e = super::analyze(&f, AnalyzeOptions { rtol, ..Default::default() }).unwrap_err();
+            let e = super::analyze(
+                &f,
+                AnalyzeOptions {
+                    rtol,
+                    ..Default::default()
+                },
+            )
+            .unwrap_err();
             assert!(matches!(e, BearingError::InvalidParameter(_)), "{e:?}");
         }
         assert!(Method::parse("svd").is_err());

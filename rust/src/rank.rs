@@ -44,16 +44,28 @@ pub struct RankDecision {
 }
 
 impl RankDecision {
-    pub fn from_singular_values(singular_values: Vec<f64>, rows: usize, cols: usize, rtol: f64) -> Result<Self> {
+    pub fn from_singular_values(
+        singular_values: Vec<f64>,
+        rows: usize,
+        cols: usize,
+        rtol: f64,
+    ) -> Result<Self> {
         if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
-            return Err(BearingError::parameter(format!("rtol must be in (0, 1); got {rtol}")));
+            return Err(BearingError::parameter(format!(
+                "rtol must be in (0, 1); got {rtol}"
+            )));
         }
         if singular_values.iter().any(|s| !s.is_finite()) {
-            return Err(BearingError::numerical("the SVD returned non-finite singular values"));
+            return Err(BearingError::numerical(
+                "the SVD returned non-finite singular values",
+            ));
         }
         let sigma_max = singular_values.first().copied().unwrap_or(0.0);
         let tolerance = rtol * sigma_max;
-        let rank = singular_values.iter().take_while(|&&s| s > tolerance).count();
+        let rank = singular_values
+            .iter()
+            .take_while(|&&s| s > tolerance)
+            .count();
         let smallest_kept = rank.checked_sub(1).map(|k| singular_values[k]);
         let largest_dropped = match singular_values.get(rank) {
             Some(&s) => Some(s),
@@ -88,7 +100,14 @@ impl RankDecision {
     /// The evidence of `singular_values` with the rank fixed by theory rather than by the cut
     /// (e.g. rank L_B = rank R_B for undirected formations): the cut is placed below the
     /// `rank`-th value; `ambiguous` is left to the caller.
-    pub fn with_rank(singular_values: Vec<f64>, rows: usize, cols: usize, rtol: f64, rank: usize, note: String) -> Result<Self> {
+    pub fn with_rank(
+        singular_values: Vec<f64>,
+        rows: usize,
+        cols: usize,
+        rtol: f64,
+        rank: usize,
+        note: String,
+    ) -> Result<Self> {
         let mut d = Self::from_singular_values(singular_values, rows, cols, rtol)?;
         let rank = rank.min(rows.min(cols));
         d.rank = rank;
@@ -195,14 +214,21 @@ impl InertiaDecision {
         certified: bool,
     ) -> Result<Self> {
         if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
-            return Err(BearingError::parameter(format!("rtol must be in (0, 1); got {rtol}")));
+            return Err(BearingError::parameter(format!(
+                "rtol must be in (0, 1); got {rtol}"
+            )));
         }
         if !(window.is_finite() && window > 1.0) {
-            return Err(BearingError::parameter(format!("window must be a finite factor > 1; got {window}")));
+            return Err(BearingError::parameter(format!(
+                "window must be a finite factor > 1; got {window}"
+            )));
         }
         let k = rows.min(cols);
         let (below_lower, below_upper) = below;
-        if below_lower > below_upper || below_upper > k || below_cut.is_some_and(|c| c < below_lower || c > below_upper) {
+        if below_lower > below_upper
+            || below_upper > k
+            || below_cut.is_some_and(|c| c < below_lower || c > below_upper)
+        {
             return Err(BearingError::numerical(format!(
                 "inconsistent singular value counts (need {below_lower} <= {below_cut:?} <= {below_upper} <= {k}): \
                  the factorizations are not accurate enough"
@@ -211,7 +237,9 @@ impl InertiaDecision {
         let small = if below_lower == below_upper {
             below_lower
         } else {
-            below_cut.ok_or_else(|| BearingError::numerical("window counts differ but no count at the cut was made"))?
+            below_cut.ok_or_else(|| {
+                BearingError::numerical("window counts differ but no count at the cut was made")
+            })?
         };
         Ok(InertiaDecision {
             route,
@@ -249,9 +277,25 @@ impl InertiaDecision {
 
     /// A zero matrix (sigma_max = 0): rank 0, nothing near a cut; the counts are all
     /// min(rows, cols) singular values (exactly 0) and the shifts 0.
-    pub fn zero(route: CountRoute, rows: usize, cols: usize, rtol: f64, window: f64) -> Result<Self> {
+    pub fn zero(
+        route: CountRoute,
+        rows: usize,
+        cols: usize,
+        rtol: f64,
+        window: f64,
+    ) -> Result<Self> {
         let k = rows.min(cols);
-        Self::from_counts(route, (rows, cols), 0.0, (rtol, window), (0.0, 0.0), (k, k), None, vec![], true)
+        Self::from_counts(
+            route,
+            (rows, cols),
+            0.0,
+            (rtol, window),
+            (0.0, 0.0),
+            (k, k),
+            None,
+            vec![],
+            true,
+        )
     }
 
     pub fn nullity(&self) -> usize {
@@ -272,9 +316,15 @@ pub fn null_space(a: MatRef<'_, f64>, rtol: f64) -> Result<(RankDecision, Mat<f6
     decision.error_bound = Some(svd.error_bound);
     // A singular value whose error interval reaches into the ambiguity window around the cut
     // could lie on either side of it: the verdict is not trustworthy at this tolerance.
-    let (low, high) = (decision.tolerance / AMBIGUITY_FACTOR, decision.tolerance * AMBIGUITY_FACTOR);
+    let (low, high) = (
+        decision.tolerance / AMBIGUITY_FACTOR,
+        decision.tolerance * AMBIGUITY_FACTOR,
+    );
     let reaches = |s: f64| s - svd.error_bound < high && s + svd.error_bound > low;
-    if decision.tolerance > 0.0 && decision.singular_values.iter().any(|&s| reaches(s)) && !decision.ambiguous {
+    if decision.tolerance > 0.0
+        && decision.singular_values.iter().any(|&s| reaches(s))
+        && !decision.ambiguous
+    {
         decision.ambiguous = true;
         decision.note = Some(format!(
             "the SVD's a-posteriori error bound {:.3e} reaches the ambiguity window [{low:.3e}, {high:.3e}] around the cut{}",
@@ -284,7 +334,9 @@ pub fn null_space(a: MatRef<'_, f64>, rtol: f64) -> Result<(RankDecision, Mat<f6
     } else if let Some(n) = svd.note {
         decision.note = Some(n);
     }
-    let basis = Mat::from_fn(cols, cols - decision.rank, |r, c| svd.v[(r, decision.rank + c)]);
+    let basis = Mat::from_fn(cols, cols - decision.rank, |r, c| {
+        svd.v[(r, decision.rank + c)]
+    });
     Ok((decision, basis))
 }
 
@@ -314,7 +366,8 @@ const SVD_ACCEPT_FACTOR: f64 = 1e3;
 /// decomposition with the smallest bound is kept.
 pub fn verified_svd(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
     let (rows, cols) = (a.nrows(), a.ncols());
-    let acceptable = |smax: f64| SVD_ACCEPT_FACTOR * f64::EPSILON * smax * (rows.max(cols) as f64).sqrt();
+    let acceptable =
+        |smax: f64| SVD_ACCEPT_FACTOR * f64::EPSILON * smax * (rows.max(cols) as f64).sqrt();
     let first = svd_of(a)?;
     if first.error_bound <= acceptable(first.singular_values.first().copied().unwrap_or(0.0)) {
         return Ok(first);
@@ -359,7 +412,12 @@ fn orthogonality_defect(q: MatRef<'_, f64>) -> f64 {
 }
 
 /// Error bound of (U, S, V) as an SVD of A: A V - [U S, 0] and the orthogonality defects.
-fn triplet_error_bound(a: MatRef<'_, f64>, u: MatRef<'_, f64>, s: &[f64], v: MatRef<'_, f64>) -> f64 {
+fn triplet_error_bound(
+    a: MatRef<'_, f64>,
+    u: MatRef<'_, f64>,
+    s: &[f64],
+    v: MatRef<'_, f64>,
+) -> f64 {
     let mut residual = a * v;
     for (j, &sj) in s.iter().enumerate() {
         for r in 0..residual.nrows() {
@@ -367,8 +425,13 @@ fn triplet_error_bound(a: MatRef<'_, f64>, u: MatRef<'_, f64>, s: &[f64], v: Mat
         }
     }
     let smax = s.first().copied().unwrap_or(0.0);
-    let bound = frobenius(residual.as_ref()) + smax * (orthogonality_defect(u) + orthogonality_defect(v));
-    if bound.is_finite() { bound } else { f64::INFINITY }
+    let bound =
+        frobenius(residual.as_ref()) + smax * (orthogonality_defect(u) + orthogonality_defect(v));
+    if bound.is_finite() {
+        bound
+    } else {
+        f64::INFINITY
+    }
 }
 
 fn svd_failed(e: impl std::fmt::Debug) -> BearingError {
@@ -382,12 +445,19 @@ fn svd_of(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
     let svd = if rows >= cols { a.thin_svd() } else { a.svd() }.map_err(svd_failed)?;
     let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
     if s.iter().any(|x| !x.is_finite()) {
-        return Err(BearingError::numerical("the SVD returned non-finite singular values"));
+        return Err(BearingError::numerical(
+            "the SVD returned non-finite singular values",
+        ));
     }
     let u = svd.U().subcols(0, k);
     let v = svd.V().to_owned();
     let error_bound = triplet_error_bound(a, u, &s, v.as_ref());
-    Ok(VerifiedSvd { singular_values: s, v, error_bound, note: None })
+    Ok(VerifiedSvd {
+        singular_values: s,
+        v,
+        error_bound,
+        note: None,
+    })
 }
 
 /// The SVD of A^T: A = (V' S U'^T) with A^T = U' S V'^T; the right basis of A is U' (full).
@@ -399,12 +469,19 @@ fn svd_of_transpose(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
     let svd = at.svd().map_err(svd_failed)?;
     let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
     if s.iter().any(|x| !x.is_finite()) {
-        return Err(BearingError::numerical("the SVD returned non-finite singular values"));
+        return Err(BearingError::numerical(
+            "the SVD returned non-finite singular values",
+        ));
     }
     let v = svd.U().to_owned();
     let u = svd.V().subcols(0, k).to_owned();
     let error_bound = triplet_error_bound(a, u.as_ref(), &s, v.as_ref());
-    Ok(VerifiedSvd { singular_values: s, v, error_bound, note: Some("faer's SVD of A^T".into()) })
+    Ok(VerifiedSvd {
+        singular_values: s,
+        v,
+        error_bound,
+        note: Some("faer's SVD of A^T".into()),
+    })
 }
 
 /// V from the symmetric eigen-decomposition of A^T A (an orthonormal basis whatever its
@@ -420,15 +497,27 @@ fn svd_by_gram_refinement(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
     // Descending eigenvalues first.
     let q = Mat::from_fn(cols, cols, |r, c| evd.U()[(r, cols - 1 - c)]);
     let aq = a * &q;
-    let svd = if rows >= cols { aq.thin_svd() } else { aq.svd() }.map_err(svd_failed)?;
+    let svd = if rows >= cols {
+        aq.thin_svd()
+    } else {
+        aq.svd()
+    }
+    .map_err(svd_failed)?;
     let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
     if s.iter().any(|x| !x.is_finite()) {
-        return Err(BearingError::numerical("the SVD returned non-finite singular values"));
+        return Err(BearingError::numerical(
+            "the SVD returned non-finite singular values",
+        ));
     }
     let v = q.as_ref() * svd.V();
     let u = svd.U().subcols(0, k).to_owned();
     let error_bound = triplet_error_bound(a, u.as_ref(), &s, v.as_ref());
-    Ok(VerifiedSvd { singular_values: s, v, error_bound, note: Some("SVD of A Q, Q from the eigenvectors of A^T A".into()) })
+    Ok(VerifiedSvd {
+        singular_values: s,
+        v,
+        error_bound,
+        note: Some("SVD of A Q, Q from the eigenvectors of A^T A".into()),
+    })
 }
 
 #[cfg(test)]
@@ -438,7 +527,9 @@ mod tests {
     #[test]
     fn rank_of_known_matrix_and_null_vector() {
         // rows (1, 2, 3) and (2, 4, 6) and (1, 0, 1): rank 2, null space spanned by (1, 1, -1).
-        let a = Mat::from_fn(3, 3, |r, c| [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [1.0, 0.0, 1.0]][r][c]);
+        let a = Mat::from_fn(3, 3, |r, c| {
+            [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [1.0, 0.0, 1.0]][r][c]
+        });
         let (dec, null) = null_space(a.as_ref(), DEFAULT_RTOL).unwrap();
         assert_eq!(dec.rank, 2);
         assert!(!dec.ambiguous);
@@ -462,10 +553,12 @@ mod tests {
 
     #[test]
     fn near_cut_singular_value_is_flagged() {
-        let dec = RankDecision::from_singular_values(vec![1.0, 1e-9, 1e-16], 3, 3, DEFAULT_RTOL).unwrap();
+        let dec =
+            RankDecision::from_singular_values(vec![1.0, 1e-9, 1e-16], 3, 3, DEFAULT_RTOL).unwrap();
         assert_eq!(dec.rank, 2);
         assert!(dec.ambiguous, "1e-9 is within 100x of the 1e-10 cut");
-        let dec = RankDecision::from_singular_values(vec![1.0, 1e-6, 1e-16], 3, 3, DEFAULT_RTOL).unwrap();
+        let dec =
+            RankDecision::from_singular_values(vec![1.0, 1e-6, 1e-16], 3, 3, DEFAULT_RTOL).unwrap();
         assert!(!dec.ambiguous);
         assert!((dec.gap - 1e10).abs() < 1.0);
     }
@@ -483,22 +576,99 @@ mod tests {
         let jw = CountRoute::JordanWielandt;
         let policy = (1e-6, 10.0);
         // 5 x 3 matrix, window counts equal: rank 3 - 1, unambiguous.
-        let d = InertiaDecision::from_counts(jw, (5, 3), 2.0, policy, (2e-7, 2e-5), (1, 1), None, vec![0.0; 2], true).unwrap();
+        let d = InertiaDecision::from_counts(
+            jw,
+            (5, 3),
+            2.0,
+            policy,
+            (2e-7, 2e-5),
+            (1, 1),
+            None,
+            vec![0.0; 2],
+            true,
+        )
+        .unwrap();
         assert_eq!((d.rank, d.nullity(), d.ambiguous), (2, 1, false));
         assert!((d.tolerance - 2e-6).abs() < 1e-20);
         // Wide 2 x 4: two structural null vectors on top of the counted one.
-        let d = InertiaDecision::from_counts(jw, (2, 4), 1.0, policy, (1e-7, 1e-5), (1, 1), None, vec![], true).unwrap();
+        let d = InertiaDecision::from_counts(
+            jw,
+            (2, 4),
+            1.0,
+            policy,
+            (1e-7, 1e-5),
+            (1, 1),
+            None,
+            vec![],
+            true,
+        )
+        .unwrap();
         assert_eq!((d.rank, d.nullity()), (1, 3));
         // Counts differ: ambiguous, rank from the cut count.
-        let d = InertiaDecision::from_counts(jw, (4, 4), 1.0, policy, (1e-7, 1e-5), (1, 2), Some(2), vec![], true).unwrap();
+        let d = InertiaDecision::from_counts(
+            jw,
+            (4, 4),
+            1.0,
+            policy,
+            (1e-7, 1e-5),
+            (1, 2),
+            Some(2),
+            vec![],
+            true,
+        )
+        .unwrap();
         assert_eq!((d.rank, d.ambiguous), (2, true));
         // Uncertified counts are ambiguous even when equal.
-        let d = InertiaDecision::from_counts(jw, (4, 4), 1.0, policy, (1e-7, 1e-5), (0, 0), None, vec![], false).unwrap();
+        let d = InertiaDecision::from_counts(
+            jw,
+            (4, 4),
+            1.0,
+            policy,
+            (1e-7, 1e-5),
+            (0, 0),
+            None,
+            vec![],
+            false,
+        )
+        .unwrap();
         assert!(d.ambiguous);
         // Non-monotone counts are a numerical error, not a rank.
-        assert!(InertiaDecision::from_counts(jw, (4, 4), 1.0, policy, (1e-7, 1e-5), (2, 1), None, vec![], true).is_err());
-        assert!(InertiaDecision::from_counts(jw, (4, 4), 1.0, policy, (1e-7, 1e-5), (1, 2), None, vec![], true).is_err());
-        assert!(InertiaDecision::from_counts(jw, (4, 4), 1.0, (1e-6, 1.0), (1e-7, 1e-5), (0, 0), None, vec![], true).is_err());
+        assert!(InertiaDecision::from_counts(
+            jw,
+            (4, 4),
+            1.0,
+            policy,
+            (1e-7, 1e-5),
+            (2, 1),
+            None,
+            vec![],
+            true
+        )
+        .is_err());
+        assert!(InertiaDecision::from_counts(
+            jw,
+            (4, 4),
+            1.0,
+            policy,
+            (1e-7, 1e-5),
+            (1, 2),
+            None,
+            vec![],
+            true
+        )
+        .is_err());
+        assert!(InertiaDecision::from_counts(
+            jw,
+            (4, 4),
+            1.0,
+            (1e-6, 1.0),
+            (1e-7, 1e-5),
+            (0, 0),
+            None,
+            vec![],
+            true
+        )
+        .is_err());
         let z = InertiaDecision::zero(CountRoute::Gram, 3, 6, 1e-6, 10.0).unwrap();
         assert_eq!((z.rank, z.nullity(), z.ambiguous), (0, 6, false));
     }
@@ -507,5 +677,71 @@ mod tests {
     fn rejects_bad_rtol() {
         assert!(RankDecision::from_singular_values(vec![1.0], 1, 1, 0.0).is_err());
         assert!(RankDecision::from_singular_values(vec![1.0], 1, 1, f64::NAN).is_err());
+    }
+}
+
+/// Upstream reproducer and scan of faer's SVD failure (run with
+/// `cargo test --no-default-features --lib faer_svd_scan -- --ignored --nocapture` after writing
+/// positions with numpy: `np.savetxt("/tmp/r{d}.txt", np.random.default_rng(1).normal(size=(4, d)).ravel())`).
+#[cfg(test)]
+mod faer_reproducer {
+    use crate::assembly::rigidity_matrix;
+    use crate::formation::Formation;
+    use faer::Mat;
+
+    #[test]
+    #[ignore]
+    fn faer_svd_scan() {
+        for d in [20usize, 50, 100, 150, 200] {
+            let Ok(text) = std::fs::read_to_string(format!("/tmp/r{d}.txt")) else {
+                continue;
+            };
+            let p: Vec<f64> = text
+                .split_whitespace()
+                .map(|t| t.parse().unwrap())
+                .collect();
+            let f = Formation::new(p, d, &[0, 1, 1, 2, 2, 0, 3, 0]).unwrap();
+            let a: Mat<f64> = rigidity_matrix(&f).to_mat();
+            for (label, m) in [
+                ("R_B", a.clone()),
+                ("c R_B", {
+                    let c = f
+                        .edge_lengths()
+                        .iter()
+                        .cloned()
+                        .fold(f64::INFINITY, f64::min);
+                    Mat::from_fn(a.nrows(), a.ncols(), |r, k| a[(r, k)] * c)
+                }),
+            ] {
+                let svd = m.thin_svd().unwrap();
+                let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
+                let rank = s.iter().filter(|&&x| x > 1e-10 * s[0]).count();
+                let v = svd.V();
+                let av = &m * v;
+                // true rank 3d - 2 (numpy: 448 at d = 150): index 3d - 2 is the first dropped value
+                let true_rank = 3 * d - 2;
+                let idx = true_rank;
+                let res: f64 = (0..m.nrows())
+                    .map(|r| av[(r, idx)].powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                let checked = super::verified_svd(m.as_ref()).unwrap();
+                let checked_rank = checked
+                    .singular_values
+                    .iter()
+                    .filter(|&&x| x > 1e-10 * s[0])
+                    .count();
+                println!(
+                    "    verified_svd: rank {checked_rank}, error bound / s0 {:.2e}, {:?}",
+                    checked.error_bound / s[0],
+                    checked.note
+                );
+                println!(
+                    "d = {d:4} {label:6}: faer rank {rank} (true {true_rank}), s[{idx}]/s0 = {:.3e}, ||A v_{idx}||/s0 = {:.3e}",
+                    s[idx] / s[0],
+                    res / s[0]
+                );
+            }
+        }
     }
 }

@@ -35,7 +35,10 @@
 //! span{1 ⊗ I_d, p} deflated: the nullity is then known to be d + 1, so only a few eigenvalues are
 //! needed.
 
-use crate::analysis::{is_undirected, rank_contradictions, trivial_motions, Analysis, AnalyzeOptions, Decision, Method, SparseDetails, UNDIRECTED_NOTE};
+use crate::analysis::{
+    is_undirected, rank_contradictions, trivial_motions, Analysis, AnalyzeOptions, Decision,
+    Method, SparseDetails, UNDIRECTED_NOTE,
+};
 use crate::assembly::{bearing_laplacian, Csr};
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
@@ -101,7 +104,12 @@ struct Count {
 
 impl SingularValueCounter {
     pub fn new(route: CountRoute, rows: usize, cols: usize, counter: InertiaCounter) -> Self {
-        SingularValueCounter { route, rows, cols, counter }
+        SingularValueCounter {
+            route,
+            rows,
+            cols,
+            counter,
+        }
     }
 
     pub fn factor_entries(&self) -> usize {
@@ -111,7 +119,10 @@ impl SingularValueCounter {
     /// "<ordering>, <flops> multiply-adds per factorization".
     pub fn ordering_summary(&self) -> String {
         let (name, flops) = self.counter.ordering();
-        format!("{name}, {flops:.2e} multiply-adds per factorization, {} entries in L", self.factor_entries())
+        format!(
+            "{name}, {flops:.2e} multiply-adds per factorization, {} entries in L",
+            self.factor_entries()
+        )
     }
 
     /// Eigenvalues of the symmetric matrix that lie below its shift whatever B is: the
@@ -149,10 +160,20 @@ impl SingularValueCounter {
                     });
                     let ratio = c.backward_error / t;
                     match below {
-                        Ok(below) if ratio <= CERTIFY_FRACTION => return Ok(Count { below, shift: s, ratio }),
+                        Ok(below) if ratio <= CERTIFY_FRACTION => {
+                            return Ok(Count {
+                                below,
+                                shift: s,
+                                ratio,
+                            })
+                        }
                         Ok(below) => {
                             if best.is_none_or(|b| ratio < b.ratio) {
-                                best = Some(Count { below, shift: s, ratio });
+                                best = Some(Count {
+                                    below,
+                                    shift: s,
+                                    ratio,
+                                });
                             }
                             // The backward error hardly depends on a few percent change of the
                             // shift: a retry can only rescue a ratio just above the acceptance line.
@@ -171,7 +192,11 @@ impl SingularValueCounter {
 
     /// The count at `shift`, or an uncertified stand-in when every factorization failed.
     fn count_or_unresolved(&self, shift: f64) -> Count {
-        self.count(shift).unwrap_or(Count { below: 0, shift, ratio: f64::INFINITY })
+        self.count(shift).unwrap_or(Count {
+            below: 0,
+            shift,
+            ratio: f64::INFINITY,
+        })
     }
 
     /// Predicted multiply-adds of one decision (two or three counts, each a factorization plus
@@ -191,10 +216,19 @@ impl SingularValueCounter {
     /// values lie below s_c, there is none in [rounding level, s_c), hence none in the window
     /// below s_c, and the decision stays unambiguous; otherwise the extra small singular values
     /// cannot be placed relative to the cut and the decision is ambiguous, saying so.
-    pub fn decide(&self, sigma_max: f64, rtol: f64, window: f64, known_null: usize) -> Result<(InertiaDecision, usize)> {
+    pub fn decide(
+        &self,
+        sigma_max: f64,
+        rtol: f64,
+        window: f64,
+        known_null: usize,
+    ) -> Result<(InertiaDecision, usize)> {
         let (rows, cols) = (self.rows, self.cols);
         if sigma_max == 0.0 || rows.min(cols) == 0 {
-            return Ok((InertiaDecision::zero(self.route, rows, cols, rtol, window)?, 0));
+            return Ok((
+                InertiaDecision::zero(self.route, rows, cols, rtol, window)?,
+                0,
+            ));
         }
         let k = rows.min(cols);
         // Known null vectors beyond the structural zeros of a wide matrix are among the k counted.
@@ -211,7 +245,11 @@ impl SingularValueCounter {
                 let at_cut = self.count_or_unresolved(tolerance);
                 ratios.push(at_cut.ratio);
                 factorizations += 1;
-                Some(at_cut.below.clamp(lower.below, upper.below.max(lower.below)))
+                Some(
+                    at_cut
+                        .below
+                        .clamp(lower.below, upper.below.max(lower.below)),
+                )
             } else {
                 None
             };
@@ -237,7 +275,11 @@ impl SingularValueCounter {
         let mut resolved: Option<Count> = None;
         let mut attempt = lower;
         for _ in 0..RESOLUTION_SEARCH_STEPS {
-            let factor = if attempt.ratio.is_finite() { (attempt.ratio / RESOLUTION_TARGET).sqrt().max(2.0) } else { 10.0 };
+            let factor = if attempt.ratio.is_finite() {
+                (attempt.ratio / RESOLUTION_TARGET).sqrt().max(2.0)
+            } else {
+                10.0
+            };
             shift *= factor;
             if shift >= RESOLUTION_CEILING * sigma_max {
                 break;
@@ -361,12 +403,27 @@ const RESOLUTION_CEILING: f64 = 1e-2;
 /// length, so that G's entries are O(1) at any scale of the positions: R_B's own Gram would
 /// under- or overflow for coordinates ~1e+-200). Rows = (d - 1) m: R_B has that rank structure
 /// (P_k = Q_k Q_k^T with Q_k d x (d - 1)).
-fn rigidity_counter(f: &Formation, g: &BlockSymmetric, choice: SparseOrdering, order: &[usize]) -> Result<SingularValueCounter> {
+fn rigidity_counter(
+    f: &Formation,
+    g: &BlockSymmetric,
+    choice: SparseOrdering,
+    order: &[usize],
+) -> Result<SingularValueCounter> {
     let gram = g.to_symmetric_lower()?;
     let d = f.d();
     let group_of: Vec<usize> = (0..g.dim).map(|u| u / d).collect();
-    let counter = InertiaCounter::new_grouped_best(gram, &group_of, f.n(), &ordering_candidates(choice, order))?;
-    Ok(SingularValueCounter::new(CountRoute::Gram, (f.d() - 1) * f.m(), g.dim, counter))
+    let counter = InertiaCounter::new_grouped_best(
+        gram,
+        &group_of,
+        f.n(),
+        &ordering_candidates(choice, order),
+    )?;
+    Ok(SingularValueCounter::new(
+        CountRoute::Gram,
+        (f.d() - 1) * f.m(),
+        g.dim,
+        counter,
+    ))
 }
 
 /// Geometric nested dissection of the agents (see `ordering`): a candidate elimination order.
@@ -387,7 +444,10 @@ pub enum SparseOrdering {
 
 /// Orders tried for a factorization, the cheaper (fewer flops) kept: nested dissection wins on
 /// lattices and large 3-D formations, AMD often on irregular kNN graphs of moderate size.
-fn ordering_candidates(choice: SparseOrdering, order: &[usize]) -> Vec<(&'static str, Option<&[usize]>)> {
+fn ordering_candidates(
+    choice: SparseOrdering,
+    order: &[usize],
+) -> Vec<(&'static str, Option<&[usize]>)> {
     let mut c = Vec::new();
     if choice != SparseOrdering::Amd {
         c.push(("nested dissection", Some(order)));
@@ -399,7 +459,11 @@ fn ordering_candidates(choice: SparseOrdering, order: &[usize]) -> Vec<(&'static
 }
 
 /// J(L_B) and its counter; each agent's unknowns and equations are kept in one pivot block.
-fn laplacian_counter(f: &Formation, choice: SparseOrdering, order: &[usize]) -> Result<(SingularValueCounter, f64)> {
+fn laplacian_counter(
+    f: &Formation,
+    choice: SparseOrdering,
+    order: &[usize],
+) -> Result<(SingularValueCounter, f64)> {
     let (n, d) = (f.n(), f.d());
     let jw = jordan_wielandt(&bearing_laplacian(f))?;
     let sigma_max = largest_abs_eigenvalue(jw.dim, &|x| jw.matvec(x), LANCZOS_STEPS);
@@ -407,8 +471,12 @@ fn laplacian_counter(f: &Formation, choice: SparseOrdering, order: &[usize]) -> 
     // groups (x_a, y_a separately dissected) need ~2x fewer flops but their backward errors were
     // ~4x larger (kNN n = 1e4: 0.43 x the shift, uncertified, against 0.099), so not used.
     let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
-    let counter = InertiaCounter::new_grouped_best(jw, &group_of, n, &ordering_candidates(choice, order))?;
-    Ok((SingularValueCounter::new(CountRoute::JordanWielandt, d * n, d * n, counter), sigma_max))
+    let counter =
+        InertiaCounter::new_grouped_best(jw, &group_of, n, &ordering_candidates(choice, order))?;
+    Ok((
+        SingularValueCounter::new(CountRoute::JordanWielandt, d * n, d * n, counter),
+        sigma_max,
+    ))
 }
 
 /// The smallest eigenvalues of M = R~^T R~ beyond the deflated trivial motions, normalized by
@@ -424,18 +492,32 @@ pub struct RigidityEigenvalues {
 /// lambda_{d+2}(M), ... / lambda_max(M) by shift-invert block Lanczos on a sparse Cholesky of
 /// M + tau I with the exact null vectors `k` deflated. Meant for formations already known to be
 /// rigid (nullity d + 1): then the wanted eigenvalues are the smallest of the deflated operator.
-pub fn rigidity_eigenvalues(m: &BlockSymmetric, k: &Mat<f64>, lambda_max: f64) -> Result<RigidityEigenvalues> {
+pub fn rigidity_eigenvalues(
+    m: &BlockSymmetric,
+    k: &Mat<f64>,
+    lambda_max: f64,
+) -> Result<RigidityEigenvalues> {
     let dim = m.dim;
     let free = dim - k.ncols();
     if lambda_max == 0.0 || free == 0 {
-        return Ok(RigidityEigenvalues { eigenvalues: vec![], residual_bounds: vec![], lambda_max, solves: 0 });
+        return Ok(RigidityEigenvalues {
+            eigenvalues: vec![],
+            residual_bounds: vec![],
+            lambda_max,
+            solves: 0,
+        });
     }
     let block = 4;
     if 3 * block > free {
         let eigenvalues = dense_small_eigenvalues(m, k, lambda_max, REPORTED_KEPT)?;
         let bound = dim as f64 * f64::EPSILON;
         let residual_bounds = vec![bound; eigenvalues.len()];
-        return Ok(RigidityEigenvalues { eigenvalues, residual_bounds, lambda_max, solves: 0 });
+        return Ok(RigidityEigenvalues {
+            eigenvalues,
+            residual_bounds,
+            lambda_max,
+            solves: 0,
+        });
     }
     let tau = CHOLESKY_SHIFT * lambda_max;
     let (col_ptr, row_idx, vals) = m.lower_csc(tau);
@@ -446,7 +528,8 @@ pub fn rigidity_eigenvalues(m: &BlockSymmetric, k: &Mat<f64>, lambda_max: f64) -
     let llt = Llt::try_new_with_symbolic(symbolic, mat, Side::Lower).map_err(|e| {
         BearingError::numerical(format!("sparse Cholesky of M + {tau:.3e} I failed: {e:?}"))
     })?;
-    let (eigenvalues, residual_bounds, solves) = block_lanczos(&llt, k, dim, block, tau, lambda_max, REPORTED_KEPT)?;
+    let (eigenvalues, residual_bounds, solves) =
+        block_lanczos(&llt, k, dim, block, tau, lambda_max, REPORTED_KEPT)?;
     let keep = REPORTED_KEPT.min(eigenvalues.len());
     Ok(RigidityEigenvalues {
         eigenvalues: eigenvalues[..keep].to_vec(),
@@ -483,13 +566,21 @@ pub fn local_persistence(f: &Formation) -> LocalPersistence {
             let max = eig.eigenvalues.iter().cloned().fold(0.0f64, f64::max);
             let cut = LOCAL_RTOL * max;
             let rank = eig.eigenvalues.iter().filter(|&&l| l > cut).count();
-            let near = eig.eigenvalues.iter().any(|&l| l > cut / AMBIGUITY_FACTOR && l < cut * AMBIGUITY_FACTOR);
+            let near = eig
+                .eigenvalues
+                .iter()
+                .any(|&l| l > cut / AMBIGUITY_FACTOR && l < cut * AMBIGUITY_FACTOR);
             ((out.len() * (d - 1)).saturating_sub(rank), near)
         })
         .collect();
     LocalPersistence {
         kappa: info.iter().map(|x| x.0).sum(),
-        near_degenerate_agents: info.iter().enumerate().filter(|x| x.1 .1).map(|x| x.0).collect(),
+        near_degenerate_agents: info
+            .iter()
+            .enumerate()
+            .filter(|x| x.1 .1)
+            .map(|x| x.0)
+            .collect(),
     }
 }
 
@@ -509,7 +600,12 @@ pub struct OrderingChoice {
 impl OrderingChoice {
     fn of(matrix: &'static str, c: &SingularValueCounter) -> Self {
         let (ordering, flops) = c.counter.ordering();
-        OrderingChoice { matrix, ordering, flops, factor_entries: c.factor_entries() }
+        OrderingChoice {
+            matrix,
+            ordering,
+            flops,
+            factor_entries: c.factor_entries(),
+        }
     }
 }
 
@@ -567,7 +663,11 @@ pub struct SparseOptions {
 
 impl Default for SparseOptions {
     fn default() -> Self {
-        AnalyzeOptions { rigidity_eigenvalue: true, ..Default::default() }.into()
+        AnalyzeOptions {
+            rigidity_eigenvalue: true,
+            ..Default::default()
+        }
+        .into()
     }
 }
 
@@ -634,23 +734,46 @@ impl SparsePlan {
         } else {
             None
         };
-        Ok(SparsePlan { options, undirected, gram, scale, lambda_max, order, rigidity, laplacian })
+        Ok(SparsePlan {
+            options,
+            undirected,
+            gram,
+            scale,
+            lambda_max,
+            order,
+            rigidity,
+            laplacian,
+        })
     }
 
     /// Predicted multiply-adds of the counts (the Lanczos and assembly work is O(nnz) and small).
     pub fn predicted_flops(&self) -> f64 {
-        self.rigidity.predicted_flops() + self.laplacian.as_ref().map_or(0.0, |l| l.0.predicted_flops())
+        self.rigidity.predicted_flops()
+            + self
+                .laplacian
+                .as_ref()
+                .map_or(0.0, |l| l.0.predicted_flops())
     }
 
     pub fn run(self, f: &Formation) -> Result<Analysis> {
-        let SparsePlan { options, undirected, gram, scale, lambda_max, order, rigidity: rigidity_count, laplacian } = self;
+        let SparsePlan {
+            options,
+            undirected,
+            gram,
+            scale,
+            lambda_max,
+            order,
+            rigidity: rigidity_count,
+            laplacian,
+        } = self;
         let SparseOptions { rtol, window, .. } = options;
         let (n, d) = (f.n(), f.d());
         let rigid_rank = d * n - d - 1;
         let k = trivial_motions(f);
         let known_null = k.ncols();
         let mut notes = Vec::new();
-        let (rigidity, mut factorizations) = rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null)?;
+        let (rigidity, mut factorizations) =
+            rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null)?;
         // Back to R_B's units (G is the Gram of scale * R_B).
         let rigidity = rigidity.rescaled(1.0 / scale);
         let mut max_factor_entries = rigidity_count.factor_entries();
@@ -680,8 +803,14 @@ impl SparsePlan {
             // Null(R_B) ⊆ Null(L_B) exactly: when R_B's null vectors are known to be exact (its
             // decision rests on the known null vectors or on structural zeros only), they are
             // known null vectors of L_B too.
-            let exact_rigidity_null = !rigidity.ambiguous && (rigidity.resolution.is_some() || rigidity.rank == rigidity.rows.min(rigidity.cols));
-            let known_l = if exact_rigidity_null { rigidity.nullity().max(known_null) } else { known_null };
+            let exact_rigidity_null = !rigidity.ambiguous
+                && (rigidity.resolution.is_some()
+                    || rigidity.rank == rigidity.rows.min(rigidity.cols));
+            let known_l = if exact_rigidity_null {
+                rigidity.nullity().max(known_null)
+            } else {
+                known_null
+            };
             let (laplacian, count) = counter.decide(sigma_max, rtol, window, known_l)?;
             factorizations += count;
             max_factor_entries = max_factor_entries.max(counter.factor_entries());
@@ -701,18 +830,20 @@ impl SparsePlan {
             let theorem_3 = rank_contradictions(rigidity.rank, Some(laplacian.rank), usize::MAX);
             let contradiction = !theorem_3.is_empty();
             notes.extend(theorem_3);
-            ambiguous |= laplacian.ambiguous || contradiction || !local.near_degenerate_agents.is_empty();
+            ambiguous |=
+                laplacian.ambiguous || contradiction || !local.near_degenerate_agents.is_empty();
             let persistent = laplacian.rank == rigidity.rank;
             (Some(laplacian), Some(persistent), local.kappa)
         };
-        let rigidity_eigenvalues = if options.rigidity_eigenvalue && infinitesimally_rigid && !rigidity.ambiguous {
-            // The bearing rigidity eigenvalue is defined on M = R~^T R~ (unit-bearing projections).
-            let m = symmetric_bearing_laplacian(f);
-            let m_max = largest_abs_eigenvalue(m.dim, &|x| m.matvec(x), LANCZOS_STEPS);
-            Some(rigidity_eigenvalues(&m, &k, m_max)?)
-        } else {
-            None
-        };
+        let rigidity_eigenvalues =
+            if options.rigidity_eigenvalue && infinitesimally_rigid && !rigidity.ambiguous {
+                // The bearing rigidity eigenvalue is defined on M = R~^T R~ (unit-bearing projections).
+                let m = symmetric_bearing_laplacian(f);
+                let m_max = largest_abs_eigenvalue(m.dim, &|x| m.matvec(x), LANCZOS_STEPS);
+                Some(rigidity_eigenvalues(&m, &k, m_max)?)
+            } else {
+                None
+            };
         Ok(Analysis {
             method: Method::Sparse,
             rigidity: Decision::Sparse(rigidity),
@@ -826,13 +957,17 @@ impl BlockSymmetric {
         }
         (col_ptr, row_idx, vals)
     }
-
 }
 
 /// Assembles a sum over stars of local symmetric matrices: `stars_agents(i)` returns agent i and
 /// its out-neighbours, `local(i)` the (d * len)^2 row-major local matrix, which couples only the
 /// centre with each neighbour.
-fn assemble<F>(n: usize, d: usize, stars_agents: &(dyn Fn(usize) -> Vec<usize> + Sync), local: F) -> BlockSymmetric
+fn assemble<F>(
+    n: usize,
+    d: usize,
+    stars_agents: &(dyn Fn(usize) -> Vec<usize> + Sync),
+    local: F,
+) -> BlockSymmetric
 where
     F: Fn(usize) -> Vec<f64> + Sync,
 {
@@ -862,8 +997,10 @@ where
     let chunk = 2048;
     for start in (0..n).step_by(chunk) {
         let end = (start + chunk).min(n);
-        let locals: Vec<(Vec<usize>, Vec<f64>)> =
-            (start..end).into_par_iter().map(|i| (stars_agents(i), local(i))).collect();
+        let locals: Vec<(Vec<usize>, Vec<f64>)> = (start..end)
+            .into_par_iter()
+            .map(|i| (stars_agents(i), local(i)))
+            .collect();
         for (ag, loc) in locals {
             let w = d * ag.len();
             for (s, &a) in ag.iter().enumerate() {
@@ -884,7 +1021,13 @@ where
             }
         }
     }
-    BlockSymmetric { dim: n * d, d, nbr_ptr, nbr, blocks }
+    BlockSymmetric {
+        dim: n * d,
+        d,
+        nbr_ptr,
+        nbr,
+        blocks,
+    }
 }
 
 fn star_agents(f: &Formation, i: usize) -> Vec<usize> {
@@ -964,9 +1107,19 @@ pub fn largest_abs_eigenvalue(n: usize, matvec: &dyn Fn(&[f64]) -> Vec<f64>, ste
     }
     let k = alpha.len();
     let t = Mat::from_fn(k, k, |r, c| {
-        if r == c { alpha[r] } else if r + 1 == c { beta[r] } else if c + 1 == r { beta[c] } else { 0.0 }
+        if r == c {
+            alpha[r]
+        } else if r + 1 == c {
+            beta[r]
+        } else if c + 1 == r {
+            beta[c]
+        } else {
+            0.0
+        }
     });
-    let ev = t.self_adjoint_eigenvalues(Side::Lower).unwrap_or_else(|_| alpha.clone());
+    let ev = t
+        .self_adjoint_eigenvalues(Side::Lower)
+        .unwrap_or_else(|_| alpha.clone());
     ev.iter().fold(0.0, |m: f64, x| m.max(x.abs()))
 }
 
@@ -981,10 +1134,17 @@ impl XorShift {
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.par_iter().zip(b).with_min_len(8192).map(|(x, y)| x * y).sum()
+    a.par_iter()
+        .zip(b)
+        .with_min_len(8192)
+        .map(|(x, y)| x * y)
+        .sum()
 }
 fn axpy(c: f64, x: &[f64], y: &mut [f64]) {
-    y.par_iter_mut().zip(x).with_min_len(8192).for_each(|(yi, xi)| *yi += c * xi);
+    y.par_iter_mut()
+        .zip(x)
+        .with_min_len(8192)
+        .for_each(|(yi, xi)| *yi += c * xi);
 }
 fn normalize(v: &mut [f64]) {
     let s = dot(v, v).sqrt();
@@ -1007,7 +1167,10 @@ fn orthonormalize(x: &mut Mat<f64>, against: &[&Mat<f64>]) -> Mat<f64> {
     for j in 0..b {
         for _ in 0..2 {
             for i in 0..j {
-                let c: f64 = dot(x.col(i).try_as_col_major().unwrap().as_slice(), x.col(j).try_as_col_major().unwrap().as_slice());
+                let c: f64 = dot(
+                    x.col(i).try_as_col_major().unwrap().as_slice(),
+                    x.col(j).try_as_col_major().unwrap().as_slice(),
+                );
                 r[(i, j)] += c;
                 let xi: Vec<f64> = x.col(i).iter().copied().collect();
                 let col = x.col_mut(j).try_as_col_major_mut().unwrap().as_slice_mut();
@@ -1036,7 +1199,10 @@ fn orthonormalize(x: &mut Mat<f64>, against: &[&Mat<f64>]) -> Mat<f64> {
                     }
                 }
             }
-            let fnrm: f64 = (0..x.nrows()).map(|t| fresh[(t, 0)].powi(2)).sum::<f64>().sqrt();
+            let fnrm: f64 = (0..x.nrows())
+                .map(|t| fresh[(t, 0)].powi(2))
+                .sum::<f64>()
+                .sqrt();
             for t in 0..x.nrows() {
                 x[(t, j)] = fresh[(t, 0)] / fnrm;
             }
@@ -1047,7 +1213,12 @@ fn orthonormalize(x: &mut Mat<f64>, against: &[&Mat<f64>]) -> Mat<f64> {
 
 /// Dense fallback for small matrices: the `wanted` smallest eigenvalues of
 /// (I - K K^T) A (I - K K^T) beyond the `known` deflated zeros, normalized by `scale`.
-fn dense_small_eigenvalues(a: &BlockSymmetric, k: &Mat<f64>, scale: f64, wanted: usize) -> Result<Vec<f64>> {
+fn dense_small_eigenvalues(
+    a: &BlockSymmetric,
+    k: &Mat<f64>,
+    scale: f64,
+    wanted: usize,
+) -> Result<Vec<f64>> {
     let dim = a.dim;
     let known = k.ncols();
     let mut dense = Mat::<f64>::zeros(dim, dim);
@@ -1116,7 +1287,8 @@ fn block_lanczos(
             let (a, bb) = if r <= c { (r, c) } else { (c, r) };
             h_cols[bb / b][(a, bb % b)]
         });
-        let evd = h.self_adjoint_eigen(Side::Upper)
+        let evd = h
+            .self_adjoint_eigen(Side::Upper)
             .map_err(|e| BearingError::numerical(format!("Ritz eigenproblem failed: {e:?}")))?;
         let s = evd.S().column_vector();
         let u = evd.U();
@@ -1166,7 +1338,6 @@ mod tests {
     use crate::analysis::{analyze_dense, csr_to_dense};
     use crate::assembly::{rigidity_matrix, unscaled_rigidity_matrix};
 
-
     fn inertia(d: &Decision) -> &InertiaDecision {
         match d {
             Decision::Sparse(s) => s,
@@ -1184,7 +1355,11 @@ mod tests {
     }
     /// The old sparse defaults (cut 1e-6, window 10): counts resolvable directly.
     fn resolvable() -> SparseOptions {
-        SparseOptions { rtol: 1e-6, window: 10.0, ..Default::default() }
+        SparseOptions {
+            rtol: 1e-6,
+            window: 10.0,
+            ..Default::default()
+        }
     }
 
     const SQUARE: [f64; 8] = [-1.0, 1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0];
@@ -1229,7 +1404,14 @@ mod tests {
         for i in 0..n {
             let mut dist: Vec<(f64, usize)> = (0..n)
                 .filter(|&j| j != i)
-                .map(|j| ((0..d).map(|a| (p[i * d + a] - p[j * d + a]).powi(2)).sum::<f64>(), j))
+                .map(|j| {
+                    (
+                        (0..d)
+                            .map(|a| (p[i * d + a] - p[j * d + a]).powi(2))
+                            .sum::<f64>(),
+                        j,
+                    )
+                })
                 .collect();
             dist.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
             for &(_, j) in dist.iter().take(k) {
@@ -1261,22 +1443,47 @@ mod tests {
 
     #[test]
     fn orderings_give_the_same_counts_and_auto_takes_the_cheaper() {
-        let analyses: Vec<(SparseOrdering, Analysis)> =
-            [SparseOrdering::NestedDissection, SparseOrdering::Amd, SparseOrdering::Auto]
-                .into_iter()
-                .map(|ordering| {
-                    let options = SparseOptions { ordering, rigidity_eigenvalue: false, ..resolvable() };
-                    (ordering, analyze_sparse_with(&lattice_formation(6, 3), options).unwrap())
-                })
-                .collect();
-        let counts = |a: &Analysis| (rig(a).below_lower, rig(a).below_upper, lap(a).below_lower, lap(a).below_upper);
+        let analyses: Vec<(SparseOrdering, Analysis)> = [
+            SparseOrdering::NestedDissection,
+            SparseOrdering::Amd,
+            SparseOrdering::Auto,
+        ]
+        .into_iter()
+        .map(|ordering| {
+            let options = SparseOptions {
+                ordering,
+                rigidity_eigenvalue: false,
+                ..resolvable()
+            };
+            (
+                ordering,
+                analyze_sparse_with(&lattice_formation(6, 3), options).unwrap(),
+            )
+        })
+        .collect();
+        let counts = |a: &Analysis| {
+            (
+                rig(a).below_lower,
+                rig(a).below_upper,
+                lap(a).below_lower,
+                lap(a).below_upper,
+            )
+        };
         let flops = |a: &Analysis, k: usize| details(a).orderings[k].flops;
         let (nd, amd, auto) = (&analyses[0].1, &analyses[1].1, &analyses[2].1);
         assert_eq!(counts(nd), counts(amd));
         assert_eq!(counts(nd), counts(auto));
-        assert!(details(nd).orderings[1].ordering == "nested dissection" && details(amd).orderings[1].ordering == "AMD");
+        assert!(
+            details(nd).orderings[1].ordering == "nested dissection"
+                && details(amd).orderings[1].ordering == "AMD"
+        );
         for k in 0..2 {
-            assert_eq!(flops(auto, k), flops(nd, k).min(flops(amd, k)), "{:?}", details(auto).orderings);
+            assert_eq!(
+                flops(auto, k),
+                flops(nd, k).min(flops(amd, k)),
+                "{:?}",
+                details(auto).orderings
+            );
         }
     }
 
@@ -1289,19 +1496,33 @@ mod tests {
         let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
         let order = agent_order(&f);
         let cost = |choice| {
-            InertiaCounter::new_grouped_best(jw.clone(), &group_of, n, &ordering_candidates(choice, &order))
-                .unwrap()
-                .ordering()
-                .1
+            InertiaCounter::new_grouped_best(
+                jw.clone(),
+                &group_of,
+                n,
+                &ordering_candidates(choice, &order),
+            )
+            .unwrap()
+            .ordering()
+            .1
         };
-        let (nd, amd) = (cost(SparseOrdering::NestedDissection), cost(SparseOrdering::Amd));
-        assert!(nd < 0.8 * amd, "nested dissection {nd:.3e} vs AMD {amd:.3e}");
+        let (nd, amd) = (
+            cost(SparseOrdering::NestedDissection),
+            cost(SparseOrdering::Amd),
+        );
+        assert!(
+            nd < 0.8 * amd,
+            "nested dissection {nd:.3e} vs AMD {amd:.3e}"
+        );
     }
 
     #[test]
     fn sparse_lattice_ranks_match_the_dense_svd() {
         let f = lattice_formation(5, 8);
-        let options = SparseOptions { ordering: SparseOrdering::NestedDissection, ..resolvable() };
+        let options = SparseOptions {
+            ordering: SparseOrdering::NestedDissection,
+            ..resolvable()
+        };
         let s = analyze_sparse_with(&f, options).unwrap();
         assert_counts_match_svd(&f, &s);
         let s = analyze_sparse(&f).unwrap();
@@ -1328,14 +1549,26 @@ mod tests {
         for (dec, sv) in decisions {
             assert!(dec.certified, "{dec:?}");
             let count = |shift: f64| sv.iter().filter(|&&x| x < shift).count();
-            assert_eq!((dec.below_lower, dec.below_upper), (count(dec.lower_shift), count(dec.upper_shift)), "{dec:?} {sv:?}");
+            assert_eq!(
+                (dec.below_lower, dec.below_upper),
+                (count(dec.lower_shift), count(dec.upper_shift)),
+                "{dec:?} {sv:?}"
+            );
             if let Some(smax) = sv.first() {
                 // Lanczos lower bound; the cut only needs it to ~1e-3 (the window is a factor 10).
-                assert!(dec.sigma_max <= smax * (1.0 + 1e-12) && dec.sigma_max > smax * (1.0 - 1e-3), "{} vs {smax}", dec.sigma_max);
+                assert!(
+                    dec.sigma_max <= smax * (1.0 + 1e-12) && dec.sigma_max > smax * (1.0 - 1e-3),
+                    "{} vs {smax}",
+                    dec.sigma_max
+                );
             }
             if !dec.ambiguous {
                 let structural = dec.cols.min(dec.rows) - sv.len().min(dec.cols.min(dec.rows));
-                assert_eq!(dec.rank, sv.len() - count(dec.tolerance).min(sv.len()) - structural, "{dec:?}");
+                assert_eq!(
+                    dec.rank,
+                    sv.len() - count(dec.tolerance).min(sv.len()) - structural,
+                    "{dec:?}"
+                );
             }
         }
     }
@@ -1352,7 +1585,11 @@ mod tests {
                 continue;
             }
             assert_eq!(sparse.rigidity.rank(), dense.rigidity.rank(), "rank R_B");
-            assert_eq!(sparse.laplacian.as_ref().unwrap().rank(), dense.laplacian.as_ref().unwrap().rank(), "rank L_B");
+            assert_eq!(
+                sparse.laplacian.as_ref().unwrap().rank(),
+                dense.laplacian.as_ref().unwrap().rank(),
+                "rank L_B"
+            );
             assert_eq!(sparse.infinitesimally_rigid, dense.infinitesimally_rigid);
             assert_eq!(sparse.persistent, dense.persistent);
             compared = true;
@@ -1366,15 +1603,33 @@ mod tests {
         // diagonal matrix whose largest |eigenvalue| is negative and nearly repeated.
         let n = 3000;
         let path = |x: &[f64]| -> Vec<f64> {
-            (0..n).map(|i| 2.0 * x[i] - if i > 0 { x[i - 1] } else { 0.0 } - if i + 1 < n { x[i + 1] } else { 0.0 }).collect()
+            (0..n)
+                .map(|i| {
+                    2.0 * x[i]
+                        - if i > 0 { x[i - 1] } else { 0.0 }
+                        - if i + 1 < n { x[i + 1] } else { 0.0 }
+                })
+                .collect()
         };
         let exact = 2.0 + 2.0 * (std::f64::consts::PI / (n as f64 + 1.0)).cos();
         let est = largest_abs_eigenvalue(n, &path, LANCZOS_STEPS);
-        assert!(est <= exact * (1.0 + 1e-12) && est > exact * (1.0 - 1e-3), "{est} vs {exact}");
-        let diag: Vec<f64> = (0..n).map(|i| -3.0 + 5.0 * (i as f64 / n as f64).powi(3)).collect();
-        let est = largest_abs_eigenvalue(n, &|x: &[f64]| x.iter().zip(&diag).map(|(a, b)| a * b).collect(), LANCZOS_STEPS);
+        assert!(
+            est <= exact * (1.0 + 1e-12) && est > exact * (1.0 - 1e-3),
+            "{est} vs {exact}"
+        );
+        let diag: Vec<f64> = (0..n)
+            .map(|i| -3.0 + 5.0 * (i as f64 / n as f64).powi(3))
+            .collect();
+        let est = largest_abs_eigenvalue(
+            n,
+            &|x: &[f64]| x.iter().zip(&diag).map(|(a, b)| a * b).collect(),
+            LANCZOS_STEPS,
+        );
         // A clustered end converges slower: 60 steps still give 2e-4 here (the cut needs ~1e-2).
-        assert!(est <= 3.0 * (1.0 + 1e-12) && est > 3.0 * (1.0 - 1e-3), "{est}");
+        assert!(
+            est <= 3.0 * (1.0 + 1e-12) && est > 3.0 * (1.0 - 1e-3),
+            "{est}"
+        );
     }
 
     #[test]
@@ -1391,7 +1646,9 @@ mod tests {
         let lb = bearing_laplacian(&f);
         let jw = jordan_wielandt(&lb).unwrap();
         let dense = Mat::from_fn(jw.dim, jw.dim, |r, c| {
-            let e: Vec<f64> = (0..jw.dim).map(|k| if k == c { 1.0 } else { 0.0 }).collect();
+            let e: Vec<f64> = (0..jw.dim)
+                .map(|k| if k == c { 1.0 } else { 0.0 })
+                .collect();
             jw.matvec(&e)[r]
         });
         let ev = dense.self_adjoint_eigenvalues(Side::Lower).unwrap();
@@ -1416,7 +1673,10 @@ mod tests {
             let s = analyze_sparse(&f).unwrap();
             verdicts.push((s.infinitesimally_rigid, s.persistent));
         }
-        assert_eq!(verdicts, vec![(true, Some(true)), (true, Some(false)), (false, Some(true))]);
+        assert_eq!(
+            verdicts,
+            vec![(true, Some(true)), (true, Some(false)), (false, Some(true))]
+        );
         let p = [0.0, 4.0, 8.0 / 3.0, 0.0, 0.0, 0.0, -8.0 / 3.0, 0.0];
         let f = Formation::new(p.to_vec(), 2, &[0, 3, 0, 1, 2, 1, 2, 3]).unwrap();
         assert!(check_against_dense(&f));
@@ -1451,7 +1711,12 @@ mod tests {
         // against the SVD; verdicts wherever neither path is ambiguous (a genuine singular value
         // of L_B in [1e-7, 1e-5] sigma_max happens on such graphs).
         let mut compared_with_extra = 0;
-        for (seed, n, k) in [(1u64, 100usize, 3usize), (2, 120, 4), (7, 110, 4), (9, 120, 3)] {
+        for (seed, n, k) in [
+            (1u64, 100usize, 3usize),
+            (2, 120, 4),
+            (7, 110, 4),
+            (9, 120, 3),
+        ] {
             let f = knn_formation(seed, n, 3, k);
             if check_against_dense(&f) {
                 let s = analyze_sparse_with(&f, resolvable()).unwrap();
@@ -1468,15 +1733,26 @@ mod tests {
         for f in [random_formation(11, 9, 3, 0.5), knn_formation(4, 150, 2, 6)] {
             let s = analyze_sparse(&f).unwrap();
             assert!(s.infinitesimally_rigid, "{:?}", s.rigidity);
-            let got = details(&s).rigidity_eigenvalues.as_ref().unwrap().eigenvalues[0];
+            let got = details(&s)
+                .rigidity_eigenvalues
+                .as_ref()
+                .unwrap()
+                .eigenvalues[0];
             let m = dense_of(&symmetric_bearing_laplacian(&f));
             let ev = m.self_adjoint_eigenvalues(Side::Lower).unwrap();
             let max = ev[ev.len() - 1];
             let expected = ev[f.d() + 1] / max;
             // Normalized by the Lanczos estimate of lambda_max (a lower bound within ~1e-4).
-            assert!((got - expected).abs() < 1e-3 * expected, "{got} vs {expected}");
+            assert!(
+                (got - expected).abs() < 1e-3 * expected,
+                "{got} vs {expected}"
+            );
             let r = details(&s).rigidity_eigenvalues.clone().unwrap();
-            assert!(r.lambda_max <= max * (1.0 + 1e-12) && r.lambda_max > max * (1.0 - 1e-3), "{} vs {max}", r.lambda_max);
+            assert!(
+                r.lambda_max <= max * (1.0 + 1e-12) && r.lambda_max > max * (1.0 - 1e-3),
+                "{} vs {max}",
+                r.lambda_max
+            );
         }
     }
 
@@ -1503,18 +1779,36 @@ mod tests {
         assert!(rig(&s).ambiguous && s.ambiguous);
         assert_eq!(rig(&s).below_upper, rig(&s).below_lower + 1);
         assert!(rig(&s).below_cut.is_some());
-        assert!(s.notes.iter().any(|n| n.contains("ambiguous")), "{:?}", s.notes);
+        assert!(
+            s.notes.iter().any(|n| n.contains("ambiguous")),
+            "{:?}",
+            s.notes
+        );
         assert!(details(&s).rigidity_eigenvalues.is_none());
         // At the default cut 1e-10 the value is far above the window: unambiguous, kept.
         let s = analyze_sparse(&f).unwrap();
-        assert!(!rig(&s).ambiguous && s.infinitesimally_rigid, "{:?}", s.notes);
+        assert!(
+            !rig(&s).ambiguous && s.infinitesimally_rigid,
+            "{:?}",
+            s.notes
+        );
     }
 
     #[test]
     fn rejects_bad_options() {
         let f = Formation::new(SQUARE.to_vec(), 2, &[0, 1]).unwrap();
-        for (rtol, window) in [(0.0, 10.0), (f64::NAN, 10.0), (0.5, 10.0), (1e-6, 1.0), (1e-6, f64::INFINITY)] {
-            let options = SparseOptions { rtol, window, ..Default::default() };
+        for (rtol, window) in [
+            (0.0, 10.0),
+            (f64::NAN, 10.0),
+            (0.5, 10.0),
+            (1e-6, 1.0),
+            (1e-6, f64::INFINITY),
+        ] {
+            let options = SparseOptions {
+                rtol,
+                window,
+                ..Default::default()
+            };
             assert!(analyze_sparse_with(&f, options).is_err(), "{rtol} {window}");
         }
     }
@@ -1523,7 +1817,10 @@ mod tests {
     fn empty_graph_is_flexible_and_unambiguous() {
         let f = Formation::new(SQUARE.to_vec(), 2, &[]).unwrap();
         let s = analyze_sparse(&f).unwrap();
-        assert_eq!((s.rigidity.rank(), s.laplacian.as_ref().unwrap().rank()), (0, 0));
+        assert_eq!(
+            (s.rigidity.rank(), s.laplacian.as_ref().unwrap().rank()),
+            (0, 0)
+        );
         assert!(!s.infinitesimally_rigid && s.persistent == Some(true) && !s.ambiguous);
     }
 
@@ -1560,7 +1857,15 @@ mod tests {
         e.extend([4, 0]);
         let f = Formation::new(p, 2, &e).unwrap();
         let s = analyze_sparse(&f).unwrap();
-        assert!(rig(&s).ambiguous && rig(&s).note.as_deref().is_some_and(|n| n.contains("cannot be placed")), "{:?}", rig(&s));
+        assert!(
+            rig(&s).ambiguous
+                && rig(&s)
+                    .note
+                    .as_deref()
+                    .is_some_and(|n| n.contains("cannot be placed")),
+            "{:?}",
+            rig(&s)
+        );
         assert_eq!(s.rigidity.rank(), 6);
         let auto = crate::analysis::analyze(&f, Default::default()).unwrap();
         assert!(auto.method == Method::Dense && !auto.ambiguous && !auto.infinitesimally_rigid);
@@ -1573,7 +1878,11 @@ mod tests {
             let p: Vec<f64> = SQUARE.iter().map(|x| x * scale).collect();
             let f = Formation::new(p, 2, &edges).unwrap();
             let s = analyze_sparse(&f).unwrap();
-            assert!(!s.ambiguous && s.infinitesimally_rigid && s.persistent == Some(true), "{scale}: {:?}", s.notes);
+            assert!(
+                !s.ambiguous && s.infinitesimally_rigid && s.persistent == Some(true),
+                "{scale}: {:?}",
+                s.notes
+            );
             let sigma = rig(&s).sigma_max;
             assert!(sigma.is_finite() && sigma > 0.0);
         }

@@ -82,7 +82,11 @@ impl PyRankDecision {
     fn describe(&self) -> String {
         let r = &self.inner;
         let flag = if r.ambiguous { "  AMBIGUOUS" } else { "" };
-        let note = r.note.as_deref().map(|n| format!("; {n}")).unwrap_or_default();
+        let note = r
+            .note
+            .as_deref()
+            .map(|n| format!("; {n}"))
+            .unwrap_or_default();
         format!(
             "rank {} of {}x{}: smallest kept sigma {}, largest dropped {}, cut {:.3e} (rtol {}), gap {}{flag}{note}",
             r.rank,
@@ -156,13 +160,20 @@ impl std::fmt::Display for Sci3 {
         } else if x != 0.0 && !(1e-3..1e4).contains(&x.abs()) {
             write!(f, "{x:.2e}")
         } else {
-            let digits = if x == 0.0 { 0 } else { (2 - x.abs().log10().floor() as i32).max(0) as usize };
+            let digits = if x == 0.0 {
+                0
+            } else {
+                (2 - x.abs().log10().floor() as i32).max(0) as usize
+            };
             write!(f, "{x:.digits$}")
         }
     }
 }
 
-pub(crate) fn rank_decision_to_py<'py>(py: Python<'py>, r: &RankDecision) -> PyResult<Bound<'py, PyRankDecision>> {
+pub(crate) fn rank_decision_to_py<'py>(
+    py: Python<'py>,
+    r: &RankDecision,
+) -> PyResult<Bound<'py, PyRankDecision>> {
     Bound::new(py, PyRankDecision { inner: r.clone() })
 }
 
@@ -188,7 +199,11 @@ fn route_name(r: CountRoute) -> &'static str {
 }
 
 fn py_bool(b: bool) -> &'static str {
-    if b { "True" } else { "False" }
+    if b {
+        "True"
+    } else {
+        "False"
+    }
 }
 
 /// Rank of a sparse matrix B (`shape` = rows x cols) from singular-value counts.
@@ -292,9 +307,16 @@ impl PyInertiaDecision {
         let d = &self.inner;
         let flag = if d.ambiguous { "  AMBIGUOUS" } else { "" };
         let cert = if d.certified { "" } else { " (NOT certified)" };
-        let cut = d.below_cut.map(|c| format!(", {c} below the cut")).unwrap_or_default();
+        let cut = d
+            .below_cut
+            .map(|c| format!(", {c} below the cut"))
+            .unwrap_or_default();
         let worst = d.backward_error_ratios.iter().cloned().fold(0.0, f64::max);
-        let note = d.note.as_deref().map(|n| format!("; {n}")).unwrap_or_default();
+        let note = d
+            .note
+            .as_deref()
+            .map(|n| format!("; {n}"))
+            .unwrap_or_default();
         format!(
             "rank {} of {}x{} ({}): {} singular values < {:.3e}, {} < {:.3e}{cut}; cut {:.3e} (rtol {}, window {}), \
              sigma_max {:.4e}, max backward error / shift {worst:.2e}{cert}{flag}{note}",
@@ -328,7 +350,11 @@ impl PyInertiaDecision {
         out.set_item("below_lower", d.below_lower)?;
         out.set_item("below_upper", d.below_upper)?;
         out.set_item("below_cut", d.below_cut)?;
-        let ratios: Vec<Option<f64>> = d.backward_error_ratios.iter().map(|r| r.is_finite().then_some(*r)).collect();
+        let ratios: Vec<Option<f64>> = d
+            .backward_error_ratios
+            .iter()
+            .map(|r| r.is_finite().then_some(*r))
+            .collect();
         out.set_item("backward_error_ratios", ratios)?;
         out.set_item("certified", d.certified)?;
         out.set_item("ambiguous", d.ambiguous)?;
@@ -432,7 +458,10 @@ impl PyRigidityEigenvalues {
     fn __repr__(&self) -> String {
         format!(
             "RigidityEigenvalues(first={}, count={}, lambda_max={:.4e})",
-            self.inner.eigenvalues.first().map_or("None".into(), |x| format!("{x:.6e}")),
+            self.inner
+                .eigenvalues
+                .first()
+                .map_or("None".into(), |x| format!("{x:.6e}")),
             self.inner.eigenvalues.len(),
             self.inner.lambda_max
         )
@@ -522,8 +551,12 @@ fn readonly_matrix<'py>(py: Python<'py>, m: &faer::Mat<f64>) -> PyResult<Py<PyAn
 
 fn decision_to_py(py: Python<'_>, d: &Decision) -> PyResult<Py<PyAny>> {
     Ok(match d {
-        Decision::Dense(r) => Bound::new(py, PyRankDecision { inner: r.clone() })?.into_any().unbind(),
-        Decision::Sparse(s) => Bound::new(py, PyInertiaDecision { inner: s.clone() })?.into_any().unbind(),
+        Decision::Dense(r) => Bound::new(py, PyRankDecision { inner: r.clone() })?
+            .into_any()
+            .unbind(),
+        Decision::Sparse(s) => Bound::new(py, PyInertiaDecision { inner: s.clone() })?
+            .into_any()
+            .unbind(),
     })
 }
 
@@ -531,9 +564,7 @@ fn decision_to_py(py: Python<'_>, d: &Decision) -> PyResult<Py<PyAny>> {
 fn py_equal(py: Python<'_>, a: &Option<Py<PyAny>>, b: &Option<Py<PyAny>>) -> bool {
     match (a, b) {
         (None, None) => true,
-        (Some(a), Some(b)) => {
-            a.is(b) || a.bind(py).eq(b.bind(py)).unwrap_or(false)
-        }
+        (Some(a), Some(b)) => a.is(b) || a.bind(py).eq(b.bind(py)).unwrap_or(false),
         _ => false,
     }
 }
@@ -571,12 +602,28 @@ pub struct PyAnalysis {
     certified: bool,
 }
 
-pub(crate) fn analysis_to_py(py: Python<'_>, a: Analysis, (n, d, m): (usize, usize, usize)) -> PyResult<PyAnalysis> {
+pub(crate) fn analysis_to_py(
+    py: Python<'_>,
+    a: Analysis,
+    (n, d, m): (usize, usize, usize),
+) -> PyResult<PyAnalysis> {
     Ok(PyAnalysis {
         rigidity: decision_to_py(py, &a.rigidity)?,
-        laplacian: a.laplacian.as_ref().map(|l| decision_to_py(py, l)).transpose()?,
-        rigidity_null_space: a.rigidity_null_space.as_ref().map(|m| readonly_matrix(py, m)).transpose()?,
-        laplacian_null_space: a.laplacian_null_space.as_ref().map(|m| readonly_matrix(py, m)).transpose()?,
+        laplacian: a
+            .laplacian
+            .as_ref()
+            .map(|l| decision_to_py(py, l))
+            .transpose()?,
+        rigidity_null_space: a
+            .rigidity_null_space
+            .as_ref()
+            .map(|m| readonly_matrix(py, m))
+            .transpose()?,
+        laplacian_null_space: a
+            .laplacian_null_space
+            .as_ref()
+            .map(|m| readonly_matrix(py, m))
+            .transpose()?,
         trivial_motions: readonly_matrix(py, &a.trivial_motions)?,
         inner: a,
         n,
@@ -698,7 +745,10 @@ impl PyAnalysis {
     }
     #[getter]
     fn max_factor_entries(&self) -> usize {
-        self.inner.sparse.as_ref().map_or(0, |s| s.max_factor_entries)
+        self.inner
+            .sparse
+            .as_ref()
+            .map_or(0, |s| s.max_factor_entries)
     }
     #[getter]
     fn orderings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
@@ -706,18 +756,35 @@ impl PyAnalysis {
             .inner
             .sparse
             .as_ref()
-            .map(|s| s.orderings.iter().map(|o| PyOrderingChoice { inner: o.clone() }).collect())
+            .map(|s| {
+                s.orderings
+                    .iter()
+                    .map(|o| PyOrderingChoice { inner: o.clone() })
+                    .collect()
+            })
             .unwrap_or_default();
         PyTuple::new(py, items)
     }
     #[getter]
     fn rigidity_eigenvalues(&self) -> Option<PyRigidityEigenvalues> {
-        self.inner.sparse.as_ref()?.rigidity_eigenvalues.as_ref().map(|r| PyRigidityEigenvalues { inner: r.clone() })
+        self.inner
+            .sparse
+            .as_ref()?
+            .rigidity_eigenvalues
+            .as_ref()
+            .map(|r| PyRigidityEigenvalues { inner: r.clone() })
     }
     /// lambda_{d+2}(M) / lambda_max(M) when computed (sparse path, `eigenvalue=True`, rigid).
     #[getter]
     fn rigidity_eigenvalue(&self) -> Option<f64> {
-        self.inner.sparse.as_ref()?.rigidity_eigenvalues.as_ref()?.eigenvalues.first().copied()
+        self.inner
+            .sparse
+            .as_ref()?
+            .rigidity_eigenvalues
+            .as_ref()?
+            .eigenvalues
+            .first()
+            .copied()
     }
 
     /// A copy with the stability report and/or the exact certificate attached; with a
@@ -800,7 +867,9 @@ impl PyAnalysis {
             ));
         }
         if let Some(e) = self.rigidity_eigenvalue() {
-            lines.push(format!("bearing rigidity eigenvalue lambda_(d+2)(M)/lambda_max(M): {e:.6e}"));
+            lines.push(format!(
+                "bearing rigidity eigenvalue lambda_(d+2)(M)/lambda_max(M): {e:.6e}"
+            ));
         }
         if self.certified {
             lines.push("verdicts certified by exact rational arithmetic (no tolerance)".into());
@@ -855,7 +924,13 @@ impl PyAnalysis {
             out.set_item("kappa", s.kappa)?;
             out.set_item("factorizations", s.factorizations)?;
             out.set_item("max_factor_entries", s.max_factor_entries)?;
-            out.set_item("orderings", s.orderings.iter().map(|o| o.to_string()).collect::<Vec<_>>())?;
+            out.set_item(
+                "orderings",
+                s.orderings
+                    .iter()
+                    .map(|o| o.to_string())
+                    .collect::<Vec<_>>(),
+            )?;
             out.set_item("rigidity_eigenvalue", self.rigidity_eigenvalue())?;
         }
         Ok(out)

@@ -6,7 +6,9 @@ use super::PyFormation;
 use crate::analysis::{analyze, AnalyzeOptions, Method};
 use crate::error::BearingError;
 use crate::inertia::{InertiaCounter, SymmetricLower};
-use crate::sparse_analysis::{SparseOrdering, CERTIFY_FRACTION, SPARSE_DEFAULT_RTOL, SPARSE_DEFAULT_WINDOW, SPARSE_MIN_RTOL};
+use crate::sparse_analysis::{
+    SparseOrdering, CERTIFY_FRACTION, SPARSE_DEFAULT_RTOL, SPARSE_DEFAULT_WINDOW, SPARSE_MIN_RTOL,
+};
 use numpy::PyReadonlyArray1;
 use pyo3::prelude::*;
 
@@ -58,7 +60,9 @@ fn py_symmetric_inertia(
 ) -> PyResult<PyShiftedInertia> {
     let (r, c, v) = (rows.as_slice()?, cols.as_slice()?, vals.as_slice()?);
     if r.len() != c.len() || r.len() != v.len() {
-        return Err(BearingError::parameter("rows, cols and vals must have the same length").into());
+        return Err(
+            BearingError::parameter("rows, cols and vals must have the same length").into(),
+        );
     }
     if !shift.is_finite() {
         return Err(BearingError::parameter(format!("shift must be finite, got {shift}")).into());
