@@ -21,9 +21,7 @@
 
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
-use crate::simulate::{
-    AgentOrdering, Axpy, BearingOperator, LaplacianBounds, Plain, Records, StopReason,
-};
+use crate::simulate::{AgentOrdering, Axpy, BearingOperator, LaplacianBounds, Plain, Records, StopReason};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
@@ -35,41 +33,12 @@ pub const DP_A: [[f64; 6]; 7] = [
     [1.0 / 5.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     [3.0 / 40.0, 9.0 / 40.0, 0.0, 0.0, 0.0, 0.0],
     [44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0, 0.0, 0.0, 0.0],
-    [
-        19372.0 / 6561.0,
-        -25360.0 / 2187.0,
-        64448.0 / 6561.0,
-        -212.0 / 729.0,
-        0.0,
-        0.0,
-    ],
-    [
-        9017.0 / 3168.0,
-        -355.0 / 33.0,
-        46732.0 / 5247.0,
-        49.0 / 176.0,
-        -5103.0 / 18656.0,
-        0.0,
-    ],
-    [
-        35.0 / 384.0,
-        0.0,
-        500.0 / 1113.0,
-        125.0 / 192.0,
-        -2187.0 / 6784.0,
-        11.0 / 84.0,
-    ],
+    [19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0, 0.0, 0.0],
+    [9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0, 0.0],
+    [35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0],
 ];
 /// Weights of the propagated 5th-order solution.
-pub const DP_B: [f64; 7] = [
-    35.0 / 384.0,
-    0.0,
-    500.0 / 1113.0,
-    125.0 / 192.0,
-    -2187.0 / 6784.0,
-    11.0 / 84.0,
-    0.0,
-];
+pub const DP_B: [f64; 7] = [35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0, 0.0];
 /// Weights of the embedded 4th-order solution (used only for the error estimate).
 pub const DP_B_HAT: [f64; 7] = [
     5179.0 / 57600.0,
@@ -155,9 +124,7 @@ impl AdaptiveOptions {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(BearingError::invalid(format!(
-                    "{what} must be finite and > 0; got {v}"
-                )))
+                Err(BearingError::invalid(format!("{what} must be finite and > 0; got {v}")))
             }
         };
         positive(self.t_end, "t_end")?;
@@ -180,9 +147,7 @@ impl AdaptiveOptions {
         }
         if let Some(h) = self.max_step {
             if !(h > 0.0) || h.is_nan() {
-                return Err(BearingError::invalid(format!(
-                    "max_step must be > 0 (inf allowed); got {h}"
-                )));
+                return Err(BearingError::invalid(format!("max_step must be > 0 (inf allowed); got {h}")));
             }
         }
         if self.record_every == 0 {
@@ -190,9 +155,7 @@ impl AdaptiveOptions {
         }
         if let Some(tol) = self.control_tol {
             if !(tol.is_finite() && tol >= 0.0) {
-                return Err(BearingError::invalid(format!(
-                    "control_tol must be finite and >= 0; got {tol}"
-                )));
+                return Err(BearingError::invalid(format!("control_tol must be finite and >= 0; got {tol}")));
             }
         }
         Ok(())
@@ -282,11 +245,7 @@ impl AdaptiveSimulator {
             [sq, 0.0, 0.0]
         })[0];
         let rho = bounds.spectral_radius_bound;
-        let stable_first_step = if rho > 0.0 {
-            DP5_HALF_DISK_RADIUS / rho
-        } else {
-            f64::INFINITY
-        };
+        let stable_first_step = if rho > 0.0 { DP5_HALF_DISK_RADIUS / rho } else { f64::INFINITY };
         let mut sim = AdaptiveSimulator {
             op,
             x,
@@ -322,11 +281,7 @@ impl AdaptiveSimulator {
         // An explicit first step is taken as given (capped by max_step only).
         let h0 = match sim.options.first_step {
             Some(h) => h.min(max_step),
-            None => sim
-                .initial_step()
-                .min(stable_first_step)
-                .min(max_step)
-                .min(sim.options.t_end),
+            None => sim.initial_step().min(stable_first_step).min(max_step).min(sim.options.t_end),
         };
         sim.h = h0;
         sim.stats.first_step = h0;
@@ -347,31 +302,22 @@ impl AdaptiveSimulator {
             s1 += (f / sc).powi(2);
         }
         let (d0, d1) = (rms_sum_to_norm(s0, len), rms_sum_to_norm(s1, len));
-        let h0 = if d0 < 1e-5 || d1 < 1e-5 {
-            1e-6
-        } else {
-            0.01 * d0 / d1
-        };
+        let h0 = if d0 < 1e-5 || d1 < 1e-5 { 1e-6 } else { 0.01 * d0 / d1 };
         let h0 = h0.min(self.options.t_end);
         let d = self.op.d();
         let x = &self.x;
         let (first, rest) = self.k.split_first_mut().unwrap();
         let (k1, scratch) = (&first[..], &mut rest[0]);
-        let s2 = self.op.sweep(
-            &Axpy { x, c: h0, k: k1 },
-            scratch,
-            &mut [],
-            |i, acc, o, _| {
-                let mut s = 0.0;
-                for a in 0..d {
-                    let idx = i * d + a;
-                    o[a] = -acc[a];
-                    let sc = atol + rtol * x[idx].abs();
-                    s += ((o[a] - k1[idx]) / sc).powi(2);
-                }
-                [s, 0.0, 0.0]
-            },
-        )[0];
+        let s2 = self.op.sweep(&Axpy { x, c: h0, k: k1 }, scratch, &mut [], |i, acc, o, _| {
+            let mut s = 0.0;
+            for a in 0..d {
+                let idx = i * d + a;
+                o[a] = -acc[a];
+                let sc = atol + rtol * x[idx].abs();
+                s += ((o[a] - k1[idx]) / sc).powi(2);
+            }
+            [s, 0.0, 0.0]
+        })[0];
         self.stats.evaluations += 1;
         let d2 = rms_sum_to_norm(s2, len) / h0;
         let h1 = if d1 <= 1e-15 && d2 <= 1e-15 {
@@ -387,11 +333,7 @@ impl AdaptiveSimulator {
     }
     pub fn stats(&self) -> AdaptiveStats {
         let mut s = self.stats;
-        s.error_estimate = if self.p0_norm > 0.0 {
-            self.error_sum / self.p0_norm
-        } else {
-            0.0
-        };
+        s.error_estimate = if self.p0_norm > 0.0 { self.error_sum / self.p0_norm } else { 0.0 };
         s
     }
     pub fn bounds(&self) -> &LaplacianBounds {
@@ -440,13 +382,7 @@ impl AdaptiveSimulator {
                 cache.get_or_init(|| op.to_user(x))
             }
         });
-        self.records.push(
-            self.t,
-            self.stats.accepted,
-            self.control_norm,
-            be,
-            positions,
-        );
+        self.records.push(self.t, self.stats.accepted, self.control_norm, be, positions);
         self.last_recorded = Some(self.stats.accepted);
     }
 
@@ -467,23 +403,13 @@ impl AdaptiveSimulator {
             let (done, rest) = self.k.split_at_mut(q);
             let kq = &mut rest[0];
             // y_q lives in ya for even q, yb for odd q >= 3 (y_1 is formed on the fly).
-            let (src, dst): (&[f64], &mut [f64]) = if q % 2 == 0 {
-                (&ya[..], &mut yb[..])
-            } else {
-                (&yb[..], &mut ya[..])
-            };
+            let (src, dst): (&[f64], &mut [f64]) = if q % 2 == 0 { (&ya[..], &mut yb[..]) } else { (&yb[..], &mut ya[..]) };
             // The earlier stages with a nonzero coefficient, as fixed-size arrays (no heap, no
             // double indirection in the per-agent loop).
             let mut ks: [&[f64]; 6] = [&[]; 6];
             let mut cs = [0.0f64; 6];
             let mut count = 0;
-            let coefficient = |j: usize| {
-                if q < 6 {
-                    DP_A[q + 1][j]
-                } else {
-                    DP_B[j] - DP_B_HAT[j]
-                }
-            };
+            let coefficient = |j: usize| if q < 6 { DP_A[q + 1][j] } else { DP_B[j] - DP_B_HAT[j] };
             for j in 0..q {
                 if coefficient(j) != 0.0 {
                     ks[count] = &done[j][..];
@@ -512,16 +438,7 @@ impl AdaptiveSimulator {
                     [0.0; 3]
                 };
                 if q == 1 {
-                    op.sweep(
-                        &Axpy {
-                            x,
-                            c: h * DP_A[1][0],
-                            k: &done[0],
-                        },
-                        kq,
-                        dst,
-                        epilogue,
-                    );
+                    op.sweep(&Axpy { x, c: h * DP_A[1][0], k: &done[0] }, kq, dst, epilogue);
                 } else {
                     op.sweep(&Plain(src), kq, dst, epilogue);
                 }
@@ -623,14 +540,9 @@ impl AdaptiveSimulator {
                 let fac = if err == 0.0 {
                     MAX_FACTOR
                 } else {
-                    (SAFETY * err.powf(-alpha) * self.previous_error.powf(PI_BETA))
-                        .clamp(MIN_FACTOR, MAX_FACTOR)
+                    (SAFETY * err.powf(-alpha) * self.previous_error.powf(PI_BETA)).clamp(MIN_FACTOR, MAX_FACTOR)
                 };
-                let fac = if self.last_rejected {
-                    fac.min(1.0)
-                } else {
-                    fac
-                };
+                let fac = if self.last_rejected { fac.min(1.0) } else { fac };
                 self.previous_error = err.max(1e-4);
                 self.last_rejected = false;
                 self.h = h * fac;
@@ -668,11 +580,7 @@ impl AdaptiveSimulator {
 
     /// Runs to the end, calling `progress(t, t_end)` between chunks of `chunk` accepted steps;
     /// `progress` returning false stops the run early (records so far kept).
-    pub fn run(
-        &mut self,
-        chunk: usize,
-        mut progress: impl FnMut(f64, f64) -> bool,
-    ) -> Option<StopReason> {
+    pub fn run(&mut self, chunk: usize, mut progress: impl FnMut(f64, f64) -> bool) -> Option<StopReason> {
         let chunk = chunk.max(1);
         while !self.advance(chunk, None) {
             if !progress(self.t, self.options.t_end) {
@@ -688,17 +596,11 @@ impl AdaptiveSimulator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::simulate::tests::{
-        exact_solution, fig4a, fig5a, random_formation, ring_with_chords, square, Lcg,
-    };
+    use crate::simulate::tests::{exact_solution, fig4a, fig5a, random_formation, ring_with_chords, square, Lcg};
     use crate::simulate::{SimOptions, Simulator};
 
     fn dist(a: &[f64], b: &[f64]) -> f64 {
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y) * (x - y))
-            .sum::<f64>()
-            .sqrt()
+        a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
     }
     fn norm(a: &[f64]) -> f64 {
         a.iter().map(|x| x * x).sum::<f64>().sqrt()
@@ -727,10 +629,7 @@ mod tests {
     fn tableau_satisfies_the_order_conditions_and_fsal() {
         // Row sums are the nodes; both weight vectors sum to 1; FSAL row = 5th-order weights.
         for i in 0..7 {
-            assert!(
-                (DP_A[i].iter().sum::<f64>() - DP_C[i]).abs() < 1e-14,
-                "row {i}"
-            );
+            assert!((DP_A[i].iter().sum::<f64>() - DP_C[i]).abs() < 1e-14, "row {i}");
         }
         assert!((DP_B.iter().sum::<f64>() - 1.0).abs() < 1e-15);
         assert!((DP_B_HAT.iter().sum::<f64>() - 1.0).abs() < 1e-15);
@@ -739,17 +638,12 @@ mod tests {
         // both; 5th-order ones for b only.
         let dot = |w: &[f64; 7], v: &[f64; 7]| w.iter().zip(v).map(|(a, b)| a * b).sum::<f64>();
         let ac: [f64; 7] = std::array::from_fn(|i| (0..6).map(|j| DP_A[i][j] * DP_C[j]).sum());
-        let ac2: [f64; 7] =
-            std::array::from_fn(|i| (0..6).map(|j| DP_A[i][j] * DP_C[j] * DP_C[j]).sum());
+        let ac2: [f64; 7] = std::array::from_fn(|i| (0..6).map(|j| DP_A[i][j] * DP_C[j] * DP_C[j]).sum());
         let aac: [f64; 7] = std::array::from_fn(|i| (0..6).map(|j| DP_A[i][j] * ac[j]).sum());
         for w in [&DP_B, &DP_B_HAT] {
             for k in 1..=4 {
                 let ck: [f64; 7] = std::array::from_fn(|i| DP_C[i].powi(k as i32 - 1));
-                assert!(
-                    (dot(w, &ck) - 1.0 / k as f64).abs() < 1e-14,
-                    "b^T c^{} ",
-                    k - 1
-                );
+                assert!((dot(w, &ck) - 1.0 / k as f64).abs() < 1e-14, "b^T c^{} ", k - 1);
             }
             assert!((dot(w, &ac) - 1.0 / 6.0).abs() < 1e-14);
             let c_ac: [f64; 7] = std::array::from_fn(|i| DP_C[i] * ac[i]);
@@ -759,10 +653,7 @@ mod tests {
         }
         let c4: [f64; 7] = std::array::from_fn(|i| DP_C[i].powi(4));
         assert!((dot(&DP_B, &c4) - 0.2).abs() < 1e-14);
-        assert!(
-            (dot(&DP_B_HAT, &c4) - 0.2).abs() > 1e-4,
-            "the embedded solution is only 4th order"
-        );
+        assert!((dot(&DP_B_HAT, &c4) - 0.2).abs() > 1e-4, "the embedded solution is only 4th order");
         // On a linear system: R(z) = Taylor to z^5 plus z^6/600 (5th order), and the embedded
         // polynomial matches exp only to z^4.
         let c = stability_coefficients(&DP_B);
@@ -800,32 +691,16 @@ mod tests {
                 sq[a + b] += re[a] * re[b] + im[a] * im[b];
             }
         }
-        assert!(
-            (sq[0] - 1.0).abs() < 1e-15 && sq[1..6].iter().all(|v| v.abs() < 1e-14),
-            "{sq:?}"
-        );
+        assert!((sq[0] - 1.0).abs() < 1e-15 && sq[1..6].iter().all(|v| v.abs() < 1e-14), "{sq:?}");
         let q: Vec<f64> = (6..15).step_by(2).map(|k| sq[k]).collect();
         let q_at = |s: f64| q.iter().rev().fold(0.0, |acc, &a| acc * s + a);
         let r2 = r * r;
-        let q_lip: f64 = q
-            .iter()
-            .enumerate()
-            .skip(1)
-            .map(|(k, a)| k as f64 * a.abs() * r2.powi(k as i32 - 1))
-            .sum();
+        let q_lip: f64 = q.iter().enumerate().skip(1).map(|(k, a)| k as f64 * a.abs() * r2.powi(k as i32 - 1)).sum();
         let samples = 100_000;
-        let q_max = (0..=samples)
-            .map(|k| q_at(r2 * k as f64 / samples as f64))
-            .fold(f64::NEG_INFINITY, f64::max);
-        assert!(
-            q_max + q_lip * r2 / samples as f64 / 2.0 < 0.0,
-            "q_max {q_max}"
-        );
+        let q_max = (0..=samples).map(|k| q_at(r2 * k as f64 / samples as f64)).fold(f64::NEG_INFINITY, f64::max);
+        assert!(q_max + q_lip * r2 / samples as f64 / 2.0 < 0.0, "q_max {q_max}");
         // Part 2, the arc z = r e^{i theta}, theta in [pi/2, 3pi/2]: |d/dtheta R| <= lip.
-        let lip = r
-            * (1..8)
-                .map(|k| k as f64 * c[k].abs() * r.powi(k as i32 - 1))
-                .sum::<f64>();
+        let lip = r * (1..8).map(|k| k as f64 * c[k].abs() * r.powi(k as i32 - 1)).sum::<f64>();
         let samples = 1_000_000;
         let delta = std::f64::consts::PI / samples as f64;
         let arc = (0..=samples)
@@ -844,8 +719,7 @@ mod tests {
     #[test]
     fn matches_the_exact_solution_within_the_tolerance() {
         let p0 = vec![-1.6, 0.3, 0.4, 1.8, 1.9, -0.2, -0.3, -1.5];
-        let undirected =
-            Formation::new_undirected(square(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
+        let undirected = Formation::new_undirected(square(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
         for f in [fig4a(), fig5a(), undirected] {
             for rtol in [1e-4, 1e-6, 1e-8, 1e-10] {
                 let sim = run(&f, &p0, options(10.0, rtol, rtol * 1e-3));
@@ -885,12 +759,7 @@ mod tests {
         let s = sim.state();
         let dy = (p0[1] - p0[3]) * (-3.0f64).exp();
         assert_eq!((s[0], s[2], s[3]), (0.3, 1.5, -0.5));
-        assert!(
-            (s[1] - (p0[3] + dy)).abs() < 1e-9 * 2.0,
-            "{} vs {}",
-            s[1],
-            p0[3] + dy
-        );
+        assert!((s[1] - (p0[3] + dy)).abs() < 1e-9 * 2.0, "{} vs {}", s[1], p0[3] + dy);
     }
 
     #[test]
@@ -924,8 +793,7 @@ mod tests {
         let identity = {
             let mut o = options(0.5, 1e-8, 1e-10);
             o.record_positions = false;
-            let mut s =
-                AdaptiveSimulator::with_ordering(&f, &p0, o, AgentOrdering::Identity).unwrap();
+            let mut s = AdaptiveSimulator::with_ordering(&f, &p0, o, AgentOrdering::Identity).unwrap();
             while !s.advance(usize::MAX, None) {}
             s
         };
@@ -962,9 +830,7 @@ mod tests {
         assert_eq!(sim.stop_reason(), Some(StopReason::Converged));
         let rec = sim.records();
         assert!(*rec.control_norm.last().unwrap() <= 1e-6);
-        assert!(rec.control_norm[..rec.control_norm.len() - 1]
-            .iter()
-            .all(|&c| c > 1e-6));
+        assert!(rec.control_norm[..rec.control_norm.len() - 1].iter().all(|&c| c > 1e-6));
         assert!(rec.steps.windows(2).all(|w| w[1] > w[0]));
         assert!(rec.steps[1..rec.steps.len() - 1].iter().all(|s| s % 3 == 0));
         // Recorded metrics are their definitions at the recorded positions.
@@ -973,11 +839,7 @@ mod tests {
             let p = &rec.positions[k * 8..(k + 1) * 8];
             let mut lp = vec![0.0; 8];
             assert!((rec.control_norm[k] - op.apply(p, &mut lp).sqrt()).abs() < 1e-13);
-            assert!(
-                (rec.bearing_error[k] - f.projected_edge_errors(p).unwrap().iter().sum::<f64>())
-                    .abs()
-                    < 1e-13
-            );
+            assert!((rec.bearing_error[k] - f.projected_edge_errors(p).unwrap().iter().sum::<f64>()).abs() < 1e-13);
         }
         let mut chunked = AdaptiveSimulator::new(&f, &p0, o).unwrap();
         let mut calls = 0;
@@ -993,21 +855,14 @@ mod tests {
     #[test]
     fn unstable_formation_diverges_or_underflows_instead_of_hanging() {
         // L_B with an eigenvalue of negative real part (the counterexample of the Python tests).
-        let f = Formation::new(
-            vec![-1.0, 3.0, -1.0, -2.0, 1.0, 1.0, 3.0, 1.0],
-            2,
-            &[0, 1, 1, 2, 2, 0, 2, 3, 3, 1],
-        )
-        .unwrap();
+        let f = Formation::new(vec![-1.0, 3.0, -1.0, -2.0, 1.0, 1.0, 3.0, 1.0], 2, &[0, 1, 1, 2, 2, 0, 2, 3, 3, 1])
+            .unwrap();
         let p0 = vec![-1.5, 0.5, 0.5, 1.5, 1.8, -0.4, -0.6, -1.6];
         let mut o = options(1e5, 1e-6, 1e-6);
         o.record_every = 1000;
         let sim = run(&f, &p0, o);
         assert!(
-            matches!(
-                sim.stop_reason(),
-                Some(StopReason::Diverged) | Some(StopReason::StepSizeUnderflow)
-            ),
+            matches!(sim.stop_reason(), Some(StopReason::Diverged) | Some(StopReason::StepSizeUnderflow)),
             "{:?}",
             sim.stop_reason()
         );
@@ -1019,14 +874,8 @@ mod tests {
         let f = fig4a();
         let p0 = square();
         let bad = [
-            AdaptiveOptions {
-                t_end: 0.0,
-                ..options(1.0, 1e-6, 1e-9)
-            },
-            AdaptiveOptions {
-                t_end: f64::NAN,
-                ..options(1.0, 1e-6, 1e-9)
-            },
+            AdaptiveOptions { t_end: 0.0, ..options(1.0, 1e-6, 1e-9) },
+            AdaptiveOptions { t_end: f64::NAN, ..options(1.0, 1e-6, 1e-9) },
             options(1.0, 0.0, 1e-9),
             options(1.0, 1e-16, 1e-9),
             options(1.0, 1.0, 1e-9),
@@ -1034,30 +883,12 @@ mod tests {
             options(1.0, 1e-6, 0.0),
             options(1.0, 1e-6, -1.0),
             options(1.0, 1e-6, f64::INFINITY),
-            AdaptiveOptions {
-                first_step: Some(0.0),
-                ..options(1.0, 1e-6, 1e-9)
-            },
-            AdaptiveOptions {
-                first_step: Some(2.0),
-                ..options(1.0, 1e-6, 1e-9)
-            },
-            AdaptiveOptions {
-                max_step: Some(0.0),
-                ..options(1.0, 1e-6, 1e-9)
-            },
-            AdaptiveOptions {
-                max_step: Some(f64::NAN),
-                ..options(1.0, 1e-6, 1e-9)
-            },
-            AdaptiveOptions {
-                record_every: 0,
-                ..options(1.0, 1e-6, 1e-9)
-            },
-            AdaptiveOptions {
-                control_tol: Some(-1.0),
-                ..options(1.0, 1e-6, 1e-9)
-            },
+            AdaptiveOptions { first_step: Some(0.0), ..options(1.0, 1e-6, 1e-9) },
+            AdaptiveOptions { first_step: Some(2.0), ..options(1.0, 1e-6, 1e-9) },
+            AdaptiveOptions { max_step: Some(0.0), ..options(1.0, 1e-6, 1e-9) },
+            AdaptiveOptions { max_step: Some(f64::NAN), ..options(1.0, 1e-6, 1e-9) },
+            AdaptiveOptions { record_every: 0, ..options(1.0, 1e-6, 1e-9) },
+            AdaptiveOptions { control_tol: Some(-1.0), ..options(1.0, 1e-6, 1e-9) },
         ];
         for o in bad {
             match AdaptiveSimulator::new(&f, &p0, o.clone()) {
@@ -1067,10 +898,7 @@ mod tests {
         }
         assert!(AdaptiveSimulator::new(&f, &p0[..6], options(1.0, 1e-6, 1e-9)).is_err());
         assert!(AdaptiveSimulator::new(&f, &[f64::NAN; 8], options(1.0, 1e-6, 1e-9)).is_err());
-        let ok = AdaptiveOptions {
-            max_step: Some(f64::INFINITY),
-            ..options(1.0, 1e-6, 1e-9)
-        };
+        let ok = AdaptiveOptions { max_step: Some(f64::INFINITY), ..options(1.0, 1e-6, 1e-9) };
         assert!(AdaptiveSimulator::new(&f, &p0, ok).is_ok());
     }
 

@@ -62,11 +62,7 @@ impl IntMatrix {
     }
 
     pub fn from_i64(rows: usize, cols: usize, values: &[i64]) -> Self {
-        assert_eq!(
-            values.len(),
-            rows * cols,
-            "IntMatrix::from_i64: wrong number of values"
-        );
+        assert_eq!(values.len(), rows * cols, "IntMatrix::from_i64: wrong number of values");
         IntMatrix {
             rows,
             cols,
@@ -215,12 +211,7 @@ impl QPoly {
         QPoly::new(coeffs.iter().map(|&c| q(c)).collect())
     }
     pub fn from_bigint(coeffs: &[BigInt]) -> Self {
-        QPoly::new(
-            coeffs
-                .iter()
-                .map(|c| BigRational::from_integer(c.clone()))
-                .collect(),
-        )
+        QPoly::new(coeffs.iter().map(|c| BigRational::from_integer(c.clone())).collect())
     }
     pub fn coeffs(&self) -> &[BigRational] {
         &self.0
@@ -233,9 +224,7 @@ impl QPoly {
         self.0.len().saturating_sub(1)
     }
     fn lead(&self) -> &BigRational {
-        self.0
-            .last()
-            .expect("leading coefficient of the zero polynomial")
+        self.0.last().expect("leading coefficient of the zero polynomial")
     }
     fn scale(&self, c: &BigRational) -> Self {
         QPoly::new(self.0.iter().map(|a| a * c).collect())
@@ -310,10 +299,7 @@ impl QPoly {
     }
     /// Exact value at a rational point.
     pub fn eval(&self, x: &BigRational) -> BigRational {
-        self.0
-            .iter()
-            .rev()
-            .fold(BigRational::zero(), |acc, c| acc * x + c)
+        self.0.iter().rev().fold(BigRational::zero(), |acc, c| acc * x + c)
     }
     fn sign_at_pos_inf(&self) -> i32 {
         if self.is_zero() {
@@ -390,15 +376,13 @@ pub fn negative_real_roots(f: &QPoly) -> usize {
         "negative_real_roots needs f(0) != 0"
     );
     let seq = signed_remainder_sequence(f, &f.derivative());
-    variations(seq.iter().map(QPoly::sign_at_neg_inf))
-        - variations(seq.iter().map(QPoly::sign_at_zero))
+    variations(seq.iter().map(QPoly::sign_at_neg_inf)) - variations(seq.iter().map(QPoly::sign_at_zero))
 }
 
 /// Distinct real roots of a nonzero f, by Sturm's theorem.
 pub fn real_roots(f: &QPoly) -> usize {
     let seq = signed_remainder_sequence(f, &f.derivative());
-    variations(seq.iter().map(QPoly::sign_at_neg_inf))
-        - variations(seq.iter().map(QPoly::sign_at_pos_inf))
+    variations(seq.iter().map(QPoly::sign_at_neg_inf)) - variations(seq.iter().map(QPoly::sign_at_pos_inf))
 }
 
 /// Square-free decomposition (Yun): f = c * prod a_i^i with a_i square-free, pairwise coprime.
@@ -452,9 +436,7 @@ pub struct RootLocation {
 /// comes with its mirror image, half left, half right.
 pub fn locate_roots(f: &QPoly) -> Result<RootLocation> {
     if f.is_zero() {
-        return Err(BearingError::invalid(
-            "root location of the zero polynomial",
-        ));
+        return Err(BearingError::invalid("root location of the zero polynomial"));
     }
     let zero = f.zero_root_multiplicity();
     let qp = f.without_zero_roots();
@@ -481,20 +463,14 @@ pub fn locate_roots(f: &QPoly) -> Result<RootLocation> {
     } else {
         -cauchy_index(&b, &a)
     };
-    let internal = |what: &str| {
-        BearingError::numerical(format!("exact root location: {what} (internal error)"))
-    };
+    let internal = |what: &str| BearingError::numerical(format!("exact root location: {what} (internal error)"));
     if (n1 as i64 + diff) % 2 != 0 || diff.unsigned_abs() as usize > n1 {
         return Err(internal("Cauchy index inconsistent with the degree"));
     }
     let left1 = ((n1 as i64 + diff) / 2) as usize;
     let right1 = n1 - left1;
     // g(s) = h(s^2).
-    if g.coeffs()
-        .iter()
-        .enumerate()
-        .any(|(k, c)| k % 2 == 1 && !c.is_zero())
-    {
+    if g.coeffs().iter().enumerate().any(|(k, c)| k % 2 == 1 && !c.is_zero()) {
         return Err(internal("gcd(q(s), q(-s)) is not even"));
     }
     let h = QPoly::new(g.coeffs().iter().step_by(2).cloned().collect());
@@ -632,9 +608,7 @@ impl RationalFormation {
         let (pairs, _) = crate::formation::validate_edges(edges, n)?;
         let mut directions = Vec::with_capacity(pairs.len());
         for (k, &[i, j]) in pairs.iter().enumerate() {
-            let e: Vec<BigRational> = (0..d)
-                .map(|a| &positions[j * d + a] - &positions[i * d + a])
-                .collect();
+            let e: Vec<BigRational> = (0..d).map(|a| &positions[j * d + a] - &positions[i * d + a]).collect();
             if e.iter().all(Zero::is_zero) {
                 return Err(BearingError::invalid(format!(
                     "edge {k} = ({i}, {j}): agents {i} and {j} are at the same point, so the bearing is undefined"
@@ -660,23 +634,16 @@ impl RationalFormation {
     }
 
     /// From decimal numerator / denominator strings (how the Python layer passes Fractions).
-    pub fn parse(
-        numerators: &[String],
-        denominators: &[String],
-        d: usize,
-        edges: &[i64],
-    ) -> Result<Self> {
+    pub fn parse(numerators: &[String], denominators: &[String], d: usize, edges: &[i64]) -> Result<Self> {
         if numerators.len() != denominators.len() {
-            return Err(BearingError::invalid(
-                "numerators and denominators differ in length",
-            ));
+            return Err(BearingError::invalid("numerators and denominators differ in length"));
         }
         let mut positions = Vec::with_capacity(numerators.len());
         for (k, (a, b)) in numerators.iter().zip(denominators).enumerate() {
             let parse = |s: &str| {
-                s.trim().parse::<BigInt>().map_err(|_| {
-                    BearingError::invalid(format!("coordinate {k}: {s:?} is not an integer"))
-                })
+                s.trim()
+                    .parse::<BigInt>()
+                    .map_err(|_| BearingError::invalid(format!("coordinate {k}: {s:?} is not an integer")))
             };
             let (num, den) = (parse(a)?, parse(b)?);
             if den.is_zero() {
@@ -711,10 +678,7 @@ impl RationalFormation {
     /// Floating-point coordinates (nearest doubles), for the numerical path.
     pub fn positions_f64(&self) -> Vec<f64> {
         use num_traits::ToPrimitive;
-        self.positions
-            .iter()
-            .map(|x| x.to_f64().unwrap_or(f64::NAN))
-            .collect()
+        self.positions.iter().map(|x| x.to_f64().unwrap_or(f64::NAN)).collect()
     }
 
     /// |w|^2 P_g = |w|^2 I - w w^T for edge k.
@@ -755,9 +719,7 @@ impl RationalFormation {
     /// (D L_B, D) with D = lcm_k |w_k|^2, so D L_B is an integer matrix (eq. (4)).
     pub fn laplacian_scaled(&self) -> (IntMatrix, BigInt) {
         let (d, n) = (self.d, self.n);
-        let scaled: Vec<(BigInt, Vec<BigInt>)> = (0..self.edges.len())
-            .map(|k| self.scaled_projection(k))
-            .collect();
+        let scaled: Vec<(BigInt, Vec<BigInt>)> = (0..self.edges.len()).map(|k| self.scaled_projection(k)).collect();
         let lcm = scaled.iter().fold(BigInt::one(), |acc, (s, _)| acc.lcm(s));
         let mut out = IntMatrix::zeros(d * n, d * n);
         for (k, &[i, j]) in self.edges.iter().enumerate() {
@@ -777,10 +739,7 @@ impl RationalFormation {
     /// The exact bearing Laplacian L_B, row-major.
     pub fn laplacian(&self) -> Vec<BigRational> {
         let (m, lcm) = self.laplacian_scaled();
-        m.data
-            .into_iter()
-            .map(|v| BigRational::new(v, lcm.clone()))
-            .collect()
+        m.data.into_iter().map(|v| BigRational::new(v, lcm.clone())).collect()
     }
 
     /// Proposition 1's hypothesis decided exactly (R^2 only): agents with more than two
@@ -913,10 +872,7 @@ pub fn certify(f: &RationalFormation) -> Result<ExactCertificate> {
         };
         (
             ExactVerdict::Unstable,
-            format!(
-                "L_B has {} eigenvalue(s) with negative real part{real}",
-                roots.left
-            ),
+            format!("L_B has {} eigenvalue(s) with negative real part{real}", roots.left),
         )
     } else if !zero_semisimple {
         (
@@ -1018,9 +974,7 @@ mod tests {
         // Products of random-ish integer factors: rank = inner dimension.
         let mut seed = 12345u64;
         let mut next = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             ((seed >> 33) % 21) as i64 - 10
         };
         for inner in 1..5 {
@@ -1032,11 +986,7 @@ mod tests {
                 .unwrap()
                 .min(IntMatrix::from_i64(inner, 7, &v).rank().unwrap());
             assert!(p.rank().unwrap() <= expected);
-            assert_eq!(
-                p.rank().unwrap(),
-                inner,
-                "generic product has full inner rank"
-            );
+            assert_eq!(p.rank().unwrap(), inner, "generic product has full inner rank");
         }
     }
 
@@ -1046,28 +996,19 @@ mod tests {
         let a = IntMatrix::from_i64(2, 2, &[2, 1, 1, 2]);
         assert_eq!(
             a.charpoly(),
-            vec![3, -4, 1]
-                .into_iter()
-                .map(BigInt::from)
-                .collect::<Vec<_>>()
+            vec![3, -4, 1].into_iter().map(BigInt::from).collect::<Vec<_>>()
         );
         // Companion matrix of x^3 - 6x^2 + 11x - 6 (roots 1, 2, 3).
         let c = IntMatrix::from_i64(3, 3, &[0, 0, 6, 1, 0, -11, 0, 1, 6]);
         assert_eq!(
             c.charpoly(),
-            vec![-6, 11, -6, 1]
-                .into_iter()
-                .map(BigInt::from)
-                .collect::<Vec<_>>()
+            vec![-6, 11, -6, 1].into_iter().map(BigInt::from).collect::<Vec<_>>()
         );
         // Nilpotent Jordan block: x^3.
         let j = IntMatrix::from_i64(3, 3, &[0, 1, 0, 0, 0, 1, 0, 0, 0]);
         assert_eq!(
             j.charpoly(),
-            vec![0, 0, 0, 1]
-                .into_iter()
-                .map(BigInt::from)
-                .collect::<Vec<_>>()
+            vec![0, 0, 0, 1].into_iter().map(BigInt::from).collect::<Vec<_>>()
         );
         // Trace and determinant of a 4 x 4 matrix.
         let m = IntMatrix::from_i64(4, 4, &[3, 1, 4, 1, 5, 9, 2, 6, 5, 3, 5, 8, 9, 7, 9, 3]);
@@ -1083,10 +1024,7 @@ mod tests {
         assert_eq!(a.gcd(&b), poly_from_roots_int(&[2]));
         let (quot, rem) = a.div_rem(&poly_from_roots_int(&[3]));
         assert_eq!((quot, rem.is_zero()), (poly_from_roots_int(&[1, 2]), true));
-        assert_eq!(
-            a.reflect(),
-            poly_from_roots_int(&[-1, -2, -3]).scale(&q(-1))
-        );
+        assert_eq!(a.reflect(), poly_from_roots_int(&[-1, -2, -3]).scale(&q(-1)));
     }
 
     #[test]
@@ -1100,10 +1038,7 @@ mod tests {
 
     #[test]
     fn squarefree_decomposition_multiplicities() {
-        let f = mul(
-            &poly_from_roots_int(&[1, 1, 1, -2]),
-            &QPoly::from_i64(&[1, 0, 1]),
-        );
+        let f = mul(&poly_from_roots_int(&[1, 1, 1, -2]), &QPoly::from_i64(&[1, 0, 1]));
         let mut parts: Vec<(usize, usize)> = squarefree_decomposition(&f)
             .iter()
             .map(|(a, i)| (a.degree(), *i))
@@ -1123,14 +1058,8 @@ mod tests {
 
     #[test]
     fn root_location_known_polynomials() {
-        assert_eq!(
-            locate_roots(&poly_from_roots_int(&[-1])).unwrap(),
-            loc(1, 0, 0, 0)
-        );
-        assert_eq!(
-            locate_roots(&poly_from_roots_int(&[1])).unwrap(),
-            loc(0, 0, 0, 1)
-        );
+        assert_eq!(locate_roots(&poly_from_roots_int(&[-1])).unwrap(), loc(1, 0, 0, 0));
+        assert_eq!(locate_roots(&poly_from_roots_int(&[1])).unwrap(), loc(0, 0, 0, 1));
         assert_eq!(
             locate_roots(&poly_from_roots_int(&[-1, -2, 3, 0, 0])).unwrap(),
             loc(2, 2, 0, 1)
@@ -1235,10 +1164,7 @@ mod tests {
         // zero semisimple.
         let f = RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 1, 1, 0]).unwrap();
         let c = certify(&f).unwrap();
-        assert_eq!(
-            (c.zero_algebraic_multiplicity, c.zero_geometric_multiplicity),
-            (3, 3)
-        );
+        assert_eq!((c.zero_algebraic_multiplicity, c.zero_geometric_multiplicity), (3, 3));
         assert!(c.zero_semisimple && c.verdict == ExactVerdict::Stable);
         // A rigid, persistent formation found by the explorer (tests/data/defective_zero_rigid_persistent.json)
         // with a Jordan block at 0: rank L = 7 > rank L^2 = 6.
@@ -1251,10 +1177,7 @@ mod tests {
         let c = certify(&f).unwrap();
         assert!(c.infinitesimally_rigid && c.persistent);
         assert_eq!((c.laplacian_rank, c.laplacian_squared_rank), (7, 6));
-        assert_eq!(
-            (c.zero_algebraic_multiplicity, c.zero_geometric_multiplicity),
-            (4, 3)
-        );
+        assert_eq!((c.zero_algebraic_multiplicity, c.zero_geometric_multiplicity), (4, 3));
         assert_eq!((c.roots.left, c.verdict), (0, ExactVerdict::Unstable));
         // Matrix-level check of the rank(L^2) criterion on a Jordan block.
         let j = IntMatrix::from_i64(2, 2, &[0, 1, 0, 0]);
@@ -1267,40 +1190,22 @@ mod tests {
             Err(BearingError::InvalidInput(m)) => m,
             other => panic!("expected InvalidInput, got {other:?}"),
         };
-        assert!(
-            err(RationalFormation::from_integers(&[0, 0, 0, 0], 2, &[0, 1])).contains("same point")
-        );
-        assert!(
-            err(RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 2])).contains("agent 2")
-        );
-        assert!(err(RationalFormation::from_integers(
-            &[0, 0, 1, 0],
-            2,
-            &[0, 1, 0, 1]
-        ))
-        .contains("duplicate"));
-        assert!(
-            err(RationalFormation::from_integers(&vec![1; 50], 2, &[0, 1])).contains("dn <= 48")
-        );
+        assert!(err(RationalFormation::from_integers(&[0, 0, 0, 0], 2, &[0, 1])).contains("same point"));
+        assert!(err(RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 2])).contains("agent 2"));
+        assert!(err(RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 1, 0, 1])).contains("duplicate"));
+        assert!(err(RationalFormation::from_integers(&vec![1; 50], 2, &[0, 1])).contains("dn <= 48"));
         let huge = vec!["1".repeat(60), "0".into(), "1".into(), "0".into()];
         let ones = vec!["1".to_string(); 4];
         assert!(err(RationalFormation::parse(&huge, &ones, 2, &[0, 1])).contains("bits"));
-        let zero_den = vec![
-            "1".to_string(),
-            "0".to_string(),
-            "1".to_string(),
-            "1".to_string(),
-        ];
-        assert!(err(RationalFormation::parse(&ones, &zero_den, 2, &[0, 1]))
-            .contains("zero denominator"));
+        let zero_den = vec!["1".to_string(), "0".to_string(), "1".to_string(), "1".to_string()];
+        assert!(err(RationalFormation::parse(&ones, &zero_den, 2, &[0, 1])).contains("zero denominator"));
     }
 
     #[test]
     fn exact_proposition_1() {
         let f = square_formation(&[0, 3, 0, 1, 1, 2, 2, 3, 1, 3]);
         assert_eq!(f.proposition_1_violations(), Some(vec![]));
-        let collinear =
-            RationalFormation::from_integers(&[0, 0, -1, 0, 2, 0], 2, &[0, 1, 0, 2]).unwrap();
+        let collinear = RationalFormation::from_integers(&[0, 0, -1, 0, 2, 0], 2, &[0, 1, 0, 2]).unwrap();
         assert_eq!(collinear.proposition_1_violations(), Some(vec![0]));
     }
 }

@@ -49,10 +49,7 @@ impl ExploreConfig {
             return bad(format!("d must be >= 2; got {}", self.d));
         }
         if self.min_out > self.max_out {
-            return bad(format!(
-                "min_out = {} exceeds max_out = {}",
-                self.min_out, self.max_out
-            ));
+            return bad(format!("min_out = {} exceeds max_out = {}", self.min_out, self.max_out));
         }
         if self.require_proposition_1 && self.d != 2 {
             return bad(format!(
@@ -102,10 +99,7 @@ impl Case {
         Formation::new(self.positions.clone(), self.d, &self.flat_edges())
     }
     fn flat_edges(&self) -> Vec<i64> {
-        self.edges
-            .iter()
-            .flat_map(|&[i, j]| [i as i64, j as i64])
-            .collect()
+        self.edges.iter().flat_map(|&[i, j]| [i as i64, j as i64]).collect()
     }
     /// Exact certificate (integer coordinates only).
     pub fn certify(&self) -> Result<ExactCertificate> {
@@ -115,11 +109,7 @@ impl Case {
             ));
         }
         let ints: Vec<i64> = self.positions.iter().map(|&v| v as i64).collect();
-        certify(&RationalFormation::from_integers(
-            &ints,
-            self.d,
-            &self.flat_edges(),
-        )?)
+        certify(&RationalFormation::from_integers(&ints, self.d, &self.flat_edges())?)
     }
 }
 
@@ -208,8 +198,7 @@ pub fn sample_formation(cfg: &ExploreConfig, sample: u64) -> (Vec<f64>, Vec<[usi
                 None => 2.0 * rng.unit() - 1.0,
             })
             .collect();
-        let distinct =
-            (0..n).all(|i| (0..i).all(|j| p[i * d..(i + 1) * d] != p[j * d..(j + 1) * d]));
+        let distinct = (0..n).all(|i| (0..i).all(|j| p[i * d..(i + 1) * d] != p[j * d..(j + 1) * d]));
         if distinct {
             break p;
         }
@@ -233,10 +222,7 @@ fn satisfies_proposition_1(f: &Formation, integer: bool) -> bool {
     (0..f.n()).all(|i| match f.out_edges(i) {
         [] | [_] => true,
         [a, b] => {
-            let (e, g) = (
-                &f.edge_vectors()[a * d..a * d + 2],
-                &f.edge_vectors()[b * d..b * d + 2],
-            );
+            let (e, g) = (&f.edge_vectors()[a * d..a * d + 2], &f.edge_vectors()[b * d..b * d + 2]);
             let cross = e[0] * g[1] - e[1] * g[0];
             // Integer edge vectors (|coords| <= 1e6): the cross product is exact in f64.
             if integer {
@@ -257,10 +243,7 @@ enum Outcome {
 
 fn run_sample(cfg: &ExploreConfig, sample: u64) -> Result<Outcome> {
     let (positions, edges) = sample_formation(cfg, sample);
-    let flat: Vec<i64> = edges
-        .iter()
-        .flat_map(|&[i, j]| [i as i64, j as i64])
-        .collect();
+    let flat: Vec<i64> = edges.iter().flat_map(|&[i, j]| [i as i64, j as i64]).collect();
     let f = Formation::new(positions.clone(), cfg.d, &flat)?;
     let integer = cfg.coord_bound.is_some();
     if cfg.require_proposition_1 && !satisfies_proposition_1(&f, integer) {
@@ -270,17 +253,10 @@ fn run_sample(cfg: &ExploreConfig, sample: u64) -> Result<Outcome> {
     if (cfg.require_rigid || cfg.require_persistent) && analysis.ambiguous {
         return Ok(Outcome::Ambiguous);
     }
-    if (cfg.require_rigid && !analysis.infinitesimally_rigid)
-        || (cfg.require_persistent && analysis.persistent != Some(true))
-    {
+    if (cfg.require_rigid && !analysis.infinitesimally_rigid) || (cfg.require_persistent && analysis.persistent != Some(true)) {
         return Ok(Outcome::Rejected);
     }
-    let report = stability_with_rank(
-        &f,
-        cfg.eig_rtol,
-        cfg.rank_rtol,
-        analysis.dense_laplacian().cloned(),
-    )?;
+    let report = stability_with_rank(&f, cfg.eig_rtol, cfg.rank_rtol, analysis.dense_laplacian().cloned())?;
     Ok(Outcome::Accepted(Case {
         n: cfg.n,
         d: cfg.d,
@@ -300,10 +276,7 @@ pub fn explore_chunk(cfg: &ExploreConfig, start: u64, count: u64) -> Result<Chun
     let end = start
         .checked_add(count)
         .ok_or_else(|| BearingError::invalid("sample range overflows u64"))?;
-    let outcomes: Vec<Result<Outcome>> = (start..end)
-        .into_par_iter()
-        .map(|s| run_sample(cfg, s))
-        .collect();
+    let outcomes: Vec<Result<Outcome>> = (start..end).into_par_iter().map(|s| run_sample(cfg, s)).collect();
     let mut out = ChunkResult {
         generated: count,
         ..Default::default()
@@ -368,10 +341,7 @@ mod tests {
         );
         let ids = |r: &ChunkResult| r.worst.iter().map(|c| c.sample).collect::<Vec<_>>();
         assert_eq!(ids(&whole), ids(&parts));
-        assert_eq!(
-            whole.generated,
-            whole.rejected + whole.ambiguous + whole.accepted
-        );
+        assert_eq!(whole.generated, whole.rejected + whole.ambiguous + whole.accepted);
     }
 
     #[test]

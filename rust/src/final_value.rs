@@ -86,14 +86,9 @@ pub fn final_formation(
     real_part_rtol: f64,
 ) -> Result<FinalFormation> {
     f.check_configuration(p0, "p0 (initial configuration)")?;
-    for (name, v) in [
-        ("semisimple_tol", semisimple_tol),
-        ("real_part_rtol", real_part_rtol),
-    ] {
+    for (name, v) in [("semisimple_tol", semisimple_tol), ("real_part_rtol", real_part_rtol)] {
         if !(v.is_finite() && v > 0.0 && v < 1.0) {
-            return Err(BearingError::invalid(format!(
-                "{name} must be in (0, 1); got {v}"
-            )));
+            return Err(BearingError::invalid(format!("{name} must be in (0, 1); got {v}")));
         }
     }
     let l = csr_to_dense(&bearing_laplacian(f))?;
@@ -115,15 +110,10 @@ pub fn final_formation(
     // (i) semisimplicity.
     let wtv = left.transpose() * &right;
     let (semisimplicity, wtv_svd) = if k > 0 {
-        let sv = wtv.thin_svd().map_err(|e| {
-            BearingError::numerical(format!("SVD of W^T V did not converge: {e:?}"))
-        })?;
-        let smin = sv
-            .S()
-            .column_vector()
-            .iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min);
+        let sv = wtv
+            .thin_svd()
+            .map_err(|e| BearingError::numerical(format!("SVD of W^T V did not converge: {e:?}")))?;
+        let smin = sv.S().column_vector().iter().copied().fold(f64::INFINITY, f64::min);
         (Some(smin), Some(sv))
     } else {
         (None, None)
@@ -134,23 +124,20 @@ pub fn final_formation(
         let compressed = range.transpose() * &l * &range;
         compressed
             .eigenvalues()
-            .map_err(|e| {
-                BearingError::numerical(format!("eigenvalues of L_B did not converge: {e:?}"))
-            })?
+            .map_err(|e| BearingError::numerical(format!("eigenvalues of L_B did not converge: {e:?}")))?
             .into_iter()
             .map(|z| (z.re, z.im))
             .collect()
     } else {
         vec![]
     };
-    let min_real_part =
-        nonzero_eigenvalues
-            .iter()
-            .copied()
-            .fold(None, |acc: Option<(f64, f64)>, z| match acc {
-                Some(a) if a.0 <= z.0 => Some(a),
-                _ => Some(z),
-            });
+    let min_real_part = nonzero_eigenvalues
+        .iter()
+        .copied()
+        .fold(None, |acc: Option<(f64, f64)>, z| match acc {
+            Some(a) if a.0 <= z.0 => Some(a),
+            _ => Some(z),
+        });
 
     let mut failure = None;
     if let Some(smin) = semisimplicity {
@@ -209,27 +196,14 @@ pub fn final_formation(
 mod tests {
     use super::*;
     use crate::rank::DEFAULT_RTOL;
-    use crate::simulate::tests::{
-        exact_solution, fig4a, fig5a, random_formation, run_to_end, square, Lcg,
-    };
+    use crate::simulate::tests::{exact_solution, fig4a, fig5a, random_formation, run_to_end, square, Lcg};
     use crate::simulate::SimOptions;
 
     fn predict(f: &Formation, p0: &[f64]) -> FinalFormation {
-        final_formation(
-            f,
-            p0,
-            DEFAULT_RTOL,
-            DEFAULT_SEMISIMPLE_TOL,
-            DEFAULT_REAL_PART_RTOL,
-        )
-        .unwrap()
+        final_formation(f, p0, DEFAULT_RTOL, DEFAULT_SEMISIMPLE_TOL, DEFAULT_REAL_PART_RTOL).unwrap()
     }
     fn dist(a: &[f64], b: &[f64]) -> f64 {
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y) * (x - y))
-            .sum::<f64>()
-            .sqrt()
+        a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
     }
     fn norm(a: &[f64]) -> f64 {
         a.iter().map(|x| x * x).sum::<f64>().sqrt()
@@ -246,11 +220,7 @@ mod tests {
             assert!(pred.failure.is_none(), "{:?}", pred.failure);
             let p_inf = pred.positions.clone().unwrap();
             let late = exact_solution(&f, &p0(), 200.0);
-            assert!(
-                dist(&p_inf, &late) < 1e-10 * norm(&p0()),
-                "{}",
-                dist(&p_inf, &late)
-            );
+            assert!(dist(&p_inf, &late) < 1e-10 * norm(&p0()), "{}", dist(&p_inf, &late));
             // The limit is an equilibrium: L_B p(inf) = 0.
             let lp = crate::assembly::bearing_laplacian(&f).matvec(&p_inf);
             assert!(norm(&lp) < 1e-12);
@@ -278,9 +248,7 @@ mod tests {
             let f = random_formation(&mut rng, 4 + trial % 3, 2 + trial % 2, 0.55, undirected);
             let p0: Vec<f64> = (0..f.n() * f.d()).map(|_| 2.0 * rng.next()).collect();
             let pred = predict(&f, &p0);
-            let Some(p_inf) = pred.positions.clone() else {
-                continue;
-            };
+            let Some(p_inf) = pred.positions.clone() else { continue };
             // Run until the slowest mode has decayed by ~1e-10.
             let slowest = pred.min_real_part.map(|z| z.0).unwrap_or(1.0);
             if slowest < 0.5 {
@@ -339,9 +307,7 @@ mod tests {
         let f = Formation::new(p, 2, &[0, 1, 0, 2, 1, 2, 1, 3, 3, 0]).unwrap();
         let pred = predict(&f, &[0.0, 1.0, 0.0, -1.0, 0.0, 0.5, 1.0, 1.0]);
         match pred.failure {
-            Some(FinalValueFailure::ZeroEigenvalueNotSemisimple { sigma_min, .. }) => {
-                assert!(sigma_min < 1e-12)
-            }
+            Some(FinalValueFailure::ZeroEigenvalueNotSemisimple { sigma_min, .. }) => assert!(sigma_min < 1e-12),
             ref other => panic!("expected a semisimplicity failure, got {other:?}"),
         }
         assert!(pred.positions.is_none());
@@ -369,9 +335,7 @@ mod tests {
             if min_re < -1e-6 {
                 found = true;
                 match pred.failure {
-                    Some(FinalValueFailure::NegativeRealPart { re, .. }) => {
-                        assert!((re - min_re).abs() < 1e-8)
-                    }
+                    Some(FinalValueFailure::NegativeRealPart { re, .. }) => assert!((re - min_re).abs() < 1e-8),
                     ref other => panic!("expected NegativeRealPart, got {other:?}"),
                 }
                 break;

@@ -9,17 +9,17 @@ pub mod assembly;
 pub mod error;
 pub mod exact;
 pub mod explore;
-pub mod final_value;
 pub mod formation;
 pub mod generic;
 pub mod inertia;
 pub mod kernels;
 pub mod ordering;
+pub mod final_value;
 pub mod rank;
-pub mod simulate;
-pub mod sparse_analysis;
 pub mod stability;
 pub mod stream;
+pub mod sparse_analysis;
+pub mod simulate;
 
 #[cfg(feature = "python")]
 mod python;

@@ -169,9 +169,7 @@ impl Gather for Axpy<'_> {
     }
     #[inline(always)]
     unsafe fn fixed_unchecked<const D: usize>(&self, j: usize) -> [f64; D] {
-        std::array::from_fn(|a| unsafe {
-            *self.x.get_unchecked(j * D + a) + self.c * *self.k.get_unchecked(j * D + a)
-        })
+        std::array::from_fn(|a| unsafe { *self.x.get_unchecked(j * D + a) + self.c * *self.k.get_unchecked(j * D + a) })
     }
     fn dynamic(&self, j: usize, out: &mut [f64]) {
         let d = out.len();
@@ -284,8 +282,7 @@ fn hilbert_order(positions: &[f64], n: usize, d: usize) -> Vec<usize> {
             for a in 0..d {
                 let span = hi[a] - lo[a];
                 if span > 0.0 {
-                    q[a] =
-                        (((positions[i * d + a] - lo[a]) / span) * cells).clamp(0.0, cells) as u64;
+                    q[a] = (((positions[i * d + a] - lo[a]) / span) * cells).clamp(0.0, cells) as u64;
                 }
             }
             (hilbert_index(&mut q[..d], bits), i)
@@ -330,12 +327,7 @@ fn rcm_order(n: usize, edges: &[[usize; 2]]) -> Vec<usize> {
             let v = order[head];
             head += 1;
             nbrs.clear();
-            nbrs.extend(
-                adj[start[v]..start[v + 1]]
-                    .iter()
-                    .copied()
-                    .filter(|&w| !visited[w]),
-            );
+            nbrs.extend(adj[start[v]..start[v + 1]].iter().copied().filter(|&w| !visited[w]));
             nbrs.sort_by_key(|&w| (degree[w], w));
             nbrs.dedup();
             for &w in &nbrs {
@@ -430,30 +422,23 @@ impl BearingOperator {
             // random read per array).
             let heads_out = SharedOut(heads.as_mut_ptr());
             let bearings_out = SharedOut(bearings.as_mut_ptr());
-            (0..n).into_par_iter().with_min_len(1024).for_each_init(
-                Vec::new,
-                |scratch: &mut Vec<(usize, usize)>, i| {
-                    let k = rank[i];
-                    scratch.clear();
-                    scratch.extend(f.out_edges(i).iter().map(|&e| (rank[f.edges()[e][1]], e)));
-                    scratch.sort_unstable();
-                    assert_eq!(offsets[k] + scratch.len(), offsets[k + 1]);
-                    for (slot, &(head, e)) in scratch.iter().enumerate() {
-                        let pos = offsets[k] + slot;
-                        // SAFETY: rank is a permutation, so the ranges offsets[k]..offsets[k + 1]
-                        // written by different i are disjoint, and they lie inside both buffers
-                        // (offsets[n] = heads.len(), bearings.len() = d * heads.len(); asserted above).
-                        unsafe {
-                            *heads_out.at(pos) = I::from_usize(head);
-                            std::ptr::copy_nonoverlapping(
-                                f.bearing(e).as_ptr(),
-                                bearings_out.at(pos * d),
-                                d,
-                            );
-                        }
+            (0..n).into_par_iter().with_min_len(1024).for_each_init(Vec::new, |scratch: &mut Vec<(usize, usize)>, i| {
+                let k = rank[i];
+                scratch.clear();
+                scratch.extend(f.out_edges(i).iter().map(|&e| (rank[f.edges()[e][1]], e)));
+                scratch.sort_unstable();
+                assert_eq!(offsets[k] + scratch.len(), offsets[k + 1]);
+                for (slot, &(head, e)) in scratch.iter().enumerate() {
+                    let pos = offsets[k] + slot;
+                    // SAFETY: rank is a permutation, so the ranges offsets[k]..offsets[k + 1]
+                    // written by different i are disjoint, and they lie inside both buffers
+                    // (offsets[n] = heads.len(), bearings.len() = d * heads.len(); asserted above).
+                    unsafe {
+                        *heads_out.at(pos) = I::from_usize(head);
+                        std::ptr::copy_nonoverlapping(f.bearing(e).as_ptr(), bearings_out.at(pos * d), d);
                     }
-                },
-            );
+                }
+            });
             return Adjacency {
                 offsets: offsets.iter().map(|&o| I::from_usize(o)).collect(),
                 heads,
@@ -562,13 +547,7 @@ impl BearingOperator {
     /// through `input`, then `epilogue(i, acc, a_i, b_i)` writes the agent's d-blocks of `out_a`
     /// (and `out_b`, unless empty) and returns three numbers that are summed over the agents
     /// (per block of agents, then over the blocks in order: deterministic).
-    pub(crate) fn sweep<G, E>(
-        &self,
-        input: &G,
-        out_a: &mut [f64],
-        out_b: &mut [f64],
-        epilogue: E,
-    ) -> [f64; 3]
+    pub(crate) fn sweep<G, E>(&self, input: &G, out_a: &mut [f64], out_b: &mut [f64], epilogue: E) -> [f64; 3]
     where
         G: Gather,
         E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
@@ -591,16 +570,10 @@ impl BearingOperator {
     {
         // Real checks: the fixed-size kernel's unchecked gathers rely on them.
         let len = self.n * self.d;
-        assert!(
-            out_a.len() == len && (out_b.is_empty() || out_b.len() == len) && input.len() >= len
-        );
+        assert!(out_a.len() == len && (out_b.is_empty() || out_b.len() == len) && input.len() >= len);
         match &self.topology {
-            Topology::Narrow(adj) => {
-                self.sweep_on(adj, input, out_a, out_b, epilogue, parallel, force_dynamic)
-            }
-            Topology::Wide(adj) => {
-                self.sweep_on(adj, input, out_a, out_b, epilogue, parallel, force_dynamic)
-            }
+            Topology::Narrow(adj) => self.sweep_on(adj, input, out_a, out_b, epilogue, parallel, force_dynamic),
+            Topology::Wide(adj) => self.sweep_on(adj, input, out_a, out_b, epilogue, parallel, force_dynamic),
         }
     }
 
@@ -650,11 +623,7 @@ impl BearingOperator {
                 .enumerate()
                 .map(|(k, (a, b))| f(k * BLOCK, a, b))
                 .collect(),
-            (false, true) => out_a
-                .chunks_mut(len)
-                .enumerate()
-                .map(|(k, a)| f(k * BLOCK, a, &mut []))
-                .collect(),
+            (false, true) => out_a.chunks_mut(len).enumerate().map(|(k, a)| f(k * BLOCK, a, &mut [])).collect(),
             (false, false) => out_a
                 .chunks_mut(len)
                 .zip(out_b.chunks_mut(len))
@@ -662,9 +631,7 @@ impl BearingOperator {
                 .map(|(k, (a, b))| f(k * BLOCK, a, b))
                 .collect(),
         };
-        partial
-            .iter()
-            .fold([0.0; 3], |s, p| [s[0] + p[0], s[1] + p[1], s[2] + p[2]])
+        partial.iter().fold([0.0; 3], |s, p| [s[0] + p[0], s[1] + p[1], s[2] + p[2]])
     }
 
     #[inline(always)]
@@ -703,11 +670,7 @@ impl BearingOperator {
                     acc[a] += diff[a] - g[a] * dot;
                 }
             }
-            let b_i: &mut [f64] = if with_b {
-                &mut out_b[local * D..(local + 1) * D]
-            } else {
-                &mut []
-            };
+            let b_i: &mut [f64] = if with_b { &mut out_b[local * D..(local + 1) * D] } else { &mut [] };
             let r = epilogue(i, &acc, a_i, b_i);
             sums[0] += r[0];
             sums[1] += r[1];
@@ -747,11 +710,7 @@ impl BearingOperator {
                     acc[a] += (yi[a] - yj[a]) - g[a] * dot;
                 }
             }
-            let b_i: &mut [f64] = if with_b {
-                &mut out_b[local * d..(local + 1) * d]
-            } else {
-                &mut []
-            };
+            let b_i: &mut [f64] = if with_b { &mut out_b[local * d..(local + 1) * d] } else { &mut [] };
             let r = epilogue(i, &acc, a_i, b_i);
             sums[0] += r[0];
             sums[1] += r[1];
@@ -902,8 +861,7 @@ impl BearingOperator {
                 3 => {
                     let mut gram = Matrix3::<f64>::zeros();
                     for e in range {
-                        let g =
-                            nalgebra::Vector3::from_column_slice(&self.bearings[e * 3..e * 3 + 3]);
+                        let g = nalgebra::Vector3::from_column_slice(&self.bearings[e * 3..e * 3 + 3]);
                         gram += g * g.transpose();
                     }
                     gram.symmetric_eigenvalues().min()
@@ -918,10 +876,7 @@ impl BearingOperator {
                             }
                         }
                     }
-                    gram.symmetric_eigenvalues()
-                        .iter()
-                        .copied()
-                        .fold(f64::INFINITY, f64::min)
+                    gram.symmetric_eigenvalues().iter().copied().fold(f64::INFINITY, f64::min)
                 }
             };
             // Rounding can push lambda_min a hair below 0; the norm can never exceed deg.
@@ -995,21 +950,14 @@ pub struct StepChoice {
 /// Chooses the RK4 step for a run of length `t_end` (see [`StepChoice`]). With `dt = Some(h)`,
 /// h must be positive and at most `max_stable_dt` (else the error names the largest safe step);
 /// the run then takes N = ceil(t_end / h) equal steps of t_end / N <= h, so it ends exactly at t_end.
-pub fn choose_step(
-    op: &BearingOperator,
-    t_end: f64,
-    dt: Option<f64>,
-    rtol: f64,
-) -> Result<StepChoice> {
+pub fn choose_step(op: &BearingOperator, t_end: f64, dt: Option<f64>, rtol: f64) -> Result<StepChoice> {
     if !(t_end.is_finite() && t_end > 0.0) {
         return Err(BearingError::invalid(format!(
             "t_end must be finite and > 0; got {t_end}"
         )));
     }
     if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
-        return Err(BearingError::invalid(format!(
-            "rtol must be in (0, 1); got {rtol}"
-        )));
+        return Err(BearingError::invalid(format!("rtol must be in (0, 1); got {rtol}")));
     }
     let bounds = op.bounds();
     let rho = bounds.spectral_radius_bound;
@@ -1044,9 +992,7 @@ pub fn choose_step(
         None => accuracy_dt.min(max_stable_dt).min(t_end),
         Some(h) => {
             if !(h.is_finite() && h > 0.0) {
-                return Err(BearingError::invalid(format!(
-                    "dt must be finite and > 0; got {h}"
-                )));
+                return Err(BearingError::invalid(format!("dt must be finite and > 0; got {h}")));
             }
             if h > max_stable_dt {
                 return Err(BearingError::invalid(format!(
@@ -1127,14 +1073,7 @@ pub struct Records {
 
 impl Records {
     /// Appends one record; `positions` in the user's agent order.
-    pub fn push(
-        &mut self,
-        t: f64,
-        step: usize,
-        control_norm: f64,
-        bearing_error: f64,
-        positions: Option<&[f64]>,
-    ) {
+    pub fn push(&mut self, t: f64, step: usize, control_norm: f64, bearing_error: f64, positions: Option<&[f64]>) {
         self.t.push(t);
         self.steps.push(step);
         self.control_norm.push(control_norm);
@@ -1170,12 +1109,7 @@ impl Simulator {
     }
 
     /// [`Self::new`] with an explicit internal agent ordering (results differ only by rounding).
-    pub fn with_ordering(
-        target: &Formation,
-        p0: &[f64],
-        options: SimOptions,
-        ordering: AgentOrdering,
-    ) -> Result<Self> {
+    pub fn with_ordering(target: &Formation, p0: &[f64], options: SimOptions, ordering: AgentOrdering) -> Result<Self> {
         target.check_configuration(p0, "p0 (initial configuration)")?;
         if options.record_every == 0 {
             return Err(BearingError::invalid("record_every must be >= 1"));
@@ -1301,8 +1235,7 @@ impl Simulator {
                     break;
                 }
             }
-            self.op
-                .rk4_finish_step(h, &mut self.x, &mut self.ya, &mut self.yb);
+            self.op.rk4_finish_step(h, &mut self.x, &mut self.ya, &mut self.yb);
             self.user_state = OnceLock::new();
             self.step += 1;
             done += 1;
@@ -1326,11 +1259,7 @@ impl Simulator {
 
     /// Runs to the end, calling `progress(step, total_steps)` between chunks of `chunk` steps;
     /// `progress` returning false stops the run early (records so far kept).
-    pub fn run(
-        &mut self,
-        chunk: usize,
-        mut progress: impl FnMut(usize, usize) -> bool,
-    ) -> Option<StopReason> {
+    pub fn run(&mut self, chunk: usize, mut progress: impl FnMut(usize, usize) -> bool) -> Option<StopReason> {
         let chunk = chunk.max(1);
         while !self.advance(chunk, None) {
             if !progress(self.step, self.choice.steps) {
@@ -1374,13 +1303,7 @@ pub(crate) mod tests {
 
     /// Random formation: n agents in R^d, each ordered pair an edge with probability `density`
     /// (both directions when `undirected`).
-    pub(crate) fn random_formation(
-        rng: &mut Lcg,
-        n: usize,
-        d: usize,
-        density: f64,
-        undirected: bool,
-    ) -> Formation {
+    pub(crate) fn random_formation(rng: &mut Lcg, n: usize, d: usize, density: f64, undirected: bool) -> Formation {
         let p: Vec<f64> = (0..n * d).map(|_| 2.0 * rng.next()).collect();
         let mut edges = vec![];
         for i in 0..n {
@@ -1433,11 +1356,7 @@ pub(crate) mod tests {
     }
 
     fn dist(a: &[f64], b: &[f64]) -> f64 {
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y) * (x - y))
-            .sum::<f64>()
-            .sqrt()
+        a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
     }
     fn norm(a: &[f64]) -> f64 {
         a.iter().map(|x| x * x).sum::<f64>().sqrt()
@@ -1534,17 +1453,8 @@ pub(crate) mod tests {
                 b.iter_mut().zip(acc).for_each(|(v, a)| *v = a + i as f64);
                 [acc[0], acc[d - 1], 0.0]
             };
-            let axpy = Axpy {
-                x: &x,
-                c: 0.3,
-                k: &k,
-            };
-            let (mut a1, mut b1, mut a2, mut b2) = (
-                vec![0.0; 7 * d],
-                vec![0.0; 7 * d],
-                vec![0.0; 7 * d],
-                vec![0.0; 7 * d],
-            );
+            let axpy = Axpy { x: &x, c: 0.3, k: &k };
+            let (mut a1, mut b1, mut a2, mut b2) = (vec![0.0; 7 * d], vec![0.0; 7 * d], vec![0.0; 7 * d], vec![0.0; 7 * d]);
             let s1 = op.sweep_impl(&axpy, &mut a1, &mut b1, &epi, false, false);
             let s2 = op.sweep_impl(&axpy, &mut a2, &mut b2, &epi, false, true);
             assert!(dist(&a1, &a2) < 1e-15 && dist(&b1, &b2) < 1e-14);
@@ -1601,32 +1511,19 @@ pub(crate) mod tests {
                     let order = op.order.clone().unwrap_or_else(|| (0..n).collect());
                     let mut sorted = order.clone();
                     sorted.sort_unstable();
-                    assert_eq!(
-                        sorted,
-                        (0..n).collect::<Vec<_>>(),
-                        "{ordering:?} is a permutation"
-                    );
+                    assert_eq!(sorted, (0..n).collect::<Vec<_>>(), "{ordering:?} is a permutation");
                     let mut out = vec![0.0; n * d];
                     let sq = op.apply(&x, &mut out);
-                    assert!(
-                        dist(&out, &expected) < 1e-13 * norm(&expected),
-                        "{ordering:?} wide={wide}"
-                    );
+                    assert!(dist(&out, &expected) < 1e-13 * norm(&expected), "{ordering:?} wide={wide}");
                     assert!((sq.sqrt() - norm(&expected)).abs() < 1e-12 * norm(&expected));
                     assert!((op.bearing_error(&x) - be_expected).abs() < 1e-11 * be_expected);
                     assert_eq!(op.to_user(&op.to_internal(&x)), x);
-                    assert_eq!(
-                        op.bounds(),
-                        BearingOperator::build(&f, AgentOrdering::Identity, false).bounds()
-                    );
+                    assert_eq!(op.bounds(), BearingOperator::build(&f, AgentOrdering::Identity, false).bounds());
                 }
             }
         }
         // Small formations keep the user's order under Auto.
-        assert_eq!(
-            BearingOperator::new(&fig4a()).ordering(),
-            AgentOrdering::Identity
-        );
+        assert_eq!(BearingOperator::new(&fig4a()).ordering(), AgentOrdering::Identity);
     }
 
     #[test]
@@ -1655,10 +1552,7 @@ pub(crate) mod tests {
                 for (dx, dy) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
                     let (hx, hy) = (gx as i64 + dx, gy as i64 + dy);
                     if (0..side as i64).contains(&hx) && (0..side as i64).contains(&hy) {
-                        edges.extend_from_slice(&[
-                            perm[gx * side + gy] as i64,
-                            perm[hx as usize * side + hy as usize] as i64,
-                        ]);
+                        edges.extend_from_slice(&[perm[gx * side + gy] as i64, perm[hx as usize * side + hy as usize] as i64]);
                     }
                 }
             }
@@ -1666,13 +1560,9 @@ pub(crate) mod tests {
         let f = Formation::new(p, d, &edges).unwrap();
         let spread = |ordering| {
             let op = BearingOperator::with_ordering(&f, ordering);
-            let Topology::Narrow(adj) = &op.topology else {
-                panic!("u32 indices expected")
-            };
+            let Topology::Narrow(adj) = &op.topology else { panic!("u32 indices expected") };
             let gaps: Vec<usize> = (0..n)
-                .flat_map(|k| {
-                    (adj.offsets[k] as usize..adj.offsets[k + 1] as usize).map(move |e| (k, e))
-                })
+                .flat_map(|k| (adj.offsets[k] as usize..adj.offsets[k + 1] as usize).map(move |e| (k, e)))
                 .map(|(k, e)| k.abs_diff(adj.heads[e] as usize))
                 .collect();
             // Fraction of gathers within 32 agents (a few cache lines) of the row.
@@ -1683,10 +1573,7 @@ pub(crate) mod tests {
             spread(AgentOrdering::Hilbert),
             spread(AgentOrdering::ReverseCuthillMcKee),
         );
-        assert!(
-            identity < 0.05 && hilbert > 0.6 && rcm > 0.2,
-            "{identity} {hilbert} {rcm}"
-        );
+        assert!(identity < 0.05 && hilbert > 0.6 && rcm > 0.2, "{identity} {hilbert} {rcm}");
     }
 
     #[test]
@@ -1697,18 +1584,14 @@ pub(crate) mod tests {
         let p0: Vec<f64> = f.positions().iter().map(|v| v + 0.2 * rng.next()).collect();
         let mut opts = options(0.5, Some(0.05));
         opts.record_every = 4;
-        let runs: Vec<Simulator> = [
-            AgentOrdering::Identity,
-            AgentOrdering::Hilbert,
-            AgentOrdering::ReverseCuthillMcKee,
-        ]
-        .into_iter()
-        .map(|o| {
-            let mut sim = Simulator::with_ordering(&f, &p0, opts.clone(), o).unwrap();
-            while !sim.advance(usize::MAX, None) {}
-            sim
-        })
-        .collect();
+        let runs: Vec<Simulator> = [AgentOrdering::Identity, AgentOrdering::Hilbert, AgentOrdering::ReverseCuthillMcKee]
+            .into_iter()
+            .map(|o| {
+                let mut sim = Simulator::with_ordering(&f, &p0, opts.clone(), o).unwrap();
+                while !sim.advance(usize::MAX, None) {}
+                sim
+            })
+            .collect();
         let base = &runs[0];
         assert_eq!(base.operator().ordering(), AgentOrdering::Identity);
         for sim in &runs[1..] {
@@ -1718,19 +1601,10 @@ pub(crate) mod tests {
             assert_eq!(a.t, b.t);
             assert_eq!(a.steps, b.steps);
             assert!(dist(&a.positions, &b.positions) < 1e-13 * norm(&b.positions));
-            for (x, y) in a
-                .control_norm
-                .iter()
-                .zip(&b.control_norm)
-                .chain(a.bearing_error.iter().zip(&b.bearing_error))
-            {
+            for (x, y) in a.control_norm.iter().zip(&b.control_norm).chain(a.bearing_error.iter().zip(&b.bearing_error)) {
                 assert!((x - y).abs() <= 1e-12 * y.abs());
             }
-            assert_eq!(
-                &a.positions[..n * 2],
-                &p0[..],
-                "records are in the user's order"
-            );
+            assert_eq!(&a.positions[..n * 2], &p0[..], "records are in the user's order");
         }
     }
 
@@ -1748,9 +1622,7 @@ pub(crate) mod tests {
             powers.push(out);
         }
         let coef = [1.0, -h, h * h / 2.0, -h * h * h / 6.0, h.powi(4) / 24.0];
-        let expected: Vec<f64> = (0..8)
-            .map(|r| (0..5).map(|k| coef[k] * powers[k][r]).sum())
-            .collect();
+        let expected: Vec<f64> = (0..8).map(|r| (0..5).map(|k| coef[k] * powers[k][r]).sum()).collect();
         let (mut x, mut ya, mut yb) = (x0.clone(), vec![0.0; 8], vec![0.0; 8]);
         let lx = op.rk4_step(h, &mut x, &mut ya, &mut yb);
         assert!(dist(&x, &expected) < 1e-15 * 8.0);
@@ -1790,8 +1662,7 @@ pub(crate) mod tests {
         let arc_max = |rad: f64| {
             (0..=20_000)
                 .map(|k| {
-                    let th =
-                        std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::PI / 20_000.0;
+                    let th = std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::PI / 20_000.0;
                     rk4_amplification(rad * th.cos(), rad * th.sin())
                 })
                 .fold(0.0, f64::max)
@@ -1814,14 +1685,8 @@ pub(crate) mod tests {
                 .map(|z| z.re.hypot(z.im))
                 .fold(0.0, f64::max);
             let norm2 = l.singular_values().unwrap().first().copied().unwrap_or(0.0);
-            assert!(
-                rho <= b.spectral_radius_bound * (1.0 + 1e-12),
-                "rho {rho} > {b:?}"
-            );
-            assert!(
-                norm2 <= b.norm_bound * (1.0 + 1e-12),
-                "||L|| {norm2} > {b:?}"
-            );
+            assert!(rho <= b.spectral_radius_bound * (1.0 + 1e-12), "rho {rho} > {b:?}");
+            assert!(norm2 <= b.norm_bound * (1.0 + 1e-12), "||L|| {norm2} > {b:?}");
             let max_out = (0..n).map(|i| f.out_degree(i)).max().unwrap() as f64;
             assert!(b.row_bound <= 2.0 * max_out);
         }
@@ -1848,18 +1713,14 @@ pub(crate) mod tests {
         }
         for w in errors.windows(2) {
             let order = (w[0] / w[1]).log2();
-            assert!(
-                (order - 4.0).abs() < 0.15,
-                "observed order {order}, errors {errors:?}"
-            );
+            assert!((order - 4.0).abs() < 0.15, "observed order {order}, errors {errors:?}");
         }
     }
 
     #[test]
     fn default_step_meets_rtol_on_the_paper_examples_and_undirected_ones() {
         let p0 = vec![-1.6, 0.3, 0.4, 1.8, 1.9, -0.2, -0.3, -1.5];
-        let undirected =
-            Formation::new_undirected(square(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
+        let undirected = Formation::new_undirected(square(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
         for f in [fig4a(), fig5a(), undirected] {
             for (t_end, rtol) in [(10.0, 1e-6), (30.0, 1e-9)] {
                 let mut opts = options(t_end, None);
@@ -1868,11 +1729,7 @@ pub(crate) mod tests {
                 let c = sim.choice();
                 assert!(c.dt <= c.max_stable_dt && c.error_bound <= rtol * (1.0 + 1e-9));
                 let rel = dist(sim.state(), &exact_solution(&f, &p0, t_end)) / norm(&p0);
-                assert!(
-                    rel <= rtol,
-                    "relative error {rel:e} > rtol {rtol:e} (dt {})",
-                    c.dt
-                );
+                assert!(rel <= rtol, "relative error {rel:e} > rtol {rtol:e} (dt {})", c.dt);
                 assert_eq!(sim.stop_reason(), Some(StopReason::EndTime));
                 assert_eq!(*sim.records().t.last().unwrap(), t_end);
             }
@@ -1885,9 +1742,7 @@ pub(crate) mod tests {
         let safe = choose_step(&op, 1.0, None, 1e-6).unwrap().max_stable_dt;
         assert!((safe - RK4_HALF_DISK_RADIUS / op.bounds().spectral_radius_bound).abs() < 1e-15);
         match choose_step(&op, 1.0, Some(safe * 1.01), 1e-6) {
-            Err(BearingError::InvalidInput(m)) => {
-                assert!(m.contains(&format!("{safe:.6e}")), "{m}")
-            }
+            Err(BearingError::InvalidInput(m)) => assert!(m.contains(&format!("{safe:.6e}")), "{m}"),
             other => panic!("expected rejection, got {other:?}"),
         }
         assert!(choose_step(&op, 1.0, Some(safe), 1e-6).is_ok());
@@ -1927,11 +1782,7 @@ pub(crate) mod tests {
             let mut lp = vec![0.0; 8];
             op.apply(p, &mut lp);
             assert!((rec.control_norm[k] - norm(&lp)).abs() < 1e-14);
-            assert!(
-                (rec.bearing_error[k] - f.projected_edge_errors(p).unwrap().iter().sum::<f64>())
-                    .abs()
-                    < 1e-13
-            );
+            assert!((rec.bearing_error[k] - f.projected_edge_errors(p).unwrap().iter().sum::<f64>()).abs() < 1e-13);
         }
     }
 
@@ -1996,9 +1847,7 @@ pub(crate) mod tests {
                         .sum()
                 })
                 .collect();
-            assert!(energy
-                .windows(2)
-                .all(|w| w[1] <= w[0] * (1.0 + 1e-12) + 1e-300));
+            assert!(energy.windows(2).all(|w| w[1] <= w[0] * (1.0 + 1e-12) + 1e-300));
         }
     }
 
@@ -2032,10 +1881,7 @@ pub(crate) mod tests {
                 .rev()
                 .map(|k| x.powi(k) / (1..=k).map(|j| j as f64).product::<f64>())
                 .sum();
-            assert!(
-                (rk4_remainder(x) - expected).abs() <= 1e-14 * expected,
-                "{x}"
-            );
+            assert!((rk4_remainder(x) - expected).abs() <= 1e-14 * expected, "{x}");
             // And the closed form where it does not cancel.
             if x >= 1.0 {
                 let direct = x.exp() - (1.0 + x + x * x / 2.0 + x.powi(3) / 6.0 + x.powi(4) / 24.0);
@@ -2045,3 +1891,4 @@ pub(crate) mod tests {
         assert_eq!(rk4_remainder(0.0), 0.0);
     }
 }
+

@@ -151,10 +151,10 @@ fn block_triangular_spectrum(f: &Formation) -> Vec<c64> {
 
 fn normalise_eigenvector(v: Vec<c64>) -> Vec<c64> {
     let norm = v.iter().map(|z| z.norm_sqr()).sum::<f64>().sqrt();
-    let big = v.iter().copied().fold(
-        c64::new(0.0, 0.0),
-        |a, z| if z.norm() > a.norm() { z } else { a },
-    );
+    let big = v
+        .iter()
+        .copied()
+        .fold(c64::new(0.0, 0.0), |a, z| if z.norm() > a.norm() { z } else { a });
     if norm == 0.0 || big.norm() == 0.0 {
         return v;
     }
@@ -200,16 +200,13 @@ pub fn stability_with_rank(
     let (mut eigenvalues, vectors) = if acyclic {
         (block_triangular_spectrum(f), None)
     } else {
-        let evd = dense.eigen().map_err(|e| {
-            BearingError::numerical(format!("non-symmetric eigensolver did not converge: {e:?}"))
-        })?;
+        let evd = dense
+            .eigen()
+            .map_err(|e| BearingError::numerical(format!("non-symmetric eigensolver did not converge: {e:?}")))?;
         let values: Vec<c64> = evd.S().column_vector().iter().copied().collect();
         (values, Some(evd))
     };
-    if eigenvalues
-        .iter()
-        .any(|z| !(z.re.is_finite() && z.im.is_finite()))
-    {
+    if eigenvalues.iter().any(|z| !(z.re.is_finite() && z.im.is_finite())) {
         return Err(BearingError::numerical(
             "the eigensolver returned non-finite eigenvalues",
         ));
@@ -242,10 +239,7 @@ pub fn stability_with_rank(
         .filter(|z| z.re.abs() <= tolerance)
         .collect();
     let nullity = laplacian_rank.nullity();
-    let negative = outside
-        .iter()
-        .copied()
-        .find(|&k| eigenvalues[k].re < -tolerance);
+    let negative = outside.iter().copied().find(|&k| eigenvalues[k].re < -tolerance);
 
     let mut zero_semisimple = None;
     let (verdict, reason, unstable_mode) = if let Some(k) = negative {
@@ -316,11 +310,7 @@ pub fn stability_with_rank(
         zero_semisimple,
         near_imaginary_axis,
         acyclic,
-        method: if acyclic {
-            "block-triangular"
-        } else {
-            "dense-eigen"
-        },
+        method: if acyclic { "block-triangular" } else { "dense-eigen" },
         verdict,
         reason,
         unstable_mode,
@@ -345,10 +335,7 @@ mod tests {
 
     fn dense_eigenvalues(p: &[f64], d: usize, edges: &[i64]) -> Vec<c64> {
         let f = Formation::new(p.to_vec(), d, edges).unwrap();
-        let mut v = csr_to_dense(&bearing_laplacian(&f))
-            .unwrap()
-            .eigenvalues()
-            .unwrap();
+        let mut v = csr_to_dense(&bearing_laplacian(&f)).unwrap().eigenvalues().unwrap();
         v.sort_by(|x, y| x.re.total_cmp(&y.re).then(x.im.total_cmp(&y.im)));
         v
     }
@@ -400,13 +387,9 @@ mod tests {
 
     #[test]
     fn undirected_laplacian_is_stable_with_real_spectrum() {
-        let f =
-            Formation::new_undirected(SQUARE.to_vec(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
+        let f = Formation::new_undirected(SQUARE.to_vec(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
         let r = stability(&f, DEFAULT_EIG_RTOL, DEFAULT_RTOL).unwrap();
-        assert!(r
-            .eigenvalues
-            .iter()
-            .all(|z| z.im.abs() < 1e-12 && z.re > -1e-12));
+        assert!(r.eigenvalues.iter().all(|z| z.im.abs() < 1e-12 && z.re > -1e-12));
         assert_eq!(r.verdict, Verdict::Stable);
         assert_eq!(r.zero_cluster, 3);
     }
@@ -425,11 +408,7 @@ mod tests {
     fn collinear_two_cycle_is_undecided_never_wrong() {
         // 0 <-> 1 along x and 2 -> {0, 1} collinear with them: D_2 = 2 P_x, nonzero eigenvalues
         // real; the verdict must not be Unstable.
-        let r = report(
-            &[0.0, 0.0, 1.0, 0.0, 2.0, 0.0],
-            2,
-            &[0, 1, 1, 0, 2, 0, 2, 1],
-        );
+        let r = report(&[0.0, 0.0, 1.0, 0.0, 2.0, 0.0], 2, &[0, 1, 1, 0, 2, 0, 2, 1]);
         assert_ne!(r.verdict, Verdict::Unstable);
     }
 

@@ -1,9 +1,7 @@
 //! Bindings for `crate::generic` (generic bearing rigidity): conversion and validation only.
 
 use super::{contiguous, FormationError};
-use crate::generic::{
-    generic_rigidity as core_generic_rigidity, random_rank_mod_p as core_random_rank_mod_p,
-};
+use crate::generic::{generic_rigidity as core_generic_rigidity, random_rank_mod_p as core_random_rank_mod_p};
 use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -15,19 +13,14 @@ fn edge_pairs(edges: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<[usize; 2]>> {
         return Ok(Vec::new());
     }
     if shape[1] != 2 {
-        return Err(FormationError::new_err(format!(
-            "edges must have shape (m, 2); got {shape:?}"
-        )));
+        return Err(FormationError::new_err(format!("edges must have shape (m, 2); got {shape:?}")));
     }
     let flat = contiguous(edges, "edges")?;
     flat.chunks_exact(2)
         .enumerate()
         .map(|(k, e)| {
             if e[0] < 0 || e[1] < 0 {
-                Err(FormationError::new_err(format!(
-                    "edge {k} = ({}, {}) has a negative agent index",
-                    e[0], e[1]
-                )))
+                Err(FormationError::new_err(format!("edge {k} = ({}, {}) has a negative agent index", e[0], e[1])))
             } else {
                 Ok([e[0] as usize, e[1] as usize])
             }
@@ -36,18 +29,12 @@ fn edge_pairs(edges: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<[usize; 2]>> {
 }
 
 fn non_negative(value: i64, what: &str) -> PyResult<usize> {
-    usize::try_from(value)
-        .map_err(|_| FormationError::new_err(format!("{what} must be >= 0; got {value}")))
+    usize::try_from(value).map_err(|_| FormationError::new_err(format!("{what} must be >= 0; got {value}")))
 }
 
 /// Whether the graph is generically bearing rigid in R^d (pebble game).
 #[pyfunction]
-fn is_generically_rigid(
-    py: Python<'_>,
-    n: i64,
-    edges: PyReadonlyArray2<'_, i64>,
-    d: i64,
-) -> PyResult<bool> {
+fn is_generically_rigid(py: Python<'_>, n: i64, edges: PyReadonlyArray2<'_, i64>, d: i64) -> PyResult<bool> {
     let (n, d) = (non_negative(n, "n")?, non_negative(d, "d")?);
     let e = edge_pairs(&edges)?;
     Ok(py.detach(|| core_generic_rigidity(n, &e, d))?.rigid)
@@ -55,12 +42,7 @@ fn is_generically_rigid(
 
 /// Pebble-game result as a dict.
 #[pyfunction]
-fn generic_rigidity<'py>(
-    py: Python<'py>,
-    n: i64,
-    edges: PyReadonlyArray2<'_, i64>,
-    d: i64,
-) -> PyResult<Bound<'py, PyDict>> {
+fn generic_rigidity<'py>(py: Python<'py>, n: i64, edges: PyReadonlyArray2<'_, i64>, d: i64) -> PyResult<Bound<'py, PyDict>> {
     let (n, d) = (non_negative(n, "n")?, non_negative(d, "d")?);
     let e = edge_pairs(&edges)?;
     let g = py.detach(|| core_generic_rigidity(n, &e, d))?;

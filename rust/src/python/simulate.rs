@@ -1,30 +1,22 @@
 //! Bindings for `crate::simulate` (RK4 runs of the control law) and `crate::final_value`
 //! (predicted final formation). Conversion and validation only; see those modules for the maths.
 
+use crate::adaptive::{AdaptiveOptions, AdaptiveSimulator, AdaptiveStats, DP5_HALF_DISK_RADIUS, MIN_RTOL};
+use crate::simulate::Records;
 use super::{contiguous, matrix_to_py, rank_decision_to_py, FormationError, PyFormation};
-use crate::adaptive::{
-    AdaptiveOptions, AdaptiveSimulator, AdaptiveStats, DP5_HALF_DISK_RADIUS, MIN_RTOL,
-};
-use crate::final_value::{
-    final_formation, FinalValueFailure, DEFAULT_REAL_PART_RTOL, DEFAULT_SEMISIMPLE_TOL,
-};
+use crate::final_value::{final_formation, FinalValueFailure, DEFAULT_REAL_PART_RTOL, DEFAULT_SEMISIMPLE_TOL};
 use crate::formation::Formation;
 use crate::rank::DEFAULT_RTOL;
-use crate::simulate::Records;
 use crate::simulate::{
-    choose_step, AgentOrdering, BearingOperator, LaplacianBounds, SimOptions, Simulator,
-    StepChoice, DEFAULT_SIM_RTOL, RK4_HALF_DISK_RADIUS,
+    choose_step, AgentOrdering, BearingOperator, LaplacianBounds, SimOptions, Simulator, StepChoice,
+    DEFAULT_SIM_RTOL, RK4_HALF_DISK_RADIUS,
 };
 use numpy::{IntoPyArray, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::time::Duration;
 
-fn configuration<'a>(
-    f: &Formation,
-    p: &'a PyReadonlyArray2<'_, f64>,
-    what: &str,
-) -> PyResult<&'a [f64]> {
+fn configuration<'a>(f: &Formation, p: &'a PyReadonlyArray2<'_, f64>, what: &str) -> PyResult<&'a [f64]> {
     let shape = p.shape();
     if shape != [f.n(), f.d()] {
         return Err(FormationError::new_err(format!(
@@ -87,9 +79,7 @@ fn wall_time_budget(max_seconds: Option<f64>) -> PyResult<Option<Duration>> {
     match max_seconds {
         None => Ok(None),
         Some(s) if s.is_finite() && s > 0.0 => Ok(Some(Duration::from_secs_f64(s))),
-        Some(s) => Err(FormationError::new_err(format!(
-            "max_seconds must be finite and > 0; got {s}"
-        ))),
+        Some(s) => Err(FormationError::new_err(format!("max_seconds must be finite and > 0; got {s}"))),
     }
 }
 
@@ -140,12 +130,7 @@ impl PySimulator {
     /// Integrates up to `max_steps` steps or `max_seconds` of wall time, without the GIL.
     /// Returns True when the run is finished.
     #[pyo3(signature = (max_steps, max_seconds = None))]
-    fn advance(
-        &mut self,
-        py: Python<'_>,
-        max_steps: usize,
-        max_seconds: Option<f64>,
-    ) -> PyResult<bool> {
+    fn advance(&mut self, py: Python<'_>, max_steps: usize, max_seconds: Option<f64>) -> PyResult<bool> {
         let budget = wall_time_budget(max_seconds)?;
         let inner = &mut self.inner;
         Ok(py.detach(move || inner.advance(max_steps, budget)))
@@ -191,30 +176,18 @@ impl PySimulator {
     }
 }
 
-fn records_to_py<'py>(
-    py: Python<'py>,
-    r: &Records,
-    n: usize,
-    d: usize,
-) -> PyResult<Bound<'py, PyDict>> {
+fn records_to_py<'py>(py: Python<'py>, r: &Records, n: usize, d: usize) -> PyResult<Bound<'py, PyDict>> {
     let out = PyDict::new(py);
     let k = r.t.len();
     out.set_item("t", r.t.clone().into_pyarray(py))?;
     out.set_item(
         "steps",
-        r.steps
-            .iter()
-            .map(|&s| s as i64)
-            .collect::<Vec<_>>()
-            .into_pyarray(py),
+        r.steps.iter().map(|&s| s as i64).collect::<Vec<_>>().into_pyarray(py),
     )?;
     if r.positions.is_empty() {
         out.set_item("positions", py.None())?;
     } else {
-        out.set_item(
-            "positions",
-            r.positions.clone().into_pyarray(py).reshape([k, n, d])?,
-        )?;
+        out.set_item("positions", r.positions.clone().into_pyarray(py).reshape([k, n, d])?)?;
     }
     out.set_item("control_norm", r.control_norm.clone().into_pyarray(py))?;
     out.set_item("bearing_error", r.bearing_error.clone().into_pyarray(py))?;
@@ -234,22 +207,9 @@ fn stats_to_py<'py>(py: Python<'py>, sim: &AdaptiveSimulator) -> PyResult<Bound<
     out.set_item("first_step", s.first_step)?;
     out.set_item("stable_first_step", s.stable_first_step)?;
     out.set_item("stability_radius", DP5_HALF_DISK_RADIUS)?;
-    out.set_item(
-        "min_step",
-        if s.accepted > 0 { s.min_step } else { f64::NAN },
-    )?;
-    out.set_item(
-        "max_step",
-        if s.accepted > 0 { s.max_step } else { f64::NAN },
-    )?;
-    out.set_item(
-        "last_step",
-        if s.accepted > 0 {
-            s.last_step
-        } else {
-            f64::NAN
-        },
-    )?;
+    out.set_item("min_step", if s.accepted > 0 { s.min_step } else { f64::NAN })?;
+    out.set_item("max_step", if s.accepted > 0 { s.max_step } else { f64::NAN })?;
+    out.set_item("last_step", if s.accepted > 0 { s.last_step } else { f64::NAN })?;
     out.set_item("max_error_norm", s.max_error_norm)?;
     out.set_item("error_estimate", s.error_estimate)?;
     out.set_item("bounds", bounds_to_py(py, sim.bounds())?)?;
@@ -308,12 +268,7 @@ impl PyAdaptiveSimulator {
     /// Integrates up to `max_steps` accepted steps or `max_seconds` of wall time, without the
     /// GIL. Returns True when the run is finished.
     #[pyo3(signature = (max_steps, max_seconds = None))]
-    fn advance(
-        &mut self,
-        py: Python<'_>,
-        max_steps: usize,
-        max_seconds: Option<f64>,
-    ) -> PyResult<bool> {
+    fn advance(&mut self, py: Python<'_>, max_steps: usize, max_seconds: Option<f64>) -> PyResult<bool> {
         let budget = wall_time_budget(max_seconds)?;
         let inner = &mut self.inner;
         Ok(py.detach(move || inner.advance(max_steps, budget)))
@@ -357,10 +312,7 @@ impl PyAdaptiveSimulator {
 
 /// Block-Gershgorin bounds on the spectral radius and 2-norm of L_B.
 #[pyfunction]
-fn laplacian_bounds<'py>(
-    py: Python<'py>,
-    target: PyRef<'_, PyFormation>,
-) -> PyResult<Bound<'py, PyDict>> {
+fn laplacian_bounds<'py>(py: Python<'py>, target: PyRef<'_, PyFormation>) -> PyResult<Bound<'py, PyDict>> {
     let f = &target.inner;
     // One-off uses keep the user's numbering: a renumbering would cost more than it saves.
     let b = py.detach(|| BearingOperator::with_ordering(f, AgentOrdering::Identity).bounds());
@@ -378,14 +330,7 @@ fn choose_rk4_step<'py>(
     rtol: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let f = &target.inner;
-    let c = py.detach(|| {
-        choose_step(
-            &BearingOperator::with_ordering(f, AgentOrdering::Identity),
-            t_end,
-            dt,
-            rtol,
-        )
-    })?;
+    let c = py.detach(|| choose_step(&BearingOperator::with_ordering(f, AgentOrdering::Identity), t_end, dt, rtol))?;
     step_to_py(py, &c)
 }
 
@@ -408,10 +353,7 @@ fn apply_bearing_laplacian<'py>(
     matrix_to_py(py, out, f.n(), f.d())
 }
 
-fn failure_to_py<'py>(
-    py: Python<'py>,
-    failure: &FinalValueFailure,
-) -> PyResult<Bound<'py, PyDict>> {
+fn failure_to_py<'py>(py: Python<'py>, failure: &FinalValueFailure) -> PyResult<Bound<'py, PyDict>> {
     let out = PyDict::new(py);
     match *failure {
         FinalValueFailure::ZeroEigenvalueNotSemisimple { sigma_min, tol } => {

@@ -3,9 +3,7 @@
 //! turns into `fractions.Fraction`.
 
 use super::{rank_decision_to_py, PyFormation};
-use crate::exact::{
-    certify, ExactCertificate, RationalFormation, EXACT_MAX_COORD_BITS, EXACT_MAX_DIM,
-};
+use crate::exact::{certify, ExactCertificate, RationalFormation, EXACT_MAX_COORD_BITS, EXACT_MAX_DIM};
 use crate::explore::{certify_cases, explore_chunk, Case, ChunkResult, ExploreConfig};
 use crate::rank::DEFAULT_RTOL;
 use crate::stability::{stability, StabilityReport, DEFAULT_EIG_RTOL, EIGEN_MAX_DIM};
@@ -32,19 +30,10 @@ fn report_to_py<'py>(py: Python<'py>, r: &StabilityReport) -> PyResult<Bound<'py
     out.set_item("scale", r.scale)?;
     out.set_item("tolerance", r.tolerance)?;
     out.set_item("zero_cluster", r.zero_cluster)?;
-    out.set_item(
-        "zero_geometric_multiplicity",
-        r.zero_geometric_multiplicity(),
-    )?;
-    out.set_item(
-        "laplacian_rank",
-        rank_decision_to_py(py, &r.laplacian_rank)?,
-    )?;
+    out.set_item("zero_geometric_multiplicity", r.zero_geometric_multiplicity())?;
+    out.set_item("laplacian_rank", rank_decision_to_py(py, &r.laplacian_rank)?)?;
     out.set_item("zero_semisimple", r.zero_semisimple)?;
-    out.set_item(
-        "near_imaginary_axis",
-        complex_array(py, &r.near_imaginary_axis),
-    )?;
+    out.set_item("near_imaginary_axis", complex_array(py, &r.near_imaginary_axis))?;
     out.set_item("acyclic", r.acyclic)?;
     out.set_item("method", r.method)?;
     out.set_item("verdict", r.verdict.as_str())?;
@@ -74,21 +63,14 @@ fn certificate_to_py<'py>(py: Python<'py>, c: &ExactCertificate) -> PyResult<Bou
     out.set_item("rigid_rank", c.rigid_rank)?;
     out.set_item("infinitesimally_rigid", c.infinitesimally_rigid)?;
     out.set_item("persistent", c.persistent)?;
-    out.set_item(
-        "charpoly",
-        c.charpoly.iter().map(rational_pair).collect::<Vec<_>>(),
-    )?;
+    out.set_item("charpoly", c.charpoly.iter().map(rational_pair).collect::<Vec<_>>())?;
     out.set_item("scale", c.scale.to_string())?;
     out.set_item("zero_algebraic_multiplicity", c.zero_algebraic_multiplicity)?;
     out.set_item("zero_geometric_multiplicity", c.zero_geometric_multiplicity)?;
     out.set_item("zero_semisimple", c.zero_semisimple)?;
     out.set_item(
         "routh_first_column",
-        c.routh
-            .first_column
-            .iter()
-            .map(rational_pair)
-            .collect::<Vec<_>>(),
+        c.routh.first_column.iter().map(rational_pair).collect::<Vec<_>>(),
     )?;
     out.set_item("routh_degenerate_at", c.routh.degenerate_at)?;
     out.set_item("routh_sign_changes", c.routh.sign_changes)?;
@@ -110,14 +92,8 @@ fn case_to_py<'py>(py: Python<'py>, c: &Case) -> PyResult<Bound<'py, PyDict>> {
     out.set_item("n", c.n)?;
     out.set_item("d", c.d)?;
     out.set_item("sample", c.sample)?;
-    out.set_item(
-        "positions",
-        super::matrix_to_py(py, c.positions.clone(), c.n, c.d)?,
-    )?;
-    out.set_item(
-        "edges",
-        c.edges.iter().map(|&[i, j]| (i, j)).collect::<Vec<_>>(),
-    )?;
+    out.set_item("positions", super::matrix_to_py(py, c.positions.clone(), c.n, c.d)?)?;
+    out.set_item("edges", c.edges.iter().map(|&[i, j]| (i, j)).collect::<Vec<_>>())?;
     out.set_item("min_real_part", c.min_real_part)?;
     out.set_item("verdict", c.verdict.as_str())?;
     out.set_item("eigenvalues", complex_array(py, &c.eigenvalues))?;
@@ -163,10 +139,7 @@ fn stability_report<'py>(
     rtol: Option<f64>,
     rank_rtol: Option<f64>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let (rtol, rank_rtol) = (
-        rtol.unwrap_or(DEFAULT_EIG_RTOL),
-        rank_rtol.unwrap_or(DEFAULT_RTOL),
-    );
+    let (rtol, rank_rtol) = (rtol.unwrap_or(DEFAULT_EIG_RTOL), rank_rtol.unwrap_or(DEFAULT_RTOL));
     let r = py.detach(|| stability(&formation.inner, rtol, rank_rtol))?;
     report_to_py(py, &r)
 }
@@ -181,9 +154,7 @@ fn exact_certificate<'py>(
     d: usize,
     edges: Vec<i64>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let c = py.detach(|| {
-        RationalFormation::parse(&numerators, &denominators, d, &edges).and_then(|f| certify(&f))
-    })?;
+    let c = py.detach(|| RationalFormation::parse(&numerators, &denominators, d, &edges).and_then(|f| certify(&f)))?;
     certificate_to_py(py, &c)
 }
 
@@ -236,12 +207,7 @@ fn explore_samples<'py>(
     let converted = match certs {
         Some(list) => list
             .into_iter()
-            .map(|c| {
-                Some(
-                    c.map_err(PyErr::from)
-                        .and_then(|c| certificate_to_py(py, &c)),
-                )
-            })
+            .map(|c| Some(c.map_err(PyErr::from).and_then(|c| certificate_to_py(py, &c))))
             .collect(),
         None => (0..r.worst.len()).map(|_| None).collect(),
     };
