@@ -21,12 +21,9 @@ import time
 import warnings
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from workloads import knn_digraph, random_points  # noqa: E402
-
-import bearingrs as br  # noqa: E402
+import bearingrs as br
+from workloads import knn_digraph, random_points
 
 
 def best_of(fn, repeats):
@@ -57,15 +54,15 @@ def main(argv=None):
         p = random_points(n, args.d, seed=n)
         f = br.Formation(p, knn_digraph(p, args.k))
         row = {"n": n, "d": args.d, "m": f.m}
-        t_auto, a = best_of(lambda: f.analyze(), args.repeats)
+        t_auto, a = best_of(lambda: f.analyze(), args.repeats)  # noqa: B023
         row.update(auto_s=t_auto, auto_method=a.method, auto_verdicts=[a.infinitesimally_rigid, a.persistent],
                    auto_ambiguous=a.ambiguous)
-        t_sparse, s = best_of(lambda: f.analyze(method="sparse"), args.repeats)
+        t_sparse, s = best_of(lambda: f.analyze(method="sparse"), args.repeats)  # noqa: B023
         row.update(sparse_s=t_sparse, sparse_verdicts=[s.infinitesimally_rigid, s.persistent],
                    sparse_ambiguous=s.ambiguous)
         dense_fits = br.sparse.dense_path_fits(f)
         if n <= args.dense_max_n and dense_fits:
-            t_dense, dn = best_of(lambda: f.analyze(method="dense"), 1 if n > 600 else args.repeats)
+            t_dense, dn = best_of(lambda: f.analyze(method="dense"), 1 if n > 600 else args.repeats)  # noqa: B023
             row.update(dense_s=t_dense, dense_verdicts=[dn.infinitesimally_rigid, dn.persistent],
                        dense_ambiguous=dn.ambiguous)
         else:

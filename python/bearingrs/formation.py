@@ -3,7 +3,6 @@ computes from it. The numerics run in the Rust core (`bearingrs._core`)."""
 
 from __future__ import annotations
 
-import dataclasses
 import numbers
 from fractions import Fraction
 
@@ -11,7 +10,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _core
-from ._validation import as_edges, as_positions, as_rtol
+from ._validation import as_edges, as_positions
 from .analysis import Analysis
 
 FormationError = _core.FormationError
@@ -64,7 +63,7 @@ class Formation:
     (True, True)
     """
 
-    __slots__ = ("_core", "_undirected", "_positions", "_edges", "_rational_positions")
+    __slots__ = ("_core", "_edges", "_positions", "_rational_positions", "_undirected")
 
     def __init__(self, positions, edges, *, _undirected: bool = False):
         p = as_positions(positions)
@@ -78,7 +77,7 @@ class Formation:
         self._rational_positions = _exact_rows(positions)
 
     @classmethod
-    def undirected(cls, positions, edges) -> "Formation":
+    def undirected(cls, positions, edges) -> Formation:
         """Undirected formation: every listed pair (i, j) becomes the two directed edges (i, j)
         and (j, i) (paper, Section IV). List each pair once.
 
@@ -377,7 +376,7 @@ class Formation:
 
     # --- networkx ---------------------------------------------------------------------------
     @classmethod
-    def from_networkx(cls, graph, pos: str = "pos") -> "Formation":
+    def from_networkx(cls, graph, pos: str = "pos") -> Formation:
         """Build from a networkx graph whose nodes carry positions in attribute `pos`. Nodes are
         numbered in `graph.nodes` order. A `DiGraph` gives a directed formation, a `Graph` an
         undirected one.
