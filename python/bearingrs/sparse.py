@@ -109,7 +109,7 @@ def analyze_sparse(
 
     >>> import bearingrs as br
     >>> from bearingrs.sparse import analyze_sparse
-    >>> a = analyze_sparse(br.examples.paper("fig5a"))
+    >>> a = analyze_sparse(br.examples.paper("fig5a"), rtol=1e-6, window=10)   # a cut the counts resolve
     >>> a.method, a.rigidity_rank, a.laplacian_rank, a.infinitesimally_rigid, a.persistent
     ('sparse', 5, 4, True, False)
     >>> a.laplacian.certified, a.laplacian.ambiguous
