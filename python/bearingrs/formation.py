@@ -3,7 +3,6 @@ computes from it. The numerics run in the Rust core (`bearingrs._core`)."""
 
 from __future__ import annotations
 
-import dataclasses
 import numbers
 from fractions import Fraction
 from typing import TYPE_CHECKING
@@ -12,7 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _core
-from ._validation import as_edges, as_positions, as_rtol
+from ._validation import as_edges, as_positions
 from .analysis import Analysis
 
 if TYPE_CHECKING:  # annotations of Formation.simulate
@@ -68,7 +67,7 @@ class Formation:
     (True, True)
     """
 
-    __slots__ = ("_core", "_undirected", "_positions", "_edges", "_rational_positions")
+    __slots__ = ("_core", "_edges", "_positions", "_rational_positions", "_undirected")
 
     def __init__(self, positions, edges, *, _undirected: bool = False):
         p = as_positions(positions)
@@ -82,7 +81,7 @@ class Formation:
         self._rational_positions = _exact_rows(positions)
 
     @classmethod
-    def undirected(cls, positions, edges) -> "Formation":
+    def undirected(cls, positions, edges) -> Formation:
         """Undirected formation: every listed pair (i, j) becomes the two directed edges (i, j)
         and (j, i) (paper, Section IV). List each pair once.
 
@@ -279,10 +278,7 @@ class Formation:
                 cert = report.certificate
             else:
                 report = None
-                try:
-                    cert = certify_formation(self, stability=False)
-                except TypeError:  # the exact module without the `stability` keyword
-                    cert = certify_formation(self)
+                cert = certify_formation(self, stability=False)
             return result.with_reports(
                 stability=report,
                 exact=cert,
