@@ -9,20 +9,20 @@ import time
 from fractions import Fraction
 from pathlib import Path
 
+import bearingrs as br
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
-
-import bearingrs as br
 from bearingrs import reference
 from bearingrs.exact import EXACT_MAX_DIM, certify, certify_formation, rational_positions
 from bearingrs.stability import stability
+from hypothesis import given
+from hypothesis import strategies as st
 
 DATA = Path(__file__).parent / "data"
 
 
 # --- independent oracle: L_B and its invariants from the definitions, in Fractions --------------
+
 
 def fraction_laplacian(p, edges):
     """L_B of eq. (4) with P(e) = I - e e^T / (e^T e), entry by entry in Fractions."""
@@ -102,6 +102,7 @@ def integer_formations(draw, max_n=5, dims=(2, 3)):
 
 # --- tests -----------------------------------------------------------------------------------
 
+
 @given(integer_formations())
 def test_charpoly_and_ranks_match_independent_fraction_arithmetic(case):
     p, edges = case
@@ -179,8 +180,8 @@ def test_regression_counterexample_is_certified_unstable():
     # Routh array of q(-s) without degeneracy: exactly one sign change = one eigenvalue with Re < 0.
     assert c.routh_degenerate_at is None and c.routh_sign_changes == 1
     # Independent check of the negative real root: q changes sign on a rational interval.
-    q = [x for x in c.charpoly[c.zero_algebraic_multiplicity:]]
-    value = lambda x: sum(a * x**k for k, a in enumerate(q))  # noqa: E731
+    q = [x for x in c.charpoly[c.zero_algebraic_multiplicity :]]
+    value = lambda x: sum(a * x**k for k, a in enumerate(q))
     assert value(Fraction(-11, 100)) * value(Fraction(-12, 100)) < 0
 
 
@@ -246,12 +247,16 @@ def test_regression_defective_zero_eigenvalue_is_certified_unstable():
 
 # --- rationals cross the boundary natively (no decimal strings, no 4300-digit limit) -------------
 
+
 def grid_4x4(directed: bool):
     """A triangulated 4 x 4 grid (rigid in the plane) at 6-digit integer positions: the exact
     characteristic polynomial of L_B then has coefficients with thousands of digits."""
     rng = np.random.default_rng(9)
-    p = [[100_000 * (1 + i) + int(rng.integers(0, 50_000)), 100_000 * (1 + j) + int(rng.integers(0, 50_000))]
-         for i in range(4) for j in range(4)]
+    p = [
+        [100_000 * (1 + i) + int(rng.integers(0, 50_000)), 100_000 * (1 + j) + int(rng.integers(0, 50_000))]
+        for i in range(4)
+        for j in range(4)
+    ]
     pairs = []
     for i in range(4):
         for j in range(4):
@@ -326,8 +331,11 @@ def test_directed_certificate_with_huge_coefficients():
 _ANALYZE_RANKS_ONLY = "stability=False" in inspect.getsource(br.Formation.analyze)
 
 
-@pytest.mark.skipif(not _ANALYZE_RANKS_ONLY, reason="needs Formation.analyze(exact=True) to call "
-                    "certify_formation(stability=False) (the analysis helper's change, merged by the lead)")
+@pytest.mark.skipif(
+    not _ANALYZE_RANKS_ONLY,
+    reason="needs Formation.analyze(exact=True) to call "
+    "certify_formation(stability=False) (the analysis helper's change, merged by the lead)",
+)
 @pytest.mark.parametrize("directed", [False, True])
 def test_analyze_exact_end_to_end_on_the_grid_ranks_only(directed):
     a = grid_4x4(directed).analyze(exact=True)
@@ -344,8 +352,16 @@ def test_ranks_only_certificate_matches_the_full_one():
     data = json.loads((DATA / "unstable_rigid_persistent_prop1.json").read_text())
     full = certify(data["positions"], data["edges"])
     ranks = certify(data["positions"], data["edges"], stability=False)
-    for key in ("dim", "rigidity_rank", "laplacian_rank", "rigid_rank", "infinitesimally_rigid", "persistent",
-                "scale", "zero_geometric_multiplicity"):
+    for key in (
+        "dim",
+        "rigidity_rank",
+        "laplacian_rank",
+        "rigid_rank",
+        "infinitesimally_rigid",
+        "persistent",
+        "scale",
+        "zero_geometric_multiplicity",
+    ):
         assert getattr(ranks, key) == getattr(full, key), key
     assert full != ranks and full == certify(data["positions"], data["edges"]) and (full == "x") is False
     assert "stability not certified" in ranks.summary() and ranks.to_dict()["charpoly"] is None

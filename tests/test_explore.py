@@ -10,9 +10,8 @@ import sys
 from fractions import Fraction
 from pathlib import Path
 
-import pytest
-
 import bearingrs as br
+import pytest
 from bearingrs.cli_explore import add_explore_parser
 from bearingrs.explore import ExploreCase, ExploreStats, explore, parse_n_range
 from bearingrs.stability import stability
@@ -29,8 +28,9 @@ print(json.dumps([r.to_dict()["per_n"], [[c.sample for c in s.worst] for s in r.
 
 def run_with_threads(threads: int, chunk: int) -> str:
     env = {**os.environ, "RAYON_NUM_THREADS": str(threads)}
-    out = subprocess.run([sys.executable, "-c", SCRIPT, str(chunk)], env=env, capture_output=True, text=True,
-                         check=True, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(chunk)], env=env, capture_output=True, text=True, check=True, timeout=300
+    )
     return out.stdout
 
 
@@ -63,9 +63,17 @@ def test_explorer_refinds_the_stored_counterexample():
     data = json.loads((DATA / "unstable_rigid_persistent_prop1.json").read_text())
     cfg = data["found_by"]
     r = br._core.explore_formations(
-        cfg["n"], cfg["d"], cfg["seed"], 1, min_out=cfg["min_out"], max_out=cfg["max_out"],
-        require_rigid=cfg["require_rigid"], require_persistent=cfg["require_persistent"],
-        require_proposition_1=cfg["require_proposition_1"], coord_bound=cfg["coord_bound"], keep=1,
+        cfg["n"],
+        cfg["d"],
+        cfg["seed"],
+        1,
+        min_out=cfg["min_out"],
+        max_out=cfg["max_out"],
+        require_rigid=cfg["require_rigid"],
+        require_persistent=cfg["require_persistent"],
+        require_proposition_1=cfg["require_proposition_1"],
+        coord_bound=cfg["coord_bound"],
+        keep=1,
         start=cfg["sample"],
     )
     (case,) = r.worst
@@ -102,22 +110,22 @@ def test_bad_configuration_is_rejected():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        (dict(seed=-1), "seed must be in"),
-        (dict(seed=2**64), "seed must be in"),
-        (dict(seed=1.5), "seed must be an integer"),
-        (dict(samples=2**64), "samples must be in"),
-        (dict(samples=-3), "samples must be in"),
-        (dict(keep=-1), "keep must be in"),
-        (dict(chunk=0), "chunk"),
-        (dict(coord_bound=0), "coord_bound"),
-        (dict(coord_bound=2**70), "coord_bound"),
-        (dict(n=10**12), "dn must be"),
-        (dict(n=2**70), "n must be in"),
-        (dict(eig_rtol=2.0), "eig_rtol"),
+        ({"seed": -1}, "seed must be in"),
+        ({"seed": 2**64}, "seed must be in"),
+        ({"seed": 1.5}, "seed must be an integer"),
+        ({"samples": 2**64}, "samples must be in"),
+        ({"samples": -3}, "samples must be in"),
+        ({"keep": -1}, "keep must be in"),
+        ({"chunk": 0}, "chunk"),
+        ({"coord_bound": 0}, "coord_bound"),
+        ({"coord_bound": 2**70}, "coord_bound"),
+        ({"n": 10**12}, "dn must be"),
+        ({"n": 2**70}, "n must be in"),
+        ({"eig_rtol": 2.0}, "eig_rtol"),
     ],
 )
 def test_counts_and_seeds_raise_parameter_error(kwargs, message):
-    args = dict(n=4, samples=5, seed=0) | kwargs
+    args = {"n": 4, "samples": 5, "seed": 0} | kwargs
     with pytest.raises(br.ParameterError, match=message):
         explore(**args)
 
@@ -137,8 +145,23 @@ def test_results_are_typed_and_comparable():
 def test_cli_writes_summary_and_loadable_cases(tmp_path, capsys):
     parser = argparse.ArgumentParser(prog="bearingrs")
     add_explore_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["explore", "--n", "4..5", "--samples", "80", "--seed", "1", "--keep", "2",
-                              "--prop1", "--out", str(tmp_path), "--no-progress"])
+    args = parser.parse_args(
+        [
+            "explore",
+            "--n",
+            "4..5",
+            "--samples",
+            "80",
+            "--seed",
+            "1",
+            "--keep",
+            "2",
+            "--prop1",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+        ]
+    )
     assert args.handler(args) == 0
     out = capsys.readouterr().out
     assert "unstable" in out and "n=4 worst" in out

@@ -4,9 +4,6 @@ import itertools
 
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
-
 from bearingrs import BearingrsError, FormationError, ParameterError, ResourceLimitError
 from bearingrs.generic import (
     DEFAULT_BOUND,
@@ -17,6 +14,8 @@ from bearingrs.generic import (
     random_rank_mod_p,
     rigid_components,
 )
+from hypothesis import given
+from hypothesis import strategies as st
 
 # --- oracles -------------------------------------------------------------------------------------
 
@@ -34,8 +33,8 @@ def bearing_rigidity_matrix(p, edges):
         g = e / length
         block = (np.eye(d) - np.outer(g, g)) / length
         row = np.zeros((d, n * d))
-        row[:, j * d:(j + 1) * d] = block
-        row[:, i * d:(i + 1) * d] = -block
+        row[:, j * d : (j + 1) * d] = block
+        row[:, i * d : (i + 1) * d] = -block
         rows.append(row)
     return np.vstack(rows) if rows else np.zeros((0, n * d))
 
@@ -62,6 +61,7 @@ def induced(edges, vertices):
 
 
 # --- graph families ------------------------------------------------------------------------------
+
 
 def cycle(n):
     return [(i, (i + 1) % n) for i in range(n)]
@@ -92,6 +92,7 @@ def henneberg(n, rng):
 
 # --- closed forms and known families ------------------------------------------------------------
 
+
 def test_triangle_and_single_edge_are_rigid_in_every_dimension():
     for d in (2, 3, 4, 5):
         assert is_generically_rigid(3, complete(3), d)
@@ -111,7 +112,7 @@ def test_henneberg_laman_graphs_are_minimally_rigid_in_the_plane(n):
     assert svd_rank(rng.normal(size=(n, 2)), edges) == 2 * n - 3
     # minimally rigid: dropping any one edge makes it flexible
     for k in range(len(edges)):
-        assert not is_generically_rigid(n, edges[:k] + edges[k + 1:], 2)
+        assert not is_generically_rigid(n, edges[:k] + edges[k + 1 :], 2)
     # Laman graphs stay rigid in higher dimensions (Zhao, Sun, Zelazo, Trinh, Ahn 2017)
     for d in (3, 4):
         assert is_generically_rigid(n, edges, d)
@@ -190,6 +191,7 @@ def test_isolated_agents_are_singleton_components():
 
 # --- randomized agreement --------------------------------------------------------------------
 
+
 @st.composite
 def graphs(draw, max_n=10):
     d = draw(st.sampled_from([2, 3, 4]))
@@ -236,8 +238,12 @@ def test_components_are_maximal_rigid_sets_by_brute_force():
         n = int(rng.integers(4, 8))
         pairs = complete(n)
         edges = [pairs[k] for k in rng.choice(len(pairs), size=int(rng.integers(n, 2 * n)), replace=False)]
-        rigid = [set(vs) for k in range(2, n + 1) for vs in itertools.combinations(range(n), k)
-                 if random_rank_mod_p(k, induced(edges, vs), d, seed=trial)["rigid"]]
+        rigid = [
+            set(vs)
+            for k in range(2, n + 1)
+            for vs in itertools.combinations(range(n), k)
+            if random_rank_mod_p(k, induced(edges, vs), d, seed=trial)["rigid"]
+        ]
         maximal = sorted(sorted(a) for a in rigid if not any(a < b for b in rigid))
         covered = set().union(*rigid) if rigid else set()
         maximal += [[v] for v in range(n) if v not in covered]
@@ -260,6 +266,7 @@ def test_modular_rank_reports_its_realization_and_bound():
 
 
 # --- input validation ---------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize(
     "call, error, message",

@@ -6,13 +6,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import bearingrs as br
 import numpy as np
 import pytest
-from hypothesis import given
-
-import bearingrs as br
 from bearingrs import reference
 from bearingrs.stability import DEFAULT_EIG_RTOL, stability
+from hypothesis import given
 from strategies import directed_edges, formations
 
 DATA = Path(__file__).parent / "data"
@@ -134,6 +133,7 @@ def test_report_serialises():
 
 
 # --- undirected formations: L_B symmetric PSD, stable by construction ---------------------------
+
 
 @given(formations(dims=(2, 3), max_n=10, undirected=True))
 def test_undirected_formations_are_stable_never_undecided(case):

@@ -15,10 +15,19 @@ __all__ = ["add_explore_parser"]
 def _cmd_explore(args) -> int:
     try:
         result = explore(
-            n=args.n, d=args.d, samples=args.samples, seed=args.seed, min_out=args.min_out, max_out=args.max_out,
-            require_rigid=not args.no_rigid, require_persistent=not args.no_persistent,
-            require_proposition_1=args.prop1, coord_bound=None if args.real else args.coord_bound,
-            keep=args.keep, progress=not args.no_progress and sys.stderr.isatty(), eig_rtol=args.eig_rtol,
+            n=args.n,
+            d=args.d,
+            samples=args.samples,
+            seed=args.seed,
+            min_out=args.min_out,
+            max_out=args.max_out,
+            require_rigid=not args.no_rigid,
+            require_persistent=not args.no_persistent,
+            require_proposition_1=args.prop1,
+            coord_bound=None if args.real else args.coord_bound,
+            keep=args.keep,
+            progress=not args.no_progress and sys.stderr.isatty(),
+            eig_rtol=args.eig_rtol,
         )
     except BearingrsError as exc:
         print(f"bearingrs: error: {exc}", file=sys.stderr)
@@ -45,7 +54,7 @@ def add_explore_parser(subparsers) -> argparse.ArgumentParser:
         "explore",
         help="search random directed formations for unstable bearing Laplacians",
         description="Random search (parallel, deterministic per seed) for formations whose L_B has an "
-                    "eigenvalue with negative real part; the worst cases are certified exactly.",
+        "eigenvalue with negative real part; the worst cases are certified exactly.",
     )
     p.add_argument("--n", default="4..8", help="agent counts, e.g. 4..8 or 6 (default 4..8)")
     p.add_argument("--d", type=int, default=2, help="dimension (default 2)")
@@ -65,4 +74,3 @@ def add_explore_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_explore)
     return p
-

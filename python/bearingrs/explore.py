@@ -61,21 +61,35 @@ class ExploreResult:
 
     def summary(self) -> str:
         c = self.config
-        req = [name for name, key in (("rigid", "require_rigid"), ("persistent", "require_persistent"),
-                                     ("Proposition 1", "require_proposition_1")) if c[key]]
-        coords = f"integer coordinates in [-{c['coord_bound']}, {c['coord_bound']}]" if c["coord_bound"] else \
-            "real coordinates in [-1, 1)"
+        req = [
+            name
+            for name, key in (
+                ("rigid", "require_rigid"),
+                ("persistent", "require_persistent"),
+                ("Proposition 1", "require_proposition_1"),
+            )
+            if c[key]
+        ]
+        coords = (
+            f"integer coordinates in [-{c['coord_bound']}, {c['coord_bound']}]"
+            if c["coord_bound"]
+            else "real coordinates in [-1, 1)"
+        )
         lines = [
-            f"explored d = {c['d']}, {c['samples']} samples per n, seed {c['seed']}, out-degree "
-            f"{c['min_out']}..{c['max_out']}, {coords}; required: {', '.join(req) or 'nothing'}",
+            (
+                f"explored d = {c['d']}, {c['samples']} samples per n, seed {c['seed']}, out-degree "
+                f"{c['min_out']}..{c['max_out']}, {coords}; required: {', '.join(req) or 'nothing'}"
+            ),
             f"float verdicts with eigenvalue tolerance rtol = {c['eig_rtol']:g} * ||L_B||_inf",
             f"{'n':>3} {'accepted':>9} {'stable':>8} {'unstable':>9} {'undecided':>10} {'certified':>10}  worst min Re",
         ]
         for n, s in sorted(self.per_n.items()):
             worst = s.worst
             first = f"{worst[0].min_real_part:.6f}" if worst else "-"
-            lines.append(f"{n:>3} {s.accepted:>9} {s.stable:>8} {s.unstable:>9} {s.undecided:>10} "
-                         f"{s.certified_unstable:>10}  {first}")
+            lines.append(
+                f"{n:>3} {s.accepted:>9} {s.stable:>8} {s.unstable:>9} {s.undecided:>10} "
+                f"{s.certified_unstable:>10}  {first}"
+            )
         lines.append("'certified' = worst cases kept whose instability the exact certificate confirms")
         return "\n".join(lines)
 
@@ -97,7 +111,7 @@ class ExploreResult:
 
 
 def parse_n_range(text) -> list[int]:
-    """"4..8" -> [4, 5, 6, 7, 8]; "5" -> [5]; an int or an iterable of ints passes through.
+    """ "4..8" -> [4, 5, 6, 7, 8]; "5" -> [5]; an int or an iterable of ints passes through.
 
     >>> parse_n_range("4..6"), parse_n_range(7), parse_n_range(range(3, 5))
     ([4, 5, 6], [7], [3, 4])
@@ -152,11 +166,21 @@ def explore(
     True
     """
     ns = parse_n_range(n)
-    config = dict(n=ns, d=d, samples=samples, seed=seed, min_out=min_out, max_out=max_out,
-                  require_rigid=require_rigid, require_persistent=require_persistent,
-                  require_proposition_1=require_proposition_1, coord_bound=coord_bound, keep=keep,
-                  eig_rtol=eig_rtol if eig_rtol is not None else _core.DEFAULT_EIG_RTOL,
-                  rank_rtol=rank_rtol if rank_rtol is not None else _core.DEFAULT_RTOL)
+    config = {
+        "n": ns,
+        "d": d,
+        "samples": samples,
+        "seed": seed,
+        "min_out": min_out,
+        "max_out": max_out,
+        "require_rigid": require_rigid,
+        "require_persistent": require_persistent,
+        "require_proposition_1": require_proposition_1,
+        "coord_bound": coord_bound,
+        "keep": keep,
+        "eig_rtol": eig_rtol if eig_rtol is not None else _core.DEFAULT_EIG_RTOL,
+        "rank_rtol": rank_rtol if rank_rtol is not None else _core.DEFAULT_RTOL,
+    }
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -166,10 +190,22 @@ def explore(
     try:
         for size in ns:
             per_n[size] = _core.explore_formations(
-                size, d, seed, samples, min_out=min_out, max_out=max_out, require_rigid=bool(require_rigid),
-                require_persistent=bool(require_persistent), require_proposition_1=bool(require_proposition_1),
-                coord_bound=coord_bound, keep=keep, certify=bool(certify), chunk=chunk, eig_rtol=eig_rtol,
-                rank_rtol=rank_rtol, progress=None if bar is None else bar.update,
+                size,
+                d,
+                seed,
+                samples,
+                min_out=min_out,
+                max_out=max_out,
+                require_rigid=bool(require_rigid),
+                require_persistent=bool(require_persistent),
+                require_proposition_1=bool(require_proposition_1),
+                coord_bound=coord_bound,
+                keep=keep,
+                certify=bool(certify),
+                chunk=chunk,
+                eig_rtol=eig_rtol,
+                rank_rtol=rank_rtol,
+                progress=None if bar is None else bar.update,
             )
     finally:
         if bar is not None:

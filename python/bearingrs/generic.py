@@ -48,6 +48,7 @@ GenericRigidity = _core.GenericRigidity
 #: Modular-rank result (a frozen class defined in the Rust core); see `random_rank_mod_p`.
 ModularRank = _core.ModularRank
 
+
 def generic_rigidity(n: int, edges, d: int = 2) -> GenericRigidity:
     """Pebble-game analysis of generic bearing rigidity in R^d.
 

@@ -62,7 +62,11 @@ impl IntMatrix {
     }
 
     pub fn from_i64(rows: usize, cols: usize, values: &[i64]) -> Self {
-        assert_eq!(values.len(), rows * cols, "IntMatrix::from_i64: wrong number of values");
+        assert_eq!(
+            values.len(),
+            rows * cols,
+            "IntMatrix::from_i64: wrong number of values"
+        );
         IntMatrix {
             rows,
             cols,
@@ -211,7 +215,12 @@ impl QPoly {
         QPoly::new(coeffs.iter().map(|&c| q(c)).collect())
     }
     pub fn from_bigint(coeffs: &[BigInt]) -> Self {
-        QPoly::new(coeffs.iter().map(|c| BigRational::from_integer(c.clone())).collect())
+        QPoly::new(
+            coeffs
+                .iter()
+                .map(|c| BigRational::from_integer(c.clone()))
+                .collect(),
+        )
     }
     pub fn coeffs(&self) -> &[BigRational] {
         &self.0
@@ -224,7 +233,9 @@ impl QPoly {
         self.0.len().saturating_sub(1)
     }
     fn lead(&self) -> &BigRational {
-        self.0.last().expect("leading coefficient of the zero polynomial")
+        self.0
+            .last()
+            .expect("leading coefficient of the zero polynomial")
     }
     fn scale(&self, c: &BigRational) -> Self {
         QPoly::new(self.0.iter().map(|a| a * c).collect())
@@ -299,7 +310,10 @@ impl QPoly {
     }
     /// Exact value at a rational point.
     pub fn eval(&self, x: &BigRational) -> BigRational {
-        self.0.iter().rev().fold(BigRational::zero(), |acc, c| acc * x + c)
+        self.0
+            .iter()
+            .rev()
+            .fold(BigRational::zero(), |acc, c| acc * x + c)
     }
     fn sign_at_pos_inf(&self) -> i32 {
         if self.is_zero() {
@@ -376,13 +390,15 @@ pub fn negative_real_roots(f: &QPoly) -> usize {
         "negative_real_roots needs f(0) != 0"
     );
     let seq = signed_remainder_sequence(f, &f.derivative());
-    variations(seq.iter().map(QPoly::sign_at_neg_inf)) - variations(seq.iter().map(QPoly::sign_at_zero))
+    variations(seq.iter().map(QPoly::sign_at_neg_inf))
+        - variations(seq.iter().map(QPoly::sign_at_zero))
 }
 
 /// Distinct real roots of a nonzero f, by Sturm's theorem.
 pub fn real_roots(f: &QPoly) -> usize {
     let seq = signed_remainder_sequence(f, &f.derivative());
-    variations(seq.iter().map(QPoly::sign_at_neg_inf)) - variations(seq.iter().map(QPoly::sign_at_pos_inf))
+    variations(seq.iter().map(QPoly::sign_at_neg_inf))
+        - variations(seq.iter().map(QPoly::sign_at_pos_inf))
 }
 
 /// Square-free decomposition (Yun): f = c * prod a_i^i with a_i square-free, pairwise coprime.
@@ -436,7 +452,9 @@ pub struct RootLocation {
 /// comes with its mirror image, half left, half right.
 pub fn locate_roots(f: &QPoly) -> Result<RootLocation> {
     if f.is_zero() {
-        return Err(BearingError::invalid("root location of the zero polynomial"));
+        return Err(BearingError::invalid(
+            "root location of the zero polynomial",
+        ));
     }
     let zero = f.zero_root_multiplicity();
     let qp = f.without_zero_roots();
@@ -463,14 +481,20 @@ pub fn locate_roots(f: &QPoly) -> Result<RootLocation> {
     } else {
         -cauchy_index(&b, &a)
     };
-    let internal = |what: &str| BearingError::numerical(format!("exact root location: {what} (internal error)"));
+    let internal = |what: &str| {
+        BearingError::numerical(format!("exact root location: {what} (internal error)"))
+    };
     if (n1 as i64 + diff) % 2 != 0 || diff.unsigned_abs() as usize > n1 {
         return Err(internal("Cauchy index inconsistent with the degree"));
     }
     let left1 = ((n1 as i64 + diff) / 2) as usize;
     let right1 = n1 - left1;
     // g(s) = h(s^2).
-    if g.coeffs().iter().enumerate().any(|(k, c)| k % 2 == 1 && !c.is_zero()) {
+    if g.coeffs()
+        .iter()
+        .enumerate()
+        .any(|(k, c)| k % 2 == 1 && !c.is_zero())
+    {
         return Err(internal("gcd(q(s), q(-s)) is not even"));
     }
     let h = QPoly::new(g.coeffs().iter().step_by(2).cloned().collect());
@@ -614,7 +638,9 @@ impl RationalFormation {
         let (pairs, _) = crate::formation::validate_edges(edges, n)?;
         let mut directions = Vec::with_capacity(pairs.len());
         for (k, &[i, j]) in pairs.iter().enumerate() {
-            let e: Vec<BigRational> = (0..d).map(|a| &positions[j * d + a] - &positions[i * d + a]).collect();
+            let e: Vec<BigRational> = (0..d)
+                .map(|a| &positions[j * d + a] - &positions[i * d + a])
+                .collect();
             if e.iter().all(Zero::is_zero) {
                 return Err(BearingError::invalid(format!(
                     "edge {k} = ({i}, {j}): agents {i} and {j} are at the same point, so the bearing is undefined"
@@ -663,7 +689,11 @@ impl RationalFormation {
         let mut positions = Vec::with_capacity(f.positions().len());
         for (k, &x) in f.positions().iter().enumerate() {
             positions.push(BigRational::from_float(x).ok_or_else(|| {
-                BearingError::invalid(format!("coordinate {} of agent {} is not finite", k % f.d(), k / f.d()))
+                BearingError::invalid(format!(
+                    "coordinate {} of agent {} is not finite",
+                    k % f.d(),
+                    k / f.d()
+                ))
             })?);
         }
         Self::with_edges_of(positions, f)
@@ -682,7 +712,9 @@ impl RationalFormation {
                 f.d()
             )));
         }
-        if let Some(k) = (0..positions.len()).find(|&k| positions[k].to_f64() != Some(f.positions()[k])) {
+        if let Some(k) =
+            (0..positions.len()).find(|&k| positions[k].to_f64() != Some(f.positions()[k]))
+        {
             return Err(BearingError::invalid(format!(
                 "the exact positions do not match the formation's positions (after rounding to float): \
                  agent {}, coordinate {}",
@@ -694,7 +726,11 @@ impl RationalFormation {
     }
 
     fn with_edges_of(positions: Vec<BigRational>, f: &crate::Formation) -> Result<Self> {
-        let edges: Vec<i64> = f.edges().iter().flat_map(|&[i, j]| [i as i64, j as i64]).collect();
+        let edges: Vec<i64> = f
+            .edges()
+            .iter()
+            .flat_map(|&[i, j]| [i as i64, j as i64])
+            .collect();
         RationalFormation::new(positions, f.d(), &edges)
     }
 
@@ -718,7 +754,10 @@ impl RationalFormation {
     /// Floating-point coordinates (nearest doubles), for the numerical path.
     pub fn positions_f64(&self) -> Vec<f64> {
         use num_traits::ToPrimitive;
-        self.positions.iter().map(|x| x.to_f64().unwrap_or(f64::NAN)).collect()
+        self.positions
+            .iter()
+            .map(|x| x.to_f64().unwrap_or(f64::NAN))
+            .collect()
     }
 
     /// |w|^2 P_g = |w|^2 I - w w^T for edge k.
@@ -759,7 +798,9 @@ impl RationalFormation {
     /// (D L_B, D) with D = lcm_k |w_k|^2, so D L_B is an integer matrix (eq. (4)).
     pub fn laplacian_scaled(&self) -> (IntMatrix, BigInt) {
         let (d, n) = (self.d, self.n);
-        let scaled: Vec<(BigInt, Vec<BigInt>)> = (0..self.edges.len()).map(|k| self.scaled_projection(k)).collect();
+        let scaled: Vec<(BigInt, Vec<BigInt>)> = (0..self.edges.len())
+            .map(|k| self.scaled_projection(k))
+            .collect();
         let lcm = scaled.iter().fold(BigInt::one(), |acc, (s, _)| acc.lcm(s));
         let mut out = IntMatrix::zeros(d * n, d * n);
         for (k, &[i, j]) in self.edges.iter().enumerate() {
@@ -779,7 +820,10 @@ impl RationalFormation {
     /// The exact bearing Laplacian L_B, row-major.
     pub fn laplacian(&self) -> Vec<BigRational> {
         let (m, lcm) = self.laplacian_scaled();
-        m.data.into_iter().map(|v| BigRational::new(v, lcm.clone())).collect()
+        m.data
+            .into_iter()
+            .map(|v| BigRational::new(v, lcm.clone()))
+            .collect()
     }
 
     /// Proposition 1's hypothesis decided exactly (R^2 only): agents with more than two
@@ -875,7 +919,9 @@ impl ExactCertificate {
     /// `stability = false`.
     pub fn exact_stability(&self) -> Result<&ExactStability> {
         self.stability.as_ref().ok_or_else(|| {
-            BearingError::parameter("this certificate holds exact ranks only (made with stability=False)")
+            BearingError::parameter(
+                "this certificate holds exact ranks only (made with stability=False)",
+            )
         })
     }
 }
@@ -920,13 +966,21 @@ pub fn certify_with(f: &RationalFormation, stability: bool) -> Result<ExactCerti
 }
 
 /// Stability certificate of L_B = m / scale (m = D L_B integer, rank `laplacian_rank`).
-fn certify_stability(m: &IntMatrix, scale: &BigInt, laplacian_rank: usize) -> Result<ExactStability> {
+fn certify_stability(
+    m: &IntMatrix,
+    scale: &BigInt,
+    laplacian_rank: usize,
+) -> Result<ExactStability> {
     let dim = m.rows;
     // Undirected formations: L_B = sum of PSD blocks, exactly symmetric, so diagonalisable with
     // a real nonnegative spectrum: rank L^2 = rank L and the roots need no Routh / Sturm work
     // (which dominates the cost for large coefficients: minutes at dn = 32, 6-digit positions).
     let symmetric = (0..dim).all(|r| (0..r).all(|c| m.at(r, c) == m.at(c, r)));
-    let laplacian_squared_rank = if symmetric { laplacian_rank } else { m.mul(m).rank()? };
+    let laplacian_squared_rank = if symmetric {
+        laplacian_rank
+    } else {
+        m.mul(m).rank()?
+    };
     let char_m = QPoly::from_bigint(&m.charpoly());
     // det(xI - L) = D^{-N} det(D x I - D L): coefficient k scales by D^{k - N}.
     let scale_q = BigRational::from_integer(scale.clone());
@@ -949,7 +1003,17 @@ fn certify_stability(m: &IntMatrix, scale: &BigInt, laplacian_rank: usize) -> Re
     let qpoly = char_m.without_zero_roots();
     let (routh, roots, real_negative_eigenvalues) = if symmetric {
         let k = zero_algebraic_multiplicity;
-        (None, RootLocation { degree: dim, left: 0, zero: k, imaginary: 0, right: dim - k }, 0)
+        (
+            None,
+            RootLocation {
+                degree: dim,
+                left: 0,
+                zero: k,
+                imaginary: 0,
+                right: dim - k,
+            },
+            0,
+        )
     } else {
         let routh = routh_array(&qpoly.reflect());
         let roots = locate_roots(&char_m)?;
@@ -963,7 +1027,11 @@ fn certify_stability(m: &IntMatrix, scale: &BigInt, laplacian_rank: usize) -> Re
         }
         // Sturm count of the negative real eigenvalues: only needed (and only nonzero) when some
         // eigenvalue has Re < 0; it is the costliest step for large coefficients.
-        let real_negative = if roots.left > 0 { negative_real_roots(&qpoly) } else { 0 };
+        let real_negative = if roots.left > 0 {
+            negative_real_roots(&qpoly)
+        } else {
+            0
+        };
         (Some(routh), roots, real_negative)
     };
     let (verdict, reason) = if roots.left > 0 {
@@ -974,7 +1042,10 @@ fn certify_stability(m: &IntMatrix, scale: &BigInt, laplacian_rank: usize) -> Re
         };
         (
             ExactVerdict::Unstable,
-            format!("L_B has {} eigenvalue(s) with negative real part{real}", roots.left),
+            format!(
+                "L_B has {} eigenvalue(s) with negative real part{real}",
+                roots.left
+            ),
         )
     } else if !zero_semisimple {
         (
@@ -1070,7 +1141,9 @@ mod tests {
         // Products of random-ish integer factors: rank = inner dimension.
         let mut seed = 12345u64;
         let mut next = || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((seed >> 33) % 21) as i64 - 10
         };
         for inner in 1..5 {
@@ -1082,7 +1155,11 @@ mod tests {
                 .unwrap()
                 .min(IntMatrix::from_i64(inner, 7, &v).rank().unwrap());
             assert!(p.rank().unwrap() <= expected);
-            assert_eq!(p.rank().unwrap(), inner, "generic product has full inner rank");
+            assert_eq!(
+                p.rank().unwrap(),
+                inner,
+                "generic product has full inner rank"
+            );
         }
     }
 
@@ -1092,19 +1169,28 @@ mod tests {
         let a = IntMatrix::from_i64(2, 2, &[2, 1, 1, 2]);
         assert_eq!(
             a.charpoly(),
-            vec![3, -4, 1].into_iter().map(BigInt::from).collect::<Vec<_>>()
+            vec![3, -4, 1]
+                .into_iter()
+                .map(BigInt::from)
+                .collect::<Vec<_>>()
         );
         // Companion matrix of x^3 - 6x^2 + 11x - 6 (roots 1, 2, 3).
         let c = IntMatrix::from_i64(3, 3, &[0, 0, 6, 1, 0, -11, 0, 1, 6]);
         assert_eq!(
             c.charpoly(),
-            vec![-6, 11, -6, 1].into_iter().map(BigInt::from).collect::<Vec<_>>()
+            vec![-6, 11, -6, 1]
+                .into_iter()
+                .map(BigInt::from)
+                .collect::<Vec<_>>()
         );
         // Nilpotent Jordan block: x^3.
         let j = IntMatrix::from_i64(3, 3, &[0, 1, 0, 0, 0, 1, 0, 0, 0]);
         assert_eq!(
             j.charpoly(),
-            vec![0, 0, 0, 1].into_iter().map(BigInt::from).collect::<Vec<_>>()
+            vec![0, 0, 0, 1]
+                .into_iter()
+                .map(BigInt::from)
+                .collect::<Vec<_>>()
         );
         // Trace and determinant of a 4 x 4 matrix.
         let m = IntMatrix::from_i64(4, 4, &[3, 1, 4, 1, 5, 9, 2, 6, 5, 3, 5, 8, 9, 7, 9, 3]);
@@ -1120,7 +1206,10 @@ mod tests {
         assert_eq!(a.gcd(&b), poly_from_roots_int(&[2]));
         let (quot, rem) = a.div_rem(&poly_from_roots_int(&[3]));
         assert_eq!((quot, rem.is_zero()), (poly_from_roots_int(&[1, 2]), true));
-        assert_eq!(a.reflect(), poly_from_roots_int(&[-1, -2, -3]).scale(&q(-1)));
+        assert_eq!(
+            a.reflect(),
+            poly_from_roots_int(&[-1, -2, -3]).scale(&q(-1))
+        );
     }
 
     #[test]
@@ -1134,7 +1223,10 @@ mod tests {
 
     #[test]
     fn squarefree_decomposition_multiplicities() {
-        let f = mul(&poly_from_roots_int(&[1, 1, 1, -2]), &QPoly::from_i64(&[1, 0, 1]));
+        let f = mul(
+            &poly_from_roots_int(&[1, 1, 1, -2]),
+            &QPoly::from_i64(&[1, 0, 1]),
+        );
         let mut parts: Vec<(usize, usize)> = squarefree_decomposition(&f)
             .iter()
             .map(|(a, i)| (a.degree(), *i))
@@ -1154,8 +1246,14 @@ mod tests {
 
     #[test]
     fn root_location_known_polynomials() {
-        assert_eq!(locate_roots(&poly_from_roots_int(&[-1])).unwrap(), loc(1, 0, 0, 0));
-        assert_eq!(locate_roots(&poly_from_roots_int(&[1])).unwrap(), loc(0, 0, 0, 1));
+        assert_eq!(
+            locate_roots(&poly_from_roots_int(&[-1])).unwrap(),
+            loc(1, 0, 0, 0)
+        );
+        assert_eq!(
+            locate_roots(&poly_from_roots_int(&[1])).unwrap(),
+            loc(0, 0, 0, 1)
+        );
         assert_eq!(
             locate_roots(&poly_from_roots_int(&[-1, -2, 3, 0, 0])).unwrap(),
             loc(2, 2, 0, 1)
@@ -1256,8 +1354,14 @@ mod tests {
         assert_eq!(s.charpoly[c.dim], q(1));
         // Ranks only: the same ranks, no stability part.
         let r = certify_with(&f, false).unwrap();
-        assert_eq!((r.rigidity_rank, r.laplacian_rank, r.persistent), (c.rigidity_rank, c.laplacian_rank, c.persistent));
-        assert!(r.stability.is_none() && matches!(r.exact_stability(), Err(BearingError::InvalidParameter(_))));
+        assert_eq!(
+            (r.rigidity_rank, r.laplacian_rank, r.persistent),
+            (c.rigidity_rank, c.laplacian_rank, c.persistent)
+        );
+        assert!(
+            r.stability.is_none()
+                && matches!(r.exact_stability(), Err(BearingError::InvalidParameter(_)))
+        );
     }
 
     #[test]
@@ -1267,7 +1371,10 @@ mod tests {
         let f = RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 1, 1, 0]).unwrap();
         let c = certify(&f).unwrap();
         let s = c.exact_stability().unwrap();
-        assert_eq!((s.zero_algebraic_multiplicity, s.zero_geometric_multiplicity), (3, 3));
+        assert_eq!(
+            (s.zero_algebraic_multiplicity, s.zero_geometric_multiplicity),
+            (3, 3)
+        );
         assert!(s.zero_semisimple && s.verdict == ExactVerdict::Stable);
         // A rigid, persistent formation found by the explorer (tests/data/defective_zero_rigid_persistent.json)
         // with a Jordan block at 0: rank L = 7 > rank L^2 = 6.
@@ -1281,7 +1388,10 @@ mod tests {
         assert!(c.infinitesimally_rigid && c.persistent);
         let s = c.exact_stability().unwrap();
         assert_eq!((c.laplacian_rank, s.laplacian_squared_rank), (7, 6));
-        assert_eq!((s.zero_algebraic_multiplicity, s.zero_geometric_multiplicity), (4, 3));
+        assert_eq!(
+            (s.zero_algebraic_multiplicity, s.zero_geometric_multiplicity),
+            (4, 3)
+        );
         assert_eq!((s.roots.left, s.verdict), (0, ExactVerdict::Unstable));
         // Matrix-level check of the rank(L^2) criterion on a Jordan block.
         let j = IntMatrix::from_i64(2, 2, &[0, 1, 0, 0]);
@@ -1294,19 +1404,42 @@ mod tests {
             Err(BearingError::InvalidInput(m)) => m,
             other => panic!("expected InvalidInput, got {other:?}"),
         };
-        assert!(err(RationalFormation::from_integers(&[0, 0, 0, 0], 2, &[0, 1])).contains("same point"));
-        assert!(err(RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 2])).contains("agent 2"));
-        assert!(err(RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 1, 0, 1])).contains("duplicate"));
+        assert!(
+            err(RationalFormation::from_integers(&[0, 0, 0, 0], 2, &[0, 1])).contains("same point")
+        );
+        assert!(
+            err(RationalFormation::from_integers(&[0, 0, 1, 0], 2, &[0, 2])).contains("agent 2")
+        );
+        assert!(err(RationalFormation::from_integers(
+            &[0, 0, 1, 0],
+            2,
+            &[0, 1, 0, 1]
+        ))
+        .contains("duplicate"));
         let limit = |r: Result<RationalFormation>| match r {
             Err(BearingError::TooLarge(m)) => m,
             other => panic!("expected TooLarge, got {other:?}"),
         };
-        assert!(limit(RationalFormation::from_integers(&vec![1; 50], 2, &[0, 1])).contains("dn <= 48"));
+        assert!(
+            limit(RationalFormation::from_integers(&vec![1; 50], 2, &[0, 1])).contains("dn <= 48")
+        );
         let int = |s: &str| s.parse::<BigInt>().unwrap();
-        let huge = vec![(int(&"1".repeat(60)), int("1")), (int("0"), int("1")), (int("1"), int("1")), (int("0"), int("1"))];
+        let huge = vec![
+            (int(&"1".repeat(60)), int("1")),
+            (int("0"), int("1")),
+            (int("1"), int("1")),
+            (int("0"), int("1")),
+        ];
         assert!(limit(RationalFormation::from_pairs(huge, 2, &[0, 1])).contains("bits"));
-        let zero_den = vec![(int("1"), int("1")), (int("0"), int("0")), (int("1"), int("1")), (int("1"), int("1"))];
-        assert!(err(RationalFormation::from_pairs(zero_den, 2, &[0, 1])).contains("zero denominator"));
+        let zero_den = vec![
+            (int("1"), int("1")),
+            (int("0"), int("0")),
+            (int("1"), int("1")),
+            (int("1"), int("1")),
+        ];
+        assert!(
+            err(RationalFormation::from_pairs(zero_den, 2, &[0, 1])).contains("zero denominator")
+        );
     }
 
     #[test]
@@ -1315,25 +1448,39 @@ mod tests {
         // must equal what Routh / Cauchy index / Bareiss give on the same matrix.
         let p = [0, 0, 3, 1, 1, 4, -2, 2, 5, -3];
         let pairs = [0, 1, 1, 2, 2, 3, 3, 0, 0, 2, 1, 4, 4, 3];
-        let both: Vec<i64> = pairs.chunks(2).flat_map(|e| [e[0], e[1], e[1], e[0]]).collect();
+        let both: Vec<i64> = pairs
+            .chunks(2)
+            .flat_map(|e| [e[0], e[1], e[1], e[0]])
+            .collect();
         let f = RationalFormation::from_integers(&p, 2, &both).unwrap();
         let c = certify(&f).unwrap();
         let s = c.exact_stability().unwrap();
         assert!(s.symmetric && s.routh.is_none() && s.verdict == ExactVerdict::Stable);
         let (m, _) = f.laplacian_scaled();
-        assert_eq!(locate_roots(&QPoly::from_bigint(&m.charpoly())).unwrap(), s.roots);
+        assert_eq!(
+            locate_roots(&QPoly::from_bigint(&m.charpoly())).unwrap(),
+            s.roots
+        );
         assert_eq!(m.mul(&m).rank().unwrap(), s.laplacian_squared_rank);
-        assert!(routh_array(&QPoly::from_bigint(&m.charpoly()).without_zero_roots().reflect()).hurwitz());
+        assert!(routh_array(
+            &QPoly::from_bigint(&m.charpoly())
+                .without_zero_roots()
+                .reflect()
+        )
+        .hurwitz());
         // A directed formation is not symmetric and gets the full treatment.
         let d = certify(&square_formation(&[0, 1, 1, 2, 2, 3, 3, 0, 0, 2])).unwrap();
-        assert!(!d.exact_stability().unwrap().symmetric && d.exact_stability().unwrap().routh.is_some());
+        assert!(
+            !d.exact_stability().unwrap().symmetric && d.exact_stability().unwrap().routh.is_some()
+        );
     }
 
     #[test]
     fn exact_proposition_1() {
         let f = square_formation(&[0, 3, 0, 1, 1, 2, 2, 3, 1, 3]);
         assert_eq!(f.proposition_1_violations(), Some(vec![]));
-        let collinear = RationalFormation::from_integers(&[0, 0, -1, 0, 2, 0], 2, &[0, 1, 0, 2]).unwrap();
+        let collinear =
+            RationalFormation::from_integers(&[0, 0, -1, 0, 2, 0], 2, &[0, 1, 0, 2]).unwrap();
         assert_eq!(collinear.proposition_1_violations(), Some(vec![0]));
     }
 }
@@ -1351,20 +1498,29 @@ mod timing {
     #[ignore]
     fn timing_grid() {
         let p = [
-            121077, 143512, 148052, 214340, 105717, 330157, 133376, 438876, 232131, 135803, 245763, 245769, 246329, 343019,
-            236050, 445911, 300653, 101329, 339882, 221862, 337409, 324247, 345087, 403257, 433681, 100281, 407403, 241531,
-            414626, 349165, 417426, 439230,
+            121077, 143512, 148052, 214340, 105717, 330157, 133376, 438876, 232131, 135803, 245763,
+            245769, 246329, 343019, 236050, 445911, 300653, 101329, 339882, 221862, 337409, 324247,
+            345087, 403257, 433681, 100281, 407403, 241531, 414626, 349165, 417426, 439230,
         ];
         let pairs = [
-            0, 1, 0, 4, 0, 5, 1, 2, 1, 5, 1, 6, 2, 3, 2, 6, 2, 7, 3, 7, 4, 5, 4, 8, 4, 9, 5, 6, 5, 9, 5, 10, 6, 7, 6, 10, 6,
-            11, 7, 11, 8, 9, 8, 12, 8, 13, 9, 10, 9, 13, 9, 14, 10, 11, 10, 14, 10, 15, 11, 15, 12, 13, 13, 14, 14, 15,
+            0, 1, 0, 4, 0, 5, 1, 2, 1, 5, 1, 6, 2, 3, 2, 6, 2, 7, 3, 7, 4, 5, 4, 8, 4, 9, 5, 6, 5,
+            9, 5, 10, 6, 7, 6, 10, 6, 11, 7, 11, 8, 9, 8, 12, 8, 13, 9, 10, 9, 13, 9, 14, 10, 11,
+            10, 14, 10, 15, 11, 15, 12, 13, 13, 14, 14, 15,
         ];
-        let both: Vec<i64> = pairs.chunks(2).flat_map(|e| [e[0], e[1], e[1], e[0]]).collect();
+        let both: Vec<i64> = pairs
+            .chunks(2)
+            .flat_map(|e| [e[0], e[1], e[1], e[0]])
+            .collect();
         let f = RationalFormation::from_integers(&p, 2, &both).unwrap();
         let t = Instant::now();
         let c = certify(&f).unwrap();
         let s = c.exact_stability().unwrap();
-        println!("undirected grid: {:?}, verdict {:?}, roots {:?}", t.elapsed(), s.verdict, s.roots);
+        println!(
+            "undirected grid: {:?}, verdict {:?}, roots {:?}",
+            t.elapsed(),
+            s.verdict,
+            s.roots
+        );
         assert!(s.symmetric && s.verdict == ExactVerdict::Stable);
     }
 }

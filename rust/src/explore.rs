@@ -16,8 +16,8 @@
 use crate::analysis::analyze_dense;
 use crate::error::{BearingError, Result};
 use crate::exact::{certify, ExactCertificate, ExactVerdict, RationalFormation, EXACT_MAX_DIM};
-use crate::rng::SplitMix64;
 use crate::formation::Formation;
+use crate::rng::SplitMix64;
 use crate::stability::{stability_with_rank, Verdict, EIGEN_MAX_DIM};
 use faer::c64;
 use rayon::prelude::*;
@@ -51,14 +51,21 @@ impl ExploreConfig {
             return bad(format!("d must be >= 2; got {}", self.d));
         }
         // Every sample is analysed with dense SVDs and eigen-solves of dn x dn matrices.
-        if self.n.checked_mul(self.d).is_none_or(|dim| dim > EIGEN_MAX_DIM) {
+        if self
+            .n
+            .checked_mul(self.d)
+            .is_none_or(|dim| dim > EIGEN_MAX_DIM)
+        {
             return bad(format!(
                 "the explorer analyses each sample densely: dn must be <= {EIGEN_MAX_DIM}; got n = {}, d = {}",
                 self.n, self.d
             ));
         }
         if self.min_out > self.max_out {
-            return bad(format!("min_out = {} exceeds max_out = {}", self.min_out, self.max_out));
+            return bad(format!(
+                "min_out = {} exceeds max_out = {}",
+                self.min_out, self.max_out
+            ));
         }
         if self.require_proposition_1 && self.d != 2 {
             return bad(format!(
@@ -111,7 +118,10 @@ impl Case {
         Formation::new(self.positions.clone(), self.d, &self.flat_edges())
     }
     fn flat_edges(&self) -> Vec<i64> {
-        self.edges.iter().flat_map(|&[i, j]| [i as i64, j as i64]).collect()
+        self.edges
+            .iter()
+            .flat_map(|&[i, j]| [i as i64, j as i64])
+            .collect()
     }
     /// Exact certificate (integer coordinates only).
     pub fn certify(&self) -> Result<ExactCertificate> {
@@ -121,7 +131,11 @@ impl Case {
             ));
         }
         let ints: Vec<i64> = self.positions.iter().map(|&v| v as i64).collect();
-        certify(&RationalFormation::from_integers(&ints, self.d, &self.flat_edges())?)
+        certify(&RationalFormation::from_integers(
+            &ints,
+            self.d,
+            &self.flat_edges(),
+        )?)
     }
 }
 
@@ -168,7 +182,13 @@ fn sort_worst(cases: &mut [Case]) {
 
 /// The random stream of one sample: keyed by (seed, n, sample index) only.
 fn sample_stream(seed: u64, n: usize, sample: u64) -> SplitMix64 {
-    SplitMix64::for_keys(seed, &[(n as u64, 0xD1B5_4A32_D192_ED03), (sample, 0x9E37_79B9_7F4A_7C15)])
+    SplitMix64::for_keys(
+        seed,
+        &[
+            (n as u64, 0xD1B5_4A32_D192_ED03),
+            (sample, 0x9E37_79B9_7F4A_7C15),
+        ],
+    )
 }
 
 /// The random formation of sample `sample` (deterministic in (cfg.seed, cfg.n, sample)).
@@ -182,7 +202,8 @@ pub fn sample_formation(cfg: &ExploreConfig, sample: u64) -> (Vec<f64>, Vec<[usi
                 None => 2.0 * rng.unit() - 1.0,
             })
             .collect();
-        let distinct = (0..n).all(|i| (0..i).all(|j| p[i * d..(i + 1) * d] != p[j * d..(j + 1) * d]));
+        let distinct =
+            (0..n).all(|i| (0..i).all(|j| p[i * d..(i + 1) * d] != p[j * d..(j + 1) * d]));
         if distinct {
             break p;
         }
@@ -206,7 +227,10 @@ fn satisfies_proposition_1(f: &Formation, integer: bool) -> bool {
     (0..f.n()).all(|i| match f.out_edges(i) {
         [] | [_] => true,
         [a, b] => {
-            let (e, g) = (&f.edge_vectors()[a * d..a * d + 2], &f.edge_vectors()[b * d..b * d + 2]);
+            let (e, g) = (
+                &f.edge_vectors()[a * d..a * d + 2],
+                &f.edge_vectors()[b * d..b * d + 2],
+            );
             let cross = e[0] * g[1] - e[1] * g[0];
             // Integer edge vectors (|coords| <= 1e6): the cross product is exact in f64.
             if integer {
@@ -227,7 +251,10 @@ enum Outcome {
 
 fn run_sample(cfg: &ExploreConfig, sample: u64) -> Result<Outcome> {
     let (positions, edges) = sample_formation(cfg, sample);
-    let flat: Vec<i64> = edges.iter().flat_map(|&[i, j]| [i as i64, j as i64]).collect();
+    let flat: Vec<i64> = edges
+        .iter()
+        .flat_map(|&[i, j]| [i as i64, j as i64])
+        .collect();
     let f = Formation::new(positions.clone(), cfg.d, &flat)?;
     let integer = cfg.coord_bound.is_some();
     if cfg.require_proposition_1 && !satisfies_proposition_1(&f, integer) {
@@ -237,7 +264,9 @@ fn run_sample(cfg: &ExploreConfig, sample: u64) -> Result<Outcome> {
     if (cfg.require_rigid || cfg.require_persistent) && analysis.ambiguous {
         return Ok(Outcome::Ambiguous);
     }
-    if (cfg.require_rigid && !analysis.infinitesimally_rigid) || (cfg.require_persistent && !analysis.persistent) {
+    if (cfg.require_rigid && !analysis.infinitesimally_rigid)
+        || (cfg.require_persistent && !analysis.persistent)
+    {
         return Ok(Outcome::Rejected);
     }
     let report = stability_with_rank(&f, cfg.eig_rtol, cfg.rank_rtol, Some(analysis.laplacian))?;
@@ -261,7 +290,10 @@ pub fn explore_chunk(cfg: &ExploreConfig, start: u64, count: u64) -> Result<Chun
     let end = start
         .checked_add(count)
         .ok_or_else(|| BearingError::parameter("sample range overflows u64"))?;
-    let outcomes: Vec<Result<Outcome>> = (start..end).into_par_iter().map(|s| run_sample(cfg, s)).collect();
+    let outcomes: Vec<Result<Outcome>> = (start..end)
+        .into_par_iter()
+        .map(|s| run_sample(cfg, s))
+        .collect();
     let mut out = ChunkResult {
         generated: count,
         ..Default::default()
@@ -330,7 +362,10 @@ pub fn explore_n<E: From<BearingError>>(
         .into());
     }
     if first.checked_add(samples).is_none() {
-        return Err(BearingError::parameter("the sample range first..first + samples overflows u64").into());
+        return Err(BearingError::parameter(
+            "the sample range first..first + samples overflows u64",
+        )
+        .into());
     }
     let mut total = ChunkResult::default();
     let mut done = 0u64;
@@ -405,7 +440,10 @@ mod tests {
         );
         let ids = |r: &ChunkResult| r.worst.iter().map(|c| c.sample).collect::<Vec<_>>();
         assert_eq!(ids(&whole), ids(&parts));
-        assert_eq!(whole.generated, whole.rejected + whole.ambiguous + whole.accepted);
+        assert_eq!(
+            whole.generated,
+            whole.rejected + whole.ambiguous + whole.accepted
+        );
     }
 
     #[test]
@@ -437,7 +475,10 @@ mod tests {
             assert!(cert.infinitesimally_rigid && cert.persistent);
             let s = cert.exact_stability().unwrap();
             let float_unstable = case.verdict == Verdict::Unstable;
-            assert_eq!(float_unstable, s.verdict == ExactVerdict::Unstable || (s.roots.left > 0));
+            assert_eq!(
+                float_unstable,
+                s.verdict == ExactVerdict::Unstable || (s.roots.left > 0)
+            );
             if case.verdict == Verdict::Stable {
                 assert_eq!(s.verdict, ExactVerdict::Stable);
             }
@@ -461,10 +502,18 @@ mod tests {
         // Sizes that are not about a formation are parameters; a huge n is refused at once.
         let mut cfg = config(4);
         cfg.n = 1 << 40;
-        assert!(matches!(explore_chunk(&cfg, 0, 1), Err(BearingError::InvalidParameter(m)) if m.contains("dn")));
-        assert!(matches!(explore_chunk(&config(4), u64::MAX, 2), Err(BearingError::InvalidParameter(_))));
+        assert!(
+            matches!(explore_chunk(&cfg, 0, 1), Err(BearingError::InvalidParameter(m)) if m.contains("dn"))
+        );
+        assert!(matches!(
+            explore_chunk(&config(4), u64::MAX, 2),
+            Err(BearingError::InvalidParameter(_))
+        ));
         let never = |_| -> Result<()> { panic!("no chunk may run") };
-        assert!(matches!(explore_n(&config(4), 0, 0, 10, true, never), Err(BearingError::InvalidParameter(_))));
+        assert!(matches!(
+            explore_n(&config(4), 0, 0, 10, true, never),
+            Err(BearingError::InvalidParameter(_))
+        ));
     }
 
     #[test]
@@ -478,18 +527,26 @@ mod tests {
         .unwrap();
         assert_eq!(calls, vec![70, 70, 70, 70, 20]);
         let whole = explore_chunk(&cfg, 0, 300).unwrap();
-        assert_eq!((stats.accepted, stats.unstable), (whole.accepted, whole.unstable));
+        assert_eq!(
+            (stats.accepted, stats.unstable),
+            (whole.accepted, whole.unstable)
+        );
         let ids = |w: &[Case]| w.iter().map(|c| c.sample).collect::<Vec<_>>();
         assert_eq!(ids(&stats.worst), ids(&whole.worst));
         assert!(stats.worst.iter().all(|c| c.exact.is_some()));
         let unstable = stats
             .worst
             .iter()
-            .filter(|c| c.exact.as_ref().unwrap().exact_stability().unwrap().verdict == ExactVerdict::Unstable)
+            .filter(|c| {
+                c.exact.as_ref().unwrap().exact_stability().unwrap().verdict
+                    == ExactVerdict::Unstable
+            })
             .count() as u64;
         assert_eq!(stats.certified_unstable, unstable);
         // The progress callback can stop the search.
-        let stop = explore_n(&cfg, 0, 300, 70, false, |_| -> Result<()> { Err(BearingError::parameter("stop")) });
+        let stop = explore_n(&cfg, 0, 300, 70, false, |_| -> Result<()> {
+            Err(BearingError::parameter("stop"))
+        });
         assert!(matches!(stop, Err(BearingError::InvalidParameter(m)) if m == "stop"));
     }
 }

@@ -44,7 +44,9 @@ const MODULAR_BYTES_PER_COLUMN: usize = 24 + 8 + 8 + 40;
 /// overcommitted and fail only when touched).
 pub fn check_counts(n: usize, d: usize) -> Result<()> {
     if n < 2 {
-        return Err(BearingError::parameter(format!("n must be >= 2 (generic rigidity of at least two agents); got n = {n}")));
+        return Err(BearingError::parameter(format!(
+            "n must be >= 2 (generic rigidity of at least two agents); got n = {n}"
+        )));
     }
     if !(2..=MAX_DIMENSION).contains(&d) {
         return Err(BearingError::parameter(format!(
@@ -53,7 +55,10 @@ pub fn check_counts(n: usize, d: usize) -> Result<()> {
     }
     let bytes = n
         .checked_mul(PEBBLE_BYTES_PER_AGENT)
-        .zip(d.checked_mul(n).and_then(|c| c.checked_mul(MODULAR_BYTES_PER_COLUMN)))
+        .zip(
+            d.checked_mul(n)
+                .and_then(|c| c.checked_mul(MODULAR_BYTES_PER_COLUMN)),
+        )
         .map(|(a, b)| a.max(b))
         .filter(|&b| b <= isize::MAX as usize);
     let Some(bytes) = bytes else {
@@ -90,7 +95,9 @@ pub fn validate_graph(n: usize, edges: &[[usize; 2]], d: usize) -> Result<()> {
             )));
         }
         if i == j {
-            return Err(BearingError::invalid(format!("edge {k} = ({i}, {j}) is a self-loop")));
+            return Err(BearingError::invalid(format!(
+                "edge {k} = ({i}, {j}) is a self-loop"
+            )));
         }
     }
     Ok(())
@@ -99,7 +106,8 @@ pub fn validate_graph(n: usize, edges: &[[usize; 2]], d: usize) -> Result<()> {
 /// The unordered pairs of `edges` in first-occurrence order, and for every input edge the index
 /// of its pair and whether it is the first occurrence of that pair.
 fn collapse_pairs(edges: &[[usize; 2]]) -> (Vec<[usize; 2]>, Vec<(usize, bool)>) {
-    let mut seen: std::collections::HashMap<(usize, usize), usize> = std::collections::HashMap::new();
+    let mut seen: std::collections::HashMap<(usize, usize), usize> =
+        std::collections::HashMap::new();
     let mut pairs = Vec::new();
     let mut of_edge = Vec::with_capacity(edges.len());
     for &[i, j] in edges {
@@ -161,7 +169,9 @@ impl PebbleGame {
             )));
         }
         let what = "pebble game";
-        let entries = n.checked_add(1).ok_or_else(|| BearingError::parameter(format!("n = {n} is too large")))?;
+        let entries = n
+            .checked_add(1)
+            .ok_or_else(|| BearingError::parameter(format!("n = {n} is too large")))?;
         Ok(PebbleGame {
             k,
             l,
@@ -197,9 +207,15 @@ impl PebbleGame {
 
     /// Do u and v lie in a common component?
     pub fn same_component(&self, u: usize, v: usize) -> bool {
-        let (a, b) = if self.vertex_components[u].len() <= self.vertex_components[v].len() { (u, v) } else { (v, u) };
+        let (a, b) = if self.vertex_components[u].len() <= self.vertex_components[v].len() {
+            (u, v)
+        } else {
+            (v, u)
+        };
         self.vertex_components[a].iter().any(|&c| {
-            self.components[c].as_ref().is_some_and(|vs| vs.binary_search(&b).is_ok())
+            self.components[c]
+                .as_ref()
+                .is_some_and(|vs| vs.binary_search(&b).is_ok())
         })
     }
 
@@ -235,7 +251,10 @@ impl PebbleGame {
         let mut z = found;
         while z != start {
             let p = self.parent[z];
-            let pos = self.out[p].iter().position(|&h| h == z).expect("path edge exists");
+            let pos = self.out[p]
+                .iter()
+                .position(|&h| h == z)
+                .expect("path edge exists");
             self.out[p].swap_remove(pos);
             self.out[z].push(p);
             z = p;
@@ -251,7 +270,10 @@ impl PebbleGame {
     /// # Panics
     /// If u == v or either is out of range (callers validate first, see [`validate_graph`]).
     pub fn insert(&mut self, u: usize, v: usize) -> Result<bool> {
-        assert!(u != v && u < self.n() && v < self.n(), "insert needs two distinct vertices in range");
+        assert!(
+            u != v && u < self.n() && v < self.n(),
+            "insert needs two distinct vertices in range"
+        );
         if self.same_component(u, v) {
             return Ok(false);
         }
@@ -266,7 +288,9 @@ impl PebbleGame {
         }
         let (tail, head) = if self.pebbles[u] > 0 { (u, v) } else { (v, u) };
         self.pebbles[tail] -= 1;
-        self.out[tail].try_reserve(1).map_err(|_| BearingError::too_large("pebble game: out of memory"))?;
+        self.out[tail]
+            .try_reserve(1)
+            .map_err(|_| BearingError::too_large("pebble game: out of memory"))?;
         self.out[tail].push(head);
         self.accepted += 1;
         self.detect_component(u, v)?;
@@ -315,9 +339,9 @@ impl PebbleGame {
         }
         fill.copy_from_slice(in_start);
         in_list.clear();
-        in_list
-            .try_reserve_exact(in_start[n])
-            .map_err(|_| BearingError::too_large("pebble game: cannot allocate the reverse adjacency"))?;
+        in_list.try_reserve_exact(in_start[n]).map_err(|_| {
+            BearingError::too_large("pebble game: cannot allocate the reverse adjacency")
+        })?;
         in_list.resize(in_start[n], 0);
         for x in 0..n {
             for &y in &self.out[x] {
@@ -384,11 +408,19 @@ impl PebbleGame {
     /// The current components (each sorted, the list sorted), plus a singleton for every vertex in
     /// no component (a vertex without accepted edges).
     pub fn components(&self) -> Result<Vec<Vec<usize>>> {
-        let singletons = self.vertex_components.iter().filter(|c| c.is_empty()).count();
+        let singletons = self
+            .vertex_components
+            .iter()
+            .filter(|c| c.is_empty())
+            .count();
         let alive = self.components.iter().flatten().count();
         let mut out: Vec<Vec<usize>> = Vec::new();
-        out.try_reserve_exact(alive + singletons)
-            .map_err(|_| BearingError::too_large(format!("cannot allocate {} rigid components", alive + singletons)))?;
+        out.try_reserve_exact(alive + singletons).map_err(|_| {
+            BearingError::too_large(format!(
+                "cannot allocate {} rigid components",
+                alive + singletons
+            ))
+        })?;
         out.extend(self.components.iter().flatten().cloned());
         for w in 0..self.n() {
             if self.vertex_components[w].is_empty() {
@@ -439,9 +471,13 @@ pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<Gene
             pair_copies[p] += 1;
         }
     }
-    let independent_copies: Vec<usize> =
-        of_edge.iter().map(|&(p, first)| if first { pair_copies[p] } else { 0 }).collect();
-    let redundant_edges = (0..edges.len()).filter(|&e| independent_copies[e] == 0).collect();
+    let independent_copies: Vec<usize> = of_edge
+        .iter()
+        .map(|&(p, first)| if first { pair_copies[p] } else { 0 })
+        .collect();
+    let redundant_edges = (0..edges.len())
+        .filter(|&e| independent_copies[e] == 0)
+        .collect();
     let expected_rank = d * n - d - 1;
     let rank = game.accepted();
     Ok(GenericRigidity {
@@ -553,7 +589,11 @@ impl Montgomery {
         }
         let r1 = ((1u128 << 64) % p as u128) as u64;
         let r2 = mul_mod_u128(r1, r1, p);
-        Montgomery { p, neg_p_inv: inv.wrapping_neg(), r2 }
+        Montgomery {
+            p,
+            neg_p_inv: inv.wrapping_neg(),
+            r2,
+        }
     }
     #[inline(always)]
     fn mul(&self, a: u64, b: u64) -> u64 {
@@ -713,13 +753,25 @@ fn rcm_order(n: usize, pairs: &[[usize; 2]]) -> Result<Vec<usize>> {
 /// placed as -w_a on agent i and +w_a on agent j. Agent v's coordinate a sits in column
 /// d·slot[v] + a. The row space of W(p) is contained in that of R_B(p) and equal to it when no
 /// e_0 vanishes, and every entry is a linear form in p.
-pub fn integer_rigidity_rows(pairs: &[[usize; 2]], positions: &[i64], d: usize, slot: &[usize]) -> Vec<SparseRow> {
+pub fn integer_rigidity_rows(
+    pairs: &[[usize; 2]],
+    positions: &[i64],
+    d: usize,
+    slot: &[usize],
+) -> Vec<SparseRow> {
     let mut rows = Vec::with_capacity(pairs.len() * (d - 1));
     for &[i, j] in pairs {
-        let e: Vec<i64> = (0..d).map(|a| positions[j * d + a] - positions[i * d + a]).collect();
+        let e: Vec<i64> = (0..d)
+            .map(|a| positions[j * d + a] - positions[i * d + a])
+            .collect();
         let (ci, cj) = (d * slot[i], d * slot[j]);
         for a in 1..d {
-            rows.push(vec![(ci + a, -e[0]), (ci, e[a]), (cj + a, e[0]), (cj, -e[a])]);
+            rows.push(vec![
+                (ci + a, -e[0]),
+                (ci, e[a]),
+                (cj + a, e[0]),
+                (cj, -e[a]),
+            ]);
         }
     }
     rows
@@ -759,7 +811,13 @@ pub const MAX_BOUND: u64 = 1 << 60;
 /// r* log2(2 bound)/61 prime factors >= 2^61, and p is one of them with probability at most that
 /// over the number of primes in the range. The reported bound uses r* <= min((d-1)·#pairs,
 /// d n - d - 1).
-pub fn random_rank_mod_p(n: usize, edges: &[[usize; 2]], d: usize, seed: u64, bound: u64) -> Result<ModularRank> {
+pub fn random_rank_mod_p(
+    n: usize,
+    edges: &[[usize; 2]],
+    d: usize,
+    seed: u64,
+    bound: u64,
+) -> Result<ModularRank> {
     validate_graph(n, edges, d)?;
     if !(2..=MAX_BOUND).contains(&bound) {
         return Err(BearingError::parameter(format!(
@@ -769,7 +827,9 @@ pub fn random_rank_mod_p(n: usize, edges: &[[usize; 2]], d: usize, seed: u64, bo
     let (pairs, _) = collapse_pairs(edges);
     let mut rng = SplitMix64::new(seed);
     let mut positions = try_vec(0i64, n * d, "random realization")?;
-    positions.iter_mut().for_each(|x| *x = rng.uniform_1_to(bound) as i64);
+    positions
+        .iter_mut()
+        .for_each(|x| *x = rng.uniform_1_to(bound) as i64);
     let mut prime_rng = SplitMix64::new(seed ^ 0xD1B5_4A32_D192_ED03);
     let _ = prime_rng.next_u64();
     let prime = random_prime(&mut prime_rng);
@@ -838,7 +898,9 @@ mod tests {
         let cols = a.first().map_or(0, |r| r.len());
         let mut rank = 0;
         for c in 0..cols {
-            let Some(piv) = (rank..a.len()).find(|&r| a[r][c] != 0) else { continue };
+            let Some(piv) = (rank..a.len()).find(|&r| a[r][c] != 0) else {
+                continue;
+            };
             a.swap(rank, piv);
             let inv = pow_mod_u128(a[rank][c], p - 2, p);
             for r in 0..a.len() {
@@ -860,7 +922,9 @@ mod tests {
         let mut rows = Vec::new();
         for &[i, j] in edges {
             // i128: |e|^2 reaches 2^81 for 40-bit coordinates
-            let e: Vec<i128> = (0..d).map(|a| (pos[j * d + a] - pos[i * d + a]) as i128).collect();
+            let e: Vec<i128> = (0..d)
+                .map(|a| (pos[j * d + a] - pos[i * d + a]) as i128)
+                .collect();
             let sq: i128 = e.iter().map(|x| x * x).sum();
             for a in 0..d {
                 let mut row = vec![0u64; d * n];
@@ -878,11 +942,21 @@ mod tests {
 
     #[test]
     fn validation_messages() {
-        assert!(matches!(generic_rigidity(1, &[], 2), Err(BearingError::InvalidParameter(m)) if m.contains("n must be >= 2")));
-        assert!(matches!(generic_rigidity(3, &[[0, 1]], 1), Err(BearingError::InvalidParameter(m)) if m.contains("d")));
-        assert!(matches!(generic_rigidity(3, &[[0, 3]], 2), Err(BearingError::InvalidInput(m)) if m.contains("edge 0")));
-        assert!(matches!(generic_rigidity(3, &[[0, 1], [2, 2]], 2), Err(BearingError::InvalidInput(m)) if m.contains("self-loop")));
-        assert!(matches!(random_rank_mod_p(3, &[[0, 1]], 2, 0, 1), Err(BearingError::InvalidParameter(m)) if m.contains("bound")));
+        assert!(
+            matches!(generic_rigidity(1, &[], 2), Err(BearingError::InvalidParameter(m)) if m.contains("n must be >= 2"))
+        );
+        assert!(
+            matches!(generic_rigidity(3, &[[0, 1]], 1), Err(BearingError::InvalidParameter(m)) if m.contains("d"))
+        );
+        assert!(
+            matches!(generic_rigidity(3, &[[0, 3]], 2), Err(BearingError::InvalidInput(m)) if m.contains("edge 0"))
+        );
+        assert!(
+            matches!(generic_rigidity(3, &[[0, 1], [2, 2]], 2), Err(BearingError::InvalidInput(m)) if m.contains("self-loop"))
+        );
+        assert!(
+            matches!(random_rank_mod_p(3, &[[0, 1]], 2, 0, 1), Err(BearingError::InvalidParameter(m)) if m.contains("bound"))
+        );
         assert!(PebbleGame::new(3, 2, 4).is_err());
     }
 
@@ -890,15 +964,28 @@ mod tests {
     fn huge_agent_counts_are_refused_before_allocating() {
         // Impossible on any machine: the per-agent arrays overflow the address space.
         for n in [1usize << 62, usize::MAX] {
-            assert!(matches!(generic_rigidity(n, &[[0, 1]], 2), Err(BearingError::InvalidParameter(m)) if m.contains("impossible")));
-            assert!(matches!(random_rank_mod_p(n, &[[0, 1]], 2, 0, 10), Err(BearingError::InvalidParameter(_))));
+            assert!(
+                matches!(generic_rigidity(n, &[[0, 1]], 2), Err(BearingError::InvalidParameter(m)) if m.contains("impossible"))
+            );
+            assert!(matches!(
+                random_rank_mod_p(n, &[[0, 1]], 2, 0, 10),
+                Err(BearingError::InvalidParameter(_))
+            ));
         }
         // Addressable but larger than this machine's memory: TooLarge, not an abort.
         let big = 1_000_000_000_000usize;
-        assert!(matches!(generic_rigidity(big, &[[0, 1]], 2), Err(BearingError::TooLarge(m)) if m.contains("bytes")));
-        assert!(matches!(random_rank_mod_p(big, &[[0, 1]], 3, 0, 10), Err(BearingError::TooLarge(_))));
+        assert!(
+            matches!(generic_rigidity(big, &[[0, 1]], 2), Err(BearingError::TooLarge(m)) if m.contains("bytes"))
+        );
+        assert!(matches!(
+            random_rank_mod_p(big, &[[0, 1]], 3, 0, 10),
+            Err(BearingError::TooLarge(_))
+        ));
         // try_vec itself turns an impossible allocation into TooLarge.
-        assert!(matches!(rank_mod_p(&[], usize::MAX / 2, 7, 1), Err(BearingError::TooLarge(_))));
+        assert!(matches!(
+            rank_mod_p(&[], usize::MAX / 2, 7, 1),
+            Err(BearingError::TooLarge(_))
+        ));
     }
 
     #[test]
@@ -922,7 +1009,10 @@ mod tests {
         let from_mont = |x: u64| mt.mul(x, 1);
         for _ in 0..1000 {
             let (a, b) = (rng.next_u64() % p, rng.next_u64() % p);
-            assert_eq!(from_mont(mt.mul(mt.encode(a), mt.encode(b))), mul_mod_u128(a, b, p));
+            assert_eq!(
+                from_mont(mt.mul(mt.encode(a), mt.encode(b))),
+                mul_mod_u128(a, b, p)
+            );
             if a != 0 {
                 assert_eq!(from_mont(mt.mul(mt.inv(mt.encode(a)), mt.encode(a))), 1);
             }
@@ -944,10 +1034,20 @@ mod tests {
                 for _ in 0..(1 + rng.next_u64() % 3) {
                     row[(rng.next_u64() % nc as u64) as usize] = (rng.next_u64() % 5) as i64 - 2;
                 }
-                sparse.push(row.iter().enumerate().filter(|(_, &v)| v != 0).map(|(c, &v)| (c, v)).collect());
+                sparse.push(
+                    row.iter()
+                        .enumerate()
+                        .filter(|(_, &v)| v != 0)
+                        .map(|(c, &v)| (c, v))
+                        .collect(),
+                );
                 dense.push(row.iter().map(|&v| v.rem_euclid(p as i64) as u64).collect());
             }
-            assert_eq!(rank_mod_p(&sparse, nc, p, usize::MAX).unwrap(), dense_rank(dense, p), "trial {trial}");
+            assert_eq!(
+                rank_mod_p(&sparse, nc, p, usize::MAX).unwrap(),
+                dense_rank(dense, p),
+                "trial {trial}"
+            );
         }
     }
 
@@ -963,7 +1063,10 @@ mod tests {
         assert!(is_generically_rigid(4, &k4_minus, 2).unwrap());
         let g = generic_rigidity(4, &cycle(4), 2).unwrap();
         assert!(!g.rigid && g.rank == 4);
-        assert_eq!(g.components, vec![vec![0, 1], vec![0, 3], vec![1, 2], vec![2, 3]]);
+        assert_eq!(
+            g.components,
+            vec![vec![0, 1], vec![0, 3], vec![1, 2], vec![2, 3]]
+        );
     }
 
     #[test]
@@ -977,7 +1080,10 @@ mod tests {
                 let r = random_rank_mod_p(4, &cycle(4), d, seed, 1 << 40).unwrap();
                 assert_eq!(r.rank, rank, "d = {d}, seed = {seed}");
                 // the same from the |e|^2 I - e e^T form of R~, by dense elimination
-                assert_eq!(projector_form_rank(4, &cycle(4), d, &r.positions, r.prime), rank);
+                assert_eq!(
+                    projector_form_rank(4, &cycle(4), d, &r.positions, r.prime),
+                    rank
+                );
             }
         }
         // A path is never rigid for n >= 3; a single edge always is.
@@ -1009,7 +1115,10 @@ mod tests {
         // for d >= 3 (each triangle carries one redundant copy).
         for d in 3..6 {
             let g = generic_rigidity(5, &e, d).unwrap();
-            assert!(!g.rigid && g.rank == 4 * d - 2 && g.expected_rank == 4 * d - 1, "d = {d}");
+            assert!(
+                !g.rigid && g.rank == 4 * d - 2 && g.expected_rank == 4 * d - 1,
+                "d = {d}"
+            );
             assert_eq!(g.components, vec![vec![0, 1, 2], vec![2, 3, 4]]);
             assert_eq!(modular_rank(5, &e, d, 2), 4 * d - 2);
         }
@@ -1037,7 +1146,9 @@ mod tests {
             let rows = integer_rigidity_rows(&pairs, &r.positions, d, &identity);
             let w_rank = rank_mod_p(&rows, d * n, r.prime, usize::MAX).unwrap();
             // With no vanishing first coordinate of an edge the row spaces coincide.
-            let generic_first = pairs.iter().all(|&[i, j]| r.positions[i * d] != r.positions[j * d]);
+            let generic_first = pairs
+                .iter()
+                .all(|&[i, j]| r.positions[i * d] != r.positions[j * d]);
             let proj = projector_form_rank(n, &pairs, d, &r.positions, r.prime);
             if generic_first {
                 assert_eq!(w_rank, proj, "trial {trial}");
@@ -1059,10 +1170,16 @@ mod tests {
             let edges = random_graph(&mut rng, n, m);
             let g = generic_rigidity(n, &edges, d).unwrap();
             let r = random_rank_mod_p(n, &edges, d, trial, 1 << 40).unwrap();
-            assert_eq!(g.rank, r.rank, "trial {trial}: n = {n}, d = {d}, edges = {edges:?}");
+            assert_eq!(
+                g.rank, r.rank,
+                "trial {trial}: n = {n}, d = {d}, edges = {edges:?}"
+            );
             assert_eq!(g.rigid, r.rigid);
             // Removing the redundant edges keeps the rank.
-            let kept: Vec<[usize; 2]> = (0..edges.len()).filter(|e| !g.redundant_edges.contains(e)).map(|e| edges[e]).collect();
+            let kept: Vec<[usize; 2]> = (0..edges.len())
+                .filter(|e| !g.redundant_edges.contains(e))
+                .map(|e| edges[e])
+                .collect();
             assert_eq!(generic_rigidity(n, &kept, d).unwrap().rank, g.rank);
             for comp in &g.components {
                 if comp.len() < 2 {
@@ -1070,7 +1187,11 @@ mod tests {
                 }
                 let (sub, nc) = induced(&edges, comp);
                 assert!(is_generically_rigid(nc, &sub, d).unwrap());
-                assert_eq!(modular_rank(nc, &sub, d, trial), d * nc - d - 1, "component {comp:?}");
+                assert_eq!(
+                    modular_rank(nc, &sub, d, trial),
+                    d * nc - d - 1,
+                    "component {comp:?}"
+                );
             }
         }
     }
@@ -1110,12 +1231,19 @@ mod tests {
             let is_subset = |a: &Vec<usize>, b: &Vec<usize>| a.iter().all(|x| b.contains(x));
             let mut maximal: Vec<Vec<usize>> = rigid_sets
                 .iter()
-                .filter(|a| !rigid_sets.iter().any(|b| b.len() > a.len() && is_subset(a, b)))
+                .filter(|a| {
+                    !rigid_sets
+                        .iter()
+                        .any(|b| b.len() > a.len() && is_subset(a, b))
+                })
                 .cloned()
                 .collect();
             maximal.sort();
             let g = generic_rigidity(n, &edges, d).unwrap();
-            assert_eq!(g.components, maximal, "trial {trial}: n = {n}, d = {d}, edges = {edges:?}");
+            assert_eq!(
+                g.components, maximal,
+                "trial {trial}: n = {n}, d = {d}, edges = {edges:?}"
+            );
         }
     }
 
@@ -1164,7 +1292,10 @@ mod tests {
         let r = random_rank_mod_p(3, &complete(3), 2, 0, 1 << 20).unwrap();
         assert_eq!(r.bound, 1 << 20);
         let expected = 3.0 / (1u64 << 20) as f64;
-        assert!(r.failure_probability_bound >= expected && r.failure_probability_bound < expected * 1.000001);
+        assert!(
+            r.failure_probability_bound >= expected
+                && r.failure_probability_bound < expected * 1.000001
+        );
         let tiny = random_rank_mod_p(3, &complete(3), 2, 0, 2).unwrap();
         assert_eq!(tiny.failure_probability_bound, 1.0);
         assert!(prime_count_lower_bound() > 3.0e16);
@@ -1198,9 +1329,15 @@ mod timing {
         let id = |r: usize, c: usize| r * side + c;
         for r in 0..side {
             for c in 0..side {
-                if c + 1 < side { grid.push([id(r, c), id(r, c + 1)]); }
-                if r + 1 < side { grid.push([id(r, c), id(r + 1, c)]); }
-                if r + 1 < side && c + 1 < side { grid.push([id(r, c), id(r + 1, c + 1)]); }
+                if c + 1 < side {
+                    grid.push([id(r, c), id(r, c + 1)]);
+                }
+                if r + 1 < side {
+                    grid.push([id(r, c), id(r + 1, c)]);
+                }
+                if r + 1 < side && c + 1 < side {
+                    grid.push([id(r, c), id(r + 1, c + 1)]);
+                }
             }
         }
         // uniform random pairs (an expander: no good column order exists)
@@ -1222,7 +1359,15 @@ mod timing {
             let t = Instant::now();
             let r = random_rank_mod_p(nn, e, 2, 3, 1 << 40).unwrap();
             let t_mod = t.elapsed();
-            println!("{name}: n = {nn}, m = {}, rank {} / {} (mod p {}), pebble {:?}, mod-p {:?}", e.len(), g.rank, g.expected_rank, r.rank, t_pebble, t_mod);
+            println!(
+                "{name}: n = {nn}, m = {}, rank {} / {} (mod p {}), pebble {:?}, mod-p {:?}",
+                e.len(),
+                g.rank,
+                g.expected_rank,
+                r.rank,
+                t_pebble,
+                t_mod
+            );
             assert_eq!(g.rank, r.rank);
         }
     }

@@ -94,7 +94,10 @@ mod tests {
         assert!(seen.iter().all(|&c| (850..1150).contains(&c)), "{seen:?}");
         assert!((0..1000).all(|_| (1..=3).contains(&r.uniform_1_to(3))));
         assert!((0..1000).map(|_| r.unit()).all(|u| (0.0..1.0).contains(&u)));
-        assert_eq!(SplitMix64::new(5).below(u64::MAX), SplitMix64::new(5).below(u64::MAX));
+        assert_eq!(
+            SplitMix64::new(5).below(u64::MAX),
+            SplitMix64::new(5).below(u64::MAX)
+        );
     }
 
     #[test]

@@ -114,7 +114,8 @@ impl StabilityReport {
     pub fn attach_certificate(&mut self, certificate: ExactCertificate) -> Result<()> {
         let exact = certificate.exact_stability()?;
         let stable = exact.verdict == ExactVerdict::Stable;
-        let disagree = (self.verdict == Verdict::Stable && !stable) || (self.verdict == Verdict::Unstable && stable);
+        let disagree = (self.verdict == Verdict::Stable && !stable)
+            || (self.verdict == Verdict::Unstable && stable);
         if disagree {
             self.notes.push(format!(
                 "the floating-point verdict ({}, tolerance {:.3e}) disagrees with the exact one: the formation is \
@@ -123,7 +124,9 @@ impl StabilityReport {
                 self.tolerance
             ));
         } else if self.verdict == Verdict::Undecided {
-            self.notes.push("the floating-point verdict was undecided; the exact certificate settles it".into());
+            self.notes.push(
+                "the floating-point verdict was undecided; the exact certificate settles it".into(),
+            );
         }
         self.certificate = Some(certificate);
         Ok(())
@@ -141,7 +144,8 @@ impl StabilityReport {
     /// The verdict reported: the certified one if any ("stable", "unstable", "imaginary_axis"),
     /// else the floating-point one ("stable", "unstable", "undecided").
     pub fn final_verdict(&self) -> &'static str {
-        self.exact().map_or(self.verdict.as_str(), |e| e.verdict.as_str())
+        self.exact()
+            .map_or(self.verdict.as_str(), |e| e.verdict.as_str())
     }
 
     /// Some(true) stable, Some(false) not stable, None undecided.
@@ -153,20 +157,26 @@ impl StabilityReport {
     }
 
     pub fn final_reason(&self) -> &str {
-        self.exact().map_or(self.reason.as_str(), |e| e.reason.as_str())
+        self.exact()
+            .map_or(self.reason.as_str(), |e| e.reason.as_str())
     }
 
     /// Algebraic multiplicity of 0: exact if certified, else the size of the zero cluster.
     pub fn final_zero_algebraic_multiplicity(&self) -> usize {
-        self.exact().map_or(self.zero_cluster, |e| e.zero_algebraic_multiplicity)
+        self.exact()
+            .map_or(self.zero_cluster, |e| e.zero_algebraic_multiplicity)
     }
 
     pub fn final_zero_geometric_multiplicity(&self) -> usize {
-        self.exact().map_or(self.zero_geometric_multiplicity(), |e| e.zero_geometric_multiplicity)
+        self.exact()
+            .map_or(self.zero_geometric_multiplicity(), |e| {
+                e.zero_geometric_multiplicity
+            })
     }
 
     pub fn final_zero_semisimple(&self) -> Option<bool> {
-        self.exact().map_or(self.zero_semisimple, |e| Some(e.zero_semisimple))
+        self.exact()
+            .map_or(self.zero_semisimple, |e| Some(e.zero_semisimple))
     }
 }
 
@@ -174,7 +184,11 @@ impl StabilityReport {
 /// bearing only up to sign) and positive semidefinite.
 pub fn is_symmetric_digraph(f: &Formation) -> bool {
     let edges = f.edges();
-    edges.iter().all(|&[i, j]| f.out_edges(j).binary_search_by_key(&i, |&k| edges[k][1]).is_ok())
+    edges.iter().all(|&[i, j]| {
+        f.out_edges(j)
+            .binary_search_by_key(&i, |&k| edges[k][1])
+            .is_ok()
+    })
 }
 
 /// A topological order of the agents (every edge i -> j has i before j), or None with a cycle.
@@ -230,10 +244,10 @@ fn block_triangular_spectrum(f: &Formation) -> Vec<c64> {
 
 fn normalise_eigenvector(v: Vec<c64>) -> Vec<c64> {
     let norm = v.iter().map(|z| z.norm_sqr()).sum::<f64>().sqrt();
-    let big = v
-        .iter()
-        .copied()
-        .fold(c64::new(0.0, 0.0), |a, z| if z.norm() > a.norm() { z } else { a });
+    let big = v.iter().copied().fold(
+        c64::new(0.0, 0.0),
+        |a, z| if z.norm() > a.norm() { z } else { a },
+    );
     if norm == 0.0 || big.norm() == 0.0 {
         return v;
     }
@@ -282,16 +296,21 @@ pub fn stability_with_rank(
     } else if symmetric {
         let values = dense
             .self_adjoint_eigenvalues(faer::Side::Lower)
-            .map_err(|e| BearingError::numerical(format!("symmetric eigensolver did not converge: {e:?}")))?;
+            .map_err(|e| {
+                BearingError::numerical(format!("symmetric eigensolver did not converge: {e:?}"))
+            })?;
         (values.into_iter().map(|v| c64::new(v, 0.0)).collect(), None)
     } else {
-        let evd = dense
-            .eigen()
-            .map_err(|e| BearingError::numerical(format!("non-symmetric eigensolver did not converge: {e:?}")))?;
+        let evd = dense.eigen().map_err(|e| {
+            BearingError::numerical(format!("non-symmetric eigensolver did not converge: {e:?}"))
+        })?;
         let values: Vec<c64> = evd.S().column_vector().iter().copied().collect();
         (values, Some(evd))
     };
-    if eigenvalues.iter().any(|z| !(z.re.is_finite() && z.im.is_finite())) {
+    if eigenvalues
+        .iter()
+        .any(|z| !(z.re.is_finite() && z.im.is_finite()))
+    {
         return Err(BearingError::numerical(
             "the eigensolver returned non-finite eigenvalues",
         ));
@@ -324,7 +343,10 @@ pub fn stability_with_rank(
         .filter(|z| z.re.abs() <= tolerance)
         .collect();
     let nullity = laplacian_rank.nullity();
-    let negative = outside.iter().copied().find(|&k| eigenvalues[k].re < -tolerance);
+    let negative = outside
+        .iter()
+        .copied()
+        .find(|&k| eigenvalues[k].re < -tolerance);
 
     let mut zero_semisimple = None;
     let mut notes = Vec::new();
@@ -450,7 +472,10 @@ mod tests {
 
     fn dense_eigenvalues(p: &[f64], d: usize, edges: &[i64]) -> Vec<c64> {
         let f = Formation::new(p.to_vec(), d, edges).unwrap();
-        let mut v = csr_to_dense(&bearing_laplacian(&f)).unwrap().eigenvalues().unwrap();
+        let mut v = csr_to_dense(&bearing_laplacian(&f))
+            .unwrap()
+            .eigenvalues()
+            .unwrap();
         v.sort_by(|x, y| x.re.total_cmp(&y.re).then(x.im.total_cmp(&y.im)));
         v
     }
@@ -502,14 +527,19 @@ mod tests {
 
     #[test]
     fn undirected_laplacian_is_stable_with_real_spectrum() {
-        let f = Formation::new_undirected(SQUARE.to_vec(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
+        let f =
+            Formation::new_undirected(SQUARE.to_vec(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
         let r = stability(&f, DEFAULT_EIG_RTOL, DEFAULT_RTOL).unwrap();
         assert!(r.eigenvalues.iter().all(|z| z.im == 0.0 && z.re > -1e-12));
         assert_eq!(r.verdict, Verdict::Stable);
         assert_eq!(r.zero_cluster, 3);
         assert!(r.symmetric && r.method == "symmetric-eigen" && r.zero_semisimple == Some(true));
         // Same spectrum as the general solver; trace L_B = m (d - 1) = 10.
-        let general = dense_eigenvalues(&SQUARE, 2, &[0, 1, 1, 0, 1, 2, 2, 1, 2, 3, 3, 2, 3, 0, 0, 3, 0, 2, 2, 0]);
+        let general = dense_eigenvalues(
+            &SQUARE,
+            2,
+            &[0, 1, 1, 0, 1, 2, 2, 1, 2, 3, 3, 2, 3, 0, 0, 3, 0, 2, 2, 0],
+        );
         for (a, b) in r.eigenvalues.iter().zip(&general) {
             assert!((a - b).norm() < 1e-12, "{a} vs {b}");
         }
@@ -523,7 +553,8 @@ mod tests {
     fn undirected_collinear_chain_is_stable_not_undecided() {
         // Three collinear agents, undirected: L_B has a 5-dimensional null space (the chain can
         // bend) and tiny rounding eigenvalues; the verdict is stable by construction.
-        let f = Formation::new_undirected(vec![0.0, 0.0, 1.0, 1e-9, 2.0, 0.0], 2, &[0, 1, 1, 2]).unwrap();
+        let f = Formation::new_undirected(vec![0.0, 0.0, 1.0, 1e-9, 2.0, 0.0], 2, &[0, 1, 1, 2])
+            .unwrap();
         let r = stability(&f, DEFAULT_EIG_RTOL, DEFAULT_RTOL).unwrap();
         assert_eq!((r.verdict, r.method), (Verdict::Stable, "symmetric-eigen"));
     }
@@ -542,14 +573,24 @@ mod tests {
     fn collinear_two_cycle_is_undecided_never_wrong() {
         // 0 <-> 1 along x and 2 -> {0, 1} collinear with them: D_2 = 2 P_x, nonzero eigenvalues
         // real; the verdict must not be Unstable.
-        let r = report(&[0.0, 0.0, 1.0, 0.0, 2.0, 0.0], 2, &[0, 1, 1, 0, 2, 0, 2, 1]);
+        let r = report(
+            &[0.0, 0.0, 1.0, 0.0, 2.0, 0.0],
+            2,
+            &[0, 1, 1, 0, 2, 0, 2, 1],
+        );
         assert_ne!(r.verdict, Verdict::Unstable);
     }
 
     #[test]
     fn rejects_bad_tolerance() {
         let f = Formation::new(SQUARE.to_vec(), 2, &[0, 1]).unwrap();
-        assert!(matches!(stability(&f, 0.0, DEFAULT_RTOL), Err(BearingError::InvalidParameter(_))));
-        assert!(matches!(stability(&f, f64::NAN, DEFAULT_RTOL), Err(BearingError::InvalidParameter(_))));
+        assert!(matches!(
+            stability(&f, 0.0, DEFAULT_RTOL),
+            Err(BearingError::InvalidParameter(_))
+        ));
+        assert!(matches!(
+            stability(&f, f64::NAN, DEFAULT_RTOL),
+            Err(BearingError::InvalidParameter(_))
+        ));
     }
 }

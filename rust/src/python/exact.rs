@@ -3,7 +3,9 @@
 //! no digit limit) and `fractions.Fraction` <-> (numerator, denominator); never decimal strings.
 
 use super::{contiguous, FormationError, PyFormation};
-use crate::exact::{certify_with, ExactCertificate, RationalFormation, EXACT_MAX_COORD_BITS, EXACT_MAX_DIM};
+use crate::exact::{
+    certify_with, ExactCertificate, RationalFormation, EXACT_MAX_COORD_BITS, EXACT_MAX_DIM,
+};
 use num_bigint::BigInt;
 use num_rational::BigRational;
 use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
@@ -15,11 +17,16 @@ static FRACTION: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 
 /// `fractions.Fraction(numerator, denominator)` of an exact rational.
 pub(crate) fn fraction<'py>(py: Python<'py>, x: &BigRational) -> PyResult<Bound<'py, PyAny>> {
-    FRACTION.import(py, "fractions", "Fraction")?.call1((x.numer(), x.denom()))
+    FRACTION
+        .import(py, "fractions", "Fraction")?
+        .call1((x.numer(), x.denom()))
 }
 
 fn fractions<'py>(py: Python<'py>, xs: &[BigRational]) -> PyResult<Bound<'py, PyTuple>> {
-    let items = xs.iter().map(|x| fraction(py, x)).collect::<PyResult<Vec<_>>>()?;
+    let items = xs
+        .iter()
+        .map(|x| fraction(py, x))
+        .collect::<PyResult<Vec<_>>>()?;
     PyTuple::new(py, items)
 }
 
@@ -31,13 +38,22 @@ fn rational_arg(obj: &Bound<'_, PyAny>, k: usize) -> PyResult<(BigInt, BigInt)> 
     let part = |name: &str| -> PyResult<BigInt> {
         obj.getattr(name)
             .and_then(|v| v.extract::<BigInt>())
-            .map_err(|_| FormationError::new_err(format!("coordinate {k}: {} is not an int or a Fraction", obj.repr().map_or_else(|_| "?".into(), |r| r.to_string()))))
+            .map_err(|_| {
+                FormationError::new_err(format!(
+                    "coordinate {k}: {} is not an int or a Fraction",
+                    obj.repr().map_or_else(|_| "?".into(), |r| r.to_string())
+                ))
+            })
     };
     Ok((part("numerator")?, part("denominator")?))
 }
 
 fn rationals_arg(values: &Bound<'_, PyAny>) -> PyResult<Vec<(BigInt, BigInt)>> {
-    values.try_iter()?.enumerate().map(|(k, v)| rational_arg(&v?, k)).collect()
+    values
+        .try_iter()?
+        .enumerate()
+        .map(|(k, v)| rational_arg(&v?, k))
+        .collect()
 }
 
 pub(crate) fn flat_edges(edges: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<i64>> {
@@ -46,7 +62,9 @@ pub(crate) fn flat_edges(edges: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<i64>
         return Ok(Vec::new());
     }
     if shape[1] != 2 {
-        return Err(FormationError::new_err(format!("edges must have shape (m, 2); got {shape:?}")));
+        return Err(FormationError::new_err(format!(
+            "edges must have shape (m, 2); got {shape:?}"
+        )));
     }
     Ok(contiguous(edges, "edges")?.to_vec())
 }
@@ -54,16 +72,24 @@ pub(crate) fn flat_edges(edges: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<i64>
 /// The rational formation a certificate is about: `positions` (exact coordinates the caller
 /// vouches for, flat row-major; they must round to the formation's floats) or the exact binary
 /// values of the formation's floats.
-pub(crate) fn rational_formation_of(formation: &PyFormation, positions: Option<&Bound<'_, PyAny>>) -> PyResult<RationalFormation> {
+pub(crate) fn rational_formation_of(
+    formation: &PyFormation,
+    positions: Option<&Bound<'_, PyAny>>,
+) -> PyResult<RationalFormation> {
     let f = &formation.inner;
     Ok(match positions {
         None => RationalFormation::from_formation(f)?,
         Some(p) => {
             let pairs = rationals_arg(p)?;
             if let Some(k) = pairs.iter().position(|(_, den)| den == &BigInt::from(0)) {
-                return Err(FormationError::new_err(format!("coordinate {k}: zero denominator")));
+                return Err(FormationError::new_err(format!(
+                    "coordinate {k}: zero denominator"
+                )));
             }
-            let exact = pairs.into_iter().map(|(a, b)| BigRational::new(a, b)).collect();
+            let exact = pairs
+                .into_iter()
+                .map(|(a, b)| BigRational::new(a, b))
+                .collect();
             RationalFormation::for_formation(exact, f)?
         }
     })
@@ -134,7 +160,11 @@ impl PyExactCertificate {
     /// det(x I - L_B), lowest degree first, as Fractions.
     #[getter]
     fn charpoly<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyTuple>>> {
-        self.inner.stability.as_ref().map(|s| fractions(py, &s.charpoly)).transpose()
+        self.inner
+            .stability
+            .as_ref()
+            .map(|s| fractions(py, &s.charpoly))
+            .transpose()
     }
     #[getter]
     fn zero_algebraic_multiplicity(&self) -> Option<usize> {
@@ -161,11 +191,13 @@ impl PyExactCertificate {
     }
     #[getter]
     fn routh_degenerate_at(&self) -> Option<usize> {
-        self.part(|s| s.routh.as_ref().and_then(|r| r.degenerate_at)).flatten()
+        self.part(|s| s.routh.as_ref().and_then(|r| r.degenerate_at))
+            .flatten()
     }
     #[getter]
     fn routh_sign_changes(&self) -> Option<usize> {
-        self.part(|s| s.routh.as_ref().and_then(|r| r.sign_changes)).flatten()
+        self.part(|s| s.routh.as_ref().and_then(|r| r.sign_changes))
+            .flatten()
     }
     #[getter]
     fn roots_left(&self) -> Option<usize> {
@@ -202,7 +234,10 @@ impl PyExactCertificate {
     fn reason(&self) -> String {
         match &self.inner.stability {
             Some(s) => s.reason.clone(),
-            None => "exact ranks only (stability=False): the characteristic polynomial was not computed".into(),
+            None => {
+                "exact ranks only (stability=False): the characteristic polynomial was not computed"
+                    .into()
+            }
         }
     }
     /// True / False from the certified verdict; None without the stability part.
@@ -214,7 +249,9 @@ impl PyExactCertificate {
     /// Human-readable report (what `bearingrs analyze --exact` prints).
     pub(crate) fn summary(&self) -> String {
         let c = &self.inner;
-        let l2 = c.stability.as_ref().map_or(String::new(), |s| format!(", rank L_B^2 = {}", s.laplacian_squared_rank));
+        let l2 = c.stability.as_ref().map_or(String::new(), |s| {
+            format!(", rank L_B^2 = {}", s.laplacian_squared_rank)
+        });
         let mut lines = vec![
             format!(
                 "exact (over Q): rank R_B = {} (rigid iff {}), rank L_B = {}{l2}",
@@ -240,7 +277,11 @@ impl PyExactCertificate {
                      {} with Re > 0; {routh}",
                     s.roots.left, s.roots.zero, s.zero_geometric_multiplicity, s.roots.imaginary, s.roots.right
                 ));
-                lines.push(format!("  certified verdict: {} ({})", s.verdict.as_str(), s.reason));
+                lines.push(format!(
+                    "  certified verdict: {} ({})",
+                    s.verdict.as_str(),
+                    s.reason
+                ));
             }
             None => lines.push("  stability not certified (stability=False)".into()),
         }
@@ -260,15 +301,27 @@ impl PyExactCertificate {
         out.set_item("persistent", c.persistent)?;
         out.set_item("scale", c.scale.to_string())?;
         out.set_item("includes_stability", c.stability.is_some())?;
-        out.set_item("zero_geometric_multiplicity", self.zero_geometric_multiplicity())?;
+        out.set_item(
+            "zero_geometric_multiplicity",
+            self.zero_geometric_multiplicity(),
+        )?;
         let strings = |xs: &[BigRational]| xs.iter().map(|x| x.to_string()).collect::<Vec<_>>();
         let s = c.stability.as_ref();
-        out.set_item("laplacian_squared_rank", s.map(|s| s.laplacian_squared_rank))?;
+        out.set_item(
+            "laplacian_squared_rank",
+            s.map(|s| s.laplacian_squared_rank),
+        )?;
         out.set_item("charpoly", s.map(|s| strings(&s.charpoly)))?;
-        out.set_item("zero_algebraic_multiplicity", s.map(|s| s.zero_algebraic_multiplicity))?;
+        out.set_item(
+            "zero_algebraic_multiplicity",
+            s.map(|s| s.zero_algebraic_multiplicity),
+        )?;
         out.set_item("zero_semisimple", s.map(|s| s.zero_semisimple))?;
         let routh = s.and_then(|s| s.routh.as_ref());
-        out.set_item("routh_first_column", routh.map(|r| strings(&r.first_column)))?;
+        out.set_item(
+            "routh_first_column",
+            routh.map(|r| strings(&r.first_column)),
+        )?;
         out.set_item("routh_degenerate_at", routh.and_then(|r| r.degenerate_at))?;
         out.set_item("routh_sign_changes", routh.and_then(|r| r.sign_changes))?;
         out.set_item("symmetric", s.map(|s| s.symmetric))?;
@@ -276,7 +329,10 @@ impl PyExactCertificate {
         out.set_item("roots_zero", s.map(|s| s.roots.zero))?;
         out.set_item("roots_imaginary", s.map(|s| s.roots.imaginary))?;
         out.set_item("roots_right", s.map(|s| s.roots.right))?;
-        out.set_item("real_negative_eigenvalues", s.map(|s| s.real_negative_eigenvalues))?;
+        out.set_item(
+            "real_negative_eigenvalues",
+            s.map(|s| s.real_negative_eigenvalues),
+        )?;
         out.set_item("verdict", self.verdict())?;
         out.set_item("reason", self.reason())?;
         Ok(out)
@@ -284,7 +340,10 @@ impl PyExactCertificate {
 
     fn __repr__(&self) -> String {
         let c = &self.inner;
-        let verdict = c.stability.as_ref().map_or("None".to_string(), |s| format!("'{}'", s.verdict.as_str()));
+        let verdict = c
+            .stability
+            .as_ref()
+            .map_or("None".to_string(), |s| format!("'{}'", s.verdict.as_str()));
         format!(
             "ExactCertificate(dim={}, rigidity_rank={}, laplacian_rank={}, infinitesimally_rigid={}, persistent={}, verdict={verdict})",
             c.dim,
@@ -296,7 +355,9 @@ impl PyExactCertificate {
     }
 
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
-        other.cast::<PyExactCertificate>().is_ok_and(|o| o.get().inner == self.inner)
+        other
+            .cast::<PyExactCertificate>()
+            .is_ok_and(|o| o.get().inner == self.inner)
     }
 }
 
@@ -313,7 +374,9 @@ fn exact_certificate(
 ) -> PyResult<PyExactCertificate> {
     let pairs = rationals_arg(positions)?;
     let edges = flat_edges(&edges)?;
-    let inner = py.detach(|| RationalFormation::from_pairs(pairs, d, &edges).and_then(|f| certify_with(&f, stability)))?;
+    let inner = py.detach(|| {
+        RationalFormation::from_pairs(pairs, d, &edges).and_then(|f| certify_with(&f, stability))
+    })?;
     Ok(PyExactCertificate { inner })
 }
 

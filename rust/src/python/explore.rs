@@ -23,7 +23,11 @@ pub struct PyExploreCase {
 
 impl PyExploreCase {
     fn new(py: Python<'_>, mut inner: Case, seed: u64) -> PyResult<Self> {
-        let exact = inner.exact.take().map(|c| Py::new(py, PyExactCertificate { inner: c })).transpose()?;
+        let exact = inner
+            .exact
+            .take()
+            .map(|c| Py::new(py, PyExactCertificate { inner: c }))
+            .transpose()?;
         Ok(PyExploreCase { inner, seed, exact })
     }
 }
@@ -93,15 +97,32 @@ impl PyExploreCase {
         out.set_item("sample", c.sample)?;
         let rows = |k: usize| &c.positions[k * c.d..(k + 1) * c.d];
         if c.integer_coordinates {
-            out.set_item("positions", (0..c.n).map(|k| rows(k).iter().map(|&v| v as i64).collect::<Vec<_>>()).collect::<Vec<_>>())?;
+            out.set_item(
+                "positions",
+                (0..c.n)
+                    .map(|k| rows(k).iter().map(|&v| v as i64).collect::<Vec<_>>())
+                    .collect::<Vec<_>>(),
+            )?;
         } else {
-            out.set_item("positions", (0..c.n).map(|k| rows(k).to_vec()).collect::<Vec<_>>())?;
+            out.set_item(
+                "positions",
+                (0..c.n).map(|k| rows(k).to_vec()).collect::<Vec<_>>(),
+            )?;
         }
-        out.set_item("edges", c.edges.iter().map(|&[i, j]| vec![i, j]).collect::<Vec<_>>())?;
+        out.set_item(
+            "edges",
+            c.edges.iter().map(|&[i, j]| vec![i, j]).collect::<Vec<_>>(),
+        )?;
         out.set_item("directed", true)?;
         out.set_item("min_real_part", c.min_real_part)?;
         out.set_item("float_verdict", c.verdict.as_str())?;
-        out.set_item("eigenvalues", c.eigenvalues.iter().map(|z| vec![z.re, z.im]).collect::<Vec<_>>())?;
+        out.set_item(
+            "eigenvalues",
+            c.eigenvalues
+                .iter()
+                .map(|z| vec![z.re, z.im])
+                .collect::<Vec<_>>(),
+        )?;
         match &self.exact {
             Some(e) => out.set_item("exact", e.get().to_dict(py)?)?,
             None => out.set_item("exact", py.None())?,
@@ -133,8 +154,23 @@ impl PyExploreCase {
             let (a, b) = (&self.inner, &o.inner);
             self.seed == o.seed
                 && same_exact
-                && (a.n, a.d, a.sample, &a.positions, &a.edges, a.verdict, a.integer_coordinates)
-                    == (b.n, b.d, b.sample, &b.positions, &b.edges, b.verdict, b.integer_coordinates)
+                && (
+                    a.n,
+                    a.d,
+                    a.sample,
+                    &a.positions,
+                    &a.edges,
+                    a.verdict,
+                    a.integer_coordinates,
+                ) == (
+                    b.n,
+                    b.d,
+                    b.sample,
+                    &b.positions,
+                    &b.edges,
+                    b.verdict,
+                    b.integer_coordinates,
+                )
                 && a.min_real_part.to_bits() == b.min_real_part.to_bits()
                 && a.eigenvalues == b.eigenvalues
         })
@@ -231,9 +267,29 @@ impl PyExploreStats {
     fn __eq__(&self, py: Python<'_>, other: &Bound<'_, PyAny>) -> bool {
         other.cast::<PyExploreStats>().is_ok_and(|o| {
             let (a, b) = (&self.stats, &o.get().stats);
-            (a.n, a.seed, a.generated, a.rejected, a.ambiguous, a.accepted, a.stable, a.unstable, a.undecided, a.certified_unstable)
-                == (b.n, b.seed, b.generated, b.rejected, b.ambiguous, b.accepted, b.stable, b.unstable, b.undecided, b.certified_unstable)
-                && self.worst.len() == o.get().worst.len()
+            (
+                a.n,
+                a.seed,
+                a.generated,
+                a.rejected,
+                a.ambiguous,
+                a.accepted,
+                a.stable,
+                a.unstable,
+                a.undecided,
+                a.certified_unstable,
+            ) == (
+                b.n,
+                b.seed,
+                b.generated,
+                b.rejected,
+                b.ambiguous,
+                b.accepted,
+                b.stable,
+                b.unstable,
+                b.undecided,
+                b.certified_unstable,
+            ) && self.worst.len() == o.get().worst.len()
                 && self
                     .worst
                     .iter()
@@ -244,8 +300,9 @@ impl PyExploreStats {
 }
 
 fn usize_arg(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<usize> {
-    usize::try_from(u64_arg(obj, what)?)
-        .map_err(|_| super::ParameterError::new_err(format!("{what} does not fit this machine's word size")))
+    usize::try_from(u64_arg(obj, what)?).map_err(|_| {
+        super::ParameterError::new_err(format!("{what} does not fit this machine's word size"))
+    })
 }
 
 /// Runs `samples` random formations of one n (in chunks of `chunk`; the results do not depend on
@@ -280,7 +337,11 @@ fn explore_formations(
     let coord_bound = coord_bound
         .map(|b| {
             let v = u64_arg(b, "coord_bound")?;
-            i64::try_from(v).map_err(|_| super::ParameterError::new_err(format!("coord_bound must be in 1..=1000000; got {v}")))
+            i64::try_from(v).map_err(|_| {
+                super::ParameterError::new_err(format!(
+                    "coord_bound must be in 1..=1000000; got {v}"
+                ))
+            })
         })
         .transpose()?;
     let cfg = ExploreConfig {
@@ -301,15 +362,22 @@ fn explore_formations(
     let chunk = chunk.map_or(Ok(2000), |v| u64_arg(v, "chunk"))?;
     let first = start.map_or(Ok(0), |v| u64_arg(v, "start"))?;
     let mut stats = py.detach(|| {
-        explore_n(&cfg, first, samples, chunk, certify, |count| -> PyResult<()> {
-            Python::attach(|py| {
-                py.check_signals()?;
-                if let Some(cb) = &progress {
-                    cb.call1(py, (count,))?;
-                }
-                Ok(())
-            })
-        })
+        explore_n(
+            &cfg,
+            first,
+            samples,
+            chunk,
+            certify,
+            |count| -> PyResult<()> {
+                Python::attach(|py| {
+                    py.check_signals()?;
+                    if let Some(cb) = &progress {
+                        cb.call1(py, (count,))?;
+                    }
+                    Ok(())
+                })
+            },
+        )
     })?;
     let worst = std::mem::take(&mut stats.worst)
         .into_iter()

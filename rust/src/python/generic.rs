@@ -8,7 +8,9 @@
 use super::{contiguous, FormationError, ParameterError};
 use crate::generic::{generic_rigidity as core_generic_rigidity, GenericRigidity, ModularRank};
 use num_bigint::BigInt;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods,
+};
 use pyo3::exceptions::PyKeyError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyInt, PyList};
@@ -17,25 +19,44 @@ use pyo3::types::{PyBool, PyDict, PyInt, PyList};
 pub(crate) fn u64_arg(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<u64> {
     if obj.is_instance_of::<PyBool>() || !obj.is_instance_of::<PyInt>() {
         // numpy integers are not PyInt subclasses: accept anything with __index__.
-        let index = obj.call_method0("__index__").ok().filter(|_| !obj.is_instance_of::<PyBool>());
+        let index = obj
+            .call_method0("__index__")
+            .ok()
+            .filter(|_| !obj.is_instance_of::<PyBool>());
         return match index {
             Some(i) => u64_arg(&i, what),
-            None => Err(ParameterError::new_err(format!("{what} must be an integer; got {}", describe(obj)))),
+            None => Err(ParameterError::new_err(format!(
+                "{what} must be an integer; got {}",
+                describe(obj)
+            ))),
         };
     }
     let value: BigInt = obj.extract()?;
-    u64::try_from(&value).map_err(|_| ParameterError::new_err(format!("{what} must be in 0..2**64 - 1; got {value}")))
+    u64::try_from(&value).map_err(|_| {
+        ParameterError::new_err(format!("{what} must be in 0..2**64 - 1; got {value}"))
+    })
 }
 
 fn describe(obj: &Bound<'_, PyAny>) -> String {
-    let ty = obj.get_type().name().map_or_else(|_| "?".to_string(), |n| n.to_string());
-    format!("{} ({ty})", obj.repr().map_or_else(|_| "?".to_string(), |r| r.to_string()))
+    let ty = obj
+        .get_type()
+        .name()
+        .map_or_else(|_| "?".to_string(), |n| n.to_string());
+    format!(
+        "{} ({ty})",
+        obj.repr()
+            .map_or_else(|_| "?".to_string(), |r| r.to_string())
+    )
 }
 
 /// A count argument: `u64_arg`, then it must fit in usize.
 fn count_arg(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<usize> {
     let v = u64_arg(obj, what)?;
-    usize::try_from(v).map_err(|_| ParameterError::new_err(format!("{what} = {v} does not fit this machine's word size")))
+    usize::try_from(v).map_err(|_| {
+        ParameterError::new_err(format!(
+            "{what} = {v} does not fit this machine's word size"
+        ))
+    })
 }
 
 /// (m, 2) int64 array -> index pairs; negative indices are rejected here, the rest by the core.
@@ -45,14 +66,19 @@ fn edge_pairs(edges: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<[usize; 2]>> {
         return Ok(Vec::new());
     }
     if shape[1] != 2 {
-        return Err(FormationError::new_err(format!("edges must have shape (m, 2); got {shape:?}")));
+        return Err(FormationError::new_err(format!(
+            "edges must have shape (m, 2); got {shape:?}"
+        )));
     }
     let flat = contiguous(edges, "edges")?;
     flat.chunks_exact(2)
         .enumerate()
         .map(|(k, e)| {
             if e[0] < 0 || e[1] < 0 {
-                Err(FormationError::new_err(format!("edge {k} = ({}, {}) has a negative agent index", e[0], e[1])))
+                Err(FormationError::new_err(format!(
+                    "edge {k} = ({}, {}) has a negative agent index",
+                    e[0], e[1]
+                )))
             } else {
                 Ok([e[0] as usize, e[1] as usize])
             }
@@ -61,7 +87,10 @@ fn edge_pairs(edges: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<[usize; 2]>> {
 }
 
 fn usize_array<'py>(py: Python<'py>, v: &[usize]) -> Bound<'py, PyArray1<i64>> {
-    v.iter().map(|&c| c as i64).collect::<Vec<_>>().into_pyarray(py)
+    v.iter()
+        .map(|&c| c as i64)
+        .collect::<Vec<_>>()
+        .into_pyarray(py)
 }
 
 /// Pebble-game result for generic bearing rigidity (see `bearingrs.generic.generic_rigidity`).
@@ -71,7 +100,16 @@ pub struct PyGenericRigidity {
     inner: GenericRigidity,
 }
 
-const GENERIC_KEYS: [&str; 8] = ["n", "d", "rigid", "rank", "expected_rank", "independent_copies", "redundant_edges", "components"];
+const GENERIC_KEYS: [&str; 8] = [
+    "n",
+    "d",
+    "rigid",
+    "rank",
+    "expected_rank",
+    "independent_copies",
+    "redundant_edges",
+    "components",
+];
 
 #[pymethods]
 impl PyGenericRigidity {
@@ -150,7 +188,9 @@ impl PyGenericRigidity {
         )
     }
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
-        other.cast::<PyGenericRigidity>().is_ok_and(|o| o.get().inner == self.inner)
+        other
+            .cast::<PyGenericRigidity>()
+            .is_ok_and(|o| o.get().inner == self.inner)
     }
 }
 
@@ -163,7 +203,16 @@ pub struct PyModularRank {
     seed: u64,
 }
 
-const MODULAR_KEYS: [&str; 8] = ["rank", "expected_rank", "rigid", "prime", "bound", "seed", "failure_probability_bound", "positions"];
+const MODULAR_KEYS: [&str; 8] = [
+    "rank",
+    "expected_rank",
+    "rigid",
+    "prime",
+    "bound",
+    "seed",
+    "failure_probability_bound",
+    "positions",
+];
 
 #[pymethods]
 impl PyModularRank {
@@ -201,7 +250,11 @@ impl PyModularRank {
     /// The integer realization used, (n, d) int64.
     #[getter]
     fn positions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i64>>> {
-        self.inner.positions.clone().into_pyarray(py).reshape([self.n, self.d])
+        self.inner
+            .positions
+            .clone()
+            .into_pyarray(py)
+            .reshape([self.n, self.d])
     }
     fn keys(&self) -> Vec<&'static str> {
         MODULAR_KEYS.to_vec()
@@ -222,7 +275,11 @@ impl PyModularRank {
         out.set_item("bound", r.bound)?;
         out.set_item("seed", self.seed)?;
         out.set_item("failure_probability_bound", r.failure_probability_bound)?;
-        let rows: Vec<Vec<i64>> = r.positions.chunks(self.d.max(1)).map(|c| c.to_vec()).collect();
+        let rows: Vec<Vec<i64>> = r
+            .positions
+            .chunks(self.d.max(1))
+            .map(|c| c.to_vec())
+            .collect();
         out.set_item("positions", rows)?;
         Ok(out)
     }
@@ -246,7 +303,12 @@ impl PyModularRank {
     }
 }
 
-fn pebble_game(py: Python<'_>, n: &Bound<'_, PyAny>, edges: &PyReadonlyArray2<'_, i64>, d: &Bound<'_, PyAny>) -> PyResult<GenericRigidity> {
+fn pebble_game(
+    py: Python<'_>,
+    n: &Bound<'_, PyAny>,
+    edges: &PyReadonlyArray2<'_, i64>,
+    d: &Bound<'_, PyAny>,
+) -> PyResult<GenericRigidity> {
     let (n, d) = (count_arg(n, "n")?, count_arg(d, "d")?);
     let e = edge_pairs(edges)?;
     Ok(py.detach(|| core_generic_rigidity(n, &e, d))?)
@@ -254,14 +316,26 @@ fn pebble_game(py: Python<'_>, n: &Bound<'_, PyAny>, edges: &PyReadonlyArray2<'_
 
 /// Whether the graph is generically bearing rigid in R^d (pebble game).
 #[pyfunction]
-fn is_generically_rigid(py: Python<'_>, n: &Bound<'_, PyAny>, edges: PyReadonlyArray2<'_, i64>, d: &Bound<'_, PyAny>) -> PyResult<bool> {
+fn is_generically_rigid(
+    py: Python<'_>,
+    n: &Bound<'_, PyAny>,
+    edges: PyReadonlyArray2<'_, i64>,
+    d: &Bound<'_, PyAny>,
+) -> PyResult<bool> {
     Ok(pebble_game(py, n, &edges, d)?.rigid)
 }
 
 /// Pebble-game analysis of generic bearing rigidity.
 #[pyfunction]
-fn generic_rigidity(py: Python<'_>, n: &Bound<'_, PyAny>, edges: PyReadonlyArray2<'_, i64>, d: &Bound<'_, PyAny>) -> PyResult<PyGenericRigidity> {
-    Ok(PyGenericRigidity { inner: pebble_game(py, n, &edges, d)? })
+fn generic_rigidity(
+    py: Python<'_>,
+    n: &Bound<'_, PyAny>,
+    edges: PyReadonlyArray2<'_, i64>,
+    d: &Bound<'_, PyAny>,
+) -> PyResult<PyGenericRigidity> {
+    Ok(PyGenericRigidity {
+        inner: pebble_game(py, n, &edges, d)?,
+    })
 }
 
 /// Rank of a bearing rigidity matrix at a random integer realization modulo a random prime.

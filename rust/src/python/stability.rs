@@ -109,12 +109,18 @@ impl PyStabilityReport {
     /// The eigenvalue with the most negative real part when the float verdict is "unstable".
     #[getter]
     fn unstable_eigenvalue<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyComplex>> {
-        self.inner.unstable_mode.as_ref().map(|(z, _)| PyComplex::from_doubles(py, z.re, z.im))
+        self.inner
+            .unstable_mode
+            .as_ref()
+            .map(|(z, _)| PyComplex::from_doubles(py, z.re, z.im))
     }
     /// Its unit eigenvector (largest entry real and positive).
     #[getter]
     fn unstable_eigenvector<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<c64>>> {
-        self.inner.unstable_mode.as_ref().map(|(_, v)| complex_array(py, v))
+        self.inner
+            .unstable_mode
+            .as_ref()
+            .map(|(_, v)| complex_array(py, v))
     }
     #[getter]
     fn float_verdict(&self) -> &'static str {
@@ -147,9 +153,9 @@ impl PyStabilityReport {
         } else {
             format!("floating point, tolerance {:.3e}", r.tolerance)
         };
-        let outside = r
-            .min_nonzero_real_part
-            .map_or(String::new(), |v| format!("; outside the zero cluster: {v:.6e}"));
+        let outside = r.min_nonzero_real_part.map_or(String::new(), |v| {
+            format!("; outside the zero cluster: {v:.6e}")
+        });
         let semisimple = match r.final_zero_semisimple() {
             Some(true) => "True",
             Some(false) => "False",
@@ -171,7 +177,10 @@ impl PyStabilityReport {
             ),
         ];
         if let Some((z, _)) = &r.unstable_mode {
-            lines.push(format!("  offending eigenvalue {:.6e}{:+.6e}i (eigenvector in the report)", z.re, z.im));
+            lines.push(format!(
+                "  offending eigenvalue {:.6e}{:+.6e}i (eigenvector in the report)",
+                z.re, z.im
+            ));
         }
         if let Some(c) = &self.certificate {
             lines.extend(c.get().summary().lines().map(|l| format!("  {l}")));
@@ -192,8 +201,14 @@ impl PyStabilityReport {
         out.set_item("scale", r.scale)?;
         out.set_item("min_real_part", r.min_real_part)?;
         out.set_item("min_nonzero_real_part", r.min_nonzero_real_part)?;
-        out.set_item("zero_algebraic_multiplicity", r.final_zero_algebraic_multiplicity())?;
-        out.set_item("zero_geometric_multiplicity", r.final_zero_geometric_multiplicity())?;
+        out.set_item(
+            "zero_algebraic_multiplicity",
+            r.final_zero_algebraic_multiplicity(),
+        )?;
+        out.set_item(
+            "zero_geometric_multiplicity",
+            r.final_zero_geometric_multiplicity(),
+        )?;
         out.set_item("zero_semisimple", r.final_zero_semisimple())?;
         out.set_item("acyclic", r.acyclic)?;
         out.set_item("symmetric", r.symmetric)?;
@@ -233,7 +248,9 @@ impl PyStabilityReport {
     }
 
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
-        other.cast::<PyStabilityReport>().is_ok_and(|o| o.get().inner == self.inner)
+        other
+            .cast::<PyStabilityReport>()
+            .is_ok_and(|o| o.get().inner == self.inner)
     }
 }
 
@@ -250,8 +267,15 @@ fn stability_report(
     exact: bool,
     positions: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyStabilityReport> {
-    let (rtol, rank_rtol) = (rtol.unwrap_or(DEFAULT_EIG_RTOL), rank_rtol.unwrap_or(DEFAULT_RTOL));
-    let rational = if exact { Some(rational_formation_of(formation, positions)?) } else { None };
+    let (rtol, rank_rtol) = (
+        rtol.unwrap_or(DEFAULT_EIG_RTOL),
+        rank_rtol.unwrap_or(DEFAULT_RTOL),
+    );
+    let rational = if exact {
+        Some(rational_formation_of(formation, positions)?)
+    } else {
+        None
+    };
     let inner = py.detach(|| -> crate::Result<StabilityReport> {
         let mut report = stability_with_rank(&formation.inner, rtol, rank_rtol, None)?;
         if let Some(rational) = &rational {
