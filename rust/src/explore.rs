@@ -246,7 +246,8 @@ fn satisfies_proposition_1(f: &Formation, integer: bool) -> bool {
 enum Outcome {
     Rejected,
     Ambiguous,
-    Accepted(Case),
+    /// Boxed: a case (positions, edges, eigenvalues) is far larger than the other variants.
+    Accepted(Box<Case>),
 }
 
 fn run_sample(cfg: &ExploreConfig, sample: u64) -> Result<Outcome> {
@@ -270,7 +271,7 @@ fn run_sample(cfg: &ExploreConfig, sample: u64) -> Result<Outcome> {
         return Ok(Outcome::Rejected);
     }
     let report = stability_with_rank(&f, cfg.eig_rtol, cfg.rank_rtol, Some(analysis.laplacian))?;
-    Ok(Outcome::Accepted(Case {
+    Ok(Outcome::Accepted(Box::new(Case {
         n: cfg.n,
         d: cfg.d,
         sample,
@@ -281,7 +282,7 @@ fn run_sample(cfg: &ExploreConfig, sample: u64) -> Result<Outcome> {
         eigenvalues: report.eigenvalues,
         integer_coordinates: integer,
         exact: None,
-    }))
+    })))
 }
 
 /// Samples start..start + count of configuration `cfg`.
@@ -309,7 +310,7 @@ pub fn explore_chunk(cfg: &ExploreConfig, start: u64, count: u64) -> Result<Chun
                     Verdict::Unstable => out.unstable += 1,
                     Verdict::Undecided => out.undecided += 1,
                 }
-                out.worst.push(case);
+                out.worst.push(*case);
             }
         }
     }
