@@ -3,7 +3,6 @@ the paper's examples, and the floating-point path."""
 
 from __future__ import annotations
 
-import inspect
 import json
 import time
 from fractions import Fraction
