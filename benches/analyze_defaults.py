@@ -47,26 +47,41 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    meta = {"machine": platform.machine(), "cpus": os.cpu_count(), "python": platform.python_version(),
-            "d": args.d, "k": args.k, "repeats": args.repeats}
+    meta = {
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "d": args.d,
+        "k": args.k,
+        "repeats": args.repeats,
+    }
     warnings.simplefilter("ignore", br.AmbiguousRankWarning)
     for n in args.sizes:
         p = random_points(n, args.d, seed=n)
         f = br.Formation(p, knn_digraph(p, args.k))
         row = {"n": n, "d": args.d, "m": f.m}
         t_auto, a = best_of(lambda: f.analyze(), args.repeats)  # noqa: B023
-        row.update(auto_s=t_auto, auto_method=a.method, auto_verdicts=[a.infinitesimally_rigid, a.persistent],
-                   auto_ambiguous=a.ambiguous)
+        row.update(
+            auto_s=t_auto,
+            auto_method=a.method,
+            auto_verdicts=[a.infinitesimally_rigid, a.persistent],
+            auto_ambiguous=a.ambiguous,
+        )
         t_sparse, s = best_of(lambda: f.analyze(method="sparse"), args.repeats)  # noqa: B023
-        row.update(sparse_s=t_sparse, sparse_verdicts=[s.infinitesimally_rigid, s.persistent],
-                   sparse_ambiguous=s.ambiguous)
+        row.update(
+            sparse_s=t_sparse, sparse_verdicts=[s.infinitesimally_rigid, s.persistent], sparse_ambiguous=s.ambiguous
+        )
         dense_fits = br.sparse.dense_path_fits(f)
         if n <= args.dense_max_n and dense_fits:
             t_dense, dn = best_of(lambda: f.analyze(method="dense"), 1 if n > 600 else args.repeats)  # noqa: B023
-            row.update(dense_s=t_dense, dense_verdicts=[dn.infinitesimally_rigid, dn.persistent],
-                       dense_ambiguous=dn.ambiguous)
+            row.update(
+                dense_s=t_dense, dense_verdicts=[dn.infinitesimally_rigid, dn.persistent], dense_ambiguous=dn.ambiguous
+            )
         else:
-            row.update(dense_s=None, dense_skipped="does not fit DENSE_ENTRY_LIMIT" if not dense_fits else "above --dense-max-n")
+            row.update(
+                dense_s=None,
+                dense_skipped="does not fit DENSE_ENTRY_LIMIT" if not dense_fits else "above --dense-max-n",
+            )
         fastest = min(t for t in (row["sparse_s"], row["dense_s"]) if t is not None)
         row["auto_over_fastest"] = t_auto / fastest
         rows.append(row)

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
-
-import numpy as np
 
 import bearingrs as br
+import numpy as np
 import peers
 import workloads
 
@@ -96,9 +95,17 @@ def _run_rk4(impl, s):
         # The simulator (operator build, agent reordering, step bounds, state permuted in) is
         # built outside the per-step timing, as the peer's CSR matrix is; its cost is reported
         # as setup_s. Only the steps are timed (no records in between).
-        t_setup, sim = _timed(lambda: br._core.Simulator(
-            s["f"]._core, np.ascontiguousarray(s["p0"]), 1e6 * steps * dt, dt=dt, record_every=2**62,
-            record_positions=False, ordering=s["ordering"]))
+        t_setup, sim = _timed(
+            lambda: br._core.Simulator(
+                s["f"]._core,
+                np.ascontiguousarray(s["p0"]),
+                1e6 * steps * dt,
+                dt=dt,
+                record_every=2**62,
+                record_positions=False,
+                ordering=s["ordering"],
+            )
+        )
         t, _ = _timed(lambda: sim.advance(steps))
         assert sim.step == steps, sim.step
         extra["setup_s"] = t_setup
@@ -135,19 +142,35 @@ def _run_integrate(impl, s):
         # The same run as br.simulate(f, p0, t_end, method="rk45", rtol=1e-6, atol=atol,
         # record_positions=False), split to report the operator build (setup_s) separately.
         p0 = np.ascontiguousarray(s["p0"])
-        t_setup, sim = _timed(lambda: br._core.Simulator(
-            s["f"]._core, p0, s["t_end"], method="rk45", rtol=1e-6, atol=atol, record_every=2**62,
-            record_positions=False))
+        t_setup, sim = _timed(
+            lambda: br._core.Simulator(
+                s["f"]._core,
+                p0,
+                s["t_end"],
+                method="rk45",
+                rtol=1e-6,
+                atol=atol,
+                record_every=2**62,
+                record_positions=False,
+            )
+        )
         t_run, _ = _timed(lambda: sim.advance(2**62))
         assert sim.stop_reason == "t_end", sim.stop_reason
         info = sim.step_info()
-        return t_setup + t_run, {"steps": info.accepted_steps, "rejected": info.rejected_steps,
-                                 "evaluations": info.evaluations, "setup_s": t_setup, "integration_s": t_run}
+        return t_setup + t_run, {
+            "steps": info.accepted_steps,
+            "rejected": info.rejected_steps,
+            "evaluations": info.evaluations,
+            "setup_s": t_setup,
+            "integration_s": t_run,
+        }
     if impl == "solve_ivp":
         from scipy.integrate import solve_ivp
 
         lap = s["L"]
-        t, sol = _timed(lambda: solve_ivp(lambda _t, x: -(lap @ x), (0.0, s["t_end"]), x0, method="RK45", rtol=1e-6, atol=atol))
+        t, sol = _timed(
+            lambda: solve_ivp(lambda _t, x: -(lap @ x), (0.0, s["t_end"]), x0, method="RK45", rtol=1e-6, atol=atol)
+        )
         return t, {"steps": int(sol.t.size - 1), "evaluations": int(sol.nfev)}
     from scipy.sparse.linalg import expm_multiply
 

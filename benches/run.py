@@ -78,8 +78,16 @@ def spawn(spec: dict, threads: int, timeout: float) -> dict:
 def bandwidth(threads: int, quick: bool) -> float:
     """STREAM triad bandwidth (bytes/s) with `threads` threads (benches/stream.py, numpy)."""
     length, reps = (10_000_000, 3) if quick else (80_000_000, 7)
-    cmd = [sys.executable, str(HERE / "stream.py"), "--length", str(length), "--repetitions", str(reps),
-           "--threads", str(threads)]
+    cmd = [
+        sys.executable,
+        str(HERE / "stream.py"),
+        "--length",
+        str(length),
+        "--repetitions",
+        str(reps),
+        "--threads",
+        str(threads),
+    ]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
     return float(out.stdout.strip())
 
@@ -122,8 +130,9 @@ def summarise(results: list[dict], bw: dict, out_dir: Path) -> str:
                         lines.append(
                             f"| {op} | {kind} | {d} | {n:.0e} | {t_ours and f'{t_ours:.4g} s' or '-'} | "
                             f"{peer}: {t_peer and f'{t_peer:.4g} s' or '-'} | {ratio} | {speedup} | "
-                            f"{ours['peak_rss_mb']:.0f} | {notes} |" if ours else
-                            f"| {op} | {kind} | {d} | {n:.0e} | - | {peer}: {t_peer and f'{t_peer:.4g} s' or '-'} | - | - | - | |"
+                            f"{ours['peak_rss_mb']:.0f} | {notes} |"
+                            if ours
+                            else f"| {op} | {kind} | {d} | {n:.0e} | - | {peer}: {t_peer and f'{t_peer:.4g} s' or '-'} | - | - | - | |"
                         )
                 for impl in ("bearingrs", *case.peers):
                     rows = [keyed.get((op, impl, kind, d, n, 2)) for n in ns]
@@ -145,7 +154,10 @@ def summarise(results: list[dict], bw: dict, out_dir: Path) -> str:
     skipped = [r for r in results if "skipped" in r]
     if skipped:
         lines += ["", "Skipped:", ""]
-        lines += [f"- {r['op']} {r['impl']} {r['kind']} d={r['d']} n={r['n']:.0e} ({r['threads']} thr): {r['skipped']}" for r in skipped]
+        lines += [
+            f"- {r['op']} {r['impl']} {r['kind']} d={r['d']} n={r['n']:.0e} ({r['threads']} thr): {r['skipped']}"
+            for r in skipped
+        ]
     plot(ok, slopes, out_dir)
     return "\n".join(lines) + "\n"
 
@@ -212,8 +224,13 @@ def main(argv=None) -> int:
                 for kind in kinds or case.kinds:
                     for impl in ("bearingrs", *case.peers):
                         spec = {
-                            "op": op, "impl": impl, "n": n, "d": d, "kind": kind,
-                            "min_reps": 1 if args.quick else 3, "max_reps": 1 if args.quick else 7,
+                            "op": op,
+                            "impl": impl,
+                            "n": n,
+                            "d": d,
+                            "kind": kind,
+                            "min_reps": 1 if args.quick else 3,
+                            "max_reps": 1 if args.quick else 7,
                             "min_time": 0.0 if args.quick else 1.0,
                         }
                         reason = case.skip(impl, n, d, kind, args.memory_budget_gb)

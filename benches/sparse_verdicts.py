@@ -155,19 +155,32 @@ def main() -> None:
                 out.append(f"scipy L_B infeasible (k = {k_l} > cap)")
             r, lap = a.rigidity, a.laplacian
             row = {
-                "family": family, "d": args.d, "n": f.n, "m": f.m,
-                "ours_rigidity_s": t_rig, "ours_both_s": t_ours, "ours_with_eigenvalue_s": t_eig,
-                "scipy_rigidity_s": t_r, "scipy_persistence_s": t_l,
-                "scipy_rank_R": rank_r, "scipy_rank_L": rank_l,
-                "rank_R": r.rank, "rank_L": lap.rank,
-                "rigid": a.infinitesimally_rigid, "persistent": a.persistent, "ambiguous": a.ambiguous,
-                "null_R_window": [r.below_lower, r.below_upper], "null_L_window": [lap.below_lower, lap.below_upper],
+                "family": family,
+                "d": args.d,
+                "n": f.n,
+                "m": f.m,
+                "ours_rigidity_s": t_rig,
+                "ours_both_s": t_ours,
+                "ours_with_eigenvalue_s": t_eig,
+                "scipy_rigidity_s": t_r,
+                "scipy_persistence_s": t_l,
+                "scipy_rank_R": rank_r,
+                "scipy_rank_L": rank_l,
+                "rank_R": r.rank,
+                "rank_L": lap.rank,
+                "rigid": a.infinitesimally_rigid,
+                "persistent": a.persistent,
+                "ambiguous": a.ambiguous,
+                "null_R_window": [r.below_lower, r.below_upper],
+                "null_L_window": [lap.below_lower, lap.below_upper],
                 "certified": bool(r.certified and lap.certified),
                 "max_backward_error_ratio": float(max(r.backward_error_ratios.max(), lap.backward_error_ratios.max())),
-                "factorizations": a.factorizations, "max_factor_entries": a.max_factor_entries,
+                "factorizations": a.factorizations,
+                "max_factor_entries": a.max_factor_entries,
                 "orderings": list(a.orderings),
                 "rigidity_eigenvalue": None if b is None else b.rigidity_eigenvalue,
-                "peak_rss_mb": rss1, "rss_before_mb": rss0,
+                "peak_rss_mb": rss1,
+                "rss_before_mb": rss0,
             }
             rows.append(row)
             if args.out is not None:
@@ -180,7 +193,8 @@ def main() -> None:
                 f"L entries {a.max_factor_entries:.2e}; "
                 + (f"lambda_(d+2)/lambda_max {b.rigidity_eigenvalue:.3e}; " if b is not None else "")
                 + "; ".join(out)
-                + "; " + " | ".join(a.orderings),
+                + "; "
+                + " | ".join(a.orderings),
                 flush=True,
             )
 

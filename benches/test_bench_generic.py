@@ -8,7 +8,6 @@ random pairs, m = 3n: no banded column order exists, so the elimination fills in
 
 import numpy as np
 import pytest
-
 from bearingrs.generic import generic_rigidity, random_rank_mod_p
 
 N = 2000

@@ -21,6 +21,7 @@ def build(case):
     p, edges, undirected = case
     return br.Formation.undirected(p, edges) if undirected else br.Formation(p, edges)
 
+
 SQUARE = [[-1, 1], [1, 1], [1, -1], [-1, -1]]
 FIG4A = [(0, 3), (0, 1), (1, 2), (2, 3), (1, 3)]
 
@@ -62,7 +63,7 @@ def test_rank_decision_is_a_frozen_rust_type_with_the_old_attributes():
         r.rank = 3
     assert repr(r).startswith("RankDecision(rank=5, shape=(10, 8)") and len(repr(r)) < 120
     assert r == br.examples.paper("fig5a").analyze().rigidity
-    assert r != a.laplacian and r != "x" and (r == None) is False
+    assert r != a.laplacian and r != "x" and (r == None) is False  # noqa: E711 (== with None must not raise)
 
 
 def test_one_analysis_type_on_both_paths():
@@ -94,7 +95,7 @@ def test_analysis_equality_never_raises():
     a, b = f.analyze(), f.analyze()
     assert a == b and a == b
     assert a != f.analyze(method="sparse")
-    assert a != 3 and a != None
+    assert a != 3 and a != None  # noqa: E711
     s1, s2 = f.analyze(stability=True), f.analyze(stability=True)
     assert isinstance(s1 == s2, bool)  # stability reports hold numpy arrays: == must not raise
     assert s1 != a
@@ -125,8 +126,15 @@ def test_exact_ranks_without_stability():
 
 def test_parameter_mistakes_raise_parameter_error():
     f = br.examples.paper("fig4a")
-    for kwargs in [{"rtol": 0.0}, {"rtol": 1.5}, {"rtol": float("nan")}, {"method": "svd"},
-                   {"ordering": "metis"}, {"window": 1.0}, {"rtol": 0.1, "window": 100.0}]:
+    for kwargs in [
+        {"rtol": 0.0},
+        {"rtol": 1.5},
+        {"rtol": float("nan")},
+        {"method": "svd"},
+        {"ordering": "metis"},
+        {"window": 1.0},
+        {"rtol": 0.1, "window": 100.0},
+    ]:
         with pytest.raises(br.ParameterError):
             f.analyze(**kwargs)
     with pytest.raises(br.ParameterError):
@@ -176,8 +184,12 @@ def test_cli_analyze_large_formation_rtol_1e8_no_traceback(tmp_path, knn1400, ca
 def test_cli_subprocess_has_no_traceback(tmp_path):
     path = tmp_path / "f.json"
     path.write_text(json.dumps({"positions": SQUARE, "edges": FIG4A}))
-    r = subprocess.run([sys.executable, "-m", "bearingrs", "analyze", str(path), "--rtol", "2"],
-                       capture_output=True, text=True, check=False)
+    r = subprocess.run(
+        [sys.executable, "-m", "bearingrs", "analyze", str(path), "--rtol", "2"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.count("\n") == 1
 
 
@@ -234,7 +246,9 @@ def test_dense_ranks_match_the_numpy_reference(case):
     assert a.rigidity_rank == ref.numerical_rank(ref.rigidity_matrix(p, e))
     if not f.is_undirected:
         assert a.laplacian_rank == ref.numerical_rank(ref.bearing_laplacian(p, e))
-    assert np.linalg.norm(f.rigidity_matrix() @ a.rigidity_null_space) <= 1e-9 * max(1.0, a.rigidity.singular_values.max(initial=0.0))
+    assert np.linalg.norm(f.rigidity_matrix() @ a.rigidity_null_space) <= 1e-9 * max(
+        1.0, a.rigidity.singular_values.max(initial=0.0)
+    )
 
 
 # --- undirected formations ------------------------------------------------------------------------
@@ -279,7 +293,7 @@ def test_r150_flex_is_not_missed():
     assert a.rigidity_rank == 448, a.rigidity.describe()
     # The flex: agent 3 slides along its edge to agent 0.
     flex = np.zeros(4 * 150)
-    flex[3 * 150:] = f.positions[3] - f.positions[0]
+    flex[3 * 150 :] = f.positions[3] - f.positions[0]
     assert distance_to_span(a.rigidity_null_space, flex) < 1e-8 * np.linalg.norm(flex)
     r = f.rigidity_matrix().toarray()
     assert np.linalg.norm(r @ a.rigidity_null_space) < 1e-10 * a.rigidity.singular_values[0]

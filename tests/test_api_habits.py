@@ -4,15 +4,14 @@ import copy
 import pickle
 import subprocess
 import sys
-import tomllib
 from fractions import Fraction
 from importlib.metadata import version
 from pathlib import Path
 
+import bearingrs as br
 import numpy as np
 import pytest
-
-import bearingrs as br
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 

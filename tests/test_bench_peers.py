@@ -4,10 +4,9 @@ ratios in benches/ compare equal work."""
 import sys
 from pathlib import Path
 
+import bearingrs as br
 import numpy as np
 import pytest
-
-import bearingrs as br
 from bearingrs import reference as ref
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))

@@ -5,7 +5,6 @@ import subprocess
 import sys
 
 import pytest
-
 from bearingrs.cli import main
 
 
@@ -31,7 +30,9 @@ def test_paper_json(capsys):
 
 def test_analyze_file(tmp_path, capsys):
     path = tmp_path / "triangle.json"
-    path.write_text(json.dumps({"positions": [[0, 0], [1, 0], [0, 1]], "edges": [[0, 1], [1, 2], [2, 0]], "directed": False}))
+    path.write_text(
+        json.dumps({"positions": [[0, 0], [1, 0], [0, 1]], "edges": [[0, 1], [1, 2], [2, 0]], "directed": False})
+    )
     assert main(["analyze", str(path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["m"] == 6 and out["infinitesimally_rigid"] and out["persistent"]
@@ -64,7 +65,9 @@ def test_analyze_missing_file(capsys):
 
 
 def test_console_entry_points():
-    out = subprocess.run([sys.executable, "-m", "bearingrs", "paper"], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "bearingrs", "paper"], capture_output=True, text=True, check=True
+    ).stdout
     assert "fig5b" in out
 
 

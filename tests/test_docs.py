@@ -5,7 +5,18 @@ import importlib
 
 import pytest
 
-MODULES = ["bearingrs", "bearingrs.formation", "bearingrs.examples", "bearingrs.reference", "bearingrs.generic", "bearingrs.simulation", "bearingrs.sparse", "bearingrs.stability", "bearingrs.exact", "bearingrs.explore"]
+MODULES = [
+    "bearingrs",
+    "bearingrs.formation",
+    "bearingrs.examples",
+    "bearingrs.reference",
+    "bearingrs.generic",
+    "bearingrs.simulation",
+    "bearingrs.sparse",
+    "bearingrs.stability",
+    "bearingrs.exact",
+    "bearingrs.explore",
+]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -203,7 +203,7 @@ def test_results_are_frozen_typed_classes_with_reprs_and_equality():
     assert set(choice.bounds.to_dict()) == {"row_bound", "column_bound", "spectral_radius_bound", "norm_bound"}
     pred = f.final_formation(P0)
     assert isinstance(pred, br.FinalFormation) and pred.converges and pred == f.final_formation(P0)
-    assert pred != None and "FinalFormation(" in repr(pred)
+    assert pred != None and "FinalFormation(" in repr(pred)  # noqa: E711
     assert pred.nonzero_eigenvalues.dtype == np.complex128 and isinstance(pred.min_real_part, complex)
     assert "p(inf) exists" in pred.summary()
     assert not hasattr(_core, "stream_triad_bandwidth") and not hasattr(_core, "AdaptiveSimulator")

@@ -1,9 +1,8 @@
 """The paper's Section IV-A, exactly, and the other example formations."""
 
+import bearingrs as br
 import numpy as np
 import pytest
-
-import bearingrs as br
 
 SQUARE = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]])
 # Columns of the paper's Null(R_B) display for Figs. 4(a) and 5(a).

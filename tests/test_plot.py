@@ -6,15 +6,14 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+import bearingrs as br
 import matplotlib.image
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-from PIL import Image
-
-import bearingrs as br
 from bearingrs import figures, plot
 from bearingrs.simulation import simulate
+from PIL import Image
 
 P0 = figures.PAPER_INITIAL_CONDITION
 
@@ -113,7 +112,9 @@ def test_cli_helper_for_paper_out_prints_the_summary(tmp_path, capsys):
     assert (tmp_path / "figs" / "fig7.png").exists()
 
 
-@pytest.mark.parametrize("module", ["bearingrs.plot", "bearingrs.simulation", "bearingrs._reference_sim", "bearingrs.figures"])
+@pytest.mark.parametrize(
+    "module", ["bearingrs.plot", "bearingrs.simulation", "bearingrs._reference_sim", "bearingrs.figures"]
+)
 def test_docstring_examples(module):
     import importlib
 

@@ -3,13 +3,12 @@
 import warnings
 from fractions import Fraction
 
+import bearingrs as br
 import numpy as np
 import pytest
+from bearingrs import reference as ref
 from hypothesis import assume, given
 from hypothesis import strategies as st
-
-import bearingrs as br
-from bearingrs import reference as ref
 from strategies import directed_edges, formations
 
 
@@ -34,7 +33,9 @@ def test_matrices_match_reference(case):
         np.testing.assert_allclose(f.bearings(), ref.bearings(p, e), rtol=0, atol=1e-14)
     np.testing.assert_array_equal(f.incidence().toarray(), ref.incidence(f.n, e))
     rb = ref.rigidity_matrix(p, e)
-    np.testing.assert_allclose(f.rigidity_matrix().toarray(), rb, rtol=0, atol=1e-13 * max(1.0, np.abs(rb).max(initial=0)))
+    np.testing.assert_allclose(
+        f.rigidity_matrix().toarray(), rb, rtol=0, atol=1e-13 * max(1.0, np.abs(rb).max(initial=0))
+    )
     np.testing.assert_allclose(f.bearing_laplacian().toarray(), ref.bearing_laplacian(p, e), rtol=0, atol=1e-14)
 
 
@@ -54,7 +55,12 @@ def test_ranks_and_verdicts_match_reference(case):
     else:
         assert a.laplacian_rank == ref.numerical_rank(ref.bearing_laplacian(p, e))
         assert a.persistent == ref.is_persistent(p, e)
-    np.testing.assert_allclose(a.rigidity.singular_values, ref.singular_values(ref.rigidity_matrix(p, e))[: len(a.rigidity.singular_values)], rtol=1e-9, atol=1e-12 * a.rigidity.singular_values.max(initial=1.0))
+    np.testing.assert_allclose(
+        a.rigidity.singular_values,
+        ref.singular_values(ref.rigidity_matrix(p, e))[: len(a.rigidity.singular_values)],
+        rtol=1e-9,
+        atol=1e-12 * a.rigidity.singular_values.max(initial=1.0),
+    )
 
 
 @given(formations(max_n=12))
@@ -72,7 +78,9 @@ def test_rigidity_matrix_is_jacobian_of_bearing_function(case):
         up, down = flat.copy(), flat.copy()
         up[c] += h
         down[c] -= h
-        jac[:, c] = (ref.bearings(up.reshape(p.shape), e) - ref.bearings(down.reshape(p.shape), e)).reshape(-1) / (2 * h)
+        jac[:, c] = (ref.bearings(up.reshape(p.shape), e) - ref.bearings(down.reshape(p.shape), e)).reshape(-1) / (
+            2 * h
+        )
     rb = f.rigidity_matrix().toarray()
     # Central differences: error O(h^2 |F'''|) ~ (h / |e|)^2 / |e|, relative to |R_B| ~ 1 / |e|.
     shortest = f.edge_lengths().min()
@@ -118,10 +126,13 @@ def test_invariance_under_similarity_transforms(case, shift, scale, seed):
     n = f.n
     big_q = np.kron(np.eye(n), q)
     # L_B is scale-free and rotates as (I ⊗ Q) L_B (I ⊗ Q)^T; R_B scales as 1/s.
-    np.testing.assert_allclose(g.bearing_laplacian().toarray(), big_q @ f.bearing_laplacian().toarray() @ big_q.T, atol=1e-9)
+    np.testing.assert_allclose(
+        g.bearing_laplacian().toarray(), big_q @ f.bearing_laplacian().toarray() @ big_q.T, atol=1e-9
+    )
     big_qm = np.kron(np.eye(f.m), q)
     np.testing.assert_allclose(
-        scale * g.rigidity_matrix().toarray(), big_qm @ f.rigidity_matrix().toarray() @ big_q.T,
+        scale * g.rigidity_matrix().toarray(),
+        big_qm @ f.rigidity_matrix().toarray() @ big_q.T,
         atol=1e-7 * max(1.0, np.abs(f.rigidity_matrix().toarray()).max(initial=0)),
     )
     a, b = quiet_analyze(f), quiet_analyze(g)

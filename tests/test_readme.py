@@ -10,7 +10,6 @@ from pathlib import Path
 
 import matplotlib
 import pytest
-
 from bearingrs.cli import main
 
 README = Path(__file__).resolve().parents[1] / "README.md"

@@ -3,13 +3,10 @@
 import sys
 from pathlib import Path
 
+import bearingrs as br
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import given, strategies as st
-from scipy.spatial import cKDTree
-
-import bearingrs as br
 from bearingrs import _core
 from bearingrs.sparse import (
     CERTIFY_FRACTION,
@@ -17,6 +14,9 @@ from bearingrs.sparse import (
     analyze_sparse,
     count_eigenvalues_below,
 )
+from hypothesis import given
+from hypothesis import strategies as st
+from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
 from workloads import lattice  # noqa: E402

@@ -1,9 +1,8 @@
 """Bad input gets a clear FormationError (a ValueError) naming the problem; never a crash."""
 
+import bearingrs as br
 import numpy as np
 import pytest
-
-import bearingrs as br
 
 SQUARE = [[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]]
 CYCLE = [(0, 1), (1, 2), (2, 3), (3, 0)]
@@ -144,7 +143,7 @@ def test_networkx_round_trips_keep_kind_order_and_orientation():
     directed = br.Formation([[0, 0], [2, 0], [1, 2]], [(2, 0), (0, 1), (1, 2), (0, 2)])
     np.testing.assert_array_equal(br.Formation.from_networkx(directed.to_networkx()).edges, directed.edges)
     cycle = nx.cycle_graph(["a", "b", "c", "d"])
-    f = br.Formation.from_networkx(cycle, pos=nx.circular_layout(cycle))   # the nx.draw convention
+    f = br.Formation.from_networkx(cycle, pos=nx.circular_layout(cycle))  # the nx.draw convention
     assert f.n == 4 and f.m == 8 and f.is_undirected
     with pytest.raises(br.FormationError, match="no position for node 'd'"):
         br.Formation.from_networkx(cycle, pos={"a": (0, 0), "b": (1, 0), "c": (0, 1)})

@@ -8,9 +8,11 @@
 //! sensing lists usually arrive; `formation_new_shuffled` takes the counting-sort path).
 //! Absolute times on the shared 2-core machine are noisy; compare runs taken back to back.
 
-use bearingrs::assembly::{bearing_laplacian, bearing_laplacian_as, rigidity_matrix, rigidity_matrix_as};
-use bearingrs::kernels::projection_into;
+use bearingrs::assembly::{
+    bearing_laplacian, bearing_laplacian_as, rigidity_matrix, rigidity_matrix_as,
+};
 use bearingrs::dynamics::BearingOperator;
+use bearingrs::kernels::projection_into;
 use bearingrs::Formation;
 use divan::counter::ItemsCount;
 use divan::{black_box, Bencher};
@@ -38,7 +40,10 @@ fn uniform(seed: u64, count: usize) -> Vec<f64> {
 /// Positions (n, d) at unit density and 4 out-edges per agent (i -> i+1, i+2, i+5, i+11 mod n).
 fn workload(n: usize, d: usize) -> (Vec<f64>, Vec<i64>) {
     let side = (n as f64).powf(1.0 / d as f64);
-    let p = uniform(n as u64 * 31 + d as u64, n * d).into_iter().map(|v| v * side).collect();
+    let p = uniform(n as u64 * 31 + d as u64, n * d)
+        .into_iter()
+        .map(|v| v * side)
+        .collect();
     let mut e = Vec::with_capacity(8 * n);
     for i in 0..n {
         for step in [1, 2, 5, 11] {
@@ -86,7 +91,10 @@ fn formation_new_shuffled(bencher: Bencher, n: usize) {
     let m = e.len() / 2;
     let mut pairs: Vec<[i64; 2]> = e.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
     // A fixed permutation: k -> k * a mod m with a coprime to m.
-    let a = (1..).map(|x| 7919 * x + 1).find(|&a: &usize| gcd(a, m) == 1).unwrap();
+    let a = (1..)
+        .map(|x| 7919 * x + 1)
+        .find(|&a: &usize| gcd(a, m) == 1)
+        .unwrap();
     pairs = (0..m).map(|k| pairs[(k * a) % m]).collect();
     let e: Vec<i64> = pairs.into_iter().flatten().collect();
     bencher
@@ -106,26 +114,34 @@ fn gcd(a: usize, b: usize) -> usize {
 #[divan::bench(args = SIZES, consts = [2, 3])]
 fn laplacian_usize<const D: usize>(bencher: Bencher, n: usize) {
     let f = formation(n, D);
-    bencher.counter(ItemsCount::new(f.m())).bench_local(|| bearing_laplacian(black_box(&f)));
+    bencher
+        .counter(ItemsCount::new(f.m()))
+        .bench_local(|| bearing_laplacian(black_box(&f)));
 }
 
 /// L_B with i32 indices (what the Python layer hands to scipy).
 #[divan::bench(args = SIZES, consts = [2, 3])]
 fn laplacian_i32<const D: usize>(bencher: Bencher, n: usize) {
     let f = formation(n, D);
-    bencher.counter(ItemsCount::new(f.m())).bench_local(|| bearing_laplacian_as::<i32>(black_box(&f)).unwrap());
+    bencher
+        .counter(ItemsCount::new(f.m()))
+        .bench_local(|| bearing_laplacian_as::<i32>(black_box(&f)).unwrap());
 }
 
 #[divan::bench(args = SIZES, consts = [2, 3])]
 fn rigidity_usize<const D: usize>(bencher: Bencher, n: usize) {
     let f = formation(n, D);
-    bencher.counter(ItemsCount::new(f.m())).bench_local(|| rigidity_matrix(black_box(&f)));
+    bencher
+        .counter(ItemsCount::new(f.m()))
+        .bench_local(|| rigidity_matrix(black_box(&f)));
 }
 
 #[divan::bench(args = SIZES, consts = [2, 3])]
 fn rigidity_i32<const D: usize>(bencher: Bencher, n: usize) {
     let f = formation(n, D);
-    bencher.counter(ItemsCount::new(f.m())).bench_local(|| rigidity_matrix_as::<i32>(black_box(&f)).unwrap());
+    bencher
+        .counter(ItemsCount::new(f.m()))
+        .bench_local(|| rigidity_matrix_as::<i32>(black_box(&f)).unwrap());
 }
 
 /// One classic RK4 step x <- R(-h L_B) x through the public matrix-free operator.
@@ -138,5 +154,7 @@ fn rk4_step<const D: usize>(bencher: Bencher, n: usize) {
     let mut yb = vec![0.0; n * D];
     // Small enough to stay stable for any number of iterations (spectral radius <= 2 * 4 + 1).
     let h = 0.05;
-    bencher.counter(ItemsCount::new(f.m())).bench_local(|| op.rk4_step(h, &mut x, &mut ya, &mut yb));
+    bencher
+        .counter(ItemsCount::new(f.m()))
+        .bench_local(|| op.rk4_step(h, &mut x, &mut ya, &mut yb));
 }

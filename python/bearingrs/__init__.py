@@ -11,8 +11,6 @@ numpy implementation used as a test oracle.
 """
 
 from . import _core, exact, examples, explore, generic, plot, reference, sparse, stability
-from .exact import ExactCertificate
-from .stability import StabilityReport
 from ._core import (
     AMBIGUITY_FACTOR,
     DEFAULT_RTOL,
@@ -23,6 +21,7 @@ from ._core import (
     ResourceLimitError,
 )
 from .analysis import AmbiguousRankWarning, Analysis, RankDecision
+from .exact import ExactCertificate
 from .formation import Formation
 from .generic import generic_rigidity, is_generically_rigid, random_rank_mod_p, rigid_components
 from .simulation import (
@@ -35,6 +34,7 @@ from .simulation import (
     simulate,
 )
 from .sparse import analyze_sparse
+from .stability import StabilityReport
 
 __all__ = [
     "AMBIGUITY_FACTOR",

@@ -7,8 +7,6 @@ from typing import Any, final
 import numpy as np
 import numpy.typing as npt
 
-from bearingrs.analysis import RankDecision
-
 __version__: str
 DEFAULT_RTOL: float
 AMBIGUITY_FACTOR: float

@@ -26,8 +26,8 @@ def bearing_laplacian_dense(positions, edges) -> np.ndarray:
         g = p[j] - p[i]
         g = g / np.linalg.norm(g)
         P = np.eye(d) - np.outer(g, g)
-        L[i * d:(i + 1) * d, i * d:(i + 1) * d] += P
-        L[i * d:(i + 1) * d, j * d:(j + 1) * d] -= P
+        L[i * d : (i + 1) * d, i * d : (i + 1) * d] += P
+        L[i * d : (i + 1) * d, j * d : (j + 1) * d] -= P
     return L
 
 

@@ -42,9 +42,7 @@ def as_edges(edges) -> np.ndarray:
             raise FormationError("edges must contain integers (0-based agent indices)")
         arr = arr.astype(np.int64)
     if arr.dtype.kind not in "iu":
-        raise FormationError(
-            f"edges must be integers (0-based agent indices), got dtype {arr.dtype}"
-        )
+        raise FormationError(f"edges must be integers (0-based agent indices), got dtype {arr.dtype}")
     if arr.ndim != 2 or arr.shape[1] != 2:
         raise FormationError(f"edges must have shape (m, 2), got shape {arr.shape}")
     if arr.dtype.kind == "u" and arr.size and arr.max() > np.iinfo(np.int64).max:

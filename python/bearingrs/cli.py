@@ -12,8 +12,8 @@ from pathlib import Path
 from . import __version__, examples
 from ._core import BearingrsError
 from .analysis import AmbiguousRankWarning
-from .cli_simulate import add_paper_out_argument, add_simulate_parser
 from .cli_explore import add_explore_parser
+from .cli_simulate import add_paper_out_argument, add_simulate_parser
 from .formation import Formation, FormationError
 
 
@@ -43,19 +43,40 @@ def paper_rows(rtol: float | None = None) -> list[dict]:
 
 
 def format_table(rows: list[dict]) -> str:
-    headers = ["formation", "n", "m", "rank R_B", "rank L_B", "dim N(R_B)", "dim N(L_B)",
-               "rigid", "persistent", "Prop. 1", "stable", "min gap"]
+    headers = [
+        "formation",
+        "n",
+        "m",
+        "rank R_B",
+        "rank L_B",
+        "dim N(R_B)",
+        "dim N(L_B)",
+        "rigid",
+        "persistent",
+        "Prop. 1",
+        "stable",
+        "min gap",
+    ]
     table = []
     for r in rows:
         gaps = [g for g in (r["rigidity"]["gap"], r["laplacian"]["gap"]) if g is not None]
         gap = f"{min(gaps):.1e}" if gaps else "inf"
-        table.append([
-            r["formation"], str(r["n"]), str(r["m"]), str(r["rigidity_rank"]), str(r["laplacian_rank"]),
-            str(r["rigidity_nullity"]), str(r["laplacian_nullity"]),
-            _yes_no(r["infinitesimally_rigid"]) + ("?" if r["ambiguous"] else ""),
-            _yes_no(r["persistent"]) + ("?" if r["ambiguous"] else ""),
-            _yes_no(r["proposition_1"]), {True: "yes", False: "NO", None: "?"}[r.get("stable")], gap,
-        ])
+        table.append(
+            [
+                r["formation"],
+                str(r["n"]),
+                str(r["m"]),
+                str(r["rigidity_rank"]),
+                str(r["laplacian_rank"]),
+                str(r["rigidity_nullity"]),
+                str(r["laplacian_nullity"]),
+                _yes_no(r["infinitesimally_rigid"]) + ("?" if r["ambiguous"] else ""),
+                _yes_no(r["persistent"]) + ("?" if r["ambiguous"] else ""),
+                _yes_no(r["proposition_1"]),
+                {True: "yes", False: "NO", None: "?"}[r.get("stable")],
+                gap,
+            ]
+        )
     widths = [max(len(h), *(len(row[k]) for row in table)) for k, h in enumerate(headers)]
     line = lambda cells: "  ".join(c.rjust(w) if k else c.ljust(w) for k, (c, w) in enumerate(zip(cells, widths)))
     out = [line(headers), line(["-" * w for w in widths])]
@@ -82,9 +103,11 @@ def _cmd_paper(args) -> int:
         return 0
     print("Zhao & Zelazo, CDC 2015: the paper's formations (agents 0-based in the API, 1-based in the paper)")
     print(format_table(rows))
-    print("rank cut: sigma > rtol * sigma_max, rtol = "
-          f"{rows[0]['rigidity']['rtol']:g}; 'min gap' = smallest kept / largest dropped singular value; "
-          "'stable': pdot = -L_B p converges (zero eigenvalue semisimple, others Re > 0)")
+    print(
+        "rank cut: sigma > rtol * sigma_max, rtol = "
+        f"{rows[0]['rigidity']['rtol']:g}; 'min gap' = smallest kept / largest dropped singular value; "
+        "'stable': pdot = -L_B p converges (zero eigenvalue semisimple, others Re > 0)"
+    )
     for r in rows:
         print(f"  {r['formation']}: {r['description']}")
     if args.out is not None:
@@ -183,12 +206,18 @@ def _cmd_generic(args) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
-    print(f"n = {n}, d = {d}: generically bearing rigid: {_yes_no(out['generically_rigid'])} "
-          f"(pebble game rank {out['generic_rank']} vs dn - d - 1 = {out['rigid_rank']})")
-    print(f"cross-check: exact rank mod a random prime at a random integer realization = "
-          f"{out['modular_rank']} (a too-low rank has probability <= {out['modular_failure_probability_bound']:.2e})")
-    print(f"rigid components ({len(out['components'])}): "
-          + "; ".join("{" + ", ".join(map(str, c)) + "}" for c in out["components"]))
+    print(
+        f"n = {n}, d = {d}: generically bearing rigid: {_yes_no(out['generically_rigid'])} "
+        f"(pebble game rank {out['generic_rank']} vs dn - d - 1 = {out['rigid_rank']})"
+    )
+    print(
+        f"cross-check: exact rank mod a random prime at a random integer realization = "
+        f"{out['modular_rank']} (a too-low rank has probability <= {out['modular_failure_probability_bound']:.2e})"
+    )
+    print(
+        f"rigid components ({len(out['components'])}): "
+        + "; ".join("{" + ", ".join(map(str, c)) + "}" for c in out["components"])
+    )
     return 0
 
 
@@ -208,15 +237,26 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("file")
     a.add_argument("--json", action="store_true", help="machine-readable output")
     a.add_argument("--rtol", type=float, default=None, help="relative rank tolerance (default 1e-10)")
-    a.add_argument("--method", choices=("auto", "dense", "sparse"), default="auto",
-                   help="dense SVD, sparse eigenvalue path, or auto by predicted cost (default)")
-    a.add_argument("--stability", action="store_true", help="also compute the spectrum of L_B (stability of pdot = -L_B p)")
-    a.add_argument("--exact", action="store_true",
-                   help="certify rigidity and persistence exactly, with --stability also stability (rational coordinates, dn <= 48)")
+    a.add_argument(
+        "--method",
+        choices=("auto", "dense", "sparse"),
+        default="auto",
+        help="dense SVD, sparse eigenvalue path, or auto by predicted cost (default)",
+    )
+    a.add_argument(
+        "--stability", action="store_true", help="also compute the spectrum of L_B (stability of pdot = -L_B p)"
+    )
+    a.add_argument(
+        "--exact",
+        action="store_true",
+        help="certify rigidity and persistence exactly, with --stability also stability (rational coordinates, dn <= 48)",
+    )
     a.set_defaults(handler=_cmd_analyze)
     add_explore_parser(sub)
     add_simulate_parser(sub)
-    g = sub.add_parser("generic", help="generic (combinatorial) bearing rigidity of a graph: pebble game + modular rank")
+    g = sub.add_parser(
+        "generic", help="generic (combinatorial) bearing rigidity of a graph: pebble game + modular rank"
+    )
     g.add_argument("file", help='JSON with "edges" and "n" (or a "positions" list)')
     g.add_argument("--d", type=int, default=None, help="dimension (default: from positions, else 2)")
     g.add_argument("--seed", type=int, default=0, help="seed of the random realization of the cross-check")

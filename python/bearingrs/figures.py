@@ -63,10 +63,7 @@ class PaperFigures:
 def paper_simulations(t_end: float = PAPER_T_END, p0=PAPER_INITIAL_CONDITION) -> dict[str, Trajectory]:
     """The runs behind Figs. 6 and 7: the control law for targets Fig. 4(a) and Fig. 5(a) from
     the same initial condition (default step size, rtol 1e-6)."""
-    return {
-        name: simulate(examples.paper(name), p0, t_end, record_every=5)
-        for name in ("fig4a", "fig5a")
-    }
+    return {name: simulate(examples.paper(name), p0, t_end, record_every=5) for name in ("fig4a", "fig5a")}
 
 
 def _save(fig, path: Path) -> Path:
@@ -121,12 +118,24 @@ def write_paper_figures(out_dir) -> PaperFigures:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [
-        _pair(("fig1a", "fig1b"), ("(a) bearings $g^*$", "(b) bearings $-g^*$"),
-              "Fig. 1: two bearing-equivalent formations with opposite bearings", out / "fig1.png"),
-        _pair(("fig4a", "fig4b"), ("(a) persistent, inf. rigid", "(b) persistent, not rigid"),
-              "Fig. 4: bearing persistent formations", out / "fig4.png"),
-        _pair(("fig5a", "fig5b"), ("(a) not persistent, inf. rigid", "(b) neither"),
-              "Fig. 5: bearing non-persistent formations", out / "fig5.png"),
+        _pair(
+            ("fig1a", "fig1b"),
+            ("(a) bearings $g^*$", "(b) bearings $-g^*$"),
+            "Fig. 1: two bearing-equivalent formations with opposite bearings",
+            out / "fig1.png",
+        ),
+        _pair(
+            ("fig4a", "fig4b"),
+            ("(a) persistent, inf. rigid", "(b) persistent, not rigid"),
+            "Fig. 4: bearing persistent formations",
+            out / "fig4.png",
+        ),
+        _pair(
+            ("fig5a", "fig5b"),
+            ("(a) not persistent, inf. rigid", "(b) neither"),
+            "Fig. 5: bearing non-persistent formations",
+            out / "fig5.png",
+        ),
     ]
     runs = paper_simulations()
     paths.append(_simulation_figure(runs["fig4a"], 6, "bearing persistent Fig. 4(a)", out / "fig6.png"))

@@ -43,7 +43,7 @@ def _csr(parts) -> sp.csr_array:
     return sp.csr_array((data, indices, indptr), shape=shape)
 
 
-def _rebuild_formation(positions, edges, undirected: bool) -> "Formation":
+def _rebuild_formation(positions, edges, undirected: bool) -> Formation:
     """Unpickling entry point of `Formation.__reduce__`."""
     return Formation.undirected(positions, edges) if undirected else Formation(positions, edges)
 
@@ -340,7 +340,7 @@ class Formation:
         rtol: float | None = None,
         semisimple_tol: float = _core.DEFAULT_SEMISIMPLE_TOL,
         real_part_rtol: float = _core.DEFAULT_REAL_PART_RTOL,
-    ) -> "_core.FinalFormation":
+    ) -> _core.FinalFormation:
         """Predicted lim p(t) of the control law pdot = -L_B p (eq. (3)) from p0, without
         simulating: the oblique projection onto Null(L_B) along Range(L_B), when the zero
         eigenvalue is semisimple and the rest of the spectrum is in the open right half-plane;
@@ -376,7 +376,7 @@ class Formation:
         ordering: str = "auto",
         memory_limit: int | None = None,
         divergence_factor: float = _core.DEFAULT_DIVERGENCE_FACTOR,
-    ) -> "Trajectory":
+    ) -> Trajectory:
         """Integrates the control law (3) towards this formation's bearings from p0 (RK4 by
         default, or adaptive Dormand–Prince with ``method="rk45"``); at most 1000 records by
         default. See `bearingrs.simulate` for the options.
@@ -463,7 +463,9 @@ class Formation:
             edge_data.sort(key=lambda e: e[2]["index"])
         # An undirected edge has no orientation in networkx; `to_networkx` records the listed one
         # as "tail" so that the pair comes back as it was listed.
-        edges = [(index[v], index[u]) if data.get("tail", u) == v != u else (index[u], index[v]) for u, v, data in edge_data]
+        edges = [
+            (index[v], index[u]) if data.get("tail", u) == v != u else (index[u], index[v]) for u, v, data in edge_data
+        ]
         if graph.is_directed():
             return cls(positions, edges)
         return cls.undirected(positions, edges)

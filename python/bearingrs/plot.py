@@ -58,8 +58,18 @@ def _new_axes(d: int, ax):
     return fig.add_subplot(projection="3d") if d == 3 else fig.add_subplot()
 
 
-def formation(f, ax=None, *, positions=None, labels: bool = True, label_base: int = 1,
-              color: str = "black", linestyle: str = "-", node_size: float = 16.0, title: str | None = None):
+def formation(
+    f,
+    ax=None,
+    *,
+    positions=None,
+    labels: bool = True,
+    label_base: int = 1,
+    color: str = "black",
+    linestyle: str = "-",
+    node_size: float = 16.0,
+    title: str | None = None,
+):
     """Draws formation `f` (a `Formation`, or a `Trajectory` for its target) as a directed graph:
     one arrow per edge (i, j) from agent i to agent j, a circle per agent with its label.
     `positions` (n, d) draws the same graph at other positions (e.g. a simulated final
@@ -80,14 +90,26 @@ def formation(f, ax=None, *, positions=None, labels: bool = True, label_base: in
         from matplotlib.patches import FancyArrowPatch
 
         for i, j in edges:
-            ax.add_patch(FancyArrowPatch(
-                tuple(p[i]), tuple(p[j]), arrowstyle="-|>", color=color, lw=1.3, linestyle=linestyle,
-                shrinkA=node_size * 0.6, shrinkB=node_size * 0.6, mutation_scale=14, zorder=2,
-            ))
+            ax.add_patch(
+                FancyArrowPatch(
+                    tuple(p[i]),
+                    tuple(p[j]),
+                    arrowstyle="-|>",
+                    color=color,
+                    lw=1.3,
+                    linestyle=linestyle,
+                    shrinkA=node_size * 0.6,
+                    shrinkB=node_size * 0.6,
+                    mutation_scale=14,
+                    zorder=2,
+                )
+            )
         ax.scatter(p[:, 0], p[:, 1], s=node_size**2, facecolors="white", edgecolors=color, zorder=3, linewidths=1.2)
         if labels:
             for k in range(n):
-                ax.text(p[k, 0], p[k, 1], str(k + label_base), ha="center", va="center", fontsize=9, zorder=4, color=color)
+                ax.text(
+                    p[k, 0], p[k, 1], str(k + label_base), ha="center", va="center", fontsize=9, zorder=4, color=color
+                )
         ax.set_aspect("equal", adjustable="box")
         pad = 0.15 * span
         ax.set_xlim(p[:, 0].min() - pad, p[:, 0].max() + pad)
@@ -95,8 +117,18 @@ def formation(f, ax=None, *, positions=None, labels: bool = True, label_base: in
     else:
         for i, j in edges:
             v = p[j] - p[i]
-            ax.quiver(p[i, 0], p[i, 1], p[i, 2], v[0], v[1], v[2], color=color, arrow_length_ratio=0.12,
-                      linestyle=linestyle, linewidth=1.2)
+            ax.quiver(
+                p[i, 0],
+                p[i, 1],
+                p[i, 2],
+                v[0],
+                v[1],
+                v[2],
+                color=color,
+                arrow_length_ratio=0.12,
+                linestyle=linestyle,
+                linewidth=1.2,
+            )
         ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=node_size**2 / 2, c="white", edgecolors=color, depthshade=False)
         if labels:
             for k in range(n):
@@ -165,8 +197,10 @@ def convergence(traj, axes=None, *, log: bool = True):
     if axes is None:
         fig, axes = _plt().subplots(1, 2, figsize=(8, 3.2), layout="constrained")
     ax1, ax2 = axes
-    for ax, y, label in ((ax1, traj.control_norm, r"$\|\dot p(t)\| = \|L_B\,p(t)\|$"),
-                         (ax2, traj.bearing_error, "bearing error")):
+    for ax, y, label in (
+        (ax1, traj.control_norm, r"$\|\dot p(t)\| = \|L_B\,p(t)\|$"),
+        (ax2, traj.bearing_error, "bearing error"),
+    ):
         ax.plot(traj.t, y, color="C0", lw=1.5)
         ax.set_xlabel("t")
         ax.set_ylabel(label)

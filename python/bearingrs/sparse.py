@@ -65,7 +65,7 @@ SPARSE_MIN_RTOL: float = _core.SPARSE_MIN_RTOL
 CERTIFY_FRACTION: float = _core.CERTIFY_FRACTION
 #: dn above which L_B alone exceeds the dense limit (kept for callers; `dense_path_fits` also
 #: accounts for R_B, which is d m x d n and usually hits the limit first).
-SPARSE_DIM_THRESHOLD: int = int(_core.DENSE_ENTRY_LIMIT ** 0.5)
+SPARSE_DIM_THRESHOLD: int = int(_core.DENSE_ENTRY_LIMIT**0.5)
 
 
 def dense_path_fits(formation) -> bool:
@@ -81,7 +81,6 @@ def dense_path_fits(formation) -> bool:
     core = getattr(formation, "_core", formation)
     dn = core.d * core.n
     return max(core.d * core.m, dn) * dn <= _core.DENSE_ENTRY_LIMIT
-
 
 
 def analyze_sparse(

@@ -3,6 +3,7 @@
 //! - the bearing rigidity matrix R_B = diag(P_{g_k} / |e_k|) H̄ (dm x dn, Lemma 1(a));
 //! - the bearing Laplacian L_B (dn x dn, eq. (4)): [L_B]_ii = sum_{j in N_i} P_{g_ij},
 //!   [L_B]_ij = -P_{g_ij} for (i, j) in E.
+//!
 //! Every row's column indices are sorted ascending; structural zeros of P are kept so the
 //! pattern depends only on the graph.
 
@@ -63,7 +64,10 @@ impl<I: CsrIndex> Csr<I> {
     /// Row-major entries of [`Csr::to_mat`] (for small matrices and tests).
     pub fn to_dense(&self) -> Vec<f64> {
         let m = self.to_mat();
-        (0..self.nrows).flat_map(|r| (0..self.ncols).map(move |c| (r, c))).map(|(r, c)| m[(r, c)]).collect()
+        (0..self.nrows)
+            .flat_map(|r| (0..self.ncols).map(move |c| (r, c)))
+            .map(|(r, c)| m[(r, c)])
+            .collect()
     }
 
     /// y = A x.
@@ -100,7 +104,13 @@ pub fn incidence(f: &Formation) -> Csr {
             data.extend_from_slice(&[1.0, -1.0]);
         }
     }
-    Csr { nrows: m, ncols: f.n(), indptr: (0..=m).map(|k| 2 * k).collect(), indices, data }
+    Csr {
+        nrows: m,
+        ncols: f.n(),
+        indptr: (0..=m).map(|k| 2 * k).collect(),
+        indices,
+        data,
+    }
 }
 
 /// R_B = diag(P_{g_k} / |e_k|) H̄: each scalar row has 2d entries, d in the tail block
@@ -127,13 +137,24 @@ struct Scratch {
 
 impl Scratch {
     fn new(d: usize) -> Self {
-        let heap = if d <= 8 { Vec::new() } else { vec![0.0; d * d + d] };
-        Scratch { stack: [0.0; 72], heap }
+        let heap = if d <= 8 {
+            Vec::new()
+        } else {
+            vec![0.0; d * d + d]
+        };
+        Scratch {
+            stack: [0.0; 72],
+            heap,
+        }
     }
     /// (e, P) buffers of lengths d and d * d.
     #[inline(always)]
     fn split(&mut self, d: usize) -> (&mut [f64], &mut [f64]) {
-        let buf: &mut [f64] = if d <= 8 { &mut self.stack[..d * d + d] } else { &mut self.heap };
+        let buf: &mut [f64] = if d <= 8 {
+            &mut self.stack[..d * d + d]
+        } else {
+            &mut self.heap
+        };
         buf.split_at_mut(d)
     }
 }
@@ -160,7 +181,13 @@ fn allocate<I: CsrIndex>((rows, cols, nnz): (usize, usize, usize)) -> Option<Csr
     })
 }
 
-fn check_buffers<I: CsrIndex>(what: &str, (rows, cols, nnz): (usize, usize, usize), indptr: &[I], indices: &[I], data: &[f64]) -> Result<()> {
+fn check_buffers<I: CsrIndex>(
+    what: &str,
+    (rows, cols, nnz): (usize, usize, usize),
+    indptr: &[I],
+    indices: &[I],
+    data: &[f64],
+) -> Result<()> {
     if indptr.len() != rows + 1 || indices.len() != nnz || data.len() != nnz {
         return Err(BearingError::invalid(format!(
             "{what}: buffers must have lengths (indptr {}, indices {nnz}, data {nnz}); got ({}, {}, {})",
@@ -181,21 +208,49 @@ fn check_buffers<I: CsrIndex>(what: &str, (rows, cols, nnz): (usize, usize, usiz
 
 /// Writes R_B (`divide_by_length`) or R~ into caller-provided CSR buffers of the lengths given
 /// by `rigidity_matrix_shape` (e.g. arrays allocated by numpy, so that no copy follows).
-pub fn rigidity_matrix_into<I: CsrIndex>(f: &Formation, divide_by_length: bool, indptr: &mut [I], indices: &mut [I], data: &mut [f64]) -> Result<()> {
-    check_buffers("rigidity_matrix_into", rigidity_matrix_shape(f), indptr, indices, data)?;
+pub fn rigidity_matrix_into<I: CsrIndex>(
+    f: &Formation,
+    divide_by_length: bool,
+    indptr: &mut [I],
+    indices: &mut [I],
+    data: &mut [f64],
+) -> Result<()> {
+    check_buffers(
+        "rigidity_matrix_into",
+        rigidity_matrix_shape(f),
+        indptr,
+        indices,
+        data,
+    )?;
     fill_rigidity(f, divide_by_length, indptr, indices, data);
     Ok(())
 }
 
 fn rigidity_like<I: CsrIndex>(f: &Formation, divide_by_length: bool) -> Option<Csr<I>> {
     let mut a = allocate::<I>(rigidity_matrix_shape(f))?;
-    fill_rigidity(f, divide_by_length, &mut a.indptr, &mut a.indices, &mut a.data);
+    fill_rigidity(
+        f,
+        divide_by_length,
+        &mut a.indptr,
+        &mut a.indices,
+        &mut a.data,
+    );
     Some(a)
 }
 
-fn fill_rigidity<I: CsrIndex>(f: &Formation, divide_by_length: bool, indptr: &mut [I], indices: &mut [I], data: &mut [f64]) {
+fn fill_rigidity<I: CsrIndex>(
+    f: &Formation,
+    divide_by_length: bool,
+    indptr: &mut [I],
+    indices: &mut [I],
+    data: &mut [f64],
+) {
     let d = f.d();
-    indptr.par_iter_mut().with_min_len(4 * PARALLEL_CHUNK).enumerate().for_each(|(r, v)| *v = I::from_usize(r * 2 * d));
+    indptr
+        .par_iter_mut()
+        .with_min_len(4 * PARALLEL_CHUNK)
+        .enumerate()
+        .for_each(|(r, v)| *v = I::from_usize(r * 2 * d));
     match d {
         2 => fill_rigidity_fixed::<2, I>(f, divide_by_length, indices, data),
         3 => fill_rigidity_fixed::<3, I>(f, divide_by_length, indices, data),
@@ -213,7 +268,12 @@ fn ordered_blocks(i: usize, j: usize) -> (usize, usize, f64) {
     }
 }
 
-fn fill_rigidity_fixed<const D: usize, I: CsrIndex>(f: &Formation, divide_by_length: bool, indices: &mut [I], data: &mut [f64]) {
+fn fill_rigidity_fixed<const D: usize, I: CsrIndex>(
+    f: &Formation,
+    divide_by_length: bool,
+    indices: &mut [I],
+    data: &mut [f64],
+) {
     let (positions, edges, lengths) = (f.positions(), f.edges(), f.edge_lengths());
     let per_edge = 2 * D * D;
     let edges_per_task = PARALLEL_CHUNK / 4;
@@ -223,12 +283,21 @@ fn fill_rigidity_fixed<const D: usize, I: CsrIndex>(f: &Formation, divide_by_len
         .enumerate()
         .for_each(|(c, (idx, val))| {
             let first_edge = c * edges_per_task;
-            for (t, (idx, val)) in idx.chunks_exact_mut(per_edge).zip(val.chunks_exact_mut(per_edge)).enumerate() {
+            for (t, (idx, val)) in idx
+                .chunks_exact_mut(per_edge)
+                .zip(val.chunks_exact_mut(per_edge))
+                .enumerate()
+            {
                 let k = first_edge + t;
                 let [i, j] = edges[k];
-                let e: [f64; D] = std::array::from_fn(|a| positions[j * D + a] - positions[i * D + a]);
+                let e: [f64; D] =
+                    std::array::from_fn(|a| positions[j * D + a] - positions[i * D + a]);
                 let p = projection_rows::<D>(&e);
-                let scale = if divide_by_length { 1.0 / lengths[k] } else { 1.0 };
+                let scale = if divide_by_length {
+                    1.0 / lengths[k]
+                } else {
+                    1.0
+                };
                 let (first, second, first_sign) = ordered_blocks(i, j);
                 for a in 0..D {
                     for b in 0..D {
@@ -242,7 +311,12 @@ fn fill_rigidity_fixed<const D: usize, I: CsrIndex>(f: &Formation, divide_by_len
         });
 }
 
-fn fill_rigidity_dynamic<I: CsrIndex>(f: &Formation, divide_by_length: bool, indices: &mut [I], data: &mut [f64]) {
+fn fill_rigidity_dynamic<I: CsrIndex>(
+    f: &Formation,
+    divide_by_length: bool,
+    indices: &mut [I],
+    data: &mut [f64],
+) {
     let d = f.d();
     let per_edge = 2 * d * d;
     let (positions, edges, lengths) = (f.positions(), f.edges(), f.edge_lengths());
@@ -254,12 +328,20 @@ fn fill_rigidity_dynamic<I: CsrIndex>(f: &Formation, divide_by_length: bool, ind
         .for_each(|(c, (idx, val))| {
             let mut scratch = Scratch::new(d);
             let (e, p) = scratch.split(d);
-            for (t, (idx, val)) in idx.chunks_exact_mut(per_edge).zip(val.chunks_exact_mut(per_edge)).enumerate() {
+            for (t, (idx, val)) in idx
+                .chunks_exact_mut(per_edge)
+                .zip(val.chunks_exact_mut(per_edge))
+                .enumerate()
+            {
                 let k = c * edges_per_task + t;
                 let [i, j] = edges[k];
                 edge_vector_into(positions, d, [i, j], e);
                 projection_into(e, p);
-                let scale = if divide_by_length { 1.0 / lengths[k] } else { 1.0 };
+                let scale = if divide_by_length {
+                    1.0 / lengths[k]
+                } else {
+                    1.0
+                };
                 let (first, second, first_sign) = ordered_blocks(i, j);
                 for a in 0..d {
                     let row = &mut idx[a * 2 * d..(a + 1) * 2 * d];
@@ -289,25 +371,45 @@ pub fn bearing_laplacian_as<I: CsrIndex>(f: &Formation) -> Option<Csr<I>> {
 }
 
 /// Writes L_B into caller-provided CSR buffers of the lengths given by `bearing_laplacian_shape`.
-pub fn bearing_laplacian_into<I: CsrIndex>(f: &Formation, indptr: &mut [I], indices: &mut [I], data: &mut [f64]) -> Result<()> {
-    check_buffers("bearing_laplacian_into", bearing_laplacian_shape(f), indptr, indices, data)?;
+pub fn bearing_laplacian_into<I: CsrIndex>(
+    f: &Formation,
+    indptr: &mut [I],
+    indices: &mut [I],
+    data: &mut [f64],
+) -> Result<()> {
+    check_buffers(
+        "bearing_laplacian_into",
+        bearing_laplacian_shape(f),
+        indptr,
+        indices,
+        data,
+    )?;
     fill_laplacian(f, indptr, indices, data);
     Ok(())
 }
 
-fn fill_laplacian<I: CsrIndex>(f: &Formation, indptr: &mut [I], indices: &mut [I], data: &mut [f64]) {
+fn fill_laplacian<I: CsrIndex>(
+    f: &Formation,
+    indptr: &mut [I],
+    indices: &mut [I],
+    data: &mut [f64],
+) {
     let (n, d) = (f.n(), f.d());
     let nnz = indices.len();
     // Block row i has d rows of d * (out-degree + 1) entries, so it starts at d^2 (o_i + i) with
     // o_i = out_edge_offset(i) the number of edges leaving agents before i: no prefix sum needed.
     let block_start = |i: usize| d * d * (f.out_edge_offset(i) + i);
     indptr[d * n] = I::from_usize(nnz);
-    indptr[..d * n].par_chunks_mut(d).with_min_len(PARALLEL_CHUNK).enumerate().for_each(|(i, rows)| {
-        let row_len = d * (f.out_degree(i) + 1);
-        for (a, r) in rows.iter_mut().enumerate() {
-            *r = I::from_usize(block_start(i) + a * row_len);
-        }
-    });
+    indptr[..d * n]
+        .par_chunks_mut(d)
+        .with_min_len(PARALLEL_CHUNK)
+        .enumerate()
+        .for_each(|(i, rows)| {
+            let row_len = d * (f.out_degree(i) + 1);
+            for (a, r) in rows.iter_mut().enumerate() {
+                *r = I::from_usize(block_start(i) + a * row_len);
+            }
+        });
 
     // Carve the output into one disjoint slice per chunk of agents, then fill them in parallel.
     let agents_per_task = PARALLEL_CHUNK / 4;
@@ -342,10 +444,19 @@ fn fill_laplacian<I: CsrIndex>(f: &Formation, indptr: &mut [I], indices: &mut [I
 }
 
 /// Block rows of `agents` (whose output starts at entry `offset`) for a compile-time D.
-fn fill_laplacian_rows_fixed<const D: usize, I: CsrIndex>(f: &Formation, agents: std::ops::Range<usize>, offset: usize, idx: &mut [I], val: &mut [f64]) {
+fn fill_laplacian_rows_fixed<const D: usize, I: CsrIndex>(
+    f: &Formation,
+    agents: std::ops::Range<usize>,
+    offset: usize,
+    idx: &mut [I],
+    val: &mut [f64],
+) {
     let (positions, edges) = (f.positions(), f.edges());
     let mut at = 0;
-    debug_assert_eq!(offset, D * D * (f.out_edge_offset(agents.start) + agents.start));
+    debug_assert_eq!(
+        offset,
+        D * D * (f.out_edge_offset(agents.start) + agents.start)
+    );
     for i in agents {
         let out = f.out_edges(i);
         let row_len = D * (out.len() + 1);
@@ -369,18 +480,26 @@ fn fill_laplacian_rows_fixed<const D: usize, I: CsrIndex>(f: &Formation, agents:
                 }
             }
         }
-        for a in 0..D {
+        for (a, diag_row) in diag.iter().enumerate() {
             let at = a * row_len + diag_slot * D;
             for b in 0..D {
                 idx[at + b] = I::from_usize(i * D + b);
-                val[at + b] = diag[a][b];
+                val[at + b] = diag_row[b];
             }
         }
     }
 }
 
 /// One block row for a run-time d (scratch buffers from the caller).
-fn fill_laplacian_block_row<I: CsrIndex>(f: &Formation, i: usize, idx: &mut [I], val: &mut [f64], e: &mut [f64], p: &mut [f64], diag: &mut [f64]) {
+fn fill_laplacian_block_row<I: CsrIndex>(
+    f: &Formation,
+    i: usize,
+    idx: &mut [I],
+    val: &mut [f64],
+    e: &mut [f64],
+    p: &mut [f64],
+    diag: &mut [f64],
+) {
     let d = f.d();
     let out = f.out_edges(i);
     let row_len = d * (out.len() + 1);
@@ -442,7 +561,9 @@ mod tests {
     /// A deterministic scattered formation in R^d: agent i sees i+1, i+3 and i+7 (mod n), and
     /// every fifth agent none (rows of zeros), listed in a scrambled order.
     fn scattered(n: usize, d: usize) -> Formation {
-        let p: Vec<f64> = (0..n * d).map(|k| ((k * 7919 % 1009) as f64) / 101.0 - 4.0 + (k % d) as f64 * 0.37).collect();
+        let p: Vec<f64> = (0..n * d)
+            .map(|k| ((k * 7919 % 1009) as f64) / 101.0 - 4.0 + (k % d) as f64 * 0.37)
+            .collect();
         let mut e = Vec::new();
         for t in 0..n {
             let i = (t * 5 + 2) % n; // scrambled tails
@@ -474,7 +595,10 @@ mod tests {
     }
 
     fn max_diff(a: &[f64], b: &[f64]) -> f64 {
-        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
     }
 
     #[test]
@@ -483,13 +607,22 @@ mod tests {
         for d in [2, 3, 4] {
             let f = scattered(23, d);
             let l = bearing_laplacian(&f);
-            assert!(max_diff(&l.to_dense(), &dense_laplacian_by_definition(&f)) < 1e-14, "L_B, d = {d}");
+            assert!(
+                max_diff(&l.to_dense(), &dense_laplacian_by_definition(&f)) < 1e-14,
+                "L_B, d = {d}"
+            );
             let r = rigidity_matrix(&f);
-            assert!(max_diff(&r.to_dense(), &dense_rigidity_by_definition(&f)) < 1e-14, "R_B, d = {d}");
+            assert!(
+                max_diff(&r.to_dense(), &dense_rigidity_by_definition(&f)) < 1e-14,
+                "R_B, d = {d}"
+            );
             for a in [&l, &r] {
                 for row in 0..a.nrows {
                     let cols = &a.indices[a.indptr[row]..a.indptr[row + 1]];
-                    assert!(cols.windows(2).all(|w| w[0] < w[1]), "d = {d}, row {row}: {cols:?}");
+                    assert!(
+                        cols.windows(2).all(|w| w[0] < w[1]),
+                        "d = {d}, row {row}: {cols:?}"
+                    );
                 }
             }
         }
@@ -499,19 +632,34 @@ mod tests {
     fn index_types_give_identical_matrices() {
         for d in [2, 3, 5] {
             let f = scattered(31, d);
-            let (l, l32) = (bearing_laplacian(&f), bearing_laplacian_as::<i32>(&f).unwrap());
-            assert_eq!(l.indices, l32.indices.iter().map(|&v| v as usize).collect::<Vec<_>>());
-            assert_eq!(l.indptr, l32.indptr.iter().map(|&v| v as usize).collect::<Vec<_>>());
+            let (l, l32) = (
+                bearing_laplacian(&f),
+                bearing_laplacian_as::<i32>(&f).unwrap(),
+            );
+            assert_eq!(
+                l.indices,
+                l32.indices.iter().map(|&v| v as usize).collect::<Vec<_>>()
+            );
+            assert_eq!(
+                l.indptr,
+                l32.indptr.iter().map(|&v| v as usize).collect::<Vec<_>>()
+            );
             assert_eq!(l.data, l32.data);
             let (r, r64) = (rigidity_matrix(&f), rigidity_matrix_as::<i64>(&f).unwrap());
-            assert_eq!(r.indices, r64.indices.iter().map(|&v| v as usize).collect::<Vec<_>>());
+            assert_eq!(
+                r.indices,
+                r64.indices.iter().map(|&v| v as usize).collect::<Vec<_>>()
+            );
             assert_eq!(r.data, r64.data);
             // The _into variants fill caller buffers with the same bits.
             let (rows, _, nnz) = bearing_laplacian_shape(&f);
             let (mut ip, mut ix, mut dv) = (vec![0u32; rows + 1], vec![0u32; nnz], vec![0.0; nnz]);
             bearing_laplacian_into(&f, &mut ip, &mut ix, &mut dv).unwrap();
             assert_eq!(dv, l.data);
-            assert_eq!(ix.iter().map(|&v| v as usize).collect::<Vec<_>>(), l.indices);
+            assert_eq!(
+                ix.iter().map(|&v| v as usize).collect::<Vec<_>>(),
+                l.indices
+            );
         }
     }
 
@@ -520,7 +668,9 @@ mod tests {
         let f = fig4a();
         let (rows, _, nnz) = rigidity_matrix_shape(&f);
         let (mut ip, mut ix, mut dv) = (vec![0i64; rows + 1], vec![0i64; nnz], vec![0.0; nnz - 1]);
-        let err = rigidity_matrix_into(&f, true, &mut ip, &mut ix, &mut dv).unwrap_err().to_string();
+        let err = rigidity_matrix_into(&f, true, &mut ip, &mut ix, &mut dv)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("buffers must have lengths"), "{err}");
         assert!(index_fits::<i32>(1000, i32::MAX as usize));
         assert!(!index_fits::<i32>(1000, i32::MAX as usize + 1));
@@ -536,7 +686,10 @@ mod tests {
             assert_eq!(*a.indptr.last().unwrap(), a.indices.len());
             for r in 0..a.nrows {
                 let cols = &a.indices[a.indptr[r]..a.indptr[r + 1]];
-                assert!(cols.windows(2).all(|w| w[0] < w[1]), "row {r} not sorted: {cols:?}");
+                assert!(
+                    cols.windows(2).all(|w| w[0] < w[1]),
+                    "row {r} not sorted: {cols:?}"
+                );
                 assert!(cols.iter().all(|&c| c < a.ncols));
             }
         }
@@ -574,9 +727,18 @@ mod tests {
         // P_x + P_y = I, off-diagonal blocks -diag(0, 1) and -diag(1, 0).
         let l = bearing_laplacian(&fig4a()).to_dense();
         let at = |r: usize, c: usize| l[r * 8 + c];
-        assert_eq!([at(0, 0), at(0, 1), at(1, 0), at(1, 1)], [1.0, 0.0, 0.0, 1.0]);
-        assert_eq!([at(0, 2), at(0, 3), at(1, 2), at(1, 3)], [0.0, 0.0, 0.0, -1.0]);
-        assert_eq!([at(0, 6), at(0, 7), at(1, 6), at(1, 7)], [-1.0, 0.0, 0.0, 0.0]);
+        assert_eq!(
+            [at(0, 0), at(0, 1), at(1, 0), at(1, 1)],
+            [1.0, 0.0, 0.0, 1.0]
+        );
+        assert_eq!(
+            [at(0, 2), at(0, 3), at(1, 2), at(1, 3)],
+            [0.0, 0.0, 0.0, -1.0]
+        );
+        assert_eq!(
+            [at(0, 6), at(0, 7), at(1, 6), at(1, 7)],
+            [-1.0, 0.0, 0.0, 0.0]
+        );
         // Agent 4 has no out-edges: its rows are zero.
         assert!((6..8).all(|r| (0..8).all(|c| at(r, c) == 0.0)));
     }
@@ -599,8 +761,8 @@ mod tests {
         for a in 0..2 {
             let coord: Vec<f64> = (0..4).map(|i| f.positions()[i * 2 + a]).collect();
             let e = h.matvec(&coord);
-            for k in 0..f.m() {
-                assert_eq!(e[k], f.edge_vectors()[k * 2 + a]);
+            for (k, ek) in e.iter().enumerate().take(f.m()) {
+                assert_eq!(*ek, f.edge_vectors()[k * 2 + a]);
             }
         }
     }

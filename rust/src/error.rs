@@ -45,7 +45,9 @@ impl BearingError {
 impl fmt::Display for BearingError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            BearingError::InvalidInput(m) | BearingError::InvalidParameter(m) | BearingError::TooLarge(m) => write!(f, "{m}"),
+            BearingError::InvalidInput(m)
+            | BearingError::InvalidParameter(m)
+            | BearingError::TooLarge(m) => write!(f, "{m}"),
             BearingError::Numerical(m) => write!(f, "numerical failure: {m}"),
         }
     }

@@ -270,7 +270,12 @@ fn run_sample(cfg: &ExploreConfig, sample: u64) -> Result<Outcome> {
     {
         return Ok(Outcome::Rejected);
     }
-    let report = stability_with_rank(&f, cfg.eig_rtol, cfg.rank_rtol, analysis.dense_laplacian().cloned())?;
+    let report = stability_with_rank(
+        &f,
+        cfg.eig_rtol,
+        cfg.rank_rtol,
+        analysis.dense_laplacian().cloned(),
+    )?;
     Ok(Outcome::Accepted(Box::new(Case {
         n: cfg.n,
         d: cfg.d,

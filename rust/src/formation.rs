@@ -32,7 +32,10 @@ pub struct Formation {
 /// e = p_j - p_i written into `out` (length d).
 #[inline(always)]
 pub(crate) fn edge_vector_into(positions: &[f64], d: usize, [i, j]: [usize; 2], out: &mut [f64]) {
-    let (pi, pj) = (&positions[i * d..(i + 1) * d], &positions[j * d..(j + 1) * d]);
+    let (pi, pj) = (
+        &positions[i * d..(i + 1) * d],
+        &positions[j * d..(j + 1) * d],
+    );
     for ((o, a), b) in out.iter_mut().zip(pj).zip(pi) {
         *o = a - b;
     }
@@ -263,7 +266,10 @@ fn advise_huge_pages<T>(v: &mut [T]) {
         return;
     }
     let start = v.as_mut_ptr() as usize;
-    let (first, last) = ((start + HUGE - 1) & !(HUGE - 1), (start + bytes) & !(HUGE - 1));
+    let (first, last) = (
+        (start + HUGE - 1) & !(HUGE - 1),
+        (start + bytes) & !(HUGE - 1),
+    );
     if last > first {
         // SAFETY: [first, last) lies inside the live allocation `v`; MADV_HUGEPAGE only
         // changes how the kernel backs the range, never its contents.
@@ -278,7 +284,11 @@ fn advise_huge_pages<T>(_v: &mut [T]) {}
 
 /// Lowest index whose item satisfies `bad`, scanning chunks in parallel and each chunk
 /// sequentially (rayon's find_first pays an atomic check per item).
-fn first_index_where<T: Sync>(items: &[T], chunk: usize, bad: impl Fn(&T) -> bool + Sync) -> Option<usize> {
+fn first_index_where<T: Sync>(
+    items: &[T],
+    chunk: usize,
+    bad: impl Fn(&T) -> bool + Sync,
+) -> Option<usize> {
     items
         .par_chunks(chunk)
         .enumerate()
@@ -294,7 +304,11 @@ fn coincident(pi: &[f64], pj: &[f64], len: f64) -> bool {
 }
 
 /// Writes |e_k| for every edge; returns the first edge with coincident endpoints.
-fn edge_lengths_fixed<const D: usize>(positions: &[f64], pairs: &[[usize; 2]], lengths: &mut [f64]) -> Option<usize> {
+fn edge_lengths_fixed<const D: usize>(
+    positions: &[f64],
+    pairs: &[[usize; 2]],
+    lengths: &mut [f64],
+) -> Option<usize> {
     lengths
         .par_chunks_mut(PARALLEL_CHUNK)
         .enumerate()
@@ -303,7 +317,10 @@ fn edge_lengths_fixed<const D: usize>(positions: &[f64], pairs: &[[usize; 2]], l
             for (t, len) in part.iter_mut().enumerate() {
                 let k = c * PARALLEL_CHUNK + t;
                 let [i, j] = pairs[k];
-                let (pi, pj) = (&positions[i * D..(i + 1) * D], &positions[j * D..(j + 1) * D]);
+                let (pi, pj) = (
+                    &positions[i * D..(i + 1) * D],
+                    &positions[j * D..(j + 1) * D],
+                );
                 let e: [f64; D] = std::array::from_fn(|a| pj[a] - pi[a]);
                 *len = euclidean_norm(&e);
                 if first.is_none() && coincident(pi, pj, *len) {
@@ -315,7 +332,12 @@ fn edge_lengths_fixed<const D: usize>(positions: &[f64], pairs: &[[usize; 2]], l
         .min()
 }
 
-fn edge_lengths_dynamic(positions: &[f64], d: usize, pairs: &[[usize; 2]], lengths: &mut [f64]) -> Option<usize> {
+fn edge_lengths_dynamic(
+    positions: &[f64],
+    d: usize,
+    pairs: &[[usize; 2]],
+    lengths: &mut [f64],
+) -> Option<usize> {
     lengths
         .par_chunks_mut(PARALLEL_CHUNK)
         .enumerate()
@@ -327,7 +349,13 @@ fn edge_lengths_dynamic(positions: &[f64], d: usize, pairs: &[[usize; 2]], lengt
                 let [i, j] = pairs[k];
                 edge_vector_into(positions, d, pairs[k], &mut e);
                 *len = euclidean_norm(&e);
-                if first.is_none() && coincident(&positions[i * d..(i + 1) * d], &positions[j * d..(j + 1) * d], *len) {
+                if first.is_none()
+                    && coincident(
+                        &positions[i * d..(i + 1) * d],
+                        &positions[j * d..(j + 1) * d],
+                        *len,
+                    )
+                {
                     first = Some(k);
                 }
             }
@@ -423,23 +451,33 @@ pub(crate) fn group_edges(edges: &[i64], n: usize) -> Result<GroupedEdges> {
     // Group by tail. Sensing graphs usually arrive sorted by tail (one agent's measurements
     // together): then the grouping is the identity and the offsets are found in parallel.
     // Otherwise a counting sort, O(n + m).
-    let sorted_by_tail = pairs.par_windows(2).with_min_len(PARALLEL_CHUNK).all(|w| w[0][0] <= w[1][0]);
+    let sorted_by_tail = pairs
+        .par_windows(2)
+        .with_min_len(PARALLEL_CHUNK)
+        .all(|w| w[0][0] <= w[1][0]);
     let mut offsets = large_vec(0usize, n + 1);
     let mut order: Vec<usize>;
     if sorted_by_tail {
         order = large_vec(0usize, m);
-        order.par_iter_mut().with_min_len(PARALLEL_CHUNK).enumerate().for_each(|(k, o)| *o = k);
+        order
+            .par_iter_mut()
+            .with_min_len(PARALLEL_CHUNK)
+            .enumerate()
+            .for_each(|(k, o)| *o = k);
         // offsets[i] = number of edges with tail < i, in chunks of agents with a moving cursor.
-        offsets.par_chunks_mut(PARALLEL_CHUNK).enumerate().for_each(|(c, chunk)| {
-            let first_agent = c * PARALLEL_CHUNK;
-            let mut k = pairs.partition_point(|p| p[0] < first_agent);
-            for (t, o) in chunk.iter_mut().enumerate() {
-                while k < m && pairs[k][0] < first_agent + t {
-                    k += 1;
+        offsets
+            .par_chunks_mut(PARALLEL_CHUNK)
+            .enumerate()
+            .for_each(|(c, chunk)| {
+                let first_agent = c * PARALLEL_CHUNK;
+                let mut k = pairs.partition_point(|p| p[0] < first_agent);
+                for (t, o) in chunk.iter_mut().enumerate() {
+                    while k < m && pairs[k][0] < first_agent + t {
+                        k += 1;
+                    }
+                    *o = k;
                 }
-                *o = k;
-            }
-        });
+            });
     } else {
         for p in &pairs {
             offsets[p[0] + 1] += 1;
@@ -473,13 +511,21 @@ pub(crate) fn group_edges(edges: &[i64], n: usize) -> Result<GroupedEdges> {
                 let bucket = &mut part[offsets[i] - base..offsets[i + 1] - base];
                 sort_by_head(bucket, &pairs);
                 if found.is_none() {
-                    found = bucket.windows(2).find(|w| pairs[w[0]][1] == pairs[w[1]][1]).map(|w| (w[0], w[1]));
+                    found = bucket
+                        .windows(2)
+                        .find(|w| pairs[w[0]][1] == pairs[w[1]][1])
+                        .map(|w| (w[0], w[1]));
                 }
             }
             found
         })
         .min_by_key(|&(a, _)| (pairs[a], a));
-    Ok(GroupedEdges { pairs, offsets, order, first_duplicate })
+    Ok(GroupedEdges {
+        pairs,
+        offsets,
+        order,
+        first_duplicate,
+    })
 }
 
 /// Insertion sort of a few edge indices by (head, index): out-degrees are small.
@@ -554,7 +600,9 @@ mod tests {
     fn grouping_is_the_same_for_sorted_and_scrambled_input() {
         // More agents than one parallel chunk, agents without out-edges, heads out of order.
         let n = 3 * PARALLEL_CHUNK + 17;
-        let p: Vec<f64> = (0..2 * n).map(|k| (k as f64) * 0.5 + if k % 2 == 0 { 0.0 } else { (k % 13) as f64 }).collect();
+        let p: Vec<f64> = (0..2 * n)
+            .map(|k| (k as f64) * 0.5 + if k % 2 == 0 { 0.0 } else { (k % 13) as f64 })
+            .collect();
         let mut sorted = Vec::new();
         for i in (0..n).filter(|i| i % 7 != 3) {
             for s in [5, 1, 2] {
@@ -567,16 +615,28 @@ mod tests {
         let a = Formation::new(p.clone(), 2, &sorted.concat()).unwrap();
         let b = Formation::new(p, 2, &scrambled.concat()).unwrap();
         for i in 0..n {
-            let heads = |f: &Formation| f.out_edges(i).iter().map(|&k| f.edges()[k]).collect::<Vec<_>>();
+            let heads = |f: &Formation| {
+                f.out_edges(i)
+                    .iter()
+                    .map(|&k| f.edges()[k])
+                    .collect::<Vec<_>>()
+            };
             assert_eq!(heads(&a), heads(&b), "agent {i}");
-            assert!(heads(&a).windows(2).all(|w| w[0][1] < w[1][1]) && heads(&a).iter().all(|e| e[0] == i));
+            assert!(
+                heads(&a).windows(2).all(|w| w[0][1] < w[1][1])
+                    && heads(&a).iter().all(|e| e[0] == i)
+            );
             assert_eq!(a.out_edge_offset(i), b.out_edge_offset(i));
         }
         assert_eq!(a.out_edge_offset(n), m);
     }
 
     fn gcd(a: usize, b: usize) -> usize {
-        if b == 0 { a } else { gcd(b, a % b) }
+        if b == 0 {
+            a
+        } else {
+            gcd(b, a % b)
+        }
     }
 
     #[test]
@@ -589,7 +649,9 @@ mod tests {
         e[late + 1] = e[late]; // self-loop late
         let early = 2 * 100;
         e[early + 1] = n as i64 + 5; // out of range early
-        assert!(err(Formation::new(p.clone(), 2, &e)).contains(&format!("edge 100 = (100, {})", n + 5)));
+        assert!(
+            err(Formation::new(p.clone(), 2, &e)).contains(&format!("edge 100 = (100, {})", n + 5))
+        );
         // Duplicates: the first in (tail, head) order, named by both edge indices.
         let mut e: Vec<i64> = (0..n as i64 - 1).flat_map(|i| [i, i + 1]).collect();
         e.extend_from_slice(&[8000, 8001, 50, 51]);
@@ -601,7 +663,8 @@ mod tests {
         q[2 * 7 + 1] = q[2 * 6 + 1];
         assert!(err(Formation::new(q.clone(), 2, &e)).contains("duplicate"));
         e.truncate(e.len() - 4);
-        assert!(err(Formation::new(q, 2, &e)).contains("edge 6 = (6, 7): agents 6 and 7 are at the same point"));
+        assert!(err(Formation::new(q, 2, &e))
+            .contains("edge 6 = (6, 7): agents 6 and 7 are at the same point"));
     }
 
     #[test]
@@ -635,8 +698,16 @@ mod tests {
     #[test]
     fn projected_errors_vanish_on_scaled_translated_copy() {
         let f = Formation::new(square(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap();
-        let q: Vec<f64> = square().iter().enumerate().map(|(k, v)| -3.0 * v + k as f64 % 2.0).collect();
-        assert!(f.projected_edge_errors(&q).unwrap().iter().all(|e| e.abs() < 1e-14));
+        let q: Vec<f64> = square()
+            .iter()
+            .enumerate()
+            .map(|(k, v)| -3.0 * v + k as f64 % 2.0)
+            .collect();
+        assert!(f
+            .projected_edge_errors(&q)
+            .unwrap()
+            .iter()
+            .all(|e| e.abs() < 1e-14));
         let mut r = square();
         r[0] += 0.5; // move agent 0 sideways: edge (0, 1) keeps its bearing, (3, 0) and (0, 2) do not
         let errors = f.projected_edge_errors(&r).unwrap();

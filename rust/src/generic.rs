@@ -704,7 +704,6 @@ pub fn rank_mod_p(rows: &[SparseRow], ncols: usize, p: u64, rank_cap: usize) -> 
     Ok(rank)
 }
 
-
 /// The rows of the integer bearing rigidity matrix W(p) used by [`random_rank_mod_p`]: for every
 /// pair (i, j) with e = p_j - p_i and every a = 1..d-1 the vector w_a = e_0 δ_a - e_a δ_0 (⊥ e),
 /// placed as -w_a on agent i and +w_a on agent j. Agent v's coordinate a sits in column

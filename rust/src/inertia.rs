@@ -24,7 +24,8 @@ use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::lblt::factor::{LbltParams, PivotingStrategy};
 use faer::sparse::linalg::cholesky::supernodal::SupernodalIntranodeLbltRef;
 use faer::sparse::linalg::cholesky::{
-    factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering,
+    factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymbolicCholeskyRaw,
+    SymmetricOrdering,
 };
 use faer::sparse::linalg::{amd, SupernodalThreshold};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
@@ -76,7 +77,12 @@ impl SymmetricLower {
         for c in 0..dim {
             col_ptr[c + 1] += col_ptr[c];
         }
-        Ok(SymmetricLower { dim, col_ptr, row_idx, vals })
+        Ok(SymmetricLower {
+            dim,
+            col_ptr,
+            row_idx,
+            vals,
+        })
     }
 
     /// y = A x (both triangles): a scatter over columns, split into one column range per thread
@@ -177,12 +183,18 @@ pub fn factorization_flops(symbolic: &SymbolicCholesky<usize>) -> f64 {
     let SymbolicCholeskyRaw::Supernodal(sym) = symbolic.raw() else {
         return f64::NAN;
     };
-    let (begin, end, ptr) = (sym.supernode_begin(), sym.supernode_end(), sym.col_ptr_for_row_idx());
+    let (begin, end, ptr) = (
+        sym.supernode_begin(),
+        sym.supernode_end(),
+        sym.col_ptr_for_row_idx(),
+    );
     (0..sym.n_supernodes())
         .map(|s| {
             let c = end[s] - begin[s];
             let r = ptr[s + 1] - ptr[s];
-            (0..c).map(|j| ((c - 1 - j + r) * (c - j + r)) as f64 / 2.0).sum::<f64>()
+            (0..c)
+                .map(|j| ((c - 1 - j + r) * (c - j + r)) as f64 / 2.0)
+                .sum::<f64>()
         })
         .sum()
 }
@@ -192,7 +204,12 @@ impl InertiaCounter {
     pub fn new(matrix: SymmetricLower) -> Result<Self> {
         let symbolic = Self::symbolic_with(&matrix, SymmetricOrdering::Amd)?;
         let flops = factorization_flops(&symbolic);
-        Ok(InertiaCounter { matrix, symbolic, ordering: "AMD", flops })
+        Ok(InertiaCounter {
+            matrix,
+            symbolic,
+            ordering: "AMD",
+            flops,
+        })
     }
 
     /// Unknowns in groups (`group_of[i]` < `groups`) kept together: AMD orders the quotient graph
@@ -216,7 +233,9 @@ impl InertiaCounter {
     ) -> Result<Self> {
         let n = matrix.dim;
         if group_of.len() != n || group_of.iter().any(|&g| g >= groups) {
-            return Err(BearingError::invalid("every unknown needs a group index below the number of groups"));
+            return Err(BearingError::invalid(
+                "every unknown needs a group index below the number of groups",
+            ));
         }
         // Members of each group (in index order) and the matrix with dense diagonal blocks: the
         // same for every candidate order, only the symbolic analysis differs.
@@ -231,15 +250,22 @@ impl InertiaCounter {
                 Some(order) => {
                     let mut seen = vec![false; groups];
                     if order.len() != groups
-                        || order.iter().any(|&g| g >= groups || std::mem::replace(&mut seen[g], true))
+                        || order
+                            .iter()
+                            .any(|&g| g >= groups || std::mem::replace(&mut seen[g], true))
                     {
-                        return Err(BearingError::invalid("a group order must be a permutation of the groups"));
+                        return Err(BearingError::invalid(
+                            "a group order must be a permutation of the groups",
+                        ));
                     }
                     order.to_vec()
                 }
                 None => Self::quotient_amd(&matrix, group_of, groups)?,
             };
-            let fwd: Vec<usize> = g_fwd.iter().flat_map(|&g| members[g].iter().copied()).collect();
+            let fwd: Vec<usize> = g_fwd
+                .iter()
+                .flat_map(|&g| members[g].iter().copied())
+                .collect();
             let mut inv = vec![0usize; n];
             for (pos, &i) in fwd.iter().enumerate() {
                 inv[i] = pos;
@@ -251,8 +277,14 @@ impl InertiaCounter {
                 best = Some((symbolic, name, flops));
             }
         }
-        let (symbolic, ordering, flops) = best.ok_or_else(|| BearingError::invalid("no ordering candidates given"))?;
-        Ok(InertiaCounter { matrix: padded, symbolic, ordering, flops })
+        let (symbolic, ordering, flops) =
+            best.ok_or_else(|| BearingError::invalid("no ordering candidates given"))?;
+        Ok(InertiaCounter {
+            matrix: padded,
+            symbolic,
+            ordering,
+            flops,
+        })
     }
 
     /// Name of the ordering in use and the multiply-adds of one factorization.
@@ -261,7 +293,11 @@ impl InertiaCounter {
     }
 
     /// AMD order of the quotient graph of the groups.
-    fn quotient_amd(matrix: &SymmetricLower, group_of: &[usize], groups: usize) -> Result<Vec<usize>> {
+    fn quotient_amd(
+        matrix: &SymmetricLower,
+        group_of: &[usize],
+        groups: usize,
+    ) -> Result<Vec<usize>> {
         let n = matrix.dim;
         // Quotient graph (both triangles, no diagonal), CSC.
         let mut pairs: Vec<(usize, usize)> = Vec::new();
@@ -288,14 +324,23 @@ impl InertiaCounter {
         let (mut g_fwd, mut g_inv) = (vec![0usize; groups], vec![0usize; groups]);
         let mut mem = MemBuffer::try_new(amd::order_scratch::<usize>(groups, q_idx.len()))
             .map_err(|_| BearingError::numerical("not enough memory for the AMD ordering"))?;
-        amd::order(&mut g_fwd, &mut g_inv, quotient, amd::Control::default(), MemStack::new(&mut mem))
-            .map_err(|e| BearingError::numerical(format!("AMD ordering failed: {e:?}")))?;
+        amd::order(
+            &mut g_fwd,
+            &mut g_inv,
+            quotient,
+            amd::Control::default(),
+            MemStack::new(&mut mem),
+        )
+        .map_err(|e| BearingError::numerical(format!("AMD ordering failed: {e:?}")))?;
         Ok(g_fwd)
     }
 
     /// `matrix` with explicit zeros for every pair of unknowns inside a group (dense diagonal
     /// blocks, so each group's columns form one supernode).
-    fn with_dense_group_blocks(matrix: &SymmetricLower, members: &[Vec<usize>]) -> Result<SymmetricLower> {
+    fn with_dense_group_blocks(
+        matrix: &SymmetricLower,
+        members: &[Vec<usize>],
+    ) -> Result<SymmetricLower> {
         let n = matrix.dim;
         let mut entries: Vec<(usize, usize, f64)> = Vec::with_capacity(matrix.vals.len());
         for c in 0..n {
@@ -313,14 +358,18 @@ impl InertiaCounter {
         SymmetricLower::from_lower_entries(n, entries)
     }
 
-    fn symbolic_with(matrix: &SymmetricLower, ordering: SymmetricOrdering<'_, usize>) -> Result<SymbolicCholesky<usize>> {
+    fn symbolic_with(
+        matrix: &SymmetricLower,
+        ordering: SymmetricOrdering<'_, usize>,
+    ) -> Result<SymbolicCholesky<usize>> {
         let params = CholeskySymbolicParams {
             // The simplicial variant of faer's intranode LBL^T is an LDL^T without pivoting.
             supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
             ..Default::default()
         };
-        factorize_symbolic_cholesky(matrix.symbolic(), Side::Lower, ordering, params)
-            .map_err(|e| BearingError::numerical(format!("symbolic sparse factorization failed: {e:?}")))
+        factorize_symbolic_cholesky(matrix.symbolic(), Side::Lower, ordering, params).map_err(|e| {
+            BearingError::numerical(format!("symbolic sparse factorization failed: {e:?}"))
+        })
     }
 
     pub fn matrix(&self) -> &SymmetricLower {
@@ -345,7 +394,9 @@ impl InertiaCounter {
         let a = &self.matrix;
         let n = a.dim;
         if !shift.is_finite() {
-            return Err(BearingError::invalid(format!("inertia shift must be finite, got {shift}")));
+            return Err(BearingError::invalid(format!(
+                "inertia shift must be finite, got {shift}"
+            )));
         }
         let mut shifted = a.vals.clone();
         for c in 0..n {
@@ -356,7 +407,11 @@ impl InertiaCounter {
         // faer's parallel supernodal factorization costs far more than it saves on small
         // supernodes (measured: 2-D kNN, n = 1e5, 8e7 multiply-adds: 0.11 s sequential, 0.9-2.2 s
         // with 2 threads); parallelism only pays for large dense separators.
-        let par = if self.flops >= PARALLEL_MIN_FLOPS { faer::get_global_parallelism() } else { faer::Par::Seq };
+        let par = if self.flops >= PARALLEL_MIN_FLOPS {
+            faer::get_global_parallelism()
+        } else {
+            faer::Par::Seq
+        };
         let mut params: Spec<LbltParams, f64> = Default::default();
         params.pivoting = PivotingStrategy::Rook;
         let mut l_values = vec![0.0f64; self.symbolic.len_val()];
@@ -367,7 +422,9 @@ impl InertiaCounter {
                 .factorize_numeric_intranode_lblt_scratch::<f64>(par, params)
                 .or(self.symbolic.solve_in_place_scratch::<f64>(1, par)),
         )
-        .map_err(|_| BearingError::numerical("not enough memory for the sparse LBL^T factorization"))?;
+        .map_err(|_| {
+            BearingError::numerical("not enough memory for the sparse LBL^T factorization")
+        })?;
         let lblt = self.symbolic.factorize_numeric_intranode_lblt(
             &mut l_values,
             &mut subdiag,
@@ -381,7 +438,9 @@ impl InertiaCounter {
         );
         let _ = lblt;
         let SymbolicCholeskyRaw::Supernodal(sym) = self.symbolic.raw() else {
-            return Err(BearingError::numerical("expected a supernodal symbolic factorization"));
+            return Err(BearingError::numerical(
+                "expected a supernodal symbolic factorization",
+            ));
         };
         if l_values.iter().chain(&subdiag).any(|v| !v.is_finite()) {
             return Err(BearingError::numerical(format!(
@@ -404,7 +463,13 @@ impl InertiaCounter {
             )));
         }
         let backward_error = factor.backward_error(a, reference_shift);
-        Ok(ShiftedCount { shift, inertia, backward_error, two_by_two_pivots, max_l })
+        Ok(ShiftedCount {
+            shift,
+            inertia,
+            backward_error,
+            two_by_two_pivots,
+            max_l,
+        })
     }
 }
 
@@ -421,7 +486,11 @@ impl Factor<'_> {
     fn inertia(&self) -> (Inertia, usize, f64) {
         let sym = self.lblt.symbolic();
         let subdiag = self.subdiag();
-        let mut inertia = Inertia { negative: 0, zero: 0, positive: 0 };
+        let mut inertia = Inertia {
+            negative: 0,
+            zero: 0,
+            positive: 0,
+        };
         let (mut pairs, mut max_l) = (0usize, 0.0f64);
         for s in 0..sym.n_supernodes() {
             let node = self.lblt.supernode(s);
@@ -597,7 +666,12 @@ impl Factor<'_> {
             v.iter_mut().for_each(|x| *x /= norm);
             let f = self.apply(&v);
             let av = a.matvec(&v);
-            let e: Vec<f64> = f.iter().zip(&av).zip(&v).map(|((f, a), x)| f - (a - shift * x)).collect();
+            let e: Vec<f64> = f
+                .iter()
+                .zip(&av)
+                .zip(&v)
+                .map(|((f, a), x)| f - (a - shift * x))
+                .collect();
             estimate = e.iter().map(|x| x * x).sum::<f64>().sqrt();
             v = e;
         }
@@ -641,9 +715,11 @@ mod tests {
                 e.push((i + 1, i, -1.0));
             }
         }
-        let counter = InertiaCounter::new(SymmetricLower::from_lower_entries(n, e).unwrap()).unwrap();
-        let eig: Vec<f64> =
-            (1..=n).map(|k| 2.0 - 2.0 * (k as f64 * std::f64::consts::PI / (n as f64 + 1.0)).cos()).collect();
+        let counter =
+            InertiaCounter::new(SymmetricLower::from_lower_entries(n, e).unwrap()).unwrap();
+        let eig: Vec<f64> = (1..=n)
+            .map(|k| 2.0 - 2.0 * (k as f64 * std::f64::consts::PI / (n as f64 + 1.0)).cos())
+            .collect();
         // 1.0 is an eigenvalue (k = 167) and the second leading minor of A - I is 0: a zero
         // pivot, reported as an error rather than a count.
         assert!(counter.count_below(1.0).is_err());
@@ -662,16 +738,29 @@ mod tests {
         // zero: eigenvalues are +-sigma_i, so #eig in (-c, c) = 2 #(sigma_i < c).
         let k = 60;
         let mut state = 7u64;
-        let sigma: Vec<f64> =
-            (0..k).map(|i| if i % 7 == 0 { 0.0 } else { 10f64.powf(-12.0 * xorshift(&mut state)) }).collect();
+        let sigma: Vec<f64> = (0..k)
+            .map(|i| {
+                if i % 7 == 0 {
+                    0.0
+                } else {
+                    10f64.powf(-12.0 * xorshift(&mut state))
+                }
+            })
+            .collect();
         let mut perm: Vec<usize> = (0..k).collect();
         for i in (1..k).rev() {
-            perm.swap(i, (xorshift(&mut state) * (i + 1) as f64) as usize % (i + 1));
+            perm.swap(
+                i,
+                (xorshift(&mut state) * (i + 1) as f64) as usize % (i + 1),
+            );
         }
         // B[i, perm[i]] = sigma_i; the augmented unknowns are (x (k), y (k)).
-        let e: Vec<(usize, usize, f64)> =
-            (0..k).filter(|&i| sigma[i] != 0.0).map(|i| (k + perm[i], i, sigma[i])).collect();
-        let counter = InertiaCounter::new(SymmetricLower::from_lower_entries(2 * k, e).unwrap()).unwrap();
+        let e: Vec<(usize, usize, f64)> = (0..k)
+            .filter(|&i| sigma[i] != 0.0)
+            .map(|i| (k + perm[i], i, sigma[i]))
+            .collect();
+        let counter =
+            InertiaCounter::new(SymmetricLower::from_lower_entries(2 * k, e).unwrap()).unwrap();
         for c in [1e-13, 3e-9, 1e-4, 0.5] {
             let hi = counter.count_below(c).unwrap();
             let lo = counter.count_below(-c).unwrap();
@@ -704,7 +793,11 @@ mod tests {
                 }
                 let c = counter.count_below(shift).unwrap();
                 assert!(c.backward_error < 1e-10 * (1.0 + c.max_l), "{c:?}");
-                assert_eq!(c.below(), eig.iter().filter(|&&l| l < shift).count(), "trial {trial} shift {shift}");
+                assert_eq!(
+                    c.below(),
+                    eig.iter().filter(|&&l| l < shift).count(),
+                    "trial {trial} shift {shift}"
+                );
             }
         }
     }
@@ -721,9 +814,13 @@ mod tests {
                 e.push((i + 2, i, 1.0));
             }
         }
-        let counter = InertiaCounter::new(SymmetricLower::from_lower_entries(n, e).unwrap()).unwrap();
+        let counter =
+            InertiaCounter::new(SymmetricLower::from_lower_entries(n, e).unwrap()).unwrap();
         assert!(counter.count_below(0.5).unwrap().backward_error < 1e-13);
-        let off = counter.count_checked_against(0.5, 0.5 + 1e-6).unwrap().backward_error;
+        let off = counter
+            .count_checked_against(0.5, 0.5 + 1e-6)
+            .unwrap()
+            .backward_error;
         assert!((off - 1e-6).abs() < 1e-9, "{off}");
     }
 

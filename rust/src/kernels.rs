@@ -67,7 +67,11 @@ pub fn euclidean_norm(x: &[f64]) -> f64 {
     if (SAFE_NORM_LOW..=SAFE_NORM_HIGH).contains(&scale) && x.len() < 1 << 20 {
         return x.iter().map(|v| v * v).sum::<f64>().sqrt();
     }
-    scale * x.iter().map(|v| (v / scale) * (v / scale)).sum::<f64>().sqrt()
+    scale
+        * x.iter()
+            .map(|v| (v / scale) * (v / scale))
+            .sum::<f64>()
+            .sqrt()
 }
 
 const SAFE_NORM_LOW: f64 = 3.054936363499605e-151; // 2^-500
@@ -157,9 +161,18 @@ mod tests {
         assert_eq!(SAFE_NORM_LOW, 2f64.powi(-500));
         assert_eq!(SAFE_NORM_HIGH, 2f64.powi(500));
         // Just inside and just outside the plain-sum range: the same value to rounding.
-        for s in [SAFE_NORM_LOW, SAFE_NORM_LOW / 2.0, SAFE_NORM_HIGH, SAFE_NORM_HIGH * 2.0, 1.0] {
+        for s in [
+            SAFE_NORM_LOW,
+            SAFE_NORM_LOW / 2.0,
+            SAFE_NORM_HIGH,
+            SAFE_NORM_HIGH * 2.0,
+            1.0,
+        ] {
             let x = [0.6 * s, -0.8 * s, 0.0];
-            assert!((euclidean_norm(&x) - s).abs() <= 4.0 * f64::EPSILON * s, "scale {s}");
+            assert!(
+                (euclidean_norm(&x) - s).abs() <= 4.0 * f64::EPSILON * s,
+                "scale {s}"
+            );
         }
         assert_eq!(euclidean_norm(&[3.0, 4.0]), 5.0);
         assert_eq!(euclidean_norm(&[0.0, -0.0]), 0.0);

@@ -9,16 +9,16 @@ pub mod dynamics;
 pub mod error;
 pub mod exact;
 pub mod explore;
+pub mod final_value;
 pub mod formation;
 pub mod generic;
 pub mod inertia;
 pub mod kernels;
 pub mod ordering;
-pub mod final_value;
 pub mod rank;
 pub mod rng;
-pub mod stability;
 pub mod sparse_analysis;
+pub mod stability;
 
 #[cfg(feature = "python")]
 mod python;

@@ -87,7 +87,12 @@ pub fn nested_dissection(positions: &[f64], d: usize, graph: &AgentGraph) -> Vec
     let n = graph.n();
     assert_eq!(positions.len(), n * d, "positions must be n x d");
     let mut ids: Vec<usize> = (0..n).collect();
-    let mut ws = Workspace { mark: vec![0; n], stamp: 0, local: vec![usize::MAX; n], leaf: leaf_agents() };
+    let mut ws = Workspace {
+        mark: vec![0; n],
+        stamp: 0,
+        local: vec![usize::MAX; n],
+        leaf: leaf_agents(),
+    };
     let mut order = Vec::with_capacity(n);
     dissect(&mut ids, positions, d, graph, &mut ws, &mut order);
     order
@@ -114,8 +119,16 @@ impl Workspace {
     }
 }
 
-fn coordinate_cmp(positions: &[f64], d: usize, axis: usize) -> impl Fn(&usize, &usize) -> std::cmp::Ordering + '_ {
-    move |&a, &b| positions[a * d + axis].total_cmp(&positions[b * d + axis]).then(a.cmp(&b))
+fn coordinate_cmp(
+    positions: &[f64],
+    d: usize,
+    axis: usize,
+) -> impl Fn(&usize, &usize) -> std::cmp::Ordering + '_ {
+    move |&a, &b| {
+        positions[a * d + axis]
+            .total_cmp(&positions[b * d + axis])
+            .then(a.cmp(&b))
+    }
 }
 
 /// Median split of `ids` along `axis` (reorders `ids`: the first half is the left side) and a
@@ -139,20 +152,38 @@ fn median_split_separator(
     }
     // Bipartite crossing graph: left boundary agents (local 0..nl) -> right boundary agents.
     let mark = &ws.mark;
-    let left_b: Vec<usize> =
-        ids[..mid].iter().copied().filter(|&v| graph.neighbours(v).iter().any(|&w| mark[w] == right_mark)).collect();
-    let right_b: Vec<usize> =
-        ids[mid..].iter().copied().filter(|&v| graph.neighbours(v).iter().any(|&w| mark[w] == left_mark)).collect();
+    let left_b: Vec<usize> = ids[..mid]
+        .iter()
+        .copied()
+        .filter(|&v| graph.neighbours(v).iter().any(|&w| mark[w] == right_mark))
+        .collect();
+    let right_b: Vec<usize> = ids[mid..]
+        .iter()
+        .copied()
+        .filter(|&v| graph.neighbours(v).iter().any(|&w| mark[w] == left_mark))
+        .collect();
     for (i, &v) in right_b.iter().enumerate() {
         ws.local[v] = i;
     }
     let mark = &ws.mark;
     let adj: Vec<Vec<usize>> = left_b
         .iter()
-        .map(|&v| graph.neighbours(v).iter().filter(|&&w| mark[w] == right_mark).map(|&w| ws.local[w]).collect())
+        .map(|&v| {
+            graph
+                .neighbours(v)
+                .iter()
+                .filter(|&&w| mark[w] == right_mark)
+                .map(|&w| ws.local[w])
+                .collect()
+        })
         .collect();
     let (in_left, in_right) = minimum_vertex_cover(&adj, right_b.len());
-    let mut cover: Vec<usize> = left_b.iter().zip(&in_left).filter(|x| *x.1).map(|x| *x.0).collect();
+    let mut cover: Vec<usize> = left_b
+        .iter()
+        .zip(&in_left)
+        .filter(|x| *x.1)
+        .map(|x| *x.0)
+        .collect();
     cover.extend(right_b.iter().zip(&in_right).filter(|x| *x.1).map(|x| *x.0));
     cover
 }
@@ -199,7 +230,9 @@ fn minimum_vertex_cover(adj: &[Vec<usize>], n_right: usize) -> (Vec<bool>, Vec<b
     }
     // Alternating reachability from unmatched left vertices.
     let (mut z_left, mut z_right) = (vec![false; n_left], vec![false; n_right]);
-    let mut queue: Vec<usize> = (0..n_left).filter(|&u| match_left[u] == usize::MAX).collect();
+    let mut queue: Vec<usize> = (0..n_left)
+        .filter(|&u| match_left[u] == usize::MAX)
+        .collect();
     for &u in &queue {
         z_left[u] = true;
     }
@@ -218,14 +251,26 @@ fn minimum_vertex_cover(adj: &[Vec<usize>], n_right: usize) -> (Vec<bool>, Vec<b
     (z_left.iter().map(|&z| !z).collect(), z_right)
 }
 
-fn dissect(ids: &mut [usize], positions: &[f64], d: usize, graph: &AgentGraph, ws: &mut Workspace, order: &mut Vec<usize>) {
+fn dissect(
+    ids: &mut [usize],
+    positions: &[f64],
+    d: usize,
+    graph: &AgentGraph,
+    ws: &mut Workspace,
+    order: &mut Vec<usize>,
+) {
     if ids.len() <= ws.leaf {
         order_leaf(ids, graph, ws, order);
         return;
     }
     // The axis whose median plane needs the smallest separator.
     let best_axis = (0..d)
-        .map(|axis| (median_split_separator(ids, positions, d, axis, graph, ws).len(), axis))
+        .map(|axis| {
+            (
+                median_split_separator(ids, positions, d, axis, graph, ws).len(),
+                axis,
+            )
+        })
         .min()
         .map(|(_, axis)| axis)
         .unwrap_or(0);
@@ -240,8 +285,16 @@ fn dissect(ids: &mut [usize], positions: &[f64], d: usize, graph: &AgentGraph, w
         ws.mark[v] = sep_mark;
     }
     let mid = ids.len() / 2;
-    let mut left: Vec<usize> = ids[..mid].iter().copied().filter(|&v| ws.mark[v] != sep_mark).collect();
-    let mut right: Vec<usize> = ids[mid..].iter().copied().filter(|&v| ws.mark[v] != sep_mark).collect();
+    let mut left: Vec<usize> = ids[..mid]
+        .iter()
+        .copied()
+        .filter(|&v| ws.mark[v] != sep_mark)
+        .collect();
+    let mut right: Vec<usize> = ids[mid..]
+        .iter()
+        .copied()
+        .filter(|&v| ws.mark[v] != sep_mark)
+        .collect();
     dissect(&mut left, positions, d, graph, ws, order);
     dissect(&mut right, positions, d, graph, ws, order);
     // The separator is eliminated last; AMD on its own subgraph orders it.
@@ -249,7 +302,10 @@ fn dissect(ids: &mut [usize], positions: &[f64], d: usize, graph: &AgentGraph, w
 }
 
 fn leaf_agents() -> usize {
-    std::env::var("BEARINGRS_ND_LEAF").ok().and_then(|v| v.parse().ok()).unwrap_or(LEAF_AGENTS)
+    std::env::var("BEARINGRS_ND_LEAF")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(LEAF_AGENTS)
 }
 
 /// Appends the agents of a part in the AMD order of the subgraph they induce.
@@ -270,15 +326,30 @@ fn order_leaf(ids: &mut [usize], graph: &AgentGraph, ws: &mut Workspace, order: 
     let mut row_idx = Vec::new();
     for &v in ids.iter() {
         let start = row_idx.len();
-        row_idx.extend(graph.neighbours(v).iter().filter(|&&w| ws.mark[w] == leaf_mark).map(|&w| ws.local[w]));
+        row_idx.extend(
+            graph
+                .neighbours(v)
+                .iter()
+                .filter(|&&w| ws.mark[w] == leaf_mark)
+                .map(|&w| ws.local[w]),
+        );
         row_idx[start..].sort_unstable();
         col_ptr.push(row_idx.len());
     }
     let pattern = SymbolicSparseColMatRef::new_checked(k, k, &col_ptr, None, &row_idx);
     let (mut fwd, mut inv) = (vec![0usize; k], vec![0usize; k]);
-    let ordered = MemBuffer::try_new(amd::order_scratch::<usize>(k, row_idx.len())).ok().and_then(|mut mem| {
-        amd::order(&mut fwd, &mut inv, pattern, amd::Control::default(), MemStack::new(&mut mem)).ok()
-    });
+    let ordered = MemBuffer::try_new(amd::order_scratch::<usize>(k, row_idx.len()))
+        .ok()
+        .and_then(|mut mem| {
+            amd::order(
+                &mut fwd,
+                &mut inv,
+                pattern,
+                amd::Control::default(),
+                MemStack::new(&mut mem),
+            )
+            .ok()
+        });
     match ordered {
         Some(_) => order.extend(fwd.iter().map(|&i| ids[i])),
         // AMD only fails for lack of memory: any order is still a valid (if worse) order.
@@ -394,7 +465,10 @@ mod tests {
         let nd = factor_nonzeros(&g, &nested_dissection(&p, 3, &g));
         let natural = factor_nonzeros(&g, &(0..n).collect::<Vec<_>>());
         assert!(natural > n * side * side / 2, "natural {natural}");
-        assert!((nd as f64) < 0.5 * natural as f64, "nd {nd} natural {natural}");
+        assert!(
+            (nd as f64) < 0.5 * natural as f64,
+            "nd {nd} natural {natural}"
+        );
     }
 
     #[test]
@@ -410,14 +484,21 @@ mod tests {
         };
         for _ in 0..200 {
             let (nl, nr) = (1 + (next() % 6) as usize, 1 + (next() % 6) as usize);
-            let adj: Vec<Vec<usize>> =
-                (0..nl).map(|_| (0..nr).filter(|_| next() % 3 == 0).collect()).collect();
+            let adj: Vec<Vec<usize>> = (0..nl)
+                .map(|_| (0..nr).filter(|_| next() % 3 == 0).collect())
+                .collect();
             let (cl, cr) = minimum_vertex_cover(&adj, nr);
-            assert!(adj.iter().enumerate().all(|(u, rs)| rs.iter().all(|&r| cl[u] || cr[r])));
+            assert!(adj
+                .iter()
+                .enumerate()
+                .all(|(u, rs)| rs.iter().all(|&r| cl[u] || cr[r])));
             let size = cl.iter().chain(&cr).filter(|&&c| c).count();
             let best = (0u32..1 << (nl + nr))
                 .filter(|mask| {
-                    adj.iter().enumerate().all(|(u, rs)| rs.iter().all(|&r| mask & (1 << u) != 0 || mask & (1 << (nl + r)) != 0))
+                    adj.iter().enumerate().all(|(u, rs)| {
+                        rs.iter()
+                            .all(|&r| mask & (1 << u) != 0 || mask & (1 << (nl + r)) != 0)
+                    })
                 })
                 .map(|mask| mask.count_ones() as usize)
                 .min()

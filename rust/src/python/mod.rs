@@ -10,21 +10,24 @@ mod exact;
 mod explore;
 mod generic;
 mod rank;
-mod sparse;
 mod simulate;
+mod sparse;
 mod stability;
 
 pub(crate) use rank::rank_decision_to_py;
 
 use crate::analysis::{self, AnalyzeOptions, Method};
 use crate::assembly::{
-    bearing_laplacian_into, bearing_laplacian_shape, incidence, index_fits, rigidity_matrix_into, rigidity_matrix_shape, Csr, CsrIndex,
+    bearing_laplacian_into, bearing_laplacian_shape, incidence, index_fits, rigidity_matrix_into,
+    rigidity_matrix_shape, Csr, CsrIndex,
 };
 use crate::error::BearingError;
 use crate::formation::Formation;
 use crate::rank::{AMBIGUITY_FACTOR, DEFAULT_RTOL};
 use faer::Mat;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods,
+};
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -80,11 +83,19 @@ pub(crate) fn contiguous<'a, T: numpy::Element>(
         .map_err(|_| FormationError::new_err(format!("{what} must be a C-contiguous array")))
 }
 
-pub(crate) fn matrix_to_py<'py>(py: Python<'py>, data: Vec<f64>, rows: usize, cols: usize) -> PyResult<Bound<'py, PyArray2<f64>>> {
+pub(crate) fn matrix_to_py<'py>(
+    py: Python<'py>,
+    data: Vec<f64>,
+    rows: usize,
+    cols: usize,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
     data.into_pyarray(py).reshape([rows, cols])
 }
 
-pub(crate) fn faer_to_py<'py>(py: Python<'py>, m: &Mat<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+pub(crate) fn faer_to_py<'py>(
+    py: Python<'py>,
+    m: &Mat<f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (rows, cols) = (m.nrows(), m.ncols());
     let mut data = Vec::with_capacity(rows * cols);
     for r in 0..rows {
@@ -99,7 +110,12 @@ pub(crate) fn faer_to_py<'py>(py: Python<'py>, m: &Mat<f64>) -> PyResult<Bound<'
 /// The index arrays are int32 when the shape and nnz fit (scipy's own choice, so its constructor
 /// neither converts nor copies them), else int64; each row's column indices are sorted and
 /// unique (the assembly guarantees it), i.e. scipy's canonical format.
-type CsrParts<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyArray1<f64>>, (usize, usize));
+type CsrParts<'py> = (
+    Bound<'py, PyAny>,
+    Bound<'py, PyAny>,
+    Bound<'py, PyArray1<f64>>,
+    (usize, usize),
+);
 
 pub(crate) fn csr_to_py(py: Python<'_>, a: Csr) -> CsrParts<'_> {
     if index_fits::<i32>(a.ncols, a.indices.len()) {
@@ -107,7 +123,12 @@ pub(crate) fn csr_to_py(py: Python<'_>, a: Csr) -> CsrParts<'_> {
             let out = PyArray1::<i32>::zeros(py, v.len(), false);
             let mut w = out.readwrite();
             let w = w.as_slice_mut().expect("a fresh 1-d array is contiguous");
-            py.detach(|| w.par_iter_mut().with_min_len(1 << 16).zip(v).for_each(|(o, &x)| *o = x as i32));
+            py.detach(|| {
+                w.par_iter_mut()
+                    .with_min_len(1 << 16)
+                    .zip(v)
+                    .for_each(|(o, &x)| *o = x as i32)
+            });
             out.into_any()
         };
         let (indptr, indices) = (narrow(&a.indptr), narrow(&a.indices));
@@ -116,7 +137,12 @@ pub(crate) fn csr_to_py(py: Python<'_>, a: Csr) -> CsrParts<'_> {
     // usize -> i64 of the same size: `collect` reuses the allocation.
     let indptr: Vec<i64> = a.indptr.into_iter().map(|v| v as i64).collect();
     let indices: Vec<i64> = a.indices.into_iter().map(|v| v as i64).collect();
-    (indptr.into_pyarray(py).into_any(), indices.into_pyarray(py).into_any(), a.data.into_pyarray(py), (a.nrows, a.ncols))
+    (
+        indptr.into_pyarray(py).into_any(),
+        indices.into_pyarray(py).into_any(),
+        a.data.into_pyarray(py),
+        (a.nrows, a.ncols),
+    )
 }
 
 /// The formation matrices that can be assembled straight into numpy arrays.
@@ -129,7 +155,11 @@ pub(crate) enum FormationMatrix {
 /// Assembles `which` directly into freshly allocated numpy arrays (no Rust-side copy, no index
 /// conversion pass; numpy's large allocations are also backed by transparent huge pages where
 /// the kernel allows, which halves the page-fault cost of the first write).
-pub(crate) fn formation_matrix_to_py<'py>(py: Python<'py>, f: &Formation, which: FormationMatrix) -> PyResult<CsrParts<'py>> {
+pub(crate) fn formation_matrix_to_py<'py>(
+    py: Python<'py>,
+    f: &Formation,
+    which: FormationMatrix,
+) -> PyResult<CsrParts<'py>> {
     let shape = match which {
         FormationMatrix::BearingLaplacian => bearing_laplacian_shape(f),
         FormationMatrix::RigidityMatrix => rigidity_matrix_shape(f),
@@ -153,7 +183,11 @@ fn fill_numpy_csr<'py, I: CsrIndex + numpy::Element>(
     {
         let (mut ip, mut ix, mut dv) = (indptr.readwrite(), indices.readwrite(), data.readwrite());
         let contiguous = |e: numpy::AsSliceError| PyValueError::new_err(e.to_string());
-        let (ip, ix, dv) = (ip.as_slice_mut().map_err(contiguous)?, ix.as_slice_mut().map_err(contiguous)?, dv.as_slice_mut().map_err(contiguous)?);
+        let (ip, ix, dv) = (
+            ip.as_slice_mut().map_err(contiguous)?,
+            ix.as_slice_mut().map_err(contiguous)?,
+            dv.as_slice_mut().map_err(contiguous)?,
+        );
         py.detach(|| match which {
             FormationMatrix::BearingLaplacian => bearing_laplacian_into(f, ip, ix, dv),
             FormationMatrix::RigidityMatrix => rigidity_matrix_into(f, true, ip, ix, dv),
@@ -172,7 +206,12 @@ pub struct PyFormation {
 impl PyFormation {
     #[new]
     #[pyo3(signature = (positions, edges, undirected = false))]
-    fn new(py: Python<'_>, positions: PyReadonlyArray2<'_, f64>, edges: PyReadonlyArray2<'_, i64>, undirected: bool) -> PyResult<Self> {
+    fn new(
+        py: Python<'_>,
+        positions: PyReadonlyArray2<'_, f64>,
+        edges: PyReadonlyArray2<'_, i64>,
+        undirected: bool,
+    ) -> PyResult<Self> {
         let d = positions.shape()[1];
         let pos = contiguous(&positions, "positions")?;
         let pos = {
@@ -181,7 +220,10 @@ impl PyFormation {
             owned
         };
         if edges.shape()[1] != 2 && edges.shape()[0] != 0 {
-            return Err(FormationError::new_err(format!("edges must have shape (m, 2); got {:?}", edges.shape())));
+            return Err(FormationError::new_err(format!(
+                "edges must have shape (m, 2); got {:?}",
+                edges.shape()
+            )));
         }
         // Validation reads the edges in place (the formation keeps its own checked copy).
         let e = contiguous(&edges, "edges")?;
@@ -208,20 +250,40 @@ impl PyFormation {
         self.inner.m()
     }
     fn positions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        matrix_to_py(py, self.inner.positions().to_vec(), self.inner.n(), self.inner.d())
+        matrix_to_py(
+            py,
+            self.inner.positions().to_vec(),
+            self.inner.n(),
+            self.inner.d(),
+        )
     }
     fn edges<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i64>>> {
-        let flat: Vec<i64> = self.inner.edges().iter().flat_map(|&[i, j]| [i as i64, j as i64]).collect();
+        let flat: Vec<i64> = self
+            .inner
+            .edges()
+            .iter()
+            .flat_map(|&[i, j]| [i as i64, j as i64])
+            .collect();
         flat.into_pyarray(py).reshape([self.inner.m(), 2])
     }
     fn edge_vectors<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        matrix_to_py(py, self.inner.edge_vectors().to_vec(), self.inner.m(), self.inner.d())
+        matrix_to_py(
+            py,
+            self.inner.edge_vectors().to_vec(),
+            self.inner.m(),
+            self.inner.d(),
+        )
     }
     fn edge_lengths<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         self.inner.edge_lengths().to_vec().into_pyarray(py)
     }
     fn bearings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        matrix_to_py(py, self.inner.bearings().to_vec(), self.inner.m(), self.inner.d())
+        matrix_to_py(
+            py,
+            self.inner.bearings().to_vec(),
+            self.inner.m(),
+            self.inner.d(),
+        )
     }
     fn incidence<'py>(&self, py: Python<'py>) -> CsrParts<'py> {
         let a = py.detach(|| incidence(&self.inner));
@@ -233,14 +295,20 @@ impl PyFormation {
     fn bearing_laplacian<'py>(&self, py: Python<'py>) -> PyResult<CsrParts<'py>> {
         formation_matrix_to_py(py, &self.inner, FormationMatrix::BearingLaplacian)
     }
-    fn projected_edge_errors<'py>(&self, py: Python<'py>, p: PyReadonlyArray2<'_, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    fn projected_edge_errors<'py>(
+        &self,
+        py: Python<'py>,
+        p: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let p = contiguous(&p, "configuration")?;
         let errors = py.detach(|| self.inner.projected_edge_errors(p))?;
         Ok(errors.into_pyarray(py))
     }
     fn proposition_1_violations(&self, collinear_tol: f64) -> PyResult<Option<Vec<usize>>> {
         if !(collinear_tol.is_finite() && collinear_tol >= 0.0) {
-            return Err(ParameterError::new_err(format!("collinear_tol must be finite and >= 0; got {collinear_tol}")));
+            return Err(ParameterError::new_err(format!(
+                "collinear_tol must be finite and >= 0; got {collinear_tol}"
+            )));
         }
         Ok(self.inner.proposition_1_violations(collinear_tol))
     }
@@ -279,7 +347,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("BearingrsError", m.py().get_type::<BearingrsError>())?;
     m.add("FormationError", m.py().get_type::<FormationError>())?;
     m.add("ParameterError", m.py().get_type::<ParameterError>())?;
-    m.add("ResourceLimitError", m.py().get_type::<ResourceLimitError>())?;
+    m.add(
+        "ResourceLimitError",
+        m.py().get_type::<ResourceLimitError>(),
+    )?;
     m.add("NumericalError", m.py().get_type::<NumericalError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("DEFAULT_RTOL", DEFAULT_RTOL)?;
