@@ -37,9 +37,14 @@ def test_readme_python_blocks_run(tmp_path, monkeypatch):
             pytest.fail(f"README python block {k + 1} raised {type(exc).__name__}: {exc}\n{block}")
 
 
+# Gaps at rounding level (sigma ratios of order 1e15-1e17) vary with the last bits of the SVD.
+ROUNDING_LEVEL_GAP = re.compile(r"\b\d\.\de\+1[4-7]\b")
+
+
 @pytest.mark.parametrize("args,sample", SAMPLE.findall(README.read_text()), ids=lambda v: v[:20])
 def test_readme_output_samples_match_the_real_output(args, sample):
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         assert main(shlex.split(args)) == 0
-    assert out.getvalue().strip() == sample.strip()
+    real, shown = (ROUNDING_LEVEL_GAP.sub("<gap>", text.strip()) for text in (out.getvalue(), sample))
+    assert real == shown
