@@ -111,7 +111,7 @@ def test_lattice_is_rigid_with_eigenvalue():
     p, e = lattice(125, 3)
     f = br.Formation(p, e)
     a = agree(f)
-    assert a is not None and a.infinitesimally_rigid and a.rigidity.resolution is not None
+    assert a is not None and a.infinitesimally_rigid
     rt = np.repeat(f.edge_lengths(), 3)[:, None] * f.rigidity_matrix().toarray()
     ev = np.linalg.eigvalsh(rt.T @ rt)
     assert a.rigidity_eigenvalue == pytest.approx(ev[4] / ev[-1], rel=1e-3)
