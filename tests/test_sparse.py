@@ -110,7 +110,7 @@ def test_many_extra_null_vectors_counted():
 def test_lattice_is_rigid_with_eigenvalue():
     p, e = lattice(125, 3)
     f = br.Formation(p, e)
-    a = agree(f)
+    a = agree(f, **RESOLVABLE)
     assert a is not None and a.infinitesimally_rigid
     rt = np.repeat(f.edge_lengths(), 3)[:, None] * f.rigidity_matrix().toarray()
     ev = np.linalg.eigvalsh(rt.T @ rt)
