@@ -4,6 +4,7 @@ computes from it. The numerics run in the Rust core (`bearingrs._core`)."""
 from __future__ import annotations
 
 import numbers
+import warnings
 from fractions import Fraction
 from typing import TYPE_CHECKING
 
@@ -12,7 +13,7 @@ import scipy.sparse as sp
 
 from . import _core
 from ._validation import as_edges, as_positions
-from .analysis import Analysis
+from .analysis import AmbiguousRankWarning, Analysis
 
 if TYPE_CHECKING:  # annotations of Formation.simulate
     from .simulation import Trajectory
@@ -265,10 +266,6 @@ class Formation:
         >>> a.stability is None
         True
         """
-        import warnings
-
-        from .analysis import AmbiguousRankWarning
-
         result = self._core.analyze(rtol, method, window, ordering, True, False)
         if exact:
             from .exact import certify_formation
