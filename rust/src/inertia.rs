@@ -391,6 +391,28 @@ impl InertiaCounter {
     /// `count_below(shift)` with the backward error measured against A - reference_shift I
     /// (different from `shift` only to test the estimator).
     fn count_checked_against(&self, shift: f64, reference_shift: f64) -> Result<ShiftedCount> {
+        let numeric = self.factor(shift)?;
+        let factor = numeric.view()?;
+        let (inertia, two_by_two_pivots, max_l) = factor.inertia();
+        if inertia.zero > 0 {
+            return Err(BearingError::numerical(format!(
+                "A - {shift:.3e} I has {} exactly zero pivots: the shift is an eigenvalue to rounding",
+                inertia.zero
+            )));
+        }
+        let backward_error = factor.backward_error(&self.matrix, reference_shift);
+        Ok(ShiftedCount {
+            shift,
+            inertia,
+            backward_error,
+            two_by_two_pivots,
+            max_l,
+        })
+    }
+
+    /// The numeric LBL^T factorization of A - shift I (kept for solves: inverse iteration). An
+    /// exactly zero or non-finite pivot is a `Numerical` error.
+    pub fn factor(&self, shift: f64) -> Result<ShiftedFactor<'_>> {
         let a = &self.matrix;
         let n = a.dim;
         if !shift.is_finite() {
@@ -404,14 +426,7 @@ impl InertiaCounter {
             shifted[a.col_ptr[c]] -= shift;
         }
         let mat = SparseColMatRef::new(a.symbolic(), &shifted);
-        // faer's parallel supernodal factorization costs far more than it saves on small
-        // supernodes (measured: 2-D kNN, n = 1e5, 8e7 multiply-adds: 0.11 s sequential, 0.9-2.2 s
-        // with 2 threads); parallelism only pays for large dense separators.
-        let par = if self.flops >= PARALLEL_MIN_FLOPS {
-            faer::get_global_parallelism()
-        } else {
-            faer::Par::Seq
-        };
+        let par = self.parallelism();
         let mut params: Spec<LbltParams, f64> = Default::default();
         params.pivoting = PivotingStrategy::Rook;
         let mut l_values = vec![0.0f64; self.symbolic.len_val()];
@@ -425,7 +440,7 @@ impl InertiaCounter {
         .map_err(|_| {
             BearingError::numerical("not enough memory for the sparse LBL^T factorization")
         })?;
-        let lblt = self.symbolic.factorize_numeric_intranode_lblt(
+        let _ = self.symbolic.factorize_numeric_intranode_lblt(
             &mut l_values,
             &mut subdiag,
             &mut fwd,
@@ -436,40 +451,98 @@ impl InertiaCounter {
             MemStack::new(&mut mem),
             params,
         );
-        let _ = lblt;
-        let SymbolicCholeskyRaw::Supernodal(sym) = self.symbolic.raw() else {
-            return Err(BearingError::numerical(
-                "expected a supernodal symbolic factorization",
-            ));
-        };
         if l_values.iter().chain(&subdiag).any(|v| !v.is_finite()) {
             return Err(BearingError::numerical(format!(
                 "the LBL^T factorization of A - {shift:.3e} I broke down (zero or non-finite pivot)"
             )));
         }
-        let factor = Factor {
-            lblt: SupernodalIntranodeLbltRef::new(sym, &l_values, &subdiag, unsafe {
-                faer::perm::PermRef::new_unchecked(&fwd, &inv, n)
-            }),
-            subdiag: &subdiag,
-            fill: self.symbolic.perm().map(|p| p.arrays().0.to_vec()),
-            dynamic_fwd: &fwd,
+        Ok(ShiftedFactor {
+            counter: self,
+            shift,
+            l_values,
+            subdiag,
+            fwd,
+            inv,
+        })
+    }
+
+    /// faer's parallel supernodal factorization costs far more than it saves on small
+    /// supernodes (measured: 2-D kNN, n = 1e5, 8e7 multiply-adds: 0.11 s sequential, 0.9-2.2 s
+    /// with 2 threads); parallelism only pays for large dense separators.
+    fn parallelism(&self) -> faer::Par {
+        if self.flops >= PARALLEL_MIN_FLOPS {
+            faer::get_global_parallelism()
+        } else {
+            faer::Par::Seq
+        }
+    }
+}
+
+/// A numeric factorization A - shift I = Q L B L^T Q^T (owned values), for counts and solves.
+pub struct ShiftedFactor<'a> {
+    counter: &'a InertiaCounter,
+    pub shift: f64,
+    l_values: Vec<f64>,
+    subdiag: Vec<f64>,
+    fwd: Vec<usize>,
+    inv: Vec<usize>,
+}
+
+impl ShiftedFactor<'_> {
+    fn view(&self) -> Result<Factor<'_>> {
+        let SymbolicCholeskyRaw::Supernodal(sym) = self.counter.symbolic.raw() else {
+            return Err(BearingError::numerical(
+                "expected a supernodal symbolic factorization",
+            ));
         };
-        let (inertia, two_by_two_pivots, max_l) = factor.inertia();
-        if inertia.zero > 0 {
-            return Err(BearingError::numerical(format!(
-                "A - {shift:.3e} I has {} exactly zero pivots: the shift is an eigenvalue to rounding",
-                inertia.zero
+        let n = self.fwd.len();
+        Ok(Factor {
+            lblt: SupernodalIntranodeLbltRef::new(sym, &self.l_values, &self.subdiag, unsafe {
+                // fwd / inv are the inverse permutations faer's factorization wrote.
+                faer::perm::PermRef::new_unchecked(&self.fwd, &self.inv, n)
+            }),
+            subdiag: &self.subdiag,
+            fill: self.counter.symbolic.perm().map(|p| p.arrays().0.to_vec()),
+            dynamic_fwd: &self.fwd,
+        })
+    }
+
+    /// rhs <- (A - shift I)^{-1} rhs for every column (the computed factors' inverse).
+    pub fn solve_in_place(&self, mut rhs: faer::MatMut<'_, f64>) -> Result<()> {
+        let factor = self.view()?;
+        let n = self.fwd.len();
+        if rhs.nrows() != n {
+            return Err(BearingError::invalid(format!(
+                "right-hand side has {} rows, the factor {n}",
+                rhs.nrows()
             )));
         }
-        let backward_error = factor.backward_error(a, reference_shift);
-        Ok(ShiftedCount {
-            shift,
-            inertia,
-            backward_error,
-            two_by_two_pivots,
-            max_l,
-        })
+        let k = rhs.ncols();
+        let par = self.counter.parallelism();
+        let mut z = faer::Mat::<f64>::zeros(n, k);
+        for c in 0..k {
+            for i in 0..n {
+                z[(i, c)] = rhs[(factor.original_index(i), c)];
+            }
+        }
+        let mut mem = MemBuffer::try_new(
+            self.counter
+                .symbolic
+                .solve_in_place_scratch::<f64>(k, par),
+        )
+        .map_err(|_| BearingError::numerical("not enough memory for the sparse solve"))?;
+        factor.lblt.solve_in_place_no_numeric_permute_with_conj(
+            faer::Conj::No,
+            z.as_mut(),
+            par,
+            MemStack::new(&mut mem),
+        );
+        for c in 0..k {
+            for i in 0..n {
+                rhs[(factor.original_index(i), c)] = z[(i, c)];
+            }
+        }
+        Ok(())
     }
 }
 

@@ -17,6 +17,7 @@ pub mod kernels;
 pub mod ordering;
 pub mod rank;
 pub mod rng;
+pub mod small_singular;
 pub mod sparse_analysis;
 pub mod stability;
 

@@ -198,6 +198,15 @@ pub struct InertiaDecision {
     pub resolution: Option<f64>,
     /// How the decision was reached when not from the two window counts, or why it is ambiguous.
     pub note: Option<String>,
+    /// When the counts left singular values below `resolution` unplaced: their certified
+    /// approximations (Rayleigh-Ritz with B, `small_singular`), ascending; else empty.
+    pub refined_singular_values: Vec<f64>,
+    /// When refined: the refined singular values below the window are all at most this
+    /// (Courant-Fischer with the matrix itself).
+    pub refined_upper_bound: Option<f64>,
+    /// When refined: each refined value above the window has its own singular value within
+    /// this distance (Kahan's theorem on J(B)); None when all were below.
+    pub refined_distance_bound: Option<f64>,
 }
 
 impl InertiaDecision {
@@ -261,6 +270,9 @@ impl InertiaDecision {
             known_null: 0,
             resolution: None,
             note: None,
+            refined_singular_values: Vec::new(),
+            refined_upper_bound: None,
+            refined_distance_bound: None,
         })
     }
 
@@ -272,6 +284,11 @@ impl InertiaDecision {
         self.lower_shift *= factor;
         self.upper_shift *= factor;
         self.resolution = self.resolution.map(|r| r * factor);
+        self.refined_singular_values
+            .iter_mut()
+            .for_each(|s| *s *= factor);
+        self.refined_upper_bound = self.refined_upper_bound.map(|r| r * factor);
+        self.refined_distance_bound = self.refined_distance_bound.map(|r| r * factor);
         self
     }
 

@@ -39,13 +39,14 @@ use crate::analysis::{
     is_undirected, rank_contradictions, trivial_motions, Analysis, AnalyzeOptions, Decision,
     Method, SparseDetails, UNDIRECTED_NOTE,
 };
-use crate::assembly::{bearing_laplacian, Csr};
+use crate::assembly::{bearing_laplacian, rigidity_matrix, Csr};
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
 use crate::inertia::{InertiaCounter, SymmetricLower};
 use crate::kernels::projection_into;
 use crate::ordering::{nested_dissection, AgentGraph};
 use crate::rank::{CountRoute, InertiaDecision, AMBIGUITY_FACTOR};
+use crate::small_singular::{smallest_right_singular, SmallSingular, MAX_REFINED};
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
@@ -318,6 +319,9 @@ impl SingularValueCounter {
                      (rank assumed from the {known} known null vectors)",
                     RESOLUTION_CEILING
                 )),
+                refined_singular_values: Vec::new(),
+                refined_upper_bound: None,
+            refined_distance_bound: None,
             };
             return Ok((decision, factorizations));
         };
@@ -386,8 +390,158 @@ impl SingularValueCounter {
             known_null: known,
             resolution: Some(s_c),
             note: Some(note),
+            refined_singular_values: Vec::new(),
+            refined_upper_bound: None,
+            refined_distance_bound: None,
         };
         Ok((decision, factorizations))
+    }
+}
+
+impl SingularValueCounter {
+    /// Places the singular values a decision left below its resolution s_c (the counts say how
+    /// many there are, not where): their subspace by shift-invert subspace iteration on one
+    /// factorization of this counter's matrix, then certified bounds from Rayleigh-Ritz with `b`
+    /// itself (`small_singular`). `b` is the counted matrix in the decision's units. Returns the
+    /// decision (unchanged when there is nothing to place or it cannot be placed, with the reason
+    /// in its note) and, when decided, an orthonormal basis of the right singular vectors below
+    /// the cut.
+    pub fn refine(
+        &self,
+        mut decision: InertiaDecision,
+        b: &Csr,
+    ) -> Result<(InertiaDecision, Option<Mat<f64>>)> {
+        let Some(s_c) = decision.resolution else {
+            return Ok((decision, None));
+        };
+        let (rows, cols) = (self.rows, self.cols);
+        let structural = cols - rows.min(cols);
+        let small = decision.below_lower;
+        if !decision.ambiguous || small <= decision.known_null || b.ncols != cols {
+            return Ok((decision, None));
+        }
+        let total = small + structural;
+        let keep_reason = |mut d: InertiaDecision, why: String| {
+            let note = d.note.take().unwrap_or_default();
+            d.note = Some(format!("{note}; not refined: {why}"));
+            (d, None)
+        };
+        if total > MAX_REFINED || total >= cols {
+            return Ok(keep_reason(
+                decision,
+                format!("{total} small singular values (refinement is limited to {MAX_REFINED})"),
+            ));
+        }
+        let sigma_max = decision.sigma_max;
+        let (lower_end, upper_end) = (
+            decision.tolerance / decision.window,
+            decision.tolerance * decision.window,
+        );
+        // One factorization whose inverse acts like (B^T B - mu)^{-1} on right vectors.
+        let (shift, dim) = match self.route {
+            CountRoute::Gram => (-(s_c * s_c), cols),
+            CountRoute::JordanWielandt => (0.01 * s_c, rows + cols),
+        };
+        let mut factor = None;
+        for perturbation in SHIFT_PERTURBATIONS {
+            if let Ok(f) = self.counter.factor(shift * perturbation) {
+                factor = Some(f);
+                break;
+            }
+        }
+        let Some(factor) = factor else {
+            return Ok(keep_reason(decision, "no shifted factorization succeeded".into()));
+        };
+        let route = self.route;
+        let inverse = |x: &mut Mat<f64>| -> Result<()> {
+            match route {
+                CountRoute::Gram => factor.solve_in_place(x.as_mut()),
+                CountRoute::JordanWielandt => {
+                    // (J - m)^{-1} (J + m)^{-1} = (J^2 - m^2)^{-1}, J^2 = diag(B^T B, B B^T), and
+                    // (J + m)^{-1} = -S (J - m)^{-1} S with S = diag(I, -I): two solves with one factor.
+                    let mut z = Mat::<f64>::zeros(dim, x.ncols());
+                    z.subrows_mut(0, cols).copy_from(x.as_ref());
+                    factor.solve_in_place(z.as_mut())?;
+                    z.subrows_mut(0, cols)
+                        .col_iter_mut()
+                        .for_each(|c| c.iter_mut().for_each(|v| *v = -*v));
+                    factor.solve_in_place(z.as_mut())?;
+                    x.copy_from(z.subrows(0, cols));
+                    Ok(())
+                }
+            }
+        };
+        // (below the window, Courant-Fischer bound, Kahan bound, decided)
+        let judge = |r: &SmallSingular| -> Option<(usize, f64, f64, bool)> {
+            let a = r.values.iter().filter(|&&v| v < lower_end).count();
+            let upper = r.upper_bound(b, a, sigma_max).ok()?;
+            let kahan = r.kahan_bound(b, a, sigma_max).ok()?;
+            let rest_placed = r.values[a..]
+                .iter()
+                .all(|&v| v - kahan >= upper_end && v + kahan < s_c);
+            Some((a, upper, kahan, upper <= lower_end && rest_placed))
+        };
+        let refined = smallest_right_singular(
+            b,
+            total,
+            (total / 2).clamp(4, 16),
+            &inverse,
+            &|r| judge(r).is_some_and(|j| j.3),
+        );
+        let refined = match refined {
+            Ok(r) => r,
+            Err(e) => return Ok(keep_reason(decision, e.to_string())),
+        };
+        let values_text = |v: &[f64]| {
+            v.iter()
+                .map(|x| format!("{x:.2e}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        decision.refined_singular_values = refined.values.clone();
+        match judge(&refined) {
+            Some((a, upper, kahan, true)) => {
+                let below = a - structural.min(a);
+                decision.refined_upper_bound = Some(upper);
+                decision.refined_distance_bound = (a < refined.values.len()).then_some(kahan);
+                decision.below_lower = below;
+                decision.below_upper = below;
+                decision.below_cut = None;
+                decision.rank = rows.min(cols) - below.min(rows.min(cols));
+                decision.ambiguous = !decision.certified;
+                let above = &refined.values[a..];
+                decision.note = Some(format!(
+                    "{small} singular value(s) below the resolution {s_c:.3e} of the counts placed by shift-invert \
+                     subspace iteration and Rayleigh-Ritz with the matrix itself ({} iteration(s)): {below} of them are \
+                     at most {upper:.2e} (Courant-Fischer), below the window's lower end {lower_end:.3e}{}",
+                    refined.iterations,
+                    if above.is_empty() {
+                        String::new()
+                    } else {
+                        format!(
+                            "; the other {} are [{}] within {kahan:.1e} (Kahan), above its upper end {upper_end:.3e}",
+                            above.len(),
+                            values_text(above)
+                        )
+                    }
+                ));
+                let basis = crate::small_singular::orthonormal_prefix(&refined, a)?;
+                Ok((decision, Some(basis)))
+            }
+            judged => {
+                let why = match judged {
+                    Some((_, upper, kahan, _)) => format!(
+                        "after {} iteration(s) the approximations [{}] (upper bound {upper:.1e} of those below the \
+                         window, distance bound {kahan:.1e}) do not separate from the window [{lower_end:.3e}, \
+                         {upper_end:.3e}] and the resolution {s_c:.3e}",
+                        refined.iterations,
+                        values_text(&refined.values)
+                    ),
+                    None => "the Ritz bounds could not be computed".into(),
+                };
+                Ok(keep_reason(decision, why))
+            }
+        }
     }
 }
 
@@ -774,8 +928,21 @@ impl SparsePlan {
         let mut notes = Vec::new();
         let (rigidity, mut factorizations) =
             rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null)?;
+        let (rigidity, refined_rigidity_null) = if rigidity.resolution.is_some() && rigidity.ambiguous {
+            let mut scaled = rigidity_matrix(f);
+            scaled.data.iter_mut().for_each(|x| *x *= scale);
+            rigidity_count.refine(rigidity, &scaled)?
+        } else {
+            (rigidity, None)
+        };
         // Back to R_B's units (G is the Gram of scale * R_B).
         let rigidity = rigidity.rescaled(1.0 / scale);
+        // Null(R_B): the trivial motions when the decision rests on them, else the refined basis.
+        let rigidity_null_space = match refined_rigidity_null {
+            Some(basis) => Some(basis),
+            None if !rigidity.ambiguous && rigidity.nullity() == known_null => Some(k.clone()),
+            None => None,
+        };
         let mut max_factor_entries = rigidity_count.factor_entries();
         let mut orderings = vec![OrderingChoice::of("M", &rigidity_count)];
         drop(rigidity_count);
@@ -786,6 +953,7 @@ impl SparsePlan {
         let lemma_1 = rank_contradictions(rigidity.rank, None, rigid_rank);
         ambiguous |= !lemma_1.is_empty();
         notes.extend(lemma_1);
+        let mut refined_laplacian_null = None;
         let (laplacian, persistent, kappa) = if !options.persistence {
             notes.push("persistence not computed (rigidity only)".into());
             (None, None, 0)
@@ -804,6 +972,7 @@ impl SparsePlan {
             // decision rests on the known null vectors or on structural zeros only), they are
             // known null vectors of L_B too.
             let exact_rigidity_null = !rigidity.ambiguous
+                && rigidity.refined_upper_bound.is_none()
                 && (rigidity.resolution.is_some()
                     || rigidity.rank == rigidity.rows.min(rigidity.cols));
             let known_l = if exact_rigidity_null {
@@ -813,6 +982,12 @@ impl SparsePlan {
             };
             let (laplacian, count) = counter.decide(sigma_max, rtol, window, known_l)?;
             factorizations += count;
+            let (laplacian, refined) = if laplacian.resolution.is_some() && laplacian.ambiguous {
+                counter.refine(laplacian, &bearing_laplacian(f))?
+            } else {
+                (laplacian, None)
+            };
+            refined_laplacian_null = refined;
             max_factor_entries = max_factor_entries.max(counter.factor_entries());
             orderings.push(OrderingChoice::of("J(L_B)", &counter));
             drop(counter);
@@ -844,15 +1019,28 @@ impl SparsePlan {
             } else {
                 None
             };
+        // Null(L_B) = Null(R_B) when persistent (Null(R_B) ⊆ Null(L_B), equal dimensions).
+        let laplacian_null_space = match (refined_laplacian_null, &laplacian) {
+            (Some(basis), _) => Some(basis),
+            (None, Some(l)) if !l.ambiguous && persistent == Some(true) => rigidity_null_space.clone(),
+            _ => None,
+        };
+        let null_space_reason = match (&rigidity_null_space, &laplacian_null_space) {
+            (Some(_), Some(_)) => None,
+            (Some(_), None) if laplacian.is_none() => Some("persistence not computed".into()),
+            _ => Some(
+                "the sparse path computes null vectors only when its decision is unambiguous and rests on the \
+                 trivial motions or on the few small singular values it refined; use method='dense' where it fits"
+                    .into(),
+            ),
+        };
         Ok(Analysis {
             method: Method::Sparse,
             rigidity: Decision::Sparse(rigidity),
             laplacian: laplacian.map(Decision::Sparse),
-            rigidity_null_space: None,
-            laplacian_null_space: None,
-            null_space_reason: Some(
-                "the sparse path counts singular values and computes no null vectors; use method='dense' where it fits".into(),
-            ),
+            rigidity_null_space,
+            laplacian_null_space,
+            null_space_reason,
             trivial_motions: k,
             rigid_rank,
             infinitesimally_rigid,
@@ -1839,11 +2027,11 @@ mod tests {
     }
 
     #[test]
-    fn a_flex_below_the_resolution_is_ambiguous_at_the_default_cut() {
+    fn a_flex_below_the_resolution_is_placed_by_the_refinement() {
         // A complete digraph on the square plus agent 4 hanging on one edge: one flex beyond the
         // trivial motions among the counted singular values (R_B is 13 x 10), an exact zero the
-        // counts cannot place relative to 1e-10: ambiguous, counted as null, never silently
-        // decided; the auto path decides it densely.
+        // counts cannot place relative to 1e-10 (never silently decided from the counts); the
+        // refinement bounds it below the window.
         let mut p = SQUARE.to_vec();
         p.extend([3.0, 0.5]);
         let mut e = Vec::new();
@@ -1857,18 +2045,102 @@ mod tests {
         e.extend([4, 0]);
         let f = Formation::new(p, 2, &e).unwrap();
         let s = analyze_sparse(&f).unwrap();
+        // The counts cannot place it; the refinement does: four values at rounding level.
+        let r = rig(&s);
         assert!(
-            rig(&s).ambiguous
-                && rig(&s)
-                    .note
-                    .as_deref()
-                    .is_some_and(|n| n.contains("cannot be placed")),
-            "{:?}",
-            rig(&s)
+            !r.ambiguous && r.note.as_deref().is_some_and(|n| n.contains("placed by shift-invert")),
+            "{r:?}"
         );
         assert_eq!(s.rigidity.rank(), 6);
+        assert_eq!(r.refined_singular_values.len(), 4);
+        assert!(r.refined_upper_bound.unwrap() < r.tolerance / r.window);
+        // The basis is R_B's null space: orthonormal, and R_B annihilates it to rounding.
+        let basis = s.rigidity_null_space.as_ref().expect("null space from the refinement");
+        assert_eq!(basis.ncols(), 4);
+        let rb = crate::assembly::rigidity_matrix(&f).to_mat();
+        assert!((&rb * basis).norm_l2() < 1e-12 * rb.norm_l2());
+        assert!((basis.transpose() * basis - Mat::<f64>::identity(4, 4)).norm_l2() < 1e-12);
         let auto = crate::analysis::analyze(&f, Default::default()).unwrap();
         assert!(auto.method == Method::Dense && !auto.ambiguous && !auto.infinitesimally_rigid);
+    }
+
+    #[test]
+    fn default_cut_on_knn_digraphs_is_decided_where_the_dense_path_decides() {
+        // The counts alone cannot place L_B's extra null vectors relative to rtol = 1e-10 on
+        // these digraphs; with the refinement the sparse verdicts must be as decisive as the
+        // dense ones and equal to them, and the null spaces must be the dense path's.
+        let mut decided = 0;
+        for (seed, n, k) in [(3u64, 60usize, 3usize), (5, 80, 4), (8, 70, 5), (13, 90, 3)] {
+            let f = knn_formation(seed, n, 2, k);
+            let dense = analyze_dense(&f, crate::rank::DEFAULT_RTOL).unwrap();
+            let sparse = analyze_sparse(&f).unwrap();
+            if dense.ambiguous {
+                continue;
+            }
+            assert!(!sparse.ambiguous, "seed {seed}: {:?}", sparse.notes);
+            assert_eq!(sparse.rigidity.rank(), dense.rigidity.rank());
+            let (sl, dl) = (sparse.laplacian.as_ref().unwrap(), dense.laplacian.as_ref().unwrap());
+            assert_eq!(sl.rank(), dl.rank(), "seed {seed}");
+            assert_eq!(sparse.persistent, dense.persistent);
+            for (s, d) in [
+                (&sparse.rigidity_null_space, &dense.rigidity_null_space),
+                (&sparse.laplacian_null_space, &dense.laplacian_null_space),
+            ] {
+                let (s, d) = (s.as_ref().expect("sparse null space"), d.as_ref().unwrap());
+                assert_eq!(s.ncols(), d.ncols());
+                // Same subspace: projecting one basis onto the other loses nothing.
+                let residual = s - d * (d.transpose() * s);
+                assert!(residual.norm_l2() < 1e-6, "seed {seed}: {}", residual.norm_l2());
+            }
+            decided += 1;
+        }
+        assert!(decided >= 3, "{decided}");
+    }
+
+    #[test]
+    fn a_small_singular_value_in_the_window_stays_ambiguous_and_is_bracketed() {
+        // Agent 4 between agents 0 and 1, off their line by delta, sensing only them: one singular
+        // value of R_B proportional to delta. Where the dense SVD puts it in the window the sparse
+        // decision must be ambiguous; elsewhere it must agree; refined values bracket the SVD's.
+        for delta in [1e-4, 1e-7, 1e-9, 1e-11, 0.0] {
+            let mut p = SQUARE.to_vec();
+            p.extend([0.0, 1.0 + delta]);
+            let mut e = Vec::new();
+            for i in 0..4i64 {
+                for j in 0..4i64 {
+                    if i != j {
+                        e.extend([i, j]);
+                    }
+                }
+            }
+            e.extend([4, 0, 4, 1]);
+            let f = Formation::new(p, 2, &e).unwrap();
+            let dense = analyze_dense(&f, crate::rank::DEFAULT_RTOL).unwrap();
+            let sparse = analyze_sparse(&f).unwrap();
+            let r = rig(&sparse);
+            if dense.rigidity.ambiguous() {
+                assert!(r.ambiguous, "delta {delta}: {r:?}");
+            } else if !r.ambiguous {
+                assert_eq!(sparse.rigidity.rank(), dense.rigidity.rank(), "delta {delta}");
+            }
+            if delta == 0.0 {
+                // An exact flex below the counts' resolution: placed by the refinement.
+                assert!(!r.ambiguous && r.refined_upper_bound.is_some(), "{r:?}");
+                assert_eq!(sparse.rigidity.rank(), 6);
+            }
+            let sv = singular_values(&rigidity_matrix(&f));
+            let mut ascending = sv.clone();
+            ascending.reverse();
+            if let Some(up) = r.refined_upper_bound {
+                let below = r.refined_singular_values.iter().filter(|&&v| v < r.tolerance / r.window).count();
+                assert!(ascending[..below].iter().all(|&v| v <= up * (1.0 + 1e-6)), "delta {delta}");
+            }
+            if let Some(dist) = r.refined_distance_bound {
+                for &v in r.refined_singular_values.iter().filter(|&&v| v >= r.tolerance / r.window) {
+                    assert!(ascending.iter().any(|&s| (s - v).abs() <= dist + 1e-15), "delta {delta}: {v}");
+                }
+            }
+        }
     }
 
     #[test]

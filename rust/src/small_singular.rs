@@ -1,0 +1,287 @@
+//! Certified bounds on the smallest singular values of a sparse matrix B (rows x cols), for the
+//! rank decisions the singular-value counts cannot resolve (`sparse_analysis`): faer's sparse
+//! LBL^T counts singular values only down to ~1e-7 sigma_max, while the default cut is 1e-10.
+//!
+//! The subspace: shift-invert subspace iteration with an operator that acts on right vectors
+//! like (B^T B - mu)^{-1} (given by the caller from one sparse factorization). Then Rayleigh-Ritz
+//! with B itself (B is never squared in the bounds):
+//! - upper bound (Courant-Fischer): for orthonormal Z (cols x a), the a-th smallest of B's cols
+//!   "right" singular values (min(rows, cols) singular values plus cols - rows structural zeros)
+//!   is at most ||B Z||_2 <= ||B Z||_F;
+//! - lower bounds (Kahan's theorem for the symmetric J(B) = [[0, B^T], [B, 0]]): for orthonormal
+//!   Ritz vectors y_j = [v_j; u_j] / sqrt 2 with Ritz values s_j and block residual R, there are
+//!   distinct eigenvalues of J(B) within ||R||_2 <= ||R||_F of the s_j; positive ones are
+//!   singular values of B.
+//!
+//! Rounding in the products B z and B^T u is covered by an allowance of
+//! [`ROUNDING_ALLOWANCE`] sigma_max added to every bound.
+
+use crate::assembly::Csr;
+use crate::error::{BearingError, Result};
+use crate::rng::SplitMix64;
+use faer::Mat;
+use rayon::prelude::*;
+
+/// Allowance for rounding in the sparse products, relative to sigma_max (the default cut is
+/// 1e-10 sigma_max, its window's lower end 1e-11: two orders of magnitude above).
+pub const ROUNDING_ALLOWANCE: f64 = 1e-13;
+/// Iterations of the subspace iteration before giving up.
+pub const MAX_ITERATIONS: usize = 12;
+/// Largest number of small singular values refined (the block has this plus oversampling).
+pub const MAX_REFINED: usize = 96;
+
+/// Ritz approximations of the `k` smallest right singular values of B with their bounds.
+#[derive(Debug, Clone)]
+pub struct SmallSingular {
+    /// Ritz values (singular values of the Rayleigh quotient U^T B Z), ascending, `k` of them.
+    pub values: Vec<f64>,
+    /// Right Ritz vectors (cols x k), orthonormal, in the order of `values`.
+    pub vectors: Mat<f64>,
+    /// Iterations made.
+    pub iterations: usize,
+}
+
+impl SmallSingular {
+    /// ||B Z_a||_F + rounding allowance for the first `a` Ritz vectors: the a smallest right
+    /// singular values of B are all at most this (Courant-Fischer).
+    pub fn upper_bound(&self, b: &Csr, a: usize, sigma_max: f64) -> Result<f64> {
+        if a == 0 {
+            return Ok(0.0);
+        }
+        let z = orthonormal(self.vectors.subcols(0, a).to_owned())?;
+        let bz = apply(b, &z, false);
+        Ok(frobenius(&bz) + ROUNDING_ALLOWANCE * sigma_max)
+    }
+
+    /// Kahan bound for the Ritz values `from..k`: every one of them has its own singular value
+    /// of B within the returned distance (distinct ones, counted with multiplicity).
+    pub fn kahan_bound(&self, b: &Csr, from: usize, sigma_max: f64) -> Result<f64> {
+        let k = self.values.len();
+        if from >= k {
+            return Ok(0.0);
+        }
+        let v = self.vectors.subcols(from, k - from).to_owned();
+        let bv = apply(b, &v, false);
+        let mut u = bv.clone();
+        for (j, &s) in self.values[from..].iter().enumerate() {
+            if s <= 0.0 {
+                return Err(BearingError::numerical(
+                    "a Ritz value above the cut is zero: no lower bound",
+                ));
+            }
+            u.col_mut(j).iter_mut().for_each(|x| *x /= s);
+        }
+        let defect = orthonormality_defect(&v).max(orthonormality_defect(&u));
+        if defect > 1e-8 {
+            return Err(BearingError::numerical(format!(
+                "Ritz vectors not orthonormal (defect {defect:.1e}): no lower bound"
+            )));
+        }
+        let btu = apply(b, &u, true);
+        let mut residual_sq = 0.0;
+        for (j, &s) in self.values[from..].iter().enumerate() {
+            for i in 0..v.nrows() {
+                let r = btu[(i, j)] - s * v[(i, j)];
+                residual_sq += r * r;
+            }
+            for i in 0..u.nrows() {
+                let r = bv[(i, j)] - s * u[(i, j)];
+                residual_sq += r * r;
+            }
+        }
+        // [v; +-u] / sqrt 2 for each Ritz value: the +- pairs have equal residuals, so the block
+        // residual's Frobenius norm is that of the one-sided sums; the orthonormality defect
+        // perturbs the Ritz values by at most defect * s_max.
+        let s_max = self.values[k - 1];
+        Ok(residual_sq.sqrt() + defect * s_max + ROUNDING_ALLOWANCE * sigma_max)
+    }
+}
+
+/// An orthonormal basis of the first `a` Ritz vectors (dn x a; 0 columns for a = 0).
+pub fn orthonormal_prefix(r: &SmallSingular, a: usize) -> Result<Mat<f64>> {
+    if a == 0 {
+        return Ok(Mat::zeros(r.vectors.nrows(), 0));
+    }
+    orthonormal(r.vectors.subcols(0, a).to_owned())
+}
+
+/// The `k` smallest right singular values of B by subspace iteration with `inverse` (which
+/// replaces a cols x b block X by an approximation of (B^T B - mu)^{-1} X for a small mu),
+/// `oversample` extra vectors, Rayleigh-Ritz with B. `done` is asked after every iteration
+/// whether the approximations decide what the caller needs.
+pub fn smallest_right_singular(
+    b: &Csr,
+    k: usize,
+    oversample: usize,
+    inverse: &dyn Fn(&mut Mat<f64>) -> Result<()>,
+    done: &dyn Fn(&SmallSingular) -> bool,
+) -> Result<SmallSingular> {
+    let cols = b.ncols;
+    if k == 0 || k > cols {
+        return Err(BearingError::numerical(format!(
+            "cannot refine {k} singular values of a matrix with {cols} columns"
+        )));
+    }
+    let block = (k + oversample).min(cols);
+    let mut rng = SplitMix64::new(0x5EED_0000 ^ cols as u64);
+    let mut x = Mat::from_fn(cols, block, |_, _| {
+        (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    });
+    let mut last = None;
+    for iteration in 1..=MAX_ITERATIONS {
+        inverse(&mut x)?;
+        if x.col_iter().flat_map(|c| c.iter()).any(|v| !v.is_finite()) {
+            return Err(BearingError::numerical(
+                "inverse iteration produced non-finite vectors",
+            ));
+        }
+        let z = orthonormal(x)?;
+        let (values, vectors) = rayleigh_ritz(b, &z)?;
+        let current = SmallSingular {
+            values: values[..k].to_vec(),
+            vectors: vectors.subcols(0, k).to_owned(),
+            iterations: iteration,
+        };
+        x = vectors;
+        if done(&current) {
+            return Ok(current);
+        }
+        last = Some(current);
+    }
+    last.ok_or_else(|| BearingError::numerical("no iteration was made"))
+}
+
+/// Ritz values (ascending) and right Ritz vectors of B on the orthonormal block Z: the SVD of
+/// C = U^T B Z with U an orthonormal basis of B Z (so C's singular values are B Z's).
+fn rayleigh_ritz(b: &Csr, z: &Mat<f64>) -> Result<(Vec<f64>, Mat<f64>)> {
+    let bz = apply(b, z, false);
+    let qr = bz.qr();
+    let r = qr.thin_R().to_owned();
+    let svd = r
+        .thin_svd()
+        .map_err(|e| BearingError::numerical(format!("small SVD failed: {e:?}")))?;
+    let s = svd.S().column_vector();
+    let v = svd.V();
+    let m = r.ncols();
+    // faer orders singular values nonincreasingly: reverse for ascending.
+    let values: Vec<f64> = (0..m).rev().map(|j| s[j]).collect();
+    let v_asc = Mat::from_fn(m, m, |i, j| v[(i, m - 1 - j)]);
+    Ok((values, z * &v_asc))
+}
+
+/// B X (or B^T X) column by column.
+fn apply(b: &Csr, x: &Mat<f64>, transpose: bool) -> Mat<f64> {
+    let out_rows = if transpose { b.ncols } else { b.nrows };
+    let columns: Vec<Vec<f64>> = (0..x.ncols())
+        .into_par_iter()
+        .map(|j| {
+            let col: Vec<f64> = x.col(j).iter().copied().collect();
+            if transpose {
+                transpose_matvec(b, &col)
+            } else {
+                b.matvec(&col)
+            }
+        })
+        .collect();
+    Mat::from_fn(out_rows, x.ncols(), |i, j| columns[j][i])
+}
+
+fn transpose_matvec(b: &Csr, y: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; b.ncols];
+    for (r, &yr) in y.iter().enumerate().take(b.nrows) {
+        for t in b.indptr[r]..b.indptr[r + 1] {
+            out[b.indices[t]] += b.data[t] * yr;
+        }
+    }
+    out
+}
+
+/// An orthonormal basis of the span of x's columns (Householder QR: Q is orthonormal to rounding
+/// even when x is numerically rank deficient, as after a strong inverse-iteration step; the extra
+/// directions are then arbitrary, which the Rayleigh-Ritz step tolerates).
+fn orthonormal(x: Mat<f64>) -> Result<Mat<f64>> {
+    Ok(x.qr().compute_thin_Q())
+}
+
+fn frobenius(x: &Mat<f64>) -> f64 {
+    x.col_iter()
+        .flat_map(|c| c.iter().copied())
+        .map(|v| v * v)
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// ||X^T X - I||_F.
+fn orthonormality_defect(x: &Mat<f64>) -> f64 {
+    let g = x.transpose() * x;
+    let mut s = 0.0;
+    for i in 0..g.nrows() {
+        for j in 0..g.ncols() {
+            let e = g[(i, j)] - if i == j { 1.0 } else { 0.0 };
+            s += e * e;
+        }
+    }
+    s.sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// B = diag(s) (square) as a CSR matrix, rotated by a fixed permutation of the columns.
+    fn diagonal(s: &[f64]) -> Csr {
+        let n = s.len();
+        Csr {
+            nrows: n,
+            ncols: n,
+            indptr: (0..=n).collect(),
+            indices: (0..n).map(|i| (i * 7 + 3) % n).collect(),
+            data: s.to_vec(),
+        }
+    }
+
+    /// Exact (B^T B + mu)^{-1} for the diagonal test matrix.
+    fn exact_inverse(s: &[f64], mu: f64) -> impl Fn(&mut Mat<f64>) -> Result<()> + '_ {
+        move |x: &mut Mat<f64>| {
+            let n = s.len();
+            for (i, &si) in s.iter().enumerate() {
+                let c = (i * 7 + 3) % n;
+                for j in 0..x.ncols() {
+                    x[(c, j)] /= si * si + mu;
+                }
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn bounds_bracket_known_small_singular_values() {
+        // Three exact zeros, one 3e-9, then a gap to 1e-3 .. 1.
+        let mut s = vec![0.0, 0.0, 0.0, 3e-9];
+        s.extend((0..40).map(|i| 1e-3 + i as f64 * 0.025));
+        let b = diagonal(&s);
+        let inv = exact_inverse(&s, 1e-14);
+        let r = smallest_right_singular(&b, 4, 4, &inv, &|_| false).unwrap();
+        assert!(r.values[..3].iter().all(|&v| v < 1e-13), "{:?}", r.values);
+        assert!((r.values[3] - 3e-9).abs() < 1e-12, "{:?}", r.values);
+        let upper = r.upper_bound(&b, 3, 1.0).unwrap();
+        assert!(upper < 1e-12, "{upper}");
+        let kahan = r.kahan_bound(&b, 3, 1.0).unwrap();
+        assert!(kahan < 1e-11, "{kahan}");
+        // The bound could fail: 3e-9 must lie within kahan of the Ritz value.
+        assert!((r.values[3] - 3e-9).abs() <= kahan);
+    }
+
+    #[test]
+    fn upper_bound_is_not_fooled_by_an_unconverged_subspace() {
+        // One iteration with a useless operator (identity): Ritz values are upper bounds only.
+        let mut s = vec![0.0, 0.0];
+        s.extend((0..30).map(|i| 0.5 + i as f64 * 0.01));
+        let b = diagonal(&s);
+        let r = smallest_right_singular(&b, 2, 2, &|_: &mut Mat<f64>| Ok(()), &|_| true).unwrap();
+        let upper = r.upper_bound(&b, 2, 1.0).unwrap();
+        // Courant-Fischer: the bound holds (>= the true 0), and here it is large, not tiny.
+        assert!(upper >= 0.0 && r.values[0] >= 0.0);
+        assert!(upper > 1e-3, "a random block cannot look like the null space: {upper}");
+    }
+}
