@@ -85,7 +85,10 @@ def test_one_analysis_type_on_both_paths():
         assert len(repr(a)) < 250 and "\n" not in repr(a)
     assert isinstance(sparse.rigidity, br.analysis.InertiaDecision)
     assert dense.rigidity_null_space.shape == (8, 3) and dense.null_space_reason is None
-    assert sparse.rigidity_null_space is None and "sparse" in sparse.null_space_reason
+    # The sparse rigidity decision rests on the trivial motions: they are its null space; L_B's
+    # four null vectors are counted at this resolvable cut, not computed.
+    np.testing.assert_allclose(sparse.rigidity_null_space, sparse.trivial_motions)
+    assert sparse.laplacian_null_space is None and "sparse" in sparse.null_space_reason
     assert all(isinstance(o, _core.OrderingChoice) for o in sparse.orderings)
     assert dense.orderings == () and dense.kappa is None
 

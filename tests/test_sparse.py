@@ -165,7 +165,8 @@ def test_rigidity_only_and_result_fields():
     a = analyze_sparse(br.examples.paper("fig4a"), persistence=False, eigenvalue=False)
     assert a.laplacian is None and a.persistent is None and a.infinitesimally_rigid
     assert a.rigidity_eigenvalue is None
-    assert a.rigidity_null_space is None and a.laplacian_null_space is None and a.null_space_reason
+    assert a.rigidity_null_space.shape == (8, 3) and a.laplacian_null_space is None
+    assert "persistence not computed" in a.null_space_reason
     d = a.to_dict()
     assert d["rigidity_rank"] == 5 and d["rigidity"]["route"] == "gram"
     assert "sparse path" in a.summary()

@@ -22,15 +22,22 @@ window's lower end 1e-12 sigma_max. Then the smallest certifiable shift s_c is s
 count below s_c equals the number of known exact null vectors (the trivial motions), no singular
 value lies between rounding level and s_c, and the decision is unambiguous (`resolution` = s_c,
 `known_null`); otherwise the extra small singular values cannot be placed relative to the cut,
-and the decision is ambiguous with that reason in `note` (`Formation.analyze(method="auto")`
+and the counts alone leave the decision ambiguous. Those few singular values are then placed
+by shift-invert subspace iteration on one of the factorizations and Rayleigh-Ritz with the
+matrix itself: an upper bound (Courant-Fischer) for the ones below the window and a distance
+bound (Kahan's theorem on J(B)) for the others (`refined_singular_values`,
+`refined_upper_bound`, `refined_distance_bound`, and the note); only when they cannot be
+separated from the window does the decision stay ambiguous (`Formation.analyze(method="auto")`
 then decides on the dense path where it fits). Factorizations that hit a shift exactly (a zero
 pivot) are redone at a nearby shift. Undirected formations need no L_B count: L_B is symmetric
 PSD with Null(L_B) = Null(R_B), so rank L_B = rank R_B and they are persistent.
 
 The bearing rigidity eigenvalue lambda_{d+2}(M) / lambda_max(M) (M = R~^T R~, R~ = diag(|e_k|)
 R_B) is computed for rigid formations when `eigenvalue=True` (shift-invert block Lanczos,
-trivial motions deflated). Null-space bases are not computed (`rigidity_null_space` and
-`laplacian_null_space` are None, `null_space_reason` says so).
+trivial motions deflated). Null-space bases are given when a decision rests on the trivial
+motions (then they are the basis) or on refined singular values (their Ritz vectors), and
+Null(L_B) = Null(R_B) for persistent formations; otherwise they are None and
+`null_space_reason` says why.
 """
 
 from __future__ import annotations

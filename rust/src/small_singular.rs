@@ -3,7 +3,7 @@
 //! LBL^T counts singular values only down to ~1e-7 sigma_max, while the default cut is 1e-10.
 //!
 //! The subspace: shift-invert subspace iteration with an operator that acts on right vectors
-//! like (B^T B - mu)^{-1} (given by the caller from one sparse factorization). Then Rayleigh-Ritz
+//! like (B^T B + mu)^{-1} (given by the caller from one sparse factorization). Then Rayleigh-Ritz
 //! with B itself (B is never squared in the bounds):
 //! - upper bound (Courant-Fischer): for orthonormal Z (cols x a), the a-th smallest of B's cols
 //!   "right" singular values (min(rows, cols) singular values plus cols - rows structural zeros)
@@ -26,7 +26,7 @@ use rayon::prelude::*;
 /// 1e-10 sigma_max, its window's lower end 1e-11: two orders of magnitude above).
 pub const ROUNDING_ALLOWANCE: f64 = 1e-13;
 /// Iterations of the subspace iteration before giving up.
-pub const MAX_ITERATIONS: usize = 12;
+pub const MAX_ITERATIONS: usize = 8;
 /// Largest number of small singular values refined (the block has this plus oversampling).
 pub const MAX_REFINED: usize = 96;
 
@@ -106,7 +106,7 @@ pub fn orthonormal_prefix(r: &SmallSingular, a: usize) -> Result<Mat<f64>> {
 }
 
 /// The `k` smallest right singular values of B by subspace iteration with `inverse` (which
-/// replaces a cols x b block X by an approximation of (B^T B - mu)^{-1} X for a small mu),
+/// replaces a cols x b block X by an approximation of (B^T B + mu)^{-1} X for a small mu),
 /// `oversample` extra vectors, Rayleigh-Ritz with B. `done` is asked after every iteration
 /// whether the approximations decide what the caller needs.
 pub fn smallest_right_singular(

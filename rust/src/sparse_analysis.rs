@@ -437,14 +437,24 @@ impl SingularValueCounter {
             decision.tolerance / decision.window,
             decision.tolerance * decision.window,
         );
-        // One factorization whose inverse acts like (B^T B - mu)^{-1} on right vectors.
-        let (shift, dim) = match self.route {
-            CountRoute::Gram => (-(s_c * s_c), cols),
-            CountRoute::JordanWielandt => (0.01 * s_c, rows + cols),
+        // One factorization of B^T B + mu I (mu = s_c^2) for the inverse iteration. On the
+        // Jordan-Wielandt route the counts' own factorization of J(B) - s I has element growth
+        // ~ sigma_max / s (module docs), far too inaccurate for a subspace; the Gram's LDL^T has
+        // none. Only the subspace comes from it: every bound is computed with B itself.
+        let own_gram;
+        let gram_counter = match self.route {
+            CountRoute::Gram => &self.counter,
+            CountRoute::JordanWielandt => {
+                own_gram = match gram_lower(b).and_then(InertiaCounter::new) {
+                    Ok(c) => c,
+                    Err(e) => return Ok(keep_reason(decision, e.to_string())),
+                };
+                &own_gram
+            }
         };
         let mut factor = None;
         for perturbation in SHIFT_PERTURBATIONS {
-            if let Ok(f) = self.counter.factor(shift * perturbation) {
+            if let Ok(f) = gram_counter.factor(-(s_c * s_c) * perturbation) {
                 factor = Some(f);
                 break;
             }
@@ -452,25 +462,7 @@ impl SingularValueCounter {
         let Some(factor) = factor else {
             return Ok(keep_reason(decision, "no shifted factorization succeeded".into()));
         };
-        let route = self.route;
-        let inverse = |x: &mut Mat<f64>| -> Result<()> {
-            match route {
-                CountRoute::Gram => factor.solve_in_place(x.as_mut()),
-                CountRoute::JordanWielandt => {
-                    // (J - m)^{-1} (J + m)^{-1} = (J^2 - m^2)^{-1}, J^2 = diag(B^T B, B B^T), and
-                    // (J + m)^{-1} = -S (J - m)^{-1} S with S = diag(I, -I): two solves with one factor.
-                    let mut z = Mat::<f64>::zeros(dim, x.ncols());
-                    z.subrows_mut(0, cols).copy_from(x.as_ref());
-                    factor.solve_in_place(z.as_mut())?;
-                    z.subrows_mut(0, cols)
-                        .col_iter_mut()
-                        .for_each(|c| c.iter_mut().for_each(|v| *v = -*v));
-                    factor.solve_in_place(z.as_mut())?;
-                    x.copy_from(z.subrows(0, cols));
-                    Ok(())
-                }
-            }
-        };
+        let inverse = |x: &mut Mat<f64>| -> Result<()> { factor.solve_in_place(x.as_mut()) };
         // (below the window, Courant-Fischer bound, Kahan bound, decided)
         let judge = |r: &SmallSingular| -> Option<(usize, f64, f64, bool)> {
             let a = r.values.iter().filter(|&&v| v < lower_end).count();
@@ -543,6 +535,31 @@ impl SingularValueCounter {
             }
         }
     }
+}
+
+/// Lower triangle of B^T B (for the refinement's inverse iteration), entries summed per row of B.
+fn gram_lower(b: &Csr) -> Result<SymmetricLower> {
+    let mut len = 0usize;
+    for r in 0..b.nrows {
+        let k = b.indptr[r + 1] - b.indptr[r];
+        len = len.saturating_add(k * (k + 1) / 2);
+    }
+    let mut entries = Vec::new();
+    entries.try_reserve_exact(len).map_err(|_| {
+        BearingError::too_large(format!("the Gram matrix B^T B: cannot allocate {len} entries"))
+    })?;
+    for r in 0..b.nrows {
+        let row = b.indptr[r]..b.indptr[r + 1];
+        for s in row.clone() {
+            for t in row.clone() {
+                let (i, j) = (b.indices[s], b.indices[t]);
+                if i >= j {
+                    entries.push((i, j, b.data[s] * b.data[t]));
+                }
+            }
+        }
+    }
+    SymmetricLower::from_lower_entries(b.ncols, entries)
 }
 
 /// Factors applied to a shift whose factorization broke down or was just short of certification.

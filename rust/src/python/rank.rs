@@ -302,6 +302,22 @@ impl PyInertiaDecision {
     fn note(&self) -> Option<String> {
         self.inner.note.clone()
     }
+    /// Certified approximations of the singular values below the counts' resolution, when the
+    /// counts could not place them (ascending; empty otherwise).
+    #[getter]
+    fn refined_singular_values<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, &self.inner.refined_singular_values)
+    }
+    /// The refined values below the window are all at most this (Courant-Fischer).
+    #[getter]
+    fn refined_upper_bound(&self) -> Option<f64> {
+        self.inner.refined_upper_bound
+    }
+    /// Each refined value above the window has its own singular value within this distance.
+    #[getter]
+    fn refined_distance_bound(&self) -> Option<f64> {
+        self.inner.refined_distance_bound
+    }
 
     fn describe(&self) -> String {
         let d = &self.inner;
@@ -361,6 +377,9 @@ impl PyInertiaDecision {
         out.set_item("known_null", d.known_null)?;
         out.set_item("resolution", d.resolution)?;
         out.set_item("note", d.note.clone())?;
+        out.set_item("refined_singular_values", d.refined_singular_values.clone())?;
+        out.set_item("refined_upper_bound", d.refined_upper_bound)?;
+        out.set_item("refined_distance_bound", d.refined_distance_bound)?;
         Ok(out)
     }
 
