@@ -966,7 +966,7 @@ pub fn certify_with(f: &RationalFormation, stability: bool) -> Result<ExactCerti
 }
 
 /// Stability certificate of L_B = m / scale (m = D L_B integer, rank `laplacian_rank`).
-fn certify_stability(
+pub(crate) fn certify_stability(
     m: &IntMatrix,
     scale: &BigInt,
     laplacian_rank: usize,

@@ -14,6 +14,7 @@ pub mod formation;
 pub mod generic;
 pub mod inertia;
 pub mod kernels;
+pub mod leader_follower;
 pub mod ordering;
 pub mod rank;
 pub mod rng;

@@ -151,6 +151,9 @@ pub enum CountRoute {
     /// Inertia of J(B) - s I for the Jordan-Wielandt matrix J(B) = [[0, B^T], [B, 0]]
     /// (eigenvalues +-sigma_i and |rows - cols| zeros; B is never squared).
     JordanWielandt,
+    /// Inertia of B - s I for a symmetric positive semidefinite B (its singular values are its
+    /// eigenvalues; used for the follower block L_ff of undirected formations).
+    Symmetric,
 }
 
 /// Rank of a sparse matrix B (rows x cols) from *counts* of its singular values below two

@@ -131,6 +131,7 @@ impl SingularValueCounter {
         match self.route {
             CountRoute::Gram => self.cols - self.rows.min(self.cols),
             CountRoute::JordanWielandt => self.rows.max(self.cols),
+            CountRoute::Symmetric => 0,
         }
     }
 
@@ -145,7 +146,7 @@ impl SingularValueCounter {
             let s = shift * factor;
             let t = match self.route {
                 CountRoute::Gram => s * s,
-                CountRoute::JordanWielandt => s,
+                CountRoute::JordanWielandt | CountRoute::Symmetric => s,
             };
             match self.counter.count_below(t) {
                 Ok(c) => {

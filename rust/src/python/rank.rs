@@ -195,6 +195,7 @@ fn route_name(r: CountRoute) -> &'static str {
     match r {
         CountRoute::Gram => "gram",
         CountRoute::JordanWielandt => "jordan_wielandt",
+        CountRoute::Symmetric => "symmetric",
     }
 }
 
@@ -215,7 +216,7 @@ fn py_bool(b: bool) -> &'static str {
 /// window's lower end cannot be resolved, `resolution` is the smallest certified shift and
 /// `lower_shift` equals it; the decision is then unambiguous only if the count there equals
 /// `known_null` (exact null vectors such as the trivial motions). `rank` = min(rows, cols) -
-/// (small singular values). `route` is "gram" (counts from B^T B - s^2 I) or "jordan_wielandt"
+/// (small singular values). `route` is "gram" (counts from B^T B - s^2 I), "symmetric" (B - s I, B symmetric PSD) or "jordan_wielandt"
 /// (from [[0, B^T], [B, 0]] - s I). `backward_error_ratios` are the factorizations' estimated
 /// backward errors divided by their shifts; `certified` requires all <= CERTIFY_FRACTION.
 /// `note` explains a decision not made from the two window counts.
@@ -549,7 +550,7 @@ fn readonly_matrix<'py>(py: Python<'py>, m: &faer::Mat<f64>) -> PyResult<Py<PyAn
     Ok(a.into_any().unbind())
 }
 
-fn decision_to_py(py: Python<'_>, d: &Decision) -> PyResult<Py<PyAny>> {
+pub(crate) fn decision_to_py(py: Python<'_>, d: &Decision) -> PyResult<Py<PyAny>> {
     Ok(match d {
         Decision::Dense(r) => Bound::new(py, PyRankDecision { inner: r.clone() })?
             .into_any()

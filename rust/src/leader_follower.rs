@@ -1,0 +1,1183 @@
+//! Leader-follower algebra of the bearing Laplacian (Zhao & Zelazo, TAC 2016 / Automatica 2016;
+//! `theory.md`, "Leader–follower and localization").
+//!
+//! Partition the agents into leaders l (positions given) and followers f, and order the
+//! followers by agent index. With the rows and columns of L_B split accordingly,
+//!
+//! ```text
+//!     pdot_f = -(L_ff p_f + L_fl p_l)
+//! ```
+//!
+//! is the follower part of the control law (3). With fixed leaders it converges globally iff
+//! -L_ff is Hurwitz, to p_f* = -L_ff^{-1} L_fl p_l; the target is *unique* given the leaders'
+//! positions (the formation is "localizable") iff L_ff is nonsingular. For undirected formations
+//! L_ff is symmetric positive semidefinite, so both conditions coincide; for an infinitesimally
+//! rigid undirected formation it is positive definite with >= 2 leaders and singular with one
+//! (scaling about the leader is a free motion). Leaders moving with a common velocity v are
+//! followed with the steady-state lag e_ss = -L_ff^{-1} (1 ⊗ v).
+//!
+//! Bearing-only network localization ([`localize`]) is the same algebra on the *symmetrized*
+//! Laplacian of measured bearings: minimizing sum_k |P_{g_k}(p_i - p_j)|^2 over the free nodes
+//! with the anchors fixed gives the normal equations L_ff(g) p_f = -L_fa(g) p_a, i.e. the
+//! leader-follower target of an undirected formation whose projections come from the
+//! measurements. One type ([`LeaderFollower`]) serves both.
+//!
+//! Numerics:
+//! - L_ff and L_fl are assembled as CSR (dense d x d blocks, explicit zeros kept), never dense.
+//! - Localizability is a rank decision on L_ff with the library's evidence (`analysis::Decision`):
+//!   a verified dense SVD (`rank::null_space`) when n_f d <= [`DENSE_DECISION_MAX_DIM`], else
+//!   counts of singular values below the ends of the ambiguity window by the inertia of sparse
+//!   LBL^T factorizations (`sparse_analysis::SingularValueCounter`): of L_ff itself when it is
+//!   symmetric (its eigenvalues are its singular values), of the Jordan-Wielandt matrix
+//!   [[0, L_ff^T], [L_ff, 0]] otherwise. Cut rtol * sigma_max(L_ff), window as on every path.
+//! - Solves use a sparse Cholesky (symmetric) or a sparse LU with partial pivoting (directed),
+//!   factored once and cached; each solution is checked by its residual (one step of iterative
+//!   refinement when needed) and refused when it is not accurate.
+
+use crate::analysis::{Decision, Method};
+use crate::assembly::Csr;
+use crate::error::{try_vec, BearingError, Result};
+use crate::exact::{ExactStability, IntMatrix, RationalFormation};
+use crate::formation::Formation;
+use crate::inertia::{InertiaCounter, SymmetricLower};
+use crate::kernels::projection_into;
+use crate::rank::{null_space, CountRoute, DEFAULT_RTOL};
+use crate::sparse_analysis::{
+    jordan_wielandt, largest_abs_eigenvalue, SingularValueCounter, SPARSE_DEFAULT_WINDOW,
+};
+use faer::c64;
+use faer::linalg::solvers::Solve;
+use faer::sparse::linalg::solvers::{Llt, Lu, SymbolicLlt, SymbolicLu};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{MatMut, Side};
+use rayon::prelude::*;
+use std::sync::OnceLock;
+
+/// Largest n_f d for which localizability is decided by a dense verified SVD of L_ff (its
+/// singular values are then reported); above it the sparse inertia counts decide.
+pub const DENSE_DECISION_MAX_DIM: usize = 600;
+/// Largest n_f d for the dense eigen-solve of `stability()` (O((n_f d)^3)).
+pub const STABILITY_MAX_DIM: usize = crate::stability::EIGEN_MAX_DIM;
+/// A solution x of L_ff x = b is accepted when ||L_ff x - b||_inf <= this *
+/// (||L_ff||_inf ||x||_inf + ||b||_inf) (backward-stable solves give ~eps times a modest growth).
+pub const SOLVE_RESIDUAL_RTOL: f64 = 1e-10;
+/// Lanczos steps for sigma_max.
+const LANCZOS_STEPS: usize = 60;
+
+/// Options of the localizability decision.
+#[derive(Debug, Clone, Copy)]
+pub struct DecisionOptions {
+    /// Auto: dense SVD for n_f d <= [`DENSE_DECISION_MAX_DIM`], sparse counts above.
+    pub method: Method,
+    pub rtol: f64,
+    pub window: f64,
+}
+
+impl Default for DecisionOptions {
+    fn default() -> Self {
+        DecisionOptions {
+            method: Method::Auto,
+            rtol: DEFAULT_RTOL,
+            window: SPARSE_DEFAULT_WINDOW,
+        }
+    }
+}
+
+impl DecisionOptions {
+    pub fn validate(&self) -> Result<()> {
+        if !(self.rtol.is_finite() && self.rtol > 0.0 && self.rtol < 1.0) {
+            return Err(BearingError::parameter(format!(
+                "rtol must be in (0, 1); got {}",
+                self.rtol
+            )));
+        }
+        if !(self.window.is_finite() && (2.0..=1e4).contains(&self.window)) {
+            return Err(BearingError::parameter(format!(
+                "window (the ambiguity factor around the cut) must be in [2, 1e4]; got {}",
+                self.window
+            )));
+        }
+        if self.rtol * self.window >= 1.0 {
+            return Err(BearingError::parameter(format!(
+                "rtol * window must be below 1; got {} * {}",
+                self.rtol, self.window
+            )));
+        }
+        Ok(())
+    }
+}
+
+enum Factor {
+    Llt(Llt<usize, f64>),
+    /// LU of L_ff^T (the CSR arrays of L_ff read as CSC); L_ff x = b is its transpose solve.
+    LuOfTranspose(Lu<usize, f64>),
+}
+
+/// Followers' block of the bearing Laplacian and its coupling to the leaders, with cached
+/// localizability decision and factorization.
+pub struct LeaderFollower {
+    n: usize,
+    d: usize,
+    leaders: Vec<usize>,
+    followers: Vec<usize>,
+    /// L_ff is symmetric (undirected formation or symmetrized measurements).
+    symmetric: bool,
+    l_ff: Csr,
+    l_fl: Csr,
+    options: DecisionOptions,
+    decision: OnceLock<std::result::Result<Decision, BearingError>>,
+    factor: OnceLock<std::result::Result<Factor, BearingError>>,
+}
+
+/// Validated leaders (in the given order) and the sorted followers.
+pub fn split_agents(n: usize, leaders: &[i64], what: &str) -> Result<(Vec<usize>, Vec<usize>)> {
+    if leaders.is_empty() {
+        return Err(BearingError::invalid(format!(
+            "at least one {what} is needed (got none)"
+        )));
+    }
+    let mut is_leader = vec![false; n];
+    let mut out = Vec::with_capacity(leaders.len());
+    for (k, &l) in leaders.iter().enumerate() {
+        if l < 0 || l as u64 >= n as u64 {
+            return Err(BearingError::invalid(format!(
+                "{what} {k} is agent {l}, out of range 0..{n}"
+            )));
+        }
+        let l = l as usize;
+        if std::mem::replace(&mut is_leader[l], true) {
+            return Err(BearingError::invalid(format!(
+                "agent {l} is listed twice as a {what}"
+            )));
+        }
+        out.push(l);
+    }
+    let followers: Vec<usize> = (0..n).filter(|&i| !is_leader[i]).collect();
+    if followers.is_empty() {
+        return Err(BearingError::invalid(format!(
+            "every agent is a {what}: there are no followers to place"
+        )));
+    }
+    Ok((out, followers))
+}
+
+/// Row-block of one follower: (column block, d x d row-major block), sorted, duplicates summed.
+type BlockRow = Vec<(usize, Vec<f64>)>;
+
+fn merge_blocks(mut row: BlockRow) -> BlockRow {
+    row.sort_unstable_by_key(|b| b.0);
+    let mut out: BlockRow = Vec::with_capacity(row.len());
+    for (c, b) in row {
+        match out.last_mut() {
+            Some((lc, lb)) if *lc == c => lb.iter_mut().zip(&b).for_each(|(x, y)| *x += y),
+            _ => out.push((c, b)),
+        }
+    }
+    out
+}
+
+/// CSR of block rows (d rows per block row, every block dense d x d).
+fn csr_from_block_rows(rows: &[BlockRow], d: usize, ncols: usize) -> Result<Csr> {
+    let nrows = rows.len() * d;
+    let blocks: usize = rows.iter().map(|r| r.len()).sum();
+    let nnz = blocks
+        .checked_mul(d * d)
+        .ok_or_else(|| BearingError::too_large("L_ff has too many entries"))?;
+    let mut indptr = try_vec(0usize, nrows + 1, "CSR row pointers")?;
+    let mut indices = try_vec(0usize, nnz, "CSR column indices")?;
+    let mut data = try_vec(0.0f64, nnz, "CSR values")?;
+    let mut t = 0;
+    for (r, row) in rows.iter().enumerate() {
+        for a in 0..d {
+            for (c, b) in row {
+                for e in 0..d {
+                    indices[t] = c * d + e;
+                    data[t] = b[a * d + e];
+                    t += 1;
+                }
+            }
+            indptr[r * d + a + 1] = t;
+        }
+    }
+    Ok(Csr {
+        nrows,
+        ncols,
+        indptr,
+        indices,
+        data,
+    })
+}
+
+impl LeaderFollower {
+    /// L_ff and L_fl of `f`'s bearing Laplacian: every edge (i, j) adds P_{g_ij} at (i, i) and
+    /// -P_{g_ij} at (i, j) (eq. (4)); only follower rows are kept.
+    pub fn new(f: &Formation, leaders: &[i64], options: DecisionOptions) -> Result<Self> {
+        options.validate()?;
+        let (n, d) = (f.n(), f.d());
+        let symmetric = crate::analysis::is_undirected(f);
+        Self::assemble(n, d, leaders, symmetric, options, "leader", |i, push| {
+            for &k in f.out_edges(i) {
+                push(f.edges()[k][1], &f.edge_vectors()[k * d..(k + 1) * d]);
+            }
+        })
+    }
+
+    /// The symmetrized Laplacian of measured directions: edge k = (i, j) with direction g_k (any
+    /// nonzero multiple) adds P_{g_k} to (i, i), (j, j) and -P_{g_k} to (i, j), (j, i). `edges`
+    /// and `directions` must be validated by the caller (see [`localize`]).
+    pub fn from_directions(
+        n: usize,
+        d: usize,
+        edges: &[[usize; 2]],
+        directions: &[f64],
+        anchors: &[i64],
+        options: DecisionOptions,
+    ) -> Result<Self> {
+        options.validate()?;
+        // Undirected adjacency: for each node, (neighbour, edge) pairs, by counting sort.
+        let mut start = try_vec(0usize, n + 1, "adjacency")?;
+        for &[i, j] in edges {
+            start[i + 1] += 1;
+            start[j + 1] += 1;
+        }
+        for i in 0..n {
+            start[i + 1] += start[i];
+        }
+        let mut fill = start.clone();
+        let mut adj = try_vec((0usize, 0usize), 2 * edges.len(), "adjacency")?;
+        for (k, &[i, j]) in edges.iter().enumerate() {
+            adj[fill[i]] = (j, k);
+            fill[i] += 1;
+            adj[fill[j]] = (i, k);
+            fill[j] += 1;
+        }
+        Self::assemble(n, d, anchors, true, options, "anchor", |i, push| {
+            for &(j, k) in &adj[start[i]..start[i + 1]] {
+                push(j, &directions[k * d..(k + 1) * d]);
+            }
+        })
+    }
+
+    fn assemble<F>(
+        n: usize,
+        d: usize,
+        leaders: &[i64],
+        symmetric: bool,
+        options: DecisionOptions,
+        what: &str,
+        neighbours: F,
+    ) -> Result<Self>
+    where
+        F: Fn(usize, &mut dyn FnMut(usize, &[f64])) + Sync,
+    {
+        let (leaders, followers) = split_agents(n, leaders, what)?;
+        // Position of each agent among the followers (usize::MAX for leaders) and leaders.
+        const LEADER: usize = usize::MAX;
+        let mut follower_pos = try_vec(LEADER, n, "follower index")?;
+        for (r, &i) in followers.iter().enumerate() {
+            follower_pos[i] = r;
+        }
+        let mut leader_pos = try_vec(LEADER, n, "leader index")?;
+        for (q, &l) in leaders.iter().enumerate() {
+            leader_pos[l] = q;
+        }
+        let rows: Vec<(BlockRow, BlockRow)> = followers
+            .par_iter()
+            .enumerate()
+            .map(|(r, &i)| {
+                let mut diag = vec![0.0; d * d];
+                let (mut ff, mut fl): (BlockRow, BlockRow) = (Vec::new(), Vec::new());
+                let mut p = vec![0.0; d * d];
+                neighbours(i, &mut |j, e| {
+                    projection_into(e, &mut p);
+                    diag.iter_mut().zip(&p).for_each(|(x, y)| *x += y);
+                    let minus: Vec<f64> = p.iter().map(|v| -v).collect();
+                    if follower_pos[j] != LEADER {
+                        ff.push((follower_pos[j], minus));
+                    } else {
+                        fl.push((leader_pos[j], minus));
+                    }
+                });
+                ff.push((r, diag));
+                (merge_blocks(ff), merge_blocks(fl))
+            })
+            .collect();
+        let (ff_rows, fl_rows): (Vec<BlockRow>, Vec<BlockRow>) = rows.into_iter().unzip();
+        let l_ff = csr_from_block_rows(&ff_rows, d, followers.len() * d)?;
+        drop(ff_rows);
+        let l_fl = csr_from_block_rows(&fl_rows, d, leaders.len() * d)?;
+        Ok(LeaderFollower {
+            n,
+            d,
+            leaders,
+            followers,
+            symmetric,
+            l_ff,
+            l_fl,
+            options,
+            decision: OnceLock::new(),
+            factor: OnceLock::new(),
+        })
+    }
+
+    pub fn n(&self) -> usize {
+        self.n
+    }
+    pub fn d(&self) -> usize {
+        self.d
+    }
+    pub fn leaders(&self) -> &[usize] {
+        &self.leaders
+    }
+    pub fn followers(&self) -> &[usize] {
+        &self.followers
+    }
+    pub fn symmetric(&self) -> bool {
+        self.symmetric
+    }
+    pub fn options(&self) -> DecisionOptions {
+        self.options
+    }
+    /// L_ff: (n_f d) x (n_f d), row k d + a = coordinate a of the k-th follower.
+    pub fn follower_laplacian(&self) -> &Csr {
+        &self.l_ff
+    }
+    /// L_fl: (n_f d) x (n_l d), leaders' column blocks in the order of [`Self::leaders`].
+    pub fn coupling(&self) -> &Csr {
+        &self.l_fl
+    }
+    fn dim(&self) -> usize {
+        self.l_ff.nrows
+    }
+
+    /// The rank decision on L_ff (computed once).
+    pub fn decision(&self) -> Result<&Decision> {
+        self.decision
+            .get_or_init(|| self.decide())
+            .as_ref()
+            .map_err(|e| e.clone())
+    }
+
+    /// L_ff nonsingular per [`Self::decision`].
+    pub fn localizable(&self) -> Result<bool> {
+        Ok(self.decision()?.rank() == self.dim())
+    }
+
+    fn decide(&self) -> Result<Decision> {
+        let DecisionOptions {
+            method,
+            rtol,
+            window,
+        } = self.options;
+        let dim = self.dim();
+        let dense = match method {
+            Method::Dense => true,
+            Method::Sparse => false,
+            Method::Auto => dim <= DENSE_DECISION_MAX_DIM,
+        };
+        if dense {
+            let a = crate::analysis::csr_to_dense(&self.l_ff)?;
+            let (decision, _) = null_space(a.as_ref(), rtol)?;
+            return Ok(Decision::Dense(decision));
+        }
+        let d = self.d;
+        let (route, matrix, group_of, groups) = if self.symmetric {
+            let lower = self.lower_entries();
+            let m = SymmetricLower::from_lower_entries(dim, lower)?;
+            let groups: Vec<usize> = (0..dim).map(|u| u / d).collect();
+            (CountRoute::Symmetric, m, groups, dim / d)
+        } else {
+            let m = jordan_wielandt(&self.l_ff)?;
+            // Each follower's unknowns and equations in one pivot block (as for J(L_B)).
+            let groups: Vec<usize> = (0..2 * dim).map(|u| (u % dim) / d).collect();
+            (CountRoute::JordanWielandt, m, groups, dim / d)
+        };
+        // For a symmetric PSD L_ff sigma_max = lambda_max; for J(L_ff) the largest |eigenvalue|
+        // is sigma_max(L_ff).
+        let sigma_max = largest_abs_eigenvalue(matrix.dim, &|x| matrix.matvec(x), LANCZOS_STEPS);
+        let counter = InertiaCounter::new_grouped(matrix, &group_of, groups)?;
+        let counter = SingularValueCounter::new(route, dim, dim, counter);
+        let (decision, _) = counter.decide(sigma_max, rtol, window, 0)?;
+        Ok(Decision::Sparse(decision))
+    }
+
+    /// Lower-triangle entries (row >= col) of the symmetric L_ff.
+    fn lower_entries(&self) -> Vec<(usize, usize, f64)> {
+        let a = &self.l_ff;
+        (0..a.nrows)
+            .into_par_iter()
+            .flat_map_iter(|r| {
+                (a.indptr[r]..a.indptr[r + 1])
+                    .filter(move |&t| a.indices[t] <= r && a.data[t] != 0.0)
+                    .map(move |t| (r, a.indices[t], a.data[t]))
+            })
+            .collect()
+    }
+
+    fn factor(&self) -> Result<&Factor> {
+        self.factor
+            .get_or_init(|| self.factorize())
+            .as_ref()
+            .map_err(|e| e.clone())
+    }
+
+    fn factorize(&self) -> Result<Factor> {
+        let a = &self.l_ff;
+        let dim = a.nrows;
+        if self.symmetric {
+            // CSC of the lower triangle: column c = the entries of CSR row c with col >= c
+            // (symmetry), diagonal first.
+            let mut col_ptr = try_vec(0usize, dim + 1, "Cholesky pattern")?;
+            let mut row_idx = Vec::new();
+            let mut vals = Vec::new();
+            for c in 0..dim {
+                for t in a.indptr[c]..a.indptr[c + 1] {
+                    if a.indices[t] >= c {
+                        row_idx.push(a.indices[t]);
+                        vals.push(a.data[t]);
+                    }
+                }
+                col_ptr[c + 1] = row_idx.len();
+            }
+            let sym = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
+            let symbolic = SymbolicLlt::try_new(sym, Side::Lower).map_err(|e| {
+                BearingError::numerical(format!("symbolic Cholesky of L_ff failed: {e:?}"))
+            })?;
+            let mat = SparseColMatRef::new(sym, &vals);
+            let llt = Llt::try_new_with_symbolic(symbolic, mat, Side::Lower).map_err(|e| {
+                BearingError::numerical(format!(
+                    "the sparse Cholesky of L_ff failed ({e:?}): L_ff is not numerically positive definite"
+                ))
+            })?;
+            Ok(Factor::Llt(llt))
+        } else {
+            let sym = SymbolicSparseColMatRef::new_checked(dim, dim, &a.indptr, None, &a.indices);
+            let symbolic = SymbolicLu::try_new(sym).map_err(|e| {
+                BearingError::numerical(format!("symbolic LU of L_ff failed: {e:?}"))
+            })?;
+            let mat = SparseColMatRef::new(sym, &a.data);
+            let lu = Lu::try_new_with_symbolic(symbolic, mat).map_err(|e| {
+                BearingError::numerical(format!("the sparse LU of L_ff failed: {e:?}"))
+            })?;
+            Ok(Factor::LuOfTranspose(lu))
+        }
+    }
+
+    /// x with L_ff x = b, refused unless the decision says L_ff is nonsingular and the residual
+    /// is small (one step of iterative refinement is tried first).
+    pub fn solve(&self, b: &[f64]) -> Result<Vec<f64>> {
+        let dim = self.dim();
+        if b.len() != dim {
+            return Err(BearingError::invalid(format!(
+                "right-hand side has {} entries, expected {dim}",
+                b.len()
+            )));
+        }
+        self.require_localizable()?;
+        let factor = self.factor()?;
+        let apply = |x: &mut [f64]| {
+            let mat = MatMut::from_column_major_slice_mut(x, dim, 1);
+            match factor {
+                Factor::Llt(llt) => llt.solve_in_place(mat),
+                Factor::LuOfTranspose(lu) => lu.solve_transpose_in_place(mat),
+            }
+        };
+        let mut x = b.to_vec();
+        apply(&mut x);
+        let norm_a = infinity_norm(&self.l_ff);
+        let norm_b = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let mut relative = f64::INFINITY;
+        for step in 0..3 {
+            if x.iter().any(|v| !v.is_finite()) {
+                return Err(BearingError::numerical(
+                    "the solve with L_ff produced non-finite values (a zero pivot): L_ff is singular to working precision",
+                ));
+            }
+            let ax = self.l_ff.matvec(&x);
+            let mut r: Vec<f64> = b.iter().zip(&ax).map(|(b, a)| b - a).collect();
+            let norm_x = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let norm_r = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let scale = norm_a * norm_x + norm_b;
+            relative = if scale > 0.0 { norm_r / scale } else { 0.0 };
+            if relative <= f64::EPSILON * 16.0 || step == 2 {
+                break;
+            }
+            apply(&mut r);
+            x.iter_mut().zip(&r).for_each(|(x, c)| *x += c);
+        }
+        if !(relative <= SOLVE_RESIDUAL_RTOL) {
+            return Err(BearingError::numerical(format!(
+                "the solution of L_ff x = b has relative residual {relative:.3e} > {SOLVE_RESIDUAL_RTOL:e}: \
+                 L_ff is too ill-conditioned for an accurate target"
+            )));
+        }
+        Ok(x)
+    }
+
+    fn require_localizable(&self) -> Result<()> {
+        let decision = self.decision()?;
+        let dim = self.dim();
+        if decision.rank() == dim {
+            return Ok(());
+        }
+        let what = if self.symmetric {
+            "leaders (anchors)"
+        } else {
+            "leaders"
+        };
+        let note = match decision {
+            Decision::Dense(r) => format!(
+                "smallest singular value {:.3e} <= cut {:.3e}",
+                r.largest_dropped.unwrap_or(0.0),
+                r.tolerance
+            ),
+            Decision::Sparse(s) => format!(
+                "{} singular value(s) below the cut {:.3e}{}",
+                dim - s.rank,
+                s.tolerance,
+                s.note
+                    .as_deref()
+                    .map(|n| format!(" ({n})"))
+                    .unwrap_or_default()
+            ),
+        };
+        Err(BearingError::numerical(format!(
+            "not localizable: L_ff is singular (numerical rank {} < {dim}; {note}), so the {what}' positions \
+             do not determine the followers' (e.g. a single leader of an undirected formation leaves the scale free)",
+            decision.rank()
+        )))
+    }
+
+    /// p* (n x d, row-major): leaders at `p_leaders` (rows in the order of [`Self::leaders`]),
+    /// followers at -L_ff^{-1} L_fl p_l.
+    pub fn target(&self, p_leaders: &[f64]) -> Result<Vec<f64>> {
+        let (n, d) = (self.n, self.d);
+        let nl = self.leaders.len();
+        if p_leaders.len() != nl * d {
+            return Err(BearingError::invalid(format!(
+                "leader positions must have shape ({nl}, {d}); got {} values",
+                p_leaders.len()
+            )));
+        }
+        if let Some(k) = p_leaders.iter().position(|v| !v.is_finite()) {
+            return Err(BearingError::invalid(format!(
+                "leader position of leader {} (agent {}) is not finite",
+                k / d,
+                self.leaders[k / d]
+            )));
+        }
+        let b: Vec<f64> = self
+            .l_fl
+            .matvec(p_leaders)
+            .into_iter()
+            .map(|v| -v)
+            .collect();
+        let x = self.solve(&b)?;
+        let mut out = try_vec(0.0, n * d, "target positions")?;
+        for (q, &l) in self.leaders.iter().enumerate() {
+            out[l * d..(l + 1) * d].copy_from_slice(&p_leaders[q * d..(q + 1) * d]);
+        }
+        for (r, &i) in self.followers.iter().enumerate() {
+            out[i * d..(i + 1) * d].copy_from_slice(&x[r * d..(r + 1) * d]);
+        }
+        Ok(out)
+    }
+
+    /// e_ss = -L_ff^{-1} (1 ⊗ v), n_f x d row-major: the steady-state lag of the followers behind
+    /// p_f*(t) when every leader moves with the constant velocity v.
+    pub fn tracking_lag(&self, v: &[f64]) -> Result<Vec<f64>> {
+        let d = self.d;
+        if v.len() != d {
+            return Err(BearingError::invalid(format!(
+                "velocity must have {d} components; got {}",
+                v.len()
+            )));
+        }
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(BearingError::invalid("velocity must be finite"));
+        }
+        let b: Vec<f64> = (0..self.dim()).map(|u| v[u % d]).collect();
+        Ok(self.solve(&b)?.into_iter().map(|x| -x).collect())
+    }
+
+    /// Float spectrum of -L_ff's negative, i.e. of L_ff (dense, n_f d <= [`STABILITY_MAX_DIM`]).
+    pub fn stability(&self, rtol: f64) -> Result<FollowerStability> {
+        if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
+            return Err(BearingError::parameter(format!(
+                "eigenvalue tol must be in (0, 1) (relative to ||L_ff||_inf); got {rtol}"
+            )));
+        }
+        let dim = self.dim();
+        if dim > STABILITY_MAX_DIM {
+            return Err(BearingError::too_large(format!(
+                "the dense eigensolver is limited to n_f d <= {STABILITY_MAX_DIM}; L_ff has dimension {dim}"
+            )));
+        }
+        let dense = self.l_ff.to_mat();
+        let mut eigenvalues: Vec<c64> = if self.symmetric {
+            dense
+                .self_adjoint_eigenvalues(Side::Lower)
+                .map_err(|e| BearingError::numerical(format!("eigensolver failed: {e:?}")))?
+                .into_iter()
+                .map(|v| c64::new(v, 0.0))
+                .collect()
+        } else {
+            dense
+                .eigenvalues()
+                .map_err(|e| BearingError::numerical(format!("eigensolver failed: {e:?}")))?
+        };
+        if eigenvalues
+            .iter()
+            .any(|z| !(z.re.is_finite() && z.im.is_finite()))
+        {
+            return Err(BearingError::numerical(
+                "the eigensolver returned non-finite eigenvalues",
+            ));
+        }
+        eigenvalues.sort_by(|x, y| x.re.total_cmp(&y.re).then(x.im.total_cmp(&y.im)));
+        let scale = infinity_norm(&self.l_ff);
+        let tolerance = rtol * scale;
+        let min_real_part = eigenvalues.first().map_or(f64::INFINITY, |z| z.re);
+        let localizable = self.localizable()?;
+        let (verdict, reason) = if min_real_part < -tolerance {
+            let z = eigenvalues[0];
+            (
+                FollowerVerdict::Unstable,
+                format!(
+                    "L_ff has the eigenvalue {:.6e}{:+.6e}i with real part < -tolerance = {:.3e}: -L_ff is not \
+                     Hurwitz and the followers diverge",
+                    z.re, z.im, -tolerance
+                ),
+            )
+        } else if min_real_part > tolerance && localizable {
+            (
+                FollowerVerdict::Stable,
+                format!(
+                    "every eigenvalue of L_ff has real part >= {min_real_part:.6e} > tolerance {tolerance:.3e}: -L_ff \
+                     is Hurwitz, the followers converge to p_f* = -L_ff^(-1) L_fl p_l"
+                ),
+            )
+        } else if !localizable && !self.decision()?.ambiguous() {
+            (
+                FollowerVerdict::Singular,
+                format!(
+                    "L_ff is singular (rank decision: {} < {dim}): a zero eigenvalue, -L_ff is not Hurwitz and the \
+                     followers' limit is not unique",
+                    self.decision()?.rank()
+                ),
+            )
+        } else {
+            (
+                FollowerVerdict::Undecided,
+                format!(
+                    "an eigenvalue of L_ff has real part within the tolerance {tolerance:.3e} of 0 (smallest {min_real_part:.3e}); \
+                     use exact=True for rational coordinates"
+                ),
+            )
+        };
+        Ok(FollowerStability {
+            eigenvalues,
+            min_real_part,
+            rtol,
+            scale,
+            tolerance,
+            symmetric: self.symmetric,
+            verdict,
+            reason,
+            exact: None,
+        })
+    }
+}
+
+fn infinity_norm(a: &Csr) -> f64 {
+    (0..a.nrows)
+        .map(|r| {
+            a.data[a.indptr[r]..a.indptr[r + 1]]
+                .iter()
+                .map(|v| v.abs())
+                .sum::<f64>()
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Whether the followers converge: -L_ff Hurwitz.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FollowerVerdict {
+    /// Every eigenvalue of L_ff has positive real part: the followers converge to p_f*.
+    Stable,
+    /// An eigenvalue with negative real part: the followers diverge.
+    Unstable,
+    /// L_ff is singular (a zero eigenvalue): no unique limit.
+    Singular,
+    /// Nonzero eigenvalues on the imaginary axis, none with negative real part (exact only):
+    /// persistent oscillation.
+    ImaginaryAxis,
+    /// The floating-point verdict cannot tell (an eigenvalue within the tolerance of the axis).
+    Undecided,
+}
+
+impl FollowerVerdict {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            FollowerVerdict::Stable => "stable",
+            FollowerVerdict::Unstable => "unstable",
+            FollowerVerdict::Singular => "singular",
+            FollowerVerdict::ImaginaryAxis => "imaginary_axis",
+            FollowerVerdict::Undecided => "undecided",
+        }
+    }
+}
+
+/// Spectrum of L_ff and whether -L_ff is Hurwitz, with the exact certificate when asked for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FollowerStability {
+    /// Eigenvalues of L_ff (floating point), sorted by real part then imaginary part.
+    pub eigenvalues: Vec<c64>,
+    pub min_real_part: f64,
+    pub rtol: f64,
+    /// ||L_ff||_inf.
+    pub scale: f64,
+    pub tolerance: f64,
+    pub symmetric: bool,
+    /// The floating-point verdict.
+    pub verdict: FollowerVerdict,
+    pub reason: String,
+    /// The exact stability of L_ff (characteristic polynomial, root location) when certified.
+    pub exact: Option<ExactStability>,
+}
+
+impl FollowerStability {
+    /// The certified verdict when there is one, else the floating-point one.
+    pub fn final_verdict(&self) -> (FollowerVerdict, String) {
+        match &self.exact {
+            None => (self.verdict, self.reason.clone()),
+            Some(e) => exact_verdict(e),
+        }
+    }
+}
+
+fn exact_verdict(e: &ExactStability) -> (FollowerVerdict, String) {
+    let r = &e.roots;
+    if r.left > 0 {
+        (
+            FollowerVerdict::Unstable,
+            format!(
+                "certified: L_ff has {} eigenvalue(s) with negative real part: the followers diverge",
+                r.left
+            ),
+        )
+    } else if e.zero_algebraic_multiplicity > 0 {
+        (
+            FollowerVerdict::Singular,
+            format!(
+                "certified: L_ff is singular (zero eigenvalue of algebraic multiplicity {}): -L_ff is not Hurwitz",
+                e.zero_algebraic_multiplicity
+            ),
+        )
+    } else if r.imaginary > 0 {
+        (
+            FollowerVerdict::ImaginaryAxis,
+            format!(
+                "certified: {} eigenvalue(s) of L_ff on the imaginary axis: -L_ff is not Hurwitz",
+                r.imaginary
+            ),
+        )
+    } else {
+        (
+            FollowerVerdict::Stable,
+            format!(
+                "certified: all {} eigenvalues of L_ff have positive real part{}: -L_ff is Hurwitz",
+                r.degree,
+                if e.symmetric {
+                    " (symmetric positive definite)"
+                } else {
+                    " (Routh array of q(-s) / Cauchy index)"
+                }
+            ),
+        )
+    }
+}
+
+/// Exact stability of L_ff for rational coordinates: the follower rows and columns of D L_B
+/// (integer, `RationalFormation::laplacian_scaled`) certified by the same routine as
+/// `Formation.stability(exact=True)`.
+pub fn exact_follower_stability(
+    rf: &RationalFormation,
+    followers: &[usize],
+) -> Result<ExactStability> {
+    let d = rf.d();
+    let (m, scale) = rf.laplacian_scaled();
+    let idx: Vec<usize> = followers
+        .iter()
+        .flat_map(|&i| (0..d).map(move |a| i * d + a))
+        .collect();
+    let k = idx.len();
+    let mut sub = IntMatrix::zeros(k, k);
+    for (r, &i) in idx.iter().enumerate() {
+        for (c, &j) in idx.iter().enumerate() {
+            sub.data[r * k + c] = m.at(i, j).clone();
+        }
+    }
+    let rank = sub.rank()?;
+    crate::exact::certify_stability(&sub, &scale, rank)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Bearing-only network localization.
+
+/// Measured bearings are accepted as unit vectors when ||g| - 1| <= this (they are normalized
+/// before use, so the tolerance only catches data that are not bearings at all).
+pub const UNIT_NORM_TOL: f64 = 1e-6;
+
+/// Result of [`localize`].
+#[derive(Debug)]
+pub struct Localization {
+    pub n: usize,
+    pub d: usize,
+    pub m: usize,
+    pub anchors: Vec<usize>,
+    /// (n x d, row-major) least-squares positions, None when not localizable.
+    pub positions: Option<Vec<f64>>,
+    pub decision: Decision,
+    pub localizable: bool,
+    /// sqrt(sum_k |P_{g_k}(p_i - p_j)|^2) at the estimate (0 for exact bearings), None when not
+    /// localizable.
+    pub residual: Option<f64>,
+}
+
+/// Bearing-only localization: the positions minimizing sum over edges (i, j) of
+/// |P_{g_ij}(p_i - p_j)|^2 with the anchors at `anchor_positions` (the normal equations
+/// L_ff(g) p_f = -L_fa(g) p_a of the symmetrized bearing Laplacian). `edges` (m x 2, flat),
+/// `bearings` (m x d, flat), `anchors` (n_a), `anchor_positions` (n_a x d, flat). `n` defaults
+/// to 1 + the largest index in `edges` and `anchors`.
+pub fn localize(
+    n: Option<usize>,
+    d: usize,
+    edges: &[i64],
+    bearings: &[f64],
+    anchors: &[i64],
+    anchor_positions: &[f64],
+    options: DecisionOptions,
+) -> Result<Localization> {
+    if d < 2 {
+        return Err(BearingError::invalid(format!(
+            "bearings must have dimension d >= 2; got d = {d}"
+        )));
+    }
+    if edges.len() % 2 != 0 {
+        return Err(BearingError::invalid("edges must have shape (m, 2)"));
+    }
+    let m = edges.len() / 2;
+    if bearings.len() != m * d {
+        return Err(BearingError::invalid(format!(
+            "bearings must have shape ({m}, {d}) (one per edge); got {} values",
+            bearings.len()
+        )));
+    }
+    let largest = edges
+        .iter()
+        .chain(anchors)
+        .copied()
+        .max()
+        .unwrap_or(-1)
+        .max(-1);
+    let n = match n {
+        Some(n) => n,
+        None => usize::try_from(largest + 1).unwrap_or(0),
+    };
+    let mut pairs = Vec::with_capacity(m);
+    for k in 0..m {
+        let (i, j) = (edges[2 * k], edges[2 * k + 1]);
+        if i < 0 || j < 0 || i as u64 >= n as u64 || j as u64 >= n as u64 {
+            return Err(BearingError::invalid(format!(
+                "edge {k} = ({i}, {j}) has a node out of range 0..{n}"
+            )));
+        }
+        if i == j {
+            return Err(BearingError::invalid(format!(
+                "edge {k} = ({i}, {j}) is a self-loop"
+            )));
+        }
+        pairs.push([i as usize, j as usize]);
+    }
+    for k in 0..m {
+        let g = &bearings[k * d..(k + 1) * d];
+        if g.iter().any(|v| !v.is_finite()) {
+            return Err(BearingError::invalid(format!("bearing {k} is not finite")));
+        }
+        let norm = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if (norm - 1.0).abs() > UNIT_NORM_TOL {
+            return Err(BearingError::invalid(format!(
+                "bearing {k} has norm {norm:.9}, not a unit vector (tolerance {UNIT_NORM_TOL:e})"
+            )));
+        }
+    }
+    let lf = LeaderFollower::from_directions(n, d, &pairs, bearings, anchors, options)?;
+    let nl = lf.leaders().len();
+    if anchor_positions.len() != nl * d {
+        return Err(BearingError::invalid(format!(
+            "anchor_positions must have shape ({nl}, {d}); got {} values",
+            anchor_positions.len()
+        )));
+    }
+    if let Some(k) = anchor_positions.iter().position(|v| !v.is_finite()) {
+        return Err(BearingError::invalid(format!(
+            "anchor position {} is not finite",
+            k / d
+        )));
+    }
+    let localizable = lf.localizable()?;
+    let decision = lf.decision()?.clone();
+    let (positions, residual) = if localizable {
+        let p = lf.target(anchor_positions)?;
+        let residual = projected_residual(d, &pairs, bearings, &p);
+        (Some(p), Some(residual))
+    } else {
+        (None, None)
+    };
+    Ok(Localization {
+        n,
+        d,
+        m,
+        anchors: lf.leaders().to_vec(),
+        positions,
+        decision,
+        localizable,
+        residual,
+    })
+}
+
+/// sqrt(sum_k |P_{g_k}(p_i - p_j)|^2).
+pub fn projected_residual(d: usize, edges: &[[usize; 2]], directions: &[f64], p: &[f64]) -> f64 {
+    edges
+        .par_iter()
+        .enumerate()
+        .map(|(k, &[i, j])| {
+            let g = &directions[k * d..(k + 1) * d];
+            let gg: f64 = g.iter().map(|v| v * v).sum();
+            let e: Vec<f64> = (0..d).map(|a| p[i * d + a] - p[j * d + a]).collect();
+            let ge: f64 = g.iter().zip(&e).map(|(a, b)| a * b).sum::<f64>() / gg;
+            e.iter()
+                .zip(g)
+                .map(|(x, y)| (x - ge * y).powi(2))
+                .sum::<f64>()
+        })
+        .sum::<f64>()
+        .sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SQUARE: [f64; 8] = [-1.0, 1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0];
+
+    fn undirected_square() -> Formation {
+        // The square with a diagonal: infinitesimally bearing rigid.
+        Formation::new_undirected(SQUARE.to_vec(), 2, &[0, 1, 1, 2, 2, 3, 3, 0, 0, 2]).unwrap()
+    }
+
+    fn options(method: Method) -> DecisionOptions {
+        DecisionOptions {
+            method,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn blocks_are_the_follower_rows_of_the_bearing_laplacian() {
+        let f = undirected_square();
+        let lb = crate::assembly::bearing_laplacian(&f).to_mat();
+        let lf = LeaderFollower::new(&f, &[2, 0], DecisionOptions::default()).unwrap();
+        assert_eq!(lf.followers(), &[1, 3]);
+        assert_eq!(lf.leaders(), &[2, 0]);
+        let ff = lf.follower_laplacian().to_mat();
+        let fl = lf.coupling().to_mat();
+        let fidx = [2, 3, 6, 7];
+        let lidx = [4, 5, 0, 1];
+        for (r, &i) in fidx.iter().enumerate() {
+            for (c, &j) in fidx.iter().enumerate() {
+                assert!((ff[(r, c)] - lb[(i, j)]).abs() < 1e-15);
+            }
+            for (c, &j) in lidx.iter().enumerate() {
+                assert!((fl[(r, c)] - lb[(i, j)]).abs() < 1e-15);
+            }
+        }
+    }
+
+    #[test]
+    fn two_leaders_reproduce_the_target_on_both_paths() {
+        let f = undirected_square();
+        for method in [Method::Dense, Method::Sparse] {
+            let lf = LeaderFollower::new(&f, &[0, 2], options(method)).unwrap();
+            assert!(lf.localizable().unwrap(), "{method:?}");
+            assert!(!lf.decision().unwrap().ambiguous());
+            let p = lf.target(&[-1.0, 1.0, 1.0, -1.0]).unwrap();
+            for (a, b) in p.iter().zip(SQUARE) {
+                assert!((a - b).abs() < 1e-12, "{p:?}");
+            }
+            // Translating and scaling the leaders moves the followers the same way.
+            let p = lf.target(&[-2.0 + 5.0, 2.0, 2.0 + 5.0, -2.0]).unwrap();
+            for (k, (a, b)) in p.iter().zip(SQUARE).enumerate() {
+                let shift = if k % 2 == 0 { 5.0 } else { 0.0 };
+                assert!((a - (2.0 * b + shift)).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn one_leader_is_not_localizable_and_target_refuses() {
+        let f = undirected_square();
+        for method in [Method::Dense, Method::Sparse] {
+            let lf = LeaderFollower::new(&f, &[1], options(method)).unwrap();
+            assert!(!lf.localizable().unwrap(), "{method:?}");
+            assert_eq!(lf.decision().unwrap().rank(), 5);
+            match lf.target(&[1.0, 1.0]) {
+                Err(BearingError::Numerical(m)) => assert!(m.contains("not localizable"), "{m}"),
+                other => panic!("expected a numerical error, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn directed_fig4a_with_two_leaders() {
+        // Fig. 4(a) (acyclic): agents 2 and 3 (0-based) sink agents; leaders {2, 3}.
+        let f = Formation::new(SQUARE.to_vec(), 2, &[0, 3, 0, 1, 1, 2, 2, 3, 1, 3]).unwrap();
+        for method in [Method::Dense, Method::Sparse] {
+            let lf = LeaderFollower::new(&f, &[2, 3], options(method)).unwrap();
+            assert!(!lf.symmetric());
+            assert!(lf.localizable().unwrap());
+            let p = lf.target(&SQUARE[4..]).unwrap();
+            for (a, b) in p.iter().zip(SQUARE) {
+                assert!((a - b).abs() < 1e-12, "{p:?}");
+            }
+        }
+        let lf = LeaderFollower::new(&f, &[2, 3], DecisionOptions::default()).unwrap();
+        let s = lf.stability(1e-7).unwrap();
+        assert_eq!(s.verdict, FollowerVerdict::Stable);
+        // Acyclic: the spectrum is that of the followers' diagonal blocks D_0 = I and
+        // D_1 = diag(1, 0) + P_diag (eigenvalues 1 +- 1/sqrt(2)).
+        let h = 1.0 / 2f64.sqrt();
+        let expected = [1.0 - h, 1.0, 1.0, 1.0 + h];
+        for (z, e) in s.eigenvalues.iter().zip(expected) {
+            assert!((z.re - e).abs() < 1e-12 && z.im.abs() < 1e-12);
+        }
+        let rf = RationalFormation::from_integers(
+            &[-1, 1, 1, 1, 1, -1, -1, -1],
+            2,
+            &[0, 3, 0, 1, 1, 2, 2, 3, 1, 3],
+        )
+        .unwrap();
+        let e = exact_follower_stability(&rf, lf.followers()).unwrap();
+        assert_eq!(exact_verdict(&e).0, FollowerVerdict::Stable);
+    }
+
+    #[test]
+    fn tracking_lag_solves_the_lag_equation() {
+        let f = undirected_square();
+        let lf = LeaderFollower::new(&f, &[0, 2], DecisionOptions::default()).unwrap();
+        let lag = lf.tracking_lag(&[0.5, -1.0]).unwrap();
+        let back = lf.follower_laplacian().matvec(&lag);
+        for (u, x) in back.iter().enumerate() {
+            let v = [0.5, -1.0][u % 2];
+            assert!((x + v).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn localization_recovers_exact_bearings_and_rejects_bad_input() {
+        let p = SQUARE;
+        let edges = [0i64, 1, 1, 2, 2, 3, 3, 0, 0, 2];
+        let mut g = Vec::new();
+        for k in 0..5 {
+            let (i, j) = (edges[2 * k] as usize, edges[2 * k + 1] as usize);
+            let e = [p[2 * j] - p[2 * i], p[2 * j + 1] - p[2 * i + 1]];
+            let l = (e[0] * e[0] + e[1] * e[1]).sqrt();
+            g.extend([e[0] / l, e[1] / l]);
+        }
+        for method in [Method::Dense, Method::Sparse] {
+            let loc = localize(
+                None,
+                2,
+                &edges,
+                &g,
+                &[1, 3],
+                &[1.0, 1.0, -1.0, -1.0],
+                options(method),
+            )
+            .unwrap();
+            assert!(loc.localizable);
+            for (a, b) in loc.positions.as_ref().unwrap().iter().zip(p) {
+                assert!((a - b).abs() < 1e-12);
+            }
+            assert!(loc.residual.unwrap() < 1e-12);
+        }
+        let one = localize(
+            None,
+            2,
+            &edges,
+            &g,
+            &[1],
+            &[1.0, 1.0],
+            DecisionOptions::default(),
+        )
+        .unwrap();
+        assert!(!one.localizable && one.positions.is_none());
+        let mut bad = g.clone();
+        bad[0] *= 1.1;
+        assert!(matches!(
+            localize(
+                None,
+                2,
+                &edges,
+                &bad,
+                &[1, 3],
+                &[1.0; 4],
+                DecisionOptions::default()
+            ),
+            Err(BearingError::InvalidInput(_))
+        ));
+        assert!(localize(
+            None,
+            2,
+            &edges,
+            &g[..8],
+            &[1, 3],
+            &[1.0; 4],
+            DecisionOptions::default()
+        )
+        .is_err());
+        assert!(localize(
+            None,
+            2,
+            &[0, 0],
+            &[1.0, 0.0],
+            &[1],
+            &[1.0; 2],
+            DecisionOptions::default()
+        )
+        .is_err());
+    }
+
+    #[test]
+    fn bad_leaders_are_formation_errors() {
+        let f = undirected_square();
+        for leaders in [&[][..], &[4][..], &[-1][..], &[1, 1][..], &[0, 1, 2, 3][..]] {
+            assert!(matches!(
+                LeaderFollower::new(&f, leaders, DecisionOptions::default()),
+                Err(BearingError::InvalidInput(_))
+            ));
+        }
+        let lf = LeaderFollower::new(&f, &[0, 2], DecisionOptions::default()).unwrap();
+        assert!(lf.target(&[1.0, 2.0]).is_err());
+        assert!(lf.target(&[1.0, 2.0, f64::NAN, 0.0]).is_err());
+        let bad = DecisionOptions {
+            rtol: 2.0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            LeaderFollower::new(&f, &[0, 2], bad),
+            Err(BearingError::InvalidParameter(_))
+        ));
+    }
+}
