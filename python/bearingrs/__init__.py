@@ -24,6 +24,8 @@ from .analysis import AmbiguousRankWarning, Analysis, RankDecision
 from .exact import ExactCertificate
 from .formation import Formation
 from .generic import generic_rigidity, is_generically_rigid, random_rank_mod_p, rigid_components
+from .leaders import LeaderFollower, LeaderStability
+from .localization import Localization, localize
 from .simulation import (
     FinalFormation,
     NoFinalFormationError,
@@ -70,5 +72,9 @@ __all__ = [
     "random_rank_mod_p",
     "rigid_components",
     "reference",
+    "LeaderFollower",
+    "LeaderStability",
+    "Localization",
+    "localize",
 ]
 __version__: str = _core.__version__  # one place: Cargo.toml

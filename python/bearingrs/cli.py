@@ -13,6 +13,7 @@ from . import __version__, examples
 from ._core import BearingrsError
 from .analysis import AmbiguousRankWarning
 from .cli_explore import add_explore_parser
+from .cli_localize import add_localize_parser
 from .cli_simulate import add_paper_out_argument, add_simulate_parser
 from .formation import Formation, FormationError
 
@@ -254,6 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.set_defaults(handler=_cmd_analyze)
     add_explore_parser(sub)
     add_simulate_parser(sub)
+    add_localize_parser(sub)
     g = sub.add_parser(
         "generic", help="generic (combinatorial) bearing rigidity of a graph: pebble game + modular rank"
     )

@@ -15,7 +15,8 @@ from . import _core
 from ._validation import as_edges, as_positions
 from .analysis import AmbiguousRankWarning, Analysis
 
-if TYPE_CHECKING:  # annotations of Formation.simulate
+if TYPE_CHECKING:  # annotations of Formation.simulate / with_leaders
+    from .leaders import LeaderFollower
     from .simulation import Trajectory
 
 FormationError = _core.FormationError
@@ -406,6 +407,24 @@ class Formation:
             memory_limit=memory_limit,
             divergence_factor=divergence_factor,
         )
+
+    def with_leaders(
+        self, leaders, *, rtol: float | None = None, method: str = "auto", window: float | None = None
+    ) -> LeaderFollower:
+        """This formation with `leaders` (agent indices) and the other agents as followers: the
+        follower block L_ff of L_B, its coupling L_fl to the leaders, localizability (L_ff
+        nonsingular), the target p_f* = -L_ff^{-1} L_fl p_l, the tracking lag and the follower
+        stability; see `bearingrs.leaders`. `rtol` / `method` / `window` set the rank decision on
+        L_ff as in `analyze`.
+
+        >>> import bearingrs as br
+        >>> lf = br.examples.paper("fig4a").with_leaders([2, 3])
+        >>> lf.followers.tolist(), lf.localizable
+        ([0, 1], True)
+        """
+        from .leaders import LeaderFollower
+
+        return LeaderFollower(self, leaders, rtol=rtol, method=method, window=window)
 
     def generic_rigidity(self) -> _core.GenericRigidity:
         """Generic bearing rigidity of this formation's graph (positions ignored): the

@@ -127,3 +127,68 @@ def satisfies_proposition_1(p: np.ndarray, edges: np.ndarray, collinear_tol: flo
         if len(out) == 2 and abs(out[0, 0] * out[1, 1] - out[0, 1] * out[1, 0]) <= collinear_tol:
             return False
     return True
+
+
+# --- leader-follower and localization (theory notes, "Leader–follower and localization") ------
+
+
+def _block_indices(agents, d: int) -> np.ndarray:
+    """Scalar indices k d + a of the agents' coordinates, agent by agent."""
+    return np.array([d * i + a for i in agents for a in range(d)], dtype=int)
+
+
+def followers_of(n: int, leaders) -> np.ndarray:
+    """The agents that are not leaders, sorted."""
+    return np.array(sorted(set(range(n)) - {int(i) for i in leaders}), dtype=int)
+
+
+def follower_blocks(laplacian: np.ndarray, d: int, leaders) -> tuple[np.ndarray, np.ndarray]:
+    """(L_ff, L_fl): follower rows of `laplacian` (dn, dn), follower columns (followers sorted)
+    and leader columns (leaders in the given order)."""
+    n = laplacian.shape[0] // d
+    f = _block_indices(followers_of(n, leaders), d)
+    ell = _block_indices(leaders, d)
+    return laplacian[np.ix_(f, f)], laplacian[np.ix_(f, ell)]
+
+
+def leader_follower_target(laplacian: np.ndarray, d: int, leaders, p_leaders) -> np.ndarray:
+    """(n, d): leaders at p_leaders, followers at p_f* = -L_ff^{-1} L_fl p_l (dense solve)."""
+    n = laplacian.shape[0] // d
+    l_ff, l_fl = follower_blocks(laplacian, d, leaders)
+    p_l = np.asarray(p_leaders, dtype=float).reshape(-1)
+    p_f = -np.linalg.solve(l_ff, l_fl @ p_l)
+    out = np.zeros((n, d))
+    out[list(leaders)] = np.asarray(p_leaders, dtype=float).reshape(-1, d)
+    out[followers_of(n, leaders)] = p_f.reshape(-1, d)
+    return out
+
+
+def tracking_lag(laplacian: np.ndarray, d: int, leaders, v) -> np.ndarray:
+    """(n_f, d): e_ss = -L_ff^{-1} (1 ⊗ v), the lag of the proportional law behind leaders that
+    move with the constant velocity v."""
+    l_ff, _ = follower_blocks(laplacian, d, leaders)
+    n_f = l_ff.shape[0] // d
+    return -np.linalg.solve(l_ff, np.tile(np.asarray(v, dtype=float), n_f)).reshape(n_f, d)
+
+
+def symmetrized_bearing_laplacian(n: int, edges: np.ndarray, bearings: np.ndarray) -> np.ndarray:
+    """L(g) = sum_k (e_i - e_j)(e_i - e_j)^T ⊗ P_{g_k}: each measured edge adds P_g at (i, i),
+    (j, j) and -P_g at (i, j), (j, i); sum_k |P_{g_k}(p_i - p_j)|^2 = p^T L(g) p."""
+    d = bearings.shape[1]
+    lg = np.zeros((d * n, d * n))
+    for (i, j), g in zip(edges, bearings):
+        pg = projection(g)
+        for a, b, s in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+            lg[d * a : d * a + d, d * b : d * b + d] += s * pg
+    return lg
+
+
+def localize(edges, bearings, anchors, anchor_positions, n: int | None = None) -> np.ndarray:
+    """Least-squares bearing-only localization: argmin sum_k |P_{g_k}(p_i - p_j)|^2 with the
+    anchors fixed, by the dense normal equations L_ff(g) p_f = -L_fa(g) p_a."""
+    edges = np.asarray(edges, dtype=int)
+    bearings = np.asarray(bearings, dtype=float)
+    if n is None:
+        n = int(max(edges.max(initial=-1), max(anchors, default=-1))) + 1
+    lg = symmetrized_bearing_laplacian(n, edges, bearings)
+    return leader_follower_target(lg, bearings.shape[1], list(anchors), anchor_positions)

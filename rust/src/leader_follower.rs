@@ -214,7 +214,8 @@ impl LeaderFollower {
     pub fn new(f: &Formation, leaders: &[i64], options: DecisionOptions) -> Result<Self> {
         options.validate()?;
         let (n, d) = (f.n(), f.d());
-        let symmetric = crate::analysis::is_undirected(f);
+        // Every edge with its reverse (also true for an empty graph): L_ff is symmetric.
+        let symmetric = crate::stability::is_symmetric_digraph(f);
         Self::assemble(n, d, leaders, symmetric, options, "leader", |i, push| {
             for &k in f.out_edges(i) {
                 push(f.edges()[k][1], &f.edge_vectors()[k * d..(k + 1) * d]);

@@ -9,6 +9,7 @@
 mod exact;
 mod explore;
 mod generic;
+mod leader_follower;
 mod rank;
 mod simulate;
 mod sparse;
@@ -110,7 +111,7 @@ pub(crate) fn faer_to_py<'py>(
 /// The index arrays are int32 when the shape and nnz fit (scipy's own choice, so its constructor
 /// neither converts nor copies them), else int64; each row's column indices are sorted and
 /// unique (the assembly guarantees it), i.e. scipy's canonical format.
-type CsrParts<'py> = (
+pub(crate) type CsrParts<'py> = (
     Bound<'py, PyAny>,
     Bound<'py, PyAny>,
     Bound<'py, PyArray1<f64>>,
@@ -359,5 +360,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     generic::register(m)?;
     sparse::register(m)?;
     simulate::register(m)?;
+    leader_follower::register(m)?;
     Ok(())
 }
