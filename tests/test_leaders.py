@@ -3,13 +3,12 @@
 import warnings
 from fractions import Fraction
 
+import bearingrs as br
 import numpy as np
 import pytest
+from bearingrs import reference as ref
 from hypothesis import given
 from hypothesis import strategies as st
-
-import bearingrs as br
-from bearingrs import reference as ref
 from strategies import formations
 
 SQUARE = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]])

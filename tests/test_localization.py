@@ -1,13 +1,12 @@
 """Bearing-only network localization: exact recovery, least squares vs the numpy reference,
 localizability, bad input."""
 
+import bearingrs as br
 import numpy as np
 import pytest
+from bearingrs import reference as ref
 from hypothesis import given
 from hypothesis import strategies as st
-
-import bearingrs as br
-from bearingrs import reference as ref
 
 
 def unit_bearings(p, edges):
