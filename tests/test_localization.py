@@ -167,3 +167,56 @@ def test_bad_options():
         br.localize(E3, G3, [0, 1], [[0, 0], [3, 0]], rtol=0.0)
     with pytest.raises(br.ParameterError):
         br.localize(E3, G3, [0, 1], [[0, 0], [3, 0]], method="nope")
+
+
+# --- CLI and docs --------------------------------------------------------------------------
+
+
+def _write(tmp_path, data):
+    import json
+
+    path = tmp_path / "net.json"
+    path.write_text(json.dumps(data))
+    return str(path)
+
+
+def test_cli_localize_writes_positions(tmp_path, capsys):
+    import json
+
+    from bearingrs.cli import main
+
+    data = {"edges": E3, "bearings": G3.tolist(), "anchors": [0, 1], "anchor_positions": [[0, 0], [3, 0]]}
+    out = tmp_path / "p.json"
+    assert main(["localize", _write(tmp_path, data), "--out", str(out)]) == 0
+    assert "localizable" in capsys.readouterr().out
+    np.testing.assert_allclose(json.loads(out.read_text())["positions"], [[0, 0], [3, 0], [3, 4]], atol=1e-12)
+    npy = tmp_path / "p.npy"
+    assert main(["localize", _write(tmp_path, {**data, "n": 3}), "--out", str(npy)]) == 0
+    np.testing.assert_allclose(np.load(npy), [[0, 0], [3, 0], [3, 4]], atol=1e-12)
+    capsys.readouterr()
+    assert main(["localize", _write(tmp_path, data), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["localizable"] is True
+
+
+def test_cli_localize_errors(tmp_path, capsys):
+    from bearingrs.cli import main
+
+    data = {"edges": E3, "bearings": G3.tolist(), "anchors": [0], "anchor_positions": [[0, 0]]}
+    assert main(["localize", _write(tmp_path, data)]) == 1  # one anchor: not localizable
+    assert "NOT localizable" in capsys.readouterr().out
+    assert main(["localize", _write(tmp_path, {**data, "extra": 1})]) == 2
+    assert "unknown key" in capsys.readouterr().err
+    assert main(["localize", _write(tmp_path, {"edges": E3})]) == 2
+    assert "missing key" in capsys.readouterr().err
+    assert main(["localize", _write(tmp_path, {**data, "bearings": (2 * G3).tolist()})]) == 2
+    assert "unit vector" in capsys.readouterr().err
+    assert main(["localize", str(tmp_path / "nope.json")]) == 2
+
+
+@pytest.mark.parametrize("name", ["bearingrs.leaders", "bearingrs.localization"])
+def test_docstring_examples(name):
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(name), optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0

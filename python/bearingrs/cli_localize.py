@@ -84,15 +84,16 @@ def _cmd_localize(args) -> int:
     else:
         print(loc.summary())
         print(f"  evidence: {loc.decision.describe()}")
-    if not loc.localizable:
+    positions = loc.positions
+    if not loc.localizable or positions is None:
         return 1
     if args.out:
         out = Path(args.out)
         try:
             if out.suffix == ".npy":
-                np.save(out, loc.positions)
+                np.save(out, positions)
             else:
-                out.write_text(json.dumps({"positions": loc.positions.tolist()}))
+                out.write_text(json.dumps({"positions": positions.tolist()}))
         except OSError as exc:
             print(f"bearingrs: error: cannot write {out}: {exc.strerror}", file=sys.stderr)
             return 2
