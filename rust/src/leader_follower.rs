@@ -110,7 +110,7 @@ impl DecisionOptions {
 enum Factor {
     Llt(Llt<usize, f64>),
     /// LU of L_ff^T (the CSR arrays of L_ff read as CSC); L_ff x = b is its transpose solve.
-    LuOfTranspose(Lu<usize, f64>),
+    LuOfTranspose(Box<Lu<usize, f64>>),
 }
 
 /// Followers' block of the bearing Laplacian and its coupling to the leaders, with cached
@@ -460,7 +460,7 @@ impl LeaderFollower {
             let lu = Lu::try_new_with_symbolic(symbolic, mat).map_err(|e| {
                 BearingError::numerical(format!("the sparse LU of L_ff failed: {e:?}"))
             })?;
-            Ok(Factor::LuOfTranspose(lu))
+            Ok(Factor::LuOfTranspose(Box::new(lu)))
         }
     }
 
@@ -506,7 +506,8 @@ impl LeaderFollower {
             apply(&mut r);
             x.iter_mut().zip(&r).for_each(|(x, c)| *x += c);
         }
-        if !(relative <= SOLVE_RESIDUAL_RTOL) {
+        // NaN residuals are refused too.
+        if relative.is_nan() || relative > SOLVE_RESIDUAL_RTOL {
             return Err(BearingError::numerical(format!(
                 "the solution of L_ff x = b has relative residual {relative:.3e} > {SOLVE_RESIDUAL_RTOL:e}: \
                  L_ff is too ill-conditioned for an accurate target"
