@@ -1,0 +1,229 @@
+"""`LeaderFollower.target()` and `br.localize()` against scipy's sparse direct solvers on the same
+follower block L_ff (issue 10: >= 3x the scipy solve at 1e6, log-log slope in n reported).
+
+    python benches/leaders_localize.py                          # n = 1e4, 1e5, 1e6 (d = 2), 1e5 (d = 3)
+    python benches/leaders_localize.py --sizes 10000 100000     # smaller
+    python benches/leaders_localize.py --out benches/results/leaders-localize
+
+Workload: the undirected 8-nearest-neighbour graph on n random points (`workloads.workload(
+"knn8-undirected", n, d)`, unit density), 10 leaders / anchors (agents 0..9, random positions in
+the point cloud). Each case runs in its own subprocess (RAYON_NUM_THREADS=2, BLAS single-threaded)
+so its peak RSS is its own. Timed, per case:
+
+- `target`: `f.with_leaders(leaders)` (assembly of L_ff and L_fl), `lf.localizable` (the rank
+  decision with its evidence: two or three sparse LBL^T inertia counts), the first
+  `lf.target(p_l)` (sparse Cholesky of L_ff + solve + residual check; the decision is cached) and
+  a second `lf.target(p_l)` (cached factor: solve only). The target is checked against the true
+  positions;
+- `localize`: the whole `br.localize(edges, bearings, anchors, anchor_positions)` call (validation,
+  assembly, decision, factorization, solve, residual), bearings exact, recovery checked;
+- `scipy`: on the same L_ff (csc) and right-hand side -L_fl p_l, `scipy.sparse.linalg.splu(L_ff,
+  permc_spec="COLAMD")` + `solve`, and `spsolve(L_ff, b, permc_spec="COLAMD")` (SuperLU: an LU,
+  scipy has no sparse Cholesky); matrices built outside the timing.
+
+Ratios are of the same run: scipy splu (factor + solve) / bearingrs (first target minus the
+decision, i.e. factor + solve), and / (decision + factor + solve). Build the extension in release
+mode first (``maturin develop --release`` or ``pip install .``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+LEADERS = 10
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_case(spec: dict) -> dict:
+    import bearingrs as br
+    import workloads
+
+    n, d = spec["n"], spec["d"]
+    p, pairs, _ = workloads.workload("knn8-undirected", n, d)
+    leaders = np.arange(LEADERS)
+    out: dict = {**spec, "m_pairs": len(pairs)}
+    if spec["impl"] == "target":
+        f = br.Formation.undirected(p, pairs)
+        t0 = time.perf_counter()
+        lf = f.with_leaders(leaders)
+        t1 = time.perf_counter()
+        localizable = lf.localizable
+        t2 = time.perf_counter()
+        x = lf.target(p[leaders])
+        t3 = time.perf_counter()
+        x2 = lf.target(p[leaders] * 2.0)
+        t4 = time.perf_counter()
+        assert localizable
+        out["error"] = float(np.abs(x - p).max())
+        out["error_scaled"] = float(np.abs(x2 - 2.0 * p).max())
+        out.update(
+            assembly_s=t1 - t0,
+            decision_s=t2 - t1,
+            first_target_s=t3 - t2,
+            cached_target_s=t4 - t3,
+            decision=lf.decision.describe(),
+            dim=lf.follower_laplacian().shape[0],
+        )
+    elif spec["impl"] == "localize":
+        g = p[pairs[:, 1]] - p[pairs[:, 0]]
+        g /= np.linalg.norm(g, axis=1, keepdims=True)
+        t0 = time.perf_counter()
+        loc = br.localize(pairs, g, leaders, p[leaders])
+        t1 = time.perf_counter()
+        assert loc.localizable
+        out.update(localize_s=t1 - t0, error=float(np.abs(loc.positions - p).max()), residual=loc.residual)
+    else:  # scipy on the same L_ff
+        import scipy.sparse.linalg as spla
+
+        f = br.Formation.undirected(p, pairs)
+        lf = f.with_leaders(leaders)
+        a = lf.follower_laplacian().tocsc()
+        b = -(lf.coupling() @ p[leaders].ravel())
+        del lf, f
+        t0 = time.perf_counter()
+        lu = spla.splu(a, permc_spec="COLAMD")
+        xf = lu.solve(b)
+        t1 = time.perf_counter()
+        out["splu_s"] = t1 - t0
+        out["splu_fill"] = int(lu.L.nnz + lu.U.nnz)
+        del lu
+        if spec.get("spsolve", True):
+            t2 = time.perf_counter()
+            xs = spla.spsolve(a, b, permc_spec="COLAMD")
+            out["spsolve_s"] = time.perf_counter() - t2
+            out["spsolve_error"] = float(np.abs(xs - xf).max())
+        followers = np.setdiff1d(np.arange(n), leaders)
+        out["error"] = float(np.abs(xf.reshape(-1, d) - p[followers]).max())
+    out["peak_rss_mb"] = _peak_rss_mb()
+    return out
+
+
+def _subprocess(spec: dict, timeout: float) -> dict:
+    env = {**os.environ, "RAYON_NUM_THREADS": "2", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    try:
+        r = subprocess.run(
+            [sys.executable, __file__, "--case", json.dumps(spec)],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=timeout,
+        )
+    except subprocess.TimeoutExpired:
+        return {**spec, "skipped": f"timeout after {timeout:.0f} s"}
+    if r.returncode != 0:
+        return {**spec, "skipped": f"failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}"}
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _slope(ns, ts):
+    pts = [(np.log(n), np.log(t)) for n, t in zip(ns, ts) if t is not None]
+    if len(pts) < 2:
+        return None
+    x, y = np.array(pts).T
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def _table(rows: list[dict]) -> str:
+    lines = [
+        "| n | d | assembly s | decision s | target (factor+solve) s | cached target s | localize() s "
+        "| scipy splu s | scipy spsolve s | splu / target | splu / (decision+target) | peak RSS MB (br / scipy) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        t, lo, s = r["target"], r["localize"], r["scipy"]
+
+        def g(case, key, fmt="{:.3f}"):
+            v = case.get(key)
+            return fmt.format(v) if v is not None else case.get("skipped", "-")
+
+        ratio = ratio2 = "-"
+        if "splu_s" in s and "first_target_s" in t:
+            ratio = f"{s['splu_s'] / t['first_target_s']:.1f}x"
+            ratio2 = f"{s['splu_s'] / (t['first_target_s'] + t['decision_s']):.1f}x"
+        lines.append(
+            f"| {r['n']:.0e} | {r['d']} | {g(t, 'assembly_s')} | {g(t, 'decision_s')} | {g(t, 'first_target_s')} | "
+            f"{g(t, 'cached_target_s')} | {g(lo, 'localize_s')} | {g(s, 'splu_s')} | {g(s, 'spsolve_s')} | "
+            f"{ratio} | {ratio2} | {g(t, 'peak_rss_mb', '{:.0f}')} / {g(s, 'peak_rss_mb', '{:.0f}')} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", help=argparse.SUPPRESS)
+    ap.add_argument("--sizes", type=int, nargs="*", default=[10_000, 100_000, 1_000_000])
+    ap.add_argument("--sizes-3d", type=int, nargs="*", default=[100_000])
+    ap.add_argument("--timeout", type=float, default=1800.0, help="per case (s)")
+    ap.add_argument(
+        "--scipy-max-n",
+        type=int,
+        default=200_000,
+        help="largest n for the scipy SuperLU peer (its fill at 1e5 in R^2 is 4.4e7 entries, 1.2 GB peak; "
+        "at 1e6 it would not fit a shared 23 GB machine)",
+    )
+    ap.add_argument("--out", default=str(HERE / "results" / "leaders-localize"))
+    ap.add_argument("--merge", action="store_true", help="keep rows of other sizes from an existing results.json")
+    args = ap.parse_args(argv)
+    if args.case:
+        print(json.dumps(run_case(json.loads(args.case))))
+        return 0
+    rows = []
+    for d, sizes in ((2, args.sizes), (3, args.sizes_3d)):
+        for n in sizes:
+            row = {"n": n, "d": d}
+            for impl in ("target", "localize", "scipy"):
+                if impl == "scipy" and n > args.scipy_max_n:
+                    row[impl] = {"impl": impl, "n": n, "d": d, "skipped": f"n > --scipy-max-n {args.scipy_max_n}"}
+                    continue
+                row[impl] = _subprocess({"impl": impl, "n": n, "d": d}, args.timeout)
+                print(json.dumps(row[impl]), file=sys.stderr, flush=True)
+            rows.append(row)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    previous = out / "results.json"
+    if previous.exists() and args.merge:
+        old = json.loads(previous.read_text())["rows"]
+        keep = {(r["n"], r["d"]) for r in rows}
+        rows = sorted([r for r in old if (r["n"], r["d"]) not in keep] + rows, key=lambda r: (r["d"], r["n"]))
+    slopes = {}
+    for d in (2, 3):
+        sel = [r for r in rows if r["d"] == d]
+        ns = [r["n"] for r in sel]
+        for label, impl, key in (
+            ("target (factor+solve)", "target", "first_target_s"),
+            ("decision", "target", "decision_s"),
+            ("localize()", "localize", "localize_s"),
+            ("scipy splu", "scipy", "splu_s"),
+        ):
+            slopes[f"d={d} {label}"] = _slope(ns, [r[impl].get(key) for r in sel])
+    meta = {
+        "command": "python benches/leaders_localize.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "python": platform.python_version(),
+        "load_average": os.getloadavg(),
+    }
+    (out / "results.json").write_text(json.dumps({"meta": meta, "rows": rows, "slopes": slopes}, indent=2))
+    table = _table(rows)
+    print(table)
+    print(json.dumps(slopes, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
