@@ -87,6 +87,33 @@ pub trait Gather: Sync {
     }
 }
 
+/// The term one edge e = (i, j) (internal agent indices) adds to agent i's velocity in a
+/// nonlinear law swept by [`BearingOperator::sweep_terms`]: `acc += term(y_i, y_j, g*_ij)`.
+pub trait EdgeTerm: Sync {
+    #[allow(clippy::too_many_arguments)]
+    fn add_fixed<const D: usize>(
+        &self,
+        e: usize,
+        i: usize,
+        j: usize,
+        yi: &[f64; D],
+        yj: &[f64; D],
+        g: &[f64; D],
+        acc: &mut [f64; D],
+    );
+    #[allow(clippy::too_many_arguments)]
+    fn add_dynamic(
+        &self,
+        e: usize,
+        i: usize,
+        j: usize,
+        yi: &[f64],
+        yj: &[f64],
+        g: &[f64],
+        acc: &mut [f64],
+    );
+}
+
 /// y_j = v_j.
 pub struct Plain<'a>(pub &'a [f64]);
 
@@ -719,6 +746,187 @@ impl BearingOperator {
             sums[2] += r[2];
         }
         sums
+    }
+
+    /// One pass of a general law built from per-edge terms: for every internal agent i,
+    /// acc = sum over its out-edges e = (i, j) of `term.add(e, y_i, y_j, g*_ij, acc)` (the term
+    /// adds its contribution), then the epilogue exactly as in [`Self::sweep`] (same blocks, same
+    /// deterministic summation order for any number of threads).
+    pub(crate) fn sweep_terms<T, G, E>(
+        &self,
+        term: &T,
+        input: &G,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: E,
+    ) -> [f64; 3]
+    where
+        T: EdgeTerm,
+        G: Gather,
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        let len = self.n * self.d;
+        assert!(
+            out_a.len() == len && (out_b.is_empty() || out_b.len() == len) && input.len() >= len
+        );
+        let parallel = self.parallel();
+        let s = match &self.topology {
+            Topology::Narrow(adj) => {
+                self.terms_on(adj, term, input, out_a, out_b, &epilogue, parallel)
+            }
+            Topology::Wide(adj) => {
+                self.terms_on(adj, term, input, out_a, out_b, &epilogue, parallel)
+            }
+        };
+        [s[0], s[1], s[2]]
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn terms_on<I: AgentIndex, T: EdgeTerm, G: Gather, E>(
+        &self,
+        adj: &Adjacency<I>,
+        term: &T,
+        input: &G,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: &E,
+        parallel: bool,
+    ) -> [f64; 4]
+    where
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        match self.d {
+            2 => self.blocks(out_a, out_b, parallel, |first, a, b| {
+                self.terms_block_fixed::<2, I, T, G, E>(adj, term, input, first, a, b, epilogue)
+            }),
+            3 => self.blocks(out_a, out_b, parallel, |first, a, b| {
+                self.terms_block_fixed::<3, I, T, G, E>(adj, term, input, first, a, b, epilogue)
+            }),
+            _ => self.blocks(out_a, out_b, parallel, |first, a, b| {
+                self.terms_block_dynamic(adj, term, input, first, a, b, epilogue)
+            }),
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn terms_block_fixed<const D: usize, I: AgentIndex, T: EdgeTerm, G: Gather, E>(
+        &self,
+        adj: &Adjacency<I>,
+        term: &T,
+        input: &G,
+        first: usize,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: &E,
+    ) -> [f64; 4]
+    where
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        let mut sums = [0.0f64; 4];
+        let with_b = !out_b.is_empty();
+        let bearings: &[[f64; D]] = self.bearings_fixed::<D>();
+        for (local, a_i) in out_a.chunks_exact_mut(D).enumerate() {
+            let i = first + local;
+            let yi = input.fixed::<D>(i);
+            let mut acc = [0.0f64; D];
+            let (lo, hi) = (adj.offsets[i].get(), adj.offsets[i + 1].get());
+            for (e, (g, head)) in (lo..hi).zip(bearings[lo..hi].iter().zip(&adj.heads[lo..hi])) {
+                // SAFETY: every head is < n (set in `fill` from validated edges) and
+                // `sweep_terms` asserted input.len() >= n * D.
+                let yj = unsafe { input.fixed_unchecked::<D>(head.get()) };
+                term.add_fixed::<D>(e, i, head.get(), &yi, &yj, g, &mut acc);
+            }
+            let b_i: &mut [f64] = if with_b {
+                &mut out_b[local * D..(local + 1) * D]
+            } else {
+                &mut []
+            };
+            let r = epilogue(i, &acc, a_i, b_i);
+            sums[0] += r[0];
+            sums[1] += r[1];
+            sums[2] += r[2];
+        }
+        sums
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn terms_block_dynamic<I: AgentIndex, T: EdgeTerm, G: Gather, E>(
+        &self,
+        adj: &Adjacency<I>,
+        term: &T,
+        input: &G,
+        first: usize,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: &E,
+    ) -> [f64; 4]
+    where
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        let d = self.d;
+        let mut sums = [0.0f64; 4];
+        if d == 0 {
+            return sums;
+        }
+        let (mut yi, mut yj, mut acc) = (vec![0.0; d], vec![0.0; d], vec![0.0; d]);
+        let with_b = !out_b.is_empty();
+        for (local, a_i) in out_a.chunks_exact_mut(d).enumerate() {
+            let i = first + local;
+            input.dynamic(i, &mut yi);
+            acc.iter_mut().for_each(|x| *x = 0.0);
+            for e in adj.offsets[i].get()..adj.offsets[i + 1].get() {
+                let j = adj.heads[e].get();
+                input.dynamic(j, &mut yj);
+                let g = &self.bearings[e * d..(e + 1) * d];
+                term.add_dynamic(e, i, j, &yi, &yj, g, &mut acc);
+            }
+            let b_i: &mut [f64] = if with_b {
+                &mut out_b[local * d..(local + 1) * d]
+            } else {
+                &mut []
+            };
+            let r = epilogue(i, &acc, a_i, b_i);
+            sums[0] += r[0];
+            sums[1] += r[1];
+            sums[2] += r[2];
+        }
+        sums
+    }
+
+    /// Calls `visit(e, i, j, g*_ij)` for every edge in the internal numbering (serial).
+    pub(crate) fn for_each_edge(&self, mut visit: impl FnMut(usize, usize, usize, &[f64])) {
+        let d = self.d;
+        match &self.topology {
+            Topology::Narrow(adj) => {
+                for i in 0..self.n {
+                    for e in adj.offsets[i].get()..adj.offsets[i + 1].get() {
+                        visit(e, i, adj.heads[e].get(), &self.bearings[e * d..(e + 1) * d]);
+                    }
+                }
+            }
+            Topology::Wide(adj) => {
+                for i in 0..self.n {
+                    for e in adj.offsets[i].get()..adj.offsets[i + 1].get() {
+                        visit(e, i, adj.heads[e].get(), &self.bearings[e * d..(e + 1) * d]);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The user's index of internal agent k.
+    pub fn user_index(&self, k: usize) -> usize {
+        self.order.as_ref().map_or(k, |o| o[k])
+    }
+
+    /// The internal index of the user's agent i.
+    pub fn internal_index(&self, i: usize) -> usize {
+        if self.rank.is_empty() {
+            i
+        } else {
+            self.rank[i]
+        }
     }
 
     /// out = L_B x, both in internal order. Returns ||L_B x||_2^2.

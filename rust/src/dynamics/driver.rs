@@ -3,8 +3,9 @@
 
 use super::recording::{memory_limit_bytes, plan_records, spread_step, RecordPlan, Records};
 use super::{
-    AdaptiveStats, AgentOrdering, BearingOperator, Dopri5, Dopri5Options, Integrator,
-    IntegratorInfo, LinearBearingLaw, Rk4, Rk4Form, StepChoice, StepOutcome, VectorField,
+    AdaptiveStats, AgentOrdering, BearingOperator, Collision, ControlLaw, Dopri5, Dopri5Options,
+    FieldFault, Integrator, IntegratorInfo, LawSpec, LinearBearingLaw, Rk4, Rk4Form, StepChoice,
+    StepOutcome, VectorField,
 };
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
@@ -79,6 +80,9 @@ pub enum StopReason {
     /// The adaptive step fell below 16 eps |t| without meeting the tolerance (the solution is
     /// blowing up, or rtol/atol ask for more than double precision gives).
     StepSizeUnderflow,
+    /// Two neighbours came closer than the law's collision distance (the bearing-only law is
+    /// undefined there); the state is the last one before it ([`Simulator::collision`]).
+    Collision,
 }
 
 impl StopReason {
@@ -88,6 +92,7 @@ impl StopReason {
             StopReason::Converged => "converged",
             StopReason::Diverged => "diverged",
             StopReason::StepSizeUnderflow => "step_size_underflow",
+            StopReason::Collision => "collision",
         }
     }
 }
@@ -118,9 +123,12 @@ pub struct Simulator<F: VectorField + 'static = LinearBearingLaw> {
     stop: Option<StopReason>,
     records: Records,
     scratch: Vec<f64>,
+    /// The state a step starts from, kept for fields that may fault.
+    previous: Vec<f64>,
+    collision: Option<Collision>,
 }
 
-impl std::fmt::Debug for Simulator<LinearBearingLaw> {
+impl<F: VectorField + 'static> std::fmt::Debug for Simulator<F> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Simulator")
             .field("method", &self.integrator.name())
@@ -152,6 +160,22 @@ impl Simulator<LinearBearingLaw> {
             p0,
             options,
         )
+    }
+}
+
+impl Simulator<ControlLaw> {
+    /// A run of the law of `spec` (linear or bearing-only, with or without leaders) towards
+    /// `target` from `p0` (user order; the leaders' rows are replaced by their path at t = 0).
+    pub fn with_law(
+        target: &Formation,
+        p0: &[f64],
+        options: SimOptions,
+        ordering: AgentOrdering,
+        spec: LawSpec,
+    ) -> Result<Self> {
+        let (law, start) = ControlLaw::build(target, ordering, p0, spec)?;
+        let target_norm = target.positions().iter().map(|v| v * v).sum::<f64>().sqrt();
+        Self::with_field(law, target_norm, &start, options)
     }
 }
 
@@ -198,7 +222,14 @@ impl<F: VectorField + 'static> Simulator<F> {
             Some(b) => Some(b),
             None => memory_limit_bytes()?,
         };
-        let x = field.target().to_internal(p0);
+        if field.is_stochastic() && matches!(options.method, Method::Dopri5 { .. }) {
+            return Err(BearingError::parameter(
+                "bearing noise needs a fixed-step method: use method='rk4' (an adaptive error control would compare \
+                 stages measured with different noise)",
+            ));
+        }
+        let mut x = field.target().to_internal(p0);
+        field.prescribe(0.0, &mut x)?;
         let integrator: Box<dyn Integrator<F>> = match options.method {
             Method::Rk4 { dt } => Box::new(Rk4::with_form(
                 &field,
@@ -254,6 +285,8 @@ impl<F: VectorField + 'static> Simulator<F> {
             stop: None,
             records,
             scratch: Vec::new(),
+            previous: Vec::new(),
+            collision: None,
         };
         sim.record_pending()?;
         Ok(sim)
@@ -313,6 +346,10 @@ impl<F: VectorField + 'static> Simulator<F> {
     }
     pub fn stop_reason(&self) -> Option<StopReason> {
         self.stop
+    }
+    /// The collision that stopped the run (stop reason [`StopReason::Collision`]).
+    pub fn collision(&self) -> Option<Collision> {
+        self.collision
     }
     pub fn finished(&self) -> bool {
         self.stop.is_some()
@@ -398,6 +435,8 @@ impl<F: VectorField + 'static> Simulator<F> {
             self.scratch = vec![0.0; self.x.len()];
         }
         let control = self.field.eval(self.t, &self.x, &mut self.scratch).sqrt();
+        // A collision seen here is already reported by the stop (the record stays finite).
+        let _ = self.field.take_fault();
         (control, self.field.target().bearing_error_internal(&self.x))
     }
 
@@ -434,6 +473,10 @@ impl<F: VectorField + 'static> Simulator<F> {
                 break;
             }
             let want_bearing_error = self.pending.is_some();
+            let guarded = self.field.may_fault();
+            if guarded {
+                self.previous.clone_from(&self.x);
+            }
             let report = self.integrator.step(
                 &self.field,
                 self.t,
@@ -449,6 +492,24 @@ impl<F: VectorField + 'static> Simulator<F> {
                 let be = report.start_bearing_error.unwrap_or(f64::NAN);
                 self.records
                     .set_metrics(index, report.start_control_norm, be);
+            }
+            if guarded {
+                if let Some(fault) = self.field.take_fault() {
+                    // The step used an undefined field somewhere: back to where it started.
+                    std::mem::swap(&mut self.x, &mut self.previous);
+                    self.user_state = OnceLock::new();
+                    match fault {
+                        FieldFault::Collision(c) => {
+                            self.collision = Some(c);
+                            self.finish(StopReason::Collision)?;
+                            break;
+                        }
+                        FieldFault::Failed(e) => {
+                            self.record_current()?;
+                            return Err(e);
+                        }
+                    }
+                }
             }
             match report.outcome {
                 StepOutcome::Converged => {
@@ -469,6 +530,10 @@ impl<F: VectorField + 'static> Simulator<F> {
                     done += 1;
                     self.t = self.integrator.time_of_step(self.step).unwrap_or(t);
                     self.user_state = OnceLock::new();
+                    if let Err(e) = self.field.prescribe(self.t, &mut self.x) {
+                        self.record_current()?;
+                        return Err(e);
+                    }
                     if norm_sq.is_nan() || norm_sq > self.divergence_sq {
                         self.finish(StopReason::Diverged)?;
                         break;

@@ -19,20 +19,28 @@
 #![allow(clippy::needless_range_loop)]
 
 pub(crate) mod agent_order;
+mod bearing_only_law;
 mod bearing_operator;
+mod control_law;
 mod dopri5;
 mod driver;
+mod leaders;
 mod linear_law;
 mod recording;
 mod rk4;
 
 pub use agent_order::{AgentOrdering, REORDER_MIN_AGENTS};
-pub use bearing_operator::{Axpy, BearingOperator, Gather, LaplacianBounds, Plain};
+pub use bearing_only_law::{
+    BearingNoise, BearingOnlyLaw, BOUND_EDGE_MARGIN, DEFAULT_COLLISION_RTOL,
+};
+pub use bearing_operator::{Axpy, BearingOperator, EdgeTerm, Gather, LaplacianBounds, Plain};
+pub use control_law::{ControlLaw, LawKind, LawSpec, LeaderSource};
 pub use dopri5::{
     dp5_amplification, stability_coefficients, AdaptiveStats, Dopri5, Dopri5Options,
     DP5_HALF_DISK_RADIUS, DP_A, DP_B, DP_B_HAT, DP_C, MIN_RTOL,
 };
 pub use driver::{Method, SimOptions, Simulator, StopReason, DEFAULT_DIVERGENCE_FACTOR};
+pub use leaders::{check_leaders, LeaderPath, Maneuver, ManeuverPath, ScaleKind, WithLeaders};
 pub use linear_law::LinearBearingLaw;
 pub use recording::{
     memory_limit_bytes, RecordPlan, Records, DEFAULT_MAX_RECORDS, DEFAULT_RECORD_BYTES,
@@ -52,6 +60,24 @@ pub struct FieldBounds {
     pub lipschitz_bound: f64,
     /// The block-Gershgorin bounds when the field is -L_B p (they give the two numbers above).
     pub laplacian: Option<LaplacianBounds>,
+}
+
+/// Two neighbours closer than the law's collision distance (the bearing between them is
+/// undefined): agents in the user's numbering, their distance, and the stage time it was seen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Collision {
+    pub agents: [usize; 2],
+    pub distance: f64,
+    pub t: f64,
+}
+
+/// Why a field could not be evaluated at some stage of the last step.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FieldFault {
+    /// The run stops with [`StopReason::Collision`] at the state the step started from.
+    Collision(Collision),
+    /// The run stops with this error (e.g. a leader path that returned NaN).
+    Failed(crate::error::BearingError),
 }
 
 /// A control law pdot = f(t, p) on the agents of a target formation, in the internal agent
@@ -97,6 +123,42 @@ pub trait VectorField: Sync {
             o.copy_from_slice(acc);
             [acc.iter().map(|v| v * v).sum(), 0.0, 0.0]
         })[0]
+    }
+
+    /// The fault seen by the sweeps since the last call (taken: a second call returns None).
+    /// Fields that cannot fault keep the default.
+    fn take_fault(&self) -> Option<FieldFault> {
+        None
+    }
+
+    /// True when [`Self::take_fault`] can report something: the driver then keeps the state a
+    /// step starts from, to restore it after a faulty step.
+    fn may_fault(&self) -> bool {
+        false
+    }
+
+    /// True when the field is random (measurement noise): only fixed-step methods may run it
+    /// (an adaptive error control would compare stages with different noise).
+    fn is_stochastic(&self) -> bool {
+        false
+    }
+
+    /// Sets the prescribed rows of x (internal order) to their values at time t (leaders);
+    /// called by the driver at the start and after every accepted step.
+    fn prescribe(&self, _t: f64, _x: &mut [f64]) -> crate::error::Result<()> {
+        Ok(())
+    }
+
+    /// User indices of the agents whose positions are prescribed (leaders); empty by default.
+    fn leaders(&self) -> &[usize] {
+        &[]
+    }
+
+    /// For a nonlinear field: let RK4 with dt = None take the accuracy step of the linear
+    /// theory with ||J|| <= lipschitz_bound (an estimate, reported with no error bound) instead
+    /// of the stability limit alone.
+    fn step_from_linearization(&self) -> bool {
+        false
     }
 
     /// Agents n and dimension d.

@@ -211,7 +211,13 @@ impl Rk4 {
         form: Rk4Form,
     ) -> Result<Self> {
         let linear = field.as_linear().is_some();
-        let choice = choose_step(&field.bounds(), linear, t_end, dt, rtol)?;
+        let estimate = !linear && field.step_from_linearization();
+        let mut choice = choose_step(&field.bounds(), linear || estimate, t_end, dt, rtol)?;
+        if estimate {
+            // The linear theory's accuracy step is only an estimate for a nonlinear or
+            // non-autonomous field: no a-priori bound is claimed.
+            choice.error_bound = f64::NAN;
+        }
         let len = field.n() * field.d();
         let horner = linear && form == Rk4Form::Auto;
         let work = |what| crate::error::try_vec(0.0f64, len, what);
