@@ -409,3 +409,306 @@ impl<F> WithLeaders<F> {
         self.fault.lock().ok().and_then(|mut f| f.take())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::test_support::{dist, fig4a, random_formation, Lcg};
+    use crate::dynamics::{
+        AgentOrdering, LawKind, LawSpec, LeaderSource, Method, SimOptions, Simulator, StopReason,
+    };
+    use crate::formation::Formation;
+
+    fn dp(t_end: f64, rtol: f64) -> SimOptions {
+        SimOptions {
+            method: Method::Dopri5 {
+                atol: rtol * 1e-2,
+                first_step: None,
+                max_step: None,
+            },
+            rtol,
+            ..SimOptions::rk4(t_end, None)
+        }
+    }
+
+    fn led(kind: LawKind, leaders: Vec<usize>, m: Maneuver) -> LawSpec {
+        LawSpec {
+            kind,
+            leaders: Some((leaders, LeaderSource::Maneuver(m))),
+            noise: None,
+            collision_distance: None,
+        }
+    }
+
+    fn run(
+        f: &Formation,
+        p0: &[f64],
+        o: SimOptions,
+        spec: LawSpec,
+    ) -> Simulator<crate::dynamics::ControlLaw> {
+        let mut sim = Simulator::with_law(f, p0, o, AgentOrdering::Auto, spec).unwrap();
+        sim.run(1 << 40, |_, _| true).unwrap();
+        sim
+    }
+
+    fn maneuver() -> Maneuver {
+        Maneuver {
+            velocity: vec![0.3, -0.2],
+            rate: 0.1,
+            kind: ScaleKind::Exponential,
+            center: Some(vec![0.5, 0.0]),
+        }
+    }
+
+    #[test]
+    fn leaders_are_exactly_on_their_path_at_every_record() {
+        let f = fig4a();
+        let p0: Vec<f64> = f.positions().iter().map(|v| 1.3 * v + 0.2).collect();
+        let m = maneuver();
+        for kind in [LawKind::Linear, LawKind::BearingOnly] {
+            for o in [SimOptions::rk4(3.0, Some(0.01)), dp(3.0, 1e-8)] {
+                let sim = &mut run(&f, &p0, o, led(kind, vec![0, 2], m.clone()));
+                assert_eq!(sim.stop_reason(), Some(StopReason::EndTime));
+                let rows = [p0[0], p0[1], p0[4], p0[5]];
+                let path = m.path(&rows, 2).unwrap();
+                let r = sim.records().clone();
+                let mut want = [0.0; 4];
+                for (k, &t) in r.t.iter().enumerate() {
+                    path.positions(t, &mut want).unwrap();
+                    let frame = &r.positions[k * 8..(k + 1) * 8];
+                    let got = [frame[0], frame[1], frame[4], frame[5]];
+                    assert!(dist(&got, &want) <= 1e-14 * (1.0 + t), "{kind:?} t={t}");
+                }
+                assert_eq!(sim.field().leaders(), &[0, 2]);
+            }
+        }
+    }
+
+    /// The follower ODE for fig4a with leaders {0, 2} on an exponential maneuver, integrated by
+    /// RK4 at dt and dt/2: the error against a fine Dormand–Prince run falls by ~2^4.
+    #[test]
+    fn rk4_keeps_order_four_with_moving_leaders() {
+        let f = fig4a();
+        let p0: Vec<f64> = f.positions().iter().map(|v| 0.8 * v - 0.3).collect();
+        let reference = run(
+            &f,
+            &p0,
+            dp(2.0, 1e-12),
+            led(LawKind::Linear, vec![0, 2], maneuver()),
+        );
+        let exact = reference.state().to_vec();
+        let err = |dt: f64| {
+            let sim = run(
+                &f,
+                &p0,
+                SimOptions::rk4(2.0, Some(dt)),
+                led(LawKind::Linear, vec![0, 2], maneuver()),
+            );
+            dist(sim.state(), &exact)
+        };
+        let (e1, e2) = (err(0.1), err(0.05));
+        let order = (e1 / e2).log2();
+        assert!(
+            (3.7..4.4).contains(&order),
+            "order {order} ({e1:.3e}, {e2:.3e})"
+        );
+    }
+
+    #[test]
+    fn static_leaders_at_target_positions_give_the_target() {
+        // Undirected and infinitesimally bearing rigid (fig4a's graph made undirected), two
+        // leaders at their target positions: the followers converge to the target itself.
+        let f = Formation::new_undirected(
+            crate::dynamics::test_support::square(),
+            2,
+            &[0, 3, 0, 1, 1, 2, 2, 3, 1, 3],
+        )
+        .unwrap();
+        let mut p0: Vec<f64> = f.positions().iter().map(|v| 1.7 * v + 0.4).collect();
+        p0[0..2].copy_from_slice(&f.positions()[0..2]);
+        p0[4..6].copy_from_slice(&f.positions()[4..6]);
+        for kind in [LawKind::Linear, LawKind::BearingOnly] {
+            let sim = run(
+                &f,
+                &p0,
+                dp(60.0, 1e-10),
+                led(kind, vec![0, 2], Maneuver::hold()),
+            );
+            assert!(dist(sim.state(), f.positions()) < 1e-6, "{kind:?}");
+        }
+    }
+
+    #[test]
+    fn control_tol_is_the_followers_velocity() {
+        let f = fig4a();
+        let p0: Vec<f64> = f.positions().iter().map(|v| 1.2 * v).collect();
+        // Leaders translate forever: the full velocity never vanishes, the followers' may not
+        // either, but with static leaders the followers settle and the run converges.
+        let mut o = SimOptions::rk4(200.0, None);
+        o.control_tol = Some(1e-8);
+        let sim = run(
+            &f,
+            &p0,
+            o,
+            led(LawKind::Linear, vec![0, 1], Maneuver::hold()),
+        );
+        assert_eq!(sim.stop_reason(), Some(StopReason::Converged));
+    }
+
+    #[test]
+    fn bad_leader_lists_and_failing_paths_are_parameter_errors() {
+        let f = fig4a();
+        let p0 = f.positions().to_vec();
+        for bad in [vec![], vec![4], vec![1, 1], vec![0, 1, 2, 3]] {
+            let e = Simulator::with_law(
+                &f,
+                &p0,
+                SimOptions::rk4(1.0, None),
+                AgentOrdering::Auto,
+                led(LawKind::Linear, bad.clone(), Maneuver::hold()),
+            )
+            .unwrap_err();
+            assert!(
+                matches!(e, BearingError::InvalidParameter(_)),
+                "{bad:?}: {e:?}"
+            );
+        }
+        // A linear scaling that reaches 0 at t = 2 fails mid-run with a clear error.
+        let m = Maneuver::scale(-0.5, ScaleKind::Linear, None);
+        let mut sim = Simulator::with_law(
+            &f,
+            &p0,
+            SimOptions::rk4(4.0, Some(0.01)),
+            AgentOrdering::Auto,
+            led(LawKind::Linear, vec![0, 1], m),
+        )
+        .unwrap();
+        let e = sim.run(1 << 40, |_, _| true).unwrap_err();
+        assert!(format!("{e}").contains("scale factor"), "{e}");
+        assert!(sim.time() <= 2.0 && sim.state().iter().all(|v| v.is_finite()));
+        // A velocity of the wrong dimension.
+        let e = Simulator::with_law(
+            &f,
+            &p0,
+            SimOptions::rk4(1.0, None),
+            AgentOrdering::Auto,
+            led(
+                LawKind::Linear,
+                vec![0],
+                Maneuver::translate(vec![1.0, 2.0, 3.0]),
+            ),
+        )
+        .unwrap_err();
+        assert!(matches!(e, BearingError::InvalidParameter(_)));
+    }
+
+    #[test]
+    fn bearing_only_runs_keep_centroid_and_scale_under_both_integrators() {
+        let mut rng = Lcg(21);
+        let f = random_formation(&mut rng, 12, 2, 0.5, true);
+        let p0: Vec<f64> = f.positions().iter().map(|v| v + 0.3 * rng.next()).collect();
+        let invariants = |p: &[f64]| {
+            let n = p.len() / 2;
+            let c = [0, 1].map(|a| (0..n).map(|i| p[2 * i + a]).sum::<f64>() / n as f64);
+            let s: f64 = (0..n)
+                .map(|i| (p[2 * i] - c[0]).powi(2) + (p[2 * i + 1] - c[1]).powi(2))
+                .sum();
+            (c, s)
+        };
+        let (c0, s0) = invariants(&p0);
+        for o in [SimOptions::rk4(5.0, None), dp(5.0, 1e-11)] {
+            let mut sim = run(&f, &p0, o, LawSpec::bearing_only());
+            assert_eq!(sim.stop_reason(), Some(StopReason::EndTime));
+            let r = sim.records().clone();
+            for k in 0..r.len() {
+                let (c, s) = invariants(&r.positions[k * 24..(k + 1) * 24]);
+                assert!((c[0] - c0[0]).abs() < 1e-12 && (c[1] - c0[1]).abs() < 1e-12);
+                assert!((s - s0).abs() < 1e-8 * s0, "{} vs {s0}", s);
+            }
+            // The bearing error decreased.
+            assert!(r.bearing_error[r.len() - 1] < 0.5 * r.bearing_error[0]);
+            assert!(sim.choice().is_none_or(|c| c.error_bound.is_nan()));
+        }
+    }
+
+    #[test]
+    fn collisions_stop_the_run_at_the_last_good_state() {
+        // A leader translating straight into a follower whose bearing to it is already the
+        // target's (so the follower does not move): they meet at t = 1.
+        let f = Formation::new_undirected(vec![-1.0, 0.0, 0.0, 0.0], 2, &[0, 1]).unwrap();
+        let p0 = f.positions().to_vec();
+        let mut adaptive = dp(10.0, 1e-8);
+        if let Method::Dopri5 { max_step, .. } = &mut adaptive.method {
+            *max_step = Some(1e-3);
+        }
+        for o in [SimOptions::rk4(10.0, Some(1e-3)), adaptive] {
+            let mut spec = led(
+                LawKind::BearingOnly,
+                vec![0],
+                Maneuver::translate(vec![1.0, 0.0]),
+            );
+            spec.collision_distance = Some(1e-3);
+            let mut sim = Simulator::with_law(&f, &p0, o, AgentOrdering::Auto, spec).unwrap();
+            sim.run(1 << 40, |_, _| true).unwrap();
+            assert_eq!(sim.stop_reason(), Some(StopReason::Collision));
+            let c = sim.collision().unwrap();
+            let mut agents = c.agents;
+            agents.sort();
+            assert_eq!(agents, [0, 1]);
+            assert!(
+                c.distance <= 1e-3 && c.t >= sim.time() && (0.99..1.0).contains(&c.t),
+                "{c:?}"
+            );
+            let r = sim.records().clone();
+            assert!(r
+                .control_norm
+                .iter()
+                .chain(&r.positions)
+                .all(|v| v.is_finite()));
+            assert!(sim.state().iter().all(|v| v.is_finite()));
+            assert_eq!(*r.t.last().unwrap(), sim.time());
+        }
+    }
+
+    #[test]
+    fn noise_is_refused_with_rk45_and_reproducible_with_rk4() {
+        let f = fig4a();
+        let p0: Vec<f64> = f.positions().iter().map(|v| 1.2 * v).collect();
+        let noisy = || LawSpec {
+            noise: Some(crate::dynamics::BearingNoise {
+                sigma: 0.05,
+                seed: 9,
+            }),
+            ..LawSpec::bearing_only()
+        };
+        assert!(matches!(
+            Simulator::with_law(&f, &p0, dp(1.0, 1e-6), AgentOrdering::Auto, noisy()),
+            Err(BearingError::InvalidParameter(_))
+        ));
+        let a = run(&f, &p0, SimOptions::rk4(2.0, Some(0.01)), noisy());
+        let b = run(&f, &p0, SimOptions::rk4(2.0, Some(0.01)), noisy());
+        let clean = run(
+            &f,
+            &p0,
+            SimOptions::rk4(2.0, Some(0.01)),
+            LawSpec::bearing_only(),
+        );
+        assert_eq!(a.state(), b.state());
+        assert!(dist(a.state(), clean.state()) > 1e-4);
+        let lin = LawSpec {
+            noise: Some(crate::dynamics::BearingNoise {
+                sigma: 0.05,
+                seed: 9,
+            }),
+            ..LawSpec::linear()
+        };
+        assert!(Simulator::with_law(
+            &f,
+            &p0,
+            SimOptions::rk4(1.0, None),
+            AgentOrdering::Auto,
+            lin
+        )
+        .is_err());
+    }
+}
