@@ -10,7 +10,7 @@ numpy implementation used as a test oracle.
 (True, True)
 """
 
-from . import _core, exact, examples, explore, generic, plot, reference, sparse, stability
+from . import _core, exact, examples, explore, generic, maneuver, plot, reference, sparse, stability
 from ._core import (
     AMBIGUITY_FACTOR,
     DEFAULT_RTOL,
@@ -60,6 +60,7 @@ __all__ = [
     "examples",
     "explore",
     "final_formation",
+    "maneuver",
     "plot",
     "simulate",
     "sparse",

@@ -373,10 +373,12 @@ class Formation:
         ordering: str = "auto",
         memory_limit: int | None = None,
         divergence_factor: float = _core.DEFAULT_DIVERGENCE_FACTOR,
+        **law_options,
     ) -> Trajectory:
         """Integrates the control law (3) towards this formation's bearings from p0 (RK4 by
         default, or adaptive Dormand–Prince with ``method="rk45"``); at most 1000 records by
-        default. See `bearingrs.simulate` for the options.
+        default. See `bearingrs.simulate` for the options; `law_options` are its keywords
+        `law`, `leaders`, `leader_positions`, `bearing_noise`, `seed`, `collision_distance`.
 
         >>> import bearingrs as br
         >>> f = br.examples.paper("fig4a")
@@ -405,6 +407,7 @@ class Formation:
             ordering=ordering,
             memory_limit=memory_limit,
             divergence_factor=divergence_factor,
+            **law_options,
         )
 
     def generic_rigidity(self) -> _core.GenericRigidity:

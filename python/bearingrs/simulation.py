@@ -43,6 +43,28 @@ only at recorded steps, fused into the next step's first pass. Ask for more with
 physical memory; ``memory_limit=`` bytes or the environment variable ``BEARINGRS_MEMORY_LIMIT``,
 e.g. "8G", override it) raises `ResourceLimitError` naming the size, before anything is allocated.
 
+Laws and leaders. ``law="bearing-only"`` runs u_i = -sum_j P_{g_ij(t)} g*_ij (Zhao & Zelazo, TAC
+2016), which uses measured bearings g_ij(t) = (p_j - p_i)/|p_j - p_i| only. It is nonlinear: for
+undirected targets it keeps the centroid and the scale sum_i |p_i - c|^2 invariant and converges
+almost globally (up to them) for infinitesimally bearing rigid targets. It is undefined where two
+neighbours coincide: a run in which two neighbours come within `collision_distance` (default 1e-9
+x the RMS radius of p0) stops with stop_reason "collision" at the last state before it
+(`Trajectory.collision` = (i, j, distance, t)), never with NaN. RK4's default step for it is the
+accuracy step of the linear theory with the Jacobian bound sqrt(R C), R = max_i 2 sum_j 2/|e_ij|
+(block Gershgorin with the edge lengths of p0 halved; an estimate, so `error_bound` is NaN), and
+never above the stability limit 2.5 / rho_bound; ``method="rk45"`` adapts to it anyway.
+``bearing_noise=sigma, seed=k`` (bearing-only law, rk4 only) measures normalize(g_ij + sigma xi)
+with xi a standard normal vector that is a deterministic function of (seed, stage time, edge):
+reproducible for any number of threads. The linear law measures no bearings, so noise is refused.
+
+``leaders=[...]`` prescribes those agents' positions: `leader_positions` None (static at their p0
+rows), a `bearingrs.maneuver` object (translation and scaling evaluated in the core) or a Python
+function t -> (n_leaders, d) (called with the GIL at every stage time and checked each call:
+shape and finite values, else ParameterError). The integrators treat the leader path as a known
+function of time: every stage reads the leaders at the stage time, so RK4 keeps order 4 and
+Dormand–Prince order 5 (tested), and the leaders are exactly on their path at every record. The
+followers run the law; `control_norm` and `control_tol` are then the followers' velocity.
+
 Divergence. A run stops with stop_reason "diverged" as soon as ||p(t)|| exceeds
 `divergence_factor` (default 1e6) x max(||p0||, ||p*||) or stops being finite, and `simulate`
 raises `SimulationDiverged` (its `.trajectory` keeps the run, with no error bound: NaN), naming
@@ -167,7 +189,9 @@ class Trajectory:
       eigenvalue with negative real part) or "step_size_underflow" (rk45);
     - `target_positions`, `edges`, `undirected`: the target formation, for plots and files;
     - `info`: the integrator's `StepInfo` (steps, evaluations, bounds, record plan); None for
-      a trajectory read back from a file.
+      a trajectory read back from a file;
+    - `law`: "linear" or "bearing-only"; `leaders`: the leader agents (int array) or None;
+      `collision`: (i, j, distance, t) when the run stopped with "collision", else None.
     """
 
     t: np.ndarray
@@ -189,6 +213,9 @@ class Trajectory:
     error_estimate: float = math.nan
     rejected_steps: int = 0
     info: StepInfo | None = None
+    law: str = "linear"
+    leaders: np.ndarray | None = None
+    collision: tuple[int, int, float, float] | None = None
 
     @property
     def n(self) -> int:
@@ -219,6 +246,13 @@ class Trajectory:
 
     def summary(self) -> str:
         tail = f"final ||pdot|| = {self.final_control_norm:.3e}, final bearing error = {self.final_bearing_error:.3e}"
+        if self.law != "linear":
+            tail += f", law {self.law}"
+        if self.leaders is not None:
+            tail += f", leaders {self.leaders.tolist()} (||pdot|| of the followers)"
+        if self.collision is not None:
+            i, j, dist, t = self.collision
+            tail += f"; stopped: agents {i} and {j} within {dist:.3e} of each other at t = {t:.6g}"
         if self.method == "rk45":
             return (
                 f"t_end {self.t[-1]:.6g} ({self.stop_reason}), {int(self.steps[-1])} adaptive RK45 steps "
@@ -276,7 +310,12 @@ class Trajectory:
             "atol": np.array(self.atol),
             "error_estimate": np.array(self.error_estimate),
             "rejected_steps": np.array(self.rejected_steps),
+            "law": np.array(self.law),
         }
+        if self.leaders is not None:
+            arrays["leaders"] = np.asarray(self.leaders, dtype=np.int64)
+        if self.collision is not None:
+            arrays["collision"] = np.array(self.collision, dtype=float)
         if self.positions is not None:
             arrays["positions"] = self.positions
         directory = path.parent if str(path.parent) else Path(".")
@@ -328,6 +367,9 @@ class Trajectory:
                 atol=float(z["atol"]) if "atol" in z.files else math.nan,
                 error_estimate=float(z["error_estimate"]) if "error_estimate" in z.files else float(z["error_bound"]),
                 rejected_steps=int(z["rejected_steps"]) if "rejected_steps" in z.files else 0,
+                law=str(z["law"]) if "law" in z.files else "linear",
+                leaders=z["leaders"] if "leaders" in z.files else None,
+                collision=_collision_tuple(z["collision"]) if "collision" in z.files else None,
             )
 
 
@@ -349,6 +391,11 @@ class SimulationDiverged(NumericalError):
     def __init__(self, message: str, trajectory: Trajectory):
         super().__init__(message)
         self.trajectory = trajectory
+
+
+def _collision_tuple(values) -> tuple[int, int, float, float]:
+    i, j, dist, t = (float(v) for v in values)
+    return (int(i), int(j), dist, t)
 
 
 def _build_trajectory(sim, core, target, stop_reason: str) -> Trajectory:
@@ -376,7 +423,28 @@ def _build_trajectory(sim, core, target, stop_reason: str) -> Trajectory:
         error_estimate=math.nan if diverged else info.error_estimate,
         rejected_steps=info.rejected_steps,
         info=info,
+        law=sim.law,
+        leaders=None if sim.leaders is None else np.asarray(sim.leaders, dtype=np.int64),
+        collision=sim.collision,
     )
+
+
+def _law_name(law) -> str:
+    if not isinstance(law, str):
+        raise ParameterError(f"law must be 'linear' or 'bearing-only', got {law!r}")
+    return law
+
+
+def _leader_list(leaders) -> list[int] | None:
+    """Leader indices as a list of ints (the core checks range, repeats and followers)."""
+    if leaders is None:
+        return None
+    if isinstance(leaders, numbers.Integral) and not isinstance(leaders, bool):
+        return [int(leaders)]
+    arr = np.asarray(leaders)
+    if arr.ndim != 1 or (arr.size and not np.issubdtype(arr.dtype, np.integer)):
+        raise ParameterError(f"leaders must be a sequence of agent indices (ints), got {leaders!r}")
+    return [int(v) for v in arr]
 
 
 def _unstable_mode(target, core) -> str:
@@ -421,9 +489,22 @@ def simulate(
     ordering: str = "auto",
     memory_limit: int | None = None,
     divergence_factor: float = DEFAULT_DIVERGENCE_FACTOR,
+    law: str = "linear",
+    leaders=None,
+    leader_positions=None,
+    bearing_noise: float | None = None,
+    seed: int | None = None,
+    collision_distance: float | None = None,
 ) -> Trajectory:
     """Integrates the control law (3), pdot_i = -sum_j P_{g*_ij}(p_i - p_j), i.e. pdot = -L_B p
     (eq. (4)), from p(0) = `p0` (n, d) to `t_end`, the bearings g* being those of `target`.
+
+    - `law`: "linear" (above, the default) or "bearing-only", pdot_i = -sum_j P_{g_ij(t)} g*_ij
+      with the current bearings g_ij(t) (module docs: invariants, "collision" stops,
+      `collision_distance`, `bearing_noise` / `seed`).
+    - `leaders`: agent indices whose positions follow `leader_positions` (None: static at
+      their p0 rows; a `bearingrs.maneuver` object; or a function t -> (n_leaders, d) array,
+      the leaders then starting at its t = 0 value); the other agents run the law.
 
     - `method`: "rk4" (fixed step, the default: a-priori error bound, resolves ||pdot|| -> 0) or
       "rk45" (adaptive Dormand–Prince 5(4), as scipy's ``solve_ivp`` default: far fewer steps
@@ -462,6 +543,16 @@ def simulate(
     >>> fast = simulate(f, [[-1.5, 0.5], [0.5, 1.5], [1.8, -0.4], [-0.6, -1.6]], 5.0, method="rk45")
     >>> fast.method, int(fast.steps[-1]) < int(simulate(f, fast.positions[0], 5.0).steps[-1]) // 10
     ('rk45', True)
+
+    Leaders translating while the followers run the bearing-only law:
+
+    >>> g = br.examples.paper("fig4a")
+    >>> run = simulate(g, g.positions * 1.2, 4.0, law="bearing-only", leaders=[0, 2],
+    ...                leader_positions=br.maneuver.translate([0.5, 0.0]), method="rk45")
+    >>> bool(np.allclose(run.final_positions[[0, 2]], g.positions[[0, 2]] * 1.2 + [2.0, 0.0]))
+    True
+    >>> run.law, run.leaders.tolist()
+    ('bearing-only', [0, 2])
     """
     core = _core_of(target)
     if not isinstance(method, str):
@@ -489,6 +580,12 @@ def simulate(
         ordering=ordering,
         memory_limit=_optional_int(memory_limit, "memory_limit"),
         divergence_factor=_number(divergence_factor, "divergence_factor"),
+        law=_law_name(law),
+        leaders=_leader_list(leaders),
+        leader_positions=leader_positions,
+        bearing_noise=_optional_number(bearing_noise, "bearing_noise"),
+        seed=_optional_int(seed, "seed"),
+        collision_distance=_optional_number(collision_distance, "collision_distance"),
     )
     rk45 = sim.method == "rk45"
     bar = None

@@ -7,8 +7,10 @@ use super::{
     PyFormation,
 };
 use crate::dynamics::{
-    choose_step, AgentOrdering, BearingOperator, IntegratorInfo, LaplacianBounds, LinearBearingLaw,
-    Method, RecordPlan, Records, Rk4Form, SimOptions, Simulator, StepChoice, VectorField,
+    choose_step, AgentOrdering, BearingNoise, BearingOperator, ControlLaw, IntegratorInfo,
+    LaplacianBounds, LawKind, LawSpec, LeaderPath, LeaderSource, LinearBearingLaw, Maneuver,
+    Method, RecordPlan, Records, Rk4Form, ScaleKind, SimOptions, Simulator, StepChoice,
+    VectorField,
     DEFAULT_DIVERGENCE_FACTOR, DEFAULT_MAX_RECORDS, DEFAULT_RECORD_BYTES, DEFAULT_SIM_RTOL,
     DP5_HALF_DISK_RADIUS, MIN_RTOL, RK4_HALF_DISK_RADIUS,
 };
@@ -26,6 +28,7 @@ use numpy::{
 use pyo3::create_exception;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyComplex, PyDict, PyInt};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 create_exception!(
@@ -260,7 +263,7 @@ impl PyStepInfo {
     }
 }
 
-fn step_info(sim: &Simulator) -> PyStepInfo {
+fn step_info(sim: &Simulator<ControlLaw>) -> PyStepInfo {
     let ordering = sim.operator().ordering().name();
     let (max_records, record_every) = match sim.record_plan() {
         RecordPlan::Spread(k) => (Some(k), None),
@@ -440,15 +443,241 @@ impl PyRecords {
 /// Dormand–Prince 5(4) under one driver (see `bearingrs.simulate` for the public API).
 #[pyclass(name = "Simulator", module = "bearingrs._core")]
 pub struct PySimulator {
-    inner: Simulator,
+    inner: Simulator<ControlLaw>,
     n: usize,
     d: usize,
+    /// The exception a Python `leader_positions` raised (re-raised as is).
+    callback_error: Arc<Mutex<Option<PyErr>>>,
+}
+
+impl PySimulator {
+    /// A core error, or the exception the leader callback raised that caused it.
+    fn error(&self, e: crate::error::BearingError) -> PyErr {
+        match self.callback_error.lock().ok().and_then(|mut g| g.take()) {
+            Some(py_err) => py_err,
+            None => e.into(),
+        }
+    }
+}
+
+/// Leader positions from a Python function t -> (n_l, d), called with the GIL at the stage
+/// times; every result is checked (shape, finite) and a failure stops the run with a clear error.
+struct PythonLeaderPath {
+    func: Py<PyAny>,
+    rows: usize,
+    d: usize,
+    error: Arc<Mutex<Option<PyErr>>>,
+}
+
+impl LeaderPath for PythonLeaderPath {
+    fn positions(&self, t: f64, out: &mut [f64]) -> crate::error::Result<()> {
+        Python::attach(|py| -> crate::error::Result<()> {
+            let fail = |py_err: Option<PyErr>, message: String| {
+                if let (Some(e), Ok(mut slot)) = (py_err, self.error.lock()) {
+                    *slot = Some(e);
+                }
+                crate::error::BearingError::parameter(message)
+            };
+            let value = match self.func.bind(py).call1((t,)) {
+                Ok(v) => v,
+                Err(e) => {
+                    let message = format!("leader_positions({t}) raised {e}");
+                    return Err(fail(Some(e), message));
+                }
+            };
+            let shape_error = |shape: String| {
+                format!(
+                    "leader_positions({t}) must return an array of shape ({}, {}) (one row per leader, in the \
+                     order of `leaders`); got shape {shape}",
+                    self.rows, self.d
+                )
+            };
+            let array = py
+                .import("numpy")
+                .and_then(|np| {
+                    let kwargs = PyDict::new(py);
+                    kwargs.set_item("dtype", "float64")?;
+                    np.call_method("asarray", (&value,), Some(&kwargs))
+                })
+                .map_err(|_| {
+                    fail(
+                        None,
+                        format!(
+                            "leader_positions({t}) must return an array of shape ({}, {}) of numbers; got {}",
+                            self.rows,
+                            self.d,
+                            value.get_type()
+                        ),
+                    )
+                })?;
+            let shape = array
+                .getattr("shape")
+                .map(|s| s.to_string())
+                .unwrap_or_default();
+            let array = array
+                .cast::<PyArray2<f64>>()
+                .map_err(|_| fail(None, shape_error(shape.clone())))?;
+            if array.shape() != [self.rows, self.d] {
+                return Err(fail(None, shape_error(shape)));
+            }
+            let values = array.to_vec().map_err(|_| fail(None, shape_error(String::new())))?;
+            if let Some(k) = values.iter().position(|v| !v.is_finite()) {
+                return Err(fail(
+                    None,
+                    format!(
+                        "leader_positions({t}) returned the non-finite value {} (row {}, column {})",
+                        values[k],
+                        k / self.d.max(1),
+                        k % self.d.max(1)
+                    ),
+                ));
+            }
+            out.copy_from_slice(&values);
+            Ok(())
+        })
+    }
+}
+
+/// A translation + scaling maneuver of the leaders, p_l(t) = c + v t + s(t) (p_l(0) - c) with
+/// s(t) = exp(rate t) ("exponential") or 1 + rate t ("linear"); c = `center`, by default the
+/// centroid of the leaders' initial positions (see `bearingrs.maneuver`).
+#[pyclass(name = "Maneuver", module = "bearingrs._core", frozen)]
+#[derive(Clone)]
+pub struct PyManeuver {
+    inner: Maneuver,
+}
+
+#[pymethods]
+impl PyManeuver {
+    #[new]
+    #[pyo3(signature = (velocity = None, rate = 0.0, kind = "exponential", center = None))]
+    fn new(
+        velocity: Option<Vec<f64>>,
+        rate: f64,
+        kind: &str,
+        center: Option<Vec<f64>>,
+    ) -> PyResult<Self> {
+        let kind = match kind {
+            "exponential" => ScaleKind::Exponential,
+            "linear" => ScaleKind::Linear,
+            _ => {
+                return Err(ParameterError::new_err(format!(
+                    "kind must be 'exponential' (s(t) = exp(rate t)) or 'linear' (s(t) = 1 + rate t); got {kind:?}"
+                )))
+            }
+        };
+        let inner = Maneuver {
+            velocity: velocity.unwrap_or_default(),
+            rate,
+            kind,
+            center,
+        };
+        let finite = inner
+            .velocity
+            .iter()
+            .chain(inner.center.iter().flatten())
+            .all(|v| v.is_finite());
+        if !finite || !rate.is_finite() {
+            return Err(ParameterError::new_err(
+                "the maneuver's velocity, rate and center must be finite",
+            ));
+        }
+        Ok(PyManeuver { inner })
+    }
+    /// v, or None (no translation).
+    #[getter]
+    fn velocity<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
+        (!self.inner.velocity.is_empty()).then(|| self.inner.velocity.clone().into_pyarray(py))
+    }
+    #[getter]
+    fn rate(&self) -> f64 {
+        self.inner.rate
+    }
+    #[getter]
+    fn kind(&self) -> &'static str {
+        match self.inner.kind {
+            ScaleKind::Exponential => "exponential",
+            ScaleKind::Linear => "linear",
+        }
+    }
+    /// c, or None (the centroid of the leaders' initial positions).
+    #[getter]
+    fn center<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
+        self.inner.center.clone().map(|c| c.into_pyarray(py))
+    }
+    /// s(t).
+    fn scale_at(&self, t: f64) -> f64 {
+        self.inner.scale_at(t)
+    }
+    /// p_l(t) for leaders starting at `start` (n_l, d).
+    fn positions<'py>(
+        &self,
+        py: Python<'py>,
+        start: PyReadonlyArray2<'_, f64>,
+        t: f64,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let shape = start.shape();
+        let (rows, d) = (shape[0], shape[1]);
+        let values = start.as_array().iter().copied().collect::<Vec<f64>>();
+        let path = self.inner.path(&values, d)?;
+        let mut out = vec![0.0; rows * d];
+        path.positions(t, &mut out)?;
+        matrix_to_py(py, out, rows, d)
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "Maneuver(velocity={:?}, rate={}, kind={:?}, center={:?})",
+            self.inner.velocity,
+            self.inner.rate,
+            self.kind(),
+            self.inner.center
+        )
+    }
+    fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
+        other
+            .cast::<PyManeuver>()
+            .is_ok_and(|o| o.get().inner == self.inner)
+    }
+    fn __hash__(&self) -> u64 {
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        format!("{:?}", self.inner).hash(&mut h);
+        h.finish()
+    }
+}
+
+/// Leader indices from a Python sequence of ints (negative or non-int: ParameterError).
+fn leader_indices(obj: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
+    let mut out = Vec::new();
+    for item in obj.try_iter().map_err(|_| {
+        ParameterError::new_err(format!("leaders must be a sequence of agent indices; got {obj}"))
+    })? {
+        let item = item?;
+        if item.is_instance_of::<PyBool>() {
+            return Err(ParameterError::new_err(format!(
+                "leaders must hold agent indices (ints); got {item}"
+            )));
+        }
+        let v: i64 = item
+            .call_method0("__index__")
+            .and_then(|v| v.extract())
+            .map_err(|_| {
+                ParameterError::new_err(format!("leaders must hold agent indices (ints); got {item}"))
+            })?;
+        if v < 0 {
+            return Err(ParameterError::new_err(format!(
+                "leader index {v} is out of range (indices are >= 0)"
+            )));
+        }
+        out.push(usize::try_from(v).unwrap_or(usize::MAX));
+    }
+    Ok(out)
 }
 
 #[pymethods]
 impl PySimulator {
     #[new]
-    #[pyo3(signature = (target, p0, t_end, *, method = "rk4", dt = None, rtol = DEFAULT_SIM_RTOL, atol = None, first_step = None, max_step = None, record_every = None, max_records = None, record_positions = true, control_tol = None, ordering = "auto", memory_limit = None, divergence_factor = DEFAULT_DIVERGENCE_FACTOR))]
+    #[pyo3(signature = (target, p0, t_end, *, method = "rk4", dt = None, rtol = DEFAULT_SIM_RTOL, atol = None, first_step = None, max_step = None, record_every = None, max_records = None, record_positions = true, control_tol = None, ordering = "auto", memory_limit = None, divergence_factor = DEFAULT_DIVERGENCE_FACTOR, law = "linear", leaders = None, leader_positions = None, bearing_noise = None, seed = None, collision_distance = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -468,7 +697,85 @@ impl PySimulator {
         ordering: &str,
         memory_limit: Option<Bound<'_, PyAny>>,
         divergence_factor: f64,
+        law: &str,
+        leaders: Option<Bound<'_, PyAny>>,
+        leader_positions: Option<Bound<'_, PyAny>>,
+        bearing_noise: Option<f64>,
+        seed: Option<Bound<'_, PyAny>>,
+        collision_distance: Option<f64>,
     ) -> PyResult<Self> {
+        let kind = LawKind::from_name(law).ok_or_else(|| {
+            ParameterError::new_err(format!(
+                "law must be 'linear' (pdot_i = -sum_j P_g*_ij (p_i - p_j), the default) or 'bearing-only' \
+                 (pdot_i = -sum_j P_g_ij(t) g*_ij); got {law:?}"
+            ))
+        })?;
+        let callback_error = Arc::new(Mutex::new(None));
+        let leaders = match (leaders, leader_positions) {
+            (None, None) => None,
+            (None, Some(_)) => {
+                return Err(ParameterError::new_err(
+                    "leader_positions needs leaders (the indices of the agents it moves)",
+                ))
+            }
+            (Some(l), source) => {
+                let l = leader_indices(&l)?;
+                let source = match source {
+                    None => LeaderSource::Maneuver(Maneuver::hold()),
+                    Some(obj) => {
+                        if let Ok(m) = obj.cast::<PyManeuver>() {
+                            LeaderSource::Maneuver(m.get().inner.clone())
+                        } else if obj.is_callable() {
+                            LeaderSource::Path(Box::new(PythonLeaderPath {
+                                func: obj.unbind(),
+                                rows: l.len(),
+                                d: target.inner.d(),
+                                error: callback_error.clone(),
+                            }))
+                        } else {
+                            return Err(ParameterError::new_err(format!(
+                                "leader_positions must be None (static leaders), a bearingrs.maneuver object or a \
+                                 function t -> (n_leaders, d) array; got {}",
+                                obj.get_type()
+                            )));
+                        }
+                    }
+                };
+                Some((l, source))
+            }
+        };
+        let noise = match (bearing_noise, seed) {
+            (None, None) => None,
+            (None, Some(_)) => {
+                return Err(ParameterError::new_err(
+                    "seed seeds the bearing noise: give bearing_noise=sigma too",
+                ))
+            }
+            (Some(sigma), seed) => {
+                let seed = match seed {
+                    None => 0,
+                    Some(s) => {
+                        if s.is_instance_of::<PyBool>() || !s.is_instance_of::<PyInt>() {
+                            return Err(ParameterError::new_err(format!(
+                                "seed must be an integer in [0, 2^64); got {s}"
+                            )));
+                        }
+                        s.extract::<u64>().map_err(|_| {
+                            ParameterError::new_err(format!("seed must be an integer in [0, 2^64); got {s}"))
+                        })?
+                    }
+                };
+                let noise = BearingNoise { sigma, seed };
+                noise.validate()?;
+                Some(noise)
+            }
+        };
+        let spec = LawSpec {
+            kind,
+            leaders,
+            noise,
+            collision_distance,
+        };
         let ordering = parse_ordering(ordering)?;
         let f = &target.inner;
         let p = configuration(f, &p0, "p0 (initial configuration)")?;
@@ -522,11 +829,20 @@ impl PySimulator {
             divergence_factor,
             rk4_form,
         };
-        let inner = py.detach(|| Simulator::with_ordering(f, p, options, ordering))?;
+        let inner = match py.detach(|| Simulator::with_law(f, p, options, ordering, spec)) {
+            Ok(s) => s,
+            Err(e) => {
+                return Err(match callback_error.lock().ok().and_then(|mut g| g.take()) {
+                    Some(py_err) => py_err,
+                    None => e.into(),
+                })
+            }
+        };
         Ok(PySimulator {
             inner,
             n: f.n(),
             d: f.d(),
+            callback_error,
         })
     }
 
@@ -542,7 +858,8 @@ impl PySimulator {
         let steps = step_count(max_steps, "max_steps")?;
         let budget = wall_time_budget(max_seconds)?;
         let inner = &mut self.inner;
-        Ok(py.detach(move || inner.advance(steps, budget))?)
+        py.detach(move || inner.advance(steps, budget))
+            .map_err(|e| self.error(e))
     }
 
     /// Appends the current state to the records unless it is already the last one.
@@ -580,6 +897,29 @@ impl PySimulator {
     #[getter]
     fn stop_reason(&self) -> Option<&'static str> {
         self.inner.stop_reason().map(|s| s.as_str())
+    }
+    /// "linear" or "bearing-only".
+    #[getter]
+    fn law(&self) -> &'static str {
+        self.inner.field().kind().name()
+    }
+    /// The leader agents (None without leaders).
+    #[getter]
+    fn leaders(&self) -> Option<Vec<usize>> {
+        let l = self.inner.field().leaders();
+        (!l.is_empty()).then(|| l.to_vec())
+    }
+    /// The bearing-only law's collision distance (None for the linear law).
+    #[getter]
+    fn collision_distance(&self) -> Option<f64> {
+        self.inner.field().collision_distance()
+    }
+    /// (i, j, distance, t) of the collision that stopped the run, else None.
+    #[getter]
+    fn collision(&self) -> Option<(usize, usize, f64, f64)> {
+        self.inner
+            .collision()
+            .map(|c| (c.agents[0], c.agents[1], c.distance, c.t))
     }
     fn step_info(&self) -> PyStepInfo {
         step_info(&self.inner)
@@ -842,6 +1182,7 @@ fn final_formation_py(
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySimulator>()?;
+    m.add_class::<PyManeuver>()?;
     m.add_class::<PyStepInfo>()?;
     m.add_class::<PyStepChoice>()?;
     m.add_class::<PyLaplacianBounds>()?;
