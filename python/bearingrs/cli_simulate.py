@@ -116,6 +116,47 @@ def add_simulate_parser(subparsers):
         default=None,
         help=f"record every k-th step (default: at most {TARGET_RECORDS} records, evenly spread)",
     )
+    s.add_argument(
+        "--law",
+        choices=("linear", "bearing-only"),
+        default="linear",
+        help="linear: pdot_i = -sum_j P_g*_ij (p_i - p_j) (default); bearing-only: pdot_i = -sum_j P_g_ij(t) g*_ij",
+    )
+    s.add_argument(
+        "--leaders",
+        metavar="I,J,...",
+        default=None,
+        help="comma-separated leader agents: they follow --maneuver (static without it), the others run the law",
+    )
+    s.add_argument(
+        "--maneuver",
+        metavar="SPEC",
+        action="append",
+        default=None,
+        help="leader maneuver: translate:VX,VY[,VZ] (constant velocity) or scale:RATE[:CX,CY[,CZ]] (exponential "
+        "scaling about a centre, default the leaders' centroid) or scale-linear:RATE[:C...] (s(t) = 1 + RATE t); "
+        "give one translate and one scale to combine them",
+    )
+    s.add_argument(
+        "--bearing-noise",
+        type=float,
+        default=None,
+        metavar="SIGMA",
+        help="bearing-only law, rk4: measured bearings normalize(g + SIGMA xi), xi standard normal",
+    )
+    s.add_argument(
+        "--noise-seed",
+        type=int,
+        default=None,
+        metavar="N",
+        help="seed of the bearing noise (default: --seed, else 0; --seed alone seeds the random p0)",
+    )
+    s.add_argument(
+        "--collision-distance",
+        type=float,
+        default=None,
+        help="bearing-only law: stop with 'collision' when two neighbours come this close (default 1e-9 x radius)",
+    )
     s.add_argument("--out", default="bearingrs-simulation", help="output directory (default ./bearingrs-simulation)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--no-plots", action="store_true", help="write only the trajectory file")
@@ -145,6 +186,7 @@ def run_simulate(args) -> int:
             raise _cli_error("--atol is for --method rk45; rk4's accuracy is set by --rtol or --dt")
         method_options = {}
     records = {"record_every": args.record_every} if args.record_every else {"max_records": TARGET_RECORDS}
+    law_options = law_options_from_args(args, target.d)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -162,6 +204,7 @@ def run_simulate(args) -> int:
             progress=not args.no_progress,
             **records,
             **method_options,
+            **law_options,
         )
     except SimulationInterrupted as exc:
         traj, status = exc.trajectory, 130
@@ -171,11 +214,19 @@ def run_simulate(args) -> int:
         print(f"bearingrs: {exc}", file=sys.stderr)
     except BearingrsError as exc:  # invalid options, records over the memory limit, ...
         raise _cli_error(str(exc)) from None
+    if traj.stop_reason == "collision":
+        i, j, dist, t = traj.collision
+        print(
+            f"bearingrs: stopped at t = {traj.t[-1]:.6g}: agents {i} and {j} came within {dist:.3e} of each other "
+            f"(near t = {t:.6g}), where the bearing-only law is undefined",
+            file=sys.stderr,
+        )
+        status = 1
     path = traj.save(out / "trajectory.npz")
     written = [path]
     if not args.no_plots:
         written += write_run_plots(traj, out)
-    if traj.method == "rk45" or traj.stop_reason == "diverged":
+    if traj.method == "rk45" or traj.stop_reason == "diverged" or traj.law != "linear" or traj.leaders is not None:
         print(traj.summary())
     else:
         print(
@@ -187,6 +238,80 @@ def run_simulate(args) -> int:
     for p in written:
         print(f"wrote {p}")
     return status
+
+
+def _numbers(text: str, what: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise _cli_error(f"{what}: expected comma-separated numbers, got {text!r}") from None
+    if not all(np.isfinite(values)):
+        raise _cli_error(f"{what}: the numbers must be finite, got {text!r}")
+    return values
+
+
+def parse_leaders(text: str) -> list[int]:
+    """'0,3' -> [0, 3]."""
+    try:
+        return [int(v) for v in text.split(",") if v.strip() != ""]
+    except ValueError:
+        raise _cli_error(f"--leaders: expected comma-separated agent indices like 0,3, got {text!r}") from None
+
+
+def parse_maneuver(specs: list[str], d: int):
+    """--maneuver values ('translate:VX,VY', 'scale:RATE[:CX,CY]', 'scale-linear:RATE[:C]') as one
+    `bearingrs.maneuver` object."""
+    from . import maneuver
+
+    velocity, rate, kind, center = None, 0.0, "exponential", None
+    seen = set()
+    for spec in specs:
+        name, _, rest = spec.partition(":")
+        name = name.strip().lower()
+        if name in seen or (name.startswith("scale") and any(s.startswith("scale") for s in seen)):
+            raise _cli_error(f"--maneuver: {name} given twice (one translate and one scale at most)")
+        seen.add(name)
+        if name == "translate":
+            velocity = _numbers(rest, "--maneuver translate")
+            if len(velocity) != d:
+                raise _cli_error(
+                    f"--maneuver translate: the velocity needs {d} components (R^{d}), got {len(velocity)}"
+                )
+        elif name in ("scale", "scale-linear"):
+            rate_text, _, center_text = rest.partition(":")
+            values = _numbers(rate_text, f"--maneuver {name}")
+            if len(values) != 1:
+                raise _cli_error(f"--maneuver {name}: expected one rate, like {name}:0.1")
+            rate, kind = values[0], "linear" if name == "scale-linear" else "exponential"
+            if center_text:
+                center = _numbers(center_text, f"--maneuver {name} centre")
+                if len(center) != d:
+                    raise _cli_error(f"--maneuver {name}: the centre needs {d} components (R^{d}), got {len(center)}")
+        else:
+            raise _cli_error(
+                f"--maneuver: unknown maneuver {spec!r}; use translate:VX,VY, scale:RATE[:CX,CY] or scale-linear:RATE"
+            )
+    return maneuver.maneuver(velocity, rate, kind=kind, center=center)
+
+
+def law_options_from_args(args, d: int) -> dict:
+    """The `simulate` keywords of --law, --leaders, --maneuver, --bearing-noise, --noise-seed."""
+    options: dict = {"law": args.law}
+    if args.leaders is not None:
+        options["leaders"] = parse_leaders(args.leaders)
+        if args.maneuver:
+            options["leader_positions"] = parse_maneuver(args.maneuver, d)
+    elif args.maneuver:
+        raise _cli_error("--maneuver moves the leaders: give them with --leaders I,J,...")
+    if args.bearing_noise is not None:
+        options["bearing_noise"] = args.bearing_noise
+        seed = args.noise_seed if args.noise_seed is not None else args.seed
+        options["seed"] = 0 if seed is None else seed
+    elif args.noise_seed is not None:
+        raise _cli_error("--noise-seed seeds the bearing noise: give --bearing-noise SIGMA too")
+    if args.collision_distance is not None:
+        options["collision_distance"] = args.collision_distance
+    return options
 
 
 def write_run_plots(traj, out: Path) -> list[Path]:
@@ -239,7 +364,10 @@ def write_paper_figures_for_cli(out_dir) -> int:
 __all__ = [
     "add_paper_out_argument",
     "add_simulate_parser",
+    "law_options_from_args",
     "load_p0_file",
+    "parse_leaders",
+    "parse_maneuver",
     "random_p0",
     "run_simulate",
     "write_paper_figures_for_cli",

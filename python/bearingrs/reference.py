@@ -127,3 +127,20 @@ def satisfies_proposition_1(p: np.ndarray, edges: np.ndarray, collinear_tol: flo
         if len(out) == 2 and abs(out[0, 0] * out[1, 1] - out[0, 1] * out[1, 0]) <= collinear_tol:
             return False
     return True
+
+
+def bearing_only_field(p_target: np.ndarray, edges: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The bearing-only law u_i = -sum_{(i,j)} P_{g_ij} g*_ij (Zhao & Zelazo, TAC 2016), with
+    g_ij the bearings of `p` and g*_ij those of `p_target`, (n, d).
+
+    >>> import numpy as np
+    >>> p = np.array([[0.0, 0.0], [1.0, 0.0]])
+    >>> bearing_only_field(p, np.array([[0, 1]]), p).tolist()
+    [[0.0, 0.0], [0.0, 0.0]]
+    """
+    g = bearings(p, edges)
+    g_star = bearings(p_target, edges)
+    u = np.zeros_like(np.asarray(p, dtype=float))
+    for (i, _), gk, gs in zip(edges, g, g_star):
+        u[i] -= projection(gk) @ gs
+    return u

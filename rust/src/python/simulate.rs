@@ -7,7 +7,7 @@ use super::{
     PyFormation,
 };
 use crate::dynamics::{
-    choose_step, AgentOrdering, BearingNoise, BearingOperator, ControlLaw, IntegratorInfo,
+    choose_step, AgentOrdering, BearingNoise, BearingOnlyLaw, BearingOperator, ControlLaw, IntegratorInfo,
     LaplacianBounds, LawKind, LawSpec, LeaderPath, LeaderSource, LinearBearingLaw, Maneuver,
     Method, RecordPlan, Records, Rk4Form, ScaleKind, SimOptions, Simulator, StepChoice,
     VectorField,
@@ -993,6 +993,25 @@ fn choose_rk4_step(
     Ok(PyStepChoice::from(&c))
 }
 
+/// The bearing-only field u_i = -sum_j P_{g_ij} g*_ij at positions p (n, d) (user order;
+/// neighbours that coincide are a FormationError).
+#[pyfunction]
+fn bearing_only_field<'py>(
+    py: Python<'py>,
+    target: PyRef<'_, PyFormation>,
+    p: PyReadonlyArray2<'_, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let f = &target.inner;
+    let ps = configuration(f, &p, "p")?;
+    let out = py.detach(|| -> crate::error::Result<Vec<f64>> {
+        let law = BearingOnlyLaw::new(f, AgentOrdering::Identity, ps, Some(0.0), None)?;
+        let mut out = vec![0.0; ps.len()];
+        law.eval(0.0, ps, &mut out);
+        Ok(out)
+    })?;
+    matrix_to_py(py, out, f.n(), f.d())
+}
+
 /// L_B x applied matrix-free, x of shape (n, d).
 #[pyfunction]
 fn apply_bearing_laplacian<'py>(
@@ -1197,6 +1216,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(laplacian_bounds, m)?)?;
     m.add_function(wrap_pyfunction!(choose_rk4_step, m)?)?;
     m.add_function(wrap_pyfunction!(apply_bearing_laplacian, m)?)?;
+    m.add_function(wrap_pyfunction!(bearing_only_field, m)?)?;
     m.add_function(wrap_pyfunction!(final_formation_py, m)?)?;
     m.add("RK4_HALF_DISK_RADIUS", RK4_HALF_DISK_RADIUS)?;
     m.add("DEFAULT_SIM_RTOL", DEFAULT_SIM_RTOL)?;
