@@ -66,13 +66,15 @@ def test_centroid_and_scale_sum_are_invariant_and_the_target_is_reached(method, 
     rng = np.random.default_rng(1)
     p0 = f.positions * 1.4 + 0.3 * rng.normal(size=f.positions.shape) + 0.5
     c0, s0 = invariants(p0)
-    opts = dict(rtol=1e-10) if method == "rk4" else dict(rtol=1e-11, atol=1e-13)
-    traj = br.simulate(f, p0, 40.0, law="bearing-only", method=method, **opts)
+    opts = dict(dt=0.01) if method == "rk4" else dict(rtol=1e-11, atol=1e-13)
+    traj = br.simulate(f, p0, 150.0, law="bearing-only", method=method, **opts)
     assert traj.stop_reason == "t_end" and traj.law == "bearing-only"
     for frame in traj.positions:
         c, s = invariants(frame)
         assert np.abs(c - c0).max() < 1e-12
-        assert abs(s - s0) < 1e-9 * s0
+        # Linear invariants are kept by any Runge-Kutta method (to rounding); the quadratic one
+        # to the method's accuracy (RK4 at dt = 0.01: ~1e-11 over 15000 steps).
+        assert abs(s - s0) < 1e-10 * s0
     # Converged to the target up to the invariant centroid and scale.
     assert np.abs(normalized(traj.final_positions) - normalized(f.positions)).max() < 1e-6
     assert traj.final_bearing_error < 1e-6 * traj.bearing_error[0]
@@ -138,7 +140,7 @@ def test_noise_is_seeded_and_independent_of_the_thread_count(tmp_path):
         "p = np.c_[np.cos(t), np.sin(t)] * (1 + 0.1 * np.cos(7 * t))[:, None]\n"
         "pairs = [(i, (i + k) % n) for i in range(n) for k in (1, 2)]\n"
         "f = br.Formation.undirected(p, pairs)\n"
-        "tr = br.simulate(f, p * 1.1 + 0.01 * np.sin(np.arange(2 * n)).reshape(n, 2), 0.05, dt=0.01,\n"
+        "tr = br.simulate(f, p * 1.1 + 1e-4 * np.sin(np.arange(2 * n)).reshape(n, 2), 5e-4, dt=1e-4,\n"
         "                 law='bearing-only', bearing_noise=0.1, seed=7, max_records=2)\n"
         "np.save(sys.argv[1], tr.final_positions)\n"
     )

@@ -215,3 +215,32 @@ def test_maneuver_objects_validate_and_compare():
     assert "Maneuver(" in repr(br.maneuver.scale(0.1))
     m = br.maneuver.scale(np.log(2.0), center=[0.0, 0.0])
     assert np.allclose(m.positions(np.array([[1.0, 2.0]]), 1.0), [[2.0, 4.0]])
+
+
+def test_plots_draw_leaders_distinctly(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from bearingrs import plot
+
+    f = grid()
+    traj = br.simulate(
+        f, f.positions * 1.2, 2.0, leaders=[0, 8], leader_positions=br.maneuver.translate([0.5, 0.0]), max_records=20
+    )
+    ax = plot.trajectory(traj)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["leader paths", "leaders"]
+    stars = [c for c in ax.collections if c.get_label() == "leaders"]
+    assert len(stars) == 1 and np.allclose(stars[0].get_offsets(), traj.final_positions[[0, 8]])
+    thick = [line for line in ax.lines if line.get_linewidth() > 2.0]
+    assert len(thick) == 2
+    plt.close(ax.figure)
+    a, _ = plot.convergence(traj)
+    assert "followers" in a.get_ylabel()
+    plt.close(a.figure)
+    assert plot.animate(traj, tmp_path / "led.gif", max_frames=4).stat().st_size > 1000
+    # A leaderless trajectory has no legend (as before).
+    ax = plot.trajectory(br.simulate(f, f.positions * 1.2, 1.0))
+    assert ax.get_legend() is None
+    plt.close(ax.figure)

@@ -144,6 +144,27 @@ def _require_positions(traj):
     return np.asarray(traj.positions)
 
 
+LEADER_COLOR = "crimson"
+
+
+def _leaders_of(traj) -> np.ndarray:
+    """The trajectory's leader indices (empty without leaders)."""
+    leaders = getattr(traj, "leaders", None)
+    return np.zeros(0, dtype=int) if leaders is None else np.asarray(leaders, dtype=int)
+
+
+def _mark_leaders(ax, positions: np.ndarray, leaders: np.ndarray, *, label: str | None = "leaders"):
+    """Leaders as red stars over the agent circles (with a legend entry)."""
+    if leaders.size == 0:
+        return
+    q = positions[leaders]
+    kw = dict(marker="*", s=220, c=LEADER_COLOR, edgecolors="black", linewidths=0.6, zorder=5, label=label)
+    if q.shape[1] == 3:
+        ax.scatter(q[:, 0], q[:, 1], q[:, 2], depthshade=False, **kw)
+    else:
+        ax.scatter(q[:, 0], q[:, 1], **kw)
+
+
 def trajectory(traj, ax=None, *, show_initial: bool = True, show_final: bool = True, label_base: int = 1):
     """Agent paths of a simulated `Trajectory` (needs recorded positions), with the initial
     formation dashed grey and the final one solid, both drawn with the target's edges.
@@ -156,22 +177,39 @@ def trajectory(traj, ax=None, *, show_initial: bool = True, show_final: bool = T
     >>> ax = plot.trajectory(traj)
     >>> len(ax.lines) >= 4   # one path per agent
     True
+
+    Leaders (a run with ``leaders=``) are drawn distinctly: thick red paths and red stars, with a
+    legend entry.
+
+    >>> led = simulate(br.examples.paper("fig4a"), traj.positions[0], 3.0, leaders=[0],
+    ...                leader_positions=br.maneuver.translate([0.5, 0.0]))
+    >>> [t.get_text() for t in plot.trajectory(led).get_legend().get_texts()]
+    ['leader paths', 'leaders']
     """
     pos = _require_positions(traj)
     d = pos.shape[2]
     ax = _new_axes(d, ax)
     colors = _plt().rcParams["axes.prop_cycle"].by_key()["color"]
+    leaders = _leaders_of(traj)
+    first_leader = True
     for k in range(pos.shape[1]):
         path = pos[:, k, :]
         c = colors[k % len(colors)]
+        style = dict(color=c, lw=1.0)
+        if k in leaders:
+            style = dict(color=LEADER_COLOR, lw=2.2, label="leader paths" if first_leader else None)
+            first_leader = False
         if d == 2:
-            ax.plot(path[:, 0], path[:, 1], color=c, lw=1.0)
+            ax.plot(path[:, 0], path[:, 1], **style)
         else:
-            ax.plot(path[:, 0], path[:, 1], path[:, 2], color=c, lw=1.0)
+            ax.plot(path[:, 0], path[:, 1], path[:, 2], **style)
     if show_initial:
         formation(traj, ax, positions=pos[0], color="0.55", linestyle="--", label_base=label_base)
     if show_final:
         formation(traj, ax, positions=pos[-1], color="black", label_base=label_base)
+    if leaders.size:
+        _mark_leaders(ax, pos[-1] if show_final else pos[0], leaders)
+        ax.legend(loc="best", fontsize=8)
     both = pos[[0, -1]].reshape(-1, d)
     if d == 2:
         span = float(np.ptp(both, axis=0).max()) or 1.0
@@ -197,8 +235,13 @@ def convergence(traj, axes=None, *, log: bool = True):
     if axes is None:
         fig, axes = _plt().subplots(1, 2, figsize=(8, 3.2), layout="constrained")
     ax1, ax2 = axes
+    velocity = r"$\|\dot p(t)\| = \|L_B\,p(t)\|$"
+    if getattr(traj, "law", "linear") != "linear":
+        velocity = r"$\|\dot p(t)\|$"
+    if _leaders_of(traj).size:
+        velocity = r"$\|\dot p_f(t)\|$ (followers)"
     for ax, y, label in (
-        (ax1, traj.control_norm, r"$\|\dot p(t)\| = \|L_B\,p(t)\|$"),
+        (ax1, traj.control_norm, velocity),
         (ax2, traj.bearing_error, "bearing error"),
     ):
         ax.plot(traj.t, y, color="C0", lw=1.5)
@@ -238,9 +281,14 @@ def animate(traj, path, *, fps: int = 20, max_frames: int = 200, label_base: int
     lo, hi = allp.min(axis=0), allp.max(axis=0)
     pad = 0.1 * float((hi - lo).max() or 1.0)
 
+    leaders = _leaders_of(traj)
+
     def draw(k):
         ax.clear()
         formation(traj, ax, positions=pos[k], label_base=label_base)
+        if leaders.size:
+            _mark_leaders(ax, pos[k], leaders)
+            ax.legend(loc="upper right", fontsize=8)
         if d == 2:
             ax.set_xlim(lo[0] - pad, hi[0] + pad)
             ax.set_ylim(lo[1] - pad, hi[1] + pad)
