@@ -244,3 +244,70 @@ def test_plots_draw_leaders_distinctly(tmp_path):
     ax = plot.trajectory(br.simulate(f, f.positions * 1.2, 1.0))
     assert ax.get_legend() is None
     plt.close(ax.figure)
+
+
+@pytest.mark.parametrize("name", ["bearingrs.maneuver", "bearingrs.plot"])
+def test_docstring_examples_of_the_maneuver_and_plot_modules(name):
+    import doctest
+    import importlib
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    result = doctest.testmod(importlib.import_module(name), optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def _grid_file(tmp_path):
+    import json
+
+    f = grid()
+    path = tmp_path / "grid.json"
+    pairs = f.edges[f.edges[:, 0] < f.edges[:, 1]]
+    path.write_text(json.dumps({"positions": f.positions.tolist(), "edges": pairs.tolist(), "directed": False}))
+    return path
+
+
+def test_cli_runs_leaders_maneuvers_laws_and_noise(tmp_path, capsys):
+    from bearingrs.cli import main
+    from bearingrs.simulation import Trajectory
+
+    path = _grid_file(tmp_path)
+    out = tmp_path / "run"
+    argv = ["simulate", str(path), "--t-end", "2", "--no-progress", "--no-plots", "--out", str(out)]
+    extra = ["--leaders", "0,8", "--maneuver", "translate:0.5,0", "--maneuver", "scale:0.1", "--law", "bearing-only"]
+    assert main(argv + extra + ["--bearing-noise", "0.01", "--noise-seed", "3", "--dt", "0.01"]) == 0
+    traj = Trajectory.load(out / "trajectory.npz")
+    assert traj.law == "bearing-only" and traj.leaders.tolist() == [0, 8]
+    p0 = traj.positions[0][[0, 8]]
+    want = br.maneuver.maneuver([0.5, 0.0], 0.1).positions(p0, traj.t[-1])
+    assert np.allclose(traj.final_positions[[0, 8]], want, atol=1e-12)
+    assert "leaders [0, 8]" in capsys.readouterr().out
+    # Static leaders, linear law, with plots.
+    assert main(["simulate", str(path), "--t-end", "1", "--no-progress", "--out", str(out), "--leaders", "4"]) == 0
+    assert (out / "trajectory.png").exists()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--maneuver", "translate:1,0"], "--leaders"),
+        (["--leaders", "0,x"], "agent indices"),
+        (["--leaders", "0", "--maneuver", "spin:1"], "unknown maneuver"),
+        (["--leaders", "0", "--maneuver", "translate:1,2,3"], "2 components"),
+        (["--leaders", "0", "--maneuver", "translate:1,a"], "numbers"),
+        (["--leaders", "0", "--maneuver", "scale:0.1", "--maneuver", "scale-linear:0.2"], "twice"),
+        (["--leaders", "0", "--maneuver", "scale:0.1,0.2"], "one rate"),
+        (["--leaders", "9"], "out of range"),
+        (["--noise-seed", "3"], "--bearing-noise"),
+        (["--bearing-noise", "0.1"], "bearing-only"),
+        (["--law", "bearing-only", "--bearing-noise", "0.1", "--method", "rk45"], "fixed-step"),
+    ],
+)
+def test_cli_errors_are_clear(tmp_path, capsys, extra, message):
+    from bearingrs.cli import main
+
+    path = _grid_file(tmp_path)
+    argv = ["simulate", str(path), "--t-end", "1", "--no-progress", "--no-plots", "--out", str(tmp_path / "o")]
+    assert main(argv + extra) == 2
+    assert message in capsys.readouterr().err
