@@ -241,8 +241,8 @@ impl EdgeTerm for Term<'_> {
             g[a] = yj[a] - yi[a];
             sq += g[a] * g[a];
         }
-        // Also catches NaN (never true for NaN).
-        if !(sq > self.law.collision_sq) {
+        // NaN (a non-finite stage) counts as undefined too.
+        if sq <= self.law.collision_sq || sq.is_nan() {
             self.law.report_collision(self.t, i, j, sq.sqrt());
             return;
         }
@@ -275,7 +275,7 @@ impl EdgeTerm for Term<'_> {
         let d = yi.len();
         let mut g: Vec<f64> = (0..d).map(|a| yj[a] - yi[a]).collect();
         let sq: f64 = g.iter().map(|v| v * v).sum();
-        if !(sq > self.law.collision_sq) {
+        if sq <= self.law.collision_sq || sq.is_nan() {
             self.law.report_collision(self.t, i, j, sq.sqrt());
             return;
         }

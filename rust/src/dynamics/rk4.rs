@@ -144,7 +144,7 @@ pub fn choose_step(
                 return Err(BearingError::parameter(format!(
                     "dt = {h} is too large for RK4 on this formation: the largest safe step is {max_stable_dt:.6e} \
                      (= {RK4_HALF_DISK_RADIUS} / {rho:.6e}, the stability half-disk radius over the \
-                     Gershgorin bound on the spectral radius of L_B)"
+                     Gershgorin bound on the spectral radius of the law's Jacobian, L_B for the linear law)"
                 )));
             }
             h

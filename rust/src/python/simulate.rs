@@ -7,12 +7,11 @@ use super::{
     PyFormation,
 };
 use crate::dynamics::{
-    choose_step, AgentOrdering, BearingNoise, BearingOnlyLaw, BearingOperator, ControlLaw, IntegratorInfo,
-    LaplacianBounds, LawKind, LawSpec, LeaderPath, LeaderSource, LinearBearingLaw, Maneuver,
-    Method, RecordPlan, Records, Rk4Form, ScaleKind, SimOptions, Simulator, StepChoice,
-    VectorField,
-    DEFAULT_DIVERGENCE_FACTOR, DEFAULT_MAX_RECORDS, DEFAULT_RECORD_BYTES, DEFAULT_SIM_RTOL,
-    DP5_HALF_DISK_RADIUS, MIN_RTOL, RK4_HALF_DISK_RADIUS,
+    choose_step, AgentOrdering, BearingNoise, BearingOnlyLaw, BearingOperator, ControlLaw,
+    IntegratorInfo, LaplacianBounds, LawKind, LawSpec, LeaderPath, LeaderSource, LinearBearingLaw,
+    Maneuver, Method, RecordPlan, Records, Rk4Form, ScaleKind, SimOptions, Simulator, StepChoice,
+    VectorField, DEFAULT_DIVERGENCE_FACTOR, DEFAULT_MAX_RECORDS, DEFAULT_RECORD_BYTES,
+    DEFAULT_SIM_RTOL, DP5_HALF_DISK_RADIUS, MIN_RTOL, RK4_HALF_DISK_RADIUS,
 };
 use crate::final_value::{
     final_formation, FinalFormation, FinalValueFailure, DEFAULT_REAL_PART_RTOL,
@@ -520,7 +519,9 @@ impl LeaderPath for PythonLeaderPath {
             if array.shape() != [self.rows, self.d] {
                 return Err(fail(None, shape_error(shape)));
             }
-            let values = array.to_vec().map_err(|_| fail(None, shape_error(String::new())))?;
+            let values = array
+                .to_vec()
+                .map_err(|_| fail(None, shape_error(String::new())))?;
             if let Some(k) = values.iter().position(|v| !v.is_finite()) {
                 return Err(fail(
                     None,
@@ -650,7 +651,9 @@ impl PyManeuver {
 fn leader_indices(obj: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
     let mut out = Vec::new();
     for item in obj.try_iter().map_err(|_| {
-        ParameterError::new_err(format!("leaders must be a sequence of agent indices; got {obj}"))
+        ParameterError::new_err(format!(
+            "leaders must be a sequence of agent indices; got {obj}"
+        ))
     })? {
         let item = item?;
         if item.is_instance_of::<PyBool>() {
@@ -662,7 +665,9 @@ fn leader_indices(obj: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
             .call_method0("__index__")
             .and_then(|v| v.extract())
             .map_err(|_| {
-                ParameterError::new_err(format!("leaders must hold agent indices (ints); got {item}"))
+                ParameterError::new_err(format!(
+                    "leaders must hold agent indices (ints); got {item}"
+                ))
             })?;
         if v < 0 {
             return Err(ParameterError::new_err(format!(
@@ -761,7 +766,9 @@ impl PySimulator {
                             )));
                         }
                         s.extract::<u64>().map_err(|_| {
-                            ParameterError::new_err(format!("seed must be an integer in [0, 2^64); got {s}"))
+                            ParameterError::new_err(format!(
+                                "seed must be an integer in [0, 2^64); got {s}"
+                            ))
                         })?
                     }
                 };
@@ -832,10 +839,12 @@ impl PySimulator {
         let inner = match py.detach(|| Simulator::with_law(f, p, options, ordering, spec)) {
             Ok(s) => s,
             Err(e) => {
-                return Err(match callback_error.lock().ok().and_then(|mut g| g.take()) {
-                    Some(py_err) => py_err,
-                    None => e.into(),
-                })
+                return Err(
+                    match callback_error.lock().ok().and_then(|mut g| g.take()) {
+                        Some(py_err) => py_err,
+                        None => e.into(),
+                    },
+                )
             }
         };
         Ok(PySimulator {
