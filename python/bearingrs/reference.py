@@ -192,3 +192,20 @@ def localize(edges, bearings, anchors, anchor_positions, n: int | None = None) -
         n = int(max(edges.max(initial=-1), max(anchors, default=-1))) + 1
     lg = symmetrized_bearing_laplacian(n, edges, bearings)
     return leader_follower_target(lg, bearings.shape[1], list(anchors), anchor_positions)
+
+
+def bearing_only_field(p_target: np.ndarray, edges: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The bearing-only law u_i = -sum_{(i,j)} P_{g_ij} g*_ij (Zhao & Zelazo, TAC 2016), with
+    g_ij the bearings of `p` and g*_ij those of `p_target`, (n, d).
+
+    >>> import numpy as np
+    >>> p = np.array([[0.0, 0.0], [1.0, 0.0]])
+    >>> bearing_only_field(p, np.array([[0, 1]]), p).tolist()
+    [[0.0, 0.0], [0.0, 0.0]]
+    """
+    g = bearings(p, edges)
+    g_star = bearings(p_target, edges)
+    u = np.zeros_like(np.asarray(p, dtype=float))
+    for (i, _), gk, gs in zip(edges, g, g_star):
+        u[i] -= projection(gk) @ gs
+    return u

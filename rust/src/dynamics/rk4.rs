@@ -144,7 +144,7 @@ pub fn choose_step(
                 return Err(BearingError::parameter(format!(
                     "dt = {h} is too large for RK4 on this formation: the largest safe step is {max_stable_dt:.6e} \
                      (= {RK4_HALF_DISK_RADIUS} / {rho:.6e}, the stability half-disk radius over the \
-                     Gershgorin bound on the spectral radius of L_B)"
+                     Gershgorin bound on the spectral radius of the law's Jacobian, L_B for the linear law)"
                 )));
             }
             h
@@ -211,7 +211,13 @@ impl Rk4 {
         form: Rk4Form,
     ) -> Result<Self> {
         let linear = field.as_linear().is_some();
-        let choice = choose_step(&field.bounds(), linear, t_end, dt, rtol)?;
+        let estimate = !linear && field.step_from_linearization();
+        let mut choice = choose_step(&field.bounds(), linear || estimate, t_end, dt, rtol)?;
+        if estimate {
+            // The linear theory's accuracy step is only an estimate for a nonlinear or
+            // non-autonomous field: no a-priori bound is claimed.
+            choice.error_bound = f64::NAN;
+        }
         let len = field.n() * field.d();
         let horner = linear && form == Rk4Form::Auto;
         let work = |what| crate::error::try_vec(0.0f64, len, what);
