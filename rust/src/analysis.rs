@@ -417,9 +417,14 @@ pub fn analyze(f: &Formation, options: AnalyzeOptions) -> Result<Analysis> {
 }
 
 /// Whether a sparse result is ambiguous because the counts could not resolve the cut (rather
-/// than because of a singular value in the window).
+/// than because of a singular value in the window). A refinement that ran and still found
+/// values near the window (`refined_singular_values` non-empty) has placed them there: the dense
+/// path would see the same singular values, so its cost buys nothing.
 fn sparse_unresolved(a: &Analysis) -> bool {
-    let unresolved = |d: &Decision| matches!(d, Decision::Sparse(s) if s.ambiguous && (s.resolution.is_some() || !s.certified));
+    let unresolved = |d: &Decision| {
+        matches!(d, Decision::Sparse(s) if s.ambiguous
+            && (!s.certified || (s.resolution.is_some() && s.refined_singular_values.is_empty())))
+    };
     unresolved(&a.rigidity) || a.laplacian.as_ref().is_some_and(unresolved)
 }
 

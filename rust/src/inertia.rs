@@ -525,12 +525,9 @@ impl ShiftedFactor<'_> {
                 z[(i, c)] = rhs[(factor.original_index(i), c)];
             }
         }
-        let mut mem = MemBuffer::try_new(
-            self.counter
-                .symbolic
-                .solve_in_place_scratch::<f64>(k, par),
-        )
-        .map_err(|_| BearingError::numerical("not enough memory for the sparse solve"))?;
+        let mut mem =
+            MemBuffer::try_new(self.counter.symbolic.solve_in_place_scratch::<f64>(k, par))
+                .map_err(|_| BearingError::numerical("not enough memory for the sparse solve"))?;
         factor.lblt.solve_in_place_no_numeric_permute_with_conj(
             faer::Conj::No,
             z.as_mut(),

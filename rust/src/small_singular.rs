@@ -156,13 +156,22 @@ pub fn smallest_right_singular(
 fn rayleigh_ritz(b: &Csr, z: &Mat<f64>) -> Result<(Vec<f64>, Mat<f64>)> {
     let bz = apply(b, z, false);
     let qr = bz.qr();
-    let r = qr.thin_R().to_owned();
+    let thin_r = qr.thin_R();
+    // B Z may have fewer rows than Z has columns (a wide B): pad R with zero rows to a square so
+    // the SVD returns a full V (the extra Ritz values are B Z's zero singular values).
+    let m = z.ncols();
+    let r = Mat::from_fn(m, m, |i, j| {
+        if i < thin_r.nrows() {
+            thin_r[(i, j)]
+        } else {
+            0.0
+        }
+    });
     let svd = r
         .thin_svd()
         .map_err(|e| BearingError::numerical(format!("small SVD failed: {e:?}")))?;
     let s = svd.S().column_vector();
     let v = svd.V();
-    let m = r.ncols();
     // faer orders singular values nonincreasingly: reverse for ascending.
     let values: Vec<f64> = (0..m).rev().map(|j| s[j]).collect();
     let v_asc = Mat::from_fn(m, m, |i, j| v[(i, m - 1 - j)]);
@@ -282,6 +291,9 @@ mod tests {
         let upper = r.upper_bound(&b, 2, 1.0).unwrap();
         // Courant-Fischer: the bound holds (>= the true 0), and here it is large, not tiny.
         assert!(upper >= 0.0 && r.values[0] >= 0.0);
-        assert!(upper > 1e-3, "a random block cannot look like the null space: {upper}");
+        assert!(
+            upper > 1e-3,
+            "a random block cannot look like the null space: {upper}"
+        );
     }
 }

@@ -442,26 +442,32 @@ impl SingularValueCounter {
         // Jordan-Wielandt route the counts' own factorization of J(B) - s I has element growth
         // ~ sigma_max / s (module docs), far too inaccurate for a subspace; the Gram's LDL^T has
         // none. Only the subspace comes from it: every bound is computed with B itself.
+        // On the symmetric PSD route the counts' factorization of B itself serves: B + s_c I
+        // has B^T B's eigenvectors in the same order.
         let own_gram;
-        let gram_counter = match self.route {
-            CountRoute::Gram => &self.counter,
+        let (gram_counter, shift) = match self.route {
+            CountRoute::Gram => (&self.counter, s_c * s_c),
+            CountRoute::Symmetric => (&self.counter, s_c),
             CountRoute::JordanWielandt => {
                 own_gram = match gram_lower(b).and_then(InertiaCounter::new) {
                     Ok(c) => c,
                     Err(e) => return Ok(keep_reason(decision, e.to_string())),
                 };
-                &own_gram
+                (&own_gram, s_c * s_c)
             }
         };
         let mut factor = None;
         for perturbation in SHIFT_PERTURBATIONS {
-            if let Ok(f) = gram_counter.factor(-(s_c * s_c) * perturbation) {
+            if let Ok(f) = gram_counter.factor(-shift * perturbation) {
                 factor = Some(f);
                 break;
             }
         }
         let Some(factor) = factor else {
-            return Ok(keep_reason(decision, "no shifted factorization succeeded".into()));
+            return Ok(keep_reason(
+                decision,
+                "no shifted factorization succeeded".into(),
+            ));
         };
         let inverse = |x: &mut Mat<f64>| -> Result<()> { factor.solve_in_place(x.as_mut()) };
         // (below the window, Courant-Fischer bound, Kahan bound, decided)
@@ -474,13 +480,9 @@ impl SingularValueCounter {
                 .all(|&v| v - kahan >= upper_end && v + kahan < s_c);
             Some((a, upper, kahan, upper <= lower_end && rest_placed))
         };
-        let refined = smallest_right_singular(
-            b,
-            total,
-            (total / 2).clamp(4, 16),
-            &inverse,
-            &|r| judge(r).is_some_and(|j| j.3),
-        );
+        let refined = smallest_right_singular(b, total, (total / 2).clamp(4, 16), &inverse, &|r| {
+            judge(r).is_some_and(|j| j.3)
+        });
         let refined = match refined {
             Ok(r) => r,
             Err(e) => return Ok(keep_reason(decision, e.to_string())),
@@ -547,7 +549,9 @@ fn gram_lower(b: &Csr) -> Result<SymmetricLower> {
     }
     let mut entries = Vec::new();
     entries.try_reserve_exact(len).map_err(|_| {
-        BearingError::too_large(format!("the Gram matrix B^T B: cannot allocate {len} entries"))
+        BearingError::too_large(format!(
+            "the Gram matrix B^T B: cannot allocate {len} entries"
+        ))
     })?;
     for r in 0..b.nrows {
         let row = b.indptr[r]..b.indptr[r + 1];
@@ -946,13 +950,14 @@ impl SparsePlan {
         let mut notes = Vec::new();
         let (rigidity, mut factorizations) =
             rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null)?;
-        let (rigidity, refined_rigidity_null) = if rigidity.resolution.is_some() && rigidity.ambiguous {
-            let mut scaled = rigidity_matrix(f);
-            scaled.data.iter_mut().for_each(|x| *x *= scale);
-            rigidity_count.refine(rigidity, &scaled)?
-        } else {
-            (rigidity, None)
-        };
+        let (rigidity, refined_rigidity_null) =
+            if rigidity.resolution.is_some() && rigidity.ambiguous {
+                let mut scaled = rigidity_matrix(f);
+                scaled.data.iter_mut().for_each(|x| *x *= scale);
+                rigidity_count.refine(rigidity, &scaled)?
+            } else {
+                (rigidity, None)
+            };
         // Back to R_B's units (G is the Gram of scale * R_B).
         let rigidity = rigidity.rescaled(1.0 / scale);
         // Null(R_B): the trivial motions when the decision rests on them, else the refined basis.
@@ -1040,7 +1045,9 @@ impl SparsePlan {
         // Null(L_B) = Null(R_B) when persistent (Null(R_B) ⊆ Null(L_B), equal dimensions).
         let laplacian_null_space = match (refined_laplacian_null, &laplacian) {
             (Some(basis), _) => Some(basis),
-            (None, Some(l)) if !l.ambiguous && persistent == Some(true) => rigidity_null_space.clone(),
+            (None, Some(l)) if !l.ambiguous && persistent == Some(true) => {
+                rigidity_null_space.clone()
+            }
             _ => None,
         };
         let null_space_reason = match (&rigidity_null_space, &laplacian_null_space) {
@@ -1066,7 +1073,13 @@ impl SparsePlan {
             undirected,
             ambiguous,
             notes,
-            sparse: Some(SparseDetails { rigidity_eigenvalues, kappa, factorizations, max_factor_entries, orderings }),
+            sparse: Some(SparseDetails {
+                rigidity_eigenvalues,
+                kappa,
+                factorizations,
+                max_factor_entries,
+                orderings,
+            }),
         })
     }
 }
@@ -2066,14 +2079,20 @@ mod tests {
         // The counts cannot place it; the refinement does: four values at rounding level.
         let r = rig(&s);
         assert!(
-            !r.ambiguous && r.note.as_deref().is_some_and(|n| n.contains("placed by shift-invert")),
+            !r.ambiguous
+                && r.note
+                    .as_deref()
+                    .is_some_and(|n| n.contains("placed by shift-invert")),
             "{r:?}"
         );
         assert_eq!(s.rigidity.rank(), 6);
         assert_eq!(r.refined_singular_values.len(), 4);
         assert!(r.refined_upper_bound.unwrap() < r.tolerance / r.window);
         // The basis is R_B's null space: orthonormal, and R_B annihilates it to rounding.
-        let basis = s.rigidity_null_space.as_ref().expect("null space from the refinement");
+        let basis = s
+            .rigidity_null_space
+            .as_ref()
+            .expect("null space from the refinement");
         assert_eq!(basis.ncols(), 4);
         let rb = crate::assembly::rigidity_matrix(&f).to_mat();
         assert!((&rb * basis).norm_l2() < 1e-12 * rb.norm_l2());
@@ -2097,7 +2116,10 @@ mod tests {
             }
             assert!(!sparse.ambiguous, "seed {seed}: {:?}", sparse.notes);
             assert_eq!(sparse.rigidity.rank(), dense.rigidity.rank());
-            let (sl, dl) = (sparse.laplacian.as_ref().unwrap(), dense.laplacian.as_ref().unwrap());
+            let (sl, dl) = (
+                sparse.laplacian.as_ref().unwrap(),
+                dense.laplacian.as_ref().unwrap(),
+            );
             assert_eq!(sl.rank(), dl.rank(), "seed {seed}");
             assert_eq!(sparse.persistent, dense.persistent);
             for (s, d) in [
@@ -2108,7 +2130,11 @@ mod tests {
                 assert_eq!(s.ncols(), d.ncols());
                 // Same subspace: projecting one basis onto the other loses nothing.
                 let residual = s - d * (d.transpose() * s);
-                assert!(residual.norm_l2() < 1e-6, "seed {seed}: {}", residual.norm_l2());
+                assert!(
+                    residual.norm_l2() < 1e-6,
+                    "seed {seed}: {}",
+                    residual.norm_l2()
+                );
             }
             decided += 1;
         }
@@ -2139,7 +2165,11 @@ mod tests {
             if dense.rigidity.ambiguous() {
                 assert!(r.ambiguous, "delta {delta}: {r:?}");
             } else if !r.ambiguous {
-                assert_eq!(sparse.rigidity.rank(), dense.rigidity.rank(), "delta {delta}");
+                assert_eq!(
+                    sparse.rigidity.rank(),
+                    dense.rigidity.rank(),
+                    "delta {delta}"
+                );
             }
             if delta == 0.0 {
                 // An exact flex below the counts' resolution: placed by the refinement.
@@ -2150,12 +2180,26 @@ mod tests {
             let mut ascending = sv.clone();
             ascending.reverse();
             if let Some(up) = r.refined_upper_bound {
-                let below = r.refined_singular_values.iter().filter(|&&v| v < r.tolerance / r.window).count();
-                assert!(ascending[..below].iter().all(|&v| v <= up * (1.0 + 1e-6)), "delta {delta}");
+                let below = r
+                    .refined_singular_values
+                    .iter()
+                    .filter(|&&v| v < r.tolerance / r.window)
+                    .count();
+                assert!(
+                    ascending[..below].iter().all(|&v| v <= up * (1.0 + 1e-6)),
+                    "delta {delta}"
+                );
             }
             if let Some(dist) = r.refined_distance_bound {
-                for &v in r.refined_singular_values.iter().filter(|&&v| v >= r.tolerance / r.window) {
-                    assert!(ascending.iter().any(|&s| (s - v).abs() <= dist + 1e-15), "delta {delta}: {v}");
+                for &v in r
+                    .refined_singular_values
+                    .iter()
+                    .filter(|&&v| v >= r.tolerance / r.window)
+                {
+                    assert!(
+                        ascending.iter().any(|&s| (s - v).abs() <= dist + 1e-15),
+                        "delta {delta}: {v}"
+                    );
                 }
             }
         }
