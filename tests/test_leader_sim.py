@@ -230,7 +230,7 @@ def test_plots_draw_leaders_distinctly(tmp_path):
     )
     ax = plot.trajectory(traj)
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert labels == ["leader paths", "leaders"]
+    assert {"leader paths", "leaders"} <= set(labels)
     stars = [c for c in ax.collections if c.get_label() == "leaders"]
     assert len(stars) == 1 and np.allclose(stars[0].get_offsets(), traj.final_positions[[0, 8]])
     thick = [line for line in ax.lines if line.get_linewidth() > 2.0]
@@ -240,9 +240,9 @@ def test_plots_draw_leaders_distinctly(tmp_path):
     assert "followers" in a.get_ylabel()
     plt.close(a.figure)
     assert plot.animate(traj, tmp_path / "led.gif", max_frames=4).stat().st_size > 1000
-    # A leaderless trajectory has no legend (as before).
+    # A leaderless trajectory has no leader entries.
     ax = plot.trajectory(br.simulate(f, f.positions * 1.2, 1.0))
-    assert ax.get_legend() is None
+    assert "leaders" not in [t.get_text() for t in ax.get_legend().get_texts()]
     plt.close(ax.figure)
 
 

@@ -33,7 +33,8 @@ def test_formation_draws_one_arrow_per_edge_from_tail_to_head():
     f = br.examples.paper("fig5a")
     ax = plot.formation(f)
     assert len(ax.patches) == f.m
-    assert sorted(t.get_text() for t in ax.texts) == ["1", "2", "3", "4"]
+    assert sorted(t.get_text() for t in ax.texts) == ["0", "1", "2", "3"]  # 0-based like the API
+    assert sorted(t.get_text() for t in plot.formation(f, one_based=True).texts) == ["1", "2", "3", "4"]
     # Arrow k goes from agent i to agent j of edge k (i measures j).
     for patch, (i, j) in zip(ax.patches, f.edges):
         (x0, y0), (x1, y1) = patch._posA_posB

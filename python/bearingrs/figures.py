@@ -79,7 +79,7 @@ def _pair(names, titles, suptitle, path):
 
     fig, axes = plt.subplots(1, 2, figsize=(7, 3.6), layout="constrained")
     for ax, name, title in zip(axes, names, titles):
-        plot.formation(examples.paper(name), ax, title=title)
+        plot.formation(examples.paper(name), ax, title=title, one_based=True, legend=False)
         ax.set_axis_off()
     fig.suptitle(suptitle, fontsize=10)
     return _save(fig, path)
@@ -92,8 +92,8 @@ def _simulation_figure(traj: Trajectory, number: int, description: str, path: Pa
     grid = fig.add_gridspec(1, 4, width_ratios=[1, 1, 1.3, 1.3])
     ax_a, ax_b = fig.add_subplot(grid[0]), fig.add_subplot(grid[1])
     pos = traj.positions
-    plot.formation(traj, ax_a, positions=pos[0], title="(a) Initial formation")
-    plot.formation(traj, ax_b, positions=pos[-1], title="(b) Final formation")
+    plot.formation(traj, ax_a, positions=pos[0], title="(a) Initial formation", one_based=True, legend=False)
+    plot.formation(traj, ax_b, positions=pos[-1], title="(b) Final formation", one_based=True, legend=False)
     ax_c, ax_d = fig.add_subplot(grid[2]), fig.add_subplot(grid[3])
     plot.convergence(traj, (ax_c, ax_d))
     ax_c.set_title(r"(c) $\|\dot p(t)\|=\|L_B\,p(t)\|$")
