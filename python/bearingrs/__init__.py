@@ -10,7 +10,7 @@ numpy implementation used as a test oracle.
 (True, True)
 """
 
-from . import _core, exact, examples, explore, generic, maneuver, plot, reference, sparse, stability
+from . import _core, exact, examples, explore, generate, generic, maneuver, plot, reference, serialize, sparse, stability
 from ._core import (
     AMBIGUITY_FACTOR,
     DEFAULT_RTOL,
@@ -61,10 +61,12 @@ __all__ = [
     "exact",
     "examples",
     "explore",
+    "generate",
     "final_formation",
     "maneuver",
     "plot",
     "simulate",
+    "serialize",
     "sparse",
     "stability",
     "generic",
@@ -79,3 +81,7 @@ __all__ = [
     "localize",
 ]
 __version__: str = _core.__version__  # one place: Cargo.toml
+
+from . import display as _display  # noqa: E402  (after the result classes exist)
+
+_display.install()  # `_repr_html_` on the Rust result classes (Jupyter)

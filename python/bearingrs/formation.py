@@ -69,7 +69,7 @@ class Formation:
     (True, True)
     """
 
-    __slots__ = ("_core", "_edges", "_positions", "_rational_positions", "_undirected")
+    __slots__ = ("_analysis", "_core", "_edges", "_positions", "_rational_positions", "_stability", "_undirected")
 
     def __init__(self, positions, edges, *, _undirected: bool = False):
         p = as_positions(positions)
@@ -81,6 +81,8 @@ class Formation:
         self._edges = self._core.edges()
         self._edges.setflags(write=False)
         self._rational_positions = _exact_rows(positions)
+        self._analysis = None  # the last analyze() / stability() results, shown by _repr_html_
+        self._stability = None
 
     @classmethod
     def undirected(cls, positions, edges) -> Formation:
@@ -134,6 +136,66 @@ class Formation:
     def __repr__(self) -> str:
         kind = "undirected" if self._undirected else "directed"
         return f"Formation(n={self.n}, d={self.d}, m={self.m}, {kind})"
+
+    def _repr_html_(self) -> str:
+        """Jupyter: a drawing with n, d, m, and the verdicts once `analyze()` / `stability()` ran."""
+        from .display import html
+
+        return html(self)
+
+    def plot(self, ax=None, **options):
+        """Draws the formation (`bearingrs.plot.formation`; same options). Returns the Axes.
+
+        >>> import matplotlib; matplotlib.use("Agg")
+        >>> import bearingrs as br
+        >>> br.examples.paper("fig4a").plot().get_title()
+        '4 agents, 5 edges'
+        """
+        from .plot import formation
+
+        return formation(self, ax, **options)
+
+    # --- files ------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """JSON-friendly dict in the format `bearingrs analyze` reads: `version`, `positions`,
+        `edges` (each undirected pair once), `directed` (see `bearingrs.serialize`).
+
+        >>> import bearingrs as br
+        >>> br.Formation.undirected([[0, 0], [1, 0], [0, 1]], [(0, 1), (1, 2)]).to_dict()["edges"]
+        [[0, 1], [1, 2]]
+        """
+        from .serialize import formation_to_dict
+
+        return formation_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data) -> Formation:
+        """Inverse of `to_dict` with strict keys: an unknown key raises `FormationError` with a
+        "did you mean" hint, 1-based edges get a hint.
+
+        >>> import bearingrs as br
+        >>> try:
+        ...     br.Formation.from_dict({"positions": [[0, 0], [1, 0]], "edges": [[0, 1]], "Directed": False})
+        ... except br.FormationError as e:
+        ...     print(e)
+        formation: unknown key 'Directed' (did you mean 'directed'?); allowed keys: version, positions, edges, directed
+        """
+        from .serialize import formation_from_dict
+
+        return formation_from_dict(data)
+
+    def to_json(self, path):
+        """Writes `to_dict()` as a JSON file (the CLI's format); returns the path."""
+        from .serialize import save_json
+
+        return save_json(self, path)
+
+    @classmethod
+    def from_json(cls, path) -> Formation:
+        """Reads a formation JSON file (the CLI's format, strict keys)."""
+        from .serialize import load_json
+
+        return load_json(path)
 
     def __reduce__(self):
         # Pickle / copy.deepcopy (multiprocessing, joblib): rebuild from the validated data. The
@@ -267,6 +329,11 @@ class Formation:
         >>> a.stability is None
         True
         """
+        result = self._analyze(rtol, method, exact, stability, window, ordering)
+        self._analysis = result
+        return result
+
+    def _analyze(self, rtol, method, exact, stability, window, ordering) -> Analysis:
         result = self._core.analyze(rtol, method, window, ordering, True, False)
         if exact:
             from .exact import certify_formation
@@ -283,7 +350,7 @@ class Formation:
                 certified_verdicts=(bool(cert.infinitesimally_rigid), bool(cert.persistent)),
             )
         if result.ambiguous:
-            warnings.warn("; ".join(result.notes), AmbiguousRankWarning, stacklevel=2)
+            warnings.warn("; ".join(result.notes), AmbiguousRankWarning, stacklevel=3)
         if stability:
             return result.with_reports(stability=self.stability())
         return result
@@ -302,7 +369,8 @@ class Formation:
         """
         from .stability import stability
 
-        return stability(self, exact=exact, tol=tol)
+        self._stability = stability(self, exact=exact, tol=tol)
+        return self._stability
 
     def is_infinitesimally_rigid(self, rtol: float | None = None) -> bool:
         """rank R_B = dn - d - 1 (Theorem 2), by `analyze(rtol)` (the cheaper path; warns when

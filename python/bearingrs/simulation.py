@@ -276,6 +276,31 @@ class Trajectory:
             f"Trajectory(n={self.n}, d={self.d}, records={k}, t_end={self.t[-1]:.6g}, stop_reason={self.stop_reason!r})"
         )
 
+    def _repr_html_(self) -> str:
+        """Jupyter: the summary table and the convergence plot (`bearingrs.display`)."""
+        from .display import html
+
+        return html(self)
+
+    def plot(self, kind: str = "paths", **options):
+        """`kind="paths"`: `bearingrs.plot.trajectory` (returns the Axes); `"convergence"`:
+        `bearingrs.plot.convergence` (returns the two Axes). Options go to that function.
+
+        >>> import matplotlib; matplotlib.use("Agg")
+        >>> import bearingrs as br
+        >>> f = br.examples.paper("fig4a")
+        >>> traj = f.simulate(f.positions + 0.2, t_end=1.0)
+        >>> traj.plot().get_xlabel(), traj.plot("convergence")[1].get_ylabel()
+        ('x', 'bearing error')
+        """
+        from . import plot
+
+        if kind == "paths":
+            return plot.trajectory(self, **options)
+        if kind == "convergence":
+            return plot.convergence(self, **options)
+        raise ParameterError(f"kind must be 'paths' or 'convergence', got {kind!r}")
+
     # --- files ------------------------------------------------------------------------------
     def save(self, path) -> Path:
         """Writes a compressed `.npz` atomically: the data go to a temporary file in the same
@@ -593,11 +618,12 @@ def simulate(
         from tqdm.auto import tqdm
 
         if rk45:
-            bar = tqdm(total=sim.t_end, unit="t", desc="RK45", leave=True)
+            fmt = "{desc}: {percentage:3.0f}%|{bar}| t = {n:.4g}/{total:.4g} [{elapsed}<{remaining}]"
+            bar = tqdm(total=sim.t_end, unit="t", desc="RK45", leave=True, bar_format=fmt)
         else:
             bar = tqdm(total=sim.total_steps, unit="step", desc="RK4", leave=True)
     try:
-        last = 0.0
+        last = 0.0 if rk45 else 0  # integer step counts for RK4 (no "1824.0/1824")
         while not sim.finished:
             sim.advance(2**62, chunk_seconds)
             if bar is not None:

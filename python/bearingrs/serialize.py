@@ -1,0 +1,137 @@
+"""Formations as plain dicts and JSON files: the format `bearingrs analyze FILE` reads.
+
+    {"version": 1, "positions": [[x, y], ...], "edges": [[i, j], ...], "directed": true}
+
+- `version` (optional on input, written as `FORMAT_VERSION`): the format version; another
+  value raises `FormationError`;
+- `positions` (n rows of d numbers) and `edges` (pairs of 0-based agent indices): required;
+- `directed` (optional, default true): false lists each undirected pair once.
+
+Keys are strict: an unknown key raises `FormationError` naming it, with a "did you mean" hint
+for a misspelt one (``"Directed"``), and edges that look 1-based (indices 1..n) get a hint.
+Positions built from `fractions.Fraction` are written as floats (JSON has no rationals).
+
+>>> import bearingrs as br
+>>> d = br.examples.paper("fig4a").to_dict()
+>>> sorted(d), d["version"], d["directed"]
+(['directed', 'edges', 'positions', 'version'], 1, True)
+>>> br.Formation.from_dict(d).edges.tolist() == d["edges"]
+True
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import numbers
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ._core import FormationError
+
+__all__ = ["FORMAT_VERSION", "KEYS", "formation_from_dict", "formation_to_dict", "load_json", "save_json"]
+
+#: Version of the formation file format written by `formation_to_dict`.
+FORMAT_VERSION: int = 1
+#: The keys a formation dict may have.
+KEYS: tuple[str, ...] = ("version", "positions", "edges", "directed")
+
+
+def did_you_mean(key: str, choices) -> str:
+    """' (did you mean 'x'?)' for the closest of `choices` (case-insensitive first), else ''.
+
+    >>> did_you_mean("Directed", ["positions", "edges", "directed"])
+    " (did you mean 'directed'?)"
+    """
+    choices = list(choices)
+    lower = {c.lower(): c for c in choices}
+    if str(key).lower() in lower:
+        return f" (did you mean {lower[str(key).lower()]!r}?)"
+    close = difflib.get_close_matches(str(key), choices, n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def check_keys(data: dict, allowed, where: str = "formation") -> None:
+    """Raise `FormationError` for the first key of `data` not in `allowed` (with a hint)."""
+    for key in data:
+        if key not in allowed:
+            raise FormationError(
+                f"{where}: unknown key {key!r}{did_you_mean(key, allowed)}; allowed keys: {', '.join(allowed)}"
+            )
+
+
+def one_based_hint(n: int, edges) -> str:
+    """A hint when `edges` leave 0..n-1 but fit 1..n (the paper's numbering), else ''.
+
+    >>> one_based_hint(4, [[1, 2], [2, 4]])
+    ' (the edges look 1-based: agents are numbered 0..3; subtract 1 from every index)'
+    """
+    try:
+        e = np.asarray(edges)
+    except (TypeError, ValueError):  # ragged input: the core reports it
+        return ""
+    if e.size == 0 or e.dtype.kind not in "iuf" or not np.all(np.isfinite(e)):
+        return ""
+    if e.max() == n and e.min() >= 1:
+        return f" (the edges look 1-based: agents are numbered 0..{n - 1}; subtract 1 from every index)"
+    return ""
+
+
+def formation_to_dict(f) -> dict:
+    """The formation as a JSON-friendly dict (`version`, `positions`, `edges`, `directed`);
+    undirected formations list each pair once, in the order given."""
+    edges = f.edges[::2] if f.is_undirected else f.edges
+    return {
+        "version": FORMAT_VERSION,
+        "positions": f.positions.tolist(),
+        "edges": edges.tolist(),
+        "directed": not f.is_undirected,
+    }
+
+
+def formation_from_dict(data, where: str = "formation"):
+    """A `Formation` from a dict of the format above (strict keys; see the module docs)."""
+    from .formation import Formation
+
+    if not isinstance(data, dict):
+        raise FormationError(f"{where}: expected a JSON object with keys 'positions' and 'edges'")
+    check_keys(data, KEYS, where)
+    missing = [k for k in ("positions", "edges") if k not in data]
+    if missing:
+        raise FormationError(f"{where}: missing key(s) {', '.join(map(repr, missing))}")
+    version = data.get("version", FORMAT_VERSION)
+    if isinstance(version, bool) or not isinstance(version, numbers.Integral) or version != FORMAT_VERSION:
+        raise FormationError(f"{where}: unsupported format version {version!r} (this bearingrs reads {FORMAT_VERSION})")
+    directed = data.get("directed", True)
+    if not isinstance(directed, bool):
+        raise FormationError(f"{where}: 'directed' must be true or false, got {directed!r}")
+    positions, edges = data["positions"], data["edges"]
+    try:
+        return Formation(positions, edges) if directed else Formation.undirected(positions, edges)
+    except FormationError as exc:
+        n = len(positions) if isinstance(positions, (list, tuple)) else -1
+        raise FormationError(f"{exc}{one_based_hint(n, edges)}") from None
+
+
+def save_json(f, path) -> Path:
+    """Writes `formation_to_dict(f)` to `path` (atomically: a temporary file renamed over it)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(formation_to_dict(f), indent=1) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def load_json(path):
+    """Reads a formation JSON file (strict keys; `FormationError` for a bad file)."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise FormationError(f"cannot read {path}: {exc.strerror}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise FormationError(f"{path} is not valid JSON: {exc}") from None
+    return formation_from_dict(data, where=str(path))
