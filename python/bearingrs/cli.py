@@ -118,30 +118,18 @@ def _cmd_paper(args) -> int:
 
 
 def load_formation_file(path: str) -> Formation:
-    """Read a formation JSON file: {"positions": [[x, y], ...], "edges": [[i, j], ...],
-    "directed": true}. `directed` defaults to true; false lists each undirected pair once."""
+    """Read a formation JSON file: {"version": 1, "positions": [[x, y], ...], "edges": [[i, j],
+    ...], "directed": true} (`bearingrs.serialize`: `version` and `directed` optional, strict
+    keys with a "did you mean" hint, a hint for 1-based edges)."""
+    from .serialize import load_json
+
     try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise CliError(f"cannot read {path}: {exc.strerror}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise CliError(f"{path} is not valid JSON: {exc}") from None
-    if not isinstance(data, dict):
-        raise CliError(f"{path}: expected a JSON object with keys 'positions' and 'edges'")
-    missing = [k for k in ("positions", "edges") if k not in data]
-    if missing:
-        raise CliError(f"{path}: missing key(s) {', '.join(map(repr, missing))}")
-    directed = data.get("directed", True)
-    if not isinstance(directed, bool):
-        raise CliError(f"{path}: 'directed' must be true or false, got {directed!r}")
-    try:
-        if directed:
-            return Formation(data["positions"], data["edges"])
-        return Formation.undirected(data["positions"], data["edges"])
+        return load_json(path)
     except FormationError as exc:
-        raise CliError(f"{path}: {exc}") from None
+        message = str(exc)
+        if not message.startswith(str(path)):
+            message = f"{path}: {message}"
+        raise CliError(message) from None
 
 
 def _cmd_analyze(args) -> int:
@@ -228,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Bearing rigidity and persistence of multi-agent formations (Zhao & Zelazo, CDC 2015).",
     )
     parser.add_argument("--version", action="version", version=f"bearingrs {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=False)
     p = sub.add_parser("paper", help="analyse the paper's example formations (the default demo)")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--rtol", type=float, default=None, help="relative rank tolerance (default 1e-10)")
@@ -268,9 +256,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv:  # bare `bearingrs`: the paper demo
+        argv = ["paper"]
     args = build_parser().parse_args(argv)
     try:
-        return args.handler(args)
+        status = args.handler(args)
+        sys.stdout.flush()  # a broken pipe surfaces here rather than at interpreter exit
+        return status
     except (CliError, BearingrsError) as exc:
         print(f"bearingrs: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `bearingrs analyze F | head`: the reader left; exit quietly
+        _silence_stdout()
+        return 1
+
+
+def _silence_stdout() -> None:
+    """After a broken pipe, point stdout at devnull so the interpreter's final flush does not
+    raise again (the recipe of the Python docs, "Note on SIGPIPE")."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # no real stdout (captured): nothing to silence
+        pass

@@ -511,7 +511,7 @@ class Formation:
 
     # --- networkx ---------------------------------------------------------------------------
     @classmethod
-    def from_networkx(cls, graph, pos="pos") -> Formation:
+    def from_networkx(cls, graph, pos="pos", *, return_labels: bool = False):
         """Build from a networkx graph. `pos` is either the name of a node attribute holding each
         node's position, or a mapping node -> position (what `nx.circular_layout(G)` and the
         other layouts return, the `nx.draw` convention). Nodes are numbered in `graph.nodes`
@@ -520,7 +520,15 @@ class Formation:
         `to_networkx` writes), so edge-indexed results line up after a round trip; otherwise in
         `graph.edges` order.
 
+        Node labels: agent k is node ``list(graph.nodes)[k]``; with ``return_labels=True`` the
+        result is ``(formation, labels)`` with that list, and ``to_networkx(labels=labels)``
+        gives the nodes back their labels.
+
         >>> import networkx as nx, bearingrs as br
+        >>> H = nx.Graph([("a", "b"), ("b", "c"), ("c", "a")])
+        >>> f, labels = br.Formation.from_networkx(H, pos=nx.circular_layout(H), return_labels=True)
+        >>> labels, sorted(f.to_networkx(labels=labels).nodes)
+        (['a', 'b', 'c'], ['a', 'b', 'c'])
         >>> G = nx.DiGraph([(0, 1), (1, 2)]); nx.set_node_attributes(G, {0: (0, 0), 1: (1, 0), 2: (0, 1)}, "pos")
         >>> br.Formation.from_networkx(G).m
         2
@@ -553,12 +561,13 @@ class Formation:
         edges = [
             (index[v], index[u]) if data.get("tail", u) == v != u else (index[u], index[v]) for u, v, data in edge_data
         ]
-        if graph.is_directed():
-            return cls(positions, edges)
-        return cls.undirected(positions, edges)
+        f = cls(positions, edges) if graph.is_directed() else cls.undirected(positions, edges)
+        return (f, nodes) if return_labels else f
 
-    def to_networkx(self):
-        """A networkx graph on nodes 0..n-1 with node attribute "pos" (a numpy array): a
+    def to_networkx(self, labels=None):
+        """A networkx graph on nodes 0..n-1 (or ``labels[k]`` for agent k: a sequence of n
+        distinct hashable labels, as `from_networkx(..., return_labels=True)` returns) with node
+        attribute "pos" (a numpy array): a
         `Graph` for an undirected formation (one edge per pair), else a `DiGraph`. Each edge
         carries its row in `edges` as attribute "index" (for undirected ones: the row of the pair's
         listed direction, whose first agent is attribute "tail"), which `from_networkx` uses to
@@ -574,14 +583,24 @@ class Formation:
         """
         import networkx as nx
 
+        if labels is None:
+            names = list(range(self.n))
+        else:
+            try:
+                names = list(labels)
+                distinct = len(set(names)) == len(names)
+            except TypeError:
+                raise FormationError("labels must be a sequence of n distinct hashable node labels") from None
+            if len(names) != self.n or not distinct:
+                raise FormationError(f"labels must be {self.n} distinct node labels, got {len(names)} (distinct: {distinct})")
         graph = nx.Graph() if self._undirected else nx.DiGraph()
         for i in range(self.n):
-            graph.add_node(i, pos=self.positions[i].copy())
+            graph.add_node(names[i], pos=self.positions[i].copy())
         step = 2 if self._undirected else 1  # undirected pairs are stored as (i, j), (j, i)
         for k in range(0, self.m, step):
-            i, j = self.edges[k]
+            i, j = (names[int(x)] for x in self.edges[k])
             if self._undirected:
-                graph.add_edge(int(i), int(j), index=k, tail=int(i))
+                graph.add_edge(i, j, index=k, tail=i)
             else:
-                graph.add_edge(int(i), int(j), index=k)
+                graph.add_edge(i, j, index=k)
         return graph
