@@ -387,6 +387,18 @@ def convergence(traj, axes=None, *, log: bool = True):
     return ax1, ax2
 
 
+def _pil_font(size: int):
+    """Matplotlib's default sans-serif font for Pillow (Pillow's own default if unavailable)."""
+    from PIL import ImageFont
+
+    try:
+        from matplotlib import font_manager
+
+        return ImageFont.truetype(font_manager.findfont("DejaVu Sans"), size)
+    except (OSError, ValueError, ImportError):  # pragma: no cover - a font-less system
+        return ImageFont.load_default()
+
+
 def animate(
     traj,
     path,
@@ -416,7 +428,7 @@ def animate(
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from PIL import Image
+    from PIL import Image, ImageDraw
 
     pos = _require_positions(traj)
     if not (isinstance(max_frames, int) and not isinstance(max_frames, bool) and max_frames >= 2):
@@ -432,40 +444,41 @@ def animate(
     fig = Figure(figsize=(4.5, 4.5), dpi=dpi)
     canvas = FigureCanvasAgg(fig)
     ax = fig.add_subplot(projection="3d") if d == 3 else fig.add_subplot()
+    if d == 2:
+        fig.subplots_adjust(left=0.17, bottom=0.12, right=0.96, top=0.92)
     _limits(ax, pos.reshape(-1, d), 0.1)
     _axis_labels(ax, d)
     ax.set_title(f"{n} agents ({traj.stop_reason} at t = {traj.t[-1]:.3g})", fontsize=9)
     lw = 0.4 if large else 1.3
     edge_coll = _line_collection(ax, _segments(pos[0], edges), d, colors="black", linewidths=lw, zorder=2)
-    arrows = []
-    if not undirected and not large and d == 2:  # arrow heads at the edges' ends
-        from matplotlib.patches import FancyArrowPatch
+    heads = None
+    if not undirected and not large and d == 2:  # arrow heads: one PolyCollection of triangles
+        from matplotlib.collections import PolyCollection
 
-        for i, j in edges:
-            arrow = FancyArrowPatch(pos[0, i], pos[0, j], arrowstyle="-|>", color="black", lw=0, shrinkB=9,
-                                    mutation_scale=12, zorder=2)  # fmt: skip
-            ax.add_patch(arrow)
-            arrows.append(arrow)
+        heads = PolyCollection([], facecolors="black", edgecolors="none", zorder=2)
+        ax.add_collection(heads)
     leaders = _leaders_of(traj)
     if d == 3:
         nodes = ax.scatter(*pos[0].T, s=9 if large else 60, c="white", edgecolors="black", depthshade=False, zorder=3)
     else:
         nodes = ax.scatter(*pos[0].T, s=9 if large else 200, c="white", edgecolors="black", zorder=3)
     star = _mark_leaders(ax, pos[0], leaders)
-    texts = []
-    if not large:
-        for k in range(n):
-            texts.append(ax.text(*pos[0, k], str(k + base), ha="center", va="center", fontsize=8, zorder=4))
-    clock = ax.text2D if d == 3 else ax.text
-    stamp = clock(0.02, 0.98, "", transform=ax.transAxes, va="top", fontsize=8, zorder=6)
+    # Labels and the time stamp are drawn by Pillow onto each frame (no text layout in matplotlib).
+    labels = [] if large else [str(k + base) for k in range(n)]
+    font = _pil_font(round(8 * dpi / 72))
     handles = [edge_coll] + ([star] if star is not None else [])
     ax.legend(handles, ["undirected pair" if undirected else "edge i -> j"] + (["leaders"] if star is not None else []),
               loc="lower right", fontsize=7)  # fmt: skip
-    moving = [edge_coll, *arrows, nodes, *([star] if star is not None else []), *texts, stamp]
+    moving = [edge_coll, *([heads] if heads is not None else []), nodes, *([star] if star is not None else [])]
     for a in moving:
         a.set_animated(True)
     canvas.draw()
     background = canvas.copy_from_bbox(fig.bbox) if d == 2 else None
+    # Data units per point (equal aspect in 2D): the node radius (~7 pt) and arrow-head size.
+    unit = 1.0
+    if d == 2:
+        (x0, _), (x1, _) = ax.transData.transform([[0.0, 0.0], [1.0, 0.0]])
+        unit = (dpi / 72.0) / max(abs(x1 - x0), 1e-300)
 
     bar = None
     if progress:
@@ -478,21 +491,21 @@ def animate(
         for k in frames:
             p = pos[k]
             edge_coll.set_segments(_segments(p, edges))
-            for arrow, (i, j) in zip(arrows, edges):
-                arrow.set_positions(p[i], p[j])
+            if heads is not None and len(edges):
+                v = p[edges[:, 1]] - p[edges[:, 0]]
+                u = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
+                w = np.column_stack([-u[:, 1], u[:, 0]])
+                tip = p[edges[:, 1]] - 8.0 * unit * u
+                back = tip - 9.0 * unit * u
+                heads.set_verts(np.stack([tip, back + 3.5 * unit * w, back - 3.5 * unit * w], axis=1))
             if d == 3:
                 nodes._offsets3d = tuple(p.T)
                 if star is not None:
                     star._offsets3d = tuple(p[leaders].T)
-                for t, q in zip(texts, p):
-                    t.set_position_3d(q)
             else:
                 nodes.set_offsets(p)
                 if star is not None:
                     star.set_offsets(p[leaders])
-                for t, q in zip(texts, p):
-                    t.set_position(q)
-            stamp.set_text(f"t = {traj.t[k]:.3g}, bearing error {traj.bearing_error[k]:.2e}")
             if d == 2:
                 canvas.restore_region(background)
                 for a in moving:
@@ -502,6 +515,21 @@ def animate(
                     a.set_animated(False)
                 canvas.draw()
             rgb = Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3].copy())
+            pen = ImageDraw.Draw(rgb)
+            if labels:
+                if d == 3:
+                    from mpl_toolkits.mplot3d import proj3d
+
+                    xs, ys, _ = proj3d.proj_transform(*p.T, ax.get_proj())
+                    xy = ax.transData.transform(np.column_stack([xs, ys]))
+                else:
+                    xy = ax.transData.transform(p)
+                height = rgb.size[1]
+                for text, (x, y) in zip(labels, xy):
+                    pen.text((x, height - y), text, fill=(0, 0, 0), font=font, anchor="mm")
+            x0, y1 = ax.transAxes.transform([0.02, 0.98])
+            stamp = f"t = {traj.t[k]:.3g}, bearing error {traj.bearing_error[k]:.2e}"
+            pen.text((x0, rgb.size[1] - y1), stamp, fill=(0, 0, 0), font=font, anchor="la")
             if palette is None:
                 palette = rgb.quantize(colors=128)
                 images.append(palette)
