@@ -70,7 +70,7 @@ def _new_axes(d: int, ax):
             raise FormationError(f"a {d}-D formation needs {'a 3d' if d == 3 else 'a 2d'} Axes")
         return ax
     plt = _plt()
-    fig = plt.figure(figsize=(4.5, 4.5) if d == 3 else (4, 4))
+    fig = plt.figure(figsize=(4.5, 4.5) if d == 3 else (4, 4), layout="constrained")
     return fig.add_subplot(projection="3d") if d == 3 else fig.add_subplot()
 
 
@@ -166,7 +166,7 @@ def formation(
     if labels is None:
         labels = not large
     if node_size is None:
-        node_size = 3.0 if large else 16.0
+        node_size = 2.0 if large else 16.0
     ax = _new_axes(d, ax)
     if d == 3:
         ax.computed_zorder = False  # keep labels above markers and edges
@@ -231,7 +231,7 @@ def formation(
         ax.set_title(title, fontsize=10)
     if legend:
         text = label or ("undirected pair" if undirected else ("i -> j: i measures j" if not large else "edge"))
-        handle = Line2D([], [], color=color, lw=max(lw, 1.0), linestyle=linestyle, marker=">" if not undirected else "")
+        handle = Line2D([], [], color=color, lw=max(lw, 1.0), linestyle=linestyle, marker=">" if not (undirected or large) else "")
         ax.legend(handles=[handle], labels=[text], loc="best", fontsize=7)
     return ax
 
