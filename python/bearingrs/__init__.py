@@ -10,7 +10,20 @@ numpy implementation used as a test oracle.
 (True, True)
 """
 
-from . import _core, exact, examples, explore, generate, generic, maneuver, plot, reference, serialize, sparse, stability
+from . import (
+    _core,
+    exact,
+    examples,
+    explore,
+    generate,
+    generic,
+    maneuver,
+    plot,
+    reference,
+    serialize,
+    sparse,
+    stability,
+)
 from ._core import (
     AMBIGUITY_FACTOR,
     DEFAULT_RTOL,

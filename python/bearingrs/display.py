@@ -131,7 +131,10 @@ def _analysis_html(a) -> str:
     rows = [
         ("formation", f"n = {a.n}, d = {a.d}, m = {a.m}" + (", undirected" if a.undirected else "")),
         ("method", _esc(a.method) + (" (certified exactly)" if a.certified else "")),
-        ("infinitesimally rigid", f"{_fmt(a.infinitesimally_rigid)} (rank R_B {a.rigidity_rank}, rigid = {a.rigid_rank})"),
+        (
+            "infinitesimally rigid",
+            f"{_fmt(a.infinitesimally_rigid)} (rank R_B {a.rigidity_rank}, rigid = {a.rigid_rank})",
+        ),
         ("persistent", f"{_fmt(a.persistent)} (dim Null R_B {a.rigidity_nullity}, dim Null L_B {a.laplacian_nullity})"),
         ("ambiguous", _fmt(a.ambiguous)),
     ]

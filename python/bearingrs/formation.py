@@ -592,7 +592,9 @@ class Formation:
             except TypeError:
                 raise FormationError("labels must be a sequence of n distinct hashable node labels") from None
             if len(names) != self.n or not distinct:
-                raise FormationError(f"labels must be {self.n} distinct node labels, got {len(names)} (distinct: {distinct})")
+                raise FormationError(
+                    f"labels must be {self.n} distinct node labels, got {len(names)} (distinct: {distinct})"
+                )
         graph = nx.Graph() if self._undirected else nx.DiGraph()
         for i in range(self.n):
             graph.add_node(names[i], pos=self.positions[i].copy())

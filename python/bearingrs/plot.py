@@ -231,7 +231,9 @@ def formation(
         ax.set_title(title, fontsize=10)
     if legend:
         text = label or ("undirected pair" if undirected else ("i -> j: i measures j" if not large else "edge"))
-        handle = Line2D([], [], color=color, lw=max(lw, 1.0), linestyle=linestyle, marker=">" if not (undirected or large) else "")
+        handle = Line2D(
+            [], [], color=color, lw=max(lw, 1.0), linestyle=linestyle, marker=">" if not (undirected or large) else ""
+        )
         ax.legend(handles=[handle], labels=[text], loc="best", fontsize=7)
     return ax
 
