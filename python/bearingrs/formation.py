@@ -509,6 +509,21 @@ class Formation:
 
         return generic_rigidity(self.n, self.edges, self.d)
 
+    # --- PyRigi (optional extra) -------------------------------------------------------------
+    @classmethod
+    def from_pyrigi(cls, framework, *, return_labels: bool = False):
+        """An undirected formation from a `pyrigi.Framework`; see `bearingrs.interop_pyrigi`
+        (in R^2 infinitesimal bearing and distance rigidity agree: a cross-check)."""
+        from .interop_pyrigi import from_pyrigi
+
+        return from_pyrigi(framework, return_labels=return_labels)
+
+    def to_pyrigi(self, labels=None):
+        """A `pyrigi.Framework` on this formation's pairs; see `bearingrs.interop_pyrigi`."""
+        from .interop_pyrigi import to_pyrigi
+
+        return to_pyrigi(self, labels)
+
     # --- networkx ---------------------------------------------------------------------------
     @classmethod
     def from_networkx(cls, graph, pos="pos", *, return_labels: bool = False):
