@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from bearingrs import display, plot
+from bearingrs.explore import explore
 from matplotlib.collections import LineCollection
 from PIL import Image
 
@@ -45,6 +46,9 @@ def _results():
         "Trajectory": traj,
         "StepInfo": traj.info,
         "big Analysis": br.generate.lattice(12, 12).analyze(),
+        "ExactCertificate": br.examples.paper("fig5b").analyze(exact=True).exact,
+        "Localization": br.localize(f.edges, f.bearings(), [2, 3], f.positions[[2, 3]]),
+        "ExploreResult": explore(n=(4,), samples=30, seed=1),
     }
 
 
