@@ -169,8 +169,22 @@ def test_large_n_mode_draws_2000_agents_fast_without_labels(tmp_path):
     assert len(plot.formation(small, labels=True).texts) == 200
 
 
+def _one_relayout(traj) -> float:
+    """Seconds for what the old animate did per frame: a fresh drawing of the formation."""
+    best = float("inf")
+    for k in (0, len(traj.t) // 2, -1):
+        start = time.perf_counter()
+        fig = plt.figure(figsize=(4.5, 4.5), dpi=80)
+        plot.formation(traj, fig.add_subplot(), positions=traj.positions[k])
+        fig.canvas.draw()
+        best = min(best, time.perf_counter() - start)
+        plt.close(fig)
+    return best
+
+
 def test_animation_is_fast_and_has_the_frames(tmp_path, capsys):
     traj = br.examples.paper("fig4a").simulate(P0, 10.0)
+    per_frame = _one_relayout(traj)
     start = time.perf_counter()
     out = plot.animate(traj, tmp_path / "run.gif", max_frames=200)
     elapsed = time.perf_counter() - start
@@ -180,7 +194,9 @@ def test_animation_is_fast_and_has_the_frames(tmp_path, capsys):
         im.seek(199)
         last = np.asarray(im.convert("RGB"))
     assert (first != last).any()  # the agents move
-    assert elapsed < 10.0, elapsed  # ~2 s here, was 35 s (relayout of every frame)
+    # At least 10x faster than re-laying out each of the 200 frames (measured on this machine,
+    # whatever its load): ~20-30x here.
+    assert elapsed < 200 * per_frame / 10, (elapsed, per_frame)
     assert "animate" in capsys.readouterr().err  # tqdm progress bar
     traj3 = br.generate.platonic("tetrahedron").simulate(br.generate.platonic("tetrahedron").positions * 1.3, 1.0)
     with Image.open(plot.animate(traj3, tmp_path / "t3.gif", max_frames=5, progress=False)) as im:

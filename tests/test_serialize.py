@@ -85,3 +85,14 @@ def test_networkx_labels_round_trip_with_the_mapping():
         f.to_networkx(labels=["a", "a", "b", "c"])
     with pytest.raises(br.FormationError, match="4 distinct"):
         f.to_networkx(labels=["a"])
+
+
+def test_explore_case_files_still_load(tmp_path):
+    from bearingrs.explore import explore
+
+    r = explore(n=(4,), samples=40, seed=3, require_persistent=False)
+    paths = [p for p in r.save(tmp_path) if p.name != "summary.json"]
+    assert paths
+    for path in paths:
+        f = br.Formation.from_json(path)
+        assert f.n == 4

@@ -59,6 +59,10 @@ class ExploreResult:
     config: dict
     per_n: dict[int, ExploreStats] = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        counts = ", ".join(f"n={n}: {s.unstable} unstable of {s.accepted}" for n, s in sorted(self.per_n.items()))
+        return f"ExploreResult(d={self.config.get('d')}, samples={self.config.get('samples')}, {counts or 'no n'})"
+
     def summary(self) -> str:
         c = self.config
         req = [

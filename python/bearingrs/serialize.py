@@ -7,7 +7,8 @@
 - `positions` (n rows of d numbers) and `edges` (pairs of 0-based agent indices): required;
 - `directed` (optional, default true): false lists each undirected pair once.
 
-Keys are strict: an unknown key raises `FormationError` naming it, with a "did you mean" hint
+Keys are strict (the annotations of `bearingrs explore`'s case files, `ANNOTATION_KEYS`, are
+accepted and ignored): an unknown key raises `FormationError` naming it, with a "did you mean" hint
 for a misspelt one (``"Directed"``), and edges that look 1-based (indices 1..n) get a hint.
 Positions built from `fractions.Fraction` are written as floats (JSON has no rationals).
 
@@ -31,12 +32,24 @@ import numpy as np
 
 from ._core import FormationError
 
-__all__ = ["FORMAT_VERSION", "KEYS", "formation_from_dict", "formation_to_dict", "load_json", "save_json"]
+__all__ = [
+    "ANNOTATION_KEYS",
+    "FORMAT_VERSION",
+    "KEYS",
+    "formation_from_dict",
+    "formation_to_dict",
+    "load_json",
+    "save_json",
+]
 
 #: Version of the formation file format written by `formation_to_dict`.
 FORMAT_VERSION: int = 1
 #: The keys a formation dict may have.
 KEYS: tuple[str, ...] = ("version", "positions", "edges", "directed")
+#: Keys accepted and ignored: the annotations of the case files `bearingrs explore` writes.
+ANNOTATION_KEYS: tuple[str, ...] = (
+    "n", "d", "seed", "sample", "min_real_part", "float_verdict", "eigenvalues", "exact",
+)  # fmt: skip
 
 
 def did_you_mean(key: str, choices) -> str:
@@ -97,7 +110,7 @@ def formation_from_dict(data, where: str = "formation"):
 
     if not isinstance(data, dict):
         raise FormationError(f"{where}: expected a JSON object with keys 'positions' and 'edges'")
-    check_keys(data, KEYS, where)
+    check_keys({k: v for k, v in data.items() if k not in ANNOTATION_KEYS}, KEYS, where)
     missing = [k for k in ("positions", "edges") if k not in data]
     if missing:
         raise FormationError(f"{where}: missing key(s) {', '.join(map(repr, missing))}")
