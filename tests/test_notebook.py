@@ -208,3 +208,20 @@ def test_animation_is_fast_and_has_the_frames(tmp_path, capsys):
 def test_label_base_validation():
     with pytest.raises(br.ParameterError, match="label_base"):
         plot.formation(br.examples.paper("fig4a"), label_base="1")
+
+
+def test_install_sets_repr_html_on_the_rust_classes_or_registers_with_ipython(monkeypatch):
+    import sys
+    import types
+
+    assert {"Analysis", "StabilityReport"} <= set(display.install())
+    registered = {}
+
+    class Formatter:
+        def for_type(self, cls, fn):
+            registered[cls] = fn
+
+    shell = types.SimpleNamespace(display_formatter=types.SimpleNamespace(formatters={"text/html": Formatter()}))
+    monkeypatch.setitem(sys.modules, "IPython", types.SimpleNamespace(get_ipython=lambda: shell))
+    display._register_ipython(br.Analysis)
+    assert registered[br.Analysis] is display.html
