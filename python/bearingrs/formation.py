@@ -69,7 +69,7 @@ class Formation:
     (True, True)
     """
 
-    __slots__ = ("_core", "_edges", "_positions", "_rational_positions", "_undirected")
+    __slots__ = ("_analysis", "_core", "_edges", "_positions", "_rational_positions", "_stability", "_undirected")
 
     def __init__(self, positions, edges, *, _undirected: bool = False):
         p = as_positions(positions)
@@ -81,6 +81,8 @@ class Formation:
         self._edges = self._core.edges()
         self._edges.setflags(write=False)
         self._rational_positions = _exact_rows(positions)
+        self._analysis = None  # the last analyze() / stability() results, shown by _repr_html_
+        self._stability = None
 
     @classmethod
     def undirected(cls, positions, edges) -> Formation:
@@ -134,6 +136,66 @@ class Formation:
     def __repr__(self) -> str:
         kind = "undirected" if self._undirected else "directed"
         return f"Formation(n={self.n}, d={self.d}, m={self.m}, {kind})"
+
+    def _repr_html_(self) -> str:
+        """Jupyter: a drawing with n, d, m, and the verdicts once `analyze()` / `stability()` ran."""
+        from .display import html
+
+        return html(self)
+
+    def plot(self, ax=None, **options):
+        """Draws the formation (`bearingrs.plot.formation`; same options). Returns the Axes.
+
+        >>> import matplotlib; matplotlib.use("Agg")
+        >>> import bearingrs as br
+        >>> br.examples.paper("fig4a").plot().get_title()
+        '4 agents, 5 edges'
+        """
+        from .plot import formation
+
+        return formation(self, ax, **options)
+
+    # --- files ------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """JSON-friendly dict in the format `bearingrs analyze` reads: `version`, `positions`,
+        `edges` (each undirected pair once), `directed` (see `bearingrs.serialize`).
+
+        >>> import bearingrs as br
+        >>> br.Formation.undirected([[0, 0], [1, 0], [0, 1]], [(0, 1), (1, 2)]).to_dict()["edges"]
+        [[0, 1], [1, 2]]
+        """
+        from .serialize import formation_to_dict
+
+        return formation_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data) -> Formation:
+        """Inverse of `to_dict` with strict keys: an unknown key raises `FormationError` with a
+        "did you mean" hint, 1-based edges get a hint.
+
+        >>> import bearingrs as br
+        >>> try:
+        ...     br.Formation.from_dict({"positions": [[0, 0], [1, 0]], "edges": [[0, 1]], "Directed": False})
+        ... except br.FormationError as e:
+        ...     print(e)
+        formation: unknown key 'Directed' (did you mean 'directed'?); allowed keys: version, positions, edges, directed
+        """
+        from .serialize import formation_from_dict
+
+        return formation_from_dict(data)
+
+    def to_json(self, path):
+        """Writes `to_dict()` as a JSON file (the CLI's format); returns the path."""
+        from .serialize import save_json
+
+        return save_json(self, path)
+
+    @classmethod
+    def from_json(cls, path) -> Formation:
+        """Reads a formation JSON file (the CLI's format, strict keys)."""
+        from .serialize import load_json
+
+        return load_json(path)
 
     def __reduce__(self):
         # Pickle / copy.deepcopy (multiprocessing, joblib): rebuild from the validated data. The
@@ -267,6 +329,11 @@ class Formation:
         >>> a.stability is None
         True
         """
+        result = self._analyze(rtol, method, exact, stability, window, ordering)
+        self._analysis = result
+        return result
+
+    def _analyze(self, rtol, method, exact, stability, window, ordering) -> Analysis:
         result = self._core.analyze(rtol, method, window, ordering, True, False)
         if exact:
             from .exact import certify_formation
@@ -283,7 +350,7 @@ class Formation:
                 certified_verdicts=(bool(cert.infinitesimally_rigid), bool(cert.persistent)),
             )
         if result.ambiguous:
-            warnings.warn("; ".join(result.notes), AmbiguousRankWarning, stacklevel=2)
+            warnings.warn("; ".join(result.notes), AmbiguousRankWarning, stacklevel=3)
         if stability:
             return result.with_reports(stability=self.stability())
         return result
@@ -302,7 +369,8 @@ class Formation:
         """
         from .stability import stability
 
-        return stability(self, exact=exact, tol=tol)
+        self._stability = stability(self, exact=exact, tol=tol)
+        return self._stability
 
     def is_infinitesimally_rigid(self, rtol: float | None = None) -> bool:
         """rank R_B = dn - d - 1 (Theorem 2), by `analyze(rtol)` (the cheaper path; warns when
@@ -441,9 +509,24 @@ class Formation:
 
         return generic_rigidity(self.n, self.edges, self.d)
 
+    # --- PyRigi (optional extra) -------------------------------------------------------------
+    @classmethod
+    def from_pyrigi(cls, framework, *, return_labels: bool = False):
+        """An undirected formation from a `pyrigi.Framework`; see `bearingrs.interop_pyrigi`
+        (in R^2 infinitesimal bearing and distance rigidity agree: a cross-check)."""
+        from .interop_pyrigi import from_pyrigi
+
+        return from_pyrigi(framework, return_labels=return_labels)
+
+    def to_pyrigi(self, labels=None):
+        """A `pyrigi.Framework` on this formation's pairs; see `bearingrs.interop_pyrigi`."""
+        from .interop_pyrigi import to_pyrigi
+
+        return to_pyrigi(self, labels)
+
     # --- networkx ---------------------------------------------------------------------------
     @classmethod
-    def from_networkx(cls, graph, pos="pos") -> Formation:
+    def from_networkx(cls, graph, pos="pos", *, return_labels: bool = False):
         """Build from a networkx graph. `pos` is either the name of a node attribute holding each
         node's position, or a mapping node -> position (what `nx.circular_layout(G)` and the
         other layouts return, the `nx.draw` convention). Nodes are numbered in `graph.nodes`
@@ -452,7 +535,15 @@ class Formation:
         `to_networkx` writes), so edge-indexed results line up after a round trip; otherwise in
         `graph.edges` order.
 
+        Node labels: agent k is node ``list(graph.nodes)[k]``; with ``return_labels=True`` the
+        result is ``(formation, labels)`` with that list, and ``to_networkx(labels=labels)``
+        gives the nodes back their labels.
+
         >>> import networkx as nx, bearingrs as br
+        >>> H = nx.Graph([("a", "b"), ("b", "c"), ("c", "a")])
+        >>> f, labels = br.Formation.from_networkx(H, pos=nx.circular_layout(H), return_labels=True)
+        >>> labels, sorted(f.to_networkx(labels=labels).nodes)
+        (['a', 'b', 'c'], ['a', 'b', 'c'])
         >>> G = nx.DiGraph([(0, 1), (1, 2)]); nx.set_node_attributes(G, {0: (0, 0), 1: (1, 0), 2: (0, 1)}, "pos")
         >>> br.Formation.from_networkx(G).m
         2
@@ -485,12 +576,13 @@ class Formation:
         edges = [
             (index[v], index[u]) if data.get("tail", u) == v != u else (index[u], index[v]) for u, v, data in edge_data
         ]
-        if graph.is_directed():
-            return cls(positions, edges)
-        return cls.undirected(positions, edges)
+        f = cls(positions, edges) if graph.is_directed() else cls.undirected(positions, edges)
+        return (f, nodes) if return_labels else f
 
-    def to_networkx(self):
-        """A networkx graph on nodes 0..n-1 with node attribute "pos" (a numpy array): a
+    def to_networkx(self, labels=None):
+        """A networkx graph on nodes 0..n-1 (or ``labels[k]`` for agent k: a sequence of n
+        distinct hashable labels, as `from_networkx(..., return_labels=True)` returns) with node
+        attribute "pos" (a numpy array): a
         `Graph` for an undirected formation (one edge per pair), else a `DiGraph`. Each edge
         carries its row in `edges` as attribute "index" (for undirected ones: the row of the pair's
         listed direction, whose first agent is attribute "tail"), which `from_networkx` uses to
@@ -506,14 +598,26 @@ class Formation:
         """
         import networkx as nx
 
+        if labels is None:
+            names = list(range(self.n))
+        else:
+            try:
+                names = list(labels)
+                distinct = len(set(names)) == len(names)
+            except TypeError:
+                raise FormationError("labels must be a sequence of n distinct hashable node labels") from None
+            if len(names) != self.n or not distinct:
+                raise FormationError(
+                    f"labels must be {self.n} distinct node labels, got {len(names)} (distinct: {distinct})"
+                )
         graph = nx.Graph() if self._undirected else nx.DiGraph()
         for i in range(self.n):
-            graph.add_node(i, pos=self.positions[i].copy())
+            graph.add_node(names[i], pos=self.positions[i].copy())
         step = 2 if self._undirected else 1  # undirected pairs are stored as (i, j), (j, i)
         for k in range(0, self.m, step):
-            i, j = self.edges[k]
+            i, j = (names[int(x)] for x in self.edges[k])
             if self._undirected:
-                graph.add_edge(int(i), int(j), index=k, tail=int(i))
+                graph.add_edge(i, j, index=k, tail=i)
             else:
-                graph.add_edge(int(i), int(j), index=k)
+                graph.add_edge(i, j, index=k)
         return graph
