@@ -46,9 +46,11 @@ __all__ = [
 FORMAT_VERSION: int = 1
 #: The keys a formation dict may have.
 KEYS: tuple[str, ...] = ("version", "positions", "edges", "directed")
-#: Keys accepted and ignored: the annotations of the case files `bearingrs explore` writes.
+#: Keys accepted and ignored: the annotations of the case files `bearingrs explore` writes, and
+#: free-text metadata of hand-written case files (name, description, comment, found_by, expected).
 ANNOTATION_KEYS: tuple[str, ...] = (
     "n", "d", "seed", "sample", "min_real_part", "float_verdict", "eigenvalues", "exact",
+    "name", "description", "comment", "found_by", "expected",
 )  # fmt: skip
 
 
