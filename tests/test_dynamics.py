@@ -77,14 +77,14 @@ def test_oversized_records_are_refused_before_the_run_naming_the_size(monkeypatc
         simulate(f, P0, 1.0)
 
 
-def test_the_default_cap_keeps_recorded_positions_under_1_gib():
-    # 5e6 coordinates per frame (40 MB): the default cap drops to 26 frames.
+def test_the_default_cap_keeps_recorded_positions_under_256_mib():
+    # 5e6 coordinates per frame (40 MB): the default cap drops to 6 frames.
     n = 2_500_000
     p = np.zeros((n, 2))
     p[:, 0] = np.arange(n)
     core = _core.CoreFormation(p, np.zeros((0, 2), dtype=np.int64))
     sim = _core.Simulator(core, p, 1.0, dt=0.5)
-    assert sim.step_info().max_records == (1 << 30) // (8 * 2 * n)
+    assert sim.step_info().max_records == (1 << 28) // (8 * 2 * n)
 
 
 # --- metrics at recorded steps --------------------------------------------------------------

@@ -35,7 +35,7 @@ RK4 step size (`dt=None`): the core picks dt = t_end / N, the largest such step 
 An explicit `dt` above the stability limit is rejected with the largest safe step in the message.
 
 Records and memory. By default a run keeps at most `DEFAULT_MAX_RECORDS` = 1000 records (fewer
-when the positions would exceed `DEFAULT_RECORD_BYTES` = 1 GiB), evenly spread in steps (rk4) or
+when the positions would exceed `DEFAULT_RECORD_BYTES` = 256 MiB), evenly spread in steps (rk4) or
 in time (rk45), always including t = 0 and the end; ||pdot|| and the bearing error are computed
 only at recorded steps, fused into the next step's first pass. Ask for more with
 ``max_records=k``, for every k-th step with ``record_every=k``, for metrics only with
@@ -541,7 +541,7 @@ def simulate(
       `dt` larger than the stability limit raises ParameterError naming the largest safe step.
       The run uses dt' = t_end / ceil(t_end / dt) <= dt so that it ends exactly at t_end.
     - Records (module docs): at most `max_records` (default 1000, fewer if the positions would
-      pass 1 GiB), evenly spread, t = 0 and the end always; `record_every=k` keeps every k-th
+      pass 256 MiB), evenly spread, t = 0 and the end always; `record_every=k` keeps every k-th
       step instead; `record_positions=False` keeps only the metrics. Records that would not fit
       under `memory_limit` (bytes; default half the physical memory or $BEARINGRS_MEMORY_LIMIT)
       raise ResourceLimitError before the run.

@@ -255,7 +255,7 @@ pub(crate) fn large_vec<T: Clone>(value: T, len: usize) -> Vec<T> {
 }
 
 #[cfg(target_os = "linux")]
-fn advise_huge_pages<T>(v: &mut [T]) {
+pub(crate) fn advise_huge_pages<T>(v: &mut [T]) {
     extern "C" {
         fn madvise(addr: *mut std::ffi::c_void, len: usize, advice: i32) -> i32;
     }
@@ -280,7 +280,7 @@ fn advise_huge_pages<T>(v: &mut [T]) {
 }
 
 #[cfg(not(target_os = "linux"))]
-fn advise_huge_pages<T>(_v: &mut [T]) {}
+pub(crate) fn advise_huge_pages<T>(_v: &mut [T]) {}
 
 /// Lowest index whose item satisfies `bad`, scanning chunks in parallel and each chunk
 /// sequentially (rayon's find_first pays an atomic check per item).

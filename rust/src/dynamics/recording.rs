@@ -9,8 +9,12 @@ use crate::error::{BearingError, Result};
 pub const DEFAULT_MAX_RECORDS: usize = 1000;
 
 /// With positions recorded and no explicit `max_records`, the default cap is lowered so that the
-/// positions take at most this many bytes (1 GiB; never below 2 records).
-pub const DEFAULT_RECORD_BYTES: u64 = 1 << 30;
+/// positions take at most this many bytes (256 MiB; never below 2 records). Why this size: a
+/// recorded frame costs a gather into the user's agent order and first-touch page faults, about
+/// half an RK4 step of the linear law at 2e5 agents (benches/results/simulate-defaults); at 256
+/// MiB the default records of a run cost at most ~1.2x its bare stepping, and a notebook keeps
+/// what it receives.
+pub const DEFAULT_RECORD_BYTES: u64 = 1 << 28;
 
 /// Environment variable overriding the memory limit for records (bytes; a suffix K, M, G or T
 /// multiplies by powers of 1024, e.g. "8G").
@@ -99,6 +103,10 @@ impl Records {
         self.positions
             .try_reserve_exact(positions)
             .map_err(|_| fail("positions"))?;
+        // First-touch page faults dominate the cost of a recorded frame (measured: ~10 ms per
+        // 3.2 MB frame on 4 KiB pages against ~1 ms for the copy itself): back the reserved
+        // records with transparent huge pages where the kernel allows it.
+        crate::formation::advise_huge_pages(self.positions.spare_capacity_mut());
         for v in [&mut self.t, &mut self.control_norm, &mut self.bearing_error] {
             v.try_reserve_exact(count).map_err(|_| fail("metrics"))?;
         }
@@ -262,10 +270,10 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
-        // The default lowers the cap to stay under 1 GiB of positions.
+        // The default lowers the cap to stay under 256 MiB of positions.
         let (plan, count) = plan_records(None, None, Some(10_000), 600_000, Some(1 << 40)).unwrap();
-        assert_eq!(plan, RecordPlan::Spread(223));
-        assert_eq!(count, 223);
+        assert_eq!(plan, RecordPlan::Spread(55));
+        assert_eq!(count, 55);
         assert_eq!(
             plan_records(None, None, Some(10), 8, None).unwrap(),
             (RecordPlan::Spread(1000), 11)
