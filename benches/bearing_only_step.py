@@ -63,19 +63,23 @@ def case(n: int, steps: int) -> dict:
     g_star = p[heads] - p[tails]
     g_star /= np.linalg.norm(g_star, axis=1)[:, None]
     dt = 1e-3
-    t_end = (steps + 1) * dt
+    reps = 3
+    t_end = (reps * steps + 1) * dt
     sim = br._core.Simulator(f._core, p0, t_end, dt=dt, law="bearing-only", max_records=2, record_positions=False)
     t0 = time.perf_counter()
     sim.advance(1)
     t1 = time.perf_counter()
-    sim.advance(steps)
-    t2 = time.perf_counter()
-    rust_step = (t2 - t1) / steps
     first = t1 - t0
+    chunks = []
+    for _ in range(reps):  # median of `reps` chunks of `steps` steps (a noisy, shared machine)
+        a = time.perf_counter()
+        sim.advance(steps)
+        chunks.append((time.perf_counter() - a) / steps)
+    rust_step = statistics.median(chunks)
     # numpy
     x = p0.copy()
     times = []
-    for _ in range(steps + 1):
+    for _ in range(reps * steps + 1):
         s = time.perf_counter()
         x = numpy_rk4_step(x, dt, tails, heads, g_star, n)
         times.append(time.perf_counter() - s)
@@ -121,6 +125,7 @@ def main() -> int:
             "cpus": os.cpu_count(),
             "rayon_threads": os.environ.get("RAYON_NUM_THREADS", "default"),
         },
+        "load_average_at_end": os.getloadavg(),
         "rows": rows,
         "slope_rust": slope(rows, "rust_step_s"),
         "slope_numpy": slope(rows, "numpy_step_s"),
@@ -149,6 +154,14 @@ def main() -> int:
         f"{result['slope_numpy']:.3f}.",
         "",
     ]
+    big = [r for r in rows if r["n"] >= 900_000]
+    if big:
+        r = big[-1]
+        verdict = "met" if r["speedup"] >= 5.0 else "not met"
+        lines += [
+            f"Target of issue 10 (>= 5x the numpy step at 1e6 agents): {verdict} ({r['speedup']:.1f}x at n = {r['n']}).",
+            "",
+        ]
     (out / "README.md").write_text("\n".join(lines))
     print(f"slopes: rust {result['slope_rust']:.3f}, numpy {result['slope_numpy']:.3f}; wrote {out}")
     return 0

@@ -3,7 +3,7 @@ follower block L_ff (issue 10: >= 3x the scipy solve at 1e6, log-log slope in n 
 
     python benches/leaders_localize.py                          # n = 1e4, 1e5, 1e6 (d = 2), 1e5 (d = 3)
     python benches/leaders_localize.py --sizes 10000 100000     # smaller
-    python benches/leaders_localize.py --out benches/results/leaders-localize
+    python benches/leaders_localize.py --out /tmp/leaders        # elsewhere (default benches/results/leaders)
 
 Workload: the undirected 8-nearest-neighbour graph on n random points (`workloads.workload(
 "knn8-undirected", n, d)`, unit density), 10 leaders / anchors (agents 0..9, random positions in
@@ -18,8 +18,10 @@ so its peak RSS is its own. Timed, per case:
 - `localize`: the whole `br.localize(edges, bearings, anchors, anchor_positions)` call (validation,
   assembly, decision, factorization, solve, residual), bearings exact, recovery checked;
 - `scipy`: on the same L_ff (csc) and right-hand side -L_fl p_l, `scipy.sparse.linalg.splu(L_ff,
-  permc_spec="COLAMD")` + `solve`, and `spsolve(L_ff, b, permc_spec="COLAMD")` (SuperLU: an LU,
-  scipy has no sparse Cholesky); matrices built outside the timing.
+  permc_spec=...)` + `solve` with the orderings MMD_AT_PLUS_A (minimum degree on A^T + A, the
+  good choice for a symmetric matrix) and COLAMD (up to --colamd-max-n: it fills far more), the
+  faster one counting as "scipy splu", and `spsolve(L_ff, b, permc_spec=<that ordering>)`
+  (SuperLU: an LU, scipy has no sparse Cholesky); matrices built outside the timing.
 
 Ratios are of the same run: scipy splu (factor + solve) / bearingrs (first target minus the
 decision, i.e. factor + solve), and / (decision + factor + solve). Build the extension in release
@@ -96,16 +98,21 @@ def run_case(spec: dict) -> dict:
         a = lf.follower_laplacian().tocsc()
         b = -(lf.coupling() @ p[leaders].ravel())
         del lf, f
-        t0 = time.perf_counter()
-        lu = spla.splu(a, permc_spec="COLAMD")
-        xf = lu.solve(b)
-        t1 = time.perf_counter()
-        out["splu_s"] = t1 - t0
-        out["splu_fill"] = int(lu.L.nnz + lu.U.nnz)
-        del lu
+        best = None
+        for permc in spec.get("orderings", ["MMD_AT_PLUS_A", "COLAMD"]):
+            t0 = time.perf_counter()
+            lu = spla.splu(a, permc_spec=permc)
+            x = lu.solve(b)
+            t1 = time.perf_counter()
+            out[f"splu_{permc}_s"] = t1 - t0
+            out[f"splu_{permc}_fill"] = int(lu.L.nnz + lu.U.nnz)
+            del lu
+            if best is None or t1 - t0 < out["splu_s"]:
+                best, xf = permc, x
+                out.update(splu_s=t1 - t0, splu_ordering=permc, splu_fill=out[f"splu_{permc}_fill"])
         if spec.get("spsolve", True):
             t2 = time.perf_counter()
-            xs = spla.spsolve(a, b, permc_spec="COLAMD")
+            xs = spla.spsolve(a, b, permc_spec=best)
             out["spsolve_s"] = time.perf_counter() - t2
             out["spsolve_error"] = float(np.abs(xs - xf).max())
         followers = np.setdiff1d(np.arange(n), leaders)
@@ -139,6 +146,14 @@ def _slope(ns, ts):
     return float(np.polyfit(x, y, 1)[0])
 
 
+def _ordering(case: dict) -> str:
+    others = [k[5:-2] for k in case if k.startswith("splu_") and k.endswith("_s") and k != "splu_s"]
+    if "splu_ordering" not in case:
+        return ""
+    times = ", ".join(f"{o} {case[f'splu_{o}_s']:.2f}" for o in others)
+    return f" ({times})"
+
+
 def _table(rows: list[dict]) -> str:
     lines = [
         "| n | d | assembly s | decision s | target (factor+solve) s | cached target s | localize() s "
@@ -158,7 +173,7 @@ def _table(rows: list[dict]) -> str:
             ratio2 = f"{s['splu_s'] / (t['first_target_s'] + t['decision_s']):.1f}x"
         lines.append(
             f"| {r['n']:.0e} | {r['d']} | {g(t, 'assembly_s')} | {g(t, 'decision_s')} | {g(t, 'first_target_s')} | "
-            f"{g(t, 'cached_target_s')} | {g(lo, 'localize_s')} | {g(s, 'splu_s')} | {g(s, 'spsolve_s')} | "
+            f"{g(t, 'cached_target_s')} | {g(lo, 'localize_s')} | {g(s, 'splu_s')}{_ordering(s)} | {g(s, 'spsolve_s')} | "
             f"{ratio} | {ratio2} | {g(t, 'peak_rss_mb', '{:.0f}')} / {g(s, 'peak_rss_mb', '{:.0f}')} |"
         )
     return "\n".join(lines)
@@ -173,11 +188,14 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--scipy-max-n",
         type=int,
-        default=200_000,
-        help="largest n for the scipy SuperLU peer (its fill at 1e5 in R^2 is 4.4e7 entries, 1.2 GB peak; "
-        "at 1e6 it would not fit a shared 23 GB machine)",
+        default=1_000_000,
+        help="largest n for the scipy SuperLU peer (with COLAMD its fill at 1e5 in R^2 is 4.4e7 entries, "
+        "1.2 GB peak; above --colamd-max-n only MMD_AT_PLUS_A runs)",
     )
-    ap.add_argument("--out", default=str(HERE / "results" / "leaders-localize"))
+    ap.add_argument(
+        "--colamd-max-n", type=int, default=200_000, help="largest n for the COLAMD ordering and spsolve (fill)"
+    )
+    ap.add_argument("--out", default=str(HERE / "results" / "leaders"))
     ap.add_argument("--merge", action="store_true", help="keep rows of other sizes from an existing results.json")
     args = ap.parse_args(argv)
     if args.case:
@@ -191,7 +209,13 @@ def main(argv=None) -> int:
                 if impl == "scipy" and n > args.scipy_max_n:
                     row[impl] = {"impl": impl, "n": n, "d": d, "skipped": f"n > --scipy-max-n {args.scipy_max_n}"}
                     continue
-                row[impl] = _subprocess({"impl": impl, "n": n, "d": d}, args.timeout)
+                spec = {"impl": impl, "n": n, "d": d}
+                if impl == "scipy":
+                    # COLAMD (a column ordering) fills far more than MMD on A^T + A for this
+                    # symmetric L_ff: run it only up to --colamd-max-n
+                    spec["orderings"] = ["MMD_AT_PLUS_A"] + (["COLAMD"] if n <= args.colamd_max_n else [])
+                    spec["spsolve"] = n <= args.colamd_max_n
+                row[impl] = _subprocess(spec, args.timeout)
                 print(json.dumps(row[impl]), file=sys.stderr, flush=True)
             rows.append(row)
     out = Path(args.out)

@@ -445,7 +445,9 @@ impl SingularValueCounter {
         let own_gram;
         let gram_counter = match self.route {
             CountRoute::Gram => &self.counter,
-            CountRoute::JordanWielandt => {
+            // Jordan-Wielandt: J(B) - s I is inaccurate at small s; Symmetric (B = B^T PSD):
+            // the counts factor B - s I, not a Gram. Both refine with their own B^T B.
+            CountRoute::JordanWielandt | CountRoute::Symmetric => {
                 own_gram = match gram_lower(b).and_then(InertiaCounter::new) {
                     Ok(c) => c,
                     Err(e) => return Ok(keep_reason(decision, e.to_string())),
