@@ -16,6 +16,7 @@ MODULES = [
     "bearingrs.stability",
     "bearingrs.exact",
     "bearingrs.explore",
+    "bearingrs.cli_examples",
 ]
 
 
