@@ -18,9 +18,9 @@ so its peak RSS is its own. Timed, per case:
 - `localize`: the whole `br.localize(edges, bearings, anchors, anchor_positions)` call (validation,
   assembly, decision, factorization, solve, residual), bearings exact, recovery checked;
 - `scipy`: on the same L_ff (csc) and right-hand side -L_fl p_l, `scipy.sparse.linalg.splu(L_ff,
-  permc_spec=...)` + `solve` with the orderings MMD_AT_PLUS_A (minimum degree on A^T + A, the
-  good choice for a symmetric matrix) and COLAMD (up to --colamd-max-n: it fills far more), the
-  faster one counting as "scipy splu", and `spsolve(L_ff, b, permc_spec=<that ordering>)`
+  permc_spec=...)` + `solve` with the orderings COLAMD and, up to --mmd-max-n, MMD_AT_PLUS_A
+  (minimum degree on A^T + A: less fill on a symmetric matrix, but the ordering itself is slow),
+  the faster one counting as "scipy splu", and `spsolve(L_ff, b, permc_spec=<that ordering>)`
   (SuperLU: an LU, scipy has no sparse Cholesky); matrices built outside the timing.
 
 Ratios are of the same run: scipy splu (factor + solve) / bearingrs (first target minus the
@@ -99,7 +99,7 @@ def run_case(spec: dict) -> dict:
         b = -(lf.coupling() @ p[leaders].ravel())
         del lf, f
         best = None
-        for permc in spec.get("orderings", ["MMD_AT_PLUS_A", "COLAMD"]):
+        for permc in spec.get("orderings", ["COLAMD"]):
             t0 = time.perf_counter()
             lu = spla.splu(a, permc_spec=permc)
             x = lu.solve(b)
@@ -188,13 +188,11 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--scipy-max-n",
         type=int,
-        default=1_000_000,
-        help="largest n for the scipy SuperLU peer (with COLAMD its fill at 1e5 in R^2 is 4.4e7 entries, "
-        "1.2 GB peak; above --colamd-max-n only MMD_AT_PLUS_A runs)",
+        default=200_000,
+        help="largest n for the scipy SuperLU peer (its fill at 1e5 in R^2 is 4.4e7 entries, 1.2 GB peak; "
+        "at 1e6 it would not fit a shared 23 GB machine)",
     )
-    ap.add_argument(
-        "--colamd-max-n", type=int, default=200_000, help="largest n for the COLAMD ordering and spsolve (fill)"
-    )
+    ap.add_argument("--mmd-max-n", type=int, default=10_000, help="largest n for the MMD_AT_PLUS_A ordering")
     ap.add_argument("--out", default=str(HERE / "results" / "leaders"))
     ap.add_argument("--merge", action="store_true", help="keep rows of other sizes from an existing results.json")
     args = ap.parse_args(argv)
@@ -211,10 +209,11 @@ def main(argv=None) -> int:
                     continue
                 spec = {"impl": impl, "n": n, "d": d}
                 if impl == "scipy":
-                    # COLAMD (a column ordering) fills far more than MMD on A^T + A for this
-                    # symmetric L_ff: run it only up to --colamd-max-n
-                    spec["orderings"] = ["MMD_AT_PLUS_A"] + (["COLAMD"] if n <= args.colamd_max_n else [])
-                    spec["spsolve"] = n <= args.colamd_max_n
+                    # MMD_AT_PLUS_A fills less than COLAMD on this symmetric L_ff, but SuperLU's
+                    # minimum degree ordering itself is slow (5x COLAMD's total time at 1e4,
+                    # > 5 min at 1e5 on the shared machine): only up to --mmd-max-n
+                    spec["orderings"] = ["COLAMD"] + (["MMD_AT_PLUS_A"] if n <= args.mmd_max_n else [])
+                    spec["spsolve"] = d == 2
                 row[impl] = _subprocess(spec, args.timeout)
                 print(json.dumps(row[impl]), file=sys.stderr, flush=True)
             rows.append(row)
