@@ -105,7 +105,7 @@ pub fn validate_graph(n: usize, edges: &[[usize; 2]], d: usize) -> Result<()> {
 
 /// The unordered pairs of `edges` in first-occurrence order, and for every input edge the index
 /// of its pair and whether it is the first occurrence of that pair.
-fn collapse_pairs(edges: &[[usize; 2]]) -> (Vec<[usize; 2]>, Vec<(usize, bool)>) {
+pub(crate) fn collapse_pairs(edges: &[[usize; 2]]) -> (Vec<[usize; 2]>, Vec<(usize, bool)>) {
     let mut seen: std::collections::HashMap<(usize, usize), usize> =
         std::collections::HashMap::new();
     let mut pairs = Vec::new();
@@ -501,7 +501,7 @@ pub fn is_generically_rigid(n: usize, edges: &[[usize; 2]], d: usize) -> Result<
 // Randomized exact rank modulo a prime
 // ---------------------------------------------------------------------------------------------
 
-fn mul_mod_u128(a: u64, b: u64, p: u64) -> u64 {
+pub(crate) fn mul_mod_u128(a: u64, b: u64, p: u64) -> u64 {
     ((a as u128 * b as u128) % p as u128) as u64
 }
 

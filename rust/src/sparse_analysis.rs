@@ -445,7 +445,7 @@ impl SingularValueCounter {
         let own_gram;
         let gram_counter = match self.route {
             CountRoute::Gram => &self.counter,
-            CountRoute::JordanWielandt => {
+            CountRoute::JordanWielandt | CountRoute::Symmetric => {
                 own_gram = match gram_lower(b).and_then(InertiaCounter::new) {
                     Ok(c) => c,
                     Err(e) => return Ok(keep_reason(decision, e.to_string())),
