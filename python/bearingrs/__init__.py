@@ -23,9 +23,11 @@ from ._core import (
 from .analysis import AmbiguousRankWarning, Analysis, RankDecision
 from .exact import ExactCertificate
 from .formation import Formation
+from .digraph_atlas import atlas, atlas_summary
 from .generic import generic_rigidity, is_generically_rigid, random_rank_mod_p, rigid_components
 from .leaders import LeaderFollower, LeaderStability
 from .localization import Localization, localize
+from .persistence import GenericPersistence, generic_persistence, is_generically_persistent
 from .simulation import (
     FinalFormation,
     NoFinalFormationError,
@@ -67,6 +69,11 @@ __all__ = [
     "simulate",
     "sparse",
     "stability",
+    "atlas",
+    "atlas_summary",
+    "GenericPersistence",
+    "generic_persistence",
+    "is_generically_persistent",
     "generic",
     "generic_rigidity",
     "is_generically_rigid",

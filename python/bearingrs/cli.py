@@ -204,6 +204,22 @@ def _cmd_generic(args) -> int:
         "modular_rank": check["rank"],
         "modular_failure_probability_bound": check["failure_probability_bound"],
     }
+    # Generic persistence of the digraph as directed (edge (i, j): agent i measures j).
+    from .persistence import generic_persistence
+
+    gp = generic_persistence(n, data["edges"], d, seed=args.seed)
+    out.update(
+        {
+            "generically_persistent": gp.persistent,
+            "laplacian_nullity": gp.laplacian_nullity,
+            "rigidity_nullity": gp.rigidity_nullity,
+            "persistence_defect": gp.defect,
+            "defect_agents": gp.defect_agents,
+            "persistence_failure_probability_bound": gp.failure_probability_bound,
+            "repair": [list(c) for c in gp.repair] if gp.repair is not None else None,
+            "repaired_edges": [list(e) for e in gp.repaired_edges] if gp.repaired_edges is not None else None,
+        }
+    )
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
@@ -219,6 +235,20 @@ def _cmd_generic(args) -> int:
         f"rigid components ({len(out['components'])}): "
         + "; ".join("{" + ", ".join(map(str, c)) + "}" for c in out["components"])
     )
+    if out["generically_persistent"]:
+        print("generically bearing persistent (as a digraph): yes (proved: rank L_B = generic rank R_B)")
+    else:
+        print(
+            f"generically bearing persistent (as a digraph): no; dim Null(L_B) - dim Null(R_B) = "
+            f"{out['persistence_defect']} (wrong with probability <= "
+            f"{out['persistence_failure_probability_bound']:.2e}); the defect is carried by the "
+            f"out-edges of agent(s) {', '.join(map(str, out['defect_agents'])) or '(none found)'}"
+        )
+        if out["repair"] is None:
+            print("repair: not attempted (d n > 256)")
+        else:
+            steps = "; ".join(f"{op} ({i}, {j})" if op == "add" else f"reverse ({i}, {j})" for op, i, j in out["repair"])
+            print(f"greedy repair ({len(out['repair'])} change(s), certified persistent afterwards): {steps}")
     return 0
 
 
@@ -257,7 +287,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_simulate_parser(sub)
     add_localize_parser(sub)
     g = sub.add_parser(
-        "generic", help="generic (combinatorial) bearing rigidity of a graph: pebble game + modular rank"
+        "generic",
+        help="generic bearing rigidity (pebble game + modular rank) and generic persistence of a digraph, with a greedy repair",
     )
     g.add_argument("file", help='JSON with "edges" and "n" (or a "positions" list)')
     g.add_argument("--d", type=int, default=None, help="dimension (default: from positions, else 2)")

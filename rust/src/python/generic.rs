@@ -50,7 +50,7 @@ fn describe(obj: &Bound<'_, PyAny>) -> String {
 }
 
 /// A count argument: `u64_arg`, then it must fit in usize.
-fn count_arg(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<usize> {
+pub(super) fn count_arg(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<usize> {
     let v = u64_arg(obj, what)?;
     usize::try_from(v).map_err(|_| {
         ParameterError::new_err(format!(
@@ -60,7 +60,7 @@ fn count_arg(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<usize> {
 }
 
 /// (m, 2) int64 array -> index pairs; negative indices are rejected here, the rest by the core.
-fn edge_pairs(edges: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<[usize; 2]>> {
+pub(super) fn edge_pairs(edges: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<[usize; 2]>> {
     let shape = edges.shape();
     if shape[0] == 0 {
         return Ok(Vec::new());

@@ -9,6 +9,7 @@
 mod exact;
 mod explore;
 mod generic;
+mod generic_persistence;
 mod leader_follower;
 mod rank;
 mod simulate;
@@ -358,6 +359,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("AMBIGUITY_FACTOR", AMBIGUITY_FACTOR)?;
     m.add("DENSE_ENTRY_LIMIT", crate::analysis::DENSE_ENTRY_LIMIT)?;
     generic::register(m)?;
+    generic_persistence::register(m)?;
     sparse::register(m)?;
     simulate::register(m)?;
     leader_follower::register(m)?;
