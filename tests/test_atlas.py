@@ -1,9 +1,9 @@
 """The digraph atlas: enumeration counts (OEIS A000273), float-rank cross-check of every row at
 n = 3, Proposition 1 in R^2, and Dask LocalCluster (2 processes) = synchronous results."""
 
+import bearingrs as br
 import numpy as np
 import pytest
-import bearingrs as br
 from bearingrs import ParameterError, ResourceLimitError, reference
 from bearingrs.digraph_atlas import ATLAS_COLUMNS, canonical_digraphs
 
@@ -48,22 +48,44 @@ def test_proposition_1_in_the_plane_n4():
 
 
 def test_local_cluster_equals_synchronous():
-    distributed = pytest.importorskip("dask.distributed")
+    # client=None: an embedded LocalCluster with 2 worker processes (one cluster start, a few s)
+    pytest.importorskip("dask.distributed")
     sync = br.atlas(4, 2, client="synchronous", batch_size=50)
-    embedded = br.atlas(3, 2)  # client=None: its own 2-process LocalCluster
-    pd.testing.assert_frame_equal(embedded, br.atlas(3, 2, client="synchronous"))
-    with (
-        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c,
-        distributed.Client(c) as client,
-    ):
-        on_cluster = br.atlas(4, 2, client=client, batch_size=17)
-    pd.testing.assert_frame_equal(sync, on_cluster)
+    pd.testing.assert_frame_equal(sync, br.atlas(4, 2, batch_size=17))
+
+
+class _InlineClient:
+    """Duck-typed stand-in for dask.distributed.Client (map/gather), to test the client path."""
+
+    def __init__(self):
+        self.tasks = 0
+
+    def map(self, f, items, pure=True):
+        self.tasks += len(items)
+        return [f(x) for x in items]
+
+    def gather(self, futures):
+        return futures
+
+
+def test_user_client_path_and_batch_independence():
+    c = _InlineClient()
+    t = br.atlas(4, 3, client=c, batch_size=10)
+    assert c.tasks == 22
+    pd.testing.assert_frame_equal(t, br.atlas(4, 3, client="synchronous", batch_size=1000))
 
 
 def test_acyclic_and_validation():
     t = br.atlas(3, 2, client="synchronous")
-    cyc = t[t.edges.map(lambda e: sorted(e) == [(0, 1), (1, 2), (2, 0)] or len(e) == 3 and not any((j, i) in e for i, j in e))]
+    cyc = t[
+        t.edges.map(
+            lambda e: sorted(e) == [(0, 1), (1, 2), (2, 0)] or len(e) == 3 and not any((j, i) in e for i, j in e)
+        )
+    ]
     assert set(cyc.acyclic) == {True, False}  # the directed triangle and the transitive one
+    # acyclic digraphs up to isomorphism: 6 on 3 nodes, 31 on 4 (OEIS A003087)
+    assert int(t.acyclic.sum()) == 6
+    assert int(br.atlas(4, 2, client="synchronous").acyclic.sum()) == 31
     with pytest.raises(ParameterError):
         br.atlas(1, 2, client="synchronous")
     with pytest.raises(ResourceLimitError):

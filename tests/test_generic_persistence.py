@@ -3,9 +3,9 @@ figures, Proposition 1, the greedy repair, input validation and the CLI."""
 
 import json
 
+import bearingrs as br
 import numpy as np
 import pytest
-import bearingrs as br
 from bearingrs import FormationError, ParameterError, ResourceLimitError, reference
 from bearingrs.cli import main
 from bearingrs.persistence import GenericPersistence, generic_persistence, is_generically_persistent

@@ -21,9 +21,9 @@ from ._core import (
     ResourceLimitError,
 )
 from .analysis import AmbiguousRankWarning, Analysis, RankDecision
+from .digraph_atlas import atlas, atlas_summary
 from .exact import ExactCertificate
 from .formation import Formation
-from .digraph_atlas import atlas, atlas_summary
 from .generic import generic_rigidity, is_generically_rigid, random_rank_mod_p, rigid_components
 from .leaders import LeaderFollower, LeaderStability
 from .localization import Localization, localize

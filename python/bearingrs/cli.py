@@ -247,7 +247,9 @@ def _cmd_generic(args) -> int:
         if out["repair"] is None:
             print("repair: not attempted (d n > 256)")
         else:
-            steps = "; ".join(f"{op} ({i}, {j})" if op == "add" else f"reverse ({i}, {j})" for op, i, j in out["repair"])
+            steps = "; ".join(
+                f"{op} ({i}, {j})" if op == "add" else f"reverse ({i}, {j})" for op, i, j in out["repair"]
+            )
             print(f"greedy repair ({len(out['repair'])} change(s), certified persistent afterwards): {steps}")
     return 0
 

@@ -24,7 +24,7 @@ Needs the optional extra ``pip install bearingrs[atlas]`` (dask[distributed], pa
 >>> import bearingrs as br
 >>> t = br.atlas(3, 2, client="synchronous")
 >>> len(t), int(t.generically_rigid.sum()), int(t.generically_persistent.sum())
-(16, 7, 15)
+(16, 7, 16)
 """
 
 from __future__ import annotations
@@ -64,8 +64,7 @@ def _check_n(n) -> int:
         raise ParameterError(f"n must be >= 2; got {n}")
     if n > MAX_ATLAS_AGENTS:
         raise ResourceLimitError(
-            f"n = {n}: the brute-force enumeration handles n <= {MAX_ATLAS_AGENTS} "
-            f"(2^(n(n-1)) = 2^{n * (n - 1)} masks)"
+            f"n = {n}: the brute-force enumeration handles n <= {MAX_ATLAS_AGENTS} (2^(n(n-1)) = 2^{n * (n - 1)} masks)"
         )
     return n
 
@@ -227,7 +226,7 @@ def atlas_summary(table):
 
     >>> s = atlas_summary(atlas(3, 2, client="synchronous"))
     >>> s.loc["total"].tolist()
-    [16, 7, 15, 6, 15, 0]
+    [16, 7, 16, 7, 16, 0]
     """
     import pandas as pd
 

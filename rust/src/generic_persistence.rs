@@ -50,9 +50,8 @@
 
 use crate::error::{try_vec, BearingError, Result};
 use crate::generic::{
-    collapse_pairs, generic_rigidity, integer_rigidity_rows, mul_mod_u128,
-    prime_count_lower_bound, random_prime, rank_mod_p, validate_graph, SparseRow, SplitMix64,
-    MAX_BOUND,
+    collapse_pairs, generic_rigidity, integer_rigidity_rows, mul_mod_u128, prime_count_lower_bound,
+    random_prime, rank_mod_p, validate_graph, SparseRow, SplitMix64, MAX_BOUND,
 };
 
 /// Most trials accepted (each is an independent random realization and prime).
@@ -155,7 +154,10 @@ pub fn scaled_laplacian_rows(
             .collect();
         let sq: Vec<u64> = es
             .iter()
-            .map(|e| e.iter().fold(0u64, |acc, &x| (acc + mul_mod_u128(x, x, p)) % p))
+            .map(|e| {
+                e.iter()
+                    .fold(0u64, |acc, &x| (acc + mul_mod_u128(x, x, p)) % p)
+            })
             .collect();
         // c_j = M_i / s_j = prod_{k != j} s_k
         let coef: Vec<u64> = (0..nbrs.len())
@@ -173,7 +175,8 @@ pub fn scaled_laplacian_rows(
                 let cj = d * slot[j];
                 for (b, dg) in diag.iter_mut().enumerate() {
                     // c_j (s_j δ_ab - e_a e_b)
-                    let q = (if a == b { sq[t] } else { 0 } + p - mul_mod_u128(es[t][a], es[t][b], p))
+                    let q = (if a == b { sq[t] } else { 0 } + p
+                        - mul_mod_u128(es[t][a], es[t][b], p))
                         % p;
                     let v = mul_mod_u128(coef[t], q, p);
                     *dg = (*dg + v) % p;
@@ -209,9 +212,8 @@ fn trial_bound(n: usize, edges: &[[usize; 2]], d: usize, bound: u64, r: usize) -
     for &k in outdeg.iter().filter(|&&k| k > 0) {
         let deg = 2.0 * k as f64;
         // entries <= k · M_i, M_i <= (d (bound - 1)^2)^k, at most d (k + 1) of them
-        let log_norm = k as f64 * log_entry_sq
-            + (k as f64).log2()
-            + 0.5 * ((d * (k + 1)) as f64).log2();
+        let log_norm =
+            k as f64 * log_entry_sq + (k as f64).log2() + 0.5 * ((d * (k + 1)) as f64).log2();
         rows.extend(std::iter::repeat_n((deg, log_norm), d));
     }
     let mut degs: Vec<f64> = rows.iter().map(|r| r.0).collect();
@@ -573,7 +575,11 @@ mod tests {
             let nb: Vec<usize> = edges.iter().filter(|e| e[0] == i).map(|e| e[1]).collect();
             let sq: Vec<i64> = nb
                 .iter()
-                .map(|&j| (0..d).map(|a| (pos[j * d + a] - pos[i * d + a]).pow(2)).sum())
+                .map(|&j| {
+                    (0..d)
+                        .map(|a| (pos[j * d + a] - pos[i * d + a]).pow(2))
+                        .sum()
+                })
                 .collect();
             for (t, &j) in nb.iter().enumerate() {
                 let c: i64 = (0..nb.len()).filter(|&k| k != t).map(|k| sq[k]).product();
@@ -588,7 +594,9 @@ mod tests {
                 }
             }
         }
-        let r = IntMatrix::from_i64(d * edges.len(), dn, &rv).rank().unwrap();
+        let r = IntMatrix::from_i64(d * edges.len(), dn, &rv)
+            .rank()
+            .unwrap();
         let l = IntMatrix::from_i64(dn, dn, &lv).rank().unwrap();
         (r, l)
     }
@@ -670,10 +678,17 @@ mod tests {
                 .map(|_| (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
                 .collect();
             let (fr, fl) = float_ranks(n, &e, d, &pos);
-            assert_eq!((fr, fl), (r.rigidity_rank, r.laplacian_rank), "float {n} {d} {e:?}");
+            assert_eq!(
+                (fr, fl),
+                (r.rigidity_rank, r.laplacian_rank),
+                "float {n} {d} {e:?}"
+            );
             // exact rational ranks at small random integer positions
-            let ipos: Vec<i64> = (0..n * d).map(|_| 1 + (rng.next_u64() % 9) as i64).collect();
-            let distinct = (0..n).all(|i| (0..i).all(|j| ipos[i * d..i * d + d] != ipos[j * d..j * d + d]));
+            let ipos: Vec<i64> = (0..n * d)
+                .map(|_| 1 + (rng.next_u64() % 9) as i64)
+                .collect();
+            let distinct =
+                (0..n).all(|i| (0..i).all(|j| ipos[i * d..i * d + d] != ipos[j * d..j * d + d]));
             if distinct {
                 let (er, el) = exact_ranks(n, &e, d, &ipos);
                 assert!(er <= r.rigidity_rank && el <= r.laplacian_rank && el <= er);
@@ -694,7 +709,10 @@ mod tests {
             .flat_map(|i| (0..4).filter(move |&j| j != i).map(move |j| [i, j]))
             .collect();
         for mask in 0u32..(1 << 12) {
-            let e: Vec<[usize; 2]> = (0..12).filter(|b| mask >> b & 1 == 1).map(|b| pairs[b]).collect();
+            let e: Vec<[usize; 2]> = (0..12)
+                .filter(|b| mask >> b & 1 == 1)
+                .map(|b| pairs[b])
+                .collect();
             let mut od = [0usize; 4];
             e.iter().for_each(|x| od[x[0]] += 1);
             if od.iter().all(|&k| k <= 2) {
