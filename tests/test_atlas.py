@@ -96,3 +96,14 @@ def test_acyclic_and_validation():
         br.atlas(3, 2, client="nope")
     with pytest.raises(ParameterError):
         br.atlas(3, 2, client="synchronous", batch_size=0)
+
+
+def test_cli_atlas(tmp_path, capsys):
+    from bearingrs.cli import main
+
+    out = tmp_path / "a.csv"
+    assert main(["atlas", "--n", "3", "--d", "2", "--synchronous", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "16 classes" in text and "total" in text
+    assert len(pd.read_csv(out)) == 16
+    assert main(["atlas", "--n", "7", "--synchronous"]) == 2

@@ -12,6 +12,7 @@ from pathlib import Path
 from . import __version__, examples
 from ._core import BearingrsError
 from .analysis import AmbiguousRankWarning
+from .cli_atlas import add_atlas_parser
 from .cli_explore import add_explore_parser
 from .cli_localize import add_localize_parser
 from .cli_simulate import add_paper_out_argument, add_simulate_parser
@@ -288,6 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_explore_parser(sub)
     add_simulate_parser(sub)
     add_localize_parser(sub)
+    add_atlas_parser(sub)
     g = sub.add_parser(
         "generic",
         help="generic bearing rigidity (pebble game + modular rank) and generic persistence of a digraph, with a greedy repair",
