@@ -18,6 +18,8 @@ number of workers, so the table is the same for any cluster) and each batch is o
 ``client=None`` starts an embedded ``dask.distributed.LocalCluster`` (2 worker processes, one
 thread each) and closes it afterwards; a ``dask.distributed.Client`` runs the same tasks on its
 cluster; ``client="synchronous"`` runs the batches in this process (no Dask needed).
+Worker processes are spawned, so a script that calls ``atlas(..., client=None)`` must do so under
+``if __name__ == "__main__":`` (the usual multiprocessing rule).
 
 Needs the optional extra ``pip install bearingrs[atlas]`` (dask[distributed], pandas).
 
