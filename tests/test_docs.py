@@ -16,6 +16,8 @@ MODULES = [
     "bearingrs.stability",
     "bearingrs.exact",
     "bearingrs.explore",
+    "bearingrs.persistence",
+    "bearingrs.digraph_atlas",
 ]
 
 
