@@ -17,6 +17,8 @@ MODULES = [
     "bearingrs.exact",
     "bearingrs.explore",
     "bearingrs.cli_examples",
+    "bearingrs.persistence",
+    "bearingrs.digraph_atlas",
 ]
 
 
