@@ -12,8 +12,8 @@ from pathlib import Path
 from . import __version__, examples
 from ._core import BearingrsError
 from .analysis import AmbiguousRankWarning
-from .cli_examples import add_examples_parser
 from .cli_atlas import add_atlas_parser
+from .cli_examples import add_examples_parser
 from .cli_explore import add_explore_parser
 from .cli_localize import add_localize_parser
 from .cli_simulate import add_paper_out_argument, add_simulate_parser
