@@ -147,27 +147,31 @@ impl Default for AnalyzeOptions {
     }
 }
 
+/// The one check of a rank cut's parameters (analysis and leader-follower decisions share it):
+/// `rtol` in (0, 1), the ambiguity `window` in [2, 1e4], and the window's upper end below 1.
+pub(crate) fn validate_cut(rtol: f64, window: f64) -> Result<()> {
+    if !(rtol.is_finite() && rtol > 0.0 && rtol < 1.0) {
+        return Err(BearingError::parameter(format!(
+            "rtol must be in (0, 1); got {rtol}"
+        )));
+    }
+    if !(window.is_finite() && (2.0..=1e4).contains(&window)) {
+        return Err(BearingError::parameter(format!(
+            "window (the ambiguity factor around the cut) must be in [2, 1e4]; got {window}"
+        )));
+    }
+    if rtol * window >= 1.0 {
+        return Err(BearingError::parameter(format!(
+            "rtol * window must be below 1 (the window's upper end is rtol * window * sigma_max); got {rtol} * {window}"
+        )));
+    }
+    Ok(())
+}
+
 impl AnalyzeOptions {
     /// The one place the options are validated (every binding calls `analyze`).
     pub fn validate(&self) -> Result<()> {
-        if !(self.rtol.is_finite() && self.rtol > 0.0 && self.rtol < 1.0) {
-            return Err(BearingError::parameter(format!(
-                "rtol must be in (0, 1); got {}",
-                self.rtol
-            )));
-        }
-        if !(self.window.is_finite() && (2.0..=1e4).contains(&self.window)) {
-            return Err(BearingError::parameter(format!(
-                "window (the ambiguity factor around the cut) must be in [2, 1e4]; got {}",
-                self.window
-            )));
-        }
-        if self.rtol * self.window >= 1.0 {
-            return Err(BearingError::parameter(format!(
-                "rtol * window must be below 1 (the window's upper end is rtol * window * sigma_max); got {} * {}",
-                self.rtol, self.window
-            )));
-        }
+        validate_cut(self.rtol, self.window)?;
         if self.method == Method::Dense && !self.persistence {
             return Err(BearingError::parameter(
                 "persistence=False is a sparse-path option (the dense path decides both)",

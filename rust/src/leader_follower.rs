@@ -85,25 +85,7 @@ impl Default for DecisionOptions {
 
 impl DecisionOptions {
     pub fn validate(&self) -> Result<()> {
-        if !(self.rtol.is_finite() && self.rtol > 0.0 && self.rtol < 1.0) {
-            return Err(BearingError::parameter(format!(
-                "rtol must be in (0, 1); got {}",
-                self.rtol
-            )));
-        }
-        if !(self.window.is_finite() && (2.0..=1e4).contains(&self.window)) {
-            return Err(BearingError::parameter(format!(
-                "window (the ambiguity factor around the cut) must be in [2, 1e4]; got {}",
-                self.window
-            )));
-        }
-        if self.rtol * self.window >= 1.0 {
-            return Err(BearingError::parameter(format!(
-                "rtol * window must be below 1; got {} * {}",
-                self.rtol, self.window
-            )));
-        }
-        Ok(())
+        crate::analysis::validate_cut(self.rtol, self.window)
     }
 }
 
