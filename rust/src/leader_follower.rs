@@ -30,6 +30,10 @@
 //!   LBL^T factorizations (`sparse_analysis::SingularValueCounter`): of L_ff itself when it is
 //!   symmetric (its eigenvalues are its singular values), of the Jordan-Wielandt matrix
 //!   [[0, L_ff^T], [L_ff, 0]] otherwise. Cut rtol * sigma_max(L_ff), window as on every path.
+//!   For symmetric L_ff one Cholesky of L_ff - s I at the window's upper end s comes first: when
+//!   it succeeds and is accurate, every eigenvalue exceeds s and the decision needs no count
+//!   (the common localizable case; the counts decide otherwise), and that factor is reused for
+//!   the solves by iterative refinement.
 //! - Solves use a sparse Cholesky (symmetric) or a sparse LU with partial pivoting (directed),
 //!   factored once and cached; each solution is checked by its residual (one step of iterative
 //!   refinement when needed) and refused when it is not accurate.
@@ -41,9 +45,11 @@ use crate::exact::{ExactStability, IntMatrix, RationalFormation};
 use crate::formation::Formation;
 use crate::inertia::{InertiaCounter, SymmetricLower};
 use crate::kernels::projection_into;
+use crate::rank::InertiaDecision;
 use crate::rank::{null_space, CountRoute, DEFAULT_RTOL};
 use crate::sparse_analysis::{
-    jordan_wielandt, largest_abs_eigenvalue, SingularValueCounter, SPARSE_DEFAULT_WINDOW,
+    jordan_wielandt, largest_abs_eigenvalue, SingularValueCounter, CERTIFY_FRACTION,
+    SPARSE_DEFAULT_WINDOW,
 };
 use faer::c64;
 use faer::linalg::solvers::Solve;
@@ -63,6 +69,11 @@ pub const STABILITY_MAX_DIM: usize = crate::stability::EIGEN_MAX_DIM;
 pub const SOLVE_RESIDUAL_RTOL: f64 = 1e-10;
 /// Lanczos steps for sigma_max.
 const LANCZOS_STEPS: usize = 60;
+/// Power-iteration steps of the shifted factor's contraction estimate (as for the backward
+/// error of the inertia counts).
+const CONTRACTION_STEPS: usize = 8;
+/// Most refinement corrections with the shifted factor before L_ff itself is factored.
+const SHIFTED_REFINEMENT_STEPS: usize = 30;
 
 /// Options of the localizability decision.
 #[derive(Debug, Clone, Copy)]
@@ -90,7 +101,10 @@ impl DecisionOptions {
 }
 
 enum Factor {
-    Llt(Llt<usize, f64>),
+    /// Cholesky of L_ff - shift I. shift = 0: of L_ff itself. shift > 0: the factor that
+    /// certified the localizability decision ([`LeaderFollower::decide_by_shifted_cholesky`]),
+    /// reused as the preconditioner of the refinement in `solve` (no second factorization).
+    Llt { llt: Llt<usize, f64>, shift: f64 },
     /// LU of L_ff^T (the CSR arrays of L_ff read as CSC); L_ff x = b is its transpose solve.
     LuOfTranspose(Box<Lu<usize, f64>>),
 }
@@ -109,6 +123,9 @@ pub struct LeaderFollower {
     options: DecisionOptions,
     decision: OnceLock<std::result::Result<Decision, BearingError>>,
     factor: OnceLock<std::result::Result<Factor, BearingError>>,
+    /// The factorization of L_ff itself, made only when the refinement with a shifted factor
+    /// did not converge (L_ff's smallest eigenvalue within 2x of the shift).
+    unshifted_factor: OnceLock<std::result::Result<Factor, BearingError>>,
 }
 
 /// Validated leaders (in the given order) and the sorted followers.
@@ -300,6 +317,7 @@ impl LeaderFollower {
             options,
             decision: OnceLock::new(),
             factor: OnceLock::new(),
+            unshifted_factor: OnceLock::new(),
         })
     }
 
@@ -363,6 +381,12 @@ impl LeaderFollower {
             let (decision, _) = null_space(a.as_ref(), rtol)?;
             return Ok(Decision::Dense(decision));
         }
+        if self.symmetric {
+            let sigma_max = largest_abs_eigenvalue(dim, &|x| self.l_ff.matvec(x), LANCZOS_STEPS);
+            if let Some(decision) = self.decide_by_shifted_cholesky(sigma_max, rtol, window)? {
+                return Ok(Decision::Sparse(decision));
+            }
+        }
         let d = self.d;
         let (route, matrix, group_of, groups) = if self.symmetric {
             let lower = self.lower_entries();
@@ -397,8 +421,127 @@ impl LeaderFollower {
             .collect()
     }
 
+    /// Symmetric L_ff, sparse path: one Cholesky of L_ff - s I at the window's upper end
+    /// s = window * rtol * sigma_max. When it succeeds and the contraction
+    /// rho = ||I - (L^T L)^{-1} (L_ff - s I)|| (power iteration; the similar symmetric matrix
+    /// (LL^T)^{-1/2} E (LL^T)^{-1/2} of the factorization error E has the same spectrum) is at most
+    /// `CERTIFY_FRACTION`, then L_ff - s I >= (1 - rho) L L^T is positive definite: every
+    /// eigenvalue (= singular value) of L_ff exceeds s, so none lies below either end of the
+    /// window and L_ff is nonsingular, decided with the full window as gap. This replaces the
+    /// two LBL^T inertia counts for the common localizable case, and the factor is kept for the
+    /// solves. None (the counts decide) when the factorization fails or is not accurate enough.
+    fn decide_by_shifted_cholesky(
+        &self,
+        sigma_max: f64,
+        rtol: f64,
+        window: f64,
+    ) -> Result<Option<InertiaDecision>> {
+        let dim = self.dim();
+        let tolerance = rtol * sigma_max;
+        let shift = tolerance * window;
+        if !(shift.is_finite() && shift > 0.0) {
+            return Ok(None);
+        }
+        let Ok(llt) = self.cholesky(shift) else {
+            return Ok(None);
+        };
+        let rho = self.shifted_contraction(&llt, shift);
+        if !(rho <= CERTIFY_FRACTION) {
+            return Ok(None);
+        }
+        let mut decision = InertiaDecision::from_counts(
+            CountRoute::Symmetric,
+            (dim, dim),
+            sigma_max,
+            (rtol, window),
+            (tolerance / window, shift),
+            (0, 0),
+            None,
+            vec![rho],
+            true,
+        )?;
+        decision.note = Some(format!(
+            "the Cholesky factorization of L_ff - {shift:.3e} I (the window's upper end) succeeded with \
+             ||I - (LL^T)^-1 (L_ff - sI)|| ~ {rho:.1e}: L_ff - sI is positive definite, so every singular \
+             value of L_ff is above {shift:.3e}"
+        ));
+        // The decision's factor serves the solves; first come, first kept.
+        let _ = self.factor.set(Ok(Factor::Llt { llt, shift }));
+        Ok(Some(decision))
+    }
+
+    /// Power-iteration estimate of the spectral radius of I - (LL^T)^{-1} (L_ff - shift I).
+    fn shifted_contraction(&self, llt: &Llt<usize, f64>, shift: f64) -> f64 {
+        let dim = self.dim();
+        let mut rng = crate::rng::SplitMix64::new(0x5EED_1EAD ^ dim as u64);
+        let mut v: Vec<f64> = (0..dim).map(|_| rng.unit() - 0.5).collect();
+        let mut estimate = f64::INFINITY;
+        for _ in 0..CONTRACTION_STEPS {
+            let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if norm == 0.0 {
+                return 0.0;
+            }
+            if !norm.is_finite() {
+                return f64::INFINITY;
+            }
+            v.iter_mut().for_each(|x| *x /= norm);
+            let av = self.l_ff.matvec(&v);
+            let mut w: Vec<f64> = av.iter().zip(&v).map(|(a, x)| a - shift * x).collect();
+            llt.solve_in_place(MatMut::from_column_major_slice_mut(&mut w, dim, 1));
+            let t: Vec<f64> = v.iter().zip(&w).map(|(x, y)| x - y).collect();
+            estimate = t.iter().map(|x| x * x).sum::<f64>().sqrt();
+            v = t;
+        }
+        estimate
+    }
+
+    /// Sparse Cholesky of L_ff - shift I (symmetric L_ff; the diagonal is always stored).
+    fn cholesky(&self, shift: f64) -> Result<Llt<usize, f64>> {
+        let a = &self.l_ff;
+        let dim = a.nrows;
+        // CSC of the lower triangle: column c = the entries of CSR row c with col >= c
+        // (symmetry), diagonal first (inserted when not stored).
+        let mut col_ptr = try_vec(0usize, dim + 1, "Cholesky pattern")?;
+        let mut row_idx = Vec::new();
+        let mut vals = Vec::new();
+        for c in 0..dim {
+            let row = a.indptr[c]..a.indptr[c + 1];
+            let diagonal: f64 = row
+                .clone()
+                .filter(|&t| a.indices[t] == c)
+                .map(|t| a.data[t])
+                .sum();
+            row_idx.push(c);
+            vals.push(diagonal - shift);
+            for t in row {
+                if a.indices[t] > c {
+                    row_idx.push(a.indices[t]);
+                    vals.push(a.data[t]);
+                }
+            }
+            col_ptr[c + 1] = row_idx.len();
+        }
+        let sym = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
+        let symbolic = SymbolicLlt::try_new(sym, Side::Lower).map_err(|e| {
+            BearingError::numerical(format!("symbolic Cholesky of L_ff failed: {e:?}"))
+        })?;
+        let mat = SparseColMatRef::new(sym, &vals);
+        Llt::try_new_with_symbolic(symbolic, mat, Side::Lower).map_err(|e| {
+            BearingError::numerical(format!(
+                "the sparse Cholesky of L_ff failed ({e:?}): L_ff is not numerically positive definite"
+            ))
+        })
+    }
+
     fn factor(&self) -> Result<&Factor> {
         self.factor
+            .get_or_init(|| self.factorize())
+            .as_ref()
+            .map_err(|e| e.clone())
+    }
+
+    fn unshifted_factor(&self) -> Result<&Factor> {
+        self.unshifted_factor
             .get_or_init(|| self.factorize())
             .as_ref()
             .map_err(|e| e.clone())
@@ -408,31 +551,8 @@ impl LeaderFollower {
         let a = &self.l_ff;
         let dim = a.nrows;
         if self.symmetric {
-            // CSC of the lower triangle: column c = the entries of CSR row c with col >= c
-            // (symmetry), diagonal first.
-            let mut col_ptr = try_vec(0usize, dim + 1, "Cholesky pattern")?;
-            let mut row_idx = Vec::new();
-            let mut vals = Vec::new();
-            for c in 0..dim {
-                for t in a.indptr[c]..a.indptr[c + 1] {
-                    if a.indices[t] >= c {
-                        row_idx.push(a.indices[t]);
-                        vals.push(a.data[t]);
-                    }
-                }
-                col_ptr[c + 1] = row_idx.len();
-            }
-            let sym = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
-            let symbolic = SymbolicLlt::try_new(sym, Side::Lower).map_err(|e| {
-                BearingError::numerical(format!("symbolic Cholesky of L_ff failed: {e:?}"))
-            })?;
-            let mat = SparseColMatRef::new(sym, &vals);
-            let llt = Llt::try_new_with_symbolic(symbolic, mat, Side::Lower).map_err(|e| {
-                BearingError::numerical(format!(
-                    "the sparse Cholesky of L_ff failed ({e:?}): L_ff is not numerically positive definite"
-                ))
-            })?;
-            Ok(Factor::Llt(llt))
+            let llt = self.cholesky(0.0)?;
+            Ok(Factor::Llt { llt, shift: 0.0 })
         } else {
             let sym = SymbolicSparseColMatRef::new_checked(dim, dim, &a.indptr, None, &a.indices);
             let symbolic = SymbolicLu::try_new(sym).map_err(|e| {
@@ -458,10 +578,50 @@ impl LeaderFollower {
         }
         self.require_localizable()?;
         let factor = self.factor()?;
+        if let Factor::Llt { shift, .. } = factor {
+            if *shift > 0.0 {
+                // Refinement with the decision's factor of L_ff - sI contracts by about
+                // s / (lambda_min - s) per step; when that is too slow, factor L_ff itself.
+                if let Some((x, _)) = self.refine(factor, b, SHIFTED_REFINEMENT_STEPS, true)? {
+                    return Ok(x);
+                }
+                return self.accepted(self.refine(self.unshifted_factor()?, b, 3, false)?);
+            }
+        }
+        self.accepted(self.refine(factor, b, 3, false)?)
+    }
+
+    fn accepted(&self, solution: Option<(Vec<f64>, f64)>) -> Result<Vec<f64>> {
+        match solution {
+            // NaN residuals are refused too.
+            Some((x, relative)) if relative <= SOLVE_RESIDUAL_RTOL => Ok(x),
+            Some((_, relative)) => Err(BearingError::numerical(format!(
+                "the solution of L_ff x = b has relative residual {relative:.3e} > {SOLVE_RESIDUAL_RTOL:e}: \
+                 L_ff is too ill-conditioned for an accurate target"
+            ))),
+            None => Err(BearingError::numerical(
+                "the solution of L_ff x = b did not reach an accurate residual: L_ff is too ill-conditioned \
+                 for an accurate target",
+            )),
+        }
+    }
+
+    /// Iterative refinement x <- x + F^{-1}(b - L_ff x) with the factor F, at most `steps`
+    /// corrections. Returns the solution and its relative residual
+    /// ||b - L_ff x||_inf / (||L_ff||_inf ||x||_inf + ||b||_inf); with `give_up_when_slow`,
+    /// None when the residual stops falling (by 2x per step) before 16 eps.
+    fn refine(
+        &self,
+        factor: &Factor,
+        b: &[f64],
+        steps: usize,
+        give_up_when_slow: bool,
+    ) -> Result<Option<(Vec<f64>, f64)>> {
+        let dim = self.dim();
         let apply = |x: &mut [f64]| {
             let mat = MatMut::from_column_major_slice_mut(x, dim, 1);
             match factor {
-                Factor::Llt(llt) => llt.solve_in_place(mat),
+                Factor::Llt { llt, .. } => llt.solve_in_place(mat),
                 Factor::LuOfTranspose(lu) => lu.solve_transpose_in_place(mat),
             }
         };
@@ -470,8 +630,11 @@ impl LeaderFollower {
         let norm_a = infinity_norm(&self.l_ff);
         let norm_b = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         let mut relative = f64::INFINITY;
-        for step in 0..3 {
+        for step in 0..steps {
             if x.iter().any(|v| !v.is_finite()) {
+                if give_up_when_slow {
+                    return Ok(None);
+                }
                 return Err(BearingError::numerical(
                     "the solve with L_ff produced non-finite values (a zero pivot): L_ff is singular to working precision",
                 ));
@@ -481,21 +644,21 @@ impl LeaderFollower {
             let norm_x = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             let norm_r = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             let scale = norm_a * norm_x + norm_b;
+            let previous = relative;
             relative = if scale > 0.0 { norm_r / scale } else { 0.0 };
-            if relative <= f64::EPSILON * 16.0 || step == 2 {
+            if relative <= f64::EPSILON * 16.0 {
+                return Ok(Some((x, relative)));
+            }
+            if give_up_when_slow && (!(relative <= 0.5 * previous) || step + 1 == steps) {
+                return Ok(None);
+            }
+            if step + 1 == steps {
                 break;
             }
             apply(&mut r);
             x.iter_mut().zip(&r).for_each(|(x, c)| *x += c);
         }
-        // NaN residuals are refused too.
-        if relative.is_nan() || relative > SOLVE_RESIDUAL_RTOL {
-            return Err(BearingError::numerical(format!(
-                "the solution of L_ff x = b has relative residual {relative:.3e} > {SOLVE_RESIDUAL_RTOL:e}: \
-                 L_ff is too ill-conditioned for an accurate target"
-            )));
-        }
-        Ok(x)
+        Ok(Some((x, relative)))
     }
 
     fn require_localizable(&self) -> Result<()> {
@@ -1007,6 +1170,122 @@ mod tests {
                 assert!((a - (2.0 * b + shift)).abs() < 1e-12);
             }
         }
+    }
+
+    /// A jittered k x k grid with right, up and diagonal edges (undirected): infinitesimally
+    /// bearing rigid, so L_ff is nonsingular with two leaders.
+    fn triangulated_grid(k: usize) -> (Vec<f64>, Formation) {
+        let mut state = 0x1234_5678u64;
+        let mut p = Vec::new();
+        for r in 0..k {
+            for c in 0..k {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let jitter = (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+                p.extend([c as f64 + 0.2 * jitter, r as f64 - 0.15 * jitter]);
+            }
+        }
+        let mut e = Vec::new();
+        let id = |r: usize, c: usize| (r * k + c) as i64;
+        for r in 0..k {
+            for c in 0..k {
+                if c + 1 < k {
+                    e.extend([id(r, c), id(r, c + 1)]);
+                }
+                if r + 1 < k {
+                    e.extend([id(r, c), id(r + 1, c)]);
+                }
+                if r + 1 < k && c + 1 < k {
+                    e.extend([id(r, c), id(r + 1, c + 1)]);
+                }
+            }
+        }
+        let f = Formation::new_undirected(p.clone(), 2, &e).unwrap();
+        (p, f)
+    }
+
+    fn leader_rows(p: &[f64], leaders: &[usize]) -> Vec<f64> {
+        leaders
+            .iter()
+            .flat_map(|&l| [p[2 * l], p[2 * l + 1]])
+            .collect()
+    }
+
+    #[test]
+    fn one_shifted_cholesky_decides_and_its_factor_serves_the_target() {
+        let (p, f) = triangulated_grid(12);
+        let leaders = [0usize, 143];
+        let lf = LeaderFollower::new(&f, &[0, 143], options(Method::Sparse)).unwrap();
+        let Decision::Sparse(s) = lf.decision().unwrap() else {
+            panic!("sparse decision expected")
+        };
+        assert_eq!((s.rank, s.below_lower, s.below_upper), (lf.dim(), 0, 0));
+        assert!(!s.ambiguous && s.certified, "{s:?}");
+        assert!(s.note.as_deref().unwrap().contains("Cholesky"), "{s:?}");
+        assert!(s.backward_error_ratios[0] < 1e-6, "{s:?}");
+        assert!(matches!(lf.factor.get(), Some(Ok(Factor::Llt { shift, .. })) if *shift > 0.0));
+        // Exact recovery of the grid from its corners, as on the dense path.
+        let q = lf.target(&leader_rows(&p, &leaders)).unwrap();
+        let dense = LeaderFollower::new(&f, &[0, 143], options(Method::Dense)).unwrap();
+        let q_dense = dense.target(&leader_rows(&p, &leaders)).unwrap();
+        for ((a, b), c) in q.iter().zip(&p).zip(&q_dense) {
+            assert!((a - b).abs() < 1e-10 && (a - c).abs() < 1e-10);
+        }
+        // The unshifted factorization was not needed.
+        assert!(lf.unshifted_factor.get().is_none());
+    }
+
+    #[test]
+    fn a_shift_near_the_smallest_eigenvalue_converges_or_falls_back_to_l_ff_itself() {
+        let (p, f) = triangulated_grid(6);
+        let leaders = [0usize, 35];
+        let base = LeaderFollower::new(&f, &[0, 35], options(Method::Dense)).unwrap();
+        let eig = base
+            .follower_laplacian()
+            .to_mat()
+            .self_adjoint_eigenvalues(Side::Lower)
+            .unwrap();
+        let (lambda_min, lambda_max) = (eig[0], eig[eig.len() - 1]);
+        assert!(lambda_min > 1e-3 * lambda_max);
+        let window = SPARSE_DEFAULT_WINDOW;
+        // shift / lambda_min: 0.05 (refinement contracts ~0.05 per step), 0.45 (too slow:
+        // 0.8 per step), 0.9 (diverges): all give the exact target.
+        for (fraction, falls_back) in [(0.05, false), (0.45, true), (0.9, true)] {
+            let shift = fraction * lambda_min;
+            let opts = DecisionOptions {
+                method: Method::Sparse,
+                rtol: shift / (window * lambda_max),
+                window,
+            };
+            let lf = LeaderFollower::new(&f, &[0, 35], opts).unwrap();
+            assert!(lf.localizable().unwrap());
+            let q = lf.target(&leader_rows(&p, &leaders)).unwrap();
+            for (a, b) in q.iter().zip(&p) {
+                assert!((a - b).abs() < 1e-9, "fraction {fraction}: {a} vs {b}");
+            }
+            assert_eq!(
+                lf.unshifted_factor.get().is_some(),
+                falls_back,
+                "fraction {fraction}"
+            );
+        }
+        // Above lambda_min the Cholesky fails and the inertia counts decide (lambda_min is then
+        // inside the window: ambiguous, with the counts as evidence).
+        let opts = DecisionOptions {
+            method: Method::Sparse,
+            rtol: 2.0 * lambda_min / (window * lambda_max),
+            window,
+        };
+        let lf = LeaderFollower::new(&f, &[0, 35], opts).unwrap();
+        let Decision::Sparse(s) = lf.decision().unwrap() else {
+            panic!("sparse decision expected")
+        };
+        assert!(
+            !s.note.as_deref().unwrap_or("").contains("Cholesky"),
+            "{s:?}"
+        );
+        assert!(s.below_upper >= 1, "{s:?}");
     }
 
     #[test]
