@@ -304,6 +304,7 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
     let rigidity = rigidity.rescaled(1.0 / c);
     drop(rb);
     let (laplacian, laplacian_null_space) = if undirected {
+        crate::interrupt::check()?;
         let s = symmetric_singular_values(lb.as_ref())?;
         let mut l = RankDecision::with_rank(
             s,

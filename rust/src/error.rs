@@ -7,6 +7,7 @@
 //! | `InvalidParameter` | `ParameterError`      | an option (rtol, dt, seed, ordering, budget) is not  |
 //! | `TooLarge`         | `ResourceLimitError`  | the request would not fit in memory / a size limit   |
 //! | `Numerical`        | `NumericalError`      | a decomposition failed or produced non-finite values |
+//! | `Interrupted`      | `KeyboardInterrupt`   | the caller's interrupt token stopped the computation |
 
 use std::fmt;
 
@@ -20,6 +21,8 @@ pub enum BearingError {
     TooLarge(String),
     /// A decomposition failed to converge or produced non-finite values.
     Numerical(String),
+    /// The computation was stopped at a checkpoint by its interrupt token (`crate::interrupt`).
+    Interrupted,
 }
 
 pub type Result<T> = std::result::Result<T, BearingError>;
@@ -49,6 +52,7 @@ impl fmt::Display for BearingError {
             | BearingError::InvalidParameter(m)
             | BearingError::TooLarge(m) => write!(f, "{m}"),
             BearingError::Numerical(m) => write!(f, "numerical failure: {m}"),
+            BearingError::Interrupted => write!(f, "interrupted"),
         }
     }
 }

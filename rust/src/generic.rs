@@ -462,6 +462,7 @@ pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<Gene
     let mut game = PebbleGame::new(n, d, d + 1)?;
     let mut pair_copies = vec![0usize; pairs.len()];
     for (p, &[i, j]) in pairs.iter().enumerate() {
+        crate::interrupt::check()?;
         for _ in 0..d - 1 {
             // Once a copy is rejected, i and j lie in a common component (or no l + 1 pebbles
             // can be found), and so does every further copy: stop early.
@@ -664,6 +665,7 @@ pub fn rank_mod_p(rows: &[SparseRow], ncols: usize, p: u64, rank_cap: usize) -> 
     let mut acc = try_vec(0u64, ncols, "modular rank: accumulator")?;
     let mut rank = 0usize;
     for &r in &order {
+        crate::interrupt::check()?;
         if rank >= rank_cap {
             break;
         }

@@ -326,6 +326,7 @@ pub fn generic_persistence(
     let mut best: Option<Trial> = None;
     let mut run = 0u32;
     while run < trials {
+        crate::interrupt::check()?;
         run += 1;
         let (positions, prime) = realization(n, d, seeder.next_u64(), bound)?;
         let lr = laplacian_rank_at(n, &edges, d, &positions, prime, &slot, r_r)?;

@@ -413,6 +413,7 @@ impl InertiaCounter {
     /// The numeric LBL^T factorization of A - shift I (kept for solves: inverse iteration). An
     /// exactly zero or non-finite pivot is a `Numerical` error.
     pub fn factor(&self, shift: f64) -> Result<ShiftedFactor<'_>> {
+        crate::interrupt::check()?; // Ctrl-C granularity of the sparse path: one factorization
         let a = &self.matrix;
         let n = a.dim;
         if !shift.is_finite() {

@@ -335,8 +335,17 @@ impl LeaderFollower {
 
     /// The rank decision on L_ff (computed once).
     pub fn decision(&self) -> Result<&Decision> {
+        // An interrupted decision is not cached (the next call computes it again).
+        if self.decision.get().is_none() {
+            let d = self.decide();
+            if matches!(d, Err(BearingError::Interrupted)) {
+                return Err(BearingError::Interrupted);
+            }
+            let _ = self.decision.set(d);
+        }
         self.decision
-            .get_or_init(|| self.decide())
+            .get()
+            .expect("set above")
             .as_ref()
             .map_err(|e| e.clone())
     }
@@ -398,13 +407,22 @@ impl LeaderFollower {
     }
 
     fn factor(&self) -> Result<&Factor> {
+        if self.factor.get().is_none() {
+            let f = self.factorize();
+            if matches!(f, Err(BearingError::Interrupted)) {
+                return Err(BearingError::Interrupted);
+            }
+            let _ = self.factor.set(f);
+        }
         self.factor
-            .get_or_init(|| self.factorize())
+            .get()
+            .expect("set above")
             .as_ref()
             .map_err(|e| e.clone())
     }
 
     fn factorize(&self) -> Result<Factor> {
+        crate::interrupt::check()?; // Ctrl-C granularity: one sparse factorization
         let a = &self.l_ff;
         let dim = a.nrows;
         if self.symmetric {

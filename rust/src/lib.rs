@@ -14,6 +14,7 @@ pub mod formation;
 pub mod generic;
 pub mod generic_persistence;
 pub mod inertia;
+pub mod interrupt;
 pub mod kernels;
 pub mod leader_follower;
 pub mod ordering;

@@ -388,15 +388,19 @@ pub fn verified_svd(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
     let (rows, cols) = (a.nrows(), a.ncols());
     let acceptable =
         |smax: f64| SVD_ACCEPT_FACTOR * f64::EPSILON * smax * (rows.max(cols) as f64).sqrt();
+    crate::interrupt::check()?; // Ctrl-C granularity of the dense path: one SVD
     let first = svd_of(a)?;
+    crate::interrupt::check()?;
     if first.error_bound <= acceptable(first.singular_values.first().copied().unwrap_or(0.0)) {
         return Ok(first);
     }
     let mut candidates = vec![first];
+    crate::interrupt::check()?;
     if let Ok(t) = svd_of_transpose(a) {
         let ok = t.error_bound <= acceptable(t.singular_values.first().copied().unwrap_or(0.0));
         candidates.push(t);
         if !ok {
+            crate::interrupt::check()?;
             if let Ok(g) = svd_by_gram_refinement(a) {
                 candidates.push(g);
             }

@@ -82,6 +82,50 @@ pub const DP_B_HAT: [f64; 7] = [
 /// larger; 0.9 is checked in the tests by a max-modulus argument.
 pub const DP5_HALF_DISK_RADIUS: f64 = 0.9;
 
+/// Most accepted steps a Dormand–Prince run may need, checked before the run
+/// ([`check_step_cap`]): ~10^12 steps are days of work even on a 2-agent formation.
+pub const MAX_ADAPTIVE_STEPS: f64 = 1e12;
+
+/// Real-axis extent of DP5's stability region (|R(-3.31)| ~ 1): once the transient has decayed,
+/// the adaptive step of a stiff run hovers near 3.31 / rho, so t_end rho / 3.31 estimates its
+/// step count (from below when rho is the true spectral radius).
+pub const DP5_REAL_STABILITY: f64 = 3.31;
+
+/// Refuses, before anything runs, an adaptive run that cannot finish: more than
+/// [`MAX_ADAPTIVE_STEPS`] steps of at most `max_step` (a strict lower bound on the count), or,
+/// unless `control_tol` may stop the run at convergence (`may_converge`), about that many
+/// stability-limited steps (t_end rho_bound / 3.31; also when t + max_step == t, i.e. no
+/// progress in double precision).
+pub fn check_step_cap(
+    t_end: f64,
+    max_step: Option<f64>,
+    rho_bound: f64,
+    may_converge: bool,
+) -> Result<()> {
+    if let Some(h) = max_step {
+        let steps = t_end / h;
+        if steps > MAX_ADAPTIVE_STEPS || t_end + h == t_end {
+            return Err(BearingError::too_large(format!(
+                "method='rk45' with t_end = {t_end:e} and max_step = {h:e} needs at least {steps:.3e} steps, more \
+                 than the cap of {MAX_ADAPTIVE_STEPS:.0e} adaptive steps (dynamics::dopri5::MAX_ADAPTIVE_STEPS): raise \
+                 max_step or lower t_end"
+            )));
+        }
+    }
+    if !may_converge && rho_bound.is_finite() && rho_bound > 0.0 {
+        let steps = t_end * rho_bound / DP5_REAL_STABILITY;
+        if steps > MAX_ADAPTIVE_STEPS {
+            return Err(BearingError::too_large(format!(
+                "method='rk45' to t_end = {t_end:e} needs about {steps:.3e} stability-limited steps (t_end x \
+                 spectral radius bound {rho_bound:.3e} / {DP5_REAL_STABILITY}), more than the cap of \
+                 {MAX_ADAPTIVE_STEPS:.0e} adaptive steps (dynamics::dopri5::MAX_ADAPTIVE_STEPS): lower t_end, or pass \
+                 control_tol so that the run stops once the formation has converged"
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// PI step-size controller constants (Hairer's DOPRI5 defaults).
 const SAFETY: f64 = 0.9;
 const MIN_FACTOR: f64 = 0.2;
@@ -288,6 +332,24 @@ impl Dopri5 {
         dp.h = h0;
         dp.stats.first_step = h0;
         Ok(dp)
+    }
+
+    /// [`Self::new`] after [`check_step_cap`] (`may_converge`: a control_tol may end the run).
+    pub fn new_capped<F: VectorField>(
+        may_converge: bool,
+        field: &F,
+        x0: &[f64],
+        t_end: f64,
+        options: Dopri5Options,
+    ) -> Result<Self> {
+        options.validate(t_end)?;
+        check_step_cap(
+            t_end,
+            options.max_step,
+            field.bounds().spectral_radius_bound,
+            may_converge,
+        )?;
+        Self::new(field, x0, t_end, options)
     }
 
     pub fn options(&self) -> &Dopri5Options {

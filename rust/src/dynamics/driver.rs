@@ -242,7 +242,8 @@ impl<F: VectorField + 'static> Simulator<F> {
                 atol,
                 first_step,
                 max_step,
-            } => Box::new(Dopri5::new(
+            } => Box::new(Dopri5::new_capped(
+                options.control_tol.is_some(),
                 &field,
                 &x,
                 options.t_end,

@@ -374,9 +374,9 @@ fn exact_certificate(
 ) -> PyResult<PyExactCertificate> {
     let pairs = rationals_arg(positions)?;
     let edges = flat_edges(&edges)?;
-    let inner = py.detach(|| {
+    let inner = super::guard::run(py, || {
         RationalFormation::from_pairs(pairs, d, &edges).and_then(|f| certify_with(&f, stability))
-    })?;
+    })??;
     Ok(PyExactCertificate { inner })
 }
 
@@ -391,7 +391,7 @@ fn certify_formation(
     stability: bool,
 ) -> PyResult<PyExactCertificate> {
     let rational = rational_formation_of(formation, positions)?;
-    let inner = py.detach(|| certify_with(&rational, stability))?;
+    let inner = super::guard::run(py, || certify_with(&rational, stability))??;
     Ok(PyExactCertificate { inner })
 }
 

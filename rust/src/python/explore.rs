@@ -361,7 +361,7 @@ fn explore_formations(
     let samples = u64_arg(samples, "samples")?;
     let chunk = chunk.map_or(Ok(2000), |v| u64_arg(v, "chunk"))?;
     let first = start.map_or(Ok(0), |v| u64_arg(v, "start"))?;
-    let mut stats = py.detach(|| {
+    let mut stats = super::guard::run(py, || {
         explore_n(
             &cfg,
             first,
@@ -369,8 +369,9 @@ fn explore_formations(
             chunk,
             certify,
             |count| -> PyResult<()> {
+                // Runs on a pool worker under `guard::run`'s token (set on Ctrl-C).
+                crate::interrupt::check()?;
                 Python::attach(|py| {
-                    py.check_signals()?;
                     if let Some(cb) = &progress {
                         cb.call1(py, (count,))?;
                     }
@@ -378,7 +379,7 @@ fn explore_formations(
                 })
             },
         )
-    })?;
+    })??;
     let worst = std::mem::take(&mut stats.worst)
         .into_iter()
         .map(|c| Py::new(py, PyExploreCase::new(py, c, stats.seed)?))

@@ -311,7 +311,7 @@ fn pebble_game(
 ) -> PyResult<GenericRigidity> {
     let (n, d) = (count_arg(n, "n")?, count_arg(d, "d")?);
     let e = edge_pairs(edges)?;
-    Ok(py.detach(|| core_generic_rigidity(n, &e, d))?)
+    Ok(super::guard::run(py, || core_generic_rigidity(n, &e, d))??)
 }
 
 /// Whether the graph is generically bearing rigid in R^d (pebble game).
@@ -351,7 +351,9 @@ fn random_rank_mod_p(
     let (n, d) = (count_arg(n, "n")?, count_arg(d, "d")?);
     let (seed, bound) = (u64_arg(seed, "seed")?, u64_arg(bound, "bound")?);
     let e = edge_pairs(&edges)?;
-    let inner = py.detach(|| crate::generic::random_rank_mod_p(n, &e, d, seed, bound))?;
+    let inner = super::guard::run(py, || {
+        crate::generic::random_rank_mod_p(n, &e, d, seed, bound)
+    })??;
     Ok(PyModularRank { inner, n, d, seed })
 }
 

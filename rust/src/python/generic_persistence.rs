@@ -216,9 +216,9 @@ fn generic_persistence(
     let trials = u64_arg(trials, "trials")?;
     let trials = u32::try_from(trials).unwrap_or(u32::MAX);
     let e = edge_pairs(&edges)?;
-    let inner = py.detach(|| {
+    let inner = super::guard::run(py, || {
         crate::generic_persistence::generic_persistence(n, &e, d, seed, bound, trials, repair)
-    })?;
+    })??;
     Ok(PyGenericPersistence { inner })
 }
 

@@ -64,7 +64,7 @@ impl PyLeaderFollower {
         let opts = options(rtol, method, window)?;
         let leaders = slice1(&leaders, "leaders")?;
         let f = &formation.get().inner;
-        let inner = py.detach(|| LeaderFollower::new(f, leaders, opts))?;
+        let inner = super::guard::run(py, || LeaderFollower::new(f, leaders, opts))??;
         Ok(PyLeaderFollower {
             inner,
             formation,
@@ -97,20 +97,20 @@ impl PyLeaderFollower {
         self.inner.options().rtol
     }
     fn follower_laplacian<'py>(&self, py: Python<'py>) -> super::CsrParts<'py> {
-        let a = py.detach(|| self.inner.follower_laplacian().clone());
+        let a = super::guard::detach(py, || self.inner.follower_laplacian().clone());
         csr_to_py(py, a)
     }
     fn coupling<'py>(&self, py: Python<'py>) -> super::CsrParts<'py> {
-        let a = py.detach(|| self.inner.coupling().clone());
+        let a = super::guard::detach(py, || self.inner.coupling().clone());
         csr_to_py(py, a)
     }
     #[getter]
     fn localizable(&self, py: Python<'_>) -> PyResult<bool> {
-        Ok(py.detach(|| self.inner.localizable())?)
+        Ok(super::guard::run(py, || self.inner.localizable())??)
     }
     #[getter]
     fn decision(&self, py: Python<'_>) -> PyResult<Py<PyAny>> {
-        let d = py.detach(|| self.inner.decision().cloned())?;
+        let d = super::guard::run(py, || self.inner.decision().cloned())??;
         decision_to_py(py, &d)
     }
     fn target<'py>(
@@ -126,7 +126,7 @@ impl PyLeaderFollower {
             )));
         }
         let p = contiguous(&p_leaders, "p_leaders")?;
-        let out = py.detach(|| self.inner.target(p))?;
+        let out = super::guard::run(py, || self.inner.target(p))??;
         matrix_to_py(py, out, self.inner.n(), d)
     }
     fn tracking_lag<'py>(
@@ -135,7 +135,7 @@ impl PyLeaderFollower {
         v: PyReadonlyArray1<'_, f64>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let v = slice1(&v, "v")?;
-        let out = py.detach(|| self.inner.tracking_lag(v))?;
+        let out = super::guard::detach(py, || self.inner.tracking_lag(v))?;
         matrix_to_py(py, out, self.inner.followers().len(), self.inner.d())
     }
     #[pyo3(signature = (exact = false, tol = None, positions = None))]
@@ -154,13 +154,13 @@ impl PyLeaderFollower {
         } else {
             None
         };
-        let inner = py.detach(|| -> crate::Result<FollowerStability> {
+        let inner = super::guard::run(py, || -> crate::Result<FollowerStability> {
             let mut report = self.inner.stability(rtol)?;
             if let Some(rf) = &rational {
                 report.exact = Some(exact_follower_stability(rf, self.inner.followers())?);
             }
             Ok(report)
-        })?;
+        })??;
         Ok(PyLeaderStability { inner })
     }
     fn __repr__(&self) -> String {
@@ -491,7 +491,7 @@ fn localize(
     let g = contiguous(&bearings, "bearings")?;
     let a = slice1(&anchors, "anchors")?;
     let pa = contiguous(&anchor_positions, "anchor_positions")?;
-    let inner = py.detach(|| core_localize(n, d, e, g, a, pa, opts))?;
+    let inner = super::guard::run(py, || core_localize(n, d, e, g, a, pa, opts))??;
     let decision = decision_to_py(py, &inner.decision)?;
     let positions = match &inner.positions {
         None => None,

@@ -3,13 +3,14 @@
 //!
 //! Conventions for every binding file in this folder:
 //! - inputs arrive as C-contiguous float64 / int64 arrays (the Python layer converts);
-//! - every core call runs inside `py.detach(..)` so other Python threads keep going;
+//! - every core call runs inside `guard::detach(py, ..)` so other Python threads keep going;
 //! - every error is a `BearingError`, turned into a Python exception by `From` below.
 
 mod exact;
 mod explore;
 mod generic;
 mod generic_persistence;
+mod guard;
 mod leader_follower;
 mod rank;
 mod simulate;
@@ -73,6 +74,9 @@ impl From<BearingError> for PyErr {
             BearingError::InvalidParameter(m) => ParameterError::new_err(m),
             BearingError::TooLarge(m) => ResourceLimitError::new_err(m),
             BearingError::Numerical(m) => NumericalError::new_err(m),
+            BearingError::Interrupted => {
+                pyo3::exceptions::PyKeyboardInterrupt::new_err("interrupted")
+            }
         }
     }
 }
@@ -125,7 +129,7 @@ pub(crate) fn csr_to_py(py: Python<'_>, a: Csr) -> CsrParts<'_> {
             let out = PyArray1::<i32>::zeros(py, v.len(), false);
             let mut w = out.readwrite();
             let w = w.as_slice_mut().expect("a fresh 1-d array is contiguous");
-            py.detach(|| {
+            guard::detach(py, || {
                 w.par_iter_mut()
                     .with_min_len(1 << 16)
                     .zip(v)
@@ -190,7 +194,7 @@ fn fill_numpy_csr<'py, I: CsrIndex + numpy::Element>(
             ix.as_slice_mut().map_err(contiguous)?,
             dv.as_slice_mut().map_err(contiguous)?,
         );
-        py.detach(|| match which {
+        guard::detach(py, || match which {
             FormationMatrix::BearingLaplacian => bearing_laplacian_into(f, ip, ix, dv),
             FormationMatrix::RigidityMatrix => rigidity_matrix_into(f, true, ip, ix, dv),
         })?;
@@ -229,7 +233,7 @@ impl PyFormation {
         }
         // Validation reads the edges in place (the formation keeps its own checked copy).
         let e = contiguous(&edges, "edges")?;
-        let inner = py.detach(move || {
+        let inner = guard::detach(py, move || {
             if undirected {
                 Formation::new_undirected(pos, d, e)
             } else {
@@ -288,7 +292,7 @@ impl PyFormation {
         )
     }
     fn incidence<'py>(&self, py: Python<'py>) -> CsrParts<'py> {
-        let a = py.detach(|| incidence(&self.inner));
+        let a = guard::detach(py, || incidence(&self.inner));
         csr_to_py(py, a)
     }
     fn rigidity_matrix<'py>(&self, py: Python<'py>) -> PyResult<CsrParts<'py>> {
@@ -303,7 +307,7 @@ impl PyFormation {
         p: PyReadonlyArray2<'_, f64>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let p = contiguous(&p, "configuration")?;
-        let errors = py.detach(|| self.inner.projected_edge_errors(p))?;
+        let errors = guard::detach(py, || self.inner.projected_edge_errors(p))?;
         Ok(errors.into_pyarray(py))
     }
     fn proposition_1_violations(&self, collinear_tol: f64) -> PyResult<Option<Vec<usize>>> {
@@ -335,7 +339,7 @@ impl PyFormation {
             rigidity_eigenvalue: eigenvalue,
         };
         let f = &self.inner;
-        let a = py.detach(|| analysis::analyze(f, options))?;
+        let a = guard::run(py, || analysis::analyze(f, options))??;
         rank::analysis_to_py(py, a, (f.n(), f.d(), f.m()))
     }
 }

@@ -836,17 +836,18 @@ impl PySimulator {
             divergence_factor,
             rk4_form,
         };
-        let inner = match py.detach(|| Simulator::with_law(f, p, options, ordering, spec)) {
-            Ok(s) => s,
-            Err(e) => {
-                return Err(
-                    match callback_error.lock().ok().and_then(|mut g| g.take()) {
-                        Some(py_err) => py_err,
-                        None => e.into(),
-                    },
-                )
-            }
-        };
+        let inner =
+            match super::guard::detach(py, || Simulator::with_law(f, p, options, ordering, spec)) {
+                Ok(s) => s,
+                Err(e) => {
+                    return Err(
+                        match callback_error.lock().ok().and_then(|mut g| g.take()) {
+                            Some(py_err) => py_err,
+                            None => e.into(),
+                        },
+                    )
+                }
+            };
         Ok(PySimulator {
             inner,
             n: f.n(),
@@ -867,14 +868,13 @@ impl PySimulator {
         let steps = step_count(max_steps, "max_steps")?;
         let budget = wall_time_budget(max_seconds)?;
         let inner = &mut self.inner;
-        py.detach(move || inner.advance(steps, budget))
-            .map_err(|e| self.error(e))
+        super::guard::detach(py, move || inner.advance(steps, budget)).map_err(|e| self.error(e))
     }
 
     /// Appends the current state to the records unless it is already the last one.
     fn record_current(&mut self, py: Python<'_>) -> PyResult<()> {
         let inner = &mut self.inner;
-        Ok(py.detach(move || inner.record_current())?)
+        Ok(super::guard::detach(py, move || inner.record_current())?)
     }
 
     /// Accepted steps so far.
@@ -980,7 +980,9 @@ fn default_atol(f: &Formation, p0: &[f64], rtol: f64) -> f64 {
 fn laplacian_bounds(py: Python<'_>, target: PyRef<'_, PyFormation>) -> PyLaplacianBounds {
     let f = &target.inner;
     // One-off uses keep the user's numbering: a renumbering would cost more than it saves.
-    let b = py.detach(|| BearingOperator::with_ordering(f, AgentOrdering::Identity).bounds());
+    let b = super::guard::detach(py, || {
+        BearingOperator::with_ordering(f, AgentOrdering::Identity).bounds()
+    });
     PyLaplacianBounds::from(&b)
 }
 
@@ -995,7 +997,7 @@ fn choose_rk4_step(
     rtol: f64,
 ) -> PyResult<PyStepChoice> {
     let f = &target.inner;
-    let c = py.detach(|| {
+    let c = super::guard::detach(py, || {
         let law = LinearBearingLaw::new(f, AgentOrdering::Identity);
         choose_step(&law.bounds(), true, t_end, dt, rtol)
     })?;
@@ -1012,7 +1014,7 @@ fn bearing_only_field<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let f = &target.inner;
     let ps = configuration(f, &p, "p")?;
-    let out = py.detach(|| -> crate::error::Result<Vec<f64>> {
+    let out = super::guard::detach(py, || -> crate::error::Result<Vec<f64>> {
         let law = BearingOnlyLaw::new(f, AgentOrdering::Identity, ps, Some(0.0), None)?;
         let mut out = vec![0.0; ps.len()];
         law.eval(0.0, ps, &mut out);
@@ -1031,7 +1033,7 @@ fn apply_bearing_laplacian<'py>(
     let f = &target.inner;
     let xs = configuration(f, &x, "x")?;
     f.check_configuration(xs, "x")?;
-    let out = py.detach(|| {
+    let out = super::guard::detach(py, || {
         let op = BearingOperator::with_ordering(f, AgentOrdering::Identity);
         let mut out = vec![0.0; xs.len()];
         op.apply(xs, &mut out);
@@ -1204,7 +1206,9 @@ fn final_formation_py(
 ) -> PyResult<PyFinalFormation> {
     let f = &target.inner;
     let p = configuration(f, &p0, "p0 (initial configuration)")?;
-    let r = py.detach(|| final_formation(f, p, rank_rtol, semisimple_tol, real_part_rtol))?;
+    let r = super::guard::run(py, || {
+        final_formation(f, p, rank_rtol, semisimple_tol, real_part_rtol)
+    })??;
     final_to_py(py, r, f.n(), f.d())
 }
 

@@ -43,7 +43,7 @@ fn py_analyze_sparse(
         ordering: parse_ordering(ordering)?,
     };
     let f = &formation.inner;
-    let a = py.detach(|| analyze(f, options))?;
+    let a = super::guard::run(py, || analyze(f, options))??;
     analysis_to_py(py, a, (f.n(), f.d(), f.m()))
 }
 
@@ -74,10 +74,10 @@ fn py_symmetric_inertia(
         }
         entries.push((r[t] as usize, c[t] as usize, v[t]));
     }
-    let count = py.detach(|| -> crate::Result<_> {
+    let count = super::guard::run(py, || -> crate::Result<_> {
         let counter = InertiaCounter::new(SymmetricLower::from_lower_entries(dim, entries)?)?;
         counter.count_below(shift)
-    })?;
+    })??;
     Ok(PyShiftedInertia { inner: count })
 }
 

@@ -276,13 +276,13 @@ fn stability_report(
     } else {
         None
     };
-    let inner = py.detach(|| -> crate::Result<StabilityReport> {
+    let inner = super::guard::run(py, || -> crate::Result<StabilityReport> {
         let mut report = stability_with_rank(&formation.inner, rtol, rank_rtol, None)?;
         if let Some(rational) = &rational {
             report.attach_certificate(certify_with(rational, true)?)?;
         }
         Ok(report)
-    })?;
+    })??;
     let certificate = inner
         .certificate
         .clone()

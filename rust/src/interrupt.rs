@@ -1,0 +1,194 @@
+//! Cooperative cancellation: the one seam through which a long computation of the core can be
+//! stopped (Ctrl-C in Python, a deadline, a GUI's cancel button) without the core knowing who
+//! asks.
+//!
+//! A caller runs a computation under a token with [`with_interrupt`]; long loops of the core call
+//! [`check`] between chunks of work (every ~0.1 s of work or less), which returns
+//! `Err(BearingError::Interrupted)` once the token says stop, and is a no-op (one thread-local
+//! read) when no token is installed. The core never polls signals itself: the binding layer
+//! (`python/guard.rs`) installs a token and, on the calling thread, polls
+//! `Python::check_signals` while the work runs on the thread pool, then sets the token.
+//!
+//! The token is ambient (a thread-local of the thread that runs the computation) so that the long
+//! loops need no new parameter. Rule for placing checkpoints: call [`check`] in the *sequential*
+//! part of an algorithm (the thread that entered [`with_interrupt`]), not inside a rayon closure:
+//! there it is a no-op on the other workers, and on a worker that stole the job from another
+//! computation it would read that computation's token.
+//!
+//! ```
+//! use bearingrs::interrupt::{check, with_interrupt, Flag};
+//! let stop = Flag::new();
+//! let r = with_interrupt(&stop, || -> bearingrs::Result<u32> {
+//!     let mut s = 0;
+//!     for i in 0..10 {
+//!         check()?;
+//!         if i == 3 {
+//!             stop.set(); // in real use another thread sets it
+//!         }
+//!         s += i;
+//!     }
+//!     Ok(s)
+//! });
+//! assert!(matches!(r, Err(bearingrs::BearingError::Interrupted)));
+//! assert!(check().is_ok()); // outside a token, checkpoints never fail
+//! ```
+
+use crate::error::{BearingError, Result};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Something that can ask a computation to stop. Must be cheap: [`check`] calls it in loops.
+pub trait Interrupt: Sync {
+    fn interrupted(&self) -> bool;
+}
+
+/// A token that is never interrupted.
+pub struct Never;
+
+impl Interrupt for Never {
+    fn interrupted(&self) -> bool {
+        false
+    }
+}
+
+/// A token set once from any thread (e.g. by the thread that polls Python's signals).
+#[derive(Default)]
+pub struct Flag(AtomicBool);
+
+impl Flag {
+    pub fn new() -> Self {
+        Flag(AtomicBool::new(false))
+    }
+    pub fn set(&self) {
+        self.0.store(true, Ordering::Release);
+    }
+}
+
+impl Interrupt for Flag {
+    fn interrupted(&self) -> bool {
+        self.0.load(Ordering::Acquire)
+    }
+}
+
+impl<F: Fn() -> bool + Sync> Interrupt for F {
+    fn interrupted(&self) -> bool {
+        self()
+    }
+}
+
+thread_local! {
+    // A lifetime-erased pointer to the token of the innermost `with_interrupt` on this thread.
+    static CURRENT: Cell<Option<*const (dyn Interrupt + 'static)>> = const { Cell::new(None) };
+}
+
+/// Restores the previous token when `with_interrupt` returns or unwinds.
+struct Restore(Option<*const (dyn Interrupt + 'static)>);
+
+impl Drop for Restore {
+    fn drop(&mut self) {
+        CURRENT.with(|c| c.set(self.0));
+    }
+}
+
+/// Runs `f` with `token` as the current thread's interrupt token (nested calls stack; the
+/// previous token is restored afterwards, also on panic).
+pub fn with_interrupt<R>(token: &dyn Interrupt, f: impl FnOnce() -> R) -> R {
+    // SAFETY: the pointer is only dereferenced by `check` on this thread while `f` runs, i.e.
+    // while `token` is borrowed; `Restore` removes it before the borrow ends.
+    let erased: *const (dyn Interrupt + '_) = token;
+    let erased: *const (dyn Interrupt + 'static) = unsafe { std::mem::transmute(erased) };
+    let _restore = Restore(CURRENT.with(|c| c.replace(Some(erased))));
+    f()
+}
+
+/// True when the current thread runs under a token that asks to stop.
+pub fn interrupted() -> bool {
+    CURRENT.with(|c| match c.get() {
+        // SAFETY: see `with_interrupt`.
+        Some(p) => unsafe { (*p).interrupted() },
+        None => false,
+    })
+}
+
+/// The checkpoint: `Err(BearingError::Interrupted)` when the current token asks to stop.
+#[inline]
+pub fn check() -> Result<()> {
+    if interrupted() {
+        Err(BearingError::Interrupted)
+    } else {
+        Ok(())
+    }
+}
+
+/// A checkpoint that also bounds how often the token is read: `every` calls per read (for the
+/// innermost loops, where even a thread-local read per iteration shows up).
+pub struct Every {
+    every: u32,
+    left: Cell<u32>,
+}
+
+impl Every {
+    pub fn new(every: u32) -> Self {
+        let every = every.max(1);
+        Every {
+            every,
+            left: Cell::new(every),
+        }
+    }
+    #[inline]
+    pub fn check(&self) -> Result<()> {
+        let left = self.left.get() - 1;
+        if left == 0 {
+            self.left.set(self.every);
+            check()
+        } else {
+            self.left.set(left);
+            Ok(())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nested_tokens_stack_and_restore() {
+        let outer = Flag::new();
+        let inner = Never;
+        with_interrupt(&outer, || {
+            outer.set();
+            assert!(check().is_err());
+            with_interrupt(&inner, || assert!(check().is_ok()));
+            assert!(check().is_err());
+        });
+        assert!(check().is_ok());
+    }
+
+    #[test]
+    fn restores_on_panic() {
+        let t = Flag::new();
+        t.set();
+        let r = std::panic::catch_unwind(|| with_interrupt(&t, || panic!("boom")));
+        assert!(r.is_err());
+        assert!(check().is_ok());
+    }
+
+    #[test]
+    fn closures_and_every() {
+        let calls = std::sync::atomic::AtomicUsize::new(0);
+        let token = || calls.fetch_add(1, Ordering::Relaxed) >= 2;
+        with_interrupt(&token, || {
+            let e = Every::new(10);
+            let mut failed_at = None;
+            for i in 0..100 {
+                if e.check().is_err() {
+                    failed_at = Some(i);
+                    break;
+                }
+            }
+            // Reads at calls 10, 20, 30: the third read (i = 29) fails.
+            assert_eq!(failed_at, Some(29));
+        });
+    }
+}

@@ -1,0 +1,160 @@
+"""Regression tests for issue 14, "Aborts and hangs": fork safety of the thread pool and Ctrl-C
+during long Rust calls. Every wait has a timeout, so a regression fails instead of hanging."""
+
+import multiprocessing as mp
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+import bearingrs as br
+
+
+def _work(seed: int) -> tuple:
+    """Calls that run on the thread pool (assembly, sparse and dense analysis, the pebble game,
+    a short simulation); sizes chosen so that rayon splits the work."""
+    rng = np.random.default_rng(seed)
+    n = 400
+    p = rng.standard_normal((n, 3))
+    edges = np.array([(i, (i + k) % n) for i in range(n) for k in (1, 2, 3, 5)])
+    f = br.Formation(p, edges)
+    sparse = f.analyze(method="sparse")
+    small = br.Formation(p[:40], edges[(edges < 40).all(axis=1)])
+    dense = small.analyze(method="dense")
+    lap = f.bearing_laplacian()
+    generic = br.generic_rigidity(n, edges, d=3)
+    traj = br.simulate(small, small.positions + 0.01, t_end=0.5, record_positions=False)
+    return (
+        bool(sparse.infinitesimally_rigid),
+        bool(dense.infinitesimally_rigid),
+        lap.shape,
+        bool(generic.rigid),
+        traj.stop_reason,
+    )
+
+
+@pytest.mark.parametrize("context", ["fork", "forkserver", "spawn"])
+def test_workers_call_bearingrs_after_a_parallel_call_in_the_parent(context):
+    # Issue 14: after a parallel call in the parent, a forked worker that called bearingrs hung
+    # forever (rayon's global pool has no threads in a forked child).
+    if context not in mp.get_all_start_methods():
+        pytest.skip(f"start method {context!r} not available")
+    expected = _work(0)
+    with mp.get_context(context).Pool(2) as pool:
+        got = pool.map_async(_work, [0, 0]).get(timeout=120)
+    assert got == [expected, expected]
+
+
+def test_a_forked_child_of_a_forked_child_still_works():
+    if "fork" not in mp.get_all_start_methods():
+        pytest.skip("no fork")
+    _work(1)
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # child: use bearingrs, fork again, and report both results
+        try:
+            first = _work(1)
+            with mp.get_context("fork").Pool(1) as pool:
+                second = pool.apply_async(_work, (1,)).get(timeout=60)
+            os.write(w, b"ok" if first == second else b"mismatch")
+        finally:
+            os._exit(0)
+    os.close(w)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        done, _ = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        pytest.fail("the forked child hung")
+    assert os.read(r, 16) == b"ok"
+
+
+# --- Ctrl-C --------------------------------------------------------------------------------
+
+_PRELUDE = """
+import sys, time
+import numpy as np
+import bearingrs as br
+"""
+
+# Each setup builds the input (not timed); CALL is the long call interrupted ~1 s after it starts.
+_LONG_CALLS = {
+    "sparse_analysis": (
+        """
+n = 60000
+rng = np.random.default_rng(0)
+p = rng.standard_normal((n, 3))
+edges = np.array([(i, (i + k) % n) for i in range(n) for k in (1, 7, 49, 343)])
+f = br.Formation(p, edges)
+""",
+        "f.analyze(method='sparse')",
+    ),
+    "generic_rigidity": (
+        """
+n = 400000
+rng = np.random.default_rng(0)
+edges = np.array([(i, int(j)) for i in range(n) for j in rng.integers(0, n, 2) if j != i])
+""",
+        "br.generic_rigidity(n, edges, d=3)",
+    ),
+    "random_rank_mod_p": (
+        """
+n = 30000
+edges = np.array([(i, (i + k) % n) for i in range(n) for k in (1, 2, 3)])
+""",
+        "br.random_rank_mod_p(n, edges, d=3)",
+    ),
+}
+
+
+def _run_interrupted(setup: str, call: str, delay: float = 1.0) -> tuple[str, float, float]:
+    """Runs `call` in a subprocess, sends SIGINT `delay` s after it started; returns the child's
+    verdict line, the latency from the signal to the child's exit, and the call's duration."""
+    script = _PRELUDE + textwrap.dedent(setup) + textwrap.dedent(
+        f"""
+        print("started", flush=True)
+        t0 = time.monotonic()
+        try:
+            {call}
+            print("finished", time.monotonic() - t0, flush=True)
+        except KeyboardInterrupt:
+            print("KeyboardInterrupt", time.monotonic() - t0, flush=True)
+        """
+    )
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = child.stdout.readline()
+        assert line.strip() == "started", line + child.stderr.read()
+        time.sleep(delay)
+        sent = time.monotonic()
+        child.send_signal(signal.SIGINT)
+        out, err = child.communicate(timeout=60)
+        latency = time.monotonic() - sent
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    verdict = out.strip().splitlines()[-1] if out.strip() else err
+    word, _, took = verdict.partition(" ")
+    return word, latency, float(took) if took else float("nan")
+
+
+@pytest.mark.parametrize("name", sorted(_LONG_CALLS))
+def test_ctrl_c_interrupts_long_rust_calls(name):
+    # Issue 14: long Rust calls ignored SIGINT until they returned (sparse analysis 18 s,
+    # generic_rigidity 82 s). Each checks for signals in chunks and raises KeyboardInterrupt.
+    setup, call = _LONG_CALLS[name]
+    word, latency, took = _run_interrupted(setup, call)
+    if word == "finished":
+        pytest.fail(f"{name} returned after {took:.2f} s, before the signal: make the test input larger")
+    assert word == "KeyboardInterrupt", word
+    assert latency < 3.0, f"{name}: KeyboardInterrupt {latency:.2f} s after SIGINT"
