@@ -158,3 +158,31 @@ def test_ctrl_c_interrupts_long_rust_calls(name):
         pytest.fail(f"{name} returned after {took:.2f} s, before the signal: make the test input larger")
     assert word == "KeyboardInterrupt", word
     assert latency < 3.0, f"{name}: KeyboardInterrupt {latency:.2f} s after SIGINT"
+
+
+# --- rk45 step cap ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "options, named",
+    [
+        ({"t_end": 1e300}, "stability-limited steps"),
+        ({"t_end": 1.0, "max_step": 1e-300}, "max_step"),
+        ({"t_end": 1e300, "max_step": 1.0}, "max_step"),
+    ],
+)
+def test_rk45_runs_that_cannot_finish_are_refused_up_front(options, named):
+    # Issue 14: these ran until the process aborted (or forever), also without recorded positions.
+    f = br.examples.paper("fig4a")
+    t0 = time.monotonic()
+    with pytest.raises(br.ResourceLimitError, match="MAX_ADAPTIVE_STEPS") as info:
+        br.simulate(f, f.positions + 0.3, method="rk45", record_positions=False, **options)
+    assert named in str(info.value)
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_rk45_with_control_tol_may_run_to_a_huge_t_end():
+    # With control_tol the run stops at convergence, so a huge t_end is not refused.
+    f = br.examples.paper("fig4a")
+    traj = br.simulate(f, f.positions + 0.3, 1e300, method="rk45", control_tol=1e-6, record_positions=False)
+    assert traj.stop_reason == "converged"

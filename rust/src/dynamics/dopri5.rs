@@ -774,3 +774,27 @@ mod tests {
         assert!(dp5_amplification(-3.3, 0.0) <= 1.0 && dp5_amplification(-3.32, 0.0) > 1.0);
     }
 }
+
+#[cfg(test)]
+mod step_cap_tests {
+    use super::*;
+
+    #[test]
+    fn step_cap_refuses_runs_that_cannot_finish() {
+        assert!(check_step_cap(10.0, None, 4.0, false).is_ok());
+        assert!(check_step_cap(10.0, Some(1e-3), 4.0, false).is_ok());
+        for (t_end, max_step, may_converge) in [
+            (1e300, None, false),
+            (1.0, Some(1e-300), true),
+            (1e300, Some(1.0), true),
+            (1e20, Some(1e4), false), // t + h == t
+        ] {
+            match check_step_cap(t_end, max_step, 4.0, may_converge) {
+                Err(BearingError::TooLarge(m)) => assert!(m.contains("MAX_ADAPTIVE_STEPS"), "{m}"),
+                other => panic!("{t_end} {max_step:?}: {other:?}"),
+            }
+        }
+        // control_tol may end the run: only the strict max_step bound applies.
+        assert!(check_step_cap(1e300, None, 4.0, true).is_ok());
+    }
+}
