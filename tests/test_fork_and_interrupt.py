@@ -100,7 +100,7 @@ f = br.Formation(p, edges)
     ),
     "generic_rigidity": (
         """
-n = 400000
+n = 20000
 rng = np.random.default_rng(0)
 edges = np.array([(i, int(j)) for i in range(n) for j in rng.integers(0, n, 2) if j != i])
 """,
@@ -118,16 +118,17 @@ edges = np.array([(i, (i + k) % n) for i in range(n) for k in (1, 2, 3)])
 
 def _run_interrupted(setup: str, call: str, delay: float = 1.0) -> tuple[str, float, float]:
     """Runs `call` in a subprocess, sends SIGINT `delay` s after it started; returns the child's
-    verdict line, the latency from the signal to the child's exit, and the call's duration."""
+    verdict ("KeyboardInterrupt" or "finished"), the latency from the signal to the exception,
+    and the call's duration."""
     script = _PRELUDE + textwrap.dedent(setup) + textwrap.dedent(
         f"""
         print("started", flush=True)
         t0 = time.monotonic()
         try:
             {call}
-            print("finished", time.monotonic() - t0, flush=True)
+            print("finished", time.monotonic(), time.monotonic() - t0, flush=True)
         except KeyboardInterrupt:
-            print("KeyboardInterrupt", time.monotonic() - t0, flush=True)
+            print("KeyboardInterrupt", time.monotonic(), time.monotonic() - t0, flush=True)
         """
     )
     child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -138,14 +139,16 @@ def _run_interrupted(setup: str, call: str, delay: float = 1.0) -> tuple[str, fl
         sent = time.monotonic()
         child.send_signal(signal.SIGINT)
         out, err = child.communicate(timeout=60)
-        latency = time.monotonic() - sent
     finally:
         if child.poll() is None:
             child.kill()
             child.wait()
     verdict = out.strip().splitlines()[-1] if out.strip() else err
-    word, _, took = verdict.partition(" ")
-    return word, latency, float(took) if took else float("nan")
+    word, *times = verdict.split()
+    if len(times) != 2:
+        return word, float("nan"), float("nan")
+    # time.monotonic is CLOCK_MONOTONIC, one clock for both processes.
+    return word, float(times[0]) - sent, float(times[1])
 
 
 @pytest.mark.parametrize("name", sorted(_LONG_CALLS))

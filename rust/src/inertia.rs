@@ -246,6 +246,7 @@ impl InertiaCounter {
         let padded = Self::with_dense_group_blocks(&matrix, &members)?;
         let mut best: Option<(SymbolicCholesky<usize>, &'static str, f64)> = None;
         for &(name, order) in candidates {
+            crate::interrupt::check()?; // one symbolic analysis per candidate ordering
             let g_fwd = match order {
                 Some(order) => {
                     let mut seen = vec![false; groups];

@@ -902,9 +902,13 @@ impl SparsePlan {
         options.validate()?;
         let undirected = is_undirected(f);
         let (gram, scale) = rigidity_gram(f);
+        crate::interrupt::check()?;
         let lambda_max = largest_abs_eigenvalue(gram.dim, &|x| gram.matvec(x), LANCZOS_STEPS);
+        crate::interrupt::check()?;
         let order = agent_order(f);
+        crate::interrupt::check()?;
         let rigidity = rigidity_counter(f, &gram, options.ordering, &order)?;
+        crate::interrupt::check()?;
         let laplacian = if with_laplacian && options.persistence && !undirected {
             Some(laplacian_counter(f, options.ordering, &order)?)
         } else {
@@ -1481,6 +1485,7 @@ fn block_lanczos(
     let wanted = wanted.min(free);
     let mut result = (vec![], vec![]);
     for j in 0..max_blocks {
+        crate::interrupt::check()?;
         let mut w = basis[j].clone();
         llt.solve_in_place(&mut w);
         solves += b;
