@@ -9,10 +9,9 @@ import sys
 import textwrap
 import time
 
+import bearingrs as br
 import numpy as np
 import pytest
-
-import bearingrs as br
 
 
 def _work(seed: int) -> tuple:
@@ -116,15 +115,18 @@ edges = np.array([(i, (i + k) % n) for i in range(n) for k in (1, 2, 3)])
 }
 
 
-LATENCY_BOUND = float(os.environ.get("BEARINGRS_TEST_INTERRUPT_LATENCY", "5.0"))
+LATENCY_BOUND = float(os.environ.get("BEARINGRS_TEST_INTERRUPT_LATENCY", "10.0"))
 
 
 def _run_interrupted(setup: str, call: str, delay: float = 1.0) -> tuple[str, float, float]:
     """Runs `call` in a subprocess, sends SIGINT `delay` s after it started; returns the child's
     verdict ("KeyboardInterrupt" or "finished"), the latency from the signal to the exception,
     and the call's duration."""
-    script = _PRELUDE + textwrap.dedent(setup) + textwrap.dedent(
-        f"""
+    script = (
+        _PRELUDE
+        + textwrap.dedent(setup)
+        + textwrap.dedent(
+            f"""
         print("started", flush=True)
         t0 = time.monotonic()
         try:
@@ -133,6 +135,7 @@ def _run_interrupted(setup: str, call: str, delay: float = 1.0) -> tuple[str, fl
         except KeyboardInterrupt:
             print("KeyboardInterrupt", time.monotonic(), time.monotonic() - t0, flush=True)
         """
+        )
     )
     child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

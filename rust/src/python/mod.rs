@@ -3,7 +3,9 @@
 //!
 //! Conventions for every binding file in this folder:
 //! - inputs arrive as C-contiguous float64 / int64 arrays (the Python layer converts);
-//! - every core call runs inside `guard::detach(py, ..)` so other Python threads keep going;
+//! - every core call runs inside `guard::detach(py, ..)` (short calls) or `guard::run(py, ..)`
+//!   (calls that can take over a second: Ctrl-C stops them at `crate::interrupt::check` points),
+//!   never `py.detach` directly: both run on bearingrs' fork-safe pool with the GIL released;
 //! - every error is a `BearingError`, turned into a Python exception by `From` below.
 
 mod exact;
