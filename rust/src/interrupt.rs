@@ -96,7 +96,9 @@ pub fn with_interrupt<R>(token: &dyn Interrupt, f: impl FnOnce() -> R) -> R {
     // SAFETY: the pointer is only dereferenced by `check` on this thread while `f` runs, i.e.
     // while `token` is borrowed; `Restore` removes it before the borrow ends.
     let erased: *const (dyn Interrupt + '_) = token;
-    let erased: *const (dyn Interrupt + 'static) = unsafe { std::mem::transmute(erased) };
+    let erased = unsafe {
+        std::mem::transmute::<*const (dyn Interrupt + '_), *const (dyn Interrupt + 'static)>(erased)
+    };
     let _restore = Restore(CURRENT.with(|c| c.replace(Some(erased))));
     f()
 }
