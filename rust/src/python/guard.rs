@@ -97,6 +97,12 @@ where
     F: FnOnce() -> T + Send,
     T: Send,
 {
+    if rayon::current_thread_index().is_some() {
+        // Already on a pool worker (a Python callback of a running call, e.g. explore's
+        // progress, calling bearingrs again): blocking this worker on a job queued behind it
+        // could deadlock a small pool, so run inline; the outer call polls the signals.
+        return Ok(py.detach(f));
+    }
     let token = Flag::new();
     let done = (Mutex::new(false), Condvar::new());
     let mut out: Option<T> = None;
