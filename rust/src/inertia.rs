@@ -246,6 +246,7 @@ impl InertiaCounter {
         let padded = Self::with_dense_group_blocks(&matrix, &members)?;
         let mut best: Option<(SymbolicCholesky<usize>, &'static str, f64)> = None;
         for &(name, order) in candidates {
+            crate::interrupt::check()?; // one symbolic analysis per candidate ordering
             let g_fwd = match order {
                 Some(order) => {
                     let mut seen = vec![false; groups];
@@ -413,6 +414,7 @@ impl InertiaCounter {
     /// The numeric LBL^T factorization of A - shift I (kept for solves: inverse iteration). An
     /// exactly zero or non-finite pivot is a `Numerical` error.
     pub fn factor(&self, shift: f64) -> Result<ShiftedFactor<'_>> {
+        crate::interrupt::check()?; // Ctrl-C granularity of the sparse path: one factorization
         let a = &self.matrix;
         let n = a.dim;
         if !shift.is_finite() {
