@@ -128,6 +128,22 @@ pub struct LeaderFollower {
     unshifted_factor: OnceLock<std::result::Result<Factor, BearingError>>,
 }
 
+/// The value of `cell`, computed once; an interrupted computation is not cached (the next call
+/// computes it again), every other error is.
+fn cached<T>(
+    cell: &OnceLock<std::result::Result<T, BearingError>>,
+    compute: impl FnOnce() -> Result<T>,
+) -> Result<&T> {
+    if cell.get().is_none() {
+        let value = compute();
+        if matches!(value, Err(BearingError::Interrupted)) {
+            return Err(BearingError::Interrupted);
+        }
+        let _ = cell.set(value);
+    }
+    cell.get().expect("set above").as_ref().map_err(|e| e.clone())
+}
+
 /// Validated leaders (in the given order) and the sorted followers.
 pub fn split_agents(n: usize, leaders: &[i64], what: &str) -> Result<(Vec<usize>, Vec<usize>)> {
     if leaders.is_empty() {
@@ -353,19 +369,7 @@ impl LeaderFollower {
 
     /// The rank decision on L_ff (computed once).
     pub fn decision(&self) -> Result<&Decision> {
-        // An interrupted decision is not cached (the next call computes it again).
-        if self.decision.get().is_none() {
-            let d = self.decide();
-            if matches!(d, Err(BearingError::Interrupted)) {
-                return Err(BearingError::Interrupted);
-            }
-            let _ = self.decision.set(d);
-        }
-        self.decision
-            .get()
-            .expect("set above")
-            .as_ref()
-            .map_err(|e| e.clone())
+        cached(&self.decision, || self.decide())
     }
 
     /// L_ff nonsingular per [`Self::decision`].
@@ -543,25 +547,11 @@ impl LeaderFollower {
     }
 
     fn factor(&self) -> Result<&Factor> {
-        if self.factor.get().is_none() {
-            let f = self.factorize();
-            if matches!(f, Err(BearingError::Interrupted)) {
-                return Err(BearingError::Interrupted);
-            }
-            let _ = self.factor.set(f);
-        }
-        self.factor
-            .get()
-            .expect("set above")
-            .as_ref()
-            .map_err(|e| e.clone())
+        cached(&self.factor, || self.factorize())
     }
 
     fn unshifted_factor(&self) -> Result<&Factor> {
-        self.unshifted_factor
-            .get_or_init(|| self.factorize())
-            .as_ref()
-            .map_err(|e| e.clone())
+        cached(&self.unshifted_factor, || self.factorize())
     }
 
     fn factorize(&self) -> Result<Factor> {
