@@ -423,18 +423,24 @@ def _collision_tuple(values) -> tuple[int, int, float, float]:
     return (int(i), int(j), dist, t)
 
 
-def _build_trajectory(sim, core, target, stop_reason: str) -> Trajectory:
+def _build_trajectory(sim, core, target, stop_reason: str, unscale: float = 1.0) -> Trajectory:
+    """The run as a `Trajectory`; `unscale` (a power of two) takes quantities in position units
+    back from the normalized run (`_normalizing_scale`) to the user's units."""
     rec = sim.take_records()
     info = sim.step_info()
     diverged = stop_reason in ("diverged", "step_size_underflow")
     rk45 = info.method == "rk45"
+
+    def back(x):
+        return x if unscale == 1.0 or x is None else x * unscale
+
     return Trajectory(
         t=rec.t,
         steps=rec.steps,
-        positions=rec.positions,
-        control_norm=rec.control_norm,
-        bearing_error=rec.bearing_error,
-        final_positions=sim.state(),
+        positions=back(rec.positions),
+        control_norm=back(rec.control_norm),
+        bearing_error=back(rec.bearing_error),
+        final_positions=back(sim.state()),
         dt=info.dt,
         rtol=info.rtol,
         error_bound=math.nan if diverged or rk45 else info.error_bound,
@@ -444,7 +450,7 @@ def _build_trajectory(sim, core, target, stop_reason: str) -> Trajectory:
         target_positions=core.positions(),
         edges=core.edges(),
         undirected=_is_undirected(target),
-        atol=info.atol,
+        atol=back(info.atol),
         error_estimate=math.nan if diverged else info.error_estimate,
         rejected_steps=info.rejected_steps,
         info=info,
@@ -452,6 +458,22 @@ def _build_trajectory(sim, core, target, stop_reason: str) -> Trajectory:
         leaders=None if sim.leaders is None else np.asarray(sim.leaders, dtype=np.int64),
         collision=sim.collision,
     )
+
+
+# Coordinates whose largest magnitude lies outside [2^-NORMALIZE_EXPONENT, 2^NORMALIZE_EXPONENT]
+# are rescaled by a power of two before a linear-law run: the integrators work with squared norms
+# (||p||^2 overflows beyond ~1e154 and underflows below ~1e-154), and the linear law is scale
+# equivariant (p(t) for s p0 and s p* is s p(t); bearings are scale invariant), so the run is the
+# same in exact arithmetic and, the scale being a power of two, the same in floating point.
+_NORMALIZE_EXPONENT = 200
+
+
+def _normalizing_scale(*arrays) -> float:
+    """2^-e with 2^(e-1) <= max |entry| < 2^e when that maximum is outside the safe range, else 1."""
+    m = max((float(np.max(np.abs(a))) if np.size(a) else 0.0) for a in arrays)
+    if m == 0.0 or not math.isfinite(m) or 2.0**-_NORMALIZE_EXPONENT <= m <= 2.0**_NORMALIZE_EXPONENT:
+        return 1.0
+    return math.ldexp(1.0, -math.frexp(m)[1])
 
 
 def _law_name(law) -> str:
@@ -588,6 +610,15 @@ def simulate(
     chunk_seconds = _number(chunk_seconds, "chunk_seconds")
     if not chunk_seconds > 0:  # also NaN
         raise ParameterError(f"chunk_seconds must be > 0 (inf: poll only at the end), got {chunk_seconds!r}")
+    user_core = core
+    scale = 1.0
+    if law == "linear" and leaders is None and leader_positions is None:
+        scale = _normalizing_scale(p, core.positions())
+        if scale != 1.0:
+            core = _core.CoreFormation(core.positions() * scale, core.edges(), False)
+            p = p * scale
+            atol = None if atol is None else _number(atol, "atol") * scale
+            control_tol = None if control_tol is None else _number(control_tol, "control_tol") * scale
     sim = _core.Simulator(
         core,
         p,
@@ -632,13 +663,13 @@ def simulate(
                 last = now
     except KeyboardInterrupt:
         sim.record_current()
-        raise SimulationInterrupted(_build_trajectory(sim, core, target, "interrupted")) from None
+        raise SimulationInterrupted(_build_trajectory(sim, user_core, target, "interrupted", 1.0 / scale)) from None
     finally:
         if bar is not None:
             bar.close()
-    traj = _build_trajectory(sim, core, target, sim.stop_reason)
+    traj = _build_trajectory(sim, user_core, target, sim.stop_reason, 1.0 / scale)
     if sim.stop_reason == "diverged":
-        threshold = traj.info.divergence_threshold
+        threshold = traj.info.divergence_threshold / scale
         raise SimulationDiverged(
             f"the simulation diverged near t = {sim.time:.6g}: ||p|| passed {threshold:.3e} "
             f"(divergence_factor {divergence_factor:g} x max(||p0||, ||p*||)); {_unstable_mode(target, core)}",

@@ -5,7 +5,10 @@
 use crate::assembly::{bearing_laplacian, rigidity_matrix, Csr};
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
-use crate::rank::{null_space, InertiaDecision, RankDecision, AMBIGUITY_FACTOR, DEFAULT_RTOL};
+use crate::persistence_test::{dense_persistence_test, join_bases};
+use crate::rank::{
+    null_space, null_space_with_svd, InertiaDecision, RankDecision, AMBIGUITY_FACTOR, DEFAULT_RTOL,
+};
 use crate::sparse_analysis::{
     analyze_sparse_with, OrderingChoice, RigidityEigenvalues, SparseOrdering, SparsePlan,
 };
@@ -300,9 +303,24 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
         .col_iter_mut()
         .for_each(|col| col.iter_mut().for_each(|x| *x *= c));
     let lb = csr_to_dense(&bearing_laplacian(f))?;
-    let (rigidity, rigidity_null_space) = null_space(rb.as_ref(), rtol)?;
-    let rigidity = rigidity.rescaled(1.0 / c);
+    let (rigidity, rigidity_null_space, rb_svd) = null_space_with_svd(rb.as_ref(), rtol)?;
     drop(rb);
+    // Persistence is decided from the structure L_B = -T R~ (`persistence_test`), not from a
+    // second cut of L_B's singular values (they scale like the square of R_B's near a
+    // degeneracy); L_B's SVD stays as the evidence and gives nothing but its values.
+    let structural = if undirected {
+        None
+    } else {
+        Some(dense_persistence_test(
+            f,
+            &rigidity,
+            rb_svd.as_ref(),
+            rtol,
+            AMBIGUITY_FACTOR,
+        )?)
+    };
+    drop(rb_svd);
+    let rigidity = rigidity.rescaled(1.0 / c);
     let (laplacian, laplacian_null_space) = if undirected {
         let s = symmetric_singular_values(lb.as_ref())?;
         let mut l = RankDecision::with_rank(
@@ -316,7 +334,28 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
         l.ambiguous = rigidity.ambiguous;
         (l, rigidity_null_space.clone())
     } else {
-        null_space(lb.as_ref(), rtol)?
+        let test = structural.as_ref().expect("directed formations run the test");
+        let (by_cut, _) = null_space(lb.as_ref(), rtol)?;
+        let rank = rigidity.rank.saturating_sub(test.defect);
+        let mut l = RankDecision::with_rank(
+            by_cut.singular_values.clone(),
+            d * n,
+            d * n,
+            rtol,
+            rank,
+            test.note.clone(),
+        )?;
+        l.error_bound = by_cut.error_bound;
+        l.ambiguous = test.ambiguous || rigidity.ambiguous;
+        if by_cut.rank != rank {
+            l.note = Some(format!(
+                "{}; the plain cut of L_B's singular values would give rank {} (its small singular values are \
+                 products of R_B's and the local angles)",
+                test.note, by_cut.rank
+            ));
+        }
+        let basis = join_bases(&rigidity_null_space, &test.extra_null_vectors);
+        (l, basis)
     };
     drop(lb);
     let rigid_rank = d * n - d - 1;
@@ -607,8 +646,13 @@ mod tests {
         for d in [&a.rigidity, a.laplacian.as_ref().unwrap()] {
             let Decision::Dense(r) = d else { panic!() };
             assert!(r.error_bound.unwrap() < 1e-13, "{r:?}");
-            assert!(r.note.is_none());
         }
+        // R_B's rank is the plain cut; L_B's is decided structurally and says how.
+        let Decision::Dense(r) = &a.rigidity else {
+            panic!()
+        };
+        assert!(r.note.is_none());
+        assert!(a.dense_laplacian().unwrap().note.as_ref().unwrap().contains("kappa"));
     }
 
     #[test]

@@ -17,6 +17,7 @@ pub mod inertia;
 pub mod kernels;
 pub mod leader_follower;
 pub mod ordering;
+pub mod persistence_test;
 pub mod rank;
 pub mod rng;
 pub mod small_singular;

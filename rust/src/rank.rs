@@ -326,13 +326,24 @@ impl InertiaDecision {
 /// Rank decision and an orthonormal basis (cols x nullity) of the right null space of `a`, from
 /// an SVD whose result is verified a posteriori ([`verified_svd`]).
 pub fn null_space(a: MatRef<'_, f64>, rtol: f64) -> Result<(RankDecision, Mat<f64>)> {
+    let (decision, basis, _) = null_space_with_svd(a, rtol)?;
+    Ok((decision, basis))
+}
+
+/// [`null_space`] that also returns the verified SVD it was decided from (None for an empty
+/// matrix): the persistence test needs the range of R_B (its left singular vectors).
+pub fn null_space_with_svd(
+    a: MatRef<'_, f64>,
+    rtol: f64,
+) -> Result<(RankDecision, Mat<f64>, Option<VerifiedSvd>)> {
     let (rows, cols) = (a.nrows(), a.ncols());
     if rows == 0 || cols == 0 {
         let decision = RankDecision::from_singular_values(vec![], rows, cols, rtol)?;
-        return Ok((decision, Mat::identity(cols, cols)));
+        return Ok((decision, Mat::identity(cols, cols), None));
     }
     let svd = verified_svd(a)?;
-    let mut decision = RankDecision::from_singular_values(svd.singular_values, rows, cols, rtol)?;
+    let mut decision =
+        RankDecision::from_singular_values(svd.singular_values.clone(), rows, cols, rtol)?;
     decision.error_bound = Some(svd.error_bound);
     // A singular value whose error interval reaches into the ambiguity window around the cut
     // could lie on either side of it: the verdict is not trustworthy at this tolerance.
@@ -351,13 +362,13 @@ pub fn null_space(a: MatRef<'_, f64>, rtol: f64) -> Result<(RankDecision, Mat<f6
             svd.error_bound,
             svd.note.as_deref().map(|n| format!(" ({n})")).unwrap_or_default()
         ));
-    } else if let Some(n) = svd.note {
-        decision.note = Some(n);
+    } else if let Some(n) = &svd.note {
+        decision.note = Some(n.clone());
     }
     let basis = Mat::from_fn(cols, cols - decision.rank, |r, c| {
         svd.v[(r, decision.rank + c)]
     });
-    Ok((decision, basis))
+    Ok((decision, basis, Some(svd)))
 }
 
 /// Singular values (nonincreasing, min(rows, cols) of them) and the full right singular basis V,
@@ -365,6 +376,8 @@ pub fn null_space(a: MatRef<'_, f64>, rtol: f64) -> Result<(RankDecision, Mat<f6
 pub struct VerifiedSvd {
     pub singular_values: Vec<f64>,
     pub v: Mat<f64>,
+    /// The left singular vectors (rows x min(rows, cols)), same order as `singular_values`.
+    pub u: Mat<f64>,
     /// |sigma_i(A) - singular_values[i]| <= error_bound for every i (to first order in the
     /// orthogonality defects): ||A V - U S||_F + sigma_max (||U^T U - I||_F + ||V^T V - I||_F).
     pub error_bound: f64,
@@ -469,12 +482,13 @@ fn svd_of(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
             "the SVD returned non-finite singular values",
         ));
     }
-    let u = svd.U().subcols(0, k);
+    let u = svd.U().subcols(0, k).to_owned();
     let v = svd.V().to_owned();
-    let error_bound = triplet_error_bound(a, u, &s, v.as_ref());
+    let error_bound = triplet_error_bound(a, u.as_ref(), &s, v.as_ref());
     Ok(VerifiedSvd {
         singular_values: s,
         v,
+        u,
         error_bound,
         note: None,
     })
@@ -499,6 +513,7 @@ fn svd_of_transpose(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
     Ok(VerifiedSvd {
         singular_values: s,
         v,
+        u,
         error_bound,
         note: Some("faer's SVD of A^T".into()),
     })
@@ -535,6 +550,7 @@ fn svd_by_gram_refinement(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
     Ok(VerifiedSvd {
         singular_values: s,
         v,
+        u,
         error_bound,
         note: Some("SVD of A Q, Q from the eigenvectors of A^T A".into()),
     })

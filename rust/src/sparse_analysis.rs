@@ -966,6 +966,21 @@ impl SparsePlan {
             None if !rigidity.ambiguous && rigidity.nullity() == known_null => Some(k.clone()),
             None => None,
         };
+        // The structural persistence test (`persistence_test`): the local kernels K_i decide
+        // outright when kappa = 0; otherwise a dropped L_B count is trusted only when R_B has no
+        // kept singular value below sqrt(rtol) sigma_max (else L_B's small values may be products
+        // of R_B's and the local angles, not zeros).
+        let structure = (options.persistence && !undirected)
+            .then(|| crate::persistence_test::local_defects(f, rtol, window, false));
+        let rigidity_has_small_kept = match &structure {
+            Some(l) if l.kappa > 0 && rigidity.rank > 0 => {
+                let k = rigidity.rows.min(rigidity.cols);
+                let c = rigidity_count.count_or_unresolved(rtol.sqrt() * lambda_max.sqrt());
+                factorizations += 1;
+                c.ratio > CERTIFY_FRACTION || c.below > k - rigidity.rank.min(k)
+            }
+            _ => false,
+        };
         let mut max_factor_entries = rigidity_count.factor_entries();
         let mut orderings = vec![OrderingChoice::of("M", &rigidity_count)];
         drop(rigidity_count);
@@ -1005,7 +1020,7 @@ impl SparsePlan {
             };
             let (laplacian, count) = counter.decide(sigma_max, rtol, window, known_l)?;
             factorizations += count;
-            let (laplacian, refined) = if laplacian.resolution.is_some() && laplacian.ambiguous {
+            let (mut laplacian, refined) = if laplacian.resolution.is_some() && laplacian.ambiguous {
                 counter.refine(laplacian, &bearing_laplacian(f))?
             } else {
                 (laplacian, None)
@@ -1024,12 +1039,60 @@ impl SparsePlan {
                     &local.near_degenerate_agents[..local.near_degenerate_agents.len().min(5)]
                 ));
             }
+            let structure = structure.expect("computed for directed formations");
+            let locally_ambiguous = !structure.ambiguous_agents.is_empty();
+            let evidence = format!(
+                "kappa = sum_i dim K_i = {}{}",
+                structure.kappa,
+                structure
+                    .tightest_agent
+                    .map(|i| format!(
+                        ", nearest local degeneracy at agent {i}: smallest kept singular value of A_i = {:.3e} sigma_max(A_i)",
+                        structure.smallest_kept_ratio
+                    ))
+                    .unwrap_or_default()
+            );
+            let structural_ambiguity;
+            if structure.kappa == 0 {
+                // K = {0}: L_B x = 0 iff R~ x = 0, rank L_B = rank R_B whatever the counts say.
+                if laplacian.rank != rigidity.rank {
+                    notes.push(format!(
+                        "L_B: the count at the cut gives rank {} but K = ker T ∩ ⊕ range P_k = {{0}} ({evidence}): \
+                         rank L_B = rank R_B (its small singular values are products of R_B's and the local angles)",
+                        laplacian.rank
+                    ));
+                } else {
+                    notes.push(format!("L_B: rank L_B = rank R_B by the local structure ({evidence})"));
+                }
+                laplacian.rank = rigidity.rank.min(laplacian.rows.min(laplacian.cols));
+                laplacian.ambiguous = locally_ambiguous;
+                structural_ambiguity = locally_ambiguous;
+            } else {
+                let suspicious = laplacian.rank < rigidity.rank && rigidity_has_small_kept;
+                if suspicious {
+                    notes.push(format!(
+                        "persistence undecided: the L_B count drops {} singular value(s), but R_B has kept singular values \
+                         below sqrt(rtol) sigma_max, so they may be products of two small factors rather than zeros \
+                         ({evidence}); use method='dense' (principal angles) or exact=True",
+                        rigidity.rank - laplacian.rank
+                    ));
+                }
+                structural_ambiguity = suspicious || locally_ambiguous;
+            }
+            if locally_ambiguous {
+                notes.push(format!(
+                    "local rank of A_i (out-bearings of agent i) within {window}x of its cut at agent(s) {:?}",
+                    &structure.ambiguous_agents[..structure.ambiguous_agents.len().min(5)]
+                ));
+            }
             // Lemma 1 was reported above; only the Theorem 3 note can be new here.
             let theorem_3 = rank_contradictions(rigidity.rank, Some(laplacian.rank), usize::MAX);
             let contradiction = !theorem_3.is_empty();
             notes.extend(theorem_3);
-            ambiguous |=
-                laplacian.ambiguous || contradiction || !local.near_degenerate_agents.is_empty();
+            // The D_i eigenvalue check (`local_persistence`) is superseded by the A_i singular
+            // values of the structural test (D_i = A_i A_i^T squares them).
+            let _ = &local.near_degenerate_agents;
+            ambiguous |= laplacian.ambiguous || contradiction || structural_ambiguity;
             let persistent = laplacian.rank == rigidity.rank;
             (Some(laplacian), Some(persistent), local.kappa)
         };
