@@ -19,8 +19,9 @@
 //! - otherwise the defect is the number of zero principal angles between range(R_B) (the left
 //!   singular vectors of the dense SVD) and Λ^{-1} K: sines sigma((I - U U^T) Z). A computed
 //!   range of R_B is off by at most (largest dropped + error bound) / smallest kept singular
-//!   value of R_B (Wedin's sin theta theorem), so sines up to that allowance count as zero and
-//!   the cut is max(rtol, window x allowance), with the usual ambiguity window around it.
+//!   value of R_B (Wedin's sin theta theorem): sines at or below rtol count as zero, and the
+//!   decision is ambiguous when a sine's interval of +- that allowance meets the window
+//!   [rtol / window, rtol x window].
 
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
@@ -168,7 +169,7 @@ pub struct PersistenceTest {
     /// Sines of the principal angles between range(R_B) and Λ^{-1} K, ascending (empty when
     /// kappa = 0).
     pub sines: Vec<f64>,
-    /// Sines at or below this count as zero angles (intersections).
+    /// Sines at or below this (rtol) count as zero angles (intersections).
     pub cut: f64,
     /// The range's accuracy allowance (largest dropped + error bound) / smallest kept of R_B.
     pub allowance: f64,
@@ -250,21 +251,25 @@ pub fn dense_persistence_test(
     } else {
         f64::INFINITY
     };
-    let cut = rtol.max(window * allowance);
+    // A sine is zero at tolerance rtol like a singular value at the cut; each computed sine is
+    // within `allowance` of the true one, so it is ambiguous when [s - allowance, s + allowance]
+    // meets the window [rtol / window, rtol * window].
+    let cut = rtol;
     let defect = sines.iter().filter(|&&s| s <= cut).count();
-    let near = sines.iter().any(|&s| s > cut / window && s < cut * window);
-    if near || cut * window >= 1.0 {
+    let near = sines
+        .iter()
+        .any(|&s| (s - allowance).max(0.0) < cut * window && s + allowance > cut / window);
+    if near {
         ambiguous = true;
     }
     note.push_str(&format!(
-        "; sines of the principal angles between range(R_B) and K: smallest {:.3e} (cut {cut:.3e} = max(rtol, {window} x range allowance {allowance:.3e})){}; rank L_B = rank R_B - {defect}",
+        "; sines of the principal angles between range(R_B) and K: smallest {:.3e} (cut rtol = {cut:.1e}, each sine within {allowance:.3e}, the accuracy of the computed range of R_B){}; rank L_B = rank R_B - {defect}",
         sines.first().copied().unwrap_or(1.0),
         if near { ", one within the ambiguity window" } else { "" }
     ));
     // Preimages x = R_B^+ z of the intersection directions z.
     let vr = svd.v.subcols(0, rank);
-    let extra = Mat::from_fn(d * n, defect, |_, _| 0.0);
-    let mut extra = extra;
+    let mut extra = Mat::<f64>::zeros(d * n, defect);
     for (t, &j) in order.iter().take(defect).enumerate() {
         let zc = &z * right.col(j);
         let coeff = u.transpose() * &zc;
