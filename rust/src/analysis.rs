@@ -334,7 +334,9 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
         l.ambiguous = rigidity.ambiguous;
         (l, rigidity_null_space.clone())
     } else {
-        let test = structural.as_ref().expect("directed formations run the test");
+        let test = structural
+            .as_ref()
+            .expect("directed formations run the test");
         let (by_cut, _) = null_space(lb.as_ref(), rtol)?;
         let rank = rigidity.rank.saturating_sub(test.defect);
         let mut l = RankDecision::with_rank(
@@ -652,7 +654,13 @@ mod tests {
             panic!()
         };
         assert!(r.note.is_none());
-        assert!(a.dense_laplacian().unwrap().note.as_ref().unwrap().contains("kappa"));
+        assert!(a
+            .dense_laplacian()
+            .unwrap()
+            .note
+            .as_ref()
+            .unwrap()
+            .contains("kappa"));
     }
 
     #[test]

@@ -89,8 +89,10 @@ pub fn local_defects(f: &Formation, rtol: f64, window: f64, with_basis: bool) ->
                     basis: vec![],
                 };
             }
-            let blocks: Vec<Vec<Vec<f64>>> =
-                out.iter().map(|&k| complement_basis(f.bearing(k))).collect();
+            let blocks: Vec<Vec<Vec<f64>>> = out
+                .iter()
+                .map(|&k| complement_basis(f.bearing(k)))
+                .collect();
             let a = Mat::from_fn(d, q, |r, c| blocks[c / (d - 1)][c % (d - 1)][r]);
             let Ok(svd) = a.svd() else {
                 // A d x q SVD that does not converge: treat the agent as undecided.
@@ -219,7 +221,8 @@ pub fn dense_persistence_test(
             note: note + "; no intersection of range(R_B) with K is possible",
         });
     }
-    let svd = svd.ok_or_else(|| BearingError::numerical("persistence test needs the SVD of R_B"))?;
+    let svd =
+        svd.ok_or_else(|| BearingError::numerical("persistence test needs the SVD of R_B"))?;
     let rows = d * m;
     // Z' = Λ^{-1} Z, orthonormalized.
     let lengths = f.edge_lengths();

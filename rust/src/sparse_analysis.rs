@@ -1020,7 +1020,8 @@ impl SparsePlan {
             };
             let (laplacian, count) = counter.decide(sigma_max, rtol, window, known_l)?;
             factorizations += count;
-            let (mut laplacian, refined) = if laplacian.resolution.is_some() && laplacian.ambiguous {
+            let (mut laplacian, refined) = if laplacian.resolution.is_some() && laplacian.ambiguous
+            {
                 counter.refine(laplacian, &bearing_laplacian(f))?
             } else {
                 (laplacian, None)
@@ -1062,7 +1063,9 @@ impl SparsePlan {
                         laplacian.rank
                     ));
                 } else {
-                    notes.push(format!("L_B: rank L_B = rank R_B by the local structure ({evidence})"));
+                    notes.push(format!(
+                        "L_B: rank L_B = rank R_B by the local structure ({evidence})"
+                    ));
                 }
                 laplacian.rank = rigidity.rank.min(laplacian.rows.min(laplacian.cols));
                 laplacian.ambiguous = locally_ambiguous;
