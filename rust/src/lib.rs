@@ -18,6 +18,7 @@ pub mod interrupt;
 pub mod kernels;
 pub mod leader_follower;
 pub mod ordering;
+pub mod persistence_test;
 pub mod rank;
 pub mod rng;
 pub mod small_singular;
