@@ -137,57 +137,87 @@ pub(crate) fn collapse_pairs(edges: &[[usize; 2]]) -> (Vec<[usize; 2]>, Vec<(usi
 /// k < l < 2k two of them share at most one vertex and the accepted edges inside a component span
 /// every further edge between its vertices, so an edge with both ends in one component is
 /// rejected without a search.
+///
+/// Two modes. [`PebbleGame::new`] maintains the exact components: after an accepted edge whose
+/// closure is tight, the maximal tight set is grown *locally* from that closure through the
+/// incrementally maintained reverse adjacency (a vertex joins when no free pebble is reachable from
+/// it), so a detection costs about the size of the new component and its boundary, not Θ(n + m).
+/// [`PebbleGame::rank_only`] (the rank and the accepted copies only, as needed by
+/// [`is_generically_rigid`]) skips component detection: it remembers the tight closure of every
+/// *rejected* edge in a union-find of tight sets (two tight sets sharing two vertices have a tight
+/// union), which rejects later edges inside them without a search. Both modes accept exactly the
+/// same edges (the greedy basis of the count matroid in insertion order).
 pub struct PebbleGame {
     k: usize,
     l: usize,
     pebbles: Vec<usize>,
     /// Heads of the oriented accepted edges leaving each vertex (length k - pebbles[v]).
     out: Vec<Vec<usize>>,
+    /// Tails of the oriented accepted edges entering each vertex (maintained incrementally).
+    inn: Vec<Vec<usize>>,
+    /// Exact components maintained (`new`) or rank only (`rank_only`).
+    track_components: bool,
     /// Alive component ids of each vertex.
     vertex_components: Vec<Vec<usize>>,
     /// Sorted vertex lists; `None` once absorbed into a larger component.
     components: Vec<Option<Vec<usize>>>,
+    /// Rank-only mode: union-find node of a known tight set containing each vertex (or MAX).
+    label: Vec<usize>,
+    /// Rank-only mode: union-find parents of the tight-set nodes.
+    tight_parent: Vec<usize>,
     accepted: usize,
     // Scratch space for the searches.
     mark: Vec<u64>,
+    visit: Vec<u64>,
+    bad: Vec<u64>,
     component_mark: Vec<u64>,
     stamp: u64,
     parent: Vec<usize>,
     stack: Vec<usize>,
-    /// Reverse adjacency (CSR) rebuilt at each component detection, kept to reuse the memory.
-    in_start: Vec<usize>,
-    fill: Vec<usize>,
-    in_list: Vec<usize>,
+    members: Vec<usize>,
+    trail: Vec<usize>,
 }
 
 impl PebbleGame {
-    /// A game on `n` vertices for the (k, l) count; requires 1 <= k <= l < 2k.
+    /// A game on `n` vertices for the (k, l) count with exact components; requires
+    /// 1 <= k <= l < 2k.
     pub fn new(n: usize, k: usize, l: usize) -> Result<Self> {
+        Self::with_mode(n, k, l, true)
+    }
+
+    /// A game that tracks the rank (and which edges are accepted) but not the components.
+    pub fn rank_only(n: usize, k: usize, l: usize) -> Result<Self> {
+        Self::with_mode(n, k, l, false)
+    }
+
+    fn with_mode(n: usize, k: usize, l: usize, track_components: bool) -> Result<Self> {
         if !(k >= 1 && k <= l && l < 2 * k) {
             return Err(BearingError::invalid(format!(
                 "the pebble game with components needs 1 <= k <= l < 2k; got k = {k}, l = {l}"
             )));
         }
         let what = "pebble game";
-        let entries = n
-            .checked_add(1)
-            .ok_or_else(|| BearingError::parameter(format!("n = {n} is too large")))?;
         Ok(PebbleGame {
             k,
             l,
             pebbles: try_vec(k, n, what)?,
             out: try_vec(Vec::new(), n, what)?,
-            vertex_components: try_vec(Vec::new(), n, what)?,
+            inn: try_vec(Vec::new(), n, what)?,
+            track_components,
+            vertex_components: try_vec(Vec::new(), if track_components { n } else { 0 }, what)?,
             components: Vec::new(),
+            label: try_vec(usize::MAX, if track_components { 0 } else { n }, what)?,
+            tight_parent: Vec::new(),
             accepted: 0,
             mark: try_vec(0, n, what)?,
+            visit: try_vec(0, n, what)?,
+            bad: try_vec(0, n, what)?,
             component_mark: Vec::new(),
             stamp: 0,
             parent: try_vec(usize::MAX, n, what)?,
             stack: Vec::new(),
-            in_start: try_vec(0, entries, what)?,
-            fill: try_vec(0, entries, what)?,
-            in_list: Vec::new(),
+            members: Vec::new(),
+            trail: Vec::new(),
         })
     }
 
@@ -205,8 +235,22 @@ impl PebbleGame {
         self.stamp
     }
 
-    /// Do u and v lie in a common component?
-    pub fn same_component(&self, u: usize, v: usize) -> bool {
+    fn tight_root(&mut self, mut x: usize) -> usize {
+        while self.tight_parent[x] != x {
+            let up = self.tight_parent[self.tight_parent[x]];
+            self.tight_parent[x] = up;
+            x = up;
+        }
+        x
+    }
+
+    /// Do u and v lie in a common known tight set? With components tracked this is exact (a
+    /// common component); in rank-only mode it may miss (the search then decides).
+    pub fn same_component(&mut self, u: usize, v: usize) -> bool {
+        if !self.track_components {
+            let (a, b) = (self.label[u], self.label[v]);
+            return a != usize::MAX && b != usize::MAX && self.tight_root(a) == self.tight_root(b);
+        }
         let (a, b) = if self.vertex_components[u].len() <= self.vertex_components[v].len() {
             (u, v)
         } else {
@@ -217,6 +261,22 @@ impl PebbleGame {
                 .as_ref()
                 .is_some_and(|vs| vs.binary_search(&b).is_ok())
         })
+    }
+
+    /// Reverses the oriented edge p -> z (both adjacency lists).
+    fn reverse_edge(&mut self, p: usize, z: usize) {
+        let pos = self.out[p]
+            .iter()
+            .position(|&h| h == z)
+            .expect("path edge exists");
+        self.out[p].swap_remove(pos);
+        self.out[z].push(p);
+        let pos = self.inn[z]
+            .iter()
+            .position(|&t| t == p)
+            .expect("reverse edge exists");
+        self.inn[z].swap_remove(pos);
+        self.inn[p].push(z);
     }
 
     /// Moves one free pebble to `start` from a vertex reachable along oriented edges, never from
@@ -251,12 +311,7 @@ impl PebbleGame {
         let mut z = found;
         while z != start {
             let p = self.parent[z];
-            let pos = self.out[p]
-                .iter()
-                .position(|&h| h == z)
-                .expect("path edge exists");
-            self.out[p].swap_remove(pos);
-            self.out[z].push(p);
+            self.reverse_edge(p, z);
             z = p;
         }
         self.pebbles[found] -= 1;
@@ -284,17 +339,82 @@ impl PebbleGame {
             if self.pebbles[v] < self.k && self.fetch_pebble(v, u) {
                 continue;
             }
+            if !self.track_components {
+                self.remember_tight_closure(u, v);
+            }
             return Ok(false);
         }
         let (tail, head) = if self.pebbles[u] > 0 { (u, v) } else { (v, u) };
         self.pebbles[tail] -= 1;
         self.out[tail]
             .try_reserve(1)
+            .and_then(|_| self.inn[head].try_reserve(1))
             .map_err(|_| BearingError::too_large("pebble game: out of memory"))?;
         self.out[tail].push(head);
+        self.inn[head].push(tail);
         self.accepted += 1;
-        self.detect_component(u, v)?;
+        if self.track_components {
+            self.detect_component(u, v)?;
+        }
         Ok(true)
+    }
+
+    /// Collects into `members` the closure of {u, v} along oriented edges, stamped `s` in `mark`;
+    /// returns false (early) if it holds a free pebble outside {u, v}.
+    fn closure_is_pebble_free(&mut self, u: usize, v: usize, s: u64) -> bool {
+        self.mark[u] = s;
+        self.mark[v] = s;
+        self.members.clear();
+        self.members.extend([u, v]);
+        let mut i = 0;
+        while i < self.members.len() {
+            let x = self.members[i];
+            i += 1;
+            for t in 0..self.out[x].len() {
+                let y = self.out[x][t];
+                if self.mark[y] != s {
+                    if self.pebbles[y] > 0 {
+                        return false;
+                    }
+                    self.mark[y] = s;
+                    self.members.push(y);
+                }
+            }
+        }
+        true
+    }
+
+    /// Rank-only mode, after a rejected uv: the closure of {u, v} is tight (it holds at most l
+    /// free pebbles, all on u and v); merge it into the union-find of known tight sets.
+    fn remember_tight_closure(&mut self, u: usize, v: usize) {
+        let s = self.next_stamp();
+        if !self.closure_is_pebble_free(u, v, s) {
+            return; // cannot happen after a failed gathering; stay conservative
+        }
+        let node = self.tight_parent.len();
+        self.tight_parent.push(node);
+        // A known tight set meeting the closure in >= 2 vertices has a tight union with it.
+        let seen = self.next_stamp();
+        self.component_mark.resize(node + 1, 0);
+        for i in 0..self.members.len() {
+            let x = self.members[i];
+            if self.label[x] == usize::MAX {
+                self.label[x] = node;
+                continue;
+            }
+            let r = self.tight_root(self.label[x]);
+            let root = self.tight_root(node);
+            if r == root {
+                continue;
+            }
+            if self.component_mark[r] == seen {
+                // second vertex of r in the closure: r and the closure merge
+                self.tight_parent[r] = root;
+            } else {
+                // (a set met once keeps its label: x stays in a known tight set either way)
+                self.component_mark[r] = seen;
+            }
+        }
     }
 
     /// After accepting uv: if some tight set now contains u and v, record the maximal one.
@@ -306,68 +426,77 @@ impl PebbleGame {
             return Ok(());
         }
         let s = self.next_stamp();
-        self.mark[u] = s;
-        self.mark[v] = s;
+        if !self.closure_is_pebble_free(u, v, s) {
+            return Ok(());
+        }
+        // The closure of {u, v} is tight. The maximal tight set T is every vertex that cannot
+        // reach a free pebble other than those on u, v (every nonempty closed set holds a free
+        // pebble, so such a vertex reaches T). Grow T from the closure: a vertex w with an edge
+        // into T joins, with everything it reaches outside T, unless that search meets a free
+        // pebble or a vertex already known to reach one (then the search path is marked bad).
+        let bad = self.next_stamp();
+        let mut i = 0;
+        while i < self.members.len() {
+            let x = self.members[i];
+            i += 1;
+            for t in 0..self.inn[x].len() {
+                let w = self.inn[x][t];
+                if self.mark[w] == s || self.bad[w] == bad {
+                    continue;
+                }
+                self.grow_from(w, s, bad);
+            }
+        }
+        let mut members = std::mem::take(&mut self.members);
+        members.sort_unstable();
+        self.add_component(members.clone());
+        members.clear();
+        self.members = members;
+        Ok(())
+    }
+
+    /// One step of the growth of T (stamped `s` in `mark`): searches from w along oriented edges
+    /// outside T. No free pebble and no bad vertex reached: every vertex visited joins T
+    /// (appended to `members`). Otherwise the path from w to the pebble (or bad vertex) is bad.
+    fn grow_from(&mut self, w: usize, s: u64, bad: u64) {
+        let seen = self.next_stamp();
+        self.trail.clear();
         self.stack.clear();
-        self.stack.extend([u, v]);
-        while let Some(x) = self.stack.pop() {
+        self.visit[w] = seen;
+        self.parent[w] = usize::MAX;
+        self.trail.push(w);
+        let mut hit = if self.pebbles[w] > 0 { w } else { usize::MAX };
+        if hit == usize::MAX {
+            self.stack.push(w);
+        }
+        'search: while let Some(x) = self.stack.pop() {
             for t in 0..self.out[x].len() {
                 let y = self.out[x][t];
-                if self.mark[y] != s {
-                    if self.pebbles[y] > 0 {
-                        return Ok(());
-                    }
-                    self.mark[y] = s;
-                    self.stack.push(y);
+                if self.mark[y] == s || self.visit[y] == seen {
+                    continue;
                 }
-            }
-        }
-        // The closure of {u, v} is tight. The maximal tight set is every vertex that cannot reach a
-        // free pebble other than those on u, v (every nonempty closed set holds a free pebble,
-        // so such a vertex reaches u or v). Find the others by a reverse search from the free
-        // pebbles outside {u, v}.
-        let n = self.n();
-        let (in_start, fill, in_list) = (&mut self.in_start, &mut self.fill, &mut self.in_list);
-        in_start.iter_mut().for_each(|v| *v = 0);
-        for x in 0..n {
-            for &y in &self.out[x] {
-                in_start[y + 1] += 1;
-            }
-        }
-        for y in 0..n {
-            in_start[y + 1] += in_start[y];
-        }
-        fill.copy_from_slice(in_start);
-        in_list.clear();
-        in_list.try_reserve_exact(in_start[n]).map_err(|_| {
-            BearingError::too_large("pebble game: cannot allocate the reverse adjacency")
-        })?;
-        in_list.resize(in_start[n], 0);
-        for x in 0..n {
-            for &y in &self.out[x] {
-                in_list[fill[y]] = x;
-                fill[y] += 1;
-            }
-        }
-        let bad = self.next_stamp();
-        self.stack.clear();
-        for w in 0..n {
-            if w != u && w != v && self.pebbles[w] > 0 {
-                self.mark[w] = bad;
-                self.stack.push(w);
-            }
-        }
-        while let Some(y) = self.stack.pop() {
-            for &x in &self.in_list[self.in_start[y]..self.in_start[y + 1]] {
-                if self.mark[x] != bad {
-                    self.mark[x] = bad;
-                    self.stack.push(x);
+                self.visit[y] = seen;
+                self.parent[y] = x;
+                if self.pebbles[y] > 0 || self.bad[y] == bad {
+                    hit = y;
+                    break 'search;
                 }
+                self.trail.push(y);
+                self.stack.push(y);
             }
         }
-        let members: Vec<usize> = (0..n).filter(|&w| self.mark[w] != bad).collect();
-        self.add_component(members);
-        Ok(())
+        if hit == usize::MAX {
+            for &y in &self.trail {
+                self.mark[y] = s;
+            }
+            self.members.extend_from_slice(&self.trail);
+        } else {
+            let mut z = hit;
+            while z != usize::MAX {
+                self.bad[z] = bad;
+                z = if z == w { usize::MAX } else { self.parent[z] };
+            }
+        }
     }
 
     /// Registers a new maximal tight set, absorbing the components it contains.
@@ -407,7 +536,13 @@ impl PebbleGame {
 
     /// The current components (each sorted, the list sorted), plus a singleton for every vertex in
     /// no component (a vertex without accepted edges).
+    /// `InvalidParameter` for a [`PebbleGame::rank_only`] game (it keeps no components).
     pub fn components(&self) -> Result<Vec<Vec<usize>>> {
+        if !self.track_components {
+            return Err(BearingError::parameter(
+                "a rank-only pebble game keeps no components",
+            ));
+        }
         let singletons = self
             .vertex_components
             .iter()
@@ -455,12 +590,9 @@ pub struct GenericRigidity {
     pub components: Vec<Vec<usize>>,
 }
 
-/// Runs the (d, d + 1) pebble game on the graph with every pair taken d - 1 times.
-pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<GenericRigidity> {
-    validate_graph(n, edges, d)?;
-    let (pairs, of_edge) = collapse_pairs(edges);
-    let mut game = PebbleGame::new(n, d, d + 1)?;
-    let mut pair_copies = vec![0usize; pairs.len()];
+/// Feeds every pair d - 1 times to `game` (pairs in order); returns the accepted copies per pair.
+fn play(game: &mut PebbleGame, pairs: &[[usize; 2]], d: usize) -> Result<Vec<usize>> {
+    let mut pair_copies = try_vec(0usize, pairs.len(), "pebble game")?;
     for (p, &[i, j]) in pairs.iter().enumerate() {
         for _ in 0..d - 1 {
             // Once a copy is rejected, i and j lie in a common component (or no l + 1 pebbles
@@ -471,6 +603,15 @@ pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<Gene
             pair_copies[p] += 1;
         }
     }
+    Ok(pair_copies)
+}
+
+/// Runs the (d, d + 1) pebble game on the graph with every pair taken d - 1 times.
+pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<GenericRigidity> {
+    validate_graph(n, edges, d)?;
+    let (pairs, of_edge) = collapse_pairs(edges);
+    let mut game = PebbleGame::new(n, d, d + 1)?;
+    let pair_copies = play(&mut game, &pairs, d)?;
     let independent_copies: Vec<usize> = of_edge
         .iter()
         .map(|&(p, first)| if first { pair_copies[p] } else { 0 })
@@ -492,9 +633,21 @@ pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<Gene
     })
 }
 
-/// Whether the graph is generically (infinitesimally) bearing rigid in R^d.
+/// The generic rank and, for every distinct pair (first-occurrence order of `edges`, as in
+/// [`collapse_pairs`]), how many of its d - 1 copies the greedy basis takes: the rank-only
+/// pebble game (no component bookkeeping). Validates like [`generic_rigidity`].
+pub fn generic_basis(n: usize, edges: &[[usize; 2]], d: usize) -> Result<(usize, Vec<usize>)> {
+    validate_graph(n, edges, d)?;
+    let (pairs, _) = collapse_pairs(edges);
+    let mut game = PebbleGame::rank_only(n, d, d + 1)?;
+    let copies = play(&mut game, &pairs, d)?;
+    Ok((game.accepted(), copies))
+}
+
+/// Whether the graph is generically (infinitesimally) bearing rigid in R^d: the rank-only
+/// pebble game, which pays for no component it would not return.
 pub fn is_generically_rigid(n: usize, edges: &[[usize; 2]], d: usize) -> Result<bool> {
-    Ok(generic_rigidity(n, edges, d)?.rigid)
+    Ok(generic_basis(n, edges, d)?.0 == d * n - d - 1)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -704,6 +857,178 @@ pub fn rank_mod_p(rows: &[SparseRow], ncols: usize, p: u64, rank_cap: usize) -> 
     Ok(rank)
 }
 
+/// Exact rank modulo the prime p (odd, < 2^62) of the integer matrix with `ncols` columns given by
+/// sparse rows, by right-looking sparse Gaussian elimination with Markowitz-style pivoting: the
+/// next pivot column is one with the fewest active rows (a lazily updated heap of column counts)
+/// and its pivot row the shortest of them, so a column met by one row is eliminated without fill
+/// and low-degree agents (e.g. the last agent of a Henneberg construction) peel off for free.
+/// Row operations are exact mod p, so the result is the rank of the matrix mod p whatever the
+/// pivot order; only the work and the fill depend on it. `rank_cap` stops early once that rank
+/// is reached. Repeated columns within a row are summed.
+pub fn sparse_rank_mod_p(
+    rows: &[SparseRow],
+    ncols: usize,
+    p: u64,
+    rank_cap: usize,
+) -> Result<usize> {
+    use std::cmp::Reverse;
+    use std::collections::BinaryHeap;
+    if ncols > u32::MAX as usize || rows.len() > u32::MAX as usize {
+        return Err(BearingError::too_large(
+            "sparse modular rank: more than 2^32 rows or columns",
+        ));
+    }
+    let mt = Montgomery::new(p);
+    let what = "sparse modular rank";
+    // Active rows: (column, value in Montgomery form), sorted by column, no zeros.
+    let mut active: Vec<Vec<(u32, u64)>> = Vec::new();
+    active
+        .try_reserve_exact(rows.len())
+        .map_err(|_| BearingError::too_large(format!("{what}: rows")))?;
+    for row in rows {
+        let mut r: Vec<(u32, u64)> = row
+            .iter()
+            .map(|&(c, v)| (c as u32, mt.encode_i64(v)))
+            .collect();
+        r.sort_unstable_by_key(|e| e.0);
+        let mut merged: Vec<(u32, u64)> = Vec::with_capacity(r.len());
+        for (c, v) in r {
+            match merged.last_mut() {
+                Some(last) if last.0 == c => last.1 = mt.add(last.1, v),
+                _ => merged.push((c, v)),
+            }
+        }
+        merged.retain(|e| e.1 != 0);
+        active.push(merged);
+    }
+    let mut alive: Vec<bool> = active.iter().map(|r| !r.is_empty()).collect();
+    let mut col_rows: Vec<Vec<u32>> = try_vec(Vec::new(), ncols, what)?;
+    let mut count: Vec<u32> = try_vec(0u32, ncols, what)?;
+    for (r, row) in active.iter().enumerate() {
+        for &(c, _) in row {
+            col_rows[c as usize].push(r as u32);
+            count[c as usize] += 1;
+        }
+    }
+    let mut done = try_vec(false, ncols, what)?;
+    let mut heap: BinaryHeap<Reverse<(u32, u32)>> = (0..ncols)
+        .filter(|&c| count[c] > 0)
+        .map(|c| Reverse((count[c], c as u32)))
+        .collect();
+    let mut row_mark = try_vec(0u32, active.len(), what)?;
+    let mut stamp = 0u32;
+    let mut bucket: Vec<u32> = Vec::new();
+    let mut scratch: Vec<(u32, u64)> = Vec::new();
+    let mut rank = 0usize;
+    while let Some(Reverse((cnt, c))) = heap.pop() {
+        if rank >= rank_cap {
+            break;
+        }
+        let c = c as usize;
+        if done[c] || cnt != count[c] {
+            continue; // stale heap entry
+        }
+        done[c] = true;
+        // The active rows holding column c (the list may hold dead or duplicate ids).
+        stamp = stamp.wrapping_add(1);
+        if stamp == 0 {
+            row_mark.iter_mut().for_each(|m| *m = 0);
+            stamp = 1;
+        }
+        bucket.clear();
+        for &r in &col_rows[c] {
+            let ru = r as usize;
+            if alive[ru]
+                && row_mark[ru] != stamp
+                && active[ru].binary_search_by_key(&(c as u32), |e| e.0).is_ok()
+            {
+                row_mark[ru] = stamp;
+                bucket.push(r);
+            }
+        }
+        col_rows[c] = Vec::new();
+        if bucket.is_empty() {
+            continue;
+        }
+        let &pivot = bucket
+            .iter()
+            .min_by_key(|&&r| (active[r as usize].len(), r))
+            .expect("nonempty bucket");
+        let pivot = pivot as usize;
+        let prow = std::mem::take(&mut active[pivot]);
+        alive[pivot] = false;
+        let pc = prow
+            .binary_search_by_key(&(c as u32), |e| e.0)
+            .expect("pivot holds c");
+        let inv = mt.inv(prow[pc].1);
+        for &(cc, _) in &prow {
+            if cc as usize != c {
+                count[cc as usize] -= 1;
+                heap.push(Reverse((count[cc as usize], cc)));
+            }
+        }
+        rank += 1;
+        for &r in &bucket {
+            let r = r as usize;
+            if r == pivot {
+                continue;
+            }
+            let row = std::mem::take(&mut active[r]);
+            let rc = row
+                .binary_search_by_key(&(c as u32), |e| e.0)
+                .expect("bucket row holds c");
+            let f = mt.mul(row[rc].1, inv);
+            // row <- row - f * prow, merging the two sorted column lists
+            scratch.clear();
+            scratch
+                .try_reserve(row.len() + prow.len())
+                .map_err(|_| BearingError::too_large(format!("{what}: fill")))?;
+            let (mut a, mut b) = (0usize, 0usize);
+            while a < row.len() || b < prow.len() {
+                let ca = row.get(a).map_or(u32::MAX, |e| e.0);
+                let cb = prow.get(b).map_or(u32::MAX, |e| e.0);
+                if ca < cb {
+                    scratch.push(row[a]);
+                    a += 1;
+                } else if cb < ca {
+                    // fill: column cb enters row r
+                    if cb as usize != c {
+                        let v = mt.sub(0, mt.mul(f, prow[b].1));
+                        scratch.push((cb, v));
+                        col_rows[cb as usize].push(r as u32);
+                        count[cb as usize] += 1;
+                        heap.push(Reverse((count[cb as usize], cb)));
+                    }
+                    b += 1;
+                } else {
+                    let v = mt.sub(row[a].1, mt.mul(f, prow[b].1));
+                    if ca as usize != c {
+                        if v != 0 {
+                            scratch.push((ca, v));
+                        } else {
+                            count[ca as usize] -= 1;
+                            heap.push(Reverse((count[ca as usize], ca)));
+                        }
+                    }
+                    a += 1;
+                    b += 1;
+                }
+            }
+            if scratch.is_empty() {
+                alive[r] = false; // a dependent row
+                active[r] = row; // keep the allocation for reuse below
+                active[r].clear();
+                active[r].shrink_to_fit();
+            } else {
+                let mut old = row;
+                std::mem::swap(&mut old, &mut scratch);
+                active[r] = old;
+            }
+        }
+    }
+    Ok(rank)
+}
+
 /// The rows of the integer bearing rigidity matrix W(p) used by [`random_rank_mod_p`]: for every
 /// pair (i, j) with e = p_j - p_i and every a = 1..d-1 the vector w_a = e_0 δ_a - e_a δ_0 (⊥ e),
 /// placed as -w_a on agent i and +w_a on agent j. Agent v's coordinate a sits in column
@@ -789,16 +1114,39 @@ pub fn random_rank_mod_p(
     let mut prime_rng = SplitMix64::new(seed ^ 0xD1B5_4A32_D192_ED03);
     let _ = prime_rng.next_u64();
     let prime = random_prime(&mut prime_rng);
-    // Reverse Cuthill–McKee on the pairs, so that the columns of R_B are banded (the crate's one
-    // RCM; the realization above already allocated O(n d), so n is allocatable here).
-    let order = crate::dynamics::agent_order::reverse_cuthill_mckee(n, &pairs);
-    let mut slot = try_vec(0usize, n, "RCM order")?;
-    for (s, &v) in order.iter().enumerate() {
-        slot[v] = s;
-    }
-    let rows = integer_rigidity_rows(&pairs, &positions, d, &slot);
+    let identity: Vec<usize> = (0..n).collect();
     let expected_rank = d * n - d - 1;
-    let rank = rank_mod_p(&rows, d * n, prime, expected_rank)?;
+    // Fast route: the rows of the pebble game's greedy basis only (independent generically, so
+    // the elimination meets no dependent rows). If they reach d n - d - 1 mod p, that is the rank
+    // of the whole matrix (it can be no larger), proven without trusting the game; otherwise
+    // eliminate all rows (the exact rank mod p either way).
+    let (generic_rank, copies) = generic_basis(n, edges, d)?;
+    let mut rank = 0;
+    if generic_rank == expected_rank {
+        let basis_pairs: Vec<[usize; 2]> = pairs
+            .iter()
+            .zip(&copies)
+            .filter(|&(_, &c)| c > 0)
+            .map(|(&pr, _)| pr)
+            .collect();
+        let rows = integer_rigidity_rows(&basis_pairs, &positions, d, &identity);
+        // keep the first c of the d - 1 rows of a pair with c accepted copies
+        let mut kept = Vec::with_capacity(generic_rank);
+        let mut it = rows.into_iter();
+        for &c in copies.iter().filter(|&&c| c > 0) {
+            for a in 0..d - 1 {
+                let row = it.next().expect("d - 1 rows per pair");
+                if a < c {
+                    kept.push(row);
+                }
+            }
+        }
+        rank = sparse_rank_mod_p(&kept, d * n, prime, expected_rank)?;
+    }
+    if rank < expected_rank {
+        let rows = integer_rigidity_rows(&pairs, &positions, d, &identity);
+        rank = sparse_rank_mod_p(&rows, d * n, prime, expected_rank)?;
+    }
     let r_max = ((d - 1) * pairs.len()).min(expected_rank) as f64;
     let sz = r_max / bound as f64;
     let divisor = r_max * (2.0 * bound as f64).log2() / 61.0 / prime_count_lower_bound();
@@ -1007,6 +1355,126 @@ mod tests {
                 "trial {trial}"
             );
         }
+    }
+
+    /// The Markowitz elimination against the envelope elimination and dense u128 elimination, on
+    /// random sparse matrices with many dependent rows and repeated columns within a row.
+    #[test]
+    fn markowitz_rank_matches_envelope_and_dense_rank() {
+        let p = random_prime(&mut SplitMix64::new(6));
+        let mut rng = SplitMix64::new(18);
+        for trial in 0..200 {
+            let (nr, nc) = (1 + trial % 13, 1 + (trial * 7) % 12);
+            let mut sparse: Vec<SparseRow> = Vec::new();
+            let mut dense = Vec::new();
+            for _ in 0..nr {
+                let mut row = vec![0i64; nc];
+                let mut s: SparseRow = Vec::new();
+                for _ in 0..(1 + rng.next_u64() % 4) {
+                    let c = (rng.next_u64() % nc as u64) as usize;
+                    let v = (rng.next_u64() % 5) as i64 - 2;
+                    row[c] += v;
+                    s.push((c, v));
+                }
+                sparse.push(s);
+                dense.push(row.iter().map(|&v| v.rem_euclid(p as i64) as u64).collect());
+            }
+            // a few exact combinations of earlier rows, so that dependencies are certain
+            if nr > 2 {
+                let mut comb: SparseRow = sparse[0].clone();
+                comb.extend(sparse[1].iter().map(|&(c, v)| (c, -3 * v)));
+                let drow: Vec<u64> = (0..nc)
+                    .map(|c| {
+                        let v: i64 = comb.iter().filter(|e| e.0 == c).map(|e| e.1).sum();
+                        v.rem_euclid(p as i64) as u64
+                    })
+                    .collect();
+                sparse.push(comb);
+                dense.push(drow);
+            }
+            let want = dense_rank(dense, p);
+            assert_eq!(
+                sparse_rank_mod_p(&sparse, nc, p, usize::MAX).unwrap(),
+                want,
+                "trial {trial}"
+            );
+            assert_eq!(rank_mod_p(&sparse, nc, p, usize::MAX).unwrap(), want);
+            if want > 0 {
+                assert_eq!(sparse_rank_mod_p(&sparse, nc, p, want - 1).unwrap(), want - 1);
+            }
+        }
+    }
+
+    /// `random_rank_mod_p` (basis rows, then all rows) against the envelope elimination of all
+    /// rows of W at the same realization and prime, on random graphs and Henneberg graphs.
+    #[test]
+    fn fast_modular_rank_equals_the_rank_of_all_rows() {
+        let mut rng = SplitMix64::new(41);
+        for trial in 0..80u64 {
+            let d = 2 + (trial % 3) as usize;
+            let n = 3 + (rng.next_u64() % 30) as usize;
+            let edges = if trial % 2 == 0 {
+                random_graph(&mut rng, n, (rng.next_u64() % (3 * n as u64)) as usize + 1)
+            } else {
+                henneberg(&mut rng, n)
+            };
+            for bound in [3u64, 1 << 40] {
+                let r = random_rank_mod_p(n, &edges, d, trial, bound).unwrap();
+                let (pairs, _) = collapse_pairs(&edges);
+                let identity: Vec<usize> = (0..n).collect();
+                let rows = integer_rigidity_rows(&pairs, &r.positions, d, &identity);
+                let want = rank_mod_p(&rows, d * n, r.prime, usize::MAX).unwrap();
+                assert_eq!(r.rank, want, "trial {trial}, n = {n}, d = {d}, bound {bound}");
+            }
+        }
+    }
+
+    /// The rank-only game (used by `is_generically_rigid` and the modular rank) accepts the same
+    /// copies as the game with components, on random graphs with many redundant edges.
+    #[test]
+    fn rank_only_game_accepts_the_same_copies() {
+        let mut rng = SplitMix64::new(77);
+        for trial in 0..200u64 {
+            let d = 2 + (trial % 3) as usize;
+            let n = 2 + (rng.next_u64() % 40) as usize;
+            let m = (rng.next_u64() % (4 * n as u64 + 3)) as usize;
+            let edges = random_graph(&mut rng, n, m);
+            let g = generic_rigidity(n, &edges, d).unwrap();
+            let (rank, copies) = generic_basis(n, &edges, d).unwrap();
+            assert_eq!(rank, g.rank, "trial {trial}");
+            let (_, of_edge) = collapse_pairs(&edges);
+            for (e, &(p, first)) in of_edge.iter().enumerate() {
+                if first {
+                    assert_eq!(copies[p], g.independent_copies[e], "trial {trial}");
+                }
+            }
+            assert_eq!(is_generically_rigid(n, &edges, d).unwrap(), g.rigid);
+        }
+        assert!(PebbleGame::rank_only(3, 2, 3).unwrap().components().is_err());
+    }
+
+    /// A random Henneberg (type I and II) Laman graph on n >= 2 vertices.
+    fn henneberg(rng: &mut SplitMix64, n: usize) -> Vec<[usize; 2]> {
+        let mut edges = vec![[0, 1]];
+        for v in 2..n {
+            let a = (rng.next_u64() % v as u64) as usize;
+            let mut b = (rng.next_u64() % (v as u64 - 1)) as usize;
+            if b >= a {
+                b += 1;
+            }
+            if v < 3 || rng.next_u64() % 2 == 0 {
+                edges.extend([[v, a], [v, b]]);
+            } else {
+                let k = (rng.next_u64() % edges.len() as u64) as usize;
+                let [x, y] = edges.swap_remove(k);
+                let mut c = (rng.next_u64() % v as u64) as usize;
+                while c == x || c == y {
+                    c = (c + 1) % v;
+                }
+                edges.extend([[v, x], [v, y], [v, c]]);
+            }
+        }
+        edges
     }
 
     #[test]

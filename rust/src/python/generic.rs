@@ -322,7 +322,9 @@ fn is_generically_rigid(
     edges: PyReadonlyArray2<'_, i64>,
     d: &Bound<'_, PyAny>,
 ) -> PyResult<bool> {
-    Ok(pebble_game(py, n, &edges, d)?.rigid)
+    let (n, d) = (count_arg(n, "n")?, count_arg(d, "d")?);
+    let e = edge_pairs(&edges)?;
+    Ok(py.detach(|| crate::generic::is_generically_rigid(n, &e, d))?)
 }
 
 /// Pebble-game analysis of generic bearing rigidity.
