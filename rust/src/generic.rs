@@ -9,10 +9,14 @@
 //!
 //! Two independent methods:
 //! - [`generic_rigidity`]: a Lee–Streinu (k, l) pebble game with component detection on the
-//!   multigraph (exact, deterministic; O(n) per pebble search and O(n + m) per new component, so
-//!   O(n (n + m)) in all);
+//!   multigraph (exact, deterministic; O(n) per pebble search in the worst case; a new component
+//!   is grown locally from the tight closure of the new edge through an incrementally maintained
+//!   reverse adjacency, so a detection costs about the size of the component and its boundary);
+//!   [`is_generically_rigid`] plays the rank-only game ([`PebbleGame::rank_only`]);
 //! - [`random_rank_mod_p`]: the exact rank, modulo a random 62-bit prime, of a bearing rigidity
-//!   matrix at a random integer realization (Monte Carlo, one-sided error; see its docs).
+//!   matrix at a random integer realization (Monte Carlo, one-sided error; see its docs), by
+//!   sparse Gaussian elimination with Markowitz pivoting ([`sparse_rank_mod_p`]), first on the
+//!   rows of the pebble game's basis (which prove rigidity alone when they reach d n - d - 1).
 //!
 //! Edge direction is ignored: the rows of R_B for (i, j) and (j, i) are negatives of each other,
 //! so a graph is treated as a set of unordered vertex pairs; repeated or opposite edges collapse to
