@@ -1737,6 +1737,81 @@ mod timing {
     use super::*;
     use std::time::Instant;
 
+    /// Henneberg graphs (construction order and shuffled) and triangulated grids at growing n:
+    /// `cargo test --release --no-default-features -- --ignored timing_scaling --nocapture`
+    #[test]
+    #[ignore]
+    fn timing_scaling() {
+        let sizes: Vec<usize> = std::env::var("GENERIC_SIZES")
+            .ok()
+            .map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect())
+            .unwrap_or_else(|| vec![1000, 10000, 100000]);
+        for &n in &sizes {
+            let mut rng = SplitMix64::new(5);
+            let mut hen = vec![[0usize, 1usize]];
+            for v in 2..n {
+                let a = (rng.next_u64() % v as u64) as usize;
+                let mut b = (rng.next_u64() % (v as u64 - 1)) as usize;
+                if b >= a {
+                    b += 1;
+                }
+                if v >= 3 && rng.next_u64() % 2 == 0 {
+                    let k = (rng.next_u64() % hen.len() as u64) as usize;
+                    let [x, y] = hen.swap_remove(k);
+                    let mut c = (rng.next_u64() % v as u64) as usize;
+                    while c == x || c == y {
+                        c = (c + 1) % v;
+                    }
+                    hen.extend([[x, v], [y, v], [c, v]]);
+                } else {
+                    hen.extend([[a, v], [b, v]]);
+                }
+            }
+            let mut shuffled = hen.clone();
+            for i in (1..shuffled.len()).rev() {
+                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+                shuffled.swap(i, j);
+            }
+            let side = (n as f64).sqrt() as usize;
+            let id = |r: usize, c: usize| r * side + c;
+            let mut grid = Vec::new();
+            for r in 0..side {
+                for c in 0..side {
+                    if c + 1 < side {
+                        grid.push([id(r, c), id(r, c + 1)]);
+                    }
+                    if r + 1 < side {
+                        grid.push([id(r, c), id(r + 1, c)]);
+                    }
+                    if r + 1 < side && c + 1 < side {
+                        grid.push([id(r, c), id(r + 1, c + 1)]);
+                        grid.push([id(r + 1, c), id(r, c + 1)]);
+                    }
+                }
+            }
+            for (name, nn, e) in [
+                ("henneberg", n, &hen),
+                ("henneberg shuffled", n, &shuffled),
+                ("grid + both diagonals", side * side, &grid),
+            ] {
+                let t = Instant::now();
+                let rigid = is_generically_rigid(nn, e, 2).unwrap();
+                let t_rigid = t.elapsed();
+                let t = Instant::now();
+                let g = generic_rigidity(nn, e, 2).unwrap();
+                let t_comp = t.elapsed();
+                let t = Instant::now();
+                let r = random_rank_mod_p(nn, e, 2, 3, 1 << 40).unwrap();
+                let t_mod = t.elapsed();
+                println!(
+                    "{name}: n = {nn}, m = {}, rigid {rigid} rank {} / {} (mod p {}), is_rigid {:?}, components {:?}, mod-p {:?}",
+                    e.len(), g.rank, g.expected_rank, r.rank, t_rigid, t_comp, t_mod
+                );
+                assert_eq!((g.rank, g.rigid), (r.rank, rigid));
+            }
+        }
+    }
+
     /// `cargo test --release --no-default-features -- --ignored timing --nocapture`
     #[test]
     #[ignore]
