@@ -32,14 +32,18 @@ def _cmd_atlas(args) -> int:
     print(f"digraphs on n = {args.n} agents in R^{args.d}, up to isomorphism: {len(table)} classes")
     print(summary.to_string())
     if args.out:
+        from ._files import atomic_write
+
         out = str(args.out)
         if out.endswith(".parquet"):
             try:
-                table.assign(edges=table.edges.map(lambda e: [list(x) for x in e])).to_parquet(out)
+                flat = table.assign(edges=table.edges.map(lambda e: [list(x) for x in e]))
+                atomic_write(out, lambda fh: flat.to_parquet(fh))
             except ImportError as exc:
                 raise BearingrsError(f"writing {out} needs pyarrow: {exc}") from None
         else:
-            table.to_csv(out, index=False)
+            compression = "gzip" if out.endswith(".gz") else None
+            atomic_write(out, lambda fh: table.to_csv(fh, index=False, compression=compression))
         print(f"table written to {out}")
     return 0
 

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from ._core import ParameterError
+from ._files import save_figure
 from .formation import Formation
 from .simulation import simulate
 
@@ -189,7 +190,7 @@ def leader_maneuver(out, d: int = 2, *, settle: float = 12.0) -> ExampleResult:
     ax2.legend(fontsize=8)
     fig.suptitle(f"Leader-follower maneuver in R^{d} (linear law (3))", fontsize=11)
     path_png = _out_dir(out) / f"leaders-{d}d.png"
-    fig.savefig(path_png, dpi=120)
+    save_figure(fig, path_png, dpi=120)
     plt.close(fig)
     numbers = {
         "lag error": lag_error,
@@ -265,7 +266,7 @@ def law_comparison(out, *, t_end: float = 30.0, seed: int = 3) -> ExampleResult:
         ax.legend(fontsize=8)
     fig.suptitle("Linear law (3) vs bearing-only law, same target and initial condition", fontsize=11)
     path_png = _out_dir(out) / "laws.png"
-    fig.savefig(path_png, dpi=120)
+    save_figure(fig, path_png, dpi=120)
     plt.close(fig)
     lines = [
         f"wheel of {f.n} agents, t_end = {t_end:g}, p0 = target + 0.8 N(0, 1) (seed {seed})",
@@ -355,7 +356,7 @@ def noisy_localization(out, n: int = 10_000, *, noise_levels=NOISE_LEVELS, seed:
     ax2.legend(fontsize=8, loc="upper right")
     ax2.set_title(rf"estimate at $\sigma$ = {s_show:g}")
     path_png = _out_dir(out) / "localization.png"
-    fig.savefig(path_png, dpi=120)
+    save_figure(fig, path_png, dpi=120)
     plt.close(fig)
     numbers = {f"rms error sigma={s:g}": r for s, r in zip(sigmas, rms)}
     numbers.update(slope=slope, seconds=seconds)

@@ -60,6 +60,7 @@ def load_localization_file(path: str) -> dict:
 
 
 def _cmd_localize(args) -> int:
+    from ._files import atomic_write, atomic_write_text
     from .localization import localize
 
     try:
@@ -91,11 +92,14 @@ def _cmd_localize(args) -> int:
         out = Path(args.out)
         try:
             if out.suffix == ".npy":
-                np.save(out, positions)
+                atomic_write(out, lambda fh: np.save(fh, positions))
             else:
-                out.write_text(json.dumps({"positions": positions.tolist()}))
+                atomic_write_text(out, json.dumps({"positions": positions.tolist()}))
         except OSError as exc:
-            print(f"bearingrs: error: cannot write {out}: {exc.strerror}", file=sys.stderr)
+            print(f"bearingrs: error: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        except BearingrsError as exc:
+            print(f"bearingrs: error: {exc}", file=sys.stderr)
             return 2
         print(f"wrote {loc.n} positions to {out}", file=sys.stderr)
     return 0

@@ -323,6 +323,7 @@ def write_run_plots(traj, out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     from . import plot
+    from ._files import save_figure
 
     paths = []
     a, _ = plot.convergence(traj)
@@ -330,12 +331,12 @@ def write_run_plots(traj, out: Path) -> list[Path]:
         f"final ||pdot|| = {traj.final_control_norm:.2e}, final bearing error = {traj.final_bearing_error:.2e}",
         fontsize=10,
     )
-    a.figure.savefig(out / "convergence.png", dpi=120)
+    save_figure(a.figure, out / "convergence.png", dpi=120)
     plt.close(a.figure)
     paths.append(out / "convergence.png")
     if traj.positions is not None and traj.d in (2, 3):
         ax = plot.trajectory(traj)
-        ax.figure.savefig(out / "trajectory.png", dpi=120)
+        save_figure(ax.figure, out / "trajectory.png", dpi=120)
         plt.close(ax.figure)
         paths.append(out / "trajectory.png")
     return paths

@@ -101,16 +101,23 @@ class ExploreResult:
         return {"config": self.config, "per_n": {str(n): s.to_dict() for n, s in sorted(self.per_n.items())}}
 
     def save(self, directory) -> list[Path]:
-        """Write summary.json and one JSON file per kept case (loadable by `bearingrs analyze`)."""
+        """Write summary.json and one JSON file per kept case (loadable by `bearingrs analyze`),
+        each atomically (`bearingrs._files.atomic_write`); `ParameterError` when `directory`
+        names an existing file or cannot be created."""
+        from ._files import atomic_write_text
+
         out = Path(directory)
-        out.mkdir(parents=True, exist_ok=True)
-        written = [out / "summary.json"]
-        written[0].write_text(json.dumps(self.to_dict(), indent=2))
+        if out.exists() and not out.is_dir():
+            raise ParameterError(f"{out} exists and is not a directory: give a directory for the case files")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ParameterError(f"cannot create the output directory {out}: {exc.strerror or exc}") from None
+        written = [atomic_write_text(out / "summary.json", json.dumps(self.to_dict(), indent=2))]
         for n, s in sorted(self.per_n.items()):
             for rank, case in enumerate(s.worst):
                 path = out / f"n{n}_worst{rank}_sample{case.sample}.json"
-                path.write_text(json.dumps(case.to_dict(), indent=2))
-                written.append(path)
+                written.append(atomic_write_text(path, json.dumps(case.to_dict(), indent=2)))
         return written
 
 

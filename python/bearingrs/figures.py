@@ -67,7 +67,9 @@ def paper_simulations(t_end: float = PAPER_T_END, p0=PAPER_INITIAL_CONDITION) ->
 
 
 def _save(fig, path: Path) -> Path:
-    fig.savefig(path, dpi=150)
+    from ._files import save_figure
+
+    save_figure(fig, path, dpi=150)
     import matplotlib.pyplot as plt
 
     plt.close(fig)

@@ -45,6 +45,25 @@ def _csr(parts) -> sp.csr_array:
     return sp.csr_array((data, indices, indptr), shape=shape)
 
 
+def _raise_in_pair_numbering(p: np.ndarray, pairs: np.ndarray) -> None:
+    """After the core refused an undirected formation (whose messages number the doubled edge
+    list), raise the error in the caller's numbering of the pairs: the pairs as a directed list
+    first (range, self-loop, duplicate, coincident endpoints), else the pair that repeats an
+    earlier one reversed. Returns only if neither explains the refusal."""
+    _core.CoreFormation(p, pairs, False)  # raises with the user's edge numbers
+    key = np.sort(pairs, axis=1)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    repeats = np.nonzero(first[inverse.reshape(-1)] != np.arange(len(pairs)))[0]
+    if repeats.size:
+        k = int(repeats[0])
+        a = int(first[inverse.reshape(-1)[k]])
+        (i, j), (r, s) = pairs[a].tolist(), pairs[k].tolist()
+        raise FormationError(
+            f"edges {a} and {k} are ({i}, {j}) and ({r}, {s}): the same undirected pair listed "
+            f"twice (Formation.undirected takes each pair once, meaning both directions)"
+        )
+
+
 def _rebuild_formation(positions, edges, undirected: bool) -> Formation:
     """Unpickling entry point of `Formation.__reduce__`."""
     return Formation.undirected(positions, edges) if undirected else Formation(positions, edges)
@@ -74,7 +93,13 @@ class Formation:
     def __init__(self, positions, edges, *, _undirected: bool = False):
         p = as_positions(positions)
         e = as_edges(edges)
-        self._core = _core.CoreFormation(p, e, _undirected)
+        try:
+            self._core = _core.CoreFormation(p, e, _undirected)
+        except FormationError:
+            if not _undirected:
+                raise
+            _raise_in_pair_numbering(p, e)
+            raise
         self._undirected = _undirected
         self._positions = self._core.positions()
         self._positions.setflags(write=False)

@@ -542,5 +542,12 @@ def animate(
     finally:
         if bar is not None:
             bar.close()
-    images[0].save(str(path), save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
+    from ._files import atomic_write
+
+    atomic_write(
+        path,
+        lambda fh: images[0].save(
+            fh, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0
+        ),
+    )
     return path

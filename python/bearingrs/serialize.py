@@ -25,7 +25,6 @@ from __future__ import annotations
 import difflib
 import json
 import numbers
-import os
 from pathlib import Path
 
 import numpy as np
@@ -131,12 +130,10 @@ def formation_from_dict(data, where: str = "formation"):
 
 
 def save_json(f, path) -> Path:
-    """Writes `formation_to_dict(f)` to `path` (atomically: a temporary file renamed over it)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(formation_to_dict(f), indent=1) + "\n")
-    os.replace(tmp, path)
-    return path
+    """Writes `formation_to_dict(f)` to `path` (atomically, `bearingrs._files.atomic_write`)."""
+    from ._files import atomic_write_text
+
+    return atomic_write_text(path, json.dumps(formation_to_dict(f), indent=1) + "\n")
 
 
 def load_json(path):

@@ -86,8 +86,6 @@ from __future__ import annotations
 
 import math
 import numbers
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -122,12 +120,6 @@ STABILITY_REPORT_MAX_DIM = 400
 StepInfo = _core.StepInfo
 FinalFormation = _core.FinalFormation
 NoFinalFormationError = _core.NoFinalFormationError
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _core_of(target) -> _core.CoreFormation:
@@ -303,9 +295,11 @@ class Trajectory:
 
     # --- files ------------------------------------------------------------------------------
     def save(self, path) -> Path:
-        """Writes a compressed `.npz` atomically: the data go to a temporary file in the same
-        directory, are flushed to disk, and only then renamed over `path`, so a crash never
-        leaves a half-written file under that name.
+        """Writes a compressed `.npz` atomically (`bearingrs._files.atomic_write`): the data go
+        to a temporary file in the same directory, are flushed to disk, and only then renamed
+        over `path`, so a crash never leaves a half-written file under that name. A symbolic
+        link is followed (its target is rewritten); a target that is not a regular file (a
+        directory, a device) raises `ParameterError`.
 
         >>> import bearingrs as br, tempfile, os
         >>> from bearingrs.simulation import Trajectory, simulate
@@ -343,59 +337,43 @@ class Trajectory:
             arrays["collision"] = np.array(self.collision, dtype=float)
         if self.positions is not None:
             arrays["positions"] = self.positions
-        directory = path.parent if str(path.parent) else Path(".")
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; use the usual file mode
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-            raise
+        from ._files import atomic_write
+
+        atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
         return path
 
     @classmethod
     def load(cls, path) -> Trajectory:
-        """Reads a file written by `save`."""
-        try:
-            z = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise FormationError(f"cannot read trajectory file {path}: {exc}") from None
-        with z:
-            need = ["t", "steps", "control_norm", "bearing_error", "final_positions", "target_positions", "edges"]
-            missing = [k for k in need if k not in z.files]
-            if missing:
-                raise FormationError(f"{path} is not a bearingrs trajectory: missing {', '.join(missing)}")
-            return cls(
-                t=z["t"],
-                steps=z["steps"],
-                positions=z["positions"] if "positions" in z.files else None,
-                control_norm=z["control_norm"],
-                bearing_error=z["bearing_error"],
-                final_positions=z["final_positions"],
-                dt=float(z["dt"]),
-                rtol=float(z["rtol"]),
-                error_bound=float(z["error_bound"]),
-                max_stable_dt=float(z["max_stable_dt"]),
-                method=str(z["method"]),
-                stop_reason=str(z["stop_reason"]),
-                target_positions=z["target_positions"],
-                edges=z["edges"],
-                undirected=bool(z["undirected"]),
-                # Files written before rk45 existed lack these.
-                atol=float(z["atol"]) if "atol" in z.files else math.nan,
-                error_estimate=float(z["error_estimate"]) if "error_estimate" in z.files else float(z["error_bound"]),
-                rejected_steps=int(z["rejected_steps"]) if "rejected_steps" in z.files else 0,
-                law=str(z["law"]) if "law" in z.files else "linear",
-                leaders=z["leaders"] if "leaders" in z.files else None,
-                collision=_collision_tuple(z["collision"]) if "collision" in z.files else None,
-            )
+        """Reads a file written by `save`; `FormationError` for a file that is not one (not a
+        zip, a corrupt or missing array, an array of the wrong shape or dtype:
+        `bearingrs._trajectory_file`)."""
+        from ._trajectory_file import read_trajectory_arrays
+
+        z = read_trajectory_arrays(path)
+        return cls(
+            t=z["t"],
+            steps=z["steps"],
+            positions=z.get("positions"),
+            control_norm=z["control_norm"],
+            bearing_error=z["bearing_error"],
+            final_positions=z["final_positions"],
+            dt=z["dt"],
+            rtol=z["rtol"],
+            error_bound=z["error_bound"],
+            max_stable_dt=z["max_stable_dt"],
+            method=z["method"],
+            stop_reason=z["stop_reason"],
+            target_positions=z["target_positions"],
+            edges=z["edges"],
+            undirected=z.get("undirected", False),
+            # Files written before rk45 existed lack these.
+            atol=z.get("atol", math.nan),
+            error_estimate=z.get("error_estimate", z["error_bound"]),
+            rejected_steps=z.get("rejected_steps", 0),
+            law=z.get("law", "linear"),
+            leaders=z.get("leaders"),
+            collision=_collision_tuple(z["collision"]) if "collision" in z else None,
+        )
 
 
 class SimulationInterrupted(KeyboardInterrupt):

@@ -202,6 +202,7 @@ pub fn factorization_flops(symbolic: &SymbolicCholesky<usize>) -> f64 {
 impl InertiaCounter {
     /// AMD ordering of the unknowns, faer's supernodes.
     pub fn new(matrix: SymmetricLower) -> Result<Self> {
+        let matrix = Self::with_off_diagonal(matrix)?;
         let symbolic = Self::symbolic_with(&matrix, SymmetricOrdering::Amd)?;
         let flops = factorization_flops(&symbolic);
         Ok(InertiaCounter {
@@ -243,7 +244,7 @@ impl InertiaCounter {
         for (i, &g) in group_of.iter().enumerate() {
             members[g].push(i);
         }
-        let padded = Self::with_dense_group_blocks(&matrix, &members)?;
+        let padded = Self::with_off_diagonal(Self::with_dense_group_blocks(&matrix, &members)?)?;
         let mut best: Option<(SymbolicCholesky<usize>, &'static str, f64)> = None;
         for &(name, order) in candidates {
             let g_fwd = match order {
@@ -335,6 +336,20 @@ impl InertiaCounter {
         Ok(g_fwd)
     }
 
+    /// faer picks its simplicial factorization for a pattern without off-diagonal entries (a
+    /// diagonal matrix: no fill, flop ratio 0 / 0) whatever the threshold; one explicit zero at
+    /// (1, 0) keeps it supernodal (the values are unchanged). A 1 x 1 matrix is counted directly.
+    fn with_off_diagonal(matrix: SymmetricLower) -> Result<SymmetricLower> {
+        if matrix.dim < 2 || matrix.row_idx.len() > matrix.dim {
+            return Ok(matrix);
+        }
+        let mut entries: Vec<(usize, usize, f64)> = (0..matrix.dim)
+            .map(|c| (c, c, matrix.vals[matrix.col_ptr[c]]))
+            .collect();
+        entries.push((1, 0, 0.0));
+        SymmetricLower::from_lower_entries(matrix.dim, entries)
+    }
+
     /// `matrix` with explicit zeros for every pair of unknowns inside a group (dense diagonal
     /// blocks, so each group's columns form one supernode).
     fn with_dense_group_blocks(
@@ -391,6 +406,9 @@ impl InertiaCounter {
     /// `count_below(shift)` with the backward error measured against A - reference_shift I
     /// (different from `shift` only to test the estimator).
     fn count_checked_against(&self, shift: f64, reference_shift: f64) -> Result<ShiftedCount> {
+        if self.matrix.dim <= 1 {
+            return self.count_scalar(shift);
+        }
         let numeric = self.factor(shift)?;
         let factor = numeric.view()?;
         let (inertia, two_by_two_pivots, max_l) = factor.inertia();
@@ -407,6 +425,41 @@ impl InertiaCounter {
             backward_error,
             two_by_two_pivots,
             max_l,
+        })
+    }
+
+    /// The count of a 0 x 0 or 1 x 1 matrix (no factorization needed; faer's symbolic analysis
+    /// of it is simplicial).
+    fn count_scalar(&self, shift: f64) -> Result<ShiftedCount> {
+        if !shift.is_finite() {
+            return Err(BearingError::invalid(format!(
+                "inertia shift must be finite, got {shift}"
+            )));
+        }
+        let mut inertia = Inertia {
+            negative: 0,
+            zero: 0,
+            positive: 0,
+        };
+        if let Some(&a) = self.matrix.vals.first() {
+            let v = a - shift;
+            if v == 0.0 {
+                return Err(BearingError::numerical(format!(
+                    "A - {shift:.3e} I has 1 exactly zero pivots: the shift is an eigenvalue to rounding"
+                )));
+            }
+            if v < 0.0 {
+                inertia.negative = 1;
+            } else {
+                inertia.positive = 1;
+            }
+        }
+        Ok(ShiftedCount {
+            shift,
+            inertia,
+            backward_error: 0.0,
+            two_by_two_pivots: 0,
+            max_l: 0.0,
         })
     }
 
@@ -772,6 +825,31 @@ mod tests {
             }
         }
         SymmetricLower::from_lower_entries(n, e).unwrap()
+    }
+
+    #[test]
+    fn diagonal_zero_and_scalar_matrices_are_counted() {
+        // A diagonal pattern (faer's symbolic analysis would be simplicial without the padding).
+        let diag = |vals: &[f64]| {
+            let e = vals.iter().enumerate().map(|(i, &v)| (i, i, v)).collect();
+            InertiaCounter::new(SymmetricLower::from_lower_entries(vals.len(), e).unwrap()).unwrap()
+        };
+        assert_eq!(diag(&[1.0, 2.0, 3.0]).count_below(2.5).unwrap().below(), 2);
+        assert_eq!(diag(&[0.0; 4]).count_below(0.5).unwrap().below(), 4);
+        assert_eq!(diag(&[0.0; 4]).count_below(-0.5).unwrap().below(), 0);
+        assert_eq!(diag(&[3.0]).count_below(4.0).unwrap().below(), 1);
+        assert_eq!(diag(&[3.0]).count_below(2.0).unwrap().below(), 0);
+        assert!(diag(&[3.0]).count_below(3.0).is_err());
+        // Duplicates summing to a diagonal: 1 + 1 at (0, 0), 2 at (1, 1).
+        let dup = SymmetricLower::from_lower_entries(2, vec![(0, 0, 1.0), (0, 0, 1.0), (1, 1, 2.5)])
+            .unwrap();
+        let c = InertiaCounter::new(dup).unwrap().count_below(2.2).unwrap();
+        assert_eq!((c.below(), c.inertia.positive), (1, 1));
+        // Grouped counters of a diagonal matrix with singleton groups.
+        let m = SymmetricLower::from_lower_entries(3, vec![(0, 0, 1.0), (1, 1, 2.0), (2, 2, 3.0)])
+            .unwrap();
+        let g = InertiaCounter::new_grouped(m, &[0, 1, 2], 3).unwrap();
+        assert_eq!(g.count_below(1.5).unwrap().below(), 1);
     }
 
     #[test]
