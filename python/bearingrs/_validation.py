@@ -174,8 +174,9 @@ def as_rtol(rtol) -> float | None:
     return value
 
 
-def as_count(value, what: str, minimum: int = 0) -> int:
-    """A Python / numpy integer >= `minimum` (not a bool) as int; `ParameterError` otherwise.
+def as_count(value, what: str, minimum: int = 0, maximum: int = _INT64_MAX) -> int:
+    """A Python / numpy integer in minimum..maximum (not a bool) as int; `ParameterError`
+    otherwise (an int too large for the core is its error, not `OverflowError`).
 
     >>> from bearingrs._validation import as_count
     >>> as_count(3, "n")
@@ -186,4 +187,7 @@ def as_count(value, what: str, minimum: int = 0) -> int:
     value = int(value)
     if value < minimum:
         raise ParameterError(f"{what} must be >= {minimum}, got {value}")
+    if value > maximum:
+        shown = str(value) if value.bit_length() <= 100 else f"an integer of {value.bit_length()} bits"
+        raise ParameterError(f"{what} = {shown} is beyond the largest supported value {maximum}")
     return value

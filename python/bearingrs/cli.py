@@ -7,11 +7,11 @@ import contextlib
 import json
 import sys
 import warnings
-from pathlib import Path
 
 from . import __version__, examples
 from ._core import BearingrsError
 from .analysis import AmbiguousRankWarning
+from .cli_args import OneLineErrorParser, nonnegative_int, positive_int
 from .cli_atlas import add_atlas_parser
 from .cli_examples import add_examples_parser
 from .cli_explore import add_explore_parser
@@ -154,15 +154,38 @@ def _cmd_analyze(args) -> int:
 
 
 def _load_json_object(path: str) -> dict:
+    from .serialize import read_json
+
     try:
-        data = json.loads(Path(path).read_text())
-    except OSError as exc:
-        raise CliError(f"cannot read {path}: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise CliError(f"{path} is not valid JSON: {exc}") from None
+        data = read_json(path)
+    except FormationError as exc:
+        raise CliError(str(exc)) from None
     if not isinstance(data, dict):
         raise CliError(f"{path}: expected a JSON object")
     return data
+
+
+def _generic_size(path: str, data: dict, d_option: int | None) -> tuple[int, int]:
+    """(n, d) of a `bearingrs generic` file: 'n' (an integer >= 1) and / or 'positions' (an
+    (n, d) array of numbers, which also gives d unless --d does); they must agree."""
+    from ._validation import as_count, as_positions
+
+    try:
+        n = as_count(data["n"], "'n'", 1) if "n" in data else None
+        positions = as_positions(data["positions"]) if "positions" in data else None
+    except BearingrsError as exc:
+        raise CliError(f"{path}: {exc}") from None
+    if positions is not None:
+        if n is not None and n != positions.shape[0]:
+            raise CliError(f"{path}: 'n' = {n} but 'positions' lists {positions.shape[0]} agents")
+        n = positions.shape[0]
+    if n is None:
+        raise CliError(f"{path}: give the number of agents as 'n' (or a 'positions' list)")
+    if d_option is not None:
+        if positions is not None and positions.shape[1] != d_option:
+            raise CliError(f"{path}: --d {d_option} but the positions are in R^{positions.shape[1]}")
+        return n, d_option
+    return n, positions.shape[1] if positions is not None else 2
 
 
 def _cmd_generic(args) -> int:
@@ -171,16 +194,7 @@ def _cmd_generic(args) -> int:
     data = _load_json_object(args.file)
     if "edges" not in data:
         raise CliError(f"{args.file}: missing key 'edges'")
-    if "n" in data:
-        n = data["n"]
-    elif "positions" in data and isinstance(data["positions"], list):
-        n = len(data["positions"])
-    else:
-        raise CliError(f"{args.file}: give the number of agents as 'n' (or a 'positions' list)")
-    d = args.d
-    if d is None:
-        positions = data.get("positions")
-        d = len(positions[0]) if isinstance(positions, list) and positions and isinstance(positions[0], list) else 2
+    n, d = _generic_size(args.file, data, args.d)
     pebble = generic_rigidity(n, data["edges"], d)
     check = random_rank_mod_p(n, data["edges"], d, seed=args.seed)
     out = {
@@ -245,7 +259,7 @@ def _cmd_generic(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="bearingrs",
         description="Bearing rigidity and persistence of multi-agent formations (Zhao & Zelazo, CDC 2015).",
     )
@@ -285,8 +299,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="generic bearing rigidity (pebble game + modular rank) and generic persistence of a digraph, with a greedy repair",
     )
     g.add_argument("file", help='JSON with "edges" and "n" (or a "positions" list)')
-    g.add_argument("--d", type=int, default=None, help="dimension (default: from positions, else 2)")
-    g.add_argument("--seed", type=int, default=0, help="seed of the random realization of the cross-check")
+    g.add_argument("--d", type=positive_int, default=None, help="dimension (default: from positions, else 2)")
+    g.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the random realization of the cross-check")
     g.add_argument("--json", action="store_true", help="machine-readable output")
     g.set_defaults(handler=_cmd_generic)
     return parser

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 
 from ._core import BearingrsError
+from .cli_args import positive_int
 
 __all__ = ["add_atlas_parser"]
 
@@ -54,8 +55,8 @@ def add_atlas_parser(subparsers) -> argparse.ArgumentParser:
         "atlas",
         help="generic rigidity and persistence of every digraph on n <= 5 agents (on Dask)",
     )
-    p.add_argument("--n", type=int, required=True, help="number of agents (2..5)")
-    p.add_argument("--d", type=int, default=2, help="dimension (default 2)")
+    p.add_argument("--n", type=positive_int, required=True, help="number of agents (2..5)")
+    p.add_argument("--d", type=positive_int, default=2, help="dimension (default 2)")
     p.add_argument("--out", default=None, help="write the table (.csv, .csv.gz or .parquet)")
     p.add_argument("--scheduler", default=None, help="address of a Dask scheduler (default: a local cluster)")
     p.add_argument("--synchronous", action="store_true", help="compute in this process (no Dask)")

@@ -45,6 +45,7 @@ import numpy as np
 
 from ._core import ParameterError
 from ._files import save_figure
+from .cli_args import positive_int
 from .formation import Formation
 from .simulation import simulate
 
@@ -401,7 +402,7 @@ def add_examples_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("--out", metavar="DIR", default="bearingrs-examples", help="directory for the PNG files")
     p.add_argument("--only", default=None, help=f"comma-separated subset of {','.join(EXAMPLES)}")
-    p.add_argument("--n", type=int, default=10_000, help="nodes of the localization example (default 10000)")
+    p.add_argument("--n", type=positive_int, default=10_000, help="nodes of the localization example (default 10000)")
     p.set_defaults(handler=_cmd_examples)
     return p
 

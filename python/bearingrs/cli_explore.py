@@ -7,7 +7,11 @@ import json
 import sys
 
 from ._core import BearingrsError
+from .cli_args import integer_in, nonnegative_int, positive_int
 from .explore import explore
+
+#: Largest --coord-bound (the core's limit on integer coordinates).
+MAX_COORD_BOUND = 1_000_000
 
 __all__ = ["add_explore_parser"]
 
@@ -57,17 +61,22 @@ def add_explore_parser(subparsers) -> argparse.ArgumentParser:
         "eigenvalue with negative real part; the worst cases are certified exactly.",
     )
     p.add_argument("--n", default="4..8", help="agent counts, e.g. 4..8 or 6 (default 4..8)")
-    p.add_argument("--d", type=int, default=2, help="dimension (default 2)")
-    p.add_argument("--samples", type=int, default=1000, help="random formations per n (default 1000)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--min-out", type=int, default=1, help="smallest out-degree (default 1)")
-    p.add_argument("--max-out", type=int, default=2, help="largest out-degree (default 2)")
+    p.add_argument("--d", type=positive_int, default=2, help="dimension (default 2)")
+    p.add_argument("--samples", type=positive_int, default=1000, help="random formations per n (default 1000)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="random seed (default 0)")
+    p.add_argument("--min-out", type=nonnegative_int, default=1, help="smallest out-degree (default 1)")
+    p.add_argument("--max-out", type=nonnegative_int, default=2, help="largest out-degree (default 2)")
     p.add_argument("--no-rigid", action="store_true", help="do not require infinitesimal rigidity")
     p.add_argument("--no-persistent", action="store_true", help="do not require persistence")
     p.add_argument("--prop1", action="store_true", help="require Proposition 1's hypothesis (d = 2)")
-    p.add_argument("--coord-bound", type=int, default=10, help="integer coordinates in [-R, R] (default 10)")
+    p.add_argument(
+        "--coord-bound",
+        type=integer_in(1, MAX_COORD_BOUND),
+        default=10,
+        help=f"integer coordinates in [-R, R], R <= {MAX_COORD_BOUND} (default 10)",
+    )
     p.add_argument("--real", action="store_true", help="real coordinates in [-1, 1) (no exact re-check)")
-    p.add_argument("--keep", type=int, default=5, help="worst cases kept per n (default 5)")
+    p.add_argument("--keep", type=nonnegative_int, default=5, help="worst cases kept per n (default 5)")
     p.add_argument("--eig-rtol", type=float, default=None, help="relative eigenvalue tolerance (default 1e-7)")
     p.add_argument("--out", default=None, help="directory for summary.json and the worst cases")
     p.add_argument("--json", action="store_true", help="machine-readable summary")

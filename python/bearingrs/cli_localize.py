@@ -37,12 +37,13 @@ class _InputError(Exception):
 
 def load_localization_file(path: str) -> dict:
     """The validated top level of a localization JSON file (see the module docs)."""
+    from ._core import FormationError
+    from .serialize import read_json
+
     try:
-        data = json.loads(Path(path).read_text())
-    except OSError as exc:
-        raise _InputError(f"cannot read {path}: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise _InputError(f"{path} is not valid JSON: {exc}") from None
+        data = read_json(path)
+    except FormationError as exc:
+        raise _InputError(str(exc)) from None
     if not isinstance(data, dict):
         raise _InputError(f"{path}: expected a JSON object with keys {', '.join(_REQUIRED)}")
     unknown = sorted(set(data) - _KEYS)

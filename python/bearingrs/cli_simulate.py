@@ -6,13 +6,15 @@ Wired into `bearingrs.cli` by `add_simulate_parser(subparsers)` and, for `paper`
 
 from __future__ import annotations
 
-import json
 import sys
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from ._core import BearingrsError
+from .cli_args import nonnegative_int, positive_int
 
 DEFAULT_T_END = 20.0
 # At most this many records when --record-every is not given (evenly spread, ends included).
@@ -46,20 +48,26 @@ def load_p0_file(path: str) -> np.ndarray:
                         raise _cli_error(f"{path}: expected an array named 'p0' or 'positions', found {z.files}")
                     arr = z[z.files[0]]
         elif suffix == ".json":
-            data = json.loads(file.read_text())
+            from .serialize import read_json
+
+            data = read_json(file)
             if isinstance(data, dict):
                 if "p0" not in data:
                     raise _cli_error(f"{path}: expected a list of rows or an object with key 'p0'")
                 data = data["p0"]
-            arr = np.array(data, dtype=float)
+            arr = data
         else:
             arr = np.loadtxt(file, delimiter="," if suffix == ".csv" else None, ndmin=2)
-    except (OSError, ValueError, json.JSONDecodeError) as exc:
+    except BearingrsError as exc:
+        raise _cli_error(f"{path}: {exc}") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise _cli_error(f"cannot read initial configuration {path}: {exc}") from None
-    arr = np.asarray(arr)
-    if arr.dtype.kind not in "biuf":
-        raise _cli_error(f"{path}: the initial configuration must be numeric, got dtype {arr.dtype}")
-    return arr.astype(float)
+    from ._validation import as_positions
+
+    try:
+        return as_positions(arr, "the initial configuration")
+    except BearingrsError as exc:
+        raise _cli_error(f"{path}: {exc}") from None
 
 
 def random_p0(target, seed: int) -> np.ndarray:
@@ -84,7 +92,7 @@ def add_simulate_parser(subparsers):
     src.add_argument("--p0", metavar="FILE", help="initial configuration (n, d): .npy, .npz, .json, .txt or .csv")
     src.add_argument(
         "--seed",
-        type=int,
+        type=nonnegative_int,
         default=None,
         help="random initial configuration: target + N(0, s^2) noise, s = formation radius (default seed 0)",
     )
@@ -112,7 +120,7 @@ def add_simulate_parser(subparsers):
     s.add_argument("--control-tol", type=float, default=None, help="stop once ||L_B p|| <= this")
     s.add_argument(
         "--record-every",
-        type=int,
+        type=positive_int,
         default=None,
         help=f"record every k-th step (default: at most {TARGET_RECORDS} records, evenly spread)",
     )
@@ -146,7 +154,7 @@ def add_simulate_parser(subparsers):
     )
     s.add_argument(
         "--noise-seed",
-        type=int,
+        type=nonnegative_int,
         default=None,
         metavar="N",
         help="seed of the bearing noise (default: --seed, else 0; --seed alone seeds the random p0)",
@@ -185,7 +193,7 @@ def run_simulate(args) -> int:
         if args.atol is not None:
             raise _cli_error("--atol is for --method rk45; rk4's accuracy is set by --rtol or --dt")
         method_options = {}
-    records = {"record_every": args.record_every} if args.record_every else {"max_records": TARGET_RECORDS}
+    records = {"record_every": args.record_every} if args.record_every is not None else {"max_records": TARGET_RECORDS}
     law_options = law_options_from_args(args, target.d)
     out = Path(args.out)
     try:

@@ -44,7 +44,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _core
-from ._validation import as_edges, as_positions
+from ._validation import as_count, as_edges, as_positions
 from .leaders import _as_indices
 
 FormationError = _core.FormationError
@@ -87,7 +87,7 @@ def localize(
     if n is not None:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
             raise FormationError(f"n must be a nonnegative integer, got {n!r}")
-        n = int(n)
+        n = as_count(n, "n")
     return _core.localize(
         e, g, a, pa, n, None if rtol is None else float(rtol), method, None if window is None else float(window)
     )

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import difflib
 import json
+import math
 import numbers
 from pathlib import Path
 
@@ -38,6 +39,7 @@ __all__ = [
     "formation_from_dict",
     "formation_to_dict",
     "load_json",
+    "read_json",
     "save_json",
 ]
 
@@ -136,14 +138,62 @@ def save_json(f, path) -> Path:
     return atomic_write_text(path, json.dumps(formation_to_dict(f), indent=1) + "\n")
 
 
-def load_json(path):
-    """Reads a formation JSON file (strict keys; `FormationError` for a bad file)."""
+class _JsonNumberError(ValueError):
+    """A JSON number bearingrs cannot represent (raised from the parser's hooks)."""
+
+
+def _json_int(text: str) -> int:
+    if len(text.lstrip("-")) > 4000:  # Python refuses int() of more than 4300 digits
+        raise _JsonNumberError(f"an integer of {len(text.lstrip('-'))} digits (more than 4000 cannot be read)")
+    return int(text)
+
+
+def _json_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        shown = text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
+        raise _JsonNumberError(f"the number {shown} is beyond the float64 range")
+    return value
+
+
+def read_json(path):
+    """The parsed JSON of the file `path`; `FormationError` with a one-line message for a file
+    that cannot be read, is not UTF-8, is not JSON, nests too deeply, or holds a number that
+    cannot be represented (an integer of more than 4000 digits, a float beyond float64's range).
+
+    >>> import tempfile, os
+    >>> from bearingrs.serialize import read_json
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     p = os.path.join(d, "x.json")
+    ...     _ = open(p, "w").write("[" * 100000 + "]" * 100000)
+    ...     try:
+    ...         read_json(p)
+    ...     except Exception as e:
+    ...         print(type(e).__name__, str(e).split(": ", 1)[1])
+    FormationError nested too deeply (more than the parser's recursion limit)
+    """
     try:
-        text = Path(path).read_text()
+        raw = Path(path).read_bytes()
     except OSError as exc:
-        raise FormationError(f"cannot read {path}: {exc.strerror}") from None
+        raise FormationError(f"cannot read {path}: {exc.strerror or exc}") from None
     try:
-        data = json.loads(text)
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise FormationError(
+            f"{path}: not a UTF-8 text file (byte {exc.start}: {raw[exc.start : exc.start + 1]!r})"
+        ) from None
+    try:
+        return json.loads(text, parse_int=_json_int, parse_float=_json_float)
     except json.JSONDecodeError as exc:
         raise FormationError(f"{path} is not valid JSON: {exc}") from None
-    return formation_from_dict(data, where=str(path))
+    except _JsonNumberError as exc:
+        raise FormationError(f"{path}: {exc}") from None
+    except RecursionError:
+        raise FormationError(f"{path}: nested too deeply (more than the parser's recursion limit)") from None
+    except ValueError as exc:  # any other number the parser cannot convert
+        raise FormationError(f"{path}: {exc}") from None
+
+
+def load_json(path):
+    """Reads a formation JSON file (strict keys; `FormationError` for a bad file, see `read_json`)."""
+    return formation_from_dict(read_json(path), where=str(path))

@@ -221,7 +221,8 @@ impl PyFormation {
             owned.copy_from_slice(pos);
             owned
         };
-        if edges.shape()[1] != 2 && edges.shape()[0] != 0 {
+        // (0, 2) is "no edges"; (0, 3) or (3, 0) is not a list of pairs.
+        if edges.shape()[1] != 2 {
             return Err(FormationError::new_err(format!(
                 "edges must have shape (m, 2); got {:?}",
                 edges.shape()
