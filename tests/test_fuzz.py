@@ -77,11 +77,11 @@ def perturbed_matrix(draw, rows, cols, good):
         if not m:
             break
         i = draw(st.integers(0, len(m) - 1))
-        if how == "leaf" and m[i]:
+        if how == "leaf" and isinstance(m[i], list) and m[i]:
             m[i][draw(st.integers(0, len(m[i]) - 1))] = draw(NASTY_SCALARS)
-        elif how == "drop" and m[i]:
+        elif how == "drop" and isinstance(m[i], list) and m[i]:
             m[i].pop()
-        elif how == "extend":
+        elif how == "extend" and isinstance(m[i], list):
             m[i].append(draw(good))
         elif how == "row":
             m[i] = draw(NASTY_SCALARS)

@@ -240,7 +240,7 @@ def test_trajectory_round_trip_still_exact(saved_run):
 
 # --- command line: one line, exit 2 ------------------------------------------------------------
 def _formation_text(first="-1"):
-    return '{"positions": [[%s, 1], [1, 1], [1, -1], [-1, -1]], "edges": [[0, 3], [0, 1], [1, 2]]}' % first
+    return '{"positions": [[' + first + ', 1], [1, 1], [1, -1], [-1, -1]], "edges": [[0, 3], [0, 1], [1, 2]]}'
 
 
 @pytest.mark.parametrize(
@@ -250,11 +250,11 @@ def _formation_text(first="-1"):
         (_formation_text("1" * 400 + ".5"), "float64 range"),
         (_formation_text("1" * 5000), "5000 digits"),
         (_formation_text("-" + "1" * 5000), "5000 digits"),
-        ('{"positions": %s, "edges": [[0, %s]]}' % (json.dumps(SQUARE), "1" * 30), "out of range"),
+        (json.dumps({"positions": SQUARE}).rstrip("}") + ', "edges": [[0, ' + "1" * 30 + "]]}", "out of range"),
         ('{"positions": ' + "[" * 100000 + "]" * 100000 + ', "edges": []}', "nested too deeply"),
-        ('{"positions": %s, "edges": [[true, 2]]}' % json.dumps(SQUARE), "boolean"),
+        (json.dumps({"positions": SQUARE, "edges": [[True, 2]]}), "boolean"),
         ('{"positions": [[0, null], [1, 1]], "edges": [[0, 1]]}', "None"),
-        ('{"positions": %s, "edges": [[]]}' % json.dumps(SQUARE), "shape"),
+        (json.dumps({"positions": SQUARE, "edges": [[]]}), "shape"),
     ],
     ids=["400-digit int", "400-digit float", "5000 digits", "-5000 digits", "30-digit edge", "nesting", "bool",
          "null", "[[]]"],

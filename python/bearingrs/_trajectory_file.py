@@ -45,10 +45,12 @@ def read_trajectory_arrays(path) -> dict:
         return FormationError(f"{path} is not a readable bearingrs trajectory: {message}")
 
     try:
-        if not zipfile.is_zipfile(path):
-            raise bad("not an .npz (zip) file")
+        with open(path, "rb") as fh:
+            is_zip = zipfile.is_zipfile(fh)
     except OSError as exc:
         raise FormationError(f"cannot read trajectory file {path}: {exc.strerror or exc}") from None
+    if not is_zip:
+        raise bad("not an .npz (zip) file")
     try:
         z = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:

@@ -174,6 +174,26 @@ def as_rtol(rtol) -> float | None:
     return value
 
 
+def as_option_name(value, what: str) -> str:
+    """A string option (the core checks the value); `ParameterError` for a non-string."""
+    if not isinstance(value, str):
+        raise ParameterError(f"{what} must be a string, got {value!r}")
+    return value
+
+
+def as_optional_real(value, what: str) -> float | None:
+    """None, or a real number (not a bool) as float; `ParameterError` otherwise (the core checks
+    the range)."""
+    if value is None:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ParameterError(f"{what} must be a number, got {value!r}")
+    try:
+        return float(value)
+    except (OverflowError, ValueError, TypeError):
+        raise ParameterError(f"{what} must be a float64 number, got {value!r}") from None
+
+
 def as_count(value, what: str, minimum: int = 0, maximum: int = _INT64_MAX) -> int:
     """A Python / numpy integer in minimum..maximum (not a bool) as int; `ParameterError`
     otherwise (an int too large for the core is its error, not `OverflowError`).

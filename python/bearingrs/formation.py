@@ -12,7 +12,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _core
-from ._validation import as_edges, as_positions
+from ._validation import as_edges, as_option_name, as_optional_real, as_positions
 from .analysis import AmbiguousRankWarning, Analysis
 
 if TYPE_CHECKING:  # annotations of Formation.simulate / with_leaders
@@ -359,6 +359,8 @@ class Formation:
         return result
 
     def _analyze(self, rtol, method, exact, stability, window, ordering) -> Analysis:
+        rtol, window = as_optional_real(rtol, "rtol"), as_optional_real(window, "window")
+        method, ordering = as_option_name(method, "method"), as_option_name(ordering, "ordering")
         result = self._core.analyze(rtol, method, window, ordering, True, False)
         if exact:
             from .exact import certify_formation

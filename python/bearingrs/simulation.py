@@ -140,7 +140,10 @@ def _number(value, what: str) -> float:
     """A real number (type conversion only: the core checks the value)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ParameterError(f"{what} must be a number, got {value!r}")
-    return float(value)
+    try:
+        return float(value)
+    except OverflowError:  # an int beyond the float64 range
+        raise ParameterError(f"{what} is beyond the float64 range") from None
 
 
 def _optional_number(value, what: str) -> float | None:
