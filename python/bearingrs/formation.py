@@ -60,7 +60,7 @@ def _raise_in_pair_numbering(p: np.ndarray, pairs: np.ndarray) -> None:
         (i, j), (r, s) = pairs[a].tolist(), pairs[k].tolist()
         raise FormationError(
             f"edges {a} and {k} are ({i}, {j}) and ({r}, {s}): the same undirected pair listed "
-            f"twice (Formation.undirected takes each pair once, meaning both directions)"
+            f"twice: duplicate pairs are rejected (Formation.undirected takes each pair once, meaning both directions)"
         )
 
 
