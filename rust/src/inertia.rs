@@ -841,8 +841,9 @@ mod tests {
         assert_eq!(diag(&[3.0]).count_below(2.0).unwrap().below(), 0);
         assert!(diag(&[3.0]).count_below(3.0).is_err());
         // Duplicates summing to a diagonal: 1 + 1 at (0, 0), 2 at (1, 1).
-        let dup = SymmetricLower::from_lower_entries(2, vec![(0, 0, 1.0), (0, 0, 1.0), (1, 1, 2.5)])
-            .unwrap();
+        let dup =
+            SymmetricLower::from_lower_entries(2, vec![(0, 0, 1.0), (0, 0, 1.0), (1, 1, 2.5)])
+                .unwrap();
         let c = InertiaCounter::new(dup).unwrap().count_below(2.2).unwrap();
         assert_eq!((c.below(), c.inertia.positive), (1, 1));
         // Grouped counters of a diagonal matrix with singleton groups.
