@@ -1420,7 +1420,8 @@ mod tests {
             let d = 2 + (trial % 3) as usize;
             let n = 3 + (rng.next_u64() % 30) as usize;
             let edges = if trial % 2 == 0 {
-                random_graph(&mut rng, n, (rng.next_u64() % (3 * n as u64)) as usize + 1)
+                let m = (rng.next_u64() % (3 * n as u64)) as usize + 1;
+                random_graph(&mut rng, n, m)
             } else {
                 henneberg(&mut rng, n)
             };
