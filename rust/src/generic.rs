@@ -946,7 +946,9 @@ pub fn sparse_rank_mod_p(
             let ru = r as usize;
             if alive[ru]
                 && row_mark[ru] != stamp
-                && active[ru].binary_search_by_key(&(c as u32), |e| e.0).is_ok()
+                && active[ru]
+                    .binary_search_by_key(&(c as u32), |e| e.0)
+                    .is_ok()
             {
                 row_mark[ru] = stamp;
                 bucket.push(r);
@@ -1406,7 +1408,10 @@ mod tests {
             );
             assert_eq!(rank_mod_p(&sparse, nc, p, usize::MAX).unwrap(), want);
             if want > 0 {
-                assert_eq!(sparse_rank_mod_p(&sparse, nc, p, want - 1).unwrap(), want - 1);
+                assert_eq!(
+                    sparse_rank_mod_p(&sparse, nc, p, want - 1).unwrap(),
+                    want - 1
+                );
             }
         }
     }
@@ -1431,7 +1436,10 @@ mod tests {
                 let identity: Vec<usize> = (0..n).collect();
                 let rows = integer_rigidity_rows(&pairs, &r.positions, d, &identity);
                 let want = rank_mod_p(&rows, d * n, r.prime, usize::MAX).unwrap();
-                assert_eq!(r.rank, want, "trial {trial}, n = {n}, d = {d}, bound {bound}");
+                assert_eq!(
+                    r.rank, want,
+                    "trial {trial}, n = {n}, d = {d}, bound {bound}"
+                );
             }
         }
     }
@@ -1457,7 +1465,10 @@ mod tests {
             }
             assert_eq!(is_generically_rigid(n, &edges, d).unwrap(), g.rigid);
         }
-        assert!(PebbleGame::rank_only(3, 2, 3).unwrap().components().is_err());
+        assert!(PebbleGame::rank_only(3, 2, 3)
+            .unwrap()
+            .components()
+            .is_err());
     }
 
     /// A random Henneberg (type I and II) Laman graph on n >= 2 vertices.
@@ -1776,22 +1787,7 @@ mod timing {
                 shuffled.swap(i, j);
             }
             let side = (n as f64).sqrt() as usize;
-            let id = |r: usize, c: usize| r * side + c;
-            let mut grid = Vec::new();
-            for r in 0..side {
-                for c in 0..side {
-                    if c + 1 < side {
-                        grid.push([id(r, c), id(r, c + 1)]);
-                    }
-                    if r + 1 < side {
-                        grid.push([id(r, c), id(r + 1, c)]);
-                    }
-                    if r + 1 < side && c + 1 < side {
-                        grid.push([id(r, c), id(r + 1, c + 1)]);
-                        grid.push([id(r + 1, c), id(r, c + 1)]);
-                    }
-                }
-            }
+            let grid = crate::test_graphs::triangulated_grid(side, true);
             for (name, nn, e) in [
                 ("henneberg", n, &hen),
                 ("henneberg shuffled", n, &shuffled),
@@ -1833,21 +1829,7 @@ mod timing {
         }
         // triangulated grid (geometric, banded after RCM)
         let side = 45;
-        let mut grid = Vec::new();
-        let id = |r: usize, c: usize| r * side + c;
-        for r in 0..side {
-            for c in 0..side {
-                if c + 1 < side {
-                    grid.push([id(r, c), id(r, c + 1)]);
-                }
-                if r + 1 < side {
-                    grid.push([id(r, c), id(r + 1, c)]);
-                }
-                if r + 1 < side && c + 1 < side {
-                    grid.push([id(r, c), id(r + 1, c + 1)]);
-                }
-            }
-        }
+        let grid = crate::test_graphs::triangulated_grid(side, false);
         // uniform random pairs (an expander: no good column order exists)
         let uniform: Vec<[usize; 2]> = (0..3 * n)
             .map(|_| {

@@ -141,7 +141,10 @@ fn cached<T>(
         }
         let _ = cell.set(value);
     }
-    cell.get().expect("set above").as_ref().map_err(|e| e.clone())
+    cell.get()
+        .expect("set above")
+        .as_ref()
+        .map_err(|e| e.clone())
 }
 
 /// Validated leaders (in the given order) and the sorted followers.
@@ -1194,21 +1197,10 @@ mod tests {
                 p.extend([c as f64 + 0.2 * jitter, r as f64 - 0.15 * jitter]);
             }
         }
-        let mut e = Vec::new();
-        let id = |r: usize, c: usize| (r * k + c) as i64;
-        for r in 0..k {
-            for c in 0..k {
-                if c + 1 < k {
-                    e.extend([id(r, c), id(r, c + 1)]);
-                }
-                if r + 1 < k {
-                    e.extend([id(r, c), id(r + 1, c)]);
-                }
-                if r + 1 < k && c + 1 < k {
-                    e.extend([id(r, c), id(r + 1, c + 1)]);
-                }
-            }
-        }
+        let e: Vec<i64> = crate::test_graphs::triangulated_grid(k, false)
+            .into_iter()
+            .flat_map(|[i, j]| [i as i64, j as i64])
+            .collect();
         let f = Formation::new_undirected(p.clone(), 2, &e).unwrap();
         (p, f)
     }

@@ -24,6 +24,8 @@ pub mod rng;
 pub mod small_singular;
 pub mod sparse_analysis;
 pub mod stability;
+#[cfg(test)]
+mod test_graphs;
 
 #[cfg(feature = "python")]
 mod python;

@@ -20,8 +20,8 @@
 //!   singular vectors of the dense SVD) and Λ^{-1} K: sines sigma((I - U U^T) Z). A computed
 //!   range of R_B is off by at most (largest dropped + error bound) / smallest kept singular
 //!   value of R_B (Wedin's sin theta theorem): sines at or below rtol count as zero, and the
-//!   decision is ambiguous when a sine's interval of +- that allowance meets the window
-//!   [rtol / window, rtol x window].
+//!   decision is ambiguous when a computed sine lies in the window [rtol / window, rtol x window]
+//!   (the rule of every rank cut) or its interval of +- that allowance contains the cut.
 
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
@@ -254,14 +254,16 @@ pub fn dense_persistence_test(
     } else {
         f64::INFINITY
     };
-    // A sine is zero at tolerance rtol like a singular value at the cut; each computed sine is
-    // within `allowance` of the true one, so it is ambiguous when [s - allowance, s + allowance]
-    // meets the window [rtol / window, rtol * window].
+    // A sine is zero at tolerance rtol like a singular value at the cut, and flagged like one
+    // when the computed value lies in the window [rtol / window, rtol * window]; each computed
+    // sine is within `allowance` of the true one, so it is also ambiguous when
+    // [s - allowance, s + allowance] contains the cut (the true sine may lie on either side).
     let cut = rtol;
     let defect = sines.iter().filter(|&&s| s <= cut).count();
-    let near = sines
-        .iter()
-        .any(|&s| (s - allowance).max(0.0) < cut * window && s + allowance > cut / window);
+    let near = sines.iter().any(|&s| {
+        (s > cut / window && s < cut * window)
+            || ((s - allowance).max(0.0) <= cut && s + allowance > cut)
+    });
     if near {
         ambiguous = true;
     }
@@ -385,10 +387,14 @@ mod tests {
             &[0, 1, 0, 2, 1, 2, 1, 3, 2, 3],
         );
         assert_eq!(chain, (true, false, 5, 5));
-        for squeeze in [1e-4, 1e-6, 1e-7, 1e-8] {
+        for squeeze in [1e-4, 1e-6, 1e-7] {
             let v = verdict(&[0.0, 0.0, 1.0, 0.0, 2.0, squeeze], &[0, 1, 0, 2, 1, 2]);
             assert!(v.0 && !v.1, "{squeeze}: {v:?}");
         }
+        // At 1e-8 R_B's own smallest kept singular value is within the window of its cut:
+        // right (persistent) and flagged.
+        let v = verdict(&[0.0, 0.0, 1.0, 0.0, 2.0, 1e-8], &[0, 1, 0, 2, 1, 2]);
+        assert!(v.0 && v.1, "{v:?}");
     }
 
     #[test]
