@@ -309,7 +309,7 @@ def test_load_rejects_foreign_files(tmp_path):
     with pytest.raises(br.FormationError, match="not a bearingrs trajectory"):
         Trajectory.load(tmp_path / "x.npz")
     (tmp_path / "y.npz").write_text("garbage")
-    with pytest.raises(br.FormationError, match="cannot read"):
+    with pytest.raises(br.FormationError, match="not a readable bearingrs trajectory"):
         Trajectory.load(tmp_path / "y.npz")
 
 
