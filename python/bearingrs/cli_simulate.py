@@ -117,6 +117,12 @@ def add_simulate_parser(subparsers):
         help=f"record every k-th step (default: at most {TARGET_RECORDS} records, evenly spread)",
     )
     s.add_argument(
+        "--t-eval",
+        metavar="TIMES",
+        default=None,
+        help="record exactly at these times: T1,T2,... or START:STOP:COUNT (evenly spaced, both ends included)",
+    )
+    s.add_argument(
         "--law",
         choices=("linear", "bearing-only"),
         default="linear",
@@ -186,6 +192,15 @@ def run_simulate(args) -> int:
             raise _cli_error("--atol is for --method rk45; rk4's accuracy is set by --rtol or --dt")
         method_options = {}
     records = {"record_every": args.record_every} if args.record_every else {"max_records": TARGET_RECORDS}
+    if getattr(args, "t_eval", None) is not None:
+        from .dense import parse_t_eval
+
+        if args.record_every:
+            raise _cli_error("--t-eval sets the record times: give it without --record-every")
+        try:
+            records = {"t_eval": parse_t_eval(args.t_eval)}
+        except BearingrsError as exc:
+            raise _cli_error(str(exc)) from None
     law_options = law_options_from_args(args, target.d)
     out = Path(args.out)
     try:

@@ -454,6 +454,15 @@ def _build_trajectory(sim, core, target, stop_reason: str) -> Trajectory:
     )
 
 
+def _t_eval_list(t_eval) -> list[float] | None:
+    """`t_eval` as a list of floats (type and shape only: the core checks the values)."""
+    if t_eval is None:
+        return None
+    from .dense import as_t_eval
+
+    return as_t_eval(t_eval)
+
+
 def _law_name(law) -> str:
     if not isinstance(law, str):
         raise ParameterError(f"law must be 'linear' or 'bearing-only', got {law!r}")
@@ -520,6 +529,7 @@ def simulate(
     bearing_noise: float | None = None,
     seed: int | None = None,
     collision_distance: float | None = None,
+    t_eval=None,
 ) -> Trajectory:
     """Integrates the control law (3), pdot_i = -sum_j P_{g*_ij}(p_i - p_j), i.e. pdot = -L_B p
     (eq. (4)), from p(0) = `p0` (n, d) to `t_end`, the bearings g* being those of `target`.
@@ -545,6 +555,12 @@ def simulate(
       step instead; `record_positions=False` keeps only the metrics. Records that would not fit
       under `memory_limit` (bytes; default half the physical memory or $BEARINGRS_MEMORY_LIMIT)
       raise ResourceLimitError before the run.
+    - `t_eval`: record exactly at these times (1-D, sorted, within [0, t_end]), as
+      ``solve_ivp(t_eval=...)``: ``traj.t`` equals `t_eval` (a run stopped early adds the state
+      where it stopped). Between steps the state comes from the Dormand–Prince continuous
+      extension (rk45, order 4, no extra evaluations) or cubic Hermite interpolation (rk4, error
+      O(dt^4) like the method's own); the steps themselves are unchanged. Replaces
+      `max_records` / `record_every`. Module `bearingrs.dense` has the details.
     - `control_tol`: stop as soon as ||L_B p|| <= control_tol (stop_reason "converged").
     - `divergence_factor`: stop as "diverged" once ||p|| > factor x max(||p0||, ||p*||), and
       raise `SimulationDiverged` (with `.trajectory`).
@@ -611,6 +627,7 @@ def simulate(
         bearing_noise=_optional_number(bearing_noise, "bearing_noise"),
         seed=_optional_int(seed, "seed"),
         collision_distance=_optional_number(collision_distance, "collision_distance"),
+        t_eval=_t_eval_list(t_eval),
     )
     rk45 = sim.method == "rk45"
     bar = None

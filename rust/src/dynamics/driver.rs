@@ -1,6 +1,7 @@
 //! One driver for every integrator: records, stop reasons, `control_tol`, divergence, and
 //! resumable chunks bounded by a step count or wall time (so the Python layer can poll Ctrl-C).
 
+use super::dense_output::{check_t_eval_records, validate_t_eval, DenseOutput};
 use super::recording::{memory_limit_bytes, plan_records, spread_step, RecordPlan, Records};
 use super::{
     AdaptiveStats, AgentOrdering, BearingOperator, Collision, ControlLaw, Dopri5, Dopri5Options,
@@ -50,6 +51,10 @@ pub struct SimOptions {
     pub divergence_factor: f64,
     /// RK4 only: the Horner specialisation for linear laws (default) or the classic stages.
     pub rk4_form: Rk4Form,
+    /// Record exactly at these times (sorted, in [0, t_end]) instead of at steps, by the
+    /// integrator's continuous extension ([`super::dense_output`]); excludes `record_every` and
+    /// `max_records`. A run stopped before t_end adds the state where it stopped.
+    pub t_eval: Option<Vec<f64>>,
 }
 
 impl SimOptions {
@@ -66,6 +71,7 @@ impl SimOptions {
             memory_limit: None,
             divergence_factor: DEFAULT_DIVERGENCE_FACTOR,
             rk4_form: Rk4Form::Auto,
+            t_eval: None,
         }
     }
 }
@@ -126,6 +132,8 @@ pub struct Simulator<F: VectorField + 'static = LinearBearingLaw> {
     /// The state a step starts from, kept for fields that may fault.
     previous: Vec<f64>,
     collision: Option<Collision>,
+    /// Records at requested times (`t_eval`).
+    dense: Option<DenseOutput>,
 }
 
 impl<F: VectorField + 'static> std::fmt::Debug for Simulator<F> {
@@ -255,13 +263,29 @@ impl<F: VectorField + 'static> Simulator<F> {
             )?),
         };
         let frame = if options.record_positions { x.len() } else { 0 };
-        let (plan, count) = plan_records(
-            options.record_every,
-            options.max_records,
-            integrator.planned_steps(),
-            frame,
-            memory_limit,
-        )?;
+        let (plan, count, dense) = match &options.t_eval {
+            Some(times) => {
+                validate_t_eval(times, options.t_end)?;
+                if options.record_every.is_some() || options.max_records.is_some() {
+                    return Err(BearingError::parameter(
+                        "t_eval sets the record times: give it without record_every / max_records",
+                    ));
+                }
+                check_t_eval_records(times.len(), frame, memory_limit)?;
+                let dense = DenseOutput::new(times.clone(), x.len(), options.record_positions)?;
+                (RecordPlan::Times(times.len()), dense.count(), Some(dense))
+            }
+            None => {
+                let (plan, count) = plan_records(
+                    options.record_every,
+                    options.max_records,
+                    integrator.planned_steps(),
+                    frame,
+                    memory_limit,
+                )?;
+                (plan, count, None)
+            }
+        };
         let mut records = Records::default();
         records.reserve(count, frame)?;
         let p0_norm = p0.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -287,8 +311,16 @@ impl<F: VectorField + 'static> Simulator<F> {
             scratch: Vec::new(),
             previous: Vec::new(),
             collision: None,
+            dense,
         };
-        sim.record_pending()?;
+        match sim.dense.as_mut() {
+            Some(dense) => {
+                if dense.emit_at_start(&sim.field, 0.0, &sim.x, &mut sim.records, memory_limit)? {
+                    sim.last_recorded_step = Some(0);
+                }
+            }
+            None => sim.record_pending()?,
+        }
         Ok(sim)
     }
 
@@ -385,6 +417,7 @@ impl<F: VectorField + 'static> Simulator<F> {
     /// Whether the state just reached is recorded by the plan.
     fn due(&mut self) -> bool {
         match self.plan {
+            RecordPlan::Times(_) => false,
             RecordPlan::Every(k) => self.step % k == 0,
             RecordPlan::Spread(frames) => match self.integrator.planned_steps() {
                 Some(steps) => {
@@ -457,6 +490,11 @@ impl<F: VectorField + 'static> Simulator<F> {
 
     fn finish(&mut self, reason: StopReason) -> Result<()> {
         self.stop = Some(reason);
+        if self.dense.is_some() && reason == StopReason::EndTime {
+            // Every requested time is recorded; the end state is only a record if asked for.
+            self.fill_pending();
+            return Ok(());
+        }
         self.record_current()
     }
 
@@ -476,6 +514,10 @@ impl<F: VectorField + 'static> Simulator<F> {
             let guarded = self.field.may_fault();
             if guarded {
                 self.previous.clone_from(&self.x);
+            }
+            let t_start = self.t;
+            if let Some(dense) = self.dense.as_mut() {
+                dense.before_step(t_start, &self.x);
             }
             let report = self.integrator.step(
                 &self.field,
@@ -540,6 +582,24 @@ impl<F: VectorField + 'static> Simulator<F> {
                     }
                     if self.due() {
                         self.record_pending()?;
+                    }
+                    if let Some(dense) = self.dense.as_mut().filter(|d| d.pending()) {
+                        let last = match self.integrator.planned_steps() {
+                            Some(n) => self.step >= n,
+                            None => self.t >= t_end,
+                        };
+                        if dense.after_step(
+                            &self.field,
+                            self.integrator.dense_stages(),
+                            self.t,
+                            self.step,
+                            &self.x,
+                            last,
+                            &mut self.records,
+                            self.memory_limit,
+                        )? {
+                            self.last_recorded_step = Some(self.step);
+                        }
                     }
                     if self.at_end() {
                         self.finish(StopReason::EndTime)?;

@@ -22,6 +22,7 @@ pub(crate) mod agent_order;
 mod bearing_only_law;
 mod bearing_operator;
 mod control_law;
+pub mod dense_output;
 mod dopri5;
 mod driver;
 mod leaders;
@@ -227,6 +228,12 @@ pub trait Integrator<F: VectorField>: Send + Sync {
     ) -> StepReport;
     /// Applications of the field (passes over the graph) so far.
     fn evaluations(&self) -> usize;
+    /// After an accepted step, the stages k_1..k_7 of a Dormand–Prince step (k_7 = f(x_new)) for
+    /// its continuous extension; None (the default): records at requested times use Hermite
+    /// interpolation ([`dense_output`]).
+    fn dense_stages(&self) -> Option<[&[f64]; 7]> {
+        None
+    }
 }
 
 #[cfg(test)]

@@ -68,6 +68,8 @@ pub enum RecordPlan {
     /// when N < frames); for adaptive steps the first accepted step at or after each time
     /// j t_end / (frames - 1).
     Spread(usize),
+    /// At the requested times `t_eval` (this many), by the integrator's continuous extension.
+    Times(usize),
 }
 
 /// The records of a run. Metrics of the latest record may be filled in one step later (they come

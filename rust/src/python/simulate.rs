@@ -267,6 +267,7 @@ fn step_info(sim: &Simulator<ControlLaw>) -> PyStepInfo {
     let (max_records, record_every) = match sim.record_plan() {
         RecordPlan::Spread(k) => (Some(k), None),
         RecordPlan::Every(k) => (None, Some(k)),
+        RecordPlan::Times(_) => (None, None),
     };
     let o = sim.options();
     let laplacian = sim.field().bounds().laplacian;
@@ -682,7 +683,7 @@ fn leader_indices(obj: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
 #[pymethods]
 impl PySimulator {
     #[new]
-    #[pyo3(signature = (target, p0, t_end, *, method = "rk4", dt = None, rtol = DEFAULT_SIM_RTOL, atol = None, first_step = None, max_step = None, record_every = None, max_records = None, record_positions = true, control_tol = None, ordering = "auto", memory_limit = None, divergence_factor = DEFAULT_DIVERGENCE_FACTOR, law = "linear", leaders = None, leader_positions = None, bearing_noise = None, seed = None, collision_distance = None))]
+    #[pyo3(signature = (target, p0, t_end, *, method = "rk4", dt = None, rtol = DEFAULT_SIM_RTOL, atol = None, first_step = None, max_step = None, record_every = None, max_records = None, record_positions = true, control_tol = None, ordering = "auto", memory_limit = None, divergence_factor = DEFAULT_DIVERGENCE_FACTOR, law = "linear", leaders = None, leader_positions = None, bearing_noise = None, seed = None, collision_distance = None, t_eval = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -708,6 +709,7 @@ impl PySimulator {
         bearing_noise: Option<f64>,
         seed: Option<Bound<'_, PyAny>>,
         collision_distance: Option<f64>,
+        t_eval: Option<Vec<f64>>,
     ) -> PyResult<Self> {
         let kind = LawKind::from_name(law).ok_or_else(|| {
             ParameterError::new_err(format!(
@@ -835,6 +837,7 @@ impl PySimulator {
             memory_limit: optional_count(memory_limit.as_ref(), "memory_limit")?.map(|b| b as u64),
             divergence_factor,
             rk4_form,
+            t_eval,
         };
         let inner = match py.detach(|| Simulator::with_law(f, p, options, ordering, spec)) {
             Ok(s) => s,
