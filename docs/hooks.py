@@ -21,10 +21,9 @@ def write_guide_figures(out) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
+    import bearingrs as br
     import matplotlib.pyplot as plt
     import numpy as np
-
-    import bearingrs as br
     from bearingrs.cli_examples import law_comparison, leader_maneuver, noisy_localization
     from bearingrs.figures import write_paper_figures
 

@@ -22,7 +22,17 @@ def _python_blocks(page: Path) -> list[str]:
 
 def test_guide_has_its_pages_and_examples():
     names = {p.stem for p in PAGES}
-    assert {"index", "concepts", "verdicts", "simulation", "conjecture", "large", "leaders", "atlas", "install"} <= names
+    assert {
+        "index",
+        "concepts",
+        "verdicts",
+        "simulation",
+        "conjecture",
+        "large",
+        "leaders",
+        "atlas",
+        "install",
+    } <= names
     assert sum(len(_python_blocks(p)) for p in PAGES) >= 15
     nav = (ROOT / "mkdocs.yml").read_text()
     for page in PAGES:  # every page is in the navigation

@@ -50,7 +50,9 @@ def as_t_eval(t_eval) -> list[float]:
         raise ParameterError(f"t_eval must be a 1-D sequence of times: {e}") from None
     if arr.ndim != 1:
         raise ParameterError(f"t_eval must be 1-D (a sequence of times); got shape {arr.shape}")
-    if arr.size and (arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating))):
+    if arr.size and (
+        arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating))
+    ):
         raise ParameterError(f"t_eval must hold real numbers; got dtype {arr.dtype}")
     return arr.astype(np.float64).tolist()
 
@@ -76,6 +78,4 @@ def parse_t_eval(text: str) -> list[float]:
             return np.linspace(start, stop, count).tolist()
         return [float(v) for v in spec.split(",")]
     except ValueError as e:
-        raise ParameterError(
-            f"--t-eval {text!r} is not a list of times T1,T2,... or START:STOP:COUNT ({e})"
-        ) from None
+        raise ParameterError(f"--t-eval {text!r} is not a list of times T1,T2,... or START:STOP:COUNT ({e})") from None

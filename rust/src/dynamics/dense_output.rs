@@ -255,7 +255,8 @@ impl DenseOutput {
                     }
                 }
                 let prescribed = field.prescribe(te, &mut y);
-                let pushed = prescribed.and_then(|_| self.push(field, te, step, &y, records, limit));
+                let pushed =
+                    prescribed.and_then(|_| self.push(field, te, step, &y, records, limit));
                 self.y = y;
                 pushed?;
                 at_end = false;
@@ -333,12 +334,18 @@ mod tests {
                 (dot(&c2), t.powi(3) / 3.0),
                 (dot(&a_c), t.powi(3) / 6.0),
                 (dot(&std::array::from_fn(|i| c[i].powi(3))), t.powi(4) / 4.0),
-                (dot(&std::array::from_fn(|i| c[i] * a_c[i])), t.powi(4) / 8.0),
+                (
+                    dot(&std::array::from_fn(|i| c[i] * a_c[i])),
+                    t.powi(4) / 8.0,
+                ),
                 (dot(&a_c2), t.powi(4) / 12.0),
                 (dot(&a_a_c), t.powi(4) / 24.0),
             ];
             for (q, (got, want)) in conditions.iter().enumerate() {
-                assert!((got - want).abs() < 1e-12, "theta {theta}, condition {q}: {got} vs {want}");
+                assert!(
+                    (got - want).abs() < 1e-12,
+                    "theta {theta}, condition {q}: {got} vs {want}"
+                );
             }
         }
         // The ends: theta = 1 is the 5th-order solution itself.
@@ -356,9 +363,61 @@ mod tests {
         let (t0, t1) = (0.2, 0.7);
         for theta in [0.0, 0.25, 0.5, 0.9, 1.0] {
             let mut out = [0.0];
-            hermite_cubic(theta, t1 - t0, &[y(t0)], &[dy(t0)], &[y(t1)], &[dy(t1)], &mut out);
+            hermite_cubic(
+                theta,
+                t1 - t0,
+                &[y(t0)],
+                &[dy(t0)],
+                &[y(t1)],
+                &[dy(t1)],
+                &mut out,
+            );
             let t = t0 + theta * (t1 - t0);
             assert!((out[0] - y(t)).abs() < 1e-15, "{theta}");
+        }
+    }
+
+    #[test]
+    fn runs_record_exactly_the_requested_times_close_to_the_exact_solution() {
+        use crate::dynamics::test_support::{dist, exact_solution, fig4a, norm, run_to_end};
+        use crate::dynamics::{Method, SimOptions};
+        let f = fig4a();
+        let p0: Vec<f64> = f
+            .positions()
+            .iter()
+            .enumerate()
+            .map(|(k, v)| v + 0.1 * (k as f64 + 1.0).sin())
+            .collect();
+        let times = vec![0.0, 0.013, 0.5, 0.5, 1.37, 2.9, 3.0];
+        let dp = SimOptions {
+            method: Method::Dopri5 {
+                atol: 1e-13,
+                first_step: None,
+                max_step: None,
+            },
+            rtol: 1e-11,
+            t_eval: Some(times.clone()),
+            ..SimOptions::rk4(3.0, None)
+        };
+        let rk4 = SimOptions {
+            rtol: 1e-11,
+            t_eval: Some(times.clone()),
+            ..SimOptions::rk4(3.0, None)
+        };
+        for (opts, tol) in [(dp, 1e-9), (rk4, 1e-9)] {
+            let mut sim = run_to_end(&f, &p0, opts);
+            let rec = sim.records().clone();
+            assert_eq!(rec.t, times);
+            assert_eq!(rec.steps.len(), times.len());
+            let frame = p0.len();
+            for (k, &t) in times.iter().enumerate() {
+                let got = &rec.positions[k * frame..(k + 1) * frame];
+                let want = exact_solution(&f, &p0, t);
+                let err = dist(got, &want) / norm(&p0);
+                assert!(err < tol, "t = {t}: {err:e}");
+                assert!(rec.control_norm[k].is_finite() && rec.bearing_error[k].is_finite());
+            }
+            assert_eq!(&rec.positions[..frame], &p0[..]);
         }
     }
 
