@@ -71,7 +71,19 @@ def _new_axes(d: int, ax):
         return ax
     plt = _plt()
     fig = plt.figure(figsize=(4.5, 4.5) if d == 3 else (4, 4), layout="constrained")
-    return fig.add_subplot(projection="3d") if d == 3 else fig.add_subplot()
+    if d != 3:
+        return fig.add_subplot()
+    return _fit_3d(fig.add_subplot(projection="3d"))
+
+
+# mplot3d draws the z-axis label outside the axes' box, where the layout engine does not see it:
+# at zoom 1 it falls off the right edge of the figure. Shrinking the box keeps it in view.
+ZOOM_3D = 0.85
+
+
+def _fit_3d(ax):
+    ax.set_box_aspect(None, zoom=ZOOM_3D)
+    return ax
 
 
 def _base(one_based: bool, label_base: int | None) -> int:
@@ -445,7 +457,7 @@ def animate(
         large = n > LARGE_N or len(edges) > LARGE_M
     fig = Figure(figsize=(4.5, 4.5), dpi=dpi)
     canvas = FigureCanvasAgg(fig)
-    ax = fig.add_subplot(projection="3d") if d == 3 else fig.add_subplot()
+    ax = _fit_3d(fig.add_subplot(projection="3d")) if d == 3 else fig.add_subplot()
     if d == 2:
         fig.subplots_adjust(left=0.17, bottom=0.12, right=0.96, top=0.92)
     _limits(ax, pos.reshape(-1, d), 0.1)
