@@ -40,7 +40,8 @@ def write_guide_figures(out) -> list[Path]:
     # The conjecture's counterexample: pdot = -L_B p diverges from next to the target.
     case = br.Formation([[-6, 7], [0, 10], [-1, 6], [7, -4]], [(0, 1), (1, 0), (1, 2), (2, 0), (2, 3), (3, 1)])
     try:
-        run = br.simulate(case, case.positions + 0.01, 120.0, method="rk45", t_eval=np.linspace(0, 120, 241))
+        p0 = case.positions + 0.01 * np.random.default_rng(0).normal(size=(4, 2))
+        run = br.simulate(case, p0, 120.0, method="rk45", t_eval=np.linspace(0, 120, 241))
     except br.SimulationDiverged as e:
         run = e.trajectory
     dist = np.linalg.norm((run.positions - case.positions).reshape(len(run.t), -1), axis=1)

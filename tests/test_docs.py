@@ -19,6 +19,7 @@ MODULES = [
     "bearingrs.cli_examples",
     "bearingrs.persistence",
     "bearingrs.digraph_atlas",
+    "bearingrs.dense",
 ]
 
 
