@@ -4,7 +4,6 @@ site_name: bearingrs user guide
 site_description: Bearing rigidity, bearing persistence and bearing-based formation control
 docs_dir: docs
 site_dir: site
-repo_url: null
 theme:
   name: mkdocs
   highlightjs: true

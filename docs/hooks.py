@@ -1,9 +1,9 @@
 """mkdocs hook: the guide's figures are drawn by bearingrs itself at build time, so the repository
 keeps no PNG and the pictures cannot drift from the code. `python docs/hooks.py DIR` writes them
-alone (about 10 s).
+alone (about 20 s of CPU).
 
 Figures: the paper's Figs. 1, 4, 5, 6, 7 (`bearingrs.figures.write_paper_figures`, as
-`bearingrs paper --out`), three of `bearingrs examples` (leaders, laws, a 2000-node localization),
+`bearingrs paper --out`), three of `bearingrs examples` (leaders, laws, a 400-node localization),
 the divergence of the conjecture's counterexample, a 3-D run, and a 2000-agent drawing.
 """
 
@@ -33,7 +33,7 @@ def write_guide_figures(out) -> list[Path]:
     for result in (
         leader_maneuver(out, 2),
         law_comparison(out),
-        noisy_localization(out, 2000, noise_levels=(0.0, 0.01, 0.03, 0.1)),
+        noisy_localization(out, 400, noise_levels=(0.0, 0.01, 0.03, 0.1)),
     ):
         paths.append(result.path)
 
