@@ -508,7 +508,15 @@ impl<F: VectorField> Integrator<F> for Dopri5 {
     fn dense_stages(&self) -> Option<[&[f64]; 7]> {
         // After an accepted step k[0] holds k_7 = f(x_new) and k[6] the step's k_1 (FSAL swap).
         let k = &self.k;
-        Some([&k[6], &k[1], &k[2], &k[3], &k[4], &k[5], &k[0]])
+        Some([
+            &k[6][..],
+            &k[1][..],
+            &k[2][..],
+            &k[3][..],
+            &k[4][..],
+            &k[5][..],
+            &k[0][..],
+        ])
     }
 
     fn step(
