@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 
 from ._core import BearingrsError
+from .cli_args import positive_int
 
 __all__ = ["add_atlas_parser"]
 
@@ -32,14 +33,18 @@ def _cmd_atlas(args) -> int:
     print(f"digraphs on n = {args.n} agents in R^{args.d}, up to isomorphism: {len(table)} classes")
     print(summary.to_string())
     if args.out:
+        from ._files import atomic_write
+
         out = str(args.out)
         if out.endswith(".parquet"):
             try:
-                table.assign(edges=table.edges.map(lambda e: [list(x) for x in e])).to_parquet(out)
+                flat = table.assign(edges=table.edges.map(lambda e: [list(x) for x in e]))
+                atomic_write(out, lambda fh: flat.to_parquet(fh))
             except ImportError as exc:
                 raise BearingrsError(f"writing {out} needs pyarrow: {exc}") from None
         else:
-            table.to_csv(out, index=False)
+            compression = "gzip" if out.endswith(".gz") else None
+            atomic_write(out, lambda fh: table.to_csv(fh, index=False, compression=compression))
         print(f"table written to {out}")
     return 0
 
@@ -50,8 +55,8 @@ def add_atlas_parser(subparsers) -> argparse.ArgumentParser:
         "atlas",
         help="generic rigidity and persistence of every digraph on n <= 5 agents (on Dask)",
     )
-    p.add_argument("--n", type=int, required=True, help="number of agents (2..5)")
-    p.add_argument("--d", type=int, default=2, help="dimension (default 2)")
+    p.add_argument("--n", type=positive_int, required=True, help="number of agents (2..5)")
+    p.add_argument("--d", type=positive_int, default=2, help="dimension (default 2)")
     p.add_argument("--out", default=None, help="write the table (.csv, .csv.gz or .parquet)")
     p.add_argument("--scheduler", default=None, help="address of a Dask scheduler (default: a local cluster)")
     p.add_argument("--synchronous", action="store_true", help="compute in this process (no Dask)")

@@ -37,12 +37,13 @@ class _InputError(Exception):
 
 def load_localization_file(path: str) -> dict:
     """The validated top level of a localization JSON file (see the module docs)."""
+    from ._core import FormationError
+    from .serialize import read_json
+
     try:
-        data = json.loads(Path(path).read_text())
-    except OSError as exc:
-        raise _InputError(f"cannot read {path}: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise _InputError(f"{path} is not valid JSON: {exc}") from None
+        data = read_json(path)
+    except FormationError as exc:
+        raise _InputError(str(exc)) from None
     if not isinstance(data, dict):
         raise _InputError(f"{path}: expected a JSON object with keys {', '.join(_REQUIRED)}")
     unknown = sorted(set(data) - _KEYS)
@@ -60,6 +61,7 @@ def load_localization_file(path: str) -> dict:
 
 
 def _cmd_localize(args) -> int:
+    from ._files import atomic_write, atomic_write_text
     from .localization import localize
 
     try:
@@ -91,11 +93,14 @@ def _cmd_localize(args) -> int:
         out = Path(args.out)
         try:
             if out.suffix == ".npy":
-                np.save(out, positions)
+                atomic_write(out, lambda fh: np.save(fh, positions))
             else:
-                out.write_text(json.dumps({"positions": positions.tolist()}))
+                atomic_write_text(out, json.dumps({"positions": positions.tolist()}))
         except OSError as exc:
-            print(f"bearingrs: error: cannot write {out}: {exc.strerror}", file=sys.stderr)
+            print(f"bearingrs: error: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        except BearingrsError as exc:
+            print(f"bearingrs: error: {exc}", file=sys.stderr)
             return 2
         print(f"wrote {loc.n} positions to {out}", file=sys.stderr)
     return 0

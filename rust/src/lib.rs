@@ -14,14 +14,18 @@ pub mod formation;
 pub mod generic;
 pub mod generic_persistence;
 pub mod inertia;
+pub mod interrupt;
 pub mod kernels;
 pub mod leader_follower;
 pub mod ordering;
+pub mod persistence_test;
 pub mod rank;
 pub mod rng;
 pub mod small_singular;
 pub mod sparse_analysis;
 pub mod stability;
+#[cfg(test)]
+mod test_graphs;
 
 #[cfg(feature = "python")]
 mod python;
