@@ -34,7 +34,7 @@ def test_times_are_exactly_t_eval_for_both_methods():
 
 
 def test_rk45_dense_output_matches_the_closed_form_between_steps():
-    times = np.linspace(0.0, 6.0, 61)
+    times = np.linspace(0.0, 6.0, 601)
     traj = br.simulate(FIG4A, P0, 6.0, method="rk45", rtol=1e-11, atol=1e-13, t_eval=times)
     # Far fewer steps than requested times: most points are interpolated.
     assert int(traj.info.accepted_steps) < len(times)
@@ -63,7 +63,7 @@ def test_rk4_hermite_interpolation_is_fourth_order():
         errors.append(np.abs(traj.positions - closed_form(FIG4A, P0, times)).max())
     ratio = errors[0] / errors[1]
     assert 10 < ratio < 24, errors  # 2^4 = 16
-    tight = br.simulate(FIG4A, P0, 2.0, rtol=1e-11, t_eval=np.linspace(0, 2, 17) + 0.013)
+    tight = br.simulate(FIG4A, P0, 2.0, rtol=1e-11, t_eval=np.linspace(0, 1.9, 17) + 0.013)
     assert np.abs(tight.positions - closed_form(FIG4A, P0, tight.t)).max() < 1e-9
 
 
