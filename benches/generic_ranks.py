@@ -145,12 +145,18 @@ def write_markdown(out: Path, results, a):
     for r in results:
         t = f"{r['seconds']:.3f}" if r.get("status") == "ok" else r["status"]
         rss = f"{r['peak_rss_mib']:.0f}" if r.get("status") == "ok" else ""
-        lines.append(f"| {r['family']} | {r['n']} | {r.get('m', '')} | {r['op']} | {t} | {rss} | {r.get('value', '')} |")
+        lines.append(
+            f"| {r['family']} | {r['n']} | {r.get('m', '')} | {r['op']} | {t} | {rss} | {r.get('value', '')} |"
+        )
     lines += ["", "Log-log slopes of time against n (fitted over the sizes that ran):", ""]
     lines += ["| family | op | slope | sizes |", "|---|---|---:|---|"]
     for family in sorted({r["family"] for r in results}):
         for op in OPS:
-            pts = [(r["n"], r["seconds"]) for r in results if r["family"] == family and r["op"] == op and r.get("status") == "ok"]
+            pts = [
+                (r["n"], r["seconds"])
+                for r in results
+                if r["family"] == family and r["op"] == op and r.get("status") == "ok"
+            ]
             s = slope(pts)
             if s is not None:
                 lines.append(f"| {family} | {op} | {s:.2f} | {', '.join(str(n) for n, _ in pts)} |")

@@ -47,7 +47,9 @@ def write_guide_figures(out) -> list[Path]:
     dist = np.linalg.norm((run.positions - case.positions).reshape(len(run.t), -1), axis=1)
     fig, ax = plt.subplots(figsize=(5, 3.2), layout="constrained")
     ax.semilogy(run.t, dist, label="||p(t) - p*||")
-    ax.semilogy(run.t, dist[0] * np.exp(0.1146 * run.t), "--", color="0.5", label="slope of exp(0.1146 t): the unstable mode")
+    ax.semilogy(
+        run.t, dist[0] * np.exp(0.1146 * run.t), "--", color="0.5", label="slope of exp(0.1146 t): the unstable mode"
+    )
     ax.set_xlabel("t")
     ax.set_ylabel("distance to the target")
     ax.set_title("rigid, persistent, Prop. 1 — and unstable", fontsize=10)

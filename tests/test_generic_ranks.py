@@ -2,13 +2,12 @@
 with float ranks of the bearing rigidity matrix (numpy SVD), with the pebble game with
 components, and with PyRigi's Laman test in the plane (when installed)."""
 
+import bearingrs as br
 import numpy as np
 import pytest
+from bearingrs.generic import generic_rigidity, is_generically_rigid, random_rank_mod_p
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-import bearingrs as br
-from bearingrs.generic import generic_rigidity, is_generically_rigid, random_rank_mod_p
 
 
 def float_bearing_rank(n, edges, d, positions):

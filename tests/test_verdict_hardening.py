@@ -11,13 +11,12 @@ import warnings
 from fractions import Fraction
 from pathlib import Path
 
+import bearingrs as br
 import numpy as np
 import pytest
+from bearingrs import exact
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-import bearingrs as br
-from bearingrs import exact
 
 DATA = Path(__file__).parent / "data"
 SQUARE = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]])
@@ -166,7 +165,9 @@ def test_scale_invariance_property(exponent, seed):
     rng = np.random.default_rng(seed)
     n = 5
     p = rng.normal(size=(n, 2))
-    edges = sorted({(i, int(j)) for i in range(n) for j in rng.choice([k for k in range(n) if k != i], 2, replace=False)})
+    edges = sorted(
+        {(i, int(j)) for i in range(n) for j in rng.choice([k for k in range(n) if k != i], 2, replace=False)}
+    )
     ref = br.Formation(p, edges)
     f = br.Formation(p * scale, edges)
     for method in ("dense", "sparse"):

@@ -462,7 +462,7 @@ impl LeaderFollower {
             return Ok(None);
         };
         let rho = self.shifted_contraction(&llt, shift);
-        if !(rho <= CERTIFY_FRACTION) {
+        if rho.is_nan() || rho > CERTIFY_FRACTION {
             return Ok(None);
         }
         let mut decision = InertiaDecision::from_counts(
@@ -660,7 +660,9 @@ impl LeaderFollower {
             if relative <= f64::EPSILON * 16.0 {
                 return Ok(Some((x, relative)));
             }
-            if give_up_when_slow && (!(relative <= 0.5 * previous) || step + 1 == steps) {
+            if give_up_when_slow
+                && (relative.is_nan() || relative > 0.5 * previous || step + 1 == steps)
+            {
                 return Ok(None);
             }
             if step + 1 == steps {
