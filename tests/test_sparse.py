@@ -101,10 +101,16 @@ def test_knn_digraphs_counts_exact_and_verdicts_agree(n, d, k, seed):
 def test_many_extra_null_vectors_counted():
     # 3-NN digraph in R^3: dozens of null vectors of L_B beyond those of R_B, counted exactly.
     f = knn(200, 3, 3, 2)
-    a = agree(f, **RESOLVABLE)
-    assert a is not None
-    assert a.laplacian.nullity - a.rigidity.nullity >= 20
-    assert not a.infinitesimally_rigid and a.persistent is False
+    sparse = analyze_sparse(f, **RESOLVABLE)
+    check_counts(f, sparse)
+    assert sparse.laplacian.nullity - sparse.rigidity.nullity >= 20
+    assert not sparse.infinitesimally_rigid
+    dense = f.analyze(1e-6, method="dense")
+    assert not dense.ambiguous and dense.persistent is False
+    # The sparse path trusts a rank drop of L_B only when every kept singular value of R_B is
+    # above sqrt(rtol) sigma_max (else the drop may be a product of two small factors, issue 14);
+    # here some are not, so its persistence verdict is right or flagged.
+    assert sparse.persistent is False or sparse.ambiguous
 
 
 def test_lattice_is_rigid_with_eigenvalue():
