@@ -397,11 +397,16 @@ impl LeaderFollower {
             let (decision, _) = null_space(a.as_ref(), rtol)?;
             return Ok(Decision::Dense(decision));
         }
+        // For a symmetric PSD L_ff sigma_max = lambda_max (estimated once, also for the counts
+        // when the shifted Cholesky does not decide); for J(L_ff) the largest |eigenvalue| is
+        // sigma_max(L_ff).
+        let mut symmetric_sigma_max = None;
         if self.symmetric {
             let sigma_max = largest_abs_eigenvalue(dim, &|x| self.l_ff.matvec(x), LANCZOS_STEPS);
             if let Some(decision) = self.decide_by_shifted_cholesky(sigma_max, rtol, window)? {
                 return Ok(Decision::Sparse(decision));
             }
+            symmetric_sigma_max = Some(sigma_max);
         }
         let d = self.d;
         let (route, matrix, group_of, groups) = if self.symmetric {
@@ -415,9 +420,9 @@ impl LeaderFollower {
             let groups: Vec<usize> = (0..2 * dim).map(|u| (u % dim) / d).collect();
             (CountRoute::JordanWielandt, m, groups, dim / d)
         };
-        // For a symmetric PSD L_ff sigma_max = lambda_max; for J(L_ff) the largest |eigenvalue|
-        // is sigma_max(L_ff).
-        let sigma_max = largest_abs_eigenvalue(matrix.dim, &|x| matrix.matvec(x), LANCZOS_STEPS);
+        let sigma_max = symmetric_sigma_max.unwrap_or_else(|| {
+            largest_abs_eigenvalue(matrix.dim, &|x| matrix.matvec(x), LANCZOS_STEPS)
+        });
         let counter = InertiaCounter::new_grouped(matrix, &group_of, groups)?;
         let counter = SingularValueCounter::new(route, dim, dim, counter);
         let (decision, _) = counter.decide(sigma_max, rtol, window, 0)?;
