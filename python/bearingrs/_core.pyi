@@ -608,6 +608,7 @@ EIGEN_MAX_DIM: int
 DEFAULT_EIG_RTOL: float
 EXACT_MAX_DIM: int
 EXACT_MAX_COORD_BITS: int
+EXACT_MAX_SECONDS: float
 
 @final
 class ExactCertificate:
@@ -666,11 +667,23 @@ class ExactCertificate:
     def __eq__(self, other: object, /) -> bool: ...
 
 def exact_certificate(
-    positions: Sequence[int | Fraction], d: int, edges: npt.NDArray[np.int64], stability: bool = True
+    positions: Sequence[int | Fraction],
+    d: int,
+    edges: npt.NDArray[np.int64],
+    stability: bool = True,
+    max_seconds: float | None = None,
+    progress: Callable[[int, int], object] | None = None,
 ) -> ExactCertificate: ...
 def certify_formation(
-    formation: CoreFormation, positions: Sequence[int | Fraction] | None = None, stability: bool = True
+    formation: CoreFormation,
+    positions: Sequence[int | Fraction] | None = None,
+    stability: bool = True,
+    max_seconds: float | None = None,
+    progress: Callable[[int, int], object] | None = None,
 ) -> ExactCertificate: ...
+def exact_cost_estimate(
+    positions: Sequence[int | Fraction], d: int, edges: npt.NDArray[np.int64]
+) -> dict[str, Any]: ...
 
 @final
 class StabilityReport:
@@ -730,6 +743,8 @@ def stability_report(
     rank_rtol: float | None = None,
     exact: bool = False,
     positions: Sequence[int | Fraction] | None = None,
+    max_seconds: float | None = None,
+    progress: Callable[[int, int], object] | None = None,
 ) -> StabilityReport: ...
 
 @final

@@ -6,20 +6,34 @@ rank L_B = rank R_B) and stability of pdot = -L_B p (eq. (3)) can be decided ove
 
 - ranks of R_B (each edge block scaled by a positive number, which keeps the rank) and of
   D L_B (D = lcm of the squared primitive edge directions) by Bareiss elimination;
-- the characteristic polynomial det(x I - L_B) (Berkowitz), the multiplicity k of the root 0,
-  and semisimplicity of 0 as rank(L_B) = rank(L_B^2);
-- a Routh array of q(-s), q = det(x I - L_B) / x^k: a non-degenerate array with no sign change
+- the characteristic polynomial det(x I - L_B) by a multi-modular computation that is still a
+  proof: with Delta = diag(delta_r) (delta_r = lcm of |w_k|^2 over the out-edges of row r's
+  agent), Delta L_B is an integer matrix and F(x) = det(x Delta - Delta L_B) = det(Delta)
+  det(x I - L_B) an integer polynomial. Hadamard's inequality bounds every coefficient of F by
+  those of prod_r (delta_r x + |row r|_2); F is computed modulo enough 62-bit primes for
+  their product to exceed twice that proven bound (Hessenberg reduction mod p, O((dn)^3) word
+  operations per prime) and reconstructed by Chinese remaindering, so it is exact, not
+  probabilistic (and checked against its two leading coefficients, known in closed form);
+- the multiplicity k of the root 0, and semisimplicity of 0 (algebraic = geometric
+  multiplicity, i.e. rank(L_B) = rank(L_B^2));
+- a Routh array of q(-s), q = F / x^k made primitive (the same roots as det(x I - L_B) / x^k): a non-degenerate array with no sign change
   certifies that every nonzero eigenvalue has positive real part, its sign changes count the
   eigenvalues with negative real part; a zero in the first column means q(-s) is not strictly
   Hurwitz, and a complete root count (gcd(q(s), q(-s)), Cauchy index and Sturm sequences) says
   whether the culprit is an eigenvalue with negative real part or one on the imaginary axis.
 
-The arithmetic is in the Rust core (`rust/src/exact.rs`, num-bigint / num-rational); its module
-docs explain the choice. Limits: dn <= `EXACT_MAX_DIM` (48) and coordinates whose numerator and
-denominator (in lowest terms) have at most `EXACT_MAX_COORD_BITS` (128) bits; larger inputs raise
-`ResourceLimitError` at once instead of running for hours. Measured (release build): dn = 16 takes
-about 25 ms, dn = 32 about 1 s, dn = 48 about 15 s. `stability=False` (exact ranks only, what
-`Formation.analyze(exact=True)` needs) skips the characteristic polynomial.
+The arithmetic is in the Rust core (`rust/src/exact.rs`, `rust/src/exact_modular.rs`,
+num-bigint / num-rational); their module docs explain the choice. Limits: dn <= `EXACT_MAX_DIM`
+(48), coordinates whose numerator and denominator (in lowest terms) have at most
+`EXACT_MAX_COORD_BITS` (128) bits, and an up-front cost estimate (`estimate_cost`, from the bit
+sizes) of at most `max_seconds` (default `EXACT_MAX_SECONDS`, 600 s): larger inputs raise
+`ResourceLimitError` at once, with the estimate and what to do (e.g. round the coordinates to
+rationals with fewer bits), instead of running for hours. Measured (release build, 2 shared
+cores, benches/results/exact): dn = 48 at integer positions and 12 agents at float positions
+take well under a second. A progress bar (tqdm) appears when a certificate takes longer than a
+second (`progress=False` disables it, a callable receives `(done, total)`); Ctrl-C interrupts
+between steps. `stability=False` (exact ranks only, what `Formation.analyze(exact=True)` needs)
+skips the characteristic polynomial.
 
 Rationals cross the Rust boundary natively (Python ints and `fractions.Fraction`, converted in
 binary), so certificates whose polynomial coefficients have thousands of digits work; only
@@ -40,25 +54,31 @@ Fraction(-5, 1)
 
 from __future__ import annotations
 
+import contextlib
 import math
 import numbers
+import time
+from collections.abc import Callable, Iterator
 from fractions import Fraction
 
 import numpy as np
 
 from . import _core
-from ._core import FormationError
+from ._core import FormationError, ParameterError
 from ._validation import as_edges
 
 EXACT_MAX_DIM: int = _core.EXACT_MAX_DIM
 EXACT_MAX_COORD_BITS: int = _core.EXACT_MAX_COORD_BITS
+EXACT_MAX_SECONDS: float = _core.EXACT_MAX_SECONDS
 
 __all__ = [
     "EXACT_MAX_COORD_BITS",
     "EXACT_MAX_DIM",
+    "EXACT_MAX_SECONDS",
     "ExactCertificate",
     "certify",
     "certify_formation",
+    "estimate_cost",
     "rational_positions",
 ]
 
@@ -119,11 +139,94 @@ def _flat(rows: list[list[Fraction]]) -> list[Fraction]:
     return [x for r in rows for x in r]
 
 
-def certify(positions, edges, *, undirected: bool = False, stability: bool = True) -> ExactCertificate:
+ProgressArg = bool | None | Callable[[int, int], object]
+
+
+@contextlib.contextmanager
+def progress_callback(progress: ProgressArg, desc: str = "exact certificate") -> Iterator[Callable | None]:
+    """The `(done, total)` callback for the Rust core: `None` (default) a tqdm bar that appears
+    only once the certificate has run for a second, `True` a bar at once, `False` nothing, a
+    callable is used as is.
+
+    >>> with progress_callback(False) as cb:
+    ...     cb is None
+    True
+    """
+    if progress is False:
+        yield None
+        return
+    if callable(progress) and not isinstance(progress, bool):
+        yield progress
+        return
+    if progress is not None and progress is not True:
+        raise ParameterError(f"progress must be True, False, None or a callable; got {progress!r}")
+    start = time.monotonic()
+    bar = None
+
+    def update(done: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            if progress is None and time.monotonic() - start < 1.0:
+                return
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=total, desc=desc, unit="step", leave=False)
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        yield update
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _max_seconds(max_seconds) -> float | None:
+    if max_seconds is None:
+        return None
+    if isinstance(max_seconds, bool) or not isinstance(max_seconds, numbers.Real):
+        raise ParameterError(f"max_seconds must be a positive number; got {max_seconds!r}")
+    return float(max_seconds)
+
+
+def _edges(edges, undirected: bool):
+    e = as_edges(edges)
+    if undirected:
+        e = np.stack([e, e[:, ::-1]], axis=1).reshape(-1, 2)  # (i, j), (j, i), ...
+    return e
+
+
+def estimate_cost(positions, edges, *, undirected: bool = False) -> dict:
+    """Up-front cost estimate of `certify(positions, edges)` from bit sizes alone (no
+    elimination): a dict with `dim` (dn), `coefficient_bits` (the proven Hadamard bound on the
+    integer characteristic polynomial's coefficients), `primes` (62-bit primes needed to
+    reconstruct it) and `seconds` (estimated wall time; certificates above `max_seconds` are
+    refused with this estimate).
+
+    >>> e = estimate_cost([[0, 0], [3, 1], [1, 4]], [(0, 1), (1, 2), (2, 0)])
+    >>> e["dim"], e["primes"], e["seconds"] < 1
+    (6, 1, True)
+    """
+    rows = rational_positions(positions)
+    return _core.exact_cost_estimate(_flat(rows), len(rows[0]), _edges(edges, undirected))
+
+
+def certify(
+    positions,
+    edges,
+    *,
+    undirected: bool = False,
+    stability: bool = True,
+    max_seconds: float | None = None,
+    progress: ProgressArg = None,
+) -> ExactCertificate:
     """Exact certificate of the formation with rational `positions` (n, d) and directed `edges`
     (m, 2); `undirected=True` takes every listed pair in both directions. `stability=False`
     certifies the ranks and the rigidity / persistence verdicts only (no characteristic
-    polynomial: O((dn)^3) instead of O((dn)^4) big-integer work).
+    polynomial). A certificate whose estimated cost (`estimate_cost`) exceeds `max_seconds`
+    (default `EXACT_MAX_SECONDS`; `math.inf` for no limit) raises `ResourceLimitError` before
+    any work; `progress` as in `progress_callback` (a bar after one second by default).
 
     >>> from fractions import Fraction as F
     >>> c = certify([[0, 0], [F(1, 3), 2], [-1, F(5, 7)]], [(0, 1), (1, 2), (2, 0)])
@@ -134,17 +237,25 @@ def certify(positions, edges, *, undirected: bool = False, stability: bool = Tru
     (True, None, None)
     """
     rows = rational_positions(positions)
-    e = as_edges(edges)
-    if undirected:
-        e = np.stack([e, e[:, ::-1]], axis=1).reshape(-1, 2)  # (i, j), (j, i), ...
-    return _core.exact_certificate(_flat(rows), len(rows[0]), e, bool(stability))
+    e = _edges(edges, undirected)
+    budget = _max_seconds(max_seconds)
+    with progress_callback(progress) as cb:
+        return _core.exact_certificate(_flat(rows), len(rows[0]), e, bool(stability), budget, cb)
 
 
-def certify_formation(formation, positions=None, *, stability: bool = True) -> ExactCertificate:
+def certify_formation(
+    formation,
+    positions=None,
+    *,
+    stability: bool = True,
+    max_seconds: float | None = None,
+    progress: ProgressArg = None,
+) -> ExactCertificate:
     """Exact certificate of a `Formation`. The coordinates used are, in order of preference:
     `positions` (exact values the caller supplies; they must round to the formation's float
     positions), the formation's `rational_positions` if it keeps them, or the exact binary values
-    of its float positions. `stability=False`: ranks and verdicts only (see `certify`).
+    of its float positions. `stability=False`: ranks and verdicts only; `max_seconds`,
+    `progress`: see `certify`.
 
     >>> import bearingrs as br
     >>> certify_formation(br.examples.paper("fig5a")).persistent
@@ -155,4 +266,6 @@ def certify_formation(formation, positions=None, *, stability: bool = True) -> E
         raise FormationError(f"expected a bearingrs.Formation, got {type(formation).__name__}")
     exact = positions if positions is not None else getattr(formation, "rational_positions", None)
     flat = None if exact is None else _flat(rational_positions(exact))
-    return _core.certify_formation(core, flat, bool(stability))
+    budget = _max_seconds(max_seconds)
+    with progress_callback(progress) as cb:
+        return _core.certify_formation(core, flat, bool(stability), budget, cb)

@@ -26,8 +26,9 @@ tau = tol * ||L_B||_inf (tol defaults to `DEFAULT_EIG_RTOL` = 1e-7):
   axis or a zero cluster larger than the null space.
 
 Exact (`exact=True`, rational coordinates): the verdict is certified with no tolerance by
-`bearingrs.exact` (characteristic polynomial, Routh array, Sturm sequences); the floating-point
-eigenvalues are still reported for reference.
+`bearingrs.exact` (multi-modular characteristic polynomial reconstructed under a proven
+coefficient bound, Routh array, Sturm sequences); the floating-point eigenvalues are still
+reported for reference.
 
 >>> import bearingrs as br
 >>> from bearingrs.stability import stability
@@ -42,7 +43,7 @@ from __future__ import annotations
 
 from . import _core
 from ._core import FormationError
-from .exact import ExactCertificate, rational_positions
+from .exact import ExactCertificate, ProgressArg, _max_seconds, progress_callback, rational_positions
 
 EIGEN_MAX_DIM: int = _core.EIGEN_MAX_DIM
 DEFAULT_EIG_RTOL: float = _core.DEFAULT_EIG_RTOL
@@ -76,14 +77,25 @@ def _core_formation(formation):
     return core
 
 
-def stability(formation, exact: bool = False, tol: float | None = None, *, positions=None) -> StabilityReport:
+def stability(
+    formation,
+    exact: bool = False,
+    tol: float | None = None,
+    *,
+    positions=None,
+    max_seconds: float | None = None,
+    progress: ProgressArg = None,
+) -> StabilityReport:
     """Stability report of pdot = -L_B p for `formation` (a `bearingrs.Formation`).
 
     `tol` is the relative eigenvalue tolerance (absolute cut = tol * ||L_B||_inf, default 1e-7;
     outside (0, 1) raises `ParameterError`). `exact=True` certifies the verdict over Q
     (coordinates: `positions` if given, exact values the caller vouches for; else the formation's
     `rational_positions` if it keeps them; else the exact binary values of its floats). Exact
-    certificates are limited to dn <= 48. Undirected formations are stable by construction
+    certificates are limited to dn <= 48 and to an estimated cost of `max_seconds` (default
+    `bearingrs.exact.EXACT_MAX_SECONDS`; above it `ResourceLimitError` says what to do), and show
+    a progress bar once they run for more than a second (`progress=False`: none; a callable
+    receives `(done, total)`); Ctrl-C interrupts them. Undirected formations are stable by construction
     (L_B symmetric positive semidefinite), never "undecided".
 
     >>> import bearingrs as br
@@ -101,4 +113,6 @@ def stability(formation, exact: bool = False, tol: float | None = None, *, posit
         given = positions if positions is not None else getattr(formation, "rational_positions", None)
         if given is not None:
             flat = [x for row in rational_positions(given) for x in row]
-    return _core.stability_report(core, None if tol is None else float(tol), None, bool(exact), flat)
+    budget = _max_seconds(max_seconds)
+    with progress_callback(progress if exact else False) as cb:
+        return _core.stability_report(core, None if tol is None else float(tol), None, bool(exact), flat, budget, cb)

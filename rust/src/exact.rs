@@ -817,6 +817,42 @@ impl RationalFormation {
         (out, lcm)
     }
 
+    /// (Delta L_B, delta): row block i of L_B scaled by delta_i = lcm of |w_k|^2 over agent i's
+    /// out-edges (1 without out-edges), so Delta L_B is an integer matrix with the rank of L_B
+    /// and det(x Delta - Delta L_B) = det(Delta) det(x I - L_B). One entry of delta per row.
+    pub fn laplacian_row_scaled(&self) -> (IntMatrix, Vec<BigInt>) {
+        let (d, n) = (self.d, self.n);
+        let scaled: Vec<(BigInt, Vec<BigInt>)> = (0..self.edges.len())
+            .map(|k| self.scaled_projection(k))
+            .collect();
+        let mut agent_scale = vec![BigInt::one(); n];
+        for (k, &[i, _]) in self.edges.iter().enumerate() {
+            agent_scale[i] = agent_scale[i].lcm(&scaled[k].0);
+        }
+        let mut out = IntMatrix::zeros(d * n, d * n);
+        for (k, &[i, j]) in self.edges.iter().enumerate() {
+            let (s, p) = &scaled[k];
+            let factor = &agent_scale[i] / s;
+            for a in 0..d {
+                for b in 0..d {
+                    let v = &factor * &p[a * d + b];
+                    *out.at_mut(i * d + a, i * d + b) += &v;
+                    *out.at_mut(i * d + a, j * d + b) -= &v;
+                }
+            }
+        }
+        let rows = (0..n * d).map(|r| agent_scale[r / d].clone()).collect();
+        (out, rows)
+    }
+
+    /// D = lcm over all edges of |w_k|^2 (D L_B is an integer matrix).
+    pub fn laplacian_scale(&self) -> BigInt {
+        (0..self.edges.len()).fold(BigInt::one(), |acc, k| {
+            let s: BigInt = self.directions[k].iter().map(|x| x * x).sum();
+            acc.lcm(&s)
+        })
+    }
+
     /// The exact bearing Laplacian L_B, row-major.
     pub fn laplacian(&self) -> Vec<BigRational> {
         let (m, lcm) = self.laplacian_scaled();
@@ -929,8 +965,85 @@ impl ExactCertificate {
 /// Ranks over Q only (rigidity and persistence without the characteristic polynomial).
 pub fn exact_ranks(f: &RationalFormation) -> Result<(usize, usize)> {
     let rb = f.rigidity_matrix_scaled().rank()?;
-    let lb = f.laplacian_scaled().0.rank()?;
+    let lb = f.laplacian_row_scaled().0.rank()?;
     Ok((rb, lb))
+}
+
+/// Certificates whose estimated cost ([`estimate_cost`]) exceeds this many seconds are refused
+/// up front by [`certify_with`] (a `TooLarge` error with the estimate and what to do instead);
+/// [`certify_with_budget`] takes another limit.
+pub const EXACT_MAX_SECONDS: f64 = 600.0;
+
+/// Up-front cost estimate of a certificate, from bit sizes only (no elimination).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CostEstimate {
+    pub dim: usize,
+    /// Bits of the proven bound on the coefficients of det(x Delta - Delta L_B).
+    pub coefficient_bits: u64,
+    /// 62-bit primes the multi-modular reconstruction needs for that bound.
+    pub primes: usize,
+    /// Estimated wall time in seconds (release build, one core of this project's machine class).
+    pub seconds: f64,
+}
+
+/// Estimates what a certificate will cost from the bit sizes of Delta L_B (see
+/// [`crate::exact_modular`]): the ranks (Bareiss, O(N^3) products of numbers of about N
+/// times the entry size), the modular images (primes x N^3 word operations), the Chinese
+/// remaindering (N primes^2 word operations) and, for directed formations, the root location
+/// on coefficients of `coefficient_bits` bits (Routh array, gcd(q(s), q(-s)), Sturm–Tarski
+/// sequences: about N^2 polynomial steps on numbers of up to N times that size).
+pub fn estimate_cost(f: &RationalFormation, stability: bool) -> CostEstimate {
+    let (m, row_scale) = f.laplacian_row_scaled();
+    let dim = m.rows;
+    let (bits, primes) = crate::exact_modular::pencil_size(&m, &row_scale);
+    let entry = crate::exact_modular::max_entry_bits(&m).max(1) as f64;
+    let n = dim as f64;
+    // Fitted constants (see benches/results/exact/README.md); products of b-bit numbers cost
+    // ~ b^1.6 (Karatsuba) above a few hundred bits.
+    let mul = |b: f64| 2e-9 * (b / 64.0).max(1.0).powf(1.6);
+    let ranks = 2.0 * n * n * n * mul(n * entry);
+    let mut seconds = ranks;
+    if stability {
+        let symmetric = {
+            let rs = &row_scale;
+            (0..dim).all(|r| (0..r).all(|c| m.at(r, c) * &rs[c] == m.at(c, r) * &rs[r]))
+        };
+        let p = primes as f64;
+        seconds += p * (3.0 * n * n * n * 4e-8 + n * n * (entry / 64.0 + 1.0) * 1e-8);
+        seconds += n * p * p * 1e-8;
+        if !symmetric {
+            seconds += 4.0 * n * n * n * mul(bits as f64);
+        }
+    }
+    CostEstimate {
+        dim,
+        coefficient_bits: bits,
+        primes,
+        seconds,
+    }
+}
+
+/// [`certify_with_progress`] refusing (`TooLarge`) when [`estimate_cost`] exceeds
+/// `max_seconds` (use `f64::INFINITY` for no limit).
+pub fn certify_with_budget(
+    f: &RationalFormation,
+    stability: bool,
+    max_seconds: f64,
+    progress: crate::exact_modular::Progress<'_>,
+) -> Result<ExactCertificate> {
+    let est = estimate_cost(f, stability);
+    if est.seconds > max_seconds {
+        return Err(BearingError::too_large(format!(
+            "this exact certificate is estimated to take about {:.0} s (dn = {}, characteristic polynomial \
+             coefficients up to {} bits, {} primes), above the limit of {:.0} s. The cost grows with the bit \
+             size of the coordinates: round the positions to rationals with fewer bits (e.g. \
+             Fraction(x).limit_denominator(2**16) for each coordinate, or integers on a grid) and certify \
+             that formation, certify with stability=False (ranks only), raise max_seconds, or use the \
+             floating-point analysis",
+            est.seconds, est.dim, est.coefficient_bits, est.primes, max_seconds
+        )));
+    }
+    certify_with_progress(f, stability, progress)
 }
 
 /// Full certificate: ranks, characteristic polynomial, root location, verdict.
@@ -939,17 +1052,45 @@ pub fn certify(f: &RationalFormation) -> Result<ExactCertificate> {
 }
 
 /// Exact ranks and verdicts of Theorem 2 / Definition 3; with `stability` also the
-/// characteristic polynomial of L_B and the stability verdict (the costly part: Berkowitz is
-/// O((dn)^4) big-integer products, the ranks O((dn)^3)).
+/// characteristic polynomial of L_B and the stability verdict (see [`certify_with_progress`]).
 pub fn certify_with(f: &RationalFormation, stability: bool) -> Result<ExactCertificate> {
+    certify_with_budget(
+        f,
+        stability,
+        EXACT_MAX_SECONDS,
+        &mut crate::exact_modular::no_progress,
+    )
+}
+
+/// [`certify_with`] with a progress callback `progress(done, total)`: one step per prime of
+/// the multi-modular characteristic polynomial and one for the root location (an `Err` from
+/// the callback stops the computation and is returned).
+///
+/// The ranks of R_B (edge blocks scaled by |w_k|^2) and of Delta L_B (row block i scaled by
+/// delta_i = lcm of |w_k|^2 over agent i's out-edges: an integer matrix, same rank) come from
+/// Bareiss elimination; the characteristic polynomial from
+/// [`crate::exact_modular::pencil_charpoly`] (F(x) = det(x Delta - Delta L_B) =
+/// det(Delta) det(x I - L_B), reconstructed from enough primes for a proven Hadamard bound).
+pub fn certify_with_progress(
+    f: &RationalFormation,
+    stability: bool,
+    progress: crate::exact_modular::Progress<'_>,
+) -> Result<ExactCertificate> {
     let (n, d) = (f.n(), f.d());
     let dim = n * d;
     let rigid_rank = dim - d - 1;
     let rigidity_rank = f.rigidity_matrix_scaled().rank()?;
-    let (m, scale) = f.laplacian_scaled();
+    let (m, row_scale) = f.laplacian_row_scaled();
     let laplacian_rank = m.rank()?;
+    let scale = f.laplacian_scale();
     let stability = if stability {
-        Some(certify_stability(&m, &scale, laplacian_rank)?)
+        Some(certify_stability_general(
+            &m,
+            &row_scale,
+            &BigInt::one(),
+            laplacian_rank,
+            progress,
+        )?)
     } else {
         None
     };
@@ -971,35 +1112,82 @@ pub(crate) fn certify_stability(
     scale: &BigInt,
     laplacian_rank: usize,
 ) -> Result<ExactStability> {
+    let ones = vec![BigInt::one(); m.rows];
+    certify_stability_general(
+        m,
+        &ones,
+        scale,
+        laplacian_rank,
+        &mut crate::exact_modular::no_progress,
+    )
+}
+
+/// Stability certificate of L = Delta^{-1} m / s: m integer (N x N, rank `laplacian_rank`),
+/// Delta = diag(`row_scale`) and s = `scale` positive. The roots of
+/// F(x) = det(x Delta - m) are s times the eigenvalues of L, so F (made primitive) carries the
+/// root location; det(x I - L) has coefficients F_k / (det(Delta) s^{N-k}).
+pub(crate) fn certify_stability_general(
+    m: &IntMatrix,
+    row_scale: &[BigInt],
+    scale: &BigInt,
+    laplacian_rank: usize,
+    progress: crate::exact_modular::Progress<'_>,
+) -> Result<ExactStability> {
     let dim = m.rows;
     // Undirected formations: L_B = sum of PSD blocks, exactly symmetric, so diagonalisable with
-    // a real nonnegative spectrum: rank L^2 = rank L and the roots need no Routh / Sturm work
-    // (which dominates the cost for large coefficients: minutes at dn = 32, 6-digit positions).
-    let symmetric = (0..dim).all(|r| (0..r).all(|c| m.at(r, c) == m.at(c, r)));
-    let laplacian_squared_rank = if symmetric {
-        laplacian_rank
-    } else {
-        m.mul(m).rank()?
-    };
-    let char_m = QPoly::from_bigint(&m.charpoly());
-    // det(xI - L) = D^{-N} det(D x I - D L): coefficient k scales by D^{k - N}.
-    let scale_q = BigRational::from_integer(scale.clone());
-    let mut charpoly = Vec::with_capacity(dim + 1);
-    let mut power = BigRational::one();
+    // a real nonnegative spectrum: rank L^2 = rank L and the roots need no Routh / Sturm work.
+    // L symmetric <=> m_rc / delta_r = m_cr / delta_c.
+    let symmetric = (0..dim).all(|r| {
+        (0..r).all(|c| m.at(r, c) * &row_scale[c] == m.at(c, r) * &row_scale[r])
+    });
+    // Progress steps: one per prime, then the Routh array, the root location, Sturm.
+    let mut steps = 0usize;
+    let f_poly = crate::exact_modular::pencil_charpoly(m, row_scale, &mut |k, t| {
+        steps = t + 3;
+        progress(k, t + 3)
+    })?;
+    let det_scale = f_poly[dim].clone();
+    // det(xI - L): coefficient k is F_k / (det Delta s^{N-k}).
+    let mut charpoly = vec![BigRational::zero(); dim + 1];
+    let mut den = det_scale.clone();
     for k in (0..=dim).rev() {
-        charpoly.push(&char_m.coeffs()[k] / &power);
-        power = &power * &scale_q;
+        charpoly[k] = BigRational::new(f_poly[k].clone(), den.clone());
+        den *= scale;
     }
-    charpoly.reverse();
-    let zero_algebraic_multiplicity = char_m.zero_root_multiplicity();
+    let zero_algebraic_multiplicity = f_poly.iter().take_while(|c| c.is_zero()).count();
     let zero_geometric_multiplicity = dim - laplacian_rank;
-    let zero_semisimple = laplacian_rank == laplacian_squared_rank;
-    if zero_semisimple != (zero_geometric_multiplicity == zero_algebraic_multiplicity) {
+    // The zero eigenvalue is semisimple iff its algebraic and geometric multiplicities agree,
+    // and then Null(L^2) = Null(L). Otherwise rank(L^2) = rank(m Delta^{-1} m) is computed
+    // exactly (Bareiss on m diag(E / delta) m, E = lcm of the delta_r).
+    let zero_semisimple = zero_algebraic_multiplicity == zero_geometric_multiplicity;
+    if zero_algebraic_multiplicity < zero_geometric_multiplicity {
         return Err(BearingError::numerical(
-            "exact certificate: rank(L^2) test and multiplicity count disagree (internal error)",
+            "exact certificate: algebraic multiplicity of 0 below the geometric one (internal error)",
         ));
     }
-    // Root location on the integer polynomial of D L_B (same location, no D^k denominators).
+    let laplacian_squared_rank = if zero_semisimple {
+        laplacian_rank
+    } else {
+        let lcm = row_scale.iter().fold(BigInt::one(), |acc, x| acc.lcm(x));
+        let mut right = m.clone();
+        for r in 0..dim {
+            let factor = &lcm / &row_scale[r];
+            for c in 0..dim {
+                *right.at_mut(r, c) *= &factor;
+            }
+        }
+        let r2 = m.mul(&right).rank()?;
+        if r2 >= laplacian_rank {
+            return Err(BearingError::numerical(
+                "exact certificate: rank(L^2) test and multiplicity count disagree (internal error)",
+            ));
+        }
+        r2
+    };
+    // Root location on the primitive part of F (same roots as s L, hence the same location).
+    let content = f_poly.iter().fold(BigInt::zero(), |acc, c| acc.gcd(c));
+    let primitive: Vec<BigInt> = f_poly.iter().map(|c| c / &content).collect();
+    let char_m = QPoly::from_bigint(&primitive);
     let qpoly = char_m.without_zero_roots();
     let (routh, roots, real_negative_eigenvalues) = if symmetric {
         let k = zero_algebraic_multiplicity;
@@ -1016,7 +1204,9 @@ pub(crate) fn certify_stability(
         )
     } else {
         let routh = routh_array(&qpoly.reflect());
+        progress(steps - 2, steps)?;
         let roots = locate_roots(&char_m)?;
+        progress(steps - 1, steps)?;
         if let Some(v) = routh.sign_changes {
             if v != roots.left || roots.imaginary != 0 {
                 return Err(BearingError::numerical(format!(
@@ -1034,6 +1224,7 @@ pub(crate) fn certify_stability(
         };
         (Some(routh), roots, real_negative)
     };
+    progress(steps, steps)?;
     let (verdict, reason) = if roots.left > 0 {
         let real = if real_negative_eigenvalues > 0 {
             format!(", {real_negative_eigenvalues} of them real (Sturm)")

@@ -8,6 +8,7 @@ pub mod assembly;
 pub mod dynamics;
 pub mod error;
 pub mod exact;
+pub mod exact_modular;
 pub mod explore;
 pub mod final_value;
 pub mod formation;

@@ -4,7 +4,8 @@
 
 use super::{contiguous, FormationError, PyFormation};
 use crate::exact::{
-    certify_with, ExactCertificate, RationalFormation, EXACT_MAX_COORD_BITS, EXACT_MAX_DIM,
+    certify_with_budget, estimate_cost, ExactCertificate, RationalFormation,
+    EXACT_MAX_COORD_BITS, EXACT_MAX_DIM, EXACT_MAX_SECONDS,
 };
 use num_bigint::BigInt;
 use num_rational::BigRational;
@@ -361,21 +362,67 @@ impl PyExactCertificate {
     }
 }
 
+/// Runs `work` without the GIL, handing it a progress closure that polls for signals
+/// (`KeyboardInterrupt` within one step) and calls the optional Python callback
+/// `progress(done, total)`. A Python error raised there stops the work and is re-raised as is.
+pub(crate) fn run_with_progress<T: Send>(
+    py: Python<'_>,
+    progress: Option<Py<PyAny>>,
+    work: impl FnOnce(crate::exact_modular::Progress<'_>) -> crate::Result<T> + Send,
+) -> PyResult<T> {
+    let (result, stash) = py.detach(|| {
+        let mut stash: Option<PyErr> = None;
+        let result = work(&mut |done, total| {
+            Python::attach(|py| -> PyResult<()> {
+                py.check_signals()?;
+                if let Some(cb) = &progress {
+                    cb.call1(py, (done, total))?;
+                }
+                Ok(())
+            })
+            .map_err(|e| {
+                stash = Some(e);
+                crate::BearingError::numerical("interrupted by the progress callback")
+            })
+        });
+        (result, stash)
+    });
+    match stash {
+        Some(e) => Err(e),
+        None => Ok(result?),
+    }
+}
+
+fn max_seconds_arg(max_seconds: Option<f64>) -> PyResult<f64> {
+    let v = max_seconds.unwrap_or(EXACT_MAX_SECONDS);
+    if v.is_nan() || v <= 0.0 {
+        return Err(crate::BearingError::parameter(format!(
+            "max_seconds must be positive (or inf); got {v}"
+        ))
+        .into());
+    }
+    Ok(v)
+}
+
 /// Exact certificate of the rational formation with flat row-major `positions` (ints or
 /// Fractions, n x d) and directed `edges` (m, 2).
 #[pyfunction]
-#[pyo3(signature = (positions, d, edges, stability = true))]
+#[pyo3(signature = (positions, d, edges, stability = true, max_seconds = None, progress = None))]
 fn exact_certificate(
     py: Python<'_>,
     positions: &Bound<'_, PyAny>,
     d: usize,
     edges: PyReadonlyArray2<'_, i64>,
     stability: bool,
+    max_seconds: Option<f64>,
+    progress: Option<Py<PyAny>>,
 ) -> PyResult<PyExactCertificate> {
     let pairs = rationals_arg(positions)?;
     let edges = flat_edges(&edges)?;
-    let inner = py.detach(|| {
-        RationalFormation::from_pairs(pairs, d, &edges).and_then(|f| certify_with(&f, stability))
+    let budget = max_seconds_arg(max_seconds)?;
+    let rational = py.detach(|| RationalFormation::from_pairs(pairs, d, &edges))?;
+    let inner = run_with_progress(py, progress, |p| {
+        certify_with_budget(&rational, stability, budget, p)
     })?;
     Ok(PyExactCertificate { inner })
 }
@@ -383,22 +430,54 @@ fn exact_certificate(
 /// Exact certificate of a CoreFormation at `positions` (flat exact coordinates that round to its
 /// floats) or at the exact binary values of its floats.
 #[pyfunction]
-#[pyo3(signature = (formation, positions = None, stability = true))]
+#[pyo3(signature = (formation, positions = None, stability = true, max_seconds = None, progress = None))]
 fn certify_formation(
     py: Python<'_>,
     formation: &PyFormation,
     positions: Option<&Bound<'_, PyAny>>,
     stability: bool,
+    max_seconds: Option<f64>,
+    progress: Option<Py<PyAny>>,
 ) -> PyResult<PyExactCertificate> {
     let rational = rational_formation_of(formation, positions)?;
-    let inner = py.detach(|| certify_with(&rational, stability))?;
+    let budget = max_seconds_arg(max_seconds)?;
+    let inner = run_with_progress(py, progress, |p| {
+        certify_with_budget(&rational, stability, budget, p)
+    })?;
     Ok(PyExactCertificate { inner })
+}
+
+/// Up-front cost estimate of an exact certificate (no big-integer elimination): a dict with
+/// `dim`, `coefficient_bits` (proven bound on the integer characteristic polynomial's
+/// coefficients), `primes` (62-bit primes for the multi-modular reconstruction) and `seconds`
+/// (estimated wall time of the stability certificate, this machine class).
+#[pyfunction]
+#[pyo3(signature = (positions, d, edges))]
+fn exact_cost_estimate<'py>(
+    py: Python<'py>,
+    positions: &Bound<'py, PyAny>,
+    d: usize,
+    edges: PyReadonlyArray2<'py, i64>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let pairs = rationals_arg(positions)?;
+    let edges = flat_edges(&edges)?;
+    let est = py.detach(|| {
+        RationalFormation::from_pairs(pairs, d, &edges).map(|f| estimate_cost(&f, true))
+    })?;
+    let out = PyDict::new(py);
+    out.set_item("dim", est.dim)?;
+    out.set_item("coefficient_bits", est.coefficient_bits)?;
+    out.set_item("primes", est.primes)?;
+    out.set_item("seconds", est.seconds)?;
+    Ok(out)
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyExactCertificate>()?;
     m.add_function(wrap_pyfunction!(exact_certificate, m)?)?;
     m.add_function(wrap_pyfunction!(certify_formation, m)?)?;
+    m.add_function(wrap_pyfunction!(exact_cost_estimate, m)?)?;
+    m.add("EXACT_MAX_SECONDS", EXACT_MAX_SECONDS)?;
     m.add("EXACT_MAX_DIM", EXACT_MAX_DIM)?;
     m.add("EXACT_MAX_COORD_BITS", EXACT_MAX_COORD_BITS)?;
     Ok(())

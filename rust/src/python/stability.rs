@@ -2,9 +2,9 @@
 //! exact certificate (bindings in `exact.rs`) is attached in Rust, so the combined verdict is
 //! decided in one place (`StabilityReport::attach_certificate`).
 
-use super::exact::{rational_formation_of, PyExactCertificate};
+use super::exact::{rational_formation_of, run_with_progress, PyExactCertificate};
 use super::PyFormation;
-use crate::exact::certify_with;
+use crate::exact::{certify_with_budget, EXACT_MAX_SECONDS};
 use crate::rank::DEFAULT_RTOL;
 use crate::stability::{stability_with_rank, StabilityReport, DEFAULT_EIG_RTOL, EIGEN_MAX_DIM};
 use faer::c64;
@@ -258,7 +258,8 @@ impl PyStabilityReport {
 /// `positions` (flat exact coordinates rounding to the formation's floats) or at the exact
 /// binary values of its floats.
 #[pyfunction]
-#[pyo3(signature = (formation, rtol = None, rank_rtol = None, exact = false, positions = None))]
+#[pyo3(signature = (formation, rtol = None, rank_rtol = None, exact = false, positions = None, max_seconds = None, progress = None))]
+#[allow(clippy::too_many_arguments)]
 fn stability_report(
     py: Python<'_>,
     formation: &PyFormation,
@@ -266,6 +267,8 @@ fn stability_report(
     rank_rtol: Option<f64>,
     exact: bool,
     positions: Option<&Bound<'_, PyAny>>,
+    max_seconds: Option<f64>,
+    progress: Option<Py<PyAny>>,
 ) -> PyResult<PyStabilityReport> {
     let (rtol, rank_rtol) = (
         rtol.unwrap_or(DEFAULT_EIG_RTOL),
@@ -276,10 +279,17 @@ fn stability_report(
     } else {
         None
     };
-    let inner = py.detach(|| -> crate::Result<StabilityReport> {
+    let budget = max_seconds.unwrap_or(EXACT_MAX_SECONDS);
+    if budget.is_nan() || budget <= 0.0 {
+        return Err(crate::BearingError::parameter(format!(
+            "max_seconds must be positive (or inf); got {budget}"
+        ))
+        .into());
+    }
+    let inner = run_with_progress(py, progress, |p| -> crate::Result<StabilityReport> {
         let mut report = stability_with_rank(&formation.inner, rtol, rank_rtol, None)?;
         if let Some(rational) = &rational {
-            report.attach_certificate(certify_with(rational, true)?)?;
+            report.attach_certificate(certify_with_budget(rational, true, budget, p)?)?;
         }
         Ok(report)
     })?;
