@@ -8,15 +8,23 @@
 //!   with P_g = I - w w^T / (w^T w). So |w|^2 R_B's edge blocks and D L_B (D = lcm of the
 //!   |w_k|^2) are integer matrices with the same ranks, and the same eigenvalues up to the
 //!   positive factor D: every question we ask is one about integer matrices.
-//! - The sizes involved are small (the exact path is for certificates, dn <= [`EXACT_MAX_DIM`]),
-//!   where plain fraction-free algorithms are fast: Bareiss elimination for ranks (O(N^3) big-int
-//!   operations, every intermediate an exact minor) and Berkowitz's division-free algorithm for
-//!   the characteristic polynomial (O(N^4)). No modular reconstruction or external C library is
-//!   needed, and the code stays in the Rust core so the explorer can certify its cases inside
-//!   its parallel loop. num-bigint and num-rational were already in the dependency tree (via
-//!   nalgebra), so they add no new crates. Measured (release build, 2 shared cores, integer
-//!   coordinates in [-10, 10], out-degree 2): dn = 16 about 25 ms, dn = 32 about 1 s, dn = 48
-//!   about 15 s; the explorer's n <= 8, d = 2 cases take milliseconds.
+//! - The characteristic polynomial is computed multi-modularly ([`crate::exact_modular`]):
+//!   with Delta = diag(delta_r), delta_r = lcm of |w_k|^2 over the out-edges of row r's agent,
+//!   M = Delta L_B is an integer matrix with much smaller entries than D L_B (one global D), and
+//!   F(x) = det(x Delta - M) = det(Delta) det(x I - L_B) has integer coefficients bounded by a
+//!   proven Hadamard-type bound; F is reconstructed by Chinese remaindering from its images mod
+//!   enough 62-bit primes (Hessenberg reduction mod p, O(N^3) word operations per prime). That
+//!   is a proof (no randomness: the number of primes follows from the bound). It replaced
+//!   Berkowitz's division-free O(N^4) big-integer algorithm (kept as [`IntMatrix::charpoly`],
+//!   the reference in tests): dn = 48 at integer positions went from 28 s to well under a second,
+//!   12 agents at float positions from 99 s to a fraction of a second (benches/results/exact).
+//!   Ranks stay on Bareiss fraction-free elimination (O(N^3) big-integer operations, every
+//!   intermediate an exact minor). num-bigint and num-rational were already in the dependency
+//!   tree (via nalgebra), so they add no new crates, and the code stays in the Rust core so the
+//!   explorer can certify its cases inside its parallel loop.
+//! - Cost control: [`estimate_cost`] predicts the time from bit sizes alone and
+//!   [`certify_with_budget`] refuses (`TooLarge`, with the estimate and what to do) above a
+//!   limit; [`certify_with_progress`] reports progress per prime (the Ctrl-C seam).
 //! - Root location uses exact polynomial arithmetic over Q: a Routh array on q(-s) (q = the
 //!   characteristic polynomial with its zero roots divided out) gives the classical Hurwitz
 //!   certificate and, when non-degenerate, the number of roots with negative real part; a
@@ -32,9 +40,9 @@ use num_integer::Integer;
 use num_rational::BigRational;
 use num_traits::{One, Signed, Zero};
 
-/// Largest matrix dimension dn the exact path accepts. Berkowitz is O(N^4) big-integer products
-/// whose sizes grow with N; at N = 48 a certificate takes ~15 s (release build), beyond that the
-/// cost grows quickly, so larger inputs are refused at once.
+/// Largest matrix dimension dn the exact path accepts (the Routh / Sturm steps on polynomials of
+/// degree N with coefficients of ~N times the entry size grow quickly beyond it), so larger
+/// inputs are refused at once.
 pub const EXACT_MAX_DIM: usize = 48;
 /// Largest bit length of any coordinate's numerator or denominator (in lowest terms). The
 /// exact binary value of any float with exponent in [-64, 64] fits.
@@ -601,8 +609,8 @@ fn check_dim(n: usize, d: usize) -> Result<()> {
     let dim = n.saturating_mul(d);
     if dim > EXACT_MAX_DIM {
         return Err(BearingError::too_large(format!(
-            "exact certificates are limited to dn <= {EXACT_MAX_DIM} (Berkowitz is O((dn)^4) big-integer \
-             operations); this formation has dn = {dim}. Use the floating-point analysis instead"
+            "exact certificates are limited to dn <= {EXACT_MAX_DIM} (the exact root location on \
+             degree-dn polynomials grows quickly beyond); this formation has dn = {dim}. Use the floating-point analysis instead"
         )));
     }
     Ok(())
@@ -1052,7 +1060,8 @@ pub fn certify(f: &RationalFormation) -> Result<ExactCertificate> {
 }
 
 /// Exact ranks and verdicts of Theorem 2 / Definition 3; with `stability` also the
-/// characteristic polynomial of L_B and the stability verdict (see [`certify_with_progress`]).
+/// characteristic polynomial of L_B and the stability verdict (see [`certify_with_progress`]);
+/// refused above [`EXACT_MAX_SECONDS`] of estimated cost.
 pub fn certify_with(f: &RationalFormation, stability: bool) -> Result<ExactCertificate> {
     certify_with_budget(
         f,
