@@ -362,38 +362,36 @@ impl PyExactCertificate {
     }
 }
 
-/// Runs `work` without the GIL, handing it a progress closure that polls for signals
-/// (`KeyboardInterrupt` within one step) and calls the optional Python callback
-/// `progress(done, total)`. A Python error raised there stops the work and is re-raised as is.
+/// Runs `work` like every long binding (`guard::run`: bearingrs' pool, GIL released, Ctrl-C
+/// through `interrupt::check`), handing it a progress closure that is a checkpoint and calls the
+/// optional Python callback `progress(done, total)`. A Python error raised by the callback stops
+/// the work and is re-raised as is.
 pub(crate) fn run_with_progress<T: Send>(
     py: Python<'_>,
     progress: Option<Py<PyAny>>,
     work: impl FnOnce(crate::exact_modular::Progress<'_>) -> crate::Result<T> + Send,
 ) -> PyResult<T> {
-    let (result, stash) = py.detach(|| {
-        let mut stash: Option<PyErr> = None;
-        let result = work(&mut |done, total| {
-            Python::attach(|py| -> PyResult<()> {
-                py.check_signals()?;
-                if let Some(cb) = &progress {
-                    cb.call1(py, (done, total))?;
-                }
-                Ok(())
-            })
-            .map_err(|e| {
-                stash = Some(e);
-                crate::BearingError::numerical("interrupted by the progress callback")
-            })
-        });
-        (result, stash)
-    });
-    match stash {
+    let mut raised_by_callback: Option<PyErr> = None;
+    let result = super::guard::run(py, || {
+        work(&mut |done, total| {
+            crate::interrupt::check()?;
+            let Some(callback) = &progress else {
+                return Ok(());
+            };
+            Python::attach(|py| callback.call1(py, (done, total)).map(|_| ()))
+                .map_err(|e| {
+                    raised_by_callback = Some(e);
+                    crate::BearingError::numerical("stopped by the progress callback")
+                })
+        })
+    })?;
+    match raised_by_callback {
         Some(e) => Err(e),
         None => Ok(result?),
     }
 }
 
-fn max_seconds_arg(max_seconds: Option<f64>) -> PyResult<f64> {
+pub(crate) fn max_seconds_arg(max_seconds: Option<f64>) -> PyResult<f64> {
     let v = max_seconds.unwrap_or(EXACT_MAX_SECONDS);
     if v.is_nan() || v <= 0.0 {
         return Err(crate::BearingError::parameter(format!(
@@ -420,7 +418,7 @@ fn exact_certificate(
     let pairs = rationals_arg(positions)?;
     let edges = flat_edges(&edges)?;
     let budget = max_seconds_arg(max_seconds)?;
-    let rational = py.detach(|| RationalFormation::from_pairs(pairs, d, &edges))?;
+    let rational = super::guard::detach(py, || RationalFormation::from_pairs(pairs, d, &edges))?;
     let inner = run_with_progress(py, progress, |p| {
         certify_with_budget(&rational, stability, budget, p)
     })?;
@@ -461,7 +459,7 @@ fn exact_cost_estimate<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let pairs = rationals_arg(positions)?;
     let edges = flat_edges(&edges)?;
-    let est = py.detach(|| {
+    let est = super::guard::detach(py, || {
         RationalFormation::from_pairs(pairs, d, &edges).map(|f| estimate_cost(&f, true))
     })?;
     let out = PyDict::new(py);

@@ -2,9 +2,9 @@
 //! exact certificate (bindings in `exact.rs`) is attached in Rust, so the combined verdict is
 //! decided in one place (`StabilityReport::attach_certificate`).
 
-use super::exact::{rational_formation_of, run_with_progress, PyExactCertificate};
+use super::exact::{max_seconds_arg, rational_formation_of, run_with_progress, PyExactCertificate};
 use super::PyFormation;
-use crate::exact::{certify_with_budget, EXACT_MAX_SECONDS};
+use crate::exact::certify_with_budget;
 use crate::rank::DEFAULT_RTOL;
 use crate::stability::{stability_with_rank, StabilityReport, DEFAULT_EIG_RTOL, EIGEN_MAX_DIM};
 use faer::c64;
@@ -279,13 +279,7 @@ fn stability_report(
     } else {
         None
     };
-    let budget = max_seconds.unwrap_or(EXACT_MAX_SECONDS);
-    if budget.is_nan() || budget <= 0.0 {
-        return Err(crate::BearingError::parameter(format!(
-            "max_seconds must be positive (or inf); got {budget}"
-        ))
-        .into());
-    }
+    let budget = max_seconds_arg(max_seconds)?;
     let inner = run_with_progress(py, progress, |p| -> crate::Result<StabilityReport> {
         let mut report = stability_with_rank(&formation.inner, rtol, rank_rtol, None)?;
         if let Some(rational) = &rational {
