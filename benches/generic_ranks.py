@@ -64,6 +64,8 @@ def graph(family: str, n: int) -> np.ndarray:
 def child(family: str, n: int, op: str) -> dict:
     import resource
 
+    import bearingrs.generic as gen  # imports are not timed (for either library)
+
     edges = graph(family, n)
     t = time.perf_counter()
     if op == "pyrigi_is_rigid":
@@ -74,8 +76,6 @@ def child(family: str, n: int, op: str) -> dict:
         t = time.perf_counter()  # PyRigi's graph construction (networkx) is not timed
         value = bool(g.is_rigid(dim=2))
     else:
-        import bearingrs.generic as gen
-
         if op == "is_generically_rigid":
             value = bool(gen.is_generically_rigid(n, edges, 2))
         elif op == "generic_rigidity":

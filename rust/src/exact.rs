@@ -354,27 +354,79 @@ impl QPoly {
 /// Signed remainder (Sturm–Tarski) sequence p, q, -rem(p, q), ..., each term rescaled by a
 /// positive constant (which leaves every sign, hence every count, unchanged) to curb growth.
 fn signed_remainder_sequence(p: &QPoly, second: &QPoly) -> Vec<QPoly> {
-    let normalise = |f: QPoly| {
-        if f.is_zero() {
-            f
-        } else {
-            let c = f.lead().abs().recip();
-            f.scale(&c)
+    // Sturm-type counts only read signs, so every member may be scaled by any positive number:
+    // members are kept as primitive integer polynomials (a primitive pseudo-remainder sequence),
+    // which avoids the rational gcd normalizations of every coefficient.
+    let to_qpoly =
+        |f: &[BigInt]| QPoly::new(f.iter().cloned().map(BigRational::from_integer).collect());
+    let mut seq = vec![primitive_integer_multiple(p)];
+    if !second.is_zero() {
+        seq.push(primitive_integer_multiple(second));
+        loop {
+            let n = seq.len();
+            let r = negated_positive_remainder(&seq[n - 2], &seq[n - 1]);
+            if r.is_empty() {
+                break;
+            }
+            seq.push(r);
         }
-    };
-    let mut seq = vec![normalise(p.clone())];
-    if second.is_zero() {
-        return seq;
     }
-    seq.push(normalise(second.clone()));
-    loop {
-        let n = seq.len();
-        let r = seq[n - 2].div_rem(&seq[n - 1]).1;
-        if r.is_zero() {
-            return seq;
+    seq.iter().map(|f| to_qpoly(f)).collect()
+}
+
+/// c f with c > 0 rational such that c f has coprime integer coefficients (lowest degree first;
+/// empty for the zero polynomial).
+fn primitive_integer_multiple(f: &QPoly) -> Vec<BigInt> {
+    let lcm = f
+        .coeffs()
+        .iter()
+        .fold(BigInt::one(), |acc, x| acc.lcm(x.denom()));
+    let ints: Vec<BigInt> = f
+        .coeffs()
+        .iter()
+        .map(|x| x.numer() * (&lcm / x.denom()))
+        .collect();
+    divide_by_content(ints)
+}
+
+fn divide_by_content(mut f: Vec<BigInt>) -> Vec<BigInt> {
+    while f.last().is_some_and(|x| x.is_zero()) {
+        f.pop();
+    }
+    let content = f.iter().fold(BigInt::zero(), |acc, x| acc.gcd(x));
+    if !content.is_zero() && !content.is_one() {
+        f.iter_mut().for_each(|x| *x /= &content);
+    }
+    f
+}
+
+/// A positive multiple of -rem(a, b) as a primitive integer polynomial (empty if b divides a).
+/// Each pseudo-division step r <- lc(b) r - lc(r) x^k b is lc(b) times an exact division step,
+/// so after e steps r = lc(b)^e rem(a, b): the sign is fixed by sign(lc(b))^e.
+fn negated_positive_remainder(a: &[BigInt], b: &[BigInt]) -> Vec<BigInt> {
+    let db = b.len() - 1;
+    let lead = &b[db];
+    let mut r = a.to_vec();
+    let mut steps = 0usize;
+    while r.len() > db {
+        let k = r.len() - 1 - db;
+        let top = r.last().cloned().expect("nonempty");
+        for x in r.iter_mut() {
+            *x *= lead;
         }
-        seq.push(normalise(r.scale(&q(-1))));
+        for (t, bt) in b.iter().enumerate() {
+            r[k + t] -= &top * bt;
+        }
+        r.pop(); // the leading coefficient is now zero
+        steps += 1;
+        r = divide_by_content(r);
     }
+    // sign of lc(b)^steps, then the negation of the Sturm sequence.
+    let negative = lead.is_negative() && steps % 2 == 1;
+    if !negative {
+        r.iter_mut().for_each(|x| *x = -&*x);
+    }
+    r
 }
 
 fn variations(signs: impl Iterator<Item = i32>) -> usize {
@@ -543,17 +595,32 @@ impl RouthArray {
 }
 
 /// Routh array of a nonzero polynomial (coefficients lowest degree first).
+///
+/// Rows are kept as primitive integer vectors times one positive rational scale each, which is
+/// exact: the recurrence row_{t+1} = (a_t row_{t-1}' - a_{t-1} row_t') / a_t is homogeneous, so
+/// with row_t = s_t R_t (R_t integer, s_t > 0) it reads
+/// row_{t+1} = s_{t-1} / |a_t| * sign(a_t) (A_t R_{t-1}' - A_{t-1} R_t'), A = leading integers;
+/// dividing that integer row by its content c gives R_{t+1} and s_{t+1} = s_{t-1} c / |A_t|.
+/// Only the first-column entries are formed as rationals (one product per row) instead of every
+/// entry: the entries' gcd normalizations were the certificate's dominant cost.
 pub fn routh_array(r: &QPoly) -> RouthArray {
     let n = r.degree();
     let c = r.coeffs();
+    // lambda r has integer coefficients (lambda = lcm of the denominators > 0); the array of r
+    // is the array of lambda r divided by lambda.
+    let lambda = c.iter().fold(BigInt::one(), |acc, x| acc.lcm(x.denom()));
+    let ints: Vec<BigInt> = c
+        .iter()
+        .map(|x| x.numer() * (&lambda / x.denom()))
+        .collect();
     let width = n / 2 + 1;
-    let row = |start: usize| -> Vec<BigRational> {
+    let row = |start: usize| -> Vec<BigInt> {
         (0..width)
             .map(|t| {
                 if start >= 2 * t {
-                    c[start - 2 * t].clone()
+                    ints[start - 2 * t].clone()
                 } else {
-                    BigRational::zero()
+                    BigInt::zero()
                 }
             })
             .collect()
@@ -566,11 +633,12 @@ pub fn routh_array(r: &QPoly) -> RouthArray {
             sign_changes: Some(0),
         };
     }
-    let mut upper = row(n);
-    let mut lower = row(n - 1);
+    let unit = BigRational::new(BigInt::one(), lambda);
+    let (mut upper, mut upper_scale) = (row(n), unit.clone());
+    let (mut lower, mut lower_scale) = (row(n - 1), unit);
     let mut degenerate_at = None;
     for t in 1..=n {
-        first_column.push(lower[0].clone());
+        first_column.push(BigRational::from_integer(lower[0].clone()) * &lower_scale);
         if lower[0].is_zero() {
             degenerate_at = Some(t);
             break;
@@ -578,15 +646,27 @@ pub fn routh_array(r: &QPoly) -> RouthArray {
         if t == n {
             break;
         }
-        let next: Vec<BigRational> = (0..width)
+        let zero = BigInt::zero();
+        let mut next: Vec<BigInt> = (0..width)
             .map(|i| {
-                let u = upper.get(i + 1).cloned().unwrap_or_else(BigRational::zero);
-                let l = lower.get(i + 1).cloned().unwrap_or_else(BigRational::zero);
-                (&lower[0] * u - &upper[0] * l) / &lower[0]
+                let u = upper.get(i + 1).unwrap_or(&zero);
+                let l = lower.get(i + 1).unwrap_or(&zero);
+                &lower[0] * u - &upper[0] * l
             })
             .collect();
-        upper = lower;
-        lower = next;
+        if lower[0].is_negative() {
+            next.iter_mut().for_each(|x| *x = -&*x);
+        }
+        let content = next.iter().fold(BigInt::zero(), |acc, x| acc.gcd(x));
+        let content = if content.is_zero() {
+            BigInt::one()
+        } else {
+            content
+        };
+        next.iter_mut().for_each(|x| *x /= &content);
+        let next_scale = upper_scale * BigRational::new(content, lower[0].abs());
+        upper = std::mem::replace(&mut lower, next);
+        upper_scale = std::mem::replace(&mut lower_scale, next_scale);
     }
     let sign_changes = if degenerate_at.is_none() {
         Some(variations(first_column.iter().map(sign)))
@@ -598,6 +678,24 @@ pub fn routh_array(r: &QPoly) -> RouthArray {
         degenerate_at,
         sign_changes,
     }
+}
+
+/// The root location of x^k q(x) from the Routh array of q(-x) (degree `degree` = k + deg q),
+/// when the array is non-degenerate: its sign changes count the roots of q(-x) with Re > 0, i.e.
+/// the roots of q with Re < 0, and there are none on the imaginary axis. `None` when degenerate.
+pub fn routh_root_location(
+    routh_of_reflection: &RouthArray,
+    k: usize,
+    degree: usize,
+) -> Option<RootLocation> {
+    let left = routh_of_reflection.sign_changes?;
+    Some(RootLocation {
+        degree,
+        left,
+        zero: k,
+        imaginary: 0,
+        right: degree - k - left,
+    })
 }
 
 // ------------------------------------------------------------------------------------------
@@ -1146,9 +1244,8 @@ pub(crate) fn certify_stability_general(
     // Undirected formations: L_B = sum of PSD blocks, exactly symmetric, so diagonalisable with
     // a real nonnegative spectrum: rank L^2 = rank L and the roots need no Routh / Sturm work.
     // L symmetric <=> m_rc / delta_r = m_cr / delta_c.
-    let symmetric = (0..dim).all(|r| {
-        (0..r).all(|c| m.at(r, c) * &row_scale[c] == m.at(c, r) * &row_scale[r])
-    });
+    let symmetric =
+        (0..dim).all(|r| (0..r).all(|c| m.at(r, c) * &row_scale[c] == m.at(c, r) * &row_scale[r]));
     // Progress steps: one per prime, then the Routh array, the root location, Sturm.
     let mut steps = 0usize;
     let f_poly = crate::exact_modular::pencil_charpoly(m, row_scale, &mut |k, t| {
@@ -1214,16 +1311,15 @@ pub(crate) fn certify_stability_general(
     } else {
         let routh = routh_array(&qpoly.reflect());
         progress(steps - 2, steps)?;
-        let roots = locate_roots(&char_m)?;
+        // A non-degenerate Routh array is a complete count (Routh-Hurwitz): no root on the
+        // imaginary axis, its sign changes are the roots with Re < 0. Only a degenerate array
+        // needs the Cauchy-index / Sturm location, the costly step for large coefficients.
+        // (The two are checked against each other in the tests.)
+        let roots = match routh_root_location(&routh, zero_algebraic_multiplicity, dim) {
+            Some(roots) => roots,
+            None => locate_roots(&char_m)?,
+        };
         progress(steps - 1, steps)?;
-        if let Some(v) = routh.sign_changes {
-            if v != roots.left || roots.imaginary != 0 {
-                return Err(BearingError::numerical(format!(
-                    "exact certificate: Routh count {v} disagrees with the Cauchy-index count {} (internal error)",
-                    roots.left
-                )));
-            }
-        }
         // Sturm count of the negative real eigenvalues: only needed (and only nonzero) when some
         // eigenvalue has Re < 0; it is the costliest step for large coefficients.
         let real_negative = if roots.left > 0 {
@@ -1422,6 +1518,45 @@ mod tests {
     }
 
     #[test]
+    fn sturm_counts_on_random_products_with_known_roots() {
+        // Integer roots (repeated, both signs, never 0) times irreducible quadratics, with a
+        // random rational (possibly negative) leading factor: the pseudo-remainder sequence must
+        // count exactly the distinct negative and the distinct real roots.
+        let mut rng = crate::rng::SplitMix64::new(5);
+        for trial in 0..200 {
+            let mut roots: Vec<i64> = (0..1 + trial % 6)
+                .map(|_| {
+                    let r = (rng.next_u64() % 11) as i64 - 5;
+                    if r == 0 {
+                        3
+                    } else {
+                        r
+                    }
+                })
+                .collect();
+            let mut f = poly_from_roots_int(&roots);
+            for _ in 0..trial % 3 {
+                let b = (rng.next_u64() % 5) as i64 - 2;
+                f = mul(
+                    &f,
+                    &QPoly::from_i64(&[b * b + 1 + (rng.next_u64() % 3) as i64, 2 * b, 1]),
+                );
+            }
+            let scale = BigRational::new(
+                BigInt::from((rng.next_u64() % 7) as i64 - 3).max(BigInt::one())
+                    * if trial % 2 == 0 { 1 } else { -1 },
+                BigInt::from(1 + (rng.next_u64() % 4) as i64),
+            );
+            let f = f.scale(&scale);
+            roots.sort();
+            roots.dedup();
+            let negative = roots.iter().filter(|&&r| r < 0).count();
+            assert_eq!(negative_real_roots(&f), negative, "trial {trial}");
+            assert_eq!(real_roots(&f), roots.len(), "trial {trial}");
+        }
+    }
+
+    #[test]
     fn squarefree_decomposition_multiplicities() {
         let f = mul(
             &poly_from_roots_int(&[1, 1, 1, -2]),
@@ -1500,6 +1635,123 @@ mod tests {
         let z = QPoly::from_i64(&[3, 2, 2, 1, 1]);
         assert_eq!(routh_array(&z).degenerate_at, Some(2));
         assert_eq!(locate_roots(&z).unwrap(), loc(2, 0, 0, 2));
+    }
+
+    /// The textbook Routh array on rationals (the oracle of the fraction-free one).
+    fn routh_array_rational(r: &QPoly) -> RouthArray {
+        let n = r.degree();
+        let c = r.coeffs();
+        let width = n / 2 + 1;
+        let row = |start: usize| -> Vec<BigRational> {
+            (0..width)
+                .map(|t| {
+                    if start >= 2 * t {
+                        c[start - 2 * t].clone()
+                    } else {
+                        BigRational::zero()
+                    }
+                })
+                .collect()
+        };
+        let mut first_column = vec![c[n].clone()];
+        if n == 0 {
+            return RouthArray {
+                first_column,
+                degenerate_at: None,
+                sign_changes: Some(0),
+            };
+        }
+        let mut upper = row(n);
+        let mut lower = row(n - 1);
+        let mut degenerate_at = None;
+        for t in 1..=n {
+            first_column.push(lower[0].clone());
+            if lower[0].is_zero() {
+                degenerate_at = Some(t);
+                break;
+            }
+            if t == n {
+                break;
+            }
+            let next: Vec<BigRational> = (0..width)
+                .map(|i| {
+                    let u = upper.get(i + 1).cloned().unwrap_or_else(BigRational::zero);
+                    let l = lower.get(i + 1).cloned().unwrap_or_else(BigRational::zero);
+                    (&lower[0] * u - &upper[0] * l) / &lower[0]
+                })
+                .collect();
+            upper = lower;
+            lower = next;
+        }
+        let sign_changes = if degenerate_at.is_none() {
+            Some(variations(first_column.iter().map(sign)))
+        } else {
+            None
+        };
+        RouthArray {
+            first_column,
+            degenerate_at,
+            sign_changes,
+        }
+    }
+
+    #[test]
+    fn fraction_free_routh_array_equals_the_rational_one() {
+        // Rational coefficients (non-integer, both signs), degenerate and non-degenerate arrays.
+        let mut rng = crate::rng::SplitMix64::new(11);
+        for trial in 0..300 {
+            let deg = 1 + trial % 9;
+            let coeffs: Vec<BigRational> = (0..=deg)
+                .map(|k| {
+                    let num = (rng.next_u64() % 13) as i64 - 6;
+                    let den = 1 + (rng.next_u64() % 5) as i64;
+                    let v = if k == deg && num == 0 { 1 } else { num };
+                    BigRational::new(BigInt::from(v), BigInt::from(den))
+                })
+                .collect();
+            let f = QPoly::new(coeffs);
+            assert_eq!(routh_array(&f), routh_array_rational(&f), "trial {trial}");
+        }
+    }
+
+    #[test]
+    fn routh_location_agrees_with_the_cauchy_index_location() {
+        // Products of known factors (real roots, complex pairs on both sides, imaginary pairs,
+        // zero roots): wherever the Routh array of q(-x) is non-degenerate its count must equal
+        // the gcd / Cauchy-index / Sturm location, which the certificate then skips.
+        let factors = [
+            QPoly::from_i64(&[1, 1]),     // x + 1
+            QPoly::from_i64(&[-2, 1]),    // x - 2
+            QPoly::from_i64(&[5, 2, 1]),  // roots -1 +- 2i
+            QPoly::from_i64(&[5, -2, 1]), // roots 1 +- 2i
+            QPoly::from_i64(&[3, 1]),     // x + 3
+            QPoly::from_i64(&[1, 0, 1]),  // +- i
+            QPoly::from_i64(&[0, 1]),     // x
+        ];
+        let (mut non_degenerate, mut degenerate) = (0, 0);
+        for mask in 1u32..(1 << factors.len()) {
+            let mut f = QPoly::from_i64(&[1]);
+            for (b, g) in factors.iter().enumerate() {
+                if mask & (1 << b) != 0 {
+                    f = mul(&f, g);
+                }
+            }
+            let k = f.zero_root_multiplicity();
+            let routh = routh_array(&f.without_zero_roots().reflect());
+            let full = locate_roots(&f).unwrap();
+            match routh_root_location(&routh, k, f.degree()) {
+                Some(fast) => {
+                    assert_eq!(fast, full, "mask {mask:b}");
+                    non_degenerate += 1;
+                }
+                None => degenerate += 1,
+            }
+        }
+        // Both branches are exercised (the imaginary pair always degenerates the array).
+        assert!(
+            non_degenerate > 10 && degenerate > 10,
+            "{non_degenerate} {degenerate}"
+        );
     }
 
     fn square_formation(edges: &[i64]) -> RationalFormation {

@@ -357,10 +357,7 @@ pub fn pencil_charpoly(
     let det_scale: BigInt = row_scale.iter().product();
     let trace_term: BigInt = (0..n)
         .map(|r| {
-            let others: BigInt = (0..n)
-                .filter(|&s| s != r)
-                .map(|s| &row_scale[s])
-                .product();
+            let others: BigInt = (0..n).filter(|&s| s != r).map(|s| &row_scale[s]).product();
             m.at(r, r) * others
         })
         .sum();
@@ -462,7 +459,7 @@ mod tests {
             }
         }
         let chi = scaled.charpoly(); // det(x I - E Delta^{-1} M)
-        // F_k = det(Delta) E^{k - N} chi_k with det(Delta) = E.
+                                     // F_k = det(Delta) E^{k - N} chi_k with det(Delta) = E.
         for k in 0..=n {
             assert_eq!(&f[k] * e.pow((n - k) as u32), &chi[k] * &e, "k = {k}");
         }
@@ -480,9 +477,7 @@ mod tests {
         })
         .unwrap();
         assert_eq!(seen, vec![(1, 1)]);
-        let err = pencil_charpoly(&m, &ones, &mut |_, _| {
-            Err(BearingError::numerical("stop"))
-        });
+        let err = pencil_charpoly(&m, &ones, &mut |_, _| Err(BearingError::numerical("stop")));
         assert!(matches!(err, Err(BearingError::Numerical(s)) if s == "stop"));
         assert!(pencil_charpoly(&m, &[BigInt::one(), BigInt::zero()], &mut no_progress).is_err());
     }

@@ -4,8 +4,8 @@
 
 use super::{contiguous, FormationError, PyFormation};
 use crate::exact::{
-    certify_with_budget, estimate_cost, ExactCertificate, RationalFormation,
-    EXACT_MAX_COORD_BITS, EXACT_MAX_DIM, EXACT_MAX_SECONDS,
+    certify_with_budget, estimate_cost, ExactCertificate, RationalFormation, EXACT_MAX_COORD_BITS,
+    EXACT_MAX_DIM, EXACT_MAX_SECONDS,
 };
 use num_bigint::BigInt;
 use num_rational::BigRational;
@@ -378,11 +378,10 @@ pub(crate) fn run_with_progress<T: Send>(
             let Some(callback) = &progress else {
                 return Ok(());
             };
-            Python::attach(|py| callback.call1(py, (done, total)).map(|_| ()))
-                .map_err(|e| {
-                    raised_by_callback = Some(e);
-                    crate::BearingError::numerical("stopped by the progress callback")
-                })
+            Python::attach(|py| callback.call1(py, (done, total)).map(|_| ())).map_err(|e| {
+                raised_by_callback = Some(e);
+                crate::BearingError::numerical("stopped by the progress callback")
+            })
         })
     })?;
     match raised_by_callback {
