@@ -310,18 +310,18 @@ def test_grid_at_six_digit_positions_certifies_stability():
 
 
 def test_directed_certificate_with_huge_coefficients():
-    # A directed 5-agent formation with 37-digit coordinates: the polynomial coefficients exceed
-    # 4300 digits with the full Routh / Cauchy-index route (dn = 10 keeps it fast).
+    # A directed 6-agent formation with 37-digit coordinates: the polynomial coefficients exceed
+    # 4300 digits with the full Routh route (dn = 12 keeps it fast).
     rng = np.random.default_rng(3)
-    p = [[int(rng.integers(1, 10**18)) * 10**19 + int(rng.integers(1, 10**18)) for _ in range(2)] for _ in range(5)]
-    edges = [(0, 1), (1, 2), (2, 0), (2, 3), (3, 4), (4, 0), (1, 3), (4, 2)]
+    p = [[int(rng.integers(1, 10**18)) * 10**19 + int(rng.integers(1, 10**18)) for _ in range(2)] for _ in range(6)]
+    edges = [(0, 1), (1, 2), (2, 0), (2, 3), (3, 4), (4, 0), (1, 3), (4, 2), (5, 0), (5, 1), (0, 5)]
     c = certify(p, edges)
     r = stability(br.Formation(np.array(p, dtype=float), edges))
     # Far beyond Python's 4300-digit int/str conversion limit, crossed as binary ints.
     values = c.charpoly + c.routh_first_column
     digits = max(max(x.numerator.bit_length(), x.denominator.bit_length()) for x in values) * 0.30103
     assert digits > 4300 and not c.symmetric and c.routh_first_column is not None
-    assert c.roots_left + c.roots_zero + c.roots_imaginary + c.roots_right == 10
+    assert c.roots_left + c.roots_zero + c.roots_imaginary + c.roots_right == 12
     assert c.charpoly[-2] == -len(edges) and c.verdict in {"stable", "unstable", "imaginary_axis"}
     if r.float_verdict != "undecided":
         assert (r.float_verdict == "stable") == (c.verdict == "stable")
