@@ -209,3 +209,58 @@ def bearing_only_field(p_target: np.ndarray, edges: np.ndarray, p: np.ndarray) -
     for (i, _), gk, gs in zip(edges, g, g_star):
         u[i] -= projection(gk) @ gs
     return u
+
+
+def double_integrator_field(
+    p_target: np.ndarray, edges: np.ndarray, p: np.ndarray, v: np.ndarray, kp: float, kv: float, law: str = "linear"
+) -> tuple[np.ndarray, np.ndarray]:
+    """(pdot, vdot) of double-integrator agents, pddot = kp u(p) - kv pdot, with u the linear law
+    -L_B p or the bearing-only field (`bearing_only_field`), each (n, d).
+
+    >>> import numpy as np
+    >>> p = np.array([[0.0, 0.0], [1.0, 0.0]])
+    >>> pd, vd = double_integrator_field(p, np.array([[0, 1]]), p, np.ones((2, 2)), 1.0, 2.0)
+    >>> pd.tolist(), vd.tolist()
+    ([[1.0, 1.0], [1.0, 1.0]], [[-2.0, -2.0], [-2.0, -2.0]])
+    """
+    p = np.asarray(p, dtype=float)
+    v = np.asarray(v, dtype=float)
+    if law == "linear":
+        u = -(bearing_laplacian(p_target, edges) @ p.ravel()).reshape(p.shape)
+    else:
+        u = bearing_only_field(p_target, edges, p)
+    return v.copy(), kp * u - kv * v
+
+
+def tracking_field(
+    p_target: np.ndarray, edges: np.ndarray, leaders, p: np.ndarray, v_leaders: np.ndarray, kp: float
+) -> np.ndarray:
+    """The followers' velocities of the tracking law pdot_i = -K_i^{-1} sum_j P_{g*_ij}
+    [kp (p_i - p_j) - pdot_j] (Zhao & Zelazo, TCNS 2017), solved densely as one linear system
+    in the followers' velocities (the leaders' rows are `v_leaders`); (n, d).
+
+    >>> import numpy as np
+    >>> p = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    >>> e = np.array([[2, 0], [2, 1]])
+    >>> tracking_field(p, e, [0, 1], p, np.array([[1.0, 0.0], [1.0, 0.0]]), 1.0).round(12).tolist()
+    [[1.0, 0.0], [1.0, 0.0], [1.0, 0.0]]
+    """
+    p = np.asarray(p, dtype=float)
+    n, d = p.shape
+    g = bearings(p_target, edges)
+    a = np.zeros((n * d, n * d))
+    b = np.zeros(n * d)
+    for (i, j), gk in zip(edges, g):
+        pk = projection(gk)
+        si, sj = slice(i * d, (i + 1) * d), slice(j * d, (j + 1) * d)
+        a[si, si] += pk
+        a[si, sj] -= pk
+        b[si] -= kp * pk @ (p[i] - p[j])
+    leaders = list(leaders)
+    fol = _block_indices(followers_of(n, leaders), d)
+    lea = _block_indices(leaders, d)
+    rhs = b[fol] - a[np.ix_(fol, lea)] @ np.asarray(v_leaders, dtype=float).ravel()
+    out = np.zeros(n * d)
+    out[fol] = np.linalg.solve(a[np.ix_(fol, fol)], rhs)
+    out[lea] = np.asarray(v_leaders, dtype=float).ravel()
+    return out.reshape(n, d)

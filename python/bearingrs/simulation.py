@@ -186,7 +186,12 @@ class Trajectory:
     - `info`: the integrator's `StepInfo` (steps, evaluations, bounds, record plan); None for
       a trajectory read back from a file;
     - `law`: "linear" or "bearing-only"; `leaders`: the leader agents (int array) or None;
-      `collision`: (i, j, distance, t) when the run stopped with "collision", else None.
+      `collision`: (i, j, distance, t) when the run stopped with "collision", else None;
+    - `dynamics`: "single-integrator" or "double-integrator"; `gains`: (k_p, k_v) of a
+      double-integrator run, (k_p, None) of ``law="tracking"``, else None;
+      `final_velocities` (n, d): a double-integrator run's velocities at the end (None for
+      single integrators). The records hold positions only, for every dynamics (`control_norm`
+      of a double-integrator run is ||(pdot, pddot)||).
     """
 
     t: np.ndarray
@@ -211,6 +216,9 @@ class Trajectory:
     law: str = "linear"
     leaders: np.ndarray | None = None
     collision: tuple[int, int, float, float] | None = None
+    dynamics: str = "single-integrator"
+    gains: tuple[float, float | None] | None = None
+    final_velocities: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -438,6 +446,9 @@ def _build_trajectory(sim, core, target, stop_reason: str, unscale: float = 1.0)
         law=sim.law,
         leaders=None if sim.leaders is None else np.asarray(sim.leaders, dtype=np.int64),
         collision=sim.collision,
+        dynamics=sim.dynamics,
+        gains=sim.gains,
+        final_velocities=back(sim.velocities()),
     )
 
 
@@ -468,8 +479,27 @@ def _normalizing_scale(*arrays) -> float:
 
 def _law_name(law) -> str:
     if not isinstance(law, str):
-        raise ParameterError(f"law must be 'linear' or 'bearing-only', got {law!r}")
+        raise ParameterError(f"law must be 'linear', 'bearing-only' or 'tracking', got {law!r}")
     return law
+
+
+def _dynamics_name(dynamics) -> str:
+    if not isinstance(dynamics, str):
+        raise ParameterError(f"dynamics must be 'single-integrator' or 'double-integrator', got {dynamics!r}")
+    return dynamics
+
+
+def _velocities(v0, shape, scale: float) -> np.ndarray:
+    """v0 as a finite float (n, d) array (ParameterError otherwise), in the run's units."""
+    try:
+        v = np.array(v0, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError(f"v0 (initial velocities) must be an ({shape[0]}, {shape[1]}) array of numbers") from None
+    if v.shape != tuple(shape):
+        raise ParameterError(f"v0 (initial velocities) must have shape {tuple(shape)}; got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ParameterError("v0 (initial velocities) must be finite")
+    return v * scale
 
 
 def _leader_list(leaders) -> list[int] | None:
@@ -533,6 +563,10 @@ def simulate(
     seed: int | None = None,
     collision_distance: float | None = None,
     t_eval=None,
+    dynamics: str = "single-integrator",
+    kp: float | None = None,
+    kv: float | None = None,
+    v0=None,
 ) -> Trajectory:
     """Integrates the control law (3), pdot_i = -sum_j P_{g*_ij}(p_i - p_j), i.e. pdot = -L_B p
     (eq. (4)), from p(0) = `p0` (n, d) to `t_end`, the bearings g* being those of `target`.
@@ -543,6 +577,27 @@ def simulate(
     - `leaders`: agent indices whose positions follow `leader_positions` (None: static at
       their p0 rows; a `bearingrs.maneuver` object; or a function t -> (n_leaders, d) array,
       the leaders then starting at its t = 0 value); the other agents run the law.
+    - `law="tracking"` (needs `leaders`): the maneuver-tracking law of Zhao & Zelazo (TCNS 2017),
+      pdot_i = -K_i^{-1} sum_j P_{g*_ij} [kp (p_i - p_j) - pdot_j], K_i = sum_j P_{g*_ij}, which
+      uses the neighbours' velocities (leaders: their path's derivative, exact for
+      `bearingrs.maneuver` objects, finite differences for a function). It needs every K_i
+      nonsingular (a follower's target bearings not all collinear) and L_ff nonsingular (the
+      target localizable from the leaders), else FormationError. Solved for the followers'
+      velocities: pdot_f = -kp (p_f - p_f*(t)) + pdot_f*(t), p_f*(t) = -L_ff^{-1} L_fl p_l(t), so
+      the followers converge to the moving target as e^{-kp t} with no steady-state lag
+      (the linear law lags by `LeaderFollower.tracking_lag(v)` behind leaders moving with
+      velocity v). One sparse solve with L_ff per stage time. `kp` default 1.
+    - `dynamics="double-integrator"`: agents with state (p, v), pddot = kp u(p) - kv pdot, u
+      the chosen law (linear: pddot = -kp L_B p - kv pdot; bearing-only:
+      pddot_i = -kp sum_j P_{g_ij} g*_ij - kv pdot_i), with leaders as above (their velocities
+      set to the path's derivative after every step; they do not enter the followers' law).
+      Gains `kp` (default 1) and `kv` (default 2), finite and > 0; `v0` (n, d) initial
+      velocities (default 0; leaders' rows replaced). Linear law, undirected target: each mode
+      of L_B = sum lambda q q^T obeys q'' + kv q' + kp lambda q = 0, so p(t) converges to the
+      orthogonal projection of p0 + v0 / kv onto Null(L_B) (with v0 = 0 the single
+      integrator's final formation; the centroid moves by mean(v0) (1 - e^{-kv t}) / kv). For
+      directed targets a mode with eigenvalue lambda = a + ib of L_B decays iff
+      kv^2 a > kp b^2. Both methods run it (RK4 in its classic form).
 
     - `method`: "rk4" (fixed step, the default: a-priori error bound, resolves ||pdot|| -> 0) or
       "rk45" (adaptive Dormand–Prince 5(4), as scipy's ``solve_ivp`` default: far fewer steps
@@ -640,6 +695,10 @@ def simulate(
         seed=_optional_int(seed, "seed"),
         collision_distance=_optional_number(collision_distance, "collision_distance"),
         t_eval=_t_eval_list(t_eval),
+        dynamics=_dynamics_name(dynamics),
+        kp=_optional_number(kp, "kp"),
+        kv=_optional_number(kv, "kv"),
+        v0=None if v0 is None else _velocities(v0, p.shape, scale),
     )
     rk45 = sim.method == "rk45"
     bar = None

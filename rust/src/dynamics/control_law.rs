@@ -3,7 +3,8 @@
 
 use super::{
     AgentOrdering, BearingNoise, BearingOnlyLaw, BearingOperator, FieldBounds, FieldFault, Gather,
-    LeaderPath, LinearBearingLaw, Maneuver, VectorField, WithLeaders,
+    LeaderPath, LinearBearingLaw, Maneuver, SecondOrder, SecondOrderSpec, TrackingLaw,
+    VectorField, WithLeaders,
 };
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
@@ -15,6 +16,9 @@ pub enum LawKind {
     Linear,
     /// pdot_i = -sum_j P_{g_ij(t)} g*_ij (bearing-only).
     BearingOnly,
+    /// pdot_i = -K_i^{-1} sum_j P_{g*_ij} [k_p (p_i - p_j) - pdot_j] (maneuver tracking, needs
+    /// leaders; [`TrackingLaw`]).
+    Tracking,
 }
 
 impl LawKind {
@@ -22,6 +26,7 @@ impl LawKind {
         match name.to_ascii_lowercase().replace('_', "-").as_str() {
             "linear" => Some(LawKind::Linear),
             "bearing-only" => Some(LawKind::BearingOnly),
+            "tracking" => Some(LawKind::Tracking),
             _ => None,
         }
     }
@@ -29,6 +34,7 @@ impl LawKind {
         match self {
             LawKind::Linear => "linear",
             LawKind::BearingOnly => "bearing-only",
+            LawKind::Tracking => "tracking",
         }
     }
 }
@@ -47,6 +53,10 @@ pub struct LawSpec {
     pub leaders: Option<(Vec<usize>, LeaderSource)>,
     pub noise: Option<BearingNoise>,
     pub collision_distance: Option<f64>,
+    /// Double-integrator agents with these gains (None: single integrators).
+    pub second_order: Option<SecondOrderSpec>,
+    /// k_p of the tracking law (None: 1).
+    pub gain: Option<f64>,
 }
 
 impl LawSpec {
@@ -56,6 +66,8 @@ impl LawSpec {
             leaders: None,
             noise: None,
             collision_distance: None,
+            second_order: None,
+            gain: None,
         }
     }
     pub fn bearing_only() -> Self {
@@ -73,6 +85,9 @@ pub enum ControlLaw {
     BearingOnly(BearingOnlyLaw),
     LinearLed(WithLeaders<LinearBearingLaw>),
     BearingOnlyLed(WithLeaders<BearingOnlyLaw>),
+    Tracking(Box<TrackingLaw>),
+    /// Double-integrator agents running a first-order law as their acceleration.
+    SecondOrder(Box<SecondOrder<ControlLaw>>),
 }
 
 macro_rules! each {
@@ -82,6 +97,8 @@ macro_rules! each {
             ControlLaw::BearingOnly($f) => $e,
             ControlLaw::LinearLed($f) => $e,
             ControlLaw::BearingOnlyLed($f) => $e,
+            ControlLaw::Tracking($f) => $e,
+            ControlLaw::SecondOrder($f) => $e,
         }
     };
 }
@@ -125,7 +142,28 @@ impl ControlLaw {
                 Some((leaders, path))
             }
         };
-        if spec.kind == LawKind::Linear {
+        if spec.gain.is_some() && spec.kind != LawKind::Tracking && spec.second_order.is_none() {
+            return Err(BearingError::parameter(
+                "kp is a gain of law='tracking' or of dynamics='double-integrator'",
+            ));
+        }
+        if spec.kind == LawKind::Tracking {
+            if spec.second_order.is_some() {
+                return Err(BearingError::parameter(
+                    "law='tracking' runs single-integrator followers (dynamics='single-integrator'); its \
+                     double-integrator form is not implemented",
+                ));
+            }
+            if spec.noise.is_some() || spec.collision_distance.is_some() {
+                return Err(BearingError::parameter(
+                    "bearing_noise and collision_distance apply to law='bearing-only'",
+                ));
+            }
+        }
+        if let Some(so) = &spec.second_order {
+            so.validate(n, d)?;
+        }
+        if spec.kind != LawKind::BearingOnly {
             if spec.noise.is_some_and(|n| n.sigma != 0.0)
                 || spec.noise.is_some_and(|n| n.validate().is_err())
             {
@@ -141,6 +179,18 @@ impl ControlLaw {
             }
         }
         let law = match (spec.kind, leaders) {
+            (LawKind::Tracking, None) => {
+                return Err(BearingError::parameter(
+                    "law='tracking' needs leaders (it tracks the leaders' motion; without leaders use law='linear')",
+                ))
+            }
+            (LawKind::Tracking, Some((l, path))) => ControlLaw::Tracking(Box::new(TrackingLaw::new(
+                target,
+                ordering,
+                l,
+                path,
+                spec.gain.unwrap_or(1.0),
+            )?)),
             (LawKind::Linear, None) => ControlLaw::Linear(LinearBearingLaw::new(target, ordering)),
             (LawKind::Linear, Some((l, path))) => ControlLaw::LinearLed(WithLeaders::new(
                 LinearBearingLaw::new(target, ordering),
@@ -163,13 +213,35 @@ impl ControlLaw {
                 }
             }
         };
+        let law = match spec.second_order {
+            None => law,
+            Some(so) => ControlLaw::SecondOrder(Box::new(SecondOrder::new(law, &so)?)),
+        };
         Ok((law, start))
     }
 
     pub fn kind(&self) -> LawKind {
         match self {
             ControlLaw::Linear(_) | ControlLaw::LinearLed(_) => LawKind::Linear,
+            ControlLaw::Tracking(_) => LawKind::Tracking,
+            ControlLaw::SecondOrder(l) => l.inner().kind(),
             _ => LawKind::BearingOnly,
+        }
+    }
+
+    /// (k_p, k_v) of double-integrator agents, None for single integrators.
+    pub fn second_order_gains(&self) -> Option<(f64, f64)> {
+        match self {
+            ControlLaw::SecondOrder(l) => Some(l.gains()),
+            _ => None,
+        }
+    }
+
+    /// k_p of the tracking law.
+    pub fn tracking_gain(&self) -> Option<f64> {
+        match self {
+            ControlLaw::Tracking(l) => Some(l.gain()),
+            _ => None,
         }
     }
 
@@ -178,6 +250,7 @@ impl ControlLaw {
         match self {
             ControlLaw::BearingOnly(l) => Some(l.collision_distance()),
             ControlLaw::BearingOnlyLed(l) => Some(l.inner().collision_distance()),
+            ControlLaw::SecondOrder(l) => l.inner().collision_distance(),
             _ => None,
         }
     }
@@ -186,6 +259,7 @@ impl ControlLaw {
         match self {
             ControlLaw::BearingOnly(l) => l.noise(),
             ControlLaw::BearingOnlyLed(l) => l.inner().noise(),
+            ControlLaw::SecondOrder(l) => l.inner().noise(),
             _ => None,
         }
     }
@@ -229,6 +303,15 @@ impl VectorField for ControlLaw {
     }
     fn leaders(&self) -> &[usize] {
         each!(self, l => l.leaders())
+    }
+    fn prescribe_velocity(&self, t: f64, v: &mut [f64]) -> Result<()> {
+        each!(self, l => l.prescribe_velocity(t, v))
+    }
+    fn state_len(&self) -> usize {
+        each!(self, l => l.state_len())
+    }
+    fn extend_state(&self, x: &mut Vec<f64>) {
+        each!(self, l => l.extend_state(x))
     }
     fn step_from_linearization(&self) -> bool {
         each!(self, l => l.step_from_linearization())

@@ -277,12 +277,13 @@ impl DenseOutput {
         limit: Option<u64>,
     ) -> Result<()> {
         let op: &BearingOperator = field.target();
-        let positions = self.record_positions.then_some((op, y));
+        let nd = field.n() * field.d();
+        let positions = self.record_positions.then_some((op, &y[..nd]));
         let index = records.push_pending(te, step, positions, limit)?;
         let control = field.eval(te, y, &mut self.scratch).sqrt();
         // A collision at an interpolated state is the step's business (already reported).
         let _ = field.take_fault();
-        records.set_metrics(index, control, op.bearing_error_internal(y));
+        records.set_metrics(index, control, op.bearing_error_internal(&y[..nd]));
         Ok(())
     }
 }

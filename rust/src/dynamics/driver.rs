@@ -237,6 +237,8 @@ impl<F: VectorField + 'static> Simulator<F> {
             ));
         }
         let mut x = field.target().to_internal(p0);
+        field.extend_state(&mut x);
+        debug_assert_eq!(x.len(), field.state_len());
         field.prescribe(0.0, &mut x)?;
         let integrator: Box<dyn Integrator<F>> = match options.method {
             Method::Rk4 { dt } => Box::new(Rk4::with_form(
@@ -263,7 +265,7 @@ impl<F: VectorField + 'static> Simulator<F> {
                 },
             )?),
         };
-        let frame = if options.record_positions { x.len() } else { 0 };
+        let frame = if options.record_positions { p0.len() } else { 0 };
         let (plan, count, dense) = match &options.t_eval {
             Some(times) => {
                 validate_t_eval(times, options.t_end)?;
@@ -389,11 +391,21 @@ impl<F: VectorField + 'static> Simulator<F> {
     }
     /// The current state in the user's agent order.
     pub fn state(&self) -> &[f64] {
+        let nd = self.positions_len();
         if self.field.target().ordering() == AgentOrdering::Identity {
-            return &self.x;
+            return &self.x[..nd];
         }
         self.user_state
-            .get_or_init(|| self.field.target().to_user(&self.x))
+            .get_or_init(|| self.field.target().to_user(&self.x[..nd]))
+    }
+    /// The current velocities in the user's agent order, for fields whose state holds them
+    /// after the positions (double integrators); None for first-order laws.
+    pub fn velocity(&self) -> Option<Vec<f64>> {
+        let nd = self.positions_len();
+        (self.x.len() >= 2 * nd).then(|| self.field.target().to_user(&self.x[nd..2 * nd]))
+    }
+    fn positions_len(&self) -> usize {
+        self.field.n() * self.field.d()
     }
     /// The records so far, every metric filled (see [`Self::record_current`] for the current
     /// state).
@@ -450,10 +462,11 @@ impl<F: VectorField + 'static> Simulator<F> {
         if self.last_recorded_step == Some(self.step) {
             return Ok(());
         }
+        let nd = self.positions_len();
         let positions = self
             .options
             .record_positions
-            .then(|| (self.field.target(), &self.x[..]));
+            .then(|| (self.field.target(), &self.x[..nd]));
         let index = self
             .records
             .push_pending(self.t, self.step, positions, self.memory_limit)?;
@@ -471,7 +484,8 @@ impl<F: VectorField + 'static> Simulator<F> {
         let control = self.field.eval(self.t, &self.x, &mut self.scratch).sqrt();
         // A collision seen here is already reported by the stop (the record stays finite).
         let _ = self.field.take_fault();
-        (control, self.field.target().bearing_error_internal(&self.x))
+        let nd = self.positions_len();
+        (control, self.field.target().bearing_error_internal(&self.x[..nd]))
     }
 
     fn fill_pending(&mut self) {

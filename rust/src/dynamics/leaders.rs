@@ -26,6 +26,33 @@ pub trait LeaderPath: Send + Sync {
     /// Writes p_l(t) (n_l x d row-major, in the order of the leader list) into `out`; an error
     /// (a path that cannot be evaluated) stops the run with it.
     fn positions(&self, t: f64, out: &mut [f64]) -> Result<()>;
+
+    /// Writes the velocities p_l'(t) into `out` (as [`Self::positions`]). The default uses
+    /// finite differences of the positions with h = eps^(1/3) max(1, |t|): central,
+    /// (p(t + h) - p(t - h)) / 2h, or for t < h the one-sided second-order
+    /// (-3 p(t) + 4 p(t + h) - p(t + 2h)) / 2h (no path is evaluated before t = 0); the error is
+    /// O(h^2 |p'''|) plus rounding of order eps |p| / h.
+    fn velocities(&self, t: f64, out: &mut [f64]) -> Result<()> {
+        let h = f64::EPSILON.cbrt() * t.abs().max(1.0);
+        let mut a = vec![0.0; out.len()];
+        let mut b = vec![0.0; out.len()];
+        if t >= h {
+            self.positions(t + h, &mut a)?;
+            self.positions(t - h, &mut b)?;
+            for ((o, a), b) in out.iter_mut().zip(&a).zip(&b) {
+                *o = (a - b) / (2.0 * h);
+            }
+        } else {
+            let mut c = vec![0.0; out.len()];
+            self.positions(t, &mut a)?;
+            self.positions(t + h, &mut b)?;
+            self.positions(t + 2.0 * h, &mut c)?;
+            for (k, o) in out.iter_mut().enumerate() {
+                *o = (-3.0 * a[k] + 4.0 * b[k] - c[k]) / (2.0 * h);
+            }
+        }
+        Ok(())
+    }
 }
 
 /// How a [`Maneuver`] scales.
@@ -155,6 +182,23 @@ impl LeaderPath for ManeuverPath {
             for a in 0..d {
                 let v = m.velocity.get(a).copied().unwrap_or(0.0);
                 row[a] = self.center[a] + v * t + s * (self.start[k * d + a] - self.center[a]);
+            }
+        }
+        Ok(())
+    }
+
+    /// Exact: p_l'(t) = v + s'(t) (p_l(0) - c), s' = rate e^{rate t} or rate.
+    fn velocities(&self, t: f64, out: &mut [f64]) -> Result<()> {
+        let m = &self.maneuver;
+        let ds = match m.kind {
+            ScaleKind::Exponential => m.rate * (m.rate * t).exp(),
+            ScaleKind::Linear => m.rate,
+        };
+        let d = self.d;
+        for (k, row) in out.chunks_exact_mut(d).enumerate() {
+            for a in 0..d {
+                let v = m.velocity.get(a).copied().unwrap_or(0.0);
+                row[a] = v + ds * (self.start[k * d + a] - self.center[a]);
             }
         }
         Ok(())
@@ -379,6 +423,25 @@ impl<F: VectorField> VectorField for WithLeaders<F> {
         Ok(())
     }
 
+    fn prescribe_velocity(&self, t: f64, v: &mut [f64]) -> Result<()> {
+        let d = self.inner.d();
+        let mut vel = vec![0.0; self.leaders.len() * d];
+        self.path.velocities(t, &mut vel)?;
+        if let Some(k) = vel.iter().position(|x| !x.is_finite()) {
+            return Err(BearingError::parameter(format!(
+                "the velocity of leader {} at t = {t} is not finite ({})",
+                self.leaders[k / d.max(1)],
+                vel[k]
+            )));
+        }
+        let op = self.inner.target();
+        for (k, &l) in self.leaders.iter().enumerate() {
+            let i = op.internal_index(l);
+            v[i * d..(i + 1) * d].copy_from_slice(&vel[k * d..(k + 1) * d]);
+        }
+        Ok(())
+    }
+
     fn take_fault(&self) -> Option<FieldFault> {
         self.take_own_fault().or_else(|| self.inner.take_fault())
     }
@@ -437,6 +500,7 @@ mod tests {
             leaders: Some((leaders, LeaderSource::Maneuver(m))),
             noise: None,
             collision_distance: None,
+            ..LawSpec::linear()
         }
     }
 

@@ -29,6 +29,8 @@ mod leaders;
 mod linear_law;
 mod recording;
 mod rk4;
+mod second_order;
+mod tracking_law;
 
 pub use agent_order::{AgentOrdering, REORDER_MIN_AGENTS};
 pub use bearing_only_law::{
@@ -47,6 +49,8 @@ pub use recording::{
     memory_limit_bytes, RecordPlan, Records, DEFAULT_MAX_RECORDS, DEFAULT_RECORD_BYTES,
     MEMORY_LIMIT_ENV,
 };
+pub use second_order::{SecondOrder, SecondOrderSpec};
+pub use tracking_law::{check_tracking_neighbours, TrackingLaw};
 pub use rk4::{
     choose_step, rk4_amplification, rk4_remainder, Rk4, Rk4Form, StepChoice, DEFAULT_SIM_RTOL,
     RK4_HALF_DISK_RADIUS,
@@ -154,6 +158,23 @@ pub trait VectorField: Sync {
     fn leaders(&self) -> &[usize] {
         &[]
     }
+
+    /// Sets the prescribed velocity rows of v (n x d, internal order) to their values at time
+    /// t (leaders' velocities, for double-integrator agents); default: nothing prescribed.
+    fn prescribe_velocity(&self, _t: f64, _v: &mut [f64]) -> crate::error::Result<()> {
+        Ok(())
+    }
+
+    /// Entries of the state x: n d (positions) by default, 2 n d for double integrators
+    /// ([`SecondOrder`]: positions then velocities). The first n d entries are always the
+    /// positions (records, bearing error, `state()`).
+    fn state_len(&self) -> usize {
+        self.n() * self.d()
+    }
+
+    /// Appends the entries of the state after the positions (internal order) to x, which holds
+    /// the initial positions; default: none.
+    fn extend_state(&self, _x: &mut Vec<f64>) {}
 
     /// For a nonlinear field: let RK4 with dt = None take the accuracy step of the linear
     /// theory with ||J|| <= lipschitz_bound (an estimate, reported with no error bound) instead

@@ -218,7 +218,7 @@ impl Rk4 {
             // non-autonomous field: no a-priori bound is claimed.
             choice.error_bound = f64::NAN;
         }
-        let len = field.n() * field.d();
+        let len = field.state_len();
         let horner = linear && form == Rk4Form::Auto;
         let work = |what| crate::error::try_vec(0.0f64, len, what);
         Ok(Rk4 {
@@ -373,7 +373,8 @@ impl<F: VectorField> Integrator<F> for Rk4 {
                     }
                 }
                 None => {
-                    let be = want_bearing_error.then(|| field.target().bearing_error_internal(x));
+                    let be = want_bearing_error
+                        .then(|| field.target().bearing_error_internal(&x[..field.n() * field.d()]));
                     let (k1_sq, new_sq) =
                         self.classic_step(field, t, x, |norm| converged(norm) || !norm.is_finite());
                     (k1_sq.sqrt(), be, new_sq)

@@ -683,7 +683,7 @@ fn leader_indices(obj: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
 #[pymethods]
 impl PySimulator {
     #[new]
-    #[pyo3(signature = (target, p0, t_end, *, method = "rk4", dt = None, rtol = DEFAULT_SIM_RTOL, atol = None, first_step = None, max_step = None, record_every = None, max_records = None, record_positions = true, control_tol = None, ordering = "auto", memory_limit = None, divergence_factor = DEFAULT_DIVERGENCE_FACTOR, law = "linear", leaders = None, leader_positions = None, bearing_noise = None, seed = None, collision_distance = None, t_eval = None))]
+    #[pyo3(signature = (target, p0, t_end, *, method = "rk4", dt = None, rtol = DEFAULT_SIM_RTOL, atol = None, first_step = None, max_step = None, record_every = None, max_records = None, record_positions = true, control_tol = None, ordering = "auto", memory_limit = None, divergence_factor = DEFAULT_DIVERGENCE_FACTOR, law = "linear", leaders = None, leader_positions = None, bearing_noise = None, seed = None, collision_distance = None, t_eval = None, dynamics = "single-integrator", kp = None, kv = None, v0 = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -710,13 +710,55 @@ impl PySimulator {
         seed: Option<Bound<'_, PyAny>>,
         collision_distance: Option<f64>,
         t_eval: Option<Vec<f64>>,
+        dynamics: &str,
+        kp: Option<f64>,
+        kv: Option<f64>,
+        v0: Option<PyReadonlyArray2<'_, f64>>,
     ) -> PyResult<Self> {
         let kind = LawKind::from_name(law).ok_or_else(|| {
             ParameterError::new_err(format!(
-                "law must be 'linear' (pdot_i = -sum_j P_g*_ij (p_i - p_j), the default) or 'bearing-only' \
-                 (pdot_i = -sum_j P_g_ij(t) g*_ij); got {law:?}"
+                "law must be 'linear' (pdot_i = -sum_j P_g*_ij (p_i - p_j), the default), 'bearing-only' \
+                 (pdot_i = -sum_j P_g_ij(t) g*_ij) or 'tracking' (zero-lag maneuver tracking with leaders); got {law:?}"
             ))
         })?;
+        let second_order = match dynamics.to_ascii_lowercase().replace('_', "-").as_str() {
+            "single-integrator" => {
+                if kv.is_some() || v0.is_some() {
+                    return Err(ParameterError::new_err(
+                        "kv and v0 apply to dynamics='double-integrator'",
+                    ));
+                }
+                None
+            }
+            "double-integrator" => {
+                let v0 = match v0 {
+                    None => None,
+                    Some(v) => {
+                        let shape = v.shape();
+                        if shape != [target.inner.n(), target.inner.d()] {
+                            return Err(ParameterError::new_err(format!(
+                                "v0 (initial velocities) must have shape ({}, {}); got {:?}",
+                                target.inner.n(),
+                                target.inner.d(),
+                                shape
+                            )));
+                        }
+                        Some(v.as_array().iter().copied().collect::<Vec<f64>>())
+                    }
+                };
+                Some(crate::dynamics::SecondOrderSpec {
+                    kp: kp.unwrap_or(1.0),
+                    kv: kv.unwrap_or(2.0),
+                    v0,
+                })
+            }
+            _ => {
+                return Err(ParameterError::new_err(format!(
+                    "dynamics must be 'single-integrator' (pdot = u, the default) or 'double-integrator' \
+                     (pddot = k_p u - k_v pdot); got {dynamics:?}"
+                )))
+            }
+        };
         let callback_error = Arc::new(Mutex::new(None));
         let leaders = match (leaders, leader_positions) {
             (None, None) => None,
@@ -784,6 +826,8 @@ impl PySimulator {
             leaders,
             noise,
             collision_distance,
+            gain: if second_order.is_some() { None } else { kp },
+            second_order,
         };
         let ordering = parse_ordering(ordering)?;
         let f = &target.inner;
@@ -914,6 +958,31 @@ impl PySimulator {
     #[getter]
     fn law(&self) -> &'static str {
         self.inner.field().kind().name()
+    }
+    /// "single-integrator" or "double-integrator".
+    #[getter]
+    fn dynamics(&self) -> &'static str {
+        match self.inner.field().second_order_gains() {
+            Some(_) => "double-integrator",
+            None => "single-integrator",
+        }
+    }
+    /// (k_p, k_v) of double-integrator agents, (k_p, None) of the tracking law, else None.
+    #[getter]
+    fn gains(&self) -> Option<(f64, Option<f64>)> {
+        let field = self.inner.field();
+        match (field.second_order_gains(), field.tracking_gain()) {
+            (Some((kp, kv)), _) => Some((kp, Some(kv))),
+            (None, Some(kp)) => Some((kp, None)),
+            _ => None,
+        }
+    }
+    /// The current velocities (n, d) of double-integrator agents, None for single integrators.
+    fn velocities<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArray2<f64>>>> {
+        match self.inner.velocity() {
+            None => Ok(None),
+            Some(v) => Ok(Some(matrix_to_py(py, v, self.n, self.d)?)),
+        }
     }
     /// The leader agents (None without leaders).
     #[getter]
