@@ -132,10 +132,19 @@ def add_simulate_parser(subparsers):
     )
     s.add_argument(
         "--law",
-        choices=("linear", "bearing-only"),
+        choices=("linear", "bearing-only", "tracking"),
         default="linear",
-        help="linear: pdot_i = -sum_j P_g*_ij (p_i - p_j) (default); bearing-only: pdot_i = -sum_j P_g_ij(t) g*_ij",
+        help="linear: pdot_i = -sum_j P_g*_ij (p_i - p_j) (default); bearing-only: pdot_i = -sum_j P_g_ij(t) g*_ij; "
+        "tracking (needs --leaders): zero-lag maneuver tracking, pdot_i = -K_i^-1 sum_j P_g*_ij [kp (p_i - p_j) - pdot_j]",
     )
+    s.add_argument(
+        "--dynamics",
+        choices=("single-integrator", "double-integrator"),
+        default="single-integrator",
+        help="single-integrator: pdot = u (default); double-integrator: pddot = kp u - kv pdot, from rest",
+    )
+    s.add_argument("--kp", type=float, default=None, help="gain k_p (double-integrator or tracking; default 1)")
+    s.add_argument("--kv", type=float, default=None, help="velocity damping k_v (double-integrator; default 2)")
     s.add_argument(
         "--leaders",
         metavar="I,J,...",
@@ -249,7 +258,13 @@ def run_simulate(args) -> int:
     written = [path]
     if not args.no_plots:
         written += write_run_plots(traj, out)
-    if traj.method == "rk45" or traj.stop_reason == "diverged" or traj.law != "linear" or traj.leaders is not None:
+    if (
+        traj.method == "rk45"
+        or traj.stop_reason == "diverged"
+        or traj.law != "linear"
+        or traj.leaders is not None
+        or traj.dynamics != "single-integrator"
+    ):
         print(traj.summary())
     else:
         print(
@@ -320,6 +335,11 @@ def parse_maneuver(specs: list[str], d: int):
 def law_options_from_args(args, d: int) -> dict:
     """The `simulate` keywords of --law, --leaders, --maneuver, --bearing-noise, --noise-seed."""
     options: dict = {"law": args.law}
+    if args.dynamics != "single-integrator":
+        options["dynamics"] = args.dynamics
+    for name in ("kp", "kv"):
+        if getattr(args, name) is not None:
+            options[name] = getattr(args, name)
     if args.leaders is not None:
         options["leaders"] = parse_leaders(args.leaders)
         if args.maneuver:

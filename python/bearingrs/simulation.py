@@ -251,6 +251,8 @@ class Trajectory:
         tail = f"final ||pdot|| = {self.final_control_norm:.3e}, final bearing error = {self.final_bearing_error:.3e}"
         if self.law != "linear":
             tail += f", law {self.law}"
+        if self.dynamics != "single-integrator" and self.gains is not None:
+            tail += f", {self.dynamics} (kp {self.gains[0]:g}, kv {self.gains[1]:g}; ||pdot|| is ||(pdot, pddot)||)"
         if self.leaders is not None:
             tail += f", leaders {self.leaders.tolist()} (||pdot|| of the followers)"
         if self.collision is not None:
@@ -266,6 +268,8 @@ class Trajectory:
         bound = (
             "no error bound: the run diverged"
             if self.stop_reason == "diverged"
+            else "no a-priori error bound: the step is the linearized estimate"
+            if math.isnan(self.error_bound)
             else f"a-priori relative error bound {self.error_bound:.1e}"
         )
         return (
