@@ -49,13 +49,17 @@ def test_undirected_linear_run_converges_to_the_projection_of_p0_plus_v0_over_kv
     lb = reference.bearing_laplacian(f.positions, f.edges)
     null = reference.null_space(lb)
     proj = null @ null.T
-    traj = br.simulate(f, P0, 80.0, method=method, rtol=1e-10, dynamics="double-integrator", kp=kp, kv=kv, v0=V0)
+    # rk4 with dt=None takes the (small) accuracy step of the linearization for rtol: give dt.
+    step = {"dt": 0.01} if method == "rk4" else {}
+    traj = br.simulate(
+        f, P0, 80.0, method=method, rtol=1e-10, dynamics="double-integrator", kp=kp, kv=kv, v0=V0, **step
+    )
     want = (proj @ (P0 + V0 / kv).ravel()).reshape(4, 2)
     assert traj.dynamics == "double-integrator" and traj.gains == (kp, kv)
     assert np.abs(traj.final_positions - want).max() < 1e-7
     assert np.abs(traj.final_velocities).max() < 1e-7
     # v0 = 0: the single integrator's final formation.
-    rest = br.simulate(f, P0, 80.0, method=method, rtol=1e-10, dynamics="double-integrator", kp=kp, kv=kv)
+    rest = br.simulate(f, P0, 80.0, method=method, rtol=1e-10, dynamics="double-integrator", kp=kp, kv=kv, **step)
     single = br.simulate(f, P0, 80.0, method=method, rtol=1e-10)
     assert np.abs(rest.final_positions - single.final_positions).max() < 1e-7
     assert single.dynamics == "single-integrator" and single.final_velocities is None

@@ -34,7 +34,8 @@ def test_translation_is_tracked_with_zero_error_where_the_linear_law_lags(method
     p0 = f.positions + 0.2 * np.sin(np.arange(18.0)).reshape(9, 2)
     lf = f.with_leaders(LEADERS)
     followers = lf.followers
-    kw = dict(method=method, rtol=1e-10, leaders=LEADERS, leader_positions=br.maneuver.translate(v))
+    step = {"dt": 0.01} if method == "rk4" else {}
+    kw = dict(method=method, rtol=1e-10, leaders=LEADERS, leader_positions=br.maneuver.translate(v), **step)
     track = br.simulate(f, p0, 30.0, law="tracking", kp=1.5, **kw)
     prop = br.simulate(f, p0, 60.0, **kw)
     assert track.law == "tracking" and track.gains == (1.5, None)

@@ -359,13 +359,13 @@ mod tests {
         let f = random_formation(&mut rng, 6, 2, 0.9, true);
         let p0: Vec<f64> = f.positions().iter().map(|v| v + 0.3 * rng.next()).collect();
         let single = |p0: &[f64]| {
-            let mut s = Simulator::new(&f, p0, SimOptions::rk4(200.0, None)).unwrap();
+            let mut s = Simulator::new(&f, p0, SimOptions::rk4(200.0, Some(0.02))).unwrap();
             s.run(1000, |_, _| true).unwrap();
             s.state().to_vec()
         };
         let want = single(&p0);
         for method in [
-            Method::Rk4 { dt: None },
+            Method::Rk4 { dt: Some(0.02) },
             Method::Dopri5 {
                 atol: 1e-12,
                 first_step: None,
@@ -377,7 +377,7 @@ mod tests {
                 &SecondOrderSpec::new(1.0, 1.5),
             )
             .unwrap();
-            let mut options = SimOptions::rk4(200.0, None);
+            let mut options = SimOptions::rk4(200.0, Some(0.02));
             options.method = method;
             options.rtol = 1e-10;
             let mut s = Simulator::with_field(law, 1.0, &p0, options).unwrap();

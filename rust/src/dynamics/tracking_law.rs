@@ -385,7 +385,7 @@ mod tests {
         let mut p0 = f.positions().to_vec();
         p0.iter_mut().enumerate().for_each(|(k, x)| *x += 0.1 * ((k as f64).sin()));
         for method in [
-            Method::Rk4 { dt: None },
+            Method::Rk4 { dt: Some(0.01) },
             Method::Dopri5 {
                 atol: 1e-12,
                 first_step: None,
