@@ -55,7 +55,9 @@ def test_error_decays_as_exp_minus_kp_t_for_any_leader_motion():
     kp = 0.7
     m = br.maneuver.maneuver([0.1, 0.2], 0.15)
     p0 = f.positions * 1.1 + 0.3
-    traj = br.simulate(f, p0, 4.0, method="rk45", rtol=1e-11, law="tracking", kp=kp, leaders=LEADERS, leader_positions=m)
+    traj = br.simulate(
+        f, p0, 4.0, method="rk45", rtol=1e-11, law="tracking", kp=kp, leaders=LEADERS, leader_positions=m
+    )
     lf = f.with_leaders(LEADERS)
     start = p0[LEADERS]
     errs = np.array([traj.positions[k] - lf.target(m.positions(start, t)) for k, t in enumerate(traj.t)])

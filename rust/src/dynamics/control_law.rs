@@ -3,8 +3,8 @@
 
 use super::{
     AgentOrdering, BearingNoise, BearingOnlyLaw, BearingOperator, FieldBounds, FieldFault, Gather,
-    LeaderPath, LinearBearingLaw, Maneuver, SecondOrder, SecondOrderSpec, TrackingLaw,
-    VectorField, WithLeaders,
+    LeaderPath, LinearBearingLaw, Maneuver, SecondOrder, SecondOrderSpec, TrackingLaw, VectorField,
+    WithLeaders,
 };
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;

@@ -591,8 +591,11 @@ impl<F: VectorField> Integrator<F> for Dopri5 {
         want_bearing_error: bool,
     ) -> StepReport {
         let start_control_norm = self.control_norm;
-        let start_bearing_error =
-            want_bearing_error.then(|| field.target().bearing_error_internal(&x[..field.n() * field.d()]));
+        let start_bearing_error = want_bearing_error.then(|| {
+            field
+                .target()
+                .bearing_error_internal(&x[..field.n() * field.d()])
+        });
         let report = |outcome| StepReport {
             start_control_norm,
             start_bearing_error,

@@ -265,7 +265,11 @@ impl<F: VectorField + 'static> Simulator<F> {
                 },
             )?),
         };
-        let frame = if options.record_positions { p0.len() } else { 0 };
+        let frame = if options.record_positions {
+            p0.len()
+        } else {
+            0
+        };
         let (plan, count, dense) = match &options.t_eval {
             Some(times) => {
                 validate_t_eval(times, options.t_end)?;
@@ -485,7 +489,10 @@ impl<F: VectorField + 'static> Simulator<F> {
         // A collision seen here is already reported by the stop (the record stays finite).
         let _ = self.field.take_fault();
         let nd = self.positions_len();
-        (control, self.field.target().bearing_error_internal(&self.x[..nd]))
+        (
+            control,
+            self.field.target().bearing_error_internal(&self.x[..nd]),
+        )
     }
 
     fn fill_pending(&mut self) {

@@ -49,12 +49,12 @@ pub use recording::{
     memory_limit_bytes, RecordPlan, Records, DEFAULT_MAX_RECORDS, DEFAULT_RECORD_BYTES,
     MEMORY_LIMIT_ENV,
 };
-pub use second_order::{SecondOrder, SecondOrderSpec};
-pub use tracking_law::{check_tracking_neighbours, TrackingLaw};
 pub use rk4::{
     choose_step, rk4_amplification, rk4_remainder, Rk4, Rk4Form, StepChoice, DEFAULT_SIM_RTOL,
     RK4_HALF_DISK_RADIUS,
 };
+pub use second_order::{SecondOrder, SecondOrderSpec};
+pub use tracking_law::{check_tracking_neighbours, TrackingLaw};
 
 /// Bounds on the Jacobian J = df/dp of a vector field, for the choice of step: every
 /// eigenvalue of J has modulus <= `spectral_radius_bound` and ||J||_2 <= `lipschitz_bound`

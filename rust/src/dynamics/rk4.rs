@@ -373,8 +373,11 @@ impl<F: VectorField> Integrator<F> for Rk4 {
                     }
                 }
                 None => {
-                    let be = want_bearing_error
-                        .then(|| field.target().bearing_error_internal(&x[..field.n() * field.d()]));
+                    let be = want_bearing_error.then(|| {
+                        field
+                            .target()
+                            .bearing_error_internal(&x[..field.n() * field.d()])
+                    });
                     let (k1_sq, new_sq) =
                         self.classic_step(field, t, x, |norm| converged(norm) || !norm.is_finite());
                     (k1_sq.sqrt(), be, new_sq)

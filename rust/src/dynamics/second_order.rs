@@ -81,6 +81,9 @@ pub struct SecondOrder<F> {
     bounds: FieldBounds,
 }
 
+/// A sweep epilogue behind a reference (see [`SecondOrder::sweep`]).
+type DynEpilogue<'a> = dyn Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync + 'a;
+
 /// The largest d for which the per-agent work vectors live on the stack.
 const STACK_D: usize = 8;
 
@@ -100,7 +103,8 @@ impl<F: VectorField> SecondOrder<F> {
         let b = inner.bounds();
         let (kp, kv) = (spec.kp, spec.kv);
         let bounds = FieldBounds {
-            spectral_radius_bound: 0.5 * (kv + (kv * kv + 4.0 * kp * b.spectral_radius_bound).sqrt()),
+            spectral_radius_bound: 0.5
+                * (kv + (kv * kv + 4.0 * kp * b.spectral_radius_bound).sqrt()),
             lipschitz_bound: (1.0 + kv * kv).sqrt() + kp * b.lipschitz_bound,
             laplacian: None,
         };
@@ -204,7 +208,7 @@ impl<F: VectorField> VectorField for SecondOrder<F> {
             }
             outer(n + i, w, a, b)
         };
-        let erased: &(dyn Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync) = &wrapped;
+        let erased: &DynEpilogue = &wrapped;
         let s = self.inner.sweep(t, input, av, bv, erased);
         [sums[0] + s[0], sums[1] + s[1], sums[2] + s[2]]
     }
@@ -255,8 +259,7 @@ mod tests {
     use super::*;
     use crate::dynamics::test_support::{fig4a, random_formation, Lcg};
     use crate::dynamics::{
-        AgentOrdering, BearingOnlyLaw, LinearBearingLaw, Method, SimOptions, Simulator,
-        StopReason,
+        AgentOrdering, BearingOnlyLaw, LinearBearingLaw, Method, SimOptions, Simulator, StopReason,
     };
     use crate::formation::Formation;
 
@@ -335,7 +338,12 @@ mod tests {
     #[test]
     fn gains_and_initial_velocities_are_validated() {
         let f = fig4a();
-        for (kp, kv) in [(0.0, 1.0), (1.0, -1.0), (f64::NAN, 1.0), (1.0, f64::INFINITY)] {
+        for (kp, kv) in [
+            (0.0, 1.0),
+            (1.0, -1.0),
+            (f64::NAN, 1.0),
+            (1.0, f64::INFINITY),
+        ] {
             let law = LinearBearingLaw::new(&f, AgentOrdering::Identity);
             assert!(matches!(
                 SecondOrder::new(law, &SecondOrderSpec::new(kp, kv)),

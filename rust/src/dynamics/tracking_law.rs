@@ -383,7 +383,9 @@ mod tests {
         let d = f.d();
         let v = [0.5, 0.25];
         let mut p0 = f.positions().to_vec();
-        p0.iter_mut().enumerate().for_each(|(k, x)| *x += 0.1 * ((k as f64).sin()));
+        p0.iter_mut()
+            .enumerate()
+            .for_each(|(k, x)| *x += 0.1 * ((k as f64).sin()));
         for method in [
             Method::Rk4 { dt: Some(0.01) },
             Method::Dopri5 {
