@@ -185,3 +185,32 @@ def test_bad_input_is_refused():
         br.simulate(f, P0, 1.0, kp=1.0)
     with pytest.raises(br.ParameterError, match="tracking"):
         br.simulate(f, P0, 1.0, law="tracking", leaders=[0, 2], dynamics="double-integrator")
+
+
+def test_save_load_keeps_dynamics_gains_and_final_velocities(tmp_path):
+    f = square()
+    traj = br.simulate(f, P0, 2.0, dt=0.01, dynamics="double-integrator", kp=1.3, kv=1.7, v0=V0)
+    back = br.Trajectory.load(traj.save(tmp_path / "di.npz"))
+    assert back.dynamics == "double-integrator" and back.gains == (1.3, 1.7)
+    assert np.array_equal(back.final_velocities, traj.final_velocities)
+    assert np.abs(traj.final_velocities).max() > 1e-3  # a run still moving: the field is not vacuous
+    # The tracking law has no k_v: stored as NaN, read back as None.
+    grid_f = br.Formation.undirected(
+        np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]), [(0, 1), (0, 2), (1, 3), (2, 3), (0, 3)]
+    )
+    track = br.simulate(grid_f, grid_f.positions + 0.1, 1.0, dt=0.01, law="tracking", kp=2.0, leaders=[0, 3])
+    back = br.Trajectory.load(track.save(tmp_path / "tr.npz"))
+    assert back.gains == (2.0, None) and back.law == "tracking" and back.final_velocities is None
+    # A single-integrator file reads back as one (and files from before dynamics existed too).
+    single = br.Trajectory.load(br.simulate(f, P0, 1.0).save(tmp_path / "s.npz"))
+    assert single.dynamics == "single-integrator" and single.gains is None and single.final_velocities is None
+
+
+def test_load_refuses_velocities_of_the_wrong_shape(tmp_path):
+    traj = br.simulate(square(), P0, 1.0, dt=0.01, dynamics="double-integrator", v0=V0)
+    path = traj.save(tmp_path / "di.npz")
+    z = dict(np.load(path))
+    z["final_velocities"] = np.zeros((3, 2))
+    np.savez(tmp_path / "bad.npz", **z)
+    with pytest.raises(br.FormationError, match="final_velocities"):
+        br.Trajectory.load(tmp_path / "bad.npz")

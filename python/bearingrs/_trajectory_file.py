@@ -7,7 +7,8 @@ Shapes (k records, n agents in R^d, m edges): `t`, `steps`, `control_norm`, `bea
 (k,) with k >= 1; `positions` (k, n, d) when present; `final_positions`, `target_positions`
 (n, d); `edges` (m, 2) integers; `leaders` (l,) integers; `collision` (4,); the scalars `dt`,
 `rtol`, `error_bound`, `max_stable_dt`, `atol`, `error_estimate` (reals), `rejected_steps`
-(an integer), `undirected` (a bool), `method`, `stop_reason`, `law` (strings).
+(an integer), `undirected` (a bool), `method`, `stop_reason`, `law`, `dynamics` (strings);
+`gains` (2,) (k_p, k_v; NaN for a k_v the law has not) and `final_velocities` (n, d) when present.
 
 >>> import os, tempfile, numpy as np
 >>> from bearingrs._trajectory_file import read_trajectory_arrays
@@ -34,7 +35,7 @@ __all__ = ["read_trajectory_arrays"]
 
 REQUIRED = ("t", "steps", "control_norm", "bearing_error", "final_positions", "target_positions", "edges")
 _SCALARS_REAL = ("dt", "rtol", "error_bound", "max_stable_dt", "atol", "error_estimate")
-_STRINGS = ("method", "stop_reason", "law")
+_STRINGS = ("method", "stop_reason", "law", "dynamics")
 
 
 def read_trajectory_arrays(path) -> dict:
@@ -118,6 +119,16 @@ def _checked(arrays: dict, bad) -> dict:
         if leaders.ndim != 1 or (leaders.size and (leaders.min() < 0 or leaders.max() >= n)):
             raise bad(f"array 'leaders' must be agent indices in 0..{n - 1}, got shape {leaders.shape}")
         out["leaders"] = leaders
+    if "final_velocities" in arrays:
+        v = _numeric(arrays["final_velocities"], "final_velocities", bad)
+        if v.shape != (n, d):
+            raise bad(f"array 'final_velocities' has shape {v.shape}, expected {(n, d)} like 'final_positions'")
+        out["final_velocities"] = v
+    if "gains" in arrays:
+        g = _numeric(arrays["gains"], "gains", bad)
+        if g.shape != (2,):
+            raise bad(f"array 'gains' has shape {g.shape}, expected (2,) (k_p, k_v)")
+        out["gains"] = (float(g[0]), None if np.isnan(g[1]) else float(g[1]))
     if "collision" in arrays:
         c = _numeric(arrays["collision"], "collision", bad)
         if c.shape != (4,):

@@ -348,6 +348,11 @@ class Trajectory:
         }
         if self.leaders is not None:
             arrays["leaders"] = np.asarray(self.leaders, dtype=np.int64)
+        arrays["dynamics"] = np.array(self.dynamics)
+        if self.gains is not None:  # (k_p, k_v); k_v None (the tracking law) is stored as NaN
+            arrays["gains"] = np.array([math.nan if g is None else g for g in self.gains], dtype=float)
+        if self.final_velocities is not None:
+            arrays["final_velocities"] = np.asarray(self.final_velocities, dtype=float)
         if self.collision is not None:
             arrays["collision"] = np.array(self.collision, dtype=float)
         if self.positions is not None:
@@ -388,6 +393,9 @@ class Trajectory:
             law=z.get("law", "linear"),
             leaders=z.get("leaders"),
             collision=_collision_tuple(z["collision"]) if "collision" in z else None,
+            dynamics=z.get("dynamics", "single-integrator"),
+            gains=z.get("gains"),
+            final_velocities=z.get("final_velocities"),
         )
 
 
