@@ -7,10 +7,9 @@ from __future__ import annotations
 import time
 from fractions import Fraction
 
+import bearingrs as br
 import numpy as np
 import pytest
-
-import bearingrs as br
 from bearingrs.exact import EXACT_MAX_SECONDS, certify, certify_formation, estimate_cost
 from bearingrs.stability import stability
 
