@@ -1276,8 +1276,8 @@ pub(crate) fn certify_stability_general(
     } else {
         let lcm = row_scale.iter().fold(BigInt::one(), |acc, x| acc.lcm(x));
         let mut right = m.clone();
-        for r in 0..dim {
-            let factor = &lcm / &row_scale[r];
+        for (r, delta) in row_scale.iter().enumerate().take(dim) {
+            let factor = &lcm / delta;
             for c in 0..dim {
                 *right.at_mut(r, c) *= &factor;
             }

@@ -255,12 +255,12 @@ pub fn charpoly_mod_p(a: &mut [u64], n: usize, p: u64) -> Vec<u64> {
 pub fn coefficient_bound(m: &IntMatrix, row_scale: &[BigInt]) -> BigInt {
     let n = m.rows;
     let mut poly = vec![BigInt::one()];
-    for r in 0..n {
+    for (r, delta) in row_scale.iter().enumerate().take(n) {
         let norm2: BigInt = (0..n).map(|c| m.at(r, c) * m.at(r, c)).sum();
         let h = norm2.sqrt() + BigInt::one();
         let mut next = vec![BigInt::zero(); poly.len() + 1];
         for (k, c) in poly.iter().enumerate() {
-            next[k + 1] += c * &row_scale[r];
+            next[k + 1] += c * delta;
             next[k] += c * &h;
         }
         poly = next;
@@ -452,8 +452,8 @@ mod tests {
         let f = pencil_charpoly(&m, &scales, &mut no_progress).unwrap();
         let e: BigInt = scales.iter().product();
         let mut scaled = m.clone();
-        for r in 0..n {
-            let factor = &e / &scales[r];
+        for (r, scale) in scales.iter().enumerate() {
+            let factor = &e / scale;
             for c in 0..n {
                 scaled.data[r * n + c] = &m.data[r * n + c] * &factor;
             }
