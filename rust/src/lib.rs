@@ -23,6 +23,7 @@ pub mod rank;
 pub mod rng;
 pub mod small_singular;
 pub mod sparse_analysis;
+pub mod sparse_persistence;
 pub mod stability;
 #[cfg(test)]
 mod test_graphs;

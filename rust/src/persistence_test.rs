@@ -39,6 +39,9 @@ pub struct LocalDefects {
     pub smallest_kept_ratio: f64,
     /// The agent attaining `smallest_kept_ratio`.
     pub tightest_agent: Option<usize>,
+    /// Smallest kept singular value of any A_i (absolute; +inf when no agent has edges): on
+    /// ⊕ range P_gk, dist(y, K) <= ||T y|| / smallest_kept.
+    pub smallest_kept: f64,
     /// Agents with a singular value of A_i within the ambiguity window of the local cut.
     pub ambiguous_agents: Vec<usize>,
     /// Basis of K (when requested): each column a list of (edge, w_k) with w_k ⊥ g_k.
@@ -73,6 +76,7 @@ pub fn local_defects(f: &Formation, rtol: f64, window: f64, with_basis: bool) ->
     struct Agent {
         dim: usize,
         ratio: f64,
+        kept: f64,
         ambiguous: bool,
         basis: Vec<Vec<(usize, Vec<f64>)>>,
     }
@@ -85,6 +89,7 @@ pub fn local_defects(f: &Formation, rtol: f64, window: f64, with_basis: bool) ->
                 return Agent {
                     dim: 0,
                     ratio: 1.0,
+                    kept: f64::INFINITY,
                     ambiguous: false,
                     basis: vec![],
                 };
@@ -99,6 +104,7 @@ pub fn local_defects(f: &Formation, rtol: f64, window: f64, with_basis: bool) ->
                 return Agent {
                     dim: 0,
                     ratio: 0.0,
+                    kept: 0.0,
                     ambiguous: true,
                     basis: vec![],
                 };
@@ -135,6 +141,7 @@ pub fn local_defects(f: &Formation, rtol: f64, window: f64, with_basis: bool) ->
             Agent {
                 dim,
                 ratio,
+                kept: if rank == 0 { 0.0 } else { s[rank - 1] },
                 ambiguous,
                 basis,
             }
@@ -151,6 +158,7 @@ pub fn local_defects(f: &Formation, rtol: f64, window: f64, with_basis: bool) ->
         kappa: agents.iter().map(|a| a.dim).sum(),
         smallest_kept_ratio: smallest,
         tightest_agent: tightest,
+        smallest_kept: agents.iter().map(|a| a.kept).fold(f64::INFINITY, f64::min),
         ambiguous_agents: agents
             .iter()
             .enumerate()

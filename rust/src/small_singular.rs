@@ -179,7 +179,7 @@ fn rayleigh_ritz(b: &Csr, z: &Mat<f64>) -> Result<(Vec<f64>, Mat<f64>)> {
 }
 
 /// B X (or B^T X) column by column.
-fn apply(b: &Csr, x: &Mat<f64>, transpose: bool) -> Mat<f64> {
+pub(crate) fn apply(b: &Csr, x: &Mat<f64>, transpose: bool) -> Mat<f64> {
     let out_rows = if transpose { b.ncols } else { b.nrows };
     let columns: Vec<Vec<f64>> = (0..x.ncols())
         .into_par_iter()
@@ -212,7 +212,7 @@ fn orthonormal(x: Mat<f64>) -> Result<Mat<f64>> {
     Ok(x.qr().compute_thin_Q())
 }
 
-fn frobenius(x: &Mat<f64>) -> f64 {
+pub(crate) fn frobenius(x: &Mat<f64>) -> f64 {
     x.col_iter()
         .flat_map(|c| c.iter().copied())
         .map(|v| v * v)

@@ -541,7 +541,7 @@ impl SingularValueCounter {
 }
 
 /// Lower triangle of B^T B (for the refinement's inverse iteration), entries summed per row of B.
-fn gram_lower(b: &Csr) -> Result<SymmetricLower> {
+pub(crate) fn gram_lower(b: &Csr) -> Result<SymmetricLower> {
     let mut len = 0usize;
     for r in 0..b.nrows {
         let k = b.indptr[r + 1] - b.indptr[r];
@@ -568,7 +568,7 @@ fn gram_lower(b: &Csr) -> Result<SymmetricLower> {
 }
 
 /// Factors applied to a shift whose factorization broke down or was just short of certification.
-const SHIFT_PERTURBATIONS: [f64; 6] = [1.0, 1.05, 1.0 / 1.05, 1.0871, 1.0 / 1.1213, 1.1523];
+pub(crate) const SHIFT_PERTURBATIONS: [f64; 6] = [1.0, 1.05, 1.0 / 1.05, 1.0871, 1.0 / 1.1213, 1.1523];
 /// Aim of the resolution search: backward error / shift at this fraction (below CERTIFY_FRACTION).
 const RESOLUTION_TARGET: f64 = 0.03;
 const RESOLUTION_SEARCH_STEPS: usize = 6;
@@ -1075,14 +1075,40 @@ impl SparsePlan {
                 laplacian.ambiguous = locally_ambiguous;
                 structural_ambiguity = locally_ambiguous;
             } else {
-                let suspicious = laplacian.rank < rigidity.rank && rigidity_has_small_kept;
+                let mut suspicious = laplacian.rank < rigidity.rank && rigidity_has_small_kept;
                 if suspicious {
-                    notes.push(format!(
-                        "persistence undecided: the L_B count drops {} singular value(s), but R_B has kept singular values \
-                         below sqrt(rtol) sigma_max, so they may be products of two small factors rather than zeros \
-                         ({evidence}); use method='dense' (principal angles) or exact=True",
-                        rigidity.rank - laplacian.rank
-                    ));
+                    // The sparse angle test (`sparse_persistence`) decides when the dropped
+                    // directions are certified zero angles; otherwise the drop stays undecided.
+                    let certificate = crate::sparse_persistence::certify_defect(
+                        f,
+                        rigidity.rank - laplacian.rank,
+                        laplacian.cols - laplacian.rank,
+                        laplacian.tolerance,
+                        laplacian.sigma_max,
+                        structure.smallest_kept,
+                        rtol / window,
+                    )?;
+                    factorizations += 1;
+                    let why = match certificate {
+                        Ok(c) if c.decides(rtol, window) => {
+                            suspicious = false;
+                            notes.push(format!("L_B: {}", c.note()));
+                            String::new()
+                        }
+                        Ok(c) => format!(
+                            "; the sparse angle test bounds their sines only by {:.2e} (needs <= rtol / window)",
+                            c.sine_bound
+                        ),
+                        Err(reason) => format!("; no sparse angle test: {reason}"),
+                    };
+                    if suspicious {
+                        notes.push(format!(
+                            "persistence undecided: the L_B count drops {} singular value(s), but R_B has kept singular values \
+                             below sqrt(rtol) sigma_max, so they may be products of two small factors rather than zeros \
+                             ({evidence}){why}; use method='dense' (principal angles) or exact=True",
+                            rigidity.rank - laplacian.rank
+                        ));
+                    }
                 }
                 structural_ambiguity = suspicious || locally_ambiguous;
             }
