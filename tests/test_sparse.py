@@ -107,10 +107,12 @@ def test_many_extra_null_vectors_counted():
     assert not sparse.infinitesimally_rigid
     dense = f.analyze(1e-6, method="dense")
     assert not dense.ambiguous and dense.persistent is False
-    # The sparse path trusts a rank drop of L_B only when every kept singular value of R_B is
-    # above sqrt(rtol) sigma_max (else the drop may be a product of two small factors, issue 14);
-    # here some are not, so its persistence verdict is right or flagged.
-    assert sparse.persistent is False or sparse.ambiguous
+    # R_B has kept singular values below sqrt(rtol) sigma_max, so the drop of L_B could be a
+    # product of two small factors (issue 14); the sparse angle test (rust/src/sparse_persistence.rs)
+    # certifies the 29 extra directions as intersections of range(R_B) with K: the dense verdict.
+    assert not sparse.ambiguous and sparse.persistent is False
+    assert (sparse.rigidity_rank, sparse.laplacian_rank) == (dense.rigidity_rank, dense.laplacian_rank)
+    assert any("sparse angle test" in n for n in sparse.notes)
 
 
 def test_lattice_is_rigid_with_eigenvalue():

@@ -321,6 +321,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `bearingrs analyze F | head`: the reader left; exit quietly
         _silence_stdout()
         return 1
+    except MemoryError as exc:  # an allocation the budgets did not foresee: one line, no traceback
+        print(f"bearingrs: error: out of memory{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)
+        return 1
 
 
 def _silence_stdout() -> None:

@@ -235,8 +235,16 @@ def run_simulate(args) -> int:
     except SimulationDiverged as exc:
         traj, status = exc.trajectory, 1
         print(f"bearingrs: {exc}", file=sys.stderr)
-    except BearingrsError as exc:  # invalid options, records over the memory limit, ...
-        raise _cli_error(str(exc)) from None
+    except (BearingrsError, MemoryError) as exc:  # invalid options, records over the memory limit, ...
+        partial = getattr(exc, "trajectory", None)
+        if partial is None:
+            if isinstance(exc, MemoryError) and not isinstance(exc, BearingrsError):
+                raise _cli_error(f"out of memory: {exc}") from None
+            raise _cli_error(str(exc)) from None
+        # Stopped mid-run: write what there is, then fail (the run's stop_reason is "error").
+        traj, status = partial, 1
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"bearingrs: stopped at t = {traj.t[-1]:.6g}: {message}; writing the trajectory so far", file=sys.stderr)
     if traj.stop_reason == "collision":
         i, j, dist, t = traj.collision
         print(

@@ -91,7 +91,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _core
+from . import _core, _scaling
 from ._core import FormationError, NumericalError, ParameterError
 from ._validation import as_positions
 
@@ -181,7 +181,8 @@ class Trajectory:
     - `rejected_steps`: rk45 steps rejected by the error test (0 for rk4);
     - `stop_reason`: "t_end", "converged" (control_norm <= control_tol), "interrupted"
       (Ctrl-C), "diverged" (||p|| beyond `divergence_factor` x max(||p0||, ||p*||): L_B has an
-      eigenvalue with negative real part) or "step_size_underflow" (rk45);
+      eigenvalue with negative real part), "step_size_underflow" (rk45) or "error" (an exception
+      stopped the run mid-way: `simulate` re-raises it with the run so far as `.trajectory`);
     - `target_positions`, `edges`, `undirected`: the target formation, for plots and files;
     - `info`: the integrator's `StepInfo` (steps, evaluations, bounds, record plan); None for
       a trajectory read back from a file;
@@ -404,28 +405,29 @@ def _collision_tuple(values) -> tuple[int, int, float, float]:
     return (int(i), int(j), dist, t)
 
 
-def _build_trajectory(sim, core, target, stop_reason: str, unscale: float = 1.0) -> Trajectory:
-    """The run as a `Trajectory`; `unscale` (a power of two) takes quantities in position units
-    back from the normalized run (`_normalizing_scale`) to the user's units."""
+def _build_trajectory(sim, core, target, stop_reason: str, scale=None) -> Trajectory:
+    """The run as a `Trajectory`; `scale` (`_scaling.RunScale`) takes the normalized run's
+    lengths and times back to the user's units."""
+    scale = _scaling.RunScale() if scale is None else scale
     rec = sim.take_records()
     info = sim.step_info()
     diverged = stop_reason in ("diverged", "step_size_underflow")
     rk45 = info.method == "rk45"
-
-    def back(x):
-        return x if unscale == 1.0 or x is None else x * unscale
+    back = scale.user_length
+    # ||L_B p|| (linear law) is a length; the bearing-only ||u|| is a velocity.
+    back_control = scale.user_velocity if sim.law == "bearing-only" else back
 
     return Trajectory(
-        t=rec.t,
+        t=scale.user_time(rec.t),
         steps=rec.steps,
         positions=back(rec.positions),
-        control_norm=back(rec.control_norm),
+        control_norm=back_control(rec.control_norm),
         bearing_error=back(rec.bearing_error),
         final_positions=back(sim.state()),
-        dt=info.dt,
+        dt=scale.user_time(info.dt),
         rtol=info.rtol,
         error_bound=math.nan if diverged or rk45 else info.error_bound,
-        max_stable_dt=info.max_stable_dt,
+        max_stable_dt=scale.user_time(info.max_stable_dt),
         method=info.method,
         stop_reason=stop_reason,
         target_positions=core.positions(),
@@ -437,7 +439,7 @@ def _build_trajectory(sim, core, target, stop_reason: str, unscale: float = 1.0)
         info=info,
         law=sim.law,
         leaders=None if sim.leaders is None else np.asarray(sim.leaders, dtype=np.int64),
-        collision=sim.collision,
+        collision=scale.user_collision(sim.collision),
     )
 
 
@@ -450,20 +452,9 @@ def _t_eval_list(t_eval) -> list[float] | None:
     return as_t_eval(t_eval)
 
 
-# Coordinates whose largest magnitude lies outside [2^-NORMALIZE_EXPONENT, 2^NORMALIZE_EXPONENT]
-# are rescaled by a power of two before a linear-law run: the integrators work with squared norms
-# (||p||^2 overflows beyond ~1e154 and underflows below ~1e-154), and the linear law is scale
-# equivariant (p(t) for s p0 and s p* is s p(t); bearings are scale invariant), so the run is the
-# same in exact arithmetic and, the scale being a power of two, the same in floating point.
-_NORMALIZE_EXPONENT = 200
-
-
-def _normalizing_scale(*arrays) -> float:
-    """2^-e with 2^(e-1) <= max |entry| < 2^e when that maximum is outside the safe range, else 1."""
-    m = max((float(np.max(np.abs(a))) if np.size(a) else 0.0) for a in arrays)
-    if m == 0.0 or not math.isfinite(m) or 2.0**-_NORMALIZE_EXPONENT <= m <= 2.0**_NORMALIZE_EXPONENT:
-        return 1.0
-    return math.ldexp(1.0, -math.frexp(m)[1])
+# Scale normalization of extreme coordinates: `_scaling` (module docs there).
+_NORMALIZE_EXPONENT = _scaling.NORMALIZE_EXPONENT
+_normalizing_scale = _scaling.normalizing_scale
 
 
 def _law_name(law) -> str:
@@ -608,14 +599,30 @@ def simulate(
     if not chunk_seconds > 0:  # also NaN
         raise ParameterError(f"chunk_seconds must be > 0 (inf: poll only at the end), got {chunk_seconds!r}")
     user_core = core
-    scale = 1.0
-    if law == "linear" and leaders is None and leader_positions is None:
-        scale = _normalizing_scale(p, core.positions())
-        if scale != 1.0:
-            core = _core.CoreFormation(core.positions() * scale, core.edges(), False)
-            p = p * scale
-            atol = None if atol is None else _number(atol, "atol") * scale
-            control_tol = None if control_tol is None else _number(control_tol, "control_tol") * scale
+    scale = _scaling.RunScale()
+    if law in ("linear", "bearing-only"):
+        scale = _scaling.choose(law, p, core.positions(), t_end, leaders is not None)
+    if not scale.trivial:
+        # The same run in normalized units (`_scaling`): exact, the scale being a power of two.
+        c = scale.position
+        core = _core.CoreFormation(core.positions() * c, core.edges(), False)
+        p = p * c
+        atol = None if atol is None else _number(atol, "atol") * c
+        control_tol = (
+            None
+            if control_tol is None
+            else (scale.run_velocity if law == "bearing-only" else scale.run_length)(
+                _number(control_tol, "control_tol")
+            )
+        )
+        t_end = scale.run_time(_number(t_end, "t_end"))
+        dt = scale.run_time(_optional_number(dt, "dt"))
+        first_step = scale.run_time(_optional_number(first_step, "first_step"))
+        max_step = scale.run_time(_optional_number(max_step, "max_step"))
+        collision_distance = scale.run_length(_optional_number(collision_distance, "collision_distance"))
+        if t_eval is not None:
+            t_eval = [scale.run_time(v) for v in _t_eval_list(t_eval)]
+        leader_positions = scale.leader_source(leader_positions)
     sim = _core.Simulator(
         core,
         p,
@@ -661,21 +668,30 @@ def simulate(
                 last = now
     except KeyboardInterrupt:
         sim.record_current()
-        raise SimulationInterrupted(_build_trajectory(sim, user_core, target, "interrupted", 1.0 / scale)) from None
+        raise SimulationInterrupted(_build_trajectory(sim, user_core, target, "interrupted", scale)) from None
+    except Exception as exc:
+        # A failure mid-run (a leader path that raised, a budget, an allocation): the run so far
+        # travels with the exception as `.trajectory` (stop_reason "error"), best effort.
+        try:
+            sim.record_current()
+            exc.trajectory = _build_trajectory(sim, user_core, target, "error", scale)
+        except Exception:  # noqa: BLE001, S110 - the original error is what the caller must see
+            pass
+        raise
     finally:
         if bar is not None:
             bar.close()
-    traj = _build_trajectory(sim, user_core, target, sim.stop_reason, 1.0 / scale)
+    traj = _build_trajectory(sim, user_core, target, sim.stop_reason, scale)
     if sim.stop_reason == "diverged":
-        threshold = traj.info.divergence_threshold / scale
+        threshold = scale.user_length(traj.info.divergence_threshold)
         raise SimulationDiverged(
-            f"the simulation diverged near t = {sim.time:.6g}: ||p|| passed {threshold:.3e} "
+            f"the simulation diverged near t = {scale.user_time(sim.time):.6g}: ||p|| passed {threshold:.3e} "
             f"(divergence_factor {divergence_factor:g} x max(||p0||, ||p*||)); {_unstable_mode(target, core)}",
             traj,
         )
     if sim.stop_reason == "step_size_underflow":
         raise SimulationDiverged(
-            f"the adaptive step fell to rounding level near t = {sim.time:.6g} without meeting rtol = {traj.rtol:.1e}, "
+            f"the adaptive step fell to rounding level near t = {scale.user_time(sim.time):.6g} without meeting rtol = {traj.rtol:.1e}, "
             f"atol = {traj.atol:.1e}: the solution is blowing up ({_unstable_mode(target, core)}) or "
             "the tolerances are below what double precision delivers",
             traj,
