@@ -60,12 +60,23 @@ def test_bearing_only_control_tol_and_collision_distance_in_user_units(s):
     )
     assert ref.stop_reason == "converged" == run.stop_reason
     assert run.t[-1] / s == pytest.approx(ref.t[-1], rel=1e-6)
-    # A collision distance larger than the formation stops at once, at every scale.
-    hit = br.simulate(scaled(g, s), p0 * s, 1.0 * s, law="bearing-only", collision_distance=10.0 * s)
-    ref_hit = br.simulate(g, p0, 1.0, law="bearing-only", collision_distance=10.0)
-    assert hit.stop_reason == ref_hit.stop_reason == "collision"
-    assert hit.collision[:2] == ref_hit.collision[:2]
-    assert hit.collision[2] / s == pytest.approx(ref_hit.collision[2], rel=1e-9)
+    # A collision distance larger than the nearest neighbours is refused up front at every
+    # scale, with the distances in the user's units.
+    with pytest.raises(br.FormationError, match=r"collision distance 1\.000e1"):
+        br.simulate(g, p0, 1.0, law="bearing-only", collision_distance=10.0)
+    with pytest.raises(br.FormationError) as err:
+        br.simulate(scaled(g, s), p0 * s, 1.0 * s, law="bearing-only", collision_distance=10.0 * s)
+    assert "collision distance" in str(err.value)
+
+
+@pytest.mark.parametrize("s", [1e-3, 4.0, 1e5])
+def test_bearing_only_refusals_quote_the_users_units(s):
+    # The bearing-only run is made at the canonical size; a refusal is re-asked with the user's
+    # inputs so that its numbers are the user's.
+    g, p0 = fig4a()
+    with pytest.raises(br.FormationError) as err:
+        br.simulate(scaled(g, s), p0 * s, 1.0 * s, law="bearing-only", collision_distance=10.0 * s)
+    assert f"(collision distance {10.0 * s:.3e}".replace("e+0", "e").replace("e-0", "e-") in str(err.value)
 
 
 @pytest.mark.parametrize("law", ["linear", "bearing-only"])
@@ -90,7 +101,9 @@ def test_leader_runs_are_scale_invariant(law, s):
         max_records=30,
     )
     exact = np.log2(s) == int(np.log2(s))
-    same_run(ref, run, s, time_scales=law == "bearing-only", velocity_scales=law == "linear", rtol=1e-11 if exact else 1e-6)
+    same_run(
+        ref, run, s, time_scales=law == "bearing-only", velocity_scales=law == "linear", rtol=1e-11 if exact else 1e-6
+    )
 
 
 @pytest.mark.parametrize("s", [1e-300, 1e300])
@@ -128,8 +141,12 @@ def test_unstable_linear_run_diverges_at_every_scale():
 
 def test_run_scale_helpers():
     s = _scaling.choose("bearing-only", np.array([[1e300]]), np.array([[1.0]]), 1.0, False)
-    assert s.position == s.time == 2.0**-997
+    assert s.position == s.time == 1e-300 == 1.0 / 1e300
+    assert _scaling.choose("linear", np.array([[1e300]]), np.array([[1.0]]), 1.0, False).position == 2.0**-997
     assert _scaling.choose("linear", np.array([[1e300]]), np.array([[1.0]]), 1.0, False).time == 1.0
     # Tiny coordinates and a huge t_end: the rescaled t_end would overflow; no normalization.
     assert _scaling.choose("bearing-only", np.array([[1e-300]]), np.array([[1e-300]]), 1e300, False).trivial
-    assert _scaling.choose("bearing-only", np.array([[3.0]]), np.array([[1.0]]), 1.0, False).trivial
+    # The bearing-only law always runs at the canonical size; the linear law only outside the safe range.
+    assert _scaling.choose("bearing-only", np.array([[4.0]]), np.array([[1.0]]), 1.0, False).position == 0.25
+    assert _scaling.choose("bearing-only", np.array([[1.0]]), np.array([[0.5]]), 1.0, False).trivial
+    assert _scaling.choose("linear", np.array([[3.0]]), np.array([[1.0]]), 1.0, False).trivial

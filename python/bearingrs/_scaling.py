@@ -2,14 +2,22 @@
 
 The integrators work with squared norms (||p||^2 overflows beyond ~1e154 and underflows below
 ~1e-154), so a run whose coordinates lie outside [2^-200, 2^200] is made on rescaled data and
-mapped back. The scale c is a power of two, so the rescaling is exact in floating point, and
-each law has an exact symmetry that makes the rescaled run the same run:
+mapped back. For the linear law the scale c is a power of two, so the rescaling is exact in
+floating point; each law has an exact symmetry that makes the rescaled run the same run:
 
 - linear law, pdot = -L_B p (with or without leaders): L_B is homogeneous of degree 1, so p(t)
   for (c p0, c p*, c leaders) is c p(t). Positions, velocities, atol, control_tol,
   ||L_B p|| ("control_norm") and the bearing error scale by c; time does not.
 - bearing-only law, pdot_i = -sum_j P_{g_ij} g*_ij: the field is homogeneous of degree 0 (unit
   bearings), so if p(t) solves it, c p(t / c) does too: positions scale by c and *time* by c,
+  so the length unit is also the time unit. The core's default steps (rk4's dt, rk45's first
+  step) come from bounds on L_B, which is dimensionless, so they would not scale with the
+  formation: this law's runs are therefore *always* made at the canonical size (largest
+  |coordinate| of p0 and p* equal to 1, c = 1 / that maximum), which makes every run, its step
+  choice included, the same at every scale: bit for bit when the scales differ by a power of
+  two (c then differs by exactly that power), to rounding otherwise (c is not a power of two:
+  the rescaled coordinates carry one rounding each, far below any tolerance of the
+  integrators). In the user's units
   velocities and ||u|| ("control_norm") are unchanged. So t_end, dt, first_step, max_step,
   t_eval and the recorded times scale by c; atol, collision_distance and the bearing error
   (position units) by c; control_tol (a velocity) not at all; a leader maneuver's velocity is
@@ -44,6 +52,19 @@ def normalizing_scale(*arrays) -> float:
     if m == 0.0 or not math.isfinite(m) or 2.0**-NORMALIZE_EXPONENT <= m <= 2.0**NORMALIZE_EXPONENT:
         return 1.0
     return math.ldexp(1.0, -math.frexp(m)[1])
+
+
+def canonical_scale(*arrays) -> float:
+    """1 / max |entry| (1 for all-zero or non-finite input, or a maximum whose reciprocal
+    overflows).
+
+    >>> canonical_scale([[4.0, -1.0]]), canonical_scale([[1.0]])
+    (0.25, 1.0)
+    """
+    m = max((float(np.max(np.abs(a))) if np.size(a) else 0.0) for a in arrays)
+    if m == 0.0 or not math.isfinite(m) or not math.isfinite(1.0 / m):
+        return 1.0
+    return 1.0 / m
 
 
 @dataclass(frozen=True)
@@ -113,17 +134,23 @@ def choose(law, p, target_positions, t_end, leaders_given: bool) -> RunScale:
     """The normalization for a run of `law` from `p` to the target (module docs); the identity
     when the coordinates are in the safe range or the rescaled times would not be finite.
 
-    >>> choose("bearing-only", np.array([[1e300, 0.0]]), np.array([[0.0, 1e300]]), 1.0, False).time
-    7.458340731200207e-301
+    >>> choose("bearing-only", np.array([[1e300, 0.0]]), np.array([[0.0, 1e300]]), 1.0, False).time == 2.0**-997
+    True
+    >>> choose("bearing-only", np.array([[4.0]]), np.array([[1.0]]), 1.0, False)
+    RunScale(position=0.25, time=0.25)
     """
     del leaders_given  # leaders are rescaled like every position (module docs)
-    c = normalizing_scale(p, target_positions)
-    if c == 1.0:
-        return RunScale()
     if law == "bearing-only":
+        # Always to the canonical size (largest |coordinate| in [1/2, 1)): the core's default
+        # steps come from L_B, which is dimensionless, while this law's time unit is a length,
+        # so only a run at a fixed size is the same run at every scale (module docs).
+        c = canonical_scale(p, target_positions)
+        if c == 1.0:
+            return RunScale()
         try:
             finite = math.isfinite(float(t_end) * c)
         except (TypeError, ValueError):
             finite = True  # the core reports the type error
         return RunScale(c, c) if finite else RunScale()
-    return RunScale(c, 1.0)
+    c = normalizing_scale(p, target_positions)
+    return RunScale() if c == 1.0 else RunScale(c, 1.0)

@@ -92,7 +92,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _core, _scaling
-from ._core import FormationError, NumericalError, ParameterError
+from ._core import BearingrsError, FormationError, NumericalError, ParameterError
 from ._validation import as_positions
 
 __all__ = [
@@ -602,52 +602,78 @@ def simulate(
     scale = _scaling.RunScale()
     if law in ("linear", "bearing-only"):
         scale = _scaling.choose(law, p, core.positions(), t_end, leaders is not None)
-    if not scale.trivial:
-        # The same run in normalized units (`_scaling`): exact, the scale being a power of two.
-        c = scale.position
-        core = _core.CoreFormation(core.positions() * c, core.edges(), False)
-        p = p * c
-        atol = None if atol is None else _number(atol, "atol") * c
-        control_tol = (
-            None
-            if control_tol is None
-            else (scale.run_velocity if law == "bearing-only" else scale.run_length)(
-                _number(control_tol, "control_tol")
-            )
+
+    def build(
+        core, p, t_end, dt, atol, first_step, max_step, control_tol, collision_distance, t_eval, leader_positions
+    ):
+        return _core.Simulator(
+            core,
+            p,
+            _number(t_end, "t_end"),
+            method=method,
+            dt=_optional_number(dt, "dt"),
+            rtol=_number(rtol, "rtol"),
+            atol=_optional_number(atol, "atol"),
+            first_step=_optional_number(first_step, "first_step"),
+            max_step=_optional_number(max_step, "max_step"),
+            record_every=_optional_int(record_every, "record_every"),
+            max_records=_optional_int(max_records, "max_records"),
+            record_positions=bool(record_positions),
+            control_tol=_optional_number(control_tol, "control_tol"),
+            ordering=ordering,
+            memory_limit=_optional_int(memory_limit, "memory_limit"),
+            divergence_factor=_number(divergence_factor, "divergence_factor"),
+            law=_law_name(law),
+            leaders=_leader_list(leaders),
+            leader_positions=leader_positions,
+            bearing_noise=_optional_number(bearing_noise, "bearing_noise"),
+            seed=_optional_int(seed, "seed"),
+            collision_distance=_optional_number(collision_distance, "collision_distance"),
+            t_eval=_t_eval_list(t_eval),
         )
-        t_end = scale.run_time(_number(t_end, "t_end"))
-        dt = scale.run_time(_optional_number(dt, "dt"))
-        first_step = scale.run_time(_optional_number(first_step, "first_step"))
-        max_step = scale.run_time(_optional_number(max_step, "max_step"))
-        collision_distance = scale.run_length(_optional_number(collision_distance, "collision_distance"))
+
+    user_args = {
+        "core": core,
+        "p": p,
+        "t_end": t_end,
+        "dt": dt,
+        "atol": atol,
+        "first_step": first_step,
+        "max_step": max_step,
+        "control_tol": control_tol,
+        "collision_distance": collision_distance,
+        "t_eval": t_eval,
+        "leader_positions": leader_positions,
+    }
+    run_args = dict(user_args)
+    if not scale.trivial:
+        # The same run in normalized units (`_scaling`).
+        c = scale.position
+        run_args["core"] = core = _core.CoreFormation(core.positions() * c, core.edges(), False)
+        run_args["p"] = p * c
+        run_args["atol"] = None if atol is None else _number(atol, "atol") * c
+        if control_tol is not None:
+            to_run = scale.run_velocity if law == "bearing-only" else scale.run_length
+            run_args["control_tol"] = to_run(_number(control_tol, "control_tol"))
+        run_args["t_end"] = scale.run_time(_number(t_end, "t_end"))
+        for key in ("dt", "first_step", "max_step"):
+            run_args[key] = scale.run_time(_optional_number(user_args[key], key))
+        run_args["collision_distance"] = scale.run_length(_optional_number(collision_distance, "collision_distance"))
         if t_eval is not None:
-            t_eval = [scale.run_time(v) for v in _t_eval_list(t_eval)]
-        leader_positions = scale.leader_source(leader_positions)
-    sim = _core.Simulator(
-        core,
-        p,
-        _number(t_end, "t_end"),
-        method=method,
-        dt=_optional_number(dt, "dt"),
-        rtol=_number(rtol, "rtol"),
-        atol=_optional_number(atol, "atol"),
-        first_step=_optional_number(first_step, "first_step"),
-        max_step=_optional_number(max_step, "max_step"),
-        record_every=_optional_int(record_every, "record_every"),
-        max_records=_optional_int(max_records, "max_records"),
-        record_positions=bool(record_positions),
-        control_tol=_optional_number(control_tol, "control_tol"),
-        ordering=ordering,
-        memory_limit=_optional_int(memory_limit, "memory_limit"),
-        divergence_factor=_number(divergence_factor, "divergence_factor"),
-        law=_law_name(law),
-        leaders=_leader_list(leaders),
-        leader_positions=leader_positions,
-        bearing_noise=_optional_number(bearing_noise, "bearing_noise"),
-        seed=_optional_int(seed, "seed"),
-        collision_distance=_optional_number(collision_distance, "collision_distance"),
-        t_eval=_t_eval_list(t_eval),
-    )
+            run_args["t_eval"] = [scale.run_time(v) for v in _t_eval_list(t_eval)]
+        run_args["leader_positions"] = scale.leader_source(leader_positions)
+    try:
+        sim = build(**run_args)
+    except BearingrsError as exc:
+        if scale.trivial:
+            raise
+        # The same refusal with the numbers in the user's units (the message quotes distances,
+        # steps and times): ask the core again with the user's inputs.
+        try:
+            build(**user_args)
+        except BearingrsError as user_exc:
+            raise user_exc from None
+        raise exc from None
     rk45 = sim.method == "rk45"
     bar = None
     if progress:
