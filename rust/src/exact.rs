@@ -109,6 +109,7 @@ impl IntMatrix {
         let mut prev = BigInt::one();
         let mut rank = 0usize;
         for c in 0..a.cols {
+            crate::interrupt::check()?; // Ctrl-C: one elimination step per column
             if rank == a.rows {
                 break;
             }
@@ -144,14 +145,27 @@ impl IntMatrix {
     /// Characteristic polynomial det(x I - A), coefficients lowest degree first (monic), by
     /// Berkowitz's division-free algorithm.
     pub fn charpoly(&self) -> Vec<BigInt> {
+        match self.charpoly_with(&|| Ok(())) {
+            Ok(p) => p,
+            Err(_) => unreachable!("the check never fails"),
+        }
+    }
+
+    /// [`Self::charpoly`] that polls for Ctrl-C once per leading block (`interrupt::check`).
+    pub fn charpoly_checked(&self) -> Result<Vec<BigInt>> {
+        self.charpoly_with(&crate::interrupt::check)
+    }
+
+    fn charpoly_with(&self, check: &dyn Fn() -> Result<()>) -> Result<Vec<BigInt>> {
         assert_eq!(self.rows, self.cols, "charpoly of a non-square matrix");
         let n = self.rows;
         if n == 0 {
-            return vec![BigInt::one()];
+            return Ok(vec![BigInt::one()]);
         }
         // Highest degree first while iterating: start from the trailing 1 x 1 block.
         let mut poly = vec![BigInt::one(), -self.at(n - 1, n - 1).clone()];
         for k in (0..n - 1).rev() {
+            check()?;
             let s = n - k - 1; // size of the trailing block A1
                                // Toeplitz column: 1, -a, -R C, -R A1 C, ..., -R A1^{s-1} C.
             let mut col = Vec::with_capacity(s + 2);
@@ -178,7 +192,7 @@ impl IntMatrix {
             poly = next;
         }
         poly.reverse();
-        poly
+        Ok(poly)
     }
 }
 
@@ -981,7 +995,7 @@ pub(crate) fn certify_stability(
     } else {
         m.mul(m).rank()?
     };
-    let char_m = QPoly::from_bigint(&m.charpoly());
+    let char_m = QPoly::from_bigint(&m.charpoly_checked()?);
     // det(xI - L) = D^{-N} det(D x I - D L): coefficient k scales by D^{k - N}.
     let scale_q = BigRational::from_integer(scale.clone());
     let mut charpoly = Vec::with_capacity(dim + 1);

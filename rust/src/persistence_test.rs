@@ -284,6 +284,7 @@ pub fn dense_persistence_test(
     let vr = svd.v.subcols(0, rank);
     let mut extra = Mat::<f64>::zeros(d * n, defect);
     for (t, &j) in order.iter().take(defect).enumerate() {
+        crate::interrupt::check()?; // O(rank dn) per direction, sequential
         let zc = &z * right.col(j);
         let coeff = u.transpose() * &zc;
         let mut x = Mat::<f64>::zeros(d * n, 1);

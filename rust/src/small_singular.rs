@@ -129,6 +129,7 @@ pub fn smallest_right_singular(
     });
     let mut last = None;
     for iteration in 1..=MAX_ITERATIONS {
+        crate::interrupt::check()?; // one block solve per iteration (seconds on huge formations)
         inverse(&mut x)?;
         if x.col_iter().flat_map(|c| c.iter()).any(|v| !v.is_finite()) {
             return Err(BearingError::numerical(

@@ -153,6 +153,9 @@ pub fn certify_defect(
         let svd = y.thin_svd().ok()?;
         let w = svd.V();
         let s = svd.S().column_vector();
+        if s.nrows() < defect {
+            return None;
+        }
         let sigma_min = s[defect - 1] - ROUNDING_ALLOWANCE * r_norm;
         let z_prime = z * w.subcols(0, defect);
         let residual =

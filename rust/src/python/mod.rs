@@ -361,6 +361,20 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         m.py().get_type::<ResourceLimitError>(),
     )?;
     m.add("NumericalError", m.py().get_type::<NumericalError>())?;
+    // ResourceLimitError is also a MemoryError (issue 14): an allocation the core refuses (a
+    // budget, or a failed try_reserve) is caught by `except MemoryError` as well as by
+    // `except BearingrsError` / `except ValueError`.
+    let py = m.py();
+    m.py().get_type::<ResourceLimitError>().setattr(
+        "__bases__",
+        pyo3::types::PyTuple::new(
+            py,
+            [
+                py.get_type::<BearingrsError>().into_any(),
+                py.get_type::<pyo3::exceptions::PyMemoryError>().into_any(),
+            ],
+        )?,
+    )?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("DEFAULT_RTOL", DEFAULT_RTOL)?;
     m.add("AMBIGUITY_FACTOR", AMBIGUITY_FACTOR)?;
