@@ -58,10 +58,17 @@ def test_default_run_returns_at_twenty_thousand_agents():
     assert words[:2] == ["returned", "t_end"], words
 
 
-def test_small_memory_budget_refuses_with_a_memory_error():
+def test_small_memory_budget_shrinks_the_records():
     # 20 000 agents in R^3: the default 1000 records of positions (480 MB) do not fit in 16 MiB;
-    # the refusal is a ResourceLimitError, caught as MemoryError, raised before the run.
+    # the run keeps as many as fit.
     words = _run(20000, 0.01, memory_limit=16 * 2**20)
+    assert words[:2] == ["returned", "t_end"] and 2 <= int(words[2]) * 20000 * 3 * 8 <= 16 * 2**20, words
+
+
+def test_tiny_memory_budget_refuses_with_a_memory_error():
+    # Not even the state fits in 64 KiB: a ResourceLimitError, caught as MemoryError, raised
+    # before the run, never an abort.
+    words = _run(20000, 0.01, memory_limit=2**16)
     assert words[:3] == ["raised", "ResourceLimitError", "True"], words
 
 
