@@ -568,7 +568,8 @@ pub(crate) fn gram_lower(b: &Csr) -> Result<SymmetricLower> {
 }
 
 /// Factors applied to a shift whose factorization broke down or was just short of certification.
-pub(crate) const SHIFT_PERTURBATIONS: [f64; 6] = [1.0, 1.05, 1.0 / 1.05, 1.0871, 1.0 / 1.1213, 1.1523];
+pub(crate) const SHIFT_PERTURBATIONS: [f64; 6] =
+    [1.0, 1.05, 1.0 / 1.05, 1.0871, 1.0 / 1.1213, 1.1523];
 /// Aim of the resolution search: backward error / shift at this fraction (below CERTIFY_FRACTION).
 const RESOLUTION_TARGET: f64 = 0.03;
 const RESOLUTION_SEARCH_STEPS: usize = 6;

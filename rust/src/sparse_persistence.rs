@@ -242,15 +242,31 @@ mod tests {
         let f = Formation::new(p, 2, &[0, 3, 1, 0, 1, 2, 2, 3, 1, 3]).unwrap();
         let local = local_defects(&f, DEFAULT_RTOL, 100.0, false);
         let sigma_max = 4.0;
-        let c = certify_defect(&f, 1, 4, 1e-10 * sigma_max, sigma_max, local.smallest_kept, 1e-12)
-            .unwrap()
-            .unwrap();
+        let c = certify_defect(
+            &f,
+            1,
+            4,
+            1e-10 * sigma_max,
+            sigma_max,
+            local.smallest_kept,
+            1e-12,
+        )
+        .unwrap()
+        .unwrap();
         assert!(c.sine_bound < 1e-11, "{c:?}");
         assert!(c.decides(DEFAULT_RTOL, 100.0));
         // A claimed drop of 2 cannot be certified: R~ is injective on at most one extra direction.
-        let c = certify_defect(&f, 2, 5, 1e-10 * sigma_max, sigma_max, local.smallest_kept, 1e-12)
-            .unwrap()
-            .unwrap();
+        let c = certify_defect(
+            &f,
+            2,
+            5,
+            1e-10 * sigma_max,
+            sigma_max,
+            local.smallest_kept,
+            1e-12,
+        )
+        .unwrap()
+        .unwrap();
         assert!(!c.decides(DEFAULT_RTOL, 100.0), "{c:?}");
     }
 
@@ -258,13 +274,21 @@ mod tests {
     /// test would not certify it (its small L_B singular value is a product, not a zero angle).
     #[test]
     fn does_not_certify_a_product_of_small_factors() {
-        let f = Formation::new(vec![0.0, 0.0, 1.0, 0.0, 2.0, 1e-6], 2, &[0, 1, 0, 2, 1, 2])
-            .unwrap();
+        let f =
+            Formation::new(vec![0.0, 0.0, 1.0, 0.0, 2.0, 1e-6], 2, &[0, 1, 0, 2, 1, 2]).unwrap();
         let local = local_defects(&f, DEFAULT_RTOL, 100.0, false);
         // rank R_B 3, dn 6; a wrong count says rank L_B 2 (nullity 4).
         let sigma_max = 3.0;
-        let out = certify_defect(&f, 1, 4, 1e-10 * sigma_max, sigma_max, local.smallest_kept, 1e-12)
-            .unwrap();
+        let out = certify_defect(
+            &f,
+            1,
+            4,
+            1e-10 * sigma_max,
+            sigma_max,
+            local.smallest_kept,
+            1e-12,
+        )
+        .unwrap();
         if let Ok(c) = out {
             assert!(!c.decides(DEFAULT_RTOL, 100.0), "{c:?}");
         }
