@@ -34,7 +34,7 @@ from ._core import (
     ResourceLimitError,
 )
 from .analysis import AmbiguousRankWarning, Analysis, RankDecision
-from .digraph_atlas import atlas, atlas_summary
+from .digraph_atlas import atlas, atlas_summary, plot_atlas_summary, read_atlas, write_atlas
 from .exact import ExactCertificate
 from .formation import Formation
 from .generic import generic_rigidity, is_generically_rigid, random_rank_mod_p, rigid_components
@@ -86,6 +86,9 @@ __all__ = [
     "stability",
     "atlas",
     "atlas_summary",
+    "plot_atlas_summary",
+    "read_atlas",
+    "write_atlas",
     "GenericPersistence",
     "generic_persistence",
     "is_generically_persistent",

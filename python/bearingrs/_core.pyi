@@ -805,6 +805,41 @@ def explore_formations(
     rank_rtol: float | None = None,
     progress: Callable[[int], object] | None = None,
 ) -> ExploreStats: ...
+def explore_assemble(
+    n: int,
+    d: int,
+    seed: int,
+    counts: tuple[int, int, int, int, int, int, int],
+    worst_samples: Sequence[int],
+    *,
+    min_out: int | None = None,
+    max_out: int | None = None,
+    require_rigid: bool = True,
+    require_persistent: bool = True,
+    require_proposition_1: bool = False,
+    coord_bound: int | None = None,
+    keep: int | None = None,
+    certify: bool = True,
+    eig_rtol: float | None = None,
+    rank_rtol: float | None = None,
+) -> ExploreStats: ...
+
+# --- digraph atlas (rust/src/python/digraph_enum.rs) -----------------------------------------
+
+MAX_ENUM_AGENTS: int
+
+def canonical_digraph_masks(n: int) -> npt.NDArray[np.int64]: ...
+def canonical_digraph_mask(n: int, mask: int) -> int: ...
+def atlas_rows(
+    n: int,
+    d: int,
+    masks: npt.NDArray[np.int64],
+    *,
+    seed: int,
+    bound: int,
+    trials: int,
+    parallel: bool = True,
+) -> dict[str, npt.NDArray[Any]]: ...
 
 # --- leader-follower and localization (rust/src/python/leader_follower.rs) -------------------
 

@@ -1,8 +1,13 @@
-"""`bearingrs explore`: the command line of the random search (`bearingrs.explore`)."""
+"""`bearingrs explore`: the command line of the random search (`bearingrs.explore`).
+
+`--scheduler ADDRESS` runs the samples as Dask tasks on that scheduler's cluster
+(`--local-cluster`: an embedded 2-process LocalCluster); the result is the same as in-process.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 
@@ -13,6 +18,21 @@ __all__ = ["add_explore_parser"]
 
 
 def _cmd_explore(args) -> int:
+    if args.scheduler and args.local_cluster:
+        print("bearingrs: error: give --scheduler or --local-cluster, not both", file=sys.stderr)
+        return 2
+    with contextlib.ExitStack() as stack:
+        client = None
+        if args.scheduler:
+            from dask.distributed import Client
+
+            client = stack.enter_context(Client(args.scheduler))
+        elif args.local_cluster:
+            client = "local"
+        return _run_explore(args, client)
+
+
+def _run_explore(args, client) -> int:
     try:
         result = explore(
             n=args.n,
@@ -28,6 +48,8 @@ def _cmd_explore(args) -> int:
             keep=args.keep,
             progress=not args.no_progress and sys.stderr.isatty(),
             eig_rtol=args.eig_rtol,
+            client=client,
+            partition_size=args.partition_size,
         )
     except BearingrsError as exc:
         print(f"bearingrs: error: {exc}", file=sys.stderr)
@@ -72,5 +94,12 @@ def add_explore_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="directory for summary.json and the worst cases")
     p.add_argument("--json", action="store_true", help="machine-readable summary")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--scheduler", default=None, help="address of a Dask scheduler: run the samples as Dask tasks there"
+    )
+    p.add_argument("--local-cluster", action="store_true", help="run on an embedded 2-process Dask LocalCluster")
+    p.add_argument(
+        "--partition-size", type=int, default=10000, help="samples per Dask task (default 10000; results do not depend on it)"
+    )
     p.set_defaults(handler=_cmd_explore)
     return p

@@ -114,6 +114,82 @@ class ExploreResult:
         return written
 
 
+_COUNTS = ("generated", "rejected", "ambiguous", "accepted", "stable", "unstable", "undecided")
+
+
+def _explore_part(n: int, d: int, seed: int, options: dict, chunk: int, start: int, count: int) -> dict:
+    """One Dask task: samples start..start + count of one n, uncertified, as plain data (counts and
+    the (min real part, sample) of its kept worst cases) so it pickles."""
+    s = _core.explore_formations(n, d, seed, count, **options, certify=False, chunk=chunk, start=start)
+    return {
+        "counts": [getattr(s, k) for k in _COUNTS],
+        "worst": [(float(c.min_real_part), int(c.sample)) for c in s.worst],
+    }
+
+
+def _explore_distributed(ns, d, seed, samples, options, certify, chunk, client, partition_size, progress):
+    import functools
+    import numbers
+
+    if isinstance(partition_size, bool) or not isinstance(partition_size, numbers.Integral) or partition_size < 1:
+        raise ParameterError(f"partition_size must be a positive integer; got {partition_size!r}")
+    if isinstance(samples, bool) or not isinstance(samples, numbers.Integral) or samples < 1:
+        raise ParameterError(f"samples must be a positive integer; got {samples!r}")
+    if not (client == "local" or (hasattr(client, "map") and hasattr(client, "gather"))):
+        raise ParameterError(f"client must be None, 'local' or a dask.distributed.Client; got {client!r}")
+    # validate the configuration once, here, before any task is sent
+    for size in ns:
+        _core.explore_formations(size, d, seed, 1, **options, certify=False, chunk=1, start=0)
+    size = int(partition_size)
+    jobs = [(n, start, min(size, samples - start)) for n in ns for start in range(0, samples, size)]
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=samples * len(ns), unit="formation", desc="explore")
+
+    def run(c):
+        futures = [
+            c.submit(functools.partial(_explore_part, n, d, seed, options, chunk), start, count, pure=False)
+            for n, start, count in jobs
+        ]
+        out = []
+        try:
+            for (_n, _s, count), f in zip(jobs, futures):
+                out.append(f.result() if hasattr(f, "result") else c.gather(f))
+                if bar is not None:
+                    bar.update(count)
+        finally:
+            if hasattr(c, "cancel"):
+                c.cancel(futures)
+        return out
+
+    try:
+        if client == "local":
+            from dask.distributed import Client, LocalCluster
+
+            with (
+                LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+                Client(cluster) as own,
+            ):
+                parts = run(own)
+        else:
+            parts = run(client)
+    finally:
+        if bar is not None:
+            bar.close()
+    per_n: dict[int, ExploreStats] = {}
+    keep = options["keep"]
+    for size_n in ns:
+        mine = [p for (n, _s, _c), p in zip(jobs, parts) if n == size_n]
+        counts = tuple(int(sum(p["counts"][k] for p in mine)) for k in range(len(_COUNTS)))
+        worst = sorted(w for p in mine for w in p["worst"])[:keep]
+        per_n[size_n] = _core.explore_assemble(
+            size_n, d, seed, counts, [s for _, s in worst], **options, certify=bool(certify)
+        )
+    return per_n
+
+
 def parse_n_range(text) -> list[int]:
     """ "4..8" -> [4, 5, 6, 7, 8]; "5" -> [5]; an int or an iterable of ints passes through.
 
@@ -156,12 +232,21 @@ def explore(
     progress: bool = False,
     eig_rtol: float | None = None,
     rank_rtol: float | None = None,
+    client=None,
+    partition_size: int = 10000,
 ) -> ExploreResult:
     """Search `samples` random directed formations for each n (an int, "4..8", or an iterable)
     in R^d. `coord_bound=None` draws real coordinates (no exact re-check possible). Returns
     counts per n and the `keep` worst accepted cases per n, certified exactly (inside the Rust
     loop) when `certify` and the coordinates are integers (dn <= 48). `progress=True` shows a
     tqdm bar. Counts, seed and tolerances that are out of range raise `ParameterError`.
+
+    `client`: None runs in this process (the Rust loop is parallel over the cores); a
+    ``dask.distributed.Client`` (or ``"local"``: an embedded 2-process ``LocalCluster``, closed
+    afterwards) splits every n's sample range into partitions of `partition_size` samples, one
+    Dask task each; the client sums the counts, re-runs the `keep` worst samples and certifies
+    them, so the result equals the in-process one for any number of workers (each sample is
+    seeded by (seed, n, index) only).
 
     >>> from bearingrs.explore import explore
     >>> a = explore(n=4, samples=100, seed=3, keep=2, progress=False)
@@ -185,6 +270,20 @@ def explore(
         "eig_rtol": eig_rtol if eig_rtol is not None else _core.DEFAULT_EIG_RTOL,
         "rank_rtol": rank_rtol if rank_rtol is not None else _core.DEFAULT_RTOL,
     }
+    options = {
+        "min_out": min_out,
+        "max_out": max_out,
+        "require_rigid": bool(require_rigid),
+        "require_persistent": bool(require_persistent),
+        "require_proposition_1": bool(require_proposition_1),
+        "coord_bound": coord_bound,
+        "keep": keep,
+        "eig_rtol": eig_rtol,
+        "rank_rtol": rank_rtol,
+    }
+    if client is not None:
+        per_n = _explore_distributed(ns, d, seed, samples, options, certify, chunk, client, partition_size, progress)
+        return ExploreResult(config=config, per_n=per_n)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -198,17 +297,9 @@ def explore(
                 d,
                 seed,
                 samples,
-                min_out=min_out,
-                max_out=max_out,
-                require_rigid=bool(require_rigid),
-                require_persistent=bool(require_persistent),
-                require_proposition_1=bool(require_proposition_1),
-                coord_bound=coord_bound,
-                keep=keep,
+                **options,
                 certify=bool(certify),
                 chunk=chunk,
-                eig_rtol=eig_rtol,
-                rank_rtol=rank_rtol,
                 progress=None if bar is None else bar.update,
             )
     finally:

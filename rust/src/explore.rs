@@ -381,6 +381,11 @@ pub fn explore_n<E: From<BearingError>>(
         progress(count)?;
         done += count;
     }
+    finish(cfg, total, certify).map_err(E::from)
+}
+
+/// The kept worst cases of `total`, certified when asked (and possible), as an [`ExploreStats`].
+fn finish(cfg: &ExploreConfig, total: ChunkResult, certify: bool) -> Result<ExploreStats> {
     let mut worst = total.worst;
     if certify && cfg.coord_bound.is_some() && cfg.n * cfg.d <= EXACT_MAX_DIM {
         let certificates = certify_cases(&worst);
@@ -410,6 +415,46 @@ pub fn explore_n<E: From<BearingError>>(
         certified_unstable,
         worst,
     })
+}
+
+/// Reassembles a search that ran in parts (e.g. Dask tasks over disjoint sample ranges): `counts`
+/// are the summed counts of the parts (its `worst` is ignored) and `worst_samples` the indices of
+/// the kept worst accepted samples. Those samples are re-run here (each sample is deterministic
+/// in (seed, n, index)), sorted, cut to `cfg.keep` and certified as [`explore_n`] does, so the
+/// result equals a single-process run over the same samples. A listed sample that is not
+/// accepted is an error (the parts and `cfg` disagree).
+pub fn assemble(
+    cfg: &ExploreConfig,
+    counts: ChunkResult,
+    worst_samples: &[u64],
+    certify: bool,
+) -> Result<ExploreStats> {
+    cfg.validate()?;
+    let sum = counts.rejected + counts.ambiguous + counts.accepted;
+    let classified = counts.stable + counts.unstable + counts.undecided;
+    if sum != counts.generated || classified != counts.accepted {
+        return Err(BearingError::parameter(format!(
+            "inconsistent counts: generated = {} but rejected + ambiguous + accepted = {sum}; accepted = {} but stable + unstable + undecided = {classified}",
+            counts.generated, counts.accepted
+        )));
+    }
+    let mut worst = Vec::with_capacity(worst_samples.len());
+    for &s in worst_samples {
+        let part = explore_chunk(cfg, s, 1)?;
+        match part.worst.into_iter().next() {
+            Some(case) => worst.push(case),
+            None => {
+                return Err(BearingError::parameter(format!(
+                    "sample {s} is not an accepted sample of this configuration"
+                )))
+            }
+        }
+    }
+    sort_worst(&mut worst);
+    worst.dedup_by_key(|c| c.sample);
+    worst.truncate(cfg.keep);
+    let total = ChunkResult { worst, ..counts };
+    finish(cfg, total, certify)
 }
 
 #[cfg(test)]

@@ -12,6 +12,7 @@ pub mod explore;
 pub mod final_value;
 pub mod formation;
 pub mod generic;
+pub mod digraph_enum;
 pub mod generic_persistence;
 pub mod inertia;
 pub mod kernels;

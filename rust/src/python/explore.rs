@@ -4,7 +4,7 @@
 
 use super::exact::PyExactCertificate;
 use super::generic::u64_arg;
-use crate::explore::{explore_n, Case, ExploreConfig, ExploreStats};
+use crate::explore::{assemble, explore_n, Case, ChunkResult, ExploreConfig, ExploreStats};
 use crate::rank::DEFAULT_RTOL;
 use crate::stability::DEFAULT_EIG_RTOL;
 use faer::c64;
@@ -305,6 +305,49 @@ fn usize_arg(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<usize> {
     })
 }
 
+/// The search configuration from the binding arguments (shared by `explore_formations` and
+/// `explore_assemble`).
+#[allow(clippy::too_many_arguments)]
+fn config_from_args(
+    n: &Bound<'_, PyAny>,
+    d: &Bound<'_, PyAny>,
+    seed: &Bound<'_, PyAny>,
+    min_out: Option<&Bound<'_, PyAny>>,
+    max_out: Option<&Bound<'_, PyAny>>,
+    require_rigid: bool,
+    require_persistent: bool,
+    require_proposition_1: bool,
+    coord_bound: Option<&Bound<'_, PyAny>>,
+    keep: Option<&Bound<'_, PyAny>>,
+    eig_rtol: Option<f64>,
+    rank_rtol: Option<f64>,
+) -> PyResult<ExploreConfig> {
+    let coord_bound = coord_bound
+        .map(|b| {
+            let v = u64_arg(b, "coord_bound")?;
+            i64::try_from(v).map_err(|_| {
+                super::ParameterError::new_err(format!(
+                    "coord_bound must be in 1..=1000000; got {v}"
+                ))
+            })
+        })
+        .transpose()?;
+    Ok(ExploreConfig {
+        n: usize_arg(n, "n")?,
+        d: usize_arg(d, "d")?,
+        seed: u64_arg(seed, "seed")?,
+        min_out: min_out.map_or(Ok(1), |v| usize_arg(v, "min_out"))?,
+        max_out: max_out.map_or(Ok(2), |v| usize_arg(v, "max_out"))?,
+        require_rigid,
+        require_persistent,
+        require_proposition_1,
+        coord_bound,
+        keep: keep.map_or(Ok(5), |v| usize_arg(v, "keep"))?,
+        eig_rtol: eig_rtol.unwrap_or(DEFAULT_EIG_RTOL),
+        rank_rtol: rank_rtol.unwrap_or(DEFAULT_RTOL),
+    })
+}
+
 /// Runs `samples` random formations of one n (in chunks of `chunk`; the results do not depend on
 /// it), calling `progress(count)` after each chunk, and certifies the kept worst cases exactly
 /// when `certify` and the coordinates are integers (dn <= 48). Every count and the seed are
@@ -334,30 +377,20 @@ fn explore_formations(
     rank_rtol: Option<f64>,
     progress: Option<Py<PyAny>>,
 ) -> PyResult<PyExploreStats> {
-    let coord_bound = coord_bound
-        .map(|b| {
-            let v = u64_arg(b, "coord_bound")?;
-            i64::try_from(v).map_err(|_| {
-                super::ParameterError::new_err(format!(
-                    "coord_bound must be in 1..=1000000; got {v}"
-                ))
-            })
-        })
-        .transpose()?;
-    let cfg = ExploreConfig {
-        n: usize_arg(n, "n")?,
-        d: usize_arg(d, "d")?,
-        seed: u64_arg(seed, "seed")?,
-        min_out: min_out.map_or(Ok(1), |v| usize_arg(v, "min_out"))?,
-        max_out: max_out.map_or(Ok(2), |v| usize_arg(v, "max_out"))?,
+    let cfg = config_from_args(
+        n,
+        d,
+        seed,
+        min_out,
+        max_out,
         require_rigid,
         require_persistent,
         require_proposition_1,
         coord_bound,
-        keep: keep.map_or(Ok(5), |v| usize_arg(v, "keep"))?,
-        eig_rtol: eig_rtol.unwrap_or(DEFAULT_EIG_RTOL),
-        rank_rtol: rank_rtol.unwrap_or(DEFAULT_RTOL),
-    };
+        keep,
+        eig_rtol,
+        rank_rtol,
+    )?;
     let samples = u64_arg(samples, "samples")?;
     let chunk = chunk.map_or(Ok(2000), |v| u64_arg(v, "chunk"))?;
     let first = start.map_or(Ok(0), |v| u64_arg(v, "start"))?;
@@ -386,9 +419,71 @@ fn explore_formations(
     Ok(PyExploreStats { stats, worst })
 }
 
+/// Reassembles a search run in parts (Dask tasks over disjoint sample ranges): `counts` =
+/// (generated, rejected, ambiguous, accepted, stable, unstable, undecided) summed over the parts,
+/// `worst_samples` = indices of the kept worst accepted samples; those are re-run, sorted, cut to
+/// `keep` and certified (when `certify`), so the result equals `explore_formations` over the
+/// whole range.
+#[pyfunction]
+#[pyo3(signature = (n, d, seed, counts, worst_samples, *, min_out = None, max_out = None, require_rigid = true,
+                    require_persistent = true, require_proposition_1 = false, coord_bound = None, keep = None,
+                    certify = true, eig_rtol = None, rank_rtol = None))]
+#[allow(clippy::too_many_arguments)]
+fn explore_assemble(
+    py: Python<'_>,
+    n: &Bound<'_, PyAny>,
+    d: &Bound<'_, PyAny>,
+    seed: &Bound<'_, PyAny>,
+    counts: (u64, u64, u64, u64, u64, u64, u64),
+    worst_samples: Vec<u64>,
+    min_out: Option<&Bound<'_, PyAny>>,
+    max_out: Option<&Bound<'_, PyAny>>,
+    require_rigid: bool,
+    require_persistent: bool,
+    require_proposition_1: bool,
+    coord_bound: Option<&Bound<'_, PyAny>>,
+    keep: Option<&Bound<'_, PyAny>>,
+    certify: bool,
+    eig_rtol: Option<f64>,
+    rank_rtol: Option<f64>,
+) -> PyResult<PyExploreStats> {
+    let cfg = config_from_args(
+        n,
+        d,
+        seed,
+        min_out,
+        max_out,
+        require_rigid,
+        require_persistent,
+        require_proposition_1,
+        coord_bound,
+        keep,
+        eig_rtol,
+        rank_rtol,
+    )?;
+    let (generated, rejected, ambiguous, accepted, stable, unstable, undecided) = counts;
+    let total = ChunkResult {
+        generated,
+        rejected,
+        ambiguous,
+        accepted,
+        stable,
+        unstable,
+        undecided,
+        worst: Vec::new(),
+    };
+    let mut stats = py.detach(|| assemble(&cfg, total, &worst_samples, certify))?;
+    let worst = std::mem::take(&mut stats.worst)
+        .into_iter()
+        .map(|c| Py::new(py, PyExploreCase::new(py, c, stats.seed)?))
+        .collect::<PyResult<Vec<_>>>()?;
+    Ok(PyExploreStats { stats, worst })
+}
+
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyExploreCase>()?;
     m.add_class::<PyExploreStats>()?;
     m.add_function(wrap_pyfunction!(explore_formations, m)?)?;
+    m.add_function(wrap_pyfunction!(explore_assemble, m)?)?;
     Ok(())
 }

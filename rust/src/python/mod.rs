@@ -6,6 +6,7 @@
 //! - every core call runs inside `py.detach(..)` so other Python threads keep going;
 //! - every error is a `BearingError`, turned into a Python exception by `From` below.
 
+mod digraph_enum;
 mod exact;
 mod explore;
 mod generic;
@@ -360,6 +361,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DENSE_ENTRY_LIMIT", crate::analysis::DENSE_ENTRY_LIMIT)?;
     generic::register(m)?;
     generic_persistence::register(m)?;
+    digraph_enum::register(m)?;
     sparse::register(m)?;
     simulate::register(m)?;
     leader_follower::register(m)?;
