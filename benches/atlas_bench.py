@@ -153,9 +153,7 @@ def main() -> None:
     res["atlas_in_process"] = {"classes": int(len(m6)), "seconds": dt, "classes_per_s": _rate(len(m6), dt)}
 
     atl = {w: bench_atlas_workers(masks_by_n, 2, w) for w in (1, 2)}
-    res["atlas_dask"] = {
-        str(w): {str(n): v for n, v in by_n.items()} for w, by_n in atl.items()
-    }
+    res["atlas_dask"] = {str(w): {str(n): v for n, v in by_n.items()} for w, by_n in atl.items()}
     res["atlas_scaling_efficiency"] = {
         str(n): atl[2][n]["classes_per_s"] / (2 * atl[1][n]["classes_per_s"]) for n in masks_by_n
     }

@@ -94,12 +94,13 @@ def add_explore_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="directory for summary.json and the worst cases")
     p.add_argument("--json", action="store_true", help="machine-readable summary")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument(
-        "--scheduler", default=None, help="address of a Dask scheduler: run the samples as Dask tasks there"
-    )
+    p.add_argument("--scheduler", default=None, help="address of a Dask scheduler: run the samples as Dask tasks there")
     p.add_argument("--local-cluster", action="store_true", help="run on an embedded 2-process Dask LocalCluster")
     p.add_argument(
-        "--partition-size", type=int, default=10000, help="samples per Dask task (default 10000; results do not depend on it)"
+        "--partition-size",
+        type=int,
+        default=10000,
+        help="samples per Dask task (default 10000; results do not depend on it)",
     )
     p.set_defaults(handler=_cmd_explore)
     return p

@@ -111,8 +111,14 @@ def _check_partition_size(size) -> int:
 
 
 def _check_client(client):
-    if not (client is None or client == "synchronous" or (hasattr(client, "map") and hasattr(client, "gather"))):
-        raise ParameterError(f"client must be None, 'synchronous' or a dask.distributed.Client; got {client!r}")
+    if not (
+        client is None
+        or (isinstance(client, str) and client in ("synchronous", "local"))
+        or (hasattr(client, "map") and hasattr(client, "gather"))
+    ):
+        raise ParameterError(
+            f"client must be None, 'local', 'synchronous' or a dask.distributed.Client; got {client!r}"
+        )
 
 
 def _pandas():
@@ -148,9 +154,7 @@ def _partition_rows(n: int, d: int, parallel: bool, masks: np.ndarray):
     the columns of ATLAS_COLUMNS except ``edges``."""
     pd = _pandas()
     masks = np.ascontiguousarray(masks, dtype=np.int64)
-    cols = _core.atlas_rows(
-        n, d, masks, seed=_SEED, bound=DEFAULT_BOUND, trials=DEFAULT_TRIALS, parallel=parallel
-    )
+    cols = _core.atlas_rows(n, d, masks, seed=_SEED, bound=DEFAULT_BOUND, trials=DEFAULT_TRIALS, parallel=parallel)
     frame = pd.DataFrame({c: cols[c] for c in _ROW_COLUMNS})
     frame["mask"] = masks
     return frame
@@ -171,13 +175,13 @@ def _run(n, d, client, parts: dict, on_done):
     """Computes the partitions {index: masks}, calling on_done(index, frame) as each finishes."""
     if not parts:
         return
-    if client == "synchronous":
+    if isinstance(client, str) and client == "synchronous":
         task = functools.partial(_partition_rows, n, d, True)
         for k, masks in parts.items():
             on_done(k, task(masks))
         return
     task = functools.partial(_partition_rows, n, d, False)
-    if client is None:
+    if client is None or (isinstance(client, str) and client == "local"):
         try:
             from dask.distributed import Client, LocalCluster
         except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -221,9 +225,7 @@ def _progress_bar(total: int, enabled: bool, desc: str):
     return tqdm(total=total, unit="class", desc=desc)
 
 
-def atlas(
-    n: int, d: int = 2, *, client=None, partition_size: int = DEFAULT_PARTITION_SIZE, progress: bool = False
-):
+def atlas(n: int, d: int = 2, *, client=None, partition_size: int = DEFAULT_PARTITION_SIZE, progress: bool = False):
     """Generic rigidity and persistence of every digraph on n agents in R^d, up to isomorphism.
 
     Parameters
@@ -231,8 +233,8 @@ def atlas(
     n : number of agents, 2..6 (n >= 7: `ResourceLimitError`). n = 6 holds 1 540 944 rows with
         their edge lists in memory (a few GB); :func:`write_atlas` writes them in partitions.
     d : dimension, 2..256.
-    client : None (an embedded 2-worker ``LocalCluster`` with processes, closed afterwards), a
-        ``dask.distributed.Client``, or ``"synchronous"`` (in this process, no Dask).
+    client : None or ``"local"`` (an embedded 2-worker ``LocalCluster`` with processes, closed
+        afterwards), a ``dask.distributed.Client``, or ``"synchronous"`` (in this process, no Dask).
     partition_size : classes per Dask task (>= 1); the result does not depend on it.
     progress : show a tqdm progress bar (classes done).
 

@@ -55,7 +55,7 @@ fn check_mask_n(n: usize, limit: usize) -> Result<()> {
 
 fn check_mask(n: usize, mask: u64) -> Result<()> {
     let bits = n * (n - 1);
-    if bits < 64 && mask >> bits != 0 {
+    if bits < 64 && (mask >> bits) != 0 {
         return Err(BearingError::invalid(format!(
             "mask {mask} has bits beyond the n(n-1) = {bits} ordered pairs of n = {n} agents"
         )));
@@ -112,7 +112,7 @@ impl Relabeller {
                         for (v, slot) in t.iter_mut().enumerate() {
                             for k in 0..8 {
                                 let b = 8 * c + k;
-                                if b < target.len() && v >> k & 1 == 1 {
+                                if b < target.len() && (v >> k) & 1 == 1 {
                                     *slot |= 1u64 << target[b];
                                 }
                             }
@@ -161,9 +161,9 @@ pub fn canonical_mask(n: usize, mask: u64) -> Result<u64> {
             let img = pairs
                 .iter()
                 .enumerate()
-                .filter(|&(b, _)| mask >> b & 1 == 1)
+                .filter(|&(b, _)| (mask >> b) & 1 == 1)
                 .fold(0u64, |acc, (_, &[i, j])| {
-                    acc | 1u64 << index[perm[i] * n + perm[j]]
+                    acc | (1u64 << index[perm[i] * n + perm[j]])
                 });
             best.min(img)
         }));
@@ -219,7 +219,7 @@ pub fn mask_edges(n: usize, mask: u64) -> Vec<[usize; 2]> {
     pairs(n)
         .into_iter()
         .enumerate()
-        .filter(|&(b, _)| mask >> b & 1 == 1)
+        .filter(|&(b, _)| (mask >> b) & 1 == 1)
         .map(|(_, e)| e)
         .collect()
 }
@@ -345,7 +345,10 @@ mod tests {
         assert!(r.generically_rigid && r.generically_persistent && !r.acyclic);
         assert_eq!((r.max_out_degree, r.rigidity_nullity), (1, 3));
         let empty = atlas_row(3, 2, 0, 0, 1 << 40, 4).unwrap();
-        assert_eq!((empty.m, empty.rigidity_nullity, empty.acyclic), (0, 6, true));
+        assert_eq!(
+            (empty.m, empty.rigidity_nullity, empty.acyclic),
+            (0, 6, true)
+        );
         let batch = atlas_rows(3, 2, &[0, tri], 0, 1 << 40, 4, true).unwrap();
         assert_eq!(batch, vec![empty, r]);
         assert!(atlas_rows(3, 2, &[1 << 6], 0, 1 << 40, 4, false).is_err());

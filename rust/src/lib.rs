@@ -5,6 +5,7 @@
 
 pub mod analysis;
 pub mod assembly;
+pub mod digraph_enum;
 pub mod dynamics;
 pub mod error;
 pub mod exact;
@@ -12,7 +13,6 @@ pub mod explore;
 pub mod final_value;
 pub mod formation;
 pub mod generic;
-pub mod digraph_enum;
 pub mod generic_persistence;
 pub mod inertia;
 pub mod kernels;

@@ -8,12 +8,13 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 fn masks_arg(masks: &PyReadonlyArray1<'_, i64>) -> PyResult<Vec<u64>> {
-    let v = super::contiguous(masks, "masks")?;
+    let v = masks
+        .as_slice()
+        .map_err(|_| super::FormationError::new_err("masks must be a C-contiguous array"))?;
     v.iter()
         .map(|&x| {
-            u64::try_from(x).map_err(|_| {
-                super::FormationError::new_err(format!("masks must be >= 0; got {x}"))
-            })
+            u64::try_from(x)
+                .map_err(|_| super::FormationError::new_err(format!("masks must be >= 0; got {x}")))
         })
         .collect()
 }
@@ -35,7 +36,11 @@ fn canonical_digraph_masks<'py>(
 
 /// Canonical form (smallest mask over all relabellings) of one digraph mask on n <= 8 agents.
 #[pyfunction]
-fn canonical_digraph_mask(py: Python<'_>, n: &Bound<'_, PyAny>, mask: &Bound<'_, PyAny>) -> PyResult<u64> {
+fn canonical_digraph_mask(
+    py: Python<'_>,
+    n: &Bound<'_, PyAny>,
+    mask: &Bound<'_, PyAny>,
+) -> PyResult<u64> {
     let (n, mask) = (count_arg(n, "n")?, u64_arg(mask, "mask")?);
     Ok(py.detach(|| digraph_enum::canonical_mask(n, mask))?)
 }
@@ -58,21 +63,32 @@ fn atlas_rows<'py>(
     let (seed, bound) = (u64_arg(seed, "seed")?, u64_arg(bound, "bound")?);
     let trials = u32::try_from(u64_arg(trials, "trials")?).unwrap_or(u32::MAX);
     let masks = masks_arg(&masks)?;
-    let rows: Vec<AtlasRow> = py.detach(|| {
-        digraph_enum::atlas_rows(n, d, &masks, seed, bound, trials, parallel)
-    })?;
+    let rows: Vec<AtlasRow> =
+        py.detach(|| digraph_enum::atlas_rows(n, d, &masks, seed, bound, trials, parallel))?;
     let out = PyDict::new(py);
     let ints = |f: fn(&AtlasRow) -> usize| rows.iter().map(|r| f(r) as i64).collect::<Vec<i64>>();
     let bools = |f: fn(&AtlasRow) -> bool| rows.iter().map(f).collect::<Vec<bool>>();
     out.set_item("m", ints(|r| r.m).into_pyarray(py))?;
-    out.set_item("generically_rigid", bools(|r| r.generically_rigid).into_pyarray(py))?;
+    out.set_item(
+        "generically_rigid",
+        bools(|r| r.generically_rigid).into_pyarray(py),
+    )?;
     out.set_item(
         "generically_persistent",
         bools(|r| r.generically_persistent).into_pyarray(py),
     )?;
-    out.set_item("max_out_degree", ints(|r| r.max_out_degree).into_pyarray(py))?;
-    out.set_item("rigidity_nullity", ints(|r| r.rigidity_nullity).into_pyarray(py))?;
-    out.set_item("laplacian_nullity", ints(|r| r.laplacian_nullity).into_pyarray(py))?;
+    out.set_item(
+        "max_out_degree",
+        ints(|r| r.max_out_degree).into_pyarray(py),
+    )?;
+    out.set_item(
+        "rigidity_nullity",
+        ints(|r| r.rigidity_nullity).into_pyarray(py),
+    )?;
+    out.set_item(
+        "laplacian_nullity",
+        ints(|r| r.laplacian_nullity).into_pyarray(py),
+    )?;
     out.set_item("acyclic", bools(|r| r.acyclic).into_pyarray(py))?;
     Ok(out)
 }
