@@ -21,6 +21,8 @@ import contextlib
 from pathlib import Path
 
 from ._core import BearingrsError
+from ._files import atomic_write, atomic_write_text
+from .cli_args import positive_int
 
 __all__ = ["add_atlas_parser"]
 
@@ -64,11 +66,12 @@ def _cmd_atlas(args) -> int:
     print(summary.to_string())
     plots = [Path(args.plot)] if args.plot else []
     if note is not None:
-        Path(out, "_summary.txt").write_text(head + "\n" + summary.to_string() + "\n")
+        atomic_write_text(Path(out, "_summary.txt"), head + "\n" + summary.to_string() + "\n")
         plots.append(Path(out, "_summary.png"))
         print(note)
     elif as_csv:
-        table.to_csv(out, index=False)
+        compression = "gzip" if out.endswith(".gz") else None
+        atomic_write(out, lambda fh: table.to_csv(fh, index=False, compression=compression))
         print(f"table written to {out}")
     for p in plots:
         plot_atlas_summary(summary, p, title=f"digraph atlas, n = {args.n}, R^{args.d}")
@@ -82,15 +85,15 @@ def add_atlas_parser(subparsers) -> argparse.ArgumentParser:
         "atlas",
         help="generic rigidity and persistence of every digraph on n <= 6 agents (on Dask)",
     )
-    p.add_argument("--n", type=int, required=True, help="number of agents (2..6)")
-    p.add_argument("--d", type=int, default=2, help="dimension (default 2)")
+    p.add_argument("--n", type=positive_int, required=True, help="number of agents (2..6)")
+    p.add_argument("--d", type=positive_int, default=2, help="dimension (default 2)")
     p.add_argument(
         "--out",
         default=None,
         help="a Parquet dataset directory (resumable; e.g. atlas.parquet) or a .csv / .csv.gz file",
     )
     p.add_argument("--plot", default=None, help="save the summary plot (e.g. summary.png)")
-    p.add_argument("--partition-size", type=int, default=None, help="classes per partition (default 16384)")
+    p.add_argument("--partition-size", type=positive_int, default=None, help="classes per partition (default 16384)")
     p.add_argument("--scheduler", default=None, help="address of a Dask scheduler (default: a local cluster)")
     p.add_argument("--synchronous", action="store_true", help="compute in this process (no Dask)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -86,8 +86,6 @@ from __future__ import annotations
 
 import math
 import numbers
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -124,12 +122,6 @@ FinalFormation = _core.FinalFormation
 NoFinalFormationError = _core.NoFinalFormationError
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def _core_of(target) -> _core.CoreFormation:
     """The Rust formation behind a `Formation` (or a `CoreFormation` itself)."""
     if isinstance(target, _core.CoreFormation):
@@ -148,7 +140,10 @@ def _number(value, what: str) -> float:
     """A real number (type conversion only: the core checks the value)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ParameterError(f"{what} must be a number, got {value!r}")
-    return float(value)
+    try:
+        return float(value)
+    except OverflowError:  # an int beyond the float64 range
+        raise ParameterError(f"{what} is beyond the float64 range") from None
 
 
 def _optional_number(value, what: str) -> float | None:
@@ -303,9 +298,11 @@ class Trajectory:
 
     # --- files ------------------------------------------------------------------------------
     def save(self, path) -> Path:
-        """Writes a compressed `.npz` atomically: the data go to a temporary file in the same
-        directory, are flushed to disk, and only then renamed over `path`, so a crash never
-        leaves a half-written file under that name.
+        """Writes a compressed `.npz` atomically (`bearingrs._files.atomic_write`): the data go
+        to a temporary file in the same directory, are flushed to disk, and only then renamed
+        over `path`, so a crash never leaves a half-written file under that name. A symbolic
+        link is followed (its target is rewritten); a target that is not a regular file (a
+        directory, a device) raises `ParameterError`.
 
         >>> import bearingrs as br, tempfile, os
         >>> from bearingrs.simulation import Trajectory, simulate
@@ -343,59 +340,43 @@ class Trajectory:
             arrays["collision"] = np.array(self.collision, dtype=float)
         if self.positions is not None:
             arrays["positions"] = self.positions
-        directory = path.parent if str(path.parent) else Path(".")
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; use the usual file mode
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-            raise
+        from ._files import atomic_write
+
+        atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
         return path
 
     @classmethod
     def load(cls, path) -> Trajectory:
-        """Reads a file written by `save`."""
-        try:
-            z = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise FormationError(f"cannot read trajectory file {path}: {exc}") from None
-        with z:
-            need = ["t", "steps", "control_norm", "bearing_error", "final_positions", "target_positions", "edges"]
-            missing = [k for k in need if k not in z.files]
-            if missing:
-                raise FormationError(f"{path} is not a bearingrs trajectory: missing {', '.join(missing)}")
-            return cls(
-                t=z["t"],
-                steps=z["steps"],
-                positions=z["positions"] if "positions" in z.files else None,
-                control_norm=z["control_norm"],
-                bearing_error=z["bearing_error"],
-                final_positions=z["final_positions"],
-                dt=float(z["dt"]),
-                rtol=float(z["rtol"]),
-                error_bound=float(z["error_bound"]),
-                max_stable_dt=float(z["max_stable_dt"]),
-                method=str(z["method"]),
-                stop_reason=str(z["stop_reason"]),
-                target_positions=z["target_positions"],
-                edges=z["edges"],
-                undirected=bool(z["undirected"]),
-                # Files written before rk45 existed lack these.
-                atol=float(z["atol"]) if "atol" in z.files else math.nan,
-                error_estimate=float(z["error_estimate"]) if "error_estimate" in z.files else float(z["error_bound"]),
-                rejected_steps=int(z["rejected_steps"]) if "rejected_steps" in z.files else 0,
-                law=str(z["law"]) if "law" in z.files else "linear",
-                leaders=z["leaders"] if "leaders" in z.files else None,
-                collision=_collision_tuple(z["collision"]) if "collision" in z.files else None,
-            )
+        """Reads a file written by `save`; `FormationError` for a file that is not one (not a
+        zip, a corrupt or missing array, an array of the wrong shape or dtype:
+        `bearingrs._trajectory_file`)."""
+        from ._trajectory_file import read_trajectory_arrays
+
+        z = read_trajectory_arrays(path)
+        return cls(
+            t=z["t"],
+            steps=z["steps"],
+            positions=z.get("positions"),
+            control_norm=z["control_norm"],
+            bearing_error=z["bearing_error"],
+            final_positions=z["final_positions"],
+            dt=z["dt"],
+            rtol=z["rtol"],
+            error_bound=z["error_bound"],
+            max_stable_dt=z["max_stable_dt"],
+            method=z["method"],
+            stop_reason=z["stop_reason"],
+            target_positions=z["target_positions"],
+            edges=z["edges"],
+            undirected=z.get("undirected", False),
+            # Files written before rk45 existed lack these.
+            atol=z.get("atol", math.nan),
+            error_estimate=z.get("error_estimate", z["error_bound"]),
+            rejected_steps=z.get("rejected_steps", 0),
+            law=z.get("law", "linear"),
+            leaders=z.get("leaders"),
+            collision=_collision_tuple(z["collision"]) if "collision" in z else None,
+        )
 
 
 class SimulationInterrupted(KeyboardInterrupt):
@@ -423,18 +404,24 @@ def _collision_tuple(values) -> tuple[int, int, float, float]:
     return (int(i), int(j), dist, t)
 
 
-def _build_trajectory(sim, core, target, stop_reason: str) -> Trajectory:
+def _build_trajectory(sim, core, target, stop_reason: str, unscale: float = 1.0) -> Trajectory:
+    """The run as a `Trajectory`; `unscale` (a power of two) takes quantities in position units
+    back from the normalized run (`_normalizing_scale`) to the user's units."""
     rec = sim.take_records()
     info = sim.step_info()
     diverged = stop_reason in ("diverged", "step_size_underflow")
     rk45 = info.method == "rk45"
+
+    def back(x):
+        return x if unscale == 1.0 or x is None else x * unscale
+
     return Trajectory(
         t=rec.t,
         steps=rec.steps,
-        positions=rec.positions,
-        control_norm=rec.control_norm,
-        bearing_error=rec.bearing_error,
-        final_positions=sim.state(),
+        positions=back(rec.positions),
+        control_norm=back(rec.control_norm),
+        bearing_error=back(rec.bearing_error),
+        final_positions=back(sim.state()),
         dt=info.dt,
         rtol=info.rtol,
         error_bound=math.nan if diverged or rk45 else info.error_bound,
@@ -444,7 +431,7 @@ def _build_trajectory(sim, core, target, stop_reason: str) -> Trajectory:
         target_positions=core.positions(),
         edges=core.edges(),
         undirected=_is_undirected(target),
-        atol=info.atol,
+        atol=back(info.atol),
         error_estimate=math.nan if diverged else info.error_estimate,
         rejected_steps=info.rejected_steps,
         info=info,
@@ -452,6 +439,31 @@ def _build_trajectory(sim, core, target, stop_reason: str) -> Trajectory:
         leaders=None if sim.leaders is None else np.asarray(sim.leaders, dtype=np.int64),
         collision=sim.collision,
     )
+
+
+def _t_eval_list(t_eval) -> list[float] | None:
+    """`t_eval` as a list of floats (type and shape only: the core checks the values)."""
+    if t_eval is None:
+        return None
+    from .dense import as_t_eval
+
+    return as_t_eval(t_eval)
+
+
+# Coordinates whose largest magnitude lies outside [2^-NORMALIZE_EXPONENT, 2^NORMALIZE_EXPONENT]
+# are rescaled by a power of two before a linear-law run: the integrators work with squared norms
+# (||p||^2 overflows beyond ~1e154 and underflows below ~1e-154), and the linear law is scale
+# equivariant (p(t) for s p0 and s p* is s p(t); bearings are scale invariant), so the run is the
+# same in exact arithmetic and, the scale being a power of two, the same in floating point.
+_NORMALIZE_EXPONENT = 200
+
+
+def _normalizing_scale(*arrays) -> float:
+    """2^-e with 2^(e-1) <= max |entry| < 2^e when that maximum is outside the safe range, else 1."""
+    m = max((float(np.max(np.abs(a))) if np.size(a) else 0.0) for a in arrays)
+    if m == 0.0 or not math.isfinite(m) or 2.0**-_NORMALIZE_EXPONENT <= m <= 2.0**_NORMALIZE_EXPONENT:
+        return 1.0
+    return math.ldexp(1.0, -math.frexp(m)[1])
 
 
 def _law_name(law) -> str:
@@ -520,6 +532,7 @@ def simulate(
     bearing_noise: float | None = None,
     seed: int | None = None,
     collision_distance: float | None = None,
+    t_eval=None,
 ) -> Trajectory:
     """Integrates the control law (3), pdot_i = -sum_j P_{g*_ij}(p_i - p_j), i.e. pdot = -L_B p
     (eq. (4)), from p(0) = `p0` (n, d) to `t_end`, the bearings g* being those of `target`.
@@ -545,6 +558,12 @@ def simulate(
       step instead; `record_positions=False` keeps only the metrics. Records that would not fit
       under `memory_limit` (bytes; default half the physical memory or $BEARINGRS_MEMORY_LIMIT)
       raise ResourceLimitError before the run.
+    - `t_eval`: record exactly at these times (1-D, sorted, within [0, t_end]), as
+      ``solve_ivp(t_eval=...)``: ``traj.t`` equals `t_eval` (a run stopped early adds the state
+      where it stopped). Between steps the state comes from the Dormand–Prince continuous
+      extension (rk45, order 4, no extra evaluations) or cubic Hermite interpolation (rk4, error
+      O(dt^4) like the method's own); the steps themselves are unchanged. Replaces
+      `max_records` / `record_every`. Module `bearingrs.dense` has the details.
     - `control_tol`: stop as soon as ||L_B p|| <= control_tol (stop_reason "converged").
     - `divergence_factor`: stop as "diverged" once ||p|| > factor x max(||p0||, ||p*||), and
       raise `SimulationDiverged` (with `.trajectory`).
@@ -588,6 +607,15 @@ def simulate(
     chunk_seconds = _number(chunk_seconds, "chunk_seconds")
     if not chunk_seconds > 0:  # also NaN
         raise ParameterError(f"chunk_seconds must be > 0 (inf: poll only at the end), got {chunk_seconds!r}")
+    user_core = core
+    scale = 1.0
+    if law == "linear" and leaders is None and leader_positions is None:
+        scale = _normalizing_scale(p, core.positions())
+        if scale != 1.0:
+            core = _core.CoreFormation(core.positions() * scale, core.edges(), False)
+            p = p * scale
+            atol = None if atol is None else _number(atol, "atol") * scale
+            control_tol = None if control_tol is None else _number(control_tol, "control_tol") * scale
     sim = _core.Simulator(
         core,
         p,
@@ -611,6 +639,7 @@ def simulate(
         bearing_noise=_optional_number(bearing_noise, "bearing_noise"),
         seed=_optional_int(seed, "seed"),
         collision_distance=_optional_number(collision_distance, "collision_distance"),
+        t_eval=_t_eval_list(t_eval),
     )
     rk45 = sim.method == "rk45"
     bar = None
@@ -632,13 +661,13 @@ def simulate(
                 last = now
     except KeyboardInterrupt:
         sim.record_current()
-        raise SimulationInterrupted(_build_trajectory(sim, core, target, "interrupted")) from None
+        raise SimulationInterrupted(_build_trajectory(sim, user_core, target, "interrupted", 1.0 / scale)) from None
     finally:
         if bar is not None:
             bar.close()
-    traj = _build_trajectory(sim, core, target, sim.stop_reason)
+    traj = _build_trajectory(sim, user_core, target, sim.stop_reason, 1.0 / scale)
     if sim.stop_reason == "diverged":
-        threshold = traj.info.divergence_threshold
+        threshold = traj.info.divergence_threshold / scale
         raise SimulationDiverged(
             f"the simulation diverged near t = {sim.time:.6g}: ||p|| passed {threshold:.3e} "
             f"(divergence_factor {divergence_factor:g} x max(||p0||, ||p*||)); {_unstable_mode(target, core)}",

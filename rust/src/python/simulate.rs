@@ -267,6 +267,7 @@ fn step_info(sim: &Simulator<ControlLaw>) -> PyStepInfo {
     let (max_records, record_every) = match sim.record_plan() {
         RecordPlan::Spread(k) => (Some(k), None),
         RecordPlan::Every(k) => (None, Some(k)),
+        RecordPlan::Times(_) => (None, None),
     };
     let o = sim.options();
     let laplacian = sim.field().bounds().laplacian;
@@ -682,7 +683,7 @@ fn leader_indices(obj: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
 #[pymethods]
 impl PySimulator {
     #[new]
-    #[pyo3(signature = (target, p0, t_end, *, method = "rk4", dt = None, rtol = DEFAULT_SIM_RTOL, atol = None, first_step = None, max_step = None, record_every = None, max_records = None, record_positions = true, control_tol = None, ordering = "auto", memory_limit = None, divergence_factor = DEFAULT_DIVERGENCE_FACTOR, law = "linear", leaders = None, leader_positions = None, bearing_noise = None, seed = None, collision_distance = None))]
+    #[pyo3(signature = (target, p0, t_end, *, method = "rk4", dt = None, rtol = DEFAULT_SIM_RTOL, atol = None, first_step = None, max_step = None, record_every = None, max_records = None, record_positions = true, control_tol = None, ordering = "auto", memory_limit = None, divergence_factor = DEFAULT_DIVERGENCE_FACTOR, law = "linear", leaders = None, leader_positions = None, bearing_noise = None, seed = None, collision_distance = None, t_eval = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -708,6 +709,7 @@ impl PySimulator {
         bearing_noise: Option<f64>,
         seed: Option<Bound<'_, PyAny>>,
         collision_distance: Option<f64>,
+        t_eval: Option<Vec<f64>>,
     ) -> PyResult<Self> {
         let kind = LawKind::from_name(law).ok_or_else(|| {
             ParameterError::new_err(format!(
@@ -835,18 +837,20 @@ impl PySimulator {
             memory_limit: optional_count(memory_limit.as_ref(), "memory_limit")?.map(|b| b as u64),
             divergence_factor,
             rk4_form,
+            t_eval,
         };
-        let inner = match py.detach(|| Simulator::with_law(f, p, options, ordering, spec)) {
-            Ok(s) => s,
-            Err(e) => {
-                return Err(
-                    match callback_error.lock().ok().and_then(|mut g| g.take()) {
-                        Some(py_err) => py_err,
-                        None => e.into(),
-                    },
-                )
-            }
-        };
+        let inner =
+            match super::guard::detach(py, || Simulator::with_law(f, p, options, ordering, spec)) {
+                Ok(s) => s,
+                Err(e) => {
+                    return Err(
+                        match callback_error.lock().ok().and_then(|mut g| g.take()) {
+                            Some(py_err) => py_err,
+                            None => e.into(),
+                        },
+                    )
+                }
+            };
         Ok(PySimulator {
             inner,
             n: f.n(),
@@ -867,14 +871,13 @@ impl PySimulator {
         let steps = step_count(max_steps, "max_steps")?;
         let budget = wall_time_budget(max_seconds)?;
         let inner = &mut self.inner;
-        py.detach(move || inner.advance(steps, budget))
-            .map_err(|e| self.error(e))
+        super::guard::detach(py, move || inner.advance(steps, budget)).map_err(|e| self.error(e))
     }
 
     /// Appends the current state to the records unless it is already the last one.
     fn record_current(&mut self, py: Python<'_>) -> PyResult<()> {
         let inner = &mut self.inner;
-        Ok(py.detach(move || inner.record_current())?)
+        Ok(super::guard::detach(py, move || inner.record_current())?)
     }
 
     /// Accepted steps so far.
@@ -980,7 +983,9 @@ fn default_atol(f: &Formation, p0: &[f64], rtol: f64) -> f64 {
 fn laplacian_bounds(py: Python<'_>, target: PyRef<'_, PyFormation>) -> PyLaplacianBounds {
     let f = &target.inner;
     // One-off uses keep the user's numbering: a renumbering would cost more than it saves.
-    let b = py.detach(|| BearingOperator::with_ordering(f, AgentOrdering::Identity).bounds());
+    let b = super::guard::detach(py, || {
+        BearingOperator::with_ordering(f, AgentOrdering::Identity).bounds()
+    });
     PyLaplacianBounds::from(&b)
 }
 
@@ -995,7 +1000,7 @@ fn choose_rk4_step(
     rtol: f64,
 ) -> PyResult<PyStepChoice> {
     let f = &target.inner;
-    let c = py.detach(|| {
+    let c = super::guard::detach(py, || {
         let law = LinearBearingLaw::new(f, AgentOrdering::Identity);
         choose_step(&law.bounds(), true, t_end, dt, rtol)
     })?;
@@ -1012,7 +1017,7 @@ fn bearing_only_field<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let f = &target.inner;
     let ps = configuration(f, &p, "p")?;
-    let out = py.detach(|| -> crate::error::Result<Vec<f64>> {
+    let out = super::guard::detach(py, || -> crate::error::Result<Vec<f64>> {
         let law = BearingOnlyLaw::new(f, AgentOrdering::Identity, ps, Some(0.0), None)?;
         let mut out = vec![0.0; ps.len()];
         law.eval(0.0, ps, &mut out);
@@ -1031,7 +1036,7 @@ fn apply_bearing_laplacian<'py>(
     let f = &target.inner;
     let xs = configuration(f, &x, "x")?;
     f.check_configuration(xs, "x")?;
-    let out = py.detach(|| {
+    let out = super::guard::detach(py, || {
         let op = BearingOperator::with_ordering(f, AgentOrdering::Identity);
         let mut out = vec![0.0; xs.len()];
         op.apply(xs, &mut out);
@@ -1204,7 +1209,9 @@ fn final_formation_py(
 ) -> PyResult<PyFinalFormation> {
     let f = &target.inner;
     let p = configuration(f, &p0, "p0 (initial configuration)")?;
-    let r = py.detach(|| final_formation(f, p, rank_rtol, semisimple_tol, real_part_rtol))?;
+    let r = super::guard::run(py, || {
+        final_formation(f, p, rank_rtol, semisimple_tol, real_part_rtol)
+    })??;
     final_to_py(py, r, f.n(), f.d())
 }
 
