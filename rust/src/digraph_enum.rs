@@ -173,25 +173,37 @@ pub fn canonical_mask(n: usize, mask: u64) -> Result<u64> {
 
 /// Masks per parallel block of [`canonical_digraphs`].
 const BLOCK: u64 = 1 << 16;
+/// Blocks per interruptible step of [`canonical_digraphs`] (2^22 masks: well under 0.1 s of
+/// work on two cores in a release build).
+const BLOCKS_PER_STEP: u64 = 64;
 
 /// The canonical masks of all digraphs on n agents (2 <= n <= 6) up to isomorphism, sorted by
 /// (number of edges, mask). Counts 3, 16, 218, 9 608, 1 540 944 for n = 2..6 (OEIS A000273).
+/// Interruptible ([`crate::interrupt::check`] between steps of [`BLOCKS_PER_STEP`] blocks).
 pub fn canonical_digraphs(n: usize) -> Result<Vec<u64>> {
     check_mask_n(n, MAX_ENUM_AGENTS)?;
     let total = 1u64 << (n * (n - 1));
     let relabeller = Relabeller::new(n);
     let blocks = total.div_ceil(BLOCK);
-    let mut classes: Vec<u64> = (0..blocks)
-        .into_par_iter()
-        .map(|b| {
-            let lo = b * BLOCK;
-            let hi = (lo + BLOCK).min(total);
-            (lo..hi)
-                .filter(|&mask| relabeller.is_canonical(mask))
-                .collect::<Vec<u64>>()
-        })
-        .flatten_iter()
-        .collect();
+    let mut classes: Vec<u64> = Vec::new();
+    let mut first = 0;
+    while first < blocks {
+        crate::interrupt::check()?;
+        let last = (first + BLOCKS_PER_STEP).min(blocks);
+        let step: Vec<u64> = (first..last)
+            .into_par_iter()
+            .map(|b| {
+                let lo = b * BLOCK;
+                let hi = (lo + BLOCK).min(total);
+                (lo..hi)
+                    .filter(|&mask| relabeller.is_canonical(mask))
+                    .collect::<Vec<u64>>()
+            })
+            .flatten_iter()
+            .collect();
+        classes.extend(step);
+        first = last;
+    }
     // the blocks arrive in order, so `classes` is ascending: a stable sort by m gives (m, mask)
     classes.sort_by_key(|&mask| mask.count_ones());
     Ok(classes)
@@ -273,9 +285,13 @@ pub fn atlas_row(
     })
 }
 
+/// Rows per interruptible step of [`atlas_rows`].
+const ROWS_PER_STEP: usize = 256;
+
 /// The atlas rows of a batch of masks (same order), in parallel when `parallel` (rayon), else on
 /// the calling thread (one thread per Dask worker). Every row uses the same (seed, bound, trials)
-/// as `bearingrs.generic_persistence`'s defaults when given 0, 2^40, 4.
+/// as `bearingrs.generic_persistence`'s defaults when given 0, 2^40, 4. Interruptible
+/// ([`crate::interrupt::check`] between steps of [`ROWS_PER_STEP`] rows).
 pub fn atlas_rows(
     n: usize,
     d: usize,
@@ -290,11 +306,18 @@ pub fn atlas_rows(
         check_mask(n, mask)?;
     }
     let row = |&mask: &u64| atlas_row(n, d, mask, seed, bound, trials);
-    if parallel {
-        masks.par_iter().map(row).collect()
-    } else {
-        masks.iter().map(row).collect()
+    let mut out = Vec::with_capacity(masks.len());
+    for chunk in masks.chunks(ROWS_PER_STEP) {
+        crate::interrupt::check()?;
+        if parallel {
+            out.extend(chunk.par_iter().map(row).collect::<Result<Vec<_>>>()?);
+        } else {
+            for mask in chunk {
+                out.push(row(mask)?);
+            }
+        }
     }
+    Ok(out)
 }
 
 #[cfg(test)]

@@ -1,5 +1,6 @@
 //! Bindings for `crate::digraph_enum` (the digraph atlas's enumeration and batch rows):
-//! conversion only.
+//! conversion only. The enumeration and the batch rows run under `guard::run` (interruptible by
+//! Ctrl-C), one canonical form under `guard::detach`.
 
 use super::generic::{count_arg, u64_arg};
 use crate::digraph_enum::{self, AtlasRow};
@@ -26,7 +27,7 @@ fn canonical_digraph_masks<'py>(
     n: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
     let n = count_arg(n, "n")?;
-    let classes = py.detach(|| digraph_enum::canonical_digraphs(n))?;
+    let classes = super::guard::run(py, || digraph_enum::canonical_digraphs(n))??;
     Ok(classes
         .into_iter()
         .map(|x| x as i64)
@@ -42,7 +43,9 @@ fn canonical_digraph_mask(
     mask: &Bound<'_, PyAny>,
 ) -> PyResult<u64> {
     let (n, mask) = (count_arg(n, "n")?, u64_arg(mask, "mask")?);
-    Ok(py.detach(|| digraph_enum::canonical_mask(n, mask))?)
+    Ok(super::guard::detach(py, || {
+        digraph_enum::canonical_mask(n, mask)
+    })?)
 }
 
 /// The atlas columns of a batch of masks, as a dict of numpy arrays (same order as `masks`).
@@ -63,8 +66,9 @@ fn atlas_rows<'py>(
     let (seed, bound) = (u64_arg(seed, "seed")?, u64_arg(bound, "bound")?);
     let trials = u32::try_from(u64_arg(trials, "trials")?).unwrap_or(u32::MAX);
     let masks = masks_arg(&masks)?;
-    let rows: Vec<AtlasRow> =
-        py.detach(|| digraph_enum::atlas_rows(n, d, &masks, seed, bound, trials, parallel))?;
+    let rows: Vec<AtlasRow> = super::guard::run(py, || {
+        digraph_enum::atlas_rows(n, d, &masks, seed, bound, trials, parallel)
+    })??;
     let out = PyDict::new(py);
     let ints = |f: fn(&AtlasRow) -> usize| rows.iter().map(|r| f(r) as i64).collect::<Vec<i64>>();
     let bools = |f: fn(&AtlasRow) -> bool| rows.iter().map(f).collect::<Vec<bool>>();

@@ -473,7 +473,7 @@ fn explore_assemble(
         undecided,
         worst: Vec::new(),
     };
-    let mut stats = py.detach(|| assemble(&cfg, total, &worst_samples, certify))?;
+    let mut stats = super::guard::run(py, || assemble(&cfg, total, &worst_samples, certify))??;
     let worst = std::mem::take(&mut stats.worst)
         .into_iter()
         .map(|c| Py::new(py, PyExploreCase::new(py, c, stats.seed)?))
