@@ -3,6 +3,7 @@ the atlas, its Parquet partitions and the explorer give the same results as in o
 
 import bearingrs as br
 import pytest
+from bearingrs.explore import explore
 
 distributed = pytest.importorskip("dask.distributed")
 pd = pytest.importorskip("pandas")
@@ -32,9 +33,9 @@ def test_atlas_on_two_workers_equals_synchronous(client, tmp_path):
 
 def test_explore_on_two_workers_equals_single_process(client):
     kw = {"n": (4, 5), "samples": 300, "seed": 11, "keep": 3, "coord_bound": 6}
-    single = br.explore(**kw)
+    single = explore(**kw)
     for part in (300, 70):
-        spread = br.explore(**kw, client=client, partition_size=part)
+        spread = explore(**kw, client=client, partition_size=part)
         assert spread.config == single.config
         for n in (4, 5):
             a, b = spread.per_n[n], single.per_n[n]
@@ -43,7 +44,7 @@ def test_explore_on_two_workers_equals_single_process(client):
             assert [c.exact.verdict for c in a.worst] == [c.exact.verdict for c in b.worst]
     # real coordinates (no exact certificates) and Proposition 1 filter
     kw = {"n": 6, "samples": 200, "seed": 2, "keep": 2, "coord_bound": None, "require_proposition_1": True}
-    assert br.explore(**kw, client=client, partition_size=64).per_n[6] == br.explore(**kw).per_n[6]
+    assert explore(**kw, client=client, partition_size=64).per_n[6] == explore(**kw).per_n[6]
 
 
 def test_explore_cli_scheduler(client, capsys):
@@ -58,10 +59,10 @@ def test_explore_cli_scheduler(client, capsys):
 
 def test_explore_client_validation(client):
     with pytest.raises(br.ParameterError):
-        br.explore(n=4, samples=10, client="nope")
+        explore(n=4, samples=10, client="nope")
     with pytest.raises(br.ParameterError):
-        br.explore(n=4, samples=10, client=client, partition_size=0)
+        explore(n=4, samples=10, client=client, partition_size=0)
     with pytest.raises(br.ParameterError):  # the configuration is checked before any task is sent
-        br.explore(n=4, samples=10, min_out=3, max_out=2, client=client)
+        explore(n=4, samples=10, min_out=3, max_out=2, client=client)
     with pytest.raises(br.ParameterError):
         br._core.explore_assemble(4, 2, 0, (5, 1, 1, 1, 1, 0, 0), [])  # counts do not add up

@@ -153,7 +153,8 @@ def _partition_rows(n: int, d: int, parallel: bool, masks: np.ndarray):
     """One Dask task: the rows of a partition (module level, so it pickles), as a DataFrame with
     the columns of ATLAS_COLUMNS except ``edges``."""
     pd = _pandas()
-    masks = np.ascontiguousarray(masks, dtype=np.int64)
+    # an array unpickled on a Dask worker can be unaligned (a view into a message frame): copy
+    masks = np.require(masks, dtype=np.int64, requirements=["C", "A"])
     cols = _core.atlas_rows(n, d, masks, seed=_SEED, bound=DEFAULT_BOUND, trials=DEFAULT_TRIALS, parallel=parallel)
     frame = pd.DataFrame({c: cols[c] for c in _ROW_COLUMNS})
     frame["mask"] = masks

@@ -9,9 +9,11 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 fn masks_arg(masks: &PyReadonlyArray1<'_, i64>) -> PyResult<Vec<u64>> {
-    let v = masks
-        .as_slice()
-        .map_err(|_| super::FormationError::new_err("masks must be a C-contiguous array"))?;
+    let v = masks.as_slice().map_err(|_| {
+        super::FormationError::new_err(
+            "masks must be a C-contiguous, aligned int64 array (numpy.require(masks, numpy.int64, 'CA'))",
+        )
+    })?;
     v.iter()
         .map(|&x| {
             u64::try_from(x)
