@@ -107,7 +107,7 @@ def add_explore_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--local-cluster", action="store_true", help="run on an embedded 2-process Dask LocalCluster")
     p.add_argument(
         "--partition-size",
-        type=int,
+        type=positive_int,
         default=10000,
         help="samples per Dask task (default 10000; results do not depend on it)",
     )

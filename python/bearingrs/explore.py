@@ -136,6 +136,7 @@ def _explore_part(n: int, d: int, seed: int, options: dict, chunk: int, start: i
 
 def _explore_distributed(ns, d, seed, samples, options, certify, chunk, client, partition_size, progress):
     import functools
+    import math
     import numbers
 
     if isinstance(partition_size, bool) or not isinstance(partition_size, numbers.Integral) or partition_size < 1:
@@ -190,7 +191,9 @@ def _explore_distributed(ns, d, seed, samples, options, certify, chunk, client, 
     for size_n in ns:
         mine = [p for (n, _s, _c), p in zip(jobs, parts) if n == size_n]
         counts = tuple(int(sum(p["counts"][k] for p in mine)) for k in range(len(_COUNTS)))
-        worst = sorted(w for p in mine for w in p["worst"])[:keep]
+        # Rust's order (f64::total_cmp, then the sample): -0.0 before 0.0
+        worst = sorted((w for p in mine for w in p["worst"]), key=lambda w: (w[0], math.copysign(1.0, w[0]), w[1]))
+        worst = worst[:keep]
         per_n[size_n] = _core.explore_assemble(
             size_n, d, seed, counts, [s for _, s in worst], **options, certify=bool(certify)
         )
