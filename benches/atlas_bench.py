@@ -29,12 +29,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bearingrs.digraph_atlas import canonical_digraphs
+from bearingrs.explore import explore
 
 
 def _sample_classes(n: int, count: int, seed: int = 0) -> np.ndarray:
-    import bearingrs as br
 
-    masks = br.canonical_digraphs(n)
+    masks = canonical_digraphs(n)
     if count >= len(masks):
         return masks
     rng = np.random.default_rng(seed)
@@ -93,10 +94,9 @@ def bench_atlas_workers(masks_by_n: dict, d: int, workers: int) -> dict:
 
 
 def bench_explore(samples: int, client) -> dict:
-    import bearingrs as br
 
     t0 = time.perf_counter()
-    r = br.explore(n=6, d=2, samples=samples, seed=0, keep=5, client=client, partition_size=max(1, samples // 16))
+    r = explore(n=6, d=2, samples=samples, seed=0, keep=5, client=client, partition_size=max(1, samples // 16))
     dt = time.perf_counter() - t0
     return {"samples": samples, "seconds": dt, "samples_per_s": _rate(samples, dt), "accepted": r.per_n[6].accepted}
 
@@ -108,7 +108,6 @@ def main() -> None:
     ap.add_argument("--explore-samples", type=int, default=20000)
     args = ap.parse_args()
 
-    import bearingrs as br
     from bearingrs import _core
     from dask.distributed import Client, LocalCluster
     from threadpoolctl import threadpool_limits
@@ -117,13 +116,13 @@ def main() -> None:
     enum = {}
     for n in (5, 6):
         t0 = time.perf_counter()
-        c = br.canonical_digraphs(n)
+        c = canonical_digraphs(n)
         enum[n] = {"classes": int(len(c)), "seconds": time.perf_counter() - t0}
     res["enumeration"] = enum
     print("enumeration", enum, flush=True)
 
     m6 = _sample_classes(6, args.classes)
-    m5 = br.canonical_digraphs(5)
+    m5 = canonical_digraphs(5)
     masks_by_n = {6: m6, 5: m5}
 
     # per-class cost, one thread
