@@ -42,13 +42,13 @@ from __future__ import annotations
 import functools
 import json
 import numbers
-import os
 from pathlib import Path
 
 import numpy as np
 
 from . import _core
 from ._core import ParameterError, ResourceLimitError
+from ._files import atomic_write, atomic_write_text, save_figure
 from .persistence import DEFAULT_BOUND, DEFAULT_TRIALS
 
 __all__ = [
@@ -330,7 +330,7 @@ def write_atlas(
         if old != meta:
             raise ParameterError(f"{path} holds another atlas ({old}); this run is {meta}: use another directory")
     else:
-        _atomic_write_text(meta_file, json.dumps(meta, indent=1))
+        atomic_write_text(meta_file, json.dumps(meta, indent=1))
     parts = _partitions(masks, size)
     missing = {k: p for k, p in enumerate(parts) if not (path / _part_name(k)).exists()}
     skipped = len(parts) - len(missing)
@@ -354,17 +354,9 @@ def write_atlas(
     return {"path": path, "classes": int(len(masks)), "partitions": len(parts), "written": written, "skipped": skipped}
 
 
-def _atomic_write_text(target: Path, text: str) -> None:
-    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, target)
-
-
 def _write_partition(target: Path, table) -> None:
     frame = table.assign(edges=[[list(e) for e in edges] for edges in table["edges"]])
-    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-    frame.to_parquet(tmp, index=False)
-    os.replace(tmp, target)
+    atomic_write(target, lambda fh: frame.to_parquet(fh, index=False))
 
 
 def read_atlas(path, *, edges: bool = True):
@@ -451,5 +443,5 @@ def plot_atlas_summary(summary, path=None, *, title: str | None = None):
     ax.legend(fontsize=8)
     fig.tight_layout()
     if path is not None:
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path, dpi=110)
     return fig
