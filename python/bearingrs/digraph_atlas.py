@@ -9,8 +9,8 @@ Enumeration (in Rust, ``rust/src/digraph_enum.rs``): every digraph is a bit mask
 n(n - 1) ordered pairs (i, j), bit b for the b-th pair in lexicographic order. Its canonical form
 is the smallest mask over all n! relabellings. The enumeration tests every mask 0..2^(n(n-1))
 for being canonical, stopping at the first relabelling that gives a smaller mask (transpositions
-first), in parallel over fixed blocks; n = 6 is 2^30 masks, 1 540 944 classes, a few seconds on
-two cores. The classes are listed by (m, mask); ``edges`` is the canonical mask's edge list and
+first), in parallel over fixed blocks; n = 6 is 2^30 masks, 1 540 944 classes, 88 s on a loaded
+two-core machine (release build). The classes are listed by (m, mask); ``edges`` is the canonical mask's edge list and
 ``mask`` the mask itself. n >= 7 (2^42 masks, 882 033 440 classes) is refused
 (`ResourceLimitError`).
 
