@@ -5,6 +5,7 @@
 
 pub mod analysis;
 pub mod assembly;
+pub mod digraph_enum;
 pub mod dynamics;
 pub mod error;
 pub mod exact;

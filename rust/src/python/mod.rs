@@ -8,6 +8,7 @@
 //!   never `py.detach` directly: both run on bearingrs' fork-safe pool with the GIL released;
 //! - every error is a `BearingError`, turned into a Python exception by `From` below.
 
+mod digraph_enum;
 mod exact;
 mod explore;
 mod generic;
@@ -381,6 +382,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DENSE_ENTRY_LIMIT", crate::analysis::DENSE_ENTRY_LIMIT)?;
     generic::register(m)?;
     generic_persistence::register(m)?;
+    digraph_enum::register(m)?;
     sparse::register(m)?;
     simulate::register(m)?;
     leader_follower::register(m)?;
