@@ -28,9 +28,10 @@ num-bigint / num-rational); their module docs explain the choice. Limits: dn <= 
 `EXACT_MAX_COORD_BITS` (128) bits, and an up-front cost estimate (`estimate_cost`, from the bit
 sizes) of at most `max_seconds` (default `EXACT_MAX_SECONDS`, 600 s): larger inputs raise
 `ResourceLimitError` at once, with the estimate and what to do (e.g. round the coordinates to
-rationals with fewer bits), instead of running for hours. Measured (release build, 2 shared
-cores, benches/results/exact): dn = 48 at integer positions and 12 agents at float positions
-take well under a second. A progress bar (tqdm) appears when a certificate takes longer than a
+rationals with fewer bits), instead of running for hours. Measured (dev build, 2 shared
+cores, benches/results/exact/README.md): 10 agents at float positions (dn = 20) about 1 s,
+12 agents (dn = 24, one eigenvalue with Re < 0) about 31 s, most of it the Sturm count of the
+real negative eigenvalues; stable formations skip that step. A progress bar (tqdm) appears when a certificate takes longer than a
 second (`progress=False` disables it, a callable receives `(done, total)`); Ctrl-C interrupts
 between steps. `stability=False` (exact ranks only, what `Formation.analyze(exact=True)` needs)
 skips the characteristic polynomial.
