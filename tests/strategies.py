@@ -34,3 +34,22 @@ def directed_edges(edges, undirected):
     out[0::2] = edges
     out[1::2] = edges[:, ::-1]
     return out
+
+
+def diagonal_grid(k=3):
+    """A k x k grid with its diagonals, undirected and infinitesimally bearing rigid in R^2
+    (agent y * k + x at (x, y))."""
+    import bearingrs as br
+
+    p = np.array([[x, y] for y in range(k) for x in range(k)], dtype=float)
+    pairs = []
+    for y in range(k):
+        for x in range(k):
+            i = y * k + x
+            if x + 1 < k:
+                pairs.append((i, i + 1))
+            if y + 1 < k:
+                pairs.append((i, i + k))
+            if x + 1 < k and y + 1 < k:
+                pairs.append((i, i + k + 1))
+    return br.Formation.undirected(p, pairs)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from bearingrs import reference
 from scipy.integrate import solve_ivp
+from strategies import diagonal_grid
 
 SQUARE = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]])
 PAIRS = [(0, 3), (0, 1), (1, 2), (2, 3), (1, 3)]
@@ -15,20 +16,7 @@ def ibr_square():
     return br.Formation.undirected(SQUARE, PAIRS)
 
 
-def grid(k=3):
-    """A k x k grid with its diagonals, undirected and infinitesimally bearing rigid in R^2."""
-    p = np.array([[x, y] for y in range(k) for x in range(k)], dtype=float)
-    pairs = []
-    for y in range(k):
-        for x in range(k):
-            i = y * k + x
-            if x + 1 < k:
-                pairs.append((i, i + 1))
-            if y + 1 < k:
-                pairs.append((i, i + k))
-            if x + 1 < k and y + 1 < k:
-                pairs.append((i, i + k + 1))
-    return br.Formation.undirected(p, pairs)
+grid = diagonal_grid
 
 
 def split(f, leaders):

@@ -7,21 +7,9 @@ import numpy as np
 import pytest
 from bearingrs import reference
 from scipy.integrate import solve_ivp
+from strategies import diagonal_grid
 
-
-def grid(k=3):
-    p = np.array([[x, y] for y in range(k) for x in range(k)], dtype=float)
-    pairs = []
-    for y in range(k):
-        for x in range(k):
-            i = y * k + x
-            if x + 1 < k:
-                pairs.append((i, i + 1))
-            if y + 1 < k:
-                pairs.append((i, i + k))
-            if x + 1 < k and y + 1 < k:
-                pairs.append((i, i + k + 1))
-    return br.Formation.undirected(p, pairs)
+grid = diagonal_grid
 
 
 LEADERS = [0, 2, 6]
