@@ -477,11 +477,6 @@ def _t_eval_list(t_eval) -> list[float] | None:
     return as_t_eval(t_eval)
 
 
-# Scale normalization of extreme coordinates: `_scaling` (module docs there).
-_NORMALIZE_EXPONENT = _scaling.NORMALIZE_EXPONENT
-_normalizing_scale = _scaling.normalizing_scale
-
-
 def _law_name(law) -> str:
     if not isinstance(law, str):
         raise ParameterError(f"law must be 'linear', 'bearing-only' or 'tracking', got {law!r}")

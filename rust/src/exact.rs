@@ -151,29 +151,17 @@ impl IntMatrix {
     }
 
     /// Characteristic polynomial det(x I - A), coefficients lowest degree first (monic), by
-    /// Berkowitz's division-free algorithm.
+    /// Berkowitz's division-free algorithm (the independent check of the multi-modular
+    /// `exact_modular::pencil_charpoly` in the tests).
     pub fn charpoly(&self) -> Vec<BigInt> {
-        match self.charpoly_with(&|| Ok(())) {
-            Ok(p) => p,
-            Err(_) => unreachable!("the check never fails"),
-        }
-    }
-
-    /// [`Self::charpoly`] that polls for Ctrl-C once per leading block (`interrupt::check`).
-    pub fn charpoly_checked(&self) -> Result<Vec<BigInt>> {
-        self.charpoly_with(&crate::interrupt::check)
-    }
-
-    fn charpoly_with(&self, check: &dyn Fn() -> Result<()>) -> Result<Vec<BigInt>> {
         assert_eq!(self.rows, self.cols, "charpoly of a non-square matrix");
         let n = self.rows;
         if n == 0 {
-            return Ok(vec![BigInt::one()]);
+            return vec![BigInt::one()];
         }
         // Highest degree first while iterating: start from the trailing 1 x 1 block.
         let mut poly = vec![BigInt::one(), -self.at(n - 1, n - 1).clone()];
         for k in (0..n - 1).rev() {
-            check()?;
             let s = n - k - 1; // size of the trailing block A1
                                // Toeplitz column: 1, -a, -R C, -R A1 C, ..., -R A1^{s-1} C.
             let mut col = Vec::with_capacity(s + 2);
@@ -200,7 +188,7 @@ impl IntMatrix {
             poly = next;
         }
         poly.reverse();
-        Ok(poly)
+        poly
     }
 }
 
