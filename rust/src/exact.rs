@@ -356,24 +356,95 @@ impl QPoly {
 /// Signed remainder (Sturm–Tarski) sequence p, q, -rem(p, q), ..., each term rescaled by a
 /// positive constant (which leaves every sign, hence every count, unchanged) to curb growth.
 fn signed_remainder_sequence(p: &QPoly, second: &QPoly) -> Vec<QPoly> {
-    // Sturm-type counts only read signs, so every member may be scaled by any positive number:
-    // members are kept as primitive integer polynomials (a primitive pseudo-remainder sequence),
-    // which avoids the rational gcd normalizations of every coefficient.
     let to_qpoly =
         |f: &[BigInt]| QPoly::new(f.iter().cloned().map(BigRational::from_integer).collect());
-    let mut seq = vec![primitive_integer_multiple(p)];
-    if !second.is_zero() {
-        seq.push(primitive_integer_multiple(second));
-        loop {
-            let n = seq.len();
-            let r = negated_positive_remainder(&seq[n - 2], &seq[n - 1]);
-            if r.is_empty() {
-                break;
-            }
+    subresultant_sturm_sequence(
+        primitive_integer_multiple(p),
+        primitive_integer_multiple(second),
+    )
+    .iter()
+    .map(|f| to_qpoly(f))
+    .collect()
+}
+
+/// The signed remainder sequence of integer polynomials a, b (lowest degree first) as the
+/// subresultant pseudo-remainder sequence with its signs fixed: every term is a positive multiple
+/// of the corresponding Sturm term -rem(., .).
+///
+/// Why: the coefficients grow like those of a primitive sequence (the subresultants are
+/// determinants of the inputs' coefficients), but the known divisor g h^delta (Collins;
+/// Brown–Traub; Knuth TAOCP 4.6.1 Algorithm C) replaces the content gcd of every term, which
+/// dominated the Sturm counts at tens of thousands of bits. The divisor is exact for any signs of
+/// the terms (prem(c1 u, c2 v) = c1 c2^(delta+1) prem(u, v)), so it is taken in absolute value.
+fn subresultant_sturm_sequence(a: Vec<BigInt>, b: Vec<BigInt>) -> Vec<Vec<BigInt>> {
+    let mut seq = vec![a];
+    if b.is_empty() {
+        return seq;
+    }
+    seq.push(b);
+    let (mut g, mut h) = (BigInt::one(), BigInt::one());
+    loop {
+        let n = seq.len();
+        let (u, v) = (&seq[n - 2], &seq[n - 1]);
+        if v.len() <= 1 {
+            break; // a nonzero constant ends the sequence
+        }
+        if u.len() < v.len() {
+            // only as the first step (deg a < deg b): rem(a, b) = a, and the pair (b, -a) starts
+            // a fresh subresultant sequence of two primitive polynomials
+            let r = u.iter().map(|x| -x).collect();
             seq.push(r);
+            continue;
+        }
+        let delta = u.len() - v.len();
+        let lead = v.last().expect("nonempty").clone();
+        let mut r = pseudo_remainder(u, v);
+        if r.is_empty() {
+            break;
+        }
+        let divisor = &g * num_traits::pow(h.clone(), delta);
+        if !divisor.is_one() {
+            r.iter_mut().for_each(|x| *x /= &divisor);
+        }
+        // prem = lc(v)^(delta+1) rem: its sign decides whether -prem or prem is the Sturm term.
+        let flip = !(lead.is_negative() && delta % 2 == 0);
+        if flip {
+            r.iter_mut().for_each(|x| *x = -&*x);
+        }
+        g = lead.abs();
+        h = if delta == 0 {
+            h
+        } else {
+            num_traits::pow(g.clone(), delta) / num_traits::pow(h, delta - 1)
+        };
+        seq.push(r);
+    }
+    seq
+}
+
+/// prem(u, v) = lc(v)^(deg u - deg v + 1) u mod v over the integers (trailing zeros removed;
+/// empty if it is zero). Needs deg u >= deg v >= 0.
+fn pseudo_remainder(u: &[BigInt], v: &[BigInt]) -> Vec<BigInt> {
+    let dv = v.len() - 1;
+    let lead = &v[dv];
+    let mut r = u.to_vec();
+    // one multiplication by lc(v) per degree step: delta + 1 in all, as prem's definition asks
+    while r.len() > dv {
+        let k = r.len() - 1 - dv;
+        let top = r.pop().expect("nonempty");
+        for x in r.iter_mut() {
+            *x *= lead;
+        }
+        if !top.is_zero() {
+            for (t, vt) in v[..dv].iter().enumerate() {
+                r[k + t] -= &top * vt;
+            }
         }
     }
-    seq.iter().map(|f| to_qpoly(f)).collect()
+    while r.last().is_some_and(|x| x.is_zero()) {
+        r.pop();
+    }
+    r
 }
 
 /// c f with c > 0 rational such that c f has coprime integer coefficients (lowest degree first;
@@ -402,7 +473,9 @@ fn divide_by_content(mut f: Vec<BigInt>) -> Vec<BigInt> {
     f
 }
 
-/// A positive multiple of -rem(a, b) as a primitive integer polynomial (empty if b divides a).
+/// A positive multiple of -rem(a, b) as a primitive integer polynomial (empty if b divides a):
+/// the primitive pseudo-remainder step, kept as the tests' oracle of the subresultant sequence.
+#[cfg(test)]
 /// Each pseudo-division step r <- lc(b) r - lc(r) x^k b is lc(b) times an exact division step,
 /// so after e steps r = lc(b)^e rem(a, b): the sign is fixed by sign(lc(b))^e.
 fn negated_positive_remainder(a: &[BigInt], b: &[BigInt]) -> Vec<BigInt> {
@@ -1517,6 +1590,73 @@ mod tests {
         assert_eq!(negative_real_roots(&f), 2);
         let no_real = QPoly::from_i64(&[1, 0, 1]); // x^2 + 1
         assert_eq!(real_roots(&no_real), 0);
+    }
+
+    /// The primitive pseudo-remainder sequence (the previous implementation): the oracle.
+    fn primitive_sturm_sequence(a: &QPoly, b: &QPoly) -> Vec<Vec<BigInt>> {
+        let mut seq = vec![primitive_integer_multiple(a)];
+        if !b.is_zero() {
+            seq.push(primitive_integer_multiple(b));
+            loop {
+                let n = seq.len();
+                let r = negated_positive_remainder(&seq[n - 2], &seq[n - 1]);
+                if r.is_empty() {
+                    break;
+                }
+                seq.push(r);
+            }
+        }
+        seq
+    }
+
+    #[test]
+    fn subresultant_sequence_is_a_positive_multiple_of_the_primitive_one() {
+        // Term by term, the primitive part (content > 0) of each subresultant term must equal
+        // the primitive sequence's term: same polynomial up to a positive factor, so every
+        // Sturm / Cauchy-index count agrees. Random integer and rational polynomials, degree
+        // gaps > 1 (sparse ones), repeated roots (the sequence ends at a gcd) and both signs.
+        let mut rng = crate::rng::SplitMix64::new(11);
+        for trial in 0..300 {
+            let deg = 1 + (rng.next_u64() % 9) as usize;
+            let mut coeffs: Vec<BigRational> = (0..=deg)
+                .map(|i| {
+                    let zero = trial % 3 == 1 && i % 2 == 1; // gaps in the degrees
+                    let num = if zero {
+                        0
+                    } else {
+                        (rng.next_u64() % 41) as i64 - 20
+                    };
+                    BigRational::new(
+                        BigInt::from(num),
+                        BigInt::from(1 + (rng.next_u64() % 5) as i64),
+                    )
+                })
+                .collect();
+            if coeffs[deg].is_zero() {
+                coeffs[deg] = q(if trial % 2 == 0 { 3 } else { -7 });
+            }
+            let mut f = QPoly::new(coeffs);
+            if trial % 4 == 3 {
+                f = mul(&f, &f); // repeated roots
+            }
+            let second = if trial % 5 == 0 {
+                QPoly::from_i64(&[(trial % 7) as i64 - 3, 1, -2])
+            } else {
+                f.derivative()
+            };
+            if second.is_zero() || second.degree() > f.degree() {
+                continue;
+            }
+            let fast = subresultant_sturm_sequence(
+                primitive_integer_multiple(&f),
+                primitive_integer_multiple(&second),
+            );
+            let oracle = primitive_sturm_sequence(&f, &second);
+            assert_eq!(fast.len(), oracle.len(), "trial {trial}");
+            for (i, (a, b)) in fast.iter().zip(&oracle).enumerate() {
+                assert_eq!(&divide_by_content(a.clone()), b, "trial {trial}, term {i}");
+            }
+        }
     }
 
     #[test]
