@@ -1,7 +1,7 @@
 """Throughput of the digraph atlas and of the explorer on Dask (1 and 2 workers), and the per-class
 cost of the atlas's exact modular ranks against a vectorised numpy float rank.
 
-    python benches/atlas_bench.py [--out benches/results/atlas] [--classes 20000] [--explore-samples 20000]
+    python benches/atlas_bench.py [--out benches/results/atlas] [--classes 100000] [--explore-samples 20000]
 
 Build optimised first (the dev profile leaves the crate unoptimised), e.g.
 `maturin develop --release` or `CARGO_PROFILE_DEV_OPT_LEVEL=3 maturin develop`.
@@ -68,6 +68,13 @@ def numpy_float_ranks(n: int, d: int, masks: np.ndarray, seed: int = 0) -> tuple
     return np.linalg.matrix_rank(r), np.linalg.matrix_rank(lap)
 
 
+def _warm() -> None:
+    """Imports a worker needs (the atlas tasks build pandas frames), run once before timing."""
+    import bearingrs.digraph_atlas  # noqa: F401
+    import bearingrs.explore  # noqa: F401
+    import pandas  # noqa: F401
+
+
 def _rate(count: int, seconds: float) -> float:
     return count / seconds if seconds > 0 else float("inf")
 
@@ -81,7 +88,7 @@ def bench_atlas_workers(masks_by_n: dict, d: int, workers: int) -> dict:
         LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
         Client(cluster) as client,
     ):
-        client.run(lambda: __import__("bearingrs"))  # warm the workers' imports
+        client.run(_warm)  # imports (pandas included) outside the timing
         for n, masks in masks_by_n.items():
             parts = {k: masks[k : k + 1024] for k in range(0, len(masks), 1024)}
             got = []
@@ -104,7 +111,7 @@ def bench_explore(samples: int, client) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="benches/results/atlas")
-    ap.add_argument("--classes", type=int, default=20000)
+    ap.add_argument("--classes", type=int, default=100000)
     ap.add_argument("--explore-samples", type=int, default=20000)
     args = ap.parse_args()
 
@@ -164,7 +171,7 @@ def main() -> None:
             LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
             Client(cluster) as client,
         ):
-            client.run(lambda: __import__("bearingrs"))
+            client.run(_warm)
             ex[str(w)] = bench_explore(args.explore_samples, client)
     ex["scaling_efficiency"] = ex["2"]["samples_per_s"] / (2 * ex["1"]["samples_per_s"])
     res["explore"] = ex

@@ -829,6 +829,7 @@ def explore_formations(
     eig_rtol: float | None = None,
     rank_rtol: float | None = None,
     progress: Callable[[int], object] | None = None,
+    parallel: bool = True,
 ) -> ExploreStats: ...
 def explore_assemble(
     n: int,

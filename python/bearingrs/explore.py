@@ -127,7 +127,8 @@ _COUNTS = ("generated", "rejected", "ambiguous", "accepted", "stable", "unstable
 def _explore_part(n: int, d: int, seed: int, options: dict, chunk: int, start: int, count: int) -> dict:
     """One Dask task: samples start..start + count of one n, uncertified, as plain data (counts and
     the (min real part, sample) of its kept worst cases) so it pickles."""
-    s = _core.explore_formations(n, d, seed, count, **options, certify=False, chunk=chunk, start=start)
+    # one thread per task: the Dask scheduler already runs a task per worker thread
+    s = _core.explore_formations(n, d, seed, count, **options, certify=False, chunk=chunk, start=start, parallel=False)
     return {
         "counts": [getattr(s, k) for k in _COUNTS],
         "worst": [(float(c.min_real_part), int(c.sample)) for c in s.worst],

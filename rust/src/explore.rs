@@ -38,6 +38,9 @@ pub struct ExploreConfig {
     pub keep: usize,
     pub eig_rtol: f64,
     pub rank_rtol: f64,
+    /// Samples of a chunk in parallel (rayon), or one after another on the calling thread (a
+    /// Dask task: the scheduler already runs one task per worker thread). Results are identical.
+    pub parallel: bool,
 }
 
 impl ExploreConfig {
@@ -296,10 +299,14 @@ pub fn explore_chunk(cfg: &ExploreConfig, start: u64, count: u64) -> Result<Chun
     let end = start
         .checked_add(count)
         .ok_or_else(|| BearingError::parameter("sample range overflows u64"))?;
-    let outcomes: Vec<Result<Outcome>> = (start..end)
-        .into_par_iter()
-        .map(|s| run_sample(cfg, s))
-        .collect();
+    let outcomes: Vec<Result<Outcome>> = if cfg.parallel {
+        (start..end)
+            .into_par_iter()
+            .map(|s| run_sample(cfg, s))
+            .collect()
+    } else {
+        (start..end).map(|s| run_sample(cfg, s)).collect()
+    };
     let mut out = ChunkResult {
         generated: count,
         ..Default::default()
@@ -475,6 +482,7 @@ mod tests {
             keep: 3,
             eig_rtol: crate::stability::DEFAULT_EIG_RTOL,
             rank_rtol: crate::rank::DEFAULT_RTOL,
+            parallel: true,
         }
     }
 
@@ -565,6 +573,43 @@ mod tests {
             explore_n(&config(4), 0, 0, 10, true, never),
             Err(BearingError::InvalidParameter(_))
         ));
+    }
+
+    #[test]
+    fn serial_chunks_equal_parallel_ones() {
+        let cfg = config(5);
+        let serial = ExploreConfig {
+            parallel: false,
+            ..cfg.clone()
+        };
+        let (a, b) = (
+            explore_chunk(&cfg, 10, 200).unwrap(),
+            explore_chunk(&serial, 10, 200).unwrap(),
+        );
+        assert_eq!(
+            (
+                a.generated,
+                a.rejected,
+                a.ambiguous,
+                a.accepted,
+                a.stable,
+                a.unstable
+            ),
+            (
+                b.generated,
+                b.rejected,
+                b.ambiguous,
+                b.accepted,
+                b.stable,
+                b.unstable
+            )
+        );
+        assert!(a.accepted > 0, "the workload must accept some samples");
+        let key = |c: &Case| (c.sample, c.min_real_part.to_bits());
+        assert_eq!(
+            a.worst.iter().map(key).collect::<Vec<_>>(),
+            b.worst.iter().map(key).collect::<Vec<_>>()
+        );
     }
 
     #[test]

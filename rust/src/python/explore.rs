@@ -345,6 +345,7 @@ fn config_from_args(
         keep: keep.map_or(Ok(5), |v| usize_arg(v, "keep"))?,
         eig_rtol: eig_rtol.unwrap_or(DEFAULT_EIG_RTOL),
         rank_rtol: rank_rtol.unwrap_or(DEFAULT_RTOL),
+        parallel: true,
     })
 }
 
@@ -355,7 +356,8 @@ fn config_from_args(
 #[pyfunction]
 #[pyo3(signature = (n, d, seed, samples, *, min_out = None, max_out = None, require_rigid = true,
                     require_persistent = true, require_proposition_1 = false, coord_bound = None, keep = None,
-                    certify = true, chunk = None, start = None, eig_rtol = None, rank_rtol = None, progress = None))]
+                    certify = true, chunk = None, start = None, eig_rtol = None, rank_rtol = None, progress = None,
+                    parallel = true))]
 #[allow(clippy::too_many_arguments)]
 fn explore_formations(
     py: Python<'_>,
@@ -376,8 +378,9 @@ fn explore_formations(
     eig_rtol: Option<f64>,
     rank_rtol: Option<f64>,
     progress: Option<Py<PyAny>>,
+    parallel: bool,
 ) -> PyResult<PyExploreStats> {
-    let cfg = config_from_args(
+    let mut cfg = config_from_args(
         n,
         d,
         seed,
@@ -391,6 +394,7 @@ fn explore_formations(
         eig_rtol,
         rank_rtol,
     )?;
+    cfg.parallel = parallel;
     let samples = u64_arg(samples, "samples")?;
     let chunk = chunk.map_or(Ok(2000), |v| u64_arg(v, "chunk"))?;
     let first = start.map_or(Ok(0), |v| u64_arg(v, "start"))?;
