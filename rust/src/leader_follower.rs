@@ -624,8 +624,10 @@ impl LeaderFollower {
 
     /// Iterative refinement x <- x + F^{-1}(b - L_ff x) with the factor F, at most `steps`
     /// corrections. Returns the solution and its relative residual
-    /// ||b - L_ff x||_inf / (||L_ff||_inf ||x||_inf + ||b||_inf); with `give_up_when_slow`,
-    /// None when the residual stops falling (by 2x per step) before 16 eps.
+    /// ||b - L_ff x||_inf / (||L_ff||_inf ||x||_inf + ||b||_inf); with `give_up_when_slow`
+    /// (a shifted factor), None when the residual stops falling (by 2x per step) before 16 eps,
+    /// and a small residual is accepted only once the corrections reach rounding level or stop
+    /// shrinking (the slow error components are nearly invisible in the residual).
     fn refine(
         &self,
         factor: &Factor,
@@ -646,6 +648,8 @@ impl LeaderFollower {
         let norm_a = infinity_norm(&self.l_ff);
         let norm_b = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         let mut relative = f64::INFINITY;
+        // infinity norm of the last correction (none yet)
+        let mut correction = f64::INFINITY;
         for step in 0..steps {
             if x.iter().any(|v| !v.is_finite()) {
                 if give_up_when_slow {
@@ -662,11 +666,17 @@ impl LeaderFollower {
             let scale = norm_a * norm_x + norm_b;
             let previous = relative;
             relative = if scale > 0.0 { norm_r / scale } else { 0.0 };
-            if relative <= f64::EPSILON * 16.0 {
+            let small_residual = relative <= f64::EPSILON * 16.0;
+            // A shifted factor converges slowest along L_ff's smallest eigenvectors, where the
+            // error hardly shows in the residual: with it, also wait for the corrections to reach
+            // rounding level (or to stop shrinking, below).
+            if small_residual && (!give_up_when_slow || correction <= 4.0 * f64::EPSILON * norm_x) {
                 return Ok(Some((x, relative)));
             }
             if give_up_when_slow
-                && (relative.is_nan() || relative > 0.5 * previous || step + 1 == steps)
+                && (relative.is_nan()
+                    || (!small_residual && relative > 0.5 * previous)
+                    || step + 1 == steps)
             {
                 return Ok(None);
             }
@@ -674,6 +684,13 @@ impl LeaderFollower {
                 break;
             }
             apply(&mut r);
+            let next = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            if small_residual && next > 0.5 * correction {
+                // The corrections stopped contracting: they are rounding noise (about
+                // eps * cond * ||x||), the solution is as converged as the data allow.
+                return Ok(Some((x, relative)));
+            }
+            correction = next;
             x.iter_mut().zip(&r).for_each(|(x, c)| *x += c);
         }
         Ok(Some((x, relative)))
@@ -1293,6 +1310,69 @@ mod tests {
             "{s:?}"
         );
         assert!(s.below_upper >= 1, "{s:?}");
+    }
+
+    /// A braced ladder of `rungs` squares (jittered), anchored at one end: a long cantilever whose
+    /// L_ff has lambda_min / lambda_max ~ rungs^-4 (bending), i.e. an ill-conditioned target.
+    fn ladder(rungs: usize) -> (Vec<f64>, Formation) {
+        let mut p = Vec::new();
+        for i in 0..=rungs {
+            let jitter = 0.1 * ((i * 7919) % 13) as f64 / 13.0;
+            p.extend([i as f64 + jitter, 0.0, i as f64 - jitter, 1.0 + jitter]);
+        }
+        let mut e: Vec<i64> = Vec::new();
+        for i in 0..=rungs as i64 {
+            e.extend([2 * i, 2 * i + 1]);
+            if i < rungs as i64 {
+                e.extend([2 * i, 2 * i + 2, 2 * i + 1, 2 * i + 3, 2 * i, 2 * i + 3]);
+            }
+        }
+        let f = Formation::new_undirected(p.clone(), 2, &e).unwrap();
+        (p, f)
+    }
+
+    #[test]
+    fn shifted_refinement_converges_in_the_solution_not_only_in_the_residual() {
+        // Ill-conditioned L_ff (cond ~ 1e6): the error along the smallest eigenvector barely moves
+        // the residual, so stopping at a small residual leaves it unconverged. The target must
+        // agree with the direct dense solve to rounding level, with the shift at 5% of lambda_min.
+        let (p, f) = ladder(40);
+        let leaders = [0usize, 1];
+        let dense = LeaderFollower::new(&f, &[0, 1], options(Method::Dense)).unwrap();
+        let eig = dense
+            .follower_laplacian()
+            .to_mat()
+            .self_adjoint_eigenvalues(Side::Lower)
+            .unwrap();
+        let (lambda_min, lambda_max) = (eig[0], eig[eig.len() - 1]);
+        assert!(lambda_min < 1e-5 * lambda_max, "{lambda_min} {lambda_max}");
+        let q_dense = dense.target(&leader_rows(&p, &leaders)).unwrap();
+        let window = SPARSE_DEFAULT_WINDOW;
+        let opts = DecisionOptions {
+            method: Method::Sparse,
+            rtol: 0.05 * lambda_min / (window * lambda_max),
+            window,
+        };
+        let lf = LeaderFollower::new(&f, &[0, 1], opts).unwrap();
+        let q = lf.target(&leader_rows(&p, &leaders)).unwrap();
+        assert!(
+            lf.unshifted_factor.get().is_none(),
+            "the shifted factor must do"
+        );
+        let worst = q
+            .iter()
+            .zip(&q_dense)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f64, f64::max);
+        let worst_exact = q
+            .iter()
+            .zip(&p)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f64, f64::max);
+        assert!(
+            worst < 1e-9 && worst_exact < 1e-9,
+            "vs dense {worst:e}, vs exact {worst_exact:e}"
+        );
     }
 
     #[test]
