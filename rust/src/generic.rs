@@ -25,6 +25,10 @@
 use crate::error::{try_vec, BearingError, Result};
 pub use crate::rng::SplitMix64;
 
+#[cfg(test)]
+#[path = "generic_reference.rs"]
+mod reference;
+
 /// Largest ambient dimension accepted: the algorithms are polynomial in d, this bound only keeps
 /// an accidental huge `d` from allocating d·n columns.
 pub const MAX_DIMENSION: usize = 256;
@@ -292,7 +296,12 @@ impl PebbleGame {
         self.stack.clear();
         self.stack.push(start);
         let mut found = usize::MAX;
-        'search: while let Some(x) = self.stack.pop() {
+        // Breadth-first: the nearest free pebble, so the search stays near `start` when free
+        // pebbles lie close (and the reversed path is a shortest one).
+        let mut head = 0;
+        'search: while head < self.stack.len() {
+            let x = self.stack[head];
+            head += 1;
             for t in 0..self.out[x].len() {
                 let y = self.out[x][t];
                 if self.mark[y] == s {
@@ -333,6 +342,19 @@ impl PebbleGame {
             u != v && u < self.n() && v < self.n(),
             "insert needs two distinct vertices in range"
         );
+        // O(1) acceptance (see `shortcut_end`): orient the edge out of its low-degree end.
+        if let Some((low, other)) = self.shortcut_end(u, v) {
+            self.out[low]
+                .try_reserve(1)
+                .and_then(|_| self.inn[other].try_reserve(1))
+                .map_err(|_| BearingError::too_large("pebble game: out of memory"))?;
+            self.pebbles[low] -= 1;
+            self.out[low].push(other);
+            self.inn[other].push(low);
+            self.accepted += 1;
+            self.after_shortcut(low, other)?;
+            return Ok(true);
+        }
         if self.same_component(u, v) {
             return Ok(false);
         }
@@ -361,6 +383,85 @@ impl PebbleGame {
             self.detect_component(u, v)?;
         }
         Ok(true)
+    }
+
+    /// Accepted degree of v (edges of either orientation).
+    fn degree(&self, v: usize) -> usize {
+        self.out[v].len() + self.inn[v].len()
+    }
+
+    /// Accepted copies of the pair uw, counted from u's lists (callers pass a low-degree u).
+    fn multiplicity(&self, u: usize, w: usize) -> usize {
+        self.out[u].iter().chain(&self.inn[u]).filter(|&&x| x == w).count()
+    }
+
+    /// The O(1) acceptance rule: if an endpoint u of the new edge uw has accepted degree
+    /// deg(u) <= k - 1 and the pair uw has fewer than 2k - l accepted copies, the edge is
+    /// independent. Proof: a dependent uw lies in a tight set H (k|H| - l accepted edges) with
+    /// u, w in H. If |H| = 2, H = {u, w} spans only the copies of uw, fewer than 2k - l = k|H| - l.
+    /// If |H| >= 3, H - u spans at least k|H| - l - deg(u) >= k|H - u| - l + 1 > 0 accepted
+    /// edges on |H - u| >= 2 vertices, against the sparsity of the accepted edges. The edge is
+    /// oriented out of u, which has a free pebble (out-degree <= deg(u) <= k - 1); the game's
+    /// invariants (out-degree + free pebbles = k everywhere, accepted edges (k, l)-sparse) hold for
+    /// any such orientation, so later searches stay exact. Returns (u, w) with u the low end.
+    fn shortcut_end(&self, u: usize, v: usize) -> Option<(usize, usize)> {
+        let limit = 2 * self.k - self.l;
+        [(u, v), (v, u)]
+            .into_iter()
+            .find(|&(a, b)| self.degree(a) < self.k && self.multiplicity(a, b) < limit)
+    }
+
+    /// Bookkeeping after an edge uw accepted by [`Self::shortcut_end`] (u the low end, now of
+    /// degree <= k). A tight set H containing u and w that did not exist before is either
+    /// H = {u, w} (the pair now has 2k - l copies) or, for |H| >= 3, has H - u tight with all
+    /// k edges of u inside H (H - u spans >= k|H| - l - deg(u) edges, at most k|H - u| - l by
+    /// sparsity, so deg(u) = k). So while deg(u) < k only the pair can become tight; once
+    /// deg(u) = k, with components tracked l pebbles are gathered on {u, w} and the general
+    /// detection runs, and in rank-only mode u
+    /// joins a known tight set T that holds all its neighbours (T + u spans k|T| - l + k edges).
+    fn after_shortcut(&mut self, u: usize, w: usize) -> Result<()> {
+        let deg = self.degree(u);
+        if self.track_components {
+            if deg < self.k {
+                if self.multiplicity(u, w) == 2 * self.k - self.l {
+                    self.add_component(vec![u.min(w), u.max(w)]);
+                }
+                return Ok(());
+            }
+            // The detection needs the l free pebbles of a tight set through u and w on u and w
+            // (the ordinary game leaves them there after gathering l + 1): gather them first. A
+            // failed gathering leaves the closure of {u, w} holding >= l pebbles on u and w.
+            while self.pebbles[u] + self.pebbles[w] < self.l {
+                if self.pebbles[u] < self.k && self.fetch_pebble(u, w) {
+                    continue;
+                }
+                if self.pebbles[w] < self.k && self.fetch_pebble(w, u) {
+                    continue;
+                }
+                break;
+            }
+            return self.detect_component(u, w);
+        }
+        if deg == self.k && self.label[u] == usize::MAX {
+            let mut root = usize::MAX;
+            for t in 0..deg {
+                let x = if t < self.out[u].len() {
+                    self.out[u][t]
+                } else {
+                    self.inn[u][t - self.out[u].len()]
+                };
+                if self.label[x] == usize::MAX {
+                    return Ok(());
+                }
+                let r = self.tight_root(self.label[x]);
+                if root != usize::MAX && r != root {
+                    return Ok(());
+                }
+                root = r;
+            }
+            self.label[u] = root;
+        }
+        Ok(())
     }
 
     /// Collects into `members` the closure of {u, v} along oriented edges, stamped `s` in `mark`;
@@ -615,8 +716,20 @@ fn play(game: &mut PebbleGame, pairs: &[[usize; 2]], d: usize) -> Result<Vec<usi
 pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<GenericRigidity> {
     validate_graph(n, edges, d)?;
     let (pairs, of_edge) = collapse_pairs(edges);
-    let mut game = PebbleGame::new(n, d, d + 1)?;
-    let pair_copies = play(&mut game, &pairs, d)?;
+    let expected_rank = d * n - d - 1;
+    // A rigid graph has one component, all of V (V is tight, so it contains every tight set):
+    // the rank-only game decides that without any component bookkeeping. Both games accept the
+    // same copies, so only a flexible graph replays its pairs with components.
+    let mut fast = PebbleGame::rank_only(n, d, d + 1)?;
+    let fast_copies = play(&mut fast, &pairs, d)?;
+    let (rank, pair_copies, components) = if fast.accepted() == expected_rank {
+        (fast.accepted(), fast_copies, vec![(0..n).collect()])
+    } else {
+        drop(fast);
+        let mut game = PebbleGame::new(n, d, d + 1)?;
+        let copies = play(&mut game, &pairs, d)?;
+        (game.accepted(), copies, game.components()?)
+    };
     let independent_copies: Vec<usize> = of_edge
         .iter()
         .map(|&(p, first)| if first { pair_copies[p] } else { 0 })
@@ -624,8 +737,6 @@ pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<Gene
     let redundant_edges = (0..edges.len())
         .filter(|&e| independent_copies[e] == 0)
         .collect();
-    let expected_rank = d * n - d - 1;
-    let rank = game.accepted();
     Ok(GenericRigidity {
         n,
         d,
@@ -634,7 +745,7 @@ pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<Gene
         expected_rank,
         independent_copies,
         redundant_edges,
-        components: game.components()?,
+        components,
     })
 }
 
@@ -1493,6 +1604,154 @@ mod tests {
             }
         }
         edges
+    }
+
+    fn shuffle(rng: &mut SplitMix64, edges: &mut [[usize; 2]]) {
+        for i in (1..edges.len()).rev() {
+            let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+            edges.swap(i, j);
+        }
+    }
+
+    /// Each agent joined to its k nearest others (random points in the unit square), as a
+    /// kNN sensing graph: rigid, over-braced or flexible depending on k.
+    fn knn_graph(rng: &mut SplitMix64, n: usize, k: usize) -> Vec<[usize; 2]> {
+        let pts: Vec<(f64, f64)> = (0..n)
+            .map(|_| {
+                let x = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+                let y = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+                (x, y)
+            })
+            .collect();
+        let mut edges = Vec::new();
+        for i in 0..n {
+            let mut by: Vec<(f64, usize)> = (0..n)
+                .filter(|&j| j != i)
+                .map(|j| ((pts[i].0 - pts[j].0).powi(2) + (pts[i].1 - pts[j].1).powi(2), j))
+                .collect();
+            by.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            edges.extend(by.iter().take(k).map(|&(_, j)| [i, j]));
+        }
+        edges
+    }
+
+    /// The fast game (acceptance shortcut, breadth-first searches, rank-only game first) gives
+    /// exactly the result of the reference game (`generic_reference.rs`, the game before the
+    /// shortcut) -- rank, rigid, independent copies, redundant edges and components -- on random
+    /// graph families in R^2, R^3 and R^4: Henneberg (construction order and shuffled), Henneberg
+    /// with extra braces, Henneberg with edges removed (flexible), kNN graphs, uniform random
+    /// graphs, and disjoint unions of rigid pieces joined by a few edges.
+    #[test]
+    fn fast_game_matches_the_reference_game() {
+        let mut rng = SplitMix64::new(2026);
+        for trial in 0..360u64 {
+            let d = [2, 2, 3, 4][(trial % 4) as usize];
+            let n = 2 + (rng.next_u64() % 60) as usize;
+            let family = (trial / 4) % 9;
+            let mut edges = match family {
+                0 => henneberg(&mut rng, n),
+                1 => {
+                    let mut e = henneberg(&mut rng, n);
+                    shuffle(&mut rng, &mut e);
+                    e
+                }
+                2 => {
+                    // over-braced: extra random pairs, shuffled in
+                    let mut e = henneberg(&mut rng, n);
+                    let extra = 1 + (rng.next_u64() % (n as u64)) as usize;
+                    e.extend(random_graph(&mut rng, n, extra));
+                    shuffle(&mut rng, &mut e);
+                    e
+                }
+                3 => {
+                    // flexible: a few edges removed
+                    let mut e = henneberg(&mut rng, n);
+                    shuffle(&mut rng, &mut e);
+                    let drop = (1 + rng.next_u64() % 4) as usize;
+                    e.truncate(e.len().saturating_sub(drop));
+                    e
+                }
+                4 => {
+                    let k = 2 + (rng.next_u64() % 5) as usize;
+                    knn_graph(&mut rng, n, k)
+                }
+                5 => {
+                    let m = (rng.next_u64() % (3 * n as u64 + 3)) as usize;
+                    random_graph(&mut rng, n, m)
+                }
+                6 => {
+                    // two Henneberg pieces sharing nothing, joined by 0..3 edges
+                    let a = 1 + n / 2;
+                    let b = n - a;
+                    let mut e = henneberg(&mut rng, a);
+                    if b >= 2 {
+                        e.extend(henneberg(&mut rng, b).iter().map(|&[x, y]| [x + a, y + a]));
+                    }
+                    for _ in 0..rng.next_u64() % 4 {
+                        let x = (rng.next_u64() % a as u64) as usize;
+                        let y = a + (rng.next_u64() % (b.max(1) as u64)) as usize;
+                        if y < n {
+                            e.push([x, y]);
+                        }
+                    }
+                    shuffle(&mut rng, &mut e);
+                    e
+                }
+                7 => {
+                    let side = 2 + (rng.next_u64() % 6) as usize;
+                    let mut e = crate::test_graphs::triangulated_grid(side, trial % 8 < 4);
+                    if trial % 3 == 0 {
+                        shuffle(&mut rng, &mut e);
+                    }
+                    e
+                }
+                _ => {
+                    // repeated and opposite pairs
+                    let mut e = henneberg(&mut rng, n);
+                    let copies: Vec<[usize; 2]> =
+                        e.iter().step_by(3).map(|&[x, y]| [y, x]).collect();
+                    e.extend(copies);
+                    shuffle(&mut rng, &mut e);
+                    e
+                }
+            };
+            let nn = if family == 7 {
+                edges.iter().flatten().max().map_or(2, |&x| x + 1).max(2)
+            } else {
+                n
+            };
+            if edges.is_empty() {
+                edges.push([0, 1]);
+            }
+            let want = reference::reference_generic_rigidity(nn, &edges, d).unwrap();
+            let got = generic_rigidity(nn, &edges, d).unwrap();
+            assert_eq!(got, want, "trial {trial}, family {family}, n = {nn}, d = {d}");
+            let (rank, copies) = generic_basis(nn, &edges, d).unwrap();
+            let (want_rank, want_copies) = reference::reference_generic_basis(nn, &edges, d).unwrap();
+            assert_eq!((rank, &copies), (want_rank, &want_copies), "trial {trial}");
+            assert_eq!(is_generically_rigid(nn, &edges, d).unwrap(), want.rigid);
+            // and the game with components played on a flexible or rigid graph alike
+            let (pairs, _) = collapse_pairs(&edges);
+            let mut game = PebbleGame::new(nn, d, d + 1).unwrap();
+            let c = play(&mut game, &pairs, d).unwrap();
+            assert_eq!(c, want_copies, "trial {trial}");
+            assert_eq!(game.components().unwrap(), want.components, "trial {trial}");
+        }
+    }
+
+    /// The acceptance shortcut alone: a vertex with fewer than k accepted edges takes any new
+    /// pair (below 2k - l copies) without a search; in R^3 (k = 3, l = 4) a pair takes two copies.
+    #[test]
+    fn shortcut_accepts_low_degree_ends() {
+        let mut g = PebbleGame::rank_only(4, 3, 4).unwrap();
+        assert!(g.insert(0, 1).unwrap() && g.insert(0, 1).unwrap());
+        // a third copy: the pair {0, 1} spans 2 = 2k - l copies, tight, dependent
+        assert!(!g.insert(0, 1).unwrap());
+        assert_eq!(g.accepted(), 2);
+        let mut g = PebbleGame::new(3, 2, 3).unwrap();
+        assert!(g.insert(0, 1).unwrap() && g.insert(1, 2).unwrap() && g.insert(0, 2).unwrap());
+        assert!(!g.insert(2, 0).unwrap());
+        assert_eq!(g.components().unwrap(), vec![vec![0, 1, 2]]);
     }
 
     #[test]
