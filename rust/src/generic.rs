@@ -2007,6 +2007,7 @@ mod tests {
 
 #[cfg(test)]
 mod timing {
+    use super::reference;
     use super::*;
     use std::time::Instant;
 
@@ -2047,6 +2048,12 @@ mod timing {
             }
             let side = (n as f64).sqrt() as usize;
             let grid = crate::test_graphs::triangulated_grid(side, true);
+            // the game before session 8 (test-only oracle), timed up to GENERIC_REFERENCE_MAX
+            let reference_max: usize = std::env::var("GENERIC_REFERENCE_MAX")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(10000);
+            let skip_modp = std::env::var("GENERIC_SKIP_MODP").is_ok();
             for (name, nn, e) in [
                 ("henneberg", n, &hen),
                 ("henneberg shuffled", n, &shuffled),
@@ -2058,14 +2065,31 @@ mod timing {
                 let t = Instant::now();
                 let g = generic_rigidity(nn, e, 2).unwrap();
                 let t_comp = t.elapsed();
-                let t = Instant::now();
-                let r = random_rank_mod_p(nn, e, 2, 3, 1 << 40).unwrap();
-                let t_mod = t.elapsed();
+                let (mod_rank, t_mod) = if skip_modp {
+                    (g.rank, std::time::Duration::ZERO)
+                } else {
+                    let t = Instant::now();
+                    let r = random_rank_mod_p(nn, e, 2, 3, 1 << 40).unwrap();
+                    (r.rank, t.elapsed())
+                };
                 println!(
-                    "{name}: n = {nn}, m = {}, rigid {rigid} rank {} / {} (mod p {}), is_rigid {:?}, components {:?}, mod-p {:?}",
-                    e.len(), g.rank, g.expected_rank, r.rank, t_rigid, t_comp, t_mod
+                    "{name}: n = {nn}, m = {}, rigid {rigid} rank {} / {} (mod p {mod_rank}), is_rigid {:?}, components {:?}, mod-p {:?}",
+                    e.len(), g.rank, g.expected_rank, t_rigid, t_comp, t_mod
                 );
-                assert_eq!((g.rank, g.rigid), (r.rank, rigid));
+                assert_eq!((g.rank, g.rigid), (mod_rank, rigid));
+                if nn <= reference_max {
+                    let t = Instant::now();
+                    let (rank, _) = reference::reference_generic_basis(nn, e, 2).unwrap();
+                    let t_ref_rigid = t.elapsed();
+                    let t = Instant::now();
+                    let want = reference::reference_generic_rigidity(nn, e, 2).unwrap();
+                    let t_ref_comp = t.elapsed();
+                    println!(
+                        "  reference game (before): is_rigid {t_ref_rigid:?}, components {t_ref_comp:?}"
+                    );
+                    assert_eq!(rank, g.rank);
+                    assert_eq!(want, g);
+                }
             }
         }
     }
