@@ -9,9 +9,12 @@
 //!
 //! Two independent methods:
 //! - [`generic_rigidity`]: a Lee–Streinu (k, l) pebble game with component detection on the
-//!   multigraph (exact, deterministic; O(n) per pebble search in the worst case; a new component
-//!   is grown locally from the tight closure of the new edge through an incrementally maintained
-//!   reverse adjacency, so a detection costs about the size of the component and its boundary);
+//!   multigraph (exact, deterministic; O(n) per pebble search in the worst case; an edge with an
+//!   end of accepted degree < k is accepted in O(1) without a search, searches are breadth-first
+//!   so they stop at the nearest free pebble; a rigid graph is decided by the rank-only game, its
+//!   one component being all of V, and only a flexible graph replays the pairs with components,
+//!   a new component grown locally from the tight closure of the new edge through an
+//!   incrementally maintained reverse adjacency);
 //!   [`is_generically_rigid`] plays the rank-only game ([`PebbleGame::rank_only`]);
 //! - [`random_rank_mod_p`]: the exact rank, modulo a random 62-bit prime, of a bearing rigidity
 //!   matrix at a random integer realization (Monte Carlo, one-sided error; see its docs), by
@@ -155,6 +158,12 @@ pub(crate) fn collapse_pairs(edges: &[[usize; 2]]) -> (Vec<[usize; 2]>, Vec<(usi
 /// *rejected* edge in a union-find of tight sets (two tight sets sharing two vertices have a tight
 /// union), which rejects later edges inside them without a search. Both modes accept exactly the
 /// same edges (the greedy basis of the count matroid in insertion order).
+///
+/// Two speed-ups keep the game near-linear on Laman-type graphs (measured: 10^5 Henneberg agents
+/// in the benches' README, "Session 8"): an edge with an end u of accepted degree < k is accepted
+/// without a search and oriented out of u (proof at `shortcut_end`; which edges are accepted
+/// does not depend on the orientation, so the basis is unchanged), and the pebble search is
+/// breadth-first, so it stops at the nearest free pebble and reverses a shortest path.
 pub struct PebbleGame {
     k: usize,
     l: usize,
@@ -392,7 +401,11 @@ impl PebbleGame {
 
     /// Accepted copies of the pair uw, counted from u's lists (callers pass a low-degree u).
     fn multiplicity(&self, u: usize, w: usize) -> usize {
-        self.out[u].iter().chain(&self.inn[u]).filter(|&&x| x == w).count()
+        self.out[u]
+            .iter()
+            .chain(&self.inn[u])
+            .filter(|&&x| x == w)
+            .count()
     }
 
     /// The O(1) acceptance rule: if an endpoint u of the new edge uw has accepted degree
@@ -1627,7 +1640,12 @@ mod tests {
         for i in 0..n {
             let mut by: Vec<(f64, usize)> = (0..n)
                 .filter(|&j| j != i)
-                .map(|j| ((pts[i].0 - pts[j].0).powi(2) + (pts[i].1 - pts[j].1).powi(2), j))
+                .map(|j| {
+                    (
+                        (pts[i].0 - pts[j].0).powi(2) + (pts[i].1 - pts[j].1).powi(2),
+                        j,
+                    )
+                })
                 .collect();
             by.sort_by(|a, b| a.partial_cmp(b).unwrap());
             edges.extend(by.iter().take(k).map(|&(_, j)| [i, j]));
@@ -1725,9 +1743,13 @@ mod tests {
             }
             let want = reference::reference_generic_rigidity(nn, &edges, d).unwrap();
             let got = generic_rigidity(nn, &edges, d).unwrap();
-            assert_eq!(got, want, "trial {trial}, family {family}, n = {nn}, d = {d}");
+            assert_eq!(
+                got, want,
+                "trial {trial}, family {family}, n = {nn}, d = {d}"
+            );
             let (rank, copies) = generic_basis(nn, &edges, d).unwrap();
-            let (want_rank, want_copies) = reference::reference_generic_basis(nn, &edges, d).unwrap();
+            let (want_rank, want_copies) =
+                reference::reference_generic_basis(nn, &edges, d).unwrap();
             assert_eq!((rank, &copies), (want_rank, &want_copies), "trial {trial}");
             assert_eq!(is_generically_rigid(nn, &edges, d).unwrap(), want.rigid);
             // and the game with components played on a flexible or rigid graph alike
@@ -2054,6 +2076,12 @@ mod timing {
                 .and_then(|s| s.parse().ok())
                 .unwrap_or(10000);
             let skip_modp = std::env::var("GENERIC_SKIP_MODP").is_ok();
+            // the modular rank of a random Henneberg graph (an expander: the elimination's fill
+            // grows as about n^2.3) is skipped above GENERIC_MODP_HENNEBERG_MAX agents
+            let modp_henneberg_max: usize = std::env::var("GENERIC_MODP_HENNEBERG_MAX")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(usize::MAX);
             for (name, nn, e) in [
                 ("henneberg", n, &hen),
                 ("henneberg shuffled", n, &shuffled),
@@ -2065,13 +2093,14 @@ mod timing {
                 let t = Instant::now();
                 let g = generic_rigidity(nn, e, 2).unwrap();
                 let t_comp = t.elapsed();
-                let (mod_rank, t_mod) = if skip_modp {
-                    (g.rank, std::time::Duration::ZERO)
-                } else {
-                    let t = Instant::now();
-                    let r = random_rank_mod_p(nn, e, 2, 3, 1 << 40).unwrap();
-                    (r.rank, t.elapsed())
-                };
+                let (mod_rank, t_mod) =
+                    if skip_modp || (name.starts_with("henneberg") && nn > modp_henneberg_max) {
+                        (g.rank, std::time::Duration::ZERO)
+                    } else {
+                        let t = Instant::now();
+                        let r = random_rank_mod_p(nn, e, 2, 3, 1 << 40).unwrap();
+                        (r.rank, t.elapsed())
+                    };
                 println!(
                     "{name}: n = {nn}, m = {}, rigid {rigid} rank {} / {} (mod p {mod_rank}), is_rigid {:?}, components {:?}, mod-p {:?}",
                     e.len(), g.rank, g.expected_rank, t_rigid, t_comp, t_mod

@@ -462,7 +462,11 @@ fn play(game: &mut PebbleGame, pairs: &[[usize; 2]], d: usize) -> Result<Vec<usi
 }
 
 /// Runs the (d, d + 1) pebble game on the graph with every pair taken d - 1 times.
-pub fn reference_generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<GenericRigidity> {
+pub fn reference_generic_rigidity(
+    n: usize,
+    edges: &[[usize; 2]],
+    d: usize,
+) -> Result<GenericRigidity> {
     validate_graph(n, edges, d)?;
     let (pairs, of_edge) = collapse_pairs(edges);
     let mut game = PebbleGame::new(n, d, d + 1)?;
@@ -491,11 +495,14 @@ pub fn reference_generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> R
 /// The generic rank and, for every distinct pair (first-occurrence order of `edges`, as in
 /// [`collapse_pairs`]), how many of its d - 1 copies the greedy basis takes: the rank-only
 /// pebble game (no component bookkeeping). Validates like [`generic_rigidity`].
-pub fn reference_generic_basis(n: usize, edges: &[[usize; 2]], d: usize) -> Result<(usize, Vec<usize>)> {
+pub fn reference_generic_basis(
+    n: usize,
+    edges: &[[usize; 2]],
+    d: usize,
+) -> Result<(usize, Vec<usize>)> {
     validate_graph(n, edges, d)?;
     let (pairs, _) = collapse_pairs(edges);
     let mut game = PebbleGame::rank_only(n, d, d + 1)?;
     let copies = play(&mut game, &pairs, d)?;
     Ok((game.accepted(), copies))
 }
-
