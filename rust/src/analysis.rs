@@ -273,9 +273,11 @@ pub fn trivial_motions(f: &Formation) -> Mat<f64> {
 
 /// Sorted |eigenvalues| of a symmetric matrix (its singular values), nonincreasing.
 fn symmetric_singular_values(a: MatRef<'_, f64>) -> Result<Vec<f64>> {
-    let ev = a
-        .self_adjoint_eigenvalues(faer::Side::Lower)
-        .map_err(|e| BearingError::numerical(format!("symmetric eigen-solver failed: {e:?}")))?;
+    let flops = crate::offload::symmetric_eigen_flops(a.nrows(), false);
+    let ev = crate::offload::dense(flops, a, |a| {
+        a.self_adjoint_eigenvalues(faer::Side::Lower)
+            .map_err(|e| BearingError::numerical(format!("symmetric eigen-solver failed: {e:?}")))
+    })?;
     let mut s: Vec<f64> = ev.iter().map(|x| x.abs()).collect();
     s.sort_by(|a, b| b.total_cmp(a));
     Ok(s)

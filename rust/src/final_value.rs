@@ -99,9 +99,11 @@ pub fn final_formation(
     }
     let l = csr_to_dense(&bearing_laplacian(f))?;
     let dim = l.nrows();
-    let svd = l
-        .thin_svd()
-        .map_err(|e| BearingError::numerical(format!("SVD of L_B did not converge: {e:?}")))?;
+    // Interruptible (`crate::offload`): the decompositions below are single faer calls.
+    let svd = crate::offload::dense(crate::offload::svd_flops(dim, dim), l.as_ref(), |a| {
+        a.thin_svd()
+            .map_err(|e| BearingError::numerical(format!("SVD of L_B did not converge: {e:?}")))
+    })?;
     let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
     let laplacian = RankDecision::from_singular_values(s.clone(), dim, dim, rank_rtol)?;
     let r = laplacian.rank;
@@ -133,14 +135,15 @@ pub fn final_formation(
     // (ii) nonzero spectrum via the compression onto Range(L_B).
     let nonzero_eigenvalues: Vec<(f64, f64)> = if r > 0 {
         let compressed = range.transpose() * &l * &range;
-        compressed
-            .eigenvalues()
-            .map_err(|e| {
+        let flops = crate::offload::eigen_flops(r, false);
+        crate::offload::dense(flops, compressed.as_ref(), |a| {
+            a.eigenvalues().map_err(|e| {
                 BearingError::numerical(format!("eigenvalues of L_B did not converge: {e:?}"))
-            })?
-            .into_iter()
-            .map(|z| (z.re, z.im))
-            .collect()
+            })
+        })?
+        .into_iter()
+        .map(|z| (z.re, z.im))
+        .collect()
     } else {
         vec![]
     };

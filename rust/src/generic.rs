@@ -81,6 +81,29 @@ pub fn check_counts(n: usize, d: usize) -> Result<()> {
     Ok(())
 }
 
+/// Refuses (`TooLarge`, a `ResourceLimitError` in Python) working memory of `bytes` for `what`
+/// when it exceeds [`available_memory_bytes`]: a factorization whose factor cannot fit is
+/// refused before it is allocated (an over-committed allocation would otherwise be killed by
+/// the OOM killer, or abort the process, when its pages are touched).
+pub(crate) fn check_working_memory(what: &str, bytes: f64) -> Result<()> {
+    check_working_memory_against(what, bytes, available_memory_bytes())
+}
+
+/// [`check_working_memory`] against a given number of available bytes (None: unknown, accept).
+pub(crate) fn check_working_memory_against(
+    what: &str,
+    bytes: f64,
+    available: Option<u64>,
+) -> Result<()> {
+    match available {
+        Some(a) if !(bytes <= a as f64) => Err(BearingError::too_large(format!(
+            "{what} needs about {bytes:.3e} bytes of working memory; {:.3e} bytes are available",
+            a as f64
+        ))),
+        _ => Ok(()),
+    }
+}
+
 /// MemAvailable of /proc/meminfo (Linux), None elsewhere or when unreadable.
 pub(crate) fn available_memory_bytes() -> Option<u64> {
     let text = std::fs::read_to_string("/proc/meminfo").ok()?;

@@ -464,7 +464,9 @@ impl InertiaCounter {
         })
     }
 
-    /// The numeric LBL^T factorization of A - shift I (kept for solves: inverse iteration). An
+    /// The numeric LBL^T factorization of A - shift I (kept for solves: inverse iteration),
+    /// refused (`TooLarge`) when its factor and workspace, known from the symbolic analysis
+    /// ([`factor_bytes`]), exceed the available memory. An
     /// exactly zero or non-finite pivot is a `Numerical` error.
     pub fn factor(&self, shift: f64) -> Result<ShiftedFactor<'_>> {
         crate::interrupt::check()?; // Ctrl-C granularity of the sparse path: one factorization
@@ -475,6 +477,24 @@ impl InertiaCounter {
                 "inertia shift must be finite, got {shift}"
             )));
         }
+        let scratch = self
+            .symbolic
+            .factorize_numeric_intranode_lblt_scratch::<f64>(self.parallelism(), lblt_params())
+            .or(self
+                .symbolic
+                .solve_in_place_scratch::<f64>(1, self.parallelism()));
+        crate::generic::check_working_memory(
+            &format!(
+                "the sparse LBL^T factorization (n = {n}, {} entries in its factor L)",
+                self.symbolic.len_val()
+            ),
+            factor_bytes(
+                self.symbolic.len_val(),
+                n,
+                a.vals.len(),
+                scratch.size_bytes(),
+            ),
+        )?;
         let mut shifted = a.vals.clone();
         for c in 0..n {
             // The diagonal entry is the first of its column (rows sorted, row >= column).
@@ -482,8 +502,7 @@ impl InertiaCounter {
         }
         let mat = SparseColMatRef::new(a.symbolic(), &shifted);
         let par = self.parallelism();
-        let mut params: Spec<LbltParams, f64> = Default::default();
-        params.pivoting = PivotingStrategy::Rook;
+        let params = lblt_params();
         let mut l_values = vec![0.0f64; self.symbolic.len_val()];
         let mut subdiag = vec![0.0f64; n];
         let (mut fwd, mut inv) = (vec![0usize; n], vec![0usize; n]);
@@ -802,6 +821,28 @@ impl Factor<'_> {
         }
         estimate
     }
+}
+
+fn lblt_params() -> Spec<LbltParams, f64> {
+    let mut params: Spec<LbltParams, f64> = Default::default();
+    params.pivoting = PivotingStrategy::Rook;
+    params
+}
+
+/// Bytes of one numeric LBL^T factorization of an n x n matrix with `matrix_entries` stored
+/// entries: the factor's `factor_entries` values (the symbolic analysis gives their count before
+/// anything is allocated), the 2x2-pivot subdiagonal and the two pivot permutations, the shifted
+/// copy of the matrix, and faer's workspace.
+pub fn factor_bytes(
+    factor_entries: usize,
+    n: usize,
+    matrix_entries: usize,
+    scratch_bytes: usize,
+) -> f64 {
+    8.0 * factor_entries as f64
+        + (8.0 + 2.0 * std::mem::size_of::<usize>() as f64) * n as f64
+        + 8.0 * matrix_entries as f64
+        + scratch_bytes as f64
 }
 
 #[cfg(test)]

@@ -103,6 +103,12 @@ pub fn with_interrupt<R>(token: &dyn Interrupt, f: impl FnOnce() -> R) -> R {
     f()
 }
 
+/// True when the current thread runs under a token (whether or not it asks to stop): work can
+/// be interrupted here, so it is worth making long calls interruptible (`crate::offload`).
+pub fn active() -> bool {
+    CURRENT.with(|c| c.get().is_some())
+}
+
 /// True when the current thread runs under a token that asks to stop.
 pub fn interrupted() -> bool {
     CURRENT.with(|c| match c.get() {

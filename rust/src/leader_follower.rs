@@ -51,9 +51,10 @@ use crate::sparse_analysis::{
     jordan_wielandt, largest_abs_eigenvalue, SingularValueCounter, CERTIFY_FRACTION,
     SPARSE_DEFAULT_WINDOW,
 };
+use crate::sparse_llt::CheckedLlt;
 use faer::c64;
 use faer::linalg::solvers::Solve;
-use faer::sparse::linalg::solvers::{Llt, Lu, SymbolicLlt, SymbolicLu};
+use faer::sparse::linalg::solvers::{Lu, SymbolicLu};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{MatMut, Side};
 use rayon::prelude::*;
@@ -104,7 +105,7 @@ enum Factor {
     /// Cholesky of L_ff - shift I. shift = 0: of L_ff itself. shift > 0: the factor that
     /// certified the localizability decision ([`LeaderFollower::decide_by_shifted_cholesky`]),
     /// reused as the preconditioner of the refinement in `solve` (no second factorization).
-    Llt { llt: Llt<usize, f64>, shift: f64 },
+    Llt { llt: CheckedLlt, shift: f64 },
     /// LU of L_ff^T (the CSR arrays of L_ff read as CSC); L_ff x = b is its transpose solve.
     LuOfTranspose(Box<Lu<usize, f64>>),
 }
@@ -492,7 +493,7 @@ impl LeaderFollower {
     }
 
     /// Power-iteration estimate of the spectral radius of I - (LL^T)^{-1} (L_ff - shift I).
-    fn shifted_contraction(&self, llt: &Llt<usize, f64>, shift: f64) -> f64 {
+    fn shifted_contraction(&self, llt: &CheckedLlt, shift: f64) -> f64 {
         let dim = self.dim();
         let mut rng = crate::rng::SplitMix64::new(0x5EED_1EAD ^ dim as u64);
         let mut v: Vec<f64> = (0..dim).map(|_| rng.unit() - 0.5).collect();
@@ -517,7 +518,7 @@ impl LeaderFollower {
     }
 
     /// Sparse Cholesky of L_ff - shift I (symmetric L_ff; the diagonal is always stored).
-    fn cholesky(&self, shift: f64) -> Result<Llt<usize, f64>> {
+    fn cholesky(&self, shift: f64) -> Result<CheckedLlt> {
         let a = &self.l_ff;
         let dim = a.nrows;
         // CSC of the lower triangle: column c = the entries of CSR row c with col >= c
@@ -543,11 +544,8 @@ impl LeaderFollower {
             col_ptr[c + 1] = row_idx.len();
         }
         let sym = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
-        let symbolic = SymbolicLlt::try_new(sym, Side::Lower).map_err(|e| {
-            BearingError::numerical(format!("symbolic Cholesky of L_ff failed: {e:?}"))
-        })?;
-        let mat = SparseColMatRef::new(sym, &vals);
-        Llt::try_new_with_symbolic(symbolic, mat, Side::Lower).map_err(|e| {
+        // Refused (TooLarge) before the numeric factorization when its factor cannot fit.
+        CheckedLlt::new(sym, &vals, "L_ff")?.map_err(|e| {
             BearingError::numerical(format!(
                 "the sparse Cholesky of L_ff failed ({e:?}): L_ff is not numerically positive definite"
             ))
@@ -779,17 +777,23 @@ impl LeaderFollower {
             )));
         }
         let dense = self.l_ff.to_mat();
+        // Interruptible (`crate::offload`): one faer call of up to minutes at STABILITY_MAX_DIM.
+        let failed = |e: faer::linalg::evd::EvdError| {
+            BearingError::numerical(format!("eigensolver failed: {e:?}"))
+        };
         let mut eigenvalues: Vec<c64> = if self.symmetric {
-            dense
-                .self_adjoint_eigenvalues(Side::Lower)
-                .map_err(|e| BearingError::numerical(format!("eigensolver failed: {e:?}")))?
-                .into_iter()
-                .map(|v| c64::new(v, 0.0))
-                .collect()
+            let flops = crate::offload::symmetric_eigen_flops(dim, false);
+            crate::offload::dense(flops, dense.as_ref(), move |a| {
+                a.self_adjoint_eigenvalues(Side::Lower).map_err(failed)
+            })?
+            .into_iter()
+            .map(|v| c64::new(v, 0.0))
+            .collect()
         } else {
-            dense
-                .eigenvalues()
-                .map_err(|e| BearingError::numerical(format!("eigensolver failed: {e:?}")))?
+            let flops = crate::offload::eigen_flops(dim, false);
+            crate::offload::dense(flops, dense.as_ref(), move |a| {
+                a.eigenvalues().map_err(failed)
+            })?
         };
         if eigenvalues
             .iter()

@@ -19,12 +19,14 @@ pub mod inertia;
 pub mod interrupt;
 pub mod kernels;
 pub mod leader_follower;
+pub mod offload;
 pub mod ordering;
 pub mod persistence_test;
 pub mod rank;
 pub mod rng;
 pub mod small_singular;
 pub mod sparse_analysis;
+pub mod sparse_llt;
 pub mod sparse_persistence;
 pub mod stability;
 #[cfg(test)]

@@ -243,13 +243,16 @@ pub fn dense_persistence_test(
             }
         }
     }
-    let z = z.qr().compute_thin_Q();
+    // Interruptible (`crate::offload`): kappa can reach dn, then these are minutes-long calls.
+    let flops = crate::offload::svd_flops(rows, kappa);
+    let z = crate::offload::dense(flops, z.as_ref(), |z| Ok(z.qr().compute_thin_Q()))?;
     let u = svd.u.subcols(0, rank);
     let utz = u.transpose() * &z;
     let w = &z - u * &utz;
-    let wsvd = w
-        .thin_svd()
-        .map_err(|e| BearingError::numerical(format!("SVD of the angle matrix failed: {e:?}")))?;
+    let wsvd = crate::offload::dense(flops, w.as_ref(), |w| {
+        w.thin_svd()
+            .map_err(|e| BearingError::numerical(format!("SVD of the angle matrix failed: {e:?}")))
+    })?;
     let mut sines: Vec<f64> = wsvd.S().column_vector().iter().copied().collect();
     let right = wsvd.V();
     // faer: nonincreasing; ascending order with their vectors.

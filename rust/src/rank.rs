@@ -397,7 +397,15 @@ const SVD_ACCEPT_FACTOR: f64 = 1e3;
 /// on A^T (V and U swap roles), and if that fails too, by the eigen-decomposition of the Gram
 /// matrix A^T A refined by one SVD of A V (its error bound is checked the same way); the
 /// decomposition with the smallest bound is kept.
+///
+/// Interruptible (`crate::offload`): a Ctrl-C during one of faer's SVDs returns within ~0.1 s;
+/// the abandoned decomposition stops at its next checkpoint (between the candidates).
 pub fn verified_svd(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
+    let flops = crate::offload::svd_flops(a.nrows(), a.ncols());
+    crate::offload::dense(flops, a, verified_svd_inline)
+}
+
+fn verified_svd_inline(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
     let (rows, cols) = (a.nrows(), a.ncols());
     let acceptable =
         |smax: f64| SVD_ACCEPT_FACTOR * f64::EPSILON * smax * (rows.max(cols) as f64).sqrt();

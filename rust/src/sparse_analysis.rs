@@ -47,9 +47,8 @@ use crate::kernels::projection_into;
 use crate::ordering::{nested_dissection, AgentGraph};
 use crate::rank::{CountRoute, InertiaDecision, AMBIGUITY_FACTOR};
 use crate::small_singular::{smallest_right_singular, SmallSingular, MAX_REFINED};
-use faer::linalg::solvers::Solve;
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use crate::sparse_llt::CheckedLlt;
+use faer::sparse::SymbolicSparseColMatRef;
 use faer::{Mat, Side};
 use rayon::prelude::*;
 
@@ -699,10 +698,8 @@ pub fn rigidity_eigenvalues(
     let tau = CHOLESKY_SHIFT * lambda_max;
     let (col_ptr, row_idx, vals) = m.lower_csc(tau);
     let sym = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
-    let mat = SparseColMatRef::new(sym, &vals);
-    let symbolic = SymbolicLlt::try_new(sym, Side::Lower)
-        .map_err(|e| BearingError::numerical(format!("symbolic Cholesky failed: {e:?}")))?;
-    let llt = Llt::try_new_with_symbolic(symbolic, mat, Side::Lower).map_err(|e| {
+    // Refused (TooLarge) before the numeric factorization when its factor cannot fit.
+    let llt = CheckedLlt::new(sym, &vals, "M + tau I")?.map_err(|e| {
         BearingError::numerical(format!("sparse Cholesky of M + {tau:.3e} I failed: {e:?}"))
     })?;
     let (eigenvalues, residual_bounds, solves) =
@@ -1559,7 +1556,7 @@ fn dense_small_eigenvalues(
 /// Returns normalized eigenvalues lambda / scale ascending (from the largest Ritz values), their
 /// residual bounds, and the number of solves.
 fn block_lanczos(
-    llt: &Llt<usize, f64>,
+    llt: &CheckedLlt,
     k: &Mat<f64>,
     dim: usize,
     b: usize,
@@ -1580,7 +1577,7 @@ fn block_lanczos(
     for j in 0..max_blocks {
         crate::interrupt::check()?;
         let mut w = basis[j].clone();
-        llt.solve_in_place(&mut w);
+        llt.solve_in_place(w.as_mut());
         solves += b;
         let c = k.transpose() * &w;
         w -= k * &c;

@@ -294,16 +294,26 @@ pub fn stability_with_rank(
     let (mut eigenvalues, vectors) = if acyclic {
         (block_triangular_spectrum(f), None)
     } else if symmetric {
-        let values = dense
-            .self_adjoint_eigenvalues(faer::Side::Lower)
-            .map_err(|e| {
+        // Interruptible (`crate::offload`): one faer call of up to minutes at EIGEN_MAX_DIM.
+        let flops = crate::offload::symmetric_eigen_flops(dim, false);
+        let values = crate::offload::dense(flops, dense.as_ref(), |a| {
+            a.self_adjoint_eigenvalues(faer::Side::Lower).map_err(|e| {
                 BearingError::numerical(format!("symmetric eigensolver did not converge: {e:?}"))
-            })?;
+            })
+        })?;
         (values.into_iter().map(|v| c64::new(v, 0.0)).collect(), None)
     } else {
-        let evd = dense.eigen().map_err(|e| {
-            BearingError::numerical(format!("non-symmetric eigensolver did not converge: {e:?}"))
-        })?;
+        let evd = crate::offload::dense(
+            crate::offload::eigen_flops(dim, true),
+            dense.as_ref(),
+            |a| {
+                a.eigen().map_err(|e| {
+                    BearingError::numerical(format!(
+                        "non-symmetric eigensolver did not converge: {e:?}"
+                    ))
+                })
+            },
+        )?;
         let values: Vec<c64> = evd.S().column_vector().iter().copied().collect();
         (values, Some(evd))
     };
