@@ -7,12 +7,12 @@ use crate::error::{BearingError, Result};
 use crate::formation::Formation;
 use crate::persistence_test::{dense_persistence_test, join_bases};
 use crate::rank::{
-    null_space, null_space_with_svd, InertiaDecision, RankDecision, AMBIGUITY_FACTOR, DEFAULT_RTOL,
+    null_space_with_svd_owned, InertiaDecision, RankDecision, AMBIGUITY_FACTOR, DEFAULT_RTOL,
 };
 use crate::sparse_analysis::{
     analyze_sparse_with, OrderingChoice, RigidityEigenvalues, SparseOrdering, SparsePlan,
 };
-use faer::{Mat, MatRef};
+use faer::Mat;
 
 /// Largest dense matrix (rows x cols entries) the dense path builds: 9e6 doubles (72 MB), i.e.
 /// L_B of 1500 agents in R^2 or 1000 in R^3, whose SVD takes seconds rather than minutes.
@@ -272,9 +272,9 @@ pub fn trivial_motions(f: &Formation) -> Mat<f64> {
 }
 
 /// Sorted |eigenvalues| of a symmetric matrix (its singular values), nonincreasing.
-fn symmetric_singular_values(a: MatRef<'_, f64>) -> Result<Vec<f64>> {
+fn symmetric_singular_values(a: Mat<f64>) -> Result<Vec<f64>> {
     let flops = crate::offload::symmetric_eigen_flops(a.nrows(), false);
-    let ev = crate::offload::dense(flops, a, |a| {
+    let ev = crate::offload::run(flops, a, |a| {
         a.self_adjoint_eigenvalues(faer::Side::Lower)
             .map_err(|e| BearingError::numerical(format!("symmetric eigen-solver failed: {e:?}")))
     })?;
@@ -305,8 +305,8 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
         .col_iter_mut()
         .for_each(|col| col.iter_mut().for_each(|x| *x *= c));
     let lb = csr_to_dense(&bearing_laplacian(f))?;
-    let (rigidity, rigidity_null_space, rb_svd) = null_space_with_svd(rb.as_ref(), rtol)?;
-    drop(rb);
+    // R_B and L_B are moved into their (interruptible) decompositions, not copied.
+    let (rigidity, rigidity_null_space, rb_svd) = null_space_with_svd_owned(rb, rtol)?;
     // Persistence is decided from the structure L_B = -T R~ (`persistence_test`), not from a
     // second cut of L_B's singular values (they scale like the square of R_B's near a
     // degeneracy); L_B's SVD stays as the evidence and gives nothing but its values.
@@ -325,7 +325,7 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
     let rigidity = rigidity.rescaled(1.0 / c);
     let (laplacian, laplacian_null_space) = if undirected {
         crate::interrupt::check()?;
-        let s = symmetric_singular_values(lb.as_ref())?;
+        let s = symmetric_singular_values(lb)?;
         let mut l = RankDecision::with_rank(
             s,
             d * n,
@@ -340,7 +340,7 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
         let test = structural
             .as_ref()
             .expect("directed formations run the test");
-        let (by_cut, _) = null_space(lb.as_ref(), rtol)?;
+        let (by_cut, _, _) = null_space_with_svd_owned(lb, rtol)?;
         let rank = rigidity.rank.saturating_sub(test.defect);
         let mut l = RankDecision::with_rank(
             by_cut.singular_values.clone(),
@@ -362,7 +362,6 @@ pub fn analyze_dense(f: &Formation, rtol: f64) -> Result<Analysis> {
         let basis = join_bases(&rigidity_null_space, &test.extra_null_vectors);
         (l, basis)
     };
-    drop(lb);
     let rigid_rank = d * n - d - 1;
     let infinitesimally_rigid = rigidity.rank == rigid_rank;
     let persistent = undirected || laplacian.rank == rigidity.rank;

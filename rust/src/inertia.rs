@@ -897,6 +897,36 @@ mod tests {
     }
 
     #[test]
+    fn factor_size_is_known_before_the_numeric_factorization() {
+        // A dense k x k block (all entries stored): L is dense, k (k + 1) / 2 entries at least
+        // (a supernodal layout may store the full supernode, at most k^2).
+        let k = 40;
+        let mut e = vec![];
+        for i in 0..k {
+            for j in 0..=i {
+                e.push((i, j, if i == j { k as f64 } else { 1.0 }));
+            }
+        }
+        let counter =
+            InertiaCounter::new(SymmetricLower::from_lower_entries(k, e).unwrap()).unwrap();
+        let entries = counter.factor_entries();
+        assert!((k * (k + 1) / 2..=k * k).contains(&entries), "{entries}");
+        let bytes = factor_bytes(entries, k, k * (k + 1) / 2, 4096);
+        let per_index = std::mem::size_of::<usize>() as f64;
+        let expected = 8.0 * entries as f64
+            + (8.0 + 2.0 * per_index) * k as f64
+            + 8.0 * (k * (k + 1) / 2) as f64
+            + 4096.0;
+        assert_eq!(bytes, expected);
+        // The check against a budget smaller than that refuses with the size; the count itself
+        // still works under the real budget.
+        let e =
+            crate::generic::check_working_memory_against("LBL^T", bytes, Some(1000)).unwrap_err();
+        assert!(matches!(e, BearingError::TooLarge(_)));
+        assert_eq!(counter.count_below(0.0).unwrap().below(), 0);
+    }
+
+    #[test]
     fn path_laplacian_counts_match_closed_form() {
         // tridiag(-1, 2, -1) of size n: eigenvalues 2 - 2 cos(k pi / (n + 1)), k = 1..n.
         let n = 500;

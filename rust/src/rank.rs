@@ -336,12 +336,30 @@ pub fn null_space_with_svd(
     a: MatRef<'_, f64>,
     rtol: f64,
 ) -> Result<(RankDecision, Mat<f64>, Option<VerifiedSvd>)> {
+    null_space_of(a.nrows(), a.ncols(), rtol, || verified_svd(a))
+}
+
+/// [`null_space_with_svd`] of a matrix the caller no longer needs: moved to the interruptible
+/// decomposition (`crate::offload`) instead of copied.
+pub fn null_space_with_svd_owned(
+    a: Mat<f64>,
+    rtol: f64,
+) -> Result<(RankDecision, Mat<f64>, Option<VerifiedSvd>)> {
     let (rows, cols) = (a.nrows(), a.ncols());
+    null_space_of(rows, cols, rtol, move || verified_svd_owned(a))
+}
+
+fn null_space_of(
+    rows: usize,
+    cols: usize,
+    rtol: f64,
+    svd: impl FnOnce() -> Result<VerifiedSvd>,
+) -> Result<(RankDecision, Mat<f64>, Option<VerifiedSvd>)> {
     if rows == 0 || cols == 0 {
         let decision = RankDecision::from_singular_values(vec![], rows, cols, rtol)?;
         return Ok((decision, Mat::identity(cols, cols), None));
     }
-    let svd = verified_svd(a)?;
+    let svd = svd()?;
     let mut decision =
         RankDecision::from_singular_values(svd.singular_values.clone(), rows, cols, rtol)?;
     decision.error_bound = Some(svd.error_bound);
@@ -403,6 +421,12 @@ const SVD_ACCEPT_FACTOR: f64 = 1e3;
 pub fn verified_svd(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
     let flops = crate::offload::svd_flops(a.nrows(), a.ncols());
     crate::offload::dense(flops, a, verified_svd_inline)
+}
+
+/// [`verified_svd`] of a matrix the caller gives away (no copy when offloaded).
+pub fn verified_svd_owned(a: Mat<f64>) -> Result<VerifiedSvd> {
+    let flops = crate::offload::svd_flops(a.nrows(), a.ncols());
+    crate::offload::run(flops, a, |a| verified_svd_inline(a.as_ref()))
 }
 
 fn verified_svd_inline(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {

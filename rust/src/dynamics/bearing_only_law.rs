@@ -104,6 +104,16 @@ pub struct BearingOnlyLaw {
     fault: Mutex<Option<FieldFault>>,
 }
 
+/// Euclidean norm of `value(k)` over `keys`, scaled by the largest magnitude first, so that
+/// it neither overflows nor underflows for entries anywhere in the double range.
+fn safe_norm<K: Clone>(keys: impl Iterator<Item = K> + Clone, value: impl Fn(K) -> f64) -> f64 {
+    let m = keys.clone().fold(0.0f64, |m, k| m.max(value(k).abs()));
+    if m == 0.0 || !m.is_finite() {
+        return m;
+    }
+    m * keys.map(|k| (value(k) / m).powi(2)).sum::<f64>().sqrt()
+}
+
 impl BearingOnlyLaw {
     /// The law towards `target`, with the bounds (and the default collision distance) taken
     /// from the initial state `p0` (user order, validated by the caller's configuration check).
@@ -134,13 +144,12 @@ impl BearingOnlyLaw {
                         centroid[a] += p0[i * d + a] / n as f64;
                     }
                 }
-                let mut sq = 0.0;
-                for i in 0..n {
-                    for a in 0..d {
-                        sq += (p0[i * d + a] - centroid[a]).powi(2);
-                    }
-                }
-                let rms = (sq / n.max(1) as f64).sqrt();
+                // Scale-safe (no overflow of the squares beyond ~1e154, no underflow below
+                // ~1e-154): the default distance and the messages are in the user's units.
+                let rms = safe_norm(
+                    (0..n).flat_map(|i| (0..d).map(move |a| (i, a))),
+                    |(i, a)| p0[i * d + a] - centroid[a],
+                ) / (n.max(1) as f64).sqrt();
                 DEFAULT_COLLISION_RTOL
                     * if rms > 0.0 && rms.is_finite() {
                         rms
@@ -155,10 +164,7 @@ impl BearingOnlyLaw {
         let mut in_sum = vec![0.0f64; n];
         let mut short: Option<(usize, usize, f64)> = None;
         op.for_each_edge(|_, i, j, _| {
-            let len = (0..d)
-                .map(|a| (x[j * d + a] - x[i * d + a]).powi(2))
-                .sum::<f64>()
-                .sqrt();
+            let len = safe_norm(0..d, |a| x[j * d + a] - x[i * d + a]);
             if len <= collision_distance && short.is_none() {
                 short = Some((i, j, len));
             }
