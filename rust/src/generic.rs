@@ -96,7 +96,7 @@ pub(crate) fn check_working_memory_against(
     available: Option<u64>,
 ) -> Result<()> {
     match available {
-        Some(a) if !(bytes <= a as f64) => Err(BearingError::too_large(format!(
+        Some(a) if bytes.is_nan() || bytes > a as f64 => Err(BearingError::too_large(format!(
             "{what} needs about {bytes:.3e} bytes of working memory; {:.3e} bytes are available",
             a as f64
         ))),

@@ -189,16 +189,16 @@ mod tests {
     fn runs_inline_without_a_token_or_below_the_threshold() {
         let here = std::thread::current().id();
         let r = run(1e15, (), move |_| Ok(std::thread::current().id() == here));
-        assert_eq!(r.unwrap(), true);
+        assert!(r.unwrap());
         let stop = Flag::new();
         let r = with_interrupt(&stop, || {
             run(1.0, (), move |_| Ok(std::thread::current().id() == here))
         });
-        assert_eq!(r.unwrap(), true);
+        assert!(r.unwrap());
         let r = with_interrupt(&stop, || {
             run(1e15, (), move |_| Ok(std::thread::current().id() == here))
         });
-        assert_eq!(r.unwrap(), false);
+        assert!(!r.unwrap());
     }
 
     #[test]
@@ -281,7 +281,7 @@ mod tests {
         let stop = Flag::new();
         let offloaded =
             with_interrupt(&stop, || dense(svd_flops(300, 120), m.as_ref(), svd)).unwrap();
-        assert!(worth_offloading(1e15) == false && svd_flops(300, 120) > OFFLOAD_MIN_FLOPS);
+        assert!(!worth_offloading(1e15) && svd_flops(300, 120) > OFFLOAD_MIN_FLOPS);
         assert_eq!(inline.0, offloaded.0);
         assert_eq!(inline.1, offloaded.1);
     }

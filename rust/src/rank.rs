@@ -433,7 +433,7 @@ fn verified_svd_inline(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
     let (rows, cols) = (a.nrows(), a.ncols());
     let acceptable =
         |smax: f64| SVD_ACCEPT_FACTOR * f64::EPSILON * smax * (rows.max(cols) as f64).sqrt();
-    crate::interrupt::check()?; // Ctrl-C granularity of the dense path: one SVD
+    crate::interrupt::check()?; // also stops an abandoned (offloaded) run early
     let first = svd_of(a)?;
     crate::interrupt::check()?;
     if first.error_bound <= acceptable(first.singular_values.first().copied().unwrap_or(0.0)) {

@@ -17,7 +17,7 @@ use faer::{Conj, MatMut, Side};
 
 /// The L L^T factor of a symmetric positive definite sparse matrix (lower triangle given).
 pub struct CheckedLlt {
-    symbolic: SymbolicCholesky<usize>,
+    symbolic: Box<SymbolicCholesky<usize>>,
     values: Vec<f64>,
 }
 
@@ -75,7 +75,7 @@ impl CheckedLlt {
             return Ok(Err(e));
         }
         Ok(Ok(CheckedLlt {
-            symbolic,
+            symbolic: Box::new(symbolic),
             values: l,
         }))
     }

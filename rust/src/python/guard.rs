@@ -15,7 +15,9 @@
 //! [`SIGNAL_POLL`] takes it for `check_signals` (Python runs its signal handlers only on the
 //! main thread; elsewhere the call is a no-op). When a handler raises (KeyboardInterrupt), the
 //! token is set, the work stops at its next checkpoint (`interrupt::check`), and the handler's
-//! exception is raised.
+//! exception is raised. A long dense decomposition (one faer call, no checkpoint inside) runs
+//! through `crate::offload`, which returns at once when the token is set and abandons the
+//! decomposition to its own pool (see there for its cost).
 
 use crate::interrupt::{with_interrupt, Flag};
 use pyo3::prelude::*;
