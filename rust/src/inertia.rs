@@ -464,7 +464,9 @@ impl InertiaCounter {
         })
     }
 
-    /// The numeric LBL^T factorization of A - shift I (kept for solves: inverse iteration). An
+    /// The numeric LBL^T factorization of A - shift I (kept for solves: inverse iteration),
+    /// refused (`TooLarge`) when its factor and workspace, known from the symbolic analysis
+    /// ([`factor_bytes`]), exceed the available memory. An
     /// exactly zero or non-finite pivot is a `Numerical` error.
     pub fn factor(&self, shift: f64) -> Result<ShiftedFactor<'_>> {
         crate::interrupt::check()?; // Ctrl-C granularity of the sparse path: one factorization
@@ -475,6 +477,24 @@ impl InertiaCounter {
                 "inertia shift must be finite, got {shift}"
             )));
         }
+        let scratch = self
+            .symbolic
+            .factorize_numeric_intranode_lblt_scratch::<f64>(self.parallelism(), lblt_params())
+            .or(self
+                .symbolic
+                .solve_in_place_scratch::<f64>(1, self.parallelism()));
+        crate::generic::check_working_memory(
+            &format!(
+                "the sparse LBL^T factorization (n = {n}, {} entries in its factor L)",
+                self.symbolic.len_val()
+            ),
+            factor_bytes(
+                self.symbolic.len_val(),
+                n,
+                a.vals.len(),
+                scratch.size_bytes(),
+            ),
+        )?;
         let mut shifted = a.vals.clone();
         for c in 0..n {
             // The diagonal entry is the first of its column (rows sorted, row >= column).
@@ -482,8 +502,7 @@ impl InertiaCounter {
         }
         let mat = SparseColMatRef::new(a.symbolic(), &shifted);
         let par = self.parallelism();
-        let mut params: Spec<LbltParams, f64> = Default::default();
-        params.pivoting = PivotingStrategy::Rook;
+        let params = lblt_params();
         let mut l_values = vec![0.0f64; self.symbolic.len_val()];
         let mut subdiag = vec![0.0f64; n];
         let (mut fwd, mut inv) = (vec![0usize; n], vec![0usize; n]);
@@ -804,6 +823,28 @@ impl Factor<'_> {
     }
 }
 
+fn lblt_params() -> Spec<LbltParams, f64> {
+    let mut params: Spec<LbltParams, f64> = Default::default();
+    params.pivoting = PivotingStrategy::Rook;
+    params
+}
+
+/// Bytes of one numeric LBL^T factorization of an n x n matrix with `matrix_entries` stored
+/// entries: the factor's `factor_entries` values (the symbolic analysis gives their count before
+/// anything is allocated), the 2x2-pivot subdiagonal and the two pivot permutations, the shifted
+/// copy of the matrix, and faer's workspace.
+pub fn factor_bytes(
+    factor_entries: usize,
+    n: usize,
+    matrix_entries: usize,
+    scratch_bytes: usize,
+) -> f64 {
+    8.0 * factor_entries as f64
+        + (8.0 + 2.0 * std::mem::size_of::<usize>() as f64) * n as f64
+        + 8.0 * matrix_entries as f64
+        + scratch_bytes as f64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -853,6 +894,36 @@ mod tests {
             .unwrap();
         let g = InertiaCounter::new_grouped(m, &[0, 1, 2], 3).unwrap();
         assert_eq!(g.count_below(1.5).unwrap().below(), 1);
+    }
+
+    #[test]
+    fn factor_size_is_known_before_the_numeric_factorization() {
+        // A dense k x k block (all entries stored): L is dense, k (k + 1) / 2 entries at least
+        // (a supernodal layout may store the full supernode, at most k^2).
+        let k = 40;
+        let mut e = vec![];
+        for i in 0..k {
+            for j in 0..=i {
+                e.push((i, j, if i == j { k as f64 } else { 1.0 }));
+            }
+        }
+        let counter =
+            InertiaCounter::new(SymmetricLower::from_lower_entries(k, e).unwrap()).unwrap();
+        let entries = counter.factor_entries();
+        assert!((k * (k + 1) / 2..=k * k).contains(&entries), "{entries}");
+        let bytes = factor_bytes(entries, k, k * (k + 1) / 2, 4096);
+        let per_index = std::mem::size_of::<usize>() as f64;
+        let expected = 8.0 * entries as f64
+            + (8.0 + 2.0 * per_index) * k as f64
+            + 8.0 * (k * (k + 1) / 2) as f64
+            + 4096.0;
+        assert_eq!(bytes, expected);
+        // The check against a budget smaller than that refuses with the size; the count itself
+        // still works under the real budget.
+        let e =
+            crate::generic::check_working_memory_against("LBL^T", bytes, Some(1000)).unwrap_err();
+        assert!(matches!(e, BearingError::TooLarge(_)));
+        assert_eq!(counter.count_below(0.0).unwrap().below(), 0);
     }
 
     #[test]

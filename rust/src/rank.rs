@@ -336,12 +336,30 @@ pub fn null_space_with_svd(
     a: MatRef<'_, f64>,
     rtol: f64,
 ) -> Result<(RankDecision, Mat<f64>, Option<VerifiedSvd>)> {
+    null_space_of(a.nrows(), a.ncols(), rtol, || verified_svd(a))
+}
+
+/// [`null_space_with_svd`] of a matrix the caller no longer needs: moved to the interruptible
+/// decomposition (`crate::offload`) instead of copied.
+pub fn null_space_with_svd_owned(
+    a: Mat<f64>,
+    rtol: f64,
+) -> Result<(RankDecision, Mat<f64>, Option<VerifiedSvd>)> {
     let (rows, cols) = (a.nrows(), a.ncols());
+    null_space_of(rows, cols, rtol, move || verified_svd_owned(a))
+}
+
+fn null_space_of(
+    rows: usize,
+    cols: usize,
+    rtol: f64,
+    svd: impl FnOnce() -> Result<VerifiedSvd>,
+) -> Result<(RankDecision, Mat<f64>, Option<VerifiedSvd>)> {
     if rows == 0 || cols == 0 {
         let decision = RankDecision::from_singular_values(vec![], rows, cols, rtol)?;
         return Ok((decision, Mat::identity(cols, cols), None));
     }
-    let svd = verified_svd(a)?;
+    let svd = svd()?;
     let mut decision =
         RankDecision::from_singular_values(svd.singular_values.clone(), rows, cols, rtol)?;
     decision.error_bound = Some(svd.error_bound);
@@ -397,11 +415,25 @@ const SVD_ACCEPT_FACTOR: f64 = 1e3;
 /// on A^T (V and U swap roles), and if that fails too, by the eigen-decomposition of the Gram
 /// matrix A^T A refined by one SVD of A V (its error bound is checked the same way); the
 /// decomposition with the smallest bound is kept.
+///
+/// Interruptible (`crate::offload`): a Ctrl-C during one of faer's SVDs returns within ~0.1 s;
+/// the abandoned decomposition stops at its next checkpoint (between the candidates).
 pub fn verified_svd(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
+    let flops = crate::offload::svd_flops(a.nrows(), a.ncols());
+    crate::offload::dense(flops, a, verified_svd_inline)
+}
+
+/// [`verified_svd`] of a matrix the caller gives away (no copy when offloaded).
+pub fn verified_svd_owned(a: Mat<f64>) -> Result<VerifiedSvd> {
+    let flops = crate::offload::svd_flops(a.nrows(), a.ncols());
+    crate::offload::run(flops, a, |a| verified_svd_inline(a.as_ref()))
+}
+
+fn verified_svd_inline(a: MatRef<'_, f64>) -> Result<VerifiedSvd> {
     let (rows, cols) = (a.nrows(), a.ncols());
     let acceptable =
         |smax: f64| SVD_ACCEPT_FACTOR * f64::EPSILON * smax * (rows.max(cols) as f64).sqrt();
-    crate::interrupt::check()?; // Ctrl-C granularity of the dense path: one SVD
+    crate::interrupt::check()?; // also stops an abandoned (offloaded) run early
     let first = svd_of(a)?;
     crate::interrupt::check()?;
     if first.error_bound <= acceptable(first.singular_values.first().copied().unwrap_or(0.0)) {
