@@ -53,3 +53,27 @@ def diagonal_grid(k=3):
             if x + 1 < k and y + 1 < k:
                 pairs.append((i, i + k + 1))
     return br.Formation.undirected(p, pairs)
+
+
+def interrupt_child(script: str, delay: float, timeout: float = 60.0) -> tuple[str, str, float, int]:
+    """Runs `script` in a new interpreter, waits for its "started" line, sends SIGINT `delay`
+    seconds later; returns (stdout, stderr, time.monotonic() at the signal, returncode).
+    time.monotonic is CLOCK_MONOTONIC: one clock for both processes."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = child.stdout.readline()
+        assert line.strip() == "started", line + child.stderr.read()
+        time.sleep(delay)
+        sent = time.monotonic()
+        child.send_signal(signal.SIGINT)
+        out, err = child.communicate(timeout=timeout)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    return out, err, sent, child.returncode

@@ -4,14 +4,13 @@ during long Rust calls. Every wait has a timeout, so a regression fails instead 
 import multiprocessing as mp
 import os
 import signal
-import subprocess
-import sys
 import textwrap
 import time
 
 import bearingrs as br
 import numpy as np
 import pytest
+from strategies import interrupt_child
 
 
 def _work(seed: int) -> tuple:
@@ -137,23 +136,11 @@ def _run_interrupted(setup: str, call: str, delay: float = 1.0) -> tuple[str, fl
         """
         )
     )
-    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        line = child.stdout.readline()
-        assert line.strip() == "started", line + child.stderr.read()
-        time.sleep(delay)
-        sent = time.monotonic()
-        child.send_signal(signal.SIGINT)
-        out, err = child.communicate(timeout=60)
-    finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait()
+    out, err, sent, _ = interrupt_child(script, delay)
     verdict = out.strip().splitlines()[-1] if out.strip() else err
     word, *times = verdict.split()
     if len(times) != 2:
         return word, float("nan"), float("nan")
-    # time.monotonic is CLOCK_MONOTONIC, one clock for both processes.
     return word, float(times[0]) - sent, float(times[1])
 
 

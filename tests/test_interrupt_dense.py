@@ -5,13 +5,10 @@ KeyboardInterrupt within about a second, a later call is not blocked by the aban
 and the process exits cleanly while that worker still runs."""
 
 import os
-import signal
-import subprocess
-import sys
 import textwrap
-import time
 
 import pytest
+from strategies import interrupt_child
 
 LATENCY_BOUND = float(os.environ.get("BEARINGRS_TEST_INTERRUPT_LATENCY", "3.0"))
 
@@ -44,24 +41,8 @@ _SCRIPT = textwrap.dedent(
 
 
 def _interrupt_dense(n: int, k: int, delay: float) -> tuple[list[str], float, int, str]:
-    child = subprocess.Popen(
-        [sys.executable, "-c", _SCRIPT.format(n=n, k=k)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        line = child.stdout.readline()
-        assert line.strip() == "started", line + child.stderr.read()
-        time.sleep(delay)
-        sent = time.monotonic()
-        child.send_signal(signal.SIGINT)
-        out, err = child.communicate(timeout=120)
-    finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait()
-    return out.strip().splitlines(), sent, child.returncode, err
+    out, err, sent, code = interrupt_child(_SCRIPT.format(n=n, k=k), delay, timeout=120)
+    return out.strip().splitlines(), sent, code, err
 
 
 def test_ctrl_c_inside_the_dense_svd_raises_promptly():
