@@ -106,10 +106,13 @@ edges = np.array([(i, int(j)) for i in range(n) for j in rng.integers(0, n, 2) i
     ),
     "random_rank_mod_p": (
         """
-n = 8000
-edges = np.array([(i, (i + k) % n) for i in range(n) for k in (1, 2, 3)])
+# random attachments: expander-like, so the elimination mod p fills (seconds even in release;
+# a banded graph eliminates without fill and returns before the signal)
+n = 30000
+rng = np.random.default_rng(1)
+edges = np.array([(i, int(j)) for i in range(n) for j in rng.integers(0, n, 2) if j != i])
 """,
-        "br.random_rank_mod_p(n, edges, d=3)",
+        "br.random_rank_mod_p(n, edges, d=2)",
     ),
 }
 

@@ -1073,9 +1073,15 @@ pub fn sparse_rank_mod_p(
     let mut bucket: Vec<u32> = Vec::new();
     let mut scratch: Vec<(u32, u64)> = Vec::new();
     let mut rank = 0usize;
+    let mut popped = 0u64;
     while let Some(Reverse((cnt, c))) = heap.pop() {
         if rank >= rank_cap {
             break;
+        }
+        popped += 1;
+        if popped % 256 == 0 {
+            // Ctrl-C: with fill a pivot step can cost milliseconds (long rows), so check often
+            crate::interrupt::check()?;
         }
         let c = c as usize;
         if done[c] || cnt != count[c] {
