@@ -55,6 +55,8 @@ use crate::sparse_llt::CheckedLlt;
 use faer::c64;
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Lu, SymbolicLu};
+use faer::sparse::linalg::LuError;
+use faer::sparse::FaerError;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{MatMut, Side};
 use rayon::prelude::*;
@@ -573,8 +575,15 @@ impl LeaderFollower {
                 BearingError::numerical(format!("symbolic LU of L_ff failed: {e:?}"))
             })?;
             let mat = SparseColMatRef::new(sym, &a.data);
-            let lu = Lu::try_new_with_symbolic(symbolic, mat).map_err(|e| {
-                BearingError::numerical(format!("the sparse LU of L_ff failed: {e:?}"))
+            // The LU's fill is decided by its pivoting, so its size is not known up front (unlike
+            // the Cholesky factors, checked before allocation): faer grows the factor with
+            // try_reserve, and an allocation failure is a resource limit, not a numerical failure.
+            let lu = Lu::try_new_with_symbolic(symbolic, mat).map_err(|e| match e {
+                LuError::Generic(FaerError::OutOfMemory) => BearingError::too_large(format!(
+                    "the sparse LU of L_ff ({dim} x {dim}, {} nonzeros) ran out of memory",
+                    a.data.len()
+                )),
+                e => BearingError::numerical(format!("the sparse LU of L_ff failed: {e:?}")),
             })?;
             Ok(Factor::LuOfTranspose(Box::new(lu)))
         }
