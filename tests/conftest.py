@@ -18,4 +18,3 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 # those tests would run their long calls to the end. Restore Python's default handler here.
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
-
