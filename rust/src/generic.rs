@@ -77,15 +77,7 @@ pub fn check_counts(n: usize, d: usize) -> Result<()> {
             "n = {n} agents in R^{d} is impossible: the per-agent arrays alone would exceed the address space"
         )));
     };
-    if let Some(available) = available_memory_bytes() {
-        if bytes as u64 > available {
-            return Err(BearingError::too_large(format!(
-                "n = {n} agents in R^{d} needs about {:.3e} bytes of working memory; {:.3e} bytes are available",
-                bytes as f64, available as f64
-            )));
-        }
-    }
-    Ok(())
+    check_working_memory(&format!("n = {n} agents in R^{d}"), bytes as f64)
 }
 
 /// Refuses (`TooLarge`, a `ResourceLimitError` in Python) working memory of `bytes` for `what`

@@ -281,15 +281,10 @@ fn check_memory(n: usize, m: usize, d: usize) -> Result<()> {
             "n = {n}, m = {m} in R^{d} is impossible: the bearing Laplacian would exceed the address space"
         )));
     };
-    if let Some(available) = crate::generic::available_memory_bytes() {
-        if bytes as u64 > available {
-            return Err(BearingError::too_large(format!(
-                "the bearing Laplacian of n = {n}, m = {m} in R^{d} needs about {:.3e} bytes; {:.3e} bytes are available",
-                bytes as f64, available as f64
-            )));
-        }
-    }
-    Ok(())
+    crate::generic::check_working_memory(
+        &format!("the bearing Laplacian of n = {n}, m = {m} in R^{d}"),
+        bytes as f64,
+    )
 }
 
 /// Generic persistence of the digraph (n, edges) in R^d, by exact ranks modulo random primes at
