@@ -22,6 +22,11 @@ so its peak RSS is its own. Timed, per case:
   (minimum degree on A^T + A: less fill on a symmetric matrix, but the ordering itself is slow),
   the faster one counting as "scipy splu", and `spsolve(L_ff, b, permc_spec=<that ordering>)`
   (SuperLU: an LU, scipy has no sparse Cholesky); matrices built outside the timing.
+  With `--peers metis`, also SuperLU with a METIS nested-dissection order of the follower graph
+  (pymetis; NATURAL column order, symmetric mode, diagonal pivots: the "good ordering" of the
+  issue, at every size); with `--peers cholmod`, CHOLMOD's supernodal Cholesky (scikit-sparse,
+  needs SuiteSparse; give it an optimized BLAS such as OpenBLAS, the reference BLAS makes it
+  ~2x slower) in its own subprocess.
 
 Ratios are of the same run: scipy splu (factor + solve) / bearingrs (first target minus the
 decision, i.e. factor + solve), and / (decision + factor + solve). Build the extension in release
@@ -56,6 +61,8 @@ def run_case(spec: dict) -> dict:
     import bearingrs as br
     import workloads
 
+    if spec["impl"] == "cholmod":
+        return run_cholmod(spec)
     n, d = spec["n"], spec["d"]
     p, pairs, _ = workloads.workload("knn8-undirected", n, d)
     leaders = np.arange(LEADERS)
@@ -101,8 +108,11 @@ def run_case(spec: dict) -> dict:
         best = None
         for permc in spec.get("orderings", ["COLAMD"]):
             t0 = time.perf_counter()
-            lu = spla.splu(a, permc_spec=permc)
-            x = lu.solve(b)
+            if permc == "METIS_ND":
+                x, lu = _splu_metis_nd(a, b, d)
+            else:
+                lu = spla.splu(a, permc_spec=permc)
+                x = lu.solve(b)
             t1 = time.perf_counter()
             out[f"splu_{permc}_s"] = t1 - t0
             out[f"splu_{permc}_fill"] = int(lu.L.nnz + lu.U.nnz)
@@ -110,7 +120,7 @@ def run_case(spec: dict) -> dict:
             if best is None or t1 - t0 < out["splu_s"]:
                 best, xf = permc, x
                 out.update(splu_s=t1 - t0, splu_ordering=permc, splu_fill=out[f"splu_{permc}_fill"])
-        if spec.get("spsolve", True):
+        if spec.get("spsolve", True) and best != "METIS_ND":
             t2 = time.perf_counter()
             xs = spla.spsolve(a, b, permc_spec=best)
             out["spsolve_s"] = time.perf_counter() - t2
@@ -119,6 +129,68 @@ def run_case(spec: dict) -> dict:
         out["error"] = float(np.abs(xf.reshape(-1, d) - p[followers]).max())
     out["peak_rss_mb"] = _peak_rss_mb()
     return out
+
+
+def _follower_system(spec: dict):
+    """L_ff (csc), -L_fl p_l and the true follower positions, built outside any timing."""
+    import bearingrs as br
+    import workloads
+
+    n, d = spec["n"], spec["d"]
+    p, pairs, _ = workloads.workload("knn8-undirected", n, d)
+    leaders = np.arange(LEADERS)
+    lf = br.Formation.undirected(p, pairs).with_leaders(leaders)
+    a = lf.follower_laplacian().tocsc()
+    b = -(lf.coupling() @ p[leaders].ravel())
+    return a, b, p[np.setdiff1d(np.arange(n), leaders)]
+
+
+def _splu_metis_nd(a, b, d: int):
+    """SuperLU with METIS nested dissection (pymetis) of the follower graph as a fixed symmetric
+    order: the matrix is permuted by the agent order expanded to its d x d blocks and factored
+    with NATURAL column order, symmetric mode and diagonal pivots (L_ff is symmetric positive
+    definite here, so no pivoting is needed). Ordering, permutation and solve are timed."""
+    import pymetis
+    import scipy.sparse as sps
+    import scipy.sparse.linalg as spla
+
+    agents = sps.csr_matrix(a[::d, ::d])
+    agents.setdiag(0)
+    agents.eliminate_zeros()
+    agents.sort_indices()
+    perm, _ = pymetis.nested_dissection(xadj=agents.indptr, adjncy=agents.indices)
+    perm = np.asarray(perm, dtype=np.int64)
+    idx = (perm[:, None] * d + np.arange(d)).ravel()
+    ap = a[idx][:, idx].tocsc()
+    lu = spla.splu(ap, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    x = np.empty_like(b)
+    x[idx] = lu.solve(b[idx])
+    return x, lu
+
+
+def run_cholmod(spec: dict) -> dict:
+    """CHOLMOD (scikit-sparse: supernodal Cholesky, its default ordering choice, which tries AMD and
+    METIS) on the same L_ff: factor + solve timed, like `target()` without the decision."""
+    from sksparse.cholmod import cholesky
+
+    import scipy.sparse as sps
+
+    a, b, truth = _follower_system(spec)
+    # scikit-sparse wants canonical csc with 32-bit indices (converted outside the timing)
+    a = sps.csc_matrix((a.data, a.indices.astype(np.int32), a.indptr.astype(np.int32)), shape=a.shape)
+    a.sort_indices()
+    t0 = time.perf_counter()
+    factor = cholesky(a)
+    x = factor(b)
+    t1 = time.perf_counter()
+    fill = int(factor.L().nnz)
+    return {
+        **spec,
+        "cholmod_s": t1 - t0,
+        "cholmod_fill": fill,
+        "error": float(np.abs(x.reshape(-1, spec["d"]) - truth).max()),
+        "peak_rss_mb": _peak_rss_mb(),
+    }
 
 
 def _subprocess(spec: dict, timeout: float) -> dict:
@@ -179,6 +251,36 @@ def _table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _peer_table(rows: list[dict]) -> str:
+    """Factor + solve of every peer against bearingrs' target (factor + solve) and decision + target."""
+    lines = [
+        "| n | d | bearingrs target s | bearingrs decision + target s | peer | peer s | fill | peer / target "
+        "| peer / (decision+target) | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        t = r["target"]
+        peers = []
+        s = r.get("scipy", {})
+        for key in (k for k in s if k.startswith("splu_") and k.endswith("_s") and k != "splu_s"):
+            peers.append((f"SuperLU {key[5:-2]}", s[key], s.get(key[:-2] + "_fill"), s.get("peak_rss_mb")))
+        c = r.get("cholmod", {})
+        if "cholmod_s" in c:
+            peers.append(("CHOLMOD", c["cholmod_s"], c.get("cholmod_fill"), c.get("peak_rss_mb")))
+        for name, sec, fill, rss in peers:
+            ratio = ratio2 = "-"
+            if "first_target_s" in t:
+                ratio = f"{sec / t['first_target_s']:.2f}x"
+                ratio2 = f"{sec / (t['first_target_s'] + t['decision_s']):.2f}x"
+            both = f"{t['first_target_s'] + t['decision_s']:.3f}" if "first_target_s" in t else "-"
+            lines.append(
+                f"| {r['n']:.0e} | {r['d']} | {t.get('first_target_s', float('nan')):.3f} | {both} | {name} | "
+                f"{sec:.3f} | {fill if fill is not None else '-'} | {ratio} | {ratio2} | "
+                f"{rss:.0f} |"
+            )
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", help=argparse.SUPPRESS)
@@ -193,6 +295,15 @@ def main(argv=None) -> int:
         "at 1e6 it would not fit a shared 23 GB machine)",
     )
     ap.add_argument("--mmd-max-n", type=int, default=10_000, help="largest n for the MMD_AT_PLUS_A ordering")
+    ap.add_argument(
+        "--peers",
+        nargs="*",
+        default=[],
+        choices=["metis", "cholmod"],
+        help="stronger peers: 'metis' adds SuperLU with a METIS nested-dissection order (pymetis) to the "
+        "scipy orderings (at every size, --scipy-max-n does not apply to it); 'cholmod' runs CHOLMOD "
+        "(scikit-sparse) on the same L_ff",
+    )
     ap.add_argument("--out", default=str(HERE / "results" / "leaders"))
     ap.add_argument("--merge", action="store_true", help="keep rows of other sizes from an existing results.json")
     args = ap.parse_args(argv)
@@ -203,8 +314,9 @@ def main(argv=None) -> int:
     for d, sizes in ((2, args.sizes), (3, args.sizes_3d)):
         for n in sizes:
             row = {"n": n, "d": d}
-            for impl in ("target", "localize", "scipy"):
-                if impl == "scipy" and n > args.scipy_max_n:
+            impls = ("target", "localize", "scipy") + (("cholmod",) if "cholmod" in args.peers else ())
+            for impl in impls:
+                if impl == "scipy" and n > args.scipy_max_n and "metis" not in args.peers:
                     row[impl] = {"impl": impl, "n": n, "d": d, "skipped": f"n > --scipy-max-n {args.scipy_max_n}"}
                     continue
                 spec = {"impl": impl, "n": n, "d": d}
@@ -212,7 +324,10 @@ def main(argv=None) -> int:
                     # MMD_AT_PLUS_A fills less than COLAMD on this symmetric L_ff, but SuperLU's
                     # minimum degree ordering itself is slow (5x COLAMD's total time at 1e4,
                     # > 5 min at 1e5 on the shared machine): only up to --mmd-max-n
-                    spec["orderings"] = ["COLAMD"] + (["MMD_AT_PLUS_A"] if n <= args.mmd_max_n else [])
+                    spec["orderings"] = (["COLAMD"] if n <= args.scipy_max_n else []) + (
+                        ["MMD_AT_PLUS_A"] if n <= args.mmd_max_n else []
+                    )
+                    spec["orderings"] += ["METIS_ND"] if "metis" in args.peers else []
                     spec["spsolve"] = d == 2
                 row[impl] = _subprocess(spec, args.timeout)
                 print(json.dumps(row[impl]), file=sys.stderr, flush=True)
@@ -242,7 +357,7 @@ def main(argv=None) -> int:
         "load_average": os.getloadavg(),
     }
     (out / "results.json").write_text(json.dumps({"meta": meta, "rows": rows, "slopes": slopes}, indent=2))
-    table = _table(rows)
+    table = _table(rows) + "\n\n" + _peer_table(rows)
     print(table)
     print(json.dumps(slopes, indent=2))
     return 0
