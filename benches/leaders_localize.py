@@ -171,9 +171,8 @@ def _splu_metis_nd(a, b, d: int):
 def run_cholmod(spec: dict) -> dict:
     """CHOLMOD (scikit-sparse: supernodal Cholesky, its default ordering choice, which tries AMD and
     METIS) on the same L_ff: factor + solve timed, like `target()` without the decision."""
-    from sksparse.cholmod import cholesky
-
     import scipy.sparse as sps
+    from sksparse.cholmod import cholesky
 
     a, b, truth = _follower_system(spec)
     # scikit-sparse wants canonical csc with 32-bit indices (converted outside the timing)
