@@ -282,7 +282,7 @@ def test_modular_rank_reports_its_realization_and_bound():
         (lambda: generic_rigidity(3, [(0.0, 1.0)], 2), FormationError, "edges must be integers"),
         (lambda: generic_rigidity(3, [0, 1, 2], 2), FormationError, "shape (m, 2)"),
         (lambda: generic_rigidity(3, [(0, 1, 2)], 2), FormationError, "shape (m, 2)"),
-        (lambda: is_generically_rigid(3, [(0, 5)], 3), FormationError, "outside 0..3"),
+        (lambda: is_generically_rigid(3, [(0, 5)], 3), FormationError, "outside 0..2"),
         (lambda: random_rank_mod_p(3, [(0, 1)], 2, seed=-1), ParameterError, "seed must be in"),
         (lambda: random_rank_mod_p(3, [(0, 1)], 2, seed=2**64), ParameterError, "seed must be in"),
         (lambda: random_rank_mod_p(3, [(0, 1)], 2, bound=1), ParameterError, "bound must be in"),

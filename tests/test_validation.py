@@ -16,7 +16,7 @@ CYCLE = [(0, 1), (1, 2), (2, 3), (3, 0)]
         ([[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]], [(0, 2), (1, 0)], r"edge 1 = \(1, 0\).*same point"),
         (SQUARE, [(0, 1), (2, 2)], r"edge 1 = \(2, 2\) is a self-loop"),
         (SQUARE, [(0, 1), (1, 2), (0, 1)], "edges 0 and 2 are both"),
-        (SQUARE, [(0, 4)], r"refers to agent 4, outside 0\.\.4"),
+        (SQUARE, [(0, 4)], r"refers to agent 4, outside 0\.\.3"),
         (SQUARE, [(-1, 2)], "refers to agent -1"),
         ([[0.0], [1.0]], [(0, 1)], "d >= 2"),
         ([[0.0, 1.0]], [], "at least n = 2"),

@@ -172,7 +172,11 @@ def atomic_write(path, write: Callable[[IO[Any]], object], *, text: bool = False
     except OSError:
         old_mode = None
     tmp = directory / f".{target.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o600)
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o600)
+    except OSError as exc:
+        # Name the user's file, not the hidden temporary (a missing or read-only directory).
+        raise type(exc)(exc.errno, f"cannot write {path}: {exc.strerror} (in {directory})") from None
     try:
         with os.fdopen(fd, "wb") as raw:
             if text:

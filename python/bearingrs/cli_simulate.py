@@ -222,6 +222,8 @@ def run_simulate(args) -> int:
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise _cli_error(f"{out} exists and is not a directory: give a directory for the run's files") from None
     except OSError as exc:
         raise _cli_error(f"cannot create output directory {out}: {exc.strerror}") from None
     status = 0

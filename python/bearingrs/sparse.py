@@ -150,6 +150,9 @@ def count_eigenvalues_below(a, shift: float) -> ShiftedInertia:
     4
     """
     a = sp.coo_array(a)
+    if a.dtype.kind not in "biuf":
+        # a complex matrix would lose its imaginary part in the float64 conversion below
+        raise _core.ParameterError(f"expected a real matrix, got dtype {a.dtype}")
     if a.ndim != 2 or a.shape[0] != a.shape[1] or a.shape[0] == 0:
         raise _core.ParameterError(f"expected a non-empty square matrix, got shape {a.shape}")
     if (a - a.T).count_nonzero() > 0 and abs(a - a.T).max() > 0.0:

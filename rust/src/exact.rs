@@ -384,6 +384,10 @@ fn subresultant_sturm_sequence(a: Vec<BigInt>, b: Vec<BigInt>) -> Vec<Vec<BigInt
     seq.push(b);
     let (mut g, mut h) = (BigInt::one(), BigInt::one());
     loop {
+        // Ctrl-C: stop early; every caller runs `interrupt::check()?` before using the sequence.
+        if crate::interrupt::interrupted() {
+            break;
+        }
         let n = seq.len();
         let (u, v) = (&seq[n - 2], &seq[n - 1]);
         if v.len() <= 1 {
@@ -616,6 +620,7 @@ pub fn locate_roots(f: &QPoly) -> Result<RootLocation> {
     } else {
         -cauchy_index(&b, &a)
     };
+    crate::interrupt::check()?; // the sequences stop early on Ctrl-C
     let internal = |what: &str| {
         BearingError::numerical(format!("exact root location: {what} (internal error)"))
     };
@@ -637,6 +642,7 @@ pub fn locate_roots(f: &QPoly) -> Result<RootLocation> {
         .iter()
         .map(|(a, i)| i * negative_real_roots(a))
         .sum();
+    crate::interrupt::check()?;
     let imaginary = 2 * negative;
     let symmetric = g.degree() - imaginary;
     if symmetric % 2 != 0 {
@@ -713,6 +719,10 @@ pub fn routh_array(r: &QPoly) -> RouthArray {
     let (mut lower, mut lower_scale) = (row(n - 1), unit);
     let mut degenerate_at = None;
     for t in 1..=n {
+        // Ctrl-C: stop early; the caller runs `interrupt::check()?` before using the array.
+        if crate::interrupt::interrupted() {
+            break;
+        }
         first_column.push(BigRational::from_integer(lower[0].clone()) * &lower_scale);
         if lower[0].is_zero() {
             degenerate_at = Some(t);
@@ -1194,6 +1204,12 @@ pub fn estimate_cost(f: &RationalFormation, stability: bool) -> CostEstimate {
         seconds += n * p * p * 1e-8;
         if !symmetric {
             seconds += 4.0 * n * n * n * mul(bits as f64);
+            // The fraction-free Routh array: about n^2 / 2 entries whose integers grow to about
+            // n bits / 2 bits, each normalized by a content gcd (quadratic in the size). Fitted
+            // to directed float formations (issue 14: without this term dn = 40 was estimated
+            // at 3 s and took 124 s, dn = 48 6 s against 324 s; dev build, loaded machine).
+            let limbs = n * bits as f64 / 2.0 / 64.0;
+            seconds += 20.0 * n * n / 2.0 * limbs * limbs * 1e-9;
         }
     }
     CostEstimate {
@@ -1385,6 +1401,7 @@ pub(crate) fn certify_stability_general(
         )
     } else {
         let routh = routh_array(&qpoly.reflect());
+        crate::interrupt::check()?; // Ctrl-C stops the array early: never use it then
         progress(steps - 2, steps)?;
         // A non-degenerate Routh array is a complete count (Routh-Hurwitz): no root on the
         // imaginary axis, its sign changes are the roots with Re < 0. Only a degenerate array
@@ -1402,6 +1419,7 @@ pub(crate) fn certify_stability_general(
         } else {
             0
         };
+        crate::interrupt::check()?;
         (Some(routh), roots, real_negative)
     };
     progress(steps, steps)?;

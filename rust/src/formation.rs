@@ -439,7 +439,8 @@ pub(crate) fn group_edges(edges: &[i64], n: usize) -> Result<GroupedEdges> {
         for agent in [i, j] {
             if out_of_range(agent) {
                 return Err(BearingError::invalid(format!(
-                    "edge {k} = ({i}, {j}) refers to agent {agent}, outside 0..{n} (n = {n} agents, 0-based)"
+                    "edge {k} = ({i}, {j}) refers to agent {agent}, outside 0..{} (n = {n} agents, 0-based)",
+                    n.saturating_sub(1)
                 )));
             }
         }

@@ -117,7 +117,8 @@ pub fn validate_graph(n: usize, edges: &[[usize; 2]], d: usize) -> Result<()> {
     for (k, &[i, j]) in edges.iter().enumerate() {
         if i >= n || j >= n {
             return Err(BearingError::invalid(format!(
-                "edge {k} = ({i}, {j}) refers to an agent outside 0..{n}"
+                "edge {k} = ({i}, {j}) refers to an agent outside 0..{} (n = {n} agents, 0-based)",
+                n.saturating_sub(1)
             )));
         }
         if i == j {

@@ -216,7 +216,7 @@ impl Dopri5Options {
         if !(self.rtol.is_finite() && self.rtol >= MIN_RTOL && self.rtol < 1.0) {
             return Err(BearingError::parameter(format!(
                 "rtol must be in [{MIN_RTOL:.1e}, 1) for method='rk45' (100 x machine epsilon: smaller values ask for \
-                 more than double precision can deliver); got {}",
+                 more than double precision can deliver); got {:?}",
                 self.rtol
             )));
         }

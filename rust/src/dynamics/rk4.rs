@@ -137,12 +137,12 @@ pub fn choose_step(
         Some(h) => {
             if !(h.is_finite() && h > 0.0) {
                 return Err(BearingError::parameter(format!(
-                    "dt must be finite and > 0; got {h}"
+                    "dt must be finite and > 0; got {h:?}"
                 )));
             }
             if h > max_stable_dt {
                 return Err(BearingError::parameter(format!(
-                    "dt = {h} is too large for RK4 on this formation: the largest safe step is {max_stable_dt:.6e} \
+                    "dt = {h:?} is too large for RK4 on this formation: the largest safe step is {max_stable_dt:.6e} \
                      (= {RK4_HALF_DISK_RADIUS} / {rho:.6e}, the stability half-disk radius over the \
                      Gershgorin bound on the spectral radius of the law's Jacobian, L_B for the linear law)"
                 )));
