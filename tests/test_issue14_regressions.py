@@ -218,3 +218,27 @@ def test_cli_simulate_out_naming_a_file(tmp_path, capsys):
     status, _, err = cli(["simulate", path, "--out", existing, "--no-plots", "--no-progress"], capsys)
     assert_one_line_error(status, err, "not a directory")
     assert existing.read_text() == "keep me"
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/zero"), reason="needs /dev/zero")
+def test_cli_analyze_of_an_endless_file_is_one_line(capsys, monkeypatch):
+    # /dev/zero never ends: the reader stops at its cap (lowered here to keep the test fast)
+    from bearingrs import serialize
+
+    monkeypatch.setattr(serialize, "MAX_JSON_BYTES", 1 << 26)
+    status, _, err = cli(["analyze", "/dev/zero"], capsys)
+    assert_one_line_error(status, err, "/dev/zero", "more than 64 MiB of JSON")
+
+
+def test_json_files_beyond_the_cap_are_refused_and_below_it_read(tmp_path, monkeypatch):
+    from bearingrs import serialize
+
+    path = tmp_path / "f.json"
+    path.write_text(json.dumps({"positions": [[0, 0], [1, 0]], "edges": [[0, 1]]}))
+    size = path.stat().st_size
+    assert serialize._read_capped(path, size) == path.read_bytes()
+    with pytest.raises(br.FormationError, match="too large to parse"):
+        serialize._read_capped(path, size - 1)
+    monkeypatch.setattr(serialize, "_READ_CHUNK", 7)  # many chunks, joined in order
+    assert serialize._read_capped(path, size) == path.read_bytes()
+    assert serialize._json_size_cap() <= serialize.MAX_JSON_BYTES

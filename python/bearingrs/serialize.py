@@ -25,6 +25,7 @@ from __future__ import annotations
 import difflib
 import json
 import math
+import os
 import numbers
 from pathlib import Path
 
@@ -156,6 +157,38 @@ def _json_float(text: str) -> float:
     return value
 
 
+#: Largest JSON text read (a formation of 10^7 agents in R^3 is about 1 GB of JSON; beyond this
+#: build the Formation from arrays). Lowered to half the free memory on a smaller machine.
+MAX_JSON_BYTES = 2 << 30
+_READ_CHUNK = 1 << 24
+
+
+def _json_size_cap() -> int:
+    """`MAX_JSON_BYTES`, or half the free physical memory when that is less (at least 64 MiB):
+    parsing holds the text and its Python objects, several times the text's size."""
+    try:
+        free = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return MAX_JSON_BYTES
+    return max(64 << 20, min(MAX_JSON_BYTES, free // 2))
+
+
+def _read_capped(path, cap: int) -> bytes:
+    """The bytes of `path`, refused with `FormationError` past `cap` bytes (so `/dev/zero` or a
+    huge file is a one-line error, not an exhausted memory)."""
+    chunks, size = [], 0
+    with open(path, "rb") as f:
+        while chunk := f.read(_READ_CHUNK):
+            size += len(chunk)
+            if size > cap:
+                raise FormationError(
+                    f"{path}: more than {cap / 2**20:.0f} MiB of JSON, too large to parse here "
+                    "(build a Formation of this size from arrays instead)"
+                )
+            chunks.append(chunk)
+    return b"".join(chunks)
+
+
 def read_json(path):
     """The parsed JSON of the file `path`; `FormationError` with a one-line message for a file
     that cannot be read, is not UTF-8, is not JSON, nests too deeply, or holds a number that
@@ -173,7 +206,7 @@ def read_json(path):
     FormationError nested too deeply (more than the parser's recursion limit)
     """
     try:
-        raw = Path(path).read_bytes()
+        raw = _read_capped(path, _json_size_cap())
     except OSError as exc:
         raise FormationError(f"cannot read {path}: {exc.strerror or exc}") from None
     try:
