@@ -25,8 +25,8 @@ from __future__ import annotations
 import difflib
 import json
 import math
-import os
 import numbers
+import os
 from pathlib import Path
 
 import numpy as np
