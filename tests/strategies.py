@@ -77,3 +77,25 @@ def interrupt_child(script: str, delay: float, timeout: float = 60.0) -> tuple[s
             child.kill()
             child.wait()
     return out, err, sent, child.returncode
+
+
+def cli(argv, capsys):
+    """(exit status, stdout, stderr) of `bearingrs argv` run in this process."""
+    from bearingrs.cli import main
+
+    try:
+        status = main([str(a) for a in argv])
+    except SystemExit as exc:  # argparse's own errors
+        status = exc.code
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+def assert_one_line_error(status, err, *fragments):
+    """The CLI's contract for bad input: exit 2, one line on stderr naming the problem."""
+    assert status == 2, err
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    for fragment in fragments:
+        assert fragment in err, err

@@ -12,31 +12,12 @@ import bearingrs as br
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from bearingrs.cli import main
 from bearingrs.simulation import Trajectory
 from bearingrs.sparse import count_eigenvalues_below
+from strategies import assert_one_line_error, cli
 
 SQUARE = [[-1, 1], [1, 1], [1, -1], [-1, -1]]
 FIG4A_EDGES = [[0, 3], [0, 1], [1, 2], [2, 3], [1, 3]]
-
-
-def cli(argv, capsys):
-    """(exit status, stdout, stderr) of `bearingrs argv` run in this process."""
-    try:
-        status = main([str(a) for a in argv])
-    except SystemExit as exc:  # argparse's own errors
-        status = exc.code
-    out, err = capsys.readouterr()
-    return status, out, err
-
-
-def assert_one_line_error(status, err, *fragments):
-    assert status == 2, err
-    assert "Traceback" not in err
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1, err
-    for fragment in fragments:
-        assert fragment in err, err
 
 
 # --- API: huge ints, None, booleans, masks, empty shapes --------------------------------------

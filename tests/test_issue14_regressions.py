@@ -14,10 +14,9 @@ import bearingrs as br
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from bearingrs.cli import main
 from bearingrs.exact import estimate_cost
 from bearingrs.sparse import count_eigenvalues_below
-from strategies import interrupt_child
+from strategies import assert_one_line_error, cli, interrupt_child
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_exact_modular import workload  # noqa: E402
@@ -30,23 +29,6 @@ def _analyze(f, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", br.AmbiguousRankWarning)
         return f.analyze(**kw)
-
-
-def cli(argv, capsys):
-    try:
-        status = main([str(a) for a in argv])
-    except SystemExit as exc:
-        status = exc.code
-    out, err = capsys.readouterr()
-    return status, out, err
-
-
-def assert_one_line_error(status, err, *fragments):
-    assert status == 2, err
-    assert "Traceback" not in err
-    assert len([line for line in err.splitlines() if line.strip()]) == 1, err
-    for fragment in fragments:
-        assert fragment in err, err
 
 
 # --- "Wrong answers without a flag": the undirected cases of the issue ---------------------------
