@@ -355,16 +355,16 @@ impl QPoly {
 
 /// Signed remainder (Sturm–Tarski) sequence p, q, -rem(p, q), ..., each term rescaled by a
 /// positive constant (which leaves every sign, hence every count, unchanged) to curb growth.
-fn signed_remainder_sequence(p: &QPoly, second: &QPoly) -> Vec<QPoly> {
+fn signed_remainder_sequence(p: &QPoly, second: &QPoly) -> Result<Vec<QPoly>> {
     let to_qpoly =
         |f: &[BigInt]| QPoly::new(f.iter().cloned().map(BigRational::from_integer).collect());
-    subresultant_sturm_sequence(
+    Ok(subresultant_sturm_sequence(
         primitive_integer_multiple(p),
         primitive_integer_multiple(second),
-    )
+    )?
     .iter()
     .map(|f| to_qpoly(f))
-    .collect()
+    .collect())
 }
 
 /// The signed remainder sequence of integer polynomials a, b (lowest degree first) as the
@@ -376,18 +376,15 @@ fn signed_remainder_sequence(p: &QPoly, second: &QPoly) -> Vec<QPoly> {
 /// Brown–Traub; Knuth TAOCP 4.6.1 Algorithm C) replaces the content gcd of every term, which
 /// dominated the Sturm counts at tens of thousands of bits. The divisor is exact for any signs of
 /// the terms (prem(c1 u, c2 v) = c1 c2^(delta+1) prem(u, v)), so it is taken in absolute value.
-fn subresultant_sturm_sequence(a: Vec<BigInt>, b: Vec<BigInt>) -> Vec<Vec<BigInt>> {
+fn subresultant_sturm_sequence(a: Vec<BigInt>, b: Vec<BigInt>) -> Result<Vec<Vec<BigInt>>> {
     let mut seq = vec![a];
     if b.is_empty() {
-        return seq;
+        return Ok(seq);
     }
     seq.push(b);
     let (mut g, mut h) = (BigInt::one(), BigInt::one());
     loop {
-        // Ctrl-C: stop early; every caller runs `interrupt::check()?` before using the sequence.
-        if crate::interrupt::interrupted() {
-            break;
-        }
+        crate::interrupt::check()?; // Ctrl-C: one remainder step can take seconds
         let n = seq.len();
         let (u, v) = (&seq[n - 2], &seq[n - 1]);
         if v.len() <= 1 {
@@ -423,7 +420,7 @@ fn subresultant_sturm_sequence(a: Vec<BigInt>, b: Vec<BigInt>) -> Vec<Vec<BigInt
         };
         seq.push(r);
     }
-    seq
+    Ok(seq)
 }
 
 /// prem(u, v) = lc(v)^(deg u - deg v + 1) u mod v over the integers (trailing zeros removed;
@@ -516,28 +513,28 @@ fn variations(signs: impl Iterator<Item = i32>) -> usize {
 /// Cauchy index of num/den over the whole real line: (jumps -inf -> +inf) - (jumps +inf -> -inf)
 /// at the real poles, by the Sturm–Tarski theorem Ind(num/den) = V(-inf) - V(+inf) of the
 /// signed remainder sequence of (den, num).
-pub fn cauchy_index(num: &QPoly, den: &QPoly) -> i64 {
-    let seq = signed_remainder_sequence(den, num);
-    variations(seq.iter().map(QPoly::sign_at_neg_inf)) as i64
-        - variations(seq.iter().map(QPoly::sign_at_pos_inf)) as i64
+pub fn cauchy_index(num: &QPoly, den: &QPoly) -> Result<i64> {
+    let seq = signed_remainder_sequence(den, num)?;
+    Ok(variations(seq.iter().map(QPoly::sign_at_neg_inf)) as i64
+        - variations(seq.iter().map(QPoly::sign_at_pos_inf)) as i64)
 }
 
 /// Distinct real roots of a nonzero f in (-inf, 0), by Sturm's theorem (f(0) must be nonzero).
-pub fn negative_real_roots(f: &QPoly) -> usize {
+pub fn negative_real_roots(f: &QPoly) -> Result<usize> {
     assert!(
         !f.is_zero() && f.sign_at_zero() != 0,
         "negative_real_roots needs f(0) != 0"
     );
-    let seq = signed_remainder_sequence(f, &f.derivative());
-    variations(seq.iter().map(QPoly::sign_at_neg_inf))
-        - variations(seq.iter().map(QPoly::sign_at_zero))
+    let seq = signed_remainder_sequence(f, &f.derivative())?;
+    Ok(variations(seq.iter().map(QPoly::sign_at_neg_inf))
+        - variations(seq.iter().map(QPoly::sign_at_zero)))
 }
 
 /// Distinct real roots of a nonzero f, by Sturm's theorem.
-pub fn real_roots(f: &QPoly) -> usize {
-    let seq = signed_remainder_sequence(f, &f.derivative());
-    variations(seq.iter().map(QPoly::sign_at_neg_inf))
-        - variations(seq.iter().map(QPoly::sign_at_pos_inf))
+pub fn real_roots(f: &QPoly) -> Result<usize> {
+    let seq = signed_remainder_sequence(f, &f.derivative())?;
+    Ok(variations(seq.iter().map(QPoly::sign_at_neg_inf))
+        - variations(seq.iter().map(QPoly::sign_at_pos_inf)))
 }
 
 /// Square-free decomposition (Yun): f = c * prod a_i^i with a_i square-free, pairwise coprime.
@@ -616,11 +613,10 @@ pub fn locate_roots(f: &QPoly) -> Result<RootLocation> {
     let diff = if n1 == 0 {
         0
     } else if n1 % 2 == 1 {
-        cauchy_index(&a, &b)
+        cauchy_index(&a, &b)?
     } else {
-        -cauchy_index(&b, &a)
+        -cauchy_index(&b, &a)?
     };
-    crate::interrupt::check()?; // the sequences stop early on Ctrl-C
     let internal = |what: &str| {
         BearingError::numerical(format!("exact root location: {what} (internal error)"))
     };
@@ -640,9 +636,8 @@ pub fn locate_roots(f: &QPoly) -> Result<RootLocation> {
     let h = QPoly::new(g.coeffs().iter().step_by(2).cloned().collect());
     let negative: usize = squarefree_decomposition(&h)
         .iter()
-        .map(|(a, i)| i * negative_real_roots(a))
-        .sum();
-    crate::interrupt::check()?;
+        .map(|(a, i)| Ok(i * negative_real_roots(a)?))
+        .sum::<Result<usize>>()?;
     let imaginary = 2 * negative;
     let symmetric = g.degree() - imaginary;
     if symmetric % 2 != 0 {
@@ -684,7 +679,7 @@ impl RouthArray {
 /// dividing that integer row by its content c gives R_{t+1} and s_{t+1} = s_{t-1} c / |A_t|.
 /// Only the first-column entries are formed as rationals (one product per row) instead of every
 /// entry: the entries' gcd normalizations were the certificate's dominant cost.
-pub fn routh_array(r: &QPoly) -> RouthArray {
+pub fn routh_array(r: &QPoly) -> Result<RouthArray> {
     let n = r.degree();
     let c = r.coeffs();
     // lambda r has integer coefficients (lambda = lcm of the denominators > 0); the array of r
@@ -708,21 +703,18 @@ pub fn routh_array(r: &QPoly) -> RouthArray {
     };
     let mut first_column = vec![c[n].clone()];
     if n == 0 {
-        return RouthArray {
+        return Ok(RouthArray {
             first_column,
             degenerate_at: None,
             sign_changes: Some(0),
-        };
+        });
     }
     let unit = BigRational::new(BigInt::one(), lambda);
     let (mut upper, mut upper_scale) = (row(n), unit.clone());
     let (mut lower, mut lower_scale) = (row(n - 1), unit);
     let mut degenerate_at = None;
     for t in 1..=n {
-        // Ctrl-C: stop early; the caller runs `interrupt::check()?` before using the array.
-        if crate::interrupt::interrupted() {
-            break;
-        }
+        crate::interrupt::check()?; // Ctrl-C: one row of big integers can take seconds
         first_column.push(BigRational::from_integer(lower[0].clone()) * &lower_scale);
         if lower[0].is_zero() {
             degenerate_at = Some(t);
@@ -758,11 +750,11 @@ pub fn routh_array(r: &QPoly) -> RouthArray {
     } else {
         None
     };
-    RouthArray {
+    Ok(RouthArray {
         first_column,
         degenerate_at,
         sign_changes,
-    }
+    })
 }
 
 /// The root location of x^k q(x) from the Routh array of q(-x) (degree `degree` = k + deg q),
@@ -1400,8 +1392,7 @@ pub(crate) fn certify_stability_general(
             0,
         )
     } else {
-        let routh = routh_array(&qpoly.reflect());
-        crate::interrupt::check()?; // Ctrl-C stops the array early: never use it then
+        let routh = routh_array(&qpoly.reflect())?;
         progress(steps - 2, steps)?;
         // A non-degenerate Routh array is a complete count (Routh-Hurwitz): no root on the
         // imaginary axis, its sign changes are the roots with Re < 0. Only a degenerate array
@@ -1415,11 +1406,10 @@ pub(crate) fn certify_stability_general(
         // Sturm count of the negative real eigenvalues: only needed (and only nonzero) when some
         // eigenvalue has Re < 0; it is the costliest step for large coefficients.
         let real_negative = if roots.left > 0 {
-            negative_real_roots(&qpoly)
+            negative_real_roots(&qpoly)?
         } else {
             0
         };
-        crate::interrupt::check()?;
         (Some(routh), roots, real_negative)
     };
     progress(steps, steps)?;
@@ -1604,10 +1594,10 @@ mod tests {
     #[test]
     fn sturm_counts_real_roots() {
         let f = poly_from_roots_int(&[-3, -1, 2, 2, 5]);
-        assert_eq!(real_roots(&f), 4); // distinct
-        assert_eq!(negative_real_roots(&f), 2);
+        assert_eq!(real_roots(&f).unwrap(), 4); // distinct
+        assert_eq!(negative_real_roots(&f).unwrap(), 2);
         let no_real = QPoly::from_i64(&[1, 0, 1]); // x^2 + 1
-        assert_eq!(real_roots(&no_real), 0);
+        assert_eq!(real_roots(&no_real).unwrap(), 0);
     }
 
     /// The primitive pseudo-remainder sequence (the previous implementation): the oracle.
@@ -1668,7 +1658,8 @@ mod tests {
             let fast = subresultant_sturm_sequence(
                 primitive_integer_multiple(&f),
                 primitive_integer_multiple(&second),
-            );
+            )
+            .unwrap();
             let oracle = primitive_sturm_sequence(&f, &second);
             assert_eq!(fast.len(), oracle.len(), "trial {trial}");
             for (i, (a, b)) in fast.iter().zip(&oracle).enumerate() {
@@ -1711,8 +1702,8 @@ mod tests {
             roots.sort();
             roots.dedup();
             let negative = roots.iter().filter(|&&r| r < 0).count();
-            assert_eq!(negative_real_roots(&f), negative, "trial {trial}");
-            assert_eq!(real_roots(&f), roots.len(), "trial {trial}");
+            assert_eq!(negative_real_roots(&f).unwrap(), negative, "trial {trial}");
+            assert_eq!(real_roots(&f).unwrap(), roots.len(), "trial {trial}");
         }
     }
 
@@ -1734,9 +1725,9 @@ mod tests {
     fn cauchy_index_sign_convention() {
         let x = QPoly::from_i64(&[0, 1]);
         let one = QPoly::from_i64(&[1]);
-        assert_eq!(cauchy_index(&one, &x), 1); // 1/x jumps -inf -> +inf
-        assert_eq!(cauchy_index(&one.scale(&q(-1)), &x), -1);
-        assert_eq!(cauchy_index(&x, &one), 0);
+        assert_eq!(cauchy_index(&one, &x).unwrap(), 1); // 1/x jumps -inf -> +inf
+        assert_eq!(cauchy_index(&one.scale(&q(-1)), &x).unwrap(), -1);
+        assert_eq!(cauchy_index(&x, &one).unwrap(), 0);
     }
 
     #[test]
@@ -1778,22 +1769,22 @@ mod tests {
     #[test]
     fn routh_array_known_cases() {
         // (s + 1)(s + 2)(s + 3): Hurwitz.
-        let r = routh_array(&poly_from_roots_int(&[-1, -2, -3]));
+        let r = routh_array(&poly_from_roots_int(&[-1, -2, -3])).unwrap();
         assert!(r.hurwitz() && r.degenerate_at.is_none());
         // (s - 1)(s + 2)(s^2 + 2s + 5): one RHP root.
         let f = mul(&poly_from_roots_int(&[1, -2]), &QPoly::from_i64(&[5, 2, 1]));
-        assert_eq!(routh_array(&f).sign_changes, Some(1));
+        assert_eq!(routh_array(&f).unwrap().sign_changes, Some(1));
         // (s^2 - 2s + 5)(s + 1): two RHP roots.
         let g = mul(&QPoly::from_i64(&[5, -2, 1]), &poly_from_roots_int(&[-1]));
-        assert_eq!(routh_array(&g).sign_changes, Some(2));
+        assert_eq!(routh_array(&g).unwrap().sign_changes, Some(2));
         // (s^2 + 1)(s + 1) = s^3 + s^2 + s + 1: zero row -> degenerate, not strictly Hurwitz.
         let h = mul(&QPoly::from_i64(&[1, 0, 1]), &poly_from_roots_int(&[-1]));
-        let rh = routh_array(&h);
+        let rh = routh_array(&h).unwrap();
         assert_eq!(rh.degenerate_at, Some(2));
         assert!(!rh.hurwitz());
         // s^4 + s^3 + 2 s^2 + 2 s + 3: zero first element (not a zero row); 2 RHP roots.
         let z = QPoly::from_i64(&[3, 2, 2, 1, 1]);
-        assert_eq!(routh_array(&z).degenerate_at, Some(2));
+        assert_eq!(routh_array(&z).unwrap().degenerate_at, Some(2));
         assert_eq!(locate_roots(&z).unwrap(), loc(2, 0, 0, 2));
     }
 
@@ -1870,7 +1861,11 @@ mod tests {
                 })
                 .collect();
             let f = QPoly::new(coeffs);
-            assert_eq!(routh_array(&f), routh_array_rational(&f), "trial {trial}");
+            assert_eq!(
+                routh_array(&f).unwrap(),
+                routh_array_rational(&f),
+                "trial {trial}"
+            );
         }
     }
 
@@ -1897,7 +1892,7 @@ mod tests {
                 }
             }
             let k = f.zero_root_multiplicity();
-            let routh = routh_array(&f.without_zero_roots().reflect());
+            let routh = routh_array(&f.without_zero_roots().reflect()).unwrap();
             let full = locate_roots(&f).unwrap();
             match routh_root_location(&routh, k, f.degree()) {
                 Some(fast) => {
@@ -2079,6 +2074,7 @@ mod tests {
                 .without_zero_roots()
                 .reflect()
         )
+        .unwrap()
         .hurwitz());
         // A directed formation is not symmetric and gets the full treatment.
         let d = certify(&square_formation(&[0, 1, 1, 2, 2, 3, 3, 0, 0, 2])).unwrap();
