@@ -61,12 +61,12 @@ def run_case(spec: dict) -> dict:
     import bearingrs as br
     import workloads
 
-    if spec["impl"] == "cholmod":
-        return run_cholmod(spec)
     n, d = spec["n"], spec["d"]
     p, pairs, _ = workloads.workload("knn8-undirected", n, d)
     leaders = np.arange(LEADERS)
     out: dict = {**spec, "m_pairs": len(pairs)}
+    if spec["impl"] == "cholmod":
+        return {**out, **run_cholmod(spec, p, pairs)}
     if spec["impl"] == "target":
         f = br.Formation.undirected(p, pairs)
         t0 = time.perf_counter()
@@ -100,11 +100,7 @@ def run_case(spec: dict) -> dict:
     else:  # scipy on the same L_ff
         import scipy.sparse.linalg as spla
 
-        f = br.Formation.undirected(p, pairs)
-        lf = f.with_leaders(leaders)
-        a = lf.follower_laplacian().tocsc()
-        b = -(lf.coupling() @ p[leaders].ravel())
-        del lf, f
+        a, b, truth = _follower_system(p, pairs)
         best = None
         for permc in spec.get("orderings", ["COLAMD"]):
             t0 = time.perf_counter()
@@ -125,19 +121,17 @@ def run_case(spec: dict) -> dict:
             xs = spla.spsolve(a, b, permc_spec=best)
             out["spsolve_s"] = time.perf_counter() - t2
             out["spsolve_error"] = float(np.abs(xs - xf).max())
-        followers = np.setdiff1d(np.arange(n), leaders)
-        out["error"] = float(np.abs(xf.reshape(-1, d) - p[followers]).max())
+        out["error"] = float(np.abs(xf.reshape(-1, d) - truth).max())
     out["peak_rss_mb"] = _peak_rss_mb()
     return out
 
 
-def _follower_system(spec: dict):
-    """L_ff (csc), -L_fl p_l and the true follower positions, built outside any timing."""
+def _follower_system(p, pairs):
+    """L_ff (csc), -L_fl p_l and the true follower positions of the workload, built outside any
+    timing."""
     import bearingrs as br
-    import workloads
 
-    n, d = spec["n"], spec["d"]
-    p, pairs, _ = workloads.workload("knn8-undirected", n, d)
+    n = len(p)
     leaders = np.arange(LEADERS)
     lf = br.Formation.undirected(p, pairs).with_leaders(leaders)
     a = lf.follower_laplacian().tocsc()
@@ -168,13 +162,13 @@ def _splu_metis_nd(a, b, d: int):
     return x, lu
 
 
-def run_cholmod(spec: dict) -> dict:
+def run_cholmod(spec: dict, p, pairs) -> dict:
     """CHOLMOD (scikit-sparse: supernodal Cholesky, its default ordering choice, which tries AMD and
     METIS) on the same L_ff: factor + solve timed, like `target()` without the decision."""
     import scipy.sparse as sps
     from sksparse.cholmod import cholesky
 
-    a, b, truth = _follower_system(spec)
+    a, b, truth = _follower_system(p, pairs)
     # scikit-sparse wants canonical csc with 32-bit indices (converted outside the timing)
     a = sps.csc_matrix((a.data, a.indices.astype(np.int32), a.indptr.astype(np.int32)), shape=a.shape)
     a.sort_indices()
