@@ -26,11 +26,11 @@ import difflib
 import json
 import math
 import numbers
-import os
 from pathlib import Path
 
 import numpy as np
 
+from . import _core
 from ._core import FormationError
 
 __all__ = [
@@ -158,19 +158,20 @@ def _json_float(text: str) -> float:
 
 
 #: Largest JSON text read (a formation of 10^7 agents in R^3 is about 1 GB of JSON; beyond this
-#: build the Formation from arrays). Lowered to half the free memory on a smaller machine.
+#: build the Formation from arrays). Lowered to half the available memory on a smaller machine.
 MAX_JSON_BYTES = 2 << 30
 _READ_CHUNK = 1 << 24
 
 
 def _json_size_cap() -> int:
-    """`MAX_JSON_BYTES`, or half the free physical memory when that is less (at least 64 MiB):
-    parsing holds the text and its Python objects, several times the text's size."""
-    try:
-        free = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
+    """`MAX_JSON_BYTES`, or half the available memory when that is less (at least 64 MiB):
+    parsing holds the text and its Python objects, several times the text's size. The available
+    memory is the library's one measure, `_core.available_memory_bytes` (MemAvailable; where it
+    is unknown the cap is `MAX_JSON_BYTES`)."""
+    available = _core.available_memory_bytes()
+    if available is None:
         return MAX_JSON_BYTES
-    return max(64 << 20, min(MAX_JSON_BYTES, free // 2))
+    return max(64 << 20, min(MAX_JSON_BYTES, available // 2))
 
 
 def _read_capped(path, cap: int) -> bytes:

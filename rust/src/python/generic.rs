@@ -359,12 +359,20 @@ fn random_rank_mod_p(
     Ok(PyModularRank { inner, n, d, seed })
 }
 
+/// MemAvailable of /proc/meminfo in bytes (the library's one measure of available memory, used
+/// by its working-memory checks); None where it cannot be read (not Linux).
+#[pyfunction]
+fn available_memory_bytes(py: Python<'_>) -> Option<u64> {
+    super::guard::detach(py, crate::generic::available_memory_bytes)
+}
+
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyGenericRigidity>()?;
     m.add_class::<PyModularRank>()?;
     m.add_function(wrap_pyfunction!(is_generically_rigid, m)?)?;
     m.add_function(wrap_pyfunction!(generic_rigidity, m)?)?;
     m.add_function(wrap_pyfunction!(random_rank_mod_p, m)?)?;
+    m.add_function(wrap_pyfunction!(available_memory_bytes, m)?)?;
     m.add("MAX_DIMENSION", crate::generic::MAX_DIMENSION)?;
     m.add("MAX_COORDINATE_BOUND", crate::generic::MAX_BOUND)?;
     Ok(())
