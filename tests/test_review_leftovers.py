@@ -55,3 +55,59 @@ def test_cli_reader_stops_at_half_the_available_memory(capsys, monkeypatch):
     monkeypatch.setattr(_core, "available_memory_bytes", lambda: 200 * MIB)
     status, _, err = cli(["analyze", "/dev/zero"], capsys)
     assert_one_line_error(status, err, "/dev/zero", "more than 100 MiB of JSON")
+
+
+# --- 2. Formation.stability forwards the exact-certificate keywords -----------------------------
+def _cycle_formation():
+    # Directed, with cycles (no block-triangular shortcut), integer coordinates: 5 agents in R^2.
+    p = [[0, 0], [3, 1], [2, 4], [-1, 3], [-2, 1]]
+    edges = [(i, (i + 1) % 5) for i in range(5)] + [(i, (i + 2) % 5) for i in range(5)]
+    return br.Formation(p, edges)
+
+
+def test_formation_stability_honours_max_seconds_like_the_module_function():
+    from bearingrs.stability import stability
+
+    f = _cycle_formation()
+    with pytest.raises(br.ResourceLimitError) as module:
+        stability(f, exact=True, max_seconds=1e-12)
+    with pytest.raises(br.ResourceLimitError) as method:
+        f.stability(exact=True, max_seconds=1e-12)
+    assert str(method.value) == str(module.value) and "estimated to take" in str(method.value)
+    # A generous budget (inf: none) certifies, and agrees with the module function.
+    r = f.stability(exact=True, max_seconds=60, progress=False)
+    assert r.certified and r.verdict == stability(f, exact=True, max_seconds=60, progress=False).verdict
+    assert f.stability(exact=True, max_seconds=float("inf")).to_dict() == r.to_dict()
+
+
+@pytest.mark.parametrize("bad", [-1, 0, float("nan"), float("-inf"), "10", True])
+def test_formation_stability_rejects_bad_max_seconds(bad):
+    with pytest.raises(br.ParameterError, match="max_seconds"):
+        _cycle_formation().stability(exact=True, max_seconds=bad)
+
+
+def test_formation_stability_progress_and_positions_are_forwarded():
+    from fractions import Fraction
+
+    f = _cycle_formation()
+    seen = []
+    r = f.stability(exact=True, progress=lambda done, total: seen.append((done, total)))
+    assert r.certified and seen and seen[-1][0] == seen[-1][1]
+    with pytest.raises(br.ParameterError, match="progress"):
+        f.stability(exact=True, progress="yes")
+    # positions: exact coordinates the caller vouches for. Thirds of the coordinates do not round
+    # to the floats, which only the forwarded positions can notice; values within a relative 1e-30 of the
+    # floats do, and certify like the module function.
+    thirds = [[Fraction(int(x), 3) for x in row] for row in f.positions]
+    with pytest.raises(br.FormationError, match="exact positions do not match"):
+        f.stability(exact=True, positions=thirds)
+    near = [[Fraction(int(x)) * (1 + Fraction(1, 10**30)) for x in row] for row in f.positions]
+    from bearingrs.stability import stability
+
+    a = f.stability(exact=True, positions=near)
+    assert a.certified and a.to_dict() == stability(f, exact=True, positions=near).to_dict()
+
+
+def test_formation_stability_keywords_are_keyword_only():
+    with pytest.raises(TypeError):
+        _cycle_formation().stability(True, None, None)

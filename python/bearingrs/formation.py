@@ -15,7 +15,8 @@ from . import _core
 from ._validation import as_edges, as_option_name, as_optional_real, as_positions
 from .analysis import AmbiguousRankWarning, Analysis
 
-if TYPE_CHECKING:  # annotations of Formation.simulate / with_leaders
+if TYPE_CHECKING:  # annotations of Formation.simulate / with_leaders / stability
+    from .exact import ProgressArg
     from .leaders import LeaderFollower
     from .simulation import Trajectory
 
@@ -382,21 +383,38 @@ class Formation:
             return result.with_reports(stability=self.stability())
         return result
 
-    def stability(self, exact: bool = False, tol: float | None = None) -> _core.StabilityReport:
+    def stability(
+        self,
+        exact: bool = False,
+        tol: float | None = None,
+        *,
+        positions=None,
+        max_seconds: float | None = None,
+        progress: ProgressArg = None,
+    ) -> _core.StabilityReport:
         """Spectrum and stability of pdot = -L_B p: eigenvalues, minimum real part, multiplicity and
         semisimplicity of the zero eigenvalue, and a verdict (stable / unstable with the offending
         mode / undecided within the reported tolerance). Acyclic digraphs take the
-        block-triangular shortcut. `exact=True` certifies the verdict over Q (rational
-        coordinates; see `bearingrs.stability`). The paper's Sec. IV-C conjecture (spectrum in
-        the closed right half-plane) is false in general: see `bearingrs.explore`.
+        block-triangular shortcut. `exact=True` certifies the verdict over Q (coordinates:
+        `positions` if given, exact values the caller vouches for; else `rational_positions` if
+        kept; else the exact binary values of the floats), refused with `ResourceLimitError`
+        when estimated to take more than `max_seconds` (default
+        `bearingrs.exact.EXACT_MAX_SECONDS`), with a progress bar after a second
+        (`progress=False`: none; a callable receives `(done, total)`). The keywords are those of
+        `bearingrs.stability.stability`, which this calls. The paper's Sec. IV-C conjecture
+        (spectrum in the closed right half-plane) is false in general: see `bearingrs.explore`.
 
         >>> import bearingrs as br
         >>> br.examples.paper("fig4a").stability().stable
         True
+        >>> br.examples.paper("fig1a").stability(exact=True, max_seconds=60, progress=False).certified
+        True
         """
         from .stability import stability
 
-        self._stability = stability(self, exact=exact, tol=tol)
+        self._stability = stability(
+            self, exact=exact, tol=tol, positions=positions, max_seconds=max_seconds, progress=progress
+        )
         return self._stability
 
     def is_infinitesimally_rigid(self, rtol: float | None = None) -> bool:
