@@ -324,6 +324,7 @@ impl PyFormation {
     }
     /// The one analysis entry point (`Formation.analyze`); options validated in Rust.
     #[pyo3(signature = (rtol = None, method = "auto", window = None, ordering = "auto", persistence = true, eigenvalue = false))]
+    #[allow(clippy::too_many_arguments)] // the Python keywords of Formation.analyze
     fn analyze(
         &self,
         py: Python<'_>,
