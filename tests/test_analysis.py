@@ -181,7 +181,7 @@ def test_cli_analyze_large_formation_rtol_1e8_no_traceback(tmp_path, knn1400, ca
     assert out["method"] == "sparse" and out["rigidity"]["rtol"] == 1e-8
     assert main(["analyze", str(path), "--rtol", "-1"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("bearingrs: error: ParameterError") and err.count("\n") == 1
+    assert err.startswith("bearingrs: error: rtol must be in (0, 1)") and err.count("\n") == 1
 
 
 def test_cli_subprocess_has_no_traceback(tmp_path):

@@ -111,3 +111,58 @@ def test_formation_stability_progress_and_positions_are_forwarded():
 def test_formation_stability_keywords_are_keyword_only():
     with pytest.raises(TypeError):
         _cycle_formation().stability(True, None, None)
+
+
+# --- 3. Option errors are one line without an exception-class prefix, in every subcommand -------
+def _write(path, data):
+    import json
+
+    path.write_text(json.dumps(data))
+    return path
+
+
+TRIANGLE = {"positions": [[0, 0], [1, 0], [0, 1]], "edges": [[0, 1], [1, 2], [2, 0]]}
+LOCALIZATION = {
+    "edges": [[0, 1], [1, 2], [2, 0]],
+    "bearings": [[1, 0], [-(0.5**0.5), 0.5**0.5], [0, -1]],
+    "anchors": [0, 1],
+    "anchor_positions": [[0, 0], [1, 0]],
+}
+
+
+FLOAT_OPTION_CASES = [
+    (command, option, name, value)
+    for command, option, name, values in [
+        ("analyze", "--rtol", "rtol", ["1e400", "-1e400", "2", "nan"]),
+        ("localize", "--rtol", "rtol", ["1e400", "-1e400", "2", "nan"]),
+        ("paper", "--rtol", "rtol", ["1e400", "2"]),
+        ("simulate", "--rtol", "rtol", ["1e400", "-1e400", "2", "nan"]),
+        ("simulate", "--t-end", "t_end", ["1e400", "-1e400", "0"]),
+        ("simulate", "--dt", "dt", ["1e400"]),
+    ]
+    for value in values
+]
+
+
+@pytest.mark.parametrize(("command", "option", "name", "value"), FLOAT_OPTION_CASES)
+def test_cli_float_option_errors_have_no_class_prefix(tmp_path, capsys, command, option, name, value):
+    # "--rtol 1e400" parses to inf: refused by the library (ParameterError), shown like every
+    # other one-line CLI error ("bearingrs: error: rtol must be ..."), without "ParameterError: ".
+    argv = [command]
+    if command in ("analyze", "simulate"):
+        argv.append(_write(tmp_path / "f.json", TRIANGLE))
+    elif command == "localize":
+        argv.append(_write(tmp_path / "loc.json", LOCALIZATION))
+    argv.append(f"{option}={value}")
+    if command == "simulate":
+        argv += ["--no-progress", "--no-plots", "--out", tmp_path / "out"]
+    status, _, err = cli(argv, capsys)
+    assert_one_line_error(status, err, f"bearingrs: error: {name} must be")
+    assert "Error" not in err.replace("bearingrs: error:", "")
+
+
+def test_cli_localize_data_errors_keep_the_file_prefix(tmp_path, capsys):
+    path = _write(tmp_path / "loc.json", {**LOCALIZATION, "n": -1})
+    status, _, err = cli(["localize", path], capsys)
+    assert_one_line_error(status, err, f"bearingrs: error: {path}: n must be")
+    assert "FormationError" not in err

@@ -141,7 +141,7 @@ def _cmd_analyze(args) -> int:
             warnings.simplefilter("ignore", AmbiguousRankWarning)
             a = f.analyze(args.rtol, method=args.method, exact=args.exact, stability=args.stability)
     except BearingrsError as exc:  # a bad option or a request beyond a limit: one line, exit 2
-        raise CliError(f"{type(exc).__name__}: {exc}") from None
+        raise CliError(str(exc)) from None
     prop1 = f.satisfies_proposition_1() if f.d == 2 else None
     if args.json:
         out = a.to_dict()

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._core import BearingrsError
+from ._core import BearingrsError, ParameterError
 
 __all__ = ["add_localize_parser", "load_localization_file"]
 
@@ -78,8 +78,11 @@ def _cmd_localize(args) -> int:
     except _InputError as exc:
         print(f"bearingrs: error: {exc}", file=sys.stderr)
         return 2
+    except ParameterError as exc:  # an option (--rtol, --method), not the file's data
+        print(f"bearingrs: error: {exc}", file=sys.stderr)
+        return 2
     except BearingrsError as exc:
-        print(f"bearingrs: error: {args.file}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"bearingrs: error: {args.file}: {exc}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(loc.to_dict(), indent=2))
