@@ -161,6 +161,18 @@ def test_cli_float_option_errors_have_no_class_prefix(tmp_path, capsys, command,
     assert "Error" not in err.replace("bearingrs: error:", "")
 
 
+@pytest.mark.parametrize(
+    ("spec", "fragment"),
+    [("0:1e400:5", "START and STOP must be finite"), ("-1e308:1e308:3", "STOP - START overflows float64")],
+)
+def test_cli_t_eval_range_that_overflows_is_one_line(tmp_path, capsys, spec, fragment):
+    # Was a numpy RuntimeWarning (two more lines) and "t_eval[0] = NaN is not finite".
+    argv = ["simulate", _write(tmp_path / "f.json", TRIANGLE), f"--t-eval={spec}", "--no-progress", "--no-plots"]
+    status, _, err = cli([*argv, "--out", tmp_path / "out"], capsys)
+    assert_one_line_error(status, err, "bearingrs: error: --t-eval", fragment)
+    assert "Warning" not in err and "NaN" not in err
+
+
 def test_cli_localize_data_errors_keep_the_file_prefix(tmp_path, capsys):
     path = _write(tmp_path / "loc.json", {**LOCALIZATION, "n": -1})
     status, _, err = cli(["localize", path], capsys)

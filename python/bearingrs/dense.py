@@ -75,7 +75,13 @@ def parse_t_eval(text: str) -> list[float]:
             start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
             if count < 1:
                 raise ValueError("COUNT must be >= 1")
-            return np.linspace(start, stop, count).tolist()
+            if not np.isfinite([start, stop]).all():
+                raise ValueError("START and STOP must be finite")
+            with np.errstate(over="ignore", invalid="ignore"):
+                times = np.linspace(start, stop, count)
+            if not np.isfinite(times).all():  # STOP - START beyond the float64 range
+                raise ValueError("STOP - START overflows float64")
+            return times.tolist()
         return [float(v) for v in spec.split(",")]
     except ValueError as e:
         raise ParameterError(f"--t-eval {text!r} is not a list of times T1,T2,... or START:STOP:COUNT ({e})") from None
