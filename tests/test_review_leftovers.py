@@ -178,3 +178,41 @@ def test_cli_localize_data_errors_keep_the_file_prefix(tmp_path, capsys):
     status, _, err = cli(["localize", path], capsys)
     assert_one_line_error(status, err, f"bearingrs: error: {path}: n must be")
     assert "FormationError" not in err
+
+
+# --- 4. `bearingrs generic`: errors of the file's data carry the file name, like `analyze` -----
+@pytest.mark.parametrize(
+    ("edges", "analyze_fragment", "generic_fragment"),
+    [
+        ([[0, 1], [1, 5]], "edge 1 = (1, 5) refers to agent 5", "edge 1 = (1, 5) refers to an agent outside 0..2"),
+        ([[0, 1], [1, 1]], "self-loop", "edge 1 = (1, 1) is a self-loop"),
+        ([[0, 1], [1, -1]], "refers to agent -1", "edge 1 = (1, -1) has a negative agent index"),
+        ([[1, 2], [2, 3]], "1-based", "(the edges look 1-based: agents are numbered 0..2"),
+    ],
+)
+def test_cli_generic_edge_errors_name_the_file_like_analyze(
+    tmp_path, capsys, edges, analyze_fragment, generic_fragment
+):
+    path = _write(tmp_path / "f.json", {"positions": TRIANGLE["positions"], "edges": edges})
+    status, _, err = cli(["analyze", path], capsys)
+    assert_one_line_error(status, err, f"bearingrs: error: {path}: ", analyze_fragment)
+    status, _, err = cli(["generic", path], capsys)
+    assert_one_line_error(status, err, f"bearingrs: error: {path}: ", generic_fragment)
+    # The same with the agent count given as 'n' (no positions).
+    path = _write(tmp_path / "n.json", {"n": 3, "edges": edges})
+    status, _, err = cli(["generic", path], capsys)
+    assert_one_line_error(status, err, f"bearingrs: error: {path}: ", generic_fragment)
+
+
+def test_cli_generic_size_errors_name_the_file_and_option_errors_do_not(tmp_path, capsys):
+    big = _write(tmp_path / "big.json", {"n": 10**12, "edges": [[0, 1]]})
+    status, _, err = cli(["generic", big], capsys)
+    assert_one_line_error(status, err, f"bearingrs: error: {big}: n = 1000000000000 agents")
+    high = _write(tmp_path / "high.json", {"positions": [[0] * 300, [1] * 300], "edges": [[0, 1]]})
+    status, _, err = cli(["generic", high], capsys)
+    assert_one_line_error(status, err, f"bearingrs: error: {high}: d must be in 2..=")
+    # --d is an option: its error is not about the file.
+    n3 = _write(tmp_path / "n3.json", {"n": 3, "edges": [[0, 1]]})
+    status, _, err = cli(["generic", n3, "--d", "1000"], capsys)
+    assert_one_line_error(status, err, "bearingrs: error: d must be in 2..=")
+    assert str(n3) not in err

@@ -9,7 +9,7 @@ import sys
 import warnings
 
 from . import __version__, examples
-from ._core import BearingrsError
+from ._core import BearingrsError, ParameterError
 from .analysis import AmbiguousRankWarning
 from .cli_args import OneLineErrorParser, nonnegative_int, positive_int
 from .cli_atlas import add_atlas_parser
@@ -195,8 +195,19 @@ def _cmd_generic(args) -> int:
     if "edges" not in data:
         raise CliError(f"{args.file}: missing key 'edges'")
     n, d = _generic_size(args.file, data, args.d)
-    pebble = generic_rigidity(n, data["edges"], d)
-    check = random_rank_mod_p(n, data["edges"], d, seed=args.seed)
+    from .persistence import generic_persistence
+    from .serialize import one_based_hint
+
+    try:
+        pebble = generic_rigidity(n, data["edges"], d)
+        check = random_rank_mod_p(n, data["edges"], d, seed=args.seed)
+        # Generic persistence of the digraph as directed (edge (i, j): agent i measures j).
+        gp = generic_persistence(n, data["edges"], d, seed=args.seed)
+    except BearingrsError as exc:
+        if isinstance(exc, ParameterError) and args.d is not None:  # --d, not the file's data
+            raise
+        # The file's edges, size or dimension: named with the file, like analyze's file errors.
+        raise CliError(f"{args.file}: {exc}{one_based_hint(n, data['edges'])}") from None
     out = {
         "n": n,
         "d": d,
@@ -208,10 +219,6 @@ def _cmd_generic(args) -> int:
         "modular_rank": check["rank"],
         "modular_failure_probability_bound": check["failure_probability_bound"],
     }
-    # Generic persistence of the digraph as directed (edge (i, j): agent i measures j).
-    from .persistence import generic_persistence
-
-    gp = generic_persistence(n, data["edges"], d, seed=args.seed)
     out.update(
         {
             "generically_persistent": gp.persistent,
