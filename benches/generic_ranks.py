@@ -2,8 +2,9 @@
 
 Graphs (R^2): random Laman graphs by Henneberg moves (type I, or type II with probability 1/2,
 the moves of ``bearingrs.generate.henneberg``; built here in O(n) since that generator scans all
-earlier agents per move) in construction order, the same edges shuffled, and undirected kNN graphs
-(``bearingrs.generate.knn``, k = 4). Every measurement runs in a fresh subprocess (peak RSS =
+earlier agents per move) in construction order, the same edges shuffled, undirected kNN graphs
+(``bearingrs.generate.knn``, k = 4), and a square grid with both diagonals in every cell (rigid,
+twice over-braced; its edges shuffled: ``grid_shuffled``, n rounded down to a square). Every measurement runs in a fresh subprocess (peak RSS =
 ``ru_maxrss`` of that process, graph construction included) with a timeout.
 
     python benches/generic_ranks.py --out benches/results/generic-ranks 1000 3000 10000 30000 100000
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-FAMILIES = ("henneberg", "henneberg_shuffled", "knn4")
+FAMILIES = ("henneberg", "henneberg_shuffled", "knn4", "grid_shuffled")
 OPS = ("is_generically_rigid", "generic_rigidity", "random_rank_mod_p", "pyrigi_is_rigid")
 
 
@@ -48,11 +49,26 @@ def henneberg_edges(n: int, seed: int = 0) -> np.ndarray:
     return np.array(pairs, dtype=np.int64)
 
 
+def grid_edges(side: int) -> np.ndarray:
+    """A side x side grid with its four sides and both diagonals in every cell."""
+    idx = np.arange(side * side).reshape(side, side)
+    blocks = [
+        (idx[:, :-1], idx[:, 1:]),
+        (idx[:-1], idx[1:]),
+        (idx[:-1, :-1], idx[1:, 1:]),
+        (idx[:-1, 1:], idx[1:, :-1]),
+    ]
+    return np.concatenate([np.stack([a.ravel(), b.ravel()], 1) for a, b in blocks])
+
+
 def graph(family: str, n: int) -> np.ndarray:
     if family == "henneberg":
         return henneberg_edges(n)
     if family == "henneberg_shuffled":
         e = henneberg_edges(n)
+        return e[np.random.default_rng(1).permutation(len(e))]
+    if family == "grid_shuffled":
+        e = grid_edges(math.isqrt(n))
         return e[np.random.default_rng(1).permutation(len(e))]
     if family == "knn4":
         import bearingrs as br
@@ -66,6 +82,8 @@ def child(family: str, n: int, op: str) -> dict:
 
     import bearingrs.generic as gen  # imports are not timed (for either library)
 
+    if family == "grid_shuffled":
+        n = math.isqrt(n) ** 2
     edges = graph(family, n)
     t = time.perf_counter()
     if op == "pyrigi_is_rigid":

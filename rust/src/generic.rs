@@ -199,6 +199,8 @@ pub struct PebbleGame {
     /// Rank-only mode: union-find parents of the tight-set nodes.
     tight_parent: Vec<usize>,
     accepted: usize,
+    /// Vertices visited by all pebble searches and closures so far (the game's work).
+    work: u64,
     // Scratch space for the searches.
     mark: Vec<u64>,
     visit: Vec<u64>,
@@ -242,6 +244,7 @@ impl PebbleGame {
             label: try_vec(usize::MAX, if track_components { 0 } else { n }, what)?,
             tight_parent: Vec::new(),
             accepted: 0,
+            work: 0,
             mark: try_vec(0, n, what)?,
             visit: try_vec(0, n, what)?,
             bad: try_vec(0, n, what)?,
@@ -261,6 +264,11 @@ impl PebbleGame {
     /// Number of accepted (independent) edges so far: the rank of the count matroid.
     pub fn accepted(&self) -> usize {
         self.accepted
+    }
+
+    /// Vertices visited by the game's searches so far (pebble searches and closures).
+    pub fn work(&self) -> u64 {
+        self.work
     }
 
     fn next_stamp(&mut self) -> u64 {
@@ -341,6 +349,7 @@ impl PebbleGame {
                 self.stack.push(y);
             }
         }
+        self.work += head as u64;
         if found == usize::MAX {
             return false;
         }
@@ -522,7 +531,9 @@ impl PebbleGame {
     /// free pebbles, all on u and v); merge it into the union-find of known tight sets.
     fn remember_tight_closure(&mut self, u: usize, v: usize) {
         let s = self.next_stamp();
-        if !self.closure_is_pebble_free(u, v, s) {
+        let pebble_free = self.closure_is_pebble_free(u, v, s);
+        self.work += self.members.len() as u64;
+        if !pebble_free {
             return; // cannot happen after a failed gathering; stay conservative
         }
         let node = self.tight_parent.len();
@@ -741,6 +752,49 @@ fn play(game: &mut PebbleGame, pairs: &[[usize; 2]], d: usize) -> Result<Vec<usi
     Ok(pair_copies)
 }
 
+/// The pairs in the order the rank-only game plays them when only the rank (or some basis) is
+/// needed: by later end, then earlier end, in the vertex numbering. The rank of the count matroid
+/// does not depend on the order, but the game's searches do: an edge list shuffled out of a local
+/// numbering (a triangulated grid, a Henneberg construction) makes every search cross the
+/// rigid clusters built so far (10^5 agents of a shuffled grid: 5.5e8 visited vertices in input
+/// order, 4e3 in this one; benches/results/generic-ranks, "Session 10").
+fn canonical_pair_order(pairs: &[[usize; 2]]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..pairs.len()).collect();
+    order.sort_unstable_by_key(|&q| {
+        let [i, j] = pairs[q];
+        (i.max(j), i.min(j))
+    });
+    order
+}
+
+/// The rank-only game over `pairs` in [`canonical_pair_order`], stopped once its searches have
+/// visited more than `budget` vertices (`None`). Returns the rank and the accepted copies of
+/// each pair (in `pairs` order): a basis of the count matroid, not the input-order greedy one.
+fn rank_in_canonical_order(
+    n: usize,
+    pairs: &[[usize; 2]],
+    d: usize,
+    budget: u64,
+) -> Result<Option<(usize, Vec<usize>)>> {
+    let order = canonical_pair_order(pairs);
+    let mut game = PebbleGame::rank_only(n, d, d + 1)?;
+    let mut copies = try_vec(0usize, pairs.len(), "pebble game")?;
+    for &q in &order {
+        crate::interrupt::check()?;
+        let [i, j] = pairs[q];
+        for _ in 0..d - 1 {
+            if !game.insert(i, j)? {
+                break;
+            }
+            copies[q] += 1;
+        }
+        if game.work() > budget {
+            return Ok(None);
+        }
+    }
+    Ok(Some((game.accepted(), copies)))
+}
+
 /// Runs the (d, d + 1) pebble game on the graph with every pair taken d - 1 times.
 pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<GenericRigidity> {
     validate_graph(n, edges, d)?;
@@ -790,9 +844,15 @@ pub fn generic_basis(n: usize, edges: &[[usize; 2]], d: usize) -> Result<(usize,
 }
 
 /// Whether the graph is generically (infinitesimally) bearing rigid in R^d: the rank-only
-/// pebble game, which pays for no component it would not return.
+/// pebble game, which pays for no component it would not return, played in
+/// [`canonical_pair_order`] (the verdict depends on the edge set only; the order only decides
+/// how far the searches walk).
 pub fn is_generically_rigid(n: usize, edges: &[[usize; 2]], d: usize) -> Result<bool> {
-    Ok(generic_basis(n, edges, d)?.0 == d * n - d - 1)
+    validate_graph(n, edges, d)?;
+    let (pairs, _) = collapse_pairs(edges);
+    let (rank, _) = rank_in_canonical_order(n, &pairs, d, u64::MAX)?
+        .expect("an unlimited budget always finishes");
+    Ok(rank == d * n - d - 1)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1253,6 +1313,25 @@ pub fn random_rank_mod_p(
     seed: u64,
     bound: u64,
 ) -> Result<ModularRank> {
+    random_rank_mod_p_with_budget(n, edges, d, seed, bound, None)
+}
+
+/// Visits per vertex and pair the pebble game may spend choosing the rows of
+/// [`random_rank_mod_p`] (measured at 10^5 agents in R^2: a shuffled triangulated grid needs
+/// ~0.01, Henneberg graphs ~20-25, 4-NN graphs ~80, while eliminating all 4-NN rows costs about
+/// as much as 16 visits per vertex and pair; benches/results/generic-ranks, "Session 10").
+const GAME_VISITS_PER_ITEM: u64 = 16;
+
+/// [`random_rank_mod_p`] with the game's budget given (`None`: the default, `GAME_VISITS_PER_ITEM`
+/// per vertex and pair); the result does not depend on it, only the time (tested).
+fn random_rank_mod_p_with_budget(
+    n: usize,
+    edges: &[[usize; 2]],
+    d: usize,
+    seed: u64,
+    bound: u64,
+    game_budget: Option<u64>,
+) -> Result<ModularRank> {
     validate_graph(n, edges, d)?;
     if !(2..=MAX_BOUND).contains(&bound) {
         return Err(BearingError::parameter(format!(
@@ -1260,6 +1339,8 @@ pub fn random_rank_mod_p(
         )));
     }
     let (pairs, _) = collapse_pairs(edges);
+    let game_budget =
+        game_budget.unwrap_or(GAME_VISITS_PER_ITEM.saturating_mul((n + pairs.len()) as u64));
     let mut rng = SplitMix64::new(seed);
     let mut positions = try_vec(0i64, n * d, "random realization")?;
     positions
@@ -1270,11 +1351,14 @@ pub fn random_rank_mod_p(
     let prime = random_prime(&mut prime_rng);
     let identity: Vec<usize> = (0..n).collect();
     let expected_rank = d * n - d - 1;
-    // Fast route: the rows of the pebble game's greedy basis only (independent generically, so
+    // Fast route: the rows of a basis from the rank-only pebble game (independent generically, so
     // the elimination meets no dependent rows). If they reach d n - d - 1 mod p, that is the rank
     // of the whole matrix (it can be no larger), proven without trusting the game; otherwise
-    // eliminate all rows (the exact rank mod p either way).
-    let (generic_rank, copies) = generic_basis(n, edges, d)?;
+    // eliminate all rows (the exact rank mod p either way). The game only chooses rows, so it
+    // gets a budget of a few visits per vertex and pair: past it (large flexible or over-braced
+    // clusters, where the searches walk far) all rows are eliminated at once.
+    let (generic_rank, copies) =
+        rank_in_canonical_order(n, &pairs, d, game_budget)?.unwrap_or((0, Vec::new()));
     let mut rank = 0;
     if generic_rank == expected_rank {
         let basis_pairs: Vec<[usize; 2]> = pairs
@@ -1478,6 +1562,45 @@ mod tests {
             }
         }
         assert_eq!(from_mont(mt.encode_i64(-5)), p - 5);
+    }
+
+    /// The game only chooses which rows `random_rank_mod_p` eliminates first: with no budget (the
+    /// game always finishes), the default one and none at all (all rows eliminated at once) the
+    /// whole result is the same, on rigid, over-braced, flexible and shuffled graphs.
+    #[test]
+    fn random_rank_mod_p_does_not_depend_on_the_game_budget() {
+        let mut rng = SplitMix64::new(99);
+        for trial in 0..48u64 {
+            let d = [2, 3][(trial % 2) as usize];
+            let n = 3 + (rng.next_u64() % 30) as usize;
+            let mut edges = henneberg(&mut rng, n);
+            match trial % 4 {
+                0 => {}
+                1 => edges.extend(random_graph(&mut rng, n, n)),
+                2 => edges.truncate(edges.len() - 1 - (rng.next_u64() % 3) as usize),
+                _ => edges = knn_graph(&mut rng, n, 3),
+            }
+            shuffle(&mut rng, &mut edges);
+            if edges.is_empty() {
+                edges.push([0, 1]);
+            }
+            let runs: Vec<ModularRank> = [Some(u64::MAX), None, Some(0)]
+                .into_iter()
+                .map(|b| random_rank_mod_p_with_budget(n, &edges, d, trial, 1 << 30, b).unwrap())
+                .collect();
+            assert_eq!(runs[0], runs[1], "trial {trial}");
+            assert_eq!(runs[0], runs[2], "trial {trial}");
+            assert_eq!(
+                runs[0].rigid,
+                is_generically_rigid(n, &edges, d).unwrap(),
+                "trial {trial}"
+            );
+        }
+        // a zero budget really stops the game (at the first search)
+        let grid = crate::test_graphs::triangulated_grid(6, true);
+        let (pairs, _) = collapse_pairs(&grid);
+        assert!(rank_in_canonical_order(36, &pairs, 2, 0).unwrap().is_none());
+        assert!(rank_in_canonical_order(36, &pairs, 2, u64::MAX).unwrap().is_some());
     }
 
     #[test]
@@ -1774,8 +1897,27 @@ mod tests {
                 reference::reference_generic_basis(nn, &edges, d).unwrap();
             assert_eq!((rank, &copies), (want_rank, &want_copies), "trial {trial}");
             assert_eq!(is_generically_rigid(nn, &edges, d).unwrap(), want.rigid);
-            // and the game with components played on a flexible or rigid graph alike
+            // the canonical order has the same rank, and its copies are a basis: independent (a
+            // fresh reference game accepts every one) and as many as the rank
             let (pairs, _) = collapse_pairs(&edges);
+            let (canonical_rank, canonical_copies) = rank_in_canonical_order(nn, &pairs, d, u64::MAX)
+                .unwrap()
+                .unwrap();
+            assert_eq!(canonical_rank, want.rank, "trial {trial}");
+            assert_eq!(canonical_copies.iter().sum::<usize>(), want.rank, "trial {trial}");
+            let basis: Vec<[usize; 2]> = pairs
+                .iter()
+                .zip(&canonical_copies)
+                .flat_map(|(&pr, &c)| std::iter::repeat_n(pr, c))
+                .collect();
+            let independent = reference::reference_generic_rigidity(nn, &basis, d).unwrap();
+            assert_eq!(independent.rank, want.rank, "trial {trial}: basis not independent");
+            assert_eq!(
+                independent.independent_copies.iter().sum::<usize>(),
+                basis.len(),
+                "trial {trial}"
+            );
+            // and the game with components played on a flexible or rigid graph alike
             let mut game = PebbleGame::new(nn, d, d + 1).unwrap();
             let c = play(&mut game, &pairs, d).unwrap();
             assert_eq!(c, want_copies, "trial {trial}");
