@@ -132,6 +132,17 @@ def _core_of(target) -> _core.CoreFormation:
     raise FormationError(f"target must be a bearingrs.Formation, got {type(target).__name__}")
 
 
+def _target_arrays(target, core) -> tuple[np.ndarray, np.ndarray]:
+    """The target's positions and edges for a `Trajectory`: a `Formation`'s own read-only
+    arrays when `core` is its formation (no second (m, 2) int64 copy of the edges: at 10^6
+    agents that copy alone is most of the state + edge data), else fresh copies from `core`."""
+    if getattr(target, "_core", None) is core:
+        positions, edges = getattr(target, "_positions", None), getattr(target, "_edges", None)
+        if isinstance(positions, np.ndarray) and isinstance(edges, np.ndarray):
+            return positions, edges
+    return core.positions(), core.edges()
+
+
 def _is_undirected(target) -> bool:
     return bool(getattr(target, "is_undirected", False))
 
@@ -437,6 +448,7 @@ def _build_trajectory(sim, core, target, stop_reason: str, scale=None) -> Trajec
     # ||L_B p|| (linear law) is a length; the bearing-only ||u|| is a velocity.
     back_control = scale.user_velocity if sim.law == "bearing-only" else back
 
+    target_positions, edges = _target_arrays(target, core)
     return Trajectory(
         t=scale.user_time(rec.t),
         steps=rec.steps,
@@ -450,8 +462,8 @@ def _build_trajectory(sim, core, target, stop_reason: str, scale=None) -> Trajec
         max_stable_dt=scale.user_time(info.max_stable_dt),
         method=info.method,
         stop_reason=stop_reason,
-        target_positions=core.positions(),
-        edges=core.edges(),
+        target_positions=target_positions,
+        edges=edges,
         undirected=_is_undirected(target),
         atol=back(info.atol),
         error_estimate=math.nan if diverged else info.error_estimate,

@@ -160,6 +160,18 @@ impl Formation {
     pub fn bearing(&self, k: usize) -> &[f64] {
         &self.bearings()[k * self.d..(k + 1) * self.d]
     }
+    /// g_k written into `out` (length d), the same values as [`Formation::bearing`] without
+    /// filling the (m, d) bearing cache when it is not there yet (a caller that copies every
+    /// bearing into its own layout would otherwise hold them twice).
+    pub(crate) fn bearing_into(&self, k: usize, out: &mut [f64]) {
+        if let Some(all) = self.bearings.get() {
+            out.copy_from_slice(&all[k * self.d..(k + 1) * self.d]);
+            return;
+        }
+        edge_vector_into(&self.positions, self.d, self.edges[k], out);
+        let len = self.edge_lengths[k];
+        out.iter_mut().for_each(|v| *v /= len);
+    }
     /// Indices of the edges leaving agent i, sorted by head agent.
     pub fn out_edges(&self, i: usize) -> &[usize] {
         &self.out_order[self.out_offsets[i]..self.out_offsets[i + 1]]

@@ -305,10 +305,9 @@ impl BearingOperator {
                         // (offsets[n] = heads.len(), bearings.len() = d * heads.len(); asserted above).
                         unsafe {
                             *heads_out.at(pos) = I::from_usize(head);
-                            std::ptr::copy_nonoverlapping(
-                                f.bearing(e).as_ptr(),
-                                bearings_out.at(pos * d),
-                                d,
+                            f.bearing_into(
+                                e,
+                                std::slice::from_raw_parts_mut(bearings_out.at(pos * d), d),
                             );
                         }
                     }
@@ -347,7 +346,7 @@ impl BearingOperator {
                 for (slot, &(head, e)) in scratch.iter().enumerate() {
                     let pos = offsets[k] + slot - base;
                     h[pos] = I::from_usize(head);
-                    b[pos * d..(pos + 1) * d].copy_from_slice(f.bearing(e));
+                    f.bearing_into(e, &mut b[pos * d..(pos + 1) * d]);
                 }
             }
         });

@@ -402,6 +402,17 @@ impl<F: VectorField + 'static> Simulator<F> {
         self.user_state
             .get_or_init(|| self.field.target().to_user(&self.x[..nd]))
     }
+    /// A copy of [`Simulator::state`] (one n d buffer, without filling the user-order cache).
+    pub fn state_vec(&self) -> Vec<f64> {
+        let nd = self.positions_len();
+        match self.user_state.get() {
+            Some(s) => s.clone(),
+            None if self.field.target().ordering() == AgentOrdering::Identity => {
+                self.x[..nd].to_vec()
+            }
+            None => self.field.target().to_user(&self.x[..nd]),
+        }
+    }
     /// The current velocities in the user's agent order, for fields whose state holds them
     /// after the positions (double integrators); None for first-order laws.
     pub fn velocity(&self) -> Option<Vec<f64>> {

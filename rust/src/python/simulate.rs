@@ -1006,7 +1006,7 @@ impl PySimulator {
         step_info(&self.inner)
     }
     fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        matrix_to_py(py, self.inner.state().to_vec(), self.n, self.d)
+        matrix_to_py(py, self.inner.state_vec(), self.n, self.d)
     }
     /// A copy of the records so far.
     fn records(&mut self, py: Python<'_>) -> PyResult<PyRecords> {
