@@ -146,7 +146,9 @@ def _write(rows: list, out: Path, command: str) -> None:
         f"{'' if met else ', some case over the target'})"
     )
     (out / "results.json").write_text(
-        json.dumps({"command": command, "t_end": T_END, "target_ratio": TARGET, "verdict": verdict, "rows": rows}, indent=1)
+        json.dumps(
+            {"command": command, "t_end": T_END, "target_ratio": TARGET, "verdict": verdict, "rows": rows}, indent=1
+        )
         + "\n"
     )
     lines = [
