@@ -132,6 +132,43 @@ def main() -> None:
     _write(rows, Path(args.out), " ".join(["python", "benches/simulate_memory.py", *sys.argv[1:]]))
 
 
+BREAKDOWN = """## Where the memory goes (n = 10^6, d = 2, m = 4 10^6, RCM ordering)
+
+Found with heaptrack on a dev build at n = 10^5 (allocation sites) and VmHWM around each phase;
+sizes scale as below (MB = 10^6 bytes; state + edge data = 100 MB = 95.4 MiB).
+
+Held during the run (the floor of this design):
+
+| what | bytes | MB |
+|---|---|---|
+| operator target bearings (f64, internal CSR order) | 8 m d | 64 |
+| operator heads (u32) + offsets (u32) | 4 m + 4 (n + 1) | 20 |
+| agent order + inverse (usize) | 16 n | 16 |
+| state x | 8 n d | 16 |
+| RK4 work vectors (Horner form: 2) | 16 n d | 32 |
+| metrics scratch (L_B x for the control norm) | 8 n d | 16 |
+| final positions in the user's order (the result) | 8 n d | 16 |
+| total | | 180 (1.8x) |
+
+Transients during the build, freed before the stepping: the RCM symmetric adjacency (2 m usize,
+64 MB) with five n-vectors, p0 copied once (16 MB), usize offsets (8 MB); they stay under the
+run's floor.
+
+Cut by this change (before: 350 MiB increase at d = 2, 449 MiB at d = 3, 3.7x / 3.4x):
+
+- the operator build read the target bearings through `Formation::bearing`, which fills the
+  formation's lazily computed (m, d) bearing cache: 8 m d (64 MB at d = 2, 96 MB at d = 3) held
+  twice, and kept in the target after the call. It now computes each bearing from the positions
+  (same formula, bit-identical) unless the cache is already there;
+- `Trajectory.edges` / `target_positions` were fresh copies from the core (int64 (m, 2): 16 m =
+  64 MB, plus 8 n d); for a `Formation` target they are now its own read-only arrays;
+- `Simulator.state()` copied the final positions twice (to the user order, then to numpy); once now.
+
+Not cut: the numpy/scipy peer needs COO triplets (int64 rows and columns and f64 values of the
+2 m d^2 block entries) before CSR, hence its 18-30x.
+"""
+
+
 def _write(rows: list, out: Path, command: str) -> None:
     out.mkdir(parents=True, exist_ok=True)
     ours = [r for r in rows if r["kind"] == "bearingrs"]
@@ -171,7 +208,7 @@ def _write(rows: list, out: Path, command: str) -> None:
             f"| {r['kind']} | {r['n']} | {r['d']} | {r['m']} | {r['steps']} | {r['state_edge_mib']} | "
             f"{r['rss_before_mib']} | {r['increase_mib']} | {r['total_peak_mib']} | {r['ratio']}x | {r['seconds']} |"
         )
-    lines += ["", f"**Verdict: {verdict}.**", ""]
+    lines += ["", f"**Verdict: {verdict}.**", "", BREAKDOWN]
     (out / "README.md").write_text("\n".join(lines))
 
 
