@@ -113,6 +113,9 @@ def main() -> None:
     ap.add_argument("--dims", default="2,3")
     ap.add_argument("--no-peer", action="store_true")
     ap.add_argument("--out", default=str(OUT))
+    ap.add_argument(
+        "--peer-from", help="take the peer rows from this earlier results.json (the peer does not use the extension)"
+    )
     ap.add_argument("--case", nargs=5, metavar=("KIND", "N", "D", "STEPS", "DT"))
     args = ap.parse_args()
     if args.case:
@@ -125,7 +128,10 @@ def main() -> None:
             row = _run("bearingrs", n, d)
             print(row, flush=True)
             rows.append(row)
-            if not args.no_peer:
+            if args.peer_from:
+                old = json.loads(Path(args.peer_from).read_text())["rows"]
+                rows += [r for r in old if r["kind"] == "peer" and (r["n"], r["d"]) == (n, d)]
+            elif not args.no_peer:
                 peer = _run("peer", n, d, row["steps"], row["dt"])
                 print(peer, flush=True)
                 rows.append(peer)

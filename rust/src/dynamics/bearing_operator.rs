@@ -1155,6 +1155,42 @@ mod tests {
     };
 
     #[test]
+    fn operator_build_leaves_the_bearing_cache_empty_and_matches_it_bitwise() {
+        for (n, d, undirected) in [(6, 2, false), (300, 2, true), (250, 3, false)] {
+            let fresh = random_formation(&mut Lcg(11), n, d, 3.0 / n as f64, undirected);
+            let cached = random_formation(&mut Lcg(11), n, d, 3.0 / n as f64, undirected);
+            let _ = cached.bearings();
+            for ordering in [AgentOrdering::Identity, AgentOrdering::ReverseCuthillMcKee] {
+                for wide in [false, true] {
+                    let a = BearingOperator::build(&fresh, ordering, wide);
+                    let b = BearingOperator::build(&cached, ordering, wide);
+                    assert!(
+                        !fresh.bearings_cached(),
+                        "the build filled the formation's cache"
+                    );
+                    let bits = |op: &BearingOperator| {
+                        op.bearings.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                    };
+                    assert_eq!(bits(&a), bits(&b));
+                    let mut g = vec![0.0; d];
+                    a.for_each_edge(|_, i, j, bearing| {
+                        let (ui, uj) = (a.user_index(i), a.user_index(j));
+                        let k = cached
+                            .out_edges(ui)
+                            .iter()
+                            .copied()
+                            .find(|&e| cached.edges()[e][1] == uj)
+                            .unwrap();
+                        fresh.bearing_into(k, &mut g);
+                        assert_eq!(bearing, cached.bearing(k));
+                        assert_eq!(&g[..], cached.bearing(k));
+                    });
+                }
+            }
+        }
+    }
+
+    #[test]
     fn matrix_free_apply_matches_assembled_laplacian() {
         let mut rng = Lcg(7);
         for (n, d, undirected) in [(6, 2, false), (7, 3, true), (5, 4, false), (4, 17, false)] {
