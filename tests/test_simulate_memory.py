@@ -1,8 +1,7 @@
 """Memory of br.simulate (issue 13): no duplicated target data in the Trajectory."""
 
-import numpy as np
-
 import bearingrs as br
+import numpy as np
 from bearingrs import _core
 
 
