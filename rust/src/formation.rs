@@ -164,6 +164,7 @@ impl Formation {
     /// filling the (m, d) bearing cache when it is not there yet (a caller that copies every
     /// bearing into its own layout would otherwise hold them twice).
     /// True once the (m, d) bearing cache has been filled.
+    #[cfg(test)]
     pub(crate) fn bearings_cached(&self) -> bool {
         self.bearings.get().is_some()
     }
