@@ -156,9 +156,12 @@ Held during the run (the floor of this design):
 | final positions in the user's order (the result) | 8 n d | 16 |
 | total | | 180 (1.8x) |
 
-Transients during the build, freed before the stepping: the RCM symmetric adjacency (2 m usize,
-64 MB) with five n-vectors, p0 copied once (16 MB), usize offsets (8 MB); they stay under the
-run's floor.
+Transients during the build: the RCM symmetric adjacency (2 m usize, 64 MB) with five
+n-vectors (40 MB), p0 copied once (16 MB), usize offsets (8 MB). Measured after this change:
+212 MiB at d = 2 against the 172 MiB (180 MB) floor above; the extra ~40 MiB is not
+attributed yet (RCM transients overlapping the first allocations, or glibc keeping freed
+mid-size blocks). Next cuts, not done: a u32 RCM adjacency (-32 MB transient), the metrics
+scratch reusing an RK4 work vector (-16 MB), u32 order / rank (-8 MB).
 
 Cut by this change (before: 350 MiB increase at d = 2, 449 MiB at d = 3, 3.7x / 3.4x):
 
