@@ -305,10 +305,9 @@ impl BearingOperator {
                         // (offsets[n] = heads.len(), bearings.len() = d * heads.len(); asserted above).
                         unsafe {
                             *heads_out.at(pos) = I::from_usize(head);
-                            std::ptr::copy_nonoverlapping(
-                                f.bearing(e).as_ptr(),
-                                bearings_out.at(pos * d),
-                                d,
+                            f.bearing_into(
+                                e,
+                                std::slice::from_raw_parts_mut(bearings_out.at(pos * d), d),
                             );
                         }
                     }
@@ -347,7 +346,7 @@ impl BearingOperator {
                 for (slot, &(head, e)) in scratch.iter().enumerate() {
                     let pos = offsets[k] + slot - base;
                     h[pos] = I::from_usize(head);
-                    b[pos * d..(pos + 1) * d].copy_from_slice(f.bearing(e));
+                    f.bearing_into(e, &mut b[pos * d..(pos + 1) * d]);
                 }
             }
         });
@@ -1154,6 +1153,42 @@ mod tests {
     use crate::dynamics::test_support::{
         dist, fig4a, fig5a, norm, random_formation, ring_with_chords, Lcg,
     };
+
+    #[test]
+    fn operator_build_leaves_the_bearing_cache_empty_and_matches_it_bitwise() {
+        for (n, d, undirected) in [(6, 2, false), (300, 2, true), (250, 3, false)] {
+            let fresh = random_formation(&mut Lcg(11), n, d, 3.0 / n as f64, undirected);
+            let cached = random_formation(&mut Lcg(11), n, d, 3.0 / n as f64, undirected);
+            let _ = cached.bearings();
+            for ordering in [AgentOrdering::Identity, AgentOrdering::ReverseCuthillMcKee] {
+                for wide in [false, true] {
+                    let a = BearingOperator::build(&fresh, ordering, wide);
+                    let b = BearingOperator::build(&cached, ordering, wide);
+                    assert!(
+                        !fresh.bearings_cached(),
+                        "the build filled the formation's cache"
+                    );
+                    let bits = |op: &BearingOperator| {
+                        op.bearings.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                    };
+                    assert_eq!(bits(&a), bits(&b));
+                    let mut g = vec![0.0; d];
+                    a.for_each_edge(|_, i, j, bearing| {
+                        let (ui, uj) = (a.user_index(i), a.user_index(j));
+                        let k = cached
+                            .out_edges(ui)
+                            .iter()
+                            .copied()
+                            .find(|&e| cached.edges()[e][1] == uj)
+                            .unwrap();
+                        fresh.bearing_into(k, &mut g);
+                        assert_eq!(bearing, cached.bearing(k));
+                        assert_eq!(&g[..], cached.bearing(k));
+                    });
+                }
+            }
+        }
+    }
 
     #[test]
     fn matrix_free_apply_matches_assembled_laplacian() {
