@@ -1600,7 +1600,9 @@ mod tests {
         let grid = crate::test_graphs::triangulated_grid(6, true);
         let (pairs, _) = collapse_pairs(&grid);
         assert!(rank_in_canonical_order(36, &pairs, 2, 0).unwrap().is_none());
-        assert!(rank_in_canonical_order(36, &pairs, 2, u64::MAX).unwrap().is_some());
+        assert!(rank_in_canonical_order(36, &pairs, 2, u64::MAX)
+            .unwrap()
+            .is_some());
     }
 
     #[test]
@@ -1900,18 +1902,26 @@ mod tests {
             // the canonical order has the same rank, and its copies are a basis: independent (a
             // fresh reference game accepts every one) and as many as the rank
             let (pairs, _) = collapse_pairs(&edges);
-            let (canonical_rank, canonical_copies) = rank_in_canonical_order(nn, &pairs, d, u64::MAX)
-                .unwrap()
-                .unwrap();
+            let (canonical_rank, canonical_copies) =
+                rank_in_canonical_order(nn, &pairs, d, u64::MAX)
+                    .unwrap()
+                    .unwrap();
             assert_eq!(canonical_rank, want.rank, "trial {trial}");
-            assert_eq!(canonical_copies.iter().sum::<usize>(), want.rank, "trial {trial}");
+            assert_eq!(
+                canonical_copies.iter().sum::<usize>(),
+                want.rank,
+                "trial {trial}"
+            );
             let basis: Vec<[usize; 2]> = pairs
                 .iter()
                 .zip(&canonical_copies)
                 .flat_map(|(&pr, &c)| std::iter::repeat_n(pr, c))
                 .collect();
             let independent = reference::reference_generic_rigidity(nn, &basis, d).unwrap();
-            assert_eq!(independent.rank, want.rank, "trial {trial}: basis not independent");
+            assert_eq!(
+                independent.rank, want.rank,
+                "trial {trial}: basis not independent"
+            );
             assert_eq!(
                 independent.independent_copies.iter().sum::<usize>(),
                 basis.len(),
