@@ -160,14 +160,14 @@ impl Formation {
     pub fn bearing(&self, k: usize) -> &[f64] {
         &self.bearings()[k * self.d..(k + 1) * self.d]
     }
-    /// g_k written into `out` (length d), the same values as [`Formation::bearing`] without
-    /// filling the (m, d) bearing cache when it is not there yet (a caller that copies every
-    /// bearing into its own layout would otherwise hold them twice).
     /// True once the (m, d) bearing cache has been filled.
     #[cfg(test)]
     pub(crate) fn bearings_cached(&self) -> bool {
         self.bearings.get().is_some()
     }
+    /// g_k written into `out` (length d), the same values as [`Formation::bearing`] without
+    /// filling the (m, d) bearing cache when it is not there yet (a caller that copies every
+    /// bearing into its own layout would otherwise hold them twice).
     pub(crate) fn bearing_into(&self, k: usize, out: &mut [f64]) {
         if let Some(all) = self.bearings.get() {
             out.copy_from_slice(&all[k * self.d..(k + 1) * self.d]);
