@@ -137,9 +137,7 @@ def _target_arrays(target, core) -> tuple[np.ndarray, np.ndarray]:
     arrays when `core` is its formation (no second (m, 2) int64 copy of the edges: at 10^6
     agents that copy alone is most of the state + edge data), else fresh copies from `core`."""
     if getattr(target, "_core", None) is core:
-        positions, edges = getattr(target, "_positions", None), getattr(target, "_edges", None)
-        if isinstance(positions, np.ndarray) and isinstance(edges, np.ndarray):
-            return positions, edges
+        return target.positions, target.edges
     return core.positions(), core.edges()
 
 
