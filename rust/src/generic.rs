@@ -737,9 +737,24 @@ pub struct GenericRigidity {
 
 /// Feeds every pair d - 1 times to `game` (pairs in order); returns the accepted copies per pair.
 fn play(game: &mut PebbleGame, pairs: &[[usize; 2]], d: usize) -> Result<Vec<usize>> {
+    Ok(play_in_order(game, pairs, d, 0..pairs.len(), u64::MAX)?
+        .expect("an unlimited budget always finishes"))
+}
+
+/// Plays the pairs in `order` (indices into `pairs`), each up to d - 1 copies; returns the
+/// accepted copies of each pair (in `pairs` order), or `None` once the game's searches have
+/// visited more than `budget` vertices.
+fn play_in_order(
+    game: &mut PebbleGame,
+    pairs: &[[usize; 2]],
+    d: usize,
+    order: impl IntoIterator<Item = usize>,
+    budget: u64,
+) -> Result<Option<Vec<usize>>> {
     let mut pair_copies = try_vec(0usize, pairs.len(), "pebble game")?;
-    for (p, &[i, j]) in pairs.iter().enumerate() {
+    for p in order {
         crate::interrupt::check()?;
+        let [i, j] = pairs[p];
         for _ in 0..d - 1 {
             // Once a copy is rejected, i and j lie in a common component (or no l + 1 pebbles
             // can be found), and so does every further copy: stop early.
@@ -748,8 +763,11 @@ fn play(game: &mut PebbleGame, pairs: &[[usize; 2]], d: usize) -> Result<Vec<usi
             }
             pair_copies[p] += 1;
         }
+        if game.work() > budget {
+            return Ok(None);
+        }
     }
-    Ok(pair_copies)
+    Ok(Some(pair_copies))
 }
 
 /// The pairs in the order the rank-only game plays them when only the rank (or some basis) is
@@ -776,23 +794,9 @@ fn rank_in_canonical_order(
     d: usize,
     budget: u64,
 ) -> Result<Option<(usize, Vec<usize>)>> {
-    let order = canonical_pair_order(pairs);
     let mut game = PebbleGame::rank_only(n, d, d + 1)?;
-    let mut copies = try_vec(0usize, pairs.len(), "pebble game")?;
-    for &q in &order {
-        crate::interrupt::check()?;
-        let [i, j] = pairs[q];
-        for _ in 0..d - 1 {
-            if !game.insert(i, j)? {
-                break;
-            }
-            copies[q] += 1;
-        }
-        if game.work() > budget {
-            return Ok(None);
-        }
-    }
-    Ok(Some((game.accepted(), copies)))
+    let copies = play_in_order(&mut game, pairs, d, canonical_pair_order(pairs), budget)?;
+    Ok(copies.map(|c| (game.accepted(), c)))
 }
 
 /// Runs the (d, d + 1) pebble game on the graph with every pair taken d - 1 times.
