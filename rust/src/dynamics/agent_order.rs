@@ -1,6 +1,7 @@
 //! Internal agent numberings for memory locality: reverse Cuthill–McKee on the sensing graph and
 //! a Hilbert-curve sort of the target positions. One implementation of each for the crate.
 
+use super::bearing_operator::AgentIndex;
 use rayon::prelude::*;
 
 /// [`AgentOrdering::Auto`] renumbers formations with at least this many agents (below, the
@@ -136,50 +137,88 @@ pub(crate) fn hilbert_order(positions: &[f64], n: usize, d: usize) -> Vec<usize>
 /// lists the unvisited neighbours by increasing (degree, index), and the whole order is
 /// reversed. Degrees count every edge end (an edge listed in both directions counts twice).
 /// Returns order[k] = the vertex placed k-th.
+///
+/// The work arrays use u32 indices when [`rcm_fits_u32`] (half the memory of usize: at 10^6
+/// agents and 4 10^6 listed edges, 53 MB instead of 105 MB), usize otherwise; the order is the
+/// same either way.
 pub(crate) fn reverse_cuthill_mckee(n: usize, edges: &[[usize; 2]]) -> Vec<usize> {
-    let mut degree = vec![0usize; n + 1];
-    for &[i, j] in edges {
-        degree[i] += 1;
-        degree[j] += 1;
+    if rcm_fits_u32(n, edges.len()) {
+        reverse_cuthill_mckee_as::<u32>(n, edges)
+            .into_iter()
+            .map(|v| v as usize)
+            .collect()
+    } else {
+        reverse_cuthill_mckee_as::<usize>(n, edges)
     }
-    let mut start = vec![0usize; n + 1];
+}
+
+/// Whether [`reverse_cuthill_mckee_as::<u32>`] can run on `n` vertices and `edges` listed
+/// edges: every vertex index, every degree and every adjacency offset (up to 2 `edges`) must
+/// fit in a u32.
+pub(crate) fn rcm_fits_u32(n: usize, edges: usize) -> bool {
+    let max = u32::MAX as usize;
+    n <= max && edges.checked_mul(2).is_some_and(|ends| ends <= max)
+}
+
+/// [`reverse_cuthill_mckee`] with the work arrays and the result in index type `I`, which must
+/// hold n - 1 and 2 `edges.len()` (for u32: [`rcm_fits_u32`]; checked, a clear panic
+/// otherwise, never a wrapped index).
+pub(crate) fn reverse_cuthill_mckee_as<I: AgentIndex + Ord>(
+    n: usize,
+    edges: &[[usize; 2]],
+) -> Vec<I> {
+    assert!(
+        I::fits(n) && edges.len().checked_mul(2).is_some_and(I::fits),
+        "reverse Cuthill-McKee: {n} vertices and {} edges do not fit the index type",
+        edges.len()
+    );
+    let at = |v: I| v.get();
+    let mut degree = vec![I::from_usize(0); n + 1];
+    for &[i, j] in edges {
+        degree[i] = I::from_usize(at(degree[i]) + 1);
+        degree[j] = I::from_usize(at(degree[j]) + 1);
+    }
+    let mut start = vec![I::from_usize(0); n + 1];
     for i in 0..n {
-        start[i + 1] = start[i] + degree[i];
+        start[i + 1] = I::from_usize(at(start[i]) + at(degree[i]));
     }
     let mut fill = start.clone();
-    let mut adj = vec![0usize; start[n]];
+    let mut adj = vec![I::from_usize(0); at(start[n])];
     for &[i, j] in edges {
-        adj[fill[i]] = j;
-        fill[i] += 1;
-        adj[fill[j]] = i;
-        fill[j] += 1;
+        adj[at(fill[i])] = I::from_usize(j);
+        fill[i] = I::from_usize(at(fill[i]) + 1);
+        adj[at(fill[j])] = I::from_usize(i);
+        fill[j] = I::from_usize(at(fill[j]) + 1);
     }
-    let mut seeds: Vec<usize> = (0..n).collect();
-    seeds.sort_by_key(|&i| (degree[i], i));
+    drop(fill);
+    // The keys (degree, index) are distinct: the unstable sort gives the one order, without the
+    // n / 2 buffer of a stable sort.
+    let mut seeds: Vec<I> = (0..n).map(I::from_usize).collect();
+    seeds.sort_unstable_by_key(|&i| (degree[at(i)], i));
     let mut visited = vec![false; n];
-    let mut order = Vec::with_capacity(n);
-    let mut nbrs = Vec::new();
+    let mut order: Vec<I> = Vec::with_capacity(n);
+    let mut nbrs: Vec<I> = Vec::new();
     for &s in &seeds {
-        if visited[s] {
+        if visited[at(s)] {
             continue;
         }
-        visited[s] = true;
+        visited[at(s)] = true;
         let mut head = order.len();
         order.push(s);
         while head < order.len() {
-            let v = order[head];
+            let v = at(order[head]);
             head += 1;
             nbrs.clear();
             nbrs.extend(
-                adj[start[v]..start[v + 1]]
+                adj[at(start[v])..at(start[v + 1])]
                     .iter()
                     .copied()
-                    .filter(|&w| !visited[w]),
+                    .filter(|&w| !visited[at(w)]),
             );
-            nbrs.sort_by_key(|&w| (degree[w], w));
+            nbrs.sort_by_key(|&w| (degree[at(w)], w));
             nbrs.dedup();
             for &w in &nbrs {
-                visited[w] = true;
+                visited[at(w)] = true;
                 order.push(w);
             }
         }
@@ -232,6 +271,127 @@ mod tests {
         let mut sorted = order.clone();
         sorted.sort_unstable();
         assert_eq!(sorted, (0..6).collect::<Vec<_>>());
+    }
+
+    /// The usize implementation as it was before the index type became generic (stable seed
+    /// sort, usize work arrays): the u32 and usize instantiations must give exactly its order.
+    fn rcm_reference(n: usize, edges: &[[usize; 2]]) -> Vec<usize> {
+        let mut degree = vec![0usize; n + 1];
+        for &[i, j] in edges {
+            degree[i] += 1;
+            degree[j] += 1;
+        }
+        let mut start = vec![0usize; n + 1];
+        for i in 0..n {
+            start[i + 1] = start[i] + degree[i];
+        }
+        let mut fill = start.clone();
+        let mut adj = vec![0usize; start[n]];
+        for &[i, j] in edges {
+            adj[fill[i]] = j;
+            fill[i] += 1;
+            adj[fill[j]] = i;
+            fill[j] += 1;
+        }
+        let mut seeds: Vec<usize> = (0..n).collect();
+        seeds.sort_by_key(|&i| (degree[i], i));
+        let mut visited = vec![false; n];
+        let mut order = Vec::with_capacity(n);
+        let mut nbrs = Vec::new();
+        for &s in &seeds {
+            if visited[s] {
+                continue;
+            }
+            visited[s] = true;
+            let mut head = order.len();
+            order.push(s);
+            while head < order.len() {
+                let v = order[head];
+                head += 1;
+                nbrs.clear();
+                nbrs.extend(
+                    adj[start[v]..start[v + 1]]
+                        .iter()
+                        .copied()
+                        .filter(|&w| !visited[w]),
+                );
+                nbrs.sort_by_key(|&w| (degree[w], w));
+                nbrs.dedup();
+                for &w in &nbrs {
+                    visited[w] = true;
+                    order.push(w);
+                }
+            }
+        }
+        order.reverse();
+        order
+    }
+
+    #[test]
+    fn rcm_u32_and_usize_give_the_order_of_the_usize_reference() {
+        // Random graphs with repeated pairs, both directions, self-free, isolated vertices and
+        // several components; and a k-NN-like geometric graph.
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = |bound: usize| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state % bound as u64) as usize
+        };
+        for (n, m) in [(1, 0), (2, 1), (10, 0), (50, 40), (300, 900), (2000, 8000)] {
+            let mut edges = Vec::with_capacity(m);
+            while edges.len() < m {
+                let (i, j) = (next(n), next(n));
+                if i != j {
+                    edges.push([i, j]);
+                    if next(4) == 0 {
+                        edges.push([j, i]);
+                    }
+                }
+            }
+            let expected = rcm_reference(n, &edges);
+            assert_eq!(reverse_cuthill_mckee_as::<usize>(n, &edges), expected);
+            let narrow: Vec<usize> = reverse_cuthill_mckee_as::<u32>(n, &edges)
+                .into_iter()
+                .map(|v| v as usize)
+                .collect();
+            assert_eq!(narrow, expected, "n = {n}, m = {m}");
+            assert_eq!(reverse_cuthill_mckee(n, &edges), expected);
+        }
+        let side = 40usize;
+        let edges: Vec<[usize; 2]> = (0..side * side)
+            .flat_map(|v| {
+                let (r, c) = (v / side, v % side);
+                let mut e = Vec::new();
+                if c + 1 < side {
+                    e.push([v, v + 1]);
+                    e.push([v + 1, v]);
+                }
+                if r + 1 < side {
+                    e.push([v, v + side]);
+                }
+                e
+            })
+            .collect();
+        let n = side * side;
+        assert_eq!(reverse_cuthill_mckee(n, &edges), rcm_reference(n, &edges));
+    }
+
+    #[test]
+    fn rcm_index_width_is_chosen_at_the_u32_boundary() {
+        // u32 holds every vertex, degree and adjacency offset (2 per listed edge) or usize runs.
+        let max = u32::MAX as usize;
+        assert!(rcm_fits_u32(max, max / 2));
+        assert!(!rcm_fits_u32(max, max / 2 + 1), "2 m = 2^32 does not fit");
+        assert!(!rcm_fits_u32(max + 1, 0));
+        assert!(!rcm_fits_u32(10, usize::MAX), "2 m overflows usize");
+        assert!(u32::fits(max) && !u32::fits(max + 1) && usize::fits(usize::MAX));
+    }
+
+    #[test]
+    #[should_panic(expected = "u32::MAX")]
+    fn a_u32_index_beyond_its_range_panics_and_never_wraps() {
+        let _ = <u32 as AgentIndex>::from_usize(u32::MAX as usize + 1);
     }
 
     #[test]

@@ -6,7 +6,10 @@
 //! u32 indices (usize only when n or m reaches 2^32), and vectors are permuted in once and out
 //! when results are handed back: every public result is in the user's agent order.
 
-use super::agent_order::{hilbert_order, reverse_cuthill_mckee, AgentOrdering, REORDER_MIN_AGENTS};
+use super::agent_order::{
+    hilbert_order, rcm_fits_u32, reverse_cuthill_mckee, reverse_cuthill_mckee_as, AgentOrdering,
+    REORDER_MIN_AGENTS,
+};
 use crate::formation::Formation;
 use crate::kernels::euclidean_norm;
 use nalgebra::{DMatrix, Matrix3};
@@ -21,17 +24,25 @@ const PARALLEL_WORK: usize = 16_384;
 const BLOCK: usize = 512;
 
 /// Index type of the stored adjacency (u32 halves the index traffic; usize when n or m >= 2^32).
-pub(crate) trait AgentIndex: Copy + Send + Sync + 'static {
+pub(crate) trait AgentIndex: Copy + Ord + std::fmt::Debug + Send + Sync + 'static {
     fn get(self) -> usize;
+    /// `v` as this type; panics (never wraps) when it does not fit: callers check [`Self::fits`]
+    /// (or the operator's width) first.
     fn from_usize(v: usize) -> Self;
+    /// Whether `v` is representable.
+    fn fits(v: usize) -> bool;
 }
 impl AgentIndex for u32 {
     #[inline(always)]
     fn get(self) -> usize {
         self as usize
     }
+    #[inline(always)]
     fn from_usize(v: usize) -> Self {
         u32::try_from(v).expect("index checked against u32::MAX when the operator was built")
+    }
+    fn fits(v: usize) -> bool {
+        v <= u32::MAX as usize
     }
 }
 impl AgentIndex for usize {
@@ -39,8 +50,70 @@ impl AgentIndex for usize {
     fn get(self) -> usize {
         self
     }
+    #[inline(always)]
     fn from_usize(v: usize) -> Self {
         v
+    }
+    fn fits(_: usize) -> bool {
+        true
+    }
+}
+
+/// The internal agent numbering: order[k] = the user's index of internal agent k, rank[i] = the
+/// internal index of the user's agent i. u32 unless the operator is wide (n or m >= 2^32).
+#[derive(Debug, Clone)]
+enum Renumbering {
+    Identity,
+    Narrow { order: Vec<u32>, rank: Vec<u32> },
+    Wide { order: Vec<usize>, rank: Vec<usize> },
+}
+
+impl Renumbering {
+    fn inverse<I: AgentIndex>(order: &[I]) -> Vec<I> {
+        let mut rank = vec![I::from_usize(0); order.len()];
+        for (k, &i) in order.iter().enumerate() {
+            rank[i.get()] = I::from_usize(k);
+        }
+        rank
+    }
+
+    fn narrow(order: Vec<u32>) -> Self {
+        let rank = Self::inverse(&order);
+        Renumbering::Narrow { order, rank }
+    }
+
+    /// `order` (a permutation of 0..n) stored narrow unless `wide`.
+    fn from_usize(order: Vec<usize>, wide: bool) -> Self {
+        if wide {
+            let rank = Self::inverse(&order);
+            Renumbering::Wide { order, rank }
+        } else {
+            Self::narrow(order.into_iter().map(u32::from_usize).collect())
+        }
+    }
+
+    fn is_identity(&self) -> bool {
+        matches!(self, Renumbering::Identity)
+    }
+
+    /// The user's index of internal agent k.
+    #[inline(always)]
+    fn user(&self, k: usize) -> usize {
+        match self {
+            Renumbering::Identity => k,
+            Renumbering::Narrow { order, .. } => order[k] as usize,
+            Renumbering::Wide { order, .. } => order[k],
+        }
+    }
+
+    /// The internal index of the user's agent i.
+    #[inline(always)]
+    fn internal(&self, i: usize) -> usize {
+        match self {
+            Renumbering::Identity => i,
+            Renumbering::Narrow { rank, .. } => rank[i] as usize,
+            Renumbering::Wide { rank, .. } => rank[i],
+        }
     }
 }
 
@@ -178,10 +251,8 @@ pub struct BearingOperator {
     topology: Topology,
     /// Unit bearings g*_ij row-major, in the same order as the heads.
     bearings: Vec<f64>,
-    /// order[k] = the user's index of internal agent k (None: identity).
-    order: Option<Vec<usize>>,
-    /// rank[i] = the internal index of the user's agent i (empty for the identity).
-    rank: Vec<usize>,
+    /// The internal numbering (order and its inverse).
+    perm: Renumbering,
     ordering: AgentOrdering,
 }
 
@@ -219,41 +290,33 @@ impl BearingOperator {
             AgentOrdering::Auto => AgentOrdering::Identity,
             other => other,
         };
-        let order = match resolved {
-            AgentOrdering::Identity => None,
-            // A 64-bit key has no bits per axis beyond 64 dimensions: order by the graph instead.
-            AgentOrdering::Hilbert if d > 64 => Some(reverse_cuthill_mckee(n, f.edges())),
-            AgentOrdering::Hilbert => Some(hilbert_order(f.positions(), n, d)),
-            AgentOrdering::ReverseCuthillMcKee => Some(reverse_cuthill_mckee(n, f.edges())),
-            AgentOrdering::Auto => unreachable!(),
-        };
-        let user_of = |k: usize| order.as_ref().map_or(k, |o| o[k]);
-        let mut rank = Vec::new();
-        if let Some(o) = &order {
-            rank = vec![0usize; n];
-            for (k, &i) in o.iter().enumerate() {
-                rank[i] = k;
+        // A 64-bit key has no bits per axis beyond 64 dimensions: order by the graph instead.
+        let rcm = resolved == AgentOrdering::ReverseCuthillMcKee
+            || (resolved == AgentOrdering::Hilbert && d > 64);
+        let perm = match resolved {
+            AgentOrdering::Identity => Renumbering::Identity,
+            _ if rcm && !wide && rcm_fits_u32(n, f.edges().len()) => {
+                Renumbering::narrow(reverse_cuthill_mckee_as::<u32>(n, f.edges()))
             }
-        }
-        let mut offsets = Vec::with_capacity(n + 1);
-        offsets.push(0usize);
-        for k in 0..n {
-            offsets.push(offsets[k] + f.out_degree(user_of(k)));
-        }
+            _ if rcm => Renumbering::from_usize(reverse_cuthill_mckee(n, f.edges()), wide),
+            AgentOrdering::Hilbert => {
+                Renumbering::from_usize(hilbert_order(f.positions(), n, d), wide)
+            }
+            AgentOrdering::ReverseCuthillMcKee | AgentOrdering::Auto => unreachable!(),
+        };
         let m = f.m();
         let mut bearings = vec![0.0f64; m * d];
         let topology = if wide {
-            Topology::Wide(Self::fill(f, &offsets, &user_of, &rank, &mut bearings))
+            Topology::Wide(Self::fill(f, &perm, &mut bearings))
         } else {
-            Topology::Narrow(Self::fill(f, &offsets, &user_of, &rank, &mut bearings))
+            Topology::Narrow(Self::fill(f, &perm, &mut bearings))
         };
         BearingOperator {
             n,
             d,
             topology,
             bearings,
-            order,
-            rank,
+            perm,
             ordering: resolved,
         }
     }
@@ -276,15 +339,23 @@ impl BearingOperator {
     /// (monotone gathers), filled in parallel by blocks of agents.
     fn fill<I: AgentIndex>(
         f: &Formation,
-        offsets: &[usize],
-        user_of: &(dyn Fn(usize) -> usize + Sync),
-        rank: &[usize],
+        perm: &Renumbering,
         bearings: &mut [f64],
     ) -> Adjacency<I> {
         let (n, d) = (f.n(), f.d());
-        let mut heads = vec![I::from_usize(0); offsets[n]];
-        assert_eq!(bearings.len(), d * offsets[n]);
-        if !rank.is_empty() {
+        // Offsets in the stored index type from the start (no usize copy; I holds m).
+        let mut offsets: Vec<I> = Vec::with_capacity(n + 1);
+        let mut total = 0usize;
+        offsets.push(I::from_usize(0));
+        for k in 0..n {
+            total += f.out_degree(perm.user(k));
+            offsets.push(I::from_usize(total));
+        }
+        let offsets_i = offsets;
+        let offsets = |k: usize| offsets_i[k].get();
+        let mut heads = vec![I::from_usize(0); offsets(n)];
+        assert_eq!(bearings.len(), d * offsets(n));
+        if !perm.is_identity() {
             // Renumbered: read the formation in its own order (sequential) and scatter each
             // agent's block to its internal place (one random write per agent instead of a
             // random read per array).
@@ -293,13 +364,17 @@ impl BearingOperator {
             (0..n).into_par_iter().with_min_len(1024).for_each_init(
                 Vec::new,
                 |scratch: &mut Vec<(usize, usize)>, i| {
-                    let k = rank[i];
+                    let k = perm.internal(i);
                     scratch.clear();
-                    scratch.extend(f.out_edges(i).iter().map(|&e| (rank[f.edges()[e][1]], e)));
+                    scratch.extend(
+                        f.out_edges(i)
+                            .iter()
+                            .map(|&e| (perm.internal(f.edges()[e][1]), e)),
+                    );
                     scratch.sort_unstable();
-                    assert_eq!(offsets[k] + scratch.len(), offsets[k + 1]);
+                    assert_eq!(offsets(k) + scratch.len(), offsets(k + 1));
                     for (slot, &(head, e)) in scratch.iter().enumerate() {
-                        let pos = offsets[k] + slot;
+                        let pos = offsets(k) + slot;
                         // SAFETY: rank is a permutation, so the ranges offsets[k]..offsets[k + 1]
                         // written by different i are disjoint, and they lie inside both buffers
                         // (offsets[n] = heads.len(), bearings.len() = d * heads.len(); asserted above).
@@ -314,7 +389,7 @@ impl BearingOperator {
                 },
             );
             return Adjacency {
-                offsets: offsets.iter().map(|&o| I::from_usize(o)).collect(),
+                offsets: offsets_i,
                 heads,
             };
         }
@@ -322,7 +397,7 @@ impl BearingOperator {
         let (mut rest_h, mut rest_b) = (&mut heads[..], &mut bearings[..]);
         for first in (0..n).step_by(BLOCK) {
             let last = (first + BLOCK).min(n);
-            let len = offsets[last] - offsets[first];
+            let len = offsets(last) - offsets(first);
             let (h, tail_h) = std::mem::take(&mut rest_h).split_at_mut(len);
             let (b, tail_b) = std::mem::take(&mut rest_b).split_at_mut(len * d);
             rest_h = tail_h;
@@ -331,27 +406,21 @@ impl BearingOperator {
         }
         pieces.into_par_iter().for_each(|(first, last, h, b)| {
             let mut scratch: Vec<(usize, usize)> = Vec::new();
-            let base = offsets[first];
+            let base = offsets(first);
             for k in first..last {
+                // The identity numbering (a renumbering took the branch above): out-edges come
+                // sorted by head already.
                 scratch.clear();
-                scratch.extend(f.out_edges(user_of(k)).iter().map(|&e| {
-                    let head = f.edges()[e][1];
-                    (if rank.is_empty() { head } else { rank[head] }, e)
-                }));
-                // Out-edges come sorted by head in the user's numbering: only a renumbering
-                // needs a sort.
-                if !rank.is_empty() {
-                    scratch.sort_unstable();
-                }
+                scratch.extend(f.out_edges(k).iter().map(|&e| (f.edges()[e][1], e)));
                 for (slot, &(head, e)) in scratch.iter().enumerate() {
-                    let pos = offsets[k] + slot - base;
+                    let pos = offsets(k) + slot - base;
                     h[pos] = I::from_usize(head);
                     f.bearing_into(e, &mut b[pos * d..(pos + 1) * d]);
                 }
             }
         });
         Adjacency {
-            offsets: offsets.iter().map(|&o| I::from_usize(o)).collect(),
+            offsets: offsets_i,
             heads,
         }
     }
@@ -381,29 +450,31 @@ impl BearingOperator {
     /// A user-ordered vector (n x d row-major) in internal order.
     pub fn to_internal(&self, user: &[f64]) -> Vec<f64> {
         let d = self.d;
-        match &self.order {
-            None => user.to_vec(),
-            Some(o) => {
-                let mut out = vec![0.0; user.len()];
-                out.par_chunks_mut(d)
-                    .with_min_len(4096)
-                    .zip(o.par_iter())
-                    .for_each(|(row, &i)| row.copy_from_slice(&user[i * d..(i + 1) * d]));
-                out
-            }
+        if self.perm.is_identity() {
+            return user.to_vec();
         }
+        let perm = &self.perm;
+        let mut out = vec![0.0; user.len()];
+        out.par_chunks_mut(d)
+            .with_min_len(4096)
+            .enumerate()
+            .for_each(|(k, row)| {
+                let i = perm.user(k);
+                row.copy_from_slice(&user[i * d..(i + 1) * d])
+            });
+        out
     }
 
     /// An internal-ordered vector written into `user` in the user's agent order.
     pub fn to_user_into(&self, internal: &[f64], user: &mut [f64]) {
         let d = self.d;
-        match &self.order {
-            None => user.copy_from_slice(internal),
-            Some(o) => {
-                for (k, &i) in o.iter().enumerate() {
-                    user[i * d..(i + 1) * d].copy_from_slice(&internal[k * d..(k + 1) * d]);
-                }
-            }
+        if self.perm.is_identity() {
+            user.copy_from_slice(internal);
+            return;
+        }
+        for k in 0..self.n {
+            let i = self.perm.user(k);
+            user[i * d..(i + 1) * d].copy_from_slice(&internal[k * d..(k + 1) * d]);
         }
     }
 
@@ -428,14 +499,14 @@ impl BearingOperator {
         );
         let start = out.len();
         let spare: &mut [MaybeUninit<f64>] = &mut out.spare_capacity_mut()[..len];
-        let rank = &self.rank;
+        let perm = &self.perm;
         spare
             .par_chunks_mut(d * 1024)
             .enumerate()
             .for_each(|(c, chunk)| {
                 for (r, row) in chunk.chunks_mut(d).enumerate() {
                     let i = c * 1024 + r;
-                    let k = if rank.is_empty() { i } else { rank[i] };
+                    let k = perm.internal(i);
                     for (a, v) in row.iter_mut().enumerate() {
                         v.write(internal[k * d + a]);
                     }
@@ -916,16 +987,12 @@ impl BearingOperator {
 
     /// The user's index of internal agent k.
     pub fn user_index(&self, k: usize) -> usize {
-        self.order.as_ref().map_or(k, |o| o[k])
+        self.perm.user(k)
     }
 
     /// The internal index of the user's agent i.
     pub fn internal_index(&self, i: usize) -> usize {
-        if self.rank.is_empty() {
-            i
-        } else {
-            self.rank[i]
-        }
+        self.perm.internal(i)
     }
 
     /// out = L_B x, both in internal order. Returns ||L_B x||_2^2.
@@ -939,7 +1006,7 @@ impl BearingOperator {
 
     /// out = L_B x in the user's agent order. Returns ||L_B x||_2^2.
     pub fn apply(&self, x: &[f64], out: &mut [f64]) -> f64 {
-        if self.order.is_none() {
+        if self.perm.is_identity() {
             return self.apply_internal(x, out);
         }
         let xi = self.to_internal(x);
@@ -1028,7 +1095,7 @@ impl BearingOperator {
 
     /// The bearing error for p in the user's order.
     pub fn bearing_error(&self, p: &[f64]) -> f64 {
-        if self.order.is_none() {
+        if self.perm.is_identity() {
             self.bearing_error_internal(p)
         } else {
             self.bearing_error_internal(&self.to_internal(p))
@@ -1295,7 +1362,12 @@ mod tests {
                     if ordering == AgentOrdering::Auto {
                         assert_eq!(op.ordering(), AgentOrdering::ReverseCuthillMcKee);
                     }
-                    let order = op.order.clone().unwrap_or_else(|| (0..n).collect());
+                    let order: Vec<usize> = (0..n).map(|k| op.user_index(k)).collect();
+                    assert!((0..n).all(|k| op.internal_index(order[k]) == k));
+                    assert_eq!(
+                        matches!(op.perm, Renumbering::Wide { .. }),
+                        wide && ordering != AgentOrdering::Identity
+                    );
                     let mut sorted = order.clone();
                     sorted.sort_unstable();
                     assert_eq!(

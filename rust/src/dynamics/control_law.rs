@@ -8,6 +8,7 @@ use super::{
 };
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
+use std::borrow::Cow;
 
 /// Which control law the followers run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -106,18 +107,20 @@ macro_rules! each {
 impl ControlLaw {
     /// Builds the law of `spec` towards `target` from p0 (user order). Returns the law and p0
     /// with the leaders' rows at their path's t = 0 positions.
-    pub fn build(
+    pub fn build<'a>(
         target: &Formation,
         ordering: AgentOrdering,
-        p0: &[f64],
+        p0: &'a [f64],
         spec: LawSpec,
-    ) -> Result<(Self, Vec<f64>)> {
+    ) -> Result<(Self, Cow<'a, [f64]>)> {
         target.check_configuration(p0, "p0 (initial configuration)")?;
         let (n, d) = (target.n(), target.d());
-        let mut start = p0.to_vec();
+        // p0 itself unless leaders replace rows (no n d copy held through the build).
+        let mut start = Cow::Borrowed(p0);
         let leaders = match spec.leaders {
             None => None,
             Some((leaders, source)) => {
+                let start = start.to_mut();
                 super::check_leaders(&leaders, n)?;
                 let rows: Vec<f64> = leaders
                     .iter()

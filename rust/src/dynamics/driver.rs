@@ -493,10 +493,19 @@ impl<F: VectorField + 'static> Simulator<F> {
     /// The metrics of the current state computed directly (one evaluation of the field and one
     /// bearing-error pass): used only for the last record of a run.
     fn current_metrics(&mut self) -> (f64, f64) {
-        if self.scratch.len() != self.x.len() {
-            self.scratch = vec![0.0; self.x.len()];
-        }
-        let control = self.field.eval(self.t, &self.x, &mut self.scratch).sqrt();
+        let len = self.x.len();
+        // The integrator's work vector when it lends one (no n d buffer of the driver's own);
+        // only the returned norm is used, not the buffer's contents.
+        let out = match self.integrator.scratch().filter(|w| w.len() == len) {
+            Some(w) => w,
+            None => {
+                if self.scratch.len() != len {
+                    self.scratch = vec![0.0; len];
+                }
+                &mut self.scratch[..]
+            }
+        };
+        let control = self.field.eval(self.t, &self.x, out).sqrt();
         // A collision seen here is already reported by the stop (the record stays finite).
         let _ = self.field.take_fault();
         let nd = self.positions_len();
@@ -523,12 +532,19 @@ impl<F: VectorField + 'static> Simulator<F> {
 
     fn finish(&mut self, reason: StopReason) -> Result<()> {
         self.stop = Some(reason);
-        if self.dense.is_some() && reason == StopReason::EndTime {
+        let recorded = if self.dense.is_some() && reason == StopReason::EndTime {
             // Every requested time is recorded; the end state is only a record if asked for.
             self.fill_pending();
-            return Ok(());
-        }
-        self.record_current()
+            Ok(())
+        } else {
+            self.record_current()
+        };
+        // The run never steps again: its work vectors go before the caller copies the final
+        // state out (which would otherwise peak at one n d vector more).
+        self.integrator.release_work();
+        self.scratch = Vec::new();
+        self.previous = Vec::new();
+        recorded
     }
 
     /// Integrates up to `max_steps` more accepted steps, or until `budget` of wall time has

@@ -255,6 +255,15 @@ pub trait Integrator<F: VectorField>: Send + Sync {
     fn dense_stages(&self) -> Option<[&[f64]; 7]> {
         None
     }
+    /// A work vector of the state's length whose contents do not carry from one step to the
+    /// next, lent between steps as scratch (the driver's metrics of the last record use it
+    /// instead of a buffer of their own); None (the default): the driver allocates one.
+    fn scratch(&mut self) -> Option<&mut [f64]> {
+        None
+    }
+    /// Frees the work vectors once the run is over (the driver calls it when the run stops and
+    /// never steps again; a step after it allocates them again).
+    fn release_work(&mut self) {}
 }
 
 #[cfg(test)]

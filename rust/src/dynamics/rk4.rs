@@ -347,6 +347,15 @@ impl<F: VectorField> Integrator<F> for Rk4 {
     fn evaluations(&self) -> usize {
         self.evaluations
     }
+    fn scratch(&mut self) -> Option<&mut [f64]> {
+        // Every step writes `a` in full before it reads it (both forms).
+        (!self.a.is_empty()).then_some(&mut self.a[..])
+    }
+    fn release_work(&mut self) {
+        self.a = Vec::new();
+        self.b = Vec::new();
+        self.s = Vec::new();
+    }
 
     fn step(
         &mut self,
@@ -358,6 +367,15 @@ impl<F: VectorField> Integrator<F> for Rk4 {
         want_bearing_error: bool,
     ) -> StepReport {
         let h = self.choice.dt;
+        let len = field.state_len();
+        if self.a.len() != len {
+            // After release_work (not reached by the driver, which stops stepping first).
+            self.a = vec![0.0; len];
+            self.b = vec![0.0; len];
+            if !self.horner {
+                self.s = vec![0.0; len];
+            }
+        }
         let converged = |norm: f64| control_tol.is_some_and(|tol| norm <= tol);
         let (start_control_norm, start_bearing_error, new_sq) =
             match field.as_linear().filter(|_| self.horner) {

@@ -639,3 +639,44 @@ fn huge_wall_time_budgets_and_step_counts_are_fine() {
         .advance(usize::MAX, Some(std::time::Duration::ZERO))
         .unwrap());
 }
+
+#[test]
+fn metrics_between_steps_borrow_the_rk4_work_vector_without_changing_the_run() {
+    // Records read between chunks fill the pending metrics with the RK4 work vector as scratch
+    // (no buffer of the driver's own): the steps after it and the final state are bitwise those
+    // of an uninterrupted run, and the last record's control norm is ||L_B p|| of the final
+    // state, bitwise.
+    let mut rng = Lcg(41);
+    for (n, d) in [(3000, 2), (2600, 3)] {
+        let f = ring_with_chords(&mut rng, n, d);
+        let p0: Vec<f64> = f.positions().iter().map(|v| v + 0.2 * rng.next()).collect();
+        let mut opts = options(0.4, Some(0.02));
+        opts.record_every = Some(5);
+        for form in [Rk4Form::Auto, Rk4Form::Classic] {
+            opts.rk4_form = form;
+            let whole = run_to_end(&f, &p0, opts.clone());
+            let mut chunked = Simulator::new(&f, &p0, opts.clone()).unwrap();
+            let mut seen = Vec::new();
+            while !chunked.advance(3, None).unwrap() {
+                chunked.record_current().unwrap();
+                seen.push(chunked.records().control_norm.last().copied().unwrap());
+            }
+            assert!(seen.len() > 4 && seen.iter().all(|c| c.is_finite() && *c > 0.0));
+            assert_eq!(chunked.state(), whole.state(), "{form:?}");
+            let mut whole = whole;
+            let last = *whole.records().control_norm.last().unwrap();
+            let mut out = vec![0.0; n * d];
+            let expected = chunked
+                .field()
+                .target()
+                .apply(whole.state(), &mut out)
+                .sqrt();
+            assert_eq!(last.to_bits(), expected.to_bits(), "{form:?}");
+            // The state and metrics stay readable after the run released its work vectors.
+            let again = whole.records().clone();
+            assert_eq!(&again, whole.records());
+            whole.record_current().unwrap();
+            assert_eq!(&again, whole.records());
+        }
+    }
+}
