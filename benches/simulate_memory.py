@@ -116,12 +116,16 @@ def main() -> None:
     ap.add_argument(
         "--peer-from", help="take the peer rows from this earlier results.json (the peer does not use the extension)"
     )
+    ap.add_argument(
+        "--before", help="an earlier results.json: its bearingrs rows go beside the new ones in a before / after table"
+    )
     ap.add_argument("--case", nargs=5, metavar=("KIND", "N", "D", "STEPS", "DT"))
     args = ap.parse_args()
     if args.case:
         kind, n, d, steps, dt = args.case
         print(json.dumps(_case(kind, int(n), int(d), int(steps), float(dt))))
         return
+    load = [round(v, 2) for v in os.getloadavg()]
     rows = []
     for n in (int(float(s)) for s in args.sizes.split(",")):
         for d in (int(s) for s in args.dims.split(",")):
@@ -135,7 +139,8 @@ def main() -> None:
                 peer = _run("peer", n, d, row["steps"], row["dt"])
                 print(peer, flush=True)
                 rows.append(peer)
-    _write(rows, Path(args.out), " ".join(["python", "benches/simulate_memory.py", *sys.argv[1:]]))
+    before = json.loads(Path(args.before).read_text()) if args.before else None
+    _write(rows, Path(args.out), " ".join(["python", "benches/simulate_memory.py", *sys.argv[1:]]), load, before)
 
 
 BREAKDOWN = """## Where the memory goes (n = 10^6, d = 2, m = 4 10^6, RCM ordering)
@@ -178,7 +183,30 @@ Not cut: the numpy/scipy peer needs COO triplets (int64 rows and columns and f64
 """
 
 
-def _write(rows: list, out: Path, command: str) -> None:
+def _before_after(rows: list, before: dict) -> list:
+    """Markdown lines: the bearingrs rows of `before` (an earlier results.json) beside `rows`."""
+    old = {(r["n"], r["d"]): r for r in before["rows"] if r["kind"] == "bearingrs"}
+    lines = [
+        "## Before / after",
+        "",
+        f"Before: `{before['command']}`"
+        + (f" (load average {before['load_average']})" if "load_average" in before else ""),
+        "",
+        "| n | d | increase MiB before | after | ratio before | after | seconds before | after |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        b = old.get((r["n"], r["d"]))
+        if r["kind"] != "bearingrs" or b is None:
+            continue
+        lines.append(
+            f"| {r['n']} | {r['d']} | {b['increase_mib']} | {r['increase_mib']} | {b['ratio']}x | {r['ratio']}x | "
+            f"{b['seconds']} | {r['seconds']} |"
+        )
+    return [*lines, ""]
+
+
+def _write(rows: list, out: Path, command: str, load: list | None = None, before: dict | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     ours = [r for r in rows if r["kind"] == "bearingrs"]
     worst = max(ours, key=lambda r: r["ratio"])
@@ -193,7 +221,15 @@ def _write(rows: list, out: Path, command: str) -> None:
     )
     (out / "results.json").write_text(
         json.dumps(
-            {"command": command, "t_end": T_END, "target_ratio": TARGET, "verdict": verdict, "rows": rows}, indent=1
+            {
+                "command": command,
+                "load_average": load,
+                "t_end": T_END,
+                "target_ratio": TARGET,
+                "verdict": verdict,
+                "rows": rows,
+            },
+            indent=1,
         )
         + "\n"
     )
@@ -209,6 +245,8 @@ def _write(rows: list, out: Path, command: str) -> None:
         command,
         "```",
         "",
+        f"Load average (1, 5, 15 min) when the run started: {load} (2 cores, shared)." if load else "",
+        "",
         "| case | n | d | m (directed) | steps | state + edge MiB | RSS before MiB | increase MiB | total peak MiB | increase / (state + edge) | seconds |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -217,7 +255,10 @@ def _write(rows: list, out: Path, command: str) -> None:
             f"| {r['kind']} | {r['n']} | {r['d']} | {r['m']} | {r['steps']} | {r['state_edge_mib']} | "
             f"{r['rss_before_mib']} | {r['increase_mib']} | {r['total_peak_mib']} | {r['ratio']}x | {r['seconds']} |"
         )
-    lines += ["", f"**Verdict: {verdict}.**", "", BREAKDOWN]
+    lines += ["", f"**Verdict: {verdict}.**", ""]
+    if before is not None:
+        lines += _before_after(rows, before)
+    lines.append(BREAKDOWN)
     (out / "README.md").write_text("\n".join(lines))
 
 
