@@ -145,38 +145,37 @@ def main() -> None:
 
 BREAKDOWN = """## Where the memory goes (n = 10^6, d = 2, m = 4 10^6, RCM ordering)
 
-Found with heaptrack on a dev build at n = 10^5 (allocation sites) and VmHWM around each phase;
-sizes scale as below (MB = 10^6 bytes; state + edge data = 100 MB = 95.4 MiB).
+Sizes below in MB = 10^6 bytes (state + edge data = 100 MB = 95.4 MiB at d = 2, 140 MB = 133.5
+MiB at d = 3). Held while the run steps (the floor of this design, session 11):
 
-Held during the run (the floor of this design):
+| what | bytes | MB, d = 2 | MB, d = 3 |
+|---|---|---|---|
+| operator target bearings (f64, internal CSR order) | 8 m d | 64 | 96 |
+| operator heads (u32) + offsets (u32) | 4 m + 4 (n + 1) | 20 | 20 |
+| agent order + inverse (u32) | 8 n | 8 | 8 |
+| state x | 8 n d | 16 | 24 |
+| RK4 work vectors (Horner form: 2) | 16 n d | 32 | 48 |
+| total | | 140 (1.40x) | 196 (1.40x) |
 
-| what | bytes | MB |
-|---|---|---|
-| operator target bearings (f64, internal CSR order) | 8 m d | 64 |
-| operator heads (u32) + offsets (u32) | 4 m + 4 (n + 1) | 20 |
-| agent order + inverse (usize) | 16 n | 16 |
-| state x | 8 n d | 16 |
-| RK4 work vectors (Horner form: 2) | 16 n d | 32 |
-| metrics scratch (L_B x for the control norm) | 8 n d | 16 |
-| final positions in the user's order (the result) | 8 n d | 16 |
-| total | | 180 (1.8x) |
+The metrics of the last record use an RK4 work vector as scratch (no buffer of their own), and
+the work vectors are freed when the run stops, before the final positions are copied out in
+the user's order (8 n d): the end of the run no longer adds two n d vectors to the floor.
+Build transients, all freed before the state is allocated: the RCM work arrays in u32
+(adjacency 2 m, degrees, offsets, seeds, order: about 50 MB; was 105 MB in usize with a stable-sort
+buffer), the operator offsets now built directly in u32 (the usize copy, 8 MB, is gone), and
+p0 is no longer copied by the law build unless leaders replace rows (16 MB).
 
-Transients during the build: the RCM symmetric adjacency (2 m usize, 64 MB) with five
-n-vectors (40 MB), p0 copied once (16 MB), usize offsets (8 MB). Measured after this change:
-212 MiB at d = 2 against the 172 MiB (180 MB) floor above; the extra ~40 MiB is not
-attributed yet (RCM transients overlapping the first allocations, or glibc keeping freed
-mid-size blocks). Next cuts, not done: a u32 RCM adjacency (-32 MB transient), the metrics
-scratch reusing an RK4 work vector (-16 MB), u32 order / rank (-8 MB).
+Session 11 changes (commit on branch h17), each bitwise neutral: the RCM order is the same in
+u32 and usize (Rust test `rcm_u32_and_usize_give_the_order_of_the_usize_reference` against the
+former implementation), the operator is unchanged (its arrays and kernels are untouched), the
+run's steps do not read the borrowed work vector
+(`metrics_between_steps_borrow_the_rk4_work_vector_without_changing_the_run`). u32 is used only
+when it holds every index (n and 2 m for RCM: `rcm_fits_u32`; n, m < 2^32 for the operator),
+usize otherwise; a u32 conversion out of range panics, never wraps.
 
-Cut by this change (before: 350 MiB increase at d = 2, 449 MiB at d = 3, 3.7x / 3.4x):
-
-- the operator build read the target bearings through `Formation::bearing`, which fills the
-  formation's lazily computed (m, d) bearing cache: 8 m d (64 MB at d = 2, 96 MB at d = 3) held
-  twice, and kept in the target after the call. It now computes each bearing from the positions
-  (same formula, bit-identical) unless the cache is already there;
-- `Trajectory.edges` / `target_positions` were fresh copies from the core (int64 (m, 2): 16 m =
-  64 MB, plus 8 n d); for a `Formation` target they are now its own read-only arrays;
-- `Simulator.state()` copied the final positions twice (to the user order, then to numpy); once now.
+Session 10 (before): the operator build no longer fills the formation's lazily computed
+(m, d) bearing cache (8 m d, held twice), `Trajectory.edges` / `target_positions` are the
+Formation's own read-only arrays, and `Simulator.state()` copies once (350 -> 212 MiB at d = 2).
 
 Not cut: the numpy/scipy peer needs COO triplets (int64 rows and columns and f64 values of the
 2 m d^2 block entries) before CSR, hence its 18-30x.
