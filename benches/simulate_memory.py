@@ -165,6 +165,14 @@ Build transients, all freed before the state is allocated: the RCM work arrays i
 buffer), the operator offsets now built directly in u32 (the usize copy, 8 MB, is gone), and
 p0 is no longer copied by the law build unless leaders replace rows (16 MB).
 
+Measured in session 11 against this floor: 170.7 MiB at d = 2 (floor 133.5 MiB, +37 MiB) and
+254.3 MiB at d = 3 (floor 186.9 MiB, +67 MiB). The remainder is not attributed (not
+instrumented for lack of time); candidates, unmeasured: glibc heap fragmentation (after numpy
+frees its 16 MB p0 temporaries the dynamic mmap threshold rises, so the 4-24 MB build and state
+buffers come from the brk heap, whose freed holes stay resident) and rayon's per-thread arenas.
+The seconds column was measured at load average 5-8 (other builds running): it is no RK4 step
+benchmark (the step kernels are unchanged by session 11).
+
 Session 11 changes (commit on branch h17), each bitwise neutral: the RCM order is the same in
 u32 and usize (Rust test `rcm_u32_and_usize_give_the_order_of_the_usize_reference` against the
 former implementation), the operator is unchanged (its arrays and kernels are untouched), the
