@@ -799,61 +799,23 @@ fn rank_in_canonical_order(
     Ok(copies.map(|c| (game.accepted(), c)))
 }
 
-/// Plays the pairs in input order, each up to d - 1 copies, until `rank` copies are accepted;
-/// returns the accepted copies of each pair. `rank` must be the rank of all the pairs (found in
-/// any order): once the accepted copies reach it they are a basis, every later copy lies in their
-/// span and is redundant, so the greedy basis in input order is the same as with the whole game
-/// played (and so are the components of a game with components: a basis spans the same tight
-/// sets as all the edges).
-fn play_until_rank(
-    game: &mut PebbleGame,
-    pairs: &[[usize; 2]],
-    d: usize,
-    rank: usize,
-) -> Result<Vec<usize>> {
-    let mut pair_copies = try_vec(0usize, pairs.len(), "pebble game")?;
-    for (p, &[i, j]) in pairs.iter().enumerate() {
-        if game.accepted() >= rank {
-            break;
-        }
-        crate::interrupt::check()?;
-        for _ in 0..d - 1 {
-            // a rejected copy: every further copy of the pair is rejected too (see `play_in_order`)
-            if !game.insert(i, j)? {
-                break;
-            }
-            pair_copies[p] += 1;
-        }
-    }
-    Ok(pair_copies)
-}
-
 /// Runs the (d, d + 1) pebble game on the graph with every pair taken d - 1 times.
-///
-/// The rank (and so the verdict) comes from the rank-only game in [`canonical_pair_order`],
-/// whose searches stay short whatever the input order. The per-edge answers are the greedy basis
-/// in input order (unique, so any exact independence test gives them): the game played in input
-/// order, stopped once the accepted copies reach the rank (every later copy is redundant,
-/// [`play_until_rank`]). A rigid graph has one component, all of V (V is tight, so it contains
-/// every tight set), and plays the input order rank-only; a flexible graph plays it with
-/// components (a basis has the components of the whole graph), once instead of twice. On a
-/// shuffled over-braced graph the input-order pass stays slow: its long searches are the
-/// rejections while the rigid clusters percolate, before the rank is reached
-/// (benches/results/generic-ranks, "Session 11").
 pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<GenericRigidity> {
     validate_graph(n, edges, d)?;
     let (pairs, of_edge) = collapse_pairs(edges);
     let expected_rank = d * n - d - 1;
-    let (rank, _) = rank_in_canonical_order(n, &pairs, d, u64::MAX)?
-        .expect("an unlimited budget always finishes");
-    let (pair_copies, components) = if rank == expected_rank {
-        let mut game = PebbleGame::rank_only(n, d, d + 1)?;
-        let copies = play_until_rank(&mut game, &pairs, d, rank)?;
-        (copies, vec![(0..n).collect()])
+    // A rigid graph has one component, all of V (V is tight, so it contains every tight set):
+    // the rank-only game decides that without any component bookkeeping. Both games accept the
+    // same copies, so only a flexible graph replays its pairs with components.
+    let mut fast = PebbleGame::rank_only(n, d, d + 1)?;
+    let fast_copies = play(&mut fast, &pairs, d)?;
+    let (rank, pair_copies, components) = if fast.accepted() == expected_rank {
+        (fast.accepted(), fast_copies, vec![(0..n).collect()])
     } else {
+        drop(fast);
         let mut game = PebbleGame::new(n, d, d + 1)?;
-        let copies = play_until_rank(&mut game, &pairs, d, rank)?;
-        (copies, game.components()?)
+        let copies = play(&mut game, &pairs, d)?;
+        (game.accepted(), copies, game.components()?)
     };
     let independent_copies: Vec<usize> = of_edge
         .iter()
@@ -1977,145 +1939,6 @@ mod tests {
         }
     }
 
-    /// `generic_rigidity` as it was up to session 10: the rank-only game played in input order
-    /// to the end, and a flexible graph replayed in input order with components. The test
-    /// reference of the canonical-order rank with the input-order pass stopped at the rank.
-    pub(super) fn session10_generic_rigidity(
-        n: usize,
-        edges: &[[usize; 2]],
-        d: usize,
-    ) -> Result<GenericRigidity> {
-        validate_graph(n, edges, d)?;
-        let (pairs, of_edge) = collapse_pairs(edges);
-        let expected_rank = d * n - d - 1;
-        let mut fast = PebbleGame::rank_only(n, d, d + 1)?;
-        let fast_copies = play(&mut fast, &pairs, d)?;
-        let (rank, pair_copies, components) = if fast.accepted() == expected_rank {
-            (fast.accepted(), fast_copies, vec![(0..n).collect()])
-        } else {
-            let mut game = PebbleGame::new(n, d, d + 1)?;
-            let copies = play(&mut game, &pairs, d)?;
-            (game.accepted(), copies, game.components()?)
-        };
-        let independent_copies: Vec<usize> = of_edge
-            .iter()
-            .map(|&(p, first)| if first { pair_copies[p] } else { 0 })
-            .collect();
-        let redundant_edges = (0..edges.len())
-            .filter(|&e| independent_copies[e] == 0)
-            .collect();
-        Ok(GenericRigidity {
-            n,
-            d,
-            rigid: rank == expected_rank,
-            rank,
-            expected_rank,
-            independent_copies,
-            redundant_edges,
-            components,
-        })
-    }
-
-    /// The canonical-order rank with the input-order pass stopped at the rank gives exactly the
-    /// result of the session-10 `generic_rigidity` (input-order game to the end) -- verdict,
-    /// rank, independent copies, redundant edges, components -- on 600 random graphs in R^2, R^3
-    /// and R^4: shuffled and over-braced Henneberg graphs, shuffled triangulated grids with one
-    /// or both diagonals, flexible ones (edges dropped, or two rigid pieces joined by a few
-    /// edges), kNN graphs, repeated and opposite pairs, and uniform random multigraphs.
-    #[test]
-    fn stopped_input_order_pass_matches_the_full_game() {
-        let mut rng = SplitMix64::new(1118);
-        let mut stopped_early = 0;
-        for trial in 0..600u64 {
-            let d = [2, 2, 3, 4][(trial % 4) as usize];
-            let n = 3 + (rng.next_u64() % 150) as usize;
-            let family = (trial / 4) % 6;
-            let mut edges = match family {
-                0 => {
-                    // over-braced: extra random pairs, shuffled in
-                    let mut e = henneberg(&mut rng, n);
-                    let extra = 1 + (rng.next_u64() % (2 * n as u64)) as usize;
-                    e.extend(random_graph(&mut rng, n, extra));
-                    shuffle(&mut rng, &mut e);
-                    e
-                }
-                1 => {
-                    let side = 2 + (rng.next_u64() % 11) as usize;
-                    let mut e = crate::test_graphs::triangulated_grid(side, trial % 8 < 4);
-                    shuffle(&mut rng, &mut e);
-                    // sometimes flexible: a few edges removed
-                    if trial % 3 == 0 {
-                        let drop = (1 + rng.next_u64() % 6) as usize;
-                        e.truncate(e.len().saturating_sub(drop));
-                    }
-                    e
-                }
-                2 => {
-                    // flexible: a few edges removed, or a few braces added
-                    let mut e = henneberg(&mut rng, n);
-                    shuffle(&mut rng, &mut e);
-                    let drop = (1 + rng.next_u64() % 5) as usize;
-                    e.truncate(e.len().saturating_sub(drop));
-                    let braces = (rng.next_u64() % 4) as usize;
-                    e.extend(random_graph(&mut rng, n, braces));
-                    e
-                }
-                3 => {
-                    let k = 2 + (rng.next_u64() % 6) as usize;
-                    let mut e = knn_graph(&mut rng, n, k);
-                    if trial % 2 == 0 {
-                        shuffle(&mut rng, &mut e);
-                    }
-                    e
-                }
-                4 => {
-                    // two over-braced pieces joined by 0..3 edges, with repeated and opposite pairs
-                    let a = 1 + n / 2;
-                    let b = n - a;
-                    let mut e = henneberg(&mut rng, a);
-                    e.extend(random_graph(&mut rng, a, a / 2));
-                    if b >= 2 {
-                        e.extend(henneberg(&mut rng, b).iter().map(|&[x, y]| [x + a, y + a]));
-                    }
-                    for _ in 0..rng.next_u64() % 4 {
-                        let x = (rng.next_u64() % a as u64) as usize;
-                        let y = a + (rng.next_u64() % (b.max(1) as u64)) as usize;
-                        if y < n {
-                            e.push([x, y]);
-                        }
-                    }
-                    let copies: Vec<[usize; 2]> =
-                        e.iter().step_by(4).map(|&[x, y]| [y, x]).collect();
-                    e.extend(copies);
-                    shuffle(&mut rng, &mut e);
-                    e
-                }
-                _ => {
-                    let m = (rng.next_u64() % (4 * n as u64 + 3)) as usize;
-                    random_graph(&mut rng, n, m)
-                }
-            };
-            if edges.is_empty() {
-                edges.push([0, 1]);
-            }
-            let nn = edges.iter().flatten().max().map_or(2, |&x| x + 1).max(n);
-            let want = session10_generic_rigidity(nn, &edges, d).unwrap();
-            let got = generic_rigidity(nn, &edges, d).unwrap();
-            assert_eq!(
-                got, want,
-                "trial {trial}, family {family}, n = {nn}, d = {d}"
-            );
-            // the stop skipped a tail of redundant edges (so the test exercises it)
-            if want.redundant_edges.last() == Some(&(edges.len() - 1)) {
-                stopped_early += 1;
-            }
-        }
-        assert!(
-            stopped_early > 100,
-            "only {stopped_early} graphs end redundant"
-        );
-    }
-
     /// The acceptance shortcut alone: a vertex with fewer than k accepted edges takes any new
     /// pair (below 2k - l copies) without a search; in R^3 (k = 3, l = 4) a pair takes two copies.
     #[test]
@@ -2473,55 +2296,6 @@ mod timing {
                     );
                     assert_eq!(rank, g.rank);
                     assert_eq!(want, g);
-                }
-            }
-        }
-    }
-
-    /// `generic_rigidity` against its session-10 form (input-order game to the end) on shuffled
-    /// over-braced and flexible graphs: `GENERIC_SIZES=10000,100000 cargo test --release
-    /// --no-default-features --lib -- --ignored timing_generic_rigidity --nocapture`
-    #[test]
-    #[ignore]
-    fn timing_generic_rigidity_against_session10() {
-        let sizes: Vec<usize> = std::env::var("GENERIC_SIZES")
-            .ok()
-            .map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect())
-            .unwrap_or_else(|| vec![10000]);
-        let old_max: usize = std::env::var("GENERIC_SESSION10_MAX")
-            .ok()
-            .and_then(|s| s.parse().ok())
-            .unwrap_or(usize::MAX);
-        for &n in &sizes {
-            let mut rng = SplitMix64::new(9);
-            let side = (n as f64).sqrt() as usize;
-            let mut grid = crate::test_graphs::triangulated_grid(side, true);
-            for i in (1..grid.len()).rev() {
-                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
-                grid.swap(i, j);
-            }
-            let mut flexible = grid.clone();
-            flexible.truncate(grid.len() * 2 / 5);
-            for (name, nn, e) in [
-                ("grid + both diagonals, shuffled", side * side, &grid),
-                ("its first 40 % (flexible)", side * side, &flexible),
-            ] {
-                let t = Instant::now();
-                let g = generic_rigidity(nn, e, 2).unwrap();
-                let t_new = t.elapsed();
-                print!(
-                    "{name}: n = {nn}, m = {}, rank {} / {}, generic_rigidity {t_new:?}",
-                    e.len(),
-                    g.rank,
-                    g.expected_rank
-                );
-                if nn <= old_max {
-                    let t = Instant::now();
-                    let want = super::tests::session10_generic_rigidity(nn, e, 2).unwrap();
-                    println!(", session 10 {:?}", t.elapsed());
-                    assert_eq!(want, g);
-                } else {
-                    println!();
                 }
             }
         }
