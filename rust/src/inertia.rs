@@ -27,7 +27,7 @@ use faer::sparse::linalg::cholesky::{
     factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymbolicCholeskyRaw,
     SymmetricOrdering,
 };
-use faer::sparse::linalg::{amd, SupernodalThreshold};
+use faer::sparse::linalg::SupernodalThreshold;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Side, Spec};
 use rayon::prelude::*;
@@ -301,40 +301,16 @@ impl InertiaCounter {
         groups: usize,
     ) -> Result<Vec<usize>> {
         let n = matrix.dim;
-        // Quotient graph (both triangles, no diagonal), CSC.
-        let mut pairs: Vec<(usize, usize)> = Vec::new();
-        for c in 0..n {
-            for t in matrix.col_ptr[c]..matrix.col_ptr[c + 1] {
-                let (gr, gc) = (group_of[matrix.row_idx[t]], group_of[c]);
-                if gr != gc {
-                    pairs.push((gr, gc));
-                    pairs.push((gc, gr));
-                }
-            }
-        }
-        pairs.par_sort_unstable_by_key(|&(r, c)| (c, r));
-        pairs.dedup();
-        let mut q_ptr = vec![0usize; groups + 1];
-        for &(_, c) in &pairs {
-            q_ptr[c + 1] += 1;
-        }
-        for g in 0..groups {
-            q_ptr[g + 1] += q_ptr[g];
-        }
-        let q_idx: Vec<usize> = pairs.iter().map(|&(r, _)| r).collect();
-        let quotient = SymbolicSparseColMatRef::new_checked(groups, groups, &q_ptr, None, &q_idx);
-        let (mut g_fwd, mut g_inv) = (vec![0usize; groups], vec![0usize; groups]);
-        let mut mem = MemBuffer::try_new(amd::order_scratch::<usize>(groups, q_idx.len()))
-            .map_err(|_| BearingError::numerical("not enough memory for the AMD ordering"))?;
-        amd::order(
-            &mut g_fwd,
-            &mut g_inv,
-            quotient,
-            amd::Control::default(),
-            MemStack::new(&mut mem),
-        )
-        .map_err(|e| BearingError::numerical(format!("AMD ordering failed: {e:?}")))?;
-        Ok(g_fwd)
+        // Quotient graph: the groups, adjacent when an entry couples them.
+        let edges: Vec<[usize; 2]> = (0..n)
+            .into_par_iter()
+            .flat_map_iter(|c| {
+                (matrix.col_ptr[c]..matrix.col_ptr[c + 1])
+                    .map(move |t| [group_of[matrix.row_idx[t]], group_of[c]])
+                    .filter(|[gr, gc]| gr != gc)
+            })
+            .collect();
+        crate::ordering::amd_order(&crate::ordering::AgentGraph::from_edges(groups, &edges))
     }
 
     /// faer picks its simplicial factorization for a pattern without off-diagonal entries (a

@@ -43,8 +43,10 @@ use crate::assembly::Csr;
 use crate::error::{try_vec, BearingError, Result};
 use crate::exact::{ExactStability, IntMatrix, RationalFormation};
 use crate::formation::Formation;
+use crate::inertia::factorization_flops;
 use crate::inertia::{InertiaCounter, SymmetricLower};
 use crate::kernels::projection_into;
+use crate::ordering::{amd_order, nested_dissection, AgentGraph};
 use crate::rank::InertiaDecision;
 use crate::rank::{null_space, CountRoute, DEFAULT_RTOL};
 use crate::sparse_analysis::{
@@ -54,12 +56,14 @@ use crate::sparse_analysis::{
 use crate::sparse_llt::CheckedLlt;
 use faer::c64;
 use faer::linalg::solvers::Solve;
+use faer::sparse::linalg::cholesky::{SymbolicCholesky, SymmetricOrdering};
 use faer::sparse::linalg::solvers::{Lu, SymbolicLu};
 use faer::sparse::linalg::LuError;
 use faer::sparse::FaerError;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{MatMut, Side};
 use rayon::prelude::*;
+use std::sync::Arc;
 use std::sync::OnceLock;
 
 /// Largest n_f d for which localizability is decided by a dense verified SVD of L_ff (its
@@ -75,7 +79,8 @@ const LANCZOS_STEPS: usize = 60;
 /// Power-iteration steps of the shifted factor's contraction estimate (as for the backward
 /// error of the inertia counts).
 const CONTRACTION_STEPS: usize = 8;
-/// Most refinement corrections with the shifted factor before L_ff itself is factored.
+/// Most conjugate-gradient steps preconditioned by the shifted factor before L_ff itself is
+/// factored.
 const SHIFTED_REFINEMENT_STEPS: usize = 30;
 
 /// Options of the localizability decision.
@@ -124,7 +129,13 @@ pub struct LeaderFollower {
     l_ff: Csr,
     l_fl: Csr,
     options: DecisionOptions,
+    /// Followers' positions (row-major n_f x d) when known (a formation's, not measurements'):
+    /// they give the geometric nested dissection, one candidate order of the Cholesky.
+    follower_positions: Option<Vec<f64>>,
     decision: OnceLock<std::result::Result<Decision, BearingError>>,
+    /// The symbolic Cholesky analysis of L_ff (its fill-reducing order), shared by the shifted
+    /// and the unshifted factor.
+    symbolic: OnceLock<std::result::Result<Arc<SymbolicCholesky<usize>>, BearingError>>,
     factor: OnceLock<std::result::Result<Factor, BearingError>>,
     /// The factorization of L_ff itself, made only when the refinement with a shifted factor
     /// did not converge (L_ff's smallest eigenvalue within 2x of the shift).
@@ -237,11 +248,20 @@ impl LeaderFollower {
         let (n, d) = (f.n(), f.d());
         // Every edge with its reverse (also true for an empty graph): L_ff is symmetric.
         let symmetric = crate::stability::is_symmetric_digraph(f);
-        Self::assemble(n, d, leaders, symmetric, options, "leader", |i, push| {
+        let mut lf = Self::assemble(n, d, leaders, symmetric, options, "leader", |i, push| {
             for &k in f.out_edges(i) {
                 push(f.edges()[k][1], &f.edge_vectors()[k * d..(k + 1) * d]);
             }
-        })
+        })?;
+        if symmetric {
+            let p = f.positions();
+            let mut fp = try_vec(0.0, lf.followers.len() * d, "follower positions")?;
+            for (r, &i) in lf.followers.iter().enumerate() {
+                fp[r * d..(r + 1) * d].copy_from_slice(&p[i * d..(i + 1) * d]);
+            }
+            lf.follower_positions = Some(fp);
+        }
+        Ok(lf)
     }
 
     /// The symmetrized Laplacian of measured directions: edge k = (i, j) with direction g_k (any
@@ -337,7 +357,9 @@ impl LeaderFollower {
             l_ff,
             l_fl,
             options,
+            follower_positions: None,
             decision: OnceLock::new(),
+            symbolic: OnceLock::new(),
             factor: OnceLock::new(),
             unshifted_factor: OnceLock::new(),
         })
@@ -405,7 +427,13 @@ impl LeaderFollower {
         // sigma_max(L_ff).
         let mut symmetric_sigma_max = None;
         if self.symmetric {
-            let sigma_max = largest_abs_eigenvalue(dim, &|x| self.l_ff.matvec(x), LANCZOS_STEPS);
+            // The symbolic analysis (the ordering: one core) needs no shift; the Lanczos steps
+            // (matvecs) run beside it.
+            let (sigma_max, symbolic) = rayon::join(
+                || largest_abs_eigenvalue(dim, &|x| self.l_ff.matvec(x), LANCZOS_STEPS),
+                || self.symbolic().map(|_| ()),
+            );
+            symbolic?;
             if let Some(decision) = self.decide_by_shifted_cholesky(sigma_max, rtol, window)? {
                 return Ok(Decision::Sparse(decision));
             }
@@ -519,12 +547,12 @@ impl LeaderFollower {
         estimate
     }
 
-    /// Sparse Cholesky of L_ff - shift I (symmetric L_ff; the diagonal is always stored).
-    fn cholesky(&self, shift: f64) -> Result<CheckedLlt> {
+    /// Lower triangle of L_ff - shift I as CSC (symmetric L_ff): column c = the entries of CSR
+    /// row c with col >= c, diagonal first (inserted when not stored), so the pattern does not
+    /// depend on the shift.
+    fn lower_triangle(&self, shift: f64) -> Result<(Vec<usize>, Vec<usize>, Vec<f64>)> {
         let a = &self.l_ff;
         let dim = a.nrows;
-        // CSC of the lower triangle: column c = the entries of CSR row c with col >= c
-        // (symmetry), diagonal first (inserted when not stored).
         let mut col_ptr = try_vec(0usize, dim + 1, "Cholesky pattern")?;
         let mut row_idx = Vec::new();
         let mut vals = Vec::new();
@@ -545,9 +573,74 @@ impl LeaderFollower {
             }
             col_ptr[c + 1] = row_idx.len();
         }
-        let sym = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
+        Ok((col_ptr, row_idx, vals))
+    }
+
+    /// The symbolic Cholesky analysis of L_ff (computed once). Its elimination order keeps each
+    /// follower's d unknowns together and orders the followers by the cheaper (fewer flops) of
+    /// AMD on the followers' graph and, when their positions are known, geometric nested
+    /// dissection (`ordering`): nested dissection wins on large geometric graphs, where it
+    /// fills less, and ordering n_f agents is cheaper than AMD on the n_f d scalar unknowns.
+    fn symbolic(&self) -> Result<&Arc<SymbolicCholesky<usize>>> {
+        cached(&self.symbolic, || {
+            crate::interrupt::check()?;
+            let d = self.d;
+            let (col_ptr, row_idx, _) = self.lower_triangle(0.0)?;
+            let dim = self.dim();
+            let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
+            let graph = self.follower_graph();
+            let mut orders = vec![amd_order(&graph)?];
+            if let Some(p) = &self.follower_positions {
+                orders.push(nested_dissection(p, d, &graph));
+            }
+            drop(graph);
+            let mut best: Option<(SymbolicCholesky<usize>, f64)> = None;
+            for order in orders {
+                crate::interrupt::check()?;
+                let fwd: Vec<usize> = order.iter().flat_map(|&g| (g * d)..((g + 1) * d)).collect();
+                let mut inv = try_vec(0usize, dim, "Cholesky permutation")?;
+                for (k, &u) in fwd.iter().enumerate() {
+                    inv[u] = k;
+                }
+                let perm = faer::perm::PermRef::new_checked(&fwd, &inv, dim);
+                let symbolic =
+                    CheckedLlt::symbolic(pattern, SymmetricOrdering::Custom(perm), "L_ff")?;
+                // NaN (a simplicial analysis: tiny or diagonal L_ff) counts as cheapest.
+                let flops = factorization_flops(&symbolic);
+                let flops = if flops.is_nan() { 0.0 } else { flops };
+                if best.as_ref().is_none_or(|b| flops < b.1) {
+                    best = Some((symbolic, flops));
+                }
+            }
+            let (symbolic, _) = best.expect("at least the AMD order");
+            Ok(Arc::new(symbolic))
+        })
+    }
+
+    /// The followers' graph: u ~ v when L_ff has a block at (u, v).
+    fn follower_graph(&self) -> AgentGraph {
+        let (a, d) = (&self.l_ff, self.d);
+        let nf = self.followers.len();
+        // Row u d of L_ff holds a column of every block of follower u's block row.
+        let pairs: Vec<[usize; 2]> = (0..nf)
+            .into_par_iter()
+            .flat_map_iter(|u| {
+                let row = a.indptr[u * d]..a.indptr[u * d + 1];
+                row.filter(move |&t| a.indices[t] % d == 0 && a.indices[t] / d > u)
+                    .map(move |t| [u, a.indices[t] / d])
+            })
+            .collect();
+        AgentGraph::from_edges(nf, &pairs)
+    }
+
+    /// Sparse Cholesky of L_ff - shift I (symmetric L_ff) on the shared symbolic analysis.
+    fn cholesky(&self, shift: f64) -> Result<CheckedLlt> {
+        let symbolic = self.symbolic()?.clone();
+        let (col_ptr, row_idx, vals) = self.lower_triangle(shift)?;
+        let dim = self.dim();
+        let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
         // Refused (TooLarge) before the numeric factorization when its factor cannot fit.
-        CheckedLlt::new(sym, &vals, "L_ff")?.map_err(|e| {
+        CheckedLlt::with_symbolic(symbolic, pattern, &vals, "L_ff")?.map_err(|e| {
             BearingError::numerical(format!(
                 "the sparse Cholesky of L_ff failed ({e:?}): L_ff is not numerically positive definite"
             ))
@@ -592,6 +685,11 @@ impl LeaderFollower {
     /// x with L_ff x = b, refused unless the decision says L_ff is nonsingular and the residual
     /// is small (one step of iterative refinement is tried first).
     pub fn solve(&self, b: &[f64]) -> Result<Vec<f64>> {
+        self.solve_with(b, SHIFTED_REFINEMENT_STEPS)
+    }
+
+    /// [`Self::solve`] with at most `pcg_steps` conjugate-gradient steps on the shifted factor.
+    fn solve_with(&self, b: &[f64], pcg_steps: usize) -> Result<Vec<f64>> {
         let dim = self.dim();
         if b.len() != dim {
             return Err(BearingError::invalid(format!(
@@ -601,47 +699,126 @@ impl LeaderFollower {
         }
         self.require_localizable()?;
         let factor = self.factor()?;
-        if let Factor::Llt { shift, .. } = factor {
+        if let Factor::Llt { llt, shift } = factor {
             if *shift > 0.0 {
-                // Refinement with the decision's factor of L_ff - sI contracts by about
-                // s / (lambda_min - s) per step; when that is too slow, factor L_ff itself.
-                if let Some((x, _)) = self.refine(factor, b, SHIFTED_REFINEMENT_STEPS, true)? {
+                // Conjugate gradients preconditioned by the decision's factor of L_ff - sI;
+                // when they do not converge (L_ff's smallest eigenvalues crowd the shift),
+                // factor L_ff itself on the same symbolic analysis.
+                if let Some(x) = self.shifted_pcg(llt, b, pcg_steps)? {
                     return Ok(x);
                 }
-                return self.accepted(self.refine(self.unshifted_factor()?, b, 3, false)?);
+                return self.accepted(self.refine(self.unshifted_factor()?, b, 3)?);
             }
         }
-        self.accepted(self.refine(factor, b, 3, false)?)
+        self.accepted(self.refine(factor, b, 3)?)
     }
 
-    fn accepted(&self, solution: Option<(Vec<f64>, f64)>) -> Result<Vec<f64>> {
-        match solution {
-            // NaN residuals are refused too.
-            Some((x, relative)) if relative <= SOLVE_RESIDUAL_RTOL => Ok(x),
-            Some((_, relative)) => Err(BearingError::numerical(format!(
-                "the solution of L_ff x = b has relative residual {relative:.3e} > {SOLVE_RESIDUAL_RTOL:e}: \
-                 L_ff is too ill-conditioned for an accurate target"
-            ))),
-            None => Err(BearingError::numerical(
-                "the solution of L_ff x = b did not reach an accurate residual: L_ff is too ill-conditioned \
-                 for an accurate target",
-            )),
+    /// L_ff x = b by conjugate gradients preconditioned with the factor F = LL^T of L_ff - sI
+    /// (symmetric positive definite L_ff). F^{-1} L_ff has the eigenvalues lambda / (lambda - s)
+    /// (up to the factorization error): all near 1 but those of L_ff's few eigenvalues near s, so
+    /// CG converges in a few steps where plain refinement contracts only by s / (lambda_min - s)
+    /// per step (slow or divergent for an ill-conditioned L_ff with 10^6 unknowns and few leaders).
+    /// The residual r is recomputed from x every step (no drift of the recurrence). The
+    /// preconditioned residual z = F^{-1} r = (F^{-1} L_ff) e bounds the error e from above (the
+    /// eigenvalues of F^{-1} L_ff are >= 1), while the error along L_ff's smallest eigenvectors
+    /// hardly shows in r. Accepted when the relative residual
+    /// ||r||_inf / (||L_ff||_inf ||x||_inf + ||b||_inf) is at rounding level (16 eps) and z is at
+    /// rounding level of x or has stopped halving (it is then rounding noise, about
+    /// eps cond(L_ff) ||x||; CG continued past that point loses its conjugacy and drifts
+    /// away); x is then polished by one refinement step x + z. None (the caller factors L_ff
+    /// itself) on a breakdown, or when `steps` do not do.
+    fn shifted_pcg(&self, llt: &CheckedLlt, b: &[f64], steps: usize) -> Result<Option<Vec<f64>>> {
+        let dim = self.dim();
+        let precondition = |v: &mut [f64]| {
+            llt.solve_in_place(MatMut::from_column_major_slice_mut(v, dim, 1));
+        };
+        let inf_norm = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let dot = |u: &[f64], v: &[f64]| -> f64 { u.par_iter().zip(v).map(|(a, b)| a * b).sum() };
+        let norm_a = infinity_norm(&self.l_ff);
+        let norm_b = inf_norm(b);
+        let mut x = b.to_vec();
+        precondition(&mut x);
+        let mut direction: Vec<f64> = Vec::new();
+        let mut rz_previous = 0.0;
+        // Smallest ||z||_inf so far, and the steps since it last halved.
+        let (mut smallest_z, mut stalled) = (f64::INFINITY, 0usize);
+        for _ in 0..steps {
+            crate::interrupt::check()?;
+            if x.iter().any(|v| !v.is_finite()) {
+                return Ok(None);
+            }
+            let ax = self.l_ff.matvec(&x);
+            let r: Vec<f64> = b.iter().zip(&ax).map(|(b, a)| b - a).collect();
+            let norm_x = inf_norm(&x);
+            let scale = norm_a * norm_x + norm_b;
+            let relative = if scale > 0.0 {
+                inf_norm(&r) / scale
+            } else {
+                0.0
+            };
+            if relative == 0.0 {
+                return Ok(Some(x));
+            }
+            let mut z = r.clone();
+            precondition(&mut z);
+            let norm_z = inf_norm(&z);
+            if norm_z > 0.5 * smallest_z {
+                stalled += 1;
+            } else {
+                stalled = 0;
+            }
+            smallest_z = smallest_z.min(norm_z);
+            if relative <= 16.0 * f64::EPSILON
+                && (norm_z <= 4.0 * f64::EPSILON * norm_x || stalled >= 1)
+            {
+                // One refinement step with the z at hand polishes x at no cost.
+                x.iter_mut().zip(&z).for_each(|(x, z)| *x += z);
+                return Ok(Some(x));
+            }
+            if stalled >= 5 {
+                return Ok(None);
+            }
+            let rz = dot(&r, &z);
+            if direction.is_empty() {
+                direction = z;
+            } else {
+                let beta = rz / rz_previous;
+                direction
+                    .par_iter_mut()
+                    .zip(&z)
+                    .for_each(|(p, z)| *p = z + beta * *p);
+            }
+            rz_previous = rz;
+            let ap = self.l_ff.matvec(&direction);
+            let curvature = dot(&direction, &ap);
+            if !(curvature > 0.0 && rz > 0.0 && rz.is_finite()) {
+                // A breakdown: F or L_ff not positive definite to working precision.
+                return Ok(None);
+            }
+            let alpha = rz / curvature;
+            x.par_iter_mut()
+                .zip(&direction)
+                .for_each(|(x, p)| *x += alpha * p);
         }
+        Ok(None)
     }
 
-    /// Iterative refinement x <- x + F^{-1}(b - L_ff x) with the factor F, at most `steps`
-    /// corrections. Returns the solution and its relative residual
-    /// ||b - L_ff x||_inf / (||L_ff||_inf ||x||_inf + ||b||_inf); with `give_up_when_slow`
-    /// (a shifted factor), None when the residual stops falling (by 2x per step) before 16 eps,
-    /// and a small residual is accepted only once the corrections reach rounding level or stop
-    /// shrinking (the slow error components are nearly invisible in the residual).
-    fn refine(
-        &self,
-        factor: &Factor,
-        b: &[f64],
-        steps: usize,
-        give_up_when_slow: bool,
-    ) -> Result<Option<(Vec<f64>, f64)>> {
+    fn accepted(&self, (x, relative): (Vec<f64>, f64)) -> Result<Vec<f64>> {
+        // NaN residuals are refused too.
+        if relative <= SOLVE_RESIDUAL_RTOL {
+            return Ok(x);
+        }
+        Err(BearingError::numerical(format!(
+            "the solution of L_ff x = b has relative residual {relative:.3e} > {SOLVE_RESIDUAL_RTOL:e}: \
+             L_ff is too ill-conditioned for an accurate target"
+        )))
+    }
+
+    /// Iterative refinement x <- x + F^{-1}(b - L_ff x) with the factor F of L_ff itself, at most
+    /// `steps` corrections. Returns the solution and its relative residual
+    /// ||b - L_ff x||_inf / (||L_ff||_inf ||x||_inf + ||b||_inf), once that is at rounding level
+    /// (16 eps) or the steps are used up.
+    fn refine(&self, factor: &Factor, b: &[f64], steps: usize) -> Result<(Vec<f64>, f64)> {
         let dim = self.dim();
         let apply = |x: &mut [f64]| {
             let mat = MatMut::from_column_major_slice_mut(x, dim, 1);
@@ -655,13 +832,8 @@ impl LeaderFollower {
         let norm_a = infinity_norm(&self.l_ff);
         let norm_b = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         let mut relative = f64::INFINITY;
-        // infinity norm of the last correction (none yet)
-        let mut correction = f64::INFINITY;
         for step in 0..steps {
             if x.iter().any(|v| !v.is_finite()) {
-                if give_up_when_slow {
-                    return Ok(None);
-                }
                 return Err(BearingError::numerical(
                     "the solve with L_ff produced non-finite values (a zero pivot): L_ff is singular to working precision",
                 ));
@@ -671,36 +843,14 @@ impl LeaderFollower {
             let norm_x = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             let norm_r = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             let scale = norm_a * norm_x + norm_b;
-            let previous = relative;
             relative = if scale > 0.0 { norm_r / scale } else { 0.0 };
-            let small_residual = relative <= f64::EPSILON * 16.0;
-            // A shifted factor converges slowest along L_ff's smallest eigenvectors, where the
-            // error hardly shows in the residual: with it, also wait for the corrections to reach
-            // rounding level (or to stop shrinking, below).
-            if small_residual && (!give_up_when_slow || correction <= 4.0 * f64::EPSILON * norm_x) {
-                return Ok(Some((x, relative)));
-            }
-            if give_up_when_slow
-                && (relative.is_nan()
-                    || (!small_residual && relative > 0.5 * previous)
-                    || step + 1 == steps)
-            {
-                return Ok(None);
-            }
-            if step + 1 == steps {
+            if relative <= f64::EPSILON * 16.0 || step + 1 == steps {
                 break;
             }
             apply(&mut r);
-            let next = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            if small_residual && next > 0.5 * correction {
-                // The corrections stopped contracting: they are rounding noise (about
-                // eps * cond * ||x||), the solution is as converged as the data allow.
-                return Ok(Some((x, relative)));
-            }
-            correction = next;
             x.iter_mut().zip(&r).for_each(|(x, c)| *x += c);
         }
-        Ok(Some((x, relative)))
+        Ok((x, relative))
     }
 
     fn require_localizable(&self) -> Result<()> {
@@ -1286,9 +1436,17 @@ mod tests {
         let (lambda_min, lambda_max) = (eig[0], eig[eig.len() - 1]);
         assert!(lambda_min > 1e-3 * lambda_max);
         let window = SPARSE_DEFAULT_WINDOW;
-        // shift / lambda_min: 0.05 (refinement contracts ~0.05 per step), 0.45 (too slow:
-        // 0.8 per step), 0.9 (diverges): all give the exact target.
-        for (fraction, falls_back) in [(0.05, false), (0.45, true), (0.9, true)] {
+        // shift / lambda_min: 0.05 (plain refinement would contract ~0.05 per step), 0.45 (0.8
+        // per step), 0.9 and 0.999 (it would diverge): conjugate gradients on the shifted factor
+        // give the exact target in every case; with no CG steps allowed, the unshifted factor
+        // (on the same symbolic analysis) does.
+        for (fraction, pcg_steps, falls_back) in [
+            (0.05, SHIFTED_REFINEMENT_STEPS, false),
+            (0.45, SHIFTED_REFINEMENT_STEPS, false),
+            (0.9, SHIFTED_REFINEMENT_STEPS, false),
+            (0.999, SHIFTED_REFINEMENT_STEPS, false),
+            (0.45, 0, true),
+        ] {
             let shift = fraction * lambda_min;
             let opts = DecisionOptions {
                 method: Method::Sparse,
@@ -1297,8 +1455,19 @@ mod tests {
             };
             let lf = LeaderFollower::new(&f, &[0, 35], opts).unwrap();
             assert!(lf.localizable().unwrap());
-            let q = lf.target(&leader_rows(&p, &leaders)).unwrap();
-            for (a, b) in q.iter().zip(&p) {
+            let rhs: Vec<f64> = lf
+                .coupling()
+                .matvec(&leader_rows(&p, &leaders))
+                .into_iter()
+                .map(|v| -v)
+                .collect();
+            let q = lf.solve_with(&rhs, pcg_steps).unwrap();
+            let truth: Vec<f64> = lf
+                .followers()
+                .iter()
+                .flat_map(|&i| p[2 * i..2 * i + 2].to_vec())
+                .collect();
+            for (a, b) in q.iter().zip(&truth) {
                 assert!((a - b).abs() < 1e-9, "fraction {fraction}: {a} vs {b}");
             }
             assert_eq!(
@@ -1382,9 +1551,15 @@ mod tests {
             .zip(&p)
             .map(|(a, b)| (a - b).abs())
             .fold(0.0f64, f64::max);
+        // The dense direct solve is itself off the exact target by ~eps cond ||x||.
+        let dense_exact = q_dense
+            .iter()
+            .zip(&p)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f64, f64::max);
         assert!(
-            worst < 1e-9 && worst_exact < 1e-9,
-            "vs dense {worst:e}, vs exact {worst_exact:e}"
+            worst_exact < 1e-9 && worst < dense_exact + 1e-9,
+            "vs dense {worst:e} (dense vs exact {dense_exact:e}), vs exact {worst_exact:e}"
         );
     }
 

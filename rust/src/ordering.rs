@@ -336,25 +336,35 @@ fn order_leaf(ids: &mut [usize], graph: &AgentGraph, ws: &mut Workspace, order: 
         row_idx[start..].sort_unstable();
         col_ptr.push(row_idx.len());
     }
-    let pattern = SymbolicSparseColMatRef::new_checked(k, k, &col_ptr, None, &row_idx);
-    let (mut fwd, mut inv) = (vec![0usize; k], vec![0usize; k]);
-    let ordered = MemBuffer::try_new(amd::order_scratch::<usize>(k, row_idx.len()))
-        .ok()
-        .and_then(|mut mem| {
-            amd::order(
-                &mut fwd,
-                &mut inv,
-                pattern,
-                amd::Control::default(),
-                MemStack::new(&mut mem),
-            )
-            .ok()
-        });
-    match ordered {
-        Some(_) => order.extend(fwd.iter().map(|&i| ids[i])),
+    match amd_of_pattern(k, &col_ptr, &row_idx) {
+        Some(fwd) => order.extend(fwd.iter().map(|&i| ids[i])),
         // AMD only fails for lack of memory: any order is still a valid (if worse) order.
         None => order.extend_from_slice(ids),
     }
+}
+
+/// AMD elimination order (`order[position] = agent`) of the whole graph.
+pub fn amd_order(graph: &AgentGraph) -> crate::error::Result<Vec<usize>> {
+    amd_of_pattern(graph.n(), &graph.ptr, &graph.adj).ok_or_else(|| {
+        crate::error::BearingError::too_large("not enough memory for the AMD ordering")
+    })
+}
+
+/// faer's AMD on a symmetric pattern (both triangles, sorted rows, CSC); None when its
+/// workspace cannot be allocated (its only failure).
+fn amd_of_pattern(k: usize, col_ptr: &[usize], row_idx: &[usize]) -> Option<Vec<usize>> {
+    let pattern = SymbolicSparseColMatRef::new_checked(k, k, col_ptr, None, row_idx);
+    let (mut fwd, mut inv) = (vec![0usize; k], vec![0usize; k]);
+    let mut mem = MemBuffer::try_new(amd::order_scratch::<usize>(k, row_idx.len())).ok()?;
+    amd::order(
+        &mut fwd,
+        &mut inv,
+        pattern,
+        amd::Control::default(),
+        MemStack::new(&mut mem),
+    )
+    .ok()?;
+    Some(fwd)
 }
 
 #[cfg(test)]

@@ -11,13 +11,17 @@
 use crate::error::{BearingError, Result};
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::solvers::LltError;
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, LltRef, SymbolicCholesky};
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, LltRef, SymbolicCholesky, SymmetricOrdering,
+};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Side};
+use std::sync::Arc;
 
 /// The L L^T factor of a symmetric positive definite sparse matrix (lower triangle given).
 pub struct CheckedLlt {
-    symbolic: Box<SymbolicCholesky<usize>>,
+    /// Shared: a second numeric factorization of the same pattern (another shift) reuses it.
+    symbolic: Arc<SymbolicCholesky<usize>>,
     values: Vec<f64>,
 }
 
@@ -27,23 +31,38 @@ pub fn llt_bytes(factor_entries: usize, scratch: StackReq) -> f64 {
 }
 
 impl CheckedLlt {
-    /// Symbolic analysis, memory check, numeric factorization. `what` names the matrix in the
-    /// messages. The outer error is a refusal (memory) or a failed symbolic analysis; the inner
-    /// one is faer's numeric failure (not positive definite), for the caller to explain.
+    /// Symbolic analysis (faer's AMD ordering), memory check, numeric factorization. `what`
+    /// names the matrix in the messages. The outer error is a refusal (memory) or a failed
+    /// symbolic analysis; the inner one is faer's numeric failure (not positive definite), for
+    /// the caller to explain.
     pub fn new(
         pattern: SymbolicSparseColMatRef<'_, usize>,
         values: &[f64],
         what: &str,
     ) -> Result<std::result::Result<Self, LltError>> {
-        let symbolic = factorize_symbolic_cholesky(
-            pattern,
-            Side::Lower,
-            Default::default(),
-            Default::default(),
+        let symbolic = Self::symbolic(pattern, SymmetricOrdering::Amd, what)?;
+        Self::with_symbolic(Arc::new(symbolic), pattern, values, what)
+    }
+
+    /// The symbolic analysis of `pattern` (lower triangle) under a fill-reducing `ordering`.
+    pub fn symbolic(
+        pattern: SymbolicSparseColMatRef<'_, usize>,
+        ordering: SymmetricOrdering<'_, usize>,
+        what: &str,
+    ) -> Result<SymbolicCholesky<usize>> {
+        factorize_symbolic_cholesky(pattern, Side::Lower, ordering, Default::default()).map_err(
+            |e| BearingError::numerical(format!("symbolic Cholesky of {what} failed: {e:?}")),
         )
-        .map_err(|e| {
-            BearingError::numerical(format!("symbolic Cholesky of {what} failed: {e:?}"))
-        })?;
+    }
+
+    /// Memory check and numeric factorization of `values` on `pattern`, whose symbolic
+    /// analysis is `symbolic` (see [`Self::new`] for the errors).
+    pub fn with_symbolic(
+        symbolic: Arc<SymbolicCholesky<usize>>,
+        pattern: SymbolicSparseColMatRef<'_, usize>,
+        values: &[f64],
+        what: &str,
+    ) -> Result<std::result::Result<Self, LltError>> {
         let par = faer::get_global_parallelism();
         let scratch = symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default());
         let entries = symbolic.len_val();
@@ -75,9 +94,14 @@ impl CheckedLlt {
             return Ok(Err(e));
         }
         Ok(Ok(CheckedLlt {
-            symbolic: Box::new(symbolic),
+            symbolic,
             values: l,
         }))
+    }
+
+    /// The symbolic analysis this factor was computed on.
+    pub fn symbolic_analysis(&self) -> &Arc<SymbolicCholesky<usize>> {
+        &self.symbolic
     }
 
     /// Entries of the factor L.
