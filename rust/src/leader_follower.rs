@@ -32,11 +32,13 @@
 //!   [[0, L_ff^T], [L_ff, 0]] otherwise. Cut rtol * sigma_max(L_ff), window as on every path.
 //!   For symmetric L_ff one Cholesky of L_ff - s I at the window's upper end s comes first: when
 //!   it succeeds and is accurate, every eigenvalue exceeds s and the decision needs no count
-//!   (the common localizable case; the counts decide otherwise), and that factor is reused for
-//!   the solves by iterative refinement.
+//!   (the common localizable case; the counts decide otherwise), and that factor preconditions
+//!   conjugate gradients for the solves. The factorization's elimination order keeps each
+//!   follower's d unknowns together (AMD on the followers' graph or geometric nested dissection,
+//!   the cheaper), analysed once for every factor of L_ff.
 //! - Solves use a sparse Cholesky (symmetric) or a sparse LU with partial pivoting (directed),
-//!   factored once and cached; each solution is checked by its residual (one step of iterative
-//!   refinement when needed) and refused when it is not accurate.
+//!   factored once and cached; each solution is checked by its residual (iterative refinement
+//!   when needed) and refused when it is not accurate.
 
 use crate::analysis::{Decision, Method};
 use crate::assembly::Csr;
@@ -111,7 +113,8 @@ impl DecisionOptions {
 enum Factor {
     /// Cholesky of L_ff - shift I. shift = 0: of L_ff itself. shift > 0: the factor that
     /// certified the localizability decision ([`LeaderFollower::decide_by_shifted_cholesky`]),
-    /// reused as the preconditioner of the refinement in `solve` (no second factorization).
+    /// reused as the preconditioner of the conjugate gradients in `solve` (no second
+    /// factorization).
     Llt { llt: CheckedLlt, shift: f64 },
     /// LU of L_ff^T (the CSR arrays of L_ff read as CSC); L_ff x = b is its transpose solve.
     LuOfTranspose(Box<Lu<usize, f64>>),
@@ -137,8 +140,8 @@ pub struct LeaderFollower {
     /// and the unshifted factor.
     symbolic: OnceLock<std::result::Result<Arc<SymbolicCholesky<usize>>, BearingError>>,
     factor: OnceLock<std::result::Result<Factor, BearingError>>,
-    /// The factorization of L_ff itself, made only when the refinement with a shifted factor
-    /// did not converge (L_ff's smallest eigenvalue within 2x of the shift).
+    /// The factorization of L_ff itself, made only when the conjugate gradients on the shifted
+    /// factor did not converge (a breakdown, or more than SHIFTED_REFINEMENT_STEPS steps).
     unshifted_factor: OnceLock<std::result::Result<Factor, BearingError>>,
 }
 
@@ -683,7 +686,7 @@ impl LeaderFollower {
     }
 
     /// x with L_ff x = b, refused unless the decision says L_ff is nonsingular and the residual
-    /// is small (one step of iterative refinement is tried first).
+    /// is small (conjugate gradients on a shifted factor, else up to 3 refinement steps).
     pub fn solve(&self, b: &[f64]) -> Result<Vec<f64>> {
         self.solve_with(b, SHIFTED_REFINEMENT_STEPS)
     }
