@@ -86,16 +86,24 @@ impl SymmetricLower {
     }
 
     /// y = A x (both triangles): a scatter over columns, split into one column range per thread
-    /// with its own accumulator (the ranges' partial products are then summed).
+    /// with its own accumulator (the ranges' partial products are then summed). The ranges hold
+    /// equal numbers of entries, not of columns: the lower triangle of a Jordan-Wielandt matrix
+    /// has all its off-diagonal entries in the first half of the columns.
     pub fn matvec(&self, x: &[f64]) -> Vec<f64> {
         let dim = self.dim;
         let threads = rayon::current_num_threads().max(1);
-        let per = dim.div_ceil(threads).max(1);
-        (0..dim.div_ceil(per))
-            .into_par_iter()
-            .map(|chunk| {
+        let entries = self.col_ptr[dim];
+        // Column c starts range k when col_ptr[c] reaches k / threads of the entries.
+        let mut starts: Vec<usize> = (0..threads)
+            .map(|k| self.col_ptr[..dim].partition_point(|&t| t < (k * entries).div_ceil(threads)))
+            .collect();
+        starts.push(dim);
+        starts.dedup();
+        starts
+            .par_windows(2)
+            .map(|range| {
                 let mut y = vec![0.0; dim];
-                for c in chunk * per..((chunk + 1) * per).min(dim) {
+                for c in range[0]..range[1] {
                     let mut acc = 0.0;
                     for t in self.col_ptr[c]..self.col_ptr[c + 1] {
                         let (r, v) = (self.row_idx[t], self.vals[t]);
@@ -134,6 +142,109 @@ impl SymmetricLower {
 
     fn symbolic(&self) -> SymbolicSparseColMatRef<'_, usize> {
         SymbolicSparseColMatRef::new_checked(self.dim, self.dim, &self.col_ptr, None, &self.row_idx)
+    }
+}
+
+/// Positions of the unknowns when their groups are laid out one after the other in `order`
+/// (`order[k]` = the k-th group), each group's members in index order: a relabelling that keeps a
+/// group's unknowns together.
+pub fn group_positions(group_of: &[usize], groups: usize, order: &[usize]) -> Vec<usize> {
+    let mut size = vec![0usize; groups];
+    for &g in group_of {
+        size[g] += 1;
+    }
+    let mut next = vec![0usize; groups];
+    let mut start = 0;
+    for &g in order {
+        next[g] = start;
+        start += size[g];
+    }
+    group_of
+        .iter()
+        .map(|&g| {
+            let p = next[g];
+            next[g] += 1;
+            p
+        })
+        .collect()
+}
+
+/// A symmetric matrix relabelled (unknown u at `position_of[u]`) and stored as full rows, both
+/// triangles, for row-parallel matvecs without accumulators. With a spatially local order (the
+/// agents' nested dissection) the gathers of a matvec hit the caches: on a 10^6-agent kNN
+/// formation in random agent order a matvec is ~5x faster so (measured with scipy's CSR
+/// product, 2.3e7 entries: 0.144 s in random order, 0.029 s in grid order). Eigenvalues do not
+/// depend on the labelling, so Lanczos estimates of sigma_max run on this copy.
+pub struct RelabelledSymmetric {
+    row_ptr: Vec<usize>,
+    cols: Vec<usize>,
+    vals: Vec<f64>,
+}
+
+impl RelabelledSymmetric {
+    pub fn new(a: &SymmetricLower, position_of: &[usize]) -> Result<Self> {
+        let dim = a.dim;
+        if position_of.len() != dim {
+            return Err(BearingError::invalid(format!(
+                "a relabelling of {dim} unknowns needs {dim} positions, got {}",
+                position_of.len()
+            )));
+        }
+        // Counting sort of both triangles' entries by their new row.
+        let mut row_ptr = vec![0usize; dim + 1];
+        for c in 0..dim {
+            for t in a.col_ptr[c]..a.col_ptr[c + 1] {
+                let r = a.row_idx[t];
+                row_ptr[position_of[r] + 1] += 1;
+                if r != c {
+                    row_ptr[position_of[c] + 1] += 1;
+                }
+            }
+        }
+        for i in 0..dim {
+            row_ptr[i + 1] += row_ptr[i];
+        }
+        let entries = row_ptr[dim];
+        let mut next = row_ptr[..dim].to_vec();
+        let mut cols = crate::error::try_vec(0usize, entries, "relabelled matrix")?;
+        let mut vals = crate::error::try_vec(0.0f64, entries, "relabelled matrix")?;
+        for c in 0..dim {
+            let pc = position_of[c];
+            for t in a.col_ptr[c]..a.col_ptr[c + 1] {
+                let (pr, v) = (position_of[a.row_idx[t]], a.vals[t]);
+                cols[next[pr]] = pc;
+                vals[next[pr]] = v;
+                next[pr] += 1;
+                if pr != pc {
+                    cols[next[pc]] = pr;
+                    vals[next[pc]] = v;
+                    next[pc] += 1;
+                }
+            }
+        }
+        Ok(RelabelledSymmetric {
+            row_ptr,
+            cols,
+            vals,
+        })
+    }
+
+    pub fn dim(&self) -> usize {
+        self.row_ptr.len() - 1
+    }
+
+    /// y = A x in the new labels.
+    pub fn matvec(&self, x: &[f64]) -> Vec<f64> {
+        let mut y = vec![0.0; self.dim()];
+        y.par_iter_mut()
+            .with_min_len(4096)
+            .enumerate()
+            .for_each(|(i, yi)| {
+                *yi = (self.row_ptr[i]..self.row_ptr[i + 1])
+                    .map(|t| self.vals[t] * x[self.cols[t]])
+                    .sum();
+            });
+        y
     }
 }
 
@@ -844,6 +955,76 @@ mod tests {
             }
         }
         SymmetricLower::from_lower_entries(n, e).unwrap()
+    }
+
+    /// A random symmetric matrix whose lower triangle has all its off-diagonal entries in the
+    /// first half of the columns (the shape of a Jordan-Wielandt matrix), as dense and sparse.
+    fn jordan_wielandt_shaped(n: usize, seed: u64) -> (Mat<f64>, SymmetricLower) {
+        let mut state = seed;
+        let mut a = Mat::<f64>::zeros(2 * n, 2 * n);
+        for i in 0..n {
+            for j in 0..n {
+                if xorshift(&mut state) < 0.3 {
+                    let v = xorshift(&mut state) - 0.5;
+                    a[(n + i, j)] = v;
+                    a[(j, n + i)] = v;
+                }
+            }
+        }
+        a[(0, 0)] = 2.0;
+        a[(2 * n - 1, 2 * n - 1)] = -1.0;
+        let lower = from_dense(&a);
+        (a, lower)
+    }
+
+    #[test]
+    fn matvecs_match_the_dense_product_in_any_labelling() {
+        for (n, seed) in [(1usize, 3u64), (9, 5), (40, 11)] {
+            let (a, lower) = jordan_wielandt_shaped(n, seed);
+            let dim = 2 * n;
+            let mut state = seed ^ 0xABCD;
+            let x: Vec<f64> = (0..dim).map(|_| xorshift(&mut state) - 0.5).collect();
+            let exact: Vec<f64> = (0..dim)
+                .map(|r| (0..dim).map(|c| a[(r, c)] * x[c]).sum())
+                .collect();
+            let close = |y: &[f64], z: &[f64]| y.iter().zip(z).all(|(u, v)| (u - v).abs() <= 1e-12);
+            // The entry-balanced column ranges of the scatter (all the work in the first half).
+            for threads in [1usize, 2, 3] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                assert!(close(&pool.install(|| lower.matvec(&x)), &exact));
+            }
+            // Relabelled by groups (unknown u and u + n of agent u / 1 together), in a
+            // scrambled order of the groups: y is x's product in the new labels.
+            let group_of: Vec<usize> = (0..dim).map(|u| u % n).collect();
+            let order: Vec<usize> = (0..n).map(|k| (k * 7 + 3) % n).collect();
+            let mut seen = vec![false; n];
+            order.iter().for_each(|&g| seen[g] = true);
+            if seen.iter().any(|s| !s) {
+                continue; // 7 k + 3 is a permutation only when gcd(7, n) = 1
+            }
+            let position = group_positions(&group_of, n, &order);
+            let mut taken = vec![false; dim];
+            position.iter().for_each(|&p| taken[p] = true);
+            assert!(taken.iter().all(|&t| t), "positions are a permutation");
+            for u in 0..dim {
+                // A group's unknowns are adjacent, in index order.
+                let g = group_of[u];
+                let first = order.iter().position(|&h| h == g).unwrap() * 2;
+                assert_eq!(position[u], first + usize::from(u >= n));
+            }
+            let relabelled = RelabelledSymmetric::new(&lower, &position).unwrap();
+            let mut x_new = vec![0.0; dim];
+            for u in 0..dim {
+                x_new[position[u]] = x[u];
+            }
+            let y_new = relabelled.matvec(&x_new);
+            let y: Vec<f64> = (0..dim).map(|u| y_new[position[u]]).collect();
+            assert!(close(&y, &exact));
+            assert!(RelabelledSymmetric::new(&lower, &position[1..]).is_err());
+        }
     }
 
     #[test]

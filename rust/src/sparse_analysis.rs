@@ -42,7 +42,7 @@ use crate::analysis::{
 use crate::assembly::{bearing_laplacian, rigidity_matrix, Csr};
 use crate::error::{BearingError, Result};
 use crate::formation::Formation;
-use crate::inertia::{InertiaCounter, SymmetricLower};
+use crate::inertia::{group_positions, InertiaCounter, RelabelledSymmetric, SymmetricLower};
 use crate::kernels::projection_into;
 use crate::ordering::{nested_dissection, AgentGraph};
 use crate::rank::{CountRoute, InertiaDecision, AMBIGUITY_FACTOR};
@@ -579,26 +579,44 @@ const RESOLUTION_CEILING: f64 = 1e-2;
 /// length, so that G's entries are O(1) at any scale of the positions: R_B's own Gram would
 /// under- or overflow for coordinates ~1e+-200). Rows = (d - 1) m: R_B has that rank structure
 /// (P_k = Q_k Q_k^T with Q_k d x (d - 1)).
+/// The counter of M = G and lambda_max(M).
 fn rigidity_counter(
     f: &Formation,
     g: &BlockSymmetric,
     choice: SparseOrdering,
     order: &[usize],
-) -> Result<SingularValueCounter> {
+) -> Result<(SingularValueCounter, f64)> {
     let gram = g.to_symmetric_lower()?;
     let d = f.d();
     let group_of: Vec<usize> = (0..g.dim).map(|u| u / d).collect();
+    let lambda_max = largest_abs_eigenvalue_in_order(&gram, &group_of, f.n(), order)?;
+    crate::interrupt::check()?;
     let counter = InertiaCounter::new_grouped_best(
         gram,
         &group_of,
         f.n(),
         &ordering_candidates(choice, order),
     )?;
-    Ok(SingularValueCounter::new(
-        CountRoute::Gram,
-        (f.d() - 1) * f.m(),
-        g.dim,
-        counter,
+    Ok((
+        SingularValueCounter::new(CountRoute::Gram, (f.d() - 1) * f.m(), g.dim, counter),
+        lambda_max,
+    ))
+}
+
+/// The largest |eigenvalue| of `a` ([`largest_abs_eigenvalue`]) on a copy whose unknowns are laid
+/// out group by group in `order` (the agents' nested dissection: spatially local, so the
+/// matvecs' gathers hit the caches whatever the agents' numbering).
+fn largest_abs_eigenvalue_in_order(
+    a: &SymmetricLower,
+    group_of: &[usize],
+    groups: usize,
+    order: &[usize],
+) -> Result<f64> {
+    let local = RelabelledSymmetric::new(a, &group_positions(group_of, groups, order))?;
+    Ok(largest_abs_eigenvalue(
+        local.dim(),
+        &|x| local.matvec(x),
+        LANCZOS_STEPS,
     ))
 }
 
@@ -642,11 +660,12 @@ fn laplacian_counter(
 ) -> Result<(SingularValueCounter, f64)> {
     let (n, d) = (f.n(), f.d());
     let jw = jordan_wielandt(&bearing_laplacian(f))?;
-    let sigma_max = largest_abs_eigenvalue(jw.dim, &|x| jw.matvec(x), LANCZOS_STEPS);
     // Agent-level groups (x_a and y_a in one pivot block). Measured alternative: node-level
     // groups (x_a, y_a separately dissected) need ~2x fewer flops but their backward errors were
     // ~4x larger (kNN n = 1e4: 0.43 x the shift, uncertified, against 0.099), so not used.
     let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
+    let sigma_max = largest_abs_eigenvalue_in_order(&jw, &group_of, n, order)?;
+    crate::interrupt::check()?;
     let counter =
         InertiaCounter::new_grouped_best(jw, &group_of, n, &ordering_candidates(choice, order))?;
     Ok((
@@ -901,11 +920,9 @@ impl SparsePlan {
         let undirected = is_undirected(f);
         let (gram, scale) = rigidity_gram(f);
         crate::interrupt::check()?;
-        let lambda_max = largest_abs_eigenvalue(gram.dim, &|x| gram.matvec(x), LANCZOS_STEPS);
-        crate::interrupt::check()?;
         let order = agent_order(f);
         crate::interrupt::check()?;
-        let rigidity = rigidity_counter(f, &gram, options.ordering, &order)?;
+        let (rigidity, lambda_max) = rigidity_counter(f, &gram, options.ordering, &order)?;
         crate::interrupt::check()?;
         let laplacian = if with_laplacian && options.persistence && !undirected {
             Some(laplacian_counter(f, options.ordering, &order)?)
