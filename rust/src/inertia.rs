@@ -86,24 +86,16 @@ impl SymmetricLower {
     }
 
     /// y = A x (both triangles): a scatter over columns, split into one column range per thread
-    /// with its own accumulator (the ranges' partial products are then summed). The ranges hold
-    /// equal numbers of entries, not of columns: the lower triangle of a Jordan-Wielandt matrix
-    /// has all its off-diagonal entries in the first half of the columns.
+    /// with its own accumulator (the ranges' partial products are then summed).
     pub fn matvec(&self, x: &[f64]) -> Vec<f64> {
         let dim = self.dim;
         let threads = rayon::current_num_threads().max(1);
-        let entries = self.col_ptr[dim];
-        // Column c starts range k when col_ptr[c] reaches k / threads of the entries.
-        let mut starts: Vec<usize> = (0..threads)
-            .map(|k| self.col_ptr[..dim].partition_point(|&t| t < (k * entries).div_ceil(threads)))
-            .collect();
-        starts.push(dim);
-        starts.dedup();
-        starts
-            .par_windows(2)
-            .map(|range| {
+        let per = dim.div_ceil(threads).max(1);
+        (0..dim.div_ceil(per))
+            .into_par_iter()
+            .map(|chunk| {
                 let mut y = vec![0.0; dim];
-                for c in range[0]..range[1] {
+                for c in chunk * per..((chunk + 1) * per).min(dim) {
                     let mut acc = 0.0;
                     for t in self.col_ptr[c]..self.col_ptr[c + 1] {
                         let (r, v) = (self.row_idx[t], self.vals[t]);
@@ -988,7 +980,7 @@ mod tests {
                 .map(|r| (0..dim).map(|c| a[(r, c)] * x[c]).sum())
                 .collect();
             let close = |y: &[f64], z: &[f64]| y.iter().zip(z).all(|(u, v)| (u - v).abs() <= 1e-12);
-            // The entry-balanced column ranges of the scatter (all the work in the first half).
+            // The column ranges of the scatter, one per thread (all the work in the first half).
             for threads in [1usize, 2, 3] {
                 let pool = rayon::ThreadPoolBuilder::new()
                     .num_threads(threads)
