@@ -323,14 +323,14 @@ impl InertiaCounter {
     /// groups hold both an agent's unknowns and its equations, that keeps the pairs whose
     /// coupling is the agent's own block inside one pivot search.
     pub fn new_grouped(matrix: SymmetricLower, group_of: &[usize], groups: usize) -> Result<Self> {
-        Self::new_grouped_best(matrix, group_of, groups, &[("AMD (groups)", None)])
+        Self::new_grouped_best(&matrix, group_of, groups, &[("AMD (groups)", None)])
     }
 
     /// `new_grouped` trying several elimination orders of the groups (`(name, Some(order))`,
     /// `order[position] = group`, e.g. a nested dissection of the agents; `(name, None)` = AMD on
     /// the quotient graph) and keeping the one whose factorization needs the fewest flops.
     pub fn new_grouped_best(
-        matrix: SymmetricLower,
+        matrix: &SymmetricLower,
         group_of: &[usize],
         groups: usize,
         candidates: &[(&'static str, Option<&[usize]>)],

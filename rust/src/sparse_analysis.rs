@@ -592,14 +592,19 @@ fn rigidity_counter(
     let gram = g.to_symmetric_lower()?;
     let d = f.d();
     let group_of: Vec<usize> = (0..g.dim).map(|u| u / d).collect();
-    let lambda_max = largest_abs_eigenvalue_in_order(&gram, &group_of, f.n(), order)?;
-    crate::interrupt::check()?;
-    let counter = InertiaCounter::new_grouped_best(
-        gram,
-        &group_of,
-        f.n(),
-        &ordering_candidates(choice, order),
-    )?;
+    // The orderings and symbolic analyses run on one core; the Lanczos matvecs beside them.
+    let (lambda_max, counter) = rayon::join(
+        || largest_abs_eigenvalue_in_order(&gram, &group_of, f.n(), order),
+        || {
+            InertiaCounter::new_grouped_best(
+                &gram,
+                &group_of,
+                f.n(),
+                &ordering_candidates(choice, order),
+            )
+        },
+    );
+    let (lambda_max, counter) = (lambda_max?, counter?);
     Ok((
         SingularValueCounter::new(CountRoute::Gram, (f.d() - 1) * f.m(), g.dim, counter),
         lambda_max,
@@ -677,10 +682,13 @@ fn laplacian_counter(
     // groups (x_a, y_a separately dissected) need ~2x fewer flops but their backward errors were
     // ~4x larger (kNN n = 1e4: 0.43 x the shift, uncertified, against 0.099), so not used.
     let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
-    let sigma_max = largest_abs_eigenvalue_in_order(&jw, &group_of, n, order)?;
-    crate::interrupt::check()?;
-    let counter =
-        InertiaCounter::new_grouped_best(jw, &group_of, n, &ordering_candidates(choice, order))?;
+    // As for M: the Lanczos matvecs beside the single-threaded orderings.
+    let (sigma_max, counter) = rayon::join(
+        || largest_abs_eigenvalue_in_order(&jw, &group_of, n, order),
+        || InertiaCounter::new_grouped_best(&jw, &group_of, n, &ordering_candidates(choice, order)),
+    );
+    let (sigma_max, counter) = (sigma_max?, counter?);
+    drop(jw);
     Ok((
         SingularValueCounter::new(CountRoute::JordanWielandt, d * n, d * n, counter),
         sigma_max,
@@ -1841,7 +1849,7 @@ mod tests {
         let order = agent_order(&f);
         let cost = |choice| {
             InertiaCounter::new_grouped_best(
-                jw.clone(),
+                &jw,
                 &group_of,
                 n,
                 &ordering_candidates(choice, &order),
