@@ -347,7 +347,7 @@ impl InertiaCounter {
         for (i, &g) in group_of.iter().enumerate() {
             members[g].push(i);
         }
-        let padded = Self::with_off_diagonal(Self::with_dense_group_blocks(&matrix, &members)?)?;
+        let padded = Self::with_off_diagonal(Self::with_dense_group_blocks(matrix, &members)?)?;
         let mut best: Option<(SymbolicCholesky<usize>, &'static str, f64)> = None;
         for &(name, order) in candidates {
             crate::interrupt::check()?; // one symbolic analysis per candidate ordering
@@ -365,7 +365,7 @@ impl InertiaCounter {
                     }
                     order.to_vec()
                 }
-                None => Self::quotient_amd(&matrix, group_of, groups)?,
+                None => Self::quotient_amd(matrix, group_of, groups)?,
             };
             let fwd: Vec<usize> = g_fwd
                 .iter()
