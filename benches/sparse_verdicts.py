@@ -177,7 +177,7 @@ def main() -> None:
                 "max_backward_error_ratio": float(max(r.backward_error_ratios.max(), lap.backward_error_ratios.max())),
                 "factorizations": a.factorizations,
                 "max_factor_entries": a.max_factor_entries,
-                "orderings": list(a.orderings),
+                "orderings": [str(o) for o in a.orderings],  # OrderingChoice -> its one-line summary
                 "rigidity_eigenvalue": None if b is None else b.rigidity_eigenvalue,
                 "peak_rss_mb": rss1,
                 "rss_before_mb": rss0,
@@ -194,7 +194,7 @@ def main() -> None:
                 + (f"lambda_(d+2)/lambda_max {b.rigidity_eigenvalue:.3e}; " if b is not None else "")
                 + "; ".join(out)
                 + "; "
-                + " | ".join(a.orderings),
+                + " | ".join(row["orderings"]),
                 flush=True,
             )
 
