@@ -367,13 +367,10 @@ impl InertiaCounter {
                 }
                 None => Self::quotient_amd(matrix, group_of, groups)?,
             };
-            let fwd: Vec<usize> = g_fwd
-                .iter()
-                .flat_map(|&g| members[g].iter().copied())
-                .collect();
-            let mut inv = vec![0usize; n];
-            for (pos, &i) in fwd.iter().enumerate() {
-                inv[i] = pos;
+            let inv = group_positions(group_of, groups, &g_fwd);
+            let mut fwd = vec![0usize; n];
+            for (i, &pos) in inv.iter().enumerate() {
+                fwd[pos] = i;
             }
             let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
             let symbolic = Self::symbolic_with(&padded, SymmetricOrdering::Custom(perm))?;
