@@ -53,7 +53,10 @@ def check_counts(f, a):
             assert np.all(s == 0.0) and dec.rank == 0 and dec.below_lower == dec.below_upper == len(s)
             continue
         assert dec.certified, dec.describe()
-        if dec.resolution is None:  # else the failed attempts below the resolution are listed too
+        # Failed attempts are listed too below the resolution, or above an uncertified upper end
+        # (which then moved up to the first certified count, beyond the window's nominal end).
+        upper_moved = dec.upper_shift > 1.2 * dec.tolerance * dec.window
+        if dec.resolution is None and not upper_moved:
             assert max(dec.backward_error_ratios, default=0.0) <= CERTIFY_FRACTION
         assert dec.below_lower == int(np.sum(s < dec.lower_shift)), dec.describe()
         assert dec.below_upper == int(np.sum(s < dec.upper_shift)), dec.describe()

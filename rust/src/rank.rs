@@ -167,7 +167,7 @@ pub enum CountRoute {
 /// - every count comes from a symmetric factorization whose backward error is estimated; a count
 ///   is trusted only when that error is at most a tenth of the factorization's shift (then it is
 ///   the exact count at a shift within 10% of the nominal one, by Weyl's inequality). One
-///   untrusted count makes the decision `ambiguous` with `certified = false`.
+///   untrusted count the decision rests on makes it `ambiguous` with `certified = false`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct InertiaDecision {
     pub route: CountRoute,
@@ -180,7 +180,8 @@ pub struct InertiaDecision {
     pub window: f64,
     pub tolerance: f64,
     /// Window ends actually used, in singular-value units (moved by a few percent when a
-    /// factorization broke down or was not accurate enough).
+    /// factorization broke down or was not accurate enough; the upper end moved up to the first
+    /// certified count above it when the count at the window's upper end was not certified).
     pub lower_shift: f64,
     pub upper_shift: f64,
     /// #{sigma_i < lower_shift} and #{sigma_i < upper_shift} among the min(rows, cols) singular values.
@@ -188,7 +189,9 @@ pub struct InertiaDecision {
     pub below_upper: usize,
     /// #{sigma_i < tolerance}, counted only when the window counts differ.
     pub below_cut: Option<usize>,
-    /// Estimated backward error / shift of each factorization (lower, upper, then cut if counted).
+    /// Estimated backward error / shift of each factorization in the order made (lower, upper,
+    /// then cut if counted; uncertified attempts before a certified count at a larger shift
+    /// are listed too).
     pub backward_error_ratios: Vec<f64>,
     pub certified: bool,
     pub ambiguous: bool,

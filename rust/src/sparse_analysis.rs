@@ -203,6 +203,43 @@ impl SingularValueCounter {
         })
     }
 
+    /// The first certified count at `start` or above, continuing from the attempt `first` made
+    /// there (its ratio already in `ratios`): the backward error / shift ratio falls like
+    /// 1 / shift^2, so each step multiplies the shift by sqrt(ratio / RESOLUTION_TARGET) (at
+    /// least 2; 10 after a breakdown), up to RESOLUTION_CEILING sigma_max. Appends every new
+    /// attempt's ratio to `ratios`; None when no count up to the ceiling was certified.
+    fn certified_at_or_above(
+        &self,
+        first: Count,
+        start: f64,
+        sigma_max: f64,
+        ratios: &mut Vec<f64>,
+        factorizations: &mut usize,
+    ) -> Option<Count> {
+        if first.ratio <= CERTIFY_FRACTION {
+            return Some(first);
+        }
+        let (mut attempt, mut shift) = (first, start);
+        for _ in 0..RESOLUTION_SEARCH_STEPS {
+            let factor = if attempt.ratio.is_finite() {
+                (attempt.ratio / RESOLUTION_TARGET).sqrt().max(2.0)
+            } else {
+                10.0
+            };
+            shift *= factor;
+            if shift >= RESOLUTION_CEILING * sigma_max {
+                return None;
+            }
+            attempt = self.count_or_unresolved(shift);
+            ratios.push(attempt.ratio);
+            *factorizations += 1;
+            if attempt.ratio <= CERTIFY_FRACTION {
+                return Some(attempt);
+            }
+        }
+        None
+    }
+
     /// Predicted multiply-adds of one decision (two or three counts, each a factorization plus
     /// its backward-error estimate).
     pub fn predicted_flops(&self) -> f64 {
@@ -220,6 +257,11 @@ impl SingularValueCounter {
     /// values lie below s_c, there is none in [rounding level, s_c), hence none in the window
     /// below s_c, and the decision stays unambiguous; otherwise the extra small singular values
     /// cannot be placed relative to the cut and the decision is ambiguous, saying so.
+    ///
+    /// When a count at the window's upper end cannot be certified although one below it was
+    /// (near the rounding level a certified count can be luck), the upper end moves to the first
+    /// certified count above it (same search): equal counts there still prove that no singular
+    /// value lies in the window; different counts leave the decision ambiguous. The note says so.
     pub fn decide(
         &self,
         sigma_max: f64,
@@ -241,24 +283,41 @@ impl SingularValueCounter {
         let certified = |c: &Count| c.ratio <= CERTIFY_FRACTION;
         let lower = self.count_or_unresolved(tolerance / window);
         let mut factorizations = 1;
+        let mut ratios = vec![lower.ratio];
         if certified(&lower) {
-            let upper = self.count_or_unresolved(tolerance * window);
-            let mut ratios = vec![lower.ratio, upper.ratio];
+            let first_upper = self.count_or_unresolved(tolerance * window);
+            ratios.push(first_upper.ratio);
             factorizations += 1;
-            let below_cut = if lower.below != upper.below || !certified(&upper) {
+            // An uncertified upper count above a certified lower one is rounding luck at the
+            // lower end (backward error / shift is noise near the rounding level), not a verdict:
+            // the first certified count above the window's upper end bounds the window instead.
+            let moved = !certified(&first_upper);
+            let upper = if moved {
+                self.certified_at_or_above(
+                    first_upper,
+                    tolerance * window,
+                    sigma_max,
+                    &mut ratios,
+                    &mut factorizations,
+                )
+            } else {
+                Some(first_upper)
+            };
+            let upper = upper.unwrap_or(first_upper);
+            let upper_below = upper.below.max(lower.below);
+            let below_cut = if lower.below != upper_below || !certified(&upper) {
                 let at_cut = self.count_or_unresolved(tolerance);
                 ratios.push(at_cut.ratio);
                 factorizations += 1;
-                Some(
-                    at_cut
-                        .below
-                        .clamp(lower.below, upper.below.max(lower.below)),
-                )
+                Some(at_cut.below.clamp(lower.below, upper_below))
             } else {
                 None
             };
-            let all_certified = ratios.iter().all(|&r| r <= CERTIFY_FRACTION);
-            let upper_below = upper.below.max(lower.below);
+            let all_certified = if moved {
+                certified(&upper) && ratios.last().is_some_and(|&r| r <= CERTIFY_FRACTION)
+            } else {
+                ratios.iter().all(|&r| r <= CERTIFY_FRACTION)
+            };
             let mut decision = InertiaDecision::from_counts(
                 self.route,
                 (rows, cols),
@@ -271,31 +330,36 @@ impl SingularValueCounter {
                 all_certified,
             )?;
             decision.known_null = known;
+            if moved {
+                decision.note = Some(if certified(&upper) {
+                    format!(
+                        "window upper end {:.3e} not resolvable (backward error / shift {:.2e}); first certified count above \
+                         it at {:.3e} = {:.1e} sigma_max",
+                        tolerance * window,
+                        first_upper.ratio,
+                        upper.shift,
+                        upper.shift / sigma_max
+                    )
+                } else {
+                    format!(
+                        "window upper end {:.3e} not resolvable (backward error / shift {:.2e}) at any shift up to {:.1e} \
+                         sigma_max",
+                        tolerance * window,
+                        first_upper.ratio,
+                        RESOLUTION_CEILING
+                    )
+                });
+            }
             return Ok((decision, factorizations));
         }
         // The window's lower end is below what the factorizations resolve: search upwards.
-        let mut ratios = vec![lower.ratio];
-        let mut shift = tolerance / window;
-        let mut resolved: Option<Count> = None;
-        let mut attempt = lower;
-        for _ in 0..RESOLUTION_SEARCH_STEPS {
-            let factor = if attempt.ratio.is_finite() {
-                (attempt.ratio / RESOLUTION_TARGET).sqrt().max(2.0)
-            } else {
-                10.0
-            };
-            shift *= factor;
-            if shift >= RESOLUTION_CEILING * sigma_max {
-                break;
-            }
-            attempt = self.count_or_unresolved(shift);
-            ratios.push(attempt.ratio);
-            factorizations += 1;
-            if certified(&attempt) {
-                resolved = Some(attempt);
-                break;
-            }
-        }
+        let resolved = self.certified_at_or_above(
+            lower,
+            tolerance / window,
+            sigma_max,
+            &mut ratios,
+            &mut factorizations,
+        );
         let upper_shift = tolerance * window;
         let Some(c) = resolved else {
             let decision = InertiaDecision {
@@ -331,10 +395,23 @@ impl SingularValueCounter {
         let s_c = c.shift;
         let exact_only = c.below == known;
         let (below_upper, upper_at) = if s_c < upper_shift {
-            let up = self.count_or_unresolved(upper_shift);
-            ratios.push(up.ratio);
+            let first_up = self.count_or_unresolved(upper_shift);
+            ratios.push(first_up.ratio);
             factorizations += 1;
-            (up.below.max(c.below), upper_shift)
+            let up = if certified(&first_up) {
+                first_up
+            } else {
+                // As above: move the upper end to the first certified count above it.
+                self.certified_at_or_above(
+                    first_up,
+                    upper_shift,
+                    sigma_max,
+                    &mut ratios,
+                    &mut factorizations,
+                )
+                .unwrap_or(first_up)
+            };
+            (up.below.max(c.below), up.shift)
         } else {
             (c.below, s_c)
         };
@@ -574,7 +651,7 @@ pub(crate) const SHIFT_PERTURBATIONS: [f64; 6] =
     [1.0, 1.05, 1.0 / 1.05, 1.0871, 1.0 / 1.1213, 1.1523];
 /// Aim of the resolution search: backward error / shift at this fraction (below CERTIFY_FRACTION).
 const RESOLUTION_TARGET: f64 = 0.03;
-const RESOLUTION_SEARCH_STEPS: usize = 6;
+const RESOLUTION_SEARCH_STEPS: usize = 10;
 /// The search gives up above this shift (relative to sigma_max).
 const RESOLUTION_CEILING: f64 = 1e-2;
 
@@ -2035,6 +2112,29 @@ mod tests {
         let s = analyze_sparse(&f).unwrap();
         assert!(!s.infinitesimally_rigid && s.persistent == Some(false));
         assert_eq!((s.rigidity.rank(), s.laplacian.unwrap().rank()), (4, 3));
+    }
+
+    /// A decision must not hinge on the last bits of sigma_max: near the rounding level a count
+    /// is certified or not by luck (fig4b's J(L_B) at 1e-12 sigma_max: backward error / shift
+    /// between 0.1 and 1e7 from one float of sigma_max to the next). Under the old rules (an
+    /// uncertified upper count ended the decision; 6 search steps) 26 of these 1201 neighbours
+    /// of sigma_max were not certified.
+    #[test]
+    fn fig4b_decision_does_not_depend_on_the_last_bits_of_sigma_max() {
+        let f = Formation::new(SQUARE.to_vec(), 2, &[0, 3, 1, 0, 1, 2, 2, 3]).unwrap();
+        let order = agent_order(&f);
+        let (counter, sigma_max) = laplacian_counter(&f, SparseOrdering::Auto, &order).unwrap();
+        for k in (-3000i32..=3000).step_by(5) {
+            let s = sigma_max * (1.0 + f64::from(k) * f64::EPSILON);
+            for (rtol, window) in [(1e-10, 100.0), (1e-6, 10.0)] {
+                let (d, _) = counter.decide(s, rtol, window, 4).unwrap();
+                assert!(d.certified && !d.ambiguous && d.rank == 4, "k = {k}: {d:?}");
+                assert!(d
+                    .backward_error_ratios
+                    .iter()
+                    .any(|&r| r <= CERTIFY_FRACTION));
+            }
+        }
     }
 
     #[test]

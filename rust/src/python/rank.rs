@@ -218,7 +218,9 @@ fn py_bool(b: bool) -> &'static str {
 /// `known_null` (exact null vectors such as the trivial motions). `rank` = min(rows, cols) -
 /// (small singular values). `route` is "gram" (counts from B^T B - s^2 I), "symmetric" (B - s I, B symmetric PSD) or "jordan_wielandt"
 /// (from [[0, B^T], [B, 0]] - s I). `backward_error_ratios` are the factorizations' estimated
-/// backward errors divided by their shifts; `certified` requires all <= CERTIFY_FRACTION.
+/// backward errors divided by their shifts, in the order made; `certified` requires those of the
+/// counts the decision rests on to be <= CERTIFY_FRACTION (attempts that failed before a certified
+/// count at a larger shift are listed too: below the resolution, or above an uncertified upper end).
 /// `note` explains a decision not made from the two window counts.
 #[pyclass(frozen, name = "InertiaDecision", module = "bearingrs._core")]
 pub struct PyInertiaDecision {
