@@ -32,8 +32,10 @@ use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Side, Spec};
 use rayon::prelude::*;
 
-/// Multiply-adds of a factorization above which faer runs it in parallel.
+/// Multiply-adds of a factorization above which faer runs it in parallel, if it also has
+/// `PARALLEL_MIN_FLOPS_PER_UNKNOWN` per unknown (see `InertiaCounter::parallelism`).
 const PARALLEL_MIN_FLOPS: f64 = 2e9;
+const PARALLEL_MIN_FLOPS_PER_UNKNOWN: f64 = 1e5;
 /// Power-iteration steps for the backward-error estimate of a factorization.
 const BACKWARD_ERROR_STEPS: usize = 8;
 
@@ -86,16 +88,31 @@ impl SymmetricLower {
     }
 
     /// y = A x (both triangles): a scatter over columns, split into one column range per thread
-    /// with its own accumulator (the ranges' partial products are then summed).
+    /// with its own accumulator (the ranges' partial products are then summed). The ranges hold
+    /// equal numbers of entries, not of columns: a Jordan-Wielandt matrix's lower triangle has
+    /// all its off-diagonal entries in its first half of columns.
     pub fn matvec(&self, x: &[f64]) -> Vec<f64> {
         let dim = self.dim;
         let threads = rayon::current_num_threads().max(1);
-        let per = dim.div_ceil(threads).max(1);
-        (0..dim.div_ceil(per))
+        let entries = self.col_ptr[dim];
+        // bounds[k] = the first column whose entries start at or after k / threads of them.
+        let bounds: Vec<usize> = (0..=threads)
+            .map(|k| {
+                self.col_ptr
+                    .partition_point(|&p| p * threads < k * entries)
+                    .min(dim)
+            })
+            .collect();
+        let mut ranges: Vec<(usize, usize)> = bounds.windows(2).map(|w| (w[0], w[1])).collect();
+        ranges.retain(|&(a, b)| a < b);
+        if let Some(last) = ranges.last_mut() {
+            last.1 = dim;
+        }
+        ranges
             .into_par_iter()
-            .map(|chunk| {
+            .map(|(first, end)| {
                 let mut y = vec![0.0; dim];
-                for c in chunk * per..((chunk + 1) * per).min(dim) {
+                for c in first..end {
                     let mut acc = 0.0;
                     for t in self.col_ptr[c]..self.col_ptr[c + 1] {
                         let (r, v) = (self.row_idx[t], self.vals[t]);
@@ -348,35 +365,44 @@ impl InertiaCounter {
             members[g].push(i);
         }
         let padded = Self::with_off_diagonal(Self::with_dense_group_blocks(matrix, &members)?)?;
-        let mut best: Option<(SymbolicCholesky<usize>, &'static str, f64)> = None;
-        for &(name, order) in candidates {
-            crate::interrupt::check()?; // one symbolic analysis per candidate ordering
-            let g_fwd = match order {
-                Some(order) => {
-                    let mut seen = vec![false; groups];
-                    if order.len() != groups
-                        || order
-                            .iter()
-                            .any(|&g| g >= groups || std::mem::replace(&mut seen[g], true))
-                    {
-                        return Err(BearingError::invalid(
-                            "a group order must be a permutation of the groups",
-                        ));
+        // The candidates' orderings and symbolic analyses are single-threaded: run them side by
+        // side (10^6 agents in R^2: ~21 s of one core for both matrices' two candidates).
+        let analysed: Vec<(SymbolicCholesky<usize>, &'static str, f64)> = candidates
+            .par_iter()
+            .map(|&(name, order)| {
+                crate::interrupt::check()?; // one symbolic analysis per candidate ordering
+                let g_fwd = match order {
+                    Some(order) => {
+                        let mut seen = vec![false; groups];
+                        if order.len() != groups
+                            || order
+                                .iter()
+                                .any(|&g| g >= groups || std::mem::replace(&mut seen[g], true))
+                        {
+                            return Err(BearingError::invalid(
+                                "a group order must be a permutation of the groups",
+                            ));
+                        }
+                        order.to_vec()
                     }
-                    order.to_vec()
+                    None => Self::quotient_amd(matrix, group_of, groups)?,
+                };
+                let inv = group_positions(group_of, groups, &g_fwd);
+                let mut fwd = vec![0usize; n];
+                for (i, &pos) in inv.iter().enumerate() {
+                    fwd[pos] = i;
                 }
-                None => Self::quotient_amd(matrix, group_of, groups)?,
-            };
-            let inv = group_positions(group_of, groups, &g_fwd);
-            let mut fwd = vec![0usize; n];
-            for (i, &pos) in inv.iter().enumerate() {
-                fwd[pos] = i;
-            }
-            let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
-            let symbolic = Self::symbolic_with(&padded, SymmetricOrdering::Custom(perm))?;
-            let flops = factorization_flops(&symbolic);
-            if best.as_ref().is_none_or(|b| flops < b.2) {
-                best = Some((symbolic, name, flops));
+                let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
+                let symbolic = Self::symbolic_with(&padded, SymmetricOrdering::Custom(perm))?;
+                let flops = factorization_flops(&symbolic);
+                Ok((symbolic, name, flops))
+            })
+            .collect::<Result<_>>()?;
+        // The cheapest; the first listed among equals (as a sequential loop would keep it).
+        let mut best: Option<(SymbolicCholesky<usize>, &'static str, f64)> = None;
+        for candidate in analysed {
+            if best.as_ref().is_none_or(|b| candidate.2 < b.2) {
+                best = Some(candidate);
             }
         }
         let (symbolic, ordering, flops) =
@@ -618,9 +644,14 @@ impl InertiaCounter {
 
     /// faer's parallel supernodal factorization costs far more than it saves on small
     /// supernodes (measured: 2-D kNN, n = 1e5, 8e7 multiply-adds: 0.11 s sequential, 0.9-2.2 s
-    /// with 2 threads); parallelism only pays for large dense separators.
+    /// with 2 threads); parallelism only pays for large dense separators, i.e. many flops per
+    /// unknown. Measured on 2 cores (session 14, kNN, sequential / parallel s per factorization):
+    /// R^2 n = 1e6, 1.3e3 and 4.1e3 multiply-adds per unknown: 2.3-3.2 / 4.8-7.6 and 6.3-6.7 /
+    /// 10.1-14.5; R^3 n = 5e4, 1.2e5 per unknown: 1.7 / 1.6 (even), 4e5: 11.1-11.9 / 7.5-9.7.
     fn parallelism(&self) -> faer::Par {
-        if self.flops >= PARALLEL_MIN_FLOPS {
+        if self.flops >= PARALLEL_MIN_FLOPS
+            && self.flops >= PARALLEL_MIN_FLOPS_PER_UNKNOWN * self.matrix.dim as f64
+        {
             faer::get_global_parallelism()
         } else {
             faer::Par::Seq
@@ -781,33 +812,38 @@ impl Factor<'_> {
         let inv = self.lblt.perm().arrays().1;
         let subdiag = self.subdiag();
         // z = Q^T x in the factored ordering.
-        let mut z: Vec<f64> = (0..n).map(|i| x[self.original_index(i)]).collect();
+        let z: Vec<f64> = (0..n).map(|i| x[self.original_index(i)]).collect();
         let supernodes = sym.n_supernodes();
-        // z <- L^T z, out of place: each supernode's columns read z only (parallel).
-        let columns: Vec<(usize, Vec<f64>)> = (0..supernodes)
+        // z <- L^T z, out of place: each supernode's columns read z only and write their own
+        // slice of the output (parallel, no allocation per supernode).
+        let mut lt_z = vec![0.0; n];
+        let mut slices: Vec<&mut [f64]> = Vec::with_capacity(supernodes);
+        let mut rest = lt_z.as_mut_slice();
+        for s in 0..supernodes {
+            let (head, tail) = rest.split_at_mut(self.lblt.supernode(s).val().ncols());
+            slices.push(head);
+            rest = tail;
+        }
+        slices
             .into_par_iter()
-            .map(|s| {
+            .with_min_len(64)
+            .enumerate()
+            .for_each(|(s, out)| {
                 let node = self.lblt.supernode(s);
                 let ls = node.val();
                 let (start, size) = (node.start(), ls.ncols());
-                let out = (0..size)
-                    .map(|j| {
-                        let mut acc = z[start + j];
-                        for i in j + 1..size {
-                            acc += ls[(i, j)] * z[start + i];
-                        }
-                        for (idx, &row) in node.pattern().iter().enumerate() {
-                            acc += ls[(size + idx, j)] * z[inv[row]];
-                        }
-                        acc
-                    })
-                    .collect();
-                (start, out)
-            })
-            .collect();
-        for (start, out) in columns {
-            z[start..start + out.len()].copy_from_slice(&out);
-        }
+                for (j, o) in out.iter_mut().enumerate() {
+                    let mut acc = z[start + j];
+                    for i in j + 1..size {
+                        acc += ls[(i, j)] * z[start + i];
+                    }
+                    for (idx, &row) in node.pattern().iter().enumerate() {
+                        acc += ls[(size + idx, j)] * z[inv[row]];
+                    }
+                    *o = acc;
+                }
+            });
+        let mut z = lt_z;
         // z <- B z.
         for s in 0..supernodes {
             let node = self.lblt.supernode(s);
@@ -865,7 +901,11 @@ impl Factor<'_> {
         y
     }
 
-    /// Power-iteration estimate of ||Q L B L^T Q^T - (A - s I)||_2.
+    /// Power-iteration estimate of ||Q L B L^T Q^T - (A - s I)||_2: the largest ||E v|| over
+    /// the iteration's unit vectors v, each a lower bound of ||E||_2. (In exact arithmetic the
+    /// iterates' values rise monotonically; computed, E v is of the order of its own rounding
+    /// and they scatter by factors of 2-3, so the last iterate alone can understate what an
+    /// earlier one showed.)
     fn backward_error(&self, a: &SymmetricLower, shift: f64) -> f64 {
         let n = a.dim;
         let mut state = 0x9E37_79B9_7F4A_7C15u64 ^ n as u64;
@@ -892,7 +932,7 @@ impl Factor<'_> {
                 .zip(&v)
                 .map(|((f, a), x)| f - (a - shift * x))
                 .collect();
-            estimate = e.iter().map(|x| x * x).sum::<f64>().sqrt();
+            estimate = f64::max(estimate, e.iter().map(|x| x * x).sum::<f64>().sqrt());
             v = e;
         }
         estimate
