@@ -366,11 +366,12 @@ impl InertiaCounter {
         }
         let padded = Self::with_off_diagonal(Self::with_dense_group_blocks(matrix, &members)?)?;
         // The candidates' orderings and symbolic analyses are single-threaded: run them side by
-        // side (10^6 agents in R^2: ~21 s of one core for both matrices' two candidates).
+        // side (10^6 agents in R^2: ~21 s of one core for both matrices' two candidates). The
+        // interrupt checkpoints stay outside the rayon closures (see `interrupt`).
+        crate::interrupt::check()?;
         let analysed: Vec<(SymbolicCholesky<usize>, &'static str, f64)> = candidates
             .par_iter()
             .map(|&(name, order)| {
-                crate::interrupt::check()?; // one symbolic analysis per candidate ordering
                 let g_fwd = match order {
                     Some(order) => {
                         let mut seen = vec![false; groups];
@@ -398,6 +399,7 @@ impl InertiaCounter {
                 Ok((symbolic, name, flops))
             })
             .collect::<Result<_>>()?;
+        crate::interrupt::check()?;
         // The cheapest; the first listed among equals (as a sequential loop would keep it).
         let mut best: Option<(SymbolicCholesky<usize>, &'static str, f64)> = None;
         for candidate in analysed {
