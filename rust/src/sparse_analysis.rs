@@ -214,7 +214,6 @@ impl SingularValueCounter {
         start: f64,
         sigma_max: f64,
         ratios: &mut Vec<f64>,
-        factorizations: &mut usize,
     ) -> Option<Count> {
         if first.ratio <= CERTIFY_FRACTION {
             return Some(first);
@@ -232,7 +231,6 @@ impl SingularValueCounter {
             }
             attempt = self.count_or_unresolved(shift);
             ratios.push(attempt.ratio);
-            *factorizations += 1;
             if attempt.ratio <= CERTIFY_FRACTION {
                 return Some(attempt);
             }
@@ -282,33 +280,22 @@ impl SingularValueCounter {
         let tolerance = rtol * sigma_max;
         let certified = |c: &Count| c.ratio <= CERTIFY_FRACTION;
         let lower = self.count_or_unresolved(tolerance / window);
-        let mut factorizations = 1;
+        // One ratio per factorization made, in order (their number is the second result).
         let mut ratios = vec![lower.ratio];
         if certified(&lower) {
             let first_upper = self.count_or_unresolved(tolerance * window);
             ratios.push(first_upper.ratio);
-            factorizations += 1;
             // An uncertified upper count above a certified lower one is rounding luck at the
             // lower end (backward error / shift is noise near the rounding level), not a verdict:
             // the first certified count above the window's upper end bounds the window instead.
             let moved = !certified(&first_upper);
-            let upper = if moved {
-                self.certified_at_or_above(
-                    first_upper,
-                    tolerance * window,
-                    sigma_max,
-                    &mut ratios,
-                    &mut factorizations,
-                )
-            } else {
-                Some(first_upper)
-            };
-            let upper = upper.unwrap_or(first_upper);
+            let upper = self
+                .certified_at_or_above(first_upper, tolerance * window, sigma_max, &mut ratios)
+                .unwrap_or(first_upper);
             let upper_below = upper.below.max(lower.below);
             let below_cut = if lower.below != upper_below || !certified(&upper) {
                 let at_cut = self.count_or_unresolved(tolerance);
                 ratios.push(at_cut.ratio);
-                factorizations += 1;
                 Some(at_cut.below.clamp(lower.below, upper_below))
             } else {
                 None
@@ -330,6 +317,7 @@ impl SingularValueCounter {
                 all_certified,
             )?;
             decision.known_null = known;
+            let factorizations = decision.backward_error_ratios.len();
             if moved {
                 decision.note = Some(if certified(&upper) {
                     format!(
@@ -353,15 +341,11 @@ impl SingularValueCounter {
             return Ok((decision, factorizations));
         }
         // The window's lower end is below what the factorizations resolve: search upwards.
-        let resolved = self.certified_at_or_above(
-            lower,
-            tolerance / window,
-            sigma_max,
-            &mut ratios,
-            &mut factorizations,
-        );
+        let resolved =
+            self.certified_at_or_above(lower, tolerance / window, sigma_max, &mut ratios);
         let upper_shift = tolerance * window;
         let Some(c) = resolved else {
+            let factorizations = ratios.len();
             let decision = InertiaDecision {
                 route: self.route,
                 rows,
@@ -397,20 +381,10 @@ impl SingularValueCounter {
         let (below_upper, upper_at) = if s_c < upper_shift {
             let first_up = self.count_or_unresolved(upper_shift);
             ratios.push(first_up.ratio);
-            factorizations += 1;
-            let up = if certified(&first_up) {
-                first_up
-            } else {
-                // As above: move the upper end to the first certified count above it.
-                self.certified_at_or_above(
-                    first_up,
-                    upper_shift,
-                    sigma_max,
-                    &mut ratios,
-                    &mut factorizations,
-                )
-                .unwrap_or(first_up)
-            };
+            // As above: an uncertified upper end moves to the first certified count above it.
+            let up = self
+                .certified_at_or_above(first_up, upper_shift, sigma_max, &mut ratios)
+                .unwrap_or(first_up);
             (up.below.max(c.below), up.shift)
         } else {
             (c.below, s_c)
@@ -429,7 +403,6 @@ impl SingularValueCounter {
             let below_cut = if tolerance >= s_c {
                 let at = self.count_or_unresolved(tolerance);
                 ratios.push(at.ratio);
-                factorizations += 1;
                 at.below.clamp(c.below, below_upper)
             } else {
                 c.below
@@ -474,6 +447,7 @@ impl SingularValueCounter {
             refined_upper_bound: None,
             refined_distance_bound: None,
         };
+        let factorizations = decision.backward_error_ratios.len();
         Ok((decision, factorizations))
     }
 }
