@@ -55,8 +55,7 @@ def check_counts(f, a):
         assert dec.certified, dec.describe()
         # Failed attempts are listed too below the resolution, or above an uncertified upper end
         # (which then moved up to the first certified count, beyond the window's nominal end).
-        upper_moved = dec.upper_shift > 1.2 * dec.tolerance * dec.window
-        if dec.resolution is None and not upper_moved:
+        if dec.resolution is None and not dec.upper_moved:
             assert max(dec.backward_error_ratios, default=0.0) <= CERTIFY_FRACTION
         assert dec.below_lower == int(np.sum(s < dec.lower_shift)), dec.describe()
         assert dec.below_upper == int(np.sum(s < dec.upper_shift)), dec.describe()
@@ -170,6 +169,24 @@ def test_random_digraphs_counts_exact(seed, n, d, prob):
     mask = rng.random((n, n)) < prob
     np.fill_diagonal(mask, False)
     agree(br.Formation(p, np.argwhere(mask)), **RESOLVABLE)
+
+
+def test_moved_upper_end_is_flagged_and_its_count_is_exact():
+    # A digraph found by search (seed 387 of 400, the only one of 800 decisions): the count at the
+    # window's upper end is not certified, so the first certified count above it bounds the window.
+    rng = np.random.default_rng(387)
+    n, d = int(rng.integers(4, 14)), int(rng.integers(2, 4))
+    p = rng.standard_normal((n, d))
+    edges = np.array([(i, j) for i in range(n) for j in range(n) if i != j and rng.random() < 0.35])
+    f = br.Formation(p, edges)
+    a = analyze_sparse(f)
+    dec = a.laplacian
+    assert dec.upper_moved, dec.describe()
+    assert dec.upper_shift > 1.2 * dec.tolerance * dec.window
+    # The uncertified attempt at the nominal upper end is listed with the others.
+    assert max(dec.backward_error_ratios) > CERTIFY_FRACTION
+    check_counts(f, a)
+    assert not a.rigidity.upper_moved
 
 
 def test_rigidity_only_and_result_fields():

@@ -87,6 +87,48 @@ impl SymmetricLower {
         })
     }
 
+    /// From CSC arrays of the lower triangle that are already in this type's form (each column's
+    /// rows strictly increasing, starting with its diagonal entry; finite values): checked in
+    /// O(entries), no sort.
+    pub fn from_lower_csc(
+        dim: usize,
+        col_ptr: Vec<usize>,
+        row_idx: Vec<usize>,
+        vals: Vec<f64>,
+    ) -> Result<Self> {
+        let bad = |what: &str| {
+            Err(BearingError::invalid(format!(
+                "lower-triangle CSC arrays of a {dim} x {dim} matrix: {what}"
+            )))
+        };
+        if col_ptr.len() != dim + 1
+            || col_ptr[0] != 0
+            || col_ptr[dim] != row_idx.len()
+            || row_idx.len() != vals.len()
+            || col_ptr.windows(2).any(|w| w[0] > w[1])
+        {
+            return bad("column pointers do not match the entries");
+        }
+        for c in 0..dim {
+            let rows = &row_idx[col_ptr[c]..col_ptr[c + 1]];
+            if rows.first() != Some(&c)
+                || rows.windows(2).any(|w| w[0] >= w[1])
+                || rows.last().is_some_and(|&r| r >= dim)
+            {
+                return bad("a column's rows are not increasing from its diagonal entry");
+            }
+        }
+        if vals.iter().any(|v| !v.is_finite()) {
+            return bad("an entry is not finite");
+        }
+        Ok(SymmetricLower {
+            dim,
+            col_ptr,
+            row_idx,
+            vals,
+        })
+    }
+
     /// y = A x (both triangles): a scatter over columns, split into one column range per thread
     /// with its own accumulator (the ranges' partial products are then summed). The ranges hold
     /// equal numbers of entries, not of columns: a Jordan-Wielandt matrix's lower triangle has
@@ -364,7 +406,8 @@ impl InertiaCounter {
         for (i, &g) in group_of.iter().enumerate() {
             members[g].push(i);
         }
-        let padded = Self::with_off_diagonal(Self::with_dense_group_blocks(matrix, &members)?)?;
+        let padded =
+            Self::with_off_diagonal(Self::with_dense_group_blocks(matrix, &members, group_of)?)?;
         // The candidates' orderings and symbolic analyses are single-threaded: run them side by
         // side (10^6 agents in R^2: ~21 s of one core for both matrices' two candidates). The
         // interrupt checkpoints stay outside the rayon closures (see `interrupt`).
@@ -429,13 +472,19 @@ impl InertiaCounter {
         groups: usize,
     ) -> Result<Vec<usize>> {
         let n = matrix.dim;
-        // Quotient graph: the groups, adjacent when an entry couples them.
+        // Quotient graph: the groups, adjacent when an entry couples them. A column's rows are
+        // sorted, so a group's consecutive rows give one edge, not one per entry.
         let edges: Vec<[usize; 2]> = (0..n)
             .into_par_iter()
             .flat_map_iter(|c| {
-                (matrix.col_ptr[c]..matrix.col_ptr[c + 1])
-                    .map(move |t| [group_of[matrix.row_idx[t]], group_of[c]])
-                    .filter(|[gr, gc]| gr != gc)
+                let gc = group_of[c];
+                let mut last = gc;
+                matrix.row_idx[matrix.col_ptr[c]..matrix.col_ptr[c + 1]]
+                    .iter()
+                    .filter_map(move |&r| {
+                        let gr = group_of[r];
+                        (gr != gc && gr != std::mem::replace(&mut last, gr)).then_some([gr, gc])
+                    })
             })
             .collect();
         crate::ordering::amd_order(&crate::ordering::AgentGraph::from_edges(groups, &edges))
@@ -456,26 +505,47 @@ impl InertiaCounter {
     }
 
     /// `matrix` with explicit zeros for every pair of unknowns inside a group (dense diagonal
-    /// blocks, so each group's columns form one supernode).
+    /// blocks, so each group's columns form one supernode): each column's rows merged with its
+    /// group's later members (both sorted), no sort of the entries.
     fn with_dense_group_blocks(
         matrix: &SymmetricLower,
         members: &[Vec<usize>],
+        group_of: &[usize],
     ) -> Result<SymmetricLower> {
         let n = matrix.dim;
-        let mut entries: Vec<(usize, usize, f64)> = Vec::with_capacity(matrix.vals.len());
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        col_ptr.push(0usize);
+        let mut row_idx = Vec::with_capacity(matrix.row_idx.len());
+        let mut vals = Vec::with_capacity(matrix.vals.len());
         for c in 0..n {
-            for t in matrix.col_ptr[c]..matrix.col_ptr[c + 1] {
-                entries.push((matrix.row_idx[t], c, matrix.vals[t]));
-            }
-        }
-        for m in members {
-            for (a, &i) in m.iter().enumerate() {
-                for &j in &m[a + 1..] {
-                    entries.push((i.max(j), i.min(j), 0.0));
+            let span = matrix.col_ptr[c]..matrix.col_ptr[c + 1];
+            let (rows, values) = (&matrix.row_idx[span.clone()], &matrix.vals[span]);
+            let group = &members[group_of[c]];
+            let mut extra = group[group.partition_point(|&i| i <= c)..]
+                .iter()
+                .peekable();
+            for (&r, &v) in rows.iter().zip(values) {
+                while let Some(&&e) = extra.peek() {
+                    if e >= r {
+                        break;
+                    }
+                    row_idx.push(e);
+                    vals.push(0.0);
+                    extra.next();
                 }
+                if extra.peek() == Some(&&r) {
+                    extra.next();
+                }
+                row_idx.push(r);
+                vals.push(v);
             }
+            for &e in extra {
+                row_idx.push(e);
+                vals.push(0.0);
+            }
+            col_ptr.push(row_idx.len());
         }
-        SymmetricLower::from_lower_entries(n, entries)
+        SymmetricLower::from_lower_csc(n, col_ptr, row_idx, vals)
     }
 
     fn symbolic_with(
@@ -826,21 +896,26 @@ impl Factor<'_> {
             slices.push(head);
             rest = tail;
         }
+        // The rows below a supernode's diagonal block are gathered once per supernode (not once
+        // per column): each column is then two contiguous dot products.
         slices
             .into_par_iter()
             .with_min_len(64)
             .enumerate()
-            .for_each(|(s, out)| {
+            .for_each_init(Vec::new, |gathered: &mut Vec<f64>, (s, out)| {
                 let node = self.lblt.supernode(s);
                 let ls = node.val();
                 let (start, size) = (node.start(), ls.ncols());
+                gathered.clear();
+                gathered.extend(node.pattern().iter().map(|&row| z[inv[row]]));
+                let below = ls.nrows() - size;
                 for (j, o) in out.iter_mut().enumerate() {
                     let mut acc = z[start + j];
                     for i in j + 1..size {
                         acc += ls[(i, j)] * z[start + i];
                     }
-                    for (idx, &row) in node.pattern().iter().enumerate() {
-                        acc += ls[(size + idx, j)] * z[inv[row]];
+                    for (l, g) in ls.col(j).subrows(size, below).iter().zip(gathered.iter()) {
+                        acc += l * g;
                     }
                     *o = acc;
                 }
@@ -872,19 +947,31 @@ impl Factor<'_> {
             .into_par_iter()
             .map(|chunk| {
                 let mut acc = vec![0.0; n];
+                // A supernode's contributions below its diagonal block are summed contiguously,
+                // then scattered once per row (not once per column).
+                let mut below: Vec<f64> = Vec::new();
                 for s in chunk * per..((chunk + 1) * per).min(supernodes) {
                     let node = self.lblt.supernode(s);
                     let ls = node.val();
                     let (start, size) = (node.start(), ls.ncols());
+                    below.clear();
+                    below.resize(node.pattern().len(), 0.0);
+                    let rows_below = below.len();
                     for j in 0..size {
                         let zj = z[start + j];
                         acc[start + j] += zj;
                         for i in j + 1..size {
                             acc[start + i] += ls[(i, j)] * zj;
                         }
-                        for (idx, &row) in node.pattern().iter().enumerate() {
-                            acc[inv[row]] += ls[(size + idx, j)] * zj;
+                        for (b, l) in below
+                            .iter_mut()
+                            .zip(ls.col(j).subrows(size, rows_below).iter())
+                        {
+                            *b += l * zj;
                         }
+                    }
+                    for (&row, b) in node.pattern().iter().zip(&below) {
+                        acc[inv[row]] += b;
                     }
                 }
                 acc
@@ -1177,6 +1264,69 @@ mod tests {
             assert!(hi.backward_error < 1e-15 && lo.backward_error < 1e-15);
             let below = sigma.iter().filter(|&&s| s < c).count();
             assert_eq!(hi.below() - lo.below(), 2 * below, "cut {c}");
+        }
+    }
+
+    #[test]
+    fn dense_group_blocks_add_exactly_the_missing_group_pairs() {
+        let mut state = 7u64;
+        for trial in 0..30 {
+            let n = 3 + trial;
+            let mut a = Mat::<f64>::zeros(n, n);
+            for c in 0..n {
+                for r in c..n {
+                    if r == c || xorshift(&mut state) < 0.25 {
+                        let v = xorshift(&mut state) * 2.0 - 1.0;
+                        a[(r, c)] = v;
+                        a[(c, r)] = v;
+                    }
+                }
+            }
+            let sparse = from_dense(&a);
+            let groups = 1 + n / 3;
+            let group_of: Vec<usize> = (0..n)
+                .map(|_| (xorshift(&mut state) * groups as f64) as usize % groups)
+                .collect();
+            let mut members = vec![Vec::new(); groups];
+            for (i, &g) in group_of.iter().enumerate() {
+                members[g].push(i);
+            }
+            let padded =
+                InertiaCounter::with_dense_group_blocks(&sparse, &members, &group_of).unwrap();
+            // Reference: the entries plus a zero for every pair inside a group, sorted and summed.
+            let mut entries = Vec::new();
+            for c in 0..n {
+                for t in sparse.col_ptr[c]..sparse.col_ptr[c + 1] {
+                    entries.push((sparse.row_idx[t], c, sparse.vals[t]));
+                }
+            }
+            for (i, &gi) in group_of.iter().enumerate() {
+                for (j, &gj) in group_of.iter().enumerate().take(i) {
+                    if gi == gj {
+                        entries.push((i, j, 0.0));
+                    }
+                }
+            }
+            let reference = SymmetricLower::from_lower_entries(n, entries).unwrap();
+            assert_eq!(padded.col_ptr, reference.col_ptr, "trial {trial}");
+            assert_eq!(padded.row_idx, reference.row_idx, "trial {trial}");
+            assert_eq!(padded.vals, reference.vals, "trial {trial}");
+        }
+    }
+
+    #[test]
+    fn lower_csc_arrays_are_checked() {
+        let ok =
+            SymmetricLower::from_lower_csc(2, vec![0, 2, 3], vec![0, 1, 1], vec![1.0, 2.0, 3.0]);
+        assert!(ok.is_ok());
+        for (ptr, rows, vals) in [
+            (vec![0, 2, 3], vec![1, 0, 1], vec![1.0, 2.0, 3.0]), // diagonal not first
+            (vec![0, 2, 3], vec![0, 0, 1], vec![1.0, 2.0, 3.0]), // repeated row
+            (vec![0, 2, 3], vec![0, 2, 1], vec![1.0, 2.0, 3.0]), // row out of range
+            (vec![0, 3, 2], vec![0, 1, 1], vec![1.0, 2.0, 3.0]), // pointers decrease
+            (vec![0, 2, 3], vec![0, 1, 1], vec![1.0, f64::NAN, 3.0]),
+        ] {
+            assert!(SymmetricLower::from_lower_csc(2, ptr, rows, vals).is_err());
         }
     }
 

@@ -13,7 +13,9 @@
 //! loops need no new parameter. Rule for placing checkpoints: call [`check`] in the *sequential*
 //! part of an algorithm (the thread that entered [`with_interrupt`]), not inside a rayon closure:
 //! there it is a no-op on the other workers, and on a worker that stole the job from another
-//! computation it would read that computation's token.
+//! computation it would read that computation's token. The one exception is [`join`], which
+//! runs both of its closures under the caller's token (two long tasks side by side, each with
+//! its own checkpoints).
 //!
 //! ```
 //! use bearingrs::interrupt::{check, with_interrupt, Flag};
@@ -103,6 +105,37 @@ pub fn with_interrupt<R>(token: &dyn Interrupt, f: impl FnOnce() -> R) -> R {
     f()
 }
 
+/// The current thread's token, to be installed on another thread for the duration of a
+/// closure that the current thread waits for ([`join`]).
+#[derive(Clone, Copy)]
+struct Carried(Option<*const (dyn Interrupt + 'static)>);
+
+// SAFETY: the token itself is `Sync`; `join` only hands the pointer to closures that end before
+// it returns, i.e. while the caller's `with_interrupt` (and so the token's borrow) still runs.
+unsafe impl Send for Carried {}
+unsafe impl Sync for Carried {}
+
+impl Carried {
+    fn run<R>(self, f: impl FnOnce() -> R) -> R {
+        let _restore = Restore(CURRENT.with(|c| c.replace(self.0)));
+        f()
+    }
+}
+
+/// `rayon::join(a, b)` with both closures under the calling thread's token, whichever worker
+/// runs them: `b` may be stolen by another worker, where a plain `rayon::join` would leave its
+/// checkpoints deaf (no token) or reading the token of the computation that worker came from.
+pub fn join<A, B, RA, RB>(a: A, b: B) -> (RA, RB)
+where
+    A: FnOnce() -> RA + Send,
+    B: FnOnce() -> RB + Send,
+    RA: Send,
+    RB: Send,
+{
+    let token = Carried(CURRENT.with(|c| c.get()));
+    rayon::join(move || token.run(a), move || token.run(b))
+}
+
 /// True when the current thread runs under a token (whether or not it asks to stop): work can
 /// be interrupted here, so it is worth making long calls interruptible (`crate::offload`).
 pub fn active() -> bool {
@@ -180,6 +213,49 @@ mod tests {
         let r = std::panic::catch_unwind(|| with_interrupt(&t, || panic!("boom")));
         assert!(r.is_err());
         assert!(check().is_ok());
+    }
+
+    #[test]
+    fn join_runs_a_stolen_closure_under_the_callers_token() {
+        use std::sync::atomic::AtomicBool;
+        use std::time::{Duration, Instant};
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let stop = Flag::new();
+        stop.set();
+        let b_started = AtomicBool::new(false);
+        let (a_thread, (b_thread, b_check)) = pool.install(|| {
+            with_interrupt(&stop, || {
+                join(
+                    || {
+                        // Hold the calling thread until the other worker has stolen `b`, so
+                        // that `b` provably runs on another thread.
+                        let deadline = Instant::now() + Duration::from_secs(20);
+                        while !b_started.load(Ordering::Acquire) && Instant::now() < deadline {
+                            std::thread::yield_now();
+                        }
+                        std::thread::current().id()
+                    },
+                    || {
+                        b_started.store(true, Ordering::Release);
+                        (std::thread::current().id(), check())
+                    },
+                )
+            })
+        });
+        assert_ne!(
+            a_thread, b_thread,
+            "b was not stolen: the test proves nothing"
+        );
+        assert!(matches!(b_check, Err(BearingError::Interrupted)));
+        // Neither worker keeps the token afterwards.
+        let after = pool.broadcast(|_| check().is_ok());
+        assert!(after.iter().all(|&ok| ok));
+        // Without a token, join's closures see none either.
+        let (x, y) = join(check, check);
+        assert!(x.is_ok() && y.is_ok());
     }
 
     #[test]

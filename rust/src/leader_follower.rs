@@ -432,11 +432,12 @@ impl LeaderFollower {
         if self.symmetric {
             // The symbolic analysis (the ordering: one core) needs no shift; the Lanczos steps
             // (matvecs) run beside it.
-            let (sigma_max, symbolic) = rayon::join(
+            let (sigma_max, symbolic) = crate::interrupt::join(
                 || largest_abs_eigenvalue(dim, &|x| self.l_ff.matvec(x), LANCZOS_STEPS),
                 || self.symbolic().map(|_| ()),
             );
             symbolic?;
+            let sigma_max = sigma_max?;
             if let Some(decision) = self.decide_by_shifted_cholesky(sigma_max, rtol, window)? {
                 return Ok(Decision::Sparse(decision));
             }
@@ -454,9 +455,10 @@ impl LeaderFollower {
             let groups: Vec<usize> = (0..2 * dim).map(|u| (u % dim) / d).collect();
             (CountRoute::JordanWielandt, m, groups, dim / d)
         };
-        let sigma_max = symmetric_sigma_max.unwrap_or_else(|| {
-            largest_abs_eigenvalue(matrix.dim, &|x| matrix.matvec(x), LANCZOS_STEPS)
-        });
+        let sigma_max = match symmetric_sigma_max {
+            Some(s) => s,
+            None => largest_abs_eigenvalue(matrix.dim, &|x| matrix.matvec(x), LANCZOS_STEPS)?,
+        };
         let counter = InertiaCounter::new_grouped(matrix, &group_of, groups)?;
         let counter = SingularValueCounter::new(route, dim, dim, counter);
         let (decision, _) = counter.decide(sigma_max, rtol, window, 0)?;

@@ -184,6 +184,10 @@ pub struct InertiaDecision {
     /// certified count above it when the count at the window's upper end was not certified).
     pub lower_shift: f64,
     pub upper_shift: f64,
+    /// True when the count at the window's nominal upper end tolerance * window was not
+    /// certified and the first certified count above it bounds the window instead (its shift is
+    /// `upper_shift`; the uncertified attempts are in `backward_error_ratios`).
+    pub upper_moved: bool,
     /// #{sigma_i < lower_shift} and #{sigma_i < upper_shift} among the min(rows, cols) singular values.
     pub below_lower: usize,
     pub below_upper: usize,
@@ -267,6 +271,7 @@ impl InertiaDecision {
             tolerance: rtol * sigma_max,
             lower_shift: shifts.0,
             upper_shift: shifts.1,
+            upper_moved: false,
             below_lower,
             below_upper,
             below_cut,

@@ -76,16 +76,63 @@ const CHOLESKY_SHIFT: f64 = 1e-10;
 const LOCAL_RTOL: f64 = 1e-10;
 
 /// Lower triangle of J(B) = [[0, B^T], [B, 0]]: unknowns (x (cols), y (rows)), B at (cols + r, c).
+///
+/// Built by a counting sort of B's nonzero entries by column (B^T in CSC), O(nnz): column c < cols
+/// holds its diagonal (an explicit zero) and then the rows cols + r of B's column c, increasing
+/// (repeated entries of B summed); the columns of y hold only their diagonal.
 pub fn jordan_wielandt(b: &Csr) -> Result<SymmetricLower> {
-    let mut entries = Vec::with_capacity(b.data.len());
-    for r in 0..b.nrows {
-        for t in b.indptr[r]..b.indptr[r + 1] {
-            if b.data[t] != 0.0 {
-                entries.push((b.ncols + r, b.indices[t], b.data[t]));
+    let (rows, cols) = (b.nrows, b.ncols);
+    let dim = rows + cols;
+    if b.indices.iter().any(|&c| c >= cols) {
+        return Err(BearingError::invalid(format!(
+            "a column index of the {rows} x {cols} matrix is out of range"
+        )));
+    }
+    let nonzeros = || {
+        (0..rows).flat_map(move |r| {
+            (b.indptr[r]..b.indptr[r + 1])
+                .filter(|&t| b.data[t] != 0.0)
+                .map(move |t| (r, b.indices[t], b.data[t]))
+        })
+    };
+    let mut slot = vec![0usize; cols + 1];
+    for (_, c, _) in nonzeros() {
+        slot[c + 1] += 1;
+    }
+    for c in 0..cols {
+        slot[c + 1] += slot[c];
+    }
+    let mut by_column = vec![(0usize, 0.0f64); slot[cols]];
+    for (r, c, v) in nonzeros() {
+        by_column[slot[c]] = (r, v);
+        slot[c] += 1;
+    }
+    // slot[c] is now the end of column c's entries (rows increasing: B was read row by row).
+    let mut col_ptr = Vec::with_capacity(dim + 1);
+    col_ptr.push(0usize);
+    let mut row_idx = Vec::with_capacity(by_column.len() + dim);
+    let mut vals = Vec::with_capacity(by_column.len() + dim);
+    let mut begin = 0;
+    for (c, &end) in slot[..cols].iter().enumerate() {
+        row_idx.push(c);
+        vals.push(0.0);
+        for &(r, v) in &by_column[begin..end] {
+            if row_idx.last() == Some(&(cols + r)) {
+                *vals.last_mut().expect("an entry was pushed") += v;
+            } else {
+                row_idx.push(cols + r);
+                vals.push(v);
             }
         }
+        begin = end;
+        col_ptr.push(row_idx.len());
     }
-    SymmetricLower::from_lower_entries(b.nrows + b.ncols, entries)
+    for y in cols..dim {
+        row_idx.push(y);
+        vals.push(0.0);
+        col_ptr.push(row_idx.len());
+    }
+    SymmetricLower::from_lower_csc(dim, col_ptr, row_idx, vals)
 }
 
 /// Counts of singular values of a rows x cols matrix B below a shift s, read off the inertia of a
@@ -317,6 +364,7 @@ impl SingularValueCounter {
                 all_certified,
             )?;
             decision.known_null = known;
+            decision.upper_moved = moved && certified(&upper);
             let factorizations = decision.backward_error_ratios.len();
             if moved {
                 decision.note = Some(if certified(&upper) {
@@ -357,6 +405,7 @@ impl SingularValueCounter {
                 tolerance,
                 lower_shift: tolerance / window,
                 upper_shift,
+                upper_moved: false,
                 below_lower: known,
                 below_upper: known,
                 below_cut: None,
@@ -378,16 +427,17 @@ impl SingularValueCounter {
         };
         let s_c = c.shift;
         let exact_only = c.below == known;
-        let (below_upper, upper_at) = if s_c < upper_shift {
+        let (below_upper, upper_at, upper_moved) = if s_c < upper_shift {
             let first_up = self.count_or_unresolved(upper_shift);
             ratios.push(first_up.ratio);
             // As above: an uncertified upper end moves to the first certified count above it.
-            let up = self
-                .certified_at_or_above(first_up, upper_shift, sigma_max, &mut ratios)
-                .unwrap_or(first_up);
-            (up.below.max(c.below), up.shift)
+            let moved_to =
+                self.certified_at_or_above(first_up, upper_shift, sigma_max, &mut ratios);
+            let moved = !certified(&first_up) && moved_to.is_some();
+            let up = moved_to.unwrap_or(first_up);
+            (up.below.max(c.below), up.shift, moved)
         } else {
-            (c.below, s_c)
+            (c.below, s_c, false)
         };
         let (small, ambiguous, note) = if exact_only && below_upper == c.below {
             let note = format!(
@@ -434,6 +484,7 @@ impl SingularValueCounter {
             tolerance,
             lower_shift: s_c,
             upper_shift: upper_at,
+            upper_moved,
             below_lower: c.below,
             below_upper,
             below_cut: None,
@@ -643,8 +694,9 @@ fn rigidity_counter(
     let gram = g.to_symmetric_lower()?;
     let d = f.d();
     let group_of: Vec<usize> = (0..g.dim).map(|u| u / d).collect();
-    // The orderings and symbolic analyses run on one core; the Lanczos matvecs beside them.
-    let (lambda_max, counter) = rayon::join(
+    // The orderings and symbolic analyses run on one core; the Lanczos matvecs beside them (both
+    // with checkpoints, so under the caller's token: `interrupt::join`).
+    let (lambda_max, counter) = crate::interrupt::join(
         || largest_abs_eigenvalue_in_order(&gram, &group_of, f.n(), order),
         || {
             InertiaCounter::new_grouped_best(
@@ -675,18 +727,10 @@ fn largest_abs_eigenvalue_in_order(
     order: &[usize],
 ) -> Result<f64> {
     if a.dim < RELABEL_MIN_DIM {
-        return Ok(largest_abs_eigenvalue(
-            a.dim,
-            &|x| a.matvec(x),
-            LANCZOS_STEPS,
-        ));
+        return largest_abs_eigenvalue(a.dim, &|x| a.matvec(x), LANCZOS_STEPS);
     }
     let local = RelabelledSymmetric::new(a, &group_positions(group_of, groups, order))?;
-    Ok(largest_abs_eigenvalue(
-        local.dim(),
-        &|x| local.matvec(x),
-        LANCZOS_STEPS,
-    ))
+    largest_abs_eigenvalue(local.dim(), &|x| local.matvec(x), LANCZOS_STEPS)
 }
 
 /// Geometric nested dissection of the agents (see `ordering`): a candidate elimination order.
@@ -734,7 +778,7 @@ fn laplacian_counter(
     // ~4x larger (kNN n = 1e4: 0.43 x the shift, uncertified, against 0.099), so not used.
     let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
     // As for M: the Lanczos matvecs beside the single-threaded orderings.
-    let (sigma_max, counter) = rayon::join(
+    let (sigma_max, counter) = crate::interrupt::join(
         || largest_abs_eigenvalue_in_order(&jw, &group_of, n, order),
         || InertiaCounter::new_grouped_best(&jw, &group_of, n, &ordering_candidates(choice, order)),
     );
@@ -1220,7 +1264,7 @@ impl SparsePlan {
             if options.rigidity_eigenvalue && infinitesimally_rigid && !rigidity.ambiguous {
                 // The bearing rigidity eigenvalue is defined on M = R~^T R~ (unit-bearing projections).
                 let m = symmetric_bearing_laplacian(f);
-                let m_max = largest_abs_eigenvalue(m.dim, &|x| m.matvec(x), LANCZOS_STEPS);
+                let m_max = largest_abs_eigenvalue(m.dim, &|x| m.matvec(x), LANCZOS_STEPS)?;
                 Some(rigidity_eigenvalues(&m, &k, m_max)?)
             } else {
                 None
@@ -1320,13 +1364,7 @@ impl BlockSymmetric {
     /// The lower triangle as a `SymmetricLower` (the inertia counter's input).
     pub fn to_symmetric_lower(&self) -> Result<SymmetricLower> {
         let (col_ptr, row_idx, vals) = self.lower_csc(0.0);
-        let mut entries = Vec::with_capacity(vals.len());
-        for c in 0..self.dim {
-            for t in col_ptr[c]..col_ptr[c + 1] {
-                entries.push((row_idx[t], c, vals[t]));
-            }
-        }
-        SymmetricLower::from_lower_entries(self.dim, entries)
+        SymmetricLower::from_lower_csc(self.dim, col_ptr, row_idx, vals)
     }
 
     /// Lower triangle (row >= col) as CSC arrays, with `shift` added to the diagonal.
@@ -1361,83 +1399,7 @@ impl BlockSymmetric {
     }
 }
 
-/// Assembles a sum over stars of local symmetric matrices: `stars_agents(i)` returns agent i and
-/// its out-neighbours, `local(i)` the (d * len)^2 row-major local matrix, which couples only the
-/// centre with each neighbour.
-fn assemble<F>(
-    n: usize,
-    d: usize,
-    stars_agents: &(dyn Fn(usize) -> Vec<usize> + Sync),
-    local: F,
-) -> BlockSymmetric
-where
-    F: Fn(usize) -> Vec<f64> + Sync,
-{
-    let mut lists: Vec<Vec<usize>> = (0..n).map(|i| vec![i]).collect();
-    for i in 0..n {
-        let ag = stars_agents(i);
-        for (s, &a) in ag.iter().enumerate() {
-            for (t, &b) in ag.iter().enumerate() {
-                if s != t && (s == 0 || t == 0) {
-                    lists[b].push(a);
-                }
-            }
-        }
-    }
-    let mut nbr_ptr = Vec::with_capacity(n + 1);
-    nbr_ptr.push(0);
-    let mut nbr = Vec::new();
-    for l in lists.iter_mut() {
-        l.sort_unstable();
-        l.dedup();
-        nbr.extend_from_slice(l);
-        nbr_ptr.push(nbr.len());
-    }
-    drop(lists);
-    let mut blocks = vec![0.0; nbr.len() * d * d];
-    // Local matrices in parallel chunks, scattered serially (stars overlap).
-    let chunk = 2048;
-    for start in (0..n).step_by(chunk) {
-        let end = (start + chunk).min(n);
-        let locals: Vec<(Vec<usize>, Vec<f64>)> = (start..end)
-            .into_par_iter()
-            .map(|i| (stars_agents(i), local(i)))
-            .collect();
-        for (ag, loc) in locals {
-            let w = d * ag.len();
-            for (s, &a) in ag.iter().enumerate() {
-                for (t, &b) in ag.iter().enumerate() {
-                    if !(s == 0 || t == 0 || s == t) {
-                        continue;
-                    }
-                    // Block (row a, column b) goes to column b's list at row a.
-                    let list = &nbr[nbr_ptr[b]..nbr_ptr[b + 1]];
-                    let pos = nbr_ptr[b] + list.binary_search(&a).expect("pattern covers the star");
-                    let blk = &mut blocks[pos * d * d..(pos + 1) * d * d];
-                    for x in 0..d {
-                        for y in 0..d {
-                            blk[x * d + y] += loc[(s * d + x) * w + t * d + y];
-                        }
-                    }
-                }
-            }
-        }
-    }
-    BlockSymmetric {
-        dim: n * d,
-        d,
-        nbr_ptr,
-        nbr,
-        blocks,
-    }
-}
-
-fn star_agents(f: &Formation, i: usize) -> Vec<usize> {
-    let mut ag = vec![i];
-    ag.extend(f.out_edges(i).iter().map(|&k| f.edges()[k][1]));
-    ag
-}
-
+/// P_k of edge k, row-major.
 fn edge_projection(f: &Formation, k: usize) -> Vec<f64> {
     let d = f.d();
     let mut p = vec![0.0; d * d];
@@ -1454,36 +1416,142 @@ pub fn symmetric_bearing_laplacian(f: &Formation) -> BlockSymmetric {
 }
 
 /// sum_k w_k (e_i - e_j)(e_i - e_j)^T ⊗ P_k: the Gram of diag(sqrt(w_k)) R~.
+///
+/// Assembled column by column of agents, in parallel: column c's blocks come from c's out-edges
+/// and in-edges, so no two columns write the same block. Within a block the contributions are
+/// added in the order of the tail agents (a tail's own out-edges summed first), the order of a
+/// star-by-star assembly, so every entry is the same float sum whatever the thread count.
 fn weighted_bearing_gram(f: &Formation, weights: &[f64]) -> BlockSymmetric {
     let (n, d) = (f.n(), f.d());
-    let agents = |i: usize| star_agents(f, i);
-    assemble(n, d, &agents, |i| {
-        let out = f.out_edges(i);
-        let w = d * (out.len() + 1);
-        let mut loc = vec![0.0; w * w];
-        for (t, &k) in out.iter().enumerate() {
-            let p = edge_projection(f, k);
-            let s = t + 1;
-            for a in 0..d {
-                for b in 0..d {
-                    let v = weights[k] * p[a * d + b];
-                    loc[a * w + b] += v;
-                    loc[(s * d + a) * w + s * d + b] += v;
-                    loc[a * w + s * d + b] -= v;
-                    loc[(s * d + a) * w + b] -= v;
+    let edges = f.edges();
+    // In-edges of each agent, ordered by tail, then by the tail's out-edge order (counting sort).
+    let mut in_ptr = vec![0usize; n + 1];
+    for e in edges {
+        in_ptr[e[1] + 1] += 1;
+    }
+    for i in 0..n {
+        in_ptr[i + 1] += in_ptr[i];
+    }
+    let mut in_edges = vec![0usize; edges.len()];
+    let mut next = in_ptr.clone();
+    for i in 0..n {
+        for &k in f.out_edges(i) {
+            let j = edges[k][1];
+            in_edges[next[j]] = k;
+            next[j] += 1;
+        }
+    }
+    drop(next);
+    let ins = |c: usize| &in_edges[in_ptr[c]..in_ptr[c + 1]];
+    // Column c's block rows: c, its out-neighbours and in-neighbours, sorted, once each.
+    let pattern_into = |c: usize, rows: &mut Vec<usize>| {
+        rows.clear();
+        rows.push(c);
+        rows.extend(f.out_edges(c).iter().map(|&k| edges[k][1]));
+        rows.extend(ins(c).iter().map(|&k| edges[k][0]));
+        rows.sort_unstable();
+        rows.dedup();
+    };
+    let sizes: Vec<usize> = (0..n)
+        .into_par_iter()
+        .with_min_len(1024)
+        .map_init(Vec::new, |rows, c| {
+            pattern_into(c, rows);
+            rows.len()
+        })
+        .collect();
+    let mut nbr_ptr = Vec::with_capacity(n + 1);
+    nbr_ptr.push(0usize);
+    for &size in &sizes {
+        nbr_ptr.push(nbr_ptr.last().copied().unwrap_or(0) + size);
+    }
+    drop(sizes);
+    let total = nbr_ptr[n];
+    let (dd, chunk) = (d * d, 4096usize);
+    let mut nbr = vec![0usize; total];
+    let mut blocks = vec![0.0; total * dd];
+    // Disjoint slices of `nbr` and `blocks` per chunk of columns.
+    let mut pieces = Vec::with_capacity(n.div_ceil(chunk));
+    let (mut nbr_rest, mut blocks_rest) = (nbr.as_mut_slice(), blocks.as_mut_slice());
+    for c0 in (0..n).step_by(chunk) {
+        let len = nbr_ptr[(c0 + chunk).min(n)] - nbr_ptr[c0];
+        let (a, rest) = std::mem::take(&mut nbr_rest).split_at_mut(len);
+        let (b, brest) = std::mem::take(&mut blocks_rest).split_at_mut(len * dd);
+        pieces.push((c0, a, b));
+        nbr_rest = rest;
+        blocks_rest = brest;
+    }
+    pieces
+        .into_par_iter()
+        .for_each(|(c0, nbr_piece, block_piece)| {
+            let (mut p, mut own, mut rows) = (vec![0.0; dd], vec![0.0; dd], Vec::new());
+            for c in c0..(c0 + chunk).min(n) {
+                let base = nbr_ptr[c];
+                let len = nbr_ptr[c + 1] - base;
+                let col_rows = &mut nbr_piece[base - nbr_ptr[c0]..][..len];
+                let col_blocks = &mut block_piece[(base - nbr_ptr[c0]) * dd..][..len * dd];
+                pattern_into(c, &mut rows);
+                col_rows.copy_from_slice(&rows);
+                let slot = |r: usize| {
+                    col_rows
+                        .binary_search(&r)
+                        .expect("the pattern holds every neighbour")
+                };
+                let diag = slot(c);
+                // Adds -w_k P_k to block (r, c) and, for an in-edge, w_k P_k to the diagonal block.
+                let add_edge =
+                    |blocks: &mut [f64], k: usize, r: usize, to_diag: bool, p: &mut [f64]| {
+                        projection_into(f.bearing(k), p);
+                        let at = slot(r);
+                        for (x, &v) in p.iter().enumerate() {
+                            let v = weights[k] * v;
+                            blocks[at * dd + x] += 0.0 - v;
+                            if to_diag {
+                                blocks[diag * dd + x] += v;
+                            }
+                        }
+                    };
+                let in_c = ins(c);
+                let split = in_c.partition_point(|&k| edges[k][0] < c);
+                for &k in &in_c[..split] {
+                    add_edge(col_blocks, k, edges[k][0], true, &mut p);
+                }
+                // Agent c's own star: its out-edges' P summed first, then added to the diagonal.
+                own.iter_mut().for_each(|v| *v = 0.0);
+                for &k in f.out_edges(c) {
+                    add_edge(col_blocks, k, edges[k][1], false, &mut p);
+                    for (o, &v) in own.iter_mut().zip(p.iter()) {
+                        *o += weights[k] * v;
+                    }
+                }
+                for (x, &v) in own.iter().enumerate() {
+                    col_blocks[diag * dd + x] += v;
+                }
+                for &k in &in_c[split..] {
+                    add_edge(col_blocks, k, edges[k][0], true, &mut p);
                 }
             }
-        }
-        loc
-    })
+        });
+    BlockSymmetric {
+        dim: n * d,
+        d,
+        nbr_ptr,
+        nbr,
+        blocks,
+    }
 }
 
 /// Estimate of the largest |eigenvalue| of a symmetric operator by the Lanczos three-term
 /// recurrence (matvecs only, three vectors of memory). In floating point the Ritz values stay
 /// inside the spectrum's hull (to rounding) even without reorthogonalization, so the estimate is a
 /// lower bound that converges fast for the extreme eigenvalues; lost orthogonality only produces
-/// repeated copies of converged Ritz values, which do not change the maximum.
-pub fn largest_abs_eigenvalue(n: usize, matvec: &dyn Fn(&[f64]) -> Vec<f64>, steps: usize) -> f64 {
+/// repeated copies of converged Ritz values, which do not change the maximum. One interrupt
+/// checkpoint per step (a matvec: ~0.1 s at 10^6 agents).
+pub fn largest_abs_eigenvalue(
+    n: usize,
+    matvec: &dyn Fn(&[f64]) -> Vec<f64>,
+    steps: usize,
+) -> Result<f64> {
     let steps = steps.min(n);
     let mut rng = XorShift(0x9E37_79B9_7F4A_7C15);
     let mut v: Vec<f64> = (0..n).map(|_| rng.next_f64() - 0.5).collect();
@@ -1492,6 +1560,7 @@ pub fn largest_abs_eigenvalue(n: usize, matvec: &dyn Fn(&[f64]) -> Vec<f64>, ste
     let mut alpha = Vec::new();
     let mut beta: Vec<f64> = Vec::new();
     for _ in 0..steps {
+        crate::interrupt::check()?;
         let mut w = matvec(&v);
         if let Some(&b) = beta.last() {
             axpy(-b, &previous, &mut w);
@@ -1522,7 +1591,7 @@ pub fn largest_abs_eigenvalue(n: usize, matvec: &dyn Fn(&[f64]) -> Vec<f64>, ste
     let ev = t
         .self_adjoint_eigenvalues(Side::Lower)
         .unwrap_or_else(|_| alpha.clone());
-    ev.iter().fold(0.0, |m: f64, x| m.max(x.abs()))
+    Ok(ev.iter().fold(0.0, |m: f64, x| m.max(x.abs())))
 }
 
 struct XorShift(u64);
@@ -2015,7 +2084,7 @@ mod tests {
                 .collect()
         };
         let exact = 2.0 + 2.0 * (std::f64::consts::PI / (n as f64 + 1.0)).cos();
-        let est = largest_abs_eigenvalue(n, &path, LANCZOS_STEPS);
+        let est = largest_abs_eigenvalue(n, &path, LANCZOS_STEPS).unwrap();
         assert!(
             est <= exact * (1.0 + 1e-12) && est > exact * (1.0 - 1e-3),
             "{est} vs {exact}"
@@ -2027,7 +2096,8 @@ mod tests {
             n,
             &|x: &[f64]| x.iter().zip(&diag).map(|(a, b)| a * b).collect(),
             LANCZOS_STEPS,
-        );
+        )
+        .unwrap();
         // A clustered end converges slower: 60 steps still give 2e-4 here (the cut needs ~1e-2).
         assert!(
             est <= 3.0 * (1.0 + 1e-12) && est > 3.0 * (1.0 - 1e-3),
@@ -2107,6 +2177,23 @@ mod tests {
                     .backward_error_ratios
                     .iter()
                     .any(|&r| r <= CERTIFY_FRACTION));
+                // The typed flag says when the upper end moved: then it is above the nominal
+                // one and the note says why; otherwise every count of a resolved window was
+                // certified.
+                if d.upper_moved {
+                    assert!(d.upper_shift > d.tolerance * d.window * 1.2, "{d:?}");
+                    assert!(d
+                        .note
+                        .as_deref()
+                        .is_some_and(|n| n.contains("first certified count above")));
+                } else if d.resolution.is_none() {
+                    assert!(
+                        d.backward_error_ratios
+                            .iter()
+                            .all(|&r| r <= CERTIFY_FRACTION),
+                        "{d:?}"
+                    );
+                }
             }
         }
     }
@@ -2436,5 +2523,195 @@ mod tests {
         assert!(s.undirected && s.persistent == Some(true));
         assert_eq!(s.laplacian.as_ref().unwrap().rank(), s.rigidity.rank());
         assert_eq!(details(&s).orderings.len(), 1);
+    }
+
+    fn star_agents(f: &Formation, i: usize) -> Vec<usize> {
+        let mut ag = vec![i];
+        ag.extend(f.out_edges(i).iter().map(|&k| f.edges()[k][1]));
+        ag
+    }
+
+    /// Assembles a sum over stars of local symmetric matrices: `stars_agents(i)` returns agent i and
+    /// its out-neighbours, `local(i)` the (d * len)^2 row-major local matrix, which couples only the
+    /// centre with each neighbour.
+    fn assemble_by_stars<F>(
+        n: usize,
+        d: usize,
+        stars_agents: &(dyn Fn(usize) -> Vec<usize> + Sync),
+        local: F,
+    ) -> BlockSymmetric
+    where
+        F: Fn(usize) -> Vec<f64> + Sync,
+    {
+        let mut lists: Vec<Vec<usize>> = (0..n).map(|i| vec![i]).collect();
+        for i in 0..n {
+            let ag = stars_agents(i);
+            for (s, &a) in ag.iter().enumerate() {
+                for (t, &b) in ag.iter().enumerate() {
+                    if s != t && (s == 0 || t == 0) {
+                        lists[b].push(a);
+                    }
+                }
+            }
+        }
+        let mut nbr_ptr = Vec::with_capacity(n + 1);
+        nbr_ptr.push(0);
+        let mut nbr = Vec::new();
+        for l in lists.iter_mut() {
+            l.sort_unstable();
+            l.dedup();
+            nbr.extend_from_slice(l);
+            nbr_ptr.push(nbr.len());
+        }
+        drop(lists);
+        let mut blocks = vec![0.0; nbr.len() * d * d];
+        // Local matrices in parallel chunks, scattered serially (stars overlap).
+        let chunk = 2048;
+        for start in (0..n).step_by(chunk) {
+            let end = (start + chunk).min(n);
+            let locals: Vec<(Vec<usize>, Vec<f64>)> = (start..end)
+                .into_par_iter()
+                .map(|i| (stars_agents(i), local(i)))
+                .collect();
+            for (ag, loc) in locals {
+                let w = d * ag.len();
+                for (s, &a) in ag.iter().enumerate() {
+                    for (t, &b) in ag.iter().enumerate() {
+                        if !(s == 0 || t == 0 || s == t) {
+                            continue;
+                        }
+                        // Block (row a, column b) goes to column b's list at row a.
+                        let list = &nbr[nbr_ptr[b]..nbr_ptr[b + 1]];
+                        let pos =
+                            nbr_ptr[b] + list.binary_search(&a).expect("pattern covers the star");
+                        let blk = &mut blocks[pos * d * d..(pos + 1) * d * d];
+                        for x in 0..d {
+                            for y in 0..d {
+                                blk[x * d + y] += loc[(s * d + x) * w + t * d + y];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        BlockSymmetric {
+            dim: n * d,
+            d,
+            nbr_ptr,
+            nbr,
+            blocks,
+        }
+    }
+
+    /// The star-by-star assembly the column assembly replaced (serial scatter of per-star dense
+    /// blocks): the reference its entries must equal bitwise.
+    fn gram_by_stars(f: &Formation, weights: &[f64]) -> BlockSymmetric {
+        let (n, d) = (f.n(), f.d());
+        let agents = |i: usize| star_agents(f, i);
+        assemble_by_stars(n, d, &agents, |i| {
+            let out = f.out_edges(i);
+            let w = d * (out.len() + 1);
+            let mut loc = vec![0.0; w * w];
+            for (t, &k) in out.iter().enumerate() {
+                let p = edge_projection(f, k);
+                let s = t + 1;
+                for a in 0..d {
+                    for b in 0..d {
+                        let v = weights[k] * p[a * d + b];
+                        loc[a * w + b] += v;
+                        loc[(s * d + a) * w + s * d + b] += v;
+                        loc[a * w + s * d + b] -= v;
+                        loc[(s * d + a) * w + b] -= v;
+                    }
+                }
+            }
+            loc
+        })
+    }
+
+    #[test]
+    fn column_assembly_equals_the_star_by_star_assembly_bitwise() {
+        let mut checked = 0;
+        for seed in 0..24u64 {
+            let d = 2 + (seed % 3) as usize;
+            let f = if seed % 2 == 0 {
+                random_formation(
+                    seed,
+                    6 + (seed % 9) as usize,
+                    d,
+                    [0.2, 0.45, 0.8][(seed % 3) as usize],
+                )
+            } else {
+                knn_formation(seed, 60 + 7 * seed as usize, d, 3 + (seed % 3) as usize)
+            };
+            let weights: Vec<f64> = (0..f.m()).map(|k| 0.5 + (k % 7) as f64 / 3.0).collect();
+            let (new, old) = (
+                weighted_bearing_gram(&f, &weights),
+                gram_by_stars(&f, &weights),
+            );
+            assert_eq!((new.dim, new.d), (old.dim, old.d));
+            assert_eq!(new.nbr_ptr, old.nbr_ptr, "seed {seed}");
+            assert_eq!(new.nbr, old.nbr, "seed {seed}");
+            let same = new
+                .blocks
+                .iter()
+                .zip(&old.blocks)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(same && new.blocks.len() == old.blocks.len(), "seed {seed}");
+            checked += usize::from(f.m() > 0);
+        }
+        assert!(checked >= 20);
+    }
+
+    #[test]
+    fn jordan_wielandt_by_counting_sort_equals_the_sorted_entries() {
+        let mut rng = XorShift(17);
+        for trial in 0..40usize {
+            let (rows, cols) = (1 + trial % 7, 1 + (trial * 5) % 9);
+            let (mut indptr, mut indices, mut data) = (vec![0usize], Vec::new(), Vec::new());
+            for _ in 0..rows {
+                for c in 0..cols {
+                    let u = rng.next_f64();
+                    // Some zeros, some repeated entries (summed), unsorted within a row.
+                    if u < 0.3 {
+                        indices.push(cols - 1 - c);
+                        data.push(if u < 0.05 { 0.0 } else { u - 0.15 });
+                    }
+                    if u < 0.08 {
+                        indices.push(cols - 1 - c);
+                        data.push(0.5);
+                    }
+                }
+                indptr.push(indices.len());
+            }
+            let b = Csr {
+                nrows: rows,
+                ncols: cols,
+                indptr,
+                indices,
+                data,
+            };
+            let mut entries = Vec::new();
+            for r in 0..rows {
+                for t in b.indptr[r]..b.indptr[r + 1] {
+                    if b.data[t] != 0.0 {
+                        entries.push((cols + r, b.indices[t], b.data[t]));
+                    }
+                }
+            }
+            let reference = SymmetricLower::from_lower_entries(rows + cols, entries).unwrap();
+            let jw = jordan_wielandt(&b).unwrap();
+            assert_eq!(jw.col_ptr, reference.col_ptr, "trial {trial}");
+            assert_eq!(jw.row_idx, reference.row_idx, "trial {trial}");
+            assert_eq!(jw.vals, reference.vals, "trial {trial}");
+        }
+        let bad = Csr {
+            nrows: 1,
+            ncols: 2,
+            indptr: vec![0, 1],
+            indices: vec![2],
+            data: vec![1.0],
+        };
+        assert!(jordan_wielandt(&bad).is_err());
     }
 }

@@ -270,6 +270,10 @@ impl PyInertiaDecision {
         self.inner.upper_shift
     }
     #[getter]
+    fn upper_moved(&self) -> bool {
+        self.inner.upper_moved
+    }
+    #[getter]
     fn below_lower(&self) -> usize {
         self.inner.below_lower
     }
