@@ -28,8 +28,10 @@ matrix itself: an upper bound (Courant-Fischer) for the ones below the window an
 bound (Kahan's theorem on J(B)) for the others (`refined_singular_values`,
 `refined_upper_bound`, `refined_distance_bound`, and the note); only when they cannot be
 separated from the window does the decision stay ambiguous (`Formation.analyze(method="auto")`
-then decides on the dense path where it fits). Factorizations that hit a shift exactly (a zero
-pivot) are redone at a nearby shift. Undirected formations need no L_B count: L_B is symmetric
+then decides on the dense path where it fits). When the count at the window's upper end is not
+certified, the first certified count above it bounds the window instead (`upper_moved`,
+`upper_shift`, and the note). Factorizations that hit a shift exactly (a zero pivot) are redone
+at a nearby shift. Undirected formations need no L_B count: L_B is symmetric
 PSD with Null(L_B) = Null(R_B), so rank L_B = rank R_B and they are persistent.
 
 The bearing rigidity eigenvalue lambda_{d+2}(M) / lambda_max(M) (M = R~^T R~, R~ = diag(|e_k|)

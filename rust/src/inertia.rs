@@ -638,6 +638,23 @@ impl InertiaCounter {
         })
     }
 
+    /// Bytes of one numeric factorization ([`factor_bytes`] with faer's workspace for it), the
+    /// amount `factor` checks against the available memory.
+    pub fn factorization_bytes(&self) -> f64 {
+        let scratch = self
+            .symbolic
+            .factorize_numeric_intranode_lblt_scratch::<f64>(self.parallelism(), lblt_params())
+            .or(self
+                .symbolic
+                .solve_in_place_scratch::<f64>(1, self.parallelism()));
+        factor_bytes(
+            self.symbolic.len_val(),
+            self.matrix.dim,
+            self.matrix.vals.len(),
+            scratch.size_bytes(),
+        )
+    }
+
     /// The numeric LBL^T factorization of A - shift I (kept for solves: inverse iteration),
     /// refused (`TooLarge`) when its factor and workspace, known from the symbolic analysis
     /// ([`factor_bytes`]), exceed the available memory. An
@@ -651,23 +668,12 @@ impl InertiaCounter {
                 "inertia shift must be finite, got {shift}"
             )));
         }
-        let scratch = self
-            .symbolic
-            .factorize_numeric_intranode_lblt_scratch::<f64>(self.parallelism(), lblt_params())
-            .or(self
-                .symbolic
-                .solve_in_place_scratch::<f64>(1, self.parallelism()));
         crate::generic::check_working_memory(
             &format!(
                 "the sparse LBL^T factorization (n = {n}, {} entries in its factor L)",
                 self.symbolic.len_val()
             ),
-            factor_bytes(
-                self.symbolic.len_val(),
-                n,
-                a.vals.len(),
-                scratch.size_bytes(),
-            ),
+            self.factorization_bytes(),
         )?;
         let mut shifted = a.vals.clone();
         for c in 0..n {

@@ -285,6 +285,13 @@ impl SingularValueCounter {
         None
     }
 
+    /// True when two factorizations of this counter fit in the available memory three times
+    /// over (then two counts may run side by side).
+    fn two_counts_fit(&self) -> bool {
+        crate::generic::available_memory_bytes()
+            .is_some_and(|a| 6.0 * self.counter.factorization_bytes() <= a as f64)
+    }
+
     /// Predicted multiply-adds of one decision (two or three counts, each a factorization plus
     /// its backward-error estimate).
     pub fn predicted_flops(&self) -> f64 {
@@ -1083,8 +1090,29 @@ impl SparsePlan {
         let k = trivial_motions(f);
         let known_null = k.ncols();
         let mut notes = Vec::new();
-        let (rigidity, mut factorizations) =
-            rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null)?;
+        // The structural persistence test (`persistence_test`): the local kernels K_i decide
+        // outright when kappa = 0; otherwise a dropped L_B count is trusted only when R_B has no
+        // kept singular value below sqrt(rtol) sigma_max (else L_B's small values may be products
+        // of R_B's and the local angles, not zeros). That count on M does not depend on the rank
+        // decision: it runs beside it when memory allows (large formations factor on one core).
+        let structure = (options.persistence && !undirected)
+            .then(|| crate::persistence_test::local_defects(f, rtol, window, false));
+        let persistence_shift = rtol.sqrt() * lambda_max.sqrt();
+        let needs_persistence_count = structure.as_ref().is_some_and(|l| l.kappa > 0);
+        let (decided, mut persistence_count) =
+            if needs_persistence_count && rigidity_count.two_counts_fit() {
+                let (decided, count) = crate::interrupt::join(
+                    || rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null),
+                    || rigidity_count.count_or_unresolved(persistence_shift),
+                );
+                (decided, Some(count))
+            } else {
+                (
+                    rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null),
+                    None,
+                )
+            };
+        let (rigidity, mut factorizations) = decided?;
         let (rigidity, refined_rigidity_null) =
             if rigidity.resolution.is_some() && rigidity.ambiguous {
                 let mut scaled = rigidity_matrix(f);
@@ -1101,16 +1129,12 @@ impl SparsePlan {
             None if !rigidity.ambiguous && rigidity.nullity() == known_null => Some(k.clone()),
             None => None,
         };
-        // The structural persistence test (`persistence_test`): the local kernels K_i decide
-        // outright when kappa = 0; otherwise a dropped L_B count is trusted only when R_B has no
-        // kept singular value below sqrt(rtol) sigma_max (else L_B's small values may be products
-        // of R_B's and the local angles, not zeros).
-        let structure = (options.persistence && !undirected)
-            .then(|| crate::persistence_test::local_defects(f, rtol, window, false));
         let rigidity_has_small_kept = match &structure {
             Some(l) if l.kappa > 0 && rigidity.rank > 0 => {
                 let k = rigidity.rows.min(rigidity.cols);
-                let c = rigidity_count.count_or_unresolved(rtol.sqrt() * lambda_max.sqrt());
+                let c = persistence_count
+                    .take()
+                    .unwrap_or_else(|| rigidity_count.count_or_unresolved(persistence_shift));
                 factorizations += 1;
                 c.ratio > CERTIFY_FRACTION || c.below > k - rigidity.rank.min(k)
             }
