@@ -883,14 +883,15 @@ impl Factor<'_> {
         }
     }
 
-    /// y = Q L B L^T Q^T x.
-    fn apply(&self, x: &[f64]) -> Vec<f64> {
+    /// y = Q L B L^T Q^T x; `original[i]` = the original index of position i of the factored
+    /// ordering, `position` its inverse ([`Factor::positions`]).
+    fn apply(&self, x: &[f64], original: &[usize], position: &[usize]) -> Vec<f64> {
         let sym = self.lblt.symbolic();
         let n = sym.nrows();
         let inv = self.lblt.perm().arrays().1;
         let subdiag = self.subdiag();
         // z = Q^T x in the factored ordering.
-        let z: Vec<f64> = (0..n).map(|i| x[self.original_index(i)]).collect();
+        let z: Vec<f64> = original.par_iter().map(|&o| x[o]).collect();
         let supernodes = sym.n_supernodes();
         // z <- L^T z, out of place: each supernode's columns read z only and write their own
         // slice of the output (parallel, no allocation per supernode).
@@ -925,27 +926,22 @@ impl Factor<'_> {
                     }
                     *o = acc;
                 }
-            });
-        let mut z = lt_z;
-        // z <- B z.
-        for s in 0..supernodes {
-            let node = self.lblt.supernode(s);
-            let ls = node.val();
-            let (start, size) = (node.start(), ls.ncols());
-            let mut j = 0;
-            while j < size {
-                let b = subdiag[start + j];
-                if b == 0.0 {
-                    z[start + j] *= ls[(j, j)];
-                    j += 1;
-                } else {
-                    let (u, v) = (z[start + j], z[start + j + 1]);
-                    z[start + j] = ls[(j, j)] * u + b * v;
-                    z[start + j + 1] = b * u + ls[(j + 1, j + 1)] * v;
-                    j += 2;
+                // out <- B out: B's 2 x 2 blocks lie inside a supernode (intranode pivoting).
+                let mut j = 0;
+                while j < size {
+                    let b = subdiag[start + j];
+                    if b == 0.0 {
+                        out[j] *= ls[(j, j)];
+                        j += 1;
+                    } else {
+                        let (u, v) = (out[j], out[j + 1]);
+                        out[j] = ls[(j, j)] * u + b * v;
+                        out[j + 1] = b * u + ls[(j + 1, j + 1)] * v;
+                        j += 2;
+                    }
                 }
-            }
-        }
+            });
+        let z = lt_z;
         // z <- L z, out of place: supernodes scatter into per-thread accumulators, then summed.
         let threads = rayon::current_num_threads().max(1);
         let per = supernodes.div_ceil(threads).max(1);
@@ -989,11 +985,22 @@ impl Factor<'_> {
                     a
                 },
             );
-        let mut y = vec![0.0; n];
-        for (i, v) in z.into_iter().enumerate() {
-            y[self.original_index(i)] = v;
+        position.par_iter().map(|&p| z[p]).collect()
+    }
+
+    /// `original[i]` = the original index of position i of the factored ordering, and its
+    /// inverse (computed once per factorization for the backward-error products).
+    fn positions(&self) -> (Vec<usize>, Vec<usize>) {
+        let n = self.dynamic_fwd.len();
+        let original: Vec<usize> = (0..n)
+            .into_par_iter()
+            .map(|i| self.original_index(i))
+            .collect();
+        let mut position = vec![0usize; n];
+        for (i, &o) in original.iter().enumerate() {
+            position[o] = i;
         }
-        y
+        (original, position)
     }
 
     /// Power-iteration estimate of ||Q L B L^T Q^T - (A - s I)||_2: the largest ||E v|| over
@@ -1012,26 +1019,37 @@ impl Factor<'_> {
                 (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
             })
             .collect();
+        let (original, position) = self.positions();
         let mut estimate = 0.0;
         for _ in 0..BACKWARD_ERROR_STEPS {
-            let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let norm = norm_in_fixed_chunks(&v);
             if norm == 0.0 {
                 return estimate;
             }
-            v.iter_mut().for_each(|x| *x /= norm);
-            let f = self.apply(&v);
+            v.par_iter_mut().for_each(|x| *x /= norm);
+            let f = self.apply(&v, &original, &position);
             let av = a.matvec(&v);
             let e: Vec<f64> = f
-                .iter()
+                .par_iter()
                 .zip(&av)
                 .zip(&v)
                 .map(|((f, a), x)| f - (a - shift * x))
                 .collect();
-            estimate = f64::max(estimate, e.iter().map(|x| x * x).sum::<f64>().sqrt());
+            estimate = f64::max(estimate, norm_in_fixed_chunks(&e));
             v = e;
         }
         estimate
     }
+}
+
+/// ||v||_2 summed in parallel over fixed chunks, the partial sums added in order: the same
+/// value whatever the thread count.
+fn norm_in_fixed_chunks(v: &[f64]) -> f64 {
+    let partial: Vec<f64> = v
+        .par_chunks(1 << 14)
+        .map(|c| c.iter().map(|x| x * x).sum::<f64>())
+        .collect();
+    partial.iter().sum::<f64>().sqrt()
 }
 
 fn lblt_params() -> Spec<LbltParams, f64> {

@@ -1433,8 +1433,8 @@ fn edge_projection(f: &Formation, k: usize) -> Vec<f64> {
     p
 }
 
-/// M = R~^T R~: every edge (i, j) adds P at (i,i), (j,j) and -P at (i,j), (j,i); assembled per
-/// tail agent's star.
+/// M = R~^T R~: every edge (i, j) adds P at (i,i), (j,j) and -P at (i,j), (j,i) (assembled by
+/// `weighted_bearing_gram`).
 pub fn symmetric_bearing_laplacian(f: &Formation) -> BlockSymmetric {
     weighted_bearing_gram(f, &vec![1.0; f.m()])
 }
