@@ -400,14 +400,10 @@ impl InertiaCounter {
                 "every unknown needs a group index below the number of groups",
             ));
         }
-        // Members of each group (in index order) and the matrix with dense diagonal blocks: the
-        // same for every candidate order, only the symbolic analysis differs.
-        let mut members: Vec<Vec<usize>> = vec![Vec::new(); groups];
-        for (i, &g) in group_of.iter().enumerate() {
-            members[g].push(i);
-        }
+        // The matrix with dense diagonal blocks: the same for every candidate order, only the
+        // symbolic analysis differs.
         let padded =
-            Self::with_off_diagonal(Self::with_dense_group_blocks(matrix, &members, group_of)?)?;
+            Self::with_off_diagonal(Self::with_dense_group_blocks(matrix, group_of, groups)?)?;
         // The candidates' orderings and symbolic analyses are single-threaded: run them side by
         // side (10^6 agents in R^2: ~21 s of one core for both matrices' two candidates). The
         // interrupt checkpoints stay outside the rayon closures (see `interrupt`).
@@ -509,10 +505,15 @@ impl InertiaCounter {
     /// group's later members (both sorted), no sort of the entries.
     fn with_dense_group_blocks(
         matrix: &SymmetricLower,
-        members: &[Vec<usize>],
         group_of: &[usize],
+        groups: usize,
     ) -> Result<SymmetricLower> {
         let n = matrix.dim;
+        // Members of each group, in index order (sorted).
+        let mut members: Vec<Vec<usize>> = vec![Vec::new(); groups];
+        for (i, &g) in group_of.iter().enumerate() {
+            members[g].push(i);
+        }
         let mut col_ptr = Vec::with_capacity(n + 1);
         col_ptr.push(0usize);
         let mut row_idx = Vec::with_capacity(matrix.row_idx.len());
@@ -1086,6 +1087,21 @@ mod tests {
         (*state >> 11) as f64 / (1u64 << 53) as f64
     }
 
+    /// A random symmetric matrix with a full diagonal and off-diagonal entries of this density.
+    fn random_symmetric(n: usize, density: f64, state: &mut u64) -> Mat<f64> {
+        let mut a = Mat::<f64>::zeros(n, n);
+        for c in 0..n {
+            for r in c..n {
+                if r == c || xorshift(state) < density {
+                    let v = xorshift(state) * 2.0 - 1.0;
+                    a[(r, c)] = v;
+                    a[(c, r)] = v;
+                }
+            }
+        }
+        a
+    }
+
     fn from_dense(a: &Mat<f64>) -> SymmetricLower {
         let n = a.nrows();
         let mut e = Vec::new();
@@ -1296,27 +1312,14 @@ mod tests {
         let mut state = 7u64;
         for trial in 0..30 {
             let n = 3 + trial;
-            let mut a = Mat::<f64>::zeros(n, n);
-            for c in 0..n {
-                for r in c..n {
-                    if r == c || xorshift(&mut state) < 0.25 {
-                        let v = xorshift(&mut state) * 2.0 - 1.0;
-                        a[(r, c)] = v;
-                        a[(c, r)] = v;
-                    }
-                }
-            }
+            let a = random_symmetric(n, 0.25, &mut state);
             let sparse = from_dense(&a);
             let groups = 1 + n / 3;
             let group_of: Vec<usize> = (0..n)
                 .map(|_| (xorshift(&mut state) * groups as f64) as usize % groups)
                 .collect();
-            let mut members = vec![Vec::new(); groups];
-            for (i, &g) in group_of.iter().enumerate() {
-                members[g].push(i);
-            }
             let padded =
-                InertiaCounter::with_dense_group_blocks(&sparse, &members, &group_of).unwrap();
+                InertiaCounter::with_dense_group_blocks(&sparse, &group_of, groups).unwrap();
             // Reference: the entries plus a zero for every pair inside a group, sorted and summed.
             let mut entries = Vec::new();
             for c in 0..n {
@@ -1359,16 +1362,7 @@ mod tests {
         let mut state = 99u64;
         for trial in 0..20 {
             let n = 5 + trial * 3;
-            let mut a = Mat::<f64>::zeros(n, n);
-            for c in 0..n {
-                for r in c..n {
-                    if r == c || xorshift(&mut state) < 0.2 {
-                        let v = xorshift(&mut state) * 2.0 - 1.0;
-                        a[(r, c)] = v;
-                        a[(c, r)] = v;
-                    }
-                }
-            }
+            let a = random_symmetric(n, 0.2, &mut state);
             let eig = a.self_adjoint_eigenvalues(Side::Lower).unwrap();
             let counter = InertiaCounter::new(from_dense(&a)).unwrap();
             for shift in [-0.7, -0.1, 0.0, 0.05, 0.3, 1.1] {
