@@ -31,6 +31,7 @@ use faer::sparse::linalg::SupernodalThreshold;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Side, Spec};
 use rayon::prelude::*;
+use std::sync::Mutex;
 
 /// Multiply-adds of a factorization above which faer runs it in parallel, if it also has
 /// `PARALLEL_MIN_FLOPS_PER_UNKNOWN` per unknown (see `InertiaCounter::parallelism`).
@@ -134,6 +135,15 @@ impl SymmetricLower {
     /// equal numbers of entries, not of columns: a Jordan-Wielandt matrix's lower triangle has
     /// all its off-diagonal entries in its first half of columns.
     pub fn matvec(&self, x: &[f64]) -> Vec<f64> {
+        let mut y = vec![0.0; self.dim];
+        self.matvec_into(x, &mut y, &mut Vec::new());
+        y
+    }
+
+    /// [`Self::matvec`] into `y`, with `partials` as the per-range accumulators: repeated
+    /// products (a power iteration) reuse them instead of faulting in fresh pages every time.
+    /// The partial products are summed in range order, so y depends only on the thread count.
+    pub fn matvec_into(&self, x: &[f64], y: &mut [f64], partials: &mut Vec<Vec<f64>>) {
         let dim = self.dim;
         let threads = rayon::current_num_threads().max(1);
         let entries = self.col_ptr[dim];
@@ -150,30 +160,26 @@ impl SymmetricLower {
         if let Some(last) = ranges.last_mut() {
             last.1 = dim;
         }
+        partials.resize_with(ranges.len(), Vec::new);
         ranges
-            .into_par_iter()
-            .map(|(first, end)| {
-                let mut y = vec![0.0; dim];
+            .par_iter()
+            .zip(partials.par_iter_mut())
+            .for_each(|(&(first, end), part)| {
+                part.clear();
+                part.resize(dim, 0.0);
                 for c in first..end {
                     let mut acc = 0.0;
                     for t in self.col_ptr[c]..self.col_ptr[c + 1] {
                         let (r, v) = (self.row_idx[t], self.vals[t]);
-                        y[r] += v * x[c];
+                        part[r] += v * x[c];
                         if r != c {
                             acc += v * x[r];
                         }
                     }
-                    y[c] += acc;
+                    part[c] += acc;
                 }
-                y
-            })
-            .reduce(
-                || vec![0.0; dim],
-                |mut a, b| {
-                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-                    a
-                },
-            )
+            });
+        sum_in_order(partials, y);
     }
 
     /// max_i sum_j |a_ij|: an upper bound on the spectral radius (Gershgorin).
@@ -336,6 +342,61 @@ pub struct InertiaCounter {
     /// Name of the fill-reducing ordering used, and the multiply-adds of one factorization.
     ordering: &'static str,
     flops: f64,
+    /// Buffers of finished factorizations, reused by the next counts: a factor of J(L_B) at 10^6
+    /// agents in R^2 holds 1.3 GB, and faulting in fresh pages for it took ~2 s of the one core
+    /// that runs the factorization (perf, session 16), more than faer's own zeroing of reused ones.
+    spare: Mutex<Vec<FactorBuffers>>,
+}
+
+/// The arrays one numeric factorization writes (owned by a [`ShiftedFactor`] while it lives).
+#[derive(Default)]
+struct FactorBuffers {
+    l_values: Vec<f64>,
+    subdiag: Vec<f64>,
+    fwd: Vec<usize>,
+    inv: Vec<usize>,
+    /// A - shift I (the matrix's values with the shift applied).
+    shifted: Vec<f64>,
+    /// faer's workspace for the numeric factorization.
+    scratch: Option<MemBuffer>,
+}
+
+/// Bytes from which a buffer is advised to the kernel as a huge-page candidate.
+const HUGE_PAGE_ADVICE_BYTES: usize = 8 << 20;
+
+/// Asks for transparent huge pages on the whole 2 MiB pages inside `v` (Linux, where THP is in
+/// "madvise" mode). Advice only: nothing changes but the page size if it is refused.
+fn advise_huge_pages<T>(v: &[T]) {
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        let bytes = std::mem::size_of_val(v);
+        if bytes < HUGE_PAGE_ADVICE_BYTES {
+            return;
+        }
+        let start = v.as_ptr() as usize;
+        let (first, end) = (start.next_multiple_of(HUGE), (start + bytes) / HUGE * HUGE);
+        if end > first {
+            // SAFETY: [first, end) lies inside the allocation of `v`; MADV_HUGEPAGE changes no
+            // contents and no mapping, only how later page faults are served.
+            unsafe {
+                libc::madvise(first as *mut libc::c_void, end - first, libc::MADV_HUGEPAGE);
+            }
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = v;
+}
+
+/// `v` with length `len` (contents unspecified: every caller overwrites them). A fresh large
+/// allocation is advised for huge pages before it is touched.
+fn resized<T: Copy + Default>(mut v: Vec<T>, len: usize) -> Vec<T> {
+    if v.capacity() < len {
+        v = Vec::with_capacity(len);
+        advise_huge_pages(v.spare_capacity_mut());
+    }
+    v.resize(len, T::default());
+    v
 }
 
 /// Multiply-adds of a supernodal factorization with this symbolic structure: column j of a
@@ -372,6 +433,7 @@ impl InertiaCounter {
             symbolic,
             ordering: "AMD",
             flops,
+            spare: Mutex::new(Vec::new()),
         })
     }
 
@@ -453,6 +515,7 @@ impl InertiaCounter {
             symbolic,
             ordering,
             flops,
+            spare: Mutex::new(Vec::new()),
         })
     }
 
@@ -669,56 +732,75 @@ impl InertiaCounter {
                 "inertia shift must be finite, got {shift}"
             )));
         }
-        crate::generic::check_working_memory(
-            &format!(
-                "the sparse LBL^T factorization (n = {n}, {} entries in its factor L)",
-                self.symbolic.len_val()
-            ),
-            self.factorization_bytes(),
-        )?;
-        let mut shifted = a.vals.clone();
-        for c in 0..n {
-            // The diagonal entry is the first of its column (rows sorted, row >= column).
-            shifted[a.col_ptr[c]] -= shift;
-        }
-        let mat = SparseColMatRef::new(a.symbolic(), &shifted);
         let par = self.parallelism();
         let params = lblt_params();
-        let mut l_values = vec![0.0f64; self.symbolic.len_val()];
-        let mut subdiag = vec![0.0f64; n];
-        let (mut fwd, mut inv) = (vec![0usize; n], vec![0usize; n]);
-        let mut mem = MemBuffer::try_new(
-            self.symbolic
-                .factorize_numeric_intranode_lblt_scratch::<f64>(par, params)
-                .or(self.symbolic.solve_in_place_scratch::<f64>(1, par)),
-        )
-        .map_err(|_| {
-            BearingError::numerical("not enough memory for the sparse LBL^T factorization")
-        })?;
+        let scratch_req = self
+            .symbolic
+            .factorize_numeric_intranode_lblt_scratch::<f64>(par, params)
+            .or(self.symbolic.solve_in_place_scratch::<f64>(1, par));
+        let spare = self.spare.lock().ok().and_then(|mut s| s.pop());
+        if spare.is_none() {
+            crate::generic::check_working_memory(
+                &format!(
+                    "the sparse LBL^T factorization (n = {n}, {} entries in its factor L)",
+                    self.symbolic.len_val()
+                ),
+                self.factorization_bytes(),
+            )?;
+        }
+        let mut bufs = spare.unwrap_or_default();
+        bufs.shifted = resized(std::mem::take(&mut bufs.shifted), a.vals.len());
+        bufs.shifted.copy_from_slice(&a.vals);
+        for c in 0..n {
+            // The diagonal entry is the first of its column (rows sorted, row >= column).
+            bufs.shifted[a.col_ptr[c]] -= shift;
+        }
+        // faer zeroes L's values itself; only the lengths matter here.
+        bufs.l_values = resized(std::mem::take(&mut bufs.l_values), self.symbolic.len_val());
+        bufs.subdiag = resized(std::mem::take(&mut bufs.subdiag), n);
+        bufs.subdiag.fill(0.0); // as a fresh factorization starts (faer writes every entry)
+        bufs.fwd = resized(std::mem::take(&mut bufs.fwd), n);
+        bufs.inv = resized(std::mem::take(&mut bufs.inv), n);
+        let mut scratch = match bufs.scratch.take() {
+            Some(m) => m,
+            None => {
+                let m = MemBuffer::try_new(scratch_req).map_err(|_| {
+                    BearingError::numerical("not enough memory for the sparse LBL^T factorization")
+                })?;
+                advise_huge_pages(&m);
+                m
+            }
+        };
+        let mat = SparseColMatRef::new(a.symbolic(), &bufs.shifted);
         let _ = self.symbolic.factorize_numeric_intranode_lblt(
-            &mut l_values,
-            &mut subdiag,
-            &mut fwd,
-            &mut inv,
+            &mut bufs.l_values,
+            &mut bufs.subdiag,
+            &mut bufs.fwd,
+            &mut bufs.inv,
             mat,
             Side::Lower,
             par,
-            MemStack::new(&mut mem),
+            MemStack::new(&mut scratch),
             params,
         );
-        if l_values.iter().chain(&subdiag).any(|v| !v.is_finite()) {
+        bufs.scratch = Some(scratch);
+        let factor = ShiftedFactor {
+            counter: self,
+            shift,
+            bufs,
+        };
+        if factor
+            .bufs
+            .l_values
+            .par_iter()
+            .chain(&factor.bufs.subdiag)
+            .any(|v| !v.is_finite())
+        {
             return Err(BearingError::numerical(format!(
                 "the LBL^T factorization of A - {shift:.3e} I broke down (zero or non-finite pivot)"
             )));
         }
-        Ok(ShiftedFactor {
-            counter: self,
-            shift,
-            l_values,
-            subdiag,
-            fwd,
-            inv,
-        })
+        Ok(factor)
     }
 
     /// faer's parallel supernodal factorization costs far more than it saves on small
@@ -742,10 +824,16 @@ impl InertiaCounter {
 pub struct ShiftedFactor<'a> {
     counter: &'a InertiaCounter,
     pub shift: f64,
-    l_values: Vec<f64>,
-    subdiag: Vec<f64>,
-    fwd: Vec<usize>,
-    inv: Vec<usize>,
+    bufs: FactorBuffers,
+}
+
+impl Drop for ShiftedFactor<'_> {
+    /// The buffers go back to the counter for its next factorization.
+    fn drop(&mut self) {
+        if let Ok(mut spare) = self.counter.spare.lock() {
+            spare.push(std::mem::take(&mut self.bufs));
+        }
+    }
 }
 
 impl ShiftedFactor<'_> {
@@ -755,22 +843,23 @@ impl ShiftedFactor<'_> {
                 "expected a supernodal symbolic factorization",
             ));
         };
-        let n = self.fwd.len();
+        let b = &self.bufs;
+        let n = b.fwd.len();
         Ok(Factor {
-            lblt: SupernodalIntranodeLbltRef::new(sym, &self.l_values, &self.subdiag, unsafe {
+            lblt: SupernodalIntranodeLbltRef::new(sym, &b.l_values, &b.subdiag, unsafe {
                 // fwd / inv are the inverse permutations faer's factorization wrote.
-                faer::perm::PermRef::new_unchecked(&self.fwd, &self.inv, n)
+                faer::perm::PermRef::new_unchecked(&b.fwd, &b.inv, n)
             }),
-            subdiag: &self.subdiag,
+            subdiag: &b.subdiag,
             fill: self.counter.symbolic.perm().map(|p| p.arrays().0.to_vec()),
-            dynamic_fwd: &self.fwd,
+            dynamic_fwd: &b.fwd,
         })
     }
 
     /// rhs <- (A - shift I)^{-1} rhs for every column (the computed factors' inverse).
     pub fn solve_in_place(&self, mut rhs: faer::MatMut<'_, f64>) -> Result<()> {
         let factor = self.view()?;
-        let n = self.fwd.len();
+        let n = self.bufs.fwd.len();
         if rhs.nrows() != n {
             return Err(BearingError::invalid(format!(
                 "right-hand side has {} rows, the factor {n}",
@@ -885,18 +974,31 @@ impl Factor<'_> {
     }
 
     /// y = Q L B L^T Q^T x; `original[i]` = the original index of position i of the factored
-    /// ordering, `position` its inverse ([`Factor::positions`]).
-    fn apply(&self, x: &[f64], original: &[usize], position: &[usize]) -> Vec<f64> {
+    /// ordering, `position` its inverse ([`Factor::positions`]); `work` holds the intermediate
+    /// vectors (reused between the products of a power iteration).
+    fn apply_into(
+        &self,
+        x: &[f64],
+        original: &[usize],
+        position: &[usize],
+        work: &mut ApplyWork,
+        y: &mut [f64],
+    ) {
         let sym = self.lblt.symbolic();
         let n = sym.nrows();
         let inv = self.lblt.perm().arrays().1;
         let subdiag = self.subdiag();
         // z = Q^T x in the factored ordering.
-        let z: Vec<f64> = original.par_iter().map(|&o| x[o]).collect();
+        let ApplyWork { qx, lt_z, partials } = work;
+        qx.resize(n, 0.0);
+        qx.par_iter_mut()
+            .zip(original.par_iter())
+            .for_each(|(z, &o)| *z = x[o]);
+        let z: &[f64] = qx;
         let supernodes = sym.n_supernodes();
         // z <- L^T z, out of place: each supernode's columns read z only and write their own
         // slice of the output (parallel, no allocation per supernode).
-        let mut lt_z = vec![0.0; n];
+        lt_z.resize(n, 0.0);
         let mut slices: Vec<&mut [f64]> = Vec::with_capacity(supernodes);
         let mut rest = lt_z.as_mut_slice();
         for s in 0..supernodes {
@@ -942,14 +1044,18 @@ impl Factor<'_> {
                     }
                 }
             });
-        let z = lt_z;
-        // z <- L z, out of place: supernodes scatter into per-thread accumulators, then summed.
+        let z = &*lt_z;
+        // z <- L z, out of place: supernodes scatter into per-thread accumulators, then summed
+        // in chunk order.
         let threads = rayon::current_num_threads().max(1);
         let per = supernodes.div_ceil(threads).max(1);
-        let z = (0..supernodes.div_ceil(per))
-            .into_par_iter()
-            .map(|chunk| {
-                let mut acc = vec![0.0; n];
+        partials.resize_with(supernodes.div_ceil(per), Vec::new);
+        partials
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(chunk, acc)| {
+                acc.clear();
+                acc.resize(n, 0.0);
                 // A supernode's contributions below its diagonal block are summed contiguously,
                 // then scattered once per row (not once per column).
                 let mut below: Vec<f64> = Vec::new();
@@ -977,16 +1083,13 @@ impl Factor<'_> {
                         acc[inv[row]] += b;
                     }
                 }
-                acc
-            })
-            .reduce(
-                || vec![0.0; n],
-                |mut a, b| {
-                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-                    a
-                },
-            );
-        position.par_iter().map(|&p| z[p]).collect()
+            });
+        // Q^T x is no longer needed: its vector takes the sum.
+        sum_in_order(partials, qx);
+        let lz: &[f64] = qx;
+        y.par_iter_mut()
+            .zip(position.par_iter())
+            .for_each(|(y, &p)| *y = lz[p]);
     }
 
     /// `original[i]` = the original index of position i of the factored ordering, and its
@@ -1021,6 +1124,10 @@ impl Factor<'_> {
             })
             .collect();
         let (original, position) = self.positions();
+        // Every vector of the iteration is allocated once (fresh pages for each product cost
+        // more than the product at 10^6 unknowns).
+        let (mut work, mut partials) = (ApplyWork::default(), Vec::new());
+        let (mut f, mut av, mut e) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         let mut estimate = 0.0;
         for _ in 0..BACKWARD_ERROR_STEPS {
             let norm = norm_in_fixed_chunks(&v);
@@ -1028,19 +1135,43 @@ impl Factor<'_> {
                 return estimate;
             }
             v.par_iter_mut().for_each(|x| *x /= norm);
-            let f = self.apply(&v, &original, &position);
-            let av = a.matvec(&v);
-            let e: Vec<f64> = f
-                .par_iter()
+            self.apply_into(&v, &original, &position, &mut work, &mut f);
+            a.matvec_into(&v, &mut av, &mut partials);
+            e.par_iter_mut()
+                .zip(&f)
                 .zip(&av)
                 .zip(&v)
-                .map(|((f, a), x)| f - (a - shift * x))
-                .collect();
+                .for_each(|(((e, f), a), x)| *e = f - (a - shift * x));
             estimate = f64::max(estimate, norm_in_fixed_chunks(&e));
-            v = e;
+            std::mem::swap(&mut v, &mut e);
         }
         estimate
     }
+}
+
+/// The intermediate vectors of [`Factor::apply_into`].
+#[derive(Default)]
+struct ApplyWork {
+    /// Q^T x in the factored ordering, then the sum of the L pass.
+    qx: Vec<f64>,
+    /// B L^T Q^T x.
+    lt_z: Vec<f64>,
+    /// The L pass's per-chunk accumulators.
+    partials: Vec<Vec<f64>>,
+}
+
+/// y = the sum of `partials` (all of y's length), added in their order: parallel over chunks of
+/// y, so the result depends only on how many partials there are.
+fn sum_in_order(partials: &[Vec<f64>], y: &mut [f64]) {
+    y.par_chunks_mut(1 << 14).enumerate().for_each(|(k, out)| {
+        let (from, len) = (k << 14, out.len());
+        out.iter_mut().for_each(|o| *o = 0.0);
+        for p in partials {
+            out.iter_mut()
+                .zip(&p[from..from + len])
+                .for_each(|(o, x)| *o += x);
+        }
+    });
 }
 
 /// ||v||_2 summed in parallel over fixed chunks, the partial sums added in order: the same
@@ -1378,6 +1509,58 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn reused_factor_buffers_give_the_counts_of_fresh_ones() {
+        // The counter keeps a finished factorization's buffers for its next count: stale values
+        // (L, the 2 x 2 pivots, the permutations, the shifted matrix, faer's workspace) must not
+        // leak into it. Each count must equal, bit for bit, the count of a fresh counter.
+        let mut state = 7u64;
+        for trial in 0..6 {
+            let a = random_symmetric(40 + 25 * trial, 0.1, &mut state);
+            let reused = InertiaCounter::new(from_dense(&a)).unwrap();
+            for shift in [0.9, -0.4, 0.05, 0.9, 0.3] {
+                let fresh = InertiaCounter::new(from_dense(&a)).unwrap();
+                let (r, f) = (reused.count_below(shift), fresh.count_below(shift));
+                match (r, f) {
+                    (Ok(r), Ok(f)) => assert_eq!(r, f, "trial {trial} shift {shift}"),
+                    (r, f) => assert_eq!(r.is_ok(), f.is_ok(), "trial {trial} shift {shift}"),
+                }
+                let (r, f) = (reused.factor(shift).unwrap(), fresh.factor(shift).unwrap());
+                assert_eq!(r.bufs.l_values, f.bufs.l_values);
+                assert_eq!(r.bufs.subdiag, f.bufs.subdiag);
+                assert_eq!((&r.bufs.fwd, &r.bufs.inv), (&f.bufs.fwd, &f.bufs.inv));
+            }
+            // Two factorizations alive at once take two buffer sets; both go back to the pool.
+            let (x, y) = (reused.factor(0.2).unwrap(), reused.factor(0.7).unwrap());
+            assert_ne!(x.bufs.l_values, y.bufs.l_values);
+            drop((x, y));
+            assert_eq!(reused.spare.lock().unwrap().len(), 2);
+        }
+    }
+
+    #[test]
+    fn matvec_into_clears_its_reused_accumulators() {
+        let mut state = 11u64;
+        let a = random_symmetric(300, 0.05, &mut state);
+        let lower = from_dense(&a);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let (mut partials, mut y) = (Vec::new(), vec![7.0; 300]);
+            for _ in 0..3 {
+                let x: Vec<f64> = (0..300).map(|_| xorshift(&mut state) - 0.5).collect();
+                lower.matvec_into(&x, &mut y, &mut partials);
+                assert_eq!(y, lower.matvec(&x));
+                let exact: Vec<f64> = (0..300)
+                    .map(|i| (0..300).map(|j| a[(i, j)] * x[j]).sum::<f64>())
+                    .collect();
+                assert!(y.iter().zip(&exact).all(|(u, v)| (u - v).abs() < 1e-12));
+            }
+        });
     }
 
     #[test]
