@@ -31,7 +31,7 @@ use faer::sparse::linalg::SupernodalThreshold;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Side, Spec};
 use rayon::prelude::*;
-use std::sync::Mutex;
+use std::sync::{Mutex, OnceLock};
 
 /// Multiply-adds of a factorization above which faer runs it in parallel, if it also has
 /// `PARALLEL_MIN_FLOPS_PER_UNKNOWN` per unknown (see `InertiaCounter::parallelism`).
@@ -346,6 +346,20 @@ pub struct InertiaCounter {
     /// agents in R^2 holds 1.3 GB, and faulting in fresh pages for it took ~2 s of the one core
     /// that runs the factorization (perf, session 16), more than faer's own zeroing of reused ones.
     spare: Mutex<Vec<FactorBuffers>>,
+    /// The matrix in the symbolic analysis' fill-reducing order, made at the first factorization
+    /// (faer's numeric factorization would otherwise permute it again for every count: ~1.5 s
+    /// of one core per count of J(L_B) at 10^6 agents in R^2).
+    permuted: OnceLock<PermutedLower>,
+}
+
+/// The lower triangle of Q^T A Q (Q the symbolic analysis' fill-reducing permutation) as faer's
+/// numeric factorization would permute it (its own routine, columns' rows unsorted), and where
+/// each column's diagonal entry sits.
+struct PermutedLower {
+    col_ptr: Vec<usize>,
+    row_idx: Vec<usize>,
+    vals: Vec<f64>,
+    diagonal_at: Vec<usize>,
 }
 
 /// The arrays one numeric factorization writes (owned by a [`ShiftedFactor`] while it lives).
@@ -434,6 +448,7 @@ impl InertiaCounter {
             ordering: "AMD",
             flops,
             spare: Mutex::new(Vec::new()),
+            permuted: OnceLock::new(),
         })
     }
 
@@ -516,6 +531,7 @@ impl InertiaCounter {
             ordering,
             flops,
             spare: Mutex::new(Vec::new()),
+            permuted: OnceLock::new(),
         })
     }
 
@@ -734,10 +750,11 @@ impl InertiaCounter {
         }
         let par = self.parallelism();
         let params = lblt_params();
-        let scratch_req = self
-            .symbolic
-            .factorize_numeric_intranode_lblt_scratch::<f64>(par, params)
-            .or(self.symbolic.solve_in_place_scratch::<f64>(1, par));
+        let SymbolicCholeskyRaw::Supernodal(sym) = self.symbolic.raw() else {
+            return Err(BearingError::numerical(
+                "expected a supernodal symbolic factorization",
+            ));
+        };
         let spare = self.spare.lock().ok().and_then(|mut s| s.pop());
         if spare.is_none() {
             crate::generic::check_working_memory(
@@ -748,12 +765,12 @@ impl InertiaCounter {
                 self.factorization_bytes(),
             )?;
         }
+        let permuted = self.permuted.get_or_init(|| self.permute());
         let mut bufs = spare.unwrap_or_default();
-        bufs.shifted = resized(std::mem::take(&mut bufs.shifted), a.vals.len());
-        bufs.shifted.copy_from_slice(&a.vals);
-        for c in 0..n {
-            // The diagonal entry is the first of its column (rows sorted, row >= column).
-            bufs.shifted[a.col_ptr[c]] -= shift;
+        bufs.shifted = resized(std::mem::take(&mut bufs.shifted), permuted.vals.len());
+        bufs.shifted.copy_from_slice(&permuted.vals);
+        for &at in &permuted.diagonal_at {
+            bufs.shifted[at] -= shift;
         }
         // faer zeroes L's values itself; only the lengths matter here.
         bufs.l_values = resized(std::mem::take(&mut bufs.l_values), self.symbolic.len_val());
@@ -764,21 +781,28 @@ impl InertiaCounter {
         let mut scratch = match bufs.scratch.take() {
             Some(m) => m,
             None => {
-                let m = MemBuffer::try_new(scratch_req).map_err(|_| {
+                let req = faer::sparse::linalg::cholesky::supernodal::factorize_supernodal_numeric_intranode_lblt_scratch::<usize, f64>(sym, par, params);
+                let m = MemBuffer::try_new(req).map_err(|_| {
                     BearingError::numerical("not enough memory for the sparse LBL^T factorization")
                 })?;
                 advise_huge_pages(&m);
                 m
             }
         };
-        let mat = SparseColMatRef::new(a.symbolic(), &bufs.shifted);
-        let _ = self.symbolic.factorize_numeric_intranode_lblt(
+        let pattern = SymbolicSparseColMatRef::new_unsorted_checked(
+            n,
+            n,
+            &permuted.col_ptr,
+            None,
+            &permuted.row_idx,
+        );
+        faer::sparse::linalg::cholesky::supernodal::factorize_supernodal_numeric_intranode_lblt(
             &mut bufs.l_values,
             &mut bufs.subdiag,
             &mut bufs.fwd,
             &mut bufs.inv,
-            mat,
-            Side::Lower,
+            SparseColMatRef::new(pattern, &bufs.shifted),
+            sym,
             par,
             MemStack::new(&mut scratch),
             params,
@@ -801,6 +825,55 @@ impl InertiaCounter {
             )));
         }
         Ok(factor)
+    }
+
+    /// The matrix permuted by the symbolic analysis' fill-reducing order, by faer's own routine
+    /// (the input its numeric factorization would build for itself).
+    fn permute(&self) -> PermutedLower {
+        let a = &self.matrix;
+        let n = a.dim;
+        let (mut col_ptr, mut row_idx, mut vals) = (
+            vec![0usize; n + 1],
+            vec![0usize; a.row_idx.len()],
+            vec![0.0f64; a.vals.len()],
+        );
+        match self.symbolic.perm() {
+            Some(perm) => {
+                let mut mem = MemBuffer::new(faer::sparse::utils::permute_self_adjoint_scratch::<
+                    usize,
+                >(n));
+                faer::sparse::utils::permute_self_adjoint_to_unsorted(
+                    &mut vals,
+                    &mut col_ptr,
+                    &mut row_idx,
+                    SparseColMatRef::new(a.symbolic(), &a.vals),
+                    perm,
+                    Side::Lower,
+                    Side::Lower,
+                    MemStack::new(&mut mem),
+                );
+            }
+            None => {
+                col_ptr.copy_from_slice(&a.col_ptr);
+                row_idx.copy_from_slice(&a.row_idx);
+                vals.copy_from_slice(&a.vals);
+            }
+        }
+        // Every diagonal entry is stored (`SymmetricLower`), so each column has one.
+        let diagonal_at = (0..n)
+            .into_par_iter()
+            .map(|c| {
+                (col_ptr[c]..col_ptr[c + 1])
+                    .find(|&t| row_idx[t] == c)
+                    .expect("every diagonal entry is stored")
+            })
+            .collect();
+        PermutedLower {
+            col_ptr,
+            row_idx,
+            vals,
+            diagonal_at,
+        }
     }
 
     /// faer's parallel supernodal factorization costs far more than it saves on small
@@ -1537,6 +1610,60 @@ mod tests {
             assert_ne!(x.bufs.l_values, y.bufs.l_values);
             drop((x, y));
             assert_eq!(reused.spare.lock().unwrap().len(), 2);
+        }
+    }
+
+    /// faer's own numeric LBL^T of A - shift I (it permutes A itself): L, subdiag, fwd, inv.
+    fn faer_factor(c: &InertiaCounter, shift: f64) -> (Vec<f64>, Vec<f64>, Vec<usize>, Vec<usize>) {
+        let a = &c.matrix;
+        let n = a.dim;
+        let mut shifted = a.vals.clone();
+        for col in 0..n {
+            shifted[a.col_ptr[col]] -= shift;
+        }
+        let (mut l, mut sub) = (vec![0.0; c.symbolic.len_val()], vec![0.0; n]);
+        let (mut fwd, mut inv) = (vec![0usize; n], vec![0usize; n]);
+        let par = c.parallelism();
+        let mut mem = MemBuffer::new(
+            c.symbolic
+                .factorize_numeric_intranode_lblt_scratch::<f64>(par, lblt_params()),
+        );
+        let _ = c.symbolic.factorize_numeric_intranode_lblt(
+            &mut l,
+            &mut sub,
+            &mut fwd,
+            &mut inv,
+            SparseColMatRef::new(a.symbolic(), &shifted),
+            Side::Lower,
+            par,
+            MemStack::new(&mut mem),
+            lblt_params(),
+        );
+        (l, sub, fwd, inv)
+    }
+
+    #[test]
+    fn factoring_the_once_permuted_matrix_equals_faers_own_numeric_factorization() {
+        // `factor` permutes A once per counter and calls the supernodal numeric factorization
+        // itself; the factor must be bit for bit the one faer's full numeric path computes.
+        let mut state = 5u64;
+        for trial in 0..6 {
+            let (_, lower) = jordan_wielandt_shaped(30 + 10 * trial, 40 + trial as u64);
+            let n = lower.dim;
+            let groups = n.div_ceil(2);
+            let group_of: Vec<usize> = (0..n).map(|i| i / 2).collect();
+            let amd = InertiaCounter::new(lower.clone()).unwrap();
+            let grouped = InertiaCounter::new_grouped(lower, &group_of, groups).unwrap();
+            for counter in [&amd, &grouped] {
+                for _ in 0..3 {
+                    let shift = 0.3 * xorshift(&mut state) - 0.1;
+                    let ours = counter.factor(shift).unwrap();
+                    let (l, sub, fwd, inv) = faer_factor(counter, shift);
+                    assert_eq!(ours.bufs.l_values, l, "trial {trial}");
+                    assert_eq!(ours.bufs.subdiag, sub);
+                    assert_eq!((&ours.bufs.fwd, &ours.bufs.inv), (&fwd, &inv));
+                }
+            }
         }
     }
 
