@@ -144,42 +144,7 @@ impl SymmetricLower {
     /// products (a power iteration) reuse them instead of faulting in fresh pages every time.
     /// The partial products are summed in range order, so y depends only on the thread count.
     pub fn matvec_into(&self, x: &[f64], y: &mut [f64], partials: &mut Vec<Vec<f64>>) {
-        let dim = self.dim;
-        let threads = rayon::current_num_threads().max(1);
-        let entries = self.col_ptr[dim];
-        // bounds[k] = the first column whose entries start at or after k / threads of them.
-        let bounds: Vec<usize> = (0..=threads)
-            .map(|k| {
-                self.col_ptr
-                    .partition_point(|&p| p * threads < k * entries)
-                    .min(dim)
-            })
-            .collect();
-        let mut ranges: Vec<(usize, usize)> = bounds.windows(2).map(|w| (w[0], w[1])).collect();
-        ranges.retain(|&(a, b)| a < b);
-        if let Some(last) = ranges.last_mut() {
-            last.1 = dim;
-        }
-        partials.resize_with(ranges.len(), Vec::new);
-        ranges
-            .par_iter()
-            .zip(partials.par_iter_mut())
-            .for_each(|(&(first, end), part)| {
-                part.clear();
-                part.resize(dim, 0.0);
-                for c in first..end {
-                    let mut acc = 0.0;
-                    for t in self.col_ptr[c]..self.col_ptr[c + 1] {
-                        let (r, v) = (self.row_idx[t], self.vals[t]);
-                        part[r] += v * x[c];
-                        if r != c {
-                            acc += v * x[r];
-                        }
-                    }
-                    part[c] += acc;
-                }
-            });
-        sum_in_order(partials, y);
+        lower_matvec_into(&self.col_ptr, &self.row_idx, &self.vals, x, y, partials);
     }
 
     /// max_i sum_j |a_ij|: an upper bound on the spectral radius (Gershgorin).
@@ -200,6 +165,54 @@ impl SymmetricLower {
     fn symbolic(&self) -> SymbolicSparseColMatRef<'_, usize> {
         SymbolicSparseColMatRef::new_checked(self.dim, self.dim, &self.col_ptr, None, &self.row_idx)
     }
+}
+
+/// y = A x for A given by its lower triangle in CSC arrays (rows in any order within a column;
+/// the diagonal entry once): see [`SymmetricLower::matvec_into`].
+fn lower_matvec_into(
+    col_ptr: &[usize],
+    row_idx: &[usize],
+    vals: &[f64],
+    x: &[f64],
+    y: &mut [f64],
+    partials: &mut Vec<Vec<f64>>,
+) {
+    let dim = col_ptr.len() - 1;
+    let threads = rayon::current_num_threads().max(1);
+    let entries = col_ptr[dim];
+    // bounds[k] = the first column whose entries start at or after k / threads of them.
+    let bounds: Vec<usize> = (0..=threads)
+        .map(|k| {
+            col_ptr
+                .partition_point(|&p| p * threads < k * entries)
+                .min(dim)
+        })
+        .collect();
+    let mut ranges: Vec<(usize, usize)> = bounds.windows(2).map(|w| (w[0], w[1])).collect();
+    ranges.retain(|&(a, b)| a < b);
+    if let Some(last) = ranges.last_mut() {
+        last.1 = dim;
+    }
+    partials.resize_with(ranges.len(), Vec::new);
+    ranges
+        .par_iter()
+        .zip(partials.par_iter_mut())
+        .for_each(|(&(first, end), part)| {
+            part.clear();
+            part.resize(dim, 0.0);
+            for c in first..end {
+                let mut acc = 0.0;
+                for t in col_ptr[c]..col_ptr[c + 1] {
+                    let (r, v) = (row_idx[t], vals[t]);
+                    part[r] += v * x[c];
+                    if r != c {
+                        acc += v * x[r];
+                    }
+                }
+                part[c] += acc;
+            }
+        });
+    sum_in_order(partials, y);
 }
 
 /// Positions of the unknowns when their groups are laid out one after the other in `order`
@@ -673,7 +686,13 @@ impl InertiaCounter {
                 inertia.zero
             )));
         }
-        let backward_error = factor.backward_error(&self.matrix, reference_shift);
+        let coordinates = match self.permuted.get() {
+            Some(permuted) if self.matrix.dim >= FACTOR_ORDER_MIN_DIM => {
+                Coordinates::FactorOrder(permuted)
+            }
+            _ => Coordinates::Original(&self.matrix),
+        };
+        let backward_error = factor.backward_error(coordinates, reference_shift);
         Ok(ShiftedCount {
             shift,
             inertia,
@@ -782,11 +801,10 @@ impl InertiaCounter {
             Some(m) => m,
             None => {
                 let req = faer::sparse::linalg::cholesky::supernodal::factorize_supernodal_numeric_intranode_lblt_scratch::<usize, f64>(sym, par, params);
-                let m = MemBuffer::try_new(req).map_err(|_| {
+                // Not advised for huge pages: faer touches only part of its workspace.
+                MemBuffer::try_new(req).map_err(|_| {
                     BearingError::numerical("not enough memory for the sparse LBL^T factorization")
-                })?;
-                advise_huge_pages(&m);
-                m
+                })?
             }
         };
         let pattern = SymbolicSparseColMatRef::new_unsorted_checked(
@@ -1180,13 +1198,24 @@ impl Factor<'_> {
         (original, position)
     }
 
+    /// [`Self::positions`] relative to the fill-reducing order ([`PermutedLower`]'s unknowns):
+    /// only the intranode pivoting, which moves unknowns within a supernode.
+    fn pivot_positions(&self) -> (Vec<usize>, Vec<usize>) {
+        let original = self.dynamic_fwd.to_vec();
+        let mut position = vec![0usize; original.len()];
+        for (i, &o) in original.iter().enumerate() {
+            position[o] = i;
+        }
+        (original, position)
+    }
+
     /// Power-iteration estimate of ||Q L B L^T Q^T - (A - s I)||_2: the largest ||E v|| over
     /// the iteration's unit vectors v, each a lower bound of ||E||_2. (In exact arithmetic the
     /// iterates' values rise monotonically; computed, E v is of the order of its own rounding
     /// and they scatter by factors of 2-3, so the last iterate alone can understate what an
     /// earlier one showed.)
-    fn backward_error(&self, a: &SymmetricLower, shift: f64) -> f64 {
-        let n = a.dim;
+    fn backward_error(&self, coordinates: Coordinates<'_>, shift: f64) -> f64 {
+        let n = self.dynamic_fwd.len();
         let mut state = 0x9E37_79B9_7F4A_7C15u64 ^ n as u64;
         let mut v: Vec<f64> = (0..n)
             .map(|_| {
@@ -1196,7 +1225,14 @@ impl Factor<'_> {
                 (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
             })
             .collect();
-        let (original, position) = self.positions();
+        let (original, position) = match coordinates {
+            Coordinates::Original(_) => self.positions(),
+            Coordinates::FactorOrder(_) => self.pivot_positions(),
+        };
+        let (col_ptr, row_idx, vals) = match coordinates {
+            Coordinates::Original(a) => (&a.col_ptr, &a.row_idx, &a.vals),
+            Coordinates::FactorOrder(a) => (&a.col_ptr, &a.row_idx, &a.vals),
+        };
         // Every vector of the iteration is allocated once (fresh pages for each product cost
         // more than the product at 10^6 unknowns).
         let (mut work, mut partials) = (ApplyWork::default(), Vec::new());
@@ -1209,7 +1245,7 @@ impl Factor<'_> {
             }
             v.par_iter_mut().for_each(|x| *x /= norm);
             self.apply_into(&v, &original, &position, &mut work, &mut f);
-            a.matvec_into(&v, &mut av, &mut partials);
+            lower_matvec_into(col_ptr, row_idx, vals, &v, &mut av, &mut partials);
             e.par_iter_mut()
                 .zip(&f)
                 .zip(&av)
@@ -1221,6 +1257,20 @@ impl Factor<'_> {
         estimate
     }
 }
+
+/// Where the backward-error power iteration works: A's own unknowns, or the fill-reducing order
+/// (the same ||E||; there the products gather from nearby unknowns, not from all over vectors
+/// of 10^6 and more: ~40% of a count's estimate at 10^6 agents went to A's product in the input
+/// order, perf, session 16).
+#[derive(Clone, Copy)]
+enum Coordinates<'m> {
+    Original(&'m SymmetricLower),
+    FactorOrder(&'m PermutedLower),
+}
+
+/// Unknowns from which the backward error is estimated in the fill-reducing order (vectors of
+/// 1 MiB and more; smaller counts keep their estimates of earlier versions bit for bit).
+const FACTOR_ORDER_MIN_DIM: usize = 1 << 17;
 
 /// The intermediate vectors of [`Factor::apply_into`].
 #[derive(Default)]
@@ -1710,6 +1760,31 @@ mod tests {
             .unwrap()
             .backward_error;
         assert!((off - 1e-6).abs() < 1e-9, "{off}");
+    }
+
+    #[test]
+    fn backward_error_in_the_fill_order_sees_the_same_wrong_factor() {
+        // The estimate large counts make in the fill-reducing order (`Coordinates::FactorOrder`)
+        // must see the same E = 1e-6 I as the one in A's own unknowns: a mismatch between the
+        // permuted matrix and the factor's pivoting would show as an O(1) error instead.
+        let mut state = 3u64;
+        for trial in 0..8 {
+            let a = random_symmetric(30 + 20 * trial, 0.15, &mut state);
+            let counter = InertiaCounter::new(from_dense(&a)).unwrap();
+            let factor = counter.factor(0.05).unwrap();
+            let view = factor.view().unwrap();
+            let permuted = counter.permuted.get().expect("made by factor");
+            for coordinates in [
+                Coordinates::Original(&counter.matrix),
+                Coordinates::FactorOrder(permuted),
+            ] {
+                let growth = 1.0 + view.inertia().2;
+                let right = view.backward_error(coordinates, 0.05);
+                let off = view.backward_error(coordinates, 0.05 + 1e-6);
+                assert!(right < 1e-12 * growth, "trial {trial}: {right}");
+                assert!((off - 1e-6).abs() < 1e-8 * growth, "trial {trial}: {off}");
+            }
+        }
     }
 
     #[test]
