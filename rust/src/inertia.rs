@@ -388,40 +388,9 @@ struct FactorBuffers {
     scratch: Option<MemBuffer>,
 }
 
-/// Bytes from which a buffer is advised to the kernel as a huge-page candidate.
-const HUGE_PAGE_ADVICE_BYTES: usize = 8 << 20;
-
-/// Asks for transparent huge pages on the whole 2 MiB pages inside `v` (Linux, where THP is in
-/// "madvise" mode). Advice only: nothing changes but the page size if it is refused.
-fn advise_huge_pages<T>(v: &[T]) {
-    #[cfg(target_os = "linux")]
-    {
-        const HUGE: usize = 2 << 20;
-        let bytes = std::mem::size_of_val(v);
-        if bytes < HUGE_PAGE_ADVICE_BYTES {
-            return;
-        }
-        let start = v.as_ptr() as usize;
-        let (first, end) = (start.next_multiple_of(HUGE), (start + bytes) / HUGE * HUGE);
-        if end > first {
-            // SAFETY: [first, end) lies inside the allocation of `v`; MADV_HUGEPAGE changes no
-            // contents and no mapping, only how later page faults are served.
-            unsafe {
-                libc::madvise(first as *mut libc::c_void, end - first, libc::MADV_HUGEPAGE);
-            }
-        }
-    }
-    #[cfg(not(target_os = "linux"))]
-    let _ = v;
-}
-
-/// `v` with length `len` (contents unspecified: every caller overwrites them). A fresh large
-/// allocation is advised for huge pages before it is touched.
+/// `v` with length `len` (contents unspecified: every caller overwrites them; a reused buffer
+/// keeps its length, so nothing is written here).
 fn resized<T: Copy + Default>(mut v: Vec<T>, len: usize) -> Vec<T> {
-    if v.capacity() < len {
-        v = Vec::with_capacity(len);
-        advise_huge_pages(v.spare_capacity_mut());
-    }
     v.resize(len, T::default());
     v
 }
@@ -801,7 +770,6 @@ impl InertiaCounter {
             Some(m) => m,
             None => {
                 let req = faer::sparse::linalg::cholesky::supernodal::factorize_supernodal_numeric_intranode_lblt_scratch::<usize, f64>(sym, par, params);
-                // Not advised for huge pages: faer touches only part of its workspace.
                 MemBuffer::try_new(req).map_err(|_| {
                     BearingError::numerical("not enough memory for the sparse LBL^T factorization")
                 })?
