@@ -22,7 +22,7 @@
 use crate::error::{BearingError, Result};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::lblt::factor::{LbltParams, PivotingStrategy};
-use faer::sparse::linalg::cholesky::supernodal::SupernodalIntranodeLbltRef;
+use faer::sparse::linalg::cholesky::supernodal::{self, SupernodalIntranodeLbltRef};
 use faer::sparse::linalg::cholesky::{
     factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymbolicCholeskyRaw,
     SymmetricOrdering,
@@ -388,13 +388,6 @@ struct FactorBuffers {
     scratch: Option<MemBuffer>,
 }
 
-/// `v` with length `len` (contents unspecified: every caller overwrites them; a reused buffer
-/// keeps its length, so nothing is written here).
-fn resized<T: Copy + Default>(mut v: Vec<T>, len: usize) -> Vec<T> {
-    v.resize(len, T::default());
-    v
-}
-
 /// Multiply-adds of a supernodal factorization with this symbolic structure: column j of a
 /// supernode with c columns and r rows below it has (c - 1 - j) + r entries below the diagonal,
 /// and eliminating it costs about (entries)(entries + 1) / 2 multiply-adds.
@@ -755,21 +748,25 @@ impl InertiaCounter {
         }
         let permuted = self.permuted.get_or_init(|| self.permute());
         let mut bufs = spare.unwrap_or_default();
-        bufs.shifted = resized(std::mem::take(&mut bufs.shifted), permuted.vals.len());
+        // A reused buffer already has every length below, so the resizes write nothing then.
+        bufs.shifted.resize(permuted.vals.len(), 0.0);
         bufs.shifted.copy_from_slice(&permuted.vals);
         for &at in &permuted.diagonal_at {
             bufs.shifted[at] -= shift;
         }
         // faer zeroes L's values itself; only the lengths matter here.
-        bufs.l_values = resized(std::mem::take(&mut bufs.l_values), self.symbolic.len_val());
-        bufs.subdiag = resized(std::mem::take(&mut bufs.subdiag), n);
+        bufs.l_values.resize(self.symbolic.len_val(), 0.0);
+        bufs.subdiag.resize(n, 0.0);
         bufs.subdiag.fill(0.0); // as a fresh factorization starts (faer writes every entry)
-        bufs.fwd = resized(std::mem::take(&mut bufs.fwd), n);
-        bufs.inv = resized(std::mem::take(&mut bufs.inv), n);
+        bufs.fwd.resize(n, 0);
+        bufs.inv.resize(n, 0);
         let mut scratch = match bufs.scratch.take() {
             Some(m) => m,
             None => {
-                let req = faer::sparse::linalg::cholesky::supernodal::factorize_supernodal_numeric_intranode_lblt_scratch::<usize, f64>(sym, par, params);
+                let req = supernodal::factorize_supernodal_numeric_intranode_lblt_scratch::<
+                    usize,
+                    f64,
+                >(sym, par, params);
                 MemBuffer::try_new(req).map_err(|_| {
                     BearingError::numerical("not enough memory for the sparse LBL^T factorization")
                 })?
@@ -782,7 +779,7 @@ impl InertiaCounter {
             None,
             &permuted.row_idx,
         );
-        faer::sparse::linalg::cholesky::supernodal::factorize_supernodal_numeric_intranode_lblt(
+        supernodal::factorize_supernodal_numeric_intranode_lblt(
             &mut bufs.l_values,
             &mut bufs.subdiag,
             &mut bufs.fwd,
@@ -1159,22 +1156,13 @@ impl Factor<'_> {
             .into_par_iter()
             .map(|i| self.original_index(i))
             .collect();
-        let mut position = vec![0usize; n];
-        for (i, &o) in original.iter().enumerate() {
-            position[o] = i;
-        }
-        (original, position)
+        with_inverse(original)
     }
 
     /// [`Self::positions`] relative to the fill-reducing order ([`PermutedLower`]'s unknowns):
     /// only the intranode pivoting, which moves unknowns within a supernode.
     fn pivot_positions(&self) -> (Vec<usize>, Vec<usize>) {
-        let original = self.dynamic_fwd.to_vec();
-        let mut position = vec![0usize; original.len()];
-        for (i, &o) in original.iter().enumerate() {
-            position[o] = i;
-        }
-        (original, position)
+        with_inverse(self.dynamic_fwd.to_vec())
     }
 
     /// Power-iteration estimate of ||Q L B L^T Q^T - (A - s I)||_2: the largest ||E v|| over
@@ -1203,7 +1191,8 @@ impl Factor<'_> {
         };
         // Every vector of the iteration is allocated once (fresh pages for each product cost
         // more than the product at 10^6 unknowns).
-        let (mut work, mut partials) = (ApplyWork::default(), Vec::new());
+        // A's product takes the L pass's accumulators (each use clears them).
+        let mut work = ApplyWork::default();
         let (mut f, mut av, mut e) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         let mut estimate = 0.0;
         for _ in 0..BACKWARD_ERROR_STEPS {
@@ -1213,7 +1202,7 @@ impl Factor<'_> {
             }
             v.par_iter_mut().for_each(|x| *x /= norm);
             self.apply_into(&v, &original, &position, &mut work, &mut f);
-            lower_matvec_into(col_ptr, row_idx, vals, &v, &mut av, &mut partials);
+            lower_matvec_into(col_ptr, row_idx, vals, &v, &mut av, &mut work.partials);
             e.par_iter_mut()
                 .zip(&f)
                 .zip(&av)
@@ -1239,6 +1228,15 @@ enum Coordinates<'m> {
 /// Unknowns from which the backward error is estimated in the fill-reducing order (vectors of
 /// 1 MiB and more; smaller counts keep their estimates of earlier versions bit for bit).
 const FACTOR_ORDER_MIN_DIM: usize = 1 << 17;
+
+/// A permutation (`original[i]` = the unknown at position i) and its inverse.
+fn with_inverse(original: Vec<usize>) -> (Vec<usize>, Vec<usize>) {
+    let mut position = vec![0usize; original.len()];
+    for (i, &o) in original.iter().enumerate() {
+        position[o] = i;
+    }
+    (original, position)
+}
 
 /// The intermediate vectors of [`Factor::apply_into`].
 #[derive(Default)]
