@@ -84,6 +84,121 @@ impl<I: CsrIndex> Csr<I> {
     }
 }
 
+/// A square CSR matrix stored with its unknowns relabelled (unknown u at `position_of[u]`), for
+/// products whose gathers hit the caches: with a spatially local order of the agents the entries
+/// of a row point to nearby unknowns. `matvec` takes and returns vectors in the original labels
+/// (one gather each way), so it is a drop-in for [`Csr::matvec`]. Measured on L_ff of 10^6
+/// kNN agents in R^2: a product in the input (random) order is a cache miss per block.
+pub struct RelabelledCsr {
+    position_of: Vec<usize>,
+    unknown_at: Vec<usize>,
+    /// u32 indices: a quarter fewer bytes streamed per product than usize ones.
+    local: Csr<u32>,
+}
+
+impl RelabelledCsr {
+    /// P A P^T for the permutation u -> `position_of[u]` of A's rows and columns.
+    pub fn new(a: &Csr, position_of: Vec<usize>) -> Result<Self> {
+        let dim = a.nrows;
+        if a.ncols != dim || position_of.len() != dim {
+            return Err(BearingError::invalid(format!(
+                "a relabelling needs a square matrix and one position per unknown: {} x {} and {} positions",
+                a.nrows,
+                a.ncols,
+                position_of.len()
+            )));
+        }
+        if !index_fits::<u32>(dim, a.indptr[dim]) {
+            return Err(BearingError::too_large(format!(
+                "a relabelled copy with 32-bit indices of a {dim} x {dim} matrix with {} entries",
+                a.indptr[dim]
+            )));
+        }
+        let mut unknown_at = crate::error::try_vec(usize::MAX, dim, "relabelled matrix")?;
+        for (u, &i) in position_of.iter().enumerate() {
+            if i >= dim || unknown_at[i] != usize::MAX {
+                return Err(BearingError::invalid(
+                    "the relabelling is not a permutation of the unknowns",
+                ));
+            }
+            unknown_at[i] = u;
+        }
+        let mut indptr = crate::error::try_vec(0u32, dim + 1, "relabelled matrix")?;
+        for (i, &u) in unknown_at.iter().enumerate() {
+            indptr[i + 1] = indptr[i] + (a.indptr[u + 1] - a.indptr[u]) as u32;
+        }
+        let nnz = indptr[dim] as usize;
+        let mut indices = crate::error::try_vec(0u32, nnz, "relabelled matrix")?;
+        let mut data = crate::error::try_vec(0.0f64, nnz, "relabelled matrix")?;
+        // Rows in chunks filled in parallel; each row's columns sorted again.
+        let chunks: Vec<_> = row_chunks_mut(&mut indices, &indptr)
+            .into_iter()
+            .zip(row_chunks_mut(&mut data, &indptr))
+            .map(|((rows, ci), (_, cd))| (rows, ci, cd))
+            .collect();
+        chunks.into_par_iter().for_each(|(rows, ci, cd)| {
+            let mut at = 0;
+            let mut row: Vec<(u32, f64)> = Vec::new();
+            for i in rows {
+                let u = unknown_at[i];
+                row.clear();
+                row.extend(
+                    (a.indptr[u]..a.indptr[u + 1])
+                        .map(|k| (position_of[a.indices[k]] as u32, a.data[k])),
+                );
+                row.sort_unstable_by_key(|e| e.0);
+                for (k, &(c, v)) in row.iter().enumerate() {
+                    ci[at + k] = c;
+                    cd[at + k] = v;
+                }
+                at += row.len();
+            }
+        });
+        Ok(RelabelledCsr {
+            position_of,
+            unknown_at,
+            local: Csr {
+                nrows: dim,
+                ncols: dim,
+                indptr,
+                indices,
+                data,
+            },
+        })
+    }
+
+    /// y = P A P^T x: the product in the new labels (for label-independent computations such
+    /// as eigenvalue estimates).
+    pub fn local_matvec(&self, x: &[f64]) -> Vec<f64> {
+        self.local.matvec(x)
+    }
+
+    /// y = A x, both in the original labels.
+    pub fn matvec(&self, x: &[f64]) -> Vec<f64> {
+        let local_x: Vec<f64> = self.unknown_at.par_iter().map(|&u| x[u]).collect();
+        let local_y = self.local.matvec(&local_x);
+        self.position_of.par_iter().map(|&i| local_y[i]).collect()
+    }
+}
+
+/// `values` split at the row boundaries `ptr` (CSR or CSC pointers) into chunks of
+/// `PARALLEL_CHUNK` rows, each with its row range: for filling the rows in parallel.
+pub(crate) fn row_chunks_mut<'a, T, I: CsrIndex>(
+    values: &'a mut [T],
+    ptr: &[I],
+) -> Vec<(std::ops::Range<usize>, &'a mut [T])> {
+    let rows = ptr.len() - 1;
+    let mut chunks = Vec::with_capacity(rows.div_ceil(PARALLEL_CHUNK));
+    let mut rest = values;
+    for start in (0..rows).step_by(PARALLEL_CHUNK) {
+        let end = (start + PARALLEL_CHUNK).min(rows);
+        let (chunk, tail) = rest.split_at_mut(ptr[end].to_usize() - ptr[start].to_usize());
+        chunks.push((start..end, chunk));
+        rest = tail;
+    }
+    chunks
+}
+
 /// Whether a nrows x ncols matrix with nnz entries can be indexed by I (what scipy checks
 /// when it picks int32 over int64).
 pub fn index_fits<I: CsrIndex>(ncols: usize, nnz: usize) -> bool {
@@ -533,6 +648,67 @@ fn fill_laplacian_block_row<I: CsrIndex>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_relabelled_matrix_is_the_symmetric_permutation_and_multiplies_alike() {
+        // L_B of Fig. 4(a) (8 x 8, unsymmetric) under a permutation spanning several chunks' worth
+        // of rows would need a large matrix; the permutation logic is the same for any size.
+        let f = fig4a();
+        let a = bearing_laplacian(&f);
+        let position_of = vec![5, 2, 7, 0, 3, 6, 1, 4];
+        let r = RelabelledCsr::new(&a, position_of.clone()).unwrap();
+        let dense = a.to_mat();
+        let x: Vec<f64> = (0..8).map(|i| (i as f64 * 0.37).sin() + 0.1).collect();
+        // In the original labels: A x.
+        let y = r.matvec(&x);
+        let expected = a.matvec(&x);
+        assert!(y.iter().zip(&expected).all(|(u, v)| (u - v).abs() < 1e-15));
+        // In its own labels: (P A P^T)[p(i), p(j)] = A[i, j], rows sorted.
+        let local = r.local.to_mat();
+        for i in 0..8 {
+            for j in 0..8 {
+                assert_eq!(local[(position_of[i], position_of[j])], dense[(i, j)]);
+            }
+        }
+        for row in 0..8 {
+            let cols =
+                &r.local.indices[r.local.indptr[row] as usize..r.local.indptr[row + 1] as usize];
+            assert!(cols.windows(2).all(|w| w[0] < w[1]), "{cols:?}");
+        }
+        let mut local_x = vec![0.0; 8];
+        for (u, &i) in position_of.iter().enumerate() {
+            local_x[i] = x[u];
+        }
+        let local_y = r.local_matvec(&local_x);
+        for (u, &i) in position_of.iter().enumerate() {
+            assert!((local_y[i] - expected[u]).abs() < 1e-15);
+        }
+        // Not a permutation, wrong length, not square: errors.
+        assert!(RelabelledCsr::new(&a, vec![0, 0, 1, 2, 3, 4, 5, 6]).is_err());
+        assert!(RelabelledCsr::new(&a, vec![0, 1, 2]).is_err());
+        assert!(RelabelledCsr::new(&a, vec![0, 1, 2, 3, 4, 5, 6, 8]).is_err());
+        assert!(RelabelledCsr::new(&rigidity_matrix(&f), (0..8).collect()).is_err());
+    }
+
+    #[test]
+    fn row_chunks_cover_the_rows_in_order() {
+        let rows = 3 * PARALLEL_CHUNK + 5;
+        let ptr: Vec<usize> = (0..=rows).map(|r| r * 2).collect();
+        let mut values: Vec<usize> = vec![0; 2 * rows];
+        let chunks = row_chunks_mut(&mut values, &ptr);
+        assert_eq!(chunks.len(), 4);
+        let mut next = 0;
+        for (range, chunk) in chunks {
+            assert_eq!(range.start, next);
+            assert_eq!(chunk.len(), 2 * range.len());
+            for (k, v) in chunk.iter_mut().enumerate() {
+                *v = 2 * range.start + k;
+            }
+            next = range.end;
+        }
+        assert_eq!(next, rows);
+        assert!(values.iter().enumerate().all(|(k, &v)| k == v));
+    }
 
     fn fig4a() -> Formation {
         // Paper Fig. 4(a), 0-based: 1->4, 1->2, 2->3, 3->4, 2->4.

@@ -41,14 +41,14 @@
 //!   when needed) and refused when it is not accurate.
 
 use crate::analysis::{Decision, Method};
-use crate::assembly::Csr;
+use crate::assembly::{Csr, RelabelledCsr};
 use crate::error::{try_vec, BearingError, Result};
 use crate::exact::{ExactStability, IntMatrix, RationalFormation};
 use crate::formation::Formation;
 use crate::inertia::factorization_flops;
 use crate::inertia::{InertiaCounter, SymmetricLower};
 use crate::kernels::projection_into;
-use crate::ordering::{amd_order, nested_dissection, AgentGraph};
+use crate::ordering::{amd_order, breadth_first_order, nested_dissection, AgentGraph};
 use crate::rank::InertiaDecision;
 use crate::rank::{null_space, CountRoute, DEFAULT_RTOL};
 use crate::sparse_analysis::{
@@ -78,6 +78,10 @@ pub const STABILITY_MAX_DIM: usize = crate::stability::EIGEN_MAX_DIM;
 pub const SOLVE_RESIDUAL_RTOL: f64 = 1e-10;
 /// Lanczos steps for sigma_max.
 const LANCZOS_STEPS: usize = 60;
+/// From this many unknowns on, products with L_ff run on a copy of it in a spatially local
+/// order ([`RelabelledCsr`]): in the followers' input order each product's gathers miss the
+/// caches (at 10^6 agents in R^2 the 60 Lanczos products took ~11 s of one core).
+const LOCAL_PRODUCT_MIN_DIM: usize = 1 << 17;
 /// Power-iteration steps of the shifted factor's contraction estimate (as for the backward
 /// error of the inertia counts).
 const CONTRACTION_STEPS: usize = 8;
@@ -136,6 +140,11 @@ pub struct LeaderFollower {
     /// they give the geometric nested dissection, one candidate order of the Cholesky.
     follower_positions: Option<Vec<f64>>,
     decision: OnceLock<std::result::Result<Decision, BearingError>>,
+    /// L_ff in a local order of the followers, for its products (None below
+    /// `local_product_min_dim` unknowns).
+    local_l_ff: OnceLock<std::result::Result<Option<RelabelledCsr>, BearingError>>,
+    /// `LOCAL_PRODUCT_MIN_DIM` (the tests lower it to reach the local products on small L_ff).
+    local_product_min_dim: usize,
     /// The symbolic Cholesky analysis of L_ff (its fill-reducing order), shared by the shifted
     /// and the unshifted factor.
     symbolic: OnceLock<std::result::Result<Arc<SymbolicCholesky<usize>>, BearingError>>,
@@ -362,6 +371,8 @@ impl LeaderFollower {
             options,
             follower_positions: None,
             decision: OnceLock::new(),
+            local_l_ff: OnceLock::new(),
+            local_product_min_dim: LOCAL_PRODUCT_MIN_DIM,
             symbolic: OnceLock::new(),
             factor: OnceLock::new(),
             unshifted_factor: OnceLock::new(),
@@ -433,7 +444,13 @@ impl LeaderFollower {
             // The symbolic analysis (the ordering: one core) needs no shift; the Lanczos steps
             // (matvecs) run beside it.
             let (sigma_max, symbolic) = crate::interrupt::join(
-                || largest_abs_eigenvalue(dim, &|x| self.l_ff.matvec(x), LANCZOS_STEPS),
+                || {
+                    largest_abs_eigenvalue(
+                        dim,
+                        &|x| self.l_ff_product_in_any_labels(x),
+                        LANCZOS_STEPS,
+                    )
+                },
                 || self.symbolic().map(|_| ()),
             );
             symbolic?;
@@ -542,7 +559,7 @@ impl LeaderFollower {
                 return f64::INFINITY;
             }
             v.iter_mut().for_each(|x| *x /= norm);
-            let av = self.l_ff.matvec(&v);
+            let av = self.l_ff_product(&v);
             let mut w: Vec<f64> = av.iter().zip(&v).map(|(a, x)| a - shift * x).collect();
             llt.solve_in_place(MatMut::from_column_major_slice_mut(&mut w, dim, 1));
             let t: Vec<f64> = v.iter().zip(&w).map(|(x, y)| x - y).collect();
@@ -558,26 +575,43 @@ impl LeaderFollower {
     fn lower_triangle(&self, shift: f64) -> Result<(Vec<usize>, Vec<usize>, Vec<f64>)> {
         let a = &self.l_ff;
         let dim = a.nrows;
+        let right_of = |c: usize| (a.indptr[c]..a.indptr[c + 1]).filter(move |&t| a.indices[t] > c);
+        let lengths: Vec<usize> = (0..dim)
+            .into_par_iter()
+            .with_min_len(4096)
+            .map(|c| 1 + right_of(c).count())
+            .collect();
         let mut col_ptr = try_vec(0usize, dim + 1, "Cholesky pattern")?;
-        let mut row_idx = Vec::new();
-        let mut vals = Vec::new();
         for c in 0..dim {
-            let row = a.indptr[c]..a.indptr[c + 1];
-            let diagonal: f64 = row
-                .clone()
-                .filter(|&t| a.indices[t] == c)
-                .map(|t| a.data[t])
-                .sum();
-            row_idx.push(c);
-            vals.push(diagonal - shift);
-            for t in row {
-                if a.indices[t] > c {
-                    row_idx.push(a.indices[t]);
-                    vals.push(a.data[t]);
-                }
-            }
-            col_ptr[c + 1] = row_idx.len();
+            col_ptr[c + 1] = col_ptr[c] + lengths[c];
         }
+        drop(lengths);
+        let nnz = col_ptr[dim];
+        let mut row_idx = try_vec(0usize, nnz, "Cholesky pattern")?;
+        let mut vals = try_vec(0.0f64, nnz, "Cholesky pattern")?;
+        let chunks: Vec<_> = crate::assembly::row_chunks_mut(&mut row_idx, &col_ptr)
+            .into_iter()
+            .zip(crate::assembly::row_chunks_mut(&mut vals, &col_ptr))
+            .collect();
+        chunks
+            .into_par_iter()
+            .for_each(|((columns, rows), (_, values))| {
+                let mut at = 0;
+                for c in columns {
+                    let diagonal: f64 = (a.indptr[c]..a.indptr[c + 1])
+                        .filter(|&t| a.indices[t] == c)
+                        .map(|t| a.data[t])
+                        .sum();
+                    rows[at] = c;
+                    values[at] = diagonal - shift;
+                    at += 1;
+                    for t in right_of(c) {
+                        rows[at] = a.indices[t];
+                        values[at] = a.data[t];
+                        at += 1;
+                    }
+                }
+            });
         Ok((col_ptr, row_idx, vals))
     }
 
@@ -594,13 +628,9 @@ impl LeaderFollower {
             let dim = self.dim();
             let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
             let graph = self.follower_graph();
-            let mut orders = vec![amd_order(&graph)?];
-            if let Some(p) = &self.follower_positions {
-                orders.push(nested_dissection(p, d, &graph));
-            }
-            drop(graph);
-            let mut best: Option<(SymbolicCholesky<usize>, f64)> = None;
-            for order in orders {
+            // One candidate: its symbolic analysis and flop count (NaN, a simplicial analysis of
+            // a tiny or diagonal L_ff, counts as cheapest).
+            let analyse = |order: Vec<usize>| -> Result<(SymbolicCholesky<usize>, f64)> {
                 crate::interrupt::check()?;
                 let fwd: Vec<usize> = order.iter().flat_map(|&g| (g * d)..((g + 1) * d)).collect();
                 let mut inv = try_vec(0usize, dim, "Cholesky permutation")?;
@@ -610,16 +640,73 @@ impl LeaderFollower {
                 let perm = faer::perm::PermRef::new_checked(&fwd, &inv, dim);
                 let symbolic =
                     CheckedLlt::symbolic(pattern, SymmetricOrdering::Custom(perm), "L_ff")?;
-                // NaN (a simplicial analysis: tiny or diagonal L_ff) counts as cheapest.
                 let flops = factorization_flops(&symbolic);
-                let flops = if flops.is_nan() { 0.0 } else { flops };
-                if best.as_ref().is_none_or(|b| flops < b.1) {
-                    best = Some((symbolic, flops));
+                Ok((symbolic, if flops.is_nan() { 0.0 } else { flops }))
+            };
+            // Both candidates' orderings and analyses are single-threaded: side by side.
+            let (amd, dissected) = crate::interrupt::join(
+                || analyse(amd_order(&graph)?),
+                || {
+                    self.follower_positions
+                        .as_ref()
+                        .map(|p| analyse(nested_dissection(p, d, &graph)))
+                },
+            );
+            // AMD unless nested dissection needs fewer flops.
+            let mut best = amd?;
+            if let Some(dissected) = dissected {
+                let dissected = dissected?;
+                if dissected.1 < best.1 {
+                    best = dissected;
                 }
             }
-            let (symbolic, _) = best.expect("at least the AMD order");
-            Ok(Arc::new(symbolic))
+            Ok(Arc::new(best.0))
         })
+    }
+
+    /// y = L_ff x; from `LOCAL_PRODUCT_MIN_DIM` unknowns on, on the copy of L_ff in a local
+    /// order of the followers (their Hilbert-curve order when their positions are known, else
+    /// breadth-first), made at the first product. Same product up to the order of each row's
+    /// sum (rounding).
+    fn l_ff_product(&self, x: &[f64]) -> Vec<f64> {
+        match self.local_l_ff() {
+            Some(local) => local.matvec(x),
+            None => self.l_ff.matvec(x),
+        }
+    }
+
+    /// y = P L_ff P^T x for the local order P of [`Self::l_ff_product`] (or P = I): for
+    /// computations that do not depend on the labels (the Lanczos estimate of sigma_max), without
+    /// the two gathers.
+    fn l_ff_product_in_any_labels(&self, x: &[f64]) -> Vec<f64> {
+        match self.local_l_ff() {
+            Some(local) => local.local_matvec(x),
+            None => self.l_ff.matvec(x),
+        }
+    }
+
+    /// The copy of L_ff in a local order (made once), None below `LOCAL_PRODUCT_MIN_DIM`
+    /// unknowns or when there is no memory for it (then the products run in the input order).
+    fn local_l_ff(&self) -> Option<&RelabelledCsr> {
+        let local = cached(&self.local_l_ff, || {
+            let dim = self.dim();
+            if dim < self.local_product_min_dim {
+                return Ok(None);
+            }
+            let (d, nf) = (self.d, self.followers.len());
+            let order = match &self.follower_positions {
+                Some(p) => crate::dynamics::agent_order::hilbert_order(p, nf, d),
+                None => breadth_first_order(&self.follower_graph()),
+            };
+            let mut position_of = try_vec(0usize, dim, "local order")?;
+            for (k, &g) in order.iter().enumerate() {
+                for a in 0..d {
+                    position_of[g * d + a] = k * d + a;
+                }
+            }
+            RelabelledCsr::new(&self.l_ff, position_of).map(Some)
+        });
+        local.ok().and_then(Option::as_ref)
     }
 
     /// The followers' graph: u ~ v when L_ff has a block at (u, v).
@@ -752,7 +839,7 @@ impl LeaderFollower {
             if x.iter().any(|v| !v.is_finite()) {
                 return Ok(None);
             }
-            let ax = self.l_ff.matvec(&x);
+            let ax = self.l_ff_product(&x);
             let r: Vec<f64> = b.iter().zip(&ax).map(|(b, a)| b - a).collect();
             let norm_x = inf_norm(&x);
             let scale = norm_a * norm_x + norm_b;
@@ -794,7 +881,7 @@ impl LeaderFollower {
                     .for_each(|(p, z)| *p = z + beta * *p);
             }
             rz_previous = rz;
-            let ap = self.l_ff.matvec(&direction);
+            let ap = self.l_ff_product(&direction);
             let curvature = dot(&direction, &ap);
             if !(curvature > 0.0 && rz > 0.0 && rz.is_finite()) {
                 // A breakdown: F or L_ff not positive definite to working precision.
@@ -843,7 +930,7 @@ impl LeaderFollower {
                     "the solve with L_ff produced non-finite values (a zero pivot): L_ff is singular to working precision",
                 ));
             }
-            let ax = self.l_ff.matvec(&x);
+            let ax = self.l_ff_product(&x);
             let mut r: Vec<f64> = b.iter().zip(&ax).map(|(b, a)| b - a).collect();
             let norm_x = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             let norm_r = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -1402,6 +1489,79 @@ mod tests {
             .iter()
             .flat_map(|&l| [p[2 * l], p[2 * l + 1]])
             .collect()
+    }
+
+    #[test]
+    fn products_in_the_local_order_give_the_same_decision_and_target() {
+        // The copy of L_ff in a local order is made from LOCAL_PRODUCT_MIN_DIM unknowns on; here
+        // the threshold is lowered so a 12 x 12 grid uses it, with positions (Hilbert order) and
+        // without (breadth-first: localization from measured directions).
+        let (p, f) = triangulated_grid(12);
+        let leaders = [0usize, 143];
+        let reference = LeaderFollower::new(&f, &[0, 143], options(Method::Sparse)).unwrap();
+        let q_ref = reference.target(&leader_rows(&p, &leaders)).unwrap();
+        assert!(reference.local_l_ff().is_none());
+        // Each undirected edge once (the formation lists both directions): the same L_ff.
+        let once: Vec<usize> = (0..f.m())
+            .filter(|&k| f.edges()[k][0] < f.edges()[k][1])
+            .collect();
+        let edges: Vec<[usize; 2]> = once.iter().map(|&k| f.edges()[k]).collect();
+        let directions: Vec<f64> = once
+            .iter()
+            .flat_map(|&k| f.edge_vectors()[2 * k..2 * k + 2].to_vec())
+            .collect();
+        let measured = LeaderFollower::from_directions(
+            144,
+            2,
+            &edges,
+            &directions,
+            &[0, 143],
+            options(Method::Sparse),
+        )
+        .unwrap();
+        for mut lf in [
+            LeaderFollower::new(&f, &[0, 143], options(Method::Sparse)).unwrap(),
+            measured,
+        ] {
+            lf.local_product_min_dim = 0;
+            let local = lf.local_l_ff().expect("the local copy is made");
+            // Its product is L_ff's, and in its own labels it is a symmetric permutation of it.
+            let x: Vec<f64> = (0..lf.dim())
+                .map(|i| ((i * 7919) % 101) as f64 - 50.0)
+                .collect();
+            let (y, y_ref) = (local.matvec(&x), lf.l_ff.matvec(&x));
+            assert!(
+                y.iter().zip(&y_ref).all(|(a, b)| (a - b).abs() < 1e-12),
+                "{y:?}"
+            );
+            let Decision::Sparse(s) = lf.decision().unwrap() else {
+                panic!("sparse decision expected")
+            };
+            assert_eq!((s.rank, s.below_lower, s.below_upper), (lf.dim(), 0, 0));
+            assert!(s.certified && !s.ambiguous, "{s:?}");
+            let Decision::Sparse(r) = reference.decision().unwrap() else {
+                panic!("sparse decision expected")
+            };
+            // Lanczos from another start (the local labels): an estimate from below of the same
+            // lambda_max, converged as far as the reference's.
+            let lambda_max = lf
+                .l_ff
+                .to_mat()
+                .self_adjoint_eigenvalues(Side::Lower)
+                .unwrap()
+                .iter()
+                .fold(0.0f64, |m, &v| m.max(v));
+            for sigma in [s.sigma_max, r.sigma_max] {
+                assert!(
+                    sigma <= lambda_max * (1.0 + 1e-12) && sigma > 0.99 * lambda_max,
+                    "{sigma} {lambda_max}"
+                );
+            }
+            let q = lf.target(&leader_rows(&p, &leaders)).unwrap();
+            for ((a, b), c) in q.iter().zip(&p).zip(&q_ref) {
+                assert!((a - b).abs() < 1e-10 && (a - c).abs() < 1e-10);
+            }
+        }
     }
 
     #[test]

@@ -4,17 +4,19 @@
 //! unknowns per agent. Sensing graphs are geometric: agents see nearby agents. Minimum-degree
 //! orderings (AMD) produce far more fill on 3-D geometric graphs than nested dissection, whose
 //! factor of an n-vertex 3-D mesh has O(n^{4/3}) entries and O(n^2) flops. Nested dissection needs
-//! small vertex separators; for a geometric graph a plane through the median of the longest extent
-//! gives one: the agents on one side that have a neighbour on the other.
+//! small vertex separators; for a geometric graph a plane through the median along one axis gives
+//! one: the agents on one side that have a neighbour on the other.
 //!
 //! `nested_dissection` orders: the left part (recursively), the right part (recursively), then the
 //! separator, so separators become the dense trailing supernodes and the elimination tree is
-//! balanced. The ordering is deterministic (ties are broken by agent index).
+//! balanced. The ordering is deterministic: ties on a median plane are broken by the agents'
+//! Hilbert-curve labels, and the order does not depend on the number of threads.
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::amd;
 use faer::sparse::SymbolicSparseColMatRef;
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Parts at or below this many agents are not split further: AMD orders them (minimum degree is
 /// at least as good as dissection on small parts, and better at their fringes).
@@ -83,109 +85,239 @@ impl AgentGraph {
 /// recursive coordinate bisection; each separator is a minimum vertex cover of the edges crossing
 /// the median plane (König's theorem on the bipartite crossing graph), parts of at most
 /// `LEAF_AGENTS` agents and the separators are ordered by AMD. `positions` is row-major n x d.
+///
+/// The agents are first relabelled along a Hilbert curve of their positions and every part keeps
+/// its agents in label order, so the scans of a part read nearby memory (in the input order the
+/// neighbour scans of a 10^6-agent formation were cache misses: ~7 s of one core, the larger share
+/// of a call). Ties on a median plane are broken by that label. The two halves of a large part
+/// are dissected in parallel; the order does not depend on the number of threads.
 pub fn nested_dissection(positions: &[f64], d: usize, graph: &AgentGraph) -> Vec<usize> {
     let n = graph.n();
     assert_eq!(positions.len(), n * d, "positions must be n x d");
-    let mut ids: Vec<usize> = (0..n).collect();
-    let mut ws = Workspace {
-        mark: vec![0; n],
-        stamp: 0,
-        local: vec![usize::MAX; n],
+    let agent_at = crate::dynamics::agent_order::hilbert_order(positions, n, d);
+    let mut label = vec![0usize; n];
+    for (l, &v) in agent_at.iter().enumerate() {
+        label[v] = l;
+    }
+    let coords: Vec<f64> = (0..d)
+        .flat_map(|axis| agent_at.iter().map(move |&v| positions[v * d + axis]))
+        .collect();
+    let graph = relabelled(graph, &agent_at, &label);
+    drop(label);
+    let dissection = Dissection {
+        n,
+        d,
+        coords: &coords,
+        graph: &graph,
+        mark: (0..n).map(|_| AtomicU64::new(0)).collect(),
+        stamps: AtomicU64::new(0),
         leaf: leaf_agents(),
     };
-    let mut order = Vec::with_capacity(n);
-    dissect(&mut ids, positions, d, graph, &mut ws, &mut order);
-    order
+    let order = if d == 0 {
+        dissection.order_leaf(&(0..n).collect::<Vec<_>>())
+    } else {
+        dissection.dissect((0..n).collect())
+    };
+    order.into_iter().map(|l| agent_at[l]).collect()
 }
 
-/// Scratch shared by the recursion: `mark` tags agents with per-call stamps (so no clearing is
-/// needed), `local` maps agents to indices of the current subproblem.
-struct Workspace {
-    mark: Vec<u32>,
-    stamp: u32,
-    local: Vec<usize>,
+/// Parts of at least this many agents dissect their two halves in parallel (`rayon::join`);
+/// below it a task would cost more than it saves.
+const PARALLEL_AGENTS: usize = 1 << 14;
+
+/// `graph` in the labels `label[agent]` (`agent_at` is the inverse), each list sorted.
+fn relabelled(graph: &AgentGraph, agent_at: &[usize], label: &[usize]) -> AgentGraph {
+    let n = graph.n();
+    let mut ptr = vec![0usize; n + 1];
+    for (l, &v) in agent_at.iter().enumerate() {
+        ptr[l + 1] = ptr[l] + graph.neighbours(v).len();
+    }
+    let mut adj = vec![0usize; ptr[n]];
+    let chunks = crate::assembly::row_chunks_mut(&mut adj, &ptr);
+    chunks.into_par_iter().for_each(|(labels, out)| {
+        let mut at = 0;
+        for l in labels {
+            let neighbours = graph.neighbours(agent_at[l]);
+            let row = &mut out[at..at + neighbours.len()];
+            for (x, &w) in row.iter_mut().zip(neighbours) {
+                *x = label[w];
+            }
+            row.sort_unstable();
+            at += neighbours.len();
+        }
+    });
+    AgentGraph { ptr, adj }
+}
+
+/// One nested dissection in labels. `mark[v]` holds the stamp of the part (or separator, or
+/// leaf) that v was last assigned to; each stamp is used by one task only, so concurrent tasks on
+/// disjoint parts never mistake each other's agents for their own (relaxed atomics: the marks are
+/// only compared for equality with the reader's own stamp).
+struct Dissection<'a> {
+    n: usize,
+    d: usize,
+    /// Axis-major coordinates: `coords[axis * n + label]`.
+    coords: &'a [f64],
+    graph: &'a AgentGraph,
+    mark: Vec<AtomicU64>,
+    stamps: AtomicU64,
     leaf: usize,
 }
 
-impl Workspace {
-    /// Fresh pair of marks (left, right); all marks are reset when the counter wraps.
-    fn fresh_marks(&mut self) -> (u32, u32) {
-        self.stamp = self.stamp.wrapping_add(2);
-        if self.stamp < 2 {
-            self.mark.iter_mut().for_each(|m| *m = 0);
-            self.stamp = 2;
+impl Dissection<'_> {
+    /// A stamp no task has used (marks start at 0, stamps at 1).
+    fn stamp(&self) -> u64 {
+        self.stamps.fetch_add(1, Ordering::Relaxed) + 1
+    }
+
+    fn set(&self, v: usize, stamp: u64) {
+        self.mark[v].store(stamp, Ordering::Relaxed);
+    }
+
+    fn has(&self, v: usize, stamp: u64) -> bool {
+        self.mark[v].load(Ordering::Relaxed) == stamp
+    }
+
+    /// (coordinate, label) of v on `axis` is below `median`: v is on the left of the plane.
+    fn left_of(&self, axis: usize, v: usize, median: (f64, usize)) -> bool {
+        match self.coords[axis * self.n + v].total_cmp(&median.0) {
+            std::cmp::Ordering::Less => true,
+            std::cmp::Ordering::Greater => false,
+            std::cmp::Ordering::Equal => v < median.1,
         }
-        (self.stamp - 1, self.stamp)
     }
-}
 
-fn coordinate_cmp(
-    positions: &[f64],
-    d: usize,
-    axis: usize,
-) -> impl Fn(&usize, &usize) -> std::cmp::Ordering + '_ {
-    move |&a, &b| {
-        positions[a * d + axis]
-            .total_cmp(&positions[b * d + axis])
-            .then(a.cmp(&b))
+    /// Order of the part `ids` (ascending labels): left half, right half, separator.
+    fn dissect(&self, ids: Vec<usize>) -> Vec<usize> {
+        if ids.len() <= self.leaf {
+            return self.order_leaf(&ids);
+        }
+        let member = self.stamp();
+        for &v in &ids {
+            self.set(v, member);
+        }
+        // The axis whose median plane needs the smallest separator (ties: the lower axis).
+        let (axis, median, separator) = (0..self.d)
+            .map(|axis| {
+                let (median, separator) = self.median_split(&ids, axis, member);
+                (axis, median, separator)
+            })
+            .min_by_key(|(axis, _, separator)| (separator.len(), *axis))
+            .expect("d >= 1");
+        // A part that does not shrink (a dense cluster: no small separator) is a leaf.
+        if separator.len() * 2 > ids.len() {
+            return self.order_leaf(&ids);
+        }
+        let cut = self.stamp();
+        for &v in &separator {
+            self.set(v, cut);
+        }
+        let (mut left, mut right) = (Vec::new(), Vec::new());
+        for &v in &ids {
+            if !self.has(v, cut) {
+                if self.left_of(axis, v, median) {
+                    left.push(v);
+                } else {
+                    right.push(v);
+                }
+            }
+        }
+        drop(ids);
+        let (mut order, right) = if left.len() + right.len() >= PARALLEL_AGENTS {
+            rayon::join(|| self.dissect(left), || self.dissect(right))
+        } else {
+            (self.dissect(left), self.dissect(right))
+        };
+        order.extend(right);
+        // The separator is eliminated last; AMD on its own subgraph orders it.
+        order.extend(self.order_leaf(&separator));
+        order
     }
-}
 
-/// Median split of `ids` along `axis` (reorders `ids`: the first half is the left side) and a
-/// minimum vertex cover of the crossing edges: returns the cover (the separator).
-fn median_split_separator(
-    ids: &mut [usize],
-    positions: &[f64],
-    d: usize,
-    axis: usize,
-    graph: &AgentGraph,
-    ws: &mut Workspace,
-) -> Vec<usize> {
-    let mid = ids.len() / 2;
-    ids.select_nth_unstable_by(mid, coordinate_cmp(positions, d, axis));
-    let (left_mark, right_mark) = ws.fresh_marks();
-    for &v in &ids[..mid] {
-        ws.mark[v] = left_mark;
-    }
-    for &v in &ids[mid..] {
-        ws.mark[v] = right_mark;
-    }
-    // Bipartite crossing graph: left boundary agents (local 0..nl) -> right boundary agents.
-    let mark = &ws.mark;
-    let left_b: Vec<usize> = ids[..mid]
-        .iter()
-        .copied()
-        .filter(|&v| graph.neighbours(v).iter().any(|&w| mark[w] == right_mark))
-        .collect();
-    let right_b: Vec<usize> = ids[mid..]
-        .iter()
-        .copied()
-        .filter(|&v| graph.neighbours(v).iter().any(|&w| mark[w] == left_mark))
-        .collect();
-    for (i, &v) in right_b.iter().enumerate() {
-        ws.local[v] = i;
-    }
-    let mark = &ws.mark;
-    let adj: Vec<Vec<usize>> = left_b
-        .iter()
-        .map(|&v| {
-            graph
+    /// The median (coordinate, label) of the part on `axis` (the left side holds the len / 2
+    /// agents below it) and a minimum vertex cover of the edges crossing it, ascending: the
+    /// separator. The part's agents carry the stamp `member`.
+    fn median_split(&self, ids: &[usize], axis: usize, member: u64) -> ((f64, usize), Vec<usize>) {
+        let coords = &self.coords[axis * self.n..(axis + 1) * self.n];
+        let mut keyed: Vec<(f64, usize)> = ids.iter().map(|&v| (coords[v], v)).collect();
+        let (_, &mut median, _) = keyed.select_nth_unstable_by(ids.len() / 2, |a, b| {
+            a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+        });
+        drop(keyed);
+        let crossing = |v: usize, left: bool| {
+            self.graph
                 .neighbours(v)
                 .iter()
-                .filter(|&&w| mark[w] == right_mark)
-                .map(|&w| ws.local[w])
-                .collect()
-        })
-        .collect();
-    let (in_left, in_right) = minimum_vertex_cover(&adj, right_b.len());
-    let mut cover: Vec<usize> = left_b
-        .iter()
-        .zip(&in_left)
-        .filter(|x| *x.1)
-        .map(|x| *x.0)
-        .collect();
-    cover.extend(right_b.iter().zip(&in_right).filter(|x| *x.1).map(|x| *x.0));
-    cover
+                .filter(move |&&w| self.has(w, member) && self.left_of(axis, w, median) != left)
+        };
+        // Bipartite crossing graph: left boundary agents -> right boundary agents (local indices
+        // by binary search: both lists are ascending, as `ids` is).
+        let (mut left_b, mut right_b) = (Vec::new(), Vec::new());
+        for &v in ids {
+            let left = self.left_of(axis, v, median);
+            if crossing(v, left).next().is_some() {
+                if left {
+                    left_b.push(v);
+                } else {
+                    right_b.push(v);
+                }
+            }
+        }
+        let adj: Vec<Vec<usize>> = left_b
+            .iter()
+            .map(|&v| {
+                crossing(v, true)
+                    .map(|w| {
+                        right_b
+                            .binary_search(w)
+                            .expect("a crossing edge's right end crosses")
+                    })
+                    .collect()
+            })
+            .collect();
+        let (in_left, in_right) = minimum_vertex_cover(&adj, right_b.len());
+        let mut cover: Vec<usize> = left_b
+            .iter()
+            .zip(&in_left)
+            .filter(|x| *x.1)
+            .map(|x| *x.0)
+            .collect();
+        cover.extend(right_b.iter().zip(&in_right).filter(|x| *x.1).map(|x| *x.0));
+        cover.sort_unstable();
+        (median, cover)
+    }
+
+    /// The agents of a part (ascending labels) in the AMD order of the subgraph they induce.
+    fn order_leaf(&self, ids: &[usize]) -> Vec<usize> {
+        let k = ids.len();
+        if k <= 2 {
+            return ids.to_vec();
+        }
+        let leaf = self.stamp();
+        for &v in ids {
+            self.set(v, leaf);
+        }
+        // Induced subgraph in local indices (both triangles), CSC; rows come out sorted because
+        // the relabelled lists are sorted and the local index is monotone in the label.
+        let mut col_ptr = Vec::with_capacity(k + 1);
+        col_ptr.push(0usize);
+        let mut row_idx = Vec::new();
+        for &v in ids {
+            row_idx.extend(
+                self.graph
+                    .neighbours(v)
+                    .iter()
+                    .filter(|&&w| self.has(w, leaf))
+                    .map(|w| ids.binary_search(w).expect("a marked agent is in the part")),
+            );
+            col_ptr.push(row_idx.len());
+        }
+        match amd_of_pattern(k, &col_ptr, &row_idx) {
+            Some(fwd) => fwd.iter().map(|&i| ids[i]).collect(),
+            // AMD only fails for lack of memory: any order is still a valid (if worse) order.
+            None => ids.to_vec(),
+        }
+    }
 }
 
 /// Minimum vertex cover of a bipartite graph (`adj[u]` = right neighbours of left vertex u) by
@@ -251,56 +383,6 @@ fn minimum_vertex_cover(adj: &[Vec<usize>], n_right: usize) -> (Vec<bool>, Vec<b
     (z_left.iter().map(|&z| !z).collect(), z_right)
 }
 
-fn dissect(
-    ids: &mut [usize],
-    positions: &[f64],
-    d: usize,
-    graph: &AgentGraph,
-    ws: &mut Workspace,
-    order: &mut Vec<usize>,
-) {
-    if ids.len() <= ws.leaf {
-        order_leaf(ids, graph, ws, order);
-        return;
-    }
-    // The axis whose median plane needs the smallest separator.
-    let best_axis = (0..d)
-        .map(|axis| {
-            (
-                median_split_separator(ids, positions, d, axis, graph, ws).len(),
-                axis,
-            )
-        })
-        .min()
-        .map(|(_, axis)| axis)
-        .unwrap_or(0);
-    let mut separator = median_split_separator(ids, positions, d, best_axis, graph, ws);
-    // A part that does not shrink (a dense cluster: no small separator) is a leaf.
-    if separator.len() * 2 > ids.len() {
-        order_leaf(ids, graph, ws, order);
-        return;
-    }
-    let (_, sep_mark) = ws.fresh_marks();
-    for &v in &separator {
-        ws.mark[v] = sep_mark;
-    }
-    let mid = ids.len() / 2;
-    let mut left: Vec<usize> = ids[..mid]
-        .iter()
-        .copied()
-        .filter(|&v| ws.mark[v] != sep_mark)
-        .collect();
-    let mut right: Vec<usize> = ids[mid..]
-        .iter()
-        .copied()
-        .filter(|&v| ws.mark[v] != sep_mark)
-        .collect();
-    dissect(&mut left, positions, d, graph, ws, order);
-    dissect(&mut right, positions, d, graph, ws, order);
-    // The separator is eliminated last; AMD on its own subgraph orders it.
-    order_leaf(&mut separator, graph, ws, order);
-}
-
 fn leaf_agents() -> usize {
     std::env::var("BEARINGRS_ND_LEAF")
         .ok()
@@ -308,39 +390,32 @@ fn leaf_agents() -> usize {
         .unwrap_or(LEAF_AGENTS)
 }
 
-/// Appends the agents of a part in the AMD order of the subgraph they induce.
-fn order_leaf(ids: &mut [usize], graph: &AgentGraph, ws: &mut Workspace, order: &mut Vec<usize>) {
-    let k = ids.len();
-    if k <= 2 {
-        order.extend_from_slice(ids);
-        return;
+/// Breadth-first order of the agents (`order[position] = agent`), every component from its
+/// lowest-index agent, neighbours in index order: a cheap locality order when positions are not
+/// known (the neighbours of an agent are in the same or an adjacent level).
+pub fn breadth_first_order(graph: &AgentGraph) -> Vec<usize> {
+    let n = graph.n();
+    let mut seen = vec![false; n];
+    let mut order = Vec::with_capacity(n);
+    for root in 0..n {
+        if seen[root] {
+            continue;
+        }
+        seen[root] = true;
+        let mut head = order.len();
+        order.push(root);
+        while head < order.len() {
+            let v = order[head];
+            head += 1;
+            for &w in graph.neighbours(v) {
+                if !seen[w] {
+                    seen[w] = true;
+                    order.push(w);
+                }
+            }
+        }
     }
-    let (_, leaf_mark) = ws.fresh_marks();
-    for (i, &v) in ids.iter().enumerate() {
-        ws.mark[v] = leaf_mark;
-        ws.local[v] = i;
-    }
-    // Induced subgraph in local indices (both triangles), CSC with sorted rows.
-    let mut col_ptr = Vec::with_capacity(k + 1);
-    col_ptr.push(0usize);
-    let mut row_idx = Vec::new();
-    for &v in ids.iter() {
-        let start = row_idx.len();
-        row_idx.extend(
-            graph
-                .neighbours(v)
-                .iter()
-                .filter(|&&w| ws.mark[w] == leaf_mark)
-                .map(|&w| ws.local[w]),
-        );
-        row_idx[start..].sort_unstable();
-        col_ptr.push(row_idx.len());
-    }
-    match amd_of_pattern(k, &col_ptr, &row_idx) {
-        Some(fwd) => order.extend(fwd.iter().map(|&i| ids[i])),
-        // AMD only fails for lack of memory: any order is still a valid (if worse) order.
-        None => order.extend_from_slice(ids),
-    }
+    order
 }
 
 /// AMD elimination order (`order[position] = agent`) of the whole graph.
@@ -515,6 +590,85 @@ mod tests {
                 .unwrap();
             assert_eq!(size, best, "{adj:?}");
         }
+    }
+
+    /// n random points in the unit square (xorshift) and the edges to each point's k nearest
+    /// neighbours (brute force within grid cells).
+    fn random_geometric(n: usize, k: usize, seed: u64) -> (Vec<f64>, Vec<[usize; 2]>) {
+        let mut state = seed;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let p: Vec<f64> = (0..2 * n).map(|_| next()).collect();
+        let side = ((n / 4) as f64).sqrt().max(1.0) as usize;
+        let cell = |x: f64| ((x * side as f64) as usize).min(side - 1);
+        let mut cells = vec![Vec::new(); side * side];
+        for i in 0..n {
+            cells[cell(p[2 * i]) * side + cell(p[2 * i + 1])].push(i);
+        }
+        let mut edges = Vec::new();
+        for i in 0..n {
+            let (cx, cy) = (cell(p[2 * i]) as isize, cell(p[2 * i + 1]) as isize);
+            let mut near: Vec<(f64, usize)> = Vec::new();
+            for dx in -2..=2 {
+                for dy in -2..=2 {
+                    let (x, y) = (cx + dx, cy + dy);
+                    if x < 0 || y < 0 || x >= side as isize || y >= side as isize {
+                        continue;
+                    }
+                    for &j in &cells[x as usize * side + y as usize] {
+                        if j != i {
+                            let dist = (p[2 * i] - p[2 * j]).powi(2)
+                                + (p[2 * i + 1] - p[2 * j + 1]).powi(2);
+                            near.push((dist, j));
+                        }
+                    }
+                }
+            }
+            near.sort_by(|a, b| a.0.total_cmp(&b.0));
+            edges.extend(near.iter().take(k).map(|&(_, j)| [i, j]));
+        }
+        (p, edges)
+    }
+
+    #[test]
+    fn nested_dissection_is_the_same_on_any_number_of_threads() {
+        // Above PARALLEL_AGENTS the halves are dissected in parallel; the order must not depend
+        // on the pool, and it must fill less than the input order (random points).
+        let n = 3 * PARALLEL_AGENTS;
+        let (p, e) = random_geometric(n, 4, 7);
+        let g = AgentGraph::from_edges(n, &e);
+        let on = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| nested_dissection(&p, 2, &g))
+        };
+        let one = on(1);
+        assert!(is_permutation(&one, n));
+        assert_eq!(one, on(2));
+        assert_eq!(one, on(3));
+        let (_, nd_flops) = factor_counts(&g, &one);
+        let (_, input_flops) = factor_counts(&g, &(0..n).collect::<Vec<_>>());
+        assert!(
+            nd_flops < 0.05 * input_flops,
+            "nd {nd_flops:e} input {input_flops:e}"
+        );
+    }
+
+    #[test]
+    fn breadth_first_order_lists_each_component_level_by_level() {
+        // Path 3 - 1 - 0 - 2, an isolated 4, and the edge 5 - 6.
+        let g = AgentGraph::from_edges(7, &[[3, 1], [1, 0], [0, 2], [6, 5]]);
+        assert_eq!(breadth_first_order(&g), vec![0, 1, 2, 3, 4, 5, 6]);
+        let g = AgentGraph::from_edges(5, &[[4, 3], [3, 2], [2, 1], [1, 0]]);
+        assert_eq!(breadth_first_order(&g), vec![0, 1, 2, 3, 4]);
+        let star = AgentGraph::from_edges(4, &[[3, 0], [3, 1], [3, 2]]);
+        assert_eq!(breadth_first_order(&star), vec![0, 3, 1, 2]);
     }
 
     #[test]
