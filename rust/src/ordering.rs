@@ -94,7 +94,14 @@ impl AgentGraph {
 pub fn nested_dissection(positions: &[f64], d: usize, graph: &AgentGraph) -> Vec<usize> {
     let n = graph.n();
     assert_eq!(positions.len(), n * d, "positions must be n x d");
-    let agent_at = crate::dynamics::agent_order::hilbert_order(positions, n, d);
+    let leaf = leaf_agents();
+    // A graph that is one leaf keeps its own labels: its AMD order is then the one of the input
+    // numbering (small formations' factorizations, and the decisions they give, do not move).
+    let agent_at = if n <= leaf {
+        (0..n).collect()
+    } else {
+        crate::dynamics::agent_order::hilbert_order(positions, n, d)
+    };
     let mut label = vec![0usize; n];
     for (l, &v) in agent_at.iter().enumerate() {
         label[v] = l;
@@ -111,7 +118,7 @@ pub fn nested_dissection(positions: &[f64], d: usize, graph: &AgentGraph) -> Vec
         graph: &graph,
         mark: (0..n).map(|_| AtomicU64::new(0)).collect(),
         stamps: AtomicU64::new(0),
-        leaf: leaf_agents(),
+        leaf,
     };
     let order = if d == 0 {
         dissection.order_leaf(&(0..n).collect::<Vec<_>>())
