@@ -441,8 +441,8 @@ impl LeaderFollower {
         // sigma_max(L_ff).
         let mut symmetric_sigma_max = None;
         if self.symmetric {
-            // The symbolic analysis (the ordering: one core) needs no shift; the Lanczos steps
-            // (matvecs) run beside it.
+            // The symbolic analysis (the two candidate orderings, side by side) needs no shift;
+            // the Lanczos steps (matvecs) run beside it.
             let (sigma_max, symbolic) = crate::interrupt::join(
                 || {
                     largest_abs_eigenvalue(
