@@ -1196,7 +1196,7 @@ impl Factor<'_> {
         let (mut f, mut av, mut e) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         let mut estimate = 0.0;
         for _ in 0..BACKWARD_ERROR_STEPS {
-            let norm = norm_in_fixed_chunks(&v);
+            let norm = crate::reductions::norm(&v);
             if norm == 0.0 {
                 return estimate;
             }
@@ -1208,7 +1208,7 @@ impl Factor<'_> {
                 .zip(&av)
                 .zip(&v)
                 .for_each(|(((e, f), a), x)| *e = f - (a - shift * x));
-            estimate = f64::max(estimate, norm_in_fixed_chunks(&e));
+            estimate = f64::max(estimate, crate::reductions::norm(&e));
             std::mem::swap(&mut v, &mut e);
         }
         estimate
@@ -1261,16 +1261,6 @@ fn sum_in_order(partials: &[Vec<f64>], y: &mut [f64]) {
                 .for_each(|(o, x)| *o += x);
         }
     });
-}
-
-/// ||v||_2 summed in parallel over fixed chunks, the partial sums added in order: the same
-/// value whatever the thread count.
-fn norm_in_fixed_chunks(v: &[f64]) -> f64 {
-    let partial: Vec<f64> = v
-        .par_chunks(1 << 14)
-        .map(|c| c.iter().map(|x| x * x).sum::<f64>())
-        .collect();
-    partial.iter().sum::<f64>().sqrt()
 }
 
 fn lblt_params() -> Spec<LbltParams, f64> {

@@ -51,6 +51,7 @@ use crate::kernels::projection_into;
 use crate::ordering::{amd_order, breadth_first_order, nested_dissection, AgentGraph};
 use crate::rank::InertiaDecision;
 use crate::rank::{null_space, CountRoute, DEFAULT_RTOL};
+use crate::reductions::dot;
 use crate::sparse_analysis::{
     jordan_wielandt, largest_abs_eigenvalue, SingularValueCounter, CERTIFY_FRACTION,
     SPARSE_DEFAULT_WINDOW,
@@ -827,7 +828,6 @@ impl LeaderFollower {
             llt.solve_in_place(MatMut::from_column_major_slice_mut(v, dim, 1));
         };
         let inf_norm = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-        let dot = |u: &[f64], v: &[f64]| -> f64 { u.par_iter().zip(v).map(|(a, b)| a * b).sum() };
         let norm_a = infinity_norm(&self.l_ff);
         let norm_b = inf_norm(b);
         let mut x = b.to_vec();
@@ -1388,21 +1388,17 @@ pub fn localize(
 
 /// sqrt(sum_k |P_{g_k}(p_i - p_j)|^2).
 pub fn projected_residual(d: usize, edges: &[[usize; 2]], directions: &[f64], p: &[f64]) -> f64 {
-    edges
-        .par_iter()
-        .enumerate()
-        .map(|(k, &[i, j])| {
-            let g = &directions[k * d..(k + 1) * d];
-            let gg: f64 = g.iter().map(|v| v * v).sum();
-            let e: Vec<f64> = (0..d).map(|a| p[i * d + a] - p[j * d + a]).collect();
-            let ge: f64 = g.iter().zip(&e).map(|(a, b)| a * b).sum::<f64>() / gg;
-            e.iter()
-                .zip(g)
-                .map(|(x, y)| (x - ge * y).powi(2))
-                .sum::<f64>()
-        })
-        .sum::<f64>()
-        .sqrt()
+    crate::reductions::sum_in_chunks(edges, |k, &[i, j]| {
+        let g = &directions[k * d..(k + 1) * d];
+        let gg: f64 = g.iter().map(|v| v * v).sum();
+        let e: Vec<f64> = (0..d).map(|a| p[i * d + a] - p[j * d + a]).collect();
+        let ge: f64 = g.iter().zip(&e).map(|(a, b)| a * b).sum::<f64>() / gg;
+        e.iter()
+            .zip(g)
+            .map(|(x, y)| (x - ge * y).powi(2))
+            .sum::<f64>()
+    })
+    .sqrt()
 }
 
 #[cfg(test)]

@@ -23,6 +23,7 @@ pub mod offload;
 pub mod ordering;
 pub mod persistence_test;
 pub mod rank;
+pub mod reductions;
 pub mod rng;
 pub mod small_singular;
 pub mod sparse_analysis;

@@ -46,6 +46,7 @@ use crate::inertia::{group_positions, InertiaCounter, RelabelledSymmetric, Symme
 use crate::kernels::projection_into;
 use crate::ordering::{nested_dissection, AgentGraph};
 use crate::rank::{CountRoute, InertiaDecision, AMBIGUITY_FACTOR};
+use crate::reductions::dot;
 use crate::small_singular::{smallest_right_singular, SmallSingular, MAX_REFINED};
 use crate::sparse_llt::CheckedLlt;
 use faer::sparse::SymbolicSparseColMatRef;
@@ -1628,13 +1629,6 @@ impl XorShift {
     }
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.par_iter()
-        .zip(b)
-        .with_min_len(8192)
-        .map(|(x, y)| x * y)
-        .sum()
-}
 fn axpy(c: f64, x: &[f64], y: &mut [f64]) {
     y.par_iter_mut()
         .zip(x)
@@ -2127,6 +2121,37 @@ mod tests {
             est <= 3.0 * (1.0 + 1e-12) && est > 3.0 * (1.0 - 1e-3),
             "{est}"
         );
+    }
+
+    /// sigma_max sets every shift of a rank decision, so its estimate must not change with the
+    /// thread count or from run to run (rayon's own `sum()` follows work stealing: the dot
+    /// products of 200 000 entries did, in the last bits, and the evidence with them).
+    #[test]
+    fn lanczos_estimate_is_the_same_on_any_number_of_threads() {
+        let n = 200_000;
+        let diag: Vec<f64> = (0..n)
+            .map(|i| 1.0 + ((i * 7919) % n) as f64 / n as f64)
+            .collect();
+        let matvec = |x: &[f64]| -> Vec<f64> {
+            (0..n)
+                .map(|i| diag[i] * x[i] - 0.3 * (x[(i + 1) % n] + x[(i + n - 1) % n]))
+                .collect()
+        };
+        let estimate = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| largest_abs_eigenvalue(n, &matvec, LANCZOS_STEPS).unwrap())
+        };
+        let first = estimate(1);
+        for threads in [1, 2, 3, 2, 3] {
+            assert_eq!(
+                estimate(threads).to_bits(),
+                first.to_bits(),
+                "{threads} threads"
+            );
+        }
     }
 
     #[test]
