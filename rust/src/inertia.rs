@@ -37,6 +37,12 @@ use std::sync::{Mutex, OnceLock};
 /// `PARALLEL_MIN_FLOPS_PER_UNKNOWN` per unknown (see `InertiaCounter::parallelism`).
 const PARALLEL_MIN_FLOPS: f64 = 2e9;
 const PARALLEL_MIN_FLOPS_PER_UNKNOWN: f64 = 1e5;
+/// Parts of the scatter products (a matvec from the lower triangle, the L pass of a backward
+/// error): each part adds into its own full-length accumulator, and the accumulators are summed
+/// in part order. A fixed number, not the thread count, so that the sums, the backward errors
+/// and with them every count's evidence are the same on any machine (with one part per thread
+/// the evidence of a pinned test case changed between 1, 2 and 4 threads).
+const SCATTER_PARTS: usize = 4;
 /// Power-iteration steps for the backward-error estimate of a factorization.
 const BACKWARD_ERROR_STEPS: usize = 8;
 
@@ -130,8 +136,8 @@ impl SymmetricLower {
         })
     }
 
-    /// y = A x (both triangles): a scatter over columns, split into one column range per thread
-    /// with its own accumulator (the ranges' partial products are then summed). The ranges hold
+    /// y = A x (both triangles): a scatter over columns, split into `SCATTER_PARTS` column ranges,
+    /// each with its own accumulator (the ranges' partial products are then summed). The ranges hold
     /// equal numbers of entries, not of columns: a Jordan-Wielandt matrix's lower triangle has
     /// all its off-diagonal entries in its first half of columns.
     pub fn matvec(&self, x: &[f64]) -> Vec<f64> {
@@ -142,7 +148,7 @@ impl SymmetricLower {
 
     /// [`Self::matvec`] into `y`, with `partials` as the per-range accumulators: repeated
     /// products (a power iteration) reuse them instead of faulting in fresh pages every time.
-    /// The partial products are summed in range order, so y depends only on the thread count.
+    /// The partial products are summed in range order, so y does not depend on the thread count.
     pub fn matvec_into(&self, x: &[f64], y: &mut [f64], partials: &mut Vec<Vec<f64>>) {
         lower_matvec_into(&self.col_ptr, &self.row_idx, &self.vals, x, y, partials);
     }
@@ -178,13 +184,13 @@ fn lower_matvec_into(
     partials: &mut Vec<Vec<f64>>,
 ) {
     let dim = col_ptr.len() - 1;
-    let threads = rayon::current_num_threads().max(1);
+    let parts = SCATTER_PARTS;
     let entries = col_ptr[dim];
-    // bounds[k] = the first column whose entries start at or after k / threads of them.
-    let bounds: Vec<usize> = (0..=threads)
+    // bounds[k] = the first column whose entries start at or after k / parts of them.
+    let bounds: Vec<usize> = (0..=parts)
         .map(|k| {
             col_ptr
-                .partition_point(|&p| p * threads < k * entries)
+                .partition_point(|&p| p * parts < k * entries)
                 .min(dim)
         })
         .collect();
@@ -1101,10 +1107,9 @@ impl Factor<'_> {
                 }
             });
         let z = &*lt_z;
-        // z <- L z, out of place: supernodes scatter into per-thread accumulators, then summed
-        // in chunk order.
-        let threads = rayon::current_num_threads().max(1);
-        let per = supernodes.div_ceil(threads).max(1);
+        // z <- L z, out of place: supernodes scatter into one accumulator per part, then summed
+        // in part order.
+        let per = supernodes.div_ceil(SCATTER_PARTS).max(1);
         partials.resize_with(supernodes.div_ceil(per), Vec::new);
         partials
             .par_iter_mut()
@@ -1356,13 +1361,19 @@ mod tests {
                 .map(|r| (0..dim).map(|c| a[(r, c)] * x[c]).sum())
                 .collect();
             let close = |y: &[f64], z: &[f64]| y.iter().zip(z).all(|(u, v)| (u - v).abs() <= 1e-12);
-            // The column ranges of the scatter, one per thread (all the work in the first half).
-            for threads in [1usize, 2, 3] {
+            // The column ranges of the scatter (all the work in the first half), on any number of
+            // threads: the same bits.
+            let on = |threads: usize| {
                 let pool = rayon::ThreadPoolBuilder::new()
                     .num_threads(threads)
                     .build()
                     .unwrap();
-                assert!(close(&pool.install(|| lower.matvec(&x)), &exact));
+                pool.install(|| lower.matvec(&x))
+            };
+            let first = on(1);
+            assert!(close(&first, &exact));
+            for threads in [2usize, 3, 5] {
+                assert_eq!(on(threads), first, "{threads} threads");
             }
             // Relabelled by groups (unknown u and u + n of agent u / 1 together), in a
             // scrambled order of the groups: y is x's product in the new labels.
@@ -1716,6 +1727,40 @@ mod tests {
             .unwrap()
             .backward_error;
         assert!((off - 1e-6).abs() < 1e-9, "{off}");
+    }
+
+    /// A count's evidence (inertia, backward error) is the same bits on any number of threads:
+    /// the scatter passes have a fixed number of parts, the norms fixed chunks.
+    #[test]
+    fn count_evidence_is_the_same_on_any_number_of_threads() {
+        let mut state = 29u64;
+        let n = 40_000;
+        let mut e = Vec::new();
+        for i in 0..n {
+            e.push((i, i, 2.0 + xorshift(&mut state)));
+            for gap in [1usize, 37, 211] {
+                if i + gap < n {
+                    e.push((i + gap, i, xorshift(&mut state) - 0.5));
+                }
+            }
+        }
+        let counter =
+            InertiaCounter::new(SymmetricLower::from_lower_entries(n, e).unwrap()).unwrap();
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let c = counter.count_below(1.7).unwrap();
+                (c.inertia.negative, c.backward_error.to_bits())
+            })
+        };
+        let first = on(1);
+        assert!(f64::from_bits(first.1) > 0.0 && first.0 > 0 && first.0 < n);
+        for threads in [2usize, 3, 4, 2] {
+            assert_eq!(on(threads), first, "{threads} threads");
+        }
     }
 
     #[test]
