@@ -1,5 +1,8 @@
 """Sparse verdicts (bearingrs.sparse) against SVDs of the same matrices and the dense path."""
 
+import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -189,6 +192,39 @@ def test_moved_upper_end_is_flagged_and_its_count_is_exact():
     assert max(dec.backward_error_ratios) > CERTIFY_FRACTION
     check_counts(f, a)
     assert not a.rigidity.upper_moved
+
+
+def test_evidence_is_the_same_on_any_number_of_threads(tmp_path):
+    # Large enough for the parallel paths (J(L_B) has 24 000 unknowns: chunked dot products, the
+    # scatter products' parts). The counts' evidence, ratios and shifts included, must be the
+    # same bits with 1 and with 3 threads (before: the last bits followed the threads). Not the
+    # refinement's: its dense QR and SVD (faer, split by the thread count) move rounding-level
+    # singular values (~1e-13 here) and the bound built on them in the last digits.
+    script = (
+        "import json, sys, warnings, numpy as np, bearingrs as br\n"
+        "from scipy.spatial import cKDTree\n"
+        "from bearingrs.sparse import analyze_sparse\n"
+        "rng = np.random.default_rng(5); p = rng.random((6000, 2))\n"
+        "_, idx = cKDTree(p).query(p, 5)\n"
+        "f = br.Formation(p, np.column_stack([np.repeat(np.arange(6000), 4), idx[:, 1:].ravel()]))\n"
+        "warnings.simplefilter('ignore')\n"
+        "a = analyze_sparse(f, eigenvalue=False)\n"
+        "refined = ('refined_singular_values', 'refined_upper_bound', 'refined_distance_bound')\n"
+        "out = {k: {f: v for f, v in getattr(a, k).to_dict().items() if f not in refined}\n"
+        "       for k in ('rigidity', 'laplacian')}\n"
+        "out['ratios'] = [float(r).hex() for k in ('rigidity', 'laplacian')\n"
+        "                 for r in getattr(a, k).backward_error_ratios]\n"
+        "out['sigma_max'] = [getattr(a, k).sigma_max.hex() for k in ('rigidity', 'laplacian')]\n"
+        "json.dump(out, open(sys.argv[1], 'w'), default=str)\n"
+    )
+    outs = []
+    for threads in ("1", "3"):
+        out = tmp_path / f"evidence{threads}.json"
+        env = dict(os.environ, RAYON_NUM_THREADS=threads)
+        subprocess.run([sys.executable, "-c", script, str(out)], check=True, env=env)
+        outs.append(json.loads(out.read_text()))
+    assert outs[0]["ratios"], outs[0]
+    assert outs[0] == outs[1]
 
 
 def test_rigidity_only_and_result_fields():
