@@ -99,3 +99,19 @@ def assert_one_line_error(status, err, *fragments):
     assert len(lines) == 1, err
     for fragment in fragments:
         assert fragment in err, err
+
+
+def outputs_on_threads(script: str, tmp_path, threads=("1", "3")) -> list:
+    """Runs `script` in a new interpreter once per entry of `threads` (RAYON_NUM_THREADS), with
+    the path of a fresh output file as sys.argv[1]; returns those paths, in that order."""
+    import os
+    import subprocess
+    import sys
+
+    outs = []
+    for count in threads:
+        out = tmp_path / f"out-{count}-threads"
+        env = dict(os.environ, RAYON_NUM_THREADS=count)
+        subprocess.run([sys.executable, "-c", script, str(out)], check=True, env=env)
+        outs.append(out)
+    return outs

@@ -1,10 +1,6 @@
 """The bearing-only law u_i = -sum_j P_{g_ij(t)} g*_ij (law="bearing-only"): field against the
 numpy reference, invariants, convergence, scipy, collisions, noise."""
 
-import os
-import subprocess
-import sys
-
 import bearingrs as br
 import numpy as np
 import pytest
@@ -12,7 +8,7 @@ from bearingrs import _core, reference
 from bearingrs.simulation import Trajectory
 from hypothesis import given
 from scipy.integrate import solve_ivp
-from strategies import formations
+from strategies import formations, outputs_on_threads
 
 SQUARE = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]])
 # Fig. 4(a)'s graph made undirected: infinitesimally bearing rigid in R^2.
@@ -142,14 +138,9 @@ def test_noise_is_seeded_and_independent_of_the_thread_count(tmp_path):
         "f = br.Formation.undirected(p, pairs)\n"
         "tr = br.simulate(f, p * 1.1 + 1e-4 * np.sin(np.arange(2 * n)).reshape(n, 2), 5e-4, dt=1e-4,\n"
         "                 law='bearing-only', bearing_noise=0.1, seed=7, max_records=2)\n"
-        "np.save(sys.argv[1], tr.final_positions)\n"
+        "np.save(open(sys.argv[1], 'wb'), tr.final_positions)\n"
     )
-    outs = []
-    for threads in ("1", "2"):
-        out = tmp_path / f"p{threads}.npy"
-        env = dict(os.environ, RAYON_NUM_THREADS=threads)
-        subprocess.run([sys.executable, "-c", script, str(out)], check=True, env=env)
-        outs.append(np.load(out))
+    outs = [np.load(out) for out in outputs_on_threads(script, tmp_path, ("1", "2"))]
     assert np.array_equal(outs[0], outs[1])
 
 

@@ -1,5 +1,6 @@
 """Leader-follower algebra: L_ff, L_fl, the target, the tracking lag, localizability, stability."""
 
+import json
 import warnings
 from fractions import Fraction
 
@@ -9,7 +10,7 @@ import pytest
 from bearingrs import reference as ref
 from hypothesis import given
 from hypothesis import strategies as st
-from strategies import formations
+from strategies import formations, outputs_on_threads
 
 SQUARE = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]])
 SQUARE_PAIRS = [(0, 1), (1, 2), (2, 3), (3, 0), (0, 2)]
@@ -164,6 +165,30 @@ def test_large_undirected_knn_takes_the_sparse_path():
     assert lf.decision.route == "symmetric"
     assert lf.localizable
     np.testing.assert_allclose(lf.target(p[[0, 1, 2]]), p, atol=1e-9)
+
+
+def test_decisions_and_targets_are_the_same_on_any_number_of_threads(tmp_path):
+    # 6000 agents: the Lanczos, CG and backward-error sums run in parallel chunks. The decision
+    # (every field) and the target (every bit) must not change with the thread count (before:
+    # sigma_max and the target differed in the last bits between 1 and 3 threads).
+    script = (
+        "import json, sys, numpy as np, bearingrs as br\n"
+        "from scipy.spatial import cKDTree\n"
+        "rng = np.random.default_rng(5); n = 6000; p = rng.random((n, 2))\n"
+        "_, nbr = cKDTree(p).query(p, k=8)\n"
+        "pairs = np.column_stack([np.repeat(np.arange(n), 7), nbr[:, 1:].ravel()])\n"
+        "out = []\n"
+        "for f in (br.Formation.undirected(p, np.unique(np.sort(pairs, axis=1), axis=0)),\n"
+        "          br.Formation(p, pairs)):\n"
+        "    lf = f.with_leaders(np.arange(0, n, 600))\n"
+        "    t = lf.target(p[lf.leaders] * 1.5) if lf.localizable else None\n"
+        "    out.append([lf.decision.to_dict(), lf.decision.sigma_max.hex(),\n"
+        "                None if t is None else [float(x).hex() for x in t.ravel()]])\n"
+        "json.dump(out, open(sys.argv[1], 'w'), default=str)\n"
+    )
+    first, other = (json.loads(out.read_text()) for out in outputs_on_threads(script, tmp_path))
+    assert first[0][2] is not None, "the undirected formation is localizable"
+    assert first == other
 
 
 # --- bad input -----------------------------------------------------------------------------

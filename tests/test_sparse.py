@@ -1,8 +1,6 @@
 """Sparse verdicts (bearingrs.sparse) against SVDs of the same matrices and the dense path."""
 
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -20,6 +18,7 @@ from bearingrs.sparse import (
 from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
+from strategies import outputs_on_threads
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
 from workloads import lattice  # noqa: E402
@@ -217,12 +216,7 @@ def test_evidence_is_the_same_on_any_number_of_threads(tmp_path):
         "out['sigma_max'] = [getattr(a, k).sigma_max.hex() for k in ('rigidity', 'laplacian')]\n"
         "json.dump(out, open(sys.argv[1], 'w'), default=str)\n"
     )
-    outs = []
-    for threads in ("1", "3"):
-        out = tmp_path / f"evidence{threads}.json"
-        env = dict(os.environ, RAYON_NUM_THREADS=threads)
-        subprocess.run([sys.executable, "-c", script, str(out)], check=True, env=env)
-        outs.append(json.loads(out.read_text()))
+    outs = [json.loads(out.read_text()) for out in outputs_on_threads(script, tmp_path)]
     assert outs[0]["ratios"], outs[0]
     assert outs[0] == outs[1]
 
