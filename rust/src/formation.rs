@@ -129,7 +129,7 @@ impl Formation {
     }
     /// e_ij = p_j - p_i per edge, row-major (m, d) (computed on first call, then kept).
     pub fn edge_vectors(&self) -> &[f64] {
-        self.edge_vectors.get_or_init(|| {
+        crate::once::get_or_compute::<Vec<f64>>(&self.edge_vectors, || {
             let d = self.d;
             let mut out = large_vec(0.0, self.m() * d);
             out.par_chunks_mut(d)
@@ -144,7 +144,7 @@ impl Formation {
     }
     /// g_ij = e_ij / |e_ij| per edge, row-major (m, d) (computed on first call, then kept).
     pub fn bearings(&self) -> &[f64] {
-        self.bearings.get_or_init(|| {
+        crate::once::get_or_compute::<Vec<f64>>(&self.bearings, || {
             let d = self.d;
             let mut out = large_vec(0.0, self.m() * d);
             out.par_chunks_mut(d)

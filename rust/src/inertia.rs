@@ -752,7 +752,7 @@ impl InertiaCounter {
                 self.factorization_bytes(),
             )?;
         }
-        let permuted = self.permuted.get_or_init(|| self.permute());
+        let permuted = crate::once::get_or_compute(&self.permuted, || self.permute());
         let mut bufs = spare.unwrap_or_default();
         // A reused buffer already has every length below, so the resizes write nothing then.
         bufs.shifted.resize(permuted.vals.len(), 0.0);
@@ -818,6 +818,13 @@ impl InertiaCounter {
 
     /// The matrix permuted by the symbolic analysis' fill-reducing order, by faer's own routine
     /// (the input its numeric factorization would build for itself).
+    /// Permutes the matrix into the fill-reducing order now, once (every factorization starts
+    /// from that copy): called before two counts run side by side, so that they do not both
+    /// build it.
+    pub fn prepare(&self) {
+        crate::once::get_or_compute(&self.permuted, || self.permute());
+    }
+
     fn permute(&self) -> PermutedLower {
         let a = &self.matrix;
         let n = a.dim;

@@ -20,6 +20,7 @@ pub mod interrupt;
 pub mod kernels;
 pub mod leader_follower;
 pub mod offload;
+pub mod once;
 pub mod ordering;
 pub mod persistence_test;
 pub mod rank;

@@ -1102,6 +1102,7 @@ impl SparsePlan {
         let needs_persistence_count = structure.as_ref().is_some_and(|l| l.kappa > 0);
         let (decided, mut persistence_count) =
             if needs_persistence_count && rigidity_count.two_counts_fit() {
+                rigidity_count.counter.prepare();
                 let (decided, count) = crate::interrupt::join(
                     || rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null),
                     || rigidity_count.count_or_unresolved(persistence_shift),
@@ -2121,6 +2122,40 @@ mod tests {
             est <= 3.0 * (1.0 + 1e-12) && est > 3.0 * (1.0 - 1e-3),
             "{est}"
         );
+    }
+
+    /// The Gram's parallel loop over agents is the first to ask a fresh formation for its
+    /// bearings, whose cache fills with a parallel loop of its own: with `OnceLock::get_or_init`
+    /// a worker that re-entered it from a stolen piece of the outer loop waited for itself
+    /// (the Python sparse analysis of this formation hung in 2 of 4 runs with 3 threads; gdb
+    /// showed that stack). The hang depends on the scheduling: this test did not hit it in the
+    /// few runs made with `get_or_init` back in place, so it guards, it does not reproduce.
+    #[test]
+    fn the_gram_of_a_fresh_formation_does_not_deadlock() {
+        crate::once::tests::finishes_in_a_pool(3, || {
+            let n = 12_000usize;
+            let mut state = 7u64;
+            let positions: Vec<f64> = (0..3 * n)
+                .map(|_| {
+                    state ^= state << 13;
+                    state ^= state >> 7;
+                    state ^= state << 17;
+                    (state >> 11) as f64 / (1u64 << 53) as f64
+                })
+                .collect();
+            let edges: Vec<i64> = (0..n as i64)
+                .flat_map(|i| {
+                    [1, 7, 49, 343]
+                        .into_iter()
+                        .flat_map(move |k| [i, (i + k) % n as i64])
+                })
+                .collect();
+            for _ in 0..12 {
+                let f = Formation::new(positions.clone(), 3, &edges).unwrap();
+                let (gram, _) = rigidity_gram(&f);
+                assert_eq!(gram.dim, 3 * n);
+            }
+        });
     }
 
     /// sigma_max sets every shift of a rank decision, so its estimate must not change with the

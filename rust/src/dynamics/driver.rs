@@ -399,8 +399,9 @@ impl<F: VectorField + 'static> Simulator<F> {
         if self.field.target().ordering() == AgentOrdering::Identity {
             return &self.x[..nd];
         }
-        self.user_state
-            .get_or_init(|| self.field.target().to_user(&self.x[..nd]))
+        crate::once::get_or_compute::<Vec<f64>>(&self.user_state, || {
+            self.field.target().to_user(&self.x[..nd])
+        })
     }
     /// A copy of [`Simulator::state`] (one n d buffer, without filling the user-order cache).
     pub fn state_vec(&self) -> Vec<f64> {
