@@ -1,10 +1,11 @@
 """One fresh call of both sparse verdicts (no rigidity eigenvalue) on a benches/workloads.py workload.
 
-    python benches/sparse_fresh.py N D [--family knn4]
+    python benches/sparse_fresh.py N D [--family knn4] [--repeat K]
 
 Prints the wall time of `analyze_sparse(f, eigenvalue=False)` on a freshly built Formation, the
 process's peak RSS, both decisions (`describe()`, with the backward error / shift of every count)
-and the orderings chosen. For before / after comparisons of two builds, run it with
+and the orderings chosen; `--repeat K` makes K fresh calls in one process and adds each
+decision's sigma_max, so that run-to-run differences of the evidence show. For before / after comparisons of two builds, run it with
 `PYTHONPATH=<unpacked wheel>` per build, alternating (benches/results/sparse-2d/session14.md).
 """
 
@@ -29,19 +30,25 @@ def main() -> None:
     ap.add_argument("n", type=int)
     ap.add_argument("d", type=int)
     ap.add_argument("--family", default="knn4", choices=["knn3", "knn4", "knn4-undirected", "lattice"])
+    ap.add_argument("--repeat", type=int, default=1, help="fresh calls in this process (default 1)")
     args = ap.parse_args()
     p, e, undirected = workload(args.family, args.n, args.d)
-    f = br.Formation.undirected(p, e) if undirected else br.Formation(p, e)
     warnings.simplefilter("ignore")  # the decisions are printed below, ambiguous or not
-    start = time.perf_counter()
-    a = analyze_sparse(f, eigenvalue=False)
-    seconds = time.perf_counter() - start
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"{args.family} n={args.n} d={args.d}: both verdicts {seconds:.1f} s, peak RSS {peak_mb:.0f} MB")
-    for name, dec in (("R_B", a.rigidity), ("L_B", a.laplacian)):
-        print(f"{name}: {dec.describe()}")
-        print(f"  backward error / shift per count: {[f'{r:.2g}' for r in dec.backward_error_ratios]}")
-    print("orderings:", "; ".join(str(o) for o in a.orderings))
+    for run in range(args.repeat):
+        f = br.Formation.undirected(p, e) if undirected else br.Formation(p, e)
+        start = time.perf_counter()
+        a = analyze_sparse(f, eigenvalue=False)
+        seconds = time.perf_counter() - start
+        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        label = f" (run {run + 1} of {args.repeat})" if args.repeat > 1 else ""
+        print(f"{args.family} n={args.n} d={args.d}{label}: both verdicts {seconds:.1f} s, peak RSS {peak_mb:.0f} MB")
+        for name, dec in (("R_B", a.rigidity), ("L_B", a.laplacian)):
+            if dec is None:
+                continue
+            print(f"{name}: {dec.describe()}")
+            print(f"  sigma_max {dec.sigma_max!r}, rank {dec.rank}")
+            print(f"  backward error / shift per count: {[f'{r:.2g}' for r in dec.backward_error_ratios]}")
+        print("orderings:", "; ".join(str(o) for o in a.orderings))
 
 
 if __name__ == "__main__":
