@@ -40,6 +40,11 @@ trivial motions deflated). Null-space bases are given when a decision rests on t
 motions (then they are the basis) or on refined singular values (their Ritz vectors), and
 Null(L_B) = Null(R_B) for persistent formations; otherwise they are None and
 `null_space_reason` says why.
+
+The counts' evidence (sigma_max, shifts, counts, backward-error ratios, ranks) is the same in
+every run and for any number of threads (`RAYON_NUM_THREADS`): the parallel sums are taken over
+fixed chunks. The refinement's values, rounding-level singular values and their bounds, can
+differ in the last digits with the thread count (dense QR / SVD).
 """
 
 from __future__ import annotations
