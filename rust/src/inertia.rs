@@ -184,13 +184,12 @@ fn lower_matvec_into(
     partials: &mut Vec<Vec<f64>>,
 ) {
     let dim = col_ptr.len() - 1;
-    let parts = SCATTER_PARTS;
     let entries = col_ptr[dim];
-    // bounds[k] = the first column whose entries start at or after k / parts of them.
-    let bounds: Vec<usize> = (0..=parts)
+    // bounds[k] = the first column whose entries start at or after k / SCATTER_PARTS of them.
+    let bounds: Vec<usize> = (0..=SCATTER_PARTS)
         .map(|k| {
             col_ptr
-                .partition_point(|&p| p * parts < k * entries)
+                .partition_point(|&p| p * SCATTER_PARTS < k * entries)
                 .min(dim)
         })
         .collect();
