@@ -174,11 +174,11 @@ def test_random_digraphs_counts_exact(seed, n, d, prob):
 
 
 def test_moved_upper_end_is_flagged_and_its_count_is_exact():
-    # A digraph found by search (seed 451 of 2000, the only one of 4000 decisions): the count at the
+    # A digraph found by search (seed 713, the only one of 4000 seeds): the count at the
     # window's upper end is not certified, so the first certified count above it bounds the window.
     # It hangs on the counts' last bits: those are the same on any thread count (the scatter
     # products have a fixed number of parts), but a change of the arithmetic can need a new search.
-    rng = np.random.default_rng(451)
+    rng = np.random.default_rng(713)
     n, d = int(rng.integers(4, 14)), int(rng.integers(2, 4))
     p = rng.standard_normal((n, d))
     edges = np.array([(i, j) for i in range(n) for j in range(n) if i != j and rng.random() < 0.35])

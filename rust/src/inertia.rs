@@ -1057,93 +1057,120 @@ impl Factor<'_> {
         let inv = self.lblt.perm().arrays().1;
         let subdiag = self.subdiag();
         // z = Q^T x in the factored ordering.
-        let ApplyWork { qx, lt_z, partials } = work;
+        let ApplyWork { qx, partials } = work;
         qx.resize(n, 0.0);
         qx.par_iter_mut()
             .zip(original.par_iter())
             .for_each(|(z, &o)| *z = x[o]);
         let z: &[f64] = qx;
         let supernodes = sym.n_supernodes();
-        // z <- L^T z, out of place: each supernode's columns read z only and write their own
-        // slice of the output (parallel, no allocation per supernode).
-        lt_z.resize(n, 0.0);
-        let mut slices: Vec<&mut [f64]> = Vec::with_capacity(supernodes);
-        let mut rest = lt_z.as_mut_slice();
-        for s in 0..supernodes {
-            let (head, tail) = rest.split_at_mut(self.lblt.supernode(s).val().ncols());
-            slices.push(head);
-            rest = tail;
+        // One pass over L: each supernode computes its slice w of B L^T z (it reads z only) and
+        // at once scatters L w into its part's accumulator, while its columns are in cache (two
+        // passes, L^T then L, read the factor twice: ~70% of a count's estimate at 10^6 agents).
+        // The parts are consecutive supernodes holding equal shares of L's entries (the top
+        // separators' few supernodes hold much of the fill): fixed by the factor's structure,
+        // so the sums, like the L pass's, do not depend on the thread count.
+        let entries: Vec<usize> = (0..supernodes)
+            .scan(0usize, |total, s| {
+                let ls = self.lblt.supernode(s).val();
+                *total += ls.nrows() * ls.ncols();
+                Some(*total)
+            })
+            .collect();
+        let total = entries.last().copied().unwrap_or(0);
+        // Part k ends after the supernodes whose entries reach k / SCATTER_PARTS of them.
+        let bounds: Vec<usize> = (0..=SCATTER_PARTS)
+            .map(|k| entries.partition_point(|&e| e * SCATTER_PARTS < k * total))
+            .collect();
+        let mut ranges: Vec<(usize, usize)> = bounds.windows(2).map(|w| (w[0], w[1])).collect();
+        if let Some(last) = ranges.last_mut() {
+            last.1 = supernodes;
         }
-        // The rows below a supernode's diagonal block are gathered once per supernode (not once
-        // per column): each column is then two contiguous dot products.
-        slices
-            .into_par_iter()
-            .with_min_len(64)
-            .enumerate()
-            .for_each_init(Vec::new, |gathered: &mut Vec<f64>, (s, out)| {
-                let node = self.lblt.supernode(s);
-                let ls = node.val();
-                let (start, size) = (node.start(), ls.ncols());
-                gathered.clear();
-                gathered.extend(node.pattern().iter().map(|&row| z[inv[row]]));
-                let below = ls.nrows() - size;
-                for (j, o) in out.iter_mut().enumerate() {
-                    let mut acc = z[start + j];
-                    for i in j + 1..size {
-                        acc += ls[(i, j)] * z[start + i];
-                    }
-                    for (l, g) in ls.col(j).subrows(size, below).iter().zip(gathered.iter()) {
-                        acc += l * g;
-                    }
-                    *o = acc;
-                }
-                // out <- B out: B's 2 x 2 blocks lie inside a supernode (intranode pivoting).
-                let mut j = 0;
-                while j < size {
-                    let b = subdiag[start + j];
-                    if b == 0.0 {
-                        out[j] *= ls[(j, j)];
-                        j += 1;
-                    } else {
-                        let (u, v) = (out[j], out[j + 1]);
-                        out[j] = ls[(j, j)] * u + b * v;
-                        out[j + 1] = b * u + ls[(j + 1, j + 1)] * v;
-                        j += 2;
-                    }
-                }
-            });
-        let z = &*lt_z;
-        // z <- L z, out of place: supernodes scatter into one accumulator per part, then summed
-        // in part order.
-        let per = supernodes.div_ceil(SCATTER_PARTS).max(1);
-        partials.resize_with(supernodes.div_ceil(per), Vec::new);
-        partials
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(chunk, acc)| {
+        ranges.retain(|&(a, b)| a < b);
+        partials.resize_with(ranges.len(), Vec::new);
+        ranges
+            .par_iter()
+            .zip(partials.par_iter_mut())
+            .for_each(|(&(first, end), acc)| {
                 acc.clear();
                 acc.resize(n, 0.0);
-                // A supernode's contributions below its diagonal block are summed contiguously,
-                // then scattered once per row (not once per column).
-                let mut below: Vec<f64> = Vec::new();
-                for s in chunk * per..((chunk + 1) * per).min(supernodes) {
+                let (mut local, mut below, mut w) = (Vec::new(), Vec::new(), Vec::new());
+                for s in first..end {
                     let node = self.lblt.supernode(s);
-                    let ls = node.val();
-                    let (start, size) = (node.start(), ls.ncols());
-                    below.clear();
-                    below.resize(node.pattern().len(), 0.0);
-                    let rows_below = below.len();
-                    for j in 0..size {
-                        let zj = z[start + j];
-                        acc[start + j] += zj;
-                        for i in j + 1..size {
-                            acc[start + i] += ls[(i, j)] * zj;
+                    let ls = node
+                        .val()
+                        .try_as_col_major()
+                        .expect("faer stores a supernode's values by columns");
+                    let (start, size, rows) = (node.start(), ls.ncols(), ls.nrows());
+                    let column = |j: usize| ls.col(j).as_slice();
+                    // The supernode's rows of z: its own unknowns, then the rows below its
+                    // diagonal block (gathered once per supernode, not once per column).
+                    local.clear();
+                    local.extend_from_slice(&z[start..start + size]);
+                    local.extend(node.pattern().iter().map(|&row| z[inv[row]]));
+                    // w = L^T z on the supernode's columns, z_j + sum_{i > j} l_ij z_i in row
+                    // order per column; four columns at a time share the loop over their
+                    // common rows (four independent sums instead of one chain of additions).
+                    w.clear();
+                    let mut j = 0;
+                    while j < size {
+                        let group = (size - j).min(4);
+                        let mut sums = [0.0f64; 4];
+                        for (q, sum) in sums.iter_mut().enumerate().take(group) {
+                            let c = column(j + q);
+                            *sum = local[j + q];
+                            for i in j + q + 1..j + group {
+                                *sum += c[i] * local[i];
+                            }
                         }
-                        for (b, l) in below
-                            .iter_mut()
-                            .zip(ls.col(j).subrows(size, rows_below).iter())
-                        {
-                            *b += l * zj;
+                        if group == 4 {
+                            let (c0, c1, c2, c3) =
+                                (column(j), column(j + 1), column(j + 2), column(j + 3));
+                            for i in j + 4..rows {
+                                let x = local[i];
+                                sums[0] += c0[i] * x;
+                                sums[1] += c1[i] * x;
+                                sums[2] += c2[i] * x;
+                                sums[3] += c3[i] * x;
+                            }
+                        } else {
+                            // Narrow supernodes (most of a 2-D problem's): one column's sum
+                            // split over four lanes instead.
+                            for (q, sum) in sums.iter_mut().enumerate().take(group) {
+                                let from = j + group;
+                                *sum += dot_in_lanes(&column(j + q)[from..], &local[from..rows]);
+                            }
+                        }
+                        w.extend_from_slice(&sums[..group]);
+                        j += group;
+                    }
+                    // w <- B w: B's 2 x 2 blocks lie inside a supernode (intranode pivoting).
+                    let mut j = 0;
+                    while j < size {
+                        let (d, b) = (column(j)[j], subdiag[start + j]);
+                        if b == 0.0 {
+                            w[j] *= d;
+                            j += 1;
+                        } else {
+                            let (u, v, e) = (w[j], w[j + 1], column(j + 1)[j + 1]);
+                            w[j] = d * u + b * v;
+                            w[j + 1] = b * u + e * v;
+                            j += 2;
+                        }
+                    }
+                    // acc += L w, column by column: the rows below the diagonal block are summed
+                    // contiguously, then scattered once per row (not once per column).
+                    below.clear();
+                    below.resize(rows - size, 0.0);
+                    let own = &mut acc[start..start + size];
+                    for (j, &wj) in w.iter().enumerate() {
+                        let c = column(j);
+                        own[j] += wj;
+                        for (o, l) in own[j + 1..].iter_mut().zip(&c[j + 1..size]) {
+                            *o += l * wj;
+                        }
+                        for (b, l) in below.iter_mut().zip(&c[size..]) {
+                            *b += l * wj;
                         }
                     }
                     for (&row, b) in node.pattern().iter().zip(&below) {
@@ -1226,6 +1253,25 @@ impl Factor<'_> {
     }
 }
 
+/// sum_i a_i b_i over four interleaved partial sums (element i goes to sum i mod 4), added as
+/// (s0 + s1) + (s2 + s3), then the remainder left to right: independent additions that the
+/// compiler vectorizes, where one running sum waits for each addition in turn.
+fn dot_in_lanes(a: &[f64], b: &[f64]) -> f64 {
+    let mut lanes = [0.0f64; 4];
+    let (head_a, tail_a) = a.split_at(a.len() - a.len() % 4);
+    let (head_b, tail_b) = b.split_at(head_a.len());
+    for (x, y) in head_a.chunks_exact(4).zip(head_b.chunks_exact(4)) {
+        for k in 0..4 {
+            lanes[k] += x[k] * y[k];
+        }
+    }
+    let mut sum = (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]);
+    for (x, y) in tail_a.iter().zip(tail_b) {
+        sum += x * y;
+    }
+    sum
+}
+
 /// Where the backward-error power iteration works: A's own unknowns, or the fill-reducing order
 /// (the same ||E||; there the products gather from nearby unknowns, not from all over vectors
 /// of 10^6 and more: ~40% of a count's estimate at 10^6 agents went to A's product in the input
@@ -1254,8 +1300,6 @@ fn with_inverse(original: Vec<usize>) -> (Vec<usize>, Vec<usize>) {
 struct ApplyWork {
     /// Q^T x in the factored ordering, then the sum of the L pass.
     qx: Vec<f64>,
-    /// B L^T Q^T x.
-    lt_z: Vec<f64>,
     /// The L pass's per-chunk accumulators.
     partials: Vec<Vec<f64>>,
 }
@@ -1711,6 +1755,39 @@ mod tests {
                 assert!(y.iter().zip(&exact).all(|(u, v)| (u - v).abs() < 1e-12));
             }
         });
+    }
+
+    /// The fused product Q L B L^T Q^T v of the backward-error estimate on factors with wide
+    /// supernodes (the four-column sums and their remainders) and 2 x 2 pivots: against the
+    /// factored matrix E is rounding; against A - (s + 1e-6) I it is 1e-6 I.
+    #[test]
+    fn backward_error_of_wide_supernodes_and_two_by_two_pivots_is_rounding() {
+        let (mut state, mut remainder_seen) = (5u64, false);
+        for (n, density) in [(150, 0.5), (203, 0.3), (97, 0.9)] {
+            let a = random_symmetric(n, density, &mut state);
+            let counter = InertiaCounter::new(from_dense(&a)).unwrap();
+            let SymbolicCholeskyRaw::Supernodal(sym) = counter.symbolic.raw() else {
+                panic!("supernodal expected");
+            };
+            let widths: Vec<usize> = (0..sym.n_supernodes())
+                .map(|s| sym.supernode_end()[s] - sym.supernode_begin()[s])
+                .collect();
+            assert!(widths.iter().any(|&w| w >= 9), "n {n}: widths {widths:?}");
+            remainder_seen |= widths.iter().any(|&w| w > 4 && w % 4 != 0);
+            let norm = a.norm_l2();
+            let c = counter.count_below(0.01).unwrap();
+            assert!(c.two_by_two_pivots > 0, "n {n}: {c:?}");
+            assert!(c.backward_error < 1e-13 * norm, "n {n}: {c:?}");
+            let off = counter
+                .count_checked_against(0.01, 0.01 + 1e-6)
+                .unwrap()
+                .backward_error;
+            assert!((off - 1e-6).abs() < 1e-9, "n {n}: {off}");
+        }
+        assert!(
+            remainder_seen,
+            "no wide supernode with a partial group of columns"
+        );
     }
 
     #[test]
