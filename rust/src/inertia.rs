@@ -204,7 +204,7 @@ fn lower_matvec_into(
         .zip(partials.par_iter_mut())
         .for_each(|(&(first, end), part)| {
             part.clear();
-            part.resize(dim, 0.0);
+            with_len(part, dim);
             for c in first..end {
                 let mut acc = 0.0;
                 for t in col_ptr[c]..col_ptr[c + 1] {
@@ -391,6 +391,17 @@ struct FactorBuffers {
     shifted: Vec<f64>,
     /// faer's workspace for the numeric factorization.
     scratch: Option<MemBuffer>,
+}
+
+/// `buf.resize(len, 0.0)`, except that a buffer never allocated becomes a fresh allocation
+/// advised to use huge pages before anything touches it (`formation::large_vec`): a factor of 10^8 entries
+/// otherwise takes ~2 s of page faults on one core before its factorization starts.
+fn with_len(buf: &mut Vec<f64>, len: usize) {
+    if buf.capacity() == 0 {
+        *buf = crate::formation::large_vec(0.0, len);
+    } else {
+        buf.resize(len, 0.0);
+    }
 }
 
 /// Multiply-adds of a supernodal factorization with this symbolic structure: column j of a
@@ -754,13 +765,16 @@ impl InertiaCounter {
         let permuted = crate::once::get_or_compute(&self.permuted, || self.permute());
         let mut bufs = spare.unwrap_or_default();
         // A reused buffer already has every length below, so the resizes write nothing then.
-        bufs.shifted.resize(permuted.vals.len(), 0.0);
-        bufs.shifted.copy_from_slice(&permuted.vals);
+        with_len(&mut bufs.shifted, permuted.vals.len());
+        bufs.shifted
+            .par_chunks_mut(1 << 16)
+            .zip(permuted.vals.par_chunks(1 << 16))
+            .for_each(|(to, from)| to.copy_from_slice(from));
         for &at in &permuted.diagonal_at {
             bufs.shifted[at] -= shift;
         }
         // faer zeroes L's values itself; only the lengths matter here.
-        bufs.l_values.resize(self.symbolic.len_val(), 0.0);
+        with_len(&mut bufs.l_values, self.symbolic.len_val());
         bufs.subdiag.resize(n, 0.0);
         bufs.subdiag.fill(0.0); // as a fresh factorization starts (faer writes every entry)
         bufs.fwd.resize(n, 0);
@@ -829,8 +843,8 @@ impl InertiaCounter {
         let n = a.dim;
         let (mut col_ptr, mut row_idx, mut vals) = (
             vec![0usize; n + 1],
-            vec![0usize; a.row_idx.len()],
-            vec![0.0f64; a.vals.len()],
+            crate::formation::large_vec(0usize, a.row_idx.len()),
+            crate::formation::large_vec(0.0f64, a.vals.len()),
         );
         match self.symbolic.perm() {
             Some(perm) => {
@@ -1093,7 +1107,7 @@ impl Factor<'_> {
             .zip(partials.par_iter_mut())
             .for_each(|(&(first, end), acc)| {
                 acc.clear();
-                acc.resize(n, 0.0);
+                with_len(acc, n);
                 let (mut local, mut below, mut w) = (Vec::new(), Vec::new(), Vec::new());
                 for s in first..end {
                     let node = self.lblt.supernode(s);
@@ -1816,12 +1830,14 @@ mod tests {
     /// the scatter passes have a fixed number of parts, the norms fixed chunks.
     #[test]
     fn count_evidence_is_the_same_on_any_number_of_threads() {
+        // More than two chunks of the chunked norms (2^14 entries each), and a narrow band, so
+        // that the debug build of the test factors quickly.
         let mut state = 29u64;
         let n = 40_000;
         let mut e = Vec::new();
         for i in 0..n {
             e.push((i, i, 2.0 + xorshift(&mut state)));
-            for gap in [1usize, 37, 211] {
+            for gap in [1usize, 7, 23] {
                 if i + gap < n {
                     e.push((i + gap, i, xorshift(&mut state) - 0.5));
                 }
