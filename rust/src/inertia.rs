@@ -394,8 +394,8 @@ struct FactorBuffers {
 }
 
 /// `buf.resize(len, 0.0)`, except that a buffer never allocated becomes a fresh allocation
-/// advised to use huge pages before anything touches it (`formation::large_vec`): a factor of 10^8 entries
-/// otherwise takes ~2 s of page faults on one core before its factorization starts.
+/// advised to use huge pages before anything touches it (`formation::large_vec`): a factor of
+/// 10^8 entries otherwise takes ~2 s of page faults on one core before its factorization starts.
 fn with_len(buf: &mut Vec<f64>, len: usize) {
     if buf.capacity() == 0 {
         *buf = crate::formation::large_vec(0.0, len);
@@ -1079,8 +1079,9 @@ impl Factor<'_> {
         let z: &[f64] = qx;
         let supernodes = sym.n_supernodes();
         // One pass over L: each supernode computes its slice w of B L^T z (it reads z only) and
-        // at once scatters L w into its part's accumulator, while its columns are in cache (two
-        // passes, L^T then L, read the factor twice: ~70% of a count's estimate at 10^6 agents).
+        // at once scatters L w into its part's accumulator, while its columns are in cache. (This
+        // product is ~2/3 of a count's estimate at 10^6 agents, perf; in two passes, its L^T sums
+        // were one chain of additions per column, bound by the adder's latency.)
         // The parts are consecutive supernodes holding equal shares of L's entries (the top
         // separators' few supernodes hold much of the fill): fixed by the factor's structure,
         // so the sums, like the L pass's, do not depend on the thread count.
@@ -1314,7 +1315,7 @@ fn with_inverse(original: Vec<usize>) -> (Vec<usize>, Vec<usize>) {
 struct ApplyWork {
     /// Q^T x in the factored ordering, then the sum of the L pass.
     qx: Vec<f64>,
-    /// The L pass's per-chunk accumulators.
+    /// The L pass's per-part accumulators.
     partials: Vec<Vec<f64>>,
 }
 
