@@ -185,19 +185,8 @@ fn lower_matvec_into(
 ) {
     let dim = col_ptr.len() - 1;
     let entries = col_ptr[dim];
-    // bounds[k] = the first column whose entries start at or after k / SCATTER_PARTS of them.
-    let bounds: Vec<usize> = (0..=SCATTER_PARTS)
-        .map(|k| {
-            col_ptr
-                .partition_point(|&p| p * SCATTER_PARTS < k * entries)
-                .min(dim)
-        })
-        .collect();
-    let mut ranges: Vec<(usize, usize)> = bounds.windows(2).map(|w| (w[0], w[1])).collect();
-    ranges.retain(|&(a, b)| a < b);
-    if let Some(last) = ranges.last_mut() {
-        last.1 = dim;
-    }
+    // Part k starts at the first column whose entries start at or after k / SCATTER_PARTS of them.
+    let ranges = scatter_part_ranges(col_ptr, entries, dim);
     partials.resize_with(ranges.len(), Vec::new);
     ranges
         .par_iter()
@@ -218,6 +207,26 @@ fn lower_matvec_into(
             }
         });
     sum_in_order(partials, y);
+}
+
+/// The `SCATTER_PARTS` ranges of items 0..len holding equal shares of `total` entries, given
+/// the nondecreasing running counts `cumulative` (a column pointer, or each item's end): range
+/// k starts at the first item whose count reaches k / SCATTER_PARTS of the total; empty ranges
+/// are dropped and the last one ends at `len`.
+fn scatter_part_ranges(cumulative: &[usize], total: usize, len: usize) -> Vec<(usize, usize)> {
+    let bounds: Vec<usize> = (0..=SCATTER_PARTS)
+        .map(|k| {
+            cumulative
+                .partition_point(|&p| p * SCATTER_PARTS < k * total)
+                .min(len)
+        })
+        .collect();
+    let mut ranges: Vec<(usize, usize)> = bounds.windows(2).map(|w| (w[0], w[1])).collect();
+    if let Some(last) = ranges.last_mut() {
+        last.1 = len;
+    }
+    ranges.retain(|&(a, b)| a < b);
+    ranges
 }
 
 /// Positions of the unknowns when their groups are laid out one after the other in `order`
@@ -1094,14 +1103,7 @@ impl Factor<'_> {
             .collect();
         let total = entries.last().copied().unwrap_or(0);
         // Part k ends after the supernodes whose entries reach k / SCATTER_PARTS of them.
-        let bounds: Vec<usize> = (0..=SCATTER_PARTS)
-            .map(|k| entries.partition_point(|&e| e * SCATTER_PARTS < k * total))
-            .collect();
-        let mut ranges: Vec<(usize, usize)> = bounds.windows(2).map(|w| (w[0], w[1])).collect();
-        if let Some(last) = ranges.last_mut() {
-            last.1 = supernodes;
-        }
-        ranges.retain(|&(a, b)| a < b);
+        let ranges = scatter_part_ranges(&entries, total, supernodes);
         partials.resize_with(ranges.len(), Vec::new);
         ranges
             .par_iter()
