@@ -172,7 +172,9 @@ pub(crate) fn collapse_pairs(edges: &[[usize; 2]]) -> (Vec<[usize; 2]>, Vec<(usi
 /// [`PebbleGame::rank_only`] (the rank and the accepted copies only, as needed by
 /// [`is_generically_rigid`]) skips component detection: it remembers the tight closure of every
 /// *rejected* edge in a union-find of tight sets (two tight sets sharing two vertices have a tight
-/// union), which rejects later edges inside them without a search. Both modes accept exactly the
+/// union), grows those sets by every vertex with k accepted edges into one of them
+/// ([`PebbleGame::join_known_tight_sets`]), and so rejects later edges inside them without a
+/// search. Both modes accept exactly the
 /// same edges (the greedy basis of the count matroid in insertion order).
 ///
 /// Two speed-ups keep the game near-linear on Laman-type graphs (measured: 10^5 Henneberg agents
@@ -198,6 +200,8 @@ pub struct PebbleGame {
     label: Vec<usize>,
     /// Rank-only mode: union-find parents of the tight-set nodes.
     tight_parent: Vec<usize>,
+    /// Rank-only mode: vertices to test for joining a known tight set (vertex, root).
+    joiners: Vec<(usize, usize)>,
     accepted: usize,
     /// Vertices visited by all pebble searches and closures so far (the game's work).
     work: u64,
@@ -243,6 +247,7 @@ impl PebbleGame {
             components: Vec::new(),
             label: try_vec(usize::MAX, if track_components { 0 } else { n }, what)?,
             tight_parent: Vec::new(),
+            joiners: Vec::new(),
             accepted: 0,
             work: 0,
             mark: try_vec(0, n, what)?,
@@ -415,6 +420,8 @@ impl PebbleGame {
         self.accepted += 1;
         if self.track_components {
             self.detect_component(u, v)?;
+        } else {
+            self.join_known_tight_sets(u, v);
         }
         Ok(true)
     }
@@ -455,8 +462,8 @@ impl PebbleGame {
     /// k edges of u inside H (H - u spans >= k|H| - l - deg(u) edges, at most k|H - u| - l by
     /// sparsity, so deg(u) = k). So while deg(u) < k only the pair can become tight; once
     /// deg(u) = k, with components tracked l pebbles are gathered on {u, w} and the general
-    /// detection runs, and in rank-only mode u
-    /// joins a known tight set T that holds all its neighbours (T + u spans k|T| - l + k edges).
+    /// detection runs. In rank-only mode the known tight sets grow by
+    /// [`Self::join_known_tight_sets`] (which covers u with all k edges into one known set).
     fn after_shortcut(&mut self, u: usize, w: usize) -> Result<()> {
         let deg = self.degree(u);
         if self.track_components {
@@ -480,26 +487,63 @@ impl PebbleGame {
             }
             return self.detect_component(u, w);
         }
-        if deg == self.k && self.label[u] == usize::MAX {
-            let mut root = usize::MAX;
-            for t in 0..deg {
-                let x = if t < self.out[u].len() {
-                    self.out[u][t]
-                } else {
-                    self.inn[u][t - self.out[u].len()]
-                };
-                if self.label[x] == usize::MAX {
-                    return Ok(());
-                }
-                let r = self.tight_root(self.label[x]);
-                if root != usize::MAX && r != root {
-                    return Ok(());
-                }
-                root = r;
-            }
-            self.label[u] = root;
-        }
+        self.join_known_tight_sets(u, w);
         Ok(())
+    }
+
+    /// Rank-only mode, after an accepted edge xy: grows the known tight sets by the
+    /// vertex-addition rule. A vertex z outside a known tight set S with at least k accepted edge
+    /// copies into S makes S + z tight (it spans k|S| - l + k = k|S + z| - l edges, the most the
+    /// sparsity allows), so z joins S, and z's unlabelled neighbours are tested against S in turn.
+    /// A rigid cluster growing one vertex at a time (a shuffled edge list of a triangulated grid)
+    /// is then known at once, and later edges inside it are rejected without a search (a failed
+    /// search walks the whole closure of the edge's ends). Exact: only tight sets are recorded.
+    fn join_known_tight_sets(&mut self, x: usize, y: usize) {
+        for (a, b) in [(x, y), (y, x)] {
+            if self.label[a] == usize::MAX && self.label[b] != usize::MAX {
+                let root = self.tight_root(self.label[b]);
+                self.joiners.push((a, root));
+            }
+        }
+        self.drain_joiners();
+    }
+
+    /// Tests the queued (vertex, root) pairs of [`Self::join_known_tight_sets`].
+    fn drain_joiners(&mut self) {
+        while let Some((z, root)) = self.joiners.pop() {
+            if self.label[z] != usize::MAX {
+                continue;
+            }
+            let deg = self.degree(z);
+            self.work += deg as u64;
+            let mut inside = 0;
+            for t in 0..deg {
+                let w = self.neighbour(z, t);
+                if self.label[w] != usize::MAX && self.tight_root(self.label[w]) == root {
+                    inside += 1;
+                }
+            }
+            if inside < self.k {
+                continue;
+            }
+            self.label[z] = root;
+            for t in 0..deg {
+                let w = self.neighbour(z, t);
+                if self.label[w] == usize::MAX {
+                    self.joiners.push((w, root));
+                }
+            }
+        }
+    }
+
+    /// The t-th accepted neighbour of z (out-list first, then in-list; one entry per copy).
+    fn neighbour(&self, z: usize, t: usize) -> usize {
+        let outs = self.out[z].len();
+        if t < outs {
+            self.out[z][t]
+        } else {
+            self.inn[z][t - outs]
+        }
     }
 
     /// Collects into `members` the closure of {u, v} along oriented edges, stamped `s` in `mark`;
@@ -560,6 +604,18 @@ impl PebbleGame {
                 self.component_mark[r] = seen;
             }
         }
+        // Unlabelled neighbours of the new set may now have k edges into it.
+        let root = self.tight_root(node);
+        for i in 0..self.members.len() {
+            let x = self.members[i];
+            for t in 0..self.degree(x) {
+                let w = self.neighbour(x, t);
+                if self.label[w] == usize::MAX {
+                    self.joiners.push((w, root));
+                }
+            }
+        }
+        self.drain_joiners();
     }
 
     /// After accepting uv: if some tight set now contains u and v, record the maximal one.
@@ -1721,6 +1777,34 @@ mod tests {
 
     /// The rank-only game (used by `is_generically_rigid` and the modular rank) accepts the same
     /// copies as the game with components, on random graphs with many redundant edges.
+    /// A vertex with k edges into a known tight set joins it, and so, in turn, does a neighbour
+    /// that now has k edges into the grown set: later edges inside are rejected without a search.
+    #[test]
+    fn vertices_with_k_edges_into_a_known_tight_set_join_it() {
+        let mut game = PebbleGame::rank_only(6, 2, 3).unwrap();
+        for [u, v] in [[0, 1], [1, 2], [0, 2]] {
+            assert!(game.insert(u, v).unwrap());
+        }
+        // the repeated pair is rejected by a search; its closure, the triangle, becomes known
+        assert!(!game.insert(0, 1).unwrap());
+        // 4 hangs on 2 and 3 before 3 hangs on the triangle: 3 joins, then 4 (cascade)
+        for [u, v] in [[4, 2], [4, 3], [3, 0], [3, 1]] {
+            assert!(game.insert(u, v).unwrap());
+        }
+        for [u, v] in [[3, 2], [4, 0], [4, 1]] {
+            assert!(game.same_component(u, v));
+            let work = game.work();
+            assert!(!game.insert(u, v).unwrap());
+            assert_eq!(game.work(), work, "edge {u}-{v} searched");
+        }
+        // 5 has one edge into the set: not known to be inside, and its second edge is accepted
+        assert!(game.insert(5, 0).unwrap());
+        assert!(!game.same_component(5, 1));
+        assert!(game.insert(5, 1).unwrap());
+        assert!(game.same_component(5, 2));
+        assert_eq!(game.accepted(), 2 * 6 - 3);
+    }
+
     #[test]
     fn rank_only_game_accepts_the_same_copies() {
         let mut rng = SplitMix64::new(77);
