@@ -371,6 +371,22 @@ impl PebbleGame {
         true
     }
 
+    /// Moves free pebbles onto u and v (never more than k on one) until they hold `want`;
+    /// returns whether they do. For `want` <= l this always succeeds on a sparse graph; a failure
+    /// for l + 1 means u and v lie in a common tight set (Lee & Streinu).
+    fn gather(&mut self, u: usize, v: usize, want: usize) -> bool {
+        while self.pebbles[u] + self.pebbles[v] < want {
+            if self.pebbles[u] < self.k && self.fetch_pebble(u, v) {
+                continue;
+            }
+            if self.pebbles[v] < self.k && self.fetch_pebble(v, u) {
+                continue;
+            }
+            return false;
+        }
+        true
+    }
+
     /// Tries to add the edge uv; returns whether it is independent of the accepted edges
     /// (`TooLarge` if the bookkeeping of a new component cannot be allocated).
     ///
@@ -397,13 +413,7 @@ impl PebbleGame {
         if self.same_component(u, v) {
             return Ok(false);
         }
-        while self.pebbles[u] + self.pebbles[v] < self.l + 1 {
-            if self.pebbles[u] < self.k && self.fetch_pebble(u, v) {
-                continue;
-            }
-            if self.pebbles[v] < self.k && self.fetch_pebble(v, u) {
-                continue;
-            }
+        if !self.gather(u, v, self.l + 1) {
             if !self.track_components {
                 self.remember_tight_closure(u, v);
             }
@@ -474,17 +484,8 @@ impl PebbleGame {
                 return Ok(());
             }
             // The detection needs the l free pebbles of a tight set through u and w on u and w
-            // (the ordinary game leaves them there after gathering l + 1): gather them first. A
-            // failed gathering leaves the closure of {u, w} holding >= l pebbles on u and w.
-            while self.pebbles[u] + self.pebbles[w] < self.l {
-                if self.pebbles[u] < self.k && self.fetch_pebble(u, w) {
-                    continue;
-                }
-                if self.pebbles[w] < self.k && self.fetch_pebble(w, u) {
-                    continue;
-                }
-                break;
-            }
+            // (the ordinary game leaves them there after gathering l + 1): gather them first.
+            self.gather(u, w, self.l);
             return self.detect_component(u, w);
         }
         self.join_known_tight_sets(u, w);
@@ -735,6 +736,36 @@ impl PebbleGame {
         self.components.push(Some(members));
     }
 
+    /// The components (as [`Self::components`]) of the accepted edges, found once at the end of a
+    /// game played in either mode: for every accepted pair not yet inside a found component, l
+    /// pebbles are gathered on its ends and the maximal tight set through it is grown as after an
+    /// accepted edge ([`Self::detect_component`]). The accepted edges, hence their maximal tight
+    /// sets, are those of the game with components, so the answer is the same; but each component
+    /// is grown once, not again every time it gains a vertex (a near-rigid 4-NN graph of 10^5
+    /// agents: one large cluster, 2366 components, 18.8 s replayed with components).
+    pub fn final_components(&mut self) -> Result<Vec<Vec<usize>>> {
+        if !self.track_components {
+            self.vertex_components = try_vec(Vec::new(), self.n(), "pebble game")?;
+            self.track_components = true;
+        }
+        let mut pairs = Vec::new();
+        pairs
+            .try_reserve_exact(self.accepted)
+            .map_err(|_| BearingError::too_large("pebble game: out of memory"))?;
+        for x in 0..self.n() {
+            pairs.extend(self.out[x].iter().map(|&y| (x, y)));
+        }
+        for (x, y) in pairs {
+            if self.same_component(x, y) {
+                continue;
+            }
+            crate::interrupt::check()?;
+            self.gather(x, y, self.l);
+            self.detect_component(x, y)?;
+        }
+        self.components()
+    }
+
     /// The current components (each sorted, the list sorted), plus a singleton for every vertex in
     /// no component (a vertex without accepted edges).
     /// `InvalidParameter` for a [`PebbleGame::rank_only`] game (it keeps no components).
@@ -862,16 +893,14 @@ pub fn generic_rigidity(n: usize, edges: &[[usize; 2]], d: usize) -> Result<Gene
     let expected_rank = d * n - d - 1;
     // A rigid graph has one component, all of V (V is tight, so it contains every tight set):
     // the rank-only game decides that without any component bookkeeping. Both games accept the
-    // same copies, so only a flexible graph replays its pairs with components.
-    let mut fast = PebbleGame::rank_only(n, d, d + 1)?;
-    let fast_copies = play(&mut fast, &pairs, d)?;
-    let (rank, pair_copies, components) = if fast.accepted() == expected_rank {
-        (fast.accepted(), fast_copies, vec![(0..n).collect()])
+    // same copies, so a flexible graph's components are those of the final accepted edges.
+    let mut game = PebbleGame::rank_only(n, d, d + 1)?;
+    let pair_copies = play(&mut game, &pairs, d)?;
+    let rank = game.accepted();
+    let components = if rank == expected_rank {
+        vec![(0..n).collect()]
     } else {
-        drop(fast);
-        let mut game = PebbleGame::new(n, d, d + 1)?;
-        let copies = play(&mut game, &pairs, d)?;
-        (game.accepted(), copies, game.components()?)
+        game.final_components()?
     };
     let independent_copies: Vec<usize> = of_edge
         .iter()
