@@ -12,9 +12,9 @@
 //!   multigraph (exact, deterministic; O(n) per pebble search in the worst case; an edge with an
 //!   end of accepted degree < k is accepted in O(1) without a search, searches are breadth-first
 //!   so they stop at the nearest free pebble; a rigid graph is decided by the rank-only game, its
-//!   one component being all of V, and only a flexible graph replays the pairs with components,
-//!   a new component grown locally from the tight closure of the new edge through an
-//!   incrementally maintained reverse adjacency);
+//!   one component being all of V, and only for a flexible graph are the components of the final
+//!   accepted edges grown, each once, from the tight closure of one of its edges through an
+//!   incrementally maintained reverse adjacency ([`PebbleGame::final_components`]);
 //!   [`is_generically_rigid`] plays the rank-only game ([`PebbleGame::rank_only`]);
 //! - [`random_rank_mod_p`]: the exact rank, modulo a random 62-bit prime, of a bearing rigidity
 //!   matrix at a random integer realization (Monte Carlo, one-sided error; see its docs), by
