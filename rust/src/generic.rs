@@ -156,6 +156,10 @@ pub(crate) fn collapse_pairs(edges: &[[usize; 2]]) -> (Vec<[usize; 2]>, Vec<(usi
 // Discrete Math. 2008), for k <= l < 2k on multigraphs without loops.
 // ---------------------------------------------------------------------------------------------
 
+/// `against_t` of [`PebbleGame::meets_a_found_component_again`] before T exists (stamps count up
+/// from 1 and never reach it).
+const NO_T: u64 = u64::MAX;
+
 /// Incremental (k, l)-sparsity tester. Every vertex starts with k pebbles; an accepted edge is
 /// oriented and covered by one pebble of its tail, so out-degree + free pebbles = k at every
 /// vertex. An edge uv is independent iff l + 1 pebbles can be gathered on {u, v}.
@@ -210,6 +214,12 @@ pub struct PebbleGame {
     visit: Vec<u64>,
     bad: Vec<u64>,
     component_mark: Vec<u64>,
+    /// [`PebbleGame::final_components`]: the accepted edges are final, so a tight set through a
+    /// pair outside every found component meets each found one in at most one vertex.
+    final_pass: bool,
+    /// Final pass: found components met by the current closure or growth search, and by T.
+    component_seen: Vec<u64>,
+    component_in_t: Vec<u64>,
     stamp: u64,
     parent: Vec<usize>,
     stack: Vec<usize>,
@@ -254,6 +264,9 @@ impl PebbleGame {
             visit: try_vec(0, n, what)?,
             bad: try_vec(0, n, what)?,
             component_mark: Vec::new(),
+            final_pass: false,
+            component_seen: Vec::new(),
+            component_in_t: Vec::new(),
             stamp: 0,
             parent: try_vec(usize::MAX, n, what)?,
             stack: Vec::new(),
@@ -547,13 +560,50 @@ impl PebbleGame {
         }
     }
 
+    /// Final pass: stamps y's found components with `stamp` (in `component_seen`); returns whether
+    /// one of them already carried it, or already meets T (`component_in_t` == `against_t`;
+    /// [`NO_T`] when there is no T yet).
+    fn meets_a_found_component_again(&mut self, y: usize, stamp: u64, against_t: u64) -> bool {
+        let mut again = false;
+        for t in 0..self.vertex_components[y].len() {
+            let c = self.vertex_components[y][t];
+            again |= self.component_seen[c] == stamp || self.component_in_t[c] == against_t;
+            self.component_seen[c] = stamp;
+        }
+        again
+    }
+
+    /// Final pass: marks y's found components as meeting T.
+    fn mark_found_components_in_t(&mut self, y: usize, in_t: u64) {
+        for t in 0..self.vertex_components[y].len() {
+            let c = self.vertex_components[y][t];
+            self.component_in_t[c] = in_t;
+        }
+    }
+
     /// Collects into `members` the closure of {u, v} along oriented edges, stamped `s` in `mark`;
     /// returns false (early) if it holds a free pebble outside {u, v}.
+    /// In the final pass it also returns false once the closure holds two vertices of one found
+    /// component C: a tight T through u, v would contain the closure, and T + C would be tight
+    /// (two shared vertices), so C, maximal, would hold both u and v.
     fn closure_is_pebble_free(&mut self, u: usize, v: usize, s: u64) -> bool {
         self.mark[u] = s;
         self.mark[v] = s;
         self.members.clear();
         self.members.extend([u, v]);
+        let seen = if self.final_pass {
+            let seen = self.next_stamp();
+            self.component_seen.resize(self.components.len(), 0);
+            self.component_in_t.resize(self.components.len(), 0);
+            if self.meets_a_found_component_again(u, seen, NO_T)
+                | self.meets_a_found_component_again(v, seen, NO_T)
+            {
+                return false;
+            }
+            seen
+        } else {
+            0
+        };
         let mut i = 0;
         while i < self.members.len() {
             let x = self.members[i];
@@ -562,6 +612,9 @@ impl PebbleGame {
                 let y = self.out[x][t];
                 if self.mark[y] != s {
                     if self.pebbles[y] > 0 {
+                        return false;
+                    }
+                    if self.final_pass && self.meets_a_found_component_again(y, seen, NO_T) {
                         return false;
                     }
                     self.mark[y] = s;
@@ -637,6 +690,16 @@ impl PebbleGame {
         // into T joins, with everything it reaches outside T, unless that search meets a free
         // pebble or a vertex already known to reach one (then the search path is marked bad).
         let bad = self.next_stamp();
+        // Final pass: T meets every found component in at most one vertex (as in the closure).
+        let in_t = if self.final_pass {
+            let in_t = self.next_stamp();
+            for i in 0..self.members.len() {
+                self.mark_found_components_in_t(self.members[i], in_t);
+            }
+            in_t
+        } else {
+            0
+        };
         let mut i = 0;
         while i < self.members.len() {
             let x = self.members[i];
@@ -646,7 +709,7 @@ impl PebbleGame {
                 if self.mark[w] == s || self.bad[w] == bad {
                     continue;
                 }
-                self.grow_from(w, s, bad);
+                self.grow_from(w, s, bad, in_t);
             }
         }
         let mut members = std::mem::take(&mut self.members);
@@ -660,13 +723,23 @@ impl PebbleGame {
     /// One step of the growth of T (stamped `s` in `mark`): searches from w along oriented edges
     /// outside T. No free pebble and no bad vertex reached: every vertex visited joins T
     /// (appended to `members`). Otherwise the path from w to the pebble (or bad vertex) is bad.
-    fn grow_from(&mut self, w: usize, s: u64, bad: u64) {
+    ///
+    /// In the final pass (`in_t` nonzero) a search that would bring a second vertex of a found
+    /// component into T (one already meeting T, or met twice by the search) cannot end without
+    /// a hit (T meets every found component in at most one vertex), so it stops and only w is
+    /// marked bad.
+    fn grow_from(&mut self, w: usize, s: u64, bad: u64, in_t: u64) {
         let seen = self.next_stamp();
         self.trail.clear();
         self.stack.clear();
         self.visit[w] = seen;
         self.parent[w] = usize::MAX;
         self.trail.push(w);
+        let check = self.final_pass;
+        if check && self.meets_a_found_component_again(w, seen, in_t) {
+            self.bad[w] = bad;
+            return;
+        }
         let mut hit = if self.pebbles[w] > 0 { w } else { usize::MAX };
         if hit == usize::MAX {
             self.stack.push(w);
@@ -683,13 +756,21 @@ impl PebbleGame {
                     hit = y;
                     break 'search;
                 }
+                if check && self.meets_a_found_component_again(y, seen, in_t) {
+                    self.bad[w] = bad;
+                    return;
+                }
                 self.trail.push(y);
                 self.stack.push(y);
             }
         }
         if hit == usize::MAX {
-            for &y in &self.trail {
+            for i in 0..self.trail.len() {
+                let y = self.trail[i];
                 self.mark[y] = s;
+                if check {
+                    self.mark_found_components_in_t(y, in_t);
+                }
             }
             self.members.extend_from_slice(&self.trail);
         } else {
@@ -741,8 +822,10 @@ impl PebbleGame {
     /// pebbles are gathered on its ends and the maximal tight set through it is grown as after an
     /// accepted edge ([`Self::detect_component`]). The accepted edges, hence their maximal tight
     /// sets, are those of the game with components, so the answer is the same; but each component
-    /// is grown once, not again every time it gains a vertex (a near-rigid 4-NN graph of 10^5
-    /// agents: one large cluster, 2366 components, 18.8 s replayed with components).
+    /// is grown once, not again every time it gains a vertex, and since the edges are final, a
+    /// closure or growth that reaches a second vertex of a found component stops at once (a
+    /// near-rigid 4-NN graph of 10^5 agents, one cluster of 91 224 agents and 2366 components:
+    /// 4.7 s, against 18.8 s replayed with components).
     pub fn final_components(&mut self) -> Result<Vec<Vec<usize>>> {
         if !self.track_components {
             self.vertex_components = try_vec(Vec::new(), self.n(), "pebble game")?;
@@ -755,6 +838,7 @@ impl PebbleGame {
         for x in 0..self.n() {
             pairs.extend(self.out[x].iter().map(|&y| (x, y)));
         }
+        self.final_pass = true;
         for (x, y) in pairs {
             if self.same_component(x, y) {
                 continue;
@@ -763,6 +847,7 @@ impl PebbleGame {
             self.gather(x, y, self.l);
             self.detect_component(x, y)?;
         }
+        self.final_pass = false;
         self.components()
     }
 
