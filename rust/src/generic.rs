@@ -541,11 +541,16 @@ impl PebbleGame {
                 continue;
             }
             self.label[z] = root;
-            for t in 0..deg {
-                let w = self.neighbour(z, t);
-                if self.label[w] == usize::MAX {
-                    self.joiners.push((w, root));
-                }
+            self.queue_unlabelled_neighbours(z, root);
+        }
+    }
+
+    /// Queues z's unlabelled neighbours to be tested against the known tight set `root`.
+    fn queue_unlabelled_neighbours(&mut self, z: usize, root: usize) {
+        for t in 0..self.degree(z) {
+            let w = self.neighbour(z, t);
+            if self.label[w] == usize::MAX {
+                self.joiners.push((w, root));
             }
         }
     }
@@ -661,13 +666,7 @@ impl PebbleGame {
         // Unlabelled neighbours of the new set may now have k edges into it.
         let root = self.tight_root(node);
         for i in 0..self.members.len() {
-            let x = self.members[i];
-            for t in 0..self.degree(x) {
-                let w = self.neighbour(x, t);
-                if self.label[w] == usize::MAX {
-                    self.joiners.push((w, root));
-                }
-            }
+            self.queue_unlabelled_neighbours(self.members[i], root);
         }
         self.drain_joiners();
     }
@@ -724,10 +723,10 @@ impl PebbleGame {
     /// outside T. No free pebble and no bad vertex reached: every vertex visited joins T
     /// (appended to `members`). Otherwise the path from w to the pebble (or bad vertex) is bad.
     ///
-    /// In the final pass (`in_t` nonzero) a search that would bring a second vertex of a found
-    /// component into T (one already meeting T, or met twice by the search) cannot end without
-    /// a hit (T meets every found component in at most one vertex), so it stops and only w is
-    /// marked bad.
+    /// In the final pass (`in_t` = the stamp of the found components meeting T) a search that
+    /// would bring a second vertex of a found component into T (one already meeting T, or met
+    /// twice by the search) cannot end without a hit (T meets every found component in at most
+    /// one vertex), so it stops and only w is marked bad.
     fn grow_from(&mut self, w: usize, s: u64, bad: u64, in_t: u64) {
         let seen = self.next_stamp();
         self.trail.clear();
