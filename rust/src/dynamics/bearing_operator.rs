@@ -19,6 +19,19 @@ use std::mem::MaybeUninit;
 /// Below this many scalar edge operations per apply, threads cost more than they save.
 const PARALLEL_WORK: usize = 16_384;
 
+/// Whether the running CPU has AVX (x86_64; detected once, then a cached flag).
+#[inline]
+pub(crate) fn cpu_has_avx() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Agents per parallel work item. Partial sums are formed per block and added in block order,
 /// so every result is bitwise the same for any number of threads.
 const BLOCK: usize = 512;
@@ -645,12 +658,17 @@ impl BearingOperator {
         G: Gather,
         E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
     {
+        let avx = cpu_has_avx();
         match (self.d, force_dynamic) {
             (2, false) => self.blocks(out_a, out_b, parallel, |first, a, b| {
-                self.block_fixed::<2, NEG, EDGE, I, G, E>(adj, input, first, a, b, epilogue)
+                self.block_fixed_on_cpu::<2, NEG, EDGE, I, G, E>(
+                    avx, adj, input, first, a, b, epilogue,
+                )
             }),
             (3, false) => self.blocks(out_a, out_b, parallel, |first, a, b| {
-                self.block_fixed::<3, NEG, EDGE, I, G, E>(adj, input, first, a, b, epilogue)
+                self.block_fixed_on_cpu::<3, NEG, EDGE, I, G, E>(
+                    avx, adj, input, first, a, b, epilogue,
+                )
             }),
             _ => self.blocks(out_a, out_b, parallel, |first, a, b| {
                 self.block_dynamic::<NEG, EDGE, I, G, E>(adj, input, first, a, b, epilogue)
@@ -693,6 +711,71 @@ impl BearingOperator {
         })
     }
 
+    /// [`Self::block_fixed`], compiled for AVX when `avx` (the CPU has it, [`cpu_has_avx`]).
+    /// AVX's three-operand encoding saves the register copies of the SSE2 baseline; the
+    /// arithmetic is the same IEEE operations in the same order (no FMA), so both give the same
+    /// bits (`the_avx_kernel_gives_the_bits_of_the_baseline`).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn block_fixed_on_cpu<
+        const D: usize,
+        const NEG: bool,
+        const EDGE: bool,
+        I: AgentIndex,
+        G: Gather,
+        E,
+    >(
+        &self,
+        avx: bool,
+        adj: &Adjacency<I>,
+        input: &G,
+        first: usize,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: &E,
+    ) -> [f64; 4]
+    where
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        #[cfg(target_arch = "x86_64")]
+        if avx {
+            // SAFETY: `avx` is true only when the running CPU reports AVX.
+            return unsafe {
+                self.block_fixed_avx::<D, NEG, EDGE, I, G, E>(
+                    adj, input, first, out_a, out_b, epilogue,
+                )
+            };
+        }
+        let _ = avx;
+        self.block_fixed::<D, NEG, EDGE, I, G, E>(adj, input, first, out_a, out_b, epilogue)
+    }
+
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn block_fixed_avx<
+        const D: usize,
+        const NEG: bool,
+        const EDGE: bool,
+        I: AgentIndex,
+        G: Gather,
+        E,
+    >(
+        &self,
+        adj: &Adjacency<I>,
+        input: &G,
+        first: usize,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: &E,
+    ) -> [f64; 4]
+    where
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        self.block_fixed::<D, NEG, EDGE, I, G, E>(adj, input, first, out_a, out_b, epilogue)
+    }
+
     #[inline(always)]
     fn block_fixed<const D: usize, const NEG: bool, const EDGE: bool, I: AgentIndex, G: Gather, E>(
         &self,
@@ -708,21 +791,37 @@ impl BearingOperator {
     {
         let mut sums = [0.0f64; 4];
         let with_b = !out_b.is_empty();
-        for (local, a_i) in out_a.chunks_exact_mut(D).enumerate() {
+        // Everything loop-invariant is checked once here, not per agent: this loop is the
+        // whole cost of a linear RK4 stage, and it is instruction-bound even from DRAM.
+        let agents = out_a.len() / D;
+        let offsets = &adj.offsets[first..first + agents + 1];
+        let bearings: &[[f64; D]] = self.bearings_fixed::<D>();
+        let heads: &[I] = &adj.heads;
+        assert!(bearings.len() == heads.len() && offsets[agents].get() <= heads.len());
+        for (local, (a_i, range)) in out_a
+            .chunks_exact_mut(D)
+            .zip(offsets.windows(2))
+            .enumerate()
+        {
             let i = first + local;
-            let yi = input.fixed::<D>(i);
+            // SAFETY: i < n (out_a.len() == n * D, asserted in `sweep_impl`, as is
+            // input.len() >= n * D).
+            let yi = unsafe { input.fixed_unchecked::<D>(i) };
             let mut acc = [0.0f64; D];
-            let (lo, hi) = (adj.offsets[i].get(), adj.offsets[i + 1].get());
-            let bearings: &[[f64; D]] = self.bearings_fixed::<D>();
-            for (g, head) in bearings[lo..hi].iter().zip(&adj.heads[lo..hi]) {
+            let (lo, hi) = (range[0].get(), range[1].get());
+            // SAFETY: `fill` builds the offsets as prefix sums (nondecreasing), so lo <= hi <=
+            // offsets[agents] <= heads.len() == bearings.len() (asserted above).
+            let (edge_bearings, edge_heads) =
+                unsafe { (bearings.get_unchecked(lo..hi), heads.get_unchecked(lo..hi)) };
+            for (g, head) in edge_bearings.iter().zip(edge_heads) {
                 // SAFETY: every head is < n (set in `fill` from validated edges) and
                 // `sweep_impl` asserted input.len() >= n * D.
                 let yj = unsafe { input.fixed_unchecked::<D>(head.get()) };
-                // P_g (y_i - y_j) = diff - g (g . diff)
-                let mut diff = [0.0f64; D];
-                let mut dot = 0.0;
-                for a in 0..D {
-                    diff[a] = yi[a] - yj[a];
+                // P_g (y_i - y_j) = diff - g (g . diff); the dot product starts from its first
+                // term, not from 0.0 (which only changes the sign of a zero).
+                let diff: [f64; D] = std::array::from_fn(|a| yi[a] - yj[a]);
+                let mut dot = g[0] * diff[0];
+                for a in 1..D {
                     dot += g[a] * diff[a];
                 }
                 let mut sq = 0.0;
@@ -1016,8 +1115,15 @@ impl BearingOperator {
         sq
     }
 
-    /// out = x - c L_B y (one Horner stage), internal order. Returns (||L_B y||_2^2, ||out||_2^2).
-    pub(crate) fn stage(&self, x: &[f64], y: &[f64], c: f64, out: &mut [f64]) -> (f64, f64) {
+    /// out = x - c L_B y (one Horner stage), internal order. Returns (||L_B y||_2^2, ||out||_2^2);
+    /// a sum the stage is not asked for (`LY_SQ`, `OUT_SQ`) is not formed and returned as 0.
+    pub(crate) fn stage<const LY_SQ: bool, const OUT_SQ: bool>(
+        &self,
+        x: &[f64],
+        y: &[f64],
+        c: f64,
+        out: &mut [f64],
+    ) -> (f64, f64) {
         let s = self.sweep(&Plain(y), out, &mut [], |i, acc, o, _| {
             // d from acc's length: a compile-time constant once inlined into the fixed-size kernel.
             let d = acc.len();
@@ -1025,8 +1131,12 @@ impl BearingOperator {
             let (mut sq, mut out_sq) = (0.0, 0.0);
             for a in 0..d {
                 o[a] = xi[a] - c * acc[a];
-                sq += acc[a] * acc[a];
-                out_sq += o[a] * o[a];
+                if LY_SQ {
+                    sq += acc[a] * acc[a];
+                }
+                if OUT_SQ {
+                    out_sq += o[a] * o[a];
+                }
             }
             [sq, out_sq, 0.0]
         });
@@ -1044,7 +1154,7 @@ impl BearingOperator {
         bearing_error: bool,
     ) -> (f64, Option<f64>) {
         if !bearing_error {
-            return (self.stage(x, x, h / 4.0, ya).0.sqrt(), None);
+            return (self.stage::<true, false>(x, x, h / 4.0, ya).0.sqrt(), None);
         }
         let c = h / 4.0;
         let (s, be) = self.sweep_with_bearing_error(&Plain(x), ya, &mut [], |i, acc, o, _| {
@@ -1069,9 +1179,9 @@ impl BearingOperator {
         ya: &mut [f64],
         yb: &mut Vec<f64>,
     ) -> f64 {
-        self.stage(x, ya, h / 3.0, yb);
-        self.stage(x, yb, h / 2.0, ya);
-        let (_, new_sq) = self.stage(x, ya, h, yb);
+        self.stage::<false, false>(x, ya, h / 3.0, yb);
+        self.stage::<false, false>(x, yb, h / 2.0, ya);
+        let (_, new_sq) = self.stage::<false, true>(x, ya, h, yb);
         std::mem::swap(x, yb);
         new_sq
     }
@@ -1303,6 +1413,85 @@ mod tests {
         assert_eq!(par, ser, "each agent's row is computed by one thread");
         assert_eq!(s_par, s_ser, "block sums are added in block order");
         assert_eq!(s_par[1], n as f64);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx_kernel_gives_the_bits_of_the_baseline() {
+        if !cpu_has_avx() {
+            eprintln!("no AVX on this CPU: only the baseline kernel runs here");
+            return;
+        }
+        fn both<const D: usize, const NEG: bool, const EDGE: bool>(
+            op: &BearingOperator,
+            x: &[f64],
+        ) {
+            let Topology::Narrow(adj) = &op.topology else {
+                panic!("a small operator is narrow");
+            };
+            let epilogue = |i: usize, acc: &[f64], o: &mut [f64], b: &mut [f64]| {
+                let mut sq = 0.0;
+                for a in 0..acc.len() {
+                    o[a] = x[i * acc.len() + a] - 0.37 * acc[a];
+                    b[a] = acc[a];
+                    sq += o[a] * o[a];
+                }
+                [sq, acc[0], i as f64]
+            };
+            let run = |avx: bool| {
+                let (mut a, mut b) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+                let sums = if avx {
+                    // SAFETY: cpu_has_avx() was checked above.
+                    unsafe {
+                        op.block_fixed_avx::<D, NEG, EDGE, _, _, _>(
+                            adj,
+                            &Plain(x),
+                            0,
+                            &mut a,
+                            &mut b,
+                            &epilogue,
+                        )
+                    }
+                } else {
+                    op.block_fixed::<D, NEG, EDGE, _, _, _>(
+                        adj,
+                        &Plain(x),
+                        0,
+                        &mut a,
+                        &mut b,
+                        &epilogue,
+                    )
+                };
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                (bits(&a), bits(&b), bits(&sums))
+            };
+            let (baseline, avx) = (run(false), run(true));
+            assert!(baseline.2[0] != 0, "the sweep did some work");
+            assert_eq!(baseline, avx, "d = {D}, NEG = {NEG}, EDGE = {EDGE}");
+        }
+        let mut rng = Lcg(23);
+        for (n, d, undirected) in [
+            (400, 2, false),
+            (300, 2, true),
+            (350, 3, false),
+            (200, 3, true),
+        ] {
+            let f = random_formation(&mut rng, n, d, 4.0 / n as f64, undirected);
+            let op = BearingOperator::with_ordering(&f, AgentOrdering::Identity);
+            // Magnitudes over many binades, so rounding differences would show.
+            let x: Vec<f64> = (0..n * d)
+                .map(|k| rng.next() * 10f64.powi((k % 9) as i32 - 4))
+                .collect();
+            if d == 2 {
+                both::<2, false, false>(&op, &x);
+                both::<2, true, false>(&op, &x);
+                both::<2, false, true>(&op, &x);
+            } else {
+                both::<3, false, false>(&op, &x);
+                both::<3, true, false>(&op, &x);
+                both::<3, false, true>(&op, &x);
+            }
+        }
     }
 
     #[test]
