@@ -661,14 +661,28 @@ impl BearingOperator {
         let avx = cpu_has_avx();
         match (self.d, force_dynamic) {
             (2, false) => self.blocks(out_a, out_b, parallel, |first, a, b| {
-                self.block_fixed_on_cpu::<2, NEG, EDGE, I, G, E>(
-                    avx, adj, input, first, a, b, epilogue,
-                )
+                if avx {
+                    // SAFETY: `avx` is true only when the running CPU reports AVX.
+                    unsafe {
+                        self.block_fixed_avx::<2, NEG, EDGE, I, G, E>(
+                            adj, input, first, a, b, epilogue,
+                        )
+                    }
+                } else {
+                    self.block_fixed::<2, NEG, EDGE, I, G, E>(adj, input, first, a, b, epilogue)
+                }
             }),
             (3, false) => self.blocks(out_a, out_b, parallel, |first, a, b| {
-                self.block_fixed_on_cpu::<3, NEG, EDGE, I, G, E>(
-                    avx, adj, input, first, a, b, epilogue,
-                )
+                if avx {
+                    // SAFETY: `avx` is true only when the running CPU reports AVX.
+                    unsafe {
+                        self.block_fixed_avx::<3, NEG, EDGE, I, G, E>(
+                            adj, input, first, a, b, epilogue,
+                        )
+                    }
+                } else {
+                    self.block_fixed::<3, NEG, EDGE, I, G, E>(adj, input, first, a, b, epilogue)
+                }
             }),
             _ => self.blocks(out_a, out_b, parallel, |first, a, b| {
                 self.block_dynamic::<NEG, EDGE, I, G, E>(adj, input, first, a, b, epilogue)
@@ -711,49 +725,44 @@ impl BearingOperator {
         })
     }
 
-    /// [`Self::block_fixed`], compiled for AVX when `avx` (the CPU has it, [`cpu_has_avx`]).
-    /// AVX's three-operand encoding saves the register copies of the SSE2 baseline; the
-    /// arithmetic is the same IEEE operations in the same order (no FMA), so both give the same
-    /// bits (`the_avx_kernel_gives_the_bits_of_the_baseline`).
-    #[allow(clippy::too_many_arguments)]
+    /// For each of the `agents` agents from `first` on: (index of its first out-edge, its edges'
+    /// bearings, its edges' heads). The loop-invariant checks run once per block, not per agent:
+    /// the fixed-size sweeps are instruction-bound even from DRAM.
     #[inline(always)]
-    fn block_fixed_on_cpu<
-        const D: usize,
-        const NEG: bool,
-        const EDGE: bool,
-        I: AgentIndex,
-        G: Gather,
-        E,
-    >(
-        &self,
-        avx: bool,
-        adj: &Adjacency<I>,
-        input: &G,
+    fn edges_of_block<'a, const D: usize, I: AgentIndex>(
+        &'a self,
+        adj: &'a Adjacency<I>,
         first: usize,
-        out_a: &mut [f64],
-        out_b: &mut [f64],
-        epilogue: &E,
-    ) -> [f64; 4]
-    where
-        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
-    {
-        #[cfg(target_arch = "x86_64")]
-        if avx {
-            // SAFETY: `avx` is true only when the running CPU reports AVX.
-            return unsafe {
-                self.block_fixed_avx::<D, NEG, EDGE, I, G, E>(
-                    adj, input, first, out_a, out_b, epilogue,
+        agents: usize,
+    ) -> impl Iterator<Item = (usize, &'a [[f64; D]], &'a [I])> + 'a {
+        let offsets = &adj.offsets[first..first + agents + 1];
+        let bearings: &[[f64; D]] = self.bearings_fixed::<D>();
+        let heads: &[I] = &adj.heads;
+        assert!(bearings.len() == heads.len() && offsets[agents].get() <= heads.len());
+        offsets.windows(2).map(move |range| {
+            let (lo, hi) = (range[0].get(), range[1].get());
+            // SAFETY: `fill` builds the offsets as prefix sums (nondecreasing), so lo <= hi <=
+            // offsets[agents] <= heads.len() == bearings.len() (asserted above).
+            unsafe {
+                (
+                    lo,
+                    bearings.get_unchecked(lo..hi),
+                    heads.get_unchecked(lo..hi),
                 )
-            };
-        }
-        let _ = avx;
-        self.block_fixed::<D, NEG, EDGE, I, G, E>(adj, input, first, out_a, out_b, epilogue)
+            }
+        })
     }
 
+    /// [`Self::block_fixed`] compiled for AVX (x86_64). The fixed-size sweeps are instruction-bound, and
+    /// AVX's three-operand encoding saves the register copies of the SSE2 baseline. No FMA is
+    /// enabled (and Rust never contracts a * b + c by itself), so both builds perform the same
+    /// IEEE operations in the same order and give the same bits
+    /// (`the_avx_kernels_give_the_bits_of_the_baseline`). Elsewhere the baseline itself.
+    ///
     /// # Safety
-    /// The CPU must support AVX.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
+    /// On x86_64 the running CPU must support AVX ([`cpu_has_avx`]).
+    #[allow(clippy::too_many_arguments)]
+    #[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx"))]
     unsafe fn block_fixed_avx<
         const D: usize,
         const NEG: bool,
@@ -791,16 +800,10 @@ impl BearingOperator {
     {
         let mut sums = [0.0f64; 4];
         let with_b = !out_b.is_empty();
-        // Everything loop-invariant is checked once here, not per agent: this loop is the
-        // whole cost of a linear RK4 stage, and it is instruction-bound even from DRAM.
         let agents = out_a.len() / D;
-        let offsets = &adj.offsets[first..first + agents + 1];
-        let bearings: &[[f64; D]] = self.bearings_fixed::<D>();
-        let heads: &[I] = &adj.heads;
-        assert!(bearings.len() == heads.len() && offsets[agents].get() <= heads.len());
-        for (local, (a_i, range)) in out_a
+        for (local, (a_i, (_, edge_bearings, edge_heads))) in out_a
             .chunks_exact_mut(D)
-            .zip(offsets.windows(2))
+            .zip(self.edges_of_block::<D, I>(adj, first, agents))
             .enumerate()
         {
             let i = first + local;
@@ -808,11 +811,6 @@ impl BearingOperator {
             // input.len() >= n * D).
             let yi = unsafe { input.fixed_unchecked::<D>(i) };
             let mut acc = [0.0f64; D];
-            let (lo, hi) = (range[0].get(), range[1].get());
-            // SAFETY: `fill` builds the offsets as prefix sums (nondecreasing), so lo <= hi <=
-            // offsets[agents] <= heads.len() == bearings.len() (asserted above).
-            let (edge_bearings, edge_heads) =
-                unsafe { (bearings.get_unchecked(lo..hi), heads.get_unchecked(lo..hi)) };
             for (g, head) in edge_bearings.iter().zip(edge_heads) {
                 // SAFETY: every head is < n (set in `fill` from validated edges) and
                 // `sweep_impl` asserted input.len() >= n * D.
@@ -964,17 +962,62 @@ impl BearingOperator {
     where
         E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
     {
+        let avx = cpu_has_avx();
         match self.d {
             2 => self.blocks(out_a, out_b, parallel, |first, a, b| {
-                self.terms_block_fixed::<2, I, T, G, E>(adj, term, input, first, a, b, epilogue)
+                if avx {
+                    // SAFETY: `avx` is true only when the running CPU reports AVX.
+                    unsafe {
+                        self.terms_block_fixed_avx::<2, I, T, G, E>(
+                            adj, term, input, first, a, b, epilogue,
+                        )
+                    }
+                } else {
+                    self.terms_block_fixed::<2, I, T, G, E>(adj, term, input, first, a, b, epilogue)
+                }
             }),
             3 => self.blocks(out_a, out_b, parallel, |first, a, b| {
-                self.terms_block_fixed::<3, I, T, G, E>(adj, term, input, first, a, b, epilogue)
+                if avx {
+                    // SAFETY: `avx` is true only when the running CPU reports AVX.
+                    unsafe {
+                        self.terms_block_fixed_avx::<3, I, T, G, E>(
+                            adj, term, input, first, a, b, epilogue,
+                        )
+                    }
+                } else {
+                    self.terms_block_fixed::<3, I, T, G, E>(adj, term, input, first, a, b, epilogue)
+                }
             }),
             _ => self.blocks(out_a, out_b, parallel, |first, a, b| {
                 self.terms_block_dynamic(adj, term, input, first, a, b, epilogue)
             }),
         }
+    }
+
+    /// [`Self::terms_block_fixed`] compiled for AVX (x86_64). The fixed-size sweeps are instruction-bound, and
+    /// AVX's three-operand encoding saves the register copies of the SSE2 baseline. No FMA is
+    /// enabled (and Rust never contracts a * b + c by itself), so both builds perform the same
+    /// IEEE operations in the same order and give the same bits
+    /// (`the_avx_kernels_give_the_bits_of_the_baseline`). Elsewhere the baseline itself.
+    ///
+    /// # Safety
+    /// On x86_64 the running CPU must support AVX ([`cpu_has_avx`]).
+    #[allow(clippy::too_many_arguments)]
+    #[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx"))]
+    unsafe fn terms_block_fixed_avx<const D: usize, I: AgentIndex, T: EdgeTerm, G: Gather, E>(
+        &self,
+        adj: &Adjacency<I>,
+        term: &T,
+        input: &G,
+        first: usize,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+        epilogue: &E,
+    ) -> [f64; 4]
+    where
+        E: Fn(usize, &[f64], &mut [f64], &mut [f64]) -> [f64; 3] + Sync,
+    {
+        self.terms_block_fixed::<D, I, T, G, E>(adj, term, input, first, out_a, out_b, epilogue)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -994,13 +1037,18 @@ impl BearingOperator {
     {
         let mut sums = [0.0f64; 4];
         let with_b = !out_b.is_empty();
-        let bearings: &[[f64; D]] = self.bearings_fixed::<D>();
-        for (local, a_i) in out_a.chunks_exact_mut(D).enumerate() {
+        let agents = out_a.len() / D;
+        for (local, (a_i, (lo, edge_bearings, edge_heads))) in out_a
+            .chunks_exact_mut(D)
+            .zip(self.edges_of_block::<D, I>(adj, first, agents))
+            .enumerate()
+        {
             let i = first + local;
-            let yi = input.fixed::<D>(i);
+            // SAFETY: i < n (out_a.len() == n * D, asserted in `sweep_terms`, as is
+            // input.len() >= n * D).
+            let yi = unsafe { input.fixed_unchecked::<D>(i) };
             let mut acc = [0.0f64; D];
-            let (lo, hi) = (adj.offsets[i].get(), adj.offsets[i + 1].get());
-            for (e, (g, head)) in (lo..hi).zip(bearings[lo..hi].iter().zip(&adj.heads[lo..hi])) {
+            for (e, (g, head)) in (lo..).zip(edge_bearings.iter().zip(edge_heads)) {
                 // SAFETY: every head is < n (set in `fill` from validated edges) and
                 // `sweep_terms` asserted input.len() >= n * D.
                 let yj = unsafe { input.fixed_unchecked::<D>(head.get()) };
@@ -1417,10 +1465,42 @@ mod tests {
 
     #[cfg(target_arch = "x86_64")]
     #[test]
-    fn the_avx_kernel_gives_the_bits_of_the_baseline() {
+    fn the_avx_kernels_give_the_bits_of_the_baseline() {
         if !cpu_has_avx() {
-            eprintln!("no AVX on this CPU: only the baseline kernel runs here");
+            eprintln!("no AVX on this CPU: only the baseline kernels run here");
             return;
+        }
+        /// A nonlinear term with a division and a square root, like the bearing-only law's.
+        struct Normalised;
+        impl EdgeTerm for Normalised {
+            fn add_fixed<const D: usize>(
+                &self,
+                e: usize,
+                _: usize,
+                _: usize,
+                yi: &[f64; D],
+                yj: &[f64; D],
+                g: &[f64; D],
+                acc: &mut [f64; D],
+            ) {
+                let sq: f64 = (0..D).map(|a| (yj[a] - yi[a]).powi(2)).sum();
+                let inv = 1.0 / (sq.sqrt() + e as f64 * 1e-3);
+                for a in 0..D {
+                    acc[a] += (yj[a] - yi[a]) * inv - g[a];
+                }
+            }
+            fn add_dynamic(
+                &self,
+                _: usize,
+                _: usize,
+                _: usize,
+                _: &[f64],
+                _: &[f64],
+                _: &[f64],
+                _: &mut [f64],
+            ) {
+                unreachable!("the fixed-size kernels only")
+            }
         }
         fn both<const D: usize, const NEG: bool, const EDGE: bool>(
             op: &BearingOperator,
@@ -1438,36 +1518,51 @@ mod tests {
                 }
                 [sq, acc[0], i as f64]
             };
-            let run = |avx: bool| {
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let run = |avx: bool, linear: bool| {
                 let (mut a, mut b) = (vec![0.0; x.len()], vec![0.0; x.len()]);
-                let sums = if avx {
-                    // SAFETY: cpu_has_avx() was checked above.
-                    unsafe {
+                let input = Plain(x);
+                // SAFETY (avx): cpu_has_avx() was checked above.
+                let sums = match (avx, linear) {
+                    (false, true) => op.block_fixed::<D, NEG, EDGE, _, _, _>(
+                        adj, &input, 0, &mut a, &mut b, &epilogue,
+                    ),
+                    (true, true) => unsafe {
                         op.block_fixed_avx::<D, NEG, EDGE, _, _, _>(
+                            adj, &input, 0, &mut a, &mut b, &epilogue,
+                        )
+                    },
+                    (false, false) => op.terms_block_fixed::<D, _, _, _, _>(
+                        adj,
+                        &Normalised,
+                        &input,
+                        0,
+                        &mut a,
+                        &mut b,
+                        &epilogue,
+                    ),
+                    (true, false) => unsafe {
+                        op.terms_block_fixed_avx::<D, _, _, _, _>(
                             adj,
-                            &Plain(x),
+                            &Normalised,
+                            &input,
                             0,
                             &mut a,
                             &mut b,
                             &epilogue,
                         )
-                    }
-                } else {
-                    op.block_fixed::<D, NEG, EDGE, _, _, _>(
-                        adj,
-                        &Plain(x),
-                        0,
-                        &mut a,
-                        &mut b,
-                        &epilogue,
-                    )
+                    },
                 };
-                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 (bits(&a), bits(&b), bits(&sums))
             };
-            let (baseline, avx) = (run(false), run(true));
-            assert!(baseline.2[0] != 0, "the sweep did some work");
-            assert_eq!(baseline, avx, "d = {D}, NEG = {NEG}, EDGE = {EDGE}");
+            for linear in [true, false] {
+                let (baseline, avx) = (run(false, linear), run(true, linear));
+                assert!(baseline.2[0] != 0, "the sweep did some work");
+                assert_eq!(
+                    baseline, avx,
+                    "d = {D}, NEG = {NEG}, EDGE = {EDGE}, linear = {linear}"
+                );
+            }
         }
         let mut rng = Lcg(23);
         for (n, d, undirected) in [
