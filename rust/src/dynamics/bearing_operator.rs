@@ -5,6 +5,11 @@
 //! over blocks of agents (rayon) above a size cut. Edges are stored in the internal order with
 //! u32 indices (usize only when n or m reaches 2^32), and vectors are permuted in once and out
 //! when results are handed back: every public result is in the user's agent order.
+//!
+//! The d = 2, 3 sweeps are instruction-bound (as fast per agent from DRAM at 10^6 agents as from
+//! the cache at 10^5 before session 21's changes), so their per-agent loop does no checks that
+//! can be made once per block, and on x86_64 CPUs with AVX they run an AVX build of the same
+//! kernel, which gives the same bits (benches/results/rk4/README.md).
 
 use super::agent_order::{
     hilbert_order, rcm_fits_u32, reverse_cuthill_mckee, reverse_cuthill_mckee_as, AgentOrdering,
@@ -753,11 +758,11 @@ impl BearingOperator {
         })
     }
 
-    /// [`Self::block_fixed`] compiled for AVX (x86_64). The fixed-size sweeps are instruction-bound, and
-    /// AVX's three-operand encoding saves the register copies of the SSE2 baseline. No FMA is
-    /// enabled (and Rust never contracts a * b + c by itself), so both builds perform the same
-    /// IEEE operations in the same order and give the same bits
-    /// (`the_avx_kernels_give_the_bits_of_the_baseline`). Elsewhere the baseline itself.
+    /// [`Self::block_fixed`] compiled for AVX on x86_64 (elsewhere the baseline itself). The
+    /// fixed-size sweeps are instruction-bound, and AVX's three-operand encoding saves the
+    /// register copies of the SSE2 baseline. No FMA is enabled (and Rust never contracts
+    /// a * b + c by itself), so both builds perform the same IEEE operations in the same order
+    /// and give the same bits (`the_avx_kernels_give_the_bits_of_the_baseline`).
     ///
     /// # Safety
     /// On x86_64 the running CPU must support AVX ([`cpu_has_avx`]).
@@ -994,11 +999,8 @@ impl BearingOperator {
         }
     }
 
-    /// [`Self::terms_block_fixed`] compiled for AVX (x86_64). The fixed-size sweeps are instruction-bound, and
-    /// AVX's three-operand encoding saves the register copies of the SSE2 baseline. No FMA is
-    /// enabled (and Rust never contracts a * b + c by itself), so both builds perform the same
-    /// IEEE operations in the same order and give the same bits
-    /// (`the_avx_kernels_give_the_bits_of_the_baseline`). Elsewhere the baseline itself.
+    /// [`Self::terms_block_fixed`] compiled for AVX on x86_64, as [`Self::block_fixed_avx`] is
+    /// for the linear kernel (same bits as the baseline).
     ///
     /// # Safety
     /// On x86_64 the running CPU must support AVX ([`cpu_has_avx`]).
