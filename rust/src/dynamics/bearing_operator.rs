@@ -806,19 +806,20 @@ impl BearingOperator {
         let mut sums = [0.0f64; 4];
         let with_b = !out_b.is_empty();
         let agents = out_a.len() / D;
+        // Once per block, so that the unchecked gathers below rely on nothing outside this function.
+        assert!(first + agents <= self.n && input.len() >= self.n * D);
         for (local, (a_i, (_, edge_bearings, edge_heads))) in out_a
             .chunks_exact_mut(D)
             .zip(self.edges_of_block::<D, I>(adj, first, agents))
             .enumerate()
         {
             let i = first + local;
-            // SAFETY: i < n (out_a.len() == n * D, asserted in `sweep_impl`, as is
-            // input.len() >= n * D).
+            // SAFETY: i < first + agents <= n and input.len() >= n * D (asserted above).
             let yi = unsafe { input.fixed_unchecked::<D>(i) };
             let mut acc = [0.0f64; D];
             for (g, head) in edge_bearings.iter().zip(edge_heads) {
                 // SAFETY: every head is < n (set in `fill` from validated edges) and
-                // `sweep_impl` asserted input.len() >= n * D.
+                // input.len() >= n * D (asserted above).
                 let yj = unsafe { input.fixed_unchecked::<D>(head.get()) };
                 // P_g (y_i - y_j) = diff - g (g . diff); the dot product starts from its first
                 // term, not from 0.0 (which only changes the sign of a zero).
@@ -1040,19 +1041,20 @@ impl BearingOperator {
         let mut sums = [0.0f64; 4];
         let with_b = !out_b.is_empty();
         let agents = out_a.len() / D;
+        // Once per block, so that the unchecked gathers below rely on nothing outside this function.
+        assert!(first + agents <= self.n && input.len() >= self.n * D);
         for (local, (a_i, (lo, edge_bearings, edge_heads))) in out_a
             .chunks_exact_mut(D)
             .zip(self.edges_of_block::<D, I>(adj, first, agents))
             .enumerate()
         {
             let i = first + local;
-            // SAFETY: i < n (out_a.len() == n * D, asserted in `sweep_terms`, as is
-            // input.len() >= n * D).
+            // SAFETY: i < first + agents <= n and input.len() >= n * D (asserted above).
             let yi = unsafe { input.fixed_unchecked::<D>(i) };
             let mut acc = [0.0f64; D];
             for (e, (g, head)) in (lo..).zip(edge_bearings.iter().zip(edge_heads)) {
                 // SAFETY: every head is < n (set in `fill` from validated edges) and
-                // `sweep_terms` asserted input.len() >= n * D.
+                // input.len() >= n * D (asserted above).
                 let yj = unsafe { input.fixed_unchecked::<D>(head.get()) };
                 term.add_fixed::<D>(e, i, head.get(), &yi, &yj, g, &mut acc);
             }
