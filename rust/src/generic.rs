@@ -837,16 +837,19 @@ impl PebbleGame {
         for x in 0..self.n() {
             pairs.extend(self.out[x].iter().map(|&y| (x, y)));
         }
+        // The stop rule of the final pass holds only while it runs: an interrupted or failed pass
+        // must not leave it on for later edges.
         self.final_pass = true;
-        for (x, y) in pairs {
+        let pass = pairs.into_iter().try_for_each(|(x, y)| {
             if self.same_component(x, y) {
-                continue;
+                return Ok(());
             }
             crate::interrupt::check()?;
             self.gather(x, y, self.l);
-            self.detect_component(x, y)?;
-        }
+            self.detect_component(x, y)
+        });
         self.final_pass = false;
+        pass?;
         self.components()
     }
 
