@@ -1,7 +1,7 @@
 """Timing: bearingrs sparse verdicts (counts by inertia) vs the best scipy route, in R^3.
 
     python benches/sparse_verdicts.py [--families knn4,lattice] [--d 3] [--scipy-cap 500]
-        [--ordering auto|nested_dissection|amd] [--out benches/results/sparse] [n ...]
+        [--ordering auto|nested_dissection|metis|amd] [--out benches/results/sparse] [n ...]
         (default n: 10000 50000 100000; build with `pip install .` (release) first)
 
 Families (benches/workloads.py): "knn4" (each agent measures its 4 nearest neighbours: not
@@ -113,7 +113,7 @@ def main() -> None:
     ap.add_argument("--d", type=int, default=3)
     ap.add_argument("--scipy-cap", type=int, default=500, help="largest k handed to eigsh")
     ap.add_argument("--scipy-max-n", type=int, default=200_000, help="no scipy runs above this many agents (time)")
-    ap.add_argument("--ordering", default="auto", choices=["auto", "nested_dissection", "amd"])
+    ap.add_argument("--ordering", default="auto", choices=["auto", "nested_dissection", "metis", "amd"])
     ap.add_argument("--out", type=Path, default=None, help="write results.md / results.json here")
     args = ap.parse_args()
     warnings.simplefilter("ignore", br.AmbiguousRankWarning)

@@ -134,7 +134,7 @@ def test_parameter_mistakes_raise_parameter_error():
         {"rtol": 1.5},
         {"rtol": float("nan")},
         {"method": "svd"},
-        {"ordering": "metis"},
+        {"ordering": "colamd"},
         {"window": 1.0},
         {"rtol": 0.1, "window": 100.0},
     ]:

@@ -301,13 +301,14 @@ def test_inertia_rejects_bad_input():
 
 def test_orderings_are_reported_and_do_not_change_verdicts():
     f = br.examples.paper("fig4b")
-    results = {o: analyze_sparse(f, ordering=o) for o in ("auto", "nested_dissection", "amd")}
+    results = {o: analyze_sparse(f, ordering=o) for o in ("auto", "nested_dissection", "metis", "amd")}
     verdicts = {(a.rigidity_rank, a.laplacian_rank, a.infinitesimally_rigid, a.persistent) for a in results.values()}
     assert len(verdicts) == 1
     amd, nd = results["amd"].orderings, results["nested_dissection"].orderings
     assert (amd[0].matrix, amd[0].ordering) == ("M", "AMD")
     assert (nd[1].matrix, nd[1].ordering) == ("J(L_B)", "nested dissection")
+    assert [o.ordering for o in results["metis"].orderings] == ["METIS nested dissection"] * 2
     assert all("multiply-adds" in str(o) and o.flops > 0 for o in results["auto"].orderings)
     assert results["auto"].to_dict()["orderings"] == [str(o) for o in results["auto"].orderings]
     with pytest.raises(br.ParameterError, match="ordering"):
-        analyze_sparse(f, ordering="metis")
+        analyze_sparse(f, ordering="colamd")

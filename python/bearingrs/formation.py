@@ -338,7 +338,7 @@ class Formation:
         factorizations' flop counts from their symbolic analysis), dense whenever the sparse
         counts cannot resolve `rtol` and the dense matrices fit `DENSE_ENTRY_LIMIT`.
         `result.method` says which path ran. `ordering` is the sparse path's fill-reducing
-        ordering ("auto", "nested_dissection", "amd"). Bad options raise `ParameterError`.
+        ordering ("auto", "nested_dissection", "metis", "amd"). Bad options raise `ParameterError`.
 
         Undirected formations (every edge's reverse present): L_B is symmetric PSD with
         Null(L_B) = Null(R_B), so rank L_B = rank R_B and `persistent` is True by construction.

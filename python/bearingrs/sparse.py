@@ -115,8 +115,10 @@ def analyze_sparse(
     ambiguity factor around it. `persistence=False` decides rigidity only (`laplacian` and
     `persistent` are None); `eigenvalue=False` skips the rigidity eigenvalue. `ordering` is the
     fill-reducing ordering of the factorizations: "nested_dissection" (geometric, from the agents'
-    positions), "amd", or "auto" (default: both analysed symbolically, the one needing fewer flops
-    used for each matrix; the choice is in `orderings`). Verdicts do not depend on the ordering
+    positions), "metis" (METIS multilevel nested dissection of the sensing graph), "amd", or
+    "auto" (default: geometric nested dissection and AMD, and in R^3 and up METIS too, analysed
+    symbolically, the one needing fewer flops used for each matrix; the choice is in
+    `orderings`; 10^5 kNN agents in R^3: METIS's needs 3x fewer flops than the geometric one). Verdicts do not depend on the ordering
     beyond rounding. Bad options raise `ParameterError`. Emits `AmbiguousRankWarning` when a
     decision is ambiguous or not certified (see the module docs).
 

@@ -1,4 +1,5 @@
-//! Fill-reducing elimination orders of agents from their positions (geometric nested dissection).
+//! Fill-reducing elimination orders of agents from their positions (geometric nested dissection),
+//! and from the sensing graph alone (METIS's multilevel nested dissection, `metis_nested_dissection`).
 //!
 //! The sparse verdicts factor matrices whose graph is the (undirected) sensing graph with d or 2d
 //! unknowns per agent. Sensing graphs are geometric: agents see nearby agents. Minimum-degree
@@ -449,9 +450,117 @@ fn amd_of_pattern(k: usize, col_ptr: &[usize], row_idx: &[usize]) -> Option<Vec<
     Some(fwd)
 }
 
+/// METIS multilevel nested dissection (`METIS_NodeND` of METIS 5, default options) of the
+/// agent graph: the elimination order `order[position] = agent`, a permutation of 0..n.
+///
+/// METIS finds its separators by coarsening the graph and refining a partition of the coarse
+/// graph, not from positions, and on 3-D kNN digraphs its separators are much smaller than the
+/// median planes' (10^5 agents in R^3: 3x fewer factorization flops for M and J(L_B), see
+/// benches/results/sparse-3d). It is deterministic (METIS's fixed default seed) and runs on one
+/// core. Errors: the graph is too large for METIS's 32-bit indices, or METIS reports an error
+/// (its memory errors are caught inside METIS and returned, never an abort).
+pub fn metis_nested_dissection(graph: &AgentGraph) -> crate::error::Result<Vec<usize>> {
+    use crate::error::BearingError;
+    let n = graph.n();
+    if n <= 1 {
+        return Ok((0..n).collect());
+    }
+    let too_large = || {
+        BearingError::too_large(format!(
+            "the agent graph ({n} agents, {} adjacency entries) exceeds METIS's 32-bit indices",
+            graph.adj.len()
+        ))
+    };
+    let index = |v: usize| metis_sys::idx_t::try_from(v).map_err(|_| too_large());
+    let mut nvtxs = index(n)?;
+    let mut xadj = graph
+        .ptr
+        .iter()
+        .map(|&v| index(v))
+        .collect::<crate::error::Result<Vec<_>>>()?;
+    let mut adjncy = graph
+        .adj
+        .iter()
+        .map(|&v| index(v))
+        .collect::<crate::error::Result<Vec<_>>>()?;
+    let mut options = [0 as metis_sys::idx_t; metis_sys::METIS_NOPTIONS as usize];
+    let mut perm = vec![0 as metis_sys::idx_t; n];
+    let mut iperm = vec![0 as metis_sys::idx_t; n];
+    // SAFETY: every array has the length METIS_NodeND reads or writes (xadj n + 1, adjncy
+    // xadj[n], options METIS_NOPTIONS, perm and iperm n); a null vwgt means unit weights. The
+    // adjacency is symmetric without self loops (`AgentGraph::from_edges`), as METIS requires.
+    let status = unsafe {
+        metis_sys::METIS_SetDefaultOptions(options.as_mut_ptr());
+        metis_sys::METIS_NodeND(
+            &mut nvtxs,
+            xadj.as_mut_ptr(),
+            adjncy.as_mut_ptr(),
+            std::ptr::null_mut(),
+            options.as_mut_ptr(),
+            perm.as_mut_ptr(),
+            iperm.as_mut_ptr(),
+        )
+    };
+    if status != metis_sys::rstatus_et_METIS_OK {
+        return Err(if status == metis_sys::rstatus_et_METIS_ERROR_MEMORY {
+            BearingError::too_large(
+                "METIS could not allocate its workspace for the nested dissection",
+            )
+        } else {
+            BearingError::numerical(format!("METIS_NodeND failed (status {status})"))
+        });
+    }
+    // METIS's perm[position] is the vertex at that position (A' = A(perm, perm)).
+    let order: Vec<usize> = perm.iter().map(|&v| v as usize).collect();
+    let mut seen = vec![false; n];
+    if order
+        .iter()
+        .any(|&v| v >= n || std::mem::replace(&mut seen[v], true))
+    {
+        return Err(BearingError::numerical(
+            "METIS_NodeND returned no permutation",
+        ));
+    }
+    Ok(order)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn metis_orders_are_permutations_of_every_agent() {
+        assert!(metis_nested_dissection(&AgentGraph::from_edges(0, &[]))
+            .unwrap()
+            .is_empty());
+        assert_eq!(
+            metis_nested_dissection(&AgentGraph::from_edges(1, &[])).unwrap(),
+            vec![0]
+        );
+        // Two triangles through a path, repeated and reversed edges, and isolated agents 7, 8.
+        // (Which order METIS picks is checked by its flops: sparse_analysis's METIS test.)
+        let edges = [
+            [0, 1],
+            [1, 2],
+            [2, 0],
+            [2, 3],
+            [3, 4],
+            [4, 5],
+            [5, 6],
+            [6, 4],
+            [1, 0],
+            [4, 4],
+        ];
+        let order = metis_nested_dissection(&AgentGraph::from_edges(9, &edges)).unwrap();
+        let mut sorted = order.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..9).collect::<Vec<_>>());
+        let (_, grid) = grid(5);
+        let order = metis_nested_dissection(&AgentGraph::from_edges(125, &grid)).unwrap();
+        let mut sorted = order;
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..125).collect::<Vec<_>>());
+    }
 
     fn grid(side: usize) -> (Vec<f64>, Vec<[usize; 2]>) {
         let id = |x: usize, y: usize, z: usize| (x * side + y) * side + z;

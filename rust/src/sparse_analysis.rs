@@ -44,7 +44,7 @@ use crate::error::{BearingError, Result};
 use crate::formation::Formation;
 use crate::inertia::{group_positions, InertiaCounter, RelabelledSymmetric, SymmetricLower};
 use crate::kernels::projection_into;
-use crate::ordering::{nested_dissection, AgentGraph};
+use crate::ordering::{metis_nested_dissection, nested_dissection, AgentGraph};
 use crate::rank::{CountRoute, InertiaDecision, AMBIGUITY_FACTOR};
 use crate::reductions::dot;
 use crate::small_singular::{smallest_right_singular, SmallSingular, MAX_REFINED};
@@ -697,7 +697,7 @@ fn rigidity_counter(
     f: &Formation,
     g: &BlockSymmetric,
     choice: SparseOrdering,
-    order: &[usize],
+    orders: &AgentOrders,
 ) -> Result<(SingularValueCounter, f64)> {
     let gram = g.to_symmetric_lower()?;
     let d = f.d();
@@ -705,13 +705,13 @@ fn rigidity_counter(
     // The orderings and symbolic analyses run on one core; the Lanczos matvecs beside them (both
     // with checkpoints, so under the caller's token: `interrupt::join`).
     let (lambda_max, counter) = crate::interrupt::join(
-        || largest_abs_eigenvalue_in_order(&gram, &group_of, f.n(), order),
+        || largest_abs_eigenvalue_in_order(&gram, &group_of, f.n(), &orders.geometric),
         || {
             InertiaCounter::new_grouped_best(
                 &gram,
                 &group_of,
                 f.n(),
-                &ordering_candidates(choice, order),
+                &ordering_candidates(choice, orders),
             )
         },
     );
@@ -741,33 +741,70 @@ fn largest_abs_eigenvalue_in_order(
     largest_abs_eigenvalue(local.dim(), &|x| local.matvec(x), LANCZOS_STEPS)
 }
 
-/// Geometric nested dissection of the agents (see `ordering`): a candidate elimination order.
-fn agent_order(f: &Formation) -> Vec<usize> {
+/// Candidate elimination orders of the agents (`ordering`), shared by M and J(L_B).
+struct AgentOrders {
+    /// Geometric nested dissection (also the Lanczos estimates' spatially local layout).
+    geometric: Vec<usize>,
+    /// METIS nested dissection, when the choice asks for it (`metis_wanted`).
+    metis: Option<Vec<usize>>,
+}
+
+/// Whether METIS orders the agents: always for `SparseOrdering::Metis`; for `Auto` in R^3 and
+/// up. Measured (benches/results/sparse-3d): 10^5 kNN agents in R^3, METIS's order needs 3.0x
+/// (M) and 2.8x (J(L_B)) fewer flops than the geometric one; 10^6 in R^2, AMD beats both and
+/// METIS would add ~9 s of one core.
+fn metis_wanted(choice: SparseOrdering, d: usize) -> bool {
+    match choice {
+        SparseOrdering::Metis => true,
+        SparseOrdering::Auto => d >= 3,
+        SparseOrdering::NestedDissection | SparseOrdering::Amd => false,
+    }
+}
+
+fn agent_orders(f: &Formation, choice: SparseOrdering) -> Result<AgentOrders> {
     let graph = AgentGraph::from_edges(f.n(), f.edges());
-    nested_dissection(f.positions(), f.d(), &graph)
+    let geometric = nested_dissection(f.positions(), f.d(), &graph);
+    crate::interrupt::check()?;
+    let metis = if metis_wanted(choice, f.d()) {
+        Some(metis_nested_dissection(&graph)?)
+    } else {
+        None
+    };
+    Ok(AgentOrders { geometric, metis })
 }
 
 /// Fill-reducing ordering of the sparse factorizations.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SparseOrdering {
-    /// Both nested dissection and AMD are analysed (symbolically) and the one whose
-    /// factorization needs fewer flops is used, per matrix.
+    /// Geometric nested dissection and AMD (and in R^3 and up METIS, see `metis_wanted`) are
+    /// analysed (symbolically) and the one whose factorization needs fewer flops is used, per
+    /// matrix.
     Auto,
+    /// Geometric nested dissection (`ordering::nested_dissection`).
     NestedDissection,
+    /// METIS nested dissection (`ordering::metis_nested_dissection`).
+    Metis,
     Amd,
 }
 
-/// Orders tried for a factorization, the cheaper (fewer flops) kept: nested dissection wins on
-/// lattices and large 3-D formations, AMD often on irregular kNN graphs of moderate size.
+/// Orders tried for a factorization, the cheaper (fewer flops) kept: geometric nested
+/// dissection wins on lattices, METIS on large 3-D kNN formations, AMD often on irregular kNN
+/// graphs in R^2.
 fn ordering_candidates(
     choice: SparseOrdering,
-    order: &[usize],
+    orders: &AgentOrders,
 ) -> Vec<(&'static str, Option<&[usize]>)> {
     let mut c = Vec::new();
-    if choice != SparseOrdering::Amd {
-        c.push(("nested dissection", Some(order)));
+    if matches!(
+        choice,
+        SparseOrdering::Auto | SparseOrdering::NestedDissection
+    ) {
+        c.push(("nested dissection", Some(orders.geometric.as_slice())));
     }
-    if choice != SparseOrdering::NestedDissection {
+    if let (SparseOrdering::Auto | SparseOrdering::Metis, Some(metis)) = (choice, &orders.metis) {
+        c.push(("METIS nested dissection", Some(metis.as_slice())));
+    }
+    if matches!(choice, SparseOrdering::Auto | SparseOrdering::Amd) {
         c.push(("AMD", None));
     }
     c
@@ -777,7 +814,7 @@ fn ordering_candidates(
 fn laplacian_counter(
     f: &Formation,
     choice: SparseOrdering,
-    order: &[usize],
+    orders: &AgentOrders,
 ) -> Result<(SingularValueCounter, f64)> {
     let (n, d) = (f.n(), f.d());
     let jw = jordan_wielandt(&bearing_laplacian(f))?;
@@ -787,8 +824,15 @@ fn laplacian_counter(
     let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
     // As for M: the Lanczos matvecs beside the single-threaded orderings.
     let (sigma_max, counter) = crate::interrupt::join(
-        || largest_abs_eigenvalue_in_order(&jw, &group_of, n, order),
-        || InertiaCounter::new_grouped_best(&jw, &group_of, n, &ordering_candidates(choice, order)),
+        || largest_abs_eigenvalue_in_order(&jw, &group_of, n, &orders.geometric),
+        || {
+            InertiaCounter::new_grouped_best(
+                &jw,
+                &group_of,
+                n,
+                &ordering_candidates(choice, orders),
+            )
+        },
     );
     let (sigma_max, counter) = (sigma_max?, counter?);
     drop(jw);
@@ -1029,7 +1073,7 @@ pub struct SparsePlan {
     /// c: G is the Gram of c R_B.
     scale: f64,
     lambda_max: f64,
-    order: Vec<usize>,
+    order: AgentOrders,
     rigidity: SingularValueCounter,
     laplacian: Option<(SingularValueCounter, f64)>,
 }
@@ -1044,7 +1088,7 @@ impl SparsePlan {
         let undirected = is_undirected(f);
         let (gram, scale) = rigidity_gram(f);
         crate::interrupt::check()?;
-        let order = agent_order(f);
+        let order = agent_orders(f, options.ordering)?;
         crate::interrupt::check()?;
         let (rigidity, lambda_max) = rigidity_counter(f, &gram, options.ordering, &order)?;
         crate::interrupt::check()?;
@@ -1938,6 +1982,7 @@ mod tests {
             SparseOrdering::NestedDissection,
             SparseOrdering::Amd,
             SparseOrdering::Auto,
+            SparseOrdering::Metis,
         ]
         .into_iter()
         .map(|ordering| {
@@ -1961,17 +2006,25 @@ mod tests {
             )
         };
         let flops = |a: &Analysis, k: usize| details(a).orderings[k].flops;
-        let (nd, amd, auto) = (&analyses[0].1, &analyses[1].1, &analyses[2].1);
+        let (nd, amd, auto, metis) = (
+            &analyses[0].1,
+            &analyses[1].1,
+            &analyses[2].1,
+            &analyses[3].1,
+        );
         assert_eq!(counts(nd), counts(amd));
         assert_eq!(counts(nd), counts(auto));
+        assert_eq!(counts(nd), counts(metis));
         assert!(
             details(nd).orderings[1].ordering == "nested dissection"
                 && details(amd).orderings[1].ordering == "AMD"
+                && details(metis).orderings[1].ordering == "METIS nested dissection"
         );
         for k in 0..2 {
+            // The lattice is in R^3: Auto analyses METIS's order too.
             assert_eq!(
                 flops(auto, k),
-                flops(nd, k).min(flops(amd, k)),
+                flops(nd, k).min(flops(amd, k)).min(flops(metis, k)),
                 "{:?}",
                 details(auto).orderings
             );
@@ -1985,7 +2038,7 @@ mod tests {
         let (n, d) = (f.n(), f.d());
         let jw = jordan_wielandt(&bearing_laplacian(&f)).unwrap();
         let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
-        let order = agent_order(&f);
+        let order = agent_orders(&f, SparseOrdering::Auto).unwrap();
         let cost = |choice| {
             InertiaCounter::new_grouped_best(
                 &jw,
@@ -2005,6 +2058,68 @@ mod tests {
             nd < 0.8 * amd,
             "nested dissection {nd:.3e} vs AMD {amd:.3e}"
         );
+    }
+
+    /// Random points in the unit cube, each agent sensing its 4 nearest (benches' knn4).
+    fn knn4_cube_formation(n: usize, seed: u64) -> Formation {
+        let mut rng = XorShift(seed | 1);
+        let p: Vec<f64> = (0..3 * n).map(|_| rng.next_f64()).collect();
+        let mut e = Vec::new();
+        for i in 0..n {
+            let mut near: Vec<(f64, usize)> = (0..n)
+                .filter(|&j| j != i)
+                .map(|j| {
+                    let d2: f64 = (0..3).map(|a| (p[3 * i + a] - p[3 * j + a]).powi(2)).sum();
+                    (d2, j)
+                })
+                .collect();
+            near.select_nth_unstable_by(3, |a, b| a.0.total_cmp(&b.0));
+            for &(_, j) in &near[..4] {
+                e.extend([i as i64, j as i64]);
+            }
+        }
+        Formation::new(p, 3, &e).unwrap()
+    }
+
+    #[test]
+    fn metis_orders_a_3d_knn_digraph_with_fewer_flops_than_nested_dissection_and_amd() {
+        // Symbolic analyses only. Measured for J(L_B): n = 1e4, METIS 1.40e9 multiply-adds
+        // against AMD's 2.45e9 (the geometric order more); n = 1e5, 1.63e11 against 4.80e11.
+        let f = knn4_cube_formation(6000, 11);
+        let (n, d) = (f.n(), f.d());
+        let orders = agent_orders(&f, SparseOrdering::Metis).unwrap();
+        let metis = orders.metis.as_ref().unwrap();
+        let mut seen = vec![false; n];
+        assert!(metis
+            .iter()
+            .all(|&a| !std::mem::replace(&mut seen[a], true)));
+        let jw = jordan_wielandt(&bearing_laplacian(&f)).unwrap();
+        let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
+        let cost = |choice| {
+            InertiaCounter::new_grouped_best(
+                &jw,
+                &group_of,
+                n,
+                &ordering_candidates(choice, &orders),
+            )
+            .unwrap()
+            .ordering()
+        };
+        let (metis, nd, amd) = (
+            cost(SparseOrdering::Metis),
+            cost(SparseOrdering::NestedDissection),
+            cost(SparseOrdering::Amd),
+        );
+        assert_eq!(metis.0, "METIS nested dissection");
+        assert!(
+            metis.1 < 0.8 * nd.1.min(amd.1),
+            "METIS {:.3e}, nested dissection {:.3e}, AMD {:.3e}",
+            metis.1,
+            nd.1,
+            amd.1
+        );
+        // Auto in R^3 includes METIS's order and keeps it here.
+        assert_eq!(cost(SparseOrdering::Auto), metis);
     }
 
     #[test]
@@ -2250,7 +2365,7 @@ mod tests {
     #[test]
     fn fig4b_decision_does_not_depend_on_the_last_bits_of_sigma_max() {
         let f = Formation::new(SQUARE.to_vec(), 2, &[0, 3, 1, 0, 1, 2, 2, 3]).unwrap();
-        let order = agent_order(&f);
+        let order = agent_orders(&f, SparseOrdering::Auto).unwrap();
         let (counter, sigma_max) = laplacian_counter(&f, SparseOrdering::Auto, &order).unwrap();
         for k in (-3000i32..=3000).step_by(5) {
             let s = sigma_max * (1.0 + f64::from(k) * f64::EPSILON);

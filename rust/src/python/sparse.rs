@@ -16,9 +16,10 @@ pub(crate) fn parse_ordering(ordering: &str) -> Result<SparseOrdering, BearingEr
     match ordering {
         "auto" => Ok(SparseOrdering::Auto),
         "nested_dissection" => Ok(SparseOrdering::NestedDissection),
+        "metis" => Ok(SparseOrdering::Metis),
         "amd" => Ok(SparseOrdering::Amd),
         other => Err(BearingError::parameter(format!(
-            "ordering must be 'auto', 'nested_dissection' or 'amd', got {other:?}"
+            "ordering must be 'auto', 'nested_dissection', 'metis' or 'amd', got {other:?}"
         ))),
     }
 }
