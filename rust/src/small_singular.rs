@@ -368,7 +368,7 @@ mod tests {
             // One column at a time, in the stored order (rows) / scattered over the rows (B^T).
             let xj: Vec<f64> = x.col(j).iter().copied().collect();
             let col = b.matvec(&xj);
-            let mut scatter = vec![0.0; 5];
+            let mut scatter = [0.0; 5];
             for r in 0..7 {
                 for t in b.indptr[r]..b.indptr[r + 1] {
                     scatter[b.indices[t]] += b.data[t] * y[(r, j)];
