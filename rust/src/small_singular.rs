@@ -179,9 +179,10 @@ fn rayleigh_ritz(b: &Csr, z: &Mat<f64>) -> Result<(Vec<f64>, Mat<f64>)> {
     Ok((values, z * &v_asc))
 }
 
-/// B X (or B^T X) for a block X, in one pass over B's entries for all of X's columns (X's rows
-/// gathered contiguously). One pass per column read B once per column: the refinement of 32
-/// singular values of R~ (10^5 agents in R^3, 48 columns, 11 products) took ~10 s that way.
+/// B X (or B^T X) for a block X, in one pass over B's entries per group of `GROUP` columns of X
+/// (the group's rows gathered contiguously: 10^5 agents in R^3, 2.4 MB per column of X, so a
+/// group stays in the L3 cache while B streams). One pass per column read B once per column:
+/// the refinement of 32 singular values of R~ there (48 columns, 11 products) took ~10 s.
 /// Every column's sums are those of a product with that column alone, in the same order.
 pub(crate) fn apply(b: &Csr, x: &Mat<f64>, transpose: bool) -> Mat<f64> {
     if transpose {
@@ -191,44 +192,51 @@ pub(crate) fn apply(b: &Csr, x: &Mat<f64>, transpose: bool) -> Mat<f64> {
     }
 }
 
-/// Rows of the block product per chunk of the parallel loop.
+/// Columns of X per pass over B (one cache line of gathered values per entry of B).
+const GROUP: usize = 8;
+/// Rows of the block product per task of the parallel loops.
 const ROWS_PER_TASK: usize = 1024;
 
 /// B X with B in CSR (its rows' entries summed in stored order for each column of X).
 fn rows_times(b: &Csr, x: &Mat<f64>) -> Mat<f64> {
     let k = x.ncols();
     assert_eq!(x.nrows(), b.ncols, "B X needs X with B's columns as rows");
-    if k == 0 || b.nrows == 0 {
-        return Mat::zeros(b.nrows, k);
-    }
-    // X row-major, so that each entry of B reads one contiguous row of X.
-    let mut x_rows = vec![0.0; b.ncols * k];
-    x_rows
-        .par_chunks_mut(k * ROWS_PER_TASK)
-        .enumerate()
-        .for_each(|(task, chunk)| {
-            for (local, row) in chunk.chunks_mut(k).enumerate() {
-                let i = task * ROWS_PER_TASK + local;
-                for (j, v) in row.iter_mut().enumerate() {
-                    *v = x[(i, j)];
-                }
-            }
-        });
-    let mut out = vec![0.0; b.nrows * k];
-    out.par_chunks_mut(k * ROWS_PER_TASK)
-        .enumerate()
-        .for_each(|(task, chunk)| {
-            for (local, acc) in chunk.chunks_mut(k).enumerate() {
-                let r = task * ROWS_PER_TASK + local;
-                for t in b.indptr[r]..b.indptr[r + 1] {
-                    let (v, c) = (b.data[t], b.indices[t]);
-                    for (a, &xv) in acc.iter_mut().zip(&x_rows[c * k..(c + 1) * k]) {
-                        *a += v * xv;
+    let mut out = Mat::<f64>::zeros(b.nrows, k);
+    let mut gathered = vec![[0.0; GROUP]; b.ncols];
+    for first in (0..k).step_by(GROUP) {
+        let width = GROUP.min(k - first);
+        gathered
+            .par_chunks_mut(ROWS_PER_TASK)
+            .enumerate()
+            .for_each(|(task, chunk)| {
+                for (local, g) in chunk.iter_mut().enumerate() {
+                    let i = task * ROWS_PER_TASK + local;
+                    for (jj, v) in g.iter_mut().enumerate() {
+                        *v = if jj < width { x[(i, first + jj)] } else { 0.0 };
                     }
                 }
+            });
+        let sums: Vec<[f64; GROUP]> = (0..b.nrows)
+            .into_par_iter()
+            .with_min_len(ROWS_PER_TASK)
+            .map(|r| {
+                let mut acc = [0.0; GROUP];
+                for t in b.indptr[r]..b.indptr[r + 1] {
+                    let (v, g) = (b.data[t], &gathered[b.indices[t]]);
+                    for (a, &gv) in acc.iter_mut().zip(g) {
+                        *a += v * gv;
+                    }
+                }
+                acc
+            })
+            .collect();
+        for (r, row) in sums.iter().enumerate() {
+            for (jj, &v) in row[..width].iter().enumerate() {
+                out[(r, first + jj)] = v;
             }
-        });
-    Mat::from_fn(b.nrows, k, |i, j| out[i * k + j])
+        }
+    }
+    out
 }
 
 /// B^T in CSR (each row's entries in increasing column of B: the order in which a scatter over
@@ -359,12 +367,13 @@ mod tests {
                 1.1,
             ],
         };
-        let x = Mat::from_fn(5, 3, |i, j| ((i * 3 + j) as f64 * 0.37).sin());
-        let y = Mat::from_fn(7, 3, |i, j| ((i * 5 + j) as f64 * 0.61).cos());
+        // 11 columns: a full group of GROUP = 8 and a partial one.
+        let x = Mat::from_fn(5, 11, |i, j| ((i * 3 + j) as f64 * 0.37).sin());
+        let y = Mat::from_fn(7, 11, |i, j| ((i * 5 + j) as f64 * 0.61).cos());
         let bx = apply(&b, &x, false);
         let bty = apply(&b, &y, true);
         let dense = b.to_mat();
-        for j in 0..3 {
+        for j in 0..11 {
             // One column at a time, in the stored order (rows) / scattered over the rows (B^T).
             let xj: Vec<f64> = x.col(j).iter().copied().collect();
             let col = b.matvec(&xj);
