@@ -765,10 +765,12 @@ fn agent_orders(f: &Formation, choice: SparseOrdering) -> Result<AgentOrders> {
     let graph = AgentGraph::from_edges(f.n(), f.edges());
     let geometric = nested_dissection(f.positions(), f.d(), &graph);
     crate::interrupt::check()?;
-    let metis = if metis_wanted(choice, f.d()) {
-        Some(metis_nested_dissection(&graph)?)
-    } else {
-        None
+    let metis = match choice {
+        // Asked for: its errors (too large for METIS's 32-bit indices, no memory) are the caller's.
+        SparseOrdering::Metis => Some(metis_nested_dissection(&graph)?),
+        // One candidate among others: without it the other candidates still decide.
+        _ if metis_wanted(choice, f.d()) => metis_nested_dissection(&graph).ok(),
+        _ => None,
     };
     Ok(AgentOrders { geometric, metis })
 }
