@@ -823,7 +823,7 @@ fn laplacian_counter(
     // Agent-level groups (x_a and y_a in one pivot block). Measured alternative: node-level
     // groups (x_a, y_a separately dissected) need ~2x fewer flops but their backward errors were
     // ~4x larger (kNN n = 1e4: 0.43 x the shift, uncertified, against 0.099), so not used.
-    let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
+    let group_of = jordan_wielandt_groups(n, d);
     // As for M: the Lanczos matvecs beside the single-threaded orderings.
     let (sigma_max, counter) = crate::interrupt::join(
         || largest_abs_eigenvalue_in_order(&jw, &group_of, n, &orders.geometric),
@@ -842,6 +842,12 @@ fn laplacian_counter(
         SingularValueCounter::new(CountRoute::JordanWielandt, d * n, d * n, counter),
         sigma_max,
     ))
+}
+
+/// The agent of each unknown of J(L_B) (x = the first d n, y = the last d n): x_a and y_a in
+/// one group.
+fn jordan_wielandt_groups(n: usize, d: usize) -> Vec<usize> {
+    (0..2 * d * n).map(|u| (u % (d * n)) / d).collect()
 }
 
 /// The smallest eigenvalues of M = R~^T R~ beyond the deflated trivial motions, normalized by
@@ -2039,19 +2045,9 @@ mod tests {
         let f = lattice_formation(20, 5);
         let (n, d) = (f.n(), f.d());
         let jw = jordan_wielandt(&bearing_laplacian(&f)).unwrap();
-        let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
+        let group_of = jordan_wielandt_groups(n, d);
         let order = agent_orders(&f, SparseOrdering::Auto).unwrap();
-        let cost = |choice| {
-            InertiaCounter::new_grouped_best(
-                &jw,
-                &group_of,
-                n,
-                &ordering_candidates(choice, &order),
-            )
-            .unwrap()
-            .ordering()
-            .1
-        };
+        let cost = |choice| jordan_wielandt_ordering(&jw, &group_of, n, &order, choice).1;
         let (nd, amd) = (
             cost(SparseOrdering::NestedDissection),
             cost(SparseOrdering::Amd),
@@ -2060,6 +2056,19 @@ mod tests {
             nd < 0.8 * amd,
             "nested dissection {nd:.3e} vs AMD {amd:.3e}"
         );
+    }
+
+    /// The ordering `choice` keeps for J(L_B) and its multiply-adds (symbolic analyses only).
+    fn jordan_wielandt_ordering(
+        jw: &SymmetricLower,
+        group_of: &[usize],
+        n: usize,
+        orders: &AgentOrders,
+        choice: SparseOrdering,
+    ) -> (&'static str, f64) {
+        InertiaCounter::new_grouped_best(jw, group_of, n, &ordering_candidates(choice, orders))
+            .unwrap()
+            .ordering()
     }
 
     /// Random points in the unit cube, each agent sensing its 4 nearest (benches' knn4).
@@ -2096,17 +2105,8 @@ mod tests {
             .iter()
             .all(|&a| !std::mem::replace(&mut seen[a], true)));
         let jw = jordan_wielandt(&bearing_laplacian(&f)).unwrap();
-        let group_of: Vec<usize> = (0..2 * d * n).map(|u| (u % (d * n)) / d).collect();
-        let cost = |choice| {
-            InertiaCounter::new_grouped_best(
-                &jw,
-                &group_of,
-                n,
-                &ordering_candidates(choice, &orders),
-            )
-            .unwrap()
-            .ordering()
-        };
+        let group_of = jordan_wielandt_groups(n, d);
+        let cost = |choice| jordan_wielandt_ordering(&jw, &group_of, n, &orders, choice);
         let (metis, nd, amd) = (
             cost(SparseOrdering::Metis),
             cost(SparseOrdering::NestedDissection),
