@@ -216,25 +216,26 @@ fn rows_times(b: &Csr, x: &Mat<f64>) -> Mat<f64> {
                     }
                 }
             });
-        let sums: Vec<[f64; GROUP]> = (0..b.nrows)
-            .into_par_iter()
-            .with_min_len(ROWS_PER_TASK)
-            .map(|r| {
-                let mut acc = [0.0; GROUP];
-                for t in b.indptr[r]..b.indptr[r + 1] {
-                    let (v, g) = (b.data[t], &gathered[b.indices[t]]);
-                    for (a, &gv) in acc.iter_mut().zip(g) {
-                        *a += v * gv;
+        // Each task sums its rows and writes them into the group's columns of `out` itself.
+        out.as_mut()
+            .subcols_mut(first, width)
+            .par_row_chunks_mut(ROWS_PER_TASK)
+            .enumerate()
+            .for_each(|(task, mut rows)| {
+                for local in 0..rows.nrows() {
+                    let r = task * ROWS_PER_TASK + local;
+                    let mut acc = [0.0; GROUP];
+                    for t in b.indptr[r]..b.indptr[r + 1] {
+                        let (v, g) = (b.data[t], &gathered[b.indices[t]]);
+                        for (a, &gv) in acc.iter_mut().zip(g) {
+                            *a += v * gv;
+                        }
+                    }
+                    for (jj, &v) in acc[..width].iter().enumerate() {
+                        rows[(local, jj)] = v;
                     }
                 }
-                acc
-            })
-            .collect();
-        for (r, row) in sums.iter().enumerate() {
-            for (jj, &v) in row[..width].iter().enumerate() {
-                out[(r, first + jj)] = v;
-            }
-        }
+            });
     }
     out
 }

@@ -322,6 +322,19 @@ impl SingularValueCounter {
         window: f64,
         known_null: usize,
     ) -> Result<(InertiaDecision, usize)> {
+        self.decide_from(None, sigma_max, rtol, window, known_null)
+    }
+
+    /// `decide`, given the count at the window's lower end rtol sigma_max / window when it was
+    /// already made (beside other work): the same counts, in the same order.
+    fn decide_from(
+        &self,
+        lower: Option<Count>,
+        sigma_max: f64,
+        rtol: f64,
+        window: f64,
+        known_null: usize,
+    ) -> Result<(InertiaDecision, usize)> {
         let (rows, cols) = (self.rows, self.cols);
         if sigma_max == 0.0 || rows.min(cols) == 0 {
             return Ok((
@@ -334,7 +347,10 @@ impl SingularValueCounter {
         let known = known_null.saturating_sub(cols - k).min(k);
         let tolerance = rtol * sigma_max;
         let certified = |c: &Count| c.ratio <= CERTIFY_FRACTION;
-        let lower = self.count_or_unresolved(tolerance / window);
+        let lower = match lower {
+            Some(c) if c.shift == tolerance / window => c,
+            _ => self.count_or_unresolved(tolerance / window),
+        };
         // One ratio per factorization made, in order (their number is the second result).
         let mut ratios = vec![lower.ratio];
         if certified(&lower) {
@@ -1143,61 +1159,104 @@ impl SparsePlan {
         let k = trivial_motions(f);
         let known_null = k.ncols();
         let mut notes = Vec::new();
-        // The structural persistence test (`persistence_test`): the local kernels K_i decide
-        // outright when kappa = 0; otherwise a dropped L_B count is trusted only when R_B has no
-        // kept singular value below sqrt(rtol) sigma_max (else L_B's small values may be products
-        // of R_B's and the local angles, not zeros). That count on M does not depend on the rank
-        // decision: it runs beside it when memory allows (large formations factor on one core).
-        let structure = (options.persistence && !undirected)
-            .then(|| crate::persistence_test::local_defects(f, rtol, window, false));
-        let persistence_shift = rtol.sqrt() * lambda_max.sqrt();
-        let needs_persistence_count = structure.as_ref().is_some_and(|l| l.kappa > 0);
-        let (decided, mut persistence_count) =
-            if needs_persistence_count && rigidity_count.two_counts_fit() {
-                rigidity_count.counter.prepare();
-                let (decided, count) = crate::interrupt::join(
-                    || rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null),
-                    || rigidity_count.count_or_unresolved(persistence_shift),
-                );
-                (decided, Some(count))
-            } else {
-                (
-                    rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null),
-                    None,
-                )
-            };
-        let (rigidity, mut factorizations) = decided?;
-        let (rigidity, refined_rigidity_null) =
-            if rigidity.resolution.is_some() && rigidity.ambiguous {
-                let mut scaled = rigidity_matrix(f);
-                scaled.data.iter_mut().for_each(|x| *x *= scale);
-                rigidity_count.refine(rigidity, &scaled)?
-            } else {
-                (rigidity, None)
-            };
-        // Back to R_B's units (G is the Gram of scale * R_B).
-        let rigidity = rigidity.rescaled(1.0 / scale);
-        // Null(R_B): the trivial motions when the decision rests on them, else the refined basis.
-        let rigidity_null_space = match refined_rigidity_null {
-            Some(basis) => Some(basis),
-            None if !rigidity.ambiguous && rigidity.nullity() == known_null => Some(k.clone()),
-            None => None,
-        };
-        let rigidity_has_small_kept = match &structure {
-            Some(l) if l.kappa > 0 && rigidity.rank > 0 => {
-                let k = rigidity.rows.min(rigidity.cols);
-                let c = persistence_count
-                    .take()
-                    .unwrap_or_else(|| rigidity_count.count_or_unresolved(persistence_shift));
-                factorizations += 1;
-                c.ratio > CERTIFY_FRACTION || c.below > k - rigidity.rank.min(k)
-            }
-            _ => false,
-        };
-        let mut max_factor_entries = rigidity_count.factor_entries();
-        let mut orderings = vec![OrderingChoice::of("M", &rigidity_count)];
-        drop(rigidity_count);
-        drop(gram);
+        let wants_laplacian = options.persistence && !undirected;
+        // J(L_B)'s counter (its ordering and symbolic analysis, sigma_max) and its first count,
+        // at the window's lower end, do not depend on the rigidity decision: they run beside it,
+        // whose refinement keeps one core mostly idle (10^5 kNN agents in R^3: ~10 s).
+        let (rigidity_side, laplacian_side) = crate::interrupt::join(
+            || -> Result<_> {
+                // The structural persistence test (`persistence_test`): the local kernels K_i
+                // decide outright when kappa = 0; otherwise a dropped L_B count is trusted only
+                // when R_B has no kept singular value below sqrt(rtol) sigma_max (else L_B's small
+                // values may be products of R_B's and the local angles, not zeros). That count on
+                // M does not depend on the rank decision: it runs beside it when memory allows
+                // (large formations factor on one core).
+                let structure = wants_laplacian
+                    .then(|| crate::persistence_test::local_defects(f, rtol, window, false));
+                let persistence_shift = rtol.sqrt() * lambda_max.sqrt();
+                let needs_persistence_count = structure.as_ref().is_some_and(|l| l.kappa > 0);
+                let (decided, mut persistence_count) =
+                    if needs_persistence_count && rigidity_count.two_counts_fit() {
+                        rigidity_count.counter.prepare();
+                        let (decided, count) = crate::interrupt::join(
+                            || rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null),
+                            || rigidity_count.count_or_unresolved(persistence_shift),
+                        );
+                        (decided, Some(count))
+                    } else {
+                        (
+                            rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null),
+                            None,
+                        )
+                    };
+                let (rigidity, mut factorizations) = decided?;
+                let (rigidity, refined_rigidity_null) =
+                    if rigidity.resolution.is_some() && rigidity.ambiguous {
+                        let mut scaled = rigidity_matrix(f);
+                        scaled.data.iter_mut().for_each(|x| *x *= scale);
+                        rigidity_count.refine(rigidity, &scaled)?
+                    } else {
+                        (rigidity, None)
+                    };
+                // Back to R_B's units (G is the Gram of scale * R_B).
+                let rigidity = rigidity.rescaled(1.0 / scale);
+                // Null(R_B): the trivial motions when the decision rests on them, else the refined basis.
+                let rigidity_null_space = match refined_rigidity_null {
+                    Some(basis) => Some(basis),
+                    None if !rigidity.ambiguous && rigidity.nullity() == known_null => {
+                        Some(k.clone())
+                    }
+                    None => None,
+                };
+                let rigidity_has_small_kept = match &structure {
+                    Some(l) if l.kappa > 0 && rigidity.rank > 0 => {
+                        let k = rigidity.rows.min(rigidity.cols);
+                        let c = persistence_count.take().unwrap_or_else(|| {
+                            rigidity_count.count_or_unresolved(persistence_shift)
+                        });
+                        factorizations += 1;
+                        c.ratio > CERTIFY_FRACTION || c.below > k - rigidity.rank.min(k)
+                    }
+                    _ => false,
+                };
+                let max_factor_entries = rigidity_count.factor_entries();
+                let orderings = vec![OrderingChoice::of("M", &rigidity_count)];
+                drop(rigidity_count);
+                drop(gram);
+                Ok((
+                    structure,
+                    rigidity,
+                    factorizations,
+                    rigidity_null_space,
+                    rigidity_has_small_kept,
+                    max_factor_entries,
+                    orderings,
+                ))
+            },
+            || -> Result<Option<_>> {
+                if !wants_laplacian {
+                    return Ok(None);
+                }
+                let (counter, sigma_max) = match laplacian {
+                    Some(c) => c,
+                    None => laplacian_counter(f, options.ordering, &order)?,
+                };
+                let first = counter
+                    .two_counts_fit()
+                    .then(|| counter.count_or_unresolved(rtol * sigma_max / window));
+                Ok(Some((counter, sigma_max, first)))
+            },
+        );
+        let (
+            structure,
+            rigidity,
+            mut factorizations,
+            rigidity_null_space,
+            rigidity_has_small_kept,
+            mut max_factor_entries,
+            mut orderings,
+        ) = rigidity_side?;
+        let laplacian_side = laplacian_side?;
         notes.extend(decision_note("R_B (from its Gram matrix)", &rigidity));
         let infinitesimally_rigid = rigidity.rank == rigid_rank;
         let mut ambiguous = rigidity.ambiguous;
@@ -1215,10 +1274,8 @@ impl SparsePlan {
             notes.push(UNDIRECTED_NOTE.into());
             (Some(l), Some(true), 0)
         } else {
-            let (counter, sigma_max) = match laplacian {
-                Some(c) => c,
-                None => laplacian_counter(f, options.ordering, &order)?,
-            };
+            let (counter, sigma_max, first) =
+                laplacian_side.expect("made for directed formations with persistence");
             // Null(R_B) ⊆ Null(L_B) exactly: when R_B's null vectors are known to be exact (its
             // decision rests on the known null vectors or on structural zeros only), they are
             // known null vectors of L_B too.
@@ -1231,7 +1288,8 @@ impl SparsePlan {
             } else {
                 known_null
             };
-            let (laplacian, count) = counter.decide(sigma_max, rtol, window, known_l)?;
+            let (laplacian, count) =
+                counter.decide_from(first, sigma_max, rtol, window, known_l)?;
             factorizations += count;
             let (mut laplacian, refined) = if laplacian.resolution.is_some() && laplacian.ambiguous
             {
@@ -2069,6 +2127,40 @@ mod tests {
         InertiaCounter::new_grouped_best(jw, group_of, n, &ordering_candidates(choice, orders))
             .unwrap()
             .ordering()
+    }
+
+    #[test]
+    fn a_lower_end_count_made_beside_the_rigidity_decision_is_the_one_decide_would_make() {
+        let f = knn4_cube_formation(400, 7);
+        let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
+        let (counter, sigma_max) = laplacian_counter(&f, SparseOrdering::Auto, &orders).unwrap();
+        let (rtol, window, known) = (1e-10, 100.0, 4);
+        let lower_end = rtol * sigma_max / window;
+        let (plain, made) = counter.decide(sigma_max, rtol, window, known).unwrap();
+        let first = counter.count_or_unresolved(lower_end);
+        let (early, made_early) = counter
+            .decide_from(Some(first), sigma_max, rtol, window, known)
+            .unwrap();
+        assert_eq!((early, made_early), (plain.clone(), made));
+        // The given count is the one used (a certified one, made up, decides the lower end) ...
+        let made_up = Count {
+            below: known + 5,
+            shift: lower_end,
+            ratio: 0.0,
+        };
+        let (used, _) = counter
+            .decide_from(Some(made_up), sigma_max, rtol, window, known)
+            .unwrap();
+        assert_eq!(used.below_lower, known + 5);
+        // ... but not a count at another shift.
+        let elsewhere = Count {
+            shift: 2.0 * lower_end,
+            ..made_up
+        };
+        let (ignored, _) = counter
+            .decide_from(Some(elsewhere), sigma_max, rtol, window, known)
+            .unwrap();
+        assert_eq!(ignored, plain);
     }
 
     /// Random points in the unit cube, each agent sensing its 4 nearest (benches' knn4).
