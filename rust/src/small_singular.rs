@@ -155,7 +155,9 @@ pub fn smallest_right_singular(
 /// Ritz values (ascending) and right Ritz vectors of B on the orthonormal block Z: the SVD of
 /// C = U^T B Z with U an orthonormal basis of B Z (so C's singular values are B Z's).
 fn rayleigh_ritz(b: &Csr, z: &Mat<f64>) -> Result<(Vec<f64>, Mat<f64>)> {
-    let thin_r = triangular_factor(apply(b, z, false));
+    let bz = apply(b, z, false);
+    let qr = bz.qr();
+    let thin_r = qr.thin_R();
     // B Z may have fewer rows than Z has columns (a wide B): pad R with zero rows to a square so
     // the SVD returns a full V (the extra Ritz values are B Z's zero singular values).
     let m = z.ncols();
@@ -268,34 +270,6 @@ fn transposed(b: &Csr) -> Csr {
     }
 }
 
-/// R of the Householder QR of `a` (min(m, n) x n), factored in place: faer's `Mat::qr` would first
-/// copy `a` (800000 x 48 at 10^5 agents in R^3: 300 MB of fresh pages per Rayleigh-Ritz step). The
-/// routine, block size and parallelism are `Mat::qr`'s, so R is the same to the bit.
-fn triangular_factor(mut a: Mat<f64>) -> Mat<f64> {
-    use faer::dyn_stack::{MemBuffer, MemStack};
-    use faer::linalg::qr::no_pivoting::factor;
-    let (m, n) = a.shape();
-    let size = m.min(n);
-    let par = faer::get_global_parallelism();
-    let block_size = factor::recommended_block_size::<f64>(m, n);
-    let mut coefficients = Mat::<f64>::zeros(block_size, size);
-    let mut scratch = MemBuffer::new(factor::qr_in_place_scratch::<f64>(
-        m,
-        n,
-        block_size,
-        par,
-        Default::default(),
-    ));
-    factor::qr_in_place(
-        a.as_mut(),
-        coefficients.as_mut(),
-        par,
-        MemStack::new(&mut scratch),
-        Default::default(),
-    );
-    Mat::from_fn(size, n, |i, j| if i <= j { a[(i, j)] } else { 0.0 })
-}
-
 /// An orthonormal basis of the span of x's columns (Householder QR: Q is orthonormal to rounding
 /// even when x is numerically rank deficient, as after a strong inverse-iteration step; the extra
 /// directions are then arbitrary, which the Rayleigh-Ritz step tolerates).
@@ -327,28 +301,6 @@ fn orthonormality_defect(x: &Mat<f64>) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_in_place_triangular_factor_is_faers_thin_r_to_the_bit() {
-        let mut rng = SplitMix64::new(11);
-        for (m, n) in [(700, 13), (5, 9), (64, 64)] {
-            let a = Mat::from_fn(m, n, |_, _| {
-                (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-            });
-            let expected = a.qr().thin_R().to_owned();
-            let r = triangular_factor(a);
-            assert_eq!(r.shape(), expected.shape());
-            for j in 0..n {
-                for i in 0..r.nrows() {
-                    assert_eq!(
-                        r[(i, j)].to_bits(),
-                        expected[(i, j)].to_bits(),
-                        "({i}, {j}) of {m} x {n}"
-                    );
-                }
-            }
-        }
-    }
 
     /// B = diag(s) (square) as a CSR matrix, rotated by a fixed permutation of the columns.
     fn diagonal(s: &[f64]) -> Csr {
