@@ -1160,9 +1160,11 @@ impl SparsePlan {
         let known_null = k.ncols();
         let mut notes = Vec::new();
         let wants_laplacian = options.persistence && !undirected;
-        // J(L_B)'s counter (its ordering and symbolic analysis, sigma_max) and its first count,
-        // at the window's lower end, do not depend on the rigidity decision: they run beside it,
-        // whose refinement keeps one core mostly idle (10^5 kNN agents in R^3: ~10 s).
+        // J(L_B)'s counter (orderings, symbolic analysis, sigma_max) and its first count, at the
+        // window's lower end, do not depend on the rigidity decision, so they run beside it: its
+        // refinement and J's orderings each kept one core mostly idle (10^5 kNN agents in R^3:
+        // ~14 s; 55-61 s -> 44-45 s). The first count waits for the later ones when two J
+        // factorizations do not fit in memory three times over (then M's buffers go first).
         let (rigidity_side, laplacian_side) = crate::interrupt::join(
             || -> Result<_> {
                 // The structural persistence test (`persistence_test`): the local kernels K_i
