@@ -157,6 +157,13 @@ def main() -> None:
     peers = set(args.peers.split(","))
     if not peers <= {"scipy", "cholmod"}:
         ap.error(f"unknown peers {sorted(peers - {'scipy', 'cholmod'})}")
+    if "cholmod" in peers:
+        try:
+            import sksparse.cholmod  # noqa: F401
+        except ImportError as e:
+            ap.error(
+                f"--peers cholmod needs scikit-sparse (SuiteSparse's CHOLMOD; benches/results/sparse-cholmod): {e}"
+            )
     warnings.simplefilter("ignore", br.AmbiguousRankWarning)
     rows = []
     print(
