@@ -1159,81 +1159,23 @@ impl SparsePlan {
         let k = trivial_motions(f);
         let known_null = k.ncols();
         let mut notes = Vec::new();
+        drop(gram); // M's counter holds its own copy
         let wants_laplacian = options.persistence && !undirected;
         // J(L_B)'s counter (orderings, symbolic analysis, sigma_max) and its first count, at the
         // window's lower end, do not depend on the rigidity decision, so they run beside it: its
         // refinement and J's orderings each kept one core mostly idle (10^5 kNN agents in R^3:
         // ~14 s; 55-61 s -> 44-45 s). The first count waits for the later ones when two J
         // factorizations do not fit in memory three times over (then M's buffers go first).
-        let (rigidity_side, laplacian_side) = crate::interrupt::join(
-            || -> Result<_> {
-                // The structural persistence test (`persistence_test`): the local kernels K_i
-                // decide outright when kappa = 0; otherwise a dropped L_B count is trusted only
-                // when R_B has no kept singular value below sqrt(rtol) sigma_max (else L_B's small
-                // values may be products of R_B's and the local angles, not zeros). That count on
-                // M does not depend on the rank decision: it runs beside it when memory allows
-                // (large formations factor on one core).
-                let structure = wants_laplacian
-                    .then(|| crate::persistence_test::local_defects(f, rtol, window, false));
-                let persistence_shift = rtol.sqrt() * lambda_max.sqrt();
-                let needs_persistence_count = structure.as_ref().is_some_and(|l| l.kappa > 0);
-                let (decided, mut persistence_count) =
-                    if needs_persistence_count && rigidity_count.two_counts_fit() {
-                        rigidity_count.counter.prepare();
-                        let (decided, count) = crate::interrupt::join(
-                            || rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null),
-                            || rigidity_count.count_or_unresolved(persistence_shift),
-                        );
-                        (decided, Some(count))
-                    } else {
-                        (
-                            rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null),
-                            None,
-                        )
-                    };
-                let (rigidity, mut factorizations) = decided?;
-                let (rigidity, refined_rigidity_null) =
-                    if rigidity.resolution.is_some() && rigidity.ambiguous {
-                        let mut scaled = rigidity_matrix(f);
-                        scaled.data.iter_mut().for_each(|x| *x *= scale);
-                        rigidity_count.refine(rigidity, &scaled)?
-                    } else {
-                        (rigidity, None)
-                    };
-                // Back to R_B's units (G is the Gram of scale * R_B).
-                let rigidity = rigidity.rescaled(1.0 / scale);
-                // Null(R_B): the trivial motions when the decision rests on them, else the refined basis.
-                let rigidity_null_space = match refined_rigidity_null {
-                    Some(basis) => Some(basis),
-                    None if !rigidity.ambiguous && rigidity.nullity() == known_null => {
-                        Some(k.clone())
-                    }
-                    None => None,
-                };
-                let rigidity_has_small_kept = match &structure {
-                    Some(l) if l.kappa > 0 && rigidity.rank > 0 => {
-                        let k = rigidity.rows.min(rigidity.cols);
-                        let c = persistence_count.take().unwrap_or_else(|| {
-                            rigidity_count.count_or_unresolved(persistence_shift)
-                        });
-                        factorizations += 1;
-                        c.ratio > CERTIFY_FRACTION || c.below > k - rigidity.rank.min(k)
-                    }
-                    _ => false,
-                };
-                let max_factor_entries = rigidity_count.factor_entries();
-                let orderings = vec![OrderingChoice::of("M", &rigidity_count)];
-                drop(rigidity_count);
-                drop(gram);
-                Ok((
-                    structure,
-                    rigidity,
-                    factorizations,
-                    rigidity_null_space,
-                    rigidity_has_small_kept,
-                    max_factor_entries,
-                    orderings,
-                ))
+        let (rigidity, laplacian_side) = crate::interrupt::join(
+            || {
+                rigidity_side(
+                    f,
+                    rigidity_count,
+                    (scale, lambda_max),
+                    (rtol, window),
+                    wants_laplacian,
+                    &k,
+                )
             },
             || -> Result<Option<_>> {
                 if !wants_laplacian {
@@ -1249,15 +1191,16 @@ impl SparsePlan {
                 Ok(Some((counter, sigma_max, first)))
             },
         );
-        let (
+        let RigiditySide {
             structure,
             rigidity,
             mut factorizations,
-            rigidity_null_space,
-            rigidity_has_small_kept,
+            null_space: rigidity_null_space,
+            has_small_kept: rigidity_has_small_kept,
             mut max_factor_entries,
-            mut orderings,
-        ) = rigidity_side?;
+            ordering,
+        } = rigidity?;
+        let mut orderings = vec![ordering];
         let laplacian_side = laplacian_side?;
         notes.extend(decision_note("R_B (from its Gram matrix)", &rigidity));
         let infinitesimally_rigid = rigidity.rank == rigid_rank;
@@ -1447,6 +1390,97 @@ impl SparsePlan {
             }),
         })
     }
+}
+
+/// What the rigidity side of `SparsePlan::run` hands on to the persistence decision.
+struct RigiditySide {
+    /// The structural persistence test's local kernels (directed formations with persistence).
+    structure: Option<crate::persistence_test::LocalDefects>,
+    /// rank R_B, in R_B's units.
+    rigidity: InertiaDecision,
+    factorizations: usize,
+    /// Null(R_B): the trivial motions when the decision rests on them, else the refined basis.
+    null_space: Option<Mat<f64>>,
+    /// R_B has a kept singular value below sqrt(rtol) sigma_max (only asked when kappa > 0).
+    has_small_kept: bool,
+    max_factor_entries: usize,
+    ordering: OrderingChoice,
+}
+
+/// The rigidity decision of `SparsePlan::run` from M's counter (M = G, the Gram of scale * R_B),
+/// its refinement, and the structural persistence count on M when `with_structure`. Consumes the
+/// counter, so that its factorizations' memory goes when the decision is made.
+fn rigidity_side(
+    f: &Formation,
+    rigidity_count: SingularValueCounter,
+    (scale, lambda_max): (f64, f64),
+    (rtol, window): (f64, f64),
+    with_structure: bool,
+    k: &Mat<f64>,
+) -> Result<RigiditySide> {
+    let known_null = k.ncols();
+    // The structural persistence test (`persistence_test`): the local kernels K_i
+    // decide outright when kappa = 0; otherwise a dropped L_B count is trusted only
+    // when R_B has no kept singular value below sqrt(rtol) sigma_max (else L_B's small
+    // values may be products of R_B's and the local angles, not zeros). That count on
+    // M does not depend on the rank decision: it runs beside it when memory allows
+    // (large formations factor on one core).
+    let structure =
+        with_structure.then(|| crate::persistence_test::local_defects(f, rtol, window, false));
+    let persistence_shift = rtol.sqrt() * lambda_max.sqrt();
+    let needs_persistence_count = structure.as_ref().is_some_and(|l| l.kappa > 0);
+    let (decided, mut persistence_count) =
+        if needs_persistence_count && rigidity_count.two_counts_fit() {
+            rigidity_count.counter.prepare();
+            let (decided, count) = crate::interrupt::join(
+                || rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null),
+                || rigidity_count.count_or_unresolved(persistence_shift),
+            );
+            (decided, Some(count))
+        } else {
+            (
+                rigidity_count.decide(lambda_max.sqrt(), rtol, window, known_null),
+                None,
+            )
+        };
+    let (rigidity, mut factorizations) = decided?;
+    let (rigidity, refined_rigidity_null) = if rigidity.resolution.is_some() && rigidity.ambiguous {
+        let mut scaled = rigidity_matrix(f);
+        scaled.data.iter_mut().for_each(|x| *x *= scale);
+        rigidity_count.refine(rigidity, &scaled)?
+    } else {
+        (rigidity, None)
+    };
+    // Back to R_B's units (G is the Gram of scale * R_B).
+    let rigidity = rigidity.rescaled(1.0 / scale);
+    // Null(R_B): the trivial motions when the decision rests on them, else the refined basis.
+    let rigidity_null_space = match refined_rigidity_null {
+        Some(basis) => Some(basis),
+        None if !rigidity.ambiguous && rigidity.nullity() == known_null => Some(k.clone()),
+        None => None,
+    };
+    let rigidity_has_small_kept = match &structure {
+        Some(l) if l.kappa > 0 && rigidity.rank > 0 => {
+            let k = rigidity.rows.min(rigidity.cols);
+            let c = persistence_count
+                .take()
+                .unwrap_or_else(|| rigidity_count.count_or_unresolved(persistence_shift));
+            factorizations += 1;
+            c.ratio > CERTIFY_FRACTION || c.below > k - rigidity.rank.min(k)
+        }
+        _ => false,
+    };
+    let max_factor_entries = rigidity_count.factor_entries();
+    let ordering = OrderingChoice::of("M", &rigidity_count);
+    Ok(RigiditySide {
+        structure,
+        rigidity,
+        factorizations,
+        null_space: rigidity_null_space,
+        has_small_kept: rigidity_has_small_kept,
+        max_factor_entries,
+        ordering,
+    })
 }
 
 /// Sparse verdicts: singular values of R_B and L_B counted by inertia (module docs). The cut
