@@ -143,6 +143,11 @@ pub struct SingularValueCounter {
     pub rows: usize,
     pub cols: usize,
     counter: InertiaCounter,
+    /// `PREDICTED_START_MIN_FLOPS` (lowered by tests, so that small matrices take that path).
+    predicted_start_min_flops: f64,
+    /// Factor from the counted matrix's units to the units its decisions are reported in (the
+    /// numbers in their notes; the fields are rescaled by `InertiaDecision::rescaled`).
+    units: f64,
 }
 
 /// One certified-or-not count: #{sigma_i < shift}, the shift used, backward error / shift.
@@ -160,7 +165,16 @@ impl SingularValueCounter {
             rows,
             cols,
             counter,
+            predicted_start_min_flops: PREDICTED_START_MIN_FLOPS,
+            units: 1.0,
         }
+    }
+
+    /// Notes report shifts and bounds multiplied by `units` (e.g. M counts scale * R_B, whose
+    /// decision is reported in R_B's units).
+    pub fn reported_in_units(mut self, units: f64) -> Self {
+        self.units = units;
+        self
     }
 
     pub fn factor_entries(&self) -> usize {
@@ -299,6 +313,25 @@ impl SingularValueCounter {
         2.5 * self.counter.ordering().1
     }
 
+    /// Shift of a decision's first count: the window's lower end rtol sigma_max / window, or the
+    /// predicted resolution `PREDICTED_RATIO_CONSTANT` when that lies above it and a
+    /// factorization costs at least `PREDICTED_START_MIN_FLOPS` (then a count at the lower end
+    /// would only measure how far below the resolution it is; the resolution search starts from
+    /// the prediction instead, one factorization fewer). Symmetric counts always start at the
+    /// lower end (their backward errors were not measured for the prediction).
+    fn first_shift(&self, sigma_max: f64, rtol: f64, window: f64) -> f64 {
+        let lower_end = rtol * sigma_max / window;
+        let predicted =
+            sigma_max * (PREDICTED_RATIO_CONSTANT * f64::EPSILON / RESOLUTION_TARGET).sqrt();
+        let predicts = matches!(self.route, CountRoute::Gram | CountRoute::JordanWielandt)
+            && self.counter.ordering().1 >= self.predicted_start_min_flops;
+        if predicts && predicted > lower_end {
+            predicted
+        } else {
+            lower_end
+        }
+    }
+
     /// The rank decision for the cut rtol * sigma_max and window factor `window`; also returns
     /// the number of factorizations made. `known_null` singular values are known to be zero to
     /// rounding (exact null vectors, e.g. the trivial motions).
@@ -306,7 +339,9 @@ impl SingularValueCounter {
     /// When the count at the window's lower end tolerance / window cannot be certified (faer's
     /// sparse LBL^T resolves singular values only down to ~1e-7 sigma_max, so for the default
     /// rtol 1e-10 it never can), the smallest certifiable shift s_c is searched upwards (the
-    /// backward error / shift ratio falls like 1 / shift^2): if exactly `known_null` singular
+    /// backward error / shift ratio falls like 1 / shift^2; for large factorizations the search
+    /// starts at the predicted resolution instead of the lower end, `first_shift`, so s_c can be
+    /// up to ~4x above the smallest certifiable shift): if exactly `known_null` singular
     /// values lie below s_c, there is none in [rounding level, s_c), hence none in the window
     /// below s_c, and the decision stays unambiguous; otherwise the extra small singular values
     /// cannot be placed relative to the cut and the decision is ambiguous, saying so.
@@ -325,8 +360,8 @@ impl SingularValueCounter {
         self.decide_from(None, sigma_max, rtol, window, known_null)
     }
 
-    /// `decide`, given the count at the window's lower end rtol sigma_max / window when it was
-    /// already made (beside other work): the same counts, in the same order.
+    /// `decide`, given its first count (at `first_shift`) when it was already made (beside other
+    /// work): the same counts, in the same order.
     fn decide_from(
         &self,
         lower: Option<Count>,
@@ -347,13 +382,16 @@ impl SingularValueCounter {
         let known = known_null.saturating_sub(cols - k).min(k);
         let tolerance = rtol * sigma_max;
         let certified = |c: &Count| c.ratio <= CERTIFY_FRACTION;
+        let shown = |x: f64| x * self.units;
+        let first_shift = self.first_shift(sigma_max, rtol, window);
+        let lower_end_skipped = first_shift > tolerance / window;
         let lower = match lower {
-            Some(c) if c.shift == tolerance / window => c,
-            _ => self.count_or_unresolved(tolerance / window),
+            Some(c) if c.shift == first_shift => c,
+            _ => self.count_or_unresolved(first_shift),
         };
         // One ratio per factorization made, in order (their number is the second result).
         let mut ratios = vec![lower.ratio];
-        if certified(&lower) {
+        if certified(&lower) && !lower_end_skipped {
             let first_upper = self.count_or_unresolved(tolerance * window);
             ratios.push(first_upper.ratio);
             // An uncertified upper count above a certified lower one is rounding luck at the
@@ -395,16 +433,16 @@ impl SingularValueCounter {
                     format!(
                         "window upper end {:.3e} not resolvable (backward error / shift {:.2e}); first certified count above \
                          it at {:.3e} = {:.1e} sigma_max",
-                        tolerance * window,
+                        shown(tolerance * window),
                         first_upper.ratio,
-                        upper.shift,
+                        shown(upper.shift),
                         upper.shift / sigma_max
                     )
                 } else {
                     format!(
                         "window upper end {:.3e} not resolvable (backward error / shift {:.2e}) at any shift up to {:.1e} \
                          sigma_max",
-                        tolerance * window,
+                        shown(tolerance * window),
                         first_upper.ratio,
                         RESOLUTION_CEILING
                     )
@@ -412,9 +450,9 @@ impl SingularValueCounter {
             }
             return Ok((decision, factorizations));
         }
-        // The window's lower end is below what the factorizations resolve: search upwards.
-        let resolved =
-            self.certified_at_or_above(lower, tolerance / window, sigma_max, &mut ratios);
+        // The window's lower end is below what the factorizations resolve: search upwards (from
+        // the predicted resolution when the lower end was not counted).
+        let resolved = self.certified_at_or_above(lower, first_shift, sigma_max, &mut ratios);
         let upper_shift = tolerance * window;
         let Some(c) = resolved else {
             let factorizations = ratios.len();
@@ -450,6 +488,7 @@ impl SingularValueCounter {
             return Ok((decision, factorizations));
         };
         let s_c = c.shift;
+        let (s_c_u, tolerance_u, first_u) = (shown(s_c), shown(tolerance), shown(first_shift));
         let exact_only = c.below == known;
         let (below_upper, upper_at, upper_moved) = if s_c < upper_shift {
             let first_up = self.count_or_unresolved(upper_shift);
@@ -465,9 +504,9 @@ impl SingularValueCounter {
         };
         let (small, ambiguous, note) = if exact_only && below_upper == c.below {
             let note = format!(
-                "window lower end {:.3e} not resolvable; certified count at {s_c:.3e} = {} = the known null vectors, \
-                 so no singular value lies in [rounding level, {s_c:.3e})",
-                tolerance / window,
+                "window lower end {:.3e} not resolvable; certified count at {s_c_u:.3e} = {} = the known null vectors, \
+                 so no singular value lies in [rounding level, {s_c_u:.3e})",
+                shown(tolerance / window),
                 c.below
             );
             (known, false, note)
@@ -482,19 +521,29 @@ impl SingularValueCounter {
                 c.below
             };
             let note = format!(
-                "{} singular value(s) in [{s_c:.3e}, {upper_at:.3e}), within {window}x of the cut {tolerance:.3e}",
-                below_upper - c.below
+                "{} singular value(s) in [{s_c_u:.3e}, {:.3e}), within {window}x of the cut {tolerance_u:.3e}",
+                below_upper - c.below,
+                shown(upper_at)
             );
             (below_cut, true, note)
         } else {
             let note = format!(
-                "{} singular value(s) below {s_c:.3e} = {:.1e} sigma_max (the smallest shift the sparse factorization \
+                "{} singular value(s) below {s_c_u:.3e} = {:.1e} sigma_max (the smallest shift the sparse factorization \
                  resolves here) beyond the {known} known null vectors: they cannot be placed relative to the cut \
-                 {tolerance:.3e} (rtol {rtol:e}); counted as null. Use the dense path or a larger rtol",
+                 {tolerance_u:.3e} (rtol {rtol:e}); counted as null. Use the dense path or a larger rtol",
                 c.below - known.min(c.below),
                 s_c / sigma_max
             );
             (c.below, true, note)
+        };
+        let note = if lower_end_skipped {
+            format!(
+                "{note}; the counts started at the predicted resolution {first_u:.3e} = {:.1e} sigma_max (the window \
+                 lower end is below it, not counted)",
+                first_shift / sigma_max
+            )
+        } else {
+            note
         };
         let all_certified = ratios.last().is_none_or(|&r| r <= CERTIFY_FRACTION) && certified(&c);
         let decision = InertiaDecision {
@@ -615,9 +664,11 @@ impl SingularValueCounter {
             Ok(r) => r,
             Err(e) => return Ok(keep_reason(decision, e.to_string())),
         };
+        let shown = |x: f64| x * self.units;
+        let (s_c_u, lower_end_u, upper_end_u) = (shown(s_c), shown(lower_end), shown(upper_end));
         let values_text = |v: &[f64]| {
             v.iter()
-                .map(|x| format!("{x:.2e}"))
+                .map(|&x| format!("{:.2e}", shown(x)))
                 .collect::<Vec<_>>()
                 .join(", ")
         };
@@ -634,17 +685,19 @@ impl SingularValueCounter {
                 decision.ambiguous = !decision.certified;
                 let above = &refined.values[a..];
                 decision.note = Some(format!(
-                    "{small} singular value(s) below the resolution {s_c:.3e} of the counts placed by shift-invert \
+                    "{small} singular value(s) below the resolution {s_c_u:.3e} of the counts placed by shift-invert \
                      subspace iteration and Rayleigh-Ritz with the matrix itself ({} iteration(s)): {below} of them are \
-                     at most {upper:.2e} (Courant-Fischer), below the window's lower end {lower_end:.3e}{}",
+                     at most {:.2e} (Courant-Fischer), below the window's lower end {lower_end_u:.3e}{}",
                     refined.iterations,
+                    shown(upper),
                     if above.is_empty() {
                         String::new()
                     } else {
                         format!(
-                            "; the other {} are [{}] within {kahan:.1e} (Kahan), above its upper end {upper_end:.3e}",
+                            "; the other {} are [{}] within {:.1e} (Kahan), above its upper end {upper_end_u:.3e}",
                             above.len(),
-                            values_text(above)
+                            values_text(above),
+                            shown(kahan)
                         )
                     }
                 ));
@@ -654,11 +707,13 @@ impl SingularValueCounter {
             judged => {
                 let why = match judged {
                     Some((_, upper, kahan, _)) => format!(
-                        "after {} iteration(s) the approximations [{}] (upper bound {upper:.1e} of those below the \
-                         window, distance bound {kahan:.1e}) do not separate from the window [{lower_end:.3e}, \
-                         {upper_end:.3e}] and the resolution {s_c:.3e}",
+                        "after {} iteration(s) the approximations [{}] (upper bound {:.1e} of those below the \
+                         window, distance bound {:.1e}) do not separate from the window [{lower_end_u:.3e}, \
+                         {upper_end_u:.3e}] and the resolution {s_c_u:.3e}",
                         refined.iterations,
-                        values_text(&refined.values)
+                        values_text(&refined.values),
+                        shown(upper),
+                        shown(kahan)
                     ),
                     None => "the Ritz bounds could not be computed".into(),
                 };
@@ -701,6 +756,14 @@ pub(crate) const SHIFT_PERTURBATIONS: [f64; 6] =
 /// Aim of the resolution search: backward error / shift at this fraction (below CERTIFY_FRACTION).
 const RESOLUTION_TARGET: f64 = 0.03;
 const RESOLUTION_SEARCH_STEPS: usize = 10;
+/// Measured (session 24, kNN and lattice formations of 2e3 to 2e5 agents in R^2 and R^3, M and
+/// J(L_B)): the backward error / shift of a count at shift s is C eps (sigma_max / s)^2 with C
+/// between 0.3 and 7.7. The predicted resolution takes C = 4: certified at the first count
+/// for C up to 13, and at most 3.7x above the shift the search would find (C = 0.3).
+const PREDICTED_RATIO_CONSTANT: f64 = 4.0;
+/// Multiply-adds of one factorization from which a decision's first count is made at the
+/// predicted resolution rather than at an unresolvable window lower end (`first_shift`).
+const PREDICTED_START_MIN_FLOPS: f64 = 5e9;
 /// The search gives up above this shift (relative to sigma_max).
 const RESOLUTION_CEILING: f64 = 1e-2;
 
@@ -1185,9 +1248,9 @@ impl SparsePlan {
                     Some(c) => c,
                     None => laplacian_counter(f, options.ordering, &order)?,
                 };
-                let first = counter
-                    .two_counts_fit()
-                    .then(|| counter.count_or_unresolved(rtol * sigma_max / window));
+                let first = counter.two_counts_fit().then(|| {
+                    counter.count_or_unresolved(counter.first_shift(sigma_max, rtol, window))
+                });
                 Ok(Some((counter, sigma_max, first)))
             },
         );
@@ -1419,6 +1482,8 @@ fn rigidity_side(
     k: &Mat<f64>,
 ) -> Result<RigiditySide> {
     let known_null = k.ncols();
+    // The decision is reported in R_B's units (`rescaled` below), its notes too.
+    let rigidity_count = rigidity_count.reported_in_units(1.0 / scale);
     // The structural persistence test (`persistence_test`): the local kernels K_i
     // decide outright when kappa = 0; otherwise a dropped L_B count is trusted only
     // when R_B has no kept singular value below sqrt(rtol) sigma_max (else L_B's small
@@ -2197,6 +2262,88 @@ mod tests {
             .decide_from(Some(elsewhere), sigma_max, rtol, window, known)
             .unwrap();
         assert_eq!(ignored, plain);
+    }
+
+    pub(super) fn knn4_cube_formation_pub(n: usize, seed: u64) -> Formation {
+        knn4_cube_formation(n, seed)
+    }
+
+    #[test]
+    fn a_search_started_at_the_predicted_resolution_saves_the_lower_end_count_and_counts_exactly() {
+        let f = knn4_cube_formation(300, 5);
+        let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
+        let (mut counter, sigma_max) =
+            laplacian_counter(&f, SparseOrdering::Auto, &orders).unwrap();
+        let (rtol, window, known) = (1e-10, 100.0, 4);
+        let lower_end = rtol * sigma_max / window;
+        // Small factorizations start at the lower end, which is not resolvable here.
+        assert_eq!(counter.first_shift(sigma_max, rtol, window), lower_end);
+        let (plain, made) = counter.decide(sigma_max, rtol, window, known).unwrap();
+        assert!(
+            plain.backward_error_ratios[0] > CERTIFY_FRACTION,
+            "{plain:?}"
+        );
+        counter.predicted_start_min_flops = 0.0;
+        let predicted = counter.first_shift(sigma_max, rtol, window);
+        let expected =
+            sigma_max * (PREDICTED_RATIO_CONSTANT * f64::EPSILON / RESOLUTION_TARGET).sqrt();
+        assert_eq!(predicted, expected);
+        assert!(predicted > lower_end);
+        let (early, made_early) = counter.decide(sigma_max, rtol, window, known).unwrap();
+        // One factorization fewer, certified, and the search's resolution at or above the
+        // prediction, never below it.
+        assert_eq!(made_early + 1, made, "{early:?}\n{plain:?}");
+        assert!(early.certified && early.resolution.is_some_and(|r| r >= predicted / 1.2));
+        assert!(early
+            .note
+            .as_deref()
+            .unwrap()
+            .contains("predicted resolution"));
+        // The counts are the exact numbers of singular values below their shifts.
+        let sv = singular_values(&bearing_laplacian(&f));
+        let below = |s: f64| sv.iter().filter(|&&x| x < s).count();
+        assert_eq!(early.below_lower, below(early.lower_shift), "{early:?}");
+        assert_eq!(early.below_upper, below(early.upper_shift), "{early:?}");
+        assert_eq!(plain.below_lower, below(plain.lower_shift), "{plain:?}");
+        // Same verdict as the search from the lower end, when nothing lies between their
+        // resolutions.
+        let (r_plain, r_early) = (plain.resolution.unwrap(), early.resolution.unwrap());
+        if below(r_plain) == below(r_early) {
+            assert_eq!(
+                (early.rank, early.ambiguous, early.certified),
+                (plain.rank, plain.ambiguous, plain.certified)
+            );
+        }
+        // A first count made beforehand at the predicted shift is the one used.
+        let first = counter.count_or_unresolved(predicted);
+        let (given, made_given) = counter
+            .decide_from(Some(first), sigma_max, rtol, window, known)
+            .unwrap();
+        assert_eq!((given, made_given), (early, made_early));
+    }
+
+    #[test]
+    fn rigidity_notes_give_shifts_in_the_units_of_r_b() {
+        // Shortest edge ~1e-2 here: M counts scale * R_B, its decision is reported in R_B's units,
+        // and so are the numbers in its note (they were in M's units).
+        for f in [knn4_cube_formation(300, 5), lattice_formation(4, 3)] {
+            let (_, scale) = rigidity_gram(&f);
+            let a = analyze_sparse(&f).unwrap();
+            let r = rig(&a);
+            let note = r.note.as_deref().unwrap();
+            let resolution = r.resolution.expect("default rtol: below the resolution");
+            assert!(note.contains(&format!("{resolution:.3e}")), "{note}");
+            assert!(
+                !note.contains(&format!("{:.3e}", resolution * scale)),
+                "{note}"
+            );
+            if note.contains("lower end") {
+                assert!(
+                    note.contains(&format!("{:.3e}", r.tolerance / r.window)),
+                    "{note}"
+                );
+            }
+        }
     }
 
     /// Random points in the unit cube, each agent sensing its 4 nearest (benches' knn4).
@@ -3042,5 +3189,73 @@ mod tests {
             data: vec![1.0],
         };
         assert!(jordan_wielandt(&bad).is_err());
+    }
+}
+
+#[cfg(test)]
+mod gram_probe {
+    use super::*;
+
+    #[test]
+    #[ignore]
+    fn probe_laplacian_gram_against_jordan_wielandt() {
+        let n: usize = std::env::var("PROBE_N")
+            .map(|s| s.parse().unwrap())
+            .unwrap_or(20000);
+        let f = tests::knn4_cube_formation_pub(n, 7);
+        let d = f.d();
+        let t0 = std::time::Instant::now();
+        let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
+        eprintln!("orders {:.2}s", t0.elapsed().as_secs_f64());
+        let l = bearing_laplacian(&f);
+        let g = gram_lower(&l).unwrap();
+        let group_of: Vec<usize> = (0..d * n).map(|u| u / d).collect();
+        let t0 = std::time::Instant::now();
+        let lam = largest_abs_eigenvalue(g.dim, &|x| g.matvec(x), LANCZOS_STEPS).unwrap();
+        let counter = InertiaCounter::new_grouped_best(
+            &g,
+            &group_of,
+            n,
+            &ordering_candidates(SparseOrdering::Auto, &orders),
+        )
+        .unwrap();
+        eprintln!(
+            "L^T L: {:?} entries {} ({:.2}s) sigma_max {:.4e}",
+            counter.ordering(),
+            counter.factor_entries(),
+            t0.elapsed().as_secs_f64(),
+            lam.sqrt()
+        );
+        let sc = SingularValueCounter::new(CountRoute::Gram, d * n, d * n, counter);
+        let smax = lam.sqrt();
+        for rel in [1e-11, 1e-7, 3e-7, 1e-6] {
+            let t0 = std::time::Instant::now();
+            let c = sc.count_or_unresolved(rel * smax);
+            eprintln!(
+                "gram count at {rel:e}: below {} ratio {:.3e} ({:.2}s)",
+                c.below,
+                c.ratio,
+                t0.elapsed().as_secs_f64()
+            );
+        }
+        if std::env::var("PROBE_JW").is_ok() {
+            let t0 = std::time::Instant::now();
+            let (jc, jmax) = laplacian_counter(&f, SparseOrdering::Auto, &orders).unwrap();
+            eprintln!(
+                "J: {} ({:.2}s) sigma_max {jmax:.4e}",
+                jc.ordering_summary(),
+                t0.elapsed().as_secs_f64()
+            );
+            for rel in [1e-11, 1e-6] {
+                let t0 = std::time::Instant::now();
+                let c = jc.count_or_unresolved(rel * jmax);
+                eprintln!(
+                    "J count at {rel:e}: below {} ratio {:.3e} ({:.2}s)",
+                    c.below,
+                    c.ratio,
+                    t0.elapsed().as_secs_f64()
+                );
+            }
+        }
     }
 }
