@@ -528,8 +528,8 @@ impl SingularValueCounter {
             (below_cut, true, note)
         } else {
             let note = format!(
-                "{} singular value(s) below {s_c_u:.3e} = {:.1e} sigma_max (the smallest shift the sparse factorization \
-                 resolves here) beyond the {known} known null vectors: they cannot be placed relative to the cut \
+                "{} singular value(s) below {s_c_u:.3e} = {:.1e} sigma_max (the smallest certified shift the search \
+                 found here) beyond the {known} known null vectors: they cannot be placed relative to the cut \
                  {tolerance_u:.3e} (rtol {rtol:e}); counted as null. Use the dense path or a larger rtol",
                 c.below - known.min(c.below),
                 s_c / sigma_max
@@ -758,12 +758,15 @@ const RESOLUTION_TARGET: f64 = 0.03;
 const RESOLUTION_SEARCH_STEPS: usize = 10;
 /// Measured (session 24, kNN and lattice formations of 2e3 to 2e5 agents in R^2 and R^3, M and
 /// J(L_B)): the backward error / shift of a count at shift s is C eps (sigma_max / s)^2 with C
-/// between 0.3 and 7.7. The predicted resolution takes C = 4: certified at the first count
-/// for C up to 13, and at most 3.7x above the shift the search would find (C = 0.3).
+/// between 0.3 and 7.7 (at s = 1e-12 sigma_max). The predicted resolution takes C = 4:
+/// certified at the first count for C up to 13, and at most 3.7x above the shift the search
+/// would find (C = 0.3). Where the ratio falls slower than 1 / s^2 the prediction is not
+/// certified and the search goes on from it, with as many counts as from the lower end (J(L_B)
+/// of 10^6 kNN agents in R^2: 0.86 at the prediction, then 0.014).
 const PREDICTED_RATIO_CONSTANT: f64 = 4.0;
 /// Multiply-adds of one factorization from which a decision's first count is made at the
 /// predicted resolution rather than at an unresolvable window lower end (`first_shift`).
-const PREDICTED_START_MIN_FLOPS: f64 = 5e9;
+const PREDICTED_START_MIN_FLOPS: f64 = 2e9;
 /// The search gives up above this shift (relative to sigma_max).
 const RESOLUTION_CEILING: f64 = 1e-2;
 
@@ -2264,10 +2267,6 @@ mod tests {
         assert_eq!(ignored, plain);
     }
 
-    pub(super) fn knn4_cube_formation_pub(n: usize, seed: u64) -> Formation {
-        knn4_cube_formation(n, seed)
-    }
-
     #[test]
     fn a_search_started_at_the_predicted_resolution_saves_the_lower_end_count_and_counts_exactly() {
         let f = knn4_cube_formation(300, 5);
@@ -3189,73 +3188,5 @@ mod tests {
             data: vec![1.0],
         };
         assert!(jordan_wielandt(&bad).is_err());
-    }
-}
-
-#[cfg(test)]
-mod gram_probe {
-    use super::*;
-
-    #[test]
-    #[ignore]
-    fn probe_laplacian_gram_against_jordan_wielandt() {
-        let n: usize = std::env::var("PROBE_N")
-            .map(|s| s.parse().unwrap())
-            .unwrap_or(20000);
-        let f = tests::knn4_cube_formation_pub(n, 7);
-        let d = f.d();
-        let t0 = std::time::Instant::now();
-        let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
-        eprintln!("orders {:.2}s", t0.elapsed().as_secs_f64());
-        let l = bearing_laplacian(&f);
-        let g = gram_lower(&l).unwrap();
-        let group_of: Vec<usize> = (0..d * n).map(|u| u / d).collect();
-        let t0 = std::time::Instant::now();
-        let lam = largest_abs_eigenvalue(g.dim, &|x| g.matvec(x), LANCZOS_STEPS).unwrap();
-        let counter = InertiaCounter::new_grouped_best(
-            &g,
-            &group_of,
-            n,
-            &ordering_candidates(SparseOrdering::Auto, &orders),
-        )
-        .unwrap();
-        eprintln!(
-            "L^T L: {:?} entries {} ({:.2}s) sigma_max {:.4e}",
-            counter.ordering(),
-            counter.factor_entries(),
-            t0.elapsed().as_secs_f64(),
-            lam.sqrt()
-        );
-        let sc = SingularValueCounter::new(CountRoute::Gram, d * n, d * n, counter);
-        let smax = lam.sqrt();
-        for rel in [1e-11, 1e-7, 3e-7, 1e-6] {
-            let t0 = std::time::Instant::now();
-            let c = sc.count_or_unresolved(rel * smax);
-            eprintln!(
-                "gram count at {rel:e}: below {} ratio {:.3e} ({:.2}s)",
-                c.below,
-                c.ratio,
-                t0.elapsed().as_secs_f64()
-            );
-        }
-        if std::env::var("PROBE_JW").is_ok() {
-            let t0 = std::time::Instant::now();
-            let (jc, jmax) = laplacian_counter(&f, SparseOrdering::Auto, &orders).unwrap();
-            eprintln!(
-                "J: {} ({:.2}s) sigma_max {jmax:.4e}",
-                jc.ordering_summary(),
-                t0.elapsed().as_secs_f64()
-            );
-            for rel in [1e-11, 1e-6] {
-                let t0 = std::time::Instant::now();
-                let c = jc.count_or_unresolved(rel * jmax);
-                eprintln!(
-                    "J count at {rel:e}: below {} ratio {:.3e} ({:.2}s)",
-                    c.below,
-                    c.ratio,
-                    t0.elapsed().as_secs_f64()
-                );
-            }
-        }
     }
 }
