@@ -18,7 +18,10 @@ relative to their sigma_max, defaults `DEFAULT_RTOL` (1e-10) and `AMBIGUITY_FACT
 Every factorization's backward error is estimated; a count is trusted only if that error is at
 most `CERTIFY_FRACTION` (0.1) of its shift. faer pivots only within supernodes, so counts are
 certified down to shifts of about 1e-7 sigma_max (`SPARSE_MIN_RTOL`), not down to the default
-window's lower end 1e-12 sigma_max. Then the smallest certifiable shift s_c is searched: if the
+window's lower end 1e-12 sigma_max. Then the smallest certifiable shift s_c is searched (for
+factorizations of 2e9 multiply-adds and more the search starts at the predicted resolution
+sqrt(4 eps / 0.03) sigma_max ~ 1.7e-7 sigma_max instead of the lower end, saving one
+factorization; s_c can then be up to ~4x above the smallest certifiable shift): if the
 count below s_c equals the number of known exact null vectors (the trivial motions), no singular
 value lies between rounding level and s_c, and the decision is unambiguous (`resolution` = s_c,
 `known_null`); otherwise the extra small singular values cannot be placed relative to the cut,

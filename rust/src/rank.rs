@@ -204,7 +204,9 @@ pub struct InertiaDecision {
     pub known_null: usize,
     /// The smallest shift (singular-value units) whose count was certified, when the window's
     /// lower end tolerance / window could not be: the counts cannot resolve singular values
-    /// below it. None when the window itself was resolved.
+    /// below it. None when the window itself was resolved. (Large factorizations start their
+    /// search at a predicted resolution, not at the lower end: then it is the smallest shift
+    /// certified from there.)
     pub resolution: Option<f64>,
     /// How the decision was reached when not from the two window counts, or why it is ambiguous.
     pub note: Option<String>,

@@ -213,7 +213,9 @@ fn py_bool(b: bool) -> &'static str {
 /// among the min(rows, cols) singular values; normally the shifts are tolerance / window and
 /// tolerance * window (moved by a few percent if a factorization had to be redone), tolerance =
 /// rtol * sigma_max (`sigma_max` is a Lanczos estimate, a lower bound within ~1e-4). When the
-/// window's lower end cannot be resolved, `resolution` is the smallest certified shift and
+/// window's lower end cannot be resolved, `resolution` is the smallest certified shift (searched
+/// from the predicted resolution ~1.7e-7 sigma_max for factorizations of 2e9 multiply-adds and
+/// more, from the lower end otherwise) and
 /// `lower_shift` equals it; the decision is then unambiguous only if the count there equals
 /// `known_null` (exact null vectors such as the trivial motions). `rank` = min(rows, cols) -
 /// (small singular values). `route` is "gram" (counts from B^T B - s^2 I), "symmetric" (B - s I, B symmetric PSD) or "jordan_wielandt"
