@@ -148,6 +148,8 @@ pub struct SingularValueCounter {
     /// Factor from the counted matrix's units to the units its decisions are reported in (the
     /// numbers in their notes; the fields are rescaled by `InertiaDecision::rescaled`).
     units: f64,
+    /// The error of the last count whose every attempt failed (`count_or_unresolved`).
+    failure: std::sync::Mutex<Option<BearingError>>,
 }
 
 /// One certified-or-not count: #{sigma_i < shift}, the shift used, backward error / shift.
@@ -167,6 +169,7 @@ impl SingularValueCounter {
             counter,
             predicted_start_min_flops: PREDICTED_START_MIN_FLOPS,
             units: 1.0,
+            failure: std::sync::Mutex::new(None),
         }
     }
 
@@ -250,6 +253,13 @@ impl SingularValueCounter {
                         Err(e) => last_error = Some(e),
                     }
                 }
+                // Neither depends on the shift: no retry.
+                Err(e @ (BearingError::TooLarge(_) | BearingError::Interrupted)) => {
+                    if best.is_none() {
+                        return Err(e);
+                    }
+                    break;
+                }
                 Err(e) => last_error = Some(e),
             }
         }
@@ -257,12 +267,29 @@ impl SingularValueCounter {
     }
 
     /// The count at `shift`, or an uncertified stand-in when every factorization failed.
+    /// The error is kept (`failure`): the decision's note names it, and an interrupt or a
+    /// factorization that does not fit in memory ends the search.
     fn count_or_unresolved(&self, shift: f64) -> Count {
-        self.count(shift).unwrap_or(Count {
-            below: 0,
-            shift,
-            ratio: f64::INFINITY,
+        self.count(shift).unwrap_or_else(|e| {
+            if let Ok(mut f) = self.failure.lock() {
+                *f = Some(e);
+            }
+            Count {
+                below: 0,
+                shift,
+                ratio: f64::INFINITY,
+            }
         })
+    }
+
+    /// The kept error of a failed count, if it does not depend on the shift (no memory for the
+    /// factorization, or an interrupt).
+    fn shift_independent_failure(&self) -> Option<BearingError> {
+        self.failure
+            .lock()
+            .ok()?
+            .clone()
+            .filter(|e| matches!(e, BearingError::TooLarge(_) | BearingError::Interrupted))
     }
 
     /// The first certified count at `start` or above, continuing from the attempt `first` made
@@ -280,6 +307,9 @@ impl SingularValueCounter {
         if first.ratio <= CERTIFY_FRACTION {
             return Some(first);
         }
+        if first.ratio.is_infinite() && self.shift_independent_failure().is_some() {
+            return None;
+        }
         let (mut attempt, mut shift) = (first, start);
         for _ in 0..RESOLUTION_SEARCH_STEPS {
             let factor = if attempt.ratio.is_finite() {
@@ -295,6 +325,9 @@ impl SingularValueCounter {
             ratios.push(attempt.ratio);
             if attempt.ratio <= CERTIFY_FRACTION {
                 return Some(attempt);
+            }
+            if attempt.ratio.is_infinite() && self.shift_independent_failure().is_some() {
+                return None;
             }
         }
         None
@@ -386,8 +419,14 @@ impl SingularValueCounter {
         let first_shift = self.first_shift(sigma_max, rtol, window);
         let lower_end_skipped = first_shift > tolerance / window;
         let lower = match lower {
+            // A count made beforehand keeps its failure, if any.
             Some(c) if c.shift == first_shift => c,
-            _ => self.count_or_unresolved(first_shift),
+            _ => {
+                if let Ok(mut f) = self.failure.lock() {
+                    *f = None; // a failure of an earlier decision's counts is not this one's
+                }
+                self.count_or_unresolved(first_shift)
+            }
         };
         // One ratio per factorization made, in order (their number is the second result).
         let mut ratios = vec![lower.ratio];
@@ -455,6 +494,17 @@ impl SingularValueCounter {
         let resolved = self.certified_at_or_above(lower, first_shift, sigma_max, &mut ratios);
         let upper_shift = tolerance * window;
         let Some(c) = resolved else {
+            let failure = self.shift_independent_failure();
+            if failure == Some(BearingError::Interrupted) {
+                return Err(BearingError::Interrupted);
+            }
+            let why = match failure {
+                Some(e) => format!("the factorization failed at every shift: {e}"),
+                None => format!(
+                    "no factorization was accurate enough at any shift up to {:.1e} sigma_max",
+                    RESOLUTION_CEILING
+                ),
+            };
             let factorizations = ratios.len();
             let decision = InertiaDecision {
                 route: self.route,
@@ -477,9 +527,7 @@ impl SingularValueCounter {
                 known_null: known,
                 resolution: None,
                 note: Some(format!(
-                    "no factorization was accurate enough at any shift up to {:.1e} sigma_max: the counts decide nothing \
-                     (rank assumed from the {known} known null vectors)",
-                    RESOLUTION_CEILING
+                    "{why}: the counts decide nothing (rank assumed from the {known} known null vectors)"
                 )),
                 refined_singular_values: Vec::new(),
                 refined_upper_bound: None,
@@ -538,8 +586,8 @@ impl SingularValueCounter {
         };
         let note = if lower_end_skipped {
             format!(
-                "{note}; the counts started at the predicted resolution {first_u:.3e} = {:.1e} sigma_max (the window \
-                 lower end is below it, not counted)",
+                "{note}{PREDICTED_START_MARK} {first_u:.3e} = {:.1e} sigma_max (the window lower end is below it, not \
+                 counted)",
                 first_shift / sigma_max
             )
         } else {
@@ -684,10 +732,16 @@ impl SingularValueCounter {
                 decision.rank = rows.min(cols) - below.min(rows.min(cols));
                 decision.ambiguous = !decision.certified;
                 let above = &refined.values[a..];
+                // The counts' own remark on where their search started stays.
+                let started = decision
+                    .note
+                    .as_deref()
+                    .and_then(|n| n.find(PREDICTED_START_MARK).map(|i| n[i..].to_string()))
+                    .unwrap_or_default();
                 decision.note = Some(format!(
                     "{small} singular value(s) below the resolution {s_c_u:.3e} of the counts placed by shift-invert \
                      subspace iteration and Rayleigh-Ritz with the matrix itself ({} iteration(s)): {below} of them are \
-                     at most {:.2e} (Courant-Fischer), below the window's lower end {lower_end_u:.3e}{}",
+                     at most {:.2e} (Courant-Fischer), below the window's lower end {lower_end_u:.3e}{}{}",
                     refined.iterations,
                     shown(upper),
                     if above.is_empty() {
@@ -699,7 +753,8 @@ impl SingularValueCounter {
                             values_text(above),
                             shown(kahan)
                         )
-                    }
+                    },
+                    started
                 ));
                 let basis = crate::small_singular::orthonormal_prefix(&refined, a)?;
                 Ok((decision, Some(basis)))
@@ -767,6 +822,8 @@ const PREDICTED_RATIO_CONSTANT: f64 = 4.0;
 /// Multiply-adds of one factorization from which a decision's first count is made at the
 /// predicted resolution rather than at an unresolvable window lower end (`first_shift`).
 const PREDICTED_START_MIN_FLOPS: f64 = 2e9;
+/// Begins the remark of a decision whose counts started at the predicted resolution.
+const PREDICTED_START_MARK: &str = "; the counts started at the predicted resolution";
 /// The search gives up above this shift (relative to sigma_max).
 const RESOLUTION_CEILING: f64 = 1e-2;
 
@@ -2313,12 +2370,46 @@ mod tests {
                 (plain.rank, plain.ambiguous, plain.certified)
             );
         }
+        // Placing the small singular values keeps the remark on where the counts started.
+        let (refined, _) = counter
+            .refine(early.clone(), &bearing_laplacian(&f))
+            .unwrap();
+        assert!(
+            refined
+                .note
+                .as_deref()
+                .unwrap()
+                .contains("predicted resolution"),
+            "{refined:?}"
+        );
         // A first count made beforehand at the predicted shift is the one used.
         let first = counter.count_or_unresolved(predicted);
         let (given, made_given) = counter
             .decide_from(Some(first), sigma_max, rtol, window, known)
             .unwrap();
         assert_eq!((given, made_given), (early, made_early));
+    }
+
+    #[test]
+    fn an_interrupt_during_the_counts_ends_the_decision_without_retries() {
+        // Interrupted (like a factorization that does not fit in memory) does not depend on the
+        // shift: the first failed count ends the search, and the error reaches the caller
+        // (before: every retry and search step failed too, and an ambiguous decision came back).
+        let f = knn4_cube_formation(200, 3);
+        let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
+        let (counter, sigma_max) = laplacian_counter(&f, SparseOrdering::Auto, &orders).unwrap();
+        let stop = || true;
+        let decided =
+            crate::interrupt::with_interrupt(&stop, || counter.decide(sigma_max, 1e-10, 100.0, 4));
+        assert_eq!(decided, Err(BearingError::Interrupted));
+        // Not stale afterwards: the same counter decides once the interrupt is gone.
+        assert!(
+            counter
+                .decide(sigma_max, 1e-10, 100.0, 4)
+                .unwrap()
+                .0
+                .certified
+        );
     }
 
     #[test]
