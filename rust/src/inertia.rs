@@ -377,6 +377,9 @@ pub struct InertiaCounter {
     /// (faer's numeric factorization would otherwise permute it again for every count: ~1.5 s
     /// of one core per count of J(L_B) at 10^6 agents in R^2).
     permuted: OnceLock<PermutedLower>,
+    /// Bytes a factorization may use; None: the machine's available memory, read at each
+    /// factorization (tests set a small budget to reach the refusal).
+    memory_budget: Option<u64>,
 }
 
 /// The lower triangle of Q^T A Q (Q the symbolic analysis' fill-reducing permutation) as faer's
@@ -449,6 +452,7 @@ impl InertiaCounter {
             flops,
             spare: Mutex::new(Vec::new()),
             permuted: OnceLock::new(),
+            memory_budget: None,
         })
     }
 
@@ -532,6 +536,7 @@ impl InertiaCounter {
             flops,
             spare: Mutex::new(Vec::new()),
             permuted: OnceLock::new(),
+            memory_budget: None,
         })
     }
 
@@ -741,6 +746,12 @@ impl InertiaCounter {
         )
     }
 
+    /// Factorizations refuse (`TooLarge`) above `bytes` instead of the available memory.
+    #[cfg(test)]
+    pub(crate) fn set_memory_budget(&mut self, bytes: u64) {
+        self.memory_budget = Some(bytes);
+    }
+
     /// The numeric LBL^T factorization of A - shift I (kept for solves: inverse iteration),
     /// refused (`TooLarge`) when its factor and workspace, known from the symbolic analysis
     /// ([`factor_bytes`]), exceed the available memory. An
@@ -763,12 +774,14 @@ impl InertiaCounter {
         };
         let spare = self.spare.lock().ok().and_then(|mut s| s.pop());
         if spare.is_none() {
-            crate::generic::check_working_memory(
+            crate::generic::check_working_memory_against(
                 &format!(
                     "the sparse LBL^T factorization (n = {n}, {} entries in its factor L)",
                     self.symbolic.len_val()
                 ),
                 self.factorization_bytes(),
+                self.memory_budget
+                    .or_else(crate::generic::available_memory_bytes),
             )?;
         }
         let permuted = crate::once::get_or_compute(&self.permuted, || self.permute());

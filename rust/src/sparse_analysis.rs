@@ -1128,6 +1128,17 @@ impl std::fmt::Display for OrderingChoice {
 }
 
 fn decision_note(what: &str, d: &InertiaDecision) -> Option<String> {
+    let no_factorization = d.backward_error_ratios.iter().all(|r| r.is_infinite());
+    if !d.certified && no_factorization {
+        // Nothing was counted: no shifts or counts to report, only why.
+        return Some(format!(
+            "rank of {what} is not decided: no factorization could be made{}",
+            d.note
+                .as_deref()
+                .map(|n| format!(" ({n})"))
+                .unwrap_or_default()
+        ));
+    }
     if !d.certified {
         let worst = d.backward_error_ratios.iter().cloned().fold(0.0, f64::max);
         return Some(format!(
@@ -2409,6 +2420,28 @@ mod tests {
                 .unwrap()
                 .0
                 .certified
+        );
+    }
+
+    #[test]
+    fn a_factorization_refused_for_memory_ends_the_search_and_the_note_says_why() {
+        // TooLarge does not depend on the shift either: one refused attempt, no search steps
+        // (at 2e5 lattice agents in R^3, J(L_B) needs 2.5e10 bytes; every retry was refused
+        // the same way before), and the note names the refusal instead of counts never made.
+        let f = knn4_cube_formation(200, 3);
+        let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
+        let (mut counter, sigma_max) =
+            laplacian_counter(&f, SparseOrdering::Auto, &orders).unwrap();
+        counter.counter.set_memory_budget(1000);
+        let (decision, made) = counter.decide(sigma_max, 1e-10, 100.0, 4).unwrap();
+        assert_eq!(made, 1, "{decision:?}");
+        assert!(!decision.certified && decision.ambiguous, "{decision:?}");
+        let note = decision_note("L_B (from J(L_B))", &decision).unwrap();
+        assert!(
+            note.contains("no factorization could be made")
+                && note.contains("bytes of working memory")
+                && !note.contains("counted shifts"),
+            "{note}"
         );
     }
 
