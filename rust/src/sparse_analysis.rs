@@ -148,16 +148,17 @@ pub struct SingularValueCounter {
     /// Factor from the counted matrix's units to the units its decisions are reported in (the
     /// numbers in their notes; the fields are rescaled by `InertiaDecision::rescaled`).
     units: f64,
-    /// The error of the last count whose every attempt failed (`count_or_unresolved`).
-    failure: std::sync::Mutex<Option<BearingError>>,
 }
 
 /// One certified-or-not count: #{sigma_i < shift}, the shift used, backward error / shift.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct Count {
     below: usize,
     shift: f64,
     ratio: f64,
+    /// Why every attempt failed, when that does not depend on the shift (no memory for the
+    /// factorization, or an interrupt): the search ends on it, and the decision's note names it.
+    fatal: Option<BearingError>,
 }
 
 impl SingularValueCounter {
@@ -169,7 +170,6 @@ impl SingularValueCounter {
             counter,
             predicted_start_min_flops: PREDICTED_START_MIN_FLOPS,
             units: 1.0,
-            failure: std::sync::Mutex::new(None),
         }
     }
 
@@ -234,14 +234,16 @@ impl SingularValueCounter {
                                 below,
                                 shift: s,
                                 ratio,
+                                fatal: None,
                             })
                         }
                         Ok(below) => {
-                            if best.is_none_or(|b| ratio < b.ratio) {
+                            if best.as_ref().is_none_or(|b| ratio < b.ratio) {
                                 best = Some(Count {
                                     below,
                                     shift: s,
                                     ratio,
+                                    fatal: None,
                                 });
                             }
                             // The backward error hardly depends on a few percent change of the
@@ -266,49 +268,35 @@ impl SingularValueCounter {
         best.ok_or_else(|| last_error.expect("an attempt was made"))
     }
 
-    /// The count at `shift`, or an uncertified stand-in when every factorization failed.
-    /// The error is kept (`failure`): the decision's note names it, and an interrupt or a
-    /// factorization that does not fit in memory ends the search.
+    /// The count at `shift`, or an uncertified stand-in when every factorization failed (with
+    /// the error when it does not depend on the shift: `Count::fatal`).
     fn count_or_unresolved(&self, shift: f64) -> Count {
-        self.count(shift).unwrap_or_else(|e| {
-            if let Ok(mut f) = self.failure.lock() {
-                *f = Some(e);
-            }
-            Count {
-                below: 0,
-                shift,
-                ratio: f64::INFINITY,
-            }
+        self.count(shift).unwrap_or_else(|e| Count {
+            below: 0,
+            shift,
+            ratio: f64::INFINITY,
+            fatal: matches!(e, BearingError::TooLarge(_) | BearingError::Interrupted).then_some(e),
         })
-    }
-
-    /// The kept error of a failed count, if it does not depend on the shift (no memory for the
-    /// factorization, or an interrupt).
-    fn shift_independent_failure(&self) -> Option<BearingError> {
-        self.failure
-            .lock()
-            .ok()?
-            .clone()
-            .filter(|e| matches!(e, BearingError::TooLarge(_) | BearingError::Interrupted))
     }
 
     /// The first certified count at `start` or above, continuing from the attempt `first` made
     /// there (its ratio already in `ratios`): the backward error / shift ratio falls like
     /// 1 / shift^2, so each step multiplies the shift by sqrt(ratio / RESOLUTION_TARGET) (at
     /// least 2; 10 after a breakdown), up to RESOLUTION_CEILING sigma_max. Appends every new
-    /// attempt's ratio to `ratios`; None when no count up to the ceiling was certified.
+    /// attempt's ratio to `ratios`. Err when no count up to the ceiling was certified, with the
+    /// fatal failure (`Count::fatal`) that ended the search early, if one did.
     fn certified_at_or_above(
         &self,
         first: Count,
         start: f64,
         sigma_max: f64,
         ratios: &mut Vec<f64>,
-    ) -> Option<Count> {
+    ) -> std::result::Result<Count, Option<BearingError>> {
         if first.ratio <= CERTIFY_FRACTION {
-            return Some(first);
+            return Ok(first);
         }
-        if first.ratio.is_infinite() && self.shift_independent_failure().is_some() {
-            return None;
+        if first.fatal.is_some() {
+            return Err(first.fatal);
         }
         let (mut attempt, mut shift) = (first, start);
         for _ in 0..RESOLUTION_SEARCH_STEPS {
@@ -319,18 +307,18 @@ impl SingularValueCounter {
             };
             shift *= factor;
             if shift >= RESOLUTION_CEILING * sigma_max {
-                return None;
+                return Err(None);
             }
             attempt = self.count_or_unresolved(shift);
             ratios.push(attempt.ratio);
             if attempt.ratio <= CERTIFY_FRACTION {
-                return Some(attempt);
+                return Ok(attempt);
             }
-            if attempt.ratio.is_infinite() && self.shift_independent_failure().is_some() {
-                return None;
+            if attempt.fatal.is_some() {
+                return Err(attempt.fatal);
             }
         }
-        None
+        Err(None)
     }
 
     /// True when two factorizations of this counter fit in the available memory three times
@@ -419,14 +407,8 @@ impl SingularValueCounter {
         let first_shift = self.first_shift(sigma_max, rtol, window);
         let lower_end_skipped = first_shift > tolerance / window;
         let lower = match lower {
-            // A count made beforehand keeps its failure, if any.
             Some(c) if c.shift == first_shift => c,
-            _ => {
-                if let Ok(mut f) = self.failure.lock() {
-                    *f = None; // a failure of an earlier decision's counts is not this one's
-                }
-                self.count_or_unresolved(first_shift)
-            }
+            _ => self.count_or_unresolved(first_shift),
         };
         // One ratio per factorization made, in order (their number is the second result).
         let mut ratios = vec![lower.ratio];
@@ -438,8 +420,13 @@ impl SingularValueCounter {
             // the first certified count above the window's upper end bounds the window instead.
             let moved = !certified(&first_upper);
             let upper = self
-                .certified_at_or_above(first_upper, tolerance * window, sigma_max, &mut ratios)
-                .unwrap_or(first_upper);
+                .certified_at_or_above(
+                    first_upper.clone(),
+                    tolerance * window,
+                    sigma_max,
+                    &mut ratios,
+                )
+                .unwrap_or_else(|_| first_upper.clone());
             let upper_below = upper.below.max(lower.below);
             let below_cut = if lower.below != upper_below || !certified(&upper) {
                 let at_cut = self.count_or_unresolved(tolerance);
@@ -493,20 +480,19 @@ impl SingularValueCounter {
         // the predicted resolution when the lower end was not counted).
         let resolved = self.certified_at_or_above(lower, first_shift, sigma_max, &mut ratios);
         let upper_shift = tolerance * window;
-        let Some(c) = resolved else {
-            let failure = self.shift_independent_failure();
-            if failure == Some(BearingError::Interrupted) {
-                return Err(BearingError::Interrupted);
-            }
-            let why = match failure {
-                Some(e) => format!("the factorization failed at every shift: {e}"),
-                None => format!(
-                    "no factorization was accurate enough at any shift up to {:.1e} sigma_max",
-                    RESOLUTION_CEILING
-                ),
-            };
-            let factorizations = ratios.len();
-            let decision = InertiaDecision {
+        let c = match resolved {
+            Ok(c) => c,
+            Err(Some(BearingError::Interrupted)) => return Err(BearingError::Interrupted),
+            Err(fatal) => {
+                let why = match fatal {
+                    Some(e) => format!("the factorization failed at every shift: {e}"),
+                    None => format!(
+                        "no factorization was accurate enough at any shift up to {:.1e} sigma_max",
+                        RESOLUTION_CEILING
+                    ),
+                };
+                let factorizations = ratios.len();
+                let decision = InertiaDecision {
                 route: self.route,
                 rows,
                 cols,
@@ -533,7 +519,8 @@ impl SingularValueCounter {
                 refined_upper_bound: None,
             refined_distance_bound: None,
             };
-            return Ok((decision, factorizations));
+                return Ok((decision, factorizations));
+            }
         };
         let s_c = c.shift;
         let (s_c_u, tolerance_u, first_u) = (shown(s_c), shown(tolerance), shown(first_shift));
@@ -543,8 +530,8 @@ impl SingularValueCounter {
             ratios.push(first_up.ratio);
             // As above: an uncertified upper end moves to the first certified count above it.
             let moved_to =
-                self.certified_at_or_above(first_up, upper_shift, sigma_max, &mut ratios);
-            let moved = !certified(&first_up) && moved_to.is_some();
+                self.certified_at_or_above(first_up.clone(), upper_shift, sigma_max, &mut ratios);
+            let moved = !certified(&first_up) && moved_to.is_ok();
             let up = moved_to.unwrap_or(first_up);
             (up.below.max(c.below), up.shift, moved)
         } else {
@@ -2303,9 +2290,7 @@ mod tests {
 
     #[test]
     fn a_lower_end_count_made_beside_the_rigidity_decision_is_the_one_decide_would_make() {
-        let f = knn4_cube_formation(400, 7);
-        let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
-        let (counter, sigma_max) = laplacian_counter(&f, SparseOrdering::Auto, &orders).unwrap();
+        let (_, counter, sigma_max) = knn4_laplacian_counter(400, 7);
         let (rtol, window, known) = (1e-10, 100.0, 4);
         let lower_end = rtol * sigma_max / window;
         let (plain, made) = counter.decide(sigma_max, rtol, window, known).unwrap();
@@ -2319,9 +2304,10 @@ mod tests {
             below: known + 5,
             shift: lower_end,
             ratio: 0.0,
+            fatal: None,
         };
         let (used, _) = counter
-            .decide_from(Some(made_up), sigma_max, rtol, window, known)
+            .decide_from(Some(made_up.clone()), sigma_max, rtol, window, known)
             .unwrap();
         assert_eq!(used.below_lower, known + 5);
         // ... but not a count at another shift.
@@ -2337,10 +2323,7 @@ mod tests {
 
     #[test]
     fn a_search_started_at_the_predicted_resolution_saves_the_lower_end_count_and_counts_exactly() {
-        let f = knn4_cube_formation(300, 5);
-        let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
-        let (mut counter, sigma_max) =
-            laplacian_counter(&f, SparseOrdering::Auto, &orders).unwrap();
+        let (f, mut counter, sigma_max) = knn4_laplacian_counter(300, 5);
         let (rtol, window, known) = (1e-10, 100.0, 4);
         let lower_end = rtol * sigma_max / window;
         // Small factorizations start at the lower end, which is not resolvable here.
@@ -2406,9 +2389,7 @@ mod tests {
         // Interrupted (like a factorization that does not fit in memory) does not depend on the
         // shift: the first failed count ends the search, and the error reaches the caller
         // (before: every retry and search step failed too, and an ambiguous decision came back).
-        let f = knn4_cube_formation(200, 3);
-        let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
-        let (counter, sigma_max) = laplacian_counter(&f, SparseOrdering::Auto, &orders).unwrap();
+        let (_, counter, sigma_max) = knn4_laplacian_counter(200, 3);
         let stop = || true;
         let decided =
             crate::interrupt::with_interrupt(&stop, || counter.decide(sigma_max, 1e-10, 100.0, 4));
@@ -2428,10 +2409,7 @@ mod tests {
         // TooLarge does not depend on the shift either: one refused attempt, no search steps
         // (at 2e5 lattice agents in R^3, J(L_B) needs 2.5e10 bytes; every retry was refused
         // the same way before), and the note names the refusal instead of counts never made.
-        let f = knn4_cube_formation(200, 3);
-        let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
-        let (mut counter, sigma_max) =
-            laplacian_counter(&f, SparseOrdering::Auto, &orders).unwrap();
+        let (_, mut counter, sigma_max) = knn4_laplacian_counter(200, 3);
         counter.counter.set_memory_budget(1000);
         let (decision, made) = counter.decide(sigma_max, 1e-10, 100.0, 4).unwrap();
         assert_eq!(made, 1, "{decision:?}");
@@ -2470,6 +2448,14 @@ mod tests {
     }
 
     /// Random points in the unit cube, each agent sensing its 4 nearest (benches' knn4).
+    /// The J(L_B) counter of `knn4_cube_formation(n, seed)` (default ordering), and sigma_max.
+    fn knn4_laplacian_counter(n: usize, seed: u64) -> (Formation, SingularValueCounter, f64) {
+        let f = knn4_cube_formation(n, seed);
+        let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
+        let (counter, sigma_max) = laplacian_counter(&f, SparseOrdering::Auto, &orders).unwrap();
+        (f, counter, sigma_max)
+    }
+
     fn knn4_cube_formation(n: usize, seed: u64) -> Formation {
         let mut rng = XorShift(seed | 1);
         let p: Vec<f64> = (0..3 * n).map(|_| rng.next_f64()).collect();
