@@ -405,12 +405,17 @@ struct FactorBuffers {
     scratch: Option<MemBuffer>,
 }
 
-/// `buf.resize(len, 0.0)`, except that a buffer never allocated becomes a fresh allocation
-/// advised to use huge pages before anything touches it (`formation::large_vec`): a factor of
-/// 10^8 entries otherwise takes ~2 s of page faults on one core before its factorization starts.
+/// `buf.resize(len, 0.0)`, except that a buffer never allocated becomes a fresh zeroed
+/// allocation that nothing has touched yet (its pages are faulted in by the factorization's own
+/// first pass, not by a serial fill here). Ordinary pages, not huge ones: on the 2-core
+/// benchmark machines a fresh 2 MiB page costs more kernel time than the 512 small pages it
+/// replaces (10^5 kNN agents in R^3, J(L_B)'s 1.3 GB factor, one sequential count: 13.3 s
+/// with huge pages, 11.1 s without; the whole analysis 10-11 s of system time against 6 s;
+/// benches/results/sparse-3d/README.md, session 26), and the factorization's blocked access
+/// gains nothing measurable from the larger pages.
 fn with_len(buf: &mut Vec<f64>, len: usize) {
     if buf.capacity() == 0 {
-        *buf = crate::formation::large_vec(0.0, len);
+        *buf = vec![0.0; len];
     } else {
         buf.resize(len, 0.0);
     }
