@@ -36,7 +36,7 @@ use std::sync::{Mutex, OnceLock};
 /// Multiply-adds of a factorization above which faer runs it in parallel, if it also has
 /// `PARALLEL_MIN_FLOPS_PER_UNKNOWN` per unknown (see `InertiaCounter::parallelism`).
 const PARALLEL_MIN_FLOPS: f64 = 2e9;
-const PARALLEL_MIN_FLOPS_PER_UNKNOWN: f64 = 1e5;
+const PARALLEL_MIN_FLOPS_PER_UNKNOWN: f64 = 1e6;
 /// Parts of the scatter products (a matvec from the lower triangle, the L pass of a backward
 /// error): each part adds into its own full-length accumulator, and the accumulators are summed
 /// in part order. A fixed number, not the thread count, so that the sums, the backward errors
@@ -918,6 +918,11 @@ impl InertiaCounter {
     /// unknown. Measured on 2 cores (session 14, kNN, sequential / parallel s per factorization):
     /// R^2 n = 1e6, 1.3e3 and 4.1e3 multiply-adds per unknown: 2.3-3.2 / 4.8-7.6 and 6.3-6.7 /
     /// 10.1-14.5; R^3 n = 5e4, 1.2e5 per unknown: 1.7 / 1.6 (even), 4e5: 11.1-11.9 / 7.5-9.7.
+    /// Session 26 (J(L_B) of kNN-4 digraphs in R^3, one count alone, METIS order): n = 5e4,
+    /// 1.4e5 per unknown: 2.7-3.3 / 6.7-8.4; n = 1e5, 3e5 per unknown: 9.0-11.1 / 16.9-21.1,
+    /// with 14-32 s of system time in the parallel runs (idle workers spinning and waking for
+    /// each supernode's small products). Parallel stays above 1e6 per unknown, where the dense
+    /// top separators dominate; no factorization that large fits this machine's memory for J.
     fn parallelism(&self) -> faer::Par {
         if self.flops >= PARALLEL_MIN_FLOPS
             && self.flops >= PARALLEL_MIN_FLOPS_PER_UNKNOWN * self.matrix.dim as f64
