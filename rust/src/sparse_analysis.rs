@@ -2447,7 +2447,6 @@ mod tests {
         }
     }
 
-    /// Random points in the unit cube, each agent sensing its 4 nearest (benches' knn4).
     /// The J(L_B) counter of `knn4_cube_formation(n, seed)` (default ordering), and sigma_max.
     fn knn4_laplacian_counter(n: usize, seed: u64) -> (Formation, SingularValueCounter, f64) {
         let f = knn4_cube_formation(n, seed);
@@ -2456,6 +2455,7 @@ mod tests {
         (f, counter, sigma_max)
     }
 
+    /// Random points in the unit cube, each agent sensing its 4 nearest (benches' knn4).
     fn knn4_cube_formation(n: usize, seed: u64) -> Formation {
         let mut rng = XorShift(seed | 1);
         let p: Vec<f64> = (0..3 * n).map(|_| rng.next_f64()).collect();
