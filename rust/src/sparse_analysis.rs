@@ -682,18 +682,39 @@ impl SingularValueCounter {
             ));
         };
         let inverse = |x: &mut Mat<f64>| -> Result<()> { factor.solve_in_place(x.as_mut()) };
-        // (below the window, Courant-Fischer bound, Kahan bound, decided)
+        // (below the window, Courant-Fischer bound, Kahan bound, decided), from the products
+        // with `b`; the last one made is kept, so the iteration that decides is not judged twice.
+        let judged = std::cell::Cell::new(None::<(usize, Option<(usize, f64, f64, bool)>)>);
         let judge = |r: &SmallSingular| -> Option<(usize, f64, f64, bool)> {
+            if let Some((iteration, j)) = judged.get() {
+                if iteration == r.iterations {
+                    return j;
+                }
+            }
             let a = r.values.iter().filter(|&&v| v < lower_end).count();
-            let upper = r.upper_bound(b, a, sigma_max).ok()?;
-            let kahan = r.kahan_bound(b, a, sigma_max).ok()?;
-            let rest_placed = r.values[a..]
-                .iter()
-                .all(|&v| v - kahan >= upper_end && v + kahan < s_c);
-            Some((a, upper, kahan, upper <= lower_end && rest_placed))
+            let j = (|| {
+                let upper = r.upper_bound(b, a, sigma_max).ok()?;
+                let kahan = r.kahan_bound(b, a, sigma_max).ok()?;
+                let rest_placed = r.values[a..]
+                    .iter()
+                    .all(|&v| v - kahan >= upper_end && v + kahan < s_c);
+                Some((a, upper, kahan, upper <= lower_end && rest_placed))
+            })();
+            judged.set(Some((r.iterations, j)));
+            j
+        };
+        // The bounds cost two or three products with `b` (10^5 agents in R^3: ~1 s each time);
+        // an iteration they cannot decide is passed over without them. In exact arithmetic
+        // ||B Z_a||_F is the root sum of squares of the first a Ritz values and each Kahan
+        // interval contains its Ritz value, so the bounds fail when these fail by more than
+        // rounding (twice the lower end; the Ritz values are accurate to ~1e-14 sigma_max).
+        let hopeless = |r: &SmallSingular| {
+            let a = r.values.iter().filter(|&&v| v < lower_end).count();
+            let ritz_norm = r.values[..a].iter().map(|v| v * v).sum::<f64>().sqrt();
+            ritz_norm > 2.0 * lower_end || r.values[a..].iter().any(|&v| v < upper_end || v >= s_c)
         };
         let refined = smallest_right_singular(b, total, (total / 2).clamp(4, 16), &inverse, &|r| {
-            judge(r).is_some_and(|j| j.3)
+            !hopeless(r) && judge(r).is_some_and(|j| j.3)
         });
         let refined = match refined {
             Ok(r) => r,
