@@ -444,6 +444,57 @@ pub fn factorization_flops(symbolic: &SymbolicCholesky<usize>) -> f64 {
         .sum()
 }
 
+/// Multiply-adds of eliminating the unknowns group by group in the order `order` (`order[k]`
+/// = the group eliminated k-th), each group's diagonal block dense, as `factorization_flops`
+/// counts them for a supernodal factorization without amalgamated zeros. The groups' fill comes
+/// from the row subtrees of the elimination tree of `quotient` (the groups' graph): row j of
+/// the factor has an entry in column i when i reaches j in the tree from one of j's earlier
+/// neighbours; each such entry adds `size[group j]` rows below the diagonal of column i's
+/// unknowns. Time linear in the groups' fill, none of it stored.
+pub fn grouped_elimination_flops(
+    quotient: &crate::ordering::AgentGraph,
+    order: &[usize],
+    size: &[usize],
+) -> f64 {
+    const NONE: usize = usize::MAX;
+    let groups = order.len();
+    let mut position = vec![0usize; groups];
+    for (k, &g) in order.iter().enumerate() {
+        position[g] = k;
+    }
+    let (mut parent, mut visited) = (vec![NONE; groups], vec![NONE; groups]);
+    // Unknown rows below the diagonal block of each position's group.
+    let mut below = vec![0usize; groups];
+    for (j, &g) in order.iter().enumerate() {
+        visited[j] = j;
+        for &h in &quotient.adj[quotient.ptr[g]..quotient.ptr[g + 1]] {
+            let mut i = position[h];
+            if i >= j {
+                continue;
+            }
+            while visited[i] != j {
+                visited[i] = j;
+                below[i] += size[g];
+                if parent[i] == NONE {
+                    parent[i] = j;
+                    break;
+                }
+                i = parent[i];
+            }
+        }
+    }
+    order
+        .iter()
+        .zip(&below)
+        .map(|(&g, &r)| {
+            let c = size[g];
+            (0..c)
+                .map(|t| ((c - 1 - t + r) * (c - t + r)) as f64 / 2.0)
+                .sum::<f64>()
+        })
+        .sum()
+}
+
 impl InertiaCounter {
     /// AMD ordering of the unknowns, faer's supernodes.
     pub fn new(matrix: SymmetricLower) -> Result<Self> {
@@ -490,11 +541,21 @@ impl InertiaCounter {
         // symbolic analysis differs.
         let padded =
             Self::with_off_diagonal(Self::with_dense_group_blocks(matrix, group_of, groups)?)?;
-        // The candidates' orderings and symbolic analyses are single-threaded: run them side by
-        // side (10^6 agents in R^2: ~21 s of one core for both matrices' two candidates). The
-        // interrupt checkpoints stay outside the rayon closures (see `interrupt`).
+        // The candidates' orderings are single-threaded: run them side by side (10^6 agents in
+        // R^2: ~21 s of one core for both matrices' two candidates with their symbolic
+        // analyses). They are compared by the multiply-adds of their group-level elimination
+        // (`grouped_elimination_flops`, linear in the groups' fill); only the cheapest gets
+        // faer's symbolic analysis of the unknowns (10^5 kNN agents in R^3: ~1.6 of 2.3
+        // thread-s went to the analyses of orders not kept). The interrupt checkpoints stay
+        // outside the rayon closures (see `interrupt`).
         crate::interrupt::check()?;
-        let analysed: Vec<(SymbolicCholesky<usize>, &'static str, f64)> = candidates
+        let quotient = (candidates.len() > 1 || candidates.iter().any(|c| c.1.is_none()))
+            .then(|| Self::quotient_graph(matrix, group_of, groups));
+        let mut size = vec![0usize; groups];
+        for &g in group_of {
+            size[g] += 1;
+        }
+        let ordered: Vec<(Vec<usize>, &'static str, f64)> = candidates
             .par_iter()
             .map(|&(name, order)| {
                 let g_fwd = match order {
@@ -511,29 +572,35 @@ impl InertiaCounter {
                         }
                         order.to_vec()
                     }
-                    None => Self::quotient_amd(matrix, group_of, groups)?,
+                    None => crate::ordering::amd_order(
+                        quotient.as_ref().expect("built when AMD is a candidate"),
+                    )?,
                 };
-                let inv = group_positions(group_of, groups, &g_fwd);
-                let mut fwd = vec![0usize; n];
-                for (i, &pos) in inv.iter().enumerate() {
-                    fwd[pos] = i;
-                }
-                let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
-                let symbolic = Self::symbolic_with(&padded, SymmetricOrdering::Custom(perm))?;
-                let flops = factorization_flops(&symbolic);
-                Ok((symbolic, name, flops))
+                let estimate = match &quotient {
+                    Some(q) if candidates.len() > 1 => grouped_elimination_flops(q, &g_fwd, &size),
+                    _ => 0.0,
+                };
+                Ok((g_fwd, name, estimate))
             })
             .collect::<Result<_>>()?;
         crate::interrupt::check()?;
         // The cheapest; the first listed among equals (as a sequential loop would keep it).
-        let mut best: Option<(SymbolicCholesky<usize>, &'static str, f64)> = None;
-        for candidate in analysed {
+        let mut best: Option<(Vec<usize>, &'static str, f64)> = None;
+        for candidate in ordered {
             if best.as_ref().is_none_or(|b| candidate.2 < b.2) {
                 best = Some(candidate);
             }
         }
-        let (symbolic, ordering, flops) =
+        let (g_fwd, ordering, _) =
             best.ok_or_else(|| BearingError::invalid("no ordering candidates given"))?;
+        let inv = group_positions(group_of, groups, &g_fwd);
+        let mut fwd = vec![0usize; n];
+        for (i, &pos) in inv.iter().enumerate() {
+            fwd[pos] = i;
+        }
+        let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
+        let symbolic = Self::symbolic_with(&padded, SymmetricOrdering::Custom(perm))?;
+        let flops = factorization_flops(&symbolic);
         Ok(InertiaCounter {
             matrix: padded,
             symbolic,
@@ -550,12 +617,12 @@ impl InertiaCounter {
         (self.ordering, self.flops)
     }
 
-    /// AMD order of the quotient graph of the groups.
-    fn quotient_amd(
+    /// The quotient graph of the groups: adjacent when an entry of `matrix` couples them.
+    fn quotient_graph(
         matrix: &SymmetricLower,
         group_of: &[usize],
         groups: usize,
-    ) -> Result<Vec<usize>> {
+    ) -> crate::ordering::AgentGraph {
         let n = matrix.dim;
         // Quotient graph: the groups, adjacent when an entry couples them. A column's rows are
         // sorted, so a group's consecutive rows give one edge, not one per entry.
@@ -572,7 +639,7 @@ impl InertiaCounter {
                     })
             })
             .collect();
-        crate::ordering::amd_order(&crate::ordering::AgentGraph::from_edges(groups, &edges))
+        crate::ordering::AgentGraph::from_edges(groups, &edges)
     }
 
     /// faer picks its simplicial factorization for a pattern without off-diagonal entries (a
@@ -1390,6 +1457,71 @@ mod tests {
         *state ^= *state >> 7;
         *state ^= *state << 17;
         (*state >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// The group-level count equals brute-force symbolic elimination of the unknowns (boolean
+    /// fill, groups consecutive in the order, dense diagonal and coupling blocks).
+    #[test]
+    fn grouped_elimination_flops_match_brute_force_elimination() {
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        for case in 0..40 {
+            let groups = 2 + case % 13;
+            let size: Vec<usize> = (0..groups)
+                .map(|_| 1 + (xorshift(&mut state) * 3.0) as usize)
+                .collect();
+            let density = [0.1, 0.25, 0.5][case % 3];
+            let mut edges = Vec::new();
+            for a in 0..groups {
+                for b in 0..a {
+                    if xorshift(&mut state) < density {
+                        edges.push([a, b]);
+                    }
+                }
+            }
+            let quotient = crate::ordering::AgentGraph::from_edges(groups, &edges);
+            let mut order: Vec<usize> = (0..groups).collect();
+            for i in (1..groups).rev() {
+                order.swap(
+                    i,
+                    (xorshift(&mut state) * (i + 1) as f64) as usize % (i + 1),
+                );
+            }
+            // Unknowns in elimination order: group order[k]'s unknowns consecutive.
+            let mut group_of_unknown = Vec::new();
+            for &g in &order {
+                group_of_unknown.extend(std::iter::repeat_n(g, size[g]));
+            }
+            let n = group_of_unknown.len();
+            let adjacent = |a: usize, b: usize| {
+                a == b
+                    || edges
+                        .iter()
+                        .any(|&[x, y]| (x, y) == (a, b) || (x, y) == (b, a))
+            };
+            let mut nz: Vec<Vec<bool>> = (0..n)
+                .map(|r| {
+                    (0..n)
+                        .map(|c| adjacent(group_of_unknown[r], group_of_unknown[c]))
+                        .collect()
+                })
+                .collect();
+            let mut expected = 0.0;
+            for k in 0..n {
+                let rows: Vec<usize> = (k + 1..n).filter(|&r| nz[r][k]).collect();
+                let e = rows.len() as f64;
+                expected += e * (e + 1.0) / 2.0;
+                for &r in &rows {
+                    for &c in &rows {
+                        nz[r][c] = true;
+                    }
+                }
+            }
+            assert_eq!(
+                grouped_elimination_flops(&quotient, &order, &size),
+                expected,
+                "case {case}"
+            );
+        }
     }
 
     /// A random symmetric matrix with a full diagonal and off-diagonal entries of this density.
