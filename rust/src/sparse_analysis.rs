@@ -894,6 +894,11 @@ struct AgentOrders {
     geometric: Vec<usize>,
     /// METIS nested dissection, when the choice asks for it (`metis_wanted`).
     metis: Option<Vec<usize>>,
+    /// AMD on the agent graph, when the choice includes it. M and J(L_B) couple two agents
+    /// exactly when an edge joins them, so this is the AMD order of either matrix's groups
+    /// (their quotient graphs are this graph, sorted and deduplicated alike): computed once for
+    /// both (10^6 agents in R^2: ~1.7 s of one core per AMD order).
+    amd: Option<Vec<usize>>,
 }
 
 /// Whether METIS orders the agents: always for `SparseOrdering::Metis`; for `Auto` in R^3 and
@@ -910,16 +915,31 @@ fn metis_wanted(choice: SparseOrdering, d: usize) -> bool {
 
 fn agent_orders(f: &Formation, choice: SparseOrdering) -> Result<AgentOrders> {
     let graph = AgentGraph::from_edges(f.n(), f.edges());
-    let geometric = nested_dissection(f.positions(), f.d(), &graph);
+    // Each order is single-threaded: the AMD order beside the other two.
+    let ((geometric, metis), amd) = crate::interrupt::join(
+        || {
+            let geometric = nested_dissection(f.positions(), f.d(), &graph);
+            let metis = match choice {
+                // Asked for: its errors (too large for METIS's 32-bit indices, no memory) are
+                // the caller's.
+                SparseOrdering::Metis => Some(metis_nested_dissection(&graph)),
+                // One candidate among others: without it the other candidates still decide.
+                _ if metis_wanted(choice, f.d()) => metis_nested_dissection(&graph).ok().map(Ok),
+                _ => None,
+            };
+            (geometric, metis)
+        },
+        || {
+            matches!(choice, SparseOrdering::Auto | SparseOrdering::Amd)
+                .then(|| crate::ordering::amd_order(&graph))
+        },
+    );
     crate::interrupt::check()?;
-    let metis = match choice {
-        // Asked for: its errors (too large for METIS's 32-bit indices, no memory) are the caller's.
-        SparseOrdering::Metis => Some(metis_nested_dissection(&graph)?),
-        // One candidate among others: without it the other candidates still decide.
-        _ if metis_wanted(choice, f.d()) => metis_nested_dissection(&graph).ok(),
-        _ => None,
-    };
-    Ok(AgentOrders { geometric, metis })
+    Ok(AgentOrders {
+        geometric,
+        metis: metis.transpose()?,
+        amd: amd.transpose()?,
+    })
 }
 
 /// Fill-reducing ordering of the sparse factorizations.
@@ -954,7 +974,7 @@ fn ordering_candidates(
         c.push(("METIS nested dissection", Some(metis.as_slice())));
     }
     if matches!(choice, SparseOrdering::Auto | SparseOrdering::Amd) {
-        c.push(("AMD", None));
+        c.push(("AMD", orders.amd.as_deref()));
     }
     c
 }
