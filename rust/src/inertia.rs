@@ -618,7 +618,7 @@ impl InertiaCounter {
     }
 
     /// The quotient graph of the groups: adjacent when an entry of `matrix` couples them.
-    fn quotient_graph(
+    pub(crate) fn quotient_graph(
         matrix: &SymmetricLower,
         group_of: &[usize],
         groups: usize,

@@ -2197,6 +2197,28 @@ mod tests {
         Formation::new(p, d, &e).unwrap()
     }
 
+    /// The shared AMD order (`AgentOrders::amd`) is the one each matrix's own quotient AMD
+    /// would give: the quotient graphs of M and J(L_B) are the agent graph, list for list.
+    #[test]
+    fn quotient_graphs_of_m_and_j_are_the_agent_graph() {
+        for (seed, d) in [(3, 2), (4, 3), (5, 2)] {
+            let f = random_formation(seed, 14, d, 0.15);
+            let agents = AgentGraph::from_edges(f.n(), f.edges());
+            let (g, _) = rigidity_gram(&f);
+            let m = g.to_symmetric_lower().unwrap();
+            let m_groups: Vec<usize> = (0..m.dim).map(|u| u / d).collect();
+            let jw = jordan_wielandt(&bearing_laplacian(&f)).unwrap();
+            let j_groups = jordan_wielandt_groups(f.n(), d);
+            for (matrix, groups) in [(&m, &m_groups), (&jw, &j_groups)] {
+                let q = InertiaCounter::quotient_graph(matrix, groups, f.n());
+                assert_eq!((&q.ptr, &q.adj), (&agents.ptr, &agents.adj), "seed {seed}");
+            }
+            let amd = crate::ordering::amd_order(&agents).unwrap();
+            let orders = agent_orders(&f, SparseOrdering::Auto).unwrap();
+            assert_eq!(orders.amd.as_deref(), Some(amd.as_slice()));
+        }
+    }
+
     /// Each agent measures its `k` nearest neighbours (brute force).
     fn knn_formation(seed: u64, n: usize, d: usize, k: usize) -> Formation {
         let mut rng = XorShift(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) | 1);
