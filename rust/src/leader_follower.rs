@@ -45,7 +45,7 @@ use crate::assembly::{Csr, RelabelledCsr};
 use crate::error::{try_vec, BearingError, Result};
 use crate::exact::{ExactStability, IntMatrix, RationalFormation};
 use crate::formation::Formation;
-use crate::inertia::factorization_flops;
+use crate::inertia::grouped_elimination_flops;
 use crate::inertia::{InertiaCounter, SymmetricLower};
 use crate::kernels::projection_into;
 use crate::ordering::{amd_order, breadth_first_order, nested_dissection, AgentGraph};
@@ -631,9 +631,8 @@ impl LeaderFollower {
             let dim = self.dim();
             let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
             let graph = self.follower_graph();
-            // One candidate: its symbolic analysis and flop count (NaN, a simplicial analysis of
-            // a tiny or diagonal L_ff, counts as cheapest).
-            let analyse = |order: Vec<usize>| -> Result<(SymbolicCholesky<usize>, f64)> {
+            // faer's symbolic analysis of the kept order (of each follower's d unknowns in turn).
+            let analyse = |order: Vec<usize>| -> Result<SymbolicCholesky<usize>> {
                 crate::interrupt::check()?;
                 let fwd: Vec<usize> = order.iter().flat_map(|&g| (g * d)..((g + 1) * d)).collect();
                 let mut inv = try_vec(0usize, dim, "Cholesky permutation")?;
@@ -641,29 +640,33 @@ impl LeaderFollower {
                     inv[u] = k;
                 }
                 let perm = faer::perm::PermRef::new_checked(&fwd, &inv, dim);
-                let symbolic =
-                    CheckedLlt::symbolic(pattern, SymmetricOrdering::Custom(perm), "L_ff")?;
-                let flops = factorization_flops(&symbolic);
-                Ok((symbolic, if flops.is_nan() { 0.0 } else { flops }))
+                CheckedLlt::symbolic(pattern, SymmetricOrdering::Custom(perm), "L_ff")
             };
-            // Both candidates' orderings and analyses are single-threaded: side by side.
+            // Both candidates' orderings are single-threaded: side by side. They are compared by
+            // their follower-level elimination count (L_ff's d x d blocks are stored dense, so
+            // this is its unknowns' count without amalgamation); only the kept one gets faer's
+            // symbolic analysis.
+            let sizes = vec![d; graph.n()];
             let (amd, dissected) = crate::interrupt::join(
-                || analyse(amd_order(&graph)?),
+                || amd_order(&graph),
                 || {
                     self.follower_positions
                         .as_ref()
-                        .map(|p| analyse(nested_dissection(p, d, &graph)))
+                        .map(|p| nested_dissection(p, d, &graph))
                 },
             );
             // AMD unless nested dissection needs fewer flops.
-            let mut best = amd?;
-            if let Some(dissected) = dissected {
-                let dissected = dissected?;
-                if dissected.1 < best.1 {
-                    best = dissected;
+            let amd = amd?;
+            let best = match dissected {
+                Some(dissected)
+                    if grouped_elimination_flops(&graph, &dissected, &sizes)
+                        < grouped_elimination_flops(&graph, &amd, &sizes) =>
+                {
+                    dissected
                 }
-            }
-            Ok(Arc::new(best.0))
+                _ => amd,
+            };
+            Ok(Arc::new(analyse(best)?))
         })
     }
 
