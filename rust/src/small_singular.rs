@@ -156,8 +156,7 @@ pub fn smallest_right_singular(
 /// C = U^T B Z with U an orthonormal basis of B Z (so C's singular values are B Z's).
 fn rayleigh_ritz(b: &Csr, z: &Mat<f64>) -> Result<(Vec<f64>, Mat<f64>)> {
     let bz = apply(b, z, false);
-    let qr = bz.qr();
-    let thin_r = qr.thin_R();
+    let thin_r = r_factor(bz.as_ref());
     // B Z may have fewer rows than Z has columns (a wide B): pad R with zero rows to a square so
     // the SVD returns a full V (the extra Ritz values are B Z's zero singular values).
     let m = z.ncols();
@@ -177,6 +176,40 @@ fn rayleigh_ritz(b: &Csr, z: &Mat<f64>) -> Result<(Vec<f64>, Mat<f64>)> {
     let values: Vec<f64> = (0..m).rev().map(|j| s[j]).collect();
     let v_asc = Mat::from_fn(m, m, |i, j| v[(i, m - 1 - j)]);
     Ok((values, z * &v_asc))
+}
+
+/// Rows per block of the tall-skinny QR in `r_factor`.
+const TSQR_ROWS: usize = 16384;
+
+/// The R factor of a QR factorization of a tall X (min(rows, cols) x cols, upper trapezoidal), by
+/// tall-skinny QR: the R factors of fixed blocks of rows (in parallel), stacked, then factored
+/// again. It is R of X up to the signs of its rows, as stable as one Householder QR, and never
+/// forms Q. The Rayleigh-Ritz step needs only R's SVD: one Householder QR of R~ Z (10^5 agents in
+/// R^3, 800000 x 48) took ~1.3 s of one core, mostly in its passes over a fresh 300 MB copy.
+/// The blocks do not depend on the number of threads, so neither do the bits of the result.
+fn r_factor(x: faer::MatRef<'_, f64>) -> Mat<f64> {
+    let (rows, cols) = (x.nrows(), x.ncols());
+    if rows <= 2 * TSQR_ROWS.max(cols) {
+        return x.qr().thin_R().to_owned();
+    }
+    let blocks: Vec<Mat<f64>> = (0..rows.div_ceil(TSQR_ROWS))
+        .into_par_iter()
+        .map(|k| {
+            let start = k * TSQR_ROWS;
+            x.subrows(start, TSQR_ROWS.min(rows - start))
+                .qr()
+                .thin_R()
+                .to_owned()
+        })
+        .collect();
+    let stacked_rows = blocks.iter().map(|r| r.nrows()).sum();
+    let mut stacked = Mat::<f64>::zeros(stacked_rows, cols);
+    let mut at = 0;
+    for r in &blocks {
+        stacked.as_mut().subrows_mut(at, r.nrows()).copy_from(r);
+        at += r.nrows();
+    }
+    r_factor(stacked.as_ref())
 }
 
 /// B X (or B^T X) for a block X, in one pass over B's entries per group of `GROUP` columns of X
@@ -344,6 +377,48 @@ mod tests {
         assert!(kahan < 1e-11, "{kahan}");
         // The bound could fail: 3e-9 must lie within kahan of the Ritz value.
         assert!((r.values[3] - 3e-9).abs() <= kahan);
+    }
+
+    /// The blocked R factor (three blocks and a short one) is upper trapezoidal, R^T R = X^T X,
+    /// and its singular values, from 1 down to 1e-13, are those of one Householder QR of the
+    /// same X to 1e-13 (both backward stable, with errors ~sqrt(rows) eps ||X||: the smallest
+    /// value comes out as 5e-15 blocked and 0 from the single QR).
+    #[test]
+    fn tall_skinny_r_factor_keeps_the_singular_values() {
+        let (rows, cols) = (3 * TSQR_ROWS + 123, 10);
+        let mut rng = SplitMix64::new(0x7A11);
+        let random = Mat::from_fn(rows, cols, |_, _| rng.unit() - 0.5);
+        let u = random.qr().compute_thin_Q();
+        let s: Vec<f64> = (0..cols)
+            .map(|j| 10f64.powf(-(j as f64) * 13.0 / 9.0))
+            .collect();
+        let rotation = Mat::from_fn(cols, cols, |_, _| rng.unit() - 0.5)
+            .qr()
+            .compute_thin_Q();
+        let x = &u * Mat::from_fn(cols, cols, |i, j| if i == j { s[i] } else { 0.0 }) * rotation;
+        let r = r_factor(x.as_ref());
+        assert_eq!((r.nrows(), r.ncols()), (cols, cols));
+        for j in 0..cols {
+            for i in j + 1..cols {
+                assert_eq!(r[(i, j)], 0.0);
+            }
+        }
+        let gram_error = frobenius(&(r.transpose() * &r - x.transpose() * &x));
+        assert!(gram_error <= 1e-14, "{gram_error:e}");
+        let values = |m: &Mat<f64>| -> Vec<f64> {
+            m.thin_svd()
+                .unwrap()
+                .S()
+                .column_vector()
+                .iter()
+                .copied()
+                .collect()
+        };
+        let (blocked, direct) = (values(&r), values(&x.qr().thin_R().to_owned()));
+        for ((a, b), want) in blocked.iter().zip(&direct).zip(&s) {
+            assert!((a - b).abs() <= 1e-13, "{a:e} vs {b:e}");
+            assert!((a - want).abs() <= 1e-12, "{a:e} vs {want:e}");
+        }
     }
 
     #[test]
