@@ -684,6 +684,7 @@ impl SingularValueCounter {
         let inverse = |x: &mut Mat<f64>| -> Result<()> { factor.solve_in_place(x.as_mut()) };
         // (below the window, Courant-Fischer bound, Kahan bound, decided), from the products
         // with `b`; the last one made is kept, so the iteration that decides is not judged twice.
+        let below_window = |r: &SmallSingular| r.values.iter().filter(|&&v| v < lower_end).count();
         let judged = std::cell::Cell::new(None::<(usize, Option<(usize, f64, f64, bool)>)>);
         let judge = |r: &SmallSingular| -> Option<(usize, f64, f64, bool)> {
             if let Some((iteration, j)) = judged.get() {
@@ -691,7 +692,7 @@ impl SingularValueCounter {
                     return j;
                 }
             }
-            let a = r.values.iter().filter(|&&v| v < lower_end).count();
+            let a = below_window(r);
             let j = (|| {
                 let upper = r.upper_bound(b, a, sigma_max).ok()?;
                 let kahan = r.kahan_bound(b, a, sigma_max).ok()?;
@@ -709,7 +710,7 @@ impl SingularValueCounter {
         // interval contains its Ritz value, so the bounds fail when these fail by more than
         // rounding (twice the lower end; the Ritz values are accurate to ~1e-14 sigma_max).
         let hopeless = |r: &SmallSingular| {
-            let a = r.values.iter().filter(|&&v| v < lower_end).count();
+            let a = below_window(r);
             let ritz_norm = r.values[..a].iter().map(|v| v * v).sum::<f64>().sqrt();
             ritz_norm > 2.0 * lower_end || r.values[a..].iter().any(|&v| v < upper_end || v >= s_c)
         };
