@@ -19,13 +19,16 @@
 //! - [`random_rank_mod_p`]: the exact rank, modulo a random 62-bit prime, of a bearing rigidity
 //!   matrix at a random integer realization (Monte Carlo, one-sided error; see its docs), by
 //!   sparse Gaussian elimination with Markowitz pivoting ([`sparse_rank_mod_p`]), first on the
-//!   rows of the pebble game's basis (which prove rigidity alone when they reach d n - d - 1).
+//!   rows of the pebble game's basis (which prove rigidity alone when they reach d n - d - 1);
+//!   once the active rows have filled in (expander-like graphs), the rest is gathered into a
+//!   dense matrix and finished by blocked dense elimination mod p (`modular::dense_rank`).
 //!
 //! Edge direction is ignored: the rows of R_B for (i, j) and (j, i) are negatives of each other,
 //! so a graph is treated as a set of unordered vertex pairs; repeated or opposite edges collapse to
 //! one pair (the later copies are reported as redundant).
 
 use crate::error::{try_vec, BearingError, Result};
+use crate::modular::Montgomery;
 pub use crate::rng::SplitMix64;
 
 #[cfg(test)]
@@ -1105,81 +1108,6 @@ pub fn prime_count_lower_bound() -> f64 {
     hi / hi.ln() - 1.25506 * lo / lo.ln()
 }
 
-/// Montgomery arithmetic modulo an odd p < 2^62 (R = 2^64): residues are kept as x R mod p so a
-/// product costs three machine multiplications instead of a 128-bit division.
-#[derive(Debug, Clone, Copy)]
-struct Montgomery {
-    p: u64,
-    neg_p_inv: u64,
-    r2: u64,
-}
-
-impl Montgomery {
-    fn new(p: u64) -> Self {
-        debug_assert!(p % 2 == 1 && p < (1 << 62));
-        let mut inv = p; // correct to 3 bits for odd p; each Newton step doubles the bits
-        for _ in 0..5 {
-            inv = inv.wrapping_mul(2u64.wrapping_sub(p.wrapping_mul(inv)));
-        }
-        let r1 = ((1u128 << 64) % p as u128) as u64;
-        let r2 = mul_mod_u128(r1, r1, p);
-        Montgomery {
-            p,
-            neg_p_inv: inv.wrapping_neg(),
-            r2,
-        }
-    }
-    #[inline(always)]
-    fn mul(&self, a: u64, b: u64) -> u64 {
-        let t = a as u128 * b as u128;
-        let m = (t as u64).wrapping_mul(self.neg_p_inv);
-        let u = ((t + m as u128 * self.p as u128) >> 64) as u64;
-        if u >= self.p {
-            u - self.p
-        } else {
-            u
-        }
-    }
-    fn encode(&self, x: u64) -> u64 {
-        self.mul(x % self.p, self.r2)
-    }
-    /// Signed integer into Montgomery form.
-    fn encode_i64(&self, x: i64) -> u64 {
-        let r = x.rem_euclid(self.p as i64) as u64;
-        self.encode(r)
-    }
-    fn add(&self, a: u64, b: u64) -> u64 {
-        let s = a + b;
-        if s >= self.p {
-            s - self.p
-        } else {
-            s
-        }
-    }
-    #[inline(always)]
-    fn sub(&self, a: u64, b: u64) -> u64 {
-        if a >= b {
-            a - b
-        } else {
-            a + self.p - b
-        }
-    }
-    fn pow(&self, mut a: u64, mut e: u64) -> u64 {
-        let mut r = self.encode(1);
-        while e > 0 {
-            if e & 1 == 1 {
-                r = self.mul(r, a);
-            }
-            a = self.mul(a, a);
-            e >>= 1;
-        }
-        r
-    }
-    fn inv(&self, a: u64) -> u64 {
-        self.pow(a, self.p - 2)
-    }
-}
-
 /// A sparse integer matrix row: (column, value).
 pub type SparseRow = Vec<(usize, i64)>;
 
@@ -1246,13 +1174,38 @@ pub fn rank_mod_p(rows: &[SparseRow], ncols: usize, p: u64, rank_cap: usize) -> 
 /// and low-degree agents (e.g. the last agent of a Henneberg construction) peel off for free.
 /// Row operations are exact mod p, so the result is the rank of the matrix mod p whatever the
 /// pivot order; only the work and the fill depend on it. `rank_cap` stops early once that rank
-/// is reached. Repeated columns within a row are summed.
+/// is reached. Repeated columns within a row are summed. When the active rows' density reaches
+/// `DENSE_CORE_DENSITY` with at least `DENSE_CORE_MIN_COLUMNS` columns left (and the dense
+/// matrix fits in the available memory), they are finished densely (`modular::dense_rank`).
 pub fn sparse_rank_mod_p(
     rows: &[SparseRow],
     ncols: usize,
     p: u64,
     rank_cap: usize,
 ) -> Result<usize> {
+    sparse_rank_mod_p_dense_at(rows, ncols, p, rank_cap, DENSE_CORE_DENSITY).map(|(rank, _)| rank)
+}
+
+/// The active rows' density (entries over active rows x columns left) at which
+/// [`sparse_rank_mod_p`] gathers them into a dense matrix and finishes with the blocked dense
+/// elimination (`modular::dense_rank`). Measured on random Henneberg graphs in R^2 (the fill
+/// grows to a dense core of ~5000 columns at 10^5 agents): benches/results/generic-ranks,
+/// "Session 28".
+const DENSE_CORE_DENSITY: f64 = 0.3;
+/// Smaller cores stay sparse (a few milliseconds either way).
+const DENSE_CORE_MIN_COLUMNS: usize = 256;
+
+/// [`sparse_rank_mod_p`] with the dense finish at the given density (`f64::INFINITY`: never,
+/// 0: at the first check with at least `DENSE_CORE_MIN_COLUMNS` columns left), and the shape of
+/// the dense core when there was one. The rank is the same for every choice (tested); only the
+/// time and memory differ.
+fn sparse_rank_mod_p_dense_at(
+    rows: &[SparseRow],
+    ncols: usize,
+    p: u64,
+    rank_cap: usize,
+    dense_at: f64,
+) -> Result<(usize, Option<(usize, usize)>)> {
     use std::cmp::Reverse;
     use std::collections::BinaryHeap;
     if ncols > u32::MAX as usize || rows.len() > u32::MAX as usize {
@@ -1303,6 +1256,11 @@ pub fn sparse_rank_mod_p(
     let mut scratch: Vec<(u32, u64)> = Vec::new();
     let mut rank = 0usize;
     let mut popped = 0u64;
+    // For the switch to the dense finish: entries of the active rows, active rows, columns left.
+    let mut live_entries: usize = active.iter().map(Vec::len).sum();
+    let mut rows_alive = alive.iter().filter(|&&a| a).count();
+    let mut columns_left = heap.len();
+    let mut dense_at = dense_at;
     while let Some(Reverse((cnt, c))) = heap.pop() {
         if rank >= rank_cap {
             break;
@@ -1311,12 +1269,41 @@ pub fn sparse_rank_mod_p(
         if popped % 256 == 0 {
             // Ctrl-C: with fill a pivot step can cost milliseconds (long rows), so check often
             crate::interrupt::check()?;
+            if columns_left >= DENSE_CORE_MIN_COLUMNS
+                && live_entries as f64 >= dense_at * rows_alive as f64 * columns_left as f64
+            {
+                match dense_core(&mut active, &alive, ncols)? {
+                    Some((mut a, core_rows, core_cols)) => {
+                        drop((col_rows, heap));
+                        let core_rank = crate::modular::dense_rank(
+                            &mt,
+                            &mut a,
+                            core_rows,
+                            core_cols,
+                            rank_cap - rank,
+                        )?;
+                        return Ok((rank + core_rank, Some((core_rows, core_cols))));
+                    }
+                    None => dense_at = f64::INFINITY, // no memory for it: stay sparse
+                }
+            }
         }
         let c = c as usize;
-        if done[c] || cnt != count[c] {
-            continue; // stale heap entry
+        if done[c] {
+            continue;
+        }
+        if cnt != count[c] {
+            // Fill only raises counts and pushes nothing (most count changes are fill); a column
+            // met below its count goes back in at its count. Every live column keeps an entry at
+            // or below its count, so the pivot columns come out in the same order as with a push
+            // at every change.
+            if cnt < count[c] {
+                heap.push(Reverse((count[c], c as u32)));
+            }
+            continue;
         }
         done[c] = true;
+        columns_left -= 1;
         // The active rows holding column c (the list may hold dead or duplicate ids).
         stamp = stamp.wrapping_add(1);
         if stamp == 0 {
@@ -1347,6 +1334,8 @@ pub fn sparse_rank_mod_p(
         let pivot = pivot as usize;
         let prow = std::mem::take(&mut active[pivot]);
         alive[pivot] = false;
+        rows_alive -= 1;
+        live_entries -= prow.len();
         let pc = prow
             .binary_search_by_key(&(c as u32), |e| e.0)
             .expect("pivot holds c");
@@ -1387,7 +1376,6 @@ pub fn sparse_rank_mod_p(
                         scratch.push((cb, v));
                         col_rows[cb as usize].push(r as u32);
                         count[cb as usize] += 1;
-                        heap.push(Reverse((count[cb as usize], cb)));
                     }
                     b += 1;
                 } else {
@@ -1404,7 +1392,9 @@ pub fn sparse_rank_mod_p(
                     b += 1;
                 }
             }
+            live_entries = live_entries + scratch.len() - row.len();
             if scratch.is_empty() {
+                rows_alive -= 1;
                 alive[r] = false; // a dependent row
                 active[r] = row; // keep the allocation for reuse below
                 active[r].clear();
@@ -1416,7 +1406,42 @@ pub fn sparse_rank_mod_p(
             }
         }
     }
-    Ok(rank)
+    Ok((rank, None))
+}
+
+/// The active rows of a sparse elimination gathered into a dense row-major matrix (their
+/// columns in order of first appearance), the rows emptied; None when it cannot be allocated.
+fn dense_core(
+    active: &mut [Vec<(u32, u64)>],
+    alive: &[bool],
+    ncols: usize,
+) -> Result<Option<(Vec<u64>, usize, usize)>> {
+    let live: Vec<usize> = (0..active.len()).filter(|&r| alive[r]).collect();
+    let mut position = try_vec(u32::MAX, ncols, "sparse modular rank: dense core")?;
+    let mut cols = 0u32;
+    for &r in &live {
+        for &(c, _) in &active[r] {
+            if position[c as usize] == u32::MAX {
+                position[c as usize] = cols;
+                cols += 1;
+            }
+        }
+    }
+    let cols = cols as usize;
+    let entries = live.len().saturating_mul(cols);
+    let bytes = entries as f64 * std::mem::size_of::<u64>() as f64;
+    if check_working_memory("sparse modular rank: dense core", bytes).is_err() {
+        return Ok(None);
+    }
+    let Ok(mut a) = try_vec(0u64, entries, "dense core") else {
+        return Ok(None);
+    };
+    for (i, &r) in live.iter().enumerate() {
+        for (c, v) in std::mem::take(&mut active[r]) {
+            a[i * cols + position[c as usize] as usize] = v;
+        }
+    }
+    Ok(Some((a, live.len(), cols)))
 }
 
 /// The rows of the integer bearing rigidity matrix W(p) used by [`random_rank_mod_p`]: for every
@@ -1721,25 +1746,6 @@ mod tests {
         assert!((PRIME_LOW..PRIME_LOW << 1).contains(&p) && is_prime_u64(p));
     }
 
-    #[test]
-    fn montgomery_matches_u128() {
-        let p = random_prime(&mut SplitMix64::new(3));
-        let mt = Montgomery::new(p);
-        let mut rng = SplitMix64::new(11);
-        let from_mont = |x: u64| mt.mul(x, 1);
-        for _ in 0..1000 {
-            let (a, b) = (rng.next_u64() % p, rng.next_u64() % p);
-            assert_eq!(
-                from_mont(mt.mul(mt.encode(a), mt.encode(b))),
-                mul_mod_u128(a, b, p)
-            );
-            if a != 0 {
-                assert_eq!(from_mont(mt.mul(mt.inv(mt.encode(a)), mt.encode(a))), 1);
-            }
-        }
-        assert_eq!(from_mont(mt.encode_i64(-5)), p - 5);
-    }
-
     /// The game only chooses which rows `random_rank_mod_p` eliminates first: with no budget (the
     /// game always finishes), the default one and none at all (all rows eliminated at once) the
     /// whole result is the same, on rigid, over-braced, flexible and shuffled graphs.
@@ -1861,6 +1867,96 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The dense finish (forced at the first check, at the default density, never) gives the
+    /// rank of the sparse elimination and of the envelope elimination, on rigidity matrices of
+    /// rigid, over-braced and flexible graphs in R^2 and R^3 (dependent rows included) and on
+    /// random sparse matrices; with a rank cap too.
+    #[test]
+    fn dense_finish_gives_the_sparse_rank() {
+        let mut rng = SplitMix64::new(71);
+        let p = random_prime(&mut rng);
+        let mut forced_cores = 0;
+        for trial in 0..12u64 {
+            let d = 2 + (trial % 2) as usize;
+            let n = 150 + (rng.next_u64() % 250) as usize;
+            let mut edges = henneberg(&mut rng, n);
+            match trial % 4 {
+                1 => edges.truncate(edges.len() - 5), // flexible
+                2 => {
+                    for _ in 0..n / 3 {
+                        let i = (rng.next_u64() % n as u64) as usize;
+                        let j = (i + 1 + (rng.next_u64() % (n as u64 - 1)) as usize) % n;
+                        edges.push([i, j]);
+                    }
+                }
+                3 => shuffle(&mut rng, &mut edges),
+                _ => {}
+            }
+            let (pairs, _) = collapse_pairs(&edges);
+            let positions: Vec<i64> = (0..n * d)
+                .map(|_| rng.uniform_1_to(1 << 30) as i64)
+                .collect();
+            let identity: Vec<usize> = (0..n).collect();
+            let rows = integer_rigidity_rows(&pairs, &positions, d, &identity);
+            let nc = d * n;
+            let (never, core) =
+                sparse_rank_mod_p_dense_at(&rows, nc, p, usize::MAX, f64::INFINITY).unwrap();
+            assert!(core.is_none());
+            let (forced, core) = sparse_rank_mod_p_dense_at(&rows, nc, p, usize::MAX, 0.0).unwrap();
+            forced_cores += core.is_some() as usize;
+            assert_eq!(forced, never, "trial {trial}");
+            assert_eq!(sparse_rank_mod_p(&rows, nc, p, usize::MAX).unwrap(), never);
+            assert_eq!(rank_mod_p(&rows, nc, p, usize::MAX).unwrap(), never);
+            assert!(never < d * n - d);
+            if trial % 4 != 1 {
+                assert_eq!(
+                    never,
+                    d * n - d - 1,
+                    "Henneberg graphs are rigid, trial {trial}"
+                );
+            }
+            let cap = never - 7;
+            assert_eq!(
+                sparse_rank_mod_p_dense_at(&rows, nc, p, cap, 0.0)
+                    .unwrap()
+                    .0,
+                cap
+            );
+        }
+        // random sparse rows with exact dependencies (copies and sums of earlier rows)
+        for trial in 0..6u64 {
+            let nc = 300 + (rng.next_u64() % 200) as usize;
+            let nr = nc / 2 + (rng.next_u64() % nc as u64) as usize;
+            let mut rows: Vec<SparseRow> = (0..nr)
+                .map(|_| {
+                    (0..(2 + rng.next_u64() % 6))
+                        .map(|_| {
+                            let c = (rng.next_u64() % nc as u64) as usize;
+                            (c, (rng.next_u64() % 9) as i64 - 4)
+                        })
+                        .collect()
+                })
+                .collect();
+            for k in 0..nr / 10 {
+                let mut comb = rows[k].clone();
+                comb.extend(rows[k + 1].iter().map(|&(c, v)| (c, 5 * v)));
+                rows.push(comb);
+            }
+            let want = rank_mod_p(&rows, nc, p, usize::MAX).unwrap();
+            let (forced, core) = sparse_rank_mod_p_dense_at(&rows, nc, p, usize::MAX, 0.0).unwrap();
+            forced_cores += core.is_some() as usize;
+            assert_eq!(forced, want, "random trial {trial}");
+            assert_eq!(
+                sparse_rank_mod_p_dense_at(&rows, nc, p, usize::MAX, f64::INFINITY)
+                    .unwrap()
+                    .0,
+                want
+            );
+        }
+        // the dense finish did run (else this test would not test it)
+        assert!(forced_cores >= 12, "only {forced_cores} dense cores");
     }
 
     /// `random_rank_mod_p` (basis rows, then all rows) against the envelope elimination of all

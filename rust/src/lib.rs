@@ -19,6 +19,7 @@ pub mod inertia;
 pub mod interrupt;
 pub mod kernels;
 pub mod leader_follower;
+pub(crate) mod modular;
 pub mod offload;
 pub mod once;
 pub mod ordering;
