@@ -233,26 +233,48 @@ fn trailing_update(
             if l.iter().all(|&x| x == 0) {
                 continue;
             }
-            for (x, u) in row[tile..tile_end].iter_mut().zip(tile_t.chunks_exact(q)) {
-                *x = mt.sub(*x, dot(mt, l, u));
+            // two entries at a time share the loads of the multipliers
+            let mut pairs = row[tile..tile_end].chunks_exact_mut(2);
+            let mut u_pairs = tile_t.chunks_exact(2 * q);
+            for (x, u) in (&mut pairs).zip(&mut u_pairs) {
+                let (a, b) = dot2(mt, l, &u[..q], &u[q..]);
+                x[0] = mt.sub(x[0], a);
+                x[1] = mt.sub(x[1], b);
+            }
+            if let [x] = pairs.into_remainder() {
+                let k = (tile_end - tile) - 1;
+                *x = mt.sub(*x, dot2(mt, l, &tile_t[k * q..(k + 1) * q], &[]).0);
             }
         }
     }
 }
 
-/// sum l[s] u[s] mod p (Montgomery form): sixteen products per 128-bit sum, one reduction each.
+/// (sum l[s] u[s], sum l[s] w[s]) mod p (Montgomery form); w empty: the second is 0. Sixteen
+/// products per 128-bit sum (< 16 p^2 < 2^128), one reduction each.
 #[inline(always)]
-fn dot(mt: &Montgomery, l: &[u64], u: &[u64]) -> u64 {
-    let mut sum = 0u64;
-    for (l16, u16) in l.chunks(16).zip(u.chunks(16)) {
-        let t: u128 = l16
-            .iter()
-            .zip(u16)
-            .map(|(&a, &b)| a as u128 * b as u128)
-            .sum();
-        sum = mt.add(sum, mt.redc_wide(t));
+fn dot2(mt: &Montgomery, l: &[u64], u: &[u64], w: &[u64]) -> (u64, u64) {
+    let (mut su, mut sw) = (0u64, 0u64);
+    if w.is_empty() {
+        for (l16, u16) in l.chunks(16).zip(u.chunks(16)) {
+            let t: u128 = l16
+                .iter()
+                .zip(u16)
+                .map(|(&a, &b)| a as u128 * b as u128)
+                .sum();
+            su = mt.add(su, mt.redc_wide(t));
+        }
+        return (su, 0);
     }
-    sum
+    for ((l16, u16), w16) in l.chunks(16).zip(u.chunks(16)).zip(w.chunks(16)) {
+        let (mut tu, mut tw) = (0u128, 0u128);
+        for ((&a, &b), &c) in l16.iter().zip(u16).zip(w16) {
+            tu += a as u128 * b as u128;
+            tw += a as u128 * c as u128;
+        }
+        su = mt.add(su, mt.redc_wide(tu));
+        sw = mt.add(sw, mt.redc_wide(tw));
+    }
+    (su, sw)
 }
 
 #[cfg(test)]
