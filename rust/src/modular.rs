@@ -4,8 +4,8 @@
 //! Why a dense finish: on expander-like graphs (random Henneberg graphs) every elimination order
 //! leaves a dense core whose size grows linearly with the graph (about 5000 x 5000 at 10^5 agents
 //! in R^2). Merging sorted sparse rows costs ~5 ns per entry there; the blocked dense update below
-//! accumulates four products in one 128-bit sum before each Montgomery reduction, and runs on all
-//! cores (benches/results/generic-ranks, "Session 28").
+//! accumulates sixteen products in one 128-bit sum before each reduction, and runs on all cores
+//! (benches/results/generic-ranks, "Session 28").
 
 use crate::error::Result;
 use rayon::prelude::*;
@@ -192,8 +192,7 @@ pub(crate) fn dense_rank(
 }
 
 /// rows[.., from..] -= L U for a block of rows: L = each row's multipliers (its entries in the
-/// pivot columns), U = the q pivot rows' trailing parts. Four products are summed in 128 bits
-/// before each reduction.
+/// pivot columns), U = the q pivot rows' trailing parts, two entries at a time (`dot2`).
 fn trailing_update(
     mt: &Montgomery,
     block: &mut [u64],
