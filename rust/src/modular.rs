@@ -242,28 +242,30 @@ fn trailing_update(
             }
             if let [x] = pairs.into_remainder() {
                 let k = (tile_end - tile) - 1;
-                *x = mt.sub(*x, dot2(mt, l, &tile_t[k * q..(k + 1) * q], &[]).0);
+                *x = mt.sub(*x, dot(mt, l, &tile_t[k * q..(k + 1) * q]));
             }
         }
     }
 }
 
-/// (sum l[s] u[s], sum l[s] w[s]) mod p (Montgomery form); w empty: the second is 0. Sixteen
-/// products per 128-bit sum (< 16 p^2 < 2^128), one reduction each.
+/// sum l[s] u[s] mod p (Montgomery form): sixteen products per 128-bit sum (< 16 p^2 < 2^128),
+/// one reduction each.
+#[inline(always)]
+fn dot(mt: &Montgomery, l: &[u64], u: &[u64]) -> u64 {
+    l.chunks(16).zip(u.chunks(16)).fold(0, |sum, (l16, u16)| {
+        let t: u128 = l16
+            .iter()
+            .zip(u16)
+            .map(|(&a, &b)| a as u128 * b as u128)
+            .sum();
+        mt.add(sum, mt.redc_wide(t))
+    })
+}
+
+/// (`dot`(l, u), `dot`(l, w)) in one pass over l.
 #[inline(always)]
 fn dot2(mt: &Montgomery, l: &[u64], u: &[u64], w: &[u64]) -> (u64, u64) {
     let (mut su, mut sw) = (0u64, 0u64);
-    if w.is_empty() {
-        for (l16, u16) in l.chunks(16).zip(u.chunks(16)) {
-            let t: u128 = l16
-                .iter()
-                .zip(u16)
-                .map(|(&a, &b)| a as u128 * b as u128)
-                .sum();
-            su = mt.add(su, mt.redc_wide(t));
-        }
-        return (su, 0);
-    }
     for ((l16, u16), w16) in l.chunks(16).zip(u.chunks(16)).zip(w.chunks(16)) {
         let (mut tu, mut tw) = (0u128, 0u128);
         for ((&a, &b), &c) in l16.iter().zip(u16).zip(w16) {
