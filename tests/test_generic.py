@@ -253,7 +253,7 @@ def test_components_are_maximal_rigid_sets_by_brute_force():
 def test_modular_rank_reports_its_realization_and_bound():
     r = random_rank_mod_p(4, K4_MINUS_EDGE, 2, seed=5, bound=1000)
     assert r["positions"].shape == (4, 2) and r["positions"].min() >= 1 and r["positions"].max() <= 1000
-    assert 2**61 <= r["prime"] < 2**62 and r["seed"] == 5 and r["bound"] == 1000
+    assert 2**47 <= r["prime"] < 2**48 and r["seed"] == 5 and r["bound"] == 1000
     assert r["failure_probability_bound"] == pytest.approx(5 / 1000, rel=1e-6)
     # the same seed gives the same realization and prime, another seed another one
     again = random_rank_mod_p(4, K4_MINUS_EDGE, 2, seed=5, bound=1000)

@@ -11,7 +11,7 @@ nonempty D' ⊆ D. In R^2 this is Laman's count |D'| <= 2|V(D')| - 3.
 Two independent computations, both in the Rust core:
 
 * :func:`generic_rigidity` / :func:`is_generically_rigid`: a Lee–Streinu pebble game (exact);
-* :func:`random_rank_mod_p`: the exact rank, modulo a random 62-bit prime, of an integer bearing
+* :func:`random_rank_mod_p`: the exact rank, modulo a random 48-bit prime, of an integer bearing
   rigidity matrix at a random integer realization (Monte Carlo with a one-sided, reported error
   bound).
 
@@ -119,8 +119,8 @@ def random_rank_mod_p(n: int, edges, d: int = 2, seed: int = 0, bound: int = DEF
     """Rank of an integer bearing rigidity matrix at a random integer realization, exactly mod p.
 
     Coordinates are drawn uniformly from 1..``bound`` with a SplitMix64 generator seeded by
-    ``seed``; the prime p is drawn uniformly from the primes in [2^61, 2^62) by an independent
-    stream of the same seed. The matrix W has, for each pair (i, j) with e = p_j - p_i and each
+    ``seed``; the prime p is drawn uniformly from the primes in [2^47, 2^48) by an independent
+    stream of the same seed (48 bits let the dense stage use 52-bit vector multiply-adds). The matrix W has, for each pair (i, j) with e = p_j - p_i and each
     a = 1..d-1, the row w_a = e_0 δ_a - e_a δ_0 (orthogonal to e) on agent j and -w_a on agent i,
     so its row space lies in that of R_B(p) (equal when no e_0 vanishes) and
 
@@ -128,7 +128,7 @@ def random_rank_mod_p(n: int, edges, d: int = 2, seed: int = 0, bound: int = DEF
 
     Hence a result of dn - d - 1 *proves* generic rigidity; the only possible error is a rank that
     is too low, with probability at most ``failure_probability_bound`` =
-    r/N + r log2(2N) / (61 · #primes in [2^61, 2^62)), r = min((d-1)·#pairs, dn-d-1), N = bound:
+    r/N + r log2(2N) / (47 · #primes in [2^47, 2^48)), r = min((d-1)·#pairs, dn-d-1), N = bound:
     Schwartz–Zippel for a nonzero r×r minor (degree <= r), plus the chance that p divides its
     nonzero value (Hadamard bound (2(N-1))^r).
 

@@ -16,7 +16,7 @@
 //!   accepted edges grown, each once, from the tight closure of one of its edges through an
 //!   incrementally maintained reverse adjacency ([`PebbleGame::final_components`]);
 //!   [`is_generically_rigid`] plays the rank-only game ([`PebbleGame::rank_only`]);
-//! - [`random_rank_mod_p`]: the exact rank, modulo a random 62-bit prime, of a bearing rigidity
+//! - [`random_rank_mod_p`]: the exact rank, modulo a random 48-bit prime, of a bearing rigidity
 //!   matrix at a random integer realization (Monte Carlo, one-sided error; see its docs), by
 //!   sparse Gaussian elimination with Markowitz pivoting ([`sparse_rank_mod_p`]), first on the
 //!   rows of the pebble game's basis (which prove rigidity alone when they reach d n - d - 1);
@@ -1087,24 +1087,30 @@ pub fn is_prime_u64(n: u64) -> bool {
     true
 }
 
-/// Lower end of the range the prime is drawn from: primes p with 2^61 <= p < 2^62.
-pub const PRIME_LOW: u64 = 1 << 61;
+/// Bits of the prime of [`random_rank_mod_p`]: p in [2^47, 2^48), small enough for the dense
+/// finish's 52-bit vector multiply-adds (`modular`, AVX-512 IFMA: ~5x the scalar 64-bit
+/// arithmetic), large enough that the prime's share of the failure bound stays below the
+/// coordinates' (r log2(2N) / 47 / #primes against r / N; benches/results/generic-ranks,
+/// "Session 29").
+pub const RANK_PRIME_BITS: u32 = 48;
 
-/// A prime drawn uniformly from [2^61, 2^62) (uniform candidates, rejected until prime).
-pub fn random_prime(rng: &mut SplitMix64) -> u64 {
+/// A prime drawn uniformly from [2^(bits-1), 2^bits), 3 <= bits <= 63 (uniform candidates,
+/// rejected until prime).
+pub fn random_prime(rng: &mut SplitMix64, bits: u32) -> u64 {
+    assert!((3..=63).contains(&bits), "random_prime: 3 <= bits <= 63");
     loop {
-        let candidate = PRIME_LOW | (rng.next_u64() >> 3);
+        let candidate = (1u64 << (bits - 1)) | (rng.next_u64() >> (65 - bits));
         if is_prime_u64(candidate) {
             return candidate;
         }
     }
 }
 
-/// A lower bound on the number of primes in [2^61, 2^62), from Rosser & Schoenfeld (1962):
-/// x / ln x < pi(x) (x >= 17) and pi(x) < 1.25506 x / ln x (x > 1).
-pub fn prime_count_lower_bound() -> f64 {
-    let hi = 2f64.powi(62);
-    let lo = 2f64.powi(61);
+/// A lower bound on the number of primes in [2^(bits-1), 2^bits) (bits >= 6), from Rosser &
+/// Schoenfeld (1962): x / ln x < pi(x) (x >= 17) and pi(x) < 1.25506 x / ln x (x > 1).
+pub fn prime_count_lower_bound(bits: u32) -> f64 {
+    let hi = 2f64.powi(bits as i32);
+    let lo = 2f64.powi(bits as i32 - 1);
     hi / hi.ln() - 1.25506 * lo / lo.ln()
 }
 
@@ -1175,7 +1181,7 @@ pub fn rank_mod_p(rows: &[SparseRow], ncols: usize, p: u64, rank_cap: usize) -> 
 /// Row operations are exact mod p, so the result is the rank of the matrix mod p whatever the
 /// pivot order; only the work and the fill depend on it. `rank_cap` stops early once that rank
 /// is reached. Repeated columns within a row are summed. When the active rows' density reaches
-/// `DENSE_CORE_DENSITY` with at least `DENSE_CORE_MIN_COLUMNS` columns left (and the dense
+/// `dense_core_density` with at least `DENSE_CORE_MIN_COLUMNS` columns left (and the dense
 /// matrix fits in the available memory), they are finished densely (`modular::dense_rank`).
 pub fn sparse_rank_mod_p(
     rows: &[SparseRow],
@@ -1183,15 +1189,23 @@ pub fn sparse_rank_mod_p(
     p: u64,
     rank_cap: usize,
 ) -> Result<usize> {
-    sparse_rank_mod_p_dense_at(rows, ncols, p, rank_cap, DENSE_CORE_DENSITY).map(|(rank, _)| rank)
+    sparse_rank_mod_p_dense_at(rows, ncols, p, rank_cap, dense_core_density(p))
+        .map(|(rank, _)| rank)
 }
 
 /// The active rows' density (entries over active rows x columns left) at which
 /// [`sparse_rank_mod_p`] gathers them into a dense matrix and finishes with the blocked dense
-/// elimination (`modular::dense_rank`). Measured on random Henneberg graphs in R^2 (the fill
-/// grows to a dense core of ~5000 columns at 10^5 agents): benches/results/generic-ranks,
-/// "Session 28".
-const DENSE_CORE_DENSITY: f64 = 0.3;
+/// elimination (`modular::dense_rank`): earlier when its vector kernel runs (a larger core, less
+/// sparse merging). Measured on random Henneberg graphs in R^2 (a dense core of ~6000-7000
+/// columns at 10^5 agents): benches/results/generic-ranks, "Session 28" (scalar, 0.3) and
+/// "Session 29" (vector, 0.1).
+fn dense_core_density(p: u64) -> f64 {
+    match crate::modular::Kernel::best(&Montgomery::new(p)) {
+        crate::modular::Kernel::Scalar => 0.3,
+        #[cfg(target_arch = "x86_64")]
+        crate::modular::Kernel::Ifma => 0.1,
+    }
+}
 /// Smaller cores stay sparse (a few milliseconds either way).
 const DENSE_CORE_MIN_COLUMNS: usize = 256;
 
@@ -1480,7 +1494,7 @@ pub struct ModularRank {
     /// d n - d - 1.
     pub expected_rank: usize,
     pub rigid: bool,
-    /// The prime p, uniform among the primes in [2^61, 2^62) (derived from the seed).
+    /// The prime p, uniform among the primes in [2^47, 2^48) (derived from the seed).
     pub prime: u64,
     /// Coordinates were drawn uniformly from 1..=bound.
     pub bound: u64,
@@ -1490,11 +1504,12 @@ pub struct ModularRank {
     pub positions: Vec<i64>,
 }
 
-/// Largest coordinate bound accepted (coordinates, and so the matrix entries, stay below p).
+/// Largest coordinate bound accepted (the matrix entries, differences of coordinates, fit in an
+/// i64; they are reduced mod p).
 pub const MAX_BOUND: u64 = 1 << 60;
 
 /// Rank of a bearing rigidity matrix at a random integer realization, exactly, modulo a random
-/// prime p in [2^61, 2^62).
+/// prime p in [2^47, 2^48) ([`RANK_PRIME_BITS`]).
 ///
 /// Coordinates are uniform in 1..=bound (SplitMix64 seeded with `seed`; the prime comes from an
 /// independent stream). The matrix W(p) of [`integer_rigidity_rows`] has row space inside that of
@@ -1504,7 +1519,7 @@ pub const MAX_BOUND: u64 = 1 << 60;
 /// can only come out too low. With r* the generic rank and f a nonzero r*×r* minor of W (a
 /// polynomial of degree <= r* in the coordinates), Schwartz–Zippel gives P(f(p) = 0) <= r*/bound;
 /// otherwise |f(p)| <= (2(bound-1))^{r*} (Hadamard, each row has norm <= 2(bound-1)) has at most
-/// r* log2(2 bound)/61 prime factors >= 2^61, and p is one of them with probability at most that
+/// r* log2(2 bound)/47 prime factors >= 2^47, and p is one of them with probability at most that
 /// over the number of primes in the range. The reported bound uses r* <= min((d-1)·#pairs,
 /// d n - d - 1).
 pub fn random_rank_mod_p(
@@ -1549,7 +1564,7 @@ fn random_rank_mod_p_with_budget(
         .for_each(|x| *x = rng.uniform_1_to(bound) as i64);
     let mut prime_rng = SplitMix64::new(seed ^ 0xD1B5_4A32_D192_ED03);
     let _ = prime_rng.next_u64();
-    let prime = random_prime(&mut prime_rng);
+    let prime = random_prime(&mut prime_rng, RANK_PRIME_BITS);
     let identity: Vec<usize> = (0..n).collect();
     let expected_rank = d * n - d - 1;
     // Fast route: the rows of a basis from the rank-only pebble game (independent generically, so
@@ -1588,7 +1603,9 @@ fn random_rank_mod_p_with_budget(
     }
     let r_max = ((d - 1) * pairs.len()).min(expected_rank) as f64;
     let sz = r_max / bound as f64;
-    let divisor = r_max * (2.0 * bound as f64).log2() / 61.0 / prime_count_lower_bound();
+    let divisor = r_max * (2.0 * bound as f64).log2()
+        / (RANK_PRIME_BITS - 1) as f64
+        / prime_count_lower_bound(RANK_PRIME_BITS);
     Ok(ModularRank {
         rank,
         expected_rank,
@@ -1742,8 +1759,12 @@ mod tests {
         assert!(is_prime_u64((1 << 61) - 1)); // Mersenne prime
         assert!(!is_prime_u64(((1u64 << 31) - 1) * ((1 << 31) + 11))); // composite, 62-bit
         let mut rng = SplitMix64::new(7);
-        let p = random_prime(&mut rng);
-        assert!((PRIME_LOW..PRIME_LOW << 1).contains(&p) && is_prime_u64(p));
+        for bits in [5, 48, 62, 63] {
+            for _ in 0..20 {
+                let p = random_prime(&mut rng, bits);
+                assert!(p >> (bits - 1) == 1 && is_prime_u64(p), "{p}, {bits} bits");
+            }
+        }
     }
 
     /// The game only chooses which rows `random_rank_mod_p` eliminates first: with no budget (the
@@ -1789,7 +1810,7 @@ mod tests {
 
     #[test]
     fn sparse_rank_matches_dense_rank() {
-        let p = random_prime(&mut SplitMix64::new(5));
+        let p = random_prime(&mut SplitMix64::new(5), 62);
         let mut rng = SplitMix64::new(17);
         for trial in 0..60 {
             let (nr, nc) = (1 + trial % 9, 1 + (trial * 7) % 11);
@@ -1822,7 +1843,7 @@ mod tests {
     /// random sparse matrices with many dependent rows and repeated columns within a row.
     #[test]
     fn markowitz_rank_matches_envelope_and_dense_rank() {
-        let p = random_prime(&mut SplitMix64::new(6));
+        let p = random_prime(&mut SplitMix64::new(6), 62);
         let mut rng = SplitMix64::new(18);
         for trial in 0..200 {
             let (nr, nc) = (1 + trial % 13, 1 + (trial * 7) % 12);
@@ -1876,9 +1897,16 @@ mod tests {
     #[test]
     fn dense_finish_gives_the_sparse_rank() {
         let mut rng = SplitMix64::new(71);
-        let p = random_prime(&mut rng);
+        // a 62-bit prime (scalar dense kernel) and random_rank_mod_p's 48-bit kind (the vector
+        // kernel where the CPU has it)
+        let primes = [
+            random_prime(&mut rng, 62),
+            random_prime(&mut rng, RANK_PRIME_BITS),
+            random_prime(&mut rng, RANK_PRIME_BITS),
+        ];
         let mut forced_cores = 0;
         for trial in 0..12u64 {
+            let p = primes[trial as usize / 4];
             let d = 2 + (trial % 2) as usize;
             let n = 150 + (rng.next_u64() % 250) as usize;
             let mut edges = henneberg(&mut rng, n);
@@ -1927,6 +1955,7 @@ mod tests {
         }
         // random sparse rows with exact dependencies (copies and sums of earlier rows)
         for trial in 0..6u64 {
+            let p = primes[trial as usize % 2];
             let nc = 300 + (rng.next_u64() % 200) as usize;
             let nr = nc / 2 + (rng.next_u64() % nc as u64) as usize;
             let mut rows: Vec<SparseRow> = (0..nr)
@@ -2497,7 +2526,19 @@ mod tests {
         );
         let tiny = random_rank_mod_p(3, &complete(3), 2, 0, 2).unwrap();
         assert_eq!(tiny.failure_probability_bound, 1.0);
-        assert!(prime_count_lower_bound() > 3.0e16);
+        assert!(prime_count_lower_bound(48) > 3.0e12);
+        assert!(prime_count_lower_bound(62) > 3.0e16);
+        // a lower bound where the primes can be counted
+        for bits in 6..=20u32 {
+            let count = ((1u64 << (bits - 1))..(1u64 << bits))
+                .filter(|&x| is_prime_u64(x))
+                .count();
+            let bound = prime_count_lower_bound(bits);
+            assert!(
+                bound <= count as f64 && bound > 0.4 * count as f64,
+                "{bits}"
+            );
+        }
     }
 }
 

@@ -223,7 +223,8 @@ fn trial_bound(n: usize, edges: &[[usize; 2]], d: usize, bound: u64, r: usize) -
     let deg: f64 = degs.iter().take(r).sum();
     let log_minor: f64 = norms.iter().take(r).map(|x| x.max(0.0)).sum();
     let sz = deg / bound as f64;
-    let divisor = (log_minor / 61.0).ceil() / prime_count_lower_bound();
+    let divisor =
+        (log_minor / (PRIME_BITS - 1) as f64).ceil() / prime_count_lower_bound(PRIME_BITS);
     (sz + divisor).min(1.0)
 }
 
@@ -236,6 +237,10 @@ struct Trial {
     laplacian_rank: usize,
 }
 
+/// Bits of the trials' primes: p in [2^61, 2^62) (the ranks here are small and dense; see the
+/// module docs for the bound).
+const PRIME_BITS: u32 = 62;
+
 fn realization(n: usize, d: usize, seed: u64, bound: u64) -> Result<(Vec<i64>, u64)> {
     let mut rng = SplitMix64::new(seed);
     let mut positions = try_vec(0i64, n * d, "random realization")?;
@@ -244,7 +249,7 @@ fn realization(n: usize, d: usize, seed: u64, bound: u64) -> Result<(Vec<i64>, u
         .for_each(|x| *x = rng.uniform_1_to(bound) as i64);
     let mut prime_rng = SplitMix64::new(seed ^ 0xD1B5_4A32_D192_ED03);
     let _ = prime_rng.next_u64();
-    Ok((positions, random_prime(&mut prime_rng)))
+    Ok((positions, random_prime(&mut prime_rng, PRIME_BITS)))
 }
 
 fn agent_slots(n: usize, pairs: &[[usize; 2]]) -> Result<Vec<usize>> {

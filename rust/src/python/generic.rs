@@ -229,7 +229,7 @@ impl PyModularRank {
     fn rigid(&self) -> bool {
         self.inner.rigid
     }
-    /// The prime p in [2^61, 2^62).
+    /// The prime p in [2^47, 2^48).
     #[getter]
     fn prime(&self) -> u64 {
         self.inner.prime
