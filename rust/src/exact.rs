@@ -640,7 +640,7 @@ pub fn locate_roots(f: &QPoly) -> Result<RootLocation> {
         .sum::<Result<usize>>()?;
     let imaginary = 2 * negative;
     let symmetric = g.degree() - imaginary;
-    if symmetric % 2 != 0 {
+    if !symmetric.is_multiple_of(2) {
         return Err(internal("odd number of mirrored roots"));
     }
     Ok(RootLocation {

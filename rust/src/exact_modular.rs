@@ -91,7 +91,7 @@ fn pow_mod(mut a: u64, mut e: u64, p: u64) -> u64 {
 
 /// Inverse mod a prime p of a nonzero a (Fermat).
 fn inv_mod(a: u64, p: u64) -> u64 {
-    debug_assert!(a % p != 0);
+    debug_assert!(!a.is_multiple_of(p));
     pow_mod(a, p - 2, p)
 }
 
@@ -102,7 +102,7 @@ fn is_prime_u64(n: u64) -> bool {
         return false;
     }
     for &b in &BASES {
-        if n % b == 0 {
+        if n.is_multiple_of(b) {
             return n == b;
         }
     }

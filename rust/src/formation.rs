@@ -389,7 +389,7 @@ pub(crate) fn agent_count(values: usize, d: usize) -> Result<usize> {
             "agents must live in R^d with d >= 2 (bearings in R^1 are only signs); got d = {d}"
         )));
     }
-    if values % d != 0 {
+    if !values.is_multiple_of(d) {
         return Err(BearingError::invalid(format!(
             "positions has {values} values, not a multiple of d = {d}"
         )));
@@ -428,7 +428,7 @@ pub(crate) struct GroupedEdges {
 }
 
 pub(crate) fn group_edges(edges: &[i64], n: usize) -> Result<GroupedEdges> {
-    if edges.len() % 2 != 0 {
+    if !edges.len().is_multiple_of(2) {
         return Err(BearingError::invalid("edges must be pairs (i, j)"));
     }
     let m = edges.len() / 2;

@@ -1061,7 +1061,7 @@ pub fn is_prime_u64(n: u64) -> bool {
         return false;
     }
     for q in [2u64, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37] {
-        if n % q == 0 {
+        if n.is_multiple_of(q) {
             return n == q;
         }
     }
@@ -1280,7 +1280,7 @@ fn sparse_rank_mod_p_dense_at(
             break;
         }
         popped += 1;
-        if popped % 256 == 0 {
+        if popped.is_multiple_of(256) {
             // Ctrl-C: with fill a pivot step can cost milliseconds (long rows), so check often
             crate::interrupt::check()?;
             if columns_left >= DENSE_CORE_MIN_COLUMNS
@@ -1752,7 +1752,12 @@ mod tests {
 
     #[test]
     fn miller_rabin_matches_trial_division() {
-        let trial = |n: u64| n >= 2 && (2..).take_while(|q| q * q <= n).all(|q| n % q != 0);
+        let trial = |n: u64| {
+            n >= 2
+                && (2..)
+                    .take_while(|q| q * q <= n)
+                    .all(|q| !n.is_multiple_of(q))
+        };
         for n in 0..5000u64 {
             assert_eq!(is_prime_u64(n), trial(n), "n = {n}");
         }
@@ -2080,7 +2085,7 @@ mod tests {
             if b >= a {
                 b += 1;
             }
-            if v < 3 || rng.next_u64() % 2 == 0 {
+            if v < 3 || rng.next_u64().is_multiple_of(2) {
                 edges.extend([[v, a], [v, b]]);
             } else {
                 let k = (rng.next_u64() % edges.len() as u64) as usize;
@@ -2489,7 +2494,7 @@ mod tests {
                 if b >= a {
                     b += 1;
                 }
-                if v < 3 || rng.next_u64() % 2 == 0 {
+                if v < 3 || rng.next_u64().is_multiple_of(2) {
                     edges.push([v, a]);
                     edges.push([v, b]);
                 } else {
@@ -2566,7 +2571,7 @@ mod timing {
                 if b >= a {
                     b += 1;
                 }
-                if v >= 3 && rng.next_u64() % 2 == 0 {
+                if v >= 3 && rng.next_u64().is_multiple_of(2) {
                     let k = (rng.next_u64() % hen.len() as u64) as usize;
                     let [x, y] = hen.swap_remove(k);
                     let mut c = (rng.next_u64() % v as u64) as usize;

@@ -665,7 +665,7 @@ mod tests {
             let mut e = Vec::new();
             for i in 0..n {
                 for j in 0..n {
-                    if i != j && rng.next_u64() % 2 == 0 {
+                    if i != j && rng.next_u64().is_multiple_of(2) {
                         e.push([i, j]);
                     }
                 }

@@ -1306,7 +1306,7 @@ pub fn localize(
             "bearings must have dimension d >= 2; got d = {d}"
         )));
     }
-    if edges.len() % 2 != 0 {
+    if !edges.len().is_multiple_of(2) {
         return Err(BearingError::invalid("edges must have shape (m, 2)"));
     }
     let m = edges.len() / 2;

@@ -749,7 +749,7 @@ mod tests {
         let mut rng = SplitMix64::new(9);
         // residues, a third of them the largest, p - 1 (the sums' bounds are then reached)
         let residue = |rng: &mut SplitMix64| {
-            if rng.next_u64() % 3 == 0 {
+            if rng.next_u64().is_multiple_of(3) {
                 P48 - 1
             } else {
                 rng.next_u64() % P48

@@ -447,7 +447,7 @@ impl<F: VectorField + 'static> Simulator<F> {
     fn due(&mut self) -> bool {
         match self.plan {
             RecordPlan::Times(_) => false,
-            RecordPlan::Every(k) => self.step % k == 0,
+            RecordPlan::Every(k) => self.step.is_multiple_of(k),
             RecordPlan::Spread(frames) => match self.integrator.planned_steps() {
                 Some(steps) => {
                     if self.next_record < frames
