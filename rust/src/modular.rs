@@ -420,7 +420,7 @@ fn dot2(mt: &Montgomery, l: &[u64], u: &[u64], w: &[u64]) -> (u64, u64) {
 /// residues stay in the scalar code's Montgomery form (R = 2^64) throughout.
 #[cfg(target_arch = "x86_64")]
 mod ifma {
-    use super::{Montgomery, TILE};
+    use super::Montgomery;
     use std::arch::x86_64::*;
 
     /// Primes below 2^48 can use this kernel.
@@ -430,6 +430,10 @@ mod ifma {
     const LOW_52: u64 = (1 << 52) - 1;
     /// Rows per register block: 4 rows x 16 columns, a low and a high sum each (16 registers).
     const BLOCK_ROWS: usize = 4;
+    /// Trailing columns per tile: the pivot rows' tile (up to 128 x 512 residues, 512 KiB) stays
+    /// in the second-level cache while a block of rows is updated. Measured on a 4096 x 4096
+    /// rank (Zen 5): 128 columns 1.18-1.27 s, 512 1.12-1.18 s, 1024 1.05-1.12 s.
+    const TILE_COLUMNS: usize = 512;
 
     pub(super) fn available() -> bool {
         std::arch::is_x86_feature_detected!("avx512f")
@@ -492,8 +496,8 @@ mod ifma {
         };
         let nrows = block.len() / stride;
         let a = block.as_mut_ptr();
-        for tile in (from..to).step_by(TILE) {
-            let tile_end = (tile + TILE).min(to);
+        for tile in (from..to).step_by(TILE_COLUMNS) {
+            let tile_end = (tile + TILE_COLUMNS).min(to);
             let mut r = 0;
             while r < nrows {
                 let take = BLOCK_ROWS.min(nrows - r);
