@@ -768,6 +768,8 @@ mod tests {
             (64, 300, 32),
             (3, 129, 64),
             (6, 70, 127),
+            (5, 1100, 16), // three tiles of columns
+            (2, 1030, 128),
         ] {
             let to = stride - (rng.next_u64() % 2) as usize;
             let from = (rng.next_u64() % (to as u64 / 2 + 1)) as usize;
