@@ -301,8 +301,21 @@ fn forward_substitute(
     });
 }
 
-/// block[r][from..to] -= sum_s multipliers[r q + s] pivots[s stride + c] mod p (Montgomery form)
-/// for the rows r of `block` (each `stride` entries; q = multipliers per row), by the kernel.
+/// One product update of a block of rows: row r, columns from..to, minus sum_s multipliers[r q +
+/// s] pivots[s stride + c] mod p (Montgomery form); every row has `stride` entries.
+#[derive(Clone, Copy)]
+struct Product<'a> {
+    stride: usize,
+    /// q per row.
+    multipliers: &'a [u64],
+    q: usize,
+    /// q rows of `stride` entries (the last may end at `to`).
+    pivots: &'a [u64],
+    from: usize,
+    to: usize,
+}
+
+/// block -= the product (see [`Product`]) by the kernel; q = multipliers per row of the block.
 #[allow(clippy::too_many_arguments)]
 fn update_rows(
     kernel: Kernel,
@@ -324,25 +337,31 @@ fn update_rows(
         pivots.len() >= (q - 1) * stride + to,
         "update_rows: q pivot rows"
     );
+    let product = Product {
+        stride,
+        multipliers,
+        q,
+        pivots,
+        from,
+        to,
+    };
     match kernel {
-        Kernel::Scalar => scalar_update(mt, block, stride, multipliers, q, pivots, from, to),
+        Kernel::Scalar => scalar_update(mt, block, &product),
         #[cfg(target_arch = "x86_64")]
-        Kernel::Ifma => ifma::update(mt, block, stride, multipliers, q, pivots, from, to),
+        Kernel::Ifma => ifma::update(mt, block, &product),
     }
 }
 
 /// [`update_rows`] on 128-bit scalar sums, two entries at a time (`dot2`).
-#[allow(clippy::too_many_arguments)]
-fn scalar_update(
-    mt: &Montgomery,
-    block: &mut [u64],
-    stride: usize,
-    multipliers: &[u64],
-    q: usize,
-    pivots: &[u64],
-    from: usize,
-    to: usize,
-) {
+fn scalar_update(mt: &Montgomery, block: &mut [u64], product: &Product) {
+    let Product {
+        stride,
+        multipliers,
+        q,
+        pivots,
+        from,
+        to,
+    } = *product;
     // The pivot rows' tile, transposed (entry j of pivot s at [j - tile][s]): each updated entry
     // reads its q values contiguously.
     let mut tile_t = vec![0u64; TILE * q];
@@ -420,7 +439,7 @@ fn dot2(mt: &Montgomery, l: &[u64], u: &[u64], w: &[u64]) -> (u64, u64) {
 /// residues stay in the scalar code's Montgomery form (R = 2^64) throughout.
 #[cfg(target_arch = "x86_64")]
 mod ifma {
-    use super::Montgomery;
+    use super::{Montgomery, Product};
     use std::arch::x86_64::*;
 
     /// Primes below 2^48 can use this kernel.
@@ -453,17 +472,15 @@ mod ifma {
 
     /// [`super::update_rows`] (checked there) on the vector unit; needs `available()`, p <
     /// `PRIME_LIMIT` and q <= `MAX_TERMS` (asserted).
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn update(
-        mt: &Montgomery,
-        block: &mut [u64],
-        stride: usize,
-        multipliers: &[u64],
-        q: usize,
-        pivots: &[u64],
-        from: usize,
-        to: usize,
-    ) {
+    pub(super) fn update(mt: &Montgomery, block: &mut [u64], product: &Product) {
+        let Product {
+            stride,
+            multipliers,
+            q,
+            pivots,
+            to,
+            ..
+        } = *product;
         assert!(q <= MAX_TERMS && mt.p < PRIME_LIMIT && available());
         let nrows = block.len() / stride;
         assert!(multipliers.len() == nrows * q && to <= stride);
@@ -471,22 +488,25 @@ mod ifma {
         // multipliers times 2^104 (the two 52-bit reductions' R^2), in Montgomery form
         let r104 = ((1u128 << 104) % mt.p as u128) as u64;
         let scaled: Vec<u64> = multipliers.iter().map(|&x| mt.mul(x, r104)).collect();
+        let scaled = Product {
+            multipliers: &scaled,
+            ..*product
+        };
         // SAFETY: the CPU has AVX-512F and IFMA; the bounds are asserted above.
-        unsafe { update_unchecked(mt, block, stride, &scaled, q, pivots, from, to) }
+        unsafe { update_unchecked(mt, block, &scaled) }
     }
 
-    #[allow(clippy::too_many_arguments)]
+    /// `update` with the multipliers scaled.
     #[target_feature(enable = "avx512f,avx512ifma")]
-    unsafe fn update_unchecked(
-        mt: &Montgomery,
-        block: &mut [u64],
-        stride: usize,
-        scaled: &[u64],
-        q: usize,
-        pivots: &[u64],
-        from: usize,
-        to: usize,
-    ) {
+    unsafe fn update_unchecked(mt: &Montgomery, block: &mut [u64], product: &Product) {
+        let Product {
+            stride,
+            multipliers: scaled,
+            q,
+            pivots,
+            from,
+            to,
+        } = *product;
         let lanes = Lanes {
             p: _mm512_set1_epi64(mt.p as i64),
             neg_p_inv: _mm512_set1_epi64((mt.neg_p_inv & LOW_52) as i64),
