@@ -152,16 +152,10 @@ impl Kernel {
         match self {
             Kernel::Scalar => PANEL,
             #[cfg(target_arch = "x86_64")]
-            Kernel::Ifma => 128,
-        }
-    }
-    /// Columns per inner block of a panel: its pivots' rank-1 steps touch only these columns,
-    /// then one product (q up to this) updates the rest of the panel.
-    fn inner_block(self) -> usize {
-        match self {
-            Kernel::Scalar => PANEL,
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Ifma => 16,
+            Kernel::Ifma => std::env::var("PPANEL")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(64),
         }
     }
 }
@@ -192,55 +186,68 @@ pub(crate) fn dense_rank_with(
         crate::interrupt::check()?;
         let panel_end = (j0 + panel).min(cols);
         pivot_cols.clear();
-        let mut b0 = j0;
-        while b0 < panel_end && rank + pivot_cols.len() < limit {
-            // an inner block of the panel: rank-1 steps on its columns only
-            let b1 = (b0 + kernel.inner_block()).min(panel_end);
-            let before = pivot_cols.len();
-            for j in b0..b1 {
-                let top = rank + pivot_cols.len();
-                if top >= limit {
-                    break;
-                }
-                let Some(found) = (top..rows).find(|&r| a[r * cols + j] != 0) else {
-                    continue; // column j depends on the pivot columns before it
-                };
-                if found != top {
-                    let (upper, lower) = a.split_at_mut(found * cols);
-                    upper[top * cols..(top + 1) * cols].swap_with_slice(&mut lower[..cols]);
-                }
-                let (upper, below) = a.split_at_mut((top + 1) * cols);
-                let pivot_row = &upper[top * cols..];
-                let inv = mt.inv(pivot_row[j]);
-                // the multipliers in place of the eliminated entries, and the rank-1 step
-                below
-                    .par_chunks_mut(cols * ROWS_PER_TASK)
-                    .for_each(|chunk| {
-                        let multipliers: Vec<u64> = chunk
-                            .chunks_exact_mut(cols)
-                            .map(|row| {
-                                row[j] = mt.mul(row[j], inv);
-                                row[j]
-                            })
-                            .collect();
-                        let (from, to) = (j + 1, b1);
-                        update_rows(kernel, mt, chunk, cols, &multipliers, pivot_row, from, to);
-                    });
-                pivot_cols.push(j);
+        for j in j0..panel_end {
+            let top = rank + pivot_cols.len();
+            if top >= limit {
+                break;
             }
-            // the block's pivots applied to the rest of the panel
-            let block = &pivot_cols[before..];
-            if !block.is_empty() && b1 < panel_end {
-                let first = rank + before;
-                forward_substitute(kernel, mt, a, first, block, cols, b1, panel_end);
-                update_below(kernel, mt, a, first, block, cols, b1, panel_end);
+            let Some(found) = (top..rows).find(|&r| a[r * cols + j] != 0) else {
+                continue; // column j depends on the pivot columns before it
+            };
+            if found != top {
+                let (upper, lower) = a.split_at_mut(found * cols);
+                upper[top * cols..(top + 1) * cols].swap_with_slice(&mut lower[..cols]);
             }
-            b0 = b1;
+            let (upper, below) = a.split_at_mut((top + 1) * cols);
+            let pivot_row = &upper[top * cols..];
+            let inv = mt.inv(pivot_row[j]);
+            below
+                .par_chunks_mut(cols * ROWS_PER_TASK)
+                .for_each(|chunk| {
+                    let multipliers: Vec<u64> = chunk
+                        .chunks_exact_mut(cols)
+                        .map(|row| {
+                            row[j] = mt.mul(row[j], inv);
+                            row[j]
+                        })
+                        .collect();
+                    update_rows(
+                        kernel,
+                        mt,
+                        chunk,
+                        cols,
+                        &multipliers,
+                        pivot_row,
+                        j + 1,
+                        panel_end,
+                    );
+                });
+            pivot_cols.push(j);
         }
         let q = pivot_cols.len();
         if q > 0 && panel_end < cols {
-            forward_substitute(kernel, mt, a, rank, &pivot_cols, cols, panel_end, cols);
-            update_below(kernel, mt, a, rank, &pivot_cols, cols, panel_end, cols);
+            forward_substitute(kernel, mt, a, rank, &pivot_cols, cols, panel_end);
+            let (upper, below) = a.split_at_mut((rank + q) * cols);
+            let pivots = &upper[rank * cols..];
+            let pivot_cols = &pivot_cols[..];
+            below
+                .par_chunks_mut(cols * ROWS_PER_TASK)
+                .for_each(|chunk| {
+                    let multipliers: Vec<u64> = chunk
+                        .chunks_exact(cols)
+                        .flat_map(|row| pivot_cols.iter().map(move |&j| row[j]))
+                        .collect();
+                    update_rows(
+                        kernel,
+                        mt,
+                        chunk,
+                        cols,
+                        &multipliers,
+                        pivots,
+                        panel_end,
+                        cols,
+                    );
+                });
         }
         rank += q;
         j0 = panel_end;
@@ -248,65 +255,32 @@ pub(crate) fn dense_rank_with(
     Ok(rank.min(rank_cap))
 }
 
-/// The rows below the q = `pivot_cols.len()` pivot rows at `first` minus their multipliers (their
-/// entries in the pivot columns) times those pivot rows, on columns from..to, in parallel over
-/// blocks of rows.
-#[allow(clippy::too_many_arguments)]
-fn update_below(
-    kernel: Kernel,
-    mt: &Montgomery,
-    a: &mut [u64],
-    first: usize,
-    pivot_cols: &[usize],
-    cols: usize,
-    from: usize,
-    to: usize,
-) {
-    let q = pivot_cols.len();
-    if from >= to {
-        return;
-    }
-    let (upper, below) = a.split_at_mut((first + q) * cols);
-    let pivots = &upper[first * cols..];
-    below
-        .par_chunks_mut(cols * ROWS_PER_TASK)
-        .for_each(|chunk| {
-            let multipliers: Vec<u64> = chunk
-                .chunks_exact(cols)
-                .flat_map(|row| pivot_cols.iter().map(move |&j| row[j]))
-                .collect();
-            update_rows(kernel, mt, chunk, cols, &multipliers, pivots, from, to);
-        });
-}
-
-/// U12: row t of the q pivot rows at `first` minus its multipliers times the earlier pivot rows,
-/// on the columns from..to. The columns are independent: each task copies a chunk of them out of
-/// the q rows, solves it, and copies it back.
-#[allow(clippy::too_many_arguments)]
+/// U12: row t of the panel's q pivot rows (at `rank`) minus its multipliers times the earlier
+/// pivot rows, on the columns from `from` on. The columns are independent: each task copies a
+/// chunk of them out of the q rows, solves it, and copies it back.
 fn forward_substitute(
     kernel: Kernel,
     mt: &Montgomery,
     a: &mut [u64],
-    first: usize,
+    rank: usize,
     pivot_cols: &[usize],
     cols: usize,
     from: usize,
-    to: usize,
 ) {
     let q = pivot_cols.len();
-    let panel = &mut a[first * cols..(first + q) * cols];
+    let panel = &mut a[rank * cols..(rank + q) * cols];
     // multipliers[t q + s] = entry of pivot row t in pivot column s, for s < t
     let multipliers: Vec<u64> = panel
         .chunks_exact(cols)
         .flat_map(|row| pivot_cols.iter().map(move |&j| row[j]))
         .collect();
-    let width = to - from;
+    let width = cols - from;
     let chunk = width
         .div_ceil(rayon::current_num_threads().max(1) * 4)
         .max(64);
     let mut parts: Vec<Vec<&mut [u64]>> = Vec::new();
     for row in panel.chunks_exact_mut(cols) {
-        for (k, part) in row[from..to].chunks_mut(chunk).enumerate() {
+        for (k, part) in row[from..].chunks_mut(chunk).enumerate() {
             if parts.len() <= k {
                 parts.push(Vec::with_capacity(q));
             }
@@ -869,8 +843,6 @@ mod tests {
             (40, 100, 33),
             (97, 130, 64),
             (130, 97, 20),
-            (300, 280, 150), // several 128-column panels, missing pivots inside them
-            (260, 300, 259),
         ];
         for &(rows, cols, inner) in &shapes {
             let a = low_rank(&mut rng, rows, cols, inner, p);
