@@ -152,10 +152,7 @@ impl Kernel {
         match self {
             Kernel::Scalar => PANEL,
             #[cfg(target_arch = "x86_64")]
-            Kernel::Ifma => std::env::var("PPANEL")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(64),
+            Kernel::Ifma => 128,
         }
     }
 }
@@ -843,6 +840,8 @@ mod tests {
             (40, 100, 33),
             (97, 130, 64),
             (130, 97, 20),
+            (300, 280, 150), // several 128-column panels, missing pivots inside them
+            (260, 300, 259),
         ];
         for &(rows, cols, inner) in &shapes {
             let a = low_rank(&mut rng, rows, cols, inner, p);
