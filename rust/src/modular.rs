@@ -195,61 +195,64 @@ pub(crate) fn dense_rank_with(
                 let (upper, lower) = a.split_at_mut(found * cols);
                 upper[top * cols..(top + 1) * cols].swap_with_slice(&mut lower[..cols]);
             }
-            let (upper, below) = a.split_at_mut((top + 1) * cols);
-            let pivot_row = &upper[top * cols..];
-            let inv = mt.inv(pivot_row[j]);
-            below
-                .par_chunks_mut(cols * ROWS_PER_TASK)
-                .for_each(|chunk| {
-                    let multipliers: Vec<u64> = chunk
-                        .chunks_exact_mut(cols)
-                        .map(|row| {
-                            row[j] = mt.mul(row[j], inv);
-                            row[j]
-                        })
-                        .collect();
-                    update_rows(
-                        kernel,
-                        mt,
-                        chunk,
-                        cols,
-                        &multipliers,
-                        pivot_row,
-                        j + 1,
-                        panel_end,
-                    );
-                });
+            let inv = mt.inv(a[top * cols + j]);
+            update_below(kernel, mt, a, top, &[j], Some(inv), cols, j + 1, panel_end);
             pivot_cols.push(j);
         }
         let q = pivot_cols.len();
         if q > 0 && panel_end < cols {
             forward_substitute(kernel, mt, a, rank, &pivot_cols, cols, panel_end);
-            let (upper, below) = a.split_at_mut((rank + q) * cols);
-            let pivots = &upper[rank * cols..];
-            let pivot_cols = &pivot_cols[..];
-            below
-                .par_chunks_mut(cols * ROWS_PER_TASK)
-                .for_each(|chunk| {
-                    let multipliers: Vec<u64> = chunk
-                        .chunks_exact(cols)
-                        .flat_map(|row| pivot_cols.iter().map(move |&j| row[j]))
-                        .collect();
-                    update_rows(
-                        kernel,
-                        mt,
-                        chunk,
-                        cols,
-                        &multipliers,
-                        pivots,
-                        panel_end,
-                        cols,
-                    );
-                });
+            update_below(
+                kernel,
+                mt,
+                a,
+                rank,
+                &pivot_cols,
+                None,
+                cols,
+                panel_end,
+                cols,
+            );
         }
         rank += q;
         j0 = panel_end;
     }
     Ok(rank.min(rank_cap))
+}
+
+/// The rows below the q = `pivot_cols.len()` pivot rows at `first` minus their multipliers (their
+/// entries in the pivot columns) times those pivot rows, on columns from..to, in parallel over
+/// blocks of rows. With `scale` (a panel's rank-1 step, q = 1) the entries are first turned into
+/// multipliers in place: times `scale`, the pivot's inverse.
+#[allow(clippy::too_many_arguments)]
+fn update_below(
+    kernel: Kernel,
+    mt: &Montgomery,
+    a: &mut [u64],
+    first: usize,
+    pivot_cols: &[usize],
+    scale: Option<u64>,
+    cols: usize,
+    from: usize,
+    to: usize,
+) {
+    let q = pivot_cols.len();
+    let (upper, below) = a.split_at_mut((first + q) * cols);
+    let pivots = &upper[first * cols..];
+    below
+        .par_chunks_mut(cols * ROWS_PER_TASK)
+        .for_each(|chunk| {
+            if let Some(inv) = scale {
+                for row in chunk.chunks_exact_mut(cols) {
+                    row[pivot_cols[0]] = mt.mul(row[pivot_cols[0]], inv);
+                }
+            }
+            let multipliers: Vec<u64> = chunk
+                .chunks_exact(cols)
+                .flat_map(|row| pivot_cols.iter().map(move |&j| row[j]))
+                .collect();
+            update_rows(kernel, mt, chunk, cols, &multipliers, pivots, from, to);
+        });
 }
 
 /// U12: row t of the panel's q pivot rows (at `rank`) minus its multipliers times the earlier
